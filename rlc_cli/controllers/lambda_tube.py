@@ -1,0 +1,304 @@
+"""LC: lambda-contractive (fixed-shape) tube RAMPC of Köhler et al. (CDC 2019), the variant flown in the thesis
+author's code (spec C.2, thesis sec. 2.6; cost: thesis eqs. 2.22-2.23; learning: eqs. 2.8-2.12, 2.20-2.21).
+
+Parameter set: hypercube Theta_k = th_bar_k (+) eta_k B (spec A.3, nested). Tube X_{l|k} = x_bar_l (+) s_l X0,
+X0 = {x : H_x x <= 1} lambda-contractive over Theta_0. With u = K x + v:
+
+    min  sum_{l<N} ||x_hat_l - x_ref||_Q^2 + ||K x_hat_l + v_l - u_ss(th_hat_k)||_R^2 + ||x_hat_N - x_ref||_P^2
+    s.t. x_hat_0 = x_k,  x_hat_{l+1} = A(th_hat) x_hat_l + B(th_hat)(K x_hat_l + v_l) + E(th_hat)     (2.22-2.23)
+         x_bar_0 = x_k,  x_bar_{l+1} = A(th_bar) x_bar_l + B(th_bar)(K x_bar_l + v_l) + E(th_bar)
+         s_0 = 0,  s_l >= 0
+         (F + G K) x_bar_l + G v_l + c s_l <= f                                          (tightening, c_r = h_X0)
+         s_{l+1} >= rho_t s_l + w_bar + eta_k [H_x]_i D(x_bar_l, K x_bar_l + v_l) e_j    for all facets i, e_j in B
+         H_x (x_bar_N - x_ref) + s_N 1 <= a_f                                             (terminal: tube in a_f X0)
+
+Contraction factor: rho_t = min(lambda, rho(th_bar_k) + eta_k L_B) (both valid; `rho_mode` picks one or the min).
+The regressor D contains the affine (gravity/hover) part, so the absolute thrust enters the tube growth (spec D.2,
+Fix 1: rigorous). The applied input is u_k = K x_k + v_0*. Order at time k: update Theta and th_hat with the
+transition (x_{k-1}, u_{k-1}) -> x_k (the textbook order), then solve.
+
+`adapt=False` gives the robust (non-adaptive) tube MPC: Theta_k = Theta_0 and th_hat = th_bar_0 for ever.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import scipy.sparse as sp
+
+from ..core.design import TubeDesign
+from ..core.polytope import unit_cube_vertices
+from ..core.qp import AffineQP, QPData
+from ..uncertainty.point_estimate import LMSEstimator, lms_gain_bound
+from ..uncertainty.set_membership import SetMembership
+from ..core.polytope import box_vertices
+from .base import ControlProblem, Decision, IterationTrace
+
+
+class LambdaTube:
+    name = "lambda_tube"
+
+    def __init__(self, problem: ControlProblem, cfg, design: TubeDesign):
+        self.problem, self.cfg, self.design = problem, cfg, design
+        m = problem.model
+        self.n, self.m_in, self.p, self.N = m.n, m.m, m.p, int(cfg.horizon)
+        self.Q = np.diag(cfg.Q) if np.ndim(cfg.Q) == 1 else np.asarray(cfg.Q, float)
+        self.R = np.diag(cfg.R) if np.ndim(cfg.R) == 1 else np.asarray(cfg.R, float)
+        self.K, self.Pf = design.K, design.P
+        self.adapt = bool(cfg.adapt)
+        self.sme = SetMembership(m, problem.W.H, problem.W.h, problem.theta_lo, problem.theta_hi,
+                                 shape="hypercube", enabled=self.adapt)
+        xv = box_vertices(*problem.x_bounds)
+        uv = box_vertices(*problem.u_bounds)
+        self.sup_D2 = lms_gain_bound(m, xv, uv)
+        mu = cfg.mu if cfg.mu is not None else 0.9 / self.sup_D2
+        self.lms = LMSEstimator(m, self.sme.state.theta_bar, mu, self.sup_D2, policy=cfg.mu_policy,
+                                enabled=self.adapt)
+        self.E_cube = unit_cube_vertices(self.p)
+        self.n_H = design.H_x.shape[0]
+        self.w = design.w_tilde if cfg.rowwise else np.full(self.n_H, design.w_bar)
+        self.tube_rows = self._tube_rows()
+        self._layout()
+        self.qp = AffineQP(self._assemble, self.n_params, eps=cfg.solver_eps, max_iter=cfg.solver_max_iter)
+        self._prev: tuple[np.ndarray, np.ndarray] | None = None
+        self._last_v: np.ndarray | None = None
+        self._shift = 0
+
+    # ------------------------------------------------------------------ tube rows
+    def _tube_rows(self) -> list[tuple[int, np.ndarray, np.ndarray, float]]:
+        """(facet i, c_x, c_v, c_e) with [H_x]_i D(x, K x + v) e_j = c_x x + c_v v + c_e, for every facet and vertex.
+
+        With scalar rho and w (the default), rows whose coefficient vectors are parallel are merged: B is symmetric,
+        so they come in +- pairs and max(|a c . z|, |c . z|) = |c . z| for |a| <= 1; only the longest of each
+        direction is kept (exact, e.g. 2 rows instead of 2 n_H when theta enters the thrust only)."""
+        mod, d, K = self.problem.model, self.design, self.K
+        rows = []
+        for i in range(self.n_H):
+            Hi = d.H_x[i]
+            for e in self.E_cube:
+                cx = sum(e[j] * Hi @ (mod.A[j] + mod.B[j] @ K) for j in range(self.p))
+                cv = sum(e[j] * Hi @ mod.B[j] for j in range(self.p))
+                ce = float(sum(e[j] * Hi @ mod.E[j] for j in range(self.p)))
+                rows.append((i, np.atleast_1d(cx).astype(float), np.atleast_1d(cv).astype(float), ce))
+        if self.cfg.rowwise:
+            return rows
+        kept: list[tuple[int, np.ndarray, np.ndarray, float]] = []
+        dirs: list[np.ndarray] = []
+        for row in sorted(rows, key=lambda r: -np.linalg.norm(np.concatenate([r[1], r[2], [r[3]]]))):
+            vec = np.concatenate([row[1], row[2], [row[3]]])
+            nrm = np.linalg.norm(vec)
+            if nrm < 1e-14:
+                continue
+            u = vec / nrm
+            if any(abs(abs(float(u @ dvec)) - 1.0) < 1e-12 for dvec in dirs):
+                continue
+            dirs.append(u)
+            kept.append(row)
+            kept.append((row[0], -row[1], -row[2], -row[3]))
+        return kept
+
+    def planned_tube(self, z, rho, eta) -> np.ndarray:
+        """The tightest tube of a planned (x_bar, v): s_0 = 0, s_{l+1} = max_rows rho_i s_l + w_i + eta c.(x,v,1)."""
+        s = np.zeros(self.N + 1)
+        for l in range(self.N):
+            xb = z[self.xb(l):self.xb(l) + self.n]
+            vl = z[self.v(l):self.v(l) + self.m_in]
+            s[l + 1] = max(rho[i] * s[l] + self.w[i] + eta * (cx @ xb + cv @ vl + ce) for (i, cx, cv, ce) in
+                           self.tube_rows)
+        return s
+
+    # ------------------------------------------------------------------ layout
+    def _layout(self) -> None:
+        n, m, N = self.n, self.m_in, self.N
+        self.i_xh = 0
+        self.i_xb = n * (N + 1)
+        self.i_v = 2 * n * (N + 1)
+        self.i_s = self.i_v + m * N
+        self.n_var = self.i_s + N + 1
+        p, nH = self.p, self.n_H
+        # params = [th_hat (p), th_bar (p), eta (1), rho (n_H), x_k (n), x_ref (n), u_ss_hat (m)]
+        self.o_th, self.o_tb, self.o_eta = 0, p, 2 * p
+        self.o_rho = 2 * p + 1
+        self.o_x = self.o_rho + nH
+        self.o_ref = self.o_x + n
+        self.o_uss = self.o_ref + n
+        self.n_params = self.o_uss + m
+
+    def xh(self, l):
+        return self.i_xh + l * self.n
+
+    def xb(self, l):
+        return self.i_xb + l * self.n
+
+    def v(self, l):
+        return self.i_v + l * self.m_in
+
+    def s(self, l):
+        return self.i_s + l
+
+    def pack(self, theta_hat, theta_bar, eta, rho, x, x_ref, uss) -> np.ndarray:
+        rho = np.broadcast_to(np.asarray(rho, float), (self.n_H,))
+        return np.concatenate([np.atleast_1d(theta_hat), np.atleast_1d(theta_bar), [eta], rho, x, x_ref,
+                               np.atleast_1d(uss)]).astype(float)
+
+    # ------------------------------------------------------------------ QP assembly (run once per parameter basis)
+    def _assemble(self, prm: np.ndarray) -> QPData:
+        n, m, N, p, nH = self.n, self.m_in, self.N, self.p, self.n_H
+        mod, cons, d = self.problem.model, self.problem.constraints, self.design
+        K, Q, R, Pf = self.K, self.Q, self.R, self.Pf
+        th_hat, th_bar = prm[self.o_th:self.o_th + p], prm[self.o_tb:self.o_tb + p]
+        eta, rho = prm[self.o_eta], prm[self.o_rho:self.o_rho + nH]
+        xk, xr, uss = prm[self.o_x:self.o_x + n], prm[self.o_ref:self.o_ref + n], prm[self.o_uss:self.o_uss + m]
+        nv = self.n_var
+        # cost
+        Pm = sp.lil_matrix((nv, nv))
+        q = np.zeros(nv)
+        H11, H12, H22 = Q + K.T @ R @ K, K.T @ R, R
+        for l in range(N):
+            a, b = slice(self.xh(l), self.xh(l) + n), slice(self.v(l), self.v(l) + m)
+            Pm[a, a] = 2 * H11
+            Pm[a, b] = 2 * H12
+            Pm[b, a] = 2 * H12.T
+            Pm[b, b] = 2 * H22
+            q[a] += -2 * Q @ xr - 2 * K.T @ R @ uss
+            q[b] += -2 * R @ uss
+        a = slice(self.xh(N), self.xh(N) + n)
+        Pm[a, a] = 2 * Pf
+        q[a] += -2 * Pf @ xr
+        # equalities
+        rows = 2 * n + 1 + 2 * n * N
+        Aeq = sp.lil_matrix((rows, nv))
+        beq = np.zeros(rows)
+        r = 0
+        Aeq[r:r + n, self.xh(0):self.xh(0) + n] = np.eye(n); beq[r:r + n] = xk; r += n
+        Aeq[r:r + n, self.xb(0):self.xb(0) + n] = np.eye(n); beq[r:r + n] = xk; r += n
+        Aeq[r, self.s(0)] = 1.0; r += 1
+        for th, start in ((th_hat, self.xh), (th_bar, self.xb)):
+            Acl = mod.A_of(th) + mod.B_of(th) @ K
+            Bt = mod.B_of(th)
+            Et = mod.E_of(th)
+            for l in range(N):
+                Aeq[r:r + n, start(l + 1):start(l + 1) + n] = np.eye(n)
+                Aeq[r:r + n, start(l):start(l) + n] = -Acl
+                Aeq[r:r + n, self.v(l):self.v(l) + m] = -Bt
+                beq[r:r + n] = Et
+                r += n
+        # inequalities
+        nz = cons.F.shape[0]
+        rows = N * nz + N * len(self.tube_rows) + nH
+        Gm = sp.lil_matrix((rows, nv))
+        h = np.zeros(rows)
+        r = 0
+        FK = cons.F + cons.G @ K
+        for l in range(N):
+            Gm[r:r + nz, self.xb(l):self.xb(l) + n] = FK
+            Gm[r:r + nz, self.v(l):self.v(l) + m] = cons.G
+            Gm[r:r + nz, self.s(l)] = d.c.reshape(-1, 1)
+            h[r:r + nz] = cons.f
+            r += nz
+        for l in range(N):
+            for (i, cx, cv, ce) in self.tube_rows:
+                Gm[r, self.s(l)] = rho[i]
+                Gm[r, self.s(l + 1)] = -1.0
+                Gm[r, self.xb(l):self.xb(l) + n] = eta * cx
+                Gm[r, self.v(l):self.v(l) + m] = eta * cv
+                h[r] = -self.w[i] - eta * ce
+                r += 1
+        Gm[r:r + nH, self.xb(N):self.xb(N) + n] = d.H_x
+        Gm[r:r + nH, self.s(N)] = np.ones((nH, 1))
+        h[r:r + nH] = d.a_f + d.H_x @ xr
+        x_l = np.full(nv, -np.inf)
+        x_u = np.full(nv, np.inf)
+        x_l[self.i_s:] = 0.0
+        return QPData(P=Pm.tocsc(), q=q, A=Aeq.tocsc(), b=beq, G=Gm.tocsc(), h_u=h, x_l=x_l, x_u=x_u)
+
+    # ------------------------------------------------------------------ online
+    def rho_t(self, theta_bar, eta) -> np.ndarray:
+        d = self.design
+        lam = d.lam_rows if self.cfg.rowwise else np.full(self.n_H, d.lam)
+        mode = self.cfg.rho_mode
+        if mode == "lambda" or d.vertices.size == 0:
+            return lam
+        LB = d.L_B_rows if self.cfg.rowwise else np.full(self.n_H, d.L_B)
+        rk = d.rho_kohler(self.problem.model, theta_bar)
+        rk = rk if self.cfg.rowwise else np.full(self.n_H, rk.max())
+        kohler = rk + eta * LB
+        return kohler if mode == "kohler" else np.minimum(lam, kohler)
+
+    def params_for(self, x, theta_hat, theta_bar, eta) -> np.ndarray:
+        mod, xr = self.problem.model, self.problem.x_ref
+        uss = mod.steady_input(theta_hat, xr)
+        return self.pack(theta_hat, theta_bar, eta, self.rho_t(theta_bar, eta), x, xr, uss)
+
+    def reset(self, x0, iteration: int) -> None:
+        if iteration == 0 or not self.cfg.carry_over:
+            self.sme.reset()
+            self.lms.reset()
+        self._prev = None
+        self._last_v = None
+
+    def step(self, k: int, x) -> Decision:
+        x = np.asarray(x, float)
+        sme_ok = True
+        if self._prev is not None and self.adapt:
+            xp, up = self._prev
+            sme_ok = self.sme.update(xp, up, x)
+            st = self.sme.state
+            self.lms.update(xp, up, x, st.lo, st.hi)
+        st = self.sme.state
+        th_hat = self.lms.theta_hat
+        prm = self.params_for(x, th_hat, st.theta_bar, st.eta)
+        res = self.qp.solve(prm)
+        info = {"solved": res.solved, "status": res.status, "solve_ms": res.solve_ms, "iterations": res.iterations,
+                "objective": res.objective, "theta_hat": th_hat.copy(), "theta_lo": st.lo.copy(),
+                "theta_hi": st.hi.copy(), "sme_infeasible": not sme_ok, "fallback": False,
+                "rho_t": float(np.max(prm[self.o_rho:self.o_rho + self.n_H]))}
+        if res.solved:
+            z = res.z
+            V = z[self.i_v:self.i_s].reshape(self.N, self.m_in)
+            u = self.K @ x + V[0]
+            self._last_v, self._shift = V, 0
+            info["tube_s"] = self.planned_tube(z, prm[self.o_rho:self.o_rho + self.n_H], st.eta)
+            info["x_pred"] = z[self.i_xb:self.i_v].reshape(self.N + 1, self.n)
+        else:
+            info["fallback"] = True
+            self._shift += 1
+            if self._last_v is not None and self._shift < self.N:
+                u = self.K @ x + self._last_v[self._shift]
+            else:
+                u = self.K @ (x - self.problem.x_ref) + self.problem.model.steady_input(st.theta_bar,
+                                                                                         self.problem.x_ref)
+            info["tube_s"] = np.full(self.N + 1, np.nan)
+            info["x_pred"] = np.full((self.N + 1, self.n), np.nan)
+        self._prev = (x.copy(), np.asarray(u, float).copy())
+        return Decision(u=np.asarray(u, float), info=info)
+
+    def end_iteration(self, trace: IterationTrace) -> None:  # RAMPC learns within the iteration
+        return None
+
+    # ------------------------------------------------------------------ test oracle (independent cvxpy model)
+    def cvxpy_oracle(self, x, theta_hat, theta_bar, eta):
+        """The same QP written in cvxpy modelling terms (independent of `_assemble`); returns (problem, vars)."""
+        import cvxpy as cp
+        mod, cons, d, N, n, m = self.problem.model, self.problem.constraints, self.design, self.N, self.n, self.m_in
+        xr = self.problem.x_ref
+        K = self.K
+        uss = mod.steady_input(theta_hat, xr)
+        rho = self.rho_t(theta_bar, eta)
+        xh, xb = cp.Variable((N + 1, n)), cp.Variable((N + 1, n))
+        v, s = cp.Variable((N, m)), cp.Variable(N + 1)
+        Lq, Lr, Lp = (np.linalg.cholesky(M).T for M in (self.Q, self.R, self.Pf))
+        cost = 0
+        cons_ = [xh[0] == x, xb[0] == x, s[0] == 0, s >= 0]
+        for l in range(N):
+            u_hat = K @ xh[l] + v[l]
+            cost += cp.sum_squares(Lq @ (xh[l] - xr)) + cp.sum_squares(Lr @ (u_hat - uss))
+            cons_.append(xh[l + 1] == mod.A_of(theta_hat) @ xh[l] + mod.B_of(theta_hat) @ u_hat + mod.E_of(theta_hat))
+            u_bar = K @ xb[l] + v[l]
+            cons_.append(xb[l + 1] == mod.A_of(theta_bar) @ xb[l] + mod.B_of(theta_bar) @ u_bar + mod.E_of(theta_bar))
+            cons_.append(cons.F @ xb[l] + cons.G @ u_bar + d.c * s[l] <= cons.f)
+            for e in self.E_cube:
+                De = sum(e[j] * (mod.A[j] @ xb[l] + mod.B[j] @ u_bar + mod.E[j]) for j in range(self.p))
+                cons_.append(s[l + 1] >= cp.multiply(rho, s[l]) + self.w + eta * (d.H_x @ De))
+        cost += cp.sum_squares(Lp @ (xh[N] - xr))
+        cons_.append(d.H_x @ (xb[N] - xr) + s[N] <= d.a_f)
+        return cp.Problem(cp.Minimize(cost), cons_), {"xh": xh, "xb": xb, "v": v, "s": s}

@@ -1,0 +1,109 @@
+"""Nominal (certainty-equivalence) MPC on the affine model with a fixed parameter, no tube, no learning.
+
+    min  sum_{l<N} ||x_l - x_ref||_Q^2 + ||u_l - u_ss(th)||_R^2 + ||x_N - x_ref||_P^2
+    s.t. x_0 = x_k,  x_{l+1} = A(th) x_l + B(th) u_l + E(th),  F x_l + G u_l <= f  (l = 0..N-1, state rows from l=1),
+         F x_N <= f  (state-only rows)
+
+P solves the DARE of (A(th), B(th), Q, R). th is the prior centre, an explicit `theta`, or, with `oracle=true`,
+the true initial parameter (the "perfect model knowledge" reference the comparison tables divide by). Assembled by
+hand for PIQP (the same `AffineQP` route as the tube methods), so it is also the benchmark baseline.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import scipy.sparse as sp
+from scipy.linalg import solve_discrete_are
+
+from ..core.qp import AffineQP, QPData
+from .base import ControlProblem, Decision, IterationTrace
+
+
+class NominalMPC:
+    name = "nominal_mpc"
+
+    def __init__(self, problem: ControlProblem, cfg, theta):
+        self.problem, self.cfg = problem, cfg
+        mod = problem.model
+        self.theta = np.asarray(theta, float)
+        self.n, self.m_in, self.N = mod.n, mod.m, int(cfg.horizon)
+        self.Q = np.diag(cfg.Q) if np.ndim(cfg.Q) == 1 else np.asarray(cfg.Q, float)
+        self.R = np.diag(cfg.R) if np.ndim(cfg.R) == 1 else np.asarray(cfg.R, float)
+        A, B = mod.A_of(self.theta), mod.B_of(self.theta)
+        self.Pf = solve_discrete_are(A, B, self.Q, self.R)
+        self.K = -np.linalg.solve(self.R + B.T @ self.Pf @ B, B.T @ self.Pf @ A)
+        self.n_var = self.n * (self.N + 1) + self.m_in * self.N
+        self.n_params = 2 * self.n + self.m_in  # x_k, x_ref, u_ss
+        self.qp = AffineQP(self._assemble, self.n_params, eps=cfg.solver_eps, max_iter=cfg.solver_max_iter)
+        self.uss = mod.steady_input(self.theta, problem.x_ref)
+
+    def x(self, l):
+        return l * self.n
+
+    def u(self, l):
+        return self.n * (self.N + 1) + l * self.m_in
+
+    def _assemble(self, prm) -> QPData:
+        n, m, N = self.n, self.m_in, self.N
+        mod, cons = self.problem.model, self.problem.constraints
+        xk, xr, uss = prm[:n], prm[n:2 * n], prm[2 * n:]
+        nv = self.n_var
+        Pm = sp.lil_matrix((nv, nv))
+        q = np.zeros(nv)
+        for l in range(N):
+            a, b = slice(self.x(l), self.x(l) + n), slice(self.u(l), self.u(l) + m)
+            Pm[a, a] = 2 * self.Q
+            Pm[b, b] = 2 * self.R
+            q[a] = -2 * self.Q @ xr
+            q[b] = -2 * self.R @ uss
+        a = slice(self.x(N), self.x(N) + n)
+        Pm[a, a] = 2 * self.Pf
+        q[a] = -2 * self.Pf @ xr
+        A, B, E = mod.A_of(self.theta), mod.B_of(self.theta), mod.E_of(self.theta)
+        Aeq = sp.lil_matrix((n * (N + 1), nv))
+        beq = np.zeros(n * (N + 1))
+        Aeq[0:n, 0:n] = np.eye(n)
+        beq[0:n] = xk
+        for l in range(N):
+            r = n * (l + 1)
+            Aeq[r:r + n, self.x(l + 1):self.x(l + 1) + n] = np.eye(n)
+            Aeq[r:r + n, self.x(l):self.x(l) + n] = -A
+            Aeq[r:r + n, self.u(l):self.u(l) + m] = -B
+            beq[r:r + n] = E
+        rows_G, rows_h = [], []
+        has_u = np.any(cons.G != 0, axis=1)
+        for l in range(N + 1):
+            sel = has_u if l == 0 else (~has_u if l == N else np.ones_like(has_u))
+            for r in np.flatnonzero(sel):
+                row = sp.lil_matrix((1, nv))
+                if l > 0:
+                    row[0, self.x(l):self.x(l) + n] = cons.F[r]
+                if l < N:
+                    row[0, self.u(l):self.u(l) + m] = cons.G[r]
+                h = cons.f[r] - (cons.F[r] @ xk if l == 0 else 0.0)
+                rows_G.append(row)
+                rows_h.append(h)
+        G = sp.vstack(rows_G).tocsc()
+        return QPData(P=Pm.tocsc(), q=q, A=Aeq.tocsc(), b=beq, G=G, h_u=np.array(rows_h, float),
+                      x_l=np.full(nv, -np.inf), x_u=np.full(nv, np.inf))
+
+    def reset(self, x0, iteration: int) -> None:
+        return None
+
+    def step(self, k: int, x) -> Decision:
+        x = np.asarray(x, float)
+        prm = np.concatenate([x, self.problem.x_ref, self.uss])
+        res = self.qp.solve(prm)
+        info = {"solved": res.solved, "status": res.status, "solve_ms": res.solve_ms, "iterations": res.iterations,
+                "objective": res.objective, "theta_hat": self.theta.copy(), "theta_lo": self.problem.theta_lo.copy(),
+                "theta_hi": self.problem.theta_hi.copy(), "sme_infeasible": False, "fallback": not res.solved}
+        if res.solved:
+            u = res.z[self.u(0):self.u(0) + self.m_in]
+            info["x_pred"] = res.z[:self.n * (self.N + 1)].reshape(self.N + 1, self.n)
+        else:
+            u = self.K @ (x - self.problem.x_ref) + self.uss
+            info["x_pred"] = np.full((self.N + 1, self.n), np.nan)
+        return Decision(u=np.asarray(u, float), info=info)
+
+    def end_iteration(self, trace: IterationTrace) -> None:
+        return None

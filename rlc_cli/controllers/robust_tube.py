@@ -1,0 +1,18 @@
+"""Robust (non-adaptive) tube MPC: the lambda-contractive tube of `lambda_tube` with learning switched off.
+
+Theta_k = Theta_0 and th_hat_k = th_bar_0 for all k (spec C.2 with the set-membership update and the LMS of
+eqs. 2.12/2.20 removed). This is the baseline that shows what adaptation buys: same tube, same QP, same solver.
+"""
+
+from __future__ import annotations
+
+from .lambda_tube import LambdaTube
+
+
+class RobustTube(LambdaTube):
+    name = "robust_tube"
+
+    def __init__(self, problem, cfg, design):
+        if cfg.adapt:
+            raise ValueError("robust_tube is lambda_tube without adaptation: controller.adapt must be false")
+        super().__init__(problem, cfg, design)

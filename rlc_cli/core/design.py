@@ -1,0 +1,254 @@
+"""Offline design shared by the tube methods (spec B.1-B.3, C.2).
+
+* `sdp_gain`: pre-stabilising K and terminal weight P from the SDP (thesis eq. 2.19),
+      max log det X  s.t.  [[X, (A_j X + B_j Y)^T, X Q^1/2, Y^T R^1/2], [A_j X + B_j Y, X, 0, 0],
+                            [Q^1/2 X, 0, I, 0], [R^1/2 Y, 0, 0, I]] >= 0  at every vertex th_j of Theta_0,
+                           [[1, F_r X + G_r Y], [., X]] >= 0  for every constraint row r,
+      P = X^-1, K = Y X^-1.
+* `lambda_contractive_set`: X0 = {x : H_x x <= 1} with H_x A_cl(th_j) x <= lam for x in X0 (spec B.2), by the
+  recursion Omega_{i+1} = Omega_i ∩ {x : H_Omega_i A_cl(th_j) x <= lam h_Omega_i}.
+* constants (spec B.3): c_r = max_{X0} (F+GK)_r x, lam = max_{j,i} max_{X0} [H_x]_i A_cl(th_j) x,
+  w_tilde_i = max_W [H_x]_i w, w_bar = max_i w_tilde_i, rho(th_bar), L_B.
+
+Everything here takes arrays and returns arrays; the runner caches the result in the run directory.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+from dataclasses import asdict, dataclass
+
+import cvxpy as cp
+import numpy as np
+from scipy.linalg import sqrtm
+
+from .models import AffineModel, Constraints
+from .polytope import Polytope, unit_cube_vertices
+
+
+class DesignError(RuntimeError):
+    """An offline design step has no solution for the given data (named in the message)."""
+
+
+# ---------------------------------------------------------------------------------------------- SDP (2.19)
+def sdp_gain(A_list, B_list, Q, R, Fn, Gn, rate: float | None = None,
+             solver: str = "CLARABEL") -> tuple[np.ndarray, np.ndarray]:
+    """K, P from SDP (2.19). Fn x + Gn u <= 1 are the constraints normalised about the design equilibrium.
+
+    `rate` (optional, in (0, 1)) adds the ellipsoidal contraction LMI [[rate^2 X, (A_j X + B_j Y)^T], [., X]] >= 0,
+    i.e. A_cl(th_j)^T P A_cl(th_j) <= rate^2 P at every vertex: it bounds the joint spectral radius of A_cl over
+    Theta_0 by `rate`, which a lambda-contractive X0 with lambda > rate needs (plain (2.19) maximises the
+    ellipsoid volume and tends to return soft gains whose contraction is too slow for lambda = 0.6)."""
+    n, m = B_list[0].shape
+    X = cp.Variable((n, n), symmetric=True)
+    Y = cp.Variable((m, n))
+    Qh = np.real(sqrtm(np.asarray(Q, float)))
+    Rh = np.real(sqrtm(np.asarray(R, float)))
+    cons = []
+    for A, B in zip(A_list, B_list):
+        AXBY = A @ X + B @ Y
+        M = cp.bmat([
+            [X, AXBY.T, X @ Qh, Y.T @ Rh],
+            [AXBY, X, np.zeros((n, n)), np.zeros((n, m))],
+            [Qh @ X, np.zeros((n, n)), np.eye(n), np.zeros((n, m))],
+            [Rh @ Y, np.zeros((m, n)), np.zeros((m, n)), np.eye(m)],
+        ])
+        cons.append(0.5 * (M + M.T) >> 0)
+        if rate is not None:
+            C = cp.bmat([[rate ** 2 * X, AXBY.T], [AXBY, X]])
+            cons.append(0.5 * (C + C.T) >> 0)
+    for r in range(Fn.shape[0]):
+        row = cp.reshape(Fn[r] @ X + Gn[r] @ Y, (1, n), order="C")
+        M = cp.bmat([[np.ones((1, 1)), row], [row.T, X]])
+        cons.append(0.5 * (M + M.T) >> 0)
+    prob = cp.Problem(cp.Maximize(cp.log_det(X)), cons)
+    try:
+        prob.solve(solver=solver)
+    except cp.SolverError:
+        prob.solve(solver="SCS", eps=1e-9, max_iters=200000)
+    if prob.status not in ("optimal", "optimal_inaccurate") or X.value is None:
+        raise DesignError(f"SDP (2.19) for K, P is {prob.status}: no common Lyapunov function over Theta_0 "
+                          "satisfies the constraints (check Q, R, the prior set and the constraint bounds)")
+    Xv = 0.5 * (X.value + X.value.T)
+    P = np.linalg.inv(Xv)
+    P = 0.5 * (P + P.T)
+    K = Y.value @ P
+    return K, P
+
+
+def lyapunov_residual(Acl, P, Q, K, R) -> np.ndarray:
+    """A_cl^T P A_cl + Q + K^T R K - P (negative semidefinite is Assumption 2)."""
+    return Acl.T @ P @ Acl + Q + K.T @ R @ K - P
+
+
+# ---------------------------------------------------------------------------------------------- X0
+def lambda_contractive_set(Acl_list, H0, lam: float, max_iter: int = 100, max_facets: int = 200) -> np.ndarray:
+    """Maximal lam-contractive subset of {H0 x <= 1} for all A_cl in Acl_list (normalised H_x, rhs 1)."""
+    H = Polytope(H0, np.ones(H0.shape[0])).remove_redundant().H
+    for _ in range(max_iter):
+        new_rows = np.vstack([H @ Acl / lam for Acl in Acl_list])
+        P = Polytope(np.vstack([H, new_rows]), np.ones(H.shape[0] + new_rows.shape[0])).remove_redundant()
+        Hn = P.H / P.h[:, None]
+        if Hn.shape[0] > max_facets:
+            raise DesignError(f"lambda-contractive X0 needs more than {max_facets} facets (lambda={lam}); "
+                              "raise the bound or lambda")
+        if _same_rows(Hn, H):
+            return Hn
+        H = Hn
+    raise DesignError(f"lambda-contractive X0 did not converge in {max_iter} iterations (lambda={lam} may be "
+                      "below the joint spectral radius of A_cl over Theta_0)")
+
+
+def _same_rows(H1: np.ndarray, H2: np.ndarray, tol: float = 1e-9) -> bool:
+    if H1.shape != H2.shape:
+        return False
+    return all(np.any(np.all(np.abs(H2 - r) < tol * max(1.0, np.abs(r).max()), axis=1)) for r in H1)
+
+
+def tightening(H_x, FK) -> np.ndarray:
+    """c_r = max_{x in X0} (F + G K)_r x."""
+    return Polytope(H_x, np.ones(H_x.shape[0])).support_rows(FK)
+
+
+def contraction(H_x, Acl_list, rowwise: bool = False):
+    """lam = max_j max_i max_{x in X0} [H_x]_i A_cl(th_j) x (rowwise: the vector over i)."""
+    X0 = Polytope(H_x, np.ones(H_x.shape[0]))
+    vals = np.array([X0.support_rows(H_x @ Acl) for Acl in Acl_list])  # (n_vert, n_H)
+    return vals.max(axis=0) if rowwise else float(vals.max())
+
+
+def w_tilde(H_x, W: Polytope) -> np.ndarray:
+    """w_tilde_i = max_{w in W} [H_x]_i w."""
+    return W.support_rows(H_x)
+
+
+def parametric_lipschitz(H_x, model: AffineModel, K) -> float:
+    """L_B = max_i max_j max_{x in X0} [H_x]_i D(x, K x) e_j  (Köhler; e_j vertices of the unit hypercube B).
+
+    D(x, K x) has columns (A_r + B_r K) x (the affine E_r part is the tube centre's, not the shape's)."""
+    X0 = Polytope(H_x, np.ones(H_x.shape[0]))
+    best = -np.inf
+    for e in unit_cube_vertices(model.p):
+        M = sum(e[r] * (model.A[r] + model.B[r] @ K) for r in range(model.p))
+        best = max(best, float(X0.support_rows(H_x @ M).max()))
+    return best
+
+
+# ---------------------------------------------------------------------------------------------- LC design
+@dataclass
+class TubeDesign:
+    """Offline quantities for the lambda-contractive tube (and the nominal MPC's K, P)."""
+
+    K: np.ndarray
+    P: np.ndarray
+    H_x: np.ndarray
+    vertices: np.ndarray  # of X0 (empty if not enumerated)
+    c: np.ndarray
+    lam: float
+    lam_rows: np.ndarray
+    w_tilde: np.ndarray
+    w_bar: float
+    L_B: float
+    L_B_rows: np.ndarray
+    a_f: float  # terminal set {H_x (x - x_ref) + s <= a_f}
+    terminal_lhs: float  # invariance check at the prior (<= a_f means invariant)
+    lyapunov_max_eig: float
+    sdp_source: str
+
+    def to_json(self) -> dict:
+        d = asdict(self)
+        return {k: (v.tolist() if isinstance(v, np.ndarray) else v) for k, v in d.items()}
+
+    @staticmethod
+    def from_json(d: dict) -> "TubeDesign":
+        arr = {"K", "P", "H_x", "vertices", "c", "lam_rows", "w_tilde", "L_B_rows"}
+        return TubeDesign(**{k: (np.asarray(v, float) if k in arr else v) for k, v in d.items()})
+
+    def rho_kohler(self, model: AffineModel, theta_bar) -> np.ndarray:
+        """rho_i(th_bar) = max_{x in X0} [H_x]_i A_cl(th_bar) x, exact through the X0 vertices."""
+        Acl = model.A_of(theta_bar) + model.B_of(theta_bar) @ self.K
+        return (self.H_x @ Acl @ self.vertices.T).max(axis=1)
+
+
+def design_hash(payload: dict) -> str:
+    return hashlib.sha256(json.dumps(payload, sort_keys=True, default=lambda a: np.asarray(a).tolist())
+                          .encode()).hexdigest()[:16]
+
+
+def design_tube(model: AffineModel, cons: Constraints, theta_vertices: np.ndarray, W: Polytope, Q, R, x_ref,
+                theta_design, lam: float, eta0: float, max_facets: int = 200, enumerate_vertices: bool = True,
+                sdp_rate: float | None = None, K=None, P=None, H_x=None) -> TubeDesign:
+    """K, P (SDP), X0 (lambda-contractive), c, w, L_B and the terminal scaling a_f for the LC tube.
+
+    Design coordinates: dx = x - x_ref, du = u - u_d with u_d = u_ss(theta_design, x_ref); the constraints become
+    F dx + G du <= f - F x_ref - G u_d (normalised to 1 for the SDP and X0). K, P, H_x may be given (e.g. the
+    thesis author's constants) to skip the corresponding step.
+    """
+    x_ref = np.asarray(x_ref, float)
+    u_d = model.steady_input(theta_design, x_ref)
+    f_dev = cons.f - cons.F @ x_ref - cons.G @ u_d
+    if np.any(f_dev <= 0):
+        raise DesignError("the reference/hover point is not strictly inside the constraints: "
+                          f"margins {np.round(f_dev, 6).tolist()}")
+    Fn, Gn = cons.F / f_dev[:, None], cons.G / f_dev[:, None]
+    A_list = [model.A_of(t) for t in theta_vertices]
+    B_list = [model.B_of(t) for t in theta_vertices]
+    source = "given"
+    if K is None or P is None:
+        K, P = sdp_gain(A_list, B_list, Q, R, Fn, Gn, rate=sdp_rate)
+        source = "sdp"
+    K = np.atleast_2d(np.asarray(K, float))
+    P = np.asarray(P, float)
+    Acl_list = [A + B @ K for A, B in zip(A_list, B_list)]
+    lyap = max(float(np.linalg.eigvalsh(lyapunov_residual(Acl, P, Q, K, R)).max()) for Acl in Acl_list)
+    FK = Fn + Gn @ K
+    if H_x is None:
+        H_x = lambda_contractive_set(Acl_list, FK, lam, max_facets=max_facets)
+    H_x = np.asarray(H_x, float)
+    X0 = Polytope(H_x, np.ones(H_x.shape[0]))
+    if not X0.is_bounded():
+        raise DesignError("X0 is unbounded: add state bounds to the constraints")
+    verts = X0.vertices() if (enumerate_vertices and model.n <= 4) else np.zeros((0, model.n))
+    c = tightening(H_x, cons.F + cons.G @ K)  # in the original (unnormalised) constraint units
+    lam_rows = contraction(H_x, Acl_list, rowwise=True)
+    wt = w_tilde(H_x, W)
+    # Köhler's L_B, rowwise
+    LB_rows = np.full(H_x.shape[0], -np.inf)
+    for e in unit_cube_vertices(model.p):
+        M = sum(e[r] * (model.A[r] + model.B[r] @ K) for r in range(model.p))
+        LB_rows = np.maximum(LB_rows, X0.support_rows(H_x @ M) if verts.size == 0 else (H_x @ M @ verts.T).max(1))
+    # terminal scaling: a_f c_r + G_r u_ss(th) <= f_r - F_r x_ref for all th in Theta_0 (constraint admissible)
+    uss = np.array([model.steady_input(t, x_ref) for t in theta_vertices])
+    slack = np.min(cons.f[None, :] - (cons.F @ x_ref)[None, :] - uss @ cons.G.T, axis=0)
+    pos = c > 1e-12
+    a_f = float(min(1.0, np.min(slack[pos] / c[pos]))) if np.any(pos) else 1.0
+    if a_f <= 0:
+        raise DesignError("no constraint-admissible terminal set: the hover input leaves the input bounds")
+    term = terminal_lhs(model, H_x, K, verts, float(lam_rows.max()), float(wt.max()), eta0, theta_vertices,
+                        x_ref, a_f) if verts.size else float("nan")
+    return TubeDesign(K=K, P=P, H_x=H_x, vertices=verts, c=c, lam=float(lam_rows.max()), lam_rows=lam_rows,
+                      w_tilde=wt, w_bar=float(wt.max()), L_B=float(LB_rows.max()), L_B_rows=LB_rows, a_f=a_f,
+                      terminal_lhs=term, lyapunov_max_eig=lyap, sdp_source=source)
+
+
+def terminal_lhs(model: AffineModel, H_x, K, verts, rho, w_bar, eta, theta_vertices, x_ref, a_f) -> float:
+    """Largest next-step tube bound from the terminal set {H_x (xb - x_ref) + s <= a_f} (spec C.2 check).
+
+    With u = K (xb - x_ref) + u_ss(th_bar) the LHS max_i [H_x]_i A_cl(th_bar)(xb - x_ref) + rho s + w_bar
+    + eta max_{i,j} [H_x]_i D(xb, u) e_j is convex in (xb, s): evaluated at (a_f x^j, 0) and (0, a_f) for every
+    admissible th_bar (vertices of Theta_0). Invariant iff the result is <= a_f.
+    """
+    worst = -np.inf
+    E = unit_cube_vertices(model.p)
+    for tb in theta_vertices:
+        Acl = model.A_of(tb) + model.B_of(tb) @ K
+        uss = model.steady_input(tb, x_ref)
+        pts = [(a_f * v, 0.0) for v in verts] + [(np.zeros(model.n), a_f)]
+        for dx, s in pts:
+            xb = x_ref + dx
+            u = K @ dx + uss
+            Dm = model.regressor(xb, u)
+            growth = max(float(np.max(H_x @ Dm @ e)) for e in E)
+            worst = max(worst, float(np.max(H_x @ Acl @ dx)) + rho * s + w_bar + eta * growth)
+    return worst

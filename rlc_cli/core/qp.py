@@ -1,0 +1,160 @@
+"""QPs whose data are affine in a parameter vector, built once and re-solved with a persistent PIQP solver.
+
+A controller writes its QP once, readably, as `assemble(params) -> QPData` (sparse matrices in the natural
+stacked layout). `AffineQP` evaluates it at params = 0 and at every unit vector, which gives the exact affine maps
+
+    data(M)(params) = data0(M) + Dmap(M) @ params     for M in {P, A, G} (on the union sparsity pattern)
+    vec(v)(params)  = vec0(v) + Vmap(v) @ params      for v in {q, b, h_u}
+
+checks them at a random point (a non-affine assembly is rejected), and sets up one `piqp.SparseSolver`. A step then
+costs a few small matrix-vector products plus `update()` + `solve()`; no problem is ever rebuilt in the loop
+(cvxpy's 1.4-2 ms per-solve floor is avoided; see shared/notes/performance.md). Controllers keep an independent
+cvxpy formulation of the same QP as a test oracle.
+"""
+
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass
+from typing import Callable
+
+import numpy as np
+import piqp
+import scipy.sparse as sp
+
+_MATS = ("P", "A", "G")
+_VECS = ("q", "b", "h_u")
+
+
+@dataclass
+class QPData:
+    """min 1/2 z'Pz + q'z  s.t.  A z = b,  G z <= h_u,  x_l <= z <= x_u."""
+
+    P: sp.spmatrix
+    q: np.ndarray
+    A: sp.spmatrix
+    b: np.ndarray
+    G: sp.spmatrix
+    h_u: np.ndarray
+    x_l: np.ndarray
+    x_u: np.ndarray
+
+    @property
+    def shape(self) -> tuple[int, int]:
+        """(variables, constraint rows incl. equalities; variable bounds not counted)."""
+        return self.P.shape[0], self.A.shape[0] + self.G.shape[0]
+
+
+@dataclass
+class QPResult:
+    z: np.ndarray | None
+    status: str
+    solved: bool
+    solve_ms: float
+    iterations: int
+    objective: float
+
+
+def _keys(M: sp.csc_matrix) -> np.ndarray:
+    M = M.tocsc()
+    M.sort_indices()
+    cols = np.repeat(np.arange(M.shape[1]), np.diff(M.indptr))
+    return cols.astype(np.int64) * M.shape[0] + M.indices.astype(np.int64)
+
+
+class AffineQP:
+    def __init__(self, assemble: Callable[[np.ndarray], QPData], n_params: int, eps: float = 1e-8,
+                 max_iter: int = 200, check_seed: int = 0):
+        self.n_params = n_params
+        base = assemble(np.zeros(n_params))
+        evals = [assemble(np.eye(n_params)[i]) for i in range(n_params)]
+        self.n_var, self.n_eq, self.n_ineq = base.P.shape[0], base.A.shape[0], base.G.shape[0]
+        self.x_l, self.x_u = base.x_l.astype(float), base.x_u.astype(float)
+        self._mat = {}
+        for name in _MATS:
+            mats = [self._prep(name, getattr(base, name))] + [self._prep(name, getattr(e, name)) for e in evals]
+            pattern = sum(abs(M) for M in mats).tocsc()
+            pattern.sort_indices()
+            pattern.data[:] = 1.0
+            keys = _keys(pattern)
+            cols = []
+            for M in mats:
+                M = M.tocsc()
+                M.sort_indices()
+                d = np.zeros(keys.size)
+                pos = np.searchsorted(keys, _keys(M))
+                np.add.at(d, pos, M.data)
+                cols.append(d)
+            d0 = cols[0]
+            Dm = np.column_stack([c - d0 for c in cols[1:]]) if n_params else np.zeros((keys.size, 0))
+            holder = pattern.copy()
+            self._mat[name] = (holder, d0, Dm)
+        self._vec = {}
+        for name in _VECS:
+            v0 = np.asarray(getattr(base, name), float)
+            Vm = np.column_stack([np.asarray(getattr(e, name), float) - v0 for e in evals]) if n_params \
+                else np.zeros((v0.size, 0))
+            self._vec[name] = (v0, Vm)
+        # the assembly must be affine in the parameters: check at a random point
+        rng = np.random.default_rng(check_seed)
+        pr = rng.normal(size=n_params)
+        ref = assemble(pr)
+        for name in _MATS:
+            M = self._matrix(name, pr)
+            R = self._prep(name, getattr(ref, name))
+            if abs(M - R).max() > 1e-9 * max(1.0, abs(R).max()):
+                raise ValueError(f"QP matrix {name} is not affine in the parameters")
+        for name in _VECS:
+            if np.max(np.abs(self._vector(name, pr) - getattr(ref, name)), initial=0.0) > 1e-9 * max(
+                    1.0, np.max(np.abs(getattr(ref, name)), initial=0.0)):
+                raise ValueError(f"QP vector {name} is not affine in the parameters")
+        self.solver = piqp.SparseSolver()
+        s = self.solver.settings
+        s.eps_abs, s.eps_rel, s.max_iter, s.verbose = eps, eps, max_iter, False
+        self._h_l = np.full(self.n_ineq, -np.inf)
+        self._setup = False
+
+    @staticmethod
+    def _prep(name: str, M) -> sp.csc_matrix:
+        M = sp.csc_matrix(M)
+        return sp.triu(M, format="csc") if name == "P" else M
+
+    def _matrix(self, name: str, params) -> sp.csc_matrix:
+        holder, d0, Dm = self._mat[name]
+        holder.data = d0 + Dm @ params
+        return holder
+
+    def _vector(self, name: str, params) -> np.ndarray:
+        v0, Vm = self._vec[name]
+        return v0 + Vm @ params
+
+    def data(self, params) -> QPData:
+        """The QP at `params` (full symmetric P), e.g. for an oracle or a report."""
+        params = np.asarray(params, float)
+        Pu = self._matrix("P", params).copy()
+        P = Pu + sp.triu(Pu, k=1, format="csc").T
+        return QPData(P=P.tocsc(), q=self._vector("q", params), A=self._matrix("A", params).copy(),
+                      b=self._vector("b", params), G=self._matrix("G", params).copy(),
+                      h_u=self._vector("h_u", params), x_l=self.x_l, x_u=self.x_u)
+
+    @property
+    def size(self) -> tuple[int, int]:
+        return self.n_var, self.n_eq + self.n_ineq
+
+    def solve(self, params) -> QPResult:
+        params = np.asarray(params, float)
+        t0 = time.perf_counter()
+        P, A, G = (self._matrix(n, params) for n in _MATS)
+        q, b, h_u = (self._vector(n, params) for n in _VECS)
+        if not self._setup:
+            self.solver.setup(P, q, A, b, G, self._h_l, h_u, self.x_l, self.x_u)
+            self._setup = True
+        else:
+            self.solver.update(P=P, c=q, A=A, b=b, G=G, h_u=h_u)
+        status = self.solver.solve()
+        ms = (time.perf_counter() - t0) * 1e3
+        res = self.solver.result
+        solved = status == piqp.PIQP_SOLVED
+        name = str(status).split(".")[-1].replace("PIQP_", "").lower()
+        return QPResult(z=np.array(res.x) if solved else None, status=name, solved=solved, solve_ms=ms,
+                        iterations=int(res.info.iter), objective=float(res.info.primal_obj) if solved else np.nan)

@@ -1,0 +1,103 @@
+"""Decoupled quadrotor altitude loop (spec E.3/E.4, code experiment 1 "mass").
+
+State x = (z, z_dot) [m, m/s], input u = collective (absolute) thrust T [N], parameter th = 1/m [1/kg]:
+
+    z_ddot = th T - g + a,      |a| <= a_max  (bounded vertical disturbance acceleration)
+
+Controller's model (spec A.1 with the affine term, spec D.2 Fix 1): exact ZOH at the MPC rate (or the code's
+forward Euler), x+ = A x + th B_1 T + E_0 + w with E_0 = ZOH of (0, -g) (gravity, known) and
+W = {|w_z| <= a_max Ts^2/2, |w_zdot| <= a_max Ts} (exact ZOH effect of the bounded acceleration; with a_max = 0.384
+this is the code's |w_z| <= 1.92e-3, |w_zdot| <= 3.84e-2).
+
+Constraints (spec E.4): z in [0.1, 1.5] m, |z_dot| <= 10 m/s, T in [0, 0.6388] N. Prior m in [27, 37] g.
+
+Truth: exact integration over the step with the true mass (the scenario may change it) plus a disturbance drawn in W
+by the configured law (`uniform`, `vertex` = random vertices of W, `acceleration` = ZOH of a uniform a, `none`),
+and thrust saturation to [0, T_max].
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from ..controllers.base import ControlProblem
+from ..core.models import AffineModel, Constraints, euler_affine, zoh_affine
+from ..core.polytope import Polytope
+
+
+class QuadrotorAltitude:
+    name = "quadrotor_altitude"
+    state_names = ("z", "z_dot")
+    input_names = ("thrust",)
+    param_names = ("inv_mass",)
+
+    def __init__(self, cfg, scenario=None):
+        self.cfg = cfg
+        self.scenario = scenario
+        self.dt = float(cfg.dt)
+        g = float(cfg.g)
+        Ac = np.array([[0.0, 1.0], [0.0, 0.0]])
+        Bc0 = np.zeros((2, 1))
+        Bc = np.array([[[0.0], [1.0]]])
+        ec0 = np.array([0.0, -g])
+        ec = np.zeros((1, 2))
+        disc = zoh_affine if cfg.discretization == "zoh" else euler_affine
+        A0, B0, B, E0, E = disc(Ac, Bc0, Bc, ec0, ec, self.dt)
+        self.exact = zoh_affine(Ac, Bc0, Bc, ec0, ec, self.dt)  # the truth integrates exactly
+        self.model = AffineModel(A0=A0, B0=B0, E0=E0, A=np.zeros((1, 2, 2)), B=B, E=E,
+                                 state_names=self.state_names, input_names=self.input_names,
+                                 param_names=self.param_names, dt=self.dt)
+        a = float(cfg.a_max)
+        self.w_max = np.array([a * self.dt ** 2 / 2, a * self.dt])
+        self.W = Polytope.box(-self.w_max, self.w_max)
+        F = np.array([[1.0, 0.0], [-1.0, 0.0], [0.0, 1.0], [0.0, -1.0], [0.0, 0.0], [0.0, 0.0]])
+        G = np.array([[0.0], [0.0], [0.0], [0.0], [1.0], [-1.0]])
+        f = np.array([cfg.z_max, -cfg.z_min, cfg.vz_max, cfg.vz_max, cfg.thrust_max, 0.0])
+        self.constraints = Constraints(F, G, f, names=("z_max", "z_min", "vz_max", "vz_min", "thrust_max",
+                                                         "thrust_min"))
+        self.x_ref = np.array([cfg.z_ref, 0.0])
+        self.theta_lo = np.array([1.0 / cfg.mass_prior[1]])
+        self.theta_hi = np.array([1.0 / cfg.mass_prior[0]])
+
+    # ---------------------------------------------------------------- what the controller may know
+    def problem(self) -> ControlProblem:
+        c = self.cfg
+        return ControlProblem(model=self.model, constraints=self.constraints, theta_lo=self.theta_lo,
+                              theta_hi=self.theta_hi, W=self.W, x_ref=self.x_ref,
+                              x_bounds=(np.array([c.z_min, -c.vz_max]), np.array([c.z_max, c.vz_max])),
+                              u_bounds=(np.array([0.0]), np.array([c.thrust_max])))
+
+    # ---------------------------------------------------------------- the truth
+    def mass_at(self, t: float) -> float:
+        if self.scenario is not None:
+            return float(self.scenario.mass(t, self.cfg.mass))
+        return float(self.cfg.mass)
+
+    def theta_true(self, t: float) -> np.ndarray:
+        return np.array([1.0 / self.mass_at(t)])
+
+    def initial_state(self) -> np.ndarray:
+        return np.array(self.cfg.x0, dtype=float)
+
+    def disturbance(self, rng: np.random.Generator) -> np.ndarray:
+        law = self.cfg.disturbance
+        if law == "none":
+            return np.zeros(2)
+        if law == "uniform":
+            return rng.uniform(-self.w_max, self.w_max)
+        if law == "vertex":
+            return self.w_max * rng.choice([-1.0, 1.0], size=2)
+        a = rng.uniform(-1.0, 1.0)  # acceleration
+        return a * self.w_max
+
+    def saturate(self, u) -> np.ndarray:
+        return np.clip(np.asarray(u, float), 0.0, self.cfg.thrust_max)
+
+    def simulate(self, x, u, t: float, rng: np.random.Generator) -> tuple[np.ndarray, np.ndarray]:
+        """One MPC period of the truth. Returns (x_next, w) with w the disturbance that acted."""
+        Ad, _, Bd, Ed0, _ = self.exact
+        th = self.theta_true(t)
+        T = self.saturate(u)
+        w = self.disturbance(rng)
+        x_next = Ad @ x + th[0] * (Bd[0] @ T) + Ed0 + w
+        return x_next, w

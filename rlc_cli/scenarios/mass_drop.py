@@ -1,0 +1,28 @@
+"""Unknown package mass, optionally released mid-flight (thesis sec. 3.2; spec E.5).
+
+The quadrotor carries an unknown package: the true mass is the plant's `mass` (default 32 g = 27 g frame + 5 g
+package) inside the prior [27, 37] g. With `at` set (seconds), the package is released at t = at and the mass drops
+by `package_mass`: a parameter jump that violates the constant-theta assumption of set-membership identification,
+which the audit (theta_true in Theta_k) then reports. `at: null` switches the event off (the default).
+"""
+
+from __future__ import annotations
+
+
+class MassDrop:
+    name = "mass_drop"
+
+    def __init__(self, cfg):
+        self.cfg = cfg
+
+    def mass(self, t: float, base_mass: float) -> float:
+        at = self.cfg.at
+        if at is not None and t >= at:
+            return base_mass - self.cfg.package_mass
+        return base_mass
+
+    def events(self, t_prev: float, t: float) -> list[str]:
+        at = self.cfg.at
+        if at is not None and t_prev < at <= t:
+            return [f"package released: mass -{self.cfg.package_mass * 1e3:.1f} g"]
+        return []

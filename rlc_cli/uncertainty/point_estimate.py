@@ -1,0 +1,56 @@
+"""Projected LMS point estimate (thesis eqs. 2.20-2.21, Lemma 4; spec A.4).
+
+    th_tilde_k = th_hat_{k-1} + mu D_{k-1}^T (x_k - A(th_hat_{k-1}) x_{k-1} - B(th_hat_{k-1}) u_{k-1} - E(th_hat_{k-1}))
+    th_hat_k   = Proj_{Theta_k}(th_tilde_k)              (Euclidean projection; a clip for a box Theta_k)
+
+Gain bound (Lemma 4): 1/mu > sup_{(x,u) in Z} ||D(x,u)||_2^2. Then
+    sum_k ||x_tilde_{1|k}||^2 <= (1/mu) ||th_hat_0 - th*||^2 + sum_k ||w_k||^2.
+"""
+
+from __future__ import annotations
+
+import itertools
+import warnings
+
+import numpy as np
+
+from ..core.models import AffineModel
+
+
+def lms_gain_bound(model: AffineModel, x_vertices: np.ndarray, u_vertices: np.ndarray) -> float:
+    """sup ||D(x,u)||_2^2 over the box of (x, u) vertices (||D||^2 is convex, so a vertex attains the max)."""
+    best = 0.0
+    for x, u in itertools.product(x_vertices, u_vertices):
+        best = max(best, float(np.linalg.norm(model.regressor(x, u), 2) ** 2))
+    return best
+
+
+def lms_step(model: AffineModel, theta_hat, mu: float, x_prev, u_prev, x, lo, hi) -> np.ndarray:
+    err = np.asarray(x, float) - model.step(x_prev, u_prev, theta_hat)
+    th = np.asarray(theta_hat, float) + mu * model.regressor(x_prev, u_prev).T @ err
+    return np.clip(th, lo, hi)
+
+
+class LMSEstimator:
+    def __init__(self, model: AffineModel, theta0, mu: float, sup_D2: float, policy: str = "enforce",
+                 enabled: bool = True):
+        self.bound = 1.0 / sup_D2 if sup_D2 > 0 else np.inf
+        if mu >= self.bound:
+            msg = (f"LMS gain mu={mu:g} violates the Lemma-4 bound 1/sup||D||^2 = {self.bound:g}; "
+                   "the l2 prediction-error guarantee does not hold")
+            if policy == "enforce":
+                raise ValueError(msg)
+            warnings.warn(msg, stacklevel=2)
+        self.model, self.mu, self.enabled = model, mu, enabled
+        self.theta0 = np.asarray(theta0, float)
+        self.theta_hat = self.theta0.copy()
+
+    def reset(self) -> None:
+        self.theta_hat = self.theta0.copy()
+
+    def update(self, x_prev, u_prev, x, lo, hi) -> np.ndarray:
+        if self.enabled:
+            self.theta_hat = lms_step(self.model, self.theta_hat, self.mu, x_prev, u_prev, x, lo, hi)
+        else:
+            self.theta_hat = np.clip(self.theta_hat, lo, hi)
+        return self.theta_hat

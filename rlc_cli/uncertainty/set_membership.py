@@ -1,0 +1,148 @@
+"""Fixed-complexity set-membership identification (spec A.2, A.3).
+
+Non-falsified set of one transition (x_{k-1}, u_{k-1}) -> x_k (thesis eqs. 2.8-2.10):
+
+    Delta_k = {th : G_k th <= g_k},   G_k = -H_w D(x_{k-1}, u_{k-1}),   g_k = h_w + H_w d(x_k, x_{k-1}, u_{k-1}).
+
+Box update (LP 2.12 in its row-separable dual form): [h_k]_i = max_th [H_th]_i th over Theta_{k-1} ∩ Delta_k; for a
+box Theta this is the bounding box of the intersection (closed form for p = 1, one stacked LP otherwise).
+
+Hypercube update (Köhler; what the LC tube and the flight code use), Theta_k = th_bar_k (+) eta_k B:
+    eta' = max_i (hi_i - lo_i), c' = (lo + hi)/2; only if 0 < eta' < eta_{k-1}:
+    eta_k = eta',  th_bar_k = clip(c', th_bar_{k-1} -+ (eta_{k-1} - eta_k)/2)        (nested: Theta_k ⊆ Theta_{k-1})
+
+An empty intersection means the data contradict the assumptions (W too small, unmodelled dynamics, a parameter
+jump): the previous set is kept and the step is flagged (code behaviour), never silently "repaired".
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+from scipy.optimize import linprog
+
+from ..core.models import AffineModel
+
+
+def nonfalsified(model: AffineModel, H_w, h_w, x_prev, u_prev, x) -> tuple[np.ndarray, np.ndarray]:
+    """(G_k, g_k) of Delta_k."""
+    Dm = model.regressor(x_prev, u_prev)
+    d = model.offset(x, x_prev, u_prev)
+    return -H_w @ Dm, h_w + H_w @ d
+
+
+def interval_intersect(lo: float, hi: float, G, g, tol: float = 1e-12) -> tuple[float, float]:
+    """p = 1 closed form: [lo, hi] ∩ {th : G th <= g}. Returns lo > hi when empty."""
+    a = np.asarray(G, float).reshape(-1)
+    b = np.asarray(g, float).reshape(-1)
+    pos, neg, zero = a > tol, a < -tol, np.abs(a) <= tol
+    if np.any(pos):
+        hi = min(hi, float(np.min(b[pos] / a[pos])))
+    if np.any(neg):
+        lo = max(lo, float(np.max(b[neg] / a[neg])))
+    if np.any(b[zero] < -1e-12):
+        return 1.0, 0.0
+    return lo, hi
+
+
+def box_intersect(lo, hi, G, g) -> tuple[np.ndarray, np.ndarray]:
+    """Bounding box of {lo <= th <= hi} ∩ {G th <= g}: one stacked LP (2p block-diagonal copies, HiGHS)."""
+    lo = np.asarray(lo, float)
+    hi = np.asarray(hi, float)
+    p = lo.size
+    if p == 1:
+        a, b = interval_intersect(float(lo[0]), float(hi[0]), G, g)
+        return np.array([a]), np.array([b])
+    nr = G.shape[0]
+    blocks = 2 * p
+    A_ub = np.zeros((blocks * nr, blocks * p))
+    for k in range(blocks):
+        A_ub[k * nr:(k + 1) * nr, k * p:(k + 1) * p] = G
+    b_ub = np.tile(g, blocks)
+    c = np.zeros(blocks * p)
+    for i in range(p):
+        c[(2 * i) * p + i] = -1.0  # max th_i
+        c[(2 * i + 1) * p + i] = 1.0  # min th_i
+    bounds = [(lo[j], hi[j]) for _ in range(blocks) for j in range(p)]
+    res = linprog(c, A_ub=A_ub, b_ub=b_ub, bounds=bounds, method="highs")
+    if res.status != 0:
+        return np.ones(p), np.zeros(p)  # empty
+    X = res.x.reshape(blocks, p)
+    return np.array([X[2 * i + 1, i] for i in range(p)]), np.array([X[2 * i, i] for i in range(p)])
+
+
+def hypercube_update(theta_bar, eta: float, lo, hi) -> tuple[np.ndarray, float]:
+    """Nested hypercube rule of spec A.3 (never enlarges the set)."""
+    theta_bar = np.asarray(theta_bar, float)
+    eta_new = float(np.max(hi - lo))
+    if not (0.0 < eta_new < eta):
+        return theta_bar, eta
+    centre = 0.5 * (lo + hi)
+    half = 0.5 * (eta - eta_new)
+    return np.clip(centre, theta_bar - half, theta_bar + half), eta_new
+
+
+@dataclass
+class SetState:
+    """The learned parameter set: a box [lo, hi] (for `hypercube`, lo/hi = th_bar -+ eta/2)."""
+
+    lo: np.ndarray
+    hi: np.ndarray
+    theta_bar: np.ndarray
+    eta: float
+    updates: int = 0
+    infeasible: int = 0
+
+    def copy(self) -> "SetState":
+        return SetState(self.lo.copy(), self.hi.copy(), self.theta_bar.copy(), self.eta, self.updates,
+                        self.infeasible)
+
+    def contains(self, theta, tol: float = 1e-9) -> bool:
+        th = np.asarray(theta, float)
+        return bool(np.all(th >= self.lo - tol) and np.all(th <= self.hi + tol))
+
+
+class SetMembership:
+    """Stateful wrapper around the pure update functions above (one instance per controller)."""
+
+    def __init__(self, model: AffineModel, H_w, h_w, prior_lo, prior_hi, shape: str = "hypercube",
+                 enabled: bool = True):
+        if shape not in ("hypercube", "box"):
+            raise ValueError(f"unknown set shape {shape!r}")
+        self.model, self.H_w, self.h_w = model, np.asarray(H_w, float), np.asarray(h_w, float)
+        self.prior_lo, self.prior_hi = np.asarray(prior_lo, float), np.asarray(prior_hi, float)
+        self.shape, self.enabled = shape, enabled
+        self.state = self.prior()
+
+    def prior(self) -> SetState:
+        lo, hi = self.prior_lo.copy(), self.prior_hi.copy()
+        if self.shape == "hypercube":
+            eta = float(np.max(hi - lo))
+            tb = 0.5 * (lo + hi)
+            return SetState(tb - eta / 2, tb + eta / 2, tb, eta)
+        return SetState(lo, hi, 0.5 * (lo + hi), float(np.max(hi - lo)))
+
+    def reset(self) -> None:
+        self.state = self.prior()
+
+    def update(self, x_prev, u_prev, x) -> bool:
+        """One measured transition. Returns False if the data falsified the whole set (set kept)."""
+        if not self.enabled:
+            return True
+        G, g = nonfalsified(self.model, self.H_w, self.h_w, x_prev, u_prev, x)
+        st = self.state
+        lo, hi = box_intersect(st.lo, st.hi, G, g)
+        st.updates += 1
+        if np.any(lo > hi + 1e-12):
+            st.infeasible += 1
+            return False
+        lo, hi = np.minimum(lo, hi), np.maximum(lo, hi)
+        if self.shape == "hypercube":
+            tb, eta = hypercube_update(st.theta_bar, st.eta, lo, hi)
+            st.theta_bar, st.eta = tb, eta
+            st.lo, st.hi = tb - eta / 2, tb + eta / 2
+        else:
+            st.lo, st.hi = lo, hi
+            st.theta_bar, st.eta = 0.5 * (lo + hi), float(np.max(hi - lo))
+        return True
