@@ -1,0 +1,110 @@
+"""Run metrics, defined once (docs/metrics.md), computed from the per-step rows (the same rows the parquet holds).
+
+  cost                 sum of stage costs (x - x_ref)'Q(x - x_ref) + (u - u_ss(th*))'R(u - u_ss(th*)), plant weights,
+                       u = the applied (saturated) input, u_ss at the true parameter
+  violations           steps whose (x_k, u_k) leave Z by more than 1e-7 (normalised margin)
+  consistency losses   steps with theta_true outside Theta_k
+  infeasible           steps whose QP was not solved (fallback input applied)
+  tube size            mean over the horizon of the planned tube s_l (the tightest tube of the plan)
+  solve ms             wall time of the QP update + solve (median, p95)
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+
+def _col(rows, key) -> np.ndarray:
+    return np.array([r[key] for r in rows])
+
+
+def iteration_summary(rows: list[dict], param_names) -> dict:
+    viol = _col(rows, "violated")
+    in_set = _col(rows, "in_set")
+    solved = _col(rows, "solved")
+    ms = _col(rows, "solve_ms")
+    tube = _col(rows, "tube_s_mean").astype(float)
+    last = rows[-1]
+    out = {"iteration": int(rows[0]["iteration"]), "steps": len(rows),
+           "cost": float(_col(rows, "stage_cost").sum()), "violations": int(viol.sum()),
+           "consistency_losses": int((~in_set).sum()), "infeasible": int((~solved).sum()),
+           "min_constraint_margin": float(_col(rows, "min_constraint_margin").min()),
+           "solve_ms_median": float(np.median(ms)), "solve_ms_p95": float(np.percentile(ms, 95)),
+           "tube_mean": float(np.nanmean(tube)) if np.any(np.isfinite(tube)) else float("nan"),
+           "theta_width": float(last["theta_width"])}
+    for p in param_names:
+        out[f"theta_lo_{p}"] = float(last[f"theta_lo_{p}"])
+        out[f"theta_hi_{p}"] = float(last[f"theta_hi_{p}"])
+        out[f"theta_hat_{p}"] = float(last[f"theta_hat_{p}"])
+    return out
+
+
+def first_breach(rows: list[dict]) -> dict | None:
+    for r in rows:
+        kinds = [k for k, bad in (("constraint violation", r["violated"]), ("theta_true outside Theta_k",
+                                                                            not r["in_set"]),
+                                  ("QP not solved", not r["solved"])) if bad]
+        if kinds:
+            return {"kind": ", ".join(kinds), "iteration": int(r["iteration"]), "step": int(r["step"]),
+                    "t": float(r["t"]), "min_constraint_margin": float(r["min_constraint_margin"])}
+    return None
+
+
+def run_summary(rows, iters, param_names, problem, design, qp_size, rc) -> dict:
+    ms = _col(rows, "solve_ms")
+    tube = _col(rows, "tube_s_mean").astype(float)
+    prior_w = float(np.max(problem.theta_hi - problem.theta_lo))
+    last = rows[-1]
+    final = {p: [float(last[f"theta_lo_{p}"]), float(last[f"theta_hi_{p}"])] for p in param_names}
+    width = float(last["theta_width"])
+    s = {"controller": rc.controller.name, "plant": rc.plant.name, "scenario": rc.scenario.name, "seed": rc.seed,
+         "iterations": len(iters), "steps": len(rows), "total_cost": float(sum(i["cost"] for i in iters)),
+         "cost_per_iteration": [i["cost"] for i in iters],
+         "violations": int(sum(i["violations"] for i in iters)),
+         "consistency_losses": int(sum(i["consistency_losses"] for i in iters)),
+         "infeasible": int(sum(i["infeasible"] for i in iters)),
+         "min_constraint_margin": float(min(i["min_constraint_margin"] for i in iters)),
+         "first_breach": first_breach(rows),
+         "prior_interval": {p: [float(problem.theta_lo[i]), float(problem.theta_hi[i])]
+                            for i, p in enumerate(param_names)},
+         "final_interval": final, "final_theta_hat": {p: float(last[f"theta_hat_{p}"]) for p in param_names},
+         "theta_true": {p: float(last[f"theta_true_{p}"]) for p in param_names},
+         "prior_width": prior_w, "final_width": width,
+         "width_ratio": (prior_w / width) if width > 0 else float("inf"),
+         "tube_mean": float(np.nanmean(tube)) if np.any(np.isfinite(tube)) else None,
+         "solve_ms_median": float(np.median(ms)), "solve_ms_p95": float(np.percentile(ms, 95)),
+         "qp_size": qp_size}
+    if design is not None:
+        s["design"] = {"n_facets_X0": int(design.H_x.shape[0]), "n_vertices_X0": int(design.vertices.shape[0]),
+                       "lambda": design.lam, "w_bar": design.w_bar, "L_B": design.L_B, "a_f": design.a_f,
+                       "terminal_lhs_at_prior": design.terminal_lhs, "K": design.K.tolist()}
+    return s
+
+
+def print_summary(run_dir, s: dict) -> None:
+    from rich.console import Console
+    from rich.table import Table
+    con = Console()
+    t = Table(title=f"rlc run: {s['controller']} on {s['plant']} ({s['scenario']}, seed {s['seed']})",
+              show_header=False)
+    t.add_column(style="bold")
+    t.add_column()
+    t.add_row("run directory", str(run_dir))
+    t.add_row("iterations x steps", f"{s['iterations']} x {s['steps'] // max(s['iterations'], 1)}")
+    t.add_row("total cost", f"{s['total_cost']:.6g}")
+    t.add_row("constraint violations", str(s["violations"]))
+    t.add_row("theta_true outside Theta_k", str(s["consistency_losses"]))
+    t.add_row("infeasible QPs", str(s["infeasible"]))
+    for p, (lo, hi) in s["final_interval"].items():
+        plo, phi = s["prior_interval"][p]
+        t.add_row(f"Theta_k ({p})", f"[{lo:.5g}, {hi:.5g}]  (prior [{plo:.5g}, {phi:.5g}], "
+                                    f"{s['width_ratio']:.3g}x narrower; true {s['theta_true'][p]:.5g})")
+    if s.get("tube_mean") is not None:
+        t.add_row("mean tube size", f"{s['tube_mean']:.4g}")
+    t.add_row("solve time", f"median {s['solve_ms_median']:.3f} ms, p95 {s['solve_ms_p95']:.3f} ms")
+    if s.get("qp_size"):
+        t.add_row("QP size", f"{s['qp_size'][0]} variables x {s['qp_size'][1]} rows")
+    if s.get("first_breach"):
+        b = s["first_breach"]
+        t.add_row("first breach", f"{b['kind']} at iteration {b['iteration']} step {b['step']} (t={b['t']:.2f} s)")
+    con.print(t)

@@ -1,0 +1,230 @@
+"""`rlc`: the command line. `rlc run` hands its raw tokens to a `@hydra.main` task (shared/notes/ecosystem.md).
+
+Before Hydra runs (and so before any run directory exists) every job of the command line is composed with the
+Compose API and validated with pydantic; a typo, a bad value or an impossible combination exits with code 2 and a
+message that names the field.
+"""
+
+from __future__ import annotations
+
+import itertools
+import json
+import os
+import sys
+from pathlib import Path
+from typing import Annotated, Optional
+
+import typer
+
+app = typer.Typer(no_args_is_help=True, add_completion=True,
+                  help="rlc: a laboratory for robust, adaptive and learning control.\n\n"
+                       "`rlc run --help` shows Hydra's help with the config groups; `rlc list` describes every "
+                       "option.")
+
+# Hydra flags that do not run a job (nothing to validate); flags that take a value
+_NO_RUN_FLAGS = {"--help", "-h", "--hydra-help", "--cfg", "-c", "--info", "-i", "--version", "--shell-completion",
+                 "-sc"}
+_VALUE_FLAGS = {"--config-path", "-cp", "--config-name", "-cn", "--config-dir", "-cd", "--cfg", "-c", "--package",
+                "-p", "--info", "-i", "--experimental-rerun", "--shell-completion", "-sc"}
+MAX_VALIDATED_JOBS = 64
+
+
+def conf_dir() -> Path:
+    if env := os.environ.get("RLC_CONF_DIR"):
+        return Path(env).resolve()
+    return Path(__file__).resolve().parent / "conf"
+
+
+# ---------------------------------------------------------------------------------------------- completion
+def _complete_overrides(ctx: typer.Context, args: list[str], incomplete: str) -> list[str]:
+    from hydra import initialize_config_dir
+    from hydra._internal.core_plugins.bash_completion import BashCompletion  # private API: hydra-core pinned <1.4
+    from hydra.core.global_hydra import GlobalHydra
+    words = [w for w in (ctx.params.get("overrides") or []) if w != incomplete]
+    try:
+        GlobalHydra.instance().clear()
+        with initialize_config_dir(config_dir=str(conf_dir()), version_base="1.3"):
+            return BashCompletion(GlobalHydra.instance().config_loader())._query(
+                config_name="config", line=" ".join([*words, incomplete]))
+    except Exception:  # noqa: BLE001 - completion must never crash the shell
+        return []
+    finally:
+        GlobalHydra.instance().clear()
+
+
+# ---------------------------------------------------------------------------------------------- validation
+def _split_argv(argv: list[str]) -> tuple[list[str], bool, bool]:
+    """(overrides, multirun, runs_a_job)."""
+    overrides, multirun, runs = [], False, True
+    i = 0
+    while i < len(argv):
+        a = argv[i]
+        flag = a.split("=", 1)[0]
+        if flag in _NO_RUN_FLAGS:
+            runs = False
+        if a in ("-m", "--multirun"):
+            multirun = True
+        elif a.startswith("-"):
+            if flag in _VALUE_FLAGS and "=" not in a:
+                i += 1
+        else:
+            overrides.append(a)
+        i += 1
+    return overrides, multirun, runs
+
+
+def expand_jobs(overrides: list[str], multirun: bool) -> list[list[str]]:
+    """Every job's override list (the basic sweeper's cartesian product), at most MAX_VALIDATED_JOBS of them plus
+    each swept value once."""
+    if not multirun:
+        return [overrides]
+    from hydra.core.override_parser.overrides_parser import OverridesParser
+    parsed = OverridesParser.create().parse_overrides(overrides)
+    axes = []
+    for o in parsed:
+        if o.is_sweep_override():
+            key = o.get_key_element()
+            axes.append([f"{key}={v}" for v in o.sweep_string_iterator()])
+        else:
+            axes.append([o.input_line])
+    jobs = []
+    for combo in itertools.product(*axes):
+        jobs.append(list(combo))
+        if len(jobs) >= MAX_VALIDATED_JOBS:
+            break
+    if len(jobs) >= MAX_VALIDATED_JOBS:  # also every value of every axis once
+        for i, ax in enumerate(axes):
+            for v in ax:
+                jobs.append([a[0] if j != i else v for j, a in enumerate(axes)])
+    return jobs
+
+
+def validate_overrides(overrides: list[str], multirun: bool = False) -> None:
+    """Compose and validate every job; raises typer.Exit(2) with a message naming the field."""
+    from hydra import compose, initialize_config_dir
+    from hydra.core.global_hydra import GlobalHydra
+    from omegaconf import OmegaConf, open_dict
+
+    from .config import ConfigError, validate
+    try:
+        jobs = expand_jobs(overrides, multirun)
+    except Exception as e:  # noqa: BLE001 - override grammar errors
+        _fail(f"bad override: {e}")
+    GlobalHydra.instance().clear()
+    try:
+        with initialize_config_dir(config_dir=str(conf_dir()), version_base="1.3"):
+            for job in jobs:
+                try:
+                    cfg = compose(config_name="config", overrides=job)
+                    with open_dict(cfg):
+                        if "out_dir" in cfg:
+                            del cfg["out_dir"]
+                    data = OmegaConf.to_container(cfg, resolve=True, throw_on_missing=True)
+                    validate(data)
+                except ConfigError as e:
+                    label = f" (job: {' '.join(job)})" if multirun else ""
+                    _fail(f"{e}{label}")
+                except Exception as e:  # noqa: BLE001 - Hydra composition errors: typos, unknown options
+                    msg = str(e).strip() or type(e).__name__
+                    _fail(f"invalid override: {msg}")
+    finally:
+        GlobalHydra.instance().clear()
+
+
+def _fail(msg: str):
+    typer.echo(f"rlc: {msg}", err=True)
+    raise typer.Exit(code=2)
+
+
+# ---------------------------------------------------------------------------------------------- commands
+@app.command(context_settings={"ignore_unknown_options": True, "allow_extra_args": True},
+             add_help_option=False)
+def run(overrides: Annotated[Optional[list[str]], typer.Argument(
+        help="Hydra overrides and flags (-m, --cfg job, --help, ...)", autocompletion=_complete_overrides)] = None
+        ) -> None:
+    """Run one experiment (or a sweep with -m). Everything after `run` is Hydra's command line."""
+    argv = list(overrides or [])
+    ovr, multirun, runs = _split_argv(argv)
+    custom_cp = any(a in ("-cp", "--config-path") or a.startswith("--config-path=") for a in argv)
+    if runs and not custom_cp:
+        validate_overrides(ovr, multirun)
+    if not custom_cp:
+        argv = ["--config-path", str(conf_dir()), *argv]
+    from .runner import hydra_entry
+    old, sys.argv = sys.argv, ["rlc run", *argv]
+    try:
+        hydra_entry()
+    finally:
+        sys.argv = old
+
+
+@app.command("list")
+def list_options() -> None:
+    """Config groups and their options, with a one-line description each."""
+    import yaml
+    from rich.console import Console
+    from rich.table import Table
+    root = conf_dir()
+    defaults = {}
+    for entry in yaml.safe_load((root / "config.yaml").read_text()).get("defaults", []):
+        if isinstance(entry, dict):
+            defaults.update(entry)
+    t = Table(title="rlc config groups (choose with group=option)")
+    for c in ("group", "option", "description"):
+        t.add_column(c)
+    for group in sorted(p for p in root.iterdir() if p.is_dir()):
+        for f in sorted(group.glob("*.yaml")):
+            desc = (yaml.safe_load(f.read_text()) or {}).get("description", "")
+            mark = " (default)" if defaults.get(group.name) == f.stem else ""
+            t.add_row(group.name, f.stem + mark, desc)
+    t.add_row("hydra/launcher", "basic (default), joblib", "serial, or parallel local processes (-m only)")
+    Console().print(t)
+
+
+@app.command()
+def show(run_dir: Annotated[Path, typer.Argument(help="a run directory (runs/<date>/<time>_...)")]) -> None:
+    """Summarise one run: status, provenance, headline metrics, per-iteration table, files."""
+    from rich.console import Console
+    from rich.table import Table
+
+    from .analysis.metrics import print_summary
+    con = Console()
+    meta_p = run_dir / "meta.json"
+    if not meta_p.is_file():
+        typer.echo(f"rlc: {run_dir} is not a run directory (no meta.json)", err=True)
+        raise typer.Exit(code=2)
+    meta = json.loads(meta_p.read_text())
+    git = meta.get("git") or {}
+    con.print(f"[bold]{meta.get('run_id')}[/bold]  status [bold]{meta.get('status')}[/bold]  "
+              f"{meta.get('start')} -> {meta.get('end')}  iterations {meta.get('iterations_done')}/"
+              f"{meta.get('iterations_planned')}")
+    con.print(f"git {git.get('commit')}{' (dirty)' if git.get('dirty') else ''}  seed {meta.get('seed')}  "
+              f"host {meta.get('host')}  overrides {' '.join(meta.get('overrides') or []) or '(none)'}")
+    if meta.get("error"):
+        con.print(f"[red]error: {meta['error']}[/red]")
+    summ = run_dir / "summary.json"
+    if summ.is_file():
+        print_summary(run_dir, json.loads(summ.read_text()))
+    it_p = run_dir / "iterations.parquet"
+    if it_p.is_file():
+        import pyarrow.parquet as pq
+        rows = pq.read_table(it_p).to_pylist()
+        t = Table(title="iterations")
+        cols = ["iteration", "cost", "violations", "infeasible", "consistency_losses", "theta_width", "tube_mean",
+                "solve_ms_median"]
+        for c in cols:
+            t.add_column(c)
+        for r in rows:
+            t.add_row(*[f"{r[c]:.5g}" if isinstance(r.get(c), float) else str(r.get(c)) for c in cols])
+        con.print(t)
+    files = sorted(p for p in run_dir.rglob("*") if p.is_file() and not p.name.startswith("."))
+    con.print("files: " + ", ".join(f"{p.relative_to(run_dir)} ({p.stat().st_size / 1024:.1f} KiB)"
+                                    for p in files))
+
+
+def main() -> None:
+    app()
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,48 @@
+# rlc default experiment: decoupled quadrotor altitude loop, set-membership learning, lambda-contractive RAMPC.
+defaults:
+  - plant: quadrotor_altitude
+  - uncertainty: set_membership
+  - controller: lambda_tube
+  - scenario: mass_drop
+  - runner: default
+  - logging: default
+  - _self_
+
+seed: 0
+out_dir: ${hydra:runtime.output_dir}
+
+hydra:
+  run:
+    dir: runs/${now:%Y-%m-%d}/${now:%H-%M-%S-%f}${rlc_suffix:${hydra.job.override_dirname}}
+  sweep:
+    dir: runs/multirun/${now:%Y-%m-%d}/${now:%H-%M-%S-%f}
+    subdir: ${hydra.job.num}${rlc_suffix:${hydra.job.override_dirname}}
+  job:
+    name: rlc
+    chdir: false
+    config:
+      override_dirname:
+        exclude_keys: [hydra.launcher.n_jobs, logging.rerun, logging.parquet, runner.progress]
+  help:
+    app_name: rlc run
+    header: |
+      rlc run: one experiment (or, with -m, a sweep) from Hydra overrides.
+      Every value is validated before anything runs; a bad override exits with code 2.
+    footer: |
+      Examples:
+        rlc run controller=robust_tube seed=3
+        rlc run controller.horizon=30 runner.iterations=3 seed=4
+        rlc run -m controller=nominal_mpc,lambda_tube,robust_tube seed=0,1 hydra/launcher=joblib
+      `rlc list` describes every option; `rlc show RUN_DIR` summarises a run.
+    template: |
+      ${hydra.help.header}
+      == Configuration groups ==
+      Compose your configuration from those groups (group=option)
+
+      $APP_CONFIG_GROUPS
+      == Config ==
+      Override anything in the config (foo.bar=value)
+
+      $CONFIG
+
+      ${hydra.help.footer}

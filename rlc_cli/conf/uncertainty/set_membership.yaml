@@ -1,0 +1,9 @@
+name: set_membership
+description: "Fixed-complexity set-membership identification (hypercube, nested) + projected LMS point estimate"
+shape: hypercube
+prior:            # in theta units; null: the plant's prior (mass_prior)
+  lower: null
+  upper: null
+lms:
+  mu: null        # null: 0.9 / sup ||D||^2 (Lemma-4 bound with margin)
+  policy: enforce # enforce (error if mu breaks the bound) | warn

@@ -1,0 +1,367 @@
+"""The imperative shell of one run: validate -> build -> iterations x steps -> sinks -> summary.
+
+`hydra_entry` is the `@hydra.main` task (the CLI rewrites argv and calls it); `run_experiment` does the work from a
+validated `RunConfig` and a run directory, so tests and benchmarks can call it without Hydra.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import socket
+import subprocess
+import sys
+import time
+import traceback
+import uuid
+from dataclasses import dataclass
+from datetime import datetime, timezone
+from importlib.metadata import PackageNotFoundError, version
+from pathlib import Path
+
+import hydra
+import numpy as np
+from omegaconf import DictConfig, OmegaConf
+
+from .config import RunConfig, validate
+from .controllers.base import ControlProblem, IterationTrace
+from .core.design import TubeDesign, design_hash, design_tube
+
+PACKAGES = ("rlc-cli", "numpy", "scipy", "cvxpy", "piqp", "clarabel", "hydra-core", "omegaconf", "pydantic",
+            "pyarrow", "pandas", "rerun-sdk", "typer")
+DESIGN_VERSION = "1"
+
+# run directory names: "<time>_<overrides>", or just "<time>" when there are no overrides
+if not OmegaConf.has_resolver("rlc_suffix"):
+    OmegaConf.register_new_resolver("rlc_suffix", lambda s: f"_{s}" if s else "")
+
+
+# ---------------------------------------------------------------------------------------------- helpers
+def _write_json(path: Path, data: dict) -> None:
+    tmp = path.with_name(f".{path.name}.tmp")
+    with open(tmp, "w") as fh:
+        json.dump(data, fh, indent=2, default=_json_default)
+        fh.flush()
+        os.fsync(fh.fileno())
+    os.replace(tmp, path)
+
+
+def _json_default(o):
+    if isinstance(o, np.ndarray):
+        return o.tolist()
+    if isinstance(o, (np.floating, np.integer, np.bool_)):
+        return o.item()
+    return str(o)
+
+
+def _git(*args: str) -> str | None:
+    src = Path(__file__).resolve().parent
+    try:
+        out = subprocess.run(["git", *args], cwd=src, capture_output=True, text=True, timeout=5)
+    except (OSError, subprocess.TimeoutExpired):
+        return None
+    return out.stdout.strip() if out.returncode == 0 else None
+
+
+def _versions() -> dict:
+    res = {}
+    for p in PACKAGES:
+        try:
+            res[p] = version(p)
+        except PackageNotFoundError:
+            res[p] = None
+    return res
+
+
+def _now() -> str:
+    return datetime.now(timezone.utc).isoformat(timespec="milliseconds")
+
+
+# ---------------------------------------------------------------------------------------------- build
+def build_plant(rc: RunConfig):
+    from .plants.quadrotor_altitude import QuadrotorAltitude
+    from .scenarios.mass_drop import MassDrop
+    scenario = {"mass_drop": MassDrop}[rc.scenario.name](rc.scenario)
+    plant = {"quadrotor_altitude": QuadrotorAltitude}[rc.plant.name](rc.plant, scenario)
+    return plant, scenario
+
+
+def control_problem(rc: RunConfig, plant) -> ControlProblem:
+    pr = plant.problem()
+    prior = rc.uncertainty.prior
+    if prior.lower is not None:
+        pr = ControlProblem(**{**pr.__dict__, "theta_lo": np.asarray(prior.lower, float),
+                               "theta_hi": np.asarray(prior.upper, float)})
+    return pr
+
+
+def _weights(rc: RunConfig):
+    c = rc.controller
+    Q = c.Q if c.Q is not None else rc.plant.cost.Q
+    R = c.R if c.R is not None else rc.plant.cost.R
+    to = lambda v: np.diag(v) if np.ndim(v) == 1 else np.asarray(v, float)  # noqa: E731
+    return to(Q), to(R)
+
+
+def tube_design(rc: RunConfig, problem: ControlProblem, cache_dir: Path | None) -> tuple[TubeDesign, str, bool]:
+    """Offline design for a tube controller, cached by a hash of plant + uncertainty + method config."""
+    c = rc.controller
+    Q, R = _weights(rc)
+    payload = {"v": DESIGN_VERSION, "plant": rc.plant.model_dump(exclude={"description", "x0", "disturbance"}),
+               "theta_lo": problem.theta_lo, "theta_hi": problem.theta_hi, "Q": Q, "R": R, "lam": c.lam,
+               "sdp_rate": c.sdp_rate, "max_facets": c.max_facets}
+    key = design_hash(payload)
+    path = cache_dir / f"design-{key}.json" if cache_dir is not None else None
+    if path is not None and path.is_file():
+        try:
+            return TubeDesign.from_json(json.loads(path.read_text())), key, True
+        except (ValueError, TypeError, KeyError):
+            pass
+    eta0 = float(np.max(problem.theta_hi - problem.theta_lo))
+    d = design_tube(problem.model, problem.constraints, problem.theta_vertices, problem.W, Q, R, problem.x_ref,
+                    0.5 * (problem.theta_lo + problem.theta_hi), c.lam, eta0, max_facets=c.max_facets,
+                    sdp_rate=c.sdp_rate)
+    if path is not None:
+        path.parent.mkdir(parents=True, exist_ok=True)
+        _write_json(path, d.to_json())
+    return d, key, False
+
+
+@dataclass
+class _CtlCfg:
+    """The controller config as the controller classes read it (weights resolved, solver flattened)."""
+
+    horizon: int
+    Q: np.ndarray
+    R: np.ndarray
+    solver_eps: float
+    solver_max_iter: int
+    carry_over: bool
+    adapt: bool = True
+    mu: float | None = None
+    mu_policy: str = "enforce"
+    rowwise: bool = False
+    rho_mode: str = "min"
+
+
+def build_controller(rc: RunConfig, plant, problem: ControlProblem, cache_dir: Path | None):
+    from .controllers.lambda_tube import LambdaTube
+    from .controllers.nominal_mpc import NominalMPC
+    from .controllers.robust_tube import RobustTube
+    c = rc.controller
+    Q, R = _weights(rc)
+    base = dict(horizon=c.horizon, Q=Q, R=R, solver_eps=c.solver.eps, solver_max_iter=c.solver.max_iter,
+                carry_over=c.carry_over)
+    if c.name == "nominal_mpc":
+        if c.oracle:
+            theta = plant.theta_true(0.0)
+        elif c.theta is not None:
+            theta = np.asarray(c.theta, float)
+        else:
+            theta = 0.5 * (problem.theta_lo + problem.theta_hi)
+        return NominalMPC(problem, _CtlCfg(**base), theta), None, {}
+    design, key, cached = tube_design(rc, problem, cache_dir)
+    cfg = _CtlCfg(**base, adapt=c.adapt, mu=rc.uncertainty.lms.mu, mu_policy=rc.uncertainty.lms.policy,
+                  rowwise=c.rowwise, rho_mode=c.rho_mode)
+    cls = RobustTube if c.name == "robust_tube" else LambdaTube
+    return cls(problem, cfg, design), design, {"hash": key, "cached": cached}
+
+
+# ---------------------------------------------------------------------------------------------- the loop
+def run_experiment(rc: RunConfig, run_dir: Path, hydra_meta: dict | None = None, quiet: bool = False,
+                   trace: list | None = None) -> dict:
+    """One run into `run_dir`. `trace`, if given, receives every per-step row as it is logged (tests)."""
+    run_dir = Path(run_dir)
+    run_dir.mkdir(parents=True, exist_ok=True)
+    run_id = run_dir.name or uuid.uuid4().hex
+    started = time.time()
+    dirty = _git("status", "--porcelain")
+    meta = {"run_id": run_id, "status": "RUNNING", "start": _now(), "end": None, "heartbeat": _now(),
+            "seed": rc.seed, "host": socket.gethostname(), "pid": os.getpid(),
+            "python": sys.version.split()[0], "argv": sys.argv,
+            "git": {"commit": _git("rev-parse", "HEAD"), "dirty": bool(dirty) if dirty is not None else None},
+            "packages": _versions(), "plant": rc.plant.name, "controller": rc.controller.name,
+            "scenario": rc.scenario.name, "uncertainty": rc.uncertainty.name,
+            "iterations_planned": rc.runner.iterations, "iterations_done": 0, **(hydra_meta or {})}
+    meta_path = run_dir / "meta.json"
+    _write_json(meta_path, meta)
+    sinks = []
+    try:
+        summary = _loop(rc, run_dir, run_id, meta, meta_path, sinks, quiet, trace)
+        meta.update(status="COMPLETED", end=_now(), duration_s=round(time.time() - started, 3))
+        _write_json(meta_path, meta)
+        return summary
+    except KeyboardInterrupt:
+        meta.update(status="INTERRUPTED", end=_now(), duration_s=round(time.time() - started, 3))
+        _write_json(meta_path, meta)
+        raise
+    except BaseException as e:
+        meta.update(status="FAILED", end=_now(), duration_s=round(time.time() - started, 3),
+                    error=f"{type(e).__name__}: {e}", traceback=traceback.format_exc()[-4000:])
+        _write_json(meta_path, meta)
+        raise
+    finally:
+        for s in sinks:
+            try:
+                s.close()
+            except Exception:  # noqa: BLE001 - closing must not mask the run's own error
+                pass
+
+
+def _loop(rc: RunConfig, run_dir: Path, run_id: str, meta: dict, meta_path: Path, sinks: list, quiet: bool,
+          trace: list | None):
+    from .analysis.metrics import iteration_summary, run_summary
+    from .sinks.parquet import ParquetSink, step_schema
+    plant, scenario = build_plant(rc)
+    problem = control_problem(rc, plant)
+    cache_dir = Path(rc.runner.cache_dir) if rc.runner.cache_dir else None
+    t0 = time.perf_counter()
+    ctl, design, design_info = build_controller(rc, plant, problem, cache_dir)
+    design_s = time.perf_counter() - t0
+    if design is not None:
+        _write_json(run_dir / "design.json", {**design.to_json(), **design_info, "build_s": round(design_s, 4)})
+    mod = problem.model
+    sn, un, pn = mod.state_names, mod.input_names, mod.param_names
+    N = getattr(ctl, "N", None)
+    tube_h = N if hasattr(ctl, "tube_rows") else None
+    Q, R = (np.diag(v) if np.ndim(v) == 1 else np.asarray(v, float) for v in (rc.plant.cost.Q, rc.plant.cost.R))
+    pq_sink = None
+    if rc.logging.parquet:
+        pq_sink = ParquetSink(run_dir, run_id, step_schema(sn, un, pn, tube_h),
+                              {"controller": rc.controller.name, "plant": rc.plant.name, "seed": rc.seed})
+        sinks.append(pq_sink)
+    rr_sink = None
+    if rc.logging.rerun:
+        from .sinks.rerun import RerunSink
+        lo, hi = problem.x_bounds
+        rr_sink = RerunSink(run_dir / "recording.rrd", run_id, sn, un, pn, (lo, hi), problem.u_bounds,
+                            problem.x_ref, {"controller": rc.controller.name, "plant": rc.plant.name,
+                                            "scenario": rc.scenario.name, "seed": rc.seed},
+                            log_horizon=rc.logging.rerun_horizon)
+        rr_sink.static_world(float(problem.x_ref[0]), float(lo[0]), float(hi[0]))
+        sinks.append(rr_sink)
+        rr_sink.set_time(0, 0, 0.0)
+        rr_sink.event(f"run {run_id}: {rc.controller.name} on {rc.plant.name}, scenario {rc.scenario.name}")
+
+    cons = problem.constraints
+    steps, dt = rc.runner.steps, mod.dt
+    iters: list[dict] = []
+    all_rows: list[dict] = []
+    progress = _progress(rc, quiet)
+    task = progress.add_task(rc.controller.name, total=rc.runner.iterations * steps) if progress else None
+    x = plant.initial_state()
+    try:
+        for it in range(rc.runner.iterations):
+            rng = np.random.default_rng([rc.seed, it])
+            if it == 0 or rc.runner.reset == "reset":
+                x = plant.initial_state()
+            ctl.reset(x.copy(), it)
+            xs, us, costs, rows = [x.copy()], [], [], []
+            t_base = 0.0 if rc.runner.reset == "reset" else it * steps * dt
+            for k in range(steps):
+                t = t_base + k * dt
+                gstep = it * steps + k
+                th_true = plant.theta_true(t)
+                dec = ctl.step(k, x)
+                u = np.asarray(dec.u, float)
+                u_app = plant.saturate(u)
+                info = dec.info
+                margins = cons.margins(x, u_app)
+                uss_true = mod.steady_input(th_true, problem.x_ref)
+                dx, du = x - problem.x_ref, u_app - uss_true
+                stage = float(dx @ Q @ dx + du @ R @ du)
+                lo_, hi_ = info["theta_lo"], info["theta_hi"]
+                in_set = bool(np.all(th_true >= lo_ - 1e-9) and np.all(th_true <= hi_ + 1e-9))
+                tube = info.get("tube_s")
+                x_next, w = plant.simulate(x, u, t, rng)
+                row = {"run_id": run_id, "iteration": it, "step": k, "t": t}
+                row.update({f"x_{s}": float(x[i]) for i, s in enumerate(sn)})
+                row.update({f"u_{s}": float(u[i]) for i, s in enumerate(un)})
+                row.update({f"u_applied_{s}": float(u_app[i]) for i, s in enumerate(un)})
+                row.update({f"w_{s}": float(w[i]) for i, s in enumerate(sn)})
+                for kind, vals in (("theta_true", th_true), ("theta_hat", info["theta_hat"]), ("theta_lo", lo_),
+                                   ("theta_hi", hi_)):
+                    row.update({f"{kind}_{p}": float(vals[i]) for i, p in enumerate(pn)})
+                finite_tube = tube is not None and np.all(np.isfinite(tube))
+                row.update({"theta_width": float(np.max(hi_ - lo_)), "stage_cost": stage,
+                            "min_constraint_margin": float(margins.min()), "violated": bool(margins.min() < -1e-7),
+                            "in_set": in_set, "solve_ms": float(info["solve_ms"]),
+                            "solver_status": str(info["status"]), "solved": bool(info["solved"]),
+                            "qp_iterations": int(info.get("iterations", 0)), "fallback": bool(info.get("fallback")),
+                            "sme_infeasible": bool(info.get("sme_infeasible", False)),
+                            "objective": float(info.get("objective", np.nan)),
+                            "rho_t": float(info.get("rho_t", np.nan)),
+                            "tube_s_mean": float(np.mean(tube)) if finite_tube else float("nan"),
+                            "tube_s_max": float(np.max(tube)) if finite_tube else float("nan")})
+                if tube_h is not None:
+                    row["tube_s"] = np.asarray(tube, float) if tube is not None else np.full(tube_h + 1, np.nan)
+                if pq_sink:
+                    pq_sink.step(row)
+                if rr_sink:
+                    rr_sink.set_time(it, gstep, k * dt)
+                    rr_sink.step(row, x, u, info)
+                    if not row["solved"]:
+                        rr_sink.event(f"QP {row['solver_status']} at iteration {it} step {k}; fallback input",
+                                      "WARN")
+                    if not in_set:
+                        rr_sink.event(f"theta_true left Theta_k at iteration {it} step {k}", "ERROR")
+                    for ev in scenario.events(t - dt, t) if k > 0 else scenario.events(-1.0, t):
+                        rr_sink.event(ev, "WARN")
+                rows.append(row)
+                if trace is not None:
+                    trace.append(row)
+                xs.append(x_next.copy())
+                us.append(u.copy())
+                costs.append(stage)
+                x = x_next
+                if progress:
+                    progress.advance(task)
+            ctl.end_iteration(IterationTrace(it, np.array(xs), np.array(us), np.array(costs)))
+            isum = iteration_summary(rows, pn)
+            iters.append(isum)
+            all_rows.extend(rows)
+            if pq_sink:
+                pq_sink.end_iteration(it, isum)
+            if rr_sink:
+                rr_sink.end_iteration()
+            meta.update(iterations_done=it + 1, heartbeat=_now())
+            _write_json(meta_path, meta)
+    finally:
+        if progress:
+            progress.stop()
+    qp_size = list(ctl.qp.size) if hasattr(ctl, "qp") else None
+    summary = run_summary(all_rows, iters, pn, problem, design, qp_size, rc)
+    _write_json(run_dir / "summary.json", summary)
+    if rr_sink:
+        rr_sink.event(f"run finished: cost {summary['total_cost']:.4g}, violations {summary['violations']}")
+    return summary
+
+
+def _progress(rc: RunConfig, quiet: bool):
+    mode = rc.runner.progress
+    total = rc.runner.iterations * rc.runner.steps
+    if quiet or mode == "never" or (mode == "auto" and (not sys.stdout.isatty() or total < 500)):
+        return None
+    from rich.progress import BarColumn, MofNCompleteColumn, Progress, TimeRemainingColumn
+    p = Progress("[progress.description]{task.description}", BarColumn(), MofNCompleteColumn(),
+                 TimeRemainingColumn(), transient=True)
+    p.start()
+    return p
+
+
+# ---------------------------------------------------------------------------------------------- Hydra task
+@hydra.main(version_base="1.3", config_path=None, config_name="config")
+def hydra_entry(cfg: DictConfig) -> float:
+    from hydra.core.hydra_config import HydraConfig
+    data = OmegaConf.to_container(cfg, resolve=True, throw_on_missing=True)
+    rc = validate(data)
+    hc = HydraConfig.get()
+    run_dir = Path(hc.runtime.output_dir)
+    hmeta = {"overrides": list(hc.overrides.task), "choices": {k: v for k, v in hc.runtime.choices.items()
+                                                               if not k.startswith("hydra/")},
+             "job_num": hc.job.get("num"), "mode": str(hc.mode).split(".")[-1]}
+    summary = run_experiment(rc, run_dir, hmeta)
+    if rc.logging.print_summary:
+        from .analysis.metrics import print_summary
+        print_summary(run_dir, summary)
+    return float(summary["total_cost"])

@@ -1,0 +1,94 @@
+"""Per-iteration parquet files, written atomically (temp file, fsync, rename): a file is complete or absent.
+
+Layout (docs/outputs.md): `steps/iter-NNNN.parquet` (one row per step) and `iterations.parquet` (one row per
+iteration, rewritten atomically after every iteration). The schema carries `rlc.schema_version` and the run id.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+from pathlib import Path
+
+import numpy as np
+import pyarrow as pa
+import pyarrow.parquet as pq
+
+SCHEMA_VERSION = "1"
+
+
+def step_schema(state_names, input_names, param_names, horizon: int | None) -> pa.Schema:
+    f = pa.float64()
+    fields = [pa.field("run_id", pa.string()), pa.field("iteration", pa.int32()), pa.field("step", pa.int32()),
+              pa.field("t", f, metadata={"unit": "s"})]
+    fields += [pa.field(f"x_{s}", f) for s in state_names]
+    fields += [pa.field(f"u_{s}", f) for s in input_names]
+    fields += [pa.field(f"u_applied_{s}", f) for s in input_names]
+    fields += [pa.field(f"w_{s}", f) for s in state_names]
+    for kind in ("theta_true", "theta_hat", "theta_lo", "theta_hi"):
+        fields += [pa.field(f"{kind}_{p}", f) for p in param_names]
+    fields += [pa.field("theta_width", f), pa.field("stage_cost", f), pa.field("min_constraint_margin", f),
+               pa.field("violated", pa.bool_()), pa.field("in_set", pa.bool_()),
+               pa.field("solve_ms", f, metadata={"unit": "ms"}),
+               pa.field("solver_status", pa.dictionary(pa.int8(), pa.string())), pa.field("solved", pa.bool_()),
+               pa.field("qp_iterations", pa.int32()), pa.field("fallback", pa.bool_()),
+               pa.field("sme_infeasible", pa.bool_()), pa.field("objective", f), pa.field("rho_t", f),
+               pa.field("tube_s_mean", f), pa.field("tube_s_max", f)]
+    if horizon is not None:
+        fields.append(pa.field("tube_s", pa.list_(f, horizon + 1)))
+    return pa.schema(fields)
+
+
+def _atomic_write(table: pa.Table, path: Path) -> None:
+    tmp = path.with_name(f".{path.name}.tmp")
+    pq.write_table(table, tmp, compression="zstd")
+    with open(tmp, "rb") as fh:
+        os.fsync(fh.fileno())
+    os.replace(tmp, path)
+    dfd = os.open(path.parent, os.O_RDONLY)
+    try:
+        os.fsync(dfd)
+    finally:
+        os.close(dfd)
+
+
+class ParquetSink:
+    def __init__(self, run_dir: Path, run_id: str, schema: pa.Schema, meta: dict):
+        self.dir = Path(run_dir) / "steps"
+        self.dir.mkdir(parents=True, exist_ok=True)
+        self.run_dir = Path(run_dir)
+        self.schema = schema.with_metadata({"rlc.schema_version": SCHEMA_VERSION, "rlc.run": json.dumps(meta)})
+        self.run_id = run_id
+        self._rows: dict[str, list] = {f.name: [] for f in self.schema}
+        self._iters: list[dict] = []
+
+    def step(self, row: dict) -> None:
+        for k in self._rows:
+            self._rows[k].append(row[k])
+
+    def end_iteration(self, iteration: int, summary: dict) -> Path:
+        arrays = []
+        for f in self.schema:
+            vals = self._rows[f.name]
+            if pa.types.is_dictionary(f.type):
+                arrays.append(pa.array(vals, pa.string()).dictionary_encode().cast(f.type))
+            elif pa.types.is_fixed_size_list(f.type):
+                arrays.append(pa.array([np.asarray(v, float).tolist() for v in vals], f.type))
+            else:
+                arrays.append(pa.array(vals, f.type))
+        table = pa.Table.from_arrays(arrays, schema=self.schema)
+        path = self.dir / f"iter-{iteration:04d}.parquet"
+        _atomic_write(table, path)
+        self._rows = {k: [] for k in self._rows}
+        self._iters.append(summary)
+        _atomic_write(pa.Table.from_pylist(self._iters), self.run_dir / "iterations.parquet")
+        return path
+
+    def close(self) -> None:
+        return None
+
+
+def read_steps(run_dir) -> "pa.Table":
+    """All finished iterations of a run (skips temp files)."""
+    files = sorted((Path(run_dir) / "steps").glob("iter-*.parquet"))
+    return pa.concat_tables([pq.read_table(f) for f in files]) if files else pa.table({})
