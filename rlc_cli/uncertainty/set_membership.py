@@ -8,7 +8,8 @@ Box update (LP 2.12 in its row-separable dual form): [h_k]_i = max_th [H_th]_i t
 box Theta this is the bounding box of the intersection (closed form for p = 1, one stacked LP otherwise).
 
 Hypercube update (Köhler; what the LC tube and the flight code use), Theta_k = th_bar_k (+) eta_k B:
-    eta' = max_i (hi_i - lo_i), c' = (lo + hi)/2; only if 0 < eta' < eta_{k-1}:
+    eta' = max_i (hi_i - lo_i), c' = (lo + hi)/2; only if eta' < eta_{k-1} (the code also asks eta' > 0, which
+    would freeze the set once vertex disturbances pin theta exactly):
     eta_k = eta',  th_bar_k = clip(c', th_bar_{k-1} -+ (eta_{k-1} - eta_k)/2)        (nested: Theta_k ⊆ Theta_{k-1})
 
 An empty intersection means the data contradict the assumptions (W too small, unmodelled dynamics, a parameter
@@ -75,8 +76,8 @@ def box_intersect(lo, hi, G, g) -> tuple[np.ndarray, np.ndarray]:
 def hypercube_update(theta_bar, eta: float, lo, hi) -> tuple[np.ndarray, float]:
     """Nested hypercube rule of spec A.3 (never enlarges the set)."""
     theta_bar = np.asarray(theta_bar, float)
-    eta_new = float(np.max(hi - lo))
-    if not (0.0 < eta_new < eta):
+    eta_new = max(float(np.max(hi - lo)), 0.0)
+    if not eta_new < eta:  # the code also requires eta' > 0; that rejects an exactly identified theta (eta' = 0)
         return theta_bar, eta
     centre = 0.5 * (lo + hi)
     half = 0.5 * (eta - eta_new)
@@ -134,10 +135,13 @@ class SetMembership:
         st = self.state
         lo, hi = box_intersect(st.lo, st.hi, G, g)
         st.updates += 1
-        if np.any(lo > hi + 1e-12):
+        tol = 1e-9 * max(1.0, float(np.max(np.abs(st.hi))))  # an exactly pinned theta may cross by round-off
+        if np.any(lo > hi + tol):
             st.infeasible += 1
             return False
-        lo, hi = np.minimum(lo, hi), np.maximum(lo, hi)
+        crossed = lo > hi  # within round-off: collapse to a point inside the previous set (stays nested)
+        mid = np.clip(0.5 * (lo + hi), st.lo, st.hi)
+        lo, hi = np.where(crossed, mid, lo), np.where(crossed, mid, hi)
         if self.shape == "hypercube":
             tb, eta = hypercube_update(st.theta_bar, st.eta, lo, hi)
             st.theta_bar, st.eta = tb, eta

@@ -1,0 +1,79 @@
+"""The QPs the controllers solve (assembled by hand for PIQP) equal independent cvxpy formulations."""
+import cvxpy as cp
+import numpy as np
+import pytest
+
+from rlc_cli.runner import build_controller, build_plant, control_problem
+
+
+@pytest.fixture(scope="module")
+def lc(tmp_path_factory):
+    from tests.conftest import compose_config
+    rc = compose_config([f"runner.cache_dir={tmp_path_factory.mktemp('c')}"])
+    plant, _ = build_plant(rc)
+    pr = control_problem(rc, plant)
+    ctl, design, _ = build_controller(rc, plant, pr, None)
+    return ctl, pr
+
+
+@pytest.mark.parametrize("seed", range(6))
+def test_lambda_tube_qp_equals_cvxpy_oracle(lc, seed):
+    ctl, pr = lc
+    rng = np.random.default_rng(seed)
+    x = np.array([rng.uniform(0.55, 1.05), rng.uniform(-0.4, 0.4)])
+    lo, hi = pr.theta_lo[0], pr.theta_hi[0]
+    eta = rng.uniform(0.2, 1.0) * (hi - lo)
+    tb = np.array([rng.uniform(lo + eta / 2, hi - eta / 2)])
+    th_hat = np.array([rng.uniform(tb[0] - eta / 2, tb[0] + eta / 2)])
+    prm = ctl.params_for(x, th_hat, tb, eta)
+    res = ctl.qp.solve(prm)
+    prob, var = ctl.cvxpy_oracle(x, th_hat, tb, eta)
+    prob.solve(solver=cp.CLARABEL, tol_gap_abs=1e-10, tol_gap_rel=1e-10, tol_feas=1e-10)
+    assert prob.status == "optimal"
+    assert res.solved, res.status
+    z = res.z
+    v = z[ctl.i_v:ctl.i_s]
+    np.testing.assert_allclose(v, var["v"].value.reshape(-1), atol=1e-6)
+    xb = z[ctl.i_xb:ctl.i_v].reshape(-1, 2)
+    np.testing.assert_allclose(xb, var["xb"].value, atol=1e-6)
+    # same optimum: the oracle's objective at our solution equals its own optimum
+    var["xh"].value = z[:ctl.i_xb].reshape(-1, 2)
+    var["xb"].value, var["v"].value, var["s"].value = xb, v.reshape(-1, 1), z[ctl.i_s:]
+    assert prob.objective.value == pytest.approx(prob.value, abs=1e-6, rel=1e-6)
+
+
+def test_lambda_tube_qp_infeasible_far_outside(lc):
+    ctl, pr = lc
+    prm = ctl.params_for(np.array([1.45, 6.0]), pr.theta_lo, 0.5 * (pr.theta_lo + pr.theta_hi),
+                         float(pr.theta_hi[0] - pr.theta_lo[0]))
+    assert not ctl.qp.solve(prm).solved
+
+
+def test_nominal_mpc_qp_equals_cvxpy(tmp_path):
+    from tests.conftest import compose_config
+    rc = compose_config(["controller=nominal_mpc", "runner.cache_dir=null"])
+    plant, _ = build_plant(rc)
+    pr = control_problem(rc, plant)
+    ctl, _, _ = build_controller(rc, plant, pr, None)
+    mod, cons, N = pr.model, pr.constraints, ctl.N
+    rng = np.random.default_rng(0)
+    for _ in range(4):
+        x0 = np.array([rng.uniform(0.3, 1.3), rng.uniform(-1, 1)])
+        dec = ctl.step(0, x0)
+        X, U = cp.Variable((N + 1, 2)), cp.Variable((N, 1))
+        th = ctl.theta
+        uss = mod.steady_input(th, pr.x_ref)
+        Lq, Lr, Lp = (np.linalg.cholesky(M).T for M in (ctl.Q, ctl.R, ctl.Pf))
+        cost = cp.sum_squares(Lp @ (X[N] - pr.x_ref))
+        cs = [X[0] == x0]
+        for l in range(N):
+            cost += cp.sum_squares(Lq @ (X[l] - pr.x_ref)) + cp.sum_squares(Lr @ (U[l] - uss))
+            cs.append(X[l + 1] == mod.A_of(th) @ X[l] + mod.B_of(th) @ U[l] + mod.E_of(th))
+            cs.append(cons.G[4:] @ U[l] <= cons.f[4:])
+            if l > 0:
+                cs.append(cons.F[:4] @ X[l] <= cons.f[:4])
+        cs.append(cons.F[:4] @ X[N] <= cons.f[:4])
+        prob = cp.Problem(cp.Minimize(cost), cs)
+        prob.solve(solver=cp.CLARABEL)
+        assert dec.info["solved"]
+        np.testing.assert_allclose(dec.u, U.value[0], atol=1e-6)
