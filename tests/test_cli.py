@@ -1,0 +1,115 @@
+"""`rlc` end to end through Typer's CliRunner (in-process Hydra) and a subprocess."""
+import json
+import os
+import subprocess
+import sys
+from pathlib import Path
+
+import pyarrow.parquet as pq
+import pytest
+from typer.testing import CliRunner
+
+from rlc_cli.cli import app
+
+SMALL = ["runner.steps=12", "logging.print_summary=false"]
+
+
+@pytest.fixture
+def proj(tmp_path, monkeypatch):
+    monkeypatch.chdir(tmp_path)
+    return tmp_path
+
+
+def invoke(*args):
+    return CliRunner().invoke(app, list(args))
+
+
+def test_single_run_writes_a_complete_run_dir(proj):
+    r = invoke("run", "controller=robust_tube", "seed=3", *SMALL)
+    assert r.exit_code == 0, r.output
+    dirs = list((proj / "runs").glob("2*/*"))
+    assert len(dirs) == 1
+    d = dirs[0]
+    assert "controller=robust_tube" in d.name and "seed=3" in d.name
+    for f in ("meta.json", "summary.json", "iterations.parquet", "recording.rrd", "design.json",
+              ".hydra/config.yaml", ".hydra/overrides.yaml", "steps/iter-0000.parquet"):
+        assert (d / f).is_file(), f
+    meta = json.loads((d / "meta.json").read_text())
+    assert meta["status"] == "COMPLETED" and meta["seed"] == 3 and meta["controller"] == "robust_tube"
+    assert meta["packages"]["rerun-sdk"].startswith("0.41")
+    assert pq.read_table(d / "steps" / "iter-0000.parquet").num_rows == 12
+    # rlc show reads it back
+    r = invoke("show", str(d))
+    assert r.exit_code == 0, r.output
+    assert "COMPLETED" in r.output and "robust_tube" in r.output
+
+
+def test_horizon_iterations_seed_overrides(proj):
+    r = invoke("run", "controller.horizon=30", "runner.iterations=3", "seed=4", "runner.steps=5",
+               "logging.print_summary=false", "logging.rerun=false")
+    assert r.exit_code == 0, r.output
+    d = next((proj / "runs").glob("2*/*"))
+    assert sorted(p.name for p in (d / "steps").iterdir()) == [f"iter-000{i}.parquet" for i in range(3)]
+    s = json.loads((d / "summary.json").read_text())
+    assert s["iterations"] == 3 and s["seed"] == 4 and s["qp_size"][0] == 2 * 2 * 31 + 30 + 31
+
+
+def test_joblib_multirun_four_jobs(proj):
+    r = invoke("run", "-m", "controller=nominal_mpc,lambda_tube", "seed=0,1", "hydra/launcher=joblib",
+               "hydra.launcher.n_jobs=2", *SMALL)
+    assert r.exit_code == 0, r.output
+    jobs = sorted((proj / "runs" / "multirun").glob("*/*/*_*"))
+    assert len(jobs) == 4, jobs
+    metas = [json.loads((j / "meta.json").read_text()) for j in jobs]
+    assert {m["status"] for m in metas} == {"COMPLETED"}
+    assert sorted((m["controller"], m["seed"]) for m in metas) == [("lambda_tube", 0), ("lambda_tube", 1),
+                                                                  ("nominal_mpc", 0), ("nominal_mpc", 1)]
+    assert len({m["pid"] for m in metas}) >= 1
+    assert all((j / "recording.rrd").is_file() for j in jobs)
+
+
+def test_cfg_job_prints_config_and_runs_nothing(proj):
+    r = invoke("run", "controller=nominal_mpc", "--cfg", "job")
+    assert r.exit_code == 0, r.output
+    assert "name: nominal_mpc" in r.output and "quadrotor_altitude" in r.output
+    assert not (proj / "runs").exists()
+
+
+def test_help_lists_config_groups(proj):
+    r = invoke("run", "--help")
+    assert r.exit_code == 0, r.output
+    assert "Configuration groups" in r.output and "lambda_tube" in r.output and "robust_tube" in r.output
+
+
+@pytest.mark.parametrize("args,field", [
+    (["controller.horizn=3"], "controller.horizn"),
+    (["controller.horizon=abc"], "controller.horizon"),
+    (["controller.horizon=0"], "controller.horizon"),
+    (["plant.mass=0.5"], "plant.mass"),
+    (["controller=nosuch"], "controller/nosuch"),
+    (["plant.disturbance=gaussian"], "plant.disturbance"),
+    (["-m", "controller.lam=0.5,1.5"], "controller.lam"),
+])
+def test_bad_override_exits_2_names_the_field_and_writes_nothing(proj, args, field):
+    r = invoke("run", *args)
+    assert r.exit_code == 2, r.output
+    assert field in r.output
+    assert not (proj / "runs").exists()
+
+
+def test_list_describes_every_option(proj):
+    r = invoke("list")
+    assert r.exit_code == 0, r.output
+    for opt in ("lambda_tube", "robust_tube", "nominal_mpc", "quadrotor_altitude", "set_membership", "mass_drop"):
+        assert opt in r.output
+
+
+def test_completion_through_typer(proj):
+    env = {**os.environ, "_RLC_COMPLETE": "complete_bash", "COMP_WORDS": "rlc run controller=", "COMP_CWORD": "2"}
+    out = subprocess.run([sys.executable, "-c", "from rlc_cli.cli import main; main()"], env=env,
+                         capture_output=True, text=True, timeout=60)
+    # Typer's completion entry point names the program from argv[0]; use the installed script when available
+    rlc = Path(sys.executable).with_name("rlc")
+    if rlc.exists():
+        out = subprocess.run([str(rlc)], env=env, capture_output=True, text=True, timeout=60)
+    assert "controller=lambda_tube" in out.stdout and "controller=nominal_mpc" in out.stdout, out.stdout + out.stderr
