@@ -222,6 +222,15 @@ def show(run_dir: Annotated[Path, typer.Argument(help="a run directory (runs/<da
                                     for p in files))
 
 
+@app.command()
+def bench(steps: Annotated[int, typer.Option(help="measured steps (>= 500 for the report)")] = 600,
+          horizon: Annotated[int, typer.Option(help="MPC horizon N")] = 20,
+          seed: int = 0) -> None:
+    """Per-step timing of the LC RAMPC step vs a PIQP nominal MPC measured in the same run (writes runs/bench/)."""
+    from .bench import run_bench
+    run_bench(steps=steps, horizon=horizon, seed=seed)
+
+
 def main() -> None:
     app()
 

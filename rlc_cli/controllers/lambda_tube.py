@@ -57,6 +57,12 @@ class LambdaTube:
         self.n_H = design.H_x.shape[0]
         self.w = design.w_tilde if cfg.rowwise else np.full(self.n_H, design.w_bar)
         self.tube_rows = self._tube_rows()
+        self._row_facet = np.array([r[0] for r in self.tube_rows])
+        self._Cx = np.array([r[1] for r in self.tube_rows])
+        self._Cv = np.array([r[2] for r in self.tube_rows])
+        self._ce = np.array([r[3] for r in self.tube_rows])
+        self._w_rows = self.w[self._row_facet]
+        self._rho_cache: tuple[np.ndarray, float, np.ndarray] | None = None
         self._layout()
         self.qp = AffineQP(self._assemble, self.n_params, eps=cfg.solver_eps, max_iter=cfg.solver_max_iter)
         self._prev: tuple[np.ndarray, np.ndarray] | None = None
@@ -98,12 +104,19 @@ class LambdaTube:
 
     def planned_tube(self, z, rho, eta) -> np.ndarray:
         """The tightest tube of a planned (x_bar, v): s_0 = 0, s_{l+1} = max_rows rho_i s_l + w_i + eta c.(x,v,1)."""
+        XB = z[self.i_xb:self.i_v].reshape(self.N + 1, self.n)[:-1]
+        V = z[self.i_v:self.i_s].reshape(self.N, self.m_in)
+        base = self._w_rows + eta * (XB @ self._Cx.T + V @ self._Cv.T + self._ce)  # (N, rows)
+        rr = rho[self._row_facet]
         s = np.zeros(self.N + 1)
+        if np.all(rr == rr[0]):  # scalar contraction: s_{l+1} = rho s_l + max_rows base
+            peak, r0, acc = base.max(axis=1).tolist(), float(rr[0]), 0.0
+            for l in range(self.N):
+                acc = r0 * acc + peak[l]
+                s[l + 1] = acc
+            return s
         for l in range(self.N):
-            xb = z[self.xb(l):self.xb(l) + self.n]
-            vl = z[self.v(l):self.v(l) + self.m_in]
-            s[l + 1] = max(rho[i] * s[l] + self.w[i] + eta * (cx @ xb + cv @ vl + ce) for (i, cx, cv, ce) in
-                           self.tube_rows)
+            s[l + 1] = np.max(rr * s[l] + base[l])
         return s
 
     # ------------------------------------------------------------------ layout
@@ -213,6 +226,14 @@ class LambdaTube:
 
     # ------------------------------------------------------------------ online
     def rho_t(self, theta_bar, eta) -> np.ndarray:
+        c = self._rho_cache
+        if c is not None and c[1] == eta and np.array_equal(c[0], theta_bar):
+            return c[2]
+        val = self._rho_t(theta_bar, eta)
+        self._rho_cache = (np.array(theta_bar, float, copy=True), float(eta), val)
+        return val
+
+    def _rho_t(self, theta_bar, eta) -> np.ndarray:
         d = self.design
         lam = d.lam_rows if self.cfg.rowwise else np.full(self.n_H, d.lam)
         mode = self.cfg.rho_mode

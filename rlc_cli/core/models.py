@@ -63,10 +63,10 @@ class AffineModel:
         return self.A.shape[0]
 
     def A_of(self, th) -> np.ndarray:
-        return self.A0 + np.tensordot(np.asarray(th, float), self.A, axes=1)
+        return self.A0 + (np.asarray(th, float) @ self.A.reshape(self.p, -1)).reshape(self.A0.shape)
 
     def B_of(self, th) -> np.ndarray:
-        return self.B0 + np.tensordot(np.asarray(th, float), self.B, axes=1)
+        return self.B0 + (np.asarray(th, float) @ self.B.reshape(self.p, -1)).reshape(self.B0.shape)
 
     def E_of(self, th) -> np.ndarray:
         return self.E0 + np.asarray(th, float) @ self.E
@@ -88,7 +88,12 @@ class AffineModel:
         """u_ss with x_ref = A(th) x_ref + B(th) u_ss + E(th) (least squares if not exact)."""
         x_ref = np.asarray(x_ref, float)
         rhs = x_ref - self.A_of(th) @ x_ref - self.E_of(th)
-        return np.linalg.lstsq(self.B_of(th), rhs, rcond=None)[0]
+        B = self.B_of(th)
+        if B.shape[1] == 1:  # one input: the least-squares solution in closed form (hot path of the tube MPCs)
+            nb = float(B[:, 0] @ B[:, 0])
+            if nb > 0:
+                return np.array([float(B[:, 0] @ rhs) / nb])
+        return np.linalg.lstsq(B, rhs, rcond=None)[0]
 
 
 def zoh_affine(Ac, Bc0, Bc, ec0, ec, dt: float) -> tuple[np.ndarray, ...]:

@@ -71,6 +71,7 @@ class AffineQP:
         self.n_var, self.n_eq, self.n_ineq = base.P.shape[0], base.A.shape[0], base.G.shape[0]
         self.x_l, self.x_u = base.x_l.astype(float), base.x_u.astype(float)
         self._mat = {}
+        self._deps: dict[str, np.ndarray] = {}
         for name in _MATS:
             mats = [self._prep(name, getattr(base, name))] + [self._prep(name, getattr(e, name)) for e in evals]
             pattern = sum(abs(M) for M in mats).tocsc()
@@ -89,6 +90,7 @@ class AffineQP:
             Dm = np.column_stack([c - d0 for c in cols[1:]]) if n_params else np.zeros((keys.size, 0))
             holder = pattern.copy()
             self._mat[name] = (holder, d0, Dm)
+            self._deps[name] = np.flatnonzero(np.any(Dm != 0, axis=0))  # parameters this matrix depends on
         self._vec = {}
         for name in _VECS:
             v0 = np.asarray(getattr(base, name), float)
@@ -142,15 +144,20 @@ class AffineQP:
         return self.n_var, self.n_eq + self.n_ineq
 
     def solve(self, params) -> QPResult:
+        """Update the persistent solver with the data at `params` and solve. A matrix is passed to PIQP only when a
+        parameter it depends on changed since the last solve (the vectors are cheap and always passed)."""
         params = np.asarray(params, float)
         t0 = time.perf_counter()
-        P, A, G = (self._matrix(n, params) for n in _MATS)
         q, b, h_u = (self._vector(n, params) for n in _VECS)
         if not self._setup:
+            P, A, G = (self._matrix(n, params) for n in _MATS)
             self.solver.setup(P, q, A, b, G, self._h_l, h_u, self.x_l, self.x_u)
             self._setup = True
         else:
-            self.solver.update(P=P, c=q, A=A, b=b, G=G, h_u=h_u)
+            changed = {n: (self._matrix(n, params) if np.any(params[self._deps[n]] != self._last[self._deps[n]])
+                           else None) for n in _MATS}
+            self.solver.update(P=changed["P"], c=q, A=changed["A"], b=b, G=changed["G"], h_u=h_u)
+        self._last = params.copy()
         status = self.solver.solve()
         ms = (time.perf_counter() - t0) * 1e3
         res = self.solver.result
