@@ -19,21 +19,8 @@ import numpy as np
 
 
 def _compose(overrides):
-    from hydra import compose, initialize_config_dir
-    from hydra.core.global_hydra import GlobalHydra
-    from omegaconf import OmegaConf, open_dict
-
-    from .cli import conf_dir
-    from .config import validate
-    GlobalHydra.instance().clear()
-    try:
-        with initialize_config_dir(config_dir=str(conf_dir()), version_base="1.3"):
-            cfg = compose(config_name="config", overrides=list(overrides))
-            with open_dict(cfg):
-                del cfg["out_dir"]
-            return validate(OmegaConf.to_container(cfg, resolve=True))
-    finally:
-        GlobalHydra.instance().clear()
+    from .compose import compose_config
+    return compose_config(overrides)
 
 
 def _stats(a) -> dict:

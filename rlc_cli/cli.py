@@ -9,12 +9,13 @@ from __future__ import annotations
 
 import itertools
 import json
-import os
 import sys
 from pathlib import Path
 from typing import Annotated, Optional
 
 import typer
+
+from .compose import conf_dir, hydra_context
 
 app = typer.Typer(no_args_is_help=True, add_completion=True,
                   help="rlc: a laboratory for robust, adaptive and learning control.\n\n"
@@ -29,27 +30,17 @@ _VALUE_FLAGS = {"--config-path", "-cp", "--config-name", "-cn", "--config-dir", 
 MAX_VALIDATED_JOBS = 64
 
 
-def conf_dir() -> Path:
-    if env := os.environ.get("RLC_CONF_DIR"):
-        return Path(env).resolve()
-    return Path(__file__).resolve().parent / "conf"
-
-
 # ---------------------------------------------------------------------------------------------- completion
 def _complete_overrides(ctx: typer.Context, args: list[str], incomplete: str) -> list[str]:
-    from hydra import initialize_config_dir
     from hydra._internal.core_plugins.bash_completion import BashCompletion  # private API: hydra-core pinned <1.4
     from hydra.core.global_hydra import GlobalHydra
-    words = [w for w in (ctx.params.get("overrides") or []) if w != incomplete]
+    words = [w for w in (ctx.params.get("overrides") or []) if w != incomplete]  # earlier tokens: ctx.params
     try:
-        GlobalHydra.instance().clear()
-        with initialize_config_dir(config_dir=str(conf_dir()), version_base="1.3"):
+        with hydra_context():
             return BashCompletion(GlobalHydra.instance().config_loader())._query(
                 config_name="config", line=" ".join([*words, incomplete]))
     except Exception:  # noqa: BLE001 - completion must never crash the shell
         return []
-    finally:
-        GlobalHydra.instance().clear()
 
 
 # ---------------------------------------------------------------------------------------------- validation
@@ -101,34 +92,22 @@ def expand_jobs(overrides: list[str], multirun: bool) -> list[list[str]]:
 
 def validate_overrides(overrides: list[str], multirun: bool = False) -> None:
     """Compose and validate every job; raises typer.Exit(2) with a message naming the field."""
-    from hydra import compose, initialize_config_dir
-    from hydra.core.global_hydra import GlobalHydra
-    from omegaconf import OmegaConf, open_dict
-
+    from .compose import compose_data
     from .config import ConfigError, validate
     try:
         jobs = expand_jobs(overrides, multirun)
     except Exception as e:  # noqa: BLE001 - override grammar errors
         _fail(f"bad override: {e}")
-    GlobalHydra.instance().clear()
-    try:
-        with initialize_config_dir(config_dir=str(conf_dir()), version_base="1.3"):
-            for job in jobs:
-                try:
-                    cfg = compose(config_name="config", overrides=job)
-                    with open_dict(cfg):
-                        if "out_dir" in cfg:
-                            del cfg["out_dir"]
-                    data = OmegaConf.to_container(cfg, resolve=True, throw_on_missing=True)
-                    validate(data)
-                except ConfigError as e:
-                    label = f" (job: {' '.join(job)})" if multirun else ""
-                    _fail(f"{e}{label}")
-                except Exception as e:  # noqa: BLE001 - Hydra composition errors: typos, unknown options
-                    msg = str(e).strip() or type(e).__name__
-                    _fail(f"invalid override: {msg}")
-    finally:
-        GlobalHydra.instance().clear()
+    with hydra_context():
+        for job in jobs:
+            try:
+                validate(compose_data(job))
+            except ConfigError as e:
+                label = f" (job: {' '.join(job)})" if multirun else ""
+                _fail(f"{e}{label}")
+            except Exception as e:  # noqa: BLE001 - Hydra composition errors: typos, unknown options
+                msg = str(e).strip() or type(e).__name__
+                _fail(f"invalid override: {msg}")
 
 
 def _fail(msg: str):

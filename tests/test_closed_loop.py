@@ -9,7 +9,7 @@ SEEDS = range(10)
 
 @pytest.fixture(scope="module")
 def results(tmp_path_factory):
-    from tests.conftest import compose_config
+    from rlc_cli.compose import compose_config
     cache = tmp_path_factory.mktemp("cache")
     out = {}
     for ctl in ("lambda_tube", "robust_tube"):

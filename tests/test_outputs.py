@@ -29,7 +29,7 @@ EXPECTED = {
 
 @pytest.fixture(scope="module")
 def small_run(tmp_path_factory):
-    from tests.conftest import compose_config
+    from rlc_cli.compose import compose_config
     d = tmp_path_factory.mktemp("run")
     rc = compose_config(["runner.iterations=2", "runner.steps=15", "seed=7",
                          f"runner.cache_dir={tmp_path_factory.mktemp('cache')}"])

@@ -8,7 +8,7 @@ from rlc_cli.runner import build_controller, build_plant, control_problem
 
 @pytest.fixture(scope="module")
 def lc(tmp_path_factory):
-    from tests.conftest import compose_config
+    from rlc_cli.compose import compose_config
     rc = compose_config([f"runner.cache_dir={tmp_path_factory.mktemp('c')}"])
     plant, _ = build_plant(rc)
     pr = control_problem(rc, plant)
@@ -50,7 +50,7 @@ def test_lambda_tube_qp_infeasible_far_outside(lc):
 
 
 def test_nominal_mpc_qp_equals_cvxpy(tmp_path):
-    from tests.conftest import compose_config
+    from rlc_cli.compose import compose_config
     rc = compose_config(["controller=nominal_mpc", "runner.cache_dir=null"])
     plant, _ = build_plant(rc)
     pr = control_problem(rc, plant)

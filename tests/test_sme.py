@@ -1,6 +1,5 @@
 """Set-membership identification: consistency (theta* in Theta_k) and nestedness, as property tests."""
 import numpy as np
-import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
@@ -12,7 +11,7 @@ from rlc_cli.uncertainty.set_membership import (SetMembership, box_intersect, hy
 
 
 def altitude(rc_factory=None):
-    from tests.conftest import compose_config
+    from rlc_cli.compose import compose_config
     rc = compose_config(["runner.cache_dir=null"])
     return QuadrotorAltitude(rc.plant)
 

@@ -38,7 +38,7 @@ class RerunSink:
         if not deterministic:
             rec.send_property("config", rr.AnyValues(**{k: str(v) for k, v in properties.items()}))
         rec.log("/world", rr.ViewCoordinates.RIGHT_HAND_Z_UP, static=True)
-        for i, s in enumerate(self.sn):
+        for s in self.sn:
             rec.log(f"/state/{s}", rr.SeriesLines(names=s, colors=[[31, 119, 180]]), static=True)
             rec.log(f"/state/{s}/bounds", rr.SeriesLines(names=["lower", "upper"], colors=[[200, 50, 50]] * 2),
                     static=True)
