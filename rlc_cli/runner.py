@@ -29,7 +29,7 @@ from .core.design import TubeDesign, design_hash, design_tube
 
 PACKAGES = ("rlc-cli", "numpy", "scipy", "cvxpy", "piqp", "clarabel", "hydra-core", "omegaconf", "pydantic",
             "pyarrow", "pandas", "rerun-sdk", "typer")
-DESIGN_VERSION = "1"
+DESIGN_VERSION = "2"
 
 # run directory names: "<time>_<overrides>", or just "<time>" when there are no overrides
 if not OmegaConf.has_resolver("rlc_suffix"):

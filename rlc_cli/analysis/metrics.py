@@ -77,7 +77,9 @@ def run_summary(rows, iters, param_names, problem, design, qp_size, rc) -> dict:
     if design is not None:
         s["design"] = {"n_facets_X0": int(design.H_x.shape[0]), "n_vertices_X0": int(design.vertices.shape[0]),
                        "lambda": design.lam, "w_bar": design.w_bar, "L_B": design.L_B, "a_f": design.a_f,
-                       "terminal_lhs_at_prior": design.terminal_lhs, "K": design.K.tolist()}
+                       "terminal_lhs_at_prior": design.terminal_lhs,
+                       "terminal_invariant_at_prior": bool(design.terminal_lhs <= design.a_f + 1e-12),
+                       "eta_terminal_invariant": design.eta_invariant, "K": design.K.tolist()}
     return s
 
 
@@ -85,11 +87,11 @@ def print_summary(run_dir, s: dict) -> None:
     from rich.console import Console
     from rich.table import Table
     con = Console()
+    con.print(f"run directory: {run_dir}", soft_wrap=True)
     t = Table(title=f"rlc run: {s['controller']} on {s['plant']} ({s['scenario']}, seed {s['seed']})",
               show_header=False)
     t.add_column(style="bold")
     t.add_column()
-    t.add_row("run directory", str(run_dir))
     t.add_row("iterations x steps", f"{s['iterations']} x {s['steps'] // max(s['iterations'], 1)}")
     t.add_row("total cost", f"{s['total_cost']:.6g}")
     t.add_row("constraint violations", str(s["violations"]))
@@ -104,6 +106,12 @@ def print_summary(run_dir, s: dict) -> None:
     t.add_row("solve time", f"median {s['solve_ms_median']:.3f} ms, p95 {s['solve_ms_p95']:.3f} ms")
     if s.get("qp_size"):
         t.add_row("QP size", f"{s['qp_size'][0]} variables x {s['qp_size'][1]} rows")
+    d = s.get("design")
+    if d:
+        inv = ("yes" if d["terminal_invariant_at_prior"]
+               else f"no (invariant once eta <= {d['eta_terminal_invariant']:.4g})")
+        t.add_row("tube design", f"X0 {d['n_facets_X0']} facets, lambda {d['lambda']:.3g}, w_bar {d['w_bar']:.4g}, "
+                                 f"terminal set invariant at the prior: {inv}")
     if s.get("first_breach"):
         b = s["first_breach"]
         t.add_row("first breach", f"{b['kind']} at iteration {b['iteration']} step {b['step']} (t={b['t']:.2f} s)")

@@ -153,6 +153,7 @@ class TubeDesign:
     L_B_rows: np.ndarray
     a_f: float  # terminal set {H_x (x - x_ref) + s <= a_f}
     terminal_lhs: float  # invariance check at the prior (<= a_f means invariant)
+    eta_invariant: float  # the terminal set is invariant for every eta <= this (nan: not checked; -1: never)
     lyapunov_max_eig: float
     sdp_source: str
 
@@ -225,11 +226,23 @@ def design_tube(model: AffineModel, cons: Constraints, theta_vertices: np.ndarra
     a_f = float(min(1.0, np.min(slack[pos] / c[pos]))) if np.any(pos) else 1.0
     if a_f <= 0:
         raise DesignError("no constraint-admissible terminal set: the hover input leaves the input bounds")
-    term = terminal_lhs(model, H_x, K, verts, float(lam_rows.max()), float(wt.max()), eta0, theta_vertices,
-                        x_ref, a_f) if verts.size else float("nan")
+    args = (model, H_x, K, verts, float(lam_rows.max()), float(wt.max()))
+    term = terminal_lhs(*args, eta0, theta_vertices, x_ref, a_f) if verts.size else float("nan")
+    eta_inv = float("nan")
+    if verts.size:  # the LHS is non-decreasing in eta: bisection for the largest invariant eta
+        if term <= a_f:
+            eta_inv = eta0
+        elif terminal_lhs(*args, 0.0, theta_vertices, x_ref, a_f) > a_f:
+            eta_inv = -1.0
+        else:
+            lo_e, hi_e = 0.0, eta0
+            for _ in range(40):
+                mid = 0.5 * (lo_e + hi_e)
+                lo_e, hi_e = (mid, hi_e) if terminal_lhs(*args, mid, theta_vertices, x_ref, a_f) <= a_f else (lo_e, mid)
+            eta_inv = lo_e
     return TubeDesign(K=K, P=P, H_x=H_x, vertices=verts, c=c, lam=float(lam_rows.max()), lam_rows=lam_rows,
                       w_tilde=wt, w_bar=float(wt.max()), L_B=float(LB_rows.max()), L_B_rows=LB_rows, a_f=a_f,
-                      terminal_lhs=term, lyapunov_max_eig=lyap, sdp_source=source)
+                      terminal_lhs=term, eta_invariant=eta_inv, lyapunov_max_eig=lyap, sdp_source=source)
 
 
 def terminal_lhs(model: AffineModel, H_x, K, verts, rho, w_bar, eta, theta_vertices, x_ref, a_f) -> float:
