@@ -196,7 +196,8 @@ def show(run_dir: Annotated[Path, typer.Argument(help="a run directory (runs/<da
         for r in rows:
             t.add_row(*[f"{r[c]:.5g}" if isinstance(r.get(c), float) else str(r.get(c)) for c in cols])
         con.print(t)
-    files = sorted(p for p in run_dir.rglob("*") if p.is_file() and not p.name.startswith("."))
+    files = sorted(p for p in run_dir.rglob("*")
+                   if p.is_file() and not any(part.startswith(".") for part in p.relative_to(run_dir).parts))
     con.print("files: " + ", ".join(f"{p.relative_to(run_dir)} ({p.stat().st_size / 1024:.1f} KiB)"
                                     for p in files))
 

@@ -173,7 +173,6 @@ class RunnerCfg(_M):
     reset: Literal["reset", "continuous"] = "reset"
     progress: Literal["auto", "always", "never"] = "auto"
     cache_dir: Optional[str] = "runs/.cache"
-    fail_on_violation: bool = False
 
 
 class LoggingCfg(_M):

@@ -37,10 +37,21 @@ if not OmegaConf.has_resolver("rlc_suffix"):
 
 
 # ---------------------------------------------------------------------------------------------- helpers
+def _finite(o):
+    """inf/nan are not JSON: written as null."""
+    if isinstance(o, float) and not np.isfinite(o):
+        return None
+    if isinstance(o, dict):
+        return {k: _finite(v) for k, v in o.items()}
+    if isinstance(o, (list, tuple)):
+        return [_finite(v) for v in o]
+    return o
+
+
 def _write_json(path: Path, data: dict) -> None:
-    tmp = path.with_name(f".{path.name}.tmp")
+    tmp = path.with_name(f".{path.name}.{os.getpid()}.{uuid.uuid4().hex[:8]}.tmp")  # unique: parallel writers
     with open(tmp, "w") as fh:
-        json.dump(data, fh, indent=2, default=_json_default)
+        json.dump(_finite(json.loads(json.dumps(data, default=_json_default))), fh, indent=2, allow_nan=False)
         fh.flush()
         os.fsync(fh.fileno())
     os.replace(tmp, path)
@@ -173,11 +184,11 @@ def run_experiment(rc: RunConfig, run_dir: Path, hydra_meta: dict | None = None,
     """One run into `run_dir`. `trace`, if given, receives every per-step row as it is logged (tests)."""
     run_dir = Path(run_dir)
     run_dir.mkdir(parents=True, exist_ok=True)
-    run_id = run_dir.name or uuid.uuid4().hex
+    run_id = uuid.uuid4().hex[:16]  # unique across sweeps (also the Rerun recording id)
     started = time.time()
     dirty = _git("status", "--porcelain")
-    meta = {"run_id": run_id, "status": "RUNNING", "start": _now(), "end": None, "heartbeat": _now(),
-            "seed": rc.seed, "host": socket.gethostname(), "pid": os.getpid(),
+    meta = {"run_id": run_id, "run_dir": str(run_dir), "status": "RUNNING", "start": _now(), "end": None,
+            "heartbeat": _now(), "seed": rc.seed, "host": socket.gethostname(), "pid": os.getpid(),
             "python": sys.version.split()[0], "argv": sys.argv,
             "git": {"commit": _git("rev-parse", "HEAD"), "dirty": bool(dirty) if dirty is not None else None},
             "packages": _versions(), "plant": rc.plant.name, "controller": rc.controller.name,
@@ -242,6 +253,9 @@ def _loop(rc: RunConfig, run_dir: Path, run_id: str, meta: dict, meta_path: Path
         sinks.append(rr_sink)
         rr_sink.set_time(0, 0, 0.0)
         rr_sink.event(f"run {run_id}: {rc.controller.name} on {rc.plant.name}, scenario {rc.scenario.name}")
+        if design is not None and not design.terminal_lhs <= design.a_f:
+            rr_sink.event(f"terminal set not invariant at the prior (bound {design.terminal_lhs:.3f} > a_f "
+                          f"{design.a_f:.3f}); invariant once eta <= {design.eta_invariant:.4g}", "WARN")
 
     cons = problem.constraints
     steps, dt = rc.runner.steps, mod.dt
@@ -266,7 +280,7 @@ def _loop(rc: RunConfig, run_dir: Path, run_id: str, meta: dict, meta_path: Path
                 u = np.asarray(dec.u, float)
                 u_app = plant.saturate(u)
                 info = dec.info
-                margins = cons.margins(x, u_app)
+                margins = cons.margins(x, u)  # the controller's decision is audited, not the actuator's clip
                 uss_true = mod.steady_input(th_true, problem.x_ref)
                 dx, du = x - problem.x_ref, u_app - uss_true
                 stage = float(dx @ Q @ dx + du @ R @ du)
@@ -305,7 +319,10 @@ def _loop(rc: RunConfig, run_dir: Path, run_id: str, meta: dict, meta_path: Path
                                       "WARN")
                     if not in_set:
                         rr_sink.event(f"theta_true left Theta_k at iteration {it} step {k}", "ERROR")
-                    for ev in scenario.events(t - dt, t) if k > 0 else scenario.events(-1.0, t):
+                    if row["sme_infeasible"]:
+                        rr_sink.event(f"set-membership update infeasible at iteration {it} step {k}: the data "
+                                      "falsify Theta_k (set kept)", "ERROR")
+                    for ev in scenario.events(t - dt, t):
                         rr_sink.event(ev, "WARN")
                 rows.append(row)
                 if trace is not None:

@@ -5,6 +5,7 @@
   violations           steps whose (x_k, u_k) leave Z by more than 1e-7 (normalised margin)
   consistency losses   steps with theta_true outside Theta_k
   infeasible           steps whose QP was not solved (fallback input applied)
+  sme infeasible       set-membership updates whose data falsified the whole set (set kept, assumptions broken)
   tube size            mean over the horizon of the planned tube s_l (the tightest tube of the plan)
   solve ms             wall time of the QP update + solve (median, p95)
 """
@@ -28,6 +29,7 @@ def iteration_summary(rows: list[dict], param_names) -> dict:
     out = {"iteration": int(rows[0]["iteration"]), "steps": len(rows),
            "cost": float(_col(rows, "stage_cost").sum()), "violations": int(viol.sum()),
            "consistency_losses": int((~in_set).sum()), "infeasible": int((~solved).sum()),
+           "sme_infeasible": int(_col(rows, "sme_infeasible").sum()),
            "min_constraint_margin": float(_col(rows, "min_constraint_margin").min()),
            "solve_ms_median": float(np.median(ms)), "solve_ms_p95": float(np.percentile(ms, 95)),
            "tube_mean": float(np.nanmean(tube)) if np.any(np.isfinite(tube)) else float("nan"),
@@ -63,6 +65,7 @@ def run_summary(rows, iters, param_names, problem, design, qp_size, rc) -> dict:
          "violations": int(sum(i["violations"] for i in iters)),
          "consistency_losses": int(sum(i["consistency_losses"] for i in iters)),
          "infeasible": int(sum(i["infeasible"] for i in iters)),
+         "sme_infeasible": int(sum(i["sme_infeasible"] for i in iters)),
          "min_constraint_margin": float(min(i["min_constraint_margin"] for i in iters)),
          "first_breach": first_breach(rows),
          "prior_interval": {p: [float(problem.theta_lo[i]), float(problem.theta_hi[i])]
@@ -70,7 +73,7 @@ def run_summary(rows, iters, param_names, problem, design, qp_size, rc) -> dict:
          "final_interval": final, "final_theta_hat": {p: float(last[f"theta_hat_{p}"]) for p in param_names},
          "theta_true": {p: float(last[f"theta_true_{p}"]) for p in param_names},
          "prior_width": prior_w, "final_width": width,
-         "width_ratio": (prior_w / width) if width > 0 else float("inf"),
+         "width_ratio": (prior_w / width) if width > 0 else float("inf"),  # inf (null in JSON): exact
          "tube_mean": float(np.nanmean(tube)) if np.any(np.isfinite(tube)) else None,
          "solve_ms_median": float(np.median(ms)), "solve_ms_p95": float(np.percentile(ms, 95)),
          "qp_size": qp_size}
@@ -97,6 +100,8 @@ def print_summary(run_dir, s: dict) -> None:
     t.add_row("constraint violations", str(s["violations"]))
     t.add_row("theta_true outside Theta_k", str(s["consistency_losses"]))
     t.add_row("infeasible QPs", str(s["infeasible"]))
+    if s.get("sme_infeasible"):
+        t.add_row("falsified set updates", str(s["sme_infeasible"]))
     for p, (lo, hi) in s["final_interval"].items():
         plo, phi = s["prior_interval"][p]
         t.add_row(f"Theta_k ({p})", f"[{lo:.5g}, {hi:.5g}]  (prior [{plo:.5g}, {phi:.5g}], "

@@ -288,6 +288,7 @@ class LambdaTube:
             else:
                 u = self.K @ (x - self.problem.x_ref) + self.problem.model.steady_input(st.theta_bar,
                                                                                          self.problem.x_ref)
+            u = np.clip(u, *self.problem.u_bounds)  # what is sent is what acts: learning sees the applied input
             info["tube_s"] = np.full(self.N + 1, np.nan)
             info["x_pred"] = np.full((self.N + 1, self.n), np.nan)
         self._prev = (x.copy(), np.asarray(u, float).copy())

@@ -101,7 +101,7 @@ class NominalMPC:
             u = res.z[self.u(0):self.u(0) + self.m_in]
             info["x_pred"] = res.z[:self.n * (self.N + 1)].reshape(self.N + 1, self.n)
         else:
-            u = self.K @ (x - self.problem.x_ref) + self.uss
+            u = np.clip(self.K @ (x - self.problem.x_ref) + self.uss, *self.problem.u_bounds)
             info["x_pred"] = np.full((self.N + 1, self.n), np.nan)
         return Decision(u=np.asarray(u, float), info=info)
 

@@ -10,7 +10,8 @@
 * constants (spec B.3): c_r = max_{X0} (F+GK)_r x, lam = max_{j,i} max_{X0} [H_x]_i A_cl(th_j) x,
   w_tilde_i = max_W [H_x]_i w, w_bar = max_i w_tilde_i, rho(th_bar), L_B.
 
-Everything here takes arrays and returns arrays; the runner caches the result in the run directory.
+Everything here takes arrays and returns arrays; the runner caches the result in `runner.cache_dir` (keyed by a hash
+of plant + uncertainty + method config) and copies it into the run's `design.json`.
 """
 
 from __future__ import annotations

@@ -23,17 +23,20 @@ from scipy.linalg import expm
 
 @dataclass(frozen=True)
 class Constraints:
-    """(x, u) in Z = {F x + G u <= f}."""
+    """(x, u) in Z = {F x + G u <= f}; `scale` (per row, e.g. the range of the constrained quantity) normalises
+    the margins so that they read as fractions of that range (default |f|, or 1 where f = 0)."""
 
     F: np.ndarray
     G: np.ndarray
     f: np.ndarray
     names: tuple[str, ...] = ()
+    scale: np.ndarray | None = None
 
     def margins(self, x, u) -> np.ndarray:
-        """f - F x - G u, normalised by |f| (>= 0 means satisfied)."""
+        """(f - F x - G u) / scale (>= 0 means satisfied)."""
         val = self.f - self.F @ np.asarray(x, float) - self.G @ np.asarray(u, float)
-        return val / np.maximum(np.abs(self.f), 1e-12)
+        sc = self.scale if self.scale is not None else np.where(np.abs(self.f) > 0, np.abs(self.f), 1.0)
+        return val / sc
 
 
 @dataclass(frozen=True)

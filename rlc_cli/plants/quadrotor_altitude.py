@@ -53,8 +53,9 @@ class QuadrotorAltitude:
         F = np.array([[1.0, 0.0], [-1.0, 0.0], [0.0, 1.0], [0.0, -1.0], [0.0, 0.0], [0.0, 0.0]])
         G = np.array([[0.0], [0.0], [0.0], [0.0], [1.0], [-1.0]])
         f = np.array([cfg.z_max, -cfg.z_min, cfg.vz_max, cfg.vz_max, cfg.thrust_max, 0.0])
+        zr, vr, tr = cfg.z_max - cfg.z_min, 2 * cfg.vz_max, cfg.thrust_max  # ranges: margins as fractions of them
         self.constraints = Constraints(F, G, f, names=("z_max", "z_min", "vz_max", "vz_min", "thrust_max",
-                                                         "thrust_min"))
+                                                         "thrust_min"), scale=np.array([zr, zr, vr, vr, tr, tr]))
         self.x_ref = np.array([cfg.z_ref, 0.0])
         self.theta_lo = np.array([1.0 / cfg.mass_prior[1]])
         self.theta_hi = np.array([1.0 / cfg.mass_prior[0]])

@@ -8,7 +8,8 @@ Entity paths (docs/outputs.md):
     /parameter/<p>/true|hat|lower|upper     theta_true against the learned interval and theta_hat
     /tube/s_mean, /tube/size   mean tube size over the horizon; the tube s_l along the horizon (BarChart)
     /solver/solve_ms, /solver/iterations
-    /world/quadrotor           3D pose (Transform3D + body box + thrust arrow), /world/reference, /world/tube
+    /world/quadrotor           3D pose (Transform3D + body box + thrust arrow), /world/reference, /world/limits,
+                               /world/prediction (the planned tube centre along the horizon)
     /log                       TextLog: run start/end, infeasible solves, set inconsistency, scenario events
 
 Flushed at the end of every iteration, so a killed run keeps every finished iteration readable.

@@ -5,4 +5,3 @@ steps: 300
 reset: reset
 progress: auto
 cache_dir: runs/.cache
-fail_on_violation: false
