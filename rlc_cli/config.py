@@ -12,7 +12,8 @@ from typing import Annotated, Any, Literal, Optional, Union
 
 import numpy as np
 from hydra.errors import CompactHydraException
-from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_validator, model_validator
+from pydantic import (BaseModel, ConfigDict, Discriminator, Field, Tag, ValidationError, field_validator,
+                      model_validator)
 
 
 class ConfigError(CompactHydraException):
@@ -40,6 +41,8 @@ def _pd(name: str, v: Optional[list]) -> Optional[list]:
 
 # ---------------------------------------------------------------------------------------------- plant
 class CostWeights(_M):
+    """Performance weights the runs are scored with (controllers default to them)."""
+
     Q: list[Any] = [1.0, 0.3]
     R: list[Any] = [0.4]
 
@@ -83,13 +86,244 @@ class QuadrotorAltitudeCfg(_M):
         return self
 
 
-Plant = Annotated[Union[QuadrotorAltitudeCfg], Field(discriminator="name")]
+    def n_params(self) -> int:
+        return 1
+
+    def theta_true0(self) -> np.ndarray:
+        return np.array([1.0 / self.mass])
+
+    def default_prior(self):
+        return np.array([1.0 / self.mass_prior[1]]), np.array([1.0 / self.mass_prior[0]])
+
+
+Matrix = list[list[float]]
+
+
+def _shape(v) -> tuple:
+    return np.asarray(v, float).shape
+
+
+class LinearCfg(_M):
+    """A user's affine-in-theta plant x+ = A(th) x + B(th) u + E(th) + w (rlc_cli/plants/linear.py)."""
+
+    name: Literal["linear"]
+    description: str = ""
+    dt: PosFloat = 1.0
+    A0: Matrix
+    A: list[Matrix] = []
+    B0: Matrix
+    B: list[Matrix] = []
+    E0: Optional[list[float]] = None
+    E: list[list[float]] = []
+    theta_true: list[float]
+    prior_lower: Optional[list[float]] = None
+    prior_upper: Optional[list[float]] = None
+    w_max: Optional[list[Annotated[float, Field(ge=0)]]] = None
+    W_H: Optional[Matrix] = None
+    W_h: Optional[list[float]] = None
+    x_min: Optional[list[float]] = None
+    x_max: Optional[list[float]] = None
+    u_min: Optional[list[float]] = None
+    u_max: Optional[list[float]] = None
+    F: Optional[Matrix] = None
+    G: Optional[Matrix] = None
+    x0: Optional[list[float]] = None
+    x_ref: Optional[list[float]] = None
+    state_names: Optional[list[str]] = None
+    input_names: Optional[list[str]] = None
+    param_names: Optional[list[str]] = None
+    disturbance: Literal["uniform", "vertex", "none"] = "uniform"
+    cost: Optional[CostWeights] = None
+
+    def n_params(self) -> int:
+        return len(self.theta_true)
+
+    def theta_true0(self) -> np.ndarray:
+        return np.asarray(self.theta_true, float)
+
+    def default_prior(self):
+        if self.prior_lower is None or self.prior_upper is None:
+            return None
+        return np.asarray(self.prior_lower, float), np.asarray(self.prior_upper, float)
+
+    def x_bounds(self):
+        n = _shape(self.A0)[0]
+        hi = np.asarray(self.x_max, float) if self.x_max is not None else np.full(n, np.inf)
+        lo = np.asarray(self.x_min, float) if self.x_min is not None else -hi
+        return lo, hi
+
+    def u_bounds(self):
+        m = _shape(self.B0)[1]
+        hi = np.asarray(self.u_max, float) if self.u_max is not None else np.full(m, np.inf)
+        lo = np.asarray(self.u_min, float) if self.u_min is not None else -hi
+        return lo, hi
+
+    def W_polytope(self, n: int):
+        from .core.polytope import Polytope
+        if self.W_H is not None:
+            return Polytope(np.asarray(self.W_H, float), np.asarray(self.W_h, float))
+        w = np.asarray(self.w_max, float) if self.w_max is not None else np.zeros(n)
+        return Polytope.box(-w, w)
+
+    @model_validator(mode="after")
+    def _check(self):
+        from .core.polytope import Polytope
+        sA0 = _shape(self.A0)
+        if len(sA0) != 2 or sA0[0] != sA0[1] or sA0[0] == 0:
+            raise ValueError(f"A0: expected a square n x n matrix, got shape {sA0}")
+        n = sA0[0]
+        sB0 = _shape(self.B0)
+        if len(sB0) != 2 or sB0[0] != n or sB0[1] == 0:
+            raise ValueError(f"B0: expected shape ({n}, m) (n = {n} rows, from A0), got {sB0}")
+        m = sB0[1]
+        p = len(self.theta_true)
+        if p == 0:
+            raise ValueError("theta_true: at least one parameter is needed")
+        for key, lst, shp in (("A", self.A, (n, n)), ("B", self.B, (n, m)), ("E", self.E, (n,))):
+            if lst and len(lst) != p:
+                raise ValueError(f"{key}: expected one matrix per parameter ({p}, from theta_true), got {len(lst)}")
+            for i, M in enumerate(lst):
+                if _shape(M) != shp:
+                    raise ValueError(f"{key}: entry {i} must have shape {shp}, got {_shape(M)}")
+        if not (self.A or self.B or self.E):
+            raise ValueError("A: at least one of A, B, E must depend on theta (give A_i, B_i or E_i)")
+        for key, v, size in (("E0", self.E0, n), ("x0", self.x0, n), ("x_ref", self.x_ref, n),
+                             ("x_min", self.x_min, n), ("x_max", self.x_max, n), ("u_min", self.u_min, m),
+                             ("u_max", self.u_max, m), ("w_max", self.w_max, n)):
+            if v is not None and _shape(v) != (size,):
+                raise ValueError(f"{key}: expected {size} entries, got shape {_shape(v)}")
+        for key, names, size in (("state_names", self.state_names, n), ("input_names", self.input_names, m),
+                                 ("param_names", self.param_names, p)):
+            if names is not None and (len(names) != size or len(set(names)) != size):
+                raise ValueError(f"{key}: expected {size} distinct names, got {names}")
+        if self.W_H is not None or self.W_h is not None:
+            if self.W_H is None or self.W_h is None:
+                raise ValueError("W_H: give W_H and W_h together")
+            if _shape(self.W_H)[1:] != (n,) or _shape(self.W_h) != (_shape(self.W_H)[0],):
+                raise ValueError(f"W_H: expected shape (r, {n}) with W_h of r entries, got {_shape(self.W_H)} and "
+                                 f"{_shape(self.W_h)}")
+            if self.w_max is not None:
+                raise ValueError("w_max: give W as a box (w_max) or as W_H w <= W_h, not both")
+            if np.any(np.asarray(self.W_h, float) < 0):
+                raise ValueError("W_h: W must contain w = 0 (every entry of W_h must be >= 0)")
+            if not Polytope(np.asarray(self.W_H, float), np.asarray(self.W_h, float)).is_bounded():
+                raise ValueError("W_H: W is unbounded")
+        if self.F is not None:
+            if _shape(self.F)[1:] != (n,):
+                raise ValueError(f"F: expected shape (r, {n}), got {_shape(self.F)}")
+            if self.G is not None and _shape(self.G) != (_shape(self.F)[0], m):
+                raise ValueError(f"G: expected shape ({_shape(self.F)[0]}, {m}) (one row per row of F), got "
+                                 f"{_shape(self.G)}")
+        elif self.G is not None:
+            raise ValueError("G: give F (one row per constraint) with G")
+        lo, hi = self.x_bounds()
+        if np.any(lo >= hi):
+            raise ValueError(f"x_min: must be below x_max (x_min {lo.tolist()}, x_max {hi.tolist()})")
+        ulo, uhi = self.u_bounds()
+        if np.any(ulo >= uhi):
+            raise ValueError(f"u_min: must be below u_max (u_min {ulo.tolist()}, u_max {uhi.tolist()})")
+        # the state constraint set must be bounded (tube shapes X0 and gain bounds need it)
+        rows_H, rows_h = [], []
+        for i in range(n):
+            if np.isfinite(hi[i]):
+                rows_H.append(np.eye(n)[i]); rows_h.append(hi[i])
+            if np.isfinite(lo[i]):
+                rows_H.append(-np.eye(n)[i]); rows_h.append(-lo[i])
+        if self.F is not None:
+            G = np.asarray(self.G, float) if self.G is not None else np.zeros((_shape(self.F)[0], m))
+            for r, row in enumerate(np.asarray(self.F, float)):
+                if np.all(G[r] == 0):
+                    rows_H.append(row); rows_h.append(1.0)
+        if not rows_H or not Polytope(np.array(rows_H), np.array(rows_h)).is_bounded():
+            raise ValueError("x_max: the state constraint set is unbounded; bound every state with x_min/x_max or "
+                             "state rows of F")
+        x_ref = np.asarray(self.x_ref, float) if self.x_ref is not None else np.zeros(n)
+        x0 = np.asarray(self.x0, float) if self.x0 is not None else x_ref
+        if np.any(x0 > hi) or np.any(x0 < lo):
+            raise ValueError(f"x0: {x0.tolist()} violates the state bounds")
+        if np.any(x_ref >= hi) or np.any(x_ref <= lo):
+            raise ValueError(f"x_ref: {x_ref.tolist()} must lie strictly inside the state bounds")
+        if self.cost is not None:
+            for key, M, size in (("cost.Q", self.cost.Q, n), ("cost.R", self.cost.R, m)):
+                if (np.diag(M) if np.ndim(M) == 1 else np.asarray(M, float)).shape != (size, size):
+                    raise ValueError(f"{key}: expected {size} x {size} (or a diagonal of {size}), got {_shape(M)}")
+        return self
+
+
+class PluginCfg(BaseModel):
+    """A class from any importable package: `_target_: pkg.module.Class` plus the class's own settings, which its
+    `Config` (a pydantic model, optional) validates."""
+
+    model_config = ConfigDict(extra="allow", frozen=True, populate_by_name=True)
+    target: str = Field(alias="_target_")
+    name: str
+    description: str = ""
+
+    def settings(self):
+        return load_settings(self)
+
+
+def load_target(path: str):
+    import importlib
+    mod, _, attr = path.replace(":", ".").rpartition(".")
+    if not mod:
+        raise ValueError(f"_target_: {path!r} is not a dotted path pkg.module.Class")
+    try:
+        return getattr(importlib.import_module(mod), attr)
+    except (ImportError, AttributeError) as e:
+        raise ValueError(f"_target_: cannot import {path!r} ({type(e).__name__}: {e})") from None
+
+
+def load_settings(cfg: "PluginCfg"):
+    """The plugin's settings validated by its class's `Config` model (or a plain namespace without one)."""
+    from types import SimpleNamespace
+    cls = load_target(cfg.target)
+    data = {k: v for k, v in (cfg.model_extra or {}).items()}
+    data.update(name=cfg.name, description=cfg.description)
+    model = getattr(cls, "Config", None)
+    if isinstance(model, type) and issubclass(model, BaseModel):
+        try:
+            return model.model_validate(data)
+        except ValidationError as e:
+            err = e.errors()[0]
+            loc = ".".join(str(p) for p in err["loc"]) or "<root>"
+            raise ValueError(f"{loc}: {err['msg']} (got {err.get('input')!r})") from None
+    return SimpleNamespace(**data)
+
+
+def _tag(builtin: set[str]):
+    def pick(v):
+        d = v if isinstance(v, dict) else getattr(v, "__dict__", {})
+        if isinstance(v, PluginCfg) or (isinstance(d, dict) and "_target_" in d):
+            return "plugin"
+        name = d.get("name") if isinstance(d, dict) else getattr(v, "name", None)
+        return name if name in builtin else "unknown"
+    return pick
+
+
+Plant = Annotated[Union[Annotated[QuadrotorAltitudeCfg, Tag("quadrotor_altitude")], Annotated[LinearCfg, Tag("linear")],
+                        Annotated[PluginCfg, Tag("plugin")]],
+                  Discriminator(_tag({"quadrotor_altitude", "linear"}),
+                                custom_error_type="unknown_plant",
+                                custom_error_message="unknown plant: give a built-in name or a _target_ class")]
 
 
 # ---------------------------------------------------------------------------------------------- uncertainty
 class Prior(_M):
+    """Theta_0 as a box (lower, upper) or as H theta <= h (its bounding box seeds the hypercube/box estimator)."""
+
     lower: Optional[list[float]] = None
     upper: Optional[list[float]] = None
+    H: Optional[list[list[float]]] = None
+    h: Optional[list[float]] = None
+
+    def box(self):
+        if self.lower is not None:
+            return np.asarray(self.lower, float), np.asarray(self.upper, float)
+        if self.H is not None:
+            from .core.polytope import Polytope
+            return Polytope(np.asarray(self.H, float), np.asarray(self.h, float)).bounding_box()
+        return None
 
 
 class LMSCfg(_M):
@@ -134,7 +368,7 @@ class NominalMPCCfg(_MPCBase):
 
 class LambdaTubeCfg(_MPCBase):
     name: Literal["lambda_tube", "robust_tube"]
-    lam: Annotated[float, Field(gt=0, lt=1)] = 0.6
+    lam: Union[Annotated[float, Field(gt=0, lt=1)], Literal["auto"]] = 0.6
     sdp_rate: Optional[Annotated[float, Field(gt=0, lt=1)]] = 0.57
     rho_mode: Literal["min", "lambda", "kohler"] = "min"
     rowwise: bool = False
@@ -143,7 +377,7 @@ class LambdaTubeCfg(_MPCBase):
 
     @model_validator(mode="after")
     def _check(self):
-        if self.sdp_rate is not None and self.sdp_rate >= self.lam:
+        if self.sdp_rate is not None and self.lam != "auto" and self.sdp_rate >= self.lam:
             raise ValueError(f"sdp_rate: {self.sdp_rate} must be below lam={self.lam}: a lambda-contractive X0 "
                              "needs the closed loop to contract faster than lambda")
         if self.name == "robust_tube" and self.adapt:
@@ -151,7 +385,13 @@ class LambdaTubeCfg(_MPCBase):
         return self
 
 
-Controller = Annotated[Union[NominalMPCCfg, LambdaTubeCfg], Field(discriminator="name")]
+Controller = Annotated[Union[Annotated[NominalMPCCfg, Tag("nominal_mpc")], Annotated[LambdaTubeCfg, Tag("lambda_tube")],
+                             Annotated[LambdaTubeCfg, Tag("robust_tube")], Annotated[PluginCfg, Tag("plugin")]],
+                       Discriminator(_tag({"nominal_mpc", "lambda_tube", "robust_tube"}),
+                                     custom_error_type="unknown_controller",
+                                     custom_error_message="unknown controller: give a built-in name or a _target_ "
+                                                          "class")]
+TUBE_CONTROLLERS = {"lambda_tube", "robust_tube"}
 
 
 # ---------------------------------------------------------------------------------------------- scenario, runner
@@ -162,7 +402,15 @@ class MassDropCfg(_M):
     package_mass: Annotated[float, Field(ge=0)] = 0.005
 
 
-Scenario = Annotated[Union[MassDropCfg], Field(discriminator="name")]
+class NoScenarioCfg(_M):
+    name: Literal["none"]
+    description: str = ""
+
+    def events(self, t_prev: float, t: float) -> list[str]:
+        return []
+
+
+Scenario = Annotated[Union[MassDropCfg, NoScenarioCfg], Field(discriminator="name")]
 
 
 class RunnerCfg(_M):
@@ -196,28 +444,63 @@ class RunConfig(_M):
 
     @model_validator(mode="after")
     def _cross(self):
+        if isinstance(self.plant, PluginCfg):
+            self.plant.settings()  # imports the class and validates its settings (named errors)
+            return self._cross_controller(None)
         pr = self.uncertainty.prior
         if (pr.lower is None) != (pr.upper is None):
             raise ValueError("uncertainty.prior: give both lower and upper, or neither")
-        if pr.lower is not None:
-            lo, hi = np.asarray(pr.lower), np.asarray(pr.upper)
-            if lo.shape != hi.shape or lo.size != 1:
-                raise ValueError("uncertainty.prior: lower/upper must have one entry per parameter (1 for "
-                                 f"{self.plant.name})")
-            if np.any(lo >= hi):
-                raise ValueError(f"uncertainty.prior: empty, lower {pr.lower} >= upper {pr.upper}")
-            th = 1.0 / self.plant.mass
-            if not (lo[0] <= th <= hi[0]):
-                raise ValueError(f"uncertainty.prior: [{lo[0]}, {hi[0]}] does not contain the true theta = 1/m = "
-                                 f"{th:.4g}")
-        if self.controller.name == "nominal_mpc" and self.controller.theta is not None \
-                and len(self.controller.theta) != 1:
-            raise ValueError("controller.theta: must have one entry per parameter")
+        if (pr.H is None) != (pr.h is None):
+            raise ValueError("uncertainty.prior: give both H and h, or neither")
+        if pr.lower is not None and pr.H is not None:
+            raise ValueError("uncertainty.prior: give Theta_0 as a box (lower, upper) or as H theta <= h, not both")
+        p = self.plant.n_params()
+        if pr.H is not None:
+            H, h = np.asarray(pr.H, float), np.asarray(pr.h, float)
+            if H.ndim != 2 or H.shape[1] != p or h.shape != (H.shape[0],):
+                raise ValueError(f"uncertainty.prior: H must be r x {p} and h must have r entries (got {H.shape} and "
+                                 f"{h.shape})")
+            from .core.polytope import Polytope
+            P = Polytope(H, h)
+            if P.is_empty():
+                raise ValueError("uncertainty.prior: Theta_0 = {H theta <= h} is empty")
+            if not P.is_bounded():
+                raise ValueError("uncertainty.prior: Theta_0 = {H theta <= h} is unbounded")
+        box = pr.box() or self.plant.default_prior()
+        if box is None:
+            raise ValueError(f"uncertainty.prior: the {self.plant.name} plant has no prior; give "
+                             "uncertainty.prior.lower/upper (or H/h), or plant.prior_lower/prior_upper")
+        lo, hi = box
+        if lo.shape != (p,) or hi.shape != (p,):
+            raise ValueError(f"uncertainty.prior: lower/upper must have one entry per parameter ({p} for "
+                             f"{self.plant.name}), got {lo.size} and {hi.size}")
+        if np.any(lo >= hi):
+            raise ValueError(f"uncertainty.prior: empty, lower {lo.tolist()} is not below upper {hi.tolist()}")
+        th = self.plant.theta_true0()
+        inside = np.all(lo <= th) and np.all(th <= hi)
+        if pr.H is not None:
+            inside = inside and bool(np.all(np.asarray(pr.H) @ th <= np.asarray(pr.h) + 1e-12))
+        if not inside:
+            raise ValueError(f"uncertainty.prior: Theta_0 does not contain the true theta {np.round(th, 6).tolist()} "
+                             f"(box [{np.round(lo, 6).tolist()}, {np.round(hi, 6).tolist()}])")
+        if self.scenario.name == "mass_drop" and self.scenario.at is not None and self.plant.name != \
+                "quadrotor_altitude":
+            raise ValueError(f"scenario.at: mass_drop releases a package; the {self.plant.name} plant has no mass "
+                             "(use scenario=none)")
+        return self._cross_controller(p)
+
+    def _cross_controller(self, p):
+        c = self.controller
+        if isinstance(c, PluginCfg):
+            c.settings()
+            return self
+        if c.name == "nominal_mpc" and c.theta is not None and p is not None and len(c.theta) != p:
+            raise ValueError(f"controller.theta: must have one entry per parameter ({p})")
         return self
 
 
-_TAGS = {"quadrotor_altitude", "set_membership", "nominal_mpc", "lambda_tube", "robust_tube", "mass_drop",
-         "function-after[_check(), QuadrotorAltitudeCfg]"}
+_TAGS = {"quadrotor_altitude", "linear", "plugin", "set_membership", "nominal_mpc", "lambda_tube", "robust_tube",
+         "mass_drop", "none"}
 
 
 def _loc(err) -> str:

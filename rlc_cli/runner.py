@@ -29,11 +29,25 @@ from .core.design import TubeDesign, design_hash, design_tube
 
 PACKAGES = ("rlc-cli", "numpy", "scipy", "cvxpy", "piqp", "clarabel", "hydra-core", "omegaconf", "pydantic",
             "pyarrow", "pandas", "rerun-sdk", "typer")
-DESIGN_VERSION = "2"
+DESIGN_VERSION = "3"
 
-# run directory names: "<time>_<overrides>", or just "<time>" when there are no overrides
+
+
+def dir_suffix(overrides: str, limit: int = 120) -> str:
+    """Run directory names: "<time>_<overrides>", just "<time>" without overrides. "/" (nested groups, paths)
+    becomes "-"; names past `limit` characters are cut and end in a hash of the whole (filenames stop at 255 bytes;
+    the full overrides are in .hydra/overrides.yaml and meta.json)."""
+    if not overrides:
+        return ""
+    s = str(overrides).replace("/", "-")
+    if len(s) > limit:
+        import hashlib
+        s = s[:limit - 10] + "--" + hashlib.sha1(s.encode()).hexdigest()[:8]
+    return f"_{s}"
+
+
 if not OmegaConf.has_resolver("rlc_suffix"):
-    OmegaConf.register_new_resolver("rlc_suffix", lambda s: f"_{s}" if s else "")
+    OmegaConf.register_new_resolver("rlc_suffix", dir_suffix)
 
 
 # ---------------------------------------------------------------------------------------------- helpers
@@ -90,36 +104,53 @@ def _now() -> str:
 
 # ---------------------------------------------------------------------------------------------- build
 def build_plant(rc: RunConfig):
+    from .config import PluginCfg, load_target
+    from .plants.linear import LinearPlant
     from .plants.quadrotor_altitude import QuadrotorAltitude
     from .scenarios.mass_drop import MassDrop
-    scenario = {"mass_drop": MassDrop}[rc.scenario.name](rc.scenario)
-    plant = {"quadrotor_altitude": QuadrotorAltitude}[rc.plant.name](rc.plant, scenario)
-    return plant, scenario
+    from .scenarios.none import NoScenario
+    scenario = {"mass_drop": MassDrop, "none": NoScenario}[rc.scenario.name](rc.scenario)
+    if isinstance(rc.plant, PluginCfg):
+        return load_target(rc.plant.target)(rc.plant.settings(), scenario), scenario
+    if rc.plant.name == "linear":
+        return LinearPlant(rc.plant, scenario, prior=rc.uncertainty.prior.box() or rc.plant.default_prior()), scenario
+    return QuadrotorAltitude(rc.plant, scenario), scenario
 
 
 def control_problem(rc: RunConfig, plant) -> ControlProblem:
     pr = plant.problem()
-    prior = rc.uncertainty.prior
-    if prior.lower is not None:
-        pr = ControlProblem(**{**pr.__dict__, "theta_lo": np.asarray(prior.lower, float),
-                               "theta_hi": np.asarray(prior.upper, float)})
+    box = rc.uncertainty.prior.box()
+    if box is not None:
+        pr = ControlProblem(**{**pr.__dict__, "theta_lo": np.asarray(box[0], float),
+                               "theta_hi": np.asarray(box[1], float)})
+    n, m = pr.model.n, pr.model.m
+    if pr.Q is None or pr.R is None:
+        pr = ControlProblem(**{**pr.__dict__, "Q": np.eye(n) if pr.Q is None else pr.Q,
+                               "R": np.eye(m) if pr.R is None else pr.R})
     return pr
 
 
-def _weights(rc: RunConfig):
+def _weights(rc: RunConfig, problem: ControlProblem):
     c = rc.controller
-    Q = c.Q if c.Q is not None else rc.plant.cost.Q
-    R = c.R if c.R is not None else rc.plant.cost.R
     to = lambda v: np.diag(v) if np.ndim(v) == 1 else np.asarray(v, float)  # noqa: E731
-    return to(Q), to(R)
+    Q = to(c.Q) if getattr(c, "Q", None) is not None else problem.Q
+    R = to(c.R) if getattr(c, "R", None) is not None else problem.R
+    return Q, R
+
+
+def _problem_payload(problem: ControlProblem) -> dict:
+    """Everything numeric an offline design depends on (the cache key)."""
+    mod, cons = problem.model, problem.constraints
+    return {"A0": mod.A0, "A": mod.A, "B0": mod.B0, "B": mod.B, "E0": mod.E0, "E": mod.E, "dt": mod.dt,
+            "F": cons.F, "G": cons.G, "f": cons.f, "W_H": problem.W.H, "W_h": problem.W.h, "x_ref": problem.x_ref,
+            "theta_lo": problem.theta_lo, "theta_hi": problem.theta_hi}
 
 
 def tube_design(rc: RunConfig, problem: ControlProblem, cache_dir: Path | None) -> tuple[TubeDesign, str, bool]:
     """Offline design for a tube controller, cached by a hash of plant + uncertainty + method config."""
     c = rc.controller
-    Q, R = _weights(rc)
-    payload = {"v": DESIGN_VERSION, "plant": rc.plant.model_dump(exclude={"description", "x0", "disturbance"}),
-               "theta_lo": problem.theta_lo, "theta_hi": problem.theta_hi, "Q": Q, "R": R, "lam": c.lam,
+    Q, R = _weights(rc, problem)
+    payload = {"v": DESIGN_VERSION, "problem": _problem_payload(problem), "Q": Q, "R": R, "lam": c.lam,
                "sdp_rate": c.sdp_rate, "max_facets": c.max_facets}
     key = design_hash(payload)
     path = cache_dir / f"design-{key}.json" if cache_dir is not None else None
@@ -129,13 +160,41 @@ def tube_design(rc: RunConfig, problem: ControlProblem, cache_dir: Path | None) 
         except (ValueError, TypeError, KeyError):
             pass
     eta0 = float(np.max(problem.theta_hi - problem.theta_lo))
-    d = design_tube(problem.model, problem.constraints, problem.theta_vertices, problem.W, Q, R, problem.x_ref,
-                    0.5 * (problem.theta_lo + problem.theta_hi), c.lam, eta0, max_facets=c.max_facets,
-                    sdp_rate=c.sdp_rate)
+
+    def one(lam, rate):
+        return design_tube(problem.model, problem.constraints, problem.theta_vertices, problem.W, Q, R,
+                           problem.x_ref, 0.5 * (problem.theta_lo + problem.theta_hi), lam, eta0,
+                           max_facets=c.max_facets, sdp_rate=rate)
+    if c.lam == "auto":
+        d = auto_lambda(one, c.sdp_rate is not None)
+    else:
+        d = one(c.lam, c.sdp_rate)
     if path is not None:
         path.parent.mkdir(parents=True, exist_ok=True)
         _write_json(path, d.to_json())
     return d, key, False
+
+
+AUTO_LAMBDAS = (0.5, 0.6, 0.7, 0.8, 0.9, 0.95)
+
+
+def auto_lambda(design_fn, with_rate: bool) -> TubeDesign:
+    """`controller.lam=auto`: the contraction rate (from AUTO_LAMBDAS, SDP rate 0.95 lambda) whose design has the
+    smallest stationary tube relative to the terminal scaling, s_inf / a_f (feasibility near the reference needs
+    s_inf < a_f). Designs that fail are skipped; if all fail, the last error is raised."""
+    from .core.design import DesignError
+    best, err = None, None
+    for lam in AUTO_LAMBDAS:
+        try:
+            d = design_fn(lam, 0.95 * lam if with_rate else None)
+        except DesignError as e:
+            err = e
+            continue
+        if best is None or d.s_stationary / d.a_f < best.s_stationary / best.a_f:
+            best = d
+    if best is None:
+        raise err
+    return best
 
 
 @dataclass
@@ -156,11 +215,14 @@ class _CtlCfg:
 
 
 def build_controller(rc: RunConfig, plant, problem: ControlProblem, cache_dir: Path | None):
+    from .config import PluginCfg, load_target
     from .controllers.lambda_tube import LambdaTube
     from .controllers.nominal_mpc import NominalMPC
     from .controllers.robust_tube import RobustTube
     c = rc.controller
-    Q, R = _weights(rc)
+    if isinstance(c, PluginCfg):
+        return load_target(c.target)(problem, c.settings()), None, {}
+    Q, R = _weights(rc, problem)
     base = dict(horizon=c.horizon, Q=Q, R=R, solver_eps=c.solver.eps, solver_max_iter=c.solver.max_iter,
                 carry_over=c.carry_over)
     if c.name == "nominal_mpc":
@@ -235,7 +297,7 @@ def _loop(rc: RunConfig, run_dir: Path, run_id: str, meta: dict, meta_path: Path
     sn, un, pn = mod.state_names, mod.input_names, mod.param_names
     N = getattr(ctl, "N", None)
     tube_h = N if hasattr(ctl, "tube_rows") else None
-    Q, R = (np.diag(v) if np.ndim(v) == 1 else np.asarray(v, float) for v in (rc.plant.cost.Q, rc.plant.cost.R))
+    Q, R = problem.Q, problem.R
     pq_sink = None
     if rc.logging.parquet:
         pq_sink = ParquetSink(run_dir, run_id, step_schema(sn, un, pn, tube_h),
@@ -248,12 +310,16 @@ def _loop(rc: RunConfig, run_dir: Path, run_id: str, meta: dict, meta_path: Path
         rr_sink = RerunSink(run_dir / "recording.rrd", run_id, sn, un, pn, (lo, hi), problem.u_bounds,
                             problem.x_ref, {"controller": rc.controller.name, "plant": rc.plant.name,
                                             "scenario": rc.scenario.name, "seed": rc.seed},
-                            log_horizon=rc.logging.rerun_horizon)
-        rr_sink.static_world(float(problem.x_ref[0]), float(lo[0]), float(hi[0]))
+                            log_horizon=rc.logging.rerun_horizon, pose=getattr(plant, "pose", None))
+        if hasattr(plant, "pose"):
+            rr_sink.static_world(float(problem.x_ref[0]), float(lo[0]), float(hi[0]))
         sinks.append(rr_sink)
         rr_sink.set_time(0, 0, 0.0)
         rr_sink.event(f"run {run_id}: {rc.controller.name} on {rc.plant.name}, scenario {rc.scenario.name}")
-        if design is not None and not design.terminal_lhs <= design.a_f:
+        if design is not None and design.s_stationary >= design.a_f:
+            rr_sink.event(f"stationary tube {design.s_stationary:.3f} >= terminal scaling a_f {design.a_f:.3f}: the "
+                          "tube MPC cannot be feasible near the reference (try controller.lam=auto)", "ERROR")
+        if design is not None and np.isfinite(design.terminal_lhs) and not design.terminal_invariant:
             rr_sink.event(f"terminal set not invariant at the prior (bound {design.terminal_lhs:.3f} > a_f "
                           f"{design.a_f:.3f}); invariant once eta <= {design.eta_invariant:.4g}", "WARN")
 

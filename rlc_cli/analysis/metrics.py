@@ -81,8 +81,10 @@ def run_summary(rows, iters, param_names, problem, design, qp_size, rc) -> dict:
         s["design"] = {"n_facets_X0": int(design.H_x.shape[0]), "n_vertices_X0": int(design.vertices.shape[0]),
                        "lambda": design.lam, "w_bar": design.w_bar, "L_B": design.L_B, "a_f": design.a_f,
                        "terminal_lhs_at_prior": design.terminal_lhs,
-                       "terminal_invariant_at_prior": bool(design.terminal_lhs <= design.a_f + 1e-12),
-                       "eta_terminal_invariant": design.eta_invariant, "K": design.K.tolist()}
+                       "terminal_invariant_at_prior": (design.terminal_invariant if np.isfinite(design.terminal_lhs)
+                                                       else None),
+                       "eta_terminal_invariant": design.eta_invariant, "s_stationary_at_prior": design.s_stationary,
+                       "K": design.K.tolist()}
     return s
 
 
@@ -113,10 +115,14 @@ def print_summary(run_dir, s: dict) -> None:
         t.add_row("QP size", f"{s['qp_size'][0]} variables x {s['qp_size'][1]} rows")
     d = s.get("design")
     if d:
-        inv = ("yes" if d["terminal_invariant_at_prior"]
-               else f"no (invariant once eta <= {d['eta_terminal_invariant']:.4g})")
+        inv = {True: "yes", None: "not checked (no X0 vertices)"}.get(
+            d["terminal_invariant_at_prior"], f"no (invariant once eta <= {d['eta_terminal_invariant']:.4g})")
         t.add_row("tube design", f"X0 {d['n_facets_X0']} facets, lambda {d['lambda']:.3g}, w_bar {d['w_bar']:.4g}, "
+                                 f"stationary tube {d['s_stationary_at_prior']:.3g} (a_f {d['a_f']:.3g}), "
                                  f"terminal set invariant at the prior: {inv}")
+        if d["s_stationary_at_prior"] is not None and d["s_stationary_at_prior"] >= d["a_f"]:
+            t.add_row("[red]hint[/red]", "the stationary tube exceeds the terminal set: the tube MPC cannot be "
+                                          "feasible near the reference; try controller.lam=auto (or a larger lam)")
     if s.get("first_breach"):
         b = s["first_breach"]
         t.add_row("first breach", f"{b['kind']} at iteration {b['iteration']} step {b['step']} (t={b['t']:.2f} s)")

@@ -27,6 +27,8 @@ class ControlProblem:
     x_ref: np.ndarray
     x_bounds: tuple[np.ndarray, np.ndarray]  # box of admissible states (for gain bounds)
     u_bounds: tuple[np.ndarray, np.ndarray]
+    Q: np.ndarray | None = None  # the plant's performance weights (the cost every run is scored with)
+    R: np.ndarray | None = None
 
     @property
     def theta_vertices(self) -> np.ndarray:

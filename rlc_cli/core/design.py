@@ -18,7 +18,7 @@ from __future__ import annotations
 
 import hashlib
 import json
-from dataclasses import asdict, dataclass
+from dataclasses import asdict, dataclass, fields
 
 import cvxpy as cp
 import numpy as np
@@ -155,6 +155,7 @@ class TubeDesign:
     a_f: float  # terminal set {H_x (x - x_ref) + s <= a_f}
     terminal_lhs: float  # invariance check at the prior (<= a_f means invariant)
     eta_invariant: float  # the terminal set is invariant for every eta <= this (nan: not checked; -1: never)
+    s_stationary: float  # tube size the tube converges to at the reference with the prior set (must be < a_f)
     lyapunov_max_eig: float
     sdp_source: str
 
@@ -165,7 +166,16 @@ class TubeDesign:
     @staticmethod
     def from_json(d: dict) -> "TubeDesign":
         arr = {"K", "P", "H_x", "vertices", "c", "lam_rows", "w_tilde", "L_B_rows"}
-        return TubeDesign(**{k: (np.asarray(v, float) if k in arr else v) for k, v in d.items()})
+        names = {f.name for f in fields(TubeDesign)}
+        vals = {k: (np.asarray(v, float) if k in arr else (float("nan") if v is None else v))
+                for k, v in d.items() if k in names}
+        if vals["vertices"].size == 0:
+            vals["vertices"] = np.zeros((0, vals["K"].shape[1]))
+        return TubeDesign(**vals)
+
+    @property
+    def terminal_invariant(self) -> bool:
+        return bool(self.terminal_lhs <= self.a_f + 1e-12)
 
     def rho_kohler(self, model: AffineModel, theta_bar) -> np.ndarray:
         """rho_i(th_bar) = max_{x in X0} [H_x]_i A_cl(th_bar) x, exact through the X0 vertices."""
@@ -241,9 +251,21 @@ def design_tube(model: AffineModel, cons: Constraints, theta_vertices: np.ndarra
                 mid = 0.5 * (lo_e + hi_e)
                 lo_e, hi_e = (mid, hi_e) if terminal_lhs(*args, mid, theta_vertices, x_ref, a_f) <= a_f else (lo_e, mid)
             eta_inv = lo_e
+    s_inf = stationary_tube(model, H_x, float(lam_rows.max()), float(wt.max()), eta0, theta_design, x_ref)
     return TubeDesign(K=K, P=P, H_x=H_x, vertices=verts, c=c, lam=float(lam_rows.max()), lam_rows=lam_rows,
                       w_tilde=wt, w_bar=float(wt.max()), L_B=float(LB_rows.max()), L_B_rows=LB_rows, a_f=a_f,
-                      terminal_lhs=term, eta_invariant=eta_inv, lyapunov_max_eig=lyap, sdp_source=source)
+                      terminal_lhs=term, eta_invariant=eta_inv, s_stationary=s_inf, lyapunov_max_eig=lyap,
+                      sdp_source=source)
+
+
+def stationary_tube(model: AffineModel, H_x, lam: float, w_bar: float, eta: float, theta_bar, x_ref) -> float:
+    """s_inf = (w_bar + eta max_{i,j} [H_x]_i D(x_ref, u_ss(th_bar)) e_j) / (1 - lam): the size the LC tube settles
+    to while the system rests at the reference and the set is still the prior. A tube MPC is infeasible near the
+    reference unless s_inf < a_f."""
+    uss = model.steady_input(theta_bar, x_ref)
+    Dm = model.regressor(x_ref, uss)
+    growth = max(float(np.max(H_x @ Dm @ e)) for e in unit_cube_vertices(model.p))
+    return (w_bar + eta * growth) / (1.0 - lam)
 
 
 def terminal_lhs(model: AffineModel, H_x, K, verts, rho, w_bar, eta, theta_vertices, x_ref, a_f) -> float:

@@ -25,6 +25,10 @@ from ..core.models import AffineModel, Constraints, euler_affine, zoh_affine
 from ..core.polytope import Polytope
 
 
+def _mat(v) -> np.ndarray:
+    return np.diag(v) if np.ndim(v) == 1 else np.asarray(v, float)
+
+
 class QuadrotorAltitude:
     name = "quadrotor_altitude"
     state_names = ("z", "z_dot")
@@ -66,11 +70,12 @@ class QuadrotorAltitude:
         return ControlProblem(model=self.model, constraints=self.constraints, theta_lo=self.theta_lo,
                               theta_hi=self.theta_hi, W=self.W, x_ref=self.x_ref,
                               x_bounds=(np.array([c.z_min, -c.vz_max]), np.array([c.z_max, c.vz_max])),
-                              u_bounds=(np.array([0.0]), np.array([c.thrust_max])))
+                              u_bounds=(np.array([0.0]), np.array([c.thrust_max])),
+                              Q=_mat(c.cost.Q), R=_mat(c.cost.R))
 
     # ---------------------------------------------------------------- the truth
     def mass_at(self, t: float) -> float:
-        if self.scenario is not None:
+        if self.scenario is not None and hasattr(self.scenario, "mass"):
             return float(self.scenario.mass(t, self.cfg.mass))
         return float(self.cfg.mass)
 
@@ -90,6 +95,10 @@ class QuadrotorAltitude:
             return self.w_max * rng.choice([-1.0, 1.0], size=2)
         a = rng.uniform(-1.0, 1.0)  # acceleration
         return a * self.w_max
+
+    def pose(self, x) -> list[float]:
+        """Position of the vehicle in the 3D view (the altitude loop flies on the z axis)."""
+        return [0.0, 0.0, float(x[0])]
 
     def saturate(self, u) -> np.ndarray:
         return np.clip(np.asarray(u, float), 0.0, self.cfg.thrust_max)

@@ -1,7 +1,8 @@
 """Per-iteration parquet files, written atomically (temp file, fsync, rename): a file is complete or absent.
 
 Layout (docs/outputs.md): `steps/iter-NNNN.parquet` (one row per step) and `iterations.parquet` (one row per
-iteration, rewritten atomically after every iteration). The schema carries `rlc.schema_version` and the run id.
+iteration, rewritten atomically after every iteration). The schema metadata carries `rlc.schema_version` and
+`rlc.run` (controller, plant, seed); the run id is the `run_id` column.
 """
 
 from __future__ import annotations

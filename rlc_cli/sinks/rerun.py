@@ -26,7 +26,7 @@ import rerun.blueprint as rrb
 
 class RerunSink:
     def __init__(self, path: Path, run_id: str, state_names, input_names, param_names, x_bounds, u_bounds,
-                 x_ref, properties: dict, log_horizon: bool = True, deterministic: bool = False):
+                 x_ref, properties: dict, log_horizon: bool = True, deterministic: bool = False, pose=None):
         self.rec = rr.RecordingStream(application_id="rlc", recording_id=run_id, send_properties=not deterministic)
         if deterministic:
             self.rec.set_log_time_enabled(False)
@@ -34,6 +34,7 @@ class RerunSink:
         self.rec.save(str(path))
         self.sn, self.un, self.pn = list(state_names), list(input_names), list(param_names)
         self.log_horizon = log_horizon
+        self.pose = pose  # plant.pose(x) -> [x, y, z] for the 3D view (plants without one get no 3D view)
         self.x_ref = np.asarray(x_ref, float)
         rec = self.rec
         if not deterministic:
@@ -104,8 +105,9 @@ class RerunSink:
             rec.log("/tube/s_mean", rr.Scalars(float(np.mean(tube))))
             rec.log("/tube/size", rr.BarChart(np.asarray(tube, float)))
         # 3D: the vehicle at its altitude, the reference, the predicted tube centre along the horizon
-        z = float(x[0])
-        rec.log("/world/quadrotor", rr.Transform3D(translation=[0.0, 0.0, z]))
+        if self.pose is None:
+            return
+        rec.log("/world/quadrotor", rr.Transform3D(translation=self.pose(x)))
         rec.log("/world/quadrotor/body", rr.Boxes3D(half_sizes=[[0.046, 0.046, 0.01]], colors=[[80, 80, 80]]))
         rec.log("/world/quadrotor/thrust", rr.Arrows3D(origins=[[0, 0, 0]], vectors=[[0, 0, 0.3 * float(u[0])]],
                                                        colors=[[44, 160, 44]]))
