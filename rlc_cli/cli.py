@@ -34,7 +34,10 @@ MAX_VALIDATED_JOBS = 64
 def _complete_overrides(ctx: typer.Context, args: list[str], incomplete: str) -> list[str]:
     from hydra._internal.core_plugins.bash_completion import BashCompletion  # private API: hydra-core pinned <1.4
     from hydra.core.global_hydra import GlobalHydra
+    from .compose import searchpath_override
     words = [w for w in (ctx.params.get("overrides") or []) if w != incomplete]  # earlier tokens: ctx.params
+    sp = searchpath_override()
+    words = ([sp] if sp else []) + words
     try:
         with hydra_context():
             return BashCompletion(GlobalHydra.instance().config_loader())._query(
@@ -94,6 +97,7 @@ def validate_overrides(overrides: list[str], multirun: bool = False) -> None:
     """Compose and validate every job; raises typer.Exit(2) with a message naming the field."""
     from .compose import compose_data
     from .config import ConfigError, validate
+    from .runner import preflight
     try:
         jobs = expand_jobs(overrides, multirun)
     except Exception as e:  # noqa: BLE001 - override grammar errors
@@ -101,7 +105,7 @@ def validate_overrides(overrides: list[str], multirun: bool = False) -> None:
     with hydra_context():
         for job in jobs:
             try:
-                validate(compose_data(job))
+                preflight(validate(compose_data(job)))
             except ConfigError as e:
                 label = f" (job: {' '.join(job)})" if multirun else ""
                 _fail(f"{e}{label}")
@@ -129,6 +133,9 @@ def run(overrides: Annotated[Optional[list[str]], typer.Argument(
         validate_overrides(ovr, multirun)
     if not custom_cp:
         argv = ["--config-path", str(conf_dir()), *argv]
+    from .compose import with_searchpath
+    flags = [a for a in argv if a not in ovr]
+    argv = flags + with_searchpath(ovr)  # plugin config dirs (RLC_CONFIG_PATH, entry points) on the search path
     from .runner import hydra_entry
     old, sys.argv = sys.argv, ["rlc run", *argv]
     try:
@@ -139,25 +146,38 @@ def run(overrides: Annotated[Optional[list[str]], typer.Argument(
 
 @app.command("list")
 def list_options() -> None:
-    """Config groups and their options, with a one-line description each."""
+    """Config groups and their options (built-in and plugged-in), with a one-line description and the source."""
     import yaml
     from rich.console import Console
+    from rich.markup import escape
     from rich.table import Table
+
+    from .compose import plugin_dirs
     root = conf_dir()
     defaults = {}
     for entry in yaml.safe_load((root / "config.yaml").read_text()).get("defaults", []):
         if isinstance(entry, dict):
             defaults.update(entry)
     t = Table(title="rlc config groups (choose with group=option)")
-    for c in ("group", "option", "description"):
+    for c in ("group", "option", "description", "source"):
         t.add_column(c)
-    for group in sorted(p for p in root.iterdir() if p.is_dir()):
-        for f in sorted(group.glob("*.yaml")):
-            desc = (yaml.safe_load(f.read_text()) or {}).get("description", "")
-            mark = " (default)" if defaults.get(group.name) == f.stem else ""
-            t.add_row(group.name, f.stem + mark, desc)
-    t.add_row("hydra/launcher", "basic (default), joblib", "serial, or parallel local processes (-m only)")
-    Console().print(t)
+    for source, base in [("built-in", root), *[(s, d) for s, d in plugin_dirs()]]:
+        for f in sorted(base.rglob("*.yaml")):
+            rel = f.relative_to(base).with_suffix("")
+            if len(rel.parts) < 2:
+                continue
+            group, option = rel.parts[0], "/".join(rel.parts[1:])
+            try:
+                data = yaml.safe_load(f.read_text()) or {}
+            except yaml.YAMLError:
+                data = {"description": "(unreadable yaml)"}
+            desc = data.get("description", "") if isinstance(data, dict) else ""
+            if isinstance(data, dict) and data.get("_target_"):
+                desc = f"{desc} (class {data['_target_']})".strip()
+            mark = " (default)" if source == "built-in" and defaults.get(group) == option else ""
+            t.add_row(group, option + mark, escape(desc), source if source == "built-in" else f"{source}: {base}")
+    t.add_row("hydra/launcher", "basic (default), joblib", "serial, or parallel local processes (-m only)", "hydra")
+    Console(width=max(160, Console().width)).print(t)
 
 
 @app.command()
@@ -200,6 +220,29 @@ def show(run_dir: Annotated[Path, typer.Argument(help="a run directory (runs/<da
                    if p.is_file() and not any(part.startswith(".") for part in p.relative_to(run_dir).parts))
     con.print("files: " + ", ".join(f"{p.relative_to(run_dir)} ({p.stat().st_size / 1024:.1f} KiB)"
                                     for p in files))
+
+
+@app.command()
+def new(kind: Annotated[str, typer.Argument(help="controller or plant")],
+        name: Annotated[str, typer.Argument(help="lower-case identifier, e.g. my_tube")],
+        dir: Annotated[Path, typer.Option("--dir", help="the package directory to write into")] = Path("my_rlc"),
+        force: Annotated[bool, typer.Option(help="overwrite existing files")] = False) -> None:
+    """Scaffold a controller or plant in your package: the class, its yaml and a closed-loop test."""
+    from .scaffold import scaffold
+    try:
+        written = scaffold(kind, name, dir, force=force)
+    except (ValueError, FileExistsError) as e:
+        typer.echo(f"rlc: {e}", err=True)
+        raise typer.Exit(code=2) from None
+    pkg = dir.resolve()
+    for p in written:
+        typer.echo(f"wrote {p}")
+    group = "controller" if kind == "controller" else "plant"
+    extra = " controller=nominal_mpc scenario=none" if kind == "plant" else ""
+    typer.echo(f"\nuse it:\n  export RLC_CONFIG_PATH={pkg / 'conf'} PYTHONPATH={pkg.parent}\n"
+               f"  rlc run {group}={pkg.name}/{name}{extra}"
+               f"\nor install the package (pip install -e {pkg.parent}): its rlc_cli.plugins entry point adds the "
+               f"configs.\ntest it: pytest {pkg / 'tests'}")
 
 
 @app.command()

@@ -1,7 +1,12 @@
 """Where the configs live and how one job's config is composed outside `@hydra.main` (validation, tests, bench).
 
 The packaged `rlc_cli/conf` is the primary config directory (so `rlc` works from any directory after a plain
-`pip install`); `RLC_CONF_DIR` points elsewhere.
+`pip install`); `RLC_CONF_DIR` replaces it. Extra config directories (a user's own plants and controllers) are
+added to Hydra's search path from
+  * `RLC_CONFIG_PATH` (directories separated by the OS path separator),
+  * installed packages that declare an entry point in the group `rlc_cli.plugins`; the entry point names an
+    object that is a directory (str/Path), a callable returning one, or a module (its `conf/` directory),
+  * `hydra.searchpath=[...]` on the command line (Hydra's own mechanism; merged with the above).
 """
 
 from __future__ import annotations
@@ -9,6 +14,51 @@ from __future__ import annotations
 import os
 from contextlib import contextmanager
 from pathlib import Path
+
+
+PLUGIN_GROUP = "rlc_cli.plugins"
+
+
+def plugin_dirs() -> list[tuple[str, Path]]:
+    """(source, directory) for every extra config directory, in search order."""
+    import importlib.metadata as md
+    import types
+    out: list[tuple[str, Path]] = []
+    for d in filter(None, os.environ.get("RLC_CONFIG_PATH", "").split(os.pathsep)):
+        out.append(("RLC_CONFIG_PATH", Path(d).expanduser().resolve()))
+    for ep in md.entry_points(group=PLUGIN_GROUP):
+        try:
+            obj = ep.load()
+        except Exception:  # noqa: BLE001 - a broken plugin must not break rlc
+            continue
+        if isinstance(obj, types.ModuleType):
+            obj = Path(obj.__file__).parent / "conf"
+        elif callable(obj):
+            obj = obj()
+        out.append((f"plugin {ep.name}", Path(obj).resolve()))
+    return [(s, d) for s, d in out if d.is_dir()]
+
+
+def searchpath_override(user: list[str] | None = None) -> str | None:
+    """The `hydra.searchpath=[...]` override for the plugin directories (plus the user's own entries)."""
+    entries = list(user or []) + [f"file://{d}" for _, d in plugin_dirs()]
+    if not entries:
+        return None
+    return "hydra.searchpath=[" + ",".join(entries) + "]"
+
+
+def with_searchpath(overrides: list[str]) -> list[str]:
+    """`overrides` with the plugin directories merged into (or appended as) a hydra.searchpath override."""
+    user, rest = None, []
+    for o in overrides:
+        if o.startswith("hydra.searchpath="):
+            from hydra.core.override_parser.overrides_parser import OverridesParser
+            val = OverridesParser.create().parse_override(o).value()
+            user = [str(v) for v in (val if isinstance(val, list) else [val])]
+        else:
+            rest.append(o)
+    sp = searchpath_override(user)
+    return rest + ([sp] if sp else [])
 
 
 def conf_dir() -> Path:
@@ -35,7 +85,7 @@ def compose_data(overrides) -> dict:
     `hydra_context()`)."""
     from hydra import compose
     from omegaconf import OmegaConf, open_dict
-    cfg = compose(config_name="config", overrides=list(overrides))
+    cfg = compose(config_name="config", overrides=with_searchpath(list(overrides)))
     with open_dict(cfg):
         if "out_dir" in cfg:
             del cfg["out_dir"]

@@ -445,7 +445,10 @@ class RunConfig(_M):
     @model_validator(mode="after")
     def _cross(self):
         if isinstance(self.plant, PluginCfg):
-            self.plant.settings()  # imports the class and validates its settings (named errors)
+            try:
+                self.plant.settings()  # imports the class and validates its settings (named errors)
+            except ValueError as e:
+                raise ValueError(f"plant.{e}") from None
             return self._cross_controller(None)
         pr = self.uncertainty.prior
         if (pr.lower is None) != (pr.upper is None):
@@ -492,7 +495,10 @@ class RunConfig(_M):
     def _cross_controller(self, p):
         c = self.controller
         if isinstance(c, PluginCfg):
-            c.settings()
+            try:
+                c.settings()
+            except ValueError as e:
+                raise ValueError(f"controller.{e}") from None
             return self
         if c.name == "nominal_mpc" and c.theta is not None and p is not None and len(c.theta) != p:
             raise ValueError(f"controller.theta: must have one entry per parameter ({p})")

@@ -175,6 +175,34 @@ def tube_design(rc: RunConfig, problem: ControlProblem, cache_dir: Path | None) 
     return d, key, False
 
 
+def preflight(rc: RunConfig) -> None:
+    """Checks that need the built plant (run by `rlc run` before Hydra creates any directory): the parameter
+    dimensions, theta*(0) in Theta_0 (plugin plants too), and for tube controllers the offline design (SDP, X0),
+    which is then cached for the run. Raises ConfigError naming the part that fails."""
+    from .config import TUBE_CONTROLLERS, ConfigError
+    from .core.design import DesignError
+    try:
+        plant, _ = build_plant(rc)
+        problem = control_problem(rc, plant)
+    except (ValueError, TypeError) as e:
+        raise ConfigError(f"invalid config:\n  plant: {e}") from None
+    p = problem.model.p
+    if problem.theta_lo is None or problem.theta_lo.shape != (p,) or problem.theta_hi.shape != (p,):
+        raise ConfigError(f"invalid config:\n  uncertainty.prior: Theta_0 needs {p} bounds per side for "
+                          f"{rc.plant.name}")
+    th = plant.theta_true(0.0)
+    if np.any(th < problem.theta_lo) or np.any(th > problem.theta_hi):
+        raise ConfigError(f"invalid config:\n  uncertainty.prior: Theta_0 does not contain the true theta "
+                          f"{np.round(th, 6).tolist()}")
+    if rc.controller.name in TUBE_CONTROLLERS and not hasattr(rc.controller, "target"):
+        cache = Path(rc.runner.cache_dir) if rc.runner.cache_dir else None
+        try:
+            tube_design(rc, problem, cache)
+        except DesignError as e:
+            raise ConfigError(f"invalid config:\n  plant: the prestabilising/tube design for {rc.controller.name} "
+                              f"is infeasible: {e}") from None
+
+
 AUTO_LAMBDAS = (0.5, 0.6, 0.7, 0.8, 0.9, 0.95)
 
 
@@ -325,6 +353,9 @@ def _loop(rc: RunConfig, run_dir: Path, run_id: str, meta: dict, meta_path: Path
 
     cons = problem.constraints
     steps, dt = rc.runner.steps, mod.dt
+    info_defaults = {"solved": True, "status": "ok", "solve_ms": 0.0, "iterations": 0, "objective": float("nan"),
+                     "theta_hat": 0.5 * (problem.theta_lo + problem.theta_hi), "theta_lo": problem.theta_lo,
+                     "theta_hi": problem.theta_hi}
     iters: list[dict] = []
     all_rows: list[dict] = []
     progress = _progress(rc, quiet)
@@ -345,7 +376,7 @@ def _loop(rc: RunConfig, run_dir: Path, run_id: str, meta: dict, meta_path: Path
                 dec = ctl.step(k, x)
                 u = np.asarray(dec.u, float)
                 u_app = plant.saturate(u)
-                info = dec.info
+                info = {**info_defaults, **dec.info}
                 margins = cons.margins(x, u)  # the controller's decision is audited, not the actuator's clip
                 uss_true = mod.steady_input(th_true, problem.x_ref)
                 dx, du = x - problem.x_ref, u_app - uss_true
