@@ -250,6 +250,70 @@ class LinearCfg(_M):
         return self
 
 
+class ControlAffineCfg(_M):
+    """x+ = x + F(x, u) + G(x, u) th + d from callables (rlc_cli/plants/control_affine.py)."""
+
+    name: Literal["control_affine"]
+    description: str = ""
+    dt: PosFloat = 1.0
+    F: str
+    G: str
+    theta_true: list[float]
+    prior_lower: Optional[list[float]] = None
+    prior_upper: Optional[list[float]] = None
+    d_max: list[Annotated[float, Field(ge=0)]]
+    x_min: Optional[list[float]] = None
+    x_max: list[float]
+    u_min: Optional[list[float]] = None
+    u_max: list[float]
+    x0: list[float]
+    x_ref: Optional[list[float]] = None
+    state_names: Optional[list[str]] = None
+    input_names: Optional[list[str]] = None
+    param_names: Optional[list[str]] = None
+    disturbance: Literal["uniform", "vertex", "none"] = "uniform"
+
+    def n_params(self) -> int:
+        return len(self.theta_true)
+
+    def theta_true0(self) -> np.ndarray:
+        return np.asarray(self.theta_true, float)
+
+    def default_prior(self):
+        if self.prior_lower is None or self.prior_upper is None:
+            return None
+        return np.asarray(self.prior_lower, float), np.asarray(self.prior_upper, float)
+
+    def x_bounds(self):
+        hi = np.asarray(self.x_max, float)
+        return (np.asarray(self.x_min, float) if self.x_min is not None else -hi), hi
+
+    def u_bounds(self):
+        hi = np.asarray(self.u_max, float)
+        return (np.asarray(self.u_min, float) if self.u_min is not None else -hi), hi
+
+    @model_validator(mode="after")
+    def _check(self):
+        n, m = len(self.x_max), len(self.u_max)
+        for key in ("F", "G"):
+            try:
+                fn = load_target(getattr(self, key))
+            except ValueError as e:
+                raise ValueError(f"{key}: {str(e).split(': ', 1)[-1]}") from None
+            if not callable(fn):
+                raise ValueError(f"{key}: {getattr(self, key)!r} is not callable")
+        for key, v, size in (("x_min", self.x_min, n), ("x0", self.x0, n), ("x_ref", self.x_ref, n),
+                             ("d_max", self.d_max, n), ("u_min", self.u_min, m)):
+            if v is not None and len(v) != size:
+                raise ValueError(f"{key}: expected {size} entries, got {len(v)}")
+        lo, hi = self.x_bounds()
+        if np.any(lo >= hi):
+            raise ValueError("x_min: must be below x_max")
+        if np.any(np.asarray(self.x0) < lo) or np.any(np.asarray(self.x0) > hi):
+            raise ValueError(f"x0: {self.x0} violates the state bounds")
+        return self
+
+
 class PluginCfg(BaseModel):
     """A class from any importable package: `_target_: pkg.module.Class` plus the class's own settings, which its
     `Config` (a pydantic model, optional) validates."""
@@ -302,8 +366,8 @@ def _tag(builtin: set[str]):
 
 
 Plant = Annotated[Union[Annotated[QuadrotorAltitudeCfg, Tag("quadrotor_altitude")], Annotated[LinearCfg, Tag("linear")],
-                        Annotated[PluginCfg, Tag("plugin")]],
-                  Discriminator(_tag({"quadrotor_altitude", "linear"}),
+                        Annotated[ControlAffineCfg, Tag("control_affine")], Annotated[PluginCfg, Tag("plugin")]],
+                  Discriminator(_tag({"quadrotor_altitude", "linear", "control_affine"}),
                                 custom_error_type="unknown_plant",
                                 custom_error_message="unknown plant: give a built-in name or a _target_ class")]
 
@@ -368,7 +432,7 @@ class NominalMPCCfg(_MPCBase):
 
 class LambdaTubeCfg(_MPCBase):
     name: Literal["lambda_tube", "robust_tube"]
-    lam: Union[Annotated[float, Field(gt=0, lt=1)], Literal["auto"]] = 0.6
+    lam: Union[Annotated[float, Field(gt=0, lt=1)], Literal["auto"]] = "auto"
     sdp_rate: Optional[Annotated[float, Field(gt=0, lt=1)]] = 0.57
     rho_mode: Literal["min", "lambda", "kohler"] = "min"
     rowwise: bool = False
@@ -505,8 +569,8 @@ class RunConfig(_M):
         return self
 
 
-_TAGS = {"quadrotor_altitude", "linear", "plugin", "set_membership", "nominal_mpc", "lambda_tube", "robust_tube",
-         "mass_drop", "none"}
+_TAGS = {"quadrotor_altitude", "linear", "control_affine", "plugin", "set_membership", "nominal_mpc", "lambda_tube",
+         "robust_tube", "mass_drop", "none"}
 
 
 def _loc(err) -> str:

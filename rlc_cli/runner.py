@@ -112,6 +112,10 @@ def build_plant(rc: RunConfig):
     scenario = {"mass_drop": MassDrop, "none": NoScenario}[rc.scenario.name](rc.scenario)
     if isinstance(rc.plant, PluginCfg):
         return load_target(rc.plant.target)(rc.plant.settings(), scenario), scenario
+    if rc.plant.name == "control_affine":
+        from .plants.control_affine import ControlAffinePlant
+        return ControlAffinePlant(rc.plant, scenario, prior=rc.uncertainty.prior.box() or rc.plant.default_prior()), \
+            scenario
     if rc.plant.name == "linear":
         return LinearPlant(rc.plant, scenario, prior=rc.uncertainty.prior.box() or rc.plant.default_prior()), scenario
     return QuadrotorAltitude(rc.plant, scenario), scenario
@@ -190,6 +194,13 @@ def preflight(rc: RunConfig) -> None:
     if problem.theta_lo is None or problem.theta_lo.shape != (p,) or problem.theta_hi.shape != (p,):
         raise ConfigError(f"invalid config:\n  uncertainty.prior: Theta_0 needs {p} bounds per side for "
                           f"{rc.plant.name}")
+    from .core.models import AffineModel
+    builtin_linear = {"nominal_mpc", "lambda_tube", "robust_tube"}
+    if not isinstance(problem.model, AffineModel) and rc.controller.name in builtin_linear and \
+            not hasattr(rc.controller, "target"):
+        raise ConfigError(f"invalid config:\n  controller: {rc.controller.name} needs an affine-in-theta linear model; "
+                          f"the {rc.plant.name} plant gives x+ = x + F(x,u) + G(x,u) theta (use a controller for "
+                          "control-affine models, e.g. a plugin)")
     th = plant.theta_true(0.0)
     if np.any(th < problem.theta_lo) or np.any(th > problem.theta_hi):
         raise ConfigError(f"invalid config:\n  uncertainty.prior: Theta_0 does not contain the true theta "

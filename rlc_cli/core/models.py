@@ -122,3 +122,34 @@ def euler_affine(Ac, Bc0, Bc, ec0, ec, dt: float) -> tuple[np.ndarray, ...]:
     n = Ac.shape[0]
     return (np.eye(n) + dt * Ac, dt * np.asarray(Bc0, float), dt * np.asarray(Bc, float),
             dt * np.asarray(ec0, float), dt * np.asarray(ec, float))
+
+
+@dataclass(frozen=True)
+class ControlAffineModel:
+    """x+ = x + F(x, u) + G(x, u) th + d  (the class of the dissertation's chapters 3 and 4).
+
+    F: (x, u) -> R^n and G: (x, u) -> R^{n x p} are Python callables. In regressor notation (thesis eqs. 2.6-2.7)
+    D(x, u) = G(x, u) and d(x+, x, u) = x + F(x, u) - x+, so set-membership identification applies unchanged.
+    """
+
+    F: object
+    G: object
+    n: int
+    m: int
+    p: int
+    state_names: tuple[str, ...] = ()
+    input_names: tuple[str, ...] = ()
+    param_names: tuple[str, ...] = ()
+    dt: float = 1.0
+    meta: dict = field(default_factory=dict)
+
+    def regressor(self, x, u) -> np.ndarray:
+        return np.asarray(self.G(np.asarray(x, float), np.asarray(u, float)), float).reshape(self.n, self.p)
+
+    def offset(self, x_next, x, u) -> np.ndarray:
+        x = np.asarray(x, float)
+        return x + np.asarray(self.F(x, np.asarray(u, float)), float).reshape(self.n) - np.asarray(x_next, float)
+
+    def step(self, x, u, th) -> np.ndarray:
+        x, u = np.asarray(x, float), np.asarray(u, float)
+        return x + np.asarray(self.F(x, u), float).reshape(self.n) + self.regressor(x, u) @ np.asarray(th, float)

@@ -3,8 +3,8 @@ description: "Lambda-contractive tube RAMPC (Koehler et al.), the variant flown 
 horizon: 20
 Q: null            # null: the plant's cost weights
 R: null
-lam: 0.6           # contraction rate of X0 over Theta_0 (auto: pick the rate with the smallest stationary tube)
-sdp_rate: 0.57     # ellipsoidal contraction imposed in SDP (2.19) so that a lam-contractive X0 exists; null: plain (2.19)
+lam: auto          # contraction rate of X0 over Theta_0; auto: the rate (0.5..0.95) with the smallest stationary tube relative to the terminal set (0.6, the flight code's value, for the altitude loop)
+sdp_rate: 0.57     # SDP (2.19) plus A_cl'P A_cl <= rate^2 P so a lam-contractive X0 exists (lam=auto uses 0.95 lam); null: plain (2.19)
 rho_mode: min      # min(lambda, rho(theta_bar)+eta L_B) | lambda | kohler
 rowwise: false     # row-wise rho_i, w_i (less conservative, more rows)
 adapt: true
