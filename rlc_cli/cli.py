@@ -145,7 +145,8 @@ def run(overrides: Annotated[Optional[list[str]], typer.Argument(
 
 
 @app.command("list")
-def list_options() -> None:
+def list_options(plain: Annotated[bool, typer.Option("--plain", help="tab-separated lines instead of a table")]
+                 = False) -> None:
     """Config groups and their options (built-in and plugged-in), with a one-line description and the source."""
     import yaml
     from rich.console import Console
@@ -158,9 +159,7 @@ def list_options() -> None:
     for entry in yaml.safe_load((root / "config.yaml").read_text()).get("defaults", []):
         if isinstance(entry, dict):
             defaults.update(entry)
-    t = Table(title="rlc config groups (choose with group=option)")
-    for c in ("group", "option", "description", "source"):
-        t.add_column(c)
+    rows = []
     for source, base in [("built-in", root), *[(s, d) for s, d in plugin_dirs()]]:
         for f in sorted(base.rglob("*.yaml")):
             rel = f.relative_to(base).with_suffix("")
@@ -175,8 +174,17 @@ def list_options() -> None:
             if isinstance(data, dict) and data.get("_target_"):
                 desc = f"{desc} (class {data['_target_']})".strip()
             mark = " (default)" if source == "built-in" and defaults.get(group) == option else ""
-            t.add_row(group, option + mark, escape(desc), source if source == "built-in" else f"{source}: {base}")
-    t.add_row("hydra/launcher", "basic (default), joblib", "serial, or parallel local processes (-m only)", "hydra")
+            rows.append((group, option + mark, desc, source if source == "built-in" else f"{source}: {base}"))
+    rows.append(("hydra/launcher", "basic (default), joblib", "serial, or parallel local processes (-m only)", "hydra"))
+    if plain:
+        for r in rows:
+            typer.echo("\t".join(r))
+        return
+    t = Table(title="rlc config groups (choose with group=option)")
+    for c in ("group", "option", "description", "source"):
+        t.add_column(c)
+    for r in rows:
+        t.add_row(*(escape(c) for c in r))
     Console(width=max(160, Console().width)).print(t)
 
 

@@ -398,7 +398,7 @@ class LMSCfg(_M):
 class SetMembershipCfg(_M):
     name: Literal["set_membership"]
     description: str = ""
-    shape: Literal["hypercube"] = "hypercube"
+    shape: Literal["hypercube", "box"] = "hypercube"
     prior: Prior = Prior()
     lms: LMSCfg = LMSCfg()
 

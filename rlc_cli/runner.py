@@ -209,7 +209,7 @@ def preflight(rc: RunConfig) -> None:
         cache = Path(rc.runner.cache_dir) if rc.runner.cache_dir else None
         try:
             tube_design(rc, problem, cache)
-        except DesignError as e:
+        except (DesignError, RuntimeError) as e:
             raise ConfigError(f"invalid config:\n  plant: the prestabilising/tube design for {rc.controller.name} "
                               f"is infeasible: {e}") from None
 
@@ -226,7 +226,7 @@ def auto_lambda(design_fn, with_rate: bool) -> TubeDesign:
     for lam in AUTO_LAMBDAS:
         try:
             d = design_fn(lam, 0.95 * lam if with_rate else None)
-        except DesignError as e:
+        except (DesignError, RuntimeError) as e:  # RuntimeError: an LP of the design failed numerically
             err = e
             continue
         if best is None or d.s_stationary / d.a_f < best.s_stationary / best.a_f:
@@ -251,6 +251,7 @@ class _CtlCfg:
     mu_policy: str = "enforce"
     rowwise: bool = False
     rho_mode: str = "min"
+    set_shape: str = "hypercube"
 
 
 def build_controller(rc: RunConfig, plant, problem: ControlProblem, cache_dir: Path | None):
@@ -274,7 +275,7 @@ def build_controller(rc: RunConfig, plant, problem: ControlProblem, cache_dir: P
         return NominalMPC(problem, _CtlCfg(**base), theta), None, {}
     design, key, cached = tube_design(rc, problem, cache_dir)
     cfg = _CtlCfg(**base, adapt=c.adapt, mu=rc.uncertainty.lms.mu, mu_policy=rc.uncertainty.lms.policy,
-                  rowwise=c.rowwise, rho_mode=c.rho_mode)
+                  rowwise=c.rowwise, rho_mode=c.rho_mode, set_shape=rc.uncertainty.shape)
     cls = RobustTube if c.name == "robust_tube" else LambdaTube
     return cls(problem, cfg, design), design, {"hash": key, "cached": cached}
 
@@ -389,7 +390,8 @@ def _loop(rc: RunConfig, run_dir: Path, run_id: str, meta: dict, meta_path: Path
                 u_app = plant.saturate(u)
                 info = {**info_defaults, **dec.info}
                 margins = cons.margins(x, u)  # the controller's decision is audited, not the actuator's clip
-                uss_true = mod.steady_input(th_true, problem.x_ref)
+                uss_true = (mod.steady_input(th_true, problem.x_ref) if hasattr(mod, "steady_input")
+                            else np.zeros(mod.m))  # control-affine models: the input itself is penalised
                 dx, du = x - problem.x_ref, u_app - uss_true
                 stage = float(dx @ Q @ dx + du @ R @ du)
                 lo_, hi_ = info["theta_lo"], info["theta_hi"]

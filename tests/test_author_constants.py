@@ -118,6 +118,7 @@ def test_qp_size_matches_flight_code_layout(constants):
                         np.zeros(2), [d["theta_bar0"]], 0.6, 10.01, K=K, P=P, H_x=H)
     for rowwise, size in ((True, (125, 615)), (False, (125, 255))):
         cfg = NS(horizon=20, Q=np.diag(d["Q_diag"]), R=np.array(d["R"]), adapt=True, mu=None, mu_policy="warn",
-                 rowwise=rowwise, rho_mode="lambda", solver_eps=1e-8, solver_max_iter=200, carry_over=True)
+                 rowwise=rowwise, rho_mode="lambda", solver_eps=1e-8, solver_max_iter=200, carry_over=True,
+                 set_shape="hypercube")
         ctl = LambdaTube(pr, cfg, des)
         assert ctl.qp.size == size

@@ -1,7 +1,8 @@
 """LC: lambda-contractive (fixed-shape) tube RAMPC of Köhler et al. (CDC 2019), the variant flown in the thesis
 author's code (spec C.2, thesis sec. 2.6; cost: thesis eqs. 2.22-2.23; learning: eqs. 2.8-2.12, 2.20-2.21).
 
-Parameter set: hypercube Theta_k = th_bar_k (+) eta_k B (spec A.3, nested). Tube X_{l|k} = x_bar_l (+) s_l X0,
+Parameter set: hypercube Theta_k = th_bar_k (+) eta_k B (spec A.3, nested; `uncertainty.shape=box` generalises it
+to a box th_bar_k (+) diag(eta_k) B with one width per parameter). Tube X_{l|k} = x_bar_l (+) s_l X0,
 X0 = {x : H_x x <= 1} lambda-contractive over Theta_0. With u = K x + v:
 
     min  sum_{l<N} ||x_hat_l - x_ref||_Q^2 + ||K x_hat_l + v_l - u_ss(th_hat_k)||_R^2 + ||x_hat_N - x_ref||_P^2
@@ -46,7 +47,7 @@ class LambdaTube:
         self.K, self.Pf = design.K, design.P
         self.adapt = bool(cfg.adapt)
         self.sme = SetMembership(m, problem.W.H, problem.W.h, problem.theta_lo, problem.theta_hi,
-                                 shape="hypercube", enabled=self.adapt)
+                                 shape=cfg.set_shape, enabled=self.adapt)
         xv = box_vertices(*problem.x_bounds)
         uv = box_vertices(*problem.u_bounds)
         self.sup_D2 = lms_gain_bound(m, xv, uv)
@@ -58,9 +59,9 @@ class LambdaTube:
         self.w = design.w_tilde if cfg.rowwise else np.full(self.n_H, design.w_bar)
         self.tube_rows = self._tube_rows()
         self._row_facet = np.array([r[0] for r in self.tube_rows])
-        self._Cx = np.array([r[1] for r in self.tube_rows])
-        self._Cv = np.array([r[2] for r in self.tube_rows])
-        self._ce = np.array([r[3] for r in self.tube_rows])
+        self._Cx = np.array([r[1] for r in self.tube_rows])  # (rows, p, n)
+        self._Cv = np.array([r[2] for r in self.tube_rows])  # (rows, p, m)
+        self._ce = np.array([r[3] for r in self.tube_rows])  # (rows, p)
         self._w_rows = self.w[self._row_facet]
         self._rho_cache: tuple[np.ndarray, float, np.ndarray] | None = None
         self._layout()
@@ -70,27 +71,29 @@ class LambdaTube:
         self._shift = 0
 
     # ------------------------------------------------------------------ tube rows
-    def _tube_rows(self) -> list[tuple[int, np.ndarray, np.ndarray, float]]:
-        """(facet i, c_x, c_v, c_e) with [H_x]_i D(x, K x + v) e_j = c_x x + c_v v + c_e, for every facet and vertex.
+    def _tube_rows(self) -> list[tuple[int, np.ndarray, np.ndarray, np.ndarray]]:
+        """(facet i, c_x (p x n), c_v (p x m), c_e (p)) per facet and vertex e of B, with
+        [H_x]_i D(x, K x + v) diag(eta) e = sum_j eta_j (c_x[j] x + c_v[j] v + c_e[j])   (eta: the box widths).
 
-        With scalar rho and w (the default), rows whose coefficient vectors are parallel are merged: B is symmetric,
+        With scalar rho and w (the default), rows whose stacked coefficients are parallel are merged: B is symmetric,
         so they come in +- pairs and max(|a c . z|, |c . z|) = |c . z| for |a| <= 1; only the longest of each
-        direction is kept (exact, e.g. 2 rows instead of 2 n_H when theta enters the thrust only)."""
+        direction is kept (exact for every eta, e.g. 2 rows instead of 2 n_H when theta enters the thrust only)."""
         mod, d, K = self.problem.model, self.design, self.K
         rows = []
         for i in range(self.n_H):
             Hi = d.H_x[i]
             for e in self.E_cube:
-                cx = sum(e[j] * Hi @ (mod.A[j] + mod.B[j] @ K) for j in range(self.p))
-                cv = sum(e[j] * Hi @ mod.B[j] for j in range(self.p))
-                ce = float(sum(e[j] * Hi @ mod.E[j] for j in range(self.p)))
-                rows.append((i, np.atleast_1d(cx).astype(float), np.atleast_1d(cv).astype(float), ce))
+                cx = np.array([e[j] * Hi @ (mod.A[j] + mod.B[j] @ K) for j in range(self.p)]).reshape(self.p, self.n)
+                cv = np.array([e[j] * Hi @ mod.B[j] for j in range(self.p)]).reshape(self.p, self.m_in)
+                ce = np.array([e[j] * Hi @ mod.E[j] for j in range(self.p)], float)
+                rows.append((i, cx, cv, ce))
         if self.cfg.rowwise:
             return rows
-        kept: list[tuple[int, np.ndarray, np.ndarray, float]] = []
+        kept: list[tuple[int, np.ndarray, np.ndarray, np.ndarray]] = []
         dirs: list[np.ndarray] = []
-        for row in sorted(rows, key=lambda r: -np.linalg.norm(np.concatenate([r[1], r[2], [r[3]]]))):
-            vec = np.concatenate([row[1], row[2], [row[3]]])
+        stack = lambda r: np.concatenate([r[1].ravel(), r[2].ravel(), r[3]])  # noqa: E731
+        for row in sorted(rows, key=lambda r: -np.linalg.norm(stack(r))):
+            vec = stack(row)
             nrm = np.linalg.norm(vec)
             if nrm < 1e-14:
                 continue
@@ -103,10 +106,12 @@ class LambdaTube:
         return kept
 
     def planned_tube(self, z, rho, eta) -> np.ndarray:
-        """The tightest tube of a planned (x_bar, v): s_0 = 0, s_{l+1} = max_rows rho_i s_l + w_i + eta c.(x,v,1)."""
+        """The tightest tube of a planned (x_bar, v): s_0 = 0, s_{l+1} = max_rows rho_i s_l + w_i + c(eta).(x,v,1)."""
         XB = z[self.i_xb:self.i_v].reshape(self.N + 1, self.n)[:-1]
         V = z[self.i_v:self.i_s].reshape(self.N, self.m_in)
-        base = self._w_rows + eta * (XB @ self._Cx.T + V @ self._Cv.T + self._ce)  # (N, rows)
+        eta = np.broadcast_to(np.asarray(eta, float), (self.p,))
+        Cx, Cv, ce = (np.einsum("j,rj...->r...", eta, M) for M in (self._Cx, self._Cv, self._ce))
+        base = self._w_rows + XB @ Cx.T + V @ Cv.T + ce  # (N, rows)
         rr = rho[self._row_facet]
         s = np.zeros(self.N + 1)
         if np.all(rr == rr[0]):  # scalar contraction: s_{l+1} = rho s_l + max_rows base
@@ -128,9 +133,9 @@ class LambdaTube:
         self.i_s = self.i_v + m * N
         self.n_var = self.i_s + N + 1
         p, nH = self.p, self.n_H
-        # params = [th_hat (p), th_bar (p), eta (1), rho (n_H), x_k (n), x_ref (n), u_ss_hat (m)]
+        # params = [th_hat (p), th_bar (p), eta (p: box widths), rho (n_H), x_k (n), x_ref (n), u_ss_hat (m)]
         self.o_th, self.o_tb, self.o_eta = 0, p, 2 * p
-        self.o_rho = 2 * p + 1
+        self.o_rho = 3 * p
         self.o_x = self.o_rho + nH
         self.o_ref = self.o_x + n
         self.o_uss = self.o_ref + n
@@ -150,7 +155,8 @@ class LambdaTube:
 
     def pack(self, theta_hat, theta_bar, eta, rho, x, x_ref, uss) -> np.ndarray:
         rho = np.broadcast_to(np.asarray(rho, float), (self.n_H,))
-        return np.concatenate([np.atleast_1d(theta_hat), np.atleast_1d(theta_bar), [eta], rho, x, x_ref,
+        eta = np.broadcast_to(np.asarray(eta, float), (self.p,))
+        return np.concatenate([np.atleast_1d(theta_hat), np.atleast_1d(theta_bar), eta, rho, x, x_ref,
                                np.atleast_1d(uss)]).astype(float)
 
     # ------------------------------------------------------------------ QP assembly (run once per parameter basis)
@@ -159,7 +165,7 @@ class LambdaTube:
         mod, cons, d = self.problem.model, self.problem.constraints, self.design
         K, Q, R, Pf = self.K, self.Q, self.R, self.Pf
         th_hat, th_bar = prm[self.o_th:self.o_th + p], prm[self.o_tb:self.o_tb + p]
-        eta, rho = prm[self.o_eta], prm[self.o_rho:self.o_rho + nH]
+        eta, rho = prm[self.o_eta:self.o_eta + p], prm[self.o_rho:self.o_rho + nH]
         xk, xr, uss = prm[self.o_x:self.o_x + n], prm[self.o_ref:self.o_ref + n], prm[self.o_uss:self.o_uss + m]
         nv = self.n_var
         # cost
@@ -212,9 +218,9 @@ class LambdaTube:
             for (i, cx, cv, ce) in self.tube_rows:
                 Gm[r, self.s(l)] = rho[i]
                 Gm[r, self.s(l + 1)] = -1.0
-                Gm[r, self.xb(l):self.xb(l) + n] = eta * cx
-                Gm[r, self.v(l):self.v(l) + m] = eta * cv
-                h[r] = -self.w[i] - eta * ce
+                Gm[r, self.xb(l):self.xb(l) + n] = eta @ cx
+                Gm[r, self.v(l):self.v(l) + m] = eta @ cv
+                h[r] = -self.w[i] - eta @ ce
                 r += 1
         Gm[r:r + nH, self.xb(N):self.xb(N) + n] = d.H_x
         Gm[r:r + nH, self.s(N)] = np.ones((nH, 1))
@@ -227,10 +233,11 @@ class LambdaTube:
     # ------------------------------------------------------------------ online
     def rho_t(self, theta_bar, eta) -> np.ndarray:
         c = self._rho_cache
-        if c is not None and c[1] == eta and np.array_equal(c[0], theta_bar):
+        eta = np.broadcast_to(np.asarray(eta, float), (self.p,))
+        if c is not None and np.array_equal(c[1], eta) and np.array_equal(c[0], theta_bar):
             return c[2]
-        val = self._rho_t(theta_bar, eta)
-        self._rho_cache = (np.array(theta_bar, float, copy=True), float(eta), val)
+        val = self._rho_t(theta_bar, float(np.max(eta)))  # a box of widths eta lies in the cube of width max(eta)
+        self._rho_cache = (np.array(theta_bar, float, copy=True), eta.copy(), val)
         return val
 
     def _rho_t(self, theta_bar, eta) -> np.ndarray:
@@ -267,7 +274,8 @@ class LambdaTube:
             self.lms.update(xp, up, x, st.lo, st.hi)
         st = self.sme.state
         th_hat = self.lms.theta_hat
-        prm = self.params_for(x, th_hat, st.theta_bar, st.eta)
+        eta = st.hi - st.lo  # box widths (all equal to eta_k for the hypercube)
+        prm = self.params_for(x, th_hat, st.theta_bar, eta)
         res = self.qp.solve(prm)
         info = {"solved": res.solved, "status": res.status, "solve_ms": res.solve_ms, "iterations": res.iterations,
                 "objective": res.objective, "theta_hat": th_hat.copy(), "theta_lo": st.lo.copy(),
@@ -278,7 +286,7 @@ class LambdaTube:
             V = z[self.i_v:self.i_s].reshape(self.N, self.m_in)
             u = self.K @ x + V[0]
             self._last_v, self._shift = V, 0
-            info["tube_s"] = self.planned_tube(z, prm[self.o_rho:self.o_rho + self.n_H], st.eta)
+            info["tube_s"] = self.planned_tube(z, prm[self.o_rho:self.o_rho + self.n_H], eta)
             info["x_pred"] = z[self.i_xb:self.i_v].reshape(self.N + 1, self.n)
         else:
             info["fallback"] = True
@@ -318,9 +326,10 @@ class LambdaTube:
             u_bar = K @ xb[l] + v[l]
             cons_.append(xb[l + 1] == mod.A_of(theta_bar) @ xb[l] + mod.B_of(theta_bar) @ u_bar + mod.E_of(theta_bar))
             cons_.append(cons.F @ xb[l] + cons.G @ u_bar + d.c * s[l] <= cons.f)
+            etav = np.broadcast_to(np.asarray(eta, float), (self.p,))
             for e in self.E_cube:
-                De = sum(e[j] * (mod.A[j] @ xb[l] + mod.B[j] @ u_bar + mod.E[j]) for j in range(self.p))
-                cons_.append(s[l + 1] >= cp.multiply(rho, s[l]) + self.w + eta * (d.H_x @ De))
+                De = sum(etav[j] * e[j] * (mod.A[j] @ xb[l] + mod.B[j] @ u_bar + mod.E[j]) for j in range(self.p))
+                cons_.append(s[l + 1] >= cp.multiply(rho, s[l]) + self.w + d.H_x @ De)
         cost += cp.sum_squares(Lp @ (xh[N] - xr))
         cons_.append(d.H_x @ (xb[N] - xr) + s[N] <= d.a_f)
         return cp.Problem(cp.Minimize(cost), cons_), {"xh": xh, "xb": xb, "v": v, "s": s}

@@ -18,6 +18,7 @@ from __future__ import annotations
 
 import hashlib
 import json
+import warnings
 from dataclasses import asdict, dataclass, fields
 
 import cvxpy as cp
@@ -64,10 +65,12 @@ def sdp_gain(A_list, B_list, Q, R, Fn, Gn, rate: float | None = None,
         M = cp.bmat([[np.ones((1, 1)), row], [row.T, X]])
         cons.append(0.5 * (M + M.T) >> 0)
     prob = cp.Problem(cp.Maximize(cp.log_det(X)), cons)
-    try:
-        prob.solve(solver=solver)
-    except cp.SolverError:
-        prob.solve(solver="SCS", eps=1e-9, max_iters=200000)
+    with warnings.catch_warnings():  # the status is checked below; "inaccurate" solutions are checked by the caller
+        warnings.simplefilter("ignore", UserWarning)
+        try:
+            prob.solve(solver=solver)
+        except cp.SolverError:
+            prob.solve(solver="SCS", eps=1e-9, max_iters=200000)
     if prob.status not in ("optimal", "optimal_inaccurate") or X.value is None:
         raise DesignError(f"SDP (2.19) for K, P is {prob.status}: no common Lyapunov function over Theta_0 "
                           "satisfies the constraints (check Q, R, the prior set and the constraint bounds)")

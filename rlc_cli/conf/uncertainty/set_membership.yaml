@@ -1,6 +1,6 @@
 name: set_membership
 description: "Fixed-complexity set-membership identification (hypercube, nested) + projected LMS point estimate"
-shape: hypercube
+shape: hypercube   # hypercube (Koehler, the flight code: one width) | box (one width per parameter)
 prior:            # in theta units; null: the plant's prior (mass_prior)
   lower: null
   upper: null
