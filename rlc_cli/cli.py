@@ -262,6 +262,194 @@ def bench(steps: Annotated[int, typer.Option(help="measured steps (>= 500 for th
     run_bench(steps=steps, horizon=horizon, seed=seed)
 
 
+def _short(v) -> str:
+    if isinstance(v, float):
+        return f"{v:.4g}"
+    return "-" if v is None else str(v)
+
+
+@app.command("ls")
+def ls(root: Annotated[Path, typer.Argument(help="a runs directory, a sweep or a run")] = Path("runs"),
+       status: Annotated[Optional[str], typer.Option(help="COMPLETED, FAILED, RUNNING, KILLED, INTERRUPTED")] = None,
+       where: Annotated[Optional[list[str]], typer.Option(help="key=value on meta, summary or the resolved "
+                                                          "config, e.g. controller=lambda_tube")] = None,
+       tag: Annotated[Optional[str], typer.Option(help="only runs with this tag")] = None,
+       plain: Annotated[bool, typer.Option("--plain", help="tab-separated lines")] = False) -> None:
+    """Runs with their status, key overrides and headline metrics (from the files only)."""
+    from rich.console import Console
+    from rich.markup import escape
+    from rich.table import Table
+
+    from .analysis.runs import find_runs, matches
+    if not root.exists():
+        typer.echo(f"rlc: {root} does not exist", err=True)
+        raise typer.Exit(code=2)
+    runs = [r for r in find_runs(root) if (status is None or r.status.upper() == status.upper())
+            and (tag is None or tag in r.tags) and matches(r, list(where or []))]
+    cols = ["run", "status", "controller", "scenario", "seed", "overrides", "cost", "viol", "infeas", "narrower",
+            "tags", "error"]
+    rows = []
+    for r in runs:
+        s = r.summary or {}
+        try:
+            rel = str(r.path.relative_to(root))
+        except ValueError:
+            rel = str(r.path)
+        rows.append([rel if rel != "." else r.path.name, r.status, r.meta.get("controller"), r.meta.get("scenario"),
+                     r.meta.get("seed"), " ".join(r.overrides), s.get("total_cost"), s.get("violations"),
+                     s.get("infeasible"), s.get("width_ratio"), ",".join(r.tags), r.error_line()])
+    if plain:
+        for row in rows:
+            typer.echo("\t".join(_short(c) for c in row))
+        return
+    t = Table(title=f"{len(rows)} runs under {root}")
+    for c in cols:
+        t.add_column(c, overflow="fold")
+    for row in rows:
+        t.add_row(*(escape(_short(c)) for c in row))
+    Console().print(t)
+
+
+@app.command()
+def diff(run_a: Annotated[Path, typer.Argument(help="run directory A")],
+         run_b: Annotated[Path, typer.Argument(help="run directory B")]) -> None:
+    """The resolved-config keys that differ between two runs, and the headline-metric deltas (B - A)."""
+    from rich.console import Console
+    from rich.markup import escape
+    from rich.table import Table
+
+    from .analysis.runs import config_diff, load_run, metric_deltas
+    try:
+        a, b = load_run(run_a), load_run(run_b)
+    except FileNotFoundError as e:
+        typer.echo(f"rlc: {e}", err=True)
+        raise typer.Exit(code=2) from None
+    con = Console()
+    t = Table(title="config: changed keys")
+    for c in ("key", "A", "B"):
+        t.add_column(c, overflow="fold")
+    changes = config_diff(a, b)
+    for k, va, vb in changes:
+        t.add_row(escape(k), escape(str(va)), escape(str(vb)))
+    con.print(t if changes else "config: identical")
+    m = Table(title="metrics (B - A)")
+    for c in ("metric", "A", "B", "delta"):
+        m.add_column(c)
+    for k, va, vb, d in metric_deltas(a, b):
+        m.add_row(k, _short(va), _short(vb), _short(d) if d is not None else "-")
+    con.print(m)
+
+
+@app.command()
+def tag(run_dir: Annotated[Path, typer.Argument(help="run directory")],
+        tags: Annotated[list[str], typer.Argument(help="one or more tags")],
+        remove: Annotated[bool, typer.Option("--remove", help="remove the tags instead")] = False) -> None:
+    """Add (or remove) tags in a run's meta.json (written atomically)."""
+    from .runner import _write_json
+    meta_p = run_dir / "meta.json"
+    if not meta_p.is_file():
+        typer.echo(f"rlc: {run_dir} is not a run directory (no meta.json)", err=True)
+        raise typer.Exit(code=2)
+    meta = json.loads(meta_p.read_text())
+    cur = set(meta.get("tags", []))
+    meta["tags"] = sorted(cur - set(tags)) if remove else sorted(cur | set(tags))
+    _write_json(meta_p, meta)
+    typer.echo(f"{run_dir}: tags {', '.join(meta['tags']) or '(none)'}")
+
+
+@app.command()
+def resume(run_dir: Annotated[Path, typer.Argument(help="an interrupted run directory")]) -> None:
+    """Finish an interrupted run in place: finished iterations are replayed (not rewritten), the rest are run."""
+    import yaml
+
+    from .analysis.metrics import print_summary
+    from .analysis.runs import load_run
+    from .config import ConfigError, validate
+    from .runner import run_experiment
+    try:
+        run = load_run(run_dir)
+    except FileNotFoundError as e:
+        typer.echo(f"rlc: {e}", err=True)
+        raise typer.Exit(code=2) from None
+    if run.status == "COMPLETED":
+        typer.echo(f"{run_dir} is already COMPLETED; nothing to resume")
+        return
+    if run.status == "RUNNING":
+        typer.echo(f"rlc: {run_dir} is still RUNNING (pid {run.meta.get('pid')} on {run.meta.get('host')})", err=True)
+        raise typer.Exit(code=2)
+    cfg_p = run_dir / ".hydra" / "config.yaml"
+    if not cfg_p.is_file():
+        typer.echo(f"rlc: {run_dir} has no .hydra/config.yaml to resume from", err=True)
+        raise typer.Exit(code=2)
+    data = yaml.safe_load(cfg_p.read_text())
+    data.pop("out_dir", None)
+    try:
+        rc = validate(data)
+    except ConfigError as e:
+        typer.echo(f"rlc: {e}", err=True)
+        raise typer.Exit(code=2) from None
+    summary = run_experiment(rc, run_dir, resume=True)
+    print_summary(run_dir, summary)
+
+
+@app.command()
+def view(runs: Annotated[list[Path], typer.Argument(help="run directories (or .rrd files)")],
+         web: Annotated[bool, typer.Option("--web", help="serve the web viewer on 127.0.0.1")] = False,
+         port: Annotated[int, typer.Option(help="web viewer port")] = 9090,
+         grpc_port: Annotated[int, typer.Option(help="gRPC data port")] = 9876) -> None:
+    """Open recordings in the Rerun viewer shipped with rerun-sdk (several runs: one viewer, one recording each)."""
+    import os
+    import shutil
+    import subprocess
+    files = []
+    for r in runs:
+        f = r if r.suffix == ".rrd" else r / "recording.rrd"
+        if not f.is_file():
+            typer.echo(f"rlc: no recording at {f}", err=True)
+            raise typer.Exit(code=2)
+        files.append(str(f))
+    exe = shutil.which("rerun", path=os.pathsep.join([str(Path(sys.executable).parent), os.environ.get("PATH", "")]))
+    if exe is None:
+        typer.echo("rlc: the `rerun` viewer binary was not found (it ships with rerun-sdk)", err=True)
+        raise typer.Exit(code=1)
+    if web:
+        cmd = [exe, "--web-viewer", "--bind", "127.0.0.1", "--web-viewer-port", str(port), "--port", str(grpc_port),
+               *files]
+        typer.echo(f"web viewer: http://127.0.0.1:{port}  (bound to 127.0.0.1; from another machine: "
+                   f"ssh -L {port}:127.0.0.1:{port} -L {grpc_port}:127.0.0.1:{grpc_port} HOST)")
+    else:
+        if not (os.environ.get("DISPLAY") or os.environ.get("WAYLAND_DISPLAY")):
+            typer.echo("rlc: no display (DISPLAY/WAYLAND_DISPLAY unset); use `rlc view ... --web` and open the URL "
+                       "in a browser", err=True)
+            raise typer.Exit(code=1)
+        cmd = [exe, *files]
+    sys.stdout.flush()
+    proc = subprocess.Popen(cmd)
+    try:
+        raise typer.Exit(code=proc.wait())
+    except KeyboardInterrupt:
+        proc.terminate()
+        raise typer.Exit(code=130) from None
+
+
+@app.command()
+def plot(target: Annotated[Path, typer.Argument(help="a run or a sweep directory")],
+         kind: Annotated[str, typer.Option(help="trajectory | parameters | cost | solve_time")] = "trajectory",
+         out: Annotated[Path, typer.Option("-o", "--out", help="PNG or PDF file")] = Path("fig.png")) -> None:
+    """A paper-style figure from the parquet files (matplotlib)."""
+    from .analysis.figures import KINDS, save
+    from .analysis.runs import find_runs
+    if kind not in KINDS:
+        typer.echo(f"rlc: --kind must be one of {', '.join(KINDS)} (got {kind!r})", err=True)
+        raise typer.Exit(code=2)
+    runs = [r for r in find_runs(target) if (r.path / "steps").is_dir()]
+    if not runs:
+        typer.echo(f"rlc: no run with parquet files under {target}", err=True)
+        raise typer.Exit(code=2)
+    path = save(KINDS[kind](runs), out)
+    typer.echo(f"wrote {path} ({len(runs)} runs)")
+
+
 def main() -> None:
     app()
 

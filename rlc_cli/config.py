@@ -496,7 +496,16 @@ class LoggingCfg(_M):
     print_summary: bool = True
 
 
+class ExperimentCfg(_M):
+    """A named, versioned experiment (conf/experiment/NAME.yaml, selected with +experiment=NAME)."""
+
+    name: str
+    version: int = 1
+    description: str = ""
+
+
 class RunConfig(_M):
+    experiment: Optional[ExperimentCfg] = None
     plant: Plant
     uncertainty: Uncertainty
     controller: Controller

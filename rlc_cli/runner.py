@@ -71,6 +71,16 @@ def _write_json(path: Path, data: dict) -> None:
     os.replace(tmp, path)
 
 
+def write_meta(path: Path, meta: dict) -> None:
+    """meta.json, atomically; tags added meanwhile by `rlc tag` (another process) are kept."""
+    try:
+        on_disk = json.loads(Path(path).read_text()).get("tags", [])
+    except (OSError, ValueError):
+        on_disk = []
+    meta["tags"] = sorted(set(meta.get("tags", [])) | set(on_disk))
+    _write_json(path, meta)
+
+
 def _json_default(o):
     if isinstance(o, np.ndarray):
         return o.tolist()
@@ -282,36 +292,48 @@ def build_controller(rc: RunConfig, plant, problem: ControlProblem, cache_dir: P
 
 # ---------------------------------------------------------------------------------------------- the loop
 def run_experiment(rc: RunConfig, run_dir: Path, hydra_meta: dict | None = None, quiet: bool = False,
-                   trace: list | None = None) -> dict:
-    """One run into `run_dir`. `trace`, if given, receives every per-step row as it is logged (tests)."""
+                   trace: list | None = None, resume: bool = False) -> dict:
+    """One run into `run_dir`. `trace`, if given, receives every per-step row as it is logged (tests).
+
+    `resume=True` finishes an interrupted run in place: iterations whose parquet exists are replayed (simulated
+    again without being written, so the controller's learned state is restored, and checked against the files),
+    the remaining ones are run and logged, the recording is continued and merged, meta.json says COMPLETED."""
     run_dir = Path(run_dir)
     run_dir.mkdir(parents=True, exist_ok=True)
-    run_id = uuid.uuid4().hex[:16]  # unique across sweeps (also the Rerun recording id)
+    meta_path = run_dir / "meta.json"
     started = time.time()
     dirty = _git("status", "--porcelain")
-    meta = {"run_id": run_id, "run_dir": str(run_dir), "status": "RUNNING", "start": _now(), "end": None,
-            "heartbeat": _now(), "seed": rc.seed, "host": socket.gethostname(), "pid": os.getpid(),
-            "python": sys.version.split()[0], "argv": sys.argv,
+    prev = json.loads(meta_path.read_text()) if resume and meta_path.is_file() else {}
+    run_id = prev.get("run_id") or uuid.uuid4().hex[:16]  # unique across sweeps (also the Rerun recording id)
+    meta = {"run_id": run_id, "run_dir": str(run_dir), "status": "RUNNING", "start": prev.get("start", _now()),
+            "end": None, "heartbeat": _now(), "seed": rc.seed, "host": socket.gethostname(), "pid": os.getpid(),
+            "python": sys.version.split()[0], "argv": prev.get("argv", sys.argv),
             "git": {"commit": _git("rev-parse", "HEAD"), "dirty": bool(dirty) if dirty is not None else None},
             "packages": _versions(), "plant": rc.plant.name, "controller": rc.controller.name,
             "scenario": rc.scenario.name, "uncertainty": rc.uncertainty.name,
-            "iterations_planned": rc.runner.iterations, "iterations_done": 0, **(hydra_meta or {})}
-    meta_path = run_dir / "meta.json"
-    _write_json(meta_path, meta)
+            "iterations_planned": rc.runner.iterations, "iterations_done": 0,
+            "experiment": rc.experiment.model_dump() if rc.experiment else None, **(hydra_meta or {})}
+    for k in ("overrides", "choices", "job_num", "mode", "tags", "experiment"):
+        if k in prev and k not in (hydra_meta or {}):
+            meta[k] = prev[k]
+    if resume:
+        meta["resumed"] = [*prev.get("resumed", []), {"at": _now(), "previous_status": prev.get("status"),
+                                                      "pid": os.getpid()}]
+    write_meta(meta_path, meta)
     sinks = []
     try:
-        summary = _loop(rc, run_dir, run_id, meta, meta_path, sinks, quiet, trace)
+        summary = _loop(rc, run_dir, run_id, meta, meta_path, sinks, quiet, trace, resume)
         meta.update(status="COMPLETED", end=_now(), duration_s=round(time.time() - started, 3))
-        _write_json(meta_path, meta)
+        write_meta(meta_path, meta)
         return summary
     except KeyboardInterrupt:
         meta.update(status="INTERRUPTED", end=_now(), duration_s=round(time.time() - started, 3))
-        _write_json(meta_path, meta)
+        write_meta(meta_path, meta)
         raise
     except BaseException as e:
         meta.update(status="FAILED", end=_now(), duration_s=round(time.time() - started, 3),
                     error=f"{type(e).__name__}: {e}", traceback=traceback.format_exc()[-4000:])
-        _write_json(meta_path, meta)
+        write_meta(meta_path, meta)
         raise
     finally:
         for s in sinks:
@@ -322,7 +344,7 @@ def run_experiment(rc: RunConfig, run_dir: Path, hydra_meta: dict | None = None,
 
 
 def _loop(rc: RunConfig, run_dir: Path, run_id: str, meta: dict, meta_path: Path, sinks: list, quiet: bool,
-          trace: list | None):
+          trace: list | None, resume: bool = False):
     from .analysis.metrics import iteration_summary, run_summary
     from .sinks.parquet import ParquetSink, step_schema
     plant, scenario = build_plant(rc)
@@ -343,6 +365,14 @@ def _loop(rc: RunConfig, run_dir: Path, run_id: str, meta: dict, meta_path: Path
         pq_sink = ParquetSink(run_dir, run_id, step_schema(sn, un, pn, tube_h),
                               {"controller": rc.controller.name, "plant": rc.plant.name, "seed": rc.seed})
         sinks.append(pq_sink)
+    done = 0  # iterations already on disk (resume): replayed, not logged again
+    if resume:
+        while (run_dir / "steps" / f"iter-{done:04d}.parquet").is_file():
+            done += 1
+    rrd = run_dir / "recording.rrd"
+    rrd_prev = run_dir / ".recording-before-resume.rrd"
+    if resume and rc.logging.rerun and rrd.is_file():
+        os.replace(rrd, rrd_prev)  # continued below in a new segment; both are merged at the end
     rr_sink = None
     if rc.logging.rerun:
         from .sinks.rerun import RerunSink
@@ -375,6 +405,7 @@ def _loop(rc: RunConfig, run_dir: Path, run_id: str, meta: dict, meta_path: Path
     x = plant.initial_state()
     try:
         for it in range(rc.runner.iterations):
+            replay = it < done
             rng = np.random.default_rng([rc.seed, it])
             if it == 0 or rc.runner.reset == "reset":
                 x = plant.initial_state()
@@ -419,9 +450,9 @@ def _loop(rc: RunConfig, run_dir: Path, run_id: str, meta: dict, meta_path: Path
                             "tube_s_max": float(np.max(tube)) if finite_tube else float("nan")})
                 if tube_h is not None:
                     row["tube_s"] = np.asarray(tube, float) if tube is not None else np.full(tube_h + 1, np.nan)
-                if pq_sink:
+                if pq_sink and not replay:
                     pq_sink.step(row)
-                if rr_sink:
+                if rr_sink and not replay:
                     rr_sink.set_time(it, gstep, k * dt)
                     rr_sink.step(row, x, u, info)
                     if not row["solved"]:
@@ -447,12 +478,17 @@ def _loop(rc: RunConfig, run_dir: Path, run_id: str, meta: dict, meta_path: Path
             isum = iteration_summary(rows, pn)
             iters.append(isum)
             all_rows.extend(rows)
+            if replay:
+                _check_replay(run_dir, it, rows, sn, un)
+                if pq_sink:
+                    pq_sink.add_summary(isum)
+                continue
             if pq_sink:
                 pq_sink.end_iteration(it, isum)
             if rr_sink:
                 rr_sink.end_iteration()
             meta.update(iterations_done=it + 1, heartbeat=_now())
-            _write_json(meta_path, meta)
+            write_meta(meta_path, meta)
     finally:
         if progress:
             progress.stop()
@@ -461,7 +497,42 @@ def _loop(rc: RunConfig, run_dir: Path, run_id: str, meta: dict, meta_path: Path
     _write_json(run_dir / "summary.json", summary)
     if rr_sink:
         rr_sink.event(f"run finished: cost {summary['total_cost']:.4g}, violations {summary['violations']}")
+        if rrd_prev.is_file():
+            rr_sink.close()
+            sinks.remove(rr_sink)
+            meta["recording_merge"] = merge_recordings([rrd_prev, rrd], rrd)
     return summary
+
+
+def _check_replay(run_dir: Path, it: int, rows: list[dict], sn, un) -> None:
+    """A replayed iteration must reproduce its parquet (else the code, config or environment changed)."""
+    import pyarrow.parquet as pq
+    t = pq.read_table(run_dir / "steps" / f"iter-{it:04d}.parquet").to_pydict()
+    if len(t["step"]) != len(rows):
+        raise RuntimeError(f"resume: iteration {it} on disk has {len(t['step'])} steps, the config {len(rows)}")
+    for col in [f"x_{s}" for s in sn] + [f"u_{s}" for s in un]:
+        dev = float(np.max(np.abs(np.asarray(t[col]) - np.array([r[col] for r in rows]))))
+        if dev > 1e-9:
+            raise RuntimeError(f"resume: replaying iteration {it} does not reproduce its parquet ({col} differs by "
+                               f"{dev:.3g}); the code, the config or the environment changed since the run started")
+
+
+def merge_recordings(parts: list[Path], out: Path) -> str:
+    """Merge .rrd segments (the first may lack its footer: a killed run) into `out` with the `rerun` CLI."""
+    import shutil
+    exe = shutil.which("rerun", path=os.pathsep.join([str(Path(sys.executable).parent), os.environ.get("PATH", "")]))
+    if exe is None:
+        return "rerun CLI not found: segments kept"
+    tmp = out.with_name(f".{out.name}.merged")
+    res = subprocess.run([exe, "rrd", "merge", "--continue-on-error", *map(str, parts), "-o", str(tmp)],
+                         capture_output=True, text=True, timeout=600)
+    if res.returncode != 0 or not tmp.is_file():
+        return f"merge failed: {res.stderr.strip()[-300:]}"
+    os.replace(tmp, out)
+    for p in parts:
+        if p != out and p.exists():
+            p.unlink()
+    return "merged"
 
 
 def _progress(rc: RunConfig, quiet: bool):

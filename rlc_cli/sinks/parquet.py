@@ -85,6 +85,10 @@ class ParquetSink:
         _atomic_write(pa.Table.from_pylist(self._iters), self.run_dir / "iterations.parquet")
         return path
 
+    def add_summary(self, summary: dict) -> None:
+        """An iteration already on disk (resume): counted in iterations.parquet, its step file left as it is."""
+        self._iters.append(summary)
+
     def close(self) -> None:
         return None
 

@@ -1,0 +1,252 @@
+"""Experiments at scale: launchers, rlc ls/diff/tag/resume/view/plot, named experiments."""
+import json
+import os
+import signal
+import socket
+import subprocess
+import sys
+import time
+import urllib.request
+from pathlib import Path
+
+import numpy as np
+import pyarrow.parquet as pq
+import pytest
+import rerun as rr
+from typer.testing import CliRunner
+
+from rlc_cli.analysis import figures
+from rlc_cli.analysis.runs import config_diff, find_runs, load_run, metric_deltas
+from rlc_cli.cli import app
+
+QUIET = ["logging.print_summary=false"]
+
+
+def invoke(*args):
+    return CliRunner().invoke(app, list(args))
+
+
+def _rlc_cmd():
+    rlc = Path(sys.executable).with_name("rlc")
+    return [str(rlc)] if rlc.exists() else [sys.executable, "-c", "from rlc_cli.cli import main; main()"]
+
+
+@pytest.fixture
+def proj(tmp_path, monkeypatch):
+    monkeypatch.chdir(tmp_path)
+    return tmp_path
+
+
+def test_submitit_local_sweep_and_ls(proj):
+    r = invoke("run", "-m", "hydra/launcher=submitit_local", "controller=nominal_mpc,lambda_tube", "seed=0,1",
+               "runner.steps=15", *QUIET)
+    assert r.exit_code == 0, r.output
+    out = invoke("ls", "runs", "--plain")
+    lines = [ln.split("\t") for ln in out.output.strip().splitlines()]
+    assert len(lines) == 4 and {ln[1] for ln in lines} == {"COMPLETED"}
+    assert sorted((ln[2], ln[4]) for ln in lines) == [("lambda_tube", "0"), ("lambda_tube", "1"),
+                                                      ("nominal_mpc", "0"), ("nominal_mpc", "1")]
+    assert list((proj / "runs" / "multirun").glob("*/*/.submitit"))  # really went through submitit
+
+
+BOOM = '''
+import numpy as np
+from pydantic import BaseModel, ConfigDict
+from rlc_cli.controllers.base import Decision
+
+
+class Boom:
+    class Config(BaseModel):
+        model_config = ConfigDict(extra="forbid")
+        name: str = "boom"
+        description: str = ""
+        fail_at: int = -1
+
+    def __init__(self, problem, cfg):
+        self.pr, self.cfg = problem, cfg
+
+    def reset(self, x0, iteration):
+        pass
+
+    def step(self, k, x):
+        if k == self.cfg.fail_at:
+            raise RuntimeError(f"boom at step {k}")
+        th = 0.5 * (self.pr.theta_lo + self.pr.theta_hi)
+        return Decision(u=self.pr.model.steady_input(th, self.pr.x_ref))
+
+    def end_iteration(self, trace):
+        pass
+'''
+
+
+def test_joblib_sweep_with_one_failing_job_keeps_the_others(proj, monkeypatch):
+    pkg = proj / "boom_pkg"
+    (pkg / "conf" / "controller").mkdir(parents=True)
+    (pkg / "__init__.py").write_text("")
+    (pkg / "ctl.py").write_text(BOOM)
+    (pkg / "conf" / "controller" / "boom.yaml").write_text("_target_: boom_pkg.ctl.Boom\nname: boom\nfail_at: -1\n")
+    monkeypatch.setenv("RLC_CONFIG_PATH", str(pkg / "conf"))
+    monkeypatch.setenv("PYTHONPATH", str(proj) + os.pathsep + os.environ.get("PYTHONPATH", ""))
+    monkeypatch.syspath_prepend(str(proj))
+    r = invoke("run", "-m", "hydra/launcher=joblib", "hydra.launcher.n_jobs=2", "controller=boom",
+               "controller.fail_at=-1,-2,-3,4", "runner.steps=10", "logging.rerun=false", *QUIET)
+    assert r.exit_code != 0  # Hydra reports the failed job after the batch
+    lines = [ln.split("\t") for ln in invoke("ls", "runs", "--plain").output.strip().splitlines()]
+    assert sorted(ln[1] for ln in lines) == ["COMPLETED", "COMPLETED", "COMPLETED", "FAILED"]
+    failed = invoke("ls", "runs", "--status", "failed", "--plain").output.strip().splitlines()
+    assert len(failed) == 1 and "RuntimeError: boom at step 4" in failed[0]
+    for ln in lines:
+        if ln[1] == "COMPLETED":
+            run = proj / "runs" / ln[0]
+            assert pq.read_table(run / "steps" / "iter-0000.parquet").num_rows == 10
+
+
+def test_resume_after_sigkill_matches_an_uninterrupted_run(proj):
+    common = ["runner.iterations=4", "runner.steps=300", "seed=3", *QUIET]
+    full = subprocess.run(_rlc_cmd() + ["run", *common, "hydra.run.dir=runs/full"], cwd=proj,
+                          capture_output=True, text=True, timeout=300)
+    assert full.returncode == 0, full.stderr[-2000:]
+    p = subprocess.Popen(_rlc_cmd() + ["run", *common, "hydra.run.dir=runs/killed"], cwd=proj,
+                         stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    meta_p = proj / "runs" / "killed" / "meta.json"
+    deadline = time.time() + 120
+    while time.time() < deadline:
+        try:
+            if json.loads(meta_p.read_text()).get("iterations_done", 0) >= 2:
+                break
+        except (OSError, ValueError):
+            pass
+        assert p.poll() is None, "finished before it could be killed"
+        time.sleep(0.005)
+    os.kill(p.pid, signal.SIGKILL)
+    p.wait(timeout=30)
+    assert load_run(proj / "runs" / "killed").status == "KILLED"
+    r = invoke("resume", str(proj / "runs" / "killed"))
+    assert r.exit_code == 0, r.output
+    meta = json.loads(meta_p.read_text())
+    assert meta["status"] == "COMPLETED" and meta["resumed"] and meta["recording_merge"] == "merged"
+    for i in range(4):
+        a = pq.read_table(proj / "runs" / "full" / "steps" / f"iter-{i:04d}.parquet")
+        b = pq.read_table(proj / "runs" / "killed" / "steps" / f"iter-{i:04d}.parquet")
+        assert a.schema.equals(b.schema, check_metadata=False)
+        for col in a.column_names:
+            if col in ("run_id", "solve_ms"):  # the run's own id; wall-clock timings
+                continue
+            assert a.column(col).to_pylist() == b.column(col).to_pylist(), (i, col)
+    it_a = pq.read_table(proj / "runs" / "full" / "iterations.parquet").to_pydict()
+    it_b = pq.read_table(proj / "runs" / "killed" / "iterations.parquet").to_pydict()
+    assert it_a["cost"] == it_b["cost"]
+    store = rr.chunk.RrdReader(str(proj / "runs" / "killed" / "recording.rrd")).stream().collect()
+    df = store.reader(index="step", contents="/state/z").to_pandas()
+    assert sorted(df["step"].unique().tolist()) == list(range(1200))
+    verify = subprocess.run([str(Path(sys.executable).with_name("rerun")), "rrd", "verify",
+                             str(proj / "runs" / "killed" / "recording.rrd")], capture_output=True, text=True)
+    assert verify.returncode == 0, verify.stderr[-1000:]
+
+
+def test_diff_tag_and_ls_filters(proj):
+    for args in (["controller.horizon=15", "seed=1"], ["controller.horizon=25", "seed=2"]):
+        assert invoke("run", *args, "runner.steps=20", "logging.rerun=false", *QUIET).exit_code == 0
+    a, b = find_runs(proj / "runs")
+    changes = {k: (va, vb) for k, va, vb in config_diff(a, b)}
+    assert changes == {"controller.horizon": (15, 25), "seed": (1, 2)}
+    deltas = {k: d for k, _, _, d in metric_deltas(a, b)}
+    assert deltas["total_cost"] == pytest.approx(b.summary["total_cost"] - a.summary["total_cost"])
+    out = invoke("diff", str(a.path), str(b.path)).output
+    assert "controller.horizon" in out and "seed" in out and "total_cost" in out and "plant.mass" not in out
+    assert invoke("tag", str(b.path), "baseline").exit_code == 0
+    tagged = invoke("ls", "runs", "--tag", "baseline", "--plain").output.strip().splitlines()
+    assert len(tagged) == 1 and "baseline" in tagged[0] and "seed=2" in tagged[0]
+    where = invoke("ls", "runs", "--where", "controller.horizon=15", "--plain").output.strip().splitlines()
+    assert len(where) == 1 and "seed=1" in where[0]
+    assert json.loads((b.path / "meta.json").read_text())["tags"] == ["baseline"]
+
+
+def _free_port() -> int:
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+def _other_ip():
+    try:
+        out = subprocess.run(["hostname", "-I"], capture_output=True, text=True, timeout=5).stdout.split()
+    except OSError:
+        return None
+    return next((ip for ip in out if not ip.startswith("127.") and ":" not in ip), None)
+
+
+def test_view_web_binds_loopback_only(proj):
+    assert invoke("run", "runner.steps=10", *QUIET).exit_code == 0
+    run = next((proj / "runs").glob("2*/*"))
+    port, grpc = _free_port(), _free_port()
+    env = {**os.environ, "HOME": str(proj)}  # the viewer writes its analytics settings under HOME
+    p = subprocess.Popen(_rlc_cmd() + ["view", str(run), "--web", "--port", str(port), "--grpc-port", str(grpc)],
+                         cwd=proj, env=env, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
+    try:
+        body, deadline = None, time.time() + 60
+        while time.time() < deadline and body is None:
+            try:
+                body = urllib.request.urlopen(f"http://127.0.0.1:{port}/", timeout=2).read()
+            except OSError:
+                time.sleep(0.3)
+        assert body and b"<html" in body.lower()
+        ip = _other_ip()
+        if ip:
+            with pytest.raises(OSError):
+                urllib.request.urlopen(f"http://{ip}:{port}/", timeout=2)
+    finally:
+        p.terminate()
+        p.wait(timeout=30)
+
+
+def test_view_without_display_suggests_web(proj, monkeypatch):
+    assert invoke("run", "runner.steps=5", "logging.parquet=false", *QUIET).exit_code == 0
+    run = next((proj / "runs").glob("2*/*"))
+    monkeypatch.delenv("DISPLAY", raising=False)
+    monkeypatch.delenv("WAYLAND_DISPLAY", raising=False)
+    r = invoke("view", str(run))
+    assert r.exit_code == 1 and "--web" in r.output
+
+
+def test_plot_data_matches_the_parquet(proj):
+    assert invoke("run", "-m", "controller=lambda_tube,robust_tube", "runner.iterations=2", "runner.steps=30",
+                  "logging.rerun=false", *QUIET).exit_code == 0
+    sweep = next((proj / "runs" / "multirun").glob("*/*"))
+    runs = find_runs(sweep)
+    tabs = [figures.steps_table(r) for r in runs]
+    fig = figures.plot_trajectory(runs)
+    ax_z = fig.axes[0]
+    for line, t in zip(ax_z.get_lines()[:2], tabs):
+        np.testing.assert_array_equal(line.get_ydata(), t["x_z"])
+    assert [ln.get_ydata()[0] for ln in ax_z.get_lines()[2:]] == [0.1, 1.5]  # the altitude bounds
+    fig = figures.plot_parameters(runs)
+    coll = fig.axes[0].collections[0]
+    ys = np.concatenate([p.vertices[:, 1] for p in coll.get_paths()])
+    assert ys.min() == pytest.approx(min(tabs[0]["theta_lo_inv_mass"]))
+    assert ys.max() == pytest.approx(max(tabs[0]["theta_hi_inv_mass"]))
+    fig = figures.plot_cost(runs)
+    it = pq.read_table(runs[0].path / "iterations.parquet").to_pydict()
+    np.testing.assert_allclose(fig.axes[0].get_lines()[0].get_ydata(), it["cost"])
+    for kind in figures.KINDS:
+        out = proj / f"{kind}.png"
+        r = invoke("plot", str(sweep), "--kind", kind, "-o", str(out))
+        assert r.exit_code == 0, r.output
+        assert out.stat().st_size > 5000 and out.read_bytes()[:4] == b"\x89PNG"
+
+
+def test_named_experiment(proj):
+    r = invoke("run", "+experiment=thesis_mass", "runner.steps=20", "logging.rerun=false", *QUIET)
+    assert r.exit_code == 0, r.output
+    meta = json.loads(next((proj / "runs").glob("2*/*/meta.json")).read_text())
+    assert meta["experiment"] == {"name": "thesis_mass", "version": 1,
+                                  "description": meta["experiment"]["description"]}
+    assert meta["controller"] == "lambda_tube"
+
+
+def test_ray_launcher_where_installed(proj):
+    pytest.importorskip("hydra_plugins.hydra_ray_launcher", reason="hydra-ray-launcher not installed (extra [ray])")
+    r = invoke("run", "-m", "hydra/launcher=ray", "+hydra.launcher.ray.init.num_cpus=2", "seed=0,1",
+               "runner.steps=10", *QUIET)
+    assert r.exit_code == 0, r.output
+    assert len(list((proj / "runs" / "multirun").glob("*/*/*/meta.json"))) == 2
