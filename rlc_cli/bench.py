@@ -102,3 +102,58 @@ def _print(res: dict) -> None:
               f"(CPU), p95 {res['ratio_p95_wall']:.2f};  target ratio <= {tg['ratio_median_le']} and LC median <= "
               f"{tg['lc_median_ms_le']} ms: {'met' if tg['met'] else 'NOT met'}")
     con.print(f"written to {res['path']}")
+
+
+def run_sweep_bench(out_dir: Path | None = None, steps: int = 150, quiet: bool = False) -> dict:
+    """Throughput of a 24-run sweep (2 scenarios x 3 controllers x 4 seeds, altitude loop) with the basic launcher
+    vs joblib with 2 workers (runs per minute, parallel efficiency), and the logging overhead (parquet + Rerun on vs
+    both off, same runs in-process) as a ratio. Each sweep runs as a real `rlc run -m` subprocess."""
+    import subprocess
+    import sys
+    import tempfile
+
+    from .runner import run_experiment
+    sweep = ["scenario=mass_drop,none", "controller=nominal_mpc,lambda_tube,robust_tube", "seed=0,1,2,3",
+             f"runner.steps={steps}", "logging.print_summary=false"]
+    exe = [sys.executable, "-c", "from rlc_cli.cli import main; main()"]
+    res: dict = {"benchmark": "sweep throughput and logging overhead", "runs": 24, "steps_per_run": steps,
+                 "when": datetime.now().isoformat(timespec="seconds"), "host": platform.node()}
+    with tempfile.TemporaryDirectory() as tmp:
+        # warm the design cache so both launchers do the same work
+        subprocess.run(exe + ["run", "runner.steps=2", "logging.print_summary=false", "controller=lambda_tube"],
+                       cwd=tmp, check=True, capture_output=True)
+        for name, extra in (("basic", []), ("joblib_2", ["hydra/launcher=joblib", "hydra.launcher.n_jobs=2"])):
+            t0 = time.perf_counter()
+            p = subprocess.run(exe + ["run", "-m", *sweep, *extra], cwd=tmp, capture_output=True, text=True)
+            wall = time.perf_counter() - t0
+            if p.returncode != 0:
+                raise RuntimeError(f"{name} sweep failed: {p.stderr[-2000:]}")
+            res[name] = {"wall_s": wall, "runs_per_min": 24 * 60 / wall}
+        res["parallel_efficiency"] = res["basic"]["wall_s"] / (2 * res["joblib_2"]["wall_s"])
+        times = {"on": [], "off": []}
+        for rep in range(3):
+            for mode in ("on", "off"):
+                rc = _compose([f"seed={rep}", f"runner.steps={2 * steps}", f"runner.cache_dir={tmp}/runs/.cache",
+                               f"logging.parquet={'true' if mode == 'on' else 'false'}",
+                               f"logging.rerun={'true' if mode == 'on' else 'false'}"])
+                t0 = time.perf_counter()
+                run_experiment(rc, Path(tmp) / f"log-{mode}-{rep}", quiet=True)
+                times[mode].append(time.perf_counter() - t0)
+        res["logging"] = {"on_s": float(np.median(times["on"])), "off_s": float(np.median(times["off"]))}
+        res["logging_overhead_ratio"] = res["logging"]["on_s"] / res["logging"]["off_s"]
+    res["targets"] = {"parallel_efficiency_ge": 0.8, "logging_overhead_lt": 1.10,
+                      "met": bool(res["parallel_efficiency"] >= 0.8 and res["logging_overhead_ratio"] < 1.10)}
+    out_dir = Path(out_dir or "runs/bench")
+    out_dir.mkdir(parents=True, exist_ok=True)
+    path = out_dir / f"sweep-{datetime.now().strftime('%Y%m%d-%H%M%S')}.json"
+    path.write_text(json.dumps(res, indent=2))
+    res["path"] = str(path)
+    if not quiet:
+        from rich.console import Console
+        con = Console()
+        con.print(f"24-run sweep: basic {res['basic']['wall_s']:.1f} s ({res['basic']['runs_per_min']:.1f} runs/min), "
+                  f"joblib x2 {res['joblib_2']['wall_s']:.1f} s ({res['joblib_2']['runs_per_min']:.1f} runs/min); "
+                  f"parallel efficiency {res['parallel_efficiency']:.0%} (target >= 80 %)")
+        con.print(f"logging overhead (parquet + Rerun vs off): x{res['logging_overhead_ratio']:.3f} "
+                  f"(target < 1.10); written to {path}")
+    return res

@@ -392,6 +392,21 @@ def resume(run_dir: Annotated[Path, typer.Argument(help="an interrupted run dire
     print_summary(run_dir, summary)
 
 
+def rerun_binary() -> str | None:
+    """The native `rerun` executable shipped in the rerun-sdk wheel (not its Python wrapper script, which would
+    spawn the binary as a child that outlives a terminated wrapper)."""
+    import os
+    import shutil
+    try:
+        import rerun_cli
+        exe = Path(rerun_cli.__file__).parent / "rerun"
+        if exe.is_file() and os.access(exe, os.X_OK):
+            return str(exe)
+    except ImportError:
+        pass
+    return shutil.which("rerun")
+
+
 @app.command()
 def view(runs: Annotated[list[Path], typer.Argument(help="run directories (or .rrd files)")],
          web: Annotated[bool, typer.Option("--web", help="serve the web viewer on 127.0.0.1")] = False,
@@ -399,8 +414,6 @@ def view(runs: Annotated[list[Path], typer.Argument(help="run directories (or .r
          grpc_port: Annotated[int, typer.Option(help="gRPC data port")] = 9876) -> None:
     """Open recordings in the Rerun viewer shipped with rerun-sdk (several runs: one viewer, one recording each)."""
     import os
-    import shutil
-    import subprocess
     files = []
     for r in runs:
         f = r if r.suffix == ".rrd" else r / "recording.rrd"
@@ -408,7 +421,7 @@ def view(runs: Annotated[list[Path], typer.Argument(help="run directories (or .r
             typer.echo(f"rlc: no recording at {f}", err=True)
             raise typer.Exit(code=2)
         files.append(str(f))
-    exe = shutil.which("rerun", path=os.pathsep.join([str(Path(sys.executable).parent), os.environ.get("PATH", "")]))
+    exe = rerun_binary()
     if exe is None:
         typer.echo("rlc: the `rerun` viewer binary was not found (it ships with rerun-sdk)", err=True)
         raise typer.Exit(code=1)
@@ -424,12 +437,8 @@ def view(runs: Annotated[list[Path], typer.Argument(help="run directories (or .r
             raise typer.Exit(code=1)
         cmd = [exe, *files]
     sys.stdout.flush()
-    proc = subprocess.Popen(cmd)
-    try:
-        raise typer.Exit(code=proc.wait())
-    except KeyboardInterrupt:
-        proc.terminate()
-        raise typer.Exit(code=130) from None
+    sys.stderr.flush()
+    os.execv(exe, cmd)  # become the viewer: signals (Ctrl-C, kill) reach it directly, no orphaned child
 
 
 @app.command()

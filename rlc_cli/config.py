@@ -493,6 +493,7 @@ class LoggingCfg(_M):
     parquet: bool = True
     rerun: bool = True
     rerun_horizon: bool = True  # log the predicted tube/trajectory every step
+    rerun_tube_every: Annotated[int, Field(ge=1)] = 5  # the tube along the horizon (bar chart) every k-th step
     print_summary: bool = True
 
 

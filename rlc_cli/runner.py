@@ -380,7 +380,8 @@ def _loop(rc: RunConfig, run_dir: Path, run_id: str, meta: dict, meta_path: Path
         rr_sink = RerunSink(run_dir / "recording.rrd", run_id, sn, un, pn, (lo, hi), problem.u_bounds,
                             problem.x_ref, {"controller": rc.controller.name, "plant": rc.plant.name,
                                             "scenario": rc.scenario.name, "seed": rc.seed},
-                            log_horizon=rc.logging.rerun_horizon, pose=getattr(plant, "pose", None))
+                            log_horizon=rc.logging.rerun_horizon, pose=getattr(plant, "pose", None),
+                            tube_every=rc.logging.rerun_tube_every)
         if hasattr(plant, "pose"):
             rr_sink.static_world(float(problem.x_ref[0]), float(lo[0]), float(hi[0]))
         sinks.append(rr_sink)
@@ -519,8 +520,8 @@ def _check_replay(run_dir: Path, it: int, rows: list[dict], sn, un) -> None:
 
 def merge_recordings(parts: list[Path], out: Path) -> str:
     """Merge .rrd segments (the first may lack its footer: a killed run) into `out` with the `rerun` CLI."""
-    import shutil
-    exe = shutil.which("rerun", path=os.pathsep.join([str(Path(sys.executable).parent), os.environ.get("PATH", "")]))
+    from .cli import rerun_binary
+    exe = rerun_binary()
     if exe is None:
         return "rerun CLI not found: segments kept"
     tmp = out.with_name(f".{out.name}.merged")

@@ -6,13 +6,15 @@ Entity paths (docs/outputs.md):
     /state/<x>                 Scalars, with /state/<x>/bounds (lower, upper) and /state/<x>/reference
     /input/<u>                 Scalars (commanded), /input/<u>/bounds
     /parameter/<p>/true|hat|lower|upper     theta_true against the learned interval and theta_hat
-    /tube/s_mean, /tube/size   mean tube size over the horizon; the tube s_l along the horizon (BarChart)
+    /tube/s_mean, /tube/size   mean tube size over the horizon (every step); the tube s_l along the horizon
+                               (BarChart, every `logging.rerun_tube_every`-th step)
     /solver/solve_ms, /solver/iterations
     /world/quadrotor           3D pose (Transform3D + body box + thrust arrow), /world/reference, /world/limits,
                                /world/prediction (the planned tube centre along the horizon)
     /log                       TextLog: run start/end, infeasible solves, set inconsistency, scenario events
 
-Flushed at the end of every iteration, so a killed run keeps every finished iteration readable.
+Steps are buffered and sent as columns (`rr.send_columns`) at the end of every iteration, then flushed: a killed run
+keeps every finished iteration readable, and per-step logging costs a list append instead of ~20 log calls.
 """
 
 from __future__ import annotations
@@ -26,7 +28,8 @@ import rerun.blueprint as rrb
 
 class RerunSink:
     def __init__(self, path: Path, run_id: str, state_names, input_names, param_names, x_bounds, u_bounds,
-                 x_ref, properties: dict, log_horizon: bool = True, deterministic: bool = False, pose=None):
+                 x_ref, properties: dict, log_horizon: bool = True, deterministic: bool = False, pose=None,
+                 tube_every: int = 5):
         self.rec = rr.RecordingStream(application_id="rlc", recording_id=run_id, send_properties=not deterministic)
         if deterministic:
             self.rec.set_log_time_enabled(False)
@@ -35,11 +38,19 @@ class RerunSink:
         self.sn, self.un, self.pn = list(state_names), list(input_names), list(param_names)
         self.log_horizon = log_horizon
         self.pose = pose  # plant.pose(x) -> [x, y, z] for the 3D view (plants without one get no 3D view)
+        self._buf: dict = {}
+        self.tube_every = max(1, int(tube_every))  # the per-step bar chart is the one costly entity (~0.3 ms)
+        self._now = (0, 0, 0.0)
         self.x_ref = np.asarray(x_ref, float)
         rec = self.rec
         if not deterministic:
             rec.send_property("config", rr.AnyValues(**{k: str(v) for k, v in properties.items()}))
         rec.log("/world", rr.ViewCoordinates.RIGHT_HAND_Z_UP, static=True)
+        if pose is not None:
+            rec.log("/world/quadrotor/body", rr.Boxes3D(half_sizes=[[0.046, 0.046, 0.01]], colors=[[80, 80, 80]]),
+                    static=True)
+            rec.log("/world/quadrotor/thrust", rr.Arrows3D.from_fields(colors=[[44, 160, 44]]), static=True)
+            rec.log("/world/prediction", rr.LineStrips3D.from_fields(colors=[[255, 127, 14]]), static=True)
         for s in self.sn:
             rec.log(f"/state/{s}", rr.SeriesLines(names=s, colors=[[31, 119, 180]]), static=True)
             rec.log(f"/state/{s}/bounds", rr.SeriesLines(names=["lower", "upper"], colors=[[200, 50, 50]] * 2),
@@ -77,6 +88,7 @@ class RerunSink:
             rrb.TimePanel(timeline="step"), collapse_panels=True)
 
     def set_time(self, iteration: int, global_step: int, t: float) -> None:
+        self._now = (iteration, global_step, t)
         self.rec.set_time("iteration", sequence=iteration)
         self.rec.set_time("step", sequence=global_step)
         self.rec.set_time("sim_time", duration=t)
@@ -85,37 +97,74 @@ class RerunSink:
         self.rec.log("/log", rr.TextLog(text, level=getattr(rr.TextLogLevel, level)))
 
     def step(self, row: dict, x, u, info: dict) -> None:
-        rec = self.rec
+        """Buffer one step; the iteration is sent as columns (`send_columns`) by `end_iteration` (cheap per step)."""
+        b = self._buf
+        it, gstep, t = self._now
+        b.setdefault("index", []).append((it, gstep, t))
         for i, s in enumerate(self.sn):
-            rec.log(f"/state/{s}", rr.Scalars(float(x[i])))
-            rec.log(f"/state/{s}/bounds", rr.Scalars([float(self.x_bounds[0][i]), float(self.x_bounds[1][i])]))
-            rec.log(f"/state/{s}/reference", rr.Scalars(float(self.x_ref[i])))
+            b.setdefault(f"/state/{s}", []).append(float(x[i]))
         for i, s in enumerate(self.un):
-            rec.log(f"/input/{s}", rr.Scalars(float(u[i])))
-            rec.log(f"/input/{s}/bounds", rr.Scalars([float(self.u_bounds[0][i]), float(self.u_bounds[1][i])]))
+            b.setdefault(f"/input/{s}", []).append(float(u[i]))
         for p in self.pn:
-            rec.log(f"/parameter/{p}/true", rr.Scalars(row[f"theta_true_{p}"]))
-            rec.log(f"/parameter/{p}/hat", rr.Scalars(row[f"theta_hat_{p}"]))
-            rec.log(f"/parameter/{p}/lower", rr.Scalars(row[f"theta_lo_{p}"]))
-            rec.log(f"/parameter/{p}/upper", rr.Scalars(row[f"theta_hi_{p}"]))
-        rec.log("/solver/solve_ms", rr.Scalars(row["solve_ms"]))
-        rec.log("/solver/iterations", rr.Scalars(float(row["qp_iterations"])))
+            for k, col in (("true", "theta_true"), ("hat", "theta_hat"), ("lower", "theta_lo"), ("upper", "theta_hi")):
+                b.setdefault(f"/parameter/{p}/{k}", []).append(row[f"{col}_{p}"])
+        b.setdefault("/solver/solve_ms", []).append(row["solve_ms"])
+        b.setdefault("/solver/iterations", []).append(float(row["qp_iterations"]))
         tube = info.get("tube_s")
-        if tube is not None and np.all(np.isfinite(tube)):
-            rec.log("/tube/s_mean", rr.Scalars(float(np.mean(tube))))
-            rec.log("/tube/size", rr.BarChart(np.asarray(tube, float)))
-        # 3D: the vehicle at its altitude, the reference, the predicted tube centre along the horizon
-        if self.pose is None:
+        ok = tube is not None and bool(np.all(np.isfinite(tube)))
+        b.setdefault("tube", []).append(np.asarray(tube, float) if ok else None)
+        if self.pose is not None:
+            b.setdefault("pose", []).append(self.pose(x))
+            b.setdefault("thrust", []).append([0.0, 0.0, 0.3 * float(u[0])])
+            xp = info.get("x_pred") if self.log_horizon else None
+            pts = ([[0.05 * l, 0.0, float(xp[l, 0])] for l in range(xp.shape[0])]
+                   if xp is not None and np.all(np.isfinite(xp)) else None)
+            b.setdefault("pred", []).append(pts)
+
+    def _flush_buffer(self) -> None:
+        b, self._buf = self._buf, {}
+        if not b.get("index"):
             return
-        rec.log("/world/quadrotor", rr.Transform3D(translation=self.pose(x)))
-        rec.log("/world/quadrotor/body", rr.Boxes3D(half_sizes=[[0.046, 0.046, 0.01]], colors=[[80, 80, 80]]))
-        rec.log("/world/quadrotor/thrust", rr.Arrows3D(origins=[[0, 0, 0]], vectors=[[0, 0, 0.3 * float(u[0])]],
-                                                       colors=[[44, 160, 44]]))
-        if self.log_horizon:
-            xp = info.get("x_pred")
-            if xp is not None and np.all(np.isfinite(xp)):
-                pts = [[0.05 * l, 0.0, float(xp[l, 0])] for l in range(xp.shape[0])]
-                rec.log("/world/prediction", rr.LineStrips3D([pts], colors=[[255, 127, 14]]))
+        idx = np.array(b.pop("index"), dtype=object)
+        its = np.array([i[0] for i in idx], dtype=np.int64)
+        steps = np.array([i[1] for i in idx], dtype=np.int64)
+        times = np.array([i[2] for i in idx], dtype=np.float64)
+
+        def cols(mask=None):
+            sel = slice(None) if mask is None else mask
+            return [rr.TimeColumn("iteration", sequence=its[sel]), rr.TimeColumn("step", sequence=steps[sel]),
+                    rr.TimeColumn("sim_time", duration=times[sel])]
+        n = len(steps)
+        send = lambda path, c, m=None: rr.send_columns(path, indexes=cols(m), columns=c, recording=self.rec)  # noqa
+        for i, s in enumerate(self.sn):
+            send(f"/state/{s}", rr.Scalars.columns(scalars=np.asarray(b[f"/state/{s}"], float)))
+            bounds = np.tile([self.x_bounds[0][i], self.x_bounds[1][i]], n)
+            send(f"/state/{s}/bounds", rr.Scalars.columns(scalars=bounds).partition([2] * n))
+            send(f"/state/{s}/reference", rr.Scalars.columns(scalars=np.full(n, float(self.x_ref[i]))))
+        for i, s in enumerate(self.un):
+            send(f"/input/{s}", rr.Scalars.columns(scalars=np.asarray(b[f"/input/{s}"], float)))
+            bounds = np.tile([self.u_bounds[0][i], self.u_bounds[1][i]], n)
+            send(f"/input/{s}/bounds", rr.Scalars.columns(scalars=bounds).partition([2] * n))
+        for key in [k for k in b if k.startswith("/parameter/") or k.startswith("/solver/")]:
+            send(key, rr.Scalars.columns(scalars=np.asarray(b[key], float)))
+        tube = b.get("tube", [])
+        mask = np.array([t is not None for t in tube], dtype=bool)
+        if mask.any():
+            T = np.array([t for t in tube if t is not None])
+            send("/tube/s_mean", rr.Scalars.columns(scalars=T.mean(axis=1)), mask)
+            for k in np.flatnonzero(mask & (steps % self.tube_every == 0)):  # the tube along the horizon
+                self.rec.set_time("iteration", sequence=int(its[k]))
+                self.rec.set_time("step", sequence=int(steps[k]))
+                self.rec.set_time("sim_time", duration=float(times[k]))
+                self.rec.log("/tube/size", rr.BarChart(tube[k]))
+        if "pose" in b:
+            send("/world/quadrotor", rr.Transform3D.columns(translation=np.asarray(b["pose"], float)))
+            send("/world/quadrotor/thrust", rr.Arrows3D.columns(vectors=np.asarray(b["thrust"], float),
+                                                                origins=np.zeros((n, 3))))
+            pm = np.array([p is not None for p in b["pred"]], dtype=bool)
+            if pm.any():
+                strips = [np.asarray(p, float) for p in b["pred"] if p is not None]
+                send("/world/prediction", rr.LineStrips3D.columns(strips=strips).partition([1] * len(strips)), pm)
 
     def static_world(self, z_ref: float, z_min: float, z_max: float) -> None:
         self.rec.log("/world/reference", rr.Points3D([[0.0, 0.0, z_ref]], radii=0.01, colors=[[120, 120, 120]]),
@@ -125,8 +174,10 @@ class RerunSink:
                                                       colors=[[200, 50, 50]]), static=True)
 
     def end_iteration(self) -> None:
+        self._flush_buffer()
         self.rec.flush()
 
     def close(self) -> None:
+        self._flush_buffer()
         self.rec.flush()
         self.rec.disconnect()

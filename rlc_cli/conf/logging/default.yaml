@@ -3,4 +3,5 @@ description: "parquet per iteration + Rerun recording + printed summary"
 parquet: true
 rerun: true
 rerun_horizon: true
+rerun_tube_every: 5   # the tube s_l along the horizon (bar chart) every k-th step
 print_summary: true
