@@ -135,7 +135,14 @@ def run(overrides: Annotated[Optional[list[str]], typer.Argument(
         argv = ["--config-path", str(conf_dir()), *argv]
     from .compose import with_searchpath
     flags = [a for a in argv if a not in ovr]
-    argv = flags + with_searchpath(ovr)  # plugin config dirs (RLC_CONFIG_PATH, entry points) on the search path
+    extra = []
+    if multirun and runs and not any(o.startswith("hydra.sweep.dir=") for o in ovr):
+        # an absolute, literal sweep directory: launcher workers (joblib/loky processes that may be reused, SLURM
+        # jobs) resolve interpolations themselves, against their own working directory and clock
+        from datetime import datetime
+        stamp = datetime.now().strftime("%Y-%m-%d/%H-%M-%S-%f")
+        extra.append(f"hydra.sweep.dir='{(Path.cwd() / 'runs' / 'multirun' / stamp).as_posix()}'")
+    argv = flags + with_searchpath(ovr) + extra  # plugin config dirs (RLC_CONFIG_PATH, entry points) on the path
     from .runner import hydra_entry
     old, sys.argv = sys.argv, ["rlc run", *argv]
     try:
