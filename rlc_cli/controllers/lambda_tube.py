@@ -28,7 +28,7 @@ import scipy.sparse as sp
 
 from ..core.design import TubeDesign
 from ..core.polytope import unit_cube_vertices
-from ..core.qp import AffineQP, QPData
+from ..core.qp import AffineQP, QPData, SparseBuilder
 from ..uncertainty.point_estimate import LMSEstimator, lms_gain_bound
 from ..uncertainty.set_membership import SetMembership
 from ..core.polytope import box_vertices
@@ -169,7 +169,7 @@ class LambdaTube:
         xk, xr, uss = prm[self.o_x:self.o_x + n], prm[self.o_ref:self.o_ref + n], prm[self.o_uss:self.o_uss + m]
         nv = self.n_var
         # cost
-        Pm = sp.lil_matrix((nv, nv))
+        Pm = SparseBuilder((nv, nv))
         q = np.zeros(nv)
         H11, H12, H22 = Q + K.T @ R @ K, K.T @ R, R
         for l in range(N):
@@ -185,7 +185,7 @@ class LambdaTube:
         q[a] += -2 * Pf @ xr
         # equalities
         rows = 2 * n + 1 + 2 * n * N
-        Aeq = sp.lil_matrix((rows, nv))
+        Aeq = SparseBuilder((rows, nv))
         beq = np.zeros(rows)
         r = 0
         Aeq[r:r + n, self.xh(0):self.xh(0) + n] = np.eye(n); beq[r:r + n] = xk; r += n
@@ -204,7 +204,7 @@ class LambdaTube:
         # inequalities
         nz = cons.F.shape[0]
         rows = N * nz + N * len(self.tube_rows) + nH
-        Gm = sp.lil_matrix((rows, nv))
+        Gm = SparseBuilder((rows, nv))
         h = np.zeros(rows)
         r = 0
         FK = cons.F + cons.G @ K

@@ -15,7 +15,7 @@ import numpy as np
 import scipy.sparse as sp
 from scipy.linalg import solve_discrete_are
 
-from ..core.qp import AffineQP, QPData
+from ..core.qp import AffineQP, QPData, SparseBuilder
 from .base import ControlProblem, Decision, IterationTrace
 
 
@@ -48,7 +48,7 @@ class NominalMPC:
         mod, cons = self.problem.model, self.problem.constraints
         xk, xr, uss = prm[:n], prm[n:2 * n], prm[2 * n:]
         nv = self.n_var
-        Pm = sp.lil_matrix((nv, nv))
+        Pm = SparseBuilder((nv, nv))
         q = np.zeros(nv)
         for l in range(N):
             a, b = slice(self.x(l), self.x(l) + n), slice(self.u(l), self.u(l) + m)
@@ -60,7 +60,7 @@ class NominalMPC:
         Pm[a, a] = 2 * self.Pf
         q[a] = -2 * self.Pf @ xr
         A, B, E = mod.A_of(self.theta), mod.B_of(self.theta), mod.E_of(self.theta)
-        Aeq = sp.lil_matrix((n * (N + 1), nv))
+        Aeq = SparseBuilder((n * (N + 1), nv))
         beq = np.zeros(n * (N + 1))
         Aeq[0:n, 0:n] = np.eye(n)
         beq[0:n] = xk
@@ -75,13 +75,13 @@ class NominalMPC:
         for l in range(N + 1):
             sel = has_u if l == 0 else (~has_u if l == N else np.ones_like(has_u))
             for r in np.flatnonzero(sel):
-                row = sp.lil_matrix((1, nv))
+                row = SparseBuilder((1, nv))
                 if l > 0:
                     row[0, self.x(l):self.x(l) + n] = cons.F[r]
                 if l < N:
                     row[0, self.u(l):self.u(l) + m] = cons.G[r]
                 h = cons.f[r] - (cons.F[r] @ xk if l == 0 else 0.0)
-                rows_G.append(row)
+                rows_G.append(row.tocsc())
                 rows_h.append(h)
         G = sp.vstack(rows_G).tocsc()
         return QPData(P=Pm.tocsc(), q=q, A=Aeq.tocsc(), b=beq, G=G, h_u=np.array(rows_h, float),

@@ -55,6 +55,40 @@ class QPResult:
     objective: float
 
 
+class SparseBuilder:
+    """Triplet (COO) assembly with the slicing syntax of lil_matrix, for `assemble` functions: `M[r0:r1, c0:c1] =
+    block` (or a scalar, or `M[r, c] = v`). Every entry must be written at most once. Much faster than lil_matrix,
+    which dominated controller construction (one assembly per parameter basis vector)."""
+
+    def __init__(self, shape: tuple[int, int]):
+        self.shape = shape
+        self._r: list[np.ndarray] = []
+        self._c: list[np.ndarray] = []
+        self._v: list[np.ndarray] = []
+
+    @staticmethod
+    def _range(key, n: int) -> np.ndarray:
+        if isinstance(key, slice):
+            return np.arange(*key.indices(n))
+        return np.array([int(key)])
+
+    def __setitem__(self, key, value) -> None:
+        rows, cols = self._range(key[0], self.shape[0]), self._range(key[1], self.shape[1])
+        val = np.broadcast_to(np.asarray(value, float).reshape(
+            (rows.size, cols.size) if np.size(value) == rows.size * cols.size else np.shape(value)),
+            (rows.size, cols.size))
+        R, C = np.meshgrid(rows, cols, indexing="ij")
+        self._r.append(R.ravel())
+        self._c.append(C.ravel())
+        self._v.append(val.ravel())
+
+    def tocsc(self) -> sp.csc_matrix:
+        if not self._r:
+            return sp.csc_matrix(self.shape)
+        return sp.coo_matrix((np.concatenate(self._v), (np.concatenate(self._r), np.concatenate(self._c))),
+                             shape=self.shape).tocsc()
+
+
 def _keys(M: sp.csc_matrix) -> np.ndarray:
     M = M.tocsc()
     M.sort_indices()
