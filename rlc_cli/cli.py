@@ -172,17 +172,22 @@ def list_options(plain: Annotated[bool, typer.Option("--plain", help="tab-separa
             rel = f.relative_to(base).with_suffix("")
             if len(rel.parts) < 2:
                 continue
-            group, option = rel.parts[0], "/".join(rel.parts[1:])
+            split = 2 if rel.parts[0] == "hydra" and len(rel.parts) > 2 else 1  # hydra/launcher/NAME
+            group, option = "/".join(rel.parts[:split]), "/".join(rel.parts[split:])
             try:
                 data = yaml.safe_load(f.read_text()) or {}
             except yaml.YAMLError:
                 data = {"description": "(unreadable yaml)"}
             desc = data.get("description", "") if isinstance(data, dict) else ""
+            if isinstance(data, dict) and not desc and isinstance(data.get("experiment"), dict):
+                desc = data["experiment"].get("description", "")
             if isinstance(data, dict) and data.get("_target_"):
                 desc = f"{desc} (class {data['_target_']})".strip()
             mark = " (default)" if source == "built-in" and defaults.get(group) == option else ""
             rows.append((group, option + mark, desc, source if source == "built-in" else f"{source}: {base}"))
-    rows.append(("hydra/launcher", "basic (default), joblib", "serial, or parallel local processes (-m only)", "hydra"))
+    rows.append(("hydra/launcher", "basic (default), joblib, submitit_local",
+                 "serial, parallel local processes, or subprocesses (-m only); submitit_slurm / slurm with the "
+                 "[slurm] extra, ray with [ray]", "hydra"))
     if plain:
         for r in rows:
             typer.echo("\t".join(r))
@@ -208,8 +213,10 @@ def show(run_dir: Annotated[Path, typer.Argument(help="a run directory (runs/<da
         typer.echo(f"rlc: {run_dir} is not a run directory (no meta.json)", err=True)
         raise typer.Exit(code=2)
     meta = json.loads(meta_p.read_text())
+    from .analysis.runs import load_run
+    status = load_run(run_dir).status
     git = meta.get("git") or {}
-    con.print(f"[bold]{meta.get('run_id')}[/bold]  status [bold]{meta.get('status')}[/bold]  "
+    con.print(f"[bold]{meta.get('run_id')}[/bold]  status [bold]{status}[/bold]  "
               f"{meta.get('start')} -> {meta.get('end')}  iterations {meta.get('iterations_done')}/"
               f"{meta.get('iterations_planned')}")
     con.print(f"git {git.get('commit')}{' (dirty)' if git.get('dirty') else ''}  seed {meta.get('seed')}  "

@@ -36,7 +36,12 @@ def plugin_dirs() -> list[tuple[str, Path]]:
         elif callable(obj):
             obj = obj()
         out.append((f"plugin {ep.name}", Path(obj).resolve()))
-    return [(s, d) for s, d in out if d.is_dir()]
+    seen, uniq = set(), []
+    for s, d in out:
+        if d.is_dir() and d not in seen:
+            seen.add(d)
+            uniq.append((s, d))
+    return uniq
 
 
 def searchpath_override(user: list[str] | None = None) -> str | None:

@@ -187,6 +187,8 @@ class LinearCfg(_M):
                     raise ValueError(f"{key}: entry {i} must have shape {shp}, got {_shape(M)}")
         if not (self.A or self.B or self.E):
             raise ValueError("A: at least one of A, B, E must depend on theta (give A_i, B_i or E_i)")
+        if (self.prior_lower is None) != (self.prior_upper is None):
+            raise ValueError("prior_lower: give prior_lower and prior_upper together")
         for key, v, size in (("E0", self.E0, n), ("x0", self.x0, n), ("x_ref", self.x_ref, n),
                              ("x_min", self.x_min, n), ("x_max", self.x_max, n), ("u_min", self.u_min, m),
                              ("u_max", self.u_max, m), ("w_max", self.w_max, n)):
@@ -306,11 +308,18 @@ class ControlAffineCfg(_M):
                              ("d_max", self.d_max, n), ("u_min", self.u_min, m)):
             if v is not None and len(v) != size:
                 raise ValueError(f"{key}: expected {size} entries, got {len(v)}")
+        if (self.prior_lower is None) != (self.prior_upper is None):
+            raise ValueError("prior_lower: give prior_lower and prior_upper together")
         lo, hi = self.x_bounds()
         if np.any(lo >= hi):
             raise ValueError("x_min: must be below x_max")
+        ulo, uhi = self.u_bounds()
+        if np.any(ulo >= uhi):
+            raise ValueError("u_min: must be below u_max")
         if np.any(np.asarray(self.x0) < lo) or np.any(np.asarray(self.x0) > hi):
             raise ValueError(f"x0: {self.x0} violates the state bounds")
+        if self.x_ref is not None and (np.any(np.asarray(self.x_ref) <= lo) or np.any(np.asarray(self.x_ref) >= hi)):
+            raise ValueError(f"x_ref: {self.x_ref} must lie strictly inside the state bounds")
         return self
 
 
@@ -346,6 +355,10 @@ def load_settings(cfg: "PluginCfg"):
     data.update(name=cfg.name, description=cfg.description)
     model = getattr(cls, "Config", None)
     if isinstance(model, type) and issubclass(model, BaseModel):
+        if model.model_config.get("extra") == "forbid":  # name/description are rlc's, pass them only if declared
+            for k in ("name", "description"):
+                if k not in model.model_fields:
+                    data.pop(k)
         try:
             return model.model_validate(data)
         except ValidationError as e:
@@ -584,7 +597,8 @@ _TAGS = {"quadrotor_altitude", "linear", "control_affine", "plugin", "set_member
 
 
 def _loc(err) -> str:
-    parts = [str(p) for p in err["loc"] if str(p) not in _TAGS and not str(p).startswith("function-")]
+    parts = [str(p) for p in err["loc"] if str(p) not in _TAGS and not str(p).startswith("function-")
+             and "constrained-" not in str(p) and not str(p).startswith("literal[")]
     return ".".join(parts) or "<root>"
 
 

@@ -218,10 +218,23 @@ def preflight(rc: RunConfig) -> None:
     if rc.controller.name in TUBE_CONTROLLERS and not hasattr(rc.controller, "target"):
         cache = Path(rc.runner.cache_dir) if rc.runner.cache_dir else None
         try:
-            tube_design(rc, problem, cache)
+            d, _, _ = tube_design(rc, problem, cache)
         except (DesignError, RuntimeError) as e:
+            hint = " (an LP failed numerically: check the scaling of the constraint bounds)" \
+                if "LP failed" in str(e) else ""
             raise ConfigError(f"invalid config:\n  plant: the prestabilising/tube design for {rc.controller.name} "
-                              f"is infeasible: {e}") from None
+                              f"is infeasible: {e}{hint}") from None
+        if not d.s_stationary < d.a_f:
+            tip = "controller.lam=auto" if rc.controller.lam != "auto" else "a smaller W or prior, or wider bounds"
+            raise ConfigError(f"invalid config:\n  controller.lam: the stationary tube {d.s_stationary:.3g} does not "
+                              f"fit the terminal set (a_f = {d.a_f:.3g}): {rc.controller.name} cannot be feasible "
+                              f"near the reference; try {tip}")
+    if rc.controller.name == "nominal_mpc" and not hasattr(rc.controller, "target"):
+        try:
+            build_controller(rc, plant, problem, None)
+        except (np.linalg.LinAlgError, ValueError) as e:
+            raise ConfigError(f"invalid config:\n  plant: nominal_mpc cannot be built for this model "
+                              f"({type(e).__name__}: {e}); is (A, B) stabilisable at the nominal theta?") from None
 
 
 AUTO_LAMBDAS = (0.5, 0.6, 0.7, 0.8, 0.9, 0.95)
@@ -239,10 +252,12 @@ def auto_lambda(design_fn, with_rate: bool) -> TubeDesign:
         except (DesignError, RuntimeError) as e:  # RuntimeError: an LP of the design failed numerically
             err = e
             continue
+        if not np.isfinite(d.s_stationary):
+            continue
         if best is None or d.s_stationary / d.a_f < best.s_stationary / best.a_f:
             best = d
     if best is None:
-        raise err
+        raise DesignError(f"lam=auto: no contraction rate in {AUTO_LAMBDAS} gives a valid design (last: {err})")
     return best
 
 
@@ -372,7 +387,10 @@ def _loop(rc: RunConfig, run_dir: Path, run_id: str, meta: dict, meta_path: Path
     rrd = run_dir / "recording.rrd"
     rrd_prev = run_dir / ".recording-before-resume.rrd"
     if resume and rc.logging.rerun and rrd.is_file():
-        os.replace(rrd, rrd_prev)  # continued below in a new segment; both are merged at the end
+        if rrd_prev.is_file():  # an earlier resume failed before merging: keep both of its segments
+            merge_recordings([rrd_prev, rrd], rrd_prev)
+        else:
+            os.replace(rrd, rrd_prev)  # continued below in a new segment; both are merged at the end
     rr_sink = None
     if rc.logging.rerun:
         from .sinks.rerun import RerunSink
@@ -483,6 +501,7 @@ def _loop(rc: RunConfig, run_dir: Path, run_id: str, meta: dict, meta_path: Path
                 _check_replay(run_dir, it, rows, sn, un)
                 if pq_sink:
                     pq_sink.add_summary(isum)
+                meta.update(iterations_done=it + 1)
                 continue
             if pq_sink:
                 pq_sink.end_iteration(it, isum)
@@ -497,6 +516,8 @@ def _loop(rc: RunConfig, run_dir: Path, run_id: str, meta: dict, meta_path: Path
     summary = run_summary(all_rows, iters, pn, problem, design, qp_size, rc)
     _write_json(run_dir / "summary.json", summary)
     if rr_sink:
+        last = all_rows[-1]
+        rr_sink.set_time(int(last["iteration"]), int(last["iteration"]) * steps + int(last["step"]), float(last["t"]))
         rr_sink.event(f"run finished: cost {summary['total_cost']:.4g}, violations {summary['violations']}")
         if rrd_prev.is_file():
             rr_sink.close()

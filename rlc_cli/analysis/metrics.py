@@ -106,8 +106,9 @@ def print_summary(run_dir, s: dict) -> None:
         t.add_row("falsified set updates", str(s["sme_infeasible"]))
     for p, (lo, hi) in s["final_interval"].items():
         plo, phi = s["prior_interval"][p]
+        ratio = (phi - plo) / (hi - lo) if hi > lo else float("inf")
         t.add_row(f"Theta_k ({p})", f"[{lo:.5g}, {hi:.5g}]  (prior [{plo:.5g}, {phi:.5g}], "
-                                    f"{s['width_ratio']:.3g}x narrower; true {s['theta_true'][p]:.5g})")
+                                    f"{ratio:.3g}x narrower; true {s['theta_true'][p]:.5g})")
     if s.get("tube_mean") is not None:
         t.add_row("mean tube size", f"{s['tube_mean']:.4g}")
     t.add_row("solve time", f"median {s['solve_ms_median']:.3f} ms, p95 {s['solve_ms_p95']:.3f} ms")
@@ -115,14 +116,16 @@ def print_summary(run_dir, s: dict) -> None:
         t.add_row("QP size", f"{s['qp_size'][0]} variables x {s['qp_size'][1]} rows")
     d = s.get("design")
     if d:
+        eta_inv = d["eta_terminal_invariant"]
         inv = {True: "yes", None: "not checked (no X0 vertices)"}.get(
-            d["terminal_invariant_at_prior"], f"no (invariant once eta <= {d['eta_terminal_invariant']:.4g})")
+            d["terminal_invariant_at_prior"], "no (not even for a point set)" if eta_inv is not None and eta_inv < 0
+            else f"no (invariant once eta <= {eta_inv:.4g})")
         t.add_row("tube design", f"X0 {d['n_facets_X0']} facets, lambda {d['lambda']:.3g}, w_bar {d['w_bar']:.4g}, "
                                  f"stationary tube {d['s_stationary_at_prior']:.3g} (a_f {d['a_f']:.3g}), "
                                  f"terminal set invariant at the prior: {inv}")
         if d["s_stationary_at_prior"] is not None and d["s_stationary_at_prior"] >= d["a_f"]:
             t.add_row("[red]hint[/red]", "the stationary tube exceeds the terminal set: the tube MPC cannot be "
-                                          "feasible near the reference; try controller.lam=auto (or a larger lam)")
+                                          "feasible near the reference (try another controller.lam)")
     if s.get("first_breach"):
         b = s["first_breach"]
         t.add_row("first breach", f"{b['kind']} at iteration {b['iteration']} step {b['step']} (t={b['t']:.2f} s)")

@@ -24,7 +24,6 @@ transition (x_{k-1}, u_{k-1}) -> x_k (the textbook order), then solve.
 from __future__ import annotations
 
 import numpy as np
-import scipy.sparse as sp
 
 from ..core.design import TubeDesign
 from ..core.polytope import unit_cube_vertices

@@ -218,7 +218,8 @@ def design_tube(model: AffineModel, cons: Constraints, theta_vertices: np.ndarra
     Acl_list = [A + B @ K for A, B in zip(A_list, B_list)]
     lyap = max(float(np.linalg.eigvalsh(lyapunov_residual(Acl, P, Q, K, R)).max()) for Acl in Acl_list)
     FK = Fn + Gn @ K
-    if H_x is None:
+    computed_X0 = H_x is None
+    if computed_X0:
         H_x = lambda_contractive_set(Acl_list, FK, lam, max_facets=max_facets)
     H_x = np.asarray(H_x, float)
     X0 = Polytope(H_x, np.ones(H_x.shape[0]))
@@ -227,6 +228,12 @@ def design_tube(model: AffineModel, cons: Constraints, theta_vertices: np.ndarra
     verts = X0.vertices() if (enumerate_vertices and model.n <= 4) else np.zeros((0, model.n))
     c = tightening(H_x, cons.F + cons.G @ K)  # in the original (unnormalised) constraint units
     lam_rows = contraction(H_x, Acl_list, rowwise=True)
+    if source == "sdp" and lyap > 1e-6 * max(1.0, float(np.abs(P).max())):
+        raise DesignError(f"the SDP (2.19) solution violates the Lyapunov decrease (max eigenvalue {lyap:.3g}): "
+                          "A(theta) + B(theta) K cannot be made stable over Theta_0 within the constraints")
+    if float(lam_rows.max()) >= 1.0 or (computed_X0 and float(lam_rows.max()) > lam + 1e-6):
+        raise DesignError(f"X0 contracts only by {float(lam_rows.max()):.4g} over Theta_0 (asked for lambda = "
+                          f"{lam}): the closed loop is not lambda-contractive")
     wt = w_tilde(H_x, W)
     # Köhler's L_B, rowwise
     LB_rows = np.full(H_x.shape[0], -np.inf)
@@ -265,10 +272,12 @@ def stationary_tube(model: AffineModel, H_x, lam: float, w_bar: float, eta: floa
     """s_inf = (w_bar + eta max_{i,j} [H_x]_i D(x_ref, u_ss(th_bar)) e_j) / (1 - lam): the size the LC tube settles
     to while the system rests at the reference and the set is still the prior. A tube MPC is infeasible near the
     reference unless s_inf < a_f."""
+    if lam >= 1.0:
+        return float("inf")
     uss = model.steady_input(theta_bar, x_ref)
     Dm = model.regressor(x_ref, uss)
     growth = max(float(np.max(H_x @ Dm @ e)) for e in unit_cube_vertices(model.p))
-    return (w_bar + eta * growth) / (1.0 - lam)
+    return max(0.0, (w_bar + eta * growth) / (1.0 - lam))
 
 
 def terminal_lhs(model: AffineModel, H_x, K, verts, rho, w_bar, eta, theta_vertices, x_ref, a_f) -> float:

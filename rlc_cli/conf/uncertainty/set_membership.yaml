@@ -4,6 +4,8 @@ shape: hypercube   # hypercube (Koehler, the flight code: one width) | box (one 
 prior:            # in theta units; null: the plant's prior (mass_prior)
   lower: null
   upper: null
+  H: null         # or Theta_0 = {theta : H theta <= h}
+  h: null
 lms:
   mu: null        # null: 0.9 / sup ||D||^2 (Lemma-4 bound with margin)
   policy: enforce # enforce (error if mu breaks the bound) | warn
