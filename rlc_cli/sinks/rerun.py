@@ -76,10 +76,12 @@ class RerunSink:
         state_views = [rrb.TimeSeriesView(origin=f"/state/{s}", name=s) for s in self.sn]
         input_views = [rrb.TimeSeriesView(origin=f"/input/{s}", name=s) for s in self.un]
         param_views = [rrb.TimeSeriesView(origin=f"/parameter/{p}", name=f"Theta_k: {p}") for p in self.pn]
+        left = (rrb.Vertical(rrb.Spatial3DView(origin="/world", name="3D"),
+                             rrb.TextLogView(origin="/log", name="events"), row_shares=[3, 1])
+                if self.pose is not None else rrb.TextLogView(origin="/log", name="events"))
         return rrb.Blueprint(
             rrb.Horizontal(
-                rrb.Vertical(rrb.Spatial3DView(origin="/world", name="quadrotor"),
-                             rrb.TextLogView(origin="/log", name="events"), row_shares=[3, 1]),
+                left,
                 rrb.Vertical(*state_views, *input_views),
                 rrb.Vertical(*param_views, rrb.BarChartView(origin="/tube/size", name="tube s_l over the horizon"),
                              rrb.TimeSeriesView(origin="/tube/s_mean", name="mean tube size"),
