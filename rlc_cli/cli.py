@@ -67,51 +67,93 @@ def _split_argv(argv: list[str]) -> tuple[list[str], bool, bool]:
     return overrides, multirun, runs
 
 
-def expand_jobs(overrides: list[str], multirun: bool) -> list[list[str]]:
-    """Every job's override list (the basic sweeper's cartesian product), at most MAX_VALIDATED_JOBS of them plus
-    each swept value once."""
+GROUPS = {"plant", "uncertainty", "controller", "scenario", "runner", "logging", "experiment"}
+
+
+def _is_value_key(key: str) -> bool:
+    """A plain config value (patched into a composed config) rather than a group choice or a Hydra key."""
+    return ("." in key and key.split(".")[0] in GROUPS | {"seed"} or key == "seed") and not any(
+        c in key for c in "/@+~") and not key.startswith("hydra")
+
+
+def expand_jobs(overrides: list[str], multirun: bool) -> list[tuple[list[str], list[dict]]]:
+    """The basic sweeper's cartesian product, as (overrides to compose, [value patches per job]): axes over plain
+    values (seed, controller.horizon, ...) are patched into one composed config instead of composing every job
+    (Hydra's compose costs ~0.2 s). At most MAX_VALIDATED_JOBS compositions (then each swept value once)."""
     if not multirun:
-        return [overrides]
+        return [(overrides, [{}])]
     from hydra.core.override_parser.overrides_parser import OverridesParser
     parsed = OverridesParser.create().parse_overrides(overrides)
-    axes = []
+    comp_axes, value_axes = [], []
     for o in parsed:
-        if o.is_sweep_override():
-            key = o.get_key_element()
-            axes.append([f"{key}={v}" for v in o.sweep_string_iterator()])
+        key = o.get_key_element()
+        if o.is_sweep_override() and _is_value_key(key) and o.input_line.startswith(key + "="):
+            value_axes.append((key, list(o.sweep_iterator())))
+        elif o.is_sweep_override():
+            comp_axes.append([f"{key}={v}" for v in o.sweep_string_iterator()])
         else:
-            axes.append([o.input_line])
-    jobs = []
-    for combo in itertools.product(*axes):
-        jobs.append(list(combo))
-        if len(jobs) >= MAX_VALIDATED_JOBS:
+            comp_axes.append([o.input_line])
+    combos = []
+    for combo in itertools.product(*comp_axes):
+        combos.append(list(combo))
+        if len(combos) >= MAX_VALIDATED_JOBS:
             break
-    if len(jobs) >= MAX_VALIDATED_JOBS:  # also every value of every axis once
-        for i, ax in enumerate(axes):
+    if len(combos) >= MAX_VALIDATED_JOBS:  # also every value of every axis once
+        for i, ax in enumerate(comp_axes):
             for v in ax:
-                jobs.append([a[0] if j != i else v for j, a in enumerate(axes)])
-    return jobs
+                combos.append([a[0] if j != i else v for j, a in enumerate(comp_axes)])
+    patches = [dict(zip([k for k, _ in value_axes], vals)) for vals in
+               itertools.islice(itertools.product(*[v for _, v in value_axes]), 4096)]
+    first = [f"{k}={vals[0]!r}" if isinstance(vals[0], str) else f"{k}={vals[0]}" for k, vals in value_axes]
+    return [(combo + first, patches) for combo in combos]
+
+
+def _patch(data: dict, key: str, value) -> dict:
+    node = data
+    parts = key.split(".")
+    for p in parts[:-1]:
+        node = node[p]
+    node[parts[-1]] = value
+    return data
 
 
 def validate_overrides(overrides: list[str], multirun: bool = False) -> None:
     """Compose and validate every job; raises typer.Exit(2) with a message naming the field."""
+    import copy
+
     from .compose import compose_data
     from .config import ConfigError, validate
-    from .runner import preflight
+    from .runner import preflight, write_pending
+    pending: dict = {}  # offline designs computed while validating, cached only once everything is valid
     try:
         jobs = expand_jobs(overrides, multirun)
     except Exception as e:  # noqa: BLE001 - override grammar errors
         _fail(f"bad override: {e}")
+    checked: set[str] = set()  # preflight depends on plant, uncertainty, controller and scenario only
     with hydra_context():
-        for job in jobs:
+        for job, patches in jobs:
             try:
-                preflight(validate(compose_data(job)))
-            except ConfigError as e:
-                label = f" (job: {' '.join(job)})" if multirun else ""
-                _fail(f"{e}{label}")
+                base = compose_data(job)
             except Exception as e:  # noqa: BLE001 - Hydra composition errors: typos, unknown options
                 msg = str(e).strip() or type(e).__name__
                 _fail(f"invalid override: {msg}")
+            for patch in patches:
+                data = copy.deepcopy(base)
+                for k, v in patch.items():
+                    _patch(data, k, v)
+                try:
+                    rc = validate(data)
+                    key = json.dumps([rc.plant.model_dump(), rc.uncertainty.model_dump(),
+                                      rc.controller.model_dump(), rc.scenario.model_dump(), rc.runner.cache_dir],
+                                     sort_keys=True, default=str)
+                    if key not in checked:
+                        preflight(rc, pending)
+                        checked.add(key)
+                except ConfigError as e:
+                    shown = [j for j in job if j.split("=", 1)[0] not in patch] + [f"{k}={v}" for k, v in patch.items()]
+                    label = f" (job: {' '.join(shown)})" if multirun else ""
+                    _fail(f"{e}{label}")
+    write_pending(pending)
 
 
 def _fail(msg: str):
@@ -129,6 +171,8 @@ def run(overrides: Annotated[Optional[list[str]], typer.Argument(
     argv = list(overrides or [])
     ovr, multirun, runs = _split_argv(argv)
     custom_cp = any(a in ("-cp", "--config-path") or a.startswith("--config-path=") for a in argv)
+    if multirun and not runs and any(a.split("=", 1)[0] in ("--cfg", "-c", "--info", "-i") for a in argv):
+        _fail("-m (multirun) cannot be combined with --cfg or --info: show one job's config without -m")
     if runs and not custom_cp:
         validate_overrides(ovr, multirun)
     if not custom_cp:

@@ -160,14 +160,18 @@ def _problem_payload(problem: ControlProblem) -> dict:
             "theta_lo": problem.theta_lo, "theta_hi": problem.theta_hi}
 
 
-def tube_design(rc: RunConfig, problem: ControlProblem, cache_dir: Path | None) -> tuple[TubeDesign, str, bool]:
-    """Offline design for a tube controller, cached by a hash of plant + uncertainty + method config."""
+def tube_design(rc: RunConfig, problem: ControlProblem, cache_dir: Path | None,
+                pending: dict | None = None) -> tuple[TubeDesign, str, bool]:
+    """Offline design for a tube controller, cached by a hash of plant + uncertainty + method config. With
+    `pending` (a dict), a new design is not written but stored there (path -> json) for the caller to write."""
     c = rc.controller
     Q, R = _weights(rc, problem)
     payload = {"v": DESIGN_VERSION, "problem": _problem_payload(problem), "Q": Q, "R": R, "lam": c.lam,
                "sdp_rate": c.sdp_rate, "max_facets": c.max_facets}
     key = design_hash(payload)
     path = cache_dir / f"design-{key}.json" if cache_dir is not None else None
+    if pending is not None and path is not None and str(path) in pending:
+        return TubeDesign.from_json(pending[str(path)]), key, True
     if path is not None and path.is_file():
         try:
             return TubeDesign.from_json(json.loads(path.read_text())), key, True
@@ -183,13 +187,23 @@ def tube_design(rc: RunConfig, problem: ControlProblem, cache_dir: Path | None) 
         d = auto_lambda(one, c.sdp_rate is not None)
     else:
         d = one(c.lam, c.sdp_rate)
-    if path is not None:
+    if path is not None and pending is not None:
+        pending[str(path)] = json.loads(json.dumps(d.to_json(), default=_json_default))
+    elif path is not None:
         path.parent.mkdir(parents=True, exist_ok=True)
         _write_json(path, d.to_json())
     return d, key, False
 
 
-def preflight(rc: RunConfig) -> None:
+def write_pending(pending: dict) -> None:
+    """Write designs computed during validation (after every job validated: a failed command writes nothing)."""
+    for path, data in pending.items():
+        p = Path(path)
+        p.parent.mkdir(parents=True, exist_ok=True)
+        _write_json(p, data)
+
+
+def preflight(rc: RunConfig, pending: dict | None = None) -> None:
     """Checks that need the built plant (run by `rlc run` before Hydra creates any directory): the parameter
     dimensions, theta*(0) in Theta_0 (plugin plants too), and for tube controllers the offline design (SDP, X0),
     which is then cached for the run. Raises ConfigError naming the part that fails."""
@@ -218,7 +232,7 @@ def preflight(rc: RunConfig) -> None:
     if rc.controller.name in TUBE_CONTROLLERS and not hasattr(rc.controller, "target"):
         cache = Path(rc.runner.cache_dir) if rc.runner.cache_dir else None
         try:
-            d, _, _ = tube_design(rc, problem, cache)
+            d, _, _ = tube_design(rc, problem, cache, pending)
         except (DesignError, RuntimeError) as e:
             hint = " (an LP failed numerically: check the scaling of the constraint bounds)" \
                 if "LP failed" in str(e) else ""

@@ -88,7 +88,10 @@ def test_help_lists_config_groups(proj):
     (["plant.mass=0.5"], "plant.mass"),
     (["controller=nosuch"], "controller/nosuch"),
     (["plant.disturbance=gaussian"], "plant.disturbance"),
-    (["-m", "controller.lam=0.5,1.5"], "controller.lam"),
+    (["-m", "controller.lam=0.6,1.5"], "controller.lam: Input should be less than 1"),
+    (["-m", "seed=0,1,-2"], "seed: Input should be greater than or equal to 0 (got -2)"),
+    (["-m", "controller=nominal_mpc,robust_tube", "controller.adapt=true"], "controller.adapt"),
+    (["-m", "--cfg", "job"], "cannot be combined"),
 ])
 def test_bad_override_exits_2_names_the_field_and_writes_nothing(proj, args, field):
     r = invoke("run", *args)
