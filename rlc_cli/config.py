@@ -187,6 +187,10 @@ class LinearCfg(_M):
                     raise ValueError(f"{key}: entry {i} must have shape {shp}, got {_shape(M)}")
         if not (self.A or self.B or self.E):
             raise ValueError("A: at least one of A, B, E must depend on theta (give A_i, B_i or E_i)")
+        for j in range(p):
+            parts = [np.asarray(lst[j], float) for lst in (self.A, self.B, self.E) if lst]
+            if all(np.all(M == 0) for M in parts):
+                raise ValueError(f"theta_true: parameter {j} has no effect (A_{j}, B_{j}, E_{j} are all zero)")
         if (self.prior_lower is None) != (self.prior_upper is None):
             raise ValueError("prior_lower: give prior_lower and prior_upper together")
         for key, v, size in (("E0", self.E0, n), ("x0", self.x0, n), ("x_ref", self.x_ref, n),

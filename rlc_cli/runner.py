@@ -225,6 +225,12 @@ def preflight(rc: RunConfig, pending: dict | None = None) -> None:
         raise ConfigError(f"invalid config:\n  controller: {rc.controller.name} needs an affine-in-theta linear model; "
                           f"the {rc.plant.name} plant gives x+ = x + F(x,u) + G(x,u) theta (use a controller for "
                           "control-affine models, e.g. a plugin)")
+    widths = problem.theta_hi - problem.theta_lo
+    if rc.controller.name in TUBE_CONTROLLERS and rc.uncertainty.shape == "hypercube" and \
+            not np.allclose(widths, widths[0], rtol=1e-9):
+        raise ConfigError("invalid config:\n  uncertainty.shape: the hypercube set needs a prior with equal widths "
+                          f"(got {np.round(widths, 6).tolist()}): the tube design holds on Theta_0 only; use "
+                          "uncertainty.shape=box")
     th = plant.theta_true(0.0)
     if np.any(th < problem.theta_lo) or np.any(th > problem.theta_hi):
         raise ConfigError(f"invalid config:\n  uncertainty.prior: Theta_0 does not contain the true theta "
@@ -526,6 +532,8 @@ def _loop(rc: RunConfig, run_dir: Path, run_id: str, meta: dict, meta_path: Path
     finally:
         if progress:
             progress.stop()
+    if pq_sink and done:
+        pq_sink.write_iterations()  # a resumed run: the table covers replayed iterations too
     qp_size = list(ctl.qp.size) if hasattr(ctl, "qp") else None
     summary = run_summary(all_rows, iters, pn, problem, design, qp_size, rc)
     _write_json(run_dir / "summary.json", summary)

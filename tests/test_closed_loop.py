@@ -29,7 +29,7 @@ def test_no_violation_and_every_qp_solved(results, ctl):
         assert summ["violations"] == 0, (seed, summ["first_breach"])
         assert summ["infeasible"] == 0, (seed, summ["first_breach"])
         assert all(r["solved"] for r in rows)
-        assert summ["consistency_losses"] == 0
+        assert summ["consistency_losses"] == 0 and summ["sme_infeasible"] == 0
         # the disturbance really sat on the vertices of W
         w = np.array([[r["w_z"], r["w_z_dot"]] for r in rows])
         np.testing.assert_allclose(np.abs(w), np.broadcast_to([1.92e-3, 3.84e-2], w.shape), rtol=1e-12)
@@ -52,4 +52,5 @@ def test_theta_true_inside_every_step(results):
         hi = np.array([r["theta_hi_inv_mass"] for r in rows])
         th = np.array([r["theta_true_inv_mass"] for r in rows])
         assert np.all(lo <= th + 1e-9) and np.all(th <= hi + 1e-9)
-        assert np.all(np.diff(hi - lo) <= 1e-12)  # nested: the width never grows
+        assert np.all(np.diff(lo) >= -1e-12) and np.all(np.diff(hi) <= 1e-12)  # nested: Theta_k+1 in Theta_k
+        assert not any(r["sme_infeasible"] for r in rows)  # the data never falsified the set

@@ -115,13 +115,15 @@ def test_three_parameter_plant_runs_with_lambda_tube_through_the_lp_path(tmp_pat
     (["plant.w_max=null", "plant.W_H=[[1,0],[-1,0],[0,1],[0,-1]]", "plant.W_h=[0.1,-0.05,0.1,0.1]"],
      "plant.W_h: W must contain w = 0"),
     (["plant.u_max=[0.0001]"], "plant: the prestabilising/tube design for lambda_tube is infeasible"),
+    (["plant.B=[[[0],[0]]]"], "plant.theta_true: parameter 0 has no effect"),
+    (["plant.prior_upper=null"], "plant.prior_lower: give prior_lower and prior_upper together"),
 ])
 def test_bad_user_plants_exit_2_naming_the_key(proj, args, message):
     r = CliRunner().invoke(app, ["run", *ISSUE_PLANT, *args])
     assert r.exit_code == 2, r.output
     assert message in " ".join(r.output.split()), r.output
-    assert not (proj / "runs" / "2026").exists() and not list((proj / "runs").glob("2*")) if (proj / "runs").exists() \
-        else True
+    assert not list(proj.glob("runs/2*")) and not list(proj.glob("runs/multirun/*"))  # no run directory
+    assert not list(proj.glob("runs/.cache/*"))  # and no file at all
 
 
 def _env(tmp_path, **extra):
@@ -232,3 +234,23 @@ def test_control_affine_plant_with_a_plugin_controller(tmp_path):
     assert abs(t["x_x0"][-1] - 1.5) < 0.1
     out = _rlc(["run", "plant=control_affine", "scenario=none", "controller=nominal_mpc"], tmp_path, env)
     assert out.returncode == 2 and "needs an affine-in-theta linear model" in out.stderr
+
+
+def test_hypercube_needs_equal_prior_widths_and_box_runs(proj):
+    three = [a for a in THREE if not a.startswith("plant.prior_upper")] + ["plant.prior_upper=[1,1,2]"]
+    r = CliRunner().invoke(app, ["run", *three, "controller=lambda_tube", "runner.steps=5"])
+    assert r.exit_code == 2 and "uncertainty.shape: the hypercube set needs a prior with equal widths" in r.output
+    r = CliRunner().invoke(app, ["run", *three, "controller=lambda_tube", "uncertainty.shape=box", "runner.steps=5",
+                                 "logging.rerun=false", "logging.print_summary=false"])
+    assert r.exit_code == 0, r.output
+
+
+def test_extra_constraint_rows_without_input_terms(proj):
+    """F rows with no G and two inputs: explicit zeros in the assembled matrices must not break the QP maps."""
+    r = CliRunner().invoke(app, ["run", "plant=linear", "scenario=none", "controller=nominal_mpc",
+                                 "plant.B0=[[0,0],[0.1,0.05]]", "plant.B=[[[0,0],[0.05,0]]]", "plant.u_max=[1,1]",
+                                 "plant.F=[[0.3,0.3]]", "plant.cost.R=[1,1]", "runner.steps=10",
+                                 "logging.rerun=false", "logging.print_summary=false"])
+    assert r.exit_code == 0, r.output
+    s = json.loads(next(proj.glob("runs/2*/*/summary.json")).read_text())
+    assert s["violations"] == 0 and s["infeasible"] == 0

@@ -153,7 +153,9 @@ class AffineQP:
     @staticmethod
     def _prep(name: str, M) -> sp.csc_matrix:
         M = sp.csc_matrix(M)
-        return sp.triu(M, format="csc") if name == "P" else M
+        M = sp.triu(M, format="csc") if name == "P" else M
+        M.eliminate_zeros()  # explicit zeros would index past the union pattern
+        return M
 
     def _matrix(self, name: str, params) -> sp.csc_matrix:
         holder, d0, Dm = self._mat[name]

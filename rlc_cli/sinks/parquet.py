@@ -89,6 +89,11 @@ class ParquetSink:
         """An iteration already on disk (resume): counted in iterations.parquet, its step file left as it is."""
         self._iters.append(summary)
 
+    def write_iterations(self) -> None:
+        """(Re)write iterations.parquet from every iteration counted so far."""
+        if self._iters:
+            _atomic_write(pa.Table.from_pylist(self._iters), self.run_dir / "iterations.parquet")
+
     def close(self) -> None:
         return None
 
