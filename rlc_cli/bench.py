@@ -23,6 +23,16 @@ def _compose(overrides):
     return compose_config(overrides)
 
 
+def _save(res: dict, out_dir: Path | None, prefix: str) -> Path:
+    """The result as JSON under runs/bench/ (for later comparison); its path goes into res["path"]."""
+    out_dir = Path(out_dir or "runs/bench")
+    out_dir.mkdir(parents=True, exist_ok=True)
+    path = out_dir / f"{prefix}-{datetime.now().strftime('%Y%m%d-%H%M%S')}.json"
+    path.write_text(json.dumps(res, indent=2))
+    res["path"] = str(path)
+    return path
+
+
 def _stats(a) -> dict:
     a = np.asarray(a, float)
     return {"median": float(np.median(a)), "p95": float(np.percentile(a, 95)), "mean": float(a.mean()),
@@ -75,11 +85,7 @@ def run_bench(steps: int = 600, warmup: int = 20, horizon: int = 20, seed: int =
     res["ratio_median_cpu"] = res["cpu_ms"]["lc"]["median"] / res["cpu_ms"]["nominal"]["median"]
     res["target"] = {"ratio_median_le": 3.0, "lc_median_ms_le": 1.0,
                      "met": bool(res["ratio_median_wall"] <= 3.0 and res["wall_ms"]["lc"]["median"] <= 1.0)}
-    out_dir = Path(out_dir or "runs/bench")
-    out_dir.mkdir(parents=True, exist_ok=True)
-    path = out_dir / f"bench-{datetime.now().strftime('%Y%m%d-%H%M%S')}.json"
-    path.write_text(json.dumps(res, indent=2))
-    res["path"] = str(path)
+    _save(res, out_dir, "bench")
     if not quiet:
         _print(res)
     return res
@@ -143,11 +149,7 @@ def run_sweep_bench(out_dir: Path | None = None, steps: int = 150, quiet: bool =
         res["logging_overhead_ratio"] = res["logging"]["on_s"] / res["logging"]["off_s"]
     res["targets"] = {"parallel_efficiency_ge": 0.8, "logging_overhead_lt": 1.10,
                       "met": bool(res["parallel_efficiency"] >= 0.8 and res["logging_overhead_ratio"] < 1.10)}
-    out_dir = Path(out_dir or "runs/bench")
-    out_dir.mkdir(parents=True, exist_ok=True)
-    path = out_dir / f"sweep-{datetime.now().strftime('%Y%m%d-%H%M%S')}.json"
-    path.write_text(json.dumps(res, indent=2))
-    res["path"] = str(path)
+    path = _save(res, out_dir, "sweep")
     if not quiet:
         from rich.console import Console
         con = Console()

@@ -103,7 +103,32 @@ def _shape(v) -> tuple:
     return np.asarray(v, float).shape
 
 
-class LinearCfg(_M):
+class _UserPlantCfg(_M):
+    """What the user plants share: theta_true and an optional own prior (prior_lower/prior_upper)."""
+
+    theta_true: list[float]
+    prior_lower: Optional[list[float]] = None
+    prior_upper: Optional[list[float]] = None
+
+    def n_params(self) -> int:
+        return len(self.theta_true)
+
+    def theta_true0(self) -> np.ndarray:
+        return np.asarray(self.theta_true, float)
+
+    def default_prior(self):
+        if self.prior_lower is None or self.prior_upper is None:
+            return None
+        return np.asarray(self.prior_lower, float), np.asarray(self.prior_upper, float)
+
+    @model_validator(mode="after")
+    def _prior_pair(self):
+        if (self.prior_lower is None) != (self.prior_upper is None):
+            raise ValueError("prior_lower: give prior_lower and prior_upper together")
+        return self
+
+
+class LinearCfg(_UserPlantCfg):
     """A user's affine-in-theta plant x+ = A(th) x + B(th) u + E(th) + w (rlc_cli/plants/linear.py)."""
 
     name: Literal["linear"]
@@ -115,9 +140,6 @@ class LinearCfg(_M):
     B: list[Matrix] = []
     E0: Optional[list[float]] = None
     E: list[list[float]] = []
-    theta_true: list[float]
-    prior_lower: Optional[list[float]] = None
-    prior_upper: Optional[list[float]] = None
     w_max: Optional[list[Annotated[float, Field(ge=0)]]] = None
     W_H: Optional[Matrix] = None
     W_h: Optional[list[float]] = None
@@ -134,17 +156,6 @@ class LinearCfg(_M):
     param_names: Optional[list[str]] = None
     disturbance: Literal["uniform", "vertex", "none"] = "uniform"
     cost: Optional[CostWeights] = None
-
-    def n_params(self) -> int:
-        return len(self.theta_true)
-
-    def theta_true0(self) -> np.ndarray:
-        return np.asarray(self.theta_true, float)
-
-    def default_prior(self):
-        if self.prior_lower is None or self.prior_upper is None:
-            return None
-        return np.asarray(self.prior_lower, float), np.asarray(self.prior_upper, float)
 
     def x_bounds(self):
         n = _shape(self.A0)[0]
@@ -191,8 +202,6 @@ class LinearCfg(_M):
             parts = [np.asarray(lst[j], float) for lst in (self.A, self.B, self.E) if lst]
             if all(np.all(M == 0) for M in parts):
                 raise ValueError(f"theta_true: parameter {j} has no effect (A_{j}, B_{j}, E_{j} are all zero)")
-        if (self.prior_lower is None) != (self.prior_upper is None):
-            raise ValueError("prior_lower: give prior_lower and prior_upper together")
         for key, v, size in (("E0", self.E0, n), ("x0", self.x0, n), ("x_ref", self.x_ref, n),
                              ("x_min", self.x_min, n), ("x_max", self.x_max, n), ("u_min", self.u_min, m),
                              ("u_max", self.u_max, m), ("w_max", self.w_max, n)):
@@ -256,7 +265,7 @@ class LinearCfg(_M):
         return self
 
 
-class ControlAffineCfg(_M):
+class ControlAffineCfg(_UserPlantCfg):
     """x+ = x + F(x, u) + G(x, u) th + d from callables (rlc_cli/plants/control_affine.py)."""
 
     name: Literal["control_affine"]
@@ -264,9 +273,6 @@ class ControlAffineCfg(_M):
     dt: PosFloat = 1.0
     F: str
     G: str
-    theta_true: list[float]
-    prior_lower: Optional[list[float]] = None
-    prior_upper: Optional[list[float]] = None
     d_max: list[Annotated[float, Field(ge=0)]]
     x_min: Optional[list[float]] = None
     x_max: list[float]
@@ -278,17 +284,6 @@ class ControlAffineCfg(_M):
     input_names: Optional[list[str]] = None
     param_names: Optional[list[str]] = None
     disturbance: Literal["uniform", "vertex", "none"] = "uniform"
-
-    def n_params(self) -> int:
-        return len(self.theta_true)
-
-    def theta_true0(self) -> np.ndarray:
-        return np.asarray(self.theta_true, float)
-
-    def default_prior(self):
-        if self.prior_lower is None or self.prior_upper is None:
-            return None
-        return np.asarray(self.prior_lower, float), np.asarray(self.prior_upper, float)
 
     def x_bounds(self):
         hi = np.asarray(self.x_max, float)
@@ -312,8 +307,6 @@ class ControlAffineCfg(_M):
                              ("d_max", self.d_max, n), ("u_min", self.u_min, m)):
             if v is not None and len(v) != size:
                 raise ValueError(f"{key}: expected {size} entries, got {len(v)}")
-        if (self.prior_lower is None) != (self.prior_upper is None):
-            raise ValueError("prior_lower: give prior_lower and prior_upper together")
         lo, hi = self.x_bounds()
         if np.any(lo >= hi):
             raise ValueError("x_min: must be below x_max")

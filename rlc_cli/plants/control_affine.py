@@ -12,11 +12,12 @@ from __future__ import annotations
 import numpy as np
 
 from ..controllers.base import ControlProblem
+from .base import ConstantThetaPlant
 from ..core.models import Constraints, ControlAffineModel
 from ..core.polytope import Polytope
 
 
-class ControlAffinePlant:
+class ControlAffinePlant(ConstantThetaPlant):
     name = "control_affine"
 
     def __init__(self, cfg, scenario=None, prior=None):
@@ -56,15 +57,6 @@ class ControlAffinePlant:
         return ControlProblem(model=self.model, constraints=self.constraints, theta_lo=self.theta_lo,
                               theta_hi=self.theta_hi, W=self.W, x_ref=self.x_ref, x_bounds=(self.x_lo, self.x_hi),
                               u_bounds=(self.u_lo, self.u_hi), Q=np.eye(n), R=np.eye(m))
-
-    def theta_true(self, t: float) -> np.ndarray:
-        return self.theta
-
-    def initial_state(self) -> np.ndarray:
-        return self.x0.copy()
-
-    def saturate(self, u) -> np.ndarray:
-        return np.clip(np.asarray(u, float), self.u_lo, self.u_hi)
 
     def simulate(self, x, u, t: float, rng) -> tuple[np.ndarray, np.ndarray]:
         law = self.cfg.disturbance

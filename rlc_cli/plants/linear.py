@@ -14,6 +14,7 @@ from __future__ import annotations
 import numpy as np
 
 from ..controllers.base import ControlProblem
+from .base import ConstantThetaPlant
 from ..core.models import AffineModel, Constraints
 from ..core.polytope import Polytope
 
@@ -56,7 +57,7 @@ def linear_constraints(cfg, n: int, m: int) -> Constraints:
                        scale=np.array(scale))
 
 
-class LinearPlant:
+class LinearPlant(ConstantThetaPlant):
     name = "linear"
 
     def __init__(self, cfg, scenario=None, prior=None):
@@ -90,15 +91,6 @@ class LinearPlant:
         return ControlProblem(model=self.model, constraints=self.constraints, theta_lo=self.theta_lo,
                               theta_hi=self.theta_hi, W=self.W, x_ref=self.x_ref, x_bounds=(xlo, xhi),
                               u_bounds=(ulo, uhi), Q=Q, R=R)
-
-    def theta_true(self, t: float) -> np.ndarray:
-        return self.theta
-
-    def initial_state(self) -> np.ndarray:
-        return self.x0.copy()
-
-    def saturate(self, u) -> np.ndarray:
-        return np.clip(np.asarray(u, float), self.u_lo, self.u_hi)
 
     def disturbance(self, rng) -> np.ndarray:
         law = self.cfg.disturbance
