@@ -517,6 +517,39 @@ def plot(target: Annotated[Path, typer.Argument(help="a run or a sweep directory
     typer.echo(f"wrote {path} ({len(runs)} runs)")
 
 
+@app.command()
+def reproduce(name: Annotated[str, typer.Argument(help="a registered reproduction (rlc reproduce --list)")] = "",
+              seeds: Annotated[Optional[int], typer.Option(help="seeds per configuration (default: the paper's)")]
+              = None,
+              jobs: Annotated[int, typer.Option("-j", "--jobs", help="parallel worker processes")] = 1,
+              out: Annotated[Path, typer.Option(help="where the run directories go")] = Path("runs/reproduce"),
+              fmt: Annotated[str, typer.Option("--format", help="terminal | markdown | csv")] = "terminal",
+              list_: Annotated[bool, typer.Option("--list", help="list the reproductions")] = False) -> None:
+    """Run a named reproduction and print paper vs measured with tolerances; exit 0 only if every required row
+    passes (rows marked "reported" are shown, not judged)."""
+    from .analysis.reproduce import REGISTRY, all_required_pass, render
+    from .analysis.reproduce import reproduce as run_reproduction
+    if list_ or not name:
+        for rep in REGISTRY.values():
+            typer.echo(f"{rep.name}\t{rep.description}")
+        raise typer.Exit(0 if list_ else 2)
+    if name not in REGISTRY:
+        _fail(f"unknown reproduction {name!r}; known: {', '.join(sorted(REGISTRY))}")
+    if fmt not in ("terminal", "markdown", "csv"):
+        _fail(f"--format: expected terminal, markdown or csv (got {fmt!r})")
+    if seeds is not None and seeds < 1:
+        _fail("--seeds: must be >= 1")
+    rows, root = run_reproduction(name, out, seeds, max(1, jobs))
+    ok = all_required_pass(rows)
+    typer.echo(render(rows, fmt, title=f"rlc reproduce {name}"))
+    if fmt == "terminal":
+        for note in REGISTRY[name].notes:
+            typer.echo(f"note: {note}")
+        typer.echo(f"runs: {root}")
+        typer.echo("all required rows pass" if ok else "some required rows FAIL")
+    raise typer.Exit(0 if ok else 1)
+
+
 def main() -> None:
     app()
 

@@ -320,6 +320,56 @@ class ControlAffineCfg(_UserPlantCfg):
         return self
 
 
+class BrakeCfg(_M):
+    """The bilinear brake of ch. 3 (rlc_cli/plants/brake.py): x+ = (1-a) x - b x u1 + c u2 + g theta^{k mod n_c} + v."""
+
+    name: Literal["brake"]
+    description: str = ""
+    dt: PosFloat = 1.0
+    theta: list[float] = [1.0, 3.9, 2.8, -0.8, -1.9]  # the n_c-periodic true parameter (sec. 3.6)
+    decay: Annotated[float, Field(gt=0, lt=1)] = 0.15
+    brake_gain: PosFloat = 0.01
+    engine_gain: PosFloat = 0.05
+    theta_gain: float = 0.3
+    v_max: Annotated[float, Field(ge=0)] = 0.1
+    noise: Literal["sign", "uniform", "worst", "none"] = "sign"
+    x_min: float = -10.0
+    x_max: float = 10.0
+    brake_max: PosFloat = 30.0
+    engine_max: PosFloat = 10.0
+    x0: float = 0.0
+    x_ref: Union[float, list[float]] = 6.154
+    fuel_weight: Annotated[float, Field(ge=0)] = 0.1  # as printed; 0.05 is the calibrated reading
+    rate_weight: Annotated[float, Field(ge=0)] = 1.5
+    prior_centre: float = 0.9
+    prior_radius: PosFloat = 3.5
+
+    def n_params(self) -> int:
+        return 1
+
+    def theta_true0(self) -> np.ndarray:
+        return np.array([self.theta[0]])
+
+    def default_prior(self):
+        return np.array([self.prior_centre - self.prior_radius]), np.array([self.prior_centre + self.prior_radius])
+
+    @model_validator(mode="after")
+    def _check(self):
+        if not self.theta:
+            raise ValueError("theta: give the periodic schedule (at least one value)")
+        if isinstance(self.x_ref, list) and len(self.x_ref) not in (1, len(self.theta)):
+            raise ValueError(f"x_ref: a constant or one value per phase ({len(self.theta)}), got {len(self.x_ref)}")
+        if not self.x_min < self.x0 < self.x_max:
+            raise ValueError(f"x0: {self.x0} must lie inside [x_min, x_max] = [{self.x_min}, {self.x_max}]")
+        if self.brake_gain * self.brake_max > 2 * (1 - self.decay):
+            raise ValueError("brake_gain: b u1_max must be <= 2 (1 - decay) for the error dynamics to contract")
+        far = [t for t in self.theta if abs(t - self.prior_centre) > self.prior_radius]
+        if far:
+            raise ValueError(f"prior_radius: Theta_0 = B({self.prior_centre}, {self.prior_radius}) does not contain "
+                             f"the true theta {far}")
+        return self
+
+
 class PluginCfg(BaseModel):
     """A class from any importable package: `_target_: pkg.module.Class` plus the class's own settings, which its
     `Config` (a pydantic model, optional) validates."""
@@ -376,8 +426,9 @@ def _tag(builtin: set[str]):
 
 
 Plant = Annotated[Union[Annotated[QuadrotorAltitudeCfg, Tag("quadrotor_altitude")], Annotated[LinearCfg, Tag("linear")],
-                        Annotated[ControlAffineCfg, Tag("control_affine")], Annotated[PluginCfg, Tag("plugin")]],
-                  Discriminator(_tag({"quadrotor_altitude", "linear", "control_affine"}),
+                        Annotated[ControlAffineCfg, Tag("control_affine")], Annotated[BrakeCfg, Tag("brake")],
+                        Annotated[PluginCfg, Tag("plugin")]],
+                  Discriminator(_tag({"quadrotor_altitude", "linear", "control_affine", "brake"}),
                                 custom_error_type="unknown_plant",
                                 custom_error_message="unknown plant: give a built-in name or a _target_ class")]
 
@@ -413,7 +464,19 @@ class SetMembershipCfg(_M):
     lms: LMSCfg = LMSCfg()
 
 
-Uncertainty = Annotated[Union[SetMembershipCfg], Field(discriminator="name")]
+class PeriodicCfg(_M):
+    """Ch. 3 Algorithm 2: one ball B(c^i, z^i) per intra-cycle index (rlc_cli/uncertainty/periodic.py)."""
+
+    name: Literal["periodic"]
+    description: str = ""
+    K_omega: Annotated[float, Field(gt=0, lt=1)] = 0.99
+    beta: PosFloat = 1.0
+    reading: Literal["decoupled", "literal"] = "decoupled"
+    centre: Optional[float] = None  # None: the plant's prior centre
+    radius: Optional[PosFloat] = None
+
+
+Uncertainty = Annotated[Union[SetMembershipCfg, PeriodicCfg], Field(discriminator="name")]
 
 
 # ---------------------------------------------------------------------------------------------- controllers
@@ -459,13 +522,40 @@ class LambdaTubeCfg(_MPCBase):
         return self
 
 
+class RAEMPCCfg(_M):
+    """Ch. 3 Algorithm 3 (raempc) and its non-adaptive comparator (rempc), rlc_cli/controllers/raempc.py."""
+
+    name: Literal["raempc", "rempc"]
+    description: str = ""
+    horizon: Annotated[int, Field(ge=2, le=500)] = 15  # n_h
+    period: Annotated[int, Field(ge=1)] = 5  # P: solve every P steps (a multiple of n_c)
+    adapt: bool = True
+    switch_test: bool = True  # Alg. 3 line 5 candidate test before adopting a new model
+    terminal: Literal["tightened", "none"] = "tightened"  # X_bar^f = X_bar_j (V^f = 0), or no terminal set
+    oracle: bool = False  # rempc only: the true periodic theta, z = 0 (a perfect-knowledge reference)
+    carry_over: bool = True
+    solver: SolverCfg = SolverCfg(eps=1e-10)
+
+    @model_validator(mode="after")
+    def _check(self):
+        if self.name == "rempc" and self.adapt:
+            raise ValueError("adapt: rempc is raempc without adaptation, adapt must be false")
+        if self.oracle and self.name != "rempc":
+            raise ValueError("oracle: only rempc (no adaptation) can run with the true parameter")
+        if self.period > self.horizon:
+            raise ValueError(f"period: P = {self.period} must not exceed the horizon {self.horizon}")
+        return self
+
+
 Controller = Annotated[Union[Annotated[NominalMPCCfg, Tag("nominal_mpc")], Annotated[LambdaTubeCfg, Tag("lambda_tube")],
-                             Annotated[LambdaTubeCfg, Tag("robust_tube")], Annotated[PluginCfg, Tag("plugin")]],
-                       Discriminator(_tag({"nominal_mpc", "lambda_tube", "robust_tube"}),
+                             Annotated[LambdaTubeCfg, Tag("robust_tube")], Annotated[RAEMPCCfg, Tag("raempc")],
+                             Annotated[RAEMPCCfg, Tag("rempc")], Annotated[PluginCfg, Tag("plugin")]],
+                       Discriminator(_tag({"nominal_mpc", "lambda_tube", "robust_tube", "raempc", "rempc"}),
                                      custom_error_type="unknown_controller",
                                      custom_error_message="unknown controller: give a built-in name or a _target_ "
                                                           "class")]
 TUBE_CONTROLLERS = {"lambda_tube", "robust_tube"}
+LEARNING_PAIRS = {"raempc": ("brake", "periodic"), "rempc": ("brake", "periodic")}  # controller -> (plant, unc.)
 
 
 # ---------------------------------------------------------------------------------------------- scenario, runner
@@ -534,6 +624,9 @@ class RunConfig(_M):
             except ValueError as e:
                 raise ValueError(f"plant.{e}") from None
             return self._cross_controller(None)
+        learning = self._cross_learning()
+        if learning is not None:
+            return learning
         pr = self.uncertainty.prior
         if (pr.lower is None) != (pr.upper is None):
             raise ValueError("uncertainty.prior: give both lower and upper, or neither")
@@ -576,6 +669,36 @@ class RunConfig(_M):
                              "(use scenario=none)")
         return self._cross_controller(p)
 
+    def _cross_learning(self):
+        """The learning chapters' plants, uncertainty models and controllers belong together."""
+        c, pl, un = self.controller, self.plant, self.uncertainty
+        cname = None if isinstance(c, PluginCfg) else c.name
+        if cname in LEARNING_PAIRS:
+            want_plant, want_unc = LEARNING_PAIRS[cname]
+            if pl.name != want_plant:
+                raise ValueError(f"plant: {cname} is written for the {want_plant} plant (got plant={pl.name})")
+            if un.name != want_unc:
+                raise ValueError(f"uncertainty: {cname} needs uncertainty={want_unc} (got {un.name})")
+        if cname in LEARNING_PAIRS and self.runner.reset != "continuous":
+            raise ValueError(f"runner.reset: {cname} runs one continuous trajectory (iterations are P-step cycles); "
+                             "use runner.reset=continuous")
+        if un.name == "periodic":
+            if pl.name != "brake":
+                raise ValueError(f"uncertainty: the periodic estimator needs a plant with a periodic parameter "
+                                 f"(brake), got {pl.name}")
+            centre = pl.prior_centre if un.centre is None else un.centre
+            radius = pl.prior_radius if un.radius is None else un.radius
+            far = [t for t in pl.theta if abs(t - centre) > radius]
+            if far:
+                raise ValueError(f"uncertainty.radius: B({centre}, {radius}) does not contain the true theta {far}")
+            return self._cross_controller(1)
+        if pl.name == "brake":
+            if cname not in LEARNING_PAIRS and not isinstance(c, PluginCfg):
+                raise ValueError(f"controller: the brake plant is control-affine with a periodic parameter; use "
+                                 f"controller=raempc or rempc (got {cname})")
+            return self._cross_controller(1)
+        return None
+
     def _cross_controller(self, p):
         c = self.controller
         if isinstance(c, PluginCfg):
@@ -589,7 +712,8 @@ class RunConfig(_M):
         return self
 
 
-_TAGS = {"quadrotor_altitude", "linear", "control_affine", "plugin", "set_membership", "nominal_mpc", "lambda_tube",
+_TAGS = {"quadrotor_altitude", "linear", "control_affine", "brake", "periodic", "raempc", "rempc", "plugin",
+         "set_membership", "nominal_mpc", "lambda_tube",
          "robust_tube", "mass_drop", "none"}
 
 

@@ -30,6 +30,7 @@ from .core.design import TubeDesign, design_hash, design_tube
 PACKAGES = ("rlc-cli", "numpy", "scipy", "cvxpy", "piqp", "clarabel", "hydra-core", "omegaconf", "pydantic",
             "pyarrow", "pandas", "rerun-sdk", "typer")
 DESIGN_VERSION = "3"
+MAX_TRIALS = 1000  # experiments one iteration may ask for (SQP-ILC restoration line search: <= 51)
 
 
 
@@ -126,6 +127,9 @@ def build_plant(rc: RunConfig):
         from .plants.control_affine import ControlAffinePlant
         return ControlAffinePlant(rc.plant, scenario, prior=rc.uncertainty.prior.box() or rc.plant.default_prior()), \
             scenario
+    if rc.plant.name == "brake":
+        from .plants.brake import BrakePlant
+        return BrakePlant(rc.plant, scenario), scenario
     if rc.plant.name == "linear":
         return LinearPlant(rc.plant, scenario, prior=rc.uncertainty.prior.box() or rc.plant.default_prior()), scenario
     return QuadrotorAltitude(rc.plant, scenario), scenario
@@ -133,7 +137,8 @@ def build_plant(rc: RunConfig):
 
 def control_problem(rc: RunConfig, plant) -> ControlProblem:
     pr = plant.problem()
-    box = rc.uncertainty.prior.box()
+    prior = getattr(rc.uncertainty, "prior", None)
+    box = prior.box() if prior is not None else None
     if box is not None:
         pr = ControlProblem(**{**pr.__dict__, "theta_lo": np.asarray(box[0], float),
                                "theta_hi": np.asarray(box[1], float)})
@@ -307,6 +312,16 @@ def build_controller(rc: RunConfig, plant, problem: ControlProblem, cache_dir: P
     c = rc.controller
     if isinstance(c, PluginCfg):
         return load_target(c.target)(problem, c.settings()), None, {}
+    if c.name in ("raempc", "rempc"):
+        from types import SimpleNamespace
+        from .controllers.raempc import RAEMPC
+        from .controllers.rempc import REMPC
+        u = rc.uncertainty
+        unc = SimpleNamespace(K_omega=u.K_omega, beta=u.beta, reading=u.reading,
+                              centre=rc.plant.prior_centre if u.centre is None else u.centre,
+                              radius=rc.plant.prior_radius if u.radius is None else u.radius)
+        oracle = plant.schedule if getattr(c, "oracle", False) else None  # a reference run may see the truth
+        return (RAEMPC if c.name == "raempc" else REMPC)(problem, c, unc, oracle), None, {}
     Q, R = _weights(rc, problem)
     base = dict(horizon=c.horizon, Q=Q, R=R, solver_eps=c.solver.eps, solver_max_iter=c.solver.max_iter,
                 carry_over=c.carry_over)
@@ -395,9 +410,11 @@ def _loop(rc: RunConfig, run_dir: Path, run_id: str, meta: dict, meta_path: Path
     N = getattr(ctl, "N", None)
     tube_h = N if hasattr(ctl, "tube_rows") else None
     Q, R = problem.Q, problem.R
+    extra_cols = _extra_columns(ctl)
+    multi_trial = bool(getattr(ctl, "multi_trial", False))
     pq_sink = None
     if rc.logging.parquet:
-        pq_sink = ParquetSink(run_dir, run_id, step_schema(sn, un, pn, tube_h),
+        pq_sink = ParquetSink(run_dir, run_id, step_schema(sn, un, pn, tube_h, list(extra_cols), multi_trial),
                               {"controller": rc.controller.name, "plant": rc.plant.name, "seed": rc.seed})
         sinks.append(pq_sink)
     done = 0  # iterations already on disk (resume): replayed, not logged again
@@ -419,7 +436,7 @@ def _loop(rc: RunConfig, run_dir: Path, run_id: str, meta: dict, meta_path: Path
                             problem.x_ref, {"controller": rc.controller.name, "plant": rc.plant.name,
                                             "scenario": rc.scenario.name, "seed": rc.seed},
                             log_horizon=rc.logging.rerun_horizon, pose=getattr(plant, "pose", None),
-                            tube_every=rc.logging.rerun_tube_every)
+                            tube_every=rc.logging.rerun_tube_every, extra_paths=extra_cols)
         if hasattr(plant, "pose"):
             rr_sink.static_world(float(problem.x_ref[0]), float(lo[0]), float(hi[0]))
         sinks.append(rr_sink)
@@ -437,84 +454,116 @@ def _loop(rc: RunConfig, run_dir: Path, run_id: str, meta: dict, meta_path: Path
     info_defaults = {"solved": True, "status": "ok", "solve_ms": 0.0, "iterations": 0, "objective": float("nan"),
                      "theta_hat": 0.5 * (problem.theta_lo + problem.theta_hi), "theta_lo": problem.theta_lo,
                      "theta_hi": problem.theta_hi}
+    stage_fn = getattr(plant, "stage_cost", None)  # an economic / problem-specific cost (learning chapters)
+    dur_fn = getattr(plant, "duration", None)  # variable sample periods (SQP-ILC: tau is a decision)
     iters: list[dict] = []
     all_rows: list[dict] = []
     progress = _progress(rc, quiet)
     task = progress.add_task(rc.controller.name, total=rc.runner.iterations * steps) if progress else None
     x = plant.initial_state()
+    x_prev = x.copy()
+    t_run = 0.0
+    gstep = -1
     try:
         for it in range(rc.runner.iterations):
             replay = it < done
             rng = np.random.default_rng([rc.seed, it])
-            if it == 0 or rc.runner.reset == "reset":
-                x = plant.initial_state()
-            ctl.reset(x.copy(), it)
-            xs, us, costs, rows = [x.copy()], [], [], []
-            t_base = 0.0 if rc.runner.reset == "reset" else it * steps * dt
-            for k in range(steps):
-                t = t_base + k * dt
-                gstep = it * steps + k
-                th_true = plant.theta_true(t)
-                dec = ctl.step(k, x)
-                u = np.asarray(dec.u, float)
-                u_app = plant.saturate(u)
-                info = {**info_defaults, **dec.info}
-                margins = cons.margins(x, u)  # the controller's decision is audited, not the actuator's clip
-                uss_true = (mod.steady_input(th_true, problem.x_ref) if hasattr(mod, "steady_input")
-                            else np.zeros(mod.m))  # control-affine models: the input itself is penalised
-                dx, du = x - problem.x_ref, u_app - uss_true
-                stage = float(dx @ Q @ dx + du @ R @ du)
-                lo_, hi_ = info["theta_lo"], info["theta_hi"]
-                in_set = bool(np.all(th_true >= lo_ - 1e-9) and np.all(th_true <= hi_ + 1e-9))
-                tube = info.get("tube_s")
-                x_next, w = plant.simulate(x, u, t, rng)
-                row = {"run_id": run_id, "iteration": it, "step": k, "t": t}
-                row.update({f"x_{s}": float(x[i]) for i, s in enumerate(sn)})
-                row.update({f"u_{s}": float(u[i]) for i, s in enumerate(un)})
-                row.update({f"u_applied_{s}": float(u_app[i]) for i, s in enumerate(un)})
-                row.update({f"w_{s}": float(w[i]) for i, s in enumerate(sn)})
-                for kind, vals in (("theta_true", th_true), ("theta_hat", info["theta_hat"]), ("theta_lo", lo_),
-                                   ("theta_hi", hi_)):
-                    row.update({f"{kind}_{p}": float(vals[i]) for i, p in enumerate(pn)})
-                finite_tube = tube is not None and np.all(np.isfinite(tube))
-                row.update({"theta_width": float(np.max(hi_ - lo_)), "stage_cost": stage,
-                            "min_constraint_margin": float(margins.min()), "violated": bool(margins.min() < -1e-7),
-                            "in_set": in_set, "solve_ms": float(info["solve_ms"]),
-                            "solver_status": str(info["status"]), "solved": bool(info["solved"]),
-                            "qp_iterations": int(info.get("iterations", 0)), "fallback": bool(info.get("fallback")),
-                            "sme_infeasible": bool(info.get("sme_infeasible", False)),
-                            "objective": float(info.get("objective", np.nan)),
-                            "rho_t": float(info.get("rho_t", np.nan)),
-                            "tube_s_mean": float(np.mean(tube)) if finite_tube else float("nan"),
-                            "tube_s_max": float(np.max(tube)) if finite_tube else float("nan")})
-                if tube_h is not None:
-                    row["tube_s"] = np.asarray(tube, float) if tube is not None else np.full(tube_h + 1, np.nan)
-                if pq_sink and not replay:
-                    pq_sink.step(row)
-                if rr_sink and not replay:
-                    rr_sink.set_time(it, gstep, k * dt)
-                    rr_sink.step(row, x, u, info)
-                    if not row["solved"]:
-                        rr_sink.event(f"QP {row['solver_status']} at iteration {it} step {k}; fallback input",
-                                      "WARN")
-                    if not in_set:
-                        rr_sink.event(f"theta_true left Theta_k at iteration {it} step {k}", "ERROR")
-                    if row["sme_infeasible"]:
-                        rr_sink.event(f"set-membership update infeasible at iteration {it} step {k}: the data "
-                                      "falsify Theta_k (set kept)", "ERROR")
-                    for ev in scenario.events(t - dt, t):
-                        rr_sink.event(ev, "WARN")
-                rows.append(row)
-                if trace is not None:
-                    trace.append(row)
-                xs.append(x_next.copy())
-                us.append(u.copy())
-                costs.append(stage)
-                x = x_next
-                if progress:
-                    progress.advance(task)
-            ctl.end_iteration(IterationTrace(it, np.array(xs), np.array(us), np.array(costs)))
+            rows: list[dict] = []
+            for trial in range(MAX_TRIALS):
+                if it == 0 or rc.runner.reset == "reset":
+                    x = plant.initial_state()
+                    x_prev = x.copy()
+                    t_run = 0.0
+                ctl.reset(x.copy(), it)
+                xs, us, costs = [x.copy()], [], []
+                t_base = 0.0 if rc.runner.reset == "reset" else it * steps * dt
+                for k in range(steps):
+                    t = t_run if dur_fn is not None else t_base + k * dt
+                    gstep += 1
+                    th_true = plant.theta_true(t)
+                    dec = ctl.step(k, x)
+                    u = np.asarray(dec.u, float)
+                    u_app = plant.saturate(u)
+                    info = {**info_defaults, **dec.info}
+                    margins = cons.margins(x, u)  # the controller's decision is audited, not the actuator's clip
+                    if stage_fn is not None:
+                        stage = float(stage_fn(x, u_app, x_prev, t))
+                    else:
+                        uss_true = (mod.steady_input(th_true, problem.x_ref) if hasattr(mod, "steady_input")
+                                    else np.zeros(mod.m))  # control-affine models: the input itself is penalised
+                        dx, du = x - problem.x_ref, u_app - uss_true
+                        stage = float(dx @ Q @ dx + du @ R @ du)
+                    lo_, hi_ = info["theta_lo"], info["theta_hi"]
+                    in_set = bool(np.all(th_true >= lo_ - 1e-9) and np.all(th_true <= hi_ + 1e-9))
+                    tube = info.get("tube_s")
+                    x_next, w = plant.simulate(x, u, t, rng)
+                    row = {"run_id": run_id, "iteration": it, "step": k, "t": t}
+                    if multi_trial:
+                        row["trial"] = trial
+                    row.update({f"x_{s}": float(x[i]) for i, s in enumerate(sn)})
+                    row.update({f"u_{s}": float(u[i]) for i, s in enumerate(un)})
+                    row.update({f"u_applied_{s}": float(u_app[i]) for i, s in enumerate(un)})
+                    row.update({f"w_{s}": float(w[i]) for i, s in enumerate(sn)})
+                    for kind, vals in (("theta_true", th_true), ("theta_hat", info["theta_hat"]), ("theta_lo", lo_),
+                                       ("theta_hi", hi_)):
+                        row.update({f"{kind}_{p}": float(vals[i]) for i, p in enumerate(pn)})
+                    finite_tube = tube is not None and np.all(np.isfinite(tube))
+                    row.update({"theta_width": float(np.max(hi_ - lo_)) if len(pn) else 0.0, "stage_cost": stage,
+                                "min_constraint_margin": float(margins.min()),
+                                "violated": bool(margins.min() < -1e-7),
+                                "in_set": in_set, "solve_ms": float(info["solve_ms"]),
+                                "solver_status": str(info["status"]), "solved": bool(info["solved"]),
+                                "qp_iterations": int(info.get("iterations", 0)), "fallback": bool(info.get("fallback")),
+                                "sme_infeasible": bool(info.get("sme_infeasible", False)),
+                                "objective": float(info.get("objective", np.nan)),
+                                "rho_t": float(info.get("rho_t", np.nan)),
+                                "tube_s_mean": float(np.mean(tube)) if finite_tube else float("nan"),
+                                "tube_s_max": float(np.max(tube)) if finite_tube else float("nan")})
+                    if tube_h is not None:
+                        row["tube_s"] = np.asarray(tube, float) if tube is not None else np.full(tube_h + 1, np.nan)
+                    if extra_cols:
+                        ex = info.get("extra", {})
+                        row.update({f"c_{c}": float(ex.get(c, np.nan)) for c in extra_cols})
+                    if pq_sink and not replay:
+                        pq_sink.step(row)
+                    if rr_sink and not replay:
+                        rr_sink.set_time(it, gstep, t)
+                        rr_sink.step(row, x, u, info)
+                        if not row["solved"]:
+                            rr_sink.event(f"QP {row['solver_status']} at iteration {it} step {k}; fallback input",
+                                          "WARN")
+                        if not in_set:
+                            rr_sink.event(f"theta_true left Theta_k at iteration {it} step {k}", "ERROR")
+                        if row["sme_infeasible"]:
+                            rr_sink.event(f"set-membership update infeasible at iteration {it} step {k}: the data "
+                                          "falsify Theta_k (set kept)", "ERROR")
+                        for ev in scenario.events(t - dt, t):
+                            rr_sink.event(ev, "WARN")
+                    rows.append(row)
+                    if trace is not None:
+                        trace.append(row)
+                    xs.append(x_next.copy())
+                    us.append(u.copy())
+                    costs.append(stage)
+                    x_prev = x
+                    x = x_next
+                    t_run += float(dur_fn(u_app)) if dur_fn is not None else dt
+                    if progress:
+                        progress.advance(task)
+                more = ctl.end_iteration(IterationTrace(it, np.array(xs), np.array(us), np.array(costs)))
+                if not more:
+                    break
+                if not multi_trial or rc.runner.reset != "reset":
+                    raise RuntimeError(f"{rc.controller.name} asked for another trial in iteration {it}, which needs "
+                                       "runner.reset=reset and a controller declaring multi_trial")
+            else:
+                raise RuntimeError(f"{rc.controller.name}: more than {MAX_TRIALS} trials in iteration {it}")
             isum = iteration_summary(rows, pn)
+            if multi_trial:
+                isum["trials"] = int(rows[-1]["trial"]) + 1
+            if hasattr(ctl, "iteration_info"):
+                for key, val in ctl.iteration_info().items():
+                    isum[key if key not in isum else f"ctl_{key}"] = val
             iters.append(isum)
             all_rows.extend(rows)
             if replay:
@@ -526,6 +575,7 @@ def _loop(rc: RunConfig, run_dir: Path, run_id: str, meta: dict, meta_path: Path
             if pq_sink:
                 pq_sink.end_iteration(it, isum)
             if rr_sink:
+                rr_sink.iteration_summary(isum)
                 rr_sink.end_iteration()
             meta.update(iterations_done=it + 1, heartbeat=_now())
             write_meta(meta_path, meta)
@@ -534,18 +584,28 @@ def _loop(rc: RunConfig, run_dir: Path, run_id: str, meta: dict, meta_path: Path
             progress.stop()
     if pq_sink and done:
         pq_sink.write_iterations()  # a resumed run: the table covers replayed iterations too
-    qp_size = list(ctl.qp.size) if hasattr(ctl, "qp") else None
+    qp_size = (list(ctl.qp_size) if hasattr(ctl, "qp_size") else list(ctl.qp.size) if hasattr(ctl, "qp") and
+               hasattr(ctl.qp, "size") else None)
     summary = run_summary(all_rows, iters, pn, problem, design, qp_size, rc)
     _write_json(run_dir / "summary.json", summary)
     if rr_sink:
         last = all_rows[-1]
-        rr_sink.set_time(int(last["iteration"]), int(last["iteration"]) * steps + int(last["step"]), float(last["t"]))
+        rr_sink.set_time(int(last["iteration"]), gstep, float(last["t"]))
         rr_sink.event(f"run finished: cost {summary['total_cost']:.4g}, violations {summary['violations']}")
         if rrd_prev.is_file():
             rr_sink.close()
             sinks.remove(rr_sink)
             meta["recording_merge"] = merge_recordings([rrd_prev, rrd], rrd)
     return summary
+
+
+def _extra_columns(ctl) -> dict[str, str]:
+    """A controller's own per-step scalars: `extra_columns` (names, or name -> Rerun entity path) whose values it
+    puts in `Decision.info["extra"]`; parquet column `c_<name>`, recording path `/controller/<name>` by default."""
+    ex = getattr(ctl, "extra_columns", None) or ()
+    if isinstance(ex, dict):
+        return {str(k): str(v) for k, v in ex.items()}
+    return {str(k): f"/controller/{k}" for k in ex}
 
 
 def _check_replay(run_dir: Path, it: int, rows: list[dict], sn, un) -> None:

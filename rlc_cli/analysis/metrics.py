@@ -55,7 +55,7 @@ def first_breach(rows: list[dict]) -> dict | None:
 def run_summary(rows, iters, param_names, problem, design, qp_size, rc) -> dict:
     ms = _col(rows, "solve_ms")
     tube = _col(rows, "tube_s_mean").astype(float)
-    prior_w = float(np.max(problem.theta_hi - problem.theta_lo))
+    prior_w = float(np.max(problem.theta_hi - problem.theta_lo)) if len(param_names) else 0.0
     last = rows[-1]
     final = {p: [float(last[f"theta_lo_{p}"]), float(last[f"theta_hi_{p}"])] for p in param_names}
     width = float(last["theta_width"])
@@ -73,7 +73,7 @@ def run_summary(rows, iters, param_names, problem, design, qp_size, rc) -> dict:
          "final_interval": final, "final_theta_hat": {p: float(last[f"theta_hat_{p}"]) for p in param_names},
          "theta_true": {p: float(last[f"theta_true_{p}"]) for p in param_names},
          "prior_width": prior_w, "final_width": width,
-         "width_ratio": (prior_w / width) if width > 0 else float("inf"),  # inf (null in JSON): exact
+         "width_ratio": (prior_w / width) if width > 0 else (float("inf") if prior_w > 0 else None),
          "tube_mean": float(np.nanmean(tube)) if np.any(np.isfinite(tube)) else None,
          "solve_ms_median": float(np.median(ms)), "solve_ms_p95": float(np.percentile(ms, 95)),
          "qp_size": qp_size}

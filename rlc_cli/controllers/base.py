@@ -29,6 +29,7 @@ class ControlProblem:
     u_bounds: tuple[np.ndarray, np.ndarray]
     Q: np.ndarray | None = None  # the plant's performance weights (the cost every run is scored with)
     R: np.ndarray | None = None
+    economic: dict | None = None  # an economic stage cost the controller knows (learning chapters), else None
 
     @property
     def theta_vertices(self) -> np.ndarray:

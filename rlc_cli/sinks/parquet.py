@@ -18,10 +18,15 @@ import pyarrow.parquet as pq
 SCHEMA_VERSION = "1"
 
 
-def step_schema(state_names, input_names, param_names, horizon: int | None) -> pa.Schema:
+def step_schema(state_names, input_names, param_names, horizon: int | None, extra=(),
+                trial: bool = False) -> pa.Schema:
+    """The step table. `extra`: a controller's own scalars (columns `c_<name>`); `trial`: a `trial` column for
+    controllers that run several experiments per iteration (SQP-ILC's restoration line search)."""
     f = pa.float64()
-    fields = [pa.field("run_id", pa.string()), pa.field("iteration", pa.int32()), pa.field("step", pa.int32()),
-              pa.field("t", f, metadata={"unit": "s"})]
+    fields = [pa.field("run_id", pa.string()), pa.field("iteration", pa.int32()), pa.field("step", pa.int32())]
+    if trial:
+        fields.append(pa.field("trial", pa.int32()))
+    fields.append(pa.field("t", f, metadata={"unit": "s"}))
     fields += [pa.field(f"x_{s}", f) for s in state_names]
     fields += [pa.field(f"u_{s}", f) for s in input_names]
     fields += [pa.field(f"u_applied_{s}", f) for s in input_names]
@@ -37,6 +42,7 @@ def step_schema(state_names, input_names, param_names, horizon: int | None) -> p
                pa.field("tube_s_mean", f), pa.field("tube_s_max", f)]
     if horizon is not None:
         fields.append(pa.field("tube_s", pa.list_(f, horizon + 1)))
+    fields += [pa.field(f"c_{c}", f) for c in extra]
     return pa.schema(fields)
 
 

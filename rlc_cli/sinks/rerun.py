@@ -29,7 +29,7 @@ import rerun.blueprint as rrb
 class RerunSink:
     def __init__(self, path: Path, run_id: str, state_names, input_names, param_names, x_bounds, u_bounds,
                  x_ref, properties: dict, log_horizon: bool = True, deterministic: bool = False, pose=None,
-                 tube_every: int = 5):
+                 tube_every: int = 5, extra_paths: dict | None = None):
         self.rec = rr.RecordingStream(application_id="rlc", recording_id=run_id, send_properties=not deterministic)
         if deterministic:
             self.rec.set_log_time_enabled(False)
@@ -41,6 +41,8 @@ class RerunSink:
         self._buf: dict = {}
         self.tube_every = max(1, int(tube_every))  # the per-step bar chart is the one costly entity (~0.3 ms)
         self._now = (0, 0, 0.0)
+        self.extra_paths = dict(extra_paths or {})  # a controller's own scalars: name -> entity path
+        self._iter_series: set[str] = set()
         self.x_ref = np.asarray(x_ref, float)
         rec = self.rec
         if not deterministic:
@@ -68,6 +70,8 @@ class RerunSink:
         rec.log("/solver/solve_ms", rr.SeriesLines(names="solve ms"), static=True)
         rec.log("/solver/iterations", rr.SeriesPoints(names="QP iterations"), static=True)
         rec.log("/tube/s_mean", rr.SeriesLines(names="mean tube size"), static=True)
+        for name, path in self.extra_paths.items():
+            rec.log(path, rr.SeriesLines(names=name), static=True)
         self.x_bounds = (np.asarray(x_bounds[0], float), np.asarray(x_bounds[1], float))
         self.u_bounds = (np.asarray(u_bounds[0], float), np.asarray(u_bounds[1], float))
         rec.send_blueprint(self._blueprint())
@@ -76,6 +80,9 @@ class RerunSink:
         state_views = [rrb.TimeSeriesView(origin=f"/state/{s}", name=s) for s in self.sn]
         input_views = [rrb.TimeSeriesView(origin=f"/input/{s}", name=s) for s in self.un]
         param_views = [rrb.TimeSeriesView(origin=f"/parameter/{p}", name=f"Theta_k: {p}") for p in self.pn]
+        roots = sorted({"/" + path.strip("/").split("/")[0] for path in self.extra_paths.values()} -
+                       {"/state", "/input", "/parameter"})
+        extra_views = [rrb.TimeSeriesView(origin=r, name=r.strip("/")) for r in roots]
         left = (rrb.Vertical(rrb.Spatial3DView(origin="/world", name="3D"),
                              rrb.TextLogView(origin="/log", name="events"), row_shares=[3, 1])
                 if self.pose is not None else rrb.TextLogView(origin="/log", name="events"))
@@ -83,8 +90,11 @@ class RerunSink:
             rrb.Horizontal(
                 left,
                 rrb.Vertical(*state_views, *input_views),
-                rrb.Vertical(*param_views, rrb.BarChartView(origin="/tube/size", name="tube s_l over the horizon"),
-                             rrb.TimeSeriesView(origin="/tube/s_mean", name="mean tube size"),
+                rrb.Vertical(*param_views, *extra_views,
+                             *([] if self.extra_paths else
+                               [rrb.BarChartView(origin="/tube/size", name="tube s_l over the horizon"),
+                                rrb.TimeSeriesView(origin="/tube/s_mean", name="mean tube size")]),
+                             rrb.TimeSeriesView(origin="/iteration", name="per iteration"),
                              rrb.TimeSeriesView(origin="/solver", name="solver")),
                 column_shares=[2, 2, 2]),
             rrb.TimePanel(timeline="step"), collapse_panels=True)
@@ -111,6 +121,8 @@ class RerunSink:
             for k, col in (("true", "theta_true"), ("hat", "theta_hat"), ("lower", "theta_lo"), ("upper", "theta_hi")):
                 b.setdefault(f"/parameter/{p}/{k}", []).append(row[f"{col}_{p}"])
         b.setdefault("/solver/solve_ms", []).append(row["solve_ms"])
+        for name, path in self.extra_paths.items():
+            b.setdefault(path, []).append(row[f"c_{name}"])
         b.setdefault("/solver/iterations", []).append(float(row["qp_iterations"]))
         tube = info.get("tube_s")
         ok = tube is not None and bool(np.all(np.isfinite(tube)))
@@ -147,7 +159,8 @@ class RerunSink:
             send(f"/input/{s}", rr.Scalars.columns(scalars=np.asarray(b[f"/input/{s}"], float)))
             bounds = np.tile([self.u_bounds[0][i], self.u_bounds[1][i]], n)
             send(f"/input/{s}/bounds", rr.Scalars.columns(scalars=bounds).partition([2] * n))
-        for key in [k for k in b if k.startswith("/parameter/") or k.startswith("/solver/")]:
+        scalar_keys = {*self.extra_paths.values()}
+        for key in [k for k in b if k.startswith("/parameter/") or k.startswith("/solver/") or k in scalar_keys]:
             send(key, rr.Scalars.columns(scalars=np.asarray(b[key], float)))
         tube = b.get("tube", [])
         mask = np.array([t is not None for t in tube], dtype=bool)
@@ -174,6 +187,35 @@ class RerunSink:
         self.rec.log("/world/limits", rr.LineStrips3D([[[-0.2, 0, z_min], [0.2, 0, z_min]],
                                                        [[-0.2, 0, z_max], [0.2, 0, z_max]]],
                                                       colors=[[200, 50, 50]]), static=True)
+
+    def iteration_summary(self, isum: dict) -> None:
+        """Per-iteration values on the `iteration` timeline (at the iteration's last step): every number of the
+        iteration row under /iteration/<key>; (k, 2) arrays (e.g. a filter's (theta, J) pairs) as Points2D;
+        strings (e.g. the step kind) as a log line."""
+        it, gstep, t = self._now
+        self.rec.set_time("iteration", sequence=it)
+        self.rec.set_time("step", sequence=gstep)
+        self.rec.set_time("sim_time", duration=t)
+        words = []
+        for key, val in isum.items():
+            if key in ("iteration",) or key.startswith("theta_lo_") or key.startswith("theta_hi_"):
+                continue
+            if isinstance(val, (bool, np.bool_)):
+                val = float(val)
+            if isinstance(val, (int, float, np.integer, np.floating)):
+                path = f"/iteration/{key}"
+                if path not in self._iter_series:
+                    self.rec.log(path, rr.SeriesLines(names=key), static=True)
+                    self._iter_series.add(path)
+                self.rec.log(path, rr.Scalars(float(val)))
+            elif isinstance(val, str):
+                words.append(f"{key}={val}")
+            else:
+                arr = np.asarray(val, float)
+                if arr.ndim == 2 and arr.shape[1] == 2 and arr.size:
+                    self.rec.log(f"/iteration_points/{key}", rr.Points2D(arr, radii=rr.Radius.ui_points(4.0)))
+        if words:
+            self.event(f"iteration {it}: " + ", ".join(words))
 
     def end_iteration(self) -> None:
         self._flush_buffer()

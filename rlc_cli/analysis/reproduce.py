@@ -1,0 +1,221 @@
+"""Named reproductions of the seed documents' reported numbers (`rlc reproduce NAME`).
+
+A reproduction runs real experiments (run directories with parquet, meta.json, summary.json and the composed
+config, under `runs/reproduce/<name>/<time>/`), recomputes every measured value from the parquet files, and returns
+rows: quantity, paper value, measured value, tolerance, pass. Rows marked `required=False` are reported (e.g. the
+printed reading that is known not to reproduce, with the reason), they do not decide the exit code.
+
+Register a reproduction with `@register("name")`; its function takes (out_dir, seeds, jobs) and returns rows.
+"""
+
+from __future__ import annotations
+
+import json
+from concurrent.futures import ProcessPoolExecutor
+from dataclasses import dataclass, field
+from datetime import datetime
+from pathlib import Path
+from typing import Callable
+
+import numpy as np
+import pandas as pd
+
+
+@dataclass
+class Row:
+    quantity: str
+    paper: str
+    measured: float | str
+    tolerance: str
+    passed: bool | None
+    required: bool = True
+    note: str = ""
+
+    def to_dict(self) -> dict:
+        m = self.measured
+        return {"quantity": self.quantity, "paper": self.paper,
+                "measured": m if isinstance(m, str) else float(m), "tolerance": self.tolerance,
+                "passed": self.passed, "required": self.required, "note": self.note}
+
+
+@dataclass
+class Reproduction:
+    name: str
+    fn: Callable
+    description: str
+    default_seeds: int
+    notes: list[str] = field(default_factory=list)
+
+
+REGISTRY: dict[str, Reproduction] = {}
+
+
+def register(name: str, description: str, default_seeds: int = 1, notes: tuple[str, ...] = ()):
+    def deco(fn):
+        REGISTRY[name] = Reproduction(name, fn, description, default_seeds, list(notes))
+        return fn
+    return deco
+
+
+# ---------------------------------------------------------------------------------------------- running
+def _one(args) -> str:
+    """Compose, validate and run one experiment into `run_dir` (a worker process or inline)."""
+    overrides, run_dir = args
+    import yaml
+
+    from ..compose import compose_data, hydra_context
+    from ..config import validate
+    from ..runner import run_experiment
+    with hydra_context():
+        data = compose_data(overrides)
+    rc = validate(data)
+    run_dir = Path(run_dir)
+    (run_dir / ".hydra").mkdir(parents=True, exist_ok=True)
+    (run_dir / ".hydra" / "config.yaml").write_text(yaml.safe_dump(data, sort_keys=False))
+    (run_dir / ".hydra" / "overrides.yaml").write_text(yaml.safe_dump(list(overrides)))
+    run_experiment(rc, run_dir, {"overrides": list(overrides), "mode": "REPRODUCE"}, quiet=True)
+    return str(run_dir)
+
+
+def run_all(jobs: list[tuple[list[str], Path]], n_jobs: int = 1) -> list[Path]:
+    args = [(list(o), str(d)) for o, d in jobs]
+    if n_jobs > 1 and len(args) > 1:
+        with ProcessPoolExecutor(max_workers=n_jobs) as ex:
+            return [Path(p) for p in ex.map(_one, args)]
+    return [Path(_one(a)) for a in args]
+
+
+def steps_frame(run_dir: Path) -> pd.DataFrame:
+    files = sorted((Path(run_dir) / "steps").glob("iter-*.parquet"))
+    return pd.concat([pd.read_parquet(f) for f in files], ignore_index=True)
+
+
+def iterations_frame(run_dir: Path) -> pd.DataFrame:
+    return pd.read_parquet(Path(run_dir) / "iterations.parquet")
+
+
+def out_root(base: Path, name: str) -> Path:
+    d = Path(base) / name / datetime.now().strftime("%Y-%m-%d_%H-%M-%S-%f")
+    d.mkdir(parents=True, exist_ok=True)
+    return d
+
+
+def within(value: float, target: float, rel: float) -> bool:
+    return bool(abs(value - target) <= rel * abs(target))
+
+
+def reproduce(name: str, out_base: Path, seeds: int | None = None, jobs: int = 1) -> tuple[list[Row], Path]:
+    rep = REGISTRY[name]
+    root = out_root(out_base, name)
+    rows = rep.fn(root, rep.default_seeds if seeds is None else seeds, jobs)
+    (root / "reproduction.json").write_text(json.dumps({"name": name, "rows": [r.to_dict() for r in rows],
+                                                        "notes": rep.notes}, indent=2))
+    return rows, root
+
+
+def all_required_pass(rows: list[Row]) -> bool:
+    return all(r.passed for r in rows if r.required)
+
+
+# ---------------------------------------------------------------------------------------------- ch. 3
+_CH3_NOTE = ("fuel weight 0.1 (as printed): no controller can reach the reported ratio. REMPC sits on its tightened "
+             "bound, so its cost fixes x_ref ~ 6.15; the best 5-periodic orbit of the TRUE plant (no noise, no tube) "
+             "then costs ~45.9 per iteration, and an oracle MPC with the true theta averages ~48.4 (ratio ~0.675), "
+             "above the 0.66 tolerance (spec/learning_ch3_calibration.md s. 4). Weight 0.05 reproduces all four.")
+
+
+def _ch3_metrics(run_dir: Path) -> dict:
+    df, it = steps_frame(run_dir), iterations_frame(run_dir)
+    z_cols = sorted(c for c in df.columns if c.startswith("c_z") and c[3:].isdigit())
+    z = df[z_cols].to_numpy()
+    return {"e2": float(np.mean((df["x_v"] - df["c_x_nominal"]) ** 2)), "pcost": float(it["cost"].mean()),
+            "cost0": float(it["cost"].iloc[0]), "cost1": float(it["cost"].iloc[1]),
+            "violations": int(df["violated"].sum()), "radius_breaches": int((~df["in_set"]).sum()),
+            "z_increase": float(np.max(np.diff(z, axis=0))) if len(z) > 1 else 0.0,
+            "u1u2": float(np.max(np.abs(df["u_brake"] * df["u_engine"]))),
+            "x_abs_max": float(np.max(np.abs(df["x_v"]))), "fallbacks": int(df["fallback"].sum()),
+            "z_final": float(np.max(z[-1]))}
+
+
+@register("raempc", "Dissertation ch. 3: RAEMPC vs REMPC on the bilinear brake (sec. 3.6), 10 seeds, fuel weight "
+          "0.05 (calibrated, must pass) and 0.1 (printed, reported)", default_seeds=10, notes=(_CH3_NOTE,))
+def reproduce_raempc(root: Path, seeds: int, jobs: int) -> list[Row]:
+    jobs_list, keys = [], []
+    for fw in (0.05, 0.1):
+        for ctl in ("rempc", "raempc", "oracle"):
+            for s in range(seeds):
+                label = f"w{fw}_{ctl}_seed{s}"
+                sel = ["controller=rempc", "controller.oracle=true"] if ctl == "oracle" else [f"controller={ctl}"]
+                jobs_list.append((["+experiment=raempc_brake", *sel, f"seed={s}", f"plant.fuel_weight={fw}",
+                                   "logging.rerun=false", "logging.print_summary=false"], root / label))
+                keys.append((fw, ctl, s))
+    dirs = run_all(jobs_list, jobs)
+    m = {k: _ch3_metrics(d) for k, d in zip(keys, dirs)}
+    rows: list[Row] = []
+    for fw in (0.05, 0.1):
+        req = fw == 0.05
+        tag = "w=0.05 calibrated" if req else "w=0.1 as printed"
+        get = lambda ctl, key, fw=fw: np.array([m[(fw, ctl, s)][key] for s in range(seeds)])  # noqa: E731
+        e2r, e2a = get("rempc", "e2").mean(), get("raempc", "e2").mean()
+        cr, ca = get("rempc", "pcost").mean(), get("raempc", "pcost").mean()
+        ratio = ca / cr
+        rows += [Row(f"[{tag}] avg squared estimation error, REMPC", "0.44", e2r, "+-20 %", within(e2r, 0.44, 0.2),
+                     req),
+                 Row(f"[{tag}] avg squared estimation error, RAEMPC", "0.16", e2a, "+-40 %", within(e2a, 0.16, 0.4),
+                     req),
+                 Row(f"[{tag}] avg P-step cost, REMPC", "72.1", cr, "+-10 %", within(cr, 72.1, 0.1), req),
+                 Row(f"[{tag}] avg P-step cost, RAEMPC", "40.3", ca, "+-10 %", within(ca, 40.3, 0.1), req,
+                     "" if req else "see the lower bound below"),
+                 Row(f"[{tag}] cost ratio RAEMPC / REMPC", "0.56", ratio, "+-0.10", bool(abs(ratio - 0.56) <= 0.10),
+                     req, "" if req else "expected to fail: " + _CH3_NOTE)]
+        d0 = max(abs(get("raempc", f"cost{i}") - get("rempc", f"cost{i}")).max() /
+                 get("rempc", f"cost{i}").min() for i in (0, 1))
+        rows.append(Row(f"[{tag}] iterations 0 and 1 similar (max rel. difference)", "similar", d0, "<= 5 %",
+                        bool(d0 <= 0.05), req))
+        for ctl in ("rempc", "raempc"):
+            v = int(get(ctl, "violations").sum())
+            rb = int(get(ctl, "radius_breaches").sum())
+            zi = float(get(ctl, "z_increase").max())
+            cc = float(get(ctl, "u1u2").max())
+            rows += [Row(f"[{tag}] {ctl}: X and U violations ({seeds} seeds)", "0", float(v), "exact", v == 0),
+                     Row(f"[{tag}] {ctl}: steps with |theta^i - c^i| > z^i", "0", float(rb), "exact", rb == 0),
+                     Row(f"[{tag}] {ctl}: largest increase of a radius z^i", "<= 0", zi, "exact", zi <= 1e-12),
+                     Row(f"[{tag}] {ctl}: max |u1 u2| of the applied inputs", "0", cc, "exact", cc == 0.0)]
+        rows.append(Row(f"[{tag}] final z_max (RAEMPC, mean)", "not reported", get("raempc", "z_final").mean(), "-",
+                        None, False, "calibration note: 1.637"))
+        co = get("oracle", "pcost").mean()
+        rows.append(Row(f"[{tag}] oracle MPC (true theta, z = 0): ratio to REMPC", "-", co / cr, "a lower bound",
+                        None, False, f"oracle P-cost {co:.4g}: no adaptive controller should beat it"))
+    return rows
+
+
+# ---------------------------------------------------------------------------------------------- rendering
+def render(rows: list[Row], fmt: str = "terminal", title: str = "") -> str:
+    def mtxt(v):
+        return v if isinstance(v, str) else f"{v:.4g}"
+    verdict = {True: "pass", False: "FAIL", None: "-"}
+    if fmt == "csv":
+        df = pd.DataFrame([r.to_dict() for r in rows])
+        return df.to_csv(index=False)
+    if fmt == "markdown":
+        out = ["| quantity | paper | measured | tolerance | result |", "|---|---|---|---|---|"]
+        for r in rows:
+            res = verdict[r.passed] + ("" if r.required else " (reported)")
+            out.append(f"| {r.quantity} | {r.paper} | {mtxt(r.measured)} | {r.tolerance} | {res} |")
+        return "\n".join(out)
+    from io import StringIO
+
+    from rich.console import Console
+    from rich.table import Table
+    t = Table(title=title)
+    for c in ("quantity", "paper", "measured", "tolerance", "result"):
+        t.add_column(c)
+    from rich.markup import escape
+    for r in rows:
+        res = {True: "[green]pass[/green]", False: "[red]FAIL[/red]", None: "-"}[r.passed]
+        if not r.required:
+            res += " (reported)"
+        t.add_row(escape(r.quantity), escape(r.paper), escape(mtxt(r.measured)), escape(r.tolerance), res)
+    buf = StringIO()
+    Console(file=buf, width=160, force_terminal=False).print(t)
+    return buf.getvalue()

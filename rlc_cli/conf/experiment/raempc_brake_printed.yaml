@@ -1,0 +1,19 @@
+# @package _global_
+# Dissertation ch. 3 (sec. 3.6): RAEMPC vs REMPC on the bilinear brake, in the calibrated reading
+# (shared/spec/learning_ch3_calibration.md): fuel weight 0.05 instead of the printed 0.1, x_ref = 6.154,
+# noise +-0.1 with a random sign, Algorithm 2 decoupled. `+experiment=raempc_brake_printed` keeps 0.1.
+defaults:
+  - override /plant: brake
+  - override /uncertainty: periodic
+  - override /controller: raempc
+  - override /scenario: none
+experiment:
+  name: raempc_brake_printed
+  version: 1
+  description: "Ch. 3 brake as printed: fuel weight 0.1 (cannot give the reported ratio, see the calibration note)"
+plant:
+  fuel_weight: 0.1
+runner:
+  iterations: 40
+  steps: 5
+  reset: continuous

@@ -1,0 +1,120 @@
+"""The bilinear brake of the dissertation's chapter 3 (sec. 3.6, eq. 3.54) with its 5-periodic parameter.
+
+In the class form (3.1), x+ = x + F(x, u) + G(x, u) theta + v (spec learning.md 2.6, the inferred leading x_k):
+
+    x_{k+1} = (1 - a) x_k - b x_k u1_k + c u2_k + g theta^{k mod n_c} + v_k,     |v_k| <= v_max,
+    a = 0.15, b = 0.01, c = 0.05, g = 0.30,  theta = (1.0, 3.9, 2.8, -0.8, -1.9),  n_c = 5,
+
+x the wheel's translational velocity, u1 the brake's normal force, u2 the engine force.
+X = [-10, 10], U = {0 <= u1 <= 30, 0 <= u2 <= 10, u1 u2 = 0} (nonconvex: the box is the convex part the runner
+audits; the complementarity is checked by the controller and the tests).
+
+Economic stage cost (sec. 3.6), the cost every run is scored with:
+
+    l(x_k, u_k) = (x_k - x_ref^{k mod n_c})^2 + w_fuel u2_k^2 + w_acc (x_k - x_{k-1})^2,   x_{-1} = x_0,
+
+with w_fuel = 0.1 as printed and 0.05 in the calibrated reading (spec learning_ch3_calibration.md s. 1, 4).
+
+Noise laws (`noise`): "sign" v = +-v_max with a random sign (the calibrated law), "uniform" on [-v_max, v_max],
+"worst" v = v_max sign(x) (pushes away from 0, towards the bounds), "none". One draw per step from the runner's
+seeded stream, so two controllers with the same seed see the same sequence.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from ..controllers.base import ControlProblem
+from ..core.models import Constraints, ControlAffineModel
+from ..core.polytope import Polytope
+
+
+class BrakeDynamics:
+    """F(x, u) and G(x, u) of the class form (3.1); picklable and cheap."""
+
+    def __init__(self, a: float, b: float, c: float, g: float):
+        self.a, self.b, self.c, self.g = float(a), float(b), float(c), float(g)
+
+    def F(self, x, u) -> np.ndarray:
+        return np.array([-self.a * x[0] - self.b * x[0] * u[0] + self.c * u[1]])
+
+    def G(self, x, u) -> np.ndarray:
+        return np.array([[self.g]])
+
+
+class BrakePlant:
+    name = "brake"
+
+    def __init__(self, cfg, scenario=None):
+        self.cfg = cfg
+        self.dyn = BrakeDynamics(cfg.decay, cfg.brake_gain, cfg.engine_gain, cfg.theta_gain)
+        self.schedule = np.asarray(cfg.theta, float)
+        self.n_c = len(self.schedule)
+        self.model = ControlAffineModel(F=self.dyn.F, G=self.dyn.G, n=1, m=2, p=1, state_names=("v",),
+                                        input_names=("brake", "engine"), param_names=("theta",), dt=cfg.dt,
+                                        meta={"bilinear": (cfg.decay, cfg.brake_gain, cfg.engine_gain,
+                                                           cfg.theta_gain), "n_c": self.n_c})
+        self.state_names, self.input_names = self.model.state_names, self.model.input_names
+        self.x0 = np.array([cfg.x0], float)
+        self.u_lo = np.zeros(2)
+        self.u_hi = np.array([cfg.brake_max, cfg.engine_max], float)
+        self.x_lo, self.x_hi = np.array([cfg.x_min]), np.array([cfg.x_max])
+        ref = np.atleast_1d(np.asarray(cfg.x_ref, float))
+        self.x_ref_cycle = np.resize(ref, self.n_c) if ref.size == 1 else ref
+        F = np.array([[1.0], [-1.0], [0.0], [0.0], [0.0], [0.0]])
+        G = np.vstack([np.zeros((2, 2)), np.eye(2), -np.eye(2)])
+        f = np.concatenate([self.x_hi, -self.x_lo, self.u_hi, -self.u_lo])
+        xr, ur = self.x_hi - self.x_lo, self.u_hi - self.u_lo
+        self.constraints = Constraints(F, G, f, names=("v<=max", "v>=min", "brake<=max", "engine<=max", "brake>=0",
+                                                       "engine>=0"),
+                                       scale=np.concatenate([xr, xr, ur, ur]))
+        self.W = Polytope.box(-np.array([cfg.v_max]), np.array([cfg.v_max]))
+
+    # --------------------------------------------------------------------------- protocol
+    def phase(self, t: float) -> int:
+        return int(round(t / self.cfg.dt)) % self.n_c
+
+    def theta_true(self, t: float) -> np.ndarray:
+        return self.schedule[[self.phase(t)]]
+
+    def initial_state(self) -> np.ndarray:
+        return self.x0.copy()
+
+    def saturate(self, u) -> np.ndarray:
+        return np.clip(np.asarray(u, float), self.u_lo, self.u_hi)
+
+    def problem(self) -> ControlProblem:
+        c = self.cfg
+        lo, hi = np.array([c.prior_centre - c.prior_radius]), np.array([c.prior_centre + c.prior_radius])
+        return ControlProblem(model=self.model, constraints=self.constraints, theta_lo=lo, theta_hi=hi, W=self.W,
+                              x_ref=self.x_ref_cycle[:1].copy(), x_bounds=(self.x_lo, self.x_hi),
+                              u_bounds=(self.u_lo, self.u_hi), Q=np.eye(1), R=np.diag([0.0, c.fuel_weight]),
+                              economic={"x_ref": self.x_ref_cycle.copy(), "fuel_weight": c.fuel_weight,
+                                        "rate_weight": c.rate_weight})
+
+    def noise(self, x, rng) -> float:
+        law, vm = self.cfg.noise, self.cfg.v_max
+        if law == "sign":
+            return float(vm * rng.choice([-1.0, 1.0]))
+        if law == "uniform":
+            return float(rng.uniform(-vm, vm))
+        if law == "worst":
+            return float(vm * (1.0 if x[0] >= 0 else -1.0))
+        return 0.0
+
+    def simulate(self, x, u, t: float, rng) -> tuple[np.ndarray, np.ndarray]:
+        u = self.saturate(u)
+        v = self.noise(x, rng)
+        x_next = self.model.step(x, u, self.theta_true(t)) + v
+        return x_next, np.array([v])
+
+    def stage_cost(self, x, u, x_prev, t: float) -> float:
+        """l(x_k, u_k) with the reference of the phase at time t."""
+        ref = self.x_ref_cycle[self.phase(t)]
+        return economic_cost(float(x[0]), float(u[1]), float(x_prev[0]), ref, self.cfg.fuel_weight,
+                             self.cfg.rate_weight)
+
+
+def economic_cost(x: float, u2: float, x_prev: float, x_ref: float, w_fuel: float, w_acc: float) -> float:
+    """l = (x - x_ref)^2 + w_fuel u2^2 + w_acc (x - x_prev)^2 (sec. 3.6)."""
+    return (x - x_ref) ** 2 + w_fuel * u2 ** 2 + w_acc * (x - x_prev) ** 2
