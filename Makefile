@@ -30,6 +30,7 @@ test-slow: install      ## long reproduction runs
 bench: install          ## per-step timings, ratios against a baseline measured in the same run
 	$(BIN)/python benchmarks/bench_step.py
 	$(BIN)/python benchmarks/bench_sweep.py
+	$(BIN)/python benchmarks/bench_learning.py
 
 lint: install
 	$(BIN)/python -m ruff check rlc_cli tests benchmarks

@@ -159,3 +159,78 @@ def run_sweep_bench(out_dir: Path | None = None, steps: int = 150, quiet: bool =
         con.print(f"logging overhead (parquet + Rerun vs off): x{res['logging_overhead_ratio']:.3f} "
                   f"(target < 1.10); written to {path}")
     return res
+
+
+def run_learning_bench(out_dir: Path | None = None, quiet: bool = False) -> dict:
+    """The learning chapters' cost per iteration, each against a baseline measured in the same run:
+
+    SQP-ILC (ch. 2): wall time of one Algorithm-1 iteration (all subproblems + the simulated trial(s)), median over
+    the 100 iterations of `+experiment=sqp_ilc_msd`, against the time of one simulated trial (80 exact ZOH steps of
+    the true plant) - the ratio says how many trials' worth of computing an iteration costs.
+    RAEMPC (ch. 3): wall time of one lifted-QP solve (cvxpy DPP + PIQP, 46 variables) against one solve of the same
+    QP through PIQP's own API with the matrices cvxpy hands it (the parameter-to-solver overhead of cvxpy).
+    """
+    import cvxpy as cp
+
+    from .plants.mass_spring import A_TRUE, B_TRUE, C_OUT, simulate
+    from .runner import build_controller, build_plant, control_problem
+    res: dict = {"host": platform.node(), "python": platform.python_version(), "when": datetime.now().isoformat()}
+    # ---- SQP-ILC
+    rc = _compose(["+experiment=sqp_ilc_msd", "runner.cache_dir=null"])
+    plant, _ = build_plant(rc)
+    ctl, _, _ = build_controller(rc, plant, control_problem(rc, plant), None)
+    alg, n = ctl.alg, rc.plant.n_samples
+    it_ms, trial_ms = [], []
+    for _ in range(rc.runner.iterations):
+        t0 = time.perf_counter()
+        more = True
+        while more:
+            x = alg.next_trial()
+            t1 = time.perf_counter()
+            _, y = simulate(A_TRUE, B_TRUE, C_OUT, x[:n], x[n:])
+            trial_ms.append((time.perf_counter() - t1) * 1e3)
+            more = alg.observe(x, y[1:])
+        it_ms.append((time.perf_counter() - t0) * 1e3)
+    res["sqp_ilc"] = {"iteration_ms": _stats(it_ms), "trial_ms": _stats(trial_ms),
+                      "ratio_iteration_to_trial": float(np.median(it_ms) / np.median(trial_ms)),
+                      "final_T": float(alg.iterate[n:].sum())}
+    # ---- RAEMPC lifted QP
+    rc = _compose(["+experiment=raempc_brake", "runner.cache_dir=null"])
+    plant, _ = build_plant(rc)
+    ctl, _, _ = build_controller(rc, plant, control_problem(rc, plant), None)
+    rng = np.random.default_rng(0)
+    cv_ms, raw_ms, direct_ok = [], [], []
+    import piqp
+    import scipy.sparse as sp
+    for i in range(200):
+        ctl.theta_use = rng.uniform(-2, 4, 5)
+        ctl.r_use = ctl.tube_radius(rng.uniform(1.6, 3.5))
+        t0 = time.perf_counter()
+        ok, _, _ = ctl.solve(float(rng.uniform(0, 2)), 5 * i)
+        cv_ms.append((time.perf_counter() - t0) * 1e3)
+        data, _, _ = ctl.qp.get_problem_data(cp.PIQP)  # the matrices cvxpy hands PIQP for this solve
+        csc = lambda M: sp.csc_matrix(M) if M is not None else None  # noqa: E731
+        solver = piqp.SparseSolver()
+        solver.settings.eps_abs = solver.settings.eps_rel = 1e-10
+        n_var = int(data["n_var"])
+        P = csc(data["P"]) if data["P"] is not None else sp.csc_matrix((n_var, n_var))
+        solver.setup(P, np.asarray(data["q"], float), csc(data["A"]), np.asarray(data["b"], float),
+                     csc(data["F"]), None, np.asarray(data["G"], float), data.get("lower_bounds"),
+                     data.get("upper_bounds"))
+        t0 = time.perf_counter()
+        status = solver.solve()
+        raw_ms.append((time.perf_counter() - t0) * 1e3)
+        direct_ok.append(status == piqp.PIQP_SOLVED and ok)
+    res["raempc_qp"] = {"cvxpy_piqp_ms": _stats(cv_ms), "piqp_direct_ms": _stats(raw_ms),
+                        "ratio_cvxpy_to_direct": float(np.median(cv_ms) / np.median(raw_ms)),
+                        "all_solved": bool(all(direct_ok))}
+    _save(res, out_dir, "learning")
+    if not quiet:
+        s, r = res["sqp_ilc"], res["raempc_qp"]
+        print(f"SQP-ILC: one Algorithm-1 iteration median {s['iteration_ms']['median']:.2f} ms "
+              f"(p95 {s['iteration_ms']['p95']:.2f}), one simulated trial {s['trial_ms']['median']:.3f} ms: "
+              f"ratio {s['ratio_iteration_to_trial']:.1f}; final T = {s['final_T']:.4f} s")
+        print(f"RAEMPC lifted QP: cvxpy+PIQP median {r['cvxpy_piqp_ms']['median']:.3f} ms, PIQP direct "
+              f"{r['piqp_direct_ms']['median']:.3f} ms: ratio {r['ratio_cvxpy_to_direct']:.1f}")
+        print(f"saved {res['path']}")
+    return res

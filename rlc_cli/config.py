@@ -370,6 +370,38 @@ class BrakeCfg(_M):
         return self
 
 
+class MassSpringCfg(_M):
+    """Ch. 2 mass-spring-damper (rlc_cli/plants/mass_spring.py): true (2.36) vs model (2.37), free sample periods."""
+
+    name: Literal["mass_spring_damper"]
+    description: str = ""
+    n_samples: Annotated[int, Field(ge=2, le=1000)] = 80
+    u_max: PosFloat = 40.0
+    tau_max: PosFloat = 1.0
+    waypoints: list[tuple[int, float]] = [(40, 1.0), (80, 0.0)]  # (k of y_k = C z_k, target), (2.39)
+    band: PosFloat = 0.2
+    T0: PosFloat = 1.0  # the initial trial duration: tau_k = T0 / n, u = 0
+
+    def n_params(self) -> int:
+        return 0
+
+    def theta_true0(self) -> np.ndarray:
+        return np.zeros(0)
+
+    def default_prior(self):
+        return np.zeros(0), np.zeros(0)
+
+    @model_validator(mode="after")
+    def _check(self):
+        ks = [k for k, _ in self.waypoints]
+        if not self.waypoints or any(not 1 <= k <= self.n_samples for k in ks) or len(set(ks)) != len(ks):
+            raise ValueError(f"waypoints: sample indices must be distinct and in 1..n_samples={self.n_samples} "
+                             f"(got {ks})")
+        if self.T0 / self.n_samples > self.tau_max:
+            raise ValueError(f"T0: {self.T0} s over {self.n_samples} samples exceeds tau_max={self.tau_max}")
+        return self
+
+
 class PluginCfg(BaseModel):
     """A class from any importable package: `_target_: pkg.module.Class` plus the class's own settings, which its
     `Config` (a pydantic model, optional) validates."""
@@ -427,8 +459,9 @@ def _tag(builtin: set[str]):
 
 Plant = Annotated[Union[Annotated[QuadrotorAltitudeCfg, Tag("quadrotor_altitude")], Annotated[LinearCfg, Tag("linear")],
                         Annotated[ControlAffineCfg, Tag("control_affine")], Annotated[BrakeCfg, Tag("brake")],
-                        Annotated[PluginCfg, Tag("plugin")]],
-                  Discriminator(_tag({"quadrotor_altitude", "linear", "control_affine", "brake"}),
+                        Annotated[MassSpringCfg, Tag("mass_spring_damper")], Annotated[PluginCfg, Tag("plugin")]],
+                  Discriminator(_tag({"quadrotor_altitude", "linear", "control_affine", "brake",
+                                      "mass_spring_damper"}),
                                 custom_error_type="unknown_plant",
                                 custom_error_message="unknown plant: give a built-in name or a _target_ class")]
 
@@ -476,7 +509,14 @@ class PeriodicCfg(_M):
     radius: Optional[PosFloat] = None
 
 
-Uncertainty = Annotated[Union[SetMembershipCfg, PeriodicCfg], Field(discriminator="name")]
+class NoUncertaintyCfg(_M):
+    """No parameter set: the method learns from trials with a fixed (wrong) model (SQP-ILC)."""
+
+    name: Literal["none"]
+    description: str = ""
+
+
+Uncertainty = Annotated[Union[SetMembershipCfg, PeriodicCfg, NoUncertaintyCfg], Field(discriminator="name")]
 
 
 # ---------------------------------------------------------------------------------------------- controllers
@@ -547,15 +587,64 @@ class RAEMPCCfg(_M):
         return self
 
 
+class SQPILCCfg(_M):
+    """Ch. 2 Algorithm 1 (rlc_cli/controllers/sqp_ilc.py): Table 2.1 constants and the spec's resolutions."""
+
+    name: Literal["sqp_ilc"]
+    description: str = ""
+    gamma0: PosFloat = 0.1
+    gamma1: PosFloat = 0.5
+    gamma2: PosFloat = 2.0
+    eta1: PosFloat = 0.01
+    eta2: PosFloat = 0.9
+    gamma_theta: PosFloat = 1e-4
+    kappa_delta: PosFloat = 0.7
+    kappa_mu: PosFloat = 5.0
+    mu: Annotated[float, Field(gt=0, lt=1)] = 0.01
+    kappa_theta: PosFloat = 1e-4
+    kappa_tmd: PosFloat = 0.01
+    psi: PosFloat = 2.0
+    delta0: PosFloat = 6.0
+    tr_norm: Literal["2", "inf"] = "2"
+    expand: Literal["keep", "double"] = "keep"
+    shrink_factor: Optional[Annotated[float, Field(gt=0, lt=1)]] = None
+    clamp_delta_min: bool = True
+    on_deadlock: Literal["log", "unclamp"] = "log"
+    theta_target: Annotated[float, Field(ge=0)] = 0.01
+    restoration_grid: Annotated[int, Field(ge=1, le=1000)] = 50
+    tie_break_eps: Annotated[float, Field(ge=0)] = 0.0
+    chi_tol: Annotated[float, Field(ge=0)] = 0.0
+    debug: bool = False
+
+    @field_validator("tr_norm", mode="before")
+    @classmethod
+    def _norm_str(cls, v):
+        return str(v)
+
+    @model_validator(mode="after")
+    def _check(self):
+        if not (self.gamma0 < self.gamma1 <= 1 <= self.gamma2):
+            raise ValueError(f"gamma1: need 0 < gamma0 < gamma1 <= 1 <= gamma2 (got {self.gamma0}, {self.gamma1}, "
+                             f"{self.gamma2})")
+        if not self.eta1 <= self.eta2 < 1:
+            raise ValueError(f"eta1: need 0 < eta1 <= eta2 < 1 (got {self.eta1}, {self.eta2})")
+        if not self.psi > 1 / (1 + self.mu):
+            raise ValueError(f"psi: need psi > 1/(1+mu) = {1 / (1 + self.mu):.4g} (got {self.psi})")
+        return self
+
+
 Controller = Annotated[Union[Annotated[NominalMPCCfg, Tag("nominal_mpc")], Annotated[LambdaTubeCfg, Tag("lambda_tube")],
                              Annotated[LambdaTubeCfg, Tag("robust_tube")], Annotated[RAEMPCCfg, Tag("raempc")],
-                             Annotated[RAEMPCCfg, Tag("rempc")], Annotated[PluginCfg, Tag("plugin")]],
-                       Discriminator(_tag({"nominal_mpc", "lambda_tube", "robust_tube", "raempc", "rempc"}),
+                             Annotated[RAEMPCCfg, Tag("rempc")], Annotated[SQPILCCfg, Tag("sqp_ilc")],
+                             Annotated[PluginCfg, Tag("plugin")]],
+                       Discriminator(_tag({"nominal_mpc", "lambda_tube", "robust_tube", "raempc", "rempc",
+                                           "sqp_ilc"}),
                                      custom_error_type="unknown_controller",
                                      custom_error_message="unknown controller: give a built-in name or a _target_ "
                                                           "class")]
 TUBE_CONTROLLERS = {"lambda_tube", "robust_tube"}
-LEARNING_PAIRS = {"raempc": ("brake", "periodic"), "rempc": ("brake", "periodic")}  # controller -> (plant, unc.)
+LEARNING_PAIRS = {"raempc": ("brake", "periodic"), "rempc": ("brake", "periodic"),
+                  "sqp_ilc": ("mass_spring_damper", "none")}  # controller -> (plant, unc.)
 
 
 # ---------------------------------------------------------------------------------------------- scenario, runner
@@ -679,6 +768,19 @@ class RunConfig(_M):
                 raise ValueError(f"plant: {cname} is written for the {want_plant} plant (got plant={pl.name})")
             if un.name != want_unc:
                 raise ValueError(f"uncertainty: {cname} needs uncertainty={want_unc} (got {un.name})")
+        if pl.name == "mass_spring_damper" or un.name == "none" or cname == "sqp_ilc":
+            if pl.name != "mass_spring_damper" or un.name != "none":
+                raise ValueError("uncertainty: uncertainty=none (no parameter set) goes with the trial-learning "
+                                 f"mass_spring_damper plant (got plant={pl.name}, uncertainty={un.name})")
+            if cname not in ("sqp_ilc", None):
+                raise ValueError(f"controller: the mass_spring_damper plant learns over trials; use controller="
+                                 f"sqp_ilc (got {cname})")
+            if self.runner.reset != "reset":
+                raise ValueError("runner.reset: SQP-ILC resets the plant before every trial (runner.reset=reset)")
+            if self.runner.steps != pl.n_samples:
+                raise ValueError(f"runner.steps: one trial has plant.n_samples={pl.n_samples} samples (got "
+                                 f"{self.runner.steps})")
+            return self
         if cname in LEARNING_PAIRS and self.runner.reset != "continuous":
             raise ValueError(f"runner.reset: {cname} runs one continuous trajectory (iterations are P-step cycles); "
                              "use runner.reset=continuous")
@@ -713,6 +815,7 @@ class RunConfig(_M):
 
 
 _TAGS = {"quadrotor_altitude", "linear", "control_affine", "brake", "periodic", "raempc", "rempc", "plugin",
+         "mass_spring_damper", "sqp_ilc",
          "set_membership", "nominal_mpc", "lambda_tube",
          "robust_tube", "mass_drop", "none"}
 

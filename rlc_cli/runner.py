@@ -127,6 +127,10 @@ def build_plant(rc: RunConfig):
         from .plants.control_affine import ControlAffinePlant
         return ControlAffinePlant(rc.plant, scenario, prior=rc.uncertainty.prior.box() or rc.plant.default_prior()), \
             scenario
+    if rc.plant.name == "mass_spring_damper":
+        from .plants.mass_spring import MassSpringDamper
+        c = rc.plant
+        return MassSpringDamper(c.n_samples, c.u_max, c.tau_max, [tuple(w) for w in c.waypoints], c.band), scenario
     if rc.plant.name == "brake":
         from .plants.brake import BrakePlant
         return BrakePlant(rc.plant, scenario), scenario
@@ -312,6 +316,14 @@ def build_controller(rc: RunConfig, plant, problem: ControlProblem, cache_dir: P
     c = rc.controller
     if isinstance(c, PluginCfg):
         return load_target(c.target)(problem, c.settings()), None, {}
+    if c.name == "sqp_ilc":
+        from .controllers.sqp_ilc import SQPILC, SQPILCConfig
+        pc = rc.plant
+        x0 = np.concatenate([np.zeros(pc.n_samples), np.full(pc.n_samples, pc.T0 / pc.n_samples)])
+        cfg = SQPILCConfig(**c.model_dump())
+        return SQPILC(plant.model_matrices(), plant.restoration_point(), x0, cfg, n_samples=pc.n_samples,
+                      u_max=pc.u_max, tau_max=pc.tau_max, waypoints=[tuple(w) for w in pc.waypoints],
+                      band=pc.band), None, {}
     if c.name in ("raempc", "rempc"):
         from types import SimpleNamespace
         from .controllers.raempc import RAEMPC
@@ -576,6 +588,8 @@ def _loop(rc: RunConfig, run_dir: Path, run_id: str, meta: dict, meta_path: Path
                 pq_sink.end_iteration(it, isum)
             if rr_sink:
                 rr_sink.iteration_summary(isum)
+                if hasattr(ctl, "iteration_visuals"):
+                    rr_sink.visuals(ctl.iteration_visuals())
                 rr_sink.end_iteration()
             meta.update(iterations_done=it + 1, heartbeat=_now())
             write_meta(meta_path, meta)

@@ -7,7 +7,8 @@
   infeasible           steps whose QP was not solved (fallback input applied)
   sme infeasible       set-membership updates whose data falsified the whole set (set kept, assumptions broken)
   tube size            mean over the horizon of the planned tube s_l (the tightest tube of the plan)
-  solve ms             wall time of the QP update + solve (median, p95)
+  solve ms             wall time of the QP update + solve (median, p95) over the steps that solved something
+                       (solve_ms > 0: controllers that solve every P steps or once per trial log 0 in between)
 """
 
 from __future__ import annotations
@@ -23,7 +24,7 @@ def iteration_summary(rows: list[dict], param_names) -> dict:
     viol = _col(rows, "violated")
     in_set = _col(rows, "in_set")
     solved = _col(rows, "solved")
-    ms = _col(rows, "solve_ms")
+    ms = _solves(rows)
     tube = _col(rows, "tube_s_mean").astype(float)
     last = rows[-1]
     out = {"iteration": int(rows[0]["iteration"]), "steps": len(rows),
@@ -41,6 +42,12 @@ def iteration_summary(rows: list[dict], param_names) -> dict:
     return out
 
 
+def _solves(rows) -> np.ndarray:
+    ms = _col(rows, "solve_ms").astype(float)
+    nz = ms[ms > 0]
+    return nz if nz.size else np.zeros(1)
+
+
 def first_breach(rows: list[dict]) -> dict | None:
     for r in rows:
         kinds = [k for k, bad in (("constraint violation", r["violated"]), ("theta_true outside Theta_k",
@@ -53,7 +60,7 @@ def first_breach(rows: list[dict]) -> dict | None:
 
 
 def run_summary(rows, iters, param_names, problem, design, qp_size, rc) -> dict:
-    ms = _col(rows, "solve_ms")
+    ms = _solves(rows)
     tube = _col(rows, "tube_s_mean").astype(float)
     prior_w = float(np.max(problem.theta_hi - problem.theta_lo)) if len(param_names) else 0.0
     last = rows[-1]
@@ -77,6 +84,10 @@ def run_summary(rows, iters, param_names, problem, design, qp_size, rc) -> dict:
          "tube_mean": float(np.nanmean(tube)) if np.any(np.isfinite(tube)) else None,
          "solve_ms_median": float(np.median(ms)), "solve_ms_p95": float(np.percentile(ms, 95)),
          "qp_size": qp_size}
+    if "trial" in rows[0]:
+        s["trials"] = int(sum(i.get("trials", 1) for i in iters))
+    base = set(iteration_summary(rows[:1], param_names)) | {"trials"}
+    s["final_iteration"] = {k: v for k, v in iters[-1].items() if k not in base and isinstance(v, (int, float, str))}
     if design is not None:
         s["design"] = {"n_facets_X0": int(design.H_x.shape[0]), "n_vertices_X0": int(design.vertices.shape[0]),
                        "lambda": design.lam, "w_bar": design.w_bar, "L_B": design.L_B, "a_f": design.a_f,
@@ -97,7 +108,11 @@ def print_summary(run_dir, s: dict) -> None:
               show_header=False)
     t.add_column(style="bold")
     t.add_column()
-    t.add_row("iterations x steps", f"{s['iterations']} x {s['steps'] // max(s['iterations'], 1)}")
+    if s.get("trials"):
+        t.add_row("iterations, trials", f"{s['iterations']} iterations, {s['trials']} trials of "
+                                        f"{s['steps'] // max(s['trials'], 1)} steps")
+    else:
+        t.add_row("iterations x steps", f"{s['iterations']} x {s['steps'] // max(s['iterations'], 1)}")
     t.add_row("total cost", f"{s['total_cost']:.6g}")
     t.add_row("constraint violations", str(s["violations"]))
     t.add_row("theta_true outside Theta_k", str(s["consistency_losses"]))
@@ -126,6 +141,11 @@ def print_summary(run_dir, s: dict) -> None:
         if d["s_stationary_at_prior"] is not None and d["s_stationary_at_prior"] >= d["a_f"]:
             t.add_row("[red]hint[/red]", "the stationary tube exceeds the terminal set: the tube MPC cannot be "
                                           "feasible near the reference (try another controller.lam)")
+    fin = s.get("final_iteration") or {}
+    if fin:
+        shown = ", ".join(f"{k}={v:.5g}" if isinstance(v, float) else f"{k}={v}" for k, v in list(fin.items())[:12]
+                          if v != "")
+        t.add_row("last iteration", shown)
     if s.get("first_breach"):
         b = s["first_breach"]
         t.add_row("first breach", f"{b['kind']} at iteration {b['iteration']} step {b['step']} (t={b['t']:.2f} s)")

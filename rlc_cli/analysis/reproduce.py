@@ -189,6 +189,70 @@ def reproduce_raempc(root: Path, seeds: int, jobs: int) -> list[Row]:
     return rows
 
 
+# ---------------------------------------------------------------------------------------------- ch. 2
+def _ch2_iterate(run_dir: Path, j: int) -> dict:
+    """The experiment of iterate x_j from the files: iteration rows say which iteration produced it (its last
+    trial is x_j's experiment: accepted, restoration or initial); rejected iterations leave x_j unchanged."""
+    it = iterations_frame(run_dir)
+    prod = it[it["kind"].isin(["initial", "accepted", "restoration", "converged"]) & (it["j"] <= j)]
+    row = prod.iloc[-1]
+    df = pd.read_parquet(Path(run_dir) / "steps" / f"iter-{int(row['iteration']):04d}.parquet")
+    df = df[df["trial"] == df["trial"].max()]
+    tau, u = df["u_tau"].to_numpy(), df["u_u"].to_numpy()
+    k1 = 40
+    y40_steps = float(df["x_p2"].to_numpy()[k1]) if len(df) > k1 else float("nan")
+    big = np.abs(u) >= 36.0
+    return {"T": float(tau.sum()), "theta": float(row["theta"]), "y40": float(row["y_first"]),
+            "y80": float(row["y_last"]), "y40_steps": y40_steps, "u_abs_max": float(np.max(np.abs(u))),
+            "bang_share": float(tau[big].sum() / tau.sum()), "iteration": int(row["iteration"])}
+
+
+@register("sqp_ilc", "Dissertation ch. 2: SQP-ILC on the mass-spring-damper, 100 iterations (sec. 2.5, Fig. 2.4-2.6)",
+          default_seeds=1, notes=("T* is computed here (bang-bang switching-time optimisation on the true plant, "
+                                  "checked by an exact LP on a fine grid), not assumed. The early infeasible dip "
+                                  "(0.15 s at j = 20) is qualitative (spec s. 6): reported, not judged.",))
+def reproduce_sqp_ilc(root: Path, seeds: int, jobs: int) -> list[Row]:
+    from ..plants.mass_spring import fine_grid_min_duration, time_optimal_reference
+    ref = time_optimal_reference()
+    grid = fine_grid_min_duration()
+    (run_dir,) = run_all([(["+experiment=sqp_ilc_msd", "logging.print_summary=false"], root / "sqp_ilc_msd")], 1)
+    it = iterations_frame(run_dir)
+    last_j = int(it["j"].iloc[-1])
+    x = _ch2_iterate(run_dir, last_j)
+    T0 = float(pd.read_parquet(Path(run_dir) / "steps" / "iter-0000.parquet").query("trial == 0")["u_tau"].sum())
+    red, gap = 1 - x["T"] / T0, (x["T"] - ref.T) / ref.T
+    early = it[(it["j"] <= 30) & (it["theta"] >= 0.01)]
+    dip = float(early["T"].min()) if len(early) else float("nan")
+    n_rest = int((it["kind"] == "restoration").sum())
+    rows = [Row("computed time-optimal duration T* [s]", "0.3583 (pilot)", ref.T, "+-1 %", within(ref.T, 0.3583, 0.01),
+                note=f"{ref.n_switches} switch(es), segments {[(round(a), round(b, 4)) for a, b in ref.segments]}"),
+            Row("T* check: exact LP bound on a 200-sample grid [s]", "-", grid, ">= T*, within 0.1 %",
+                bool(grid >= ref.T - 1e-6 and grid <= ref.T * 1.001)),
+            Row(f"trial duration of x_{last_j} [s]", "0.36", x["T"], "0.349-0.371", bool(0.349 <= x["T"] <= 0.371)),
+            Row(f"constraint violation theta(x_{last_j})", "< xi", x["theta"], "< 0.01", bool(x["theta"] < 0.01)),
+            Row("waypoint y_40", "in [0.8, 1.2]", x["y40"], "+-0.2", bool(abs(x["y40"] - 1) <= 0.2 + 1e-9)),
+            Row("waypoint y_80", "in [-0.2, 0.2]", x["y80"], "+-0.2", bool(abs(x["y80"]) <= 0.2 + 1e-9)),
+            Row("y_40 in the step table equals the measured y_40", "-", abs(x["y40_steps"] - x["y40"]), "1e-12",
+                bool(abs(x["y40_steps"] - x["y40"]) <= 1e-12)),
+            Row("max |u| of the final input", "<= 40", x["u_abs_max"], "<= 40", bool(x["u_abs_max"] <= 40 + 1e-9)),
+            Row("duration reduction from the 1 s trial", "64 %", red * 100, "61-66 %", bool(0.61 <= red <= 0.66)),
+            Row("gap to the time-optimal duration T*", "1.6 %", gap * 100, "0-3 %", bool(-1e-6 <= gap <= 0.03)),
+            Row("near bang-bang: duration share with |u| >= 36", "close to bang-bang", x["bang_share"] * 100,
+                ">= 70 %", bool(x["bang_share"] >= 0.7)),
+            Row("early infeasible dip: min T_j (j <= 30) with theta_j >= xi [s]", "0.15 at j = 20", dip,
+                "qualitative: < T*", bool(dip < ref.T) if np.isfinite(dip) else False, False,
+                "the spec's pilot did not reproduce the dip either"),
+            Row("restorations", ">= 1 (after the dip)", float(n_rest), "qualitative: >= 1", n_rest >= 1, False,
+                "here: from the infeasible 1 s start (theta = 0.8)" if n_rest else ""),
+            Row("iterations with a violated theory property (flags)", "0", float((it["flags"] != "").sum()),
+                "exact", bool((it["flags"] == "").all())),
+            Row("deadlocked iterations (clamped rejection at Delta_min, spec 1.10.2)", "-",
+                float(it["deadlock"].sum()), "-", None, False, "the step repeats; the iterate no longer changes"),
+            Row("experiments in total (trials incl. restoration line search)", "-", float(it["trials"].sum()), "-",
+                None, False)]
+    return rows
+
+
 # ---------------------------------------------------------------------------------------------- rendering
 def render(rows: list[Row], fmt: str = "terminal", title: str = "") -> str:
     def mtxt(v):

@@ -39,48 +39,27 @@ Every convex program is built once with cvxpy Parameters (DPP) and re-solved.
 from __future__ import annotations
 
 import time
-from dataclasses import dataclass, field, fields
-from typing import Any
+from dataclasses import dataclass, field
+from typing import Any, Literal, Optional
 
 import cvxpy as cp
 import numpy as np
 
+from ..config import SQPILCCfg
 from ..plants.mass_spring import output_jacobians
 from .base import Decision, IterationTrace
 
 KINDS = ("initial", "accepted", "rejected_filter", "rejected_ratio", "restoration", "converged")
 
 
-@dataclass
-class SQPILCConfig:
-    """Algorithm-1 constants (Table 2.1) and the [CHOICE] options of spec 1.4/1.5/1.10 (defaults = spec defaults)."""
+class SQPILCConfig(SQPILCCfg):
+    """Algorithm-1 constants (Table 2.1) and the [CHOICE] options of spec 1.4/1.5/1.10 (defaults = spec defaults):
+    the validated `controller` config (rlc_cli/config.py, one source of the numbers) plus solver choices."""
 
-    gamma0: float = 0.1
-    gamma1: float = 0.5
-    gamma2: float = 2.0
-    eta1: float = 0.01
-    eta2: float = 0.9  # used only in the proofs
-    gamma_theta: float = 1e-4
-    kappa_delta: float = 0.7
-    kappa_mu: float = 5.0
-    mu: float = 0.01
-    kappa_theta: float = 1e-4
-    kappa_tmd: float = 0.01
-    psi: float = 2.0
-    delta0: float = 6.0
-    tr_norm: str = "2"  # "2": l2 trust region (SOCP, Clarabel); "inf": l-inf (QP, PIQP)
-    expand: str = "keep"  # f-type step: "keep" Delta_{j+1} = Delta_j, or "double" Delta_{j+1} = gamma2 Delta_j
-    shrink_factor: float | None = None  # rejection: Delta_{j+1} = shrink_factor Delta_j (None: gamma1)
-    clamp_delta_min: bool = True  # clamp Delta_{j+1} >= Delta_min after a rejection (both 4(a) and 4(b))
-    on_deadlock: str = "log"  # a clamped rejection that changes nothing: "log" it, or "unclamp" (shrink anyway)
-    theta_target: float = 0.01  # restoration: "satisfactorily small" theta (xi)
-    restoration_grid: int = 50  # alphas 1/N .. 1
-    tie_break_eps: float = 0.0  # eps ||t_u||^2 in the tangent step (u-degeneracy of H)
-    chi_tol: float = 0.0  # Step 1: stop when theta_j == 0 and chi_j <= chi_tol
-    debug: bool = False  # raise on a violated theory property instead of recording a flag
+    name: Literal["sqp_ilc"] = "sqp_ilc"
     normal_solver: str = "PIQP"
-    tangent_solver: str | None = None  # None: CLARABEL for l2, PIQP for l-inf
-    chi_solver: str | None = None  # None: CLARABEL for l2, HIGHS for l-inf
+    tangent_solver: Optional[str] = None  # None: CLARABEL for l2, PIQP for l-inf
+    chi_solver: Optional[str] = None  # None: CLARABEL for l2, HIGHS for l-inf
 
     @classmethod
     def from_any(cls, cfg: Any = None) -> SQPILCConfig:
@@ -89,28 +68,13 @@ class SQPILCConfig:
             return cls()
         if isinstance(cfg, cls):
             return cfg
-        names = {f.name for f in fields(cls)}
-        get = cfg.get if hasattr(cfg, "get") and not hasattr(cfg, "__dataclass_fields__") else None
+        get = cfg.get if hasattr(cfg, "get") else None
         vals = {}
-        for nm in names:
+        for nm in cls.model_fields:
             v = get(nm, None) if get is not None else getattr(cfg, nm, None)
             if v is not None:
                 vals[nm] = v
-        if "tr_norm" in vals:
-            vals["tr_norm"] = str(vals["tr_norm"])
         return cls(**vals)
-
-    def __post_init__(self):
-        if self.tr_norm not in ("2", "inf"):
-            raise ValueError(f"tr_norm must be '2' or 'inf', not {self.tr_norm!r}")
-        if self.expand not in ("keep", "double"):
-            raise ValueError(f"expand must be 'keep' or 'double', not {self.expand!r}")
-        if self.on_deadlock not in ("log", "unclamp"):
-            raise ValueError(f"on_deadlock must be 'log' or 'unclamp', not {self.on_deadlock!r}")
-        if not (0 < self.gamma0 < self.gamma1 <= 1 <= self.gamma2 and 0 < self.eta1 <= self.eta2 < 1):
-            raise ValueError("need 0 < gamma0 < gamma1 <= 1 <= gamma2 and 0 < eta1 <= eta2 < 1")
-        if not (0 < self.mu < 1 and self.psi > 1 / (1 + self.mu)):
-            raise ValueError("need 0 < mu < 1 and psi > 1/(1+mu)")
 
     @property
     def delta_min(self) -> float:
@@ -584,6 +548,8 @@ class SQPILC:
     """
 
     name = "sqp_ilc"
+    multi_trial = True  # Step 0 and the restoration line search run several experiments in one iteration
+    extra_columns = {"y": "/output/y", "delta": "/trust_region/delta", "filter_size": "/trust_region/filter_size"}
 
     def __init__(self, model, x_bar, x0_lifted=None, cfg=None, **problem_kw):
         self.alg = SQPFilterILC(model, cfg, x0_lifted, x_bar, **problem_kw)
@@ -591,6 +557,7 @@ class SQPILC:
         self.n = self.alg.n
         self._trial = self.alg.next_trial()
         self._ms = 0.0
+        self._last = None  # (lifted x, states) of the last trial, for the recording
 
     def reset(self, x0, iteration: int) -> None:
         self._trial = self.alg.next_trial()
@@ -603,13 +570,37 @@ class SQPILC:
         u = np.array([self._trial[k], self._trial[self.n + k]])
         info = {"solved": True, "status": self.alg.pending_kind, "solve_ms": self._ms if k == 0 else 0.0,
                 "iterations": 0, "objective": float(self._trial[self.n:] @ self._trial[self.n:]),
-                "sqp_j": self.alg.j, "sqp_delta": self.alg.delta, "sqp_filter_size": len(self.alg.filter)}
+                "extra": {"y": float(self.C @ np.asarray(x, float)), "delta": self.alg.delta,
+                          "filter_size": float(len(self.alg.filter))}}
         return Decision(u=u, info=info)
 
     def end_iteration(self, trace: IterationTrace) -> bool:
         xs = np.asarray(trace.x, float)
         y = xs[1:self.n + 1] @ self.C
+        self._last = (self._trial.copy(), xs)
         return bool(self.alg.observe(self._trial, y))
 
     def iteration_info(self) -> dict:
         return self.alg.iteration_info()
+
+    def iteration_visuals(self) -> dict:
+        """Geometry for the recording (path -> (kind, array)): the last trial's output against the waypoint
+        windows, its input and sample periods over time, and the filter as (theta, J) points."""
+        if self._last is None:
+            return {}
+        x, zs = self._last
+        u, tau = x[:self.n], x[self.n:]
+        t = np.concatenate([[0.0], np.cumsum(tau)])
+        y = zs @ self.C
+        ts = np.repeat(t, 2)[1:-1]
+        out = {"/trial/output": ("line", np.column_stack([t, y])),
+               "/trial/input": ("line", np.column_stack([ts, np.repeat(u, 2)])),
+               "/trial/input_bounds": ("lines", np.array([[[0, -self.alg.u_max], [t[-1], -self.alg.u_max]],
+                                                          [[0, self.alg.u_max], [t[-1], self.alg.u_max]]])),
+               "/trial/tau": ("points", np.column_stack([np.arange(self.n), tau])),
+               "/trial/windows": ("boxes", np.array([[t[k], r, max(t[-1] / (4 * self.n), 1e-3), self.alg.band]
+                                                     for k, r in self.alg.waypoints]))}
+        ent = np.array(self.alg.filter.entries, float).reshape(-1, 2)
+        if ent.size:
+            out["/filter"] = ("points", ent)
+        return out

@@ -370,6 +370,32 @@ def min_tau_squared_multistart(ref: TimeOptimal, waypoints=WAYPOINTS, **kw):
 
 
 # --------------------------------------------------------------------------- the plant for the runner
+@dataclass(frozen=True)
+class SampledModel:
+    """The user's continuous-time model z' = A z + B u, y = C z sampled with a free period (input [u, tau])."""
+
+    A: np.ndarray
+    B: np.ndarray
+    C: np.ndarray
+    dt: float  # nominal period (the time axis only; tau is a decision)
+    state_names: tuple = ("p1", "v1", "p2", "v2")
+    input_names: tuple = ("u", "tau")
+    param_names: tuple = ()
+    meta: dict | None = None
+
+    @property
+    def n(self) -> int:
+        return 4
+
+    @property
+    def m(self) -> int:
+        return 2
+
+    @property
+    def p(self) -> int:
+        return 0
+
+
 class MassSpringDamper:
     """The TRUE mass-spring-damper (2.36) as a runner plant: one trial = n_samples steps with input
     u = [force, tau] (force held for tau seconds, exact ZOH (2.38)); z_0 = 0 before every trial; deterministic."""
@@ -417,6 +443,26 @@ class MassSpringDamper:
     def restoration_point(self) -> np.ndarray:
         """x_bar of spec 1.5 (built on the TRUE plant, which the method assumes 'known')."""
         return restoration_point(self.A, self.B, self.C, self.n_samples, 1.0, self.waypoints)
+
+    def stage_cost(self, x, u, x_prev, t: float) -> float:
+        """The ILC cost J = tau'tau (spec 1.6) per sample: tau_k^2 (the trial's cost is their sum)."""
+        return float(np.asarray(u, float)[1]) ** 2
+
+    def problem(self):
+        """What SQP-ILC may know: the user MODEL (2.37) (gradients), the boxes U x T, no parameter set."""
+        from ..controllers.base import ControlProblem
+        from ..core.models import Constraints
+        from ..core.polytope import Polytope
+        G = np.vstack([np.eye(2), -np.eye(2)])
+        cons = Constraints(np.zeros((4, 4)), G, np.concatenate([self.u_hi, -self.u_lo]),
+                           names=("u<=max", "tau<=max", "u>=-max", "tau>=0"),
+                           scale=np.concatenate([self.u_hi - self.u_lo] * 2))
+        model = SampledModel(self.A_model, self.B_model, self.C, 1.0 / self.n_samples)
+        inf = np.full(4, np.inf)
+        return ControlProblem(model=model, constraints=cons, theta_lo=np.zeros(0), theta_hi=np.zeros(0),
+                              W=Polytope.box(np.zeros(4), np.zeros(4)), x_ref=np.zeros(4), x_bounds=(-inf, inf),
+                              u_bounds=(self.u_lo.copy(), self.u_hi.copy()), Q=np.zeros((4, 4)), R=np.zeros((2, 2)),
+                              economic={"cost": "tau'tau", "waypoints": self.waypoints, "band": self.band})
 
     def initial_input(self) -> np.ndarray:
         """x_0 = [0; 1/n ... 1/n] (a 1 s trial)."""

@@ -43,6 +43,7 @@ class RerunSink:
         self._now = (0, 0, 0.0)
         self.extra_paths = dict(extra_paths or {})  # a controller's own scalars: name -> entity path
         self._iter_series: set[str] = set()
+        self._vis_roots: list[str] = []  # 2D views of a controller's per-iteration geometry (added when it arrives)
         self.x_ref = np.asarray(x_ref, float)
         rec = self.rec
         if not deterministic:
@@ -86,6 +87,8 @@ class RerunSink:
         left = (rrb.Vertical(rrb.Spatial3DView(origin="/world", name="3D"),
                              rrb.TextLogView(origin="/log", name="events"), row_shares=[3, 1])
                 if self.pose is not None else rrb.TextLogView(origin="/log", name="events"))
+        if self._vis_roots:
+            left = rrb.Vertical(*[rrb.Spatial2DView(origin=r, name=r.strip("/")) for r in self._vis_roots], left)
         return rrb.Blueprint(
             rrb.Horizontal(
                 left,
@@ -152,8 +155,9 @@ class RerunSink:
         send = lambda path, c, m=None: rr.send_columns(path, indexes=cols(m), columns=c, recording=self.rec)  # noqa
         for i, s in enumerate(self.sn):
             send(f"/state/{s}", rr.Scalars.columns(scalars=np.asarray(b[f"/state/{s}"], float)))
-            bounds = np.tile([self.x_bounds[0][i], self.x_bounds[1][i]], n)
-            send(f"/state/{s}/bounds", rr.Scalars.columns(scalars=bounds).partition([2] * n))
+            if np.isfinite(self.x_bounds[0][i]) and np.isfinite(self.x_bounds[1][i]):
+                bounds = np.tile([self.x_bounds[0][i], self.x_bounds[1][i]], n)
+                send(f"/state/{s}/bounds", rr.Scalars.columns(scalars=bounds).partition([2] * n))
             send(f"/state/{s}/reference", rr.Scalars.columns(scalars=np.full(n, float(self.x_ref[i]))))
         for i, s in enumerate(self.un):
             send(f"/input/{s}", rr.Scalars.columns(scalars=np.asarray(b[f"/input/{s}"], float)))
@@ -216,6 +220,24 @@ class RerunSink:
                     self.rec.log(f"/iteration_points/{key}", rr.Points2D(arr, radii=rr.Radius.ui_points(4.0)))
         if words:
             self.event(f"iteration {it}: " + ", ".join(words))
+
+    def visuals(self, vis: dict) -> None:
+        """A controller's per-iteration geometry (path -> (kind, array)) on the iteration timeline: "line" (k, 2)
+        points, "lines" (s, k, 2) strips, "points" (k, 2), "boxes" rows (cx, cy, half_x, half_y)."""
+        roots = sorted({"/" + path.strip("/").split("/")[0] for path in vis})
+        if roots and not self._vis_roots:
+            self._vis_roots = roots
+            self.rec.send_blueprint(self._blueprint())
+        for path, (kind, arr) in vis.items():
+            a = np.asarray(arr, float)
+            if kind == "line":
+                self.rec.log(path, rr.LineStrips2D([a]))
+            elif kind == "lines":
+                self.rec.log(path, rr.LineStrips2D(list(a)))
+            elif kind == "points":
+                self.rec.log(path, rr.Points2D(a, radii=rr.Radius.ui_points(3.0)))
+            elif kind == "boxes":
+                self.rec.log(path, rr.Boxes2D(centers=a[:, :2], half_sizes=a[:, 2:4], colors=[[200, 50, 50]]))
 
     def end_iteration(self) -> None:
         self._flush_buffer()

@@ -1,0 +1,5 @@
+"""`make bench`, part 3: the learning chapters' cost per iteration (SQP-ILC, RAEMPC), ratios within the run."""
+from rlc_cli.bench import run_learning_bench
+
+if __name__ == "__main__":
+    run_learning_bench()
