@@ -92,9 +92,37 @@ class QuadrotorAltitudeCfg(_M):
     def theta_true0(self) -> np.ndarray:
         return np.array([1.0 / self.mass])
 
-    def default_prior(self):
-        return np.array([1.0 / self.mass_prior[1]]), np.array([1.0 / self.mass_prior[0]])
+    def default_prior(self, scenario=None):
+        from .plants.quadrotor_altitude import altitude_prior
+        return altitude_prior(self.mass_prior, scenario, self.mass)
 
+
+class QuadrotorDecoupledCfg(QuadrotorAltitudeCfg):
+    """The decoupled architecture on the full 12-state Crazyflie (spec E.4): altitude RAMPC on (z, z_dot) with the
+    collective thrust, x/y/yaw by the flight code's rate-mode LQR at `loop_dt` (plants/quadrotor_decoupled.py)."""
+
+    name: Literal["quadrotor_decoupled"]
+    loop_dt: PosFloat = 0.005  # the inner loop (LQR + rate loop) period [s] (200 Hz)
+    h: PosFloat = 0.001  # RK4 step of the truth [s]
+    w_margin: Annotated[float, Field(ge=0)] = 0.05  # acceleration added to W for the tilt/linearisation error
+    position0: tuple[float, float] = (0.1, -0.1)  # initial x, y [m] (z from x0)
+    yaw0: float = 0.2
+    xy_ref: tuple[float, float] = (0.0, 0.0)
+    yaw_ref: float = 0.0
+    noise: bool = False  # bounded measurement noise (spec D.1): the SME inflates, the tube starts around it
+    noise_bounds: tuple[PosFloat, PosFloat, PosFloat, PosFloat] = (0.01, 0.02, 0.0044, 0.02)  # pos, vel, ang, rate
+
+    @model_validator(mode="after")
+    def _check_loop(self):
+        k = self.dt / self.loop_dt
+        if abs(k - round(k)) > 1e-9 or k < 1:
+            raise ValueError(f"loop_dt: the MPC period dt={self.dt} must be a multiple of loop_dt={self.loop_dt}")
+        if self.h > self.loop_dt:
+            raise ValueError(f"h: the integration step {self.h} must not exceed loop_dt={self.loop_dt}")
+        return self
+
+
+QUADROTOR_PLANTS = {"quadrotor_altitude", "quadrotor_decoupled", "quadrotor"}
 
 Matrix = list[list[float]]
 
@@ -457,11 +485,13 @@ def _tag(builtin: set[str]):
     return pick
 
 
-Plant = Annotated[Union[Annotated[QuadrotorAltitudeCfg, Tag("quadrotor_altitude")], Annotated[LinearCfg, Tag("linear")],
+Plant = Annotated[Union[Annotated[QuadrotorAltitudeCfg, Tag("quadrotor_altitude")],
+                        Annotated[QuadrotorDecoupledCfg, Tag("quadrotor_decoupled")],
+                        Annotated[LinearCfg, Tag("linear")],
                         Annotated[ControlAffineCfg, Tag("control_affine")], Annotated[BrakeCfg, Tag("brake")],
                         Annotated[MassSpringCfg, Tag("mass_spring_damper")], Annotated[PluginCfg, Tag("plugin")]],
-                  Discriminator(_tag({"quadrotor_altitude", "linear", "control_affine", "brake",
-                                      "mass_spring_damper"}),
+                  Discriminator(_tag({"quadrotor_altitude", "quadrotor_decoupled", "linear", "control_affine",
+                                      "brake", "mass_spring_damper"}),
                                 custom_error_type="unknown_plant",
                                 custom_error_message="unknown plant: give a built-in name or a _target_ class")]
 
@@ -495,6 +525,8 @@ class SetMembershipCfg(_M):
     shape: Literal["hypercube", "box"] = "hypercube"
     prior: Prior = Prior()
     lms: LMSCfg = LMSCfg()
+    on_breach: Literal["reinflate", "keep"] = "reinflate"  # the data falsify Theta_k (a parameter jump): restart
+    breach_window: Annotated[int, Field(ge=1, le=1000)] = 5  # reinflate to Theta_0 ∩ the newest transitions
 
 
 class PeriodicCfg(_M):
@@ -663,7 +695,52 @@ class NoScenarioCfg(_M):
         return []
 
 
-Scenario = Annotated[Union[MassDropCfg, NoScenarioCfg], Field(discriminator="name")]
+class WindCfg(_M):
+    name: Literal["wind"]
+    description: str = ""
+    mode: Literal["parameter", "disturbance"] = "parameter"
+    force: tuple[float, float, float] = (0.01, 0.005, 0.0)  # world-frame force [N]
+    at: Annotated[float, Field(ge=0)] = 0.0
+    accel_prior: PosFloat = 0.5  # parameter mode: |a_w| <= accel_prior per axis [m/s^2]
+    gust: Annotated[float, Field(ge=0)] = 0.5  # disturbance mode: |a| <= gust [m/s^2]
+
+
+class RotorFailureCfg(_M):
+    name: Literal["rotor_failure"]
+    description: str = ""
+    rotor: Annotated[int, Field(ge=1, le=4)] = 2
+    efficiency: Annotated[float, Field(gt=0, le=1)] = 0.7
+    at: Optional[Annotated[float, Field(ge=0)]] = 10.0
+    eps_prior_min: Annotated[float, Field(gt=0, le=1)] = 0.6
+    mass_known: bool = True  # the prior is on the efficiency only (theta = eps_bar/m with the plant's mass)
+
+    @model_validator(mode="after")
+    def _check(self):
+        if self.efficiency < self.eps_prior_min:
+            raise ValueError(f"efficiency: {self.efficiency} is below the prior's eps_prior_min={self.eps_prior_min}"
+                             ": theta* would leave Theta_0")
+        return self
+
+
+class PowerLossCfg(_M):
+    name: Literal["power_loss"]
+    description: str = ""
+    efficiency: Annotated[float, Field(gt=0, le=1)] = 0.7
+    at: Optional[Annotated[float, Field(ge=0)]] = 20.0
+    eps_prior_min: Annotated[float, Field(gt=0, le=1)] = 0.6
+    mass_known: bool = True  # the prior is on the efficiency only (theta = eps/m with the plant's mass)
+
+    @model_validator(mode="after")
+    def _check(self):
+        if self.efficiency < self.eps_prior_min:
+            raise ValueError(f"efficiency: {self.efficiency} is below the prior's eps_prior_min={self.eps_prior_min}"
+                             ": theta* would leave Theta_0")
+        return self
+
+
+Scenario = Annotated[Union[MassDropCfg, NoScenarioCfg, WindCfg, RotorFailureCfg, PowerLossCfg],
+                     Field(discriminator="name")]
+QUADROTOR_SCENARIOS = {"wind", "rotor_failure", "power_loss"}
 
 
 class RunnerCfg(_M):
@@ -735,7 +812,8 @@ class RunConfig(_M):
                 raise ValueError("uncertainty.prior: Theta_0 = {H theta <= h} is empty")
             if not P.is_bounded():
                 raise ValueError("uncertainty.prior: Theta_0 = {H theta <= h} is unbounded")
-        box = pr.box() or self.plant.default_prior()
+        box = pr.box() or (self.plant.default_prior(self.scenario) if self.plant.name in QUADROTOR_PLANTS
+                           else self.plant.default_prior())
         if box is None:
             raise ValueError(f"uncertainty.prior: the {self.plant.name} plant has no prior; give "
                              "uncertainty.prior.lower/upper (or H/h), or plant.prior_lower/prior_upper")
@@ -752,8 +830,11 @@ class RunConfig(_M):
         if not inside:
             raise ValueError(f"uncertainty.prior: Theta_0 does not contain the true theta {np.round(th, 6).tolist()} "
                              f"(box [{np.round(lo, 6).tolist()}, {np.round(hi, 6).tolist()}])")
-        if self.scenario.name == "mass_drop" and self.scenario.at is not None and self.plant.name != \
-                "quadrotor_altitude":
+        if self.scenario.name in QUADROTOR_SCENARIOS and self.plant.name not in QUADROTOR_PLANTS:
+            raise ValueError(f"scenario: {self.scenario.name} changes a quadrotor (rotors, wind); the "
+                             f"{self.plant.name} plant has none (use plant=quadrotor_decoupled or quadrotor)")
+        if self.scenario.name == "mass_drop" and self.scenario.at is not None and self.plant.name not in \
+                QUADROTOR_PLANTS:
             raise ValueError(f"scenario.at: mass_drop releases a package; the {self.plant.name} plant has no mass "
                              "(use scenario=none)")
         return self._cross_controller(p)
@@ -814,7 +895,8 @@ class RunConfig(_M):
         return self
 
 
-_TAGS = {"quadrotor_altitude", "linear", "control_affine", "brake", "periodic", "raempc", "rempc", "plugin",
+_TAGS = {"quadrotor_altitude", "quadrotor_decoupled", "quadrotor", "wind", "rotor_failure", "power_loss",
+         "linear", "control_affine", "brake", "periodic", "raempc", "rempc", "plugin",
          "mass_spring_damper", "sqp_ilc",
          "set_membership", "nominal_mpc", "lambda_tube",
          "robust_tube", "mass_drop", "none"}

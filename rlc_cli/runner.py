@@ -120,13 +120,20 @@ def build_plant(rc: RunConfig):
     from .plants.quadrotor_altitude import QuadrotorAltitude
     from .scenarios.mass_drop import MassDrop
     from .scenarios.none import NoScenario
-    scenario = {"mass_drop": MassDrop, "none": NoScenario}[rc.scenario.name](rc.scenario)
+    from .scenarios.power_loss import PowerLoss
+    from .scenarios.rotor_failure import RotorFailure
+    from .scenarios.wind import Wind
+    scenario = {"mass_drop": MassDrop, "none": NoScenario, "wind": Wind, "rotor_failure": RotorFailure,
+                "power_loss": PowerLoss}[rc.scenario.name](rc.scenario)
     if isinstance(rc.plant, PluginCfg):
         return load_target(rc.plant.target)(rc.plant.settings(), scenario), scenario
     if rc.plant.name == "control_affine":
         from .plants.control_affine import ControlAffinePlant
         return ControlAffinePlant(rc.plant, scenario, prior=rc.uncertainty.prior.box() or rc.plant.default_prior()), \
             scenario
+    if rc.plant.name == "quadrotor_decoupled":
+        from .plants.quadrotor_decoupled import QuadrotorDecoupled
+        return QuadrotorDecoupled(rc.plant, scenario), scenario
     if rc.plant.name == "mass_spring_damper":
         from .plants.mass_spring import MassSpringDamper
         c = rc.plant
@@ -253,7 +260,7 @@ def preflight(rc: RunConfig, pending: dict | None = None) -> None:
                 if "LP failed" in str(e) else ""
             raise ConfigError(f"invalid config:\n  plant: the prestabilising/tube design for {rc.controller.name} "
                               f"is infeasible: {e}{hint}") from None
-        if not d.s_stationary < d.a_f:
+        if not d.s_stationary < d.a_f and not rc.controller.adapt:  # adaptive: feasible once the set shrinks
             tip = "controller.lam=auto" if rc.controller.lam != "auto" else "a smaller W or prior, or wider bounds"
             raise ConfigError(f"invalid config:\n  controller.lam: the stationary tube {d.s_stationary:.3g} does not "
                               f"fit the terminal set (a_f = {d.a_f:.3g}): {rc.controller.name} cannot be feasible "
@@ -306,6 +313,8 @@ class _CtlCfg:
     rowwise: bool = False
     rho_mode: str = "min"
     set_shape: str = "hypercube"
+    on_breach: str = "reinflate"
+    breach_window: int = 5
 
 
 def build_controller(rc: RunConfig, plant, problem: ControlProblem, cache_dir: Path | None):
@@ -347,7 +356,8 @@ def build_controller(rc: RunConfig, plant, problem: ControlProblem, cache_dir: P
         return NominalMPC(problem, _CtlCfg(**base), theta), None, {}
     design, key, cached = tube_design(rc, problem, cache_dir)
     cfg = _CtlCfg(**base, adapt=c.adapt, mu=rc.uncertainty.lms.mu, mu_policy=rc.uncertainty.lms.policy,
-                  rowwise=c.rowwise, rho_mode=c.rho_mode, set_shape=rc.uncertainty.shape)
+                  rowwise=c.rowwise, rho_mode=c.rho_mode, set_shape=rc.uncertainty.shape,
+                  on_breach=rc.uncertainty.on_breach, breach_window=rc.uncertainty.breach_window)
     cls = RobustTube if c.name == "robust_tube" else LambdaTube
     return cls(problem, cfg, design), design, {"hash": key, "cached": cached}
 
@@ -419,6 +429,9 @@ def _loop(rc: RunConfig, run_dir: Path, run_id: str, meta: dict, meta_path: Path
         _write_json(run_dir / "design.json", {**design.to_json(), **design_info, "build_s": round(design_s, 4)})
     mod = problem.model
     sn, un, pn = mod.state_names, mod.input_names, mod.param_names
+    project = getattr(plant, "project", None)  # the truth has more states than the controller's model
+    measure = getattr(plant, "measure", None)  # the controller sees a (noisy) measurement
+    full_sn = tuple(getattr(plant, "full_state_names", sn)) if project is not None else sn
     N = getattr(ctl, "N", None)
     tube_h = N if hasattr(ctl, "tube_rows") else None
     Q, R = problem.Q, problem.R
@@ -426,7 +439,9 @@ def _loop(rc: RunConfig, run_dir: Path, run_id: str, meta: dict, meta_path: Path
     multi_trial = bool(getattr(ctl, "multi_trial", False))
     pq_sink = None
     if rc.logging.parquet:
-        pq_sink = ParquetSink(run_dir, run_id, step_schema(sn, un, pn, tube_h, list(extra_cols), multi_trial),
+        pq_sink = ParquetSink(run_dir, run_id, step_schema(full_sn, un, pn, tube_h, list(extra_cols), multi_trial,
+                                                            measured=sn if project is not None else None,
+                                                            w_names=sn),
                               {"controller": rc.controller.name, "plant": rc.plant.name, "seed": rc.seed})
         sinks.append(pq_sink)
     done = 0  # iterations already on disk (resume): replayed, not logged again
@@ -448,15 +463,20 @@ def _loop(rc: RunConfig, run_dir: Path, run_id: str, meta: dict, meta_path: Path
                             problem.x_ref, {"controller": rc.controller.name, "plant": rc.plant.name,
                                             "scenario": rc.scenario.name, "seed": rc.seed},
                             log_horizon=rc.logging.rerun_horizon, pose=getattr(plant, "pose", None),
-                            tube_every=rc.logging.rerun_tube_every, extra_paths=extra_cols)
+                            tube_every=rc.logging.rerun_tube_every, extra_paths=extra_cols,
+                            rotors=getattr(plant, "rotors", None),
+                            full_state_names=full_sn if project is not None else None,
+                            pred_axes={ax: sn.index(nm) for ax, nm in enumerate(("x", "y", "z")) if nm in sn} or None,
+                            tube_support=_tube_support(design, sn))
         if hasattr(plant, "pose"):
             rr_sink.static_world(float(problem.x_ref[0]), float(lo[0]), float(hi[0]))
         sinks.append(rr_sink)
         rr_sink.set_time(0, 0, 0.0)
         rr_sink.event(f"run {run_id}: {rc.controller.name} on {rc.plant.name}, scenario {rc.scenario.name}")
         if design is not None and design.s_stationary >= design.a_f:
-            rr_sink.event(f"stationary tube {design.s_stationary:.3f} >= terminal scaling a_f {design.a_f:.3f}: the "
-                          "tube MPC cannot be feasible near the reference (try controller.lam=auto)", "ERROR")
+            rr_sink.event(f"stationary tube {design.s_stationary:.3f} >= terminal scaling a_f {design.a_f:.3f} at the "
+                          "prior: the tube MPC is infeasible near the reference until learning shrinks the set "
+                          "(fallback inputs meanwhile, counted as infeasible)", "ERROR")
         if design is not None and np.isfinite(design.terminal_lhs) and not design.terminal_invariant:
             rr_sink.event(f"terminal set not invariant at the prior (bound {design.terminal_lhs:.3f} > a_f "
                           f"{design.a_f:.3f}); invariant once eta <= {design.eta_invariant:.4g}", "WARN")
@@ -493,17 +513,19 @@ def _loop(rc: RunConfig, run_dir: Path, run_id: str, meta: dict, meta_path: Path
                     t = t_run if dur_fn is not None else t_base + k * dt
                     gstep += 1
                     th_true = plant.theta_true(t)
-                    dec = ctl.step(k, x)
+                    xc = project(x) if project is not None else x  # the truth in the controller's coordinates
+                    y = measure(x, rng) if measure is not None else xc
+                    dec = ctl.step(k, y)
                     u = np.asarray(dec.u, float)
                     u_app = plant.saturate(u)
                     info = {**info_defaults, **dec.info}
-                    margins = cons.margins(x, u)  # the controller's decision is audited, not the actuator's clip
+                    margins = cons.margins(xc, u)  # the controller's decision is audited, not the actuator's clip
                     if stage_fn is not None:
                         stage = float(stage_fn(x, u_app, x_prev, t))
                     else:
                         uss_true = (mod.steady_input(th_true, problem.x_ref) if hasattr(mod, "steady_input")
                                     else np.zeros(mod.m))  # control-affine models: the input itself is penalised
-                        dx, du = x - problem.x_ref, u_app - uss_true
+                        dx, du = xc - problem.x_ref, u_app - uss_true
                         stage = float(dx @ Q @ dx + du @ R @ du)
                     lo_, hi_ = info["theta_lo"], info["theta_hi"]
                     in_set = bool(np.all(th_true >= lo_ - 1e-9) and np.all(th_true <= hi_ + 1e-9))
@@ -512,7 +534,9 @@ def _loop(rc: RunConfig, run_dir: Path, run_id: str, meta: dict, meta_path: Path
                     row = {"run_id": run_id, "iteration": it, "step": k, "t": t}
                     if multi_trial:
                         row["trial"] = trial
-                    row.update({f"x_{s}": float(x[i]) for i, s in enumerate(sn)})
+                    row.update({f"x_{s}": float(x[i]) for i, s in enumerate(full_sn)})
+                    if project is not None:
+                        row.update({f"y_{s}": float(y[i]) for i, s in enumerate(sn)})
                     row.update({f"u_{s}": float(u[i]) for i, s in enumerate(un)})
                     row.update({f"u_applied_{s}": float(u_app[i]) for i, s in enumerate(un)})
                     row.update({f"w_{s}": float(w[i]) for i, s in enumerate(sn)})
@@ -540,21 +564,29 @@ def _loop(rc: RunConfig, run_dir: Path, run_id: str, meta: dict, meta_path: Path
                         pq_sink.step(row)
                     if rr_sink and not replay:
                         rr_sink.set_time(it, gstep, t)
-                        rr_sink.step(row, x, u, info)
+                        rr_sink.step(row, xc if project is not None else x, u, info, x_full=x,
+                                     wind=plant.force(t) if hasattr(plant, "force") else None)
                         if not row["solved"]:
                             rr_sink.event(f"QP {row['solver_status']} at iteration {it} step {k}; fallback input",
                                           "WARN")
                         if not in_set:
                             rr_sink.event(f"theta_true left Theta_k at iteration {it} step {k}", "ERROR")
                         if row["sme_infeasible"]:
-                            rr_sink.event(f"set-membership update infeasible at iteration {it} step {k}: the data "
-                                          "falsify Theta_k (set kept)", "ERROR")
+                            what = (f"reinflated to [{', '.join(f'{v:.4g}' for v in lo_)}] .. "
+                                    f"[{', '.join(f'{v:.4g}' for v in hi_)}]" if info.get("sme_reinflated")
+                                    else "set kept")
+                            rr_sink.event(f"breach: set-membership update infeasible at iteration {it} step {k}, the "
+                                          f"data falsify Theta_k ({what})", "ERROR")
                         for ev in scenario.events(t - dt, t):
                             rr_sink.event(ev, "WARN")
                     rows.append(row)
                     if trace is not None:
                         trace.append(row)
-                    xs.append(x_next.copy())
+                    if project is not None:
+                        xs[-1] = y.copy()  # the controller's trace holds what it measured
+                        xs.append(project(x_next))
+                    else:
+                        xs.append(x_next.copy())
                     us.append(u.copy())
                     costs.append(stage)
                     x_prev = x
@@ -611,6 +643,15 @@ def _loop(rc: RunConfig, run_dir: Path, run_id: str, meta: dict, meta_path: Path
             sinks.remove(rr_sink)
             meta["recording_merge"] = merge_recordings([rrd_prev, rrd], rrd)
     return summary
+
+
+def _tube_support(design, state_names) -> dict:
+    """Support of X0 below/above along the position states (x, y, z) for drawing tube cross-sections."""
+    if design is None or design.vertices is None or len(design.vertices) == 0:
+        return {}
+    V = np.asarray(design.vertices, float)
+    return {i: (float(np.max(-V[:, i])), float(np.max(V[:, i]))) for i, nm in enumerate(state_names)
+            if nm in ("x", "y", "z")}
 
 
 def _extra_columns(ctl) -> dict[str, str]:

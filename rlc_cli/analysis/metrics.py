@@ -59,6 +59,34 @@ def first_breach(rows: list[dict]) -> dict | None:
     return None
 
 
+def breaches(rows: list[dict], param_names) -> list[dict]:
+    """Every jump of the true parameter (a scenario's abrupt change) with its detection and recovery:
+    detected = the first step at or after the jump whose set update was infeasible (the data falsified Theta_k);
+    consistent = the first step at or after the jump with theta_true in Theta_k again; relearned = the first step
+    after detection whose set is no wider than twice the set before the jump (or 10 % of the prior, if wider)."""
+    if not param_names or len(rows) < 2:
+        return []
+    th = np.array([[r[f"theta_true_{p}"] for p in param_names] for r in rows])
+    out = []
+    for k in range(1, len(rows)):
+        if np.allclose(th[k], th[k - 1], rtol=1e-12, atol=0) or rows[k]["iteration"] != rows[k - 1]["iteration"]:
+            continue
+        det = next((j for j in range(k, len(rows)) if rows[j]["sme_infeasible"]), None)
+        con = next((j for j in range(k, len(rows)) if rows[j]["in_set"]), None)
+        w_before = float(rows[k - 1]["theta_width"])
+        rel = None
+        if det is not None:
+            target = max(2 * w_before, 1e-12)
+            rel = next((j for j in range(det, len(rows)) if rows[j]["theta_width"] <= target), None)
+        t = lambda j: None if j is None else float(rows[j]["t"])  # noqa: E731
+        out.append({"step": k, "t": float(rows[k]["t"]), "theta_before": th[k - 1].tolist(),
+                    "theta_after": th[k].tolist(), "detected_t": t(det),
+                    "detection_delay_steps": None if det is None else det - k,
+                    "consistent_again_t": t(con), "lost_steps": None if con is None else con - k,
+                    "relearned_t": t(rel), "recovery_s": None if rel is None else float(rows[rel]["t"] - rows[k]["t"])})
+    return out
+
+
 def run_summary(rows, iters, param_names, problem, design, qp_size, rc) -> dict:
     ms = _solves(rows)
     tube = _col(rows, "tube_s_mean").astype(float)
@@ -74,7 +102,7 @@ def run_summary(rows, iters, param_names, problem, design, qp_size, rc) -> dict:
          "infeasible": int(sum(i["infeasible"] for i in iters)),
          "sme_infeasible": int(sum(i["sme_infeasible"] for i in iters)),
          "min_constraint_margin": float(min(i["min_constraint_margin"] for i in iters)),
-         "first_breach": first_breach(rows),
+         "first_breach": first_breach(rows), "breaches": breaches(rows, param_names),
          "prior_interval": {p: [float(problem.theta_lo[i]), float(problem.theta_hi[i])]
                             for i, p in enumerate(param_names)},
          "final_interval": final, "final_theta_hat": {p: float(last[f"theta_hat_{p}"]) for p in param_names},
@@ -141,6 +169,12 @@ def print_summary(run_dir, s: dict) -> None:
         if d["s_stationary_at_prior"] is not None and d["s_stationary_at_prior"] >= d["a_f"]:
             t.add_row("[red]hint[/red]", "the stationary tube exceeds the terminal set: the tube MPC cannot be "
                                           "feasible near the reference (try another controller.lam)")
+    for b in s.get("breaches") or []:
+        det = ("not detected" if b["detected_t"] is None else
+               f"detected after {b['detection_delay_steps']} step(s)")
+        rec = "not relearned" if b["recovery_s"] is None else f"relearned in {b['recovery_s']:.2f} s"
+        t.add_row("parameter jump", f"t={b['t']:.2f} s: {b['theta_before']} -> {b['theta_after']}, {det}, "
+                                    f"theta_true outside Theta_k for {b['lost_steps']} step(s), {rec}")
     fin = s.get("final_iteration") or {}
     if fin:
         shown = ", ".join(f"{k}={v:.5g}" if isinstance(v, float) else f"{k}={v}" for k, v in list(fin.items())[:12]

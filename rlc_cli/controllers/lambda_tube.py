@@ -46,7 +46,11 @@ class LambdaTube:
         self.K, self.Pf = design.K, design.P
         self.adapt = bool(cfg.adapt)
         self.sme = SetMembership(m, problem.W.H, problem.W.h, problem.theta_lo, problem.theta_hi,
-                                 shape=cfg.set_shape, enabled=self.adapt)
+                                 shape=cfg.set_shape, enabled=self.adapt, noise=problem.noise,
+                                 on_breach=cfg.on_breach, window=cfg.breach_window)
+        # measurement noise (spec D.1): the tube starts around the measurement, x~ (+) N in s_0 X0
+        nb = np.zeros(self.n) if problem.noise is None else np.asarray(problem.noise, float)
+        self.s0 = float(np.max(np.abs(design.H_x) @ nb))
         xv = box_vertices(*problem.x_bounds)
         uv = box_vertices(*problem.u_bounds)
         self.sup_D2 = lms_gain_bound(m, xv, uv)
@@ -189,7 +193,7 @@ class LambdaTube:
         r = 0
         Aeq[r:r + n, self.xh(0):self.xh(0) + n] = np.eye(n); beq[r:r + n] = xk; r += n
         Aeq[r:r + n, self.xb(0):self.xb(0) + n] = np.eye(n); beq[r:r + n] = xk; r += n
-        Aeq[r, self.s(0)] = 1.0; r += 1
+        Aeq[r, self.s(0)] = 1.0; beq[r] = self.s0; r += 1
         for th, start in ((th_hat, self.xh), (th_bar, self.xb)):
             Acl = mod.A_of(th) + mod.B_of(th) @ K
             Bt = mod.B_of(th)
@@ -279,6 +283,7 @@ class LambdaTube:
         info = {"solved": res.solved, "status": res.status, "solve_ms": res.solve_ms, "iterations": res.iterations,
                 "objective": res.objective, "theta_hat": th_hat.copy(), "theta_lo": st.lo.copy(),
                 "theta_hi": st.hi.copy(), "sme_infeasible": not sme_ok, "fallback": False,
+                "sme_reinflated": bool(self.sme.last_reinflated and self._prev is not None),
                 "rho_t": float(np.max(prm[self.o_rho:self.o_rho + self.n_H]))}
         if res.solved:
             z = res.z
@@ -317,7 +322,7 @@ class LambdaTube:
         v, s = cp.Variable((N, m)), cp.Variable(N + 1)
         Lq, Lr, Lp = (np.linalg.cholesky(M).T for M in (self.Q, self.R, self.Pf))
         cost = 0
-        cons_ = [xh[0] == x, xb[0] == x, s[0] == 0, s >= 0]
+        cons_ = [xh[0] == x, xb[0] == x, s[0] == self.s0, s >= 0]
         for l in range(N):
             u_hat = K @ xh[l] + v[l]
             cost += cp.sum_squares(Lq @ (xh[l] - xr)) + cp.sum_squares(Lr @ (u_hat - uss))

@@ -14,6 +14,12 @@ Constraints (spec E.4): z in [0.1, 1.5] m, |z_dot| <= 10 m/s, T in [0, 0.6388] N
 Truth: exact integration over the step with the true mass (the scenario may change it) plus a disturbance drawn in W
 by the configured law (`uniform`, `vertex` = random vertices of W, `acceleration` = ZOH of a uniform a, `none`),
 and thrust saturation to [0, T_max].
+
+Scenarios (spec E.5, decoupled reading): the parameter is the collective efficiency over the mass,
+th = eps_bar / m with eps_bar the mean rotor efficiency (= 1/m without failures). mass_drop and wind keep the mass
+prior th in [1/m_max, 1/m_min]; rotor_failure widens it to eps_bar in [(3 + eps_min)/4, 1], power_loss to
+eps in [eps_min, 1]. A wind's vertical force enters as a known-to-the-truth acceleration F_z/m (its horizontal part
+has no effect on the altitude loop); `wind.mode=disturbance` adds its gust bound to W and draws it in the truth.
 """
 
 from __future__ import annotations
@@ -27,6 +33,26 @@ from ..core.polytope import Polytope
 
 def _mat(v) -> np.ndarray:
     return np.diag(v) if np.ndim(v) == 1 else np.asarray(v, float)
+
+
+def altitude_prior(mass_prior, scenario_cfg, mass=None) -> tuple[np.ndarray, np.ndarray]:
+    """Theta_0 of th = eps_bar/m for the scenario (spec E.5; code: power loss [16.22, 37.04]). The failure
+    scenarios take the mass as known (`mass_known`, default true: the payload is not the unknown there), so
+    th in [eps_bar_min/m, 1/m]; otherwise the mass prior widens it to [eps_bar_min/m_max, 1/m_min]."""
+    m_lo, m_hi = float(mass_prior[0]), float(mass_prior[1])
+    name = getattr(scenario_cfg, "name", "none")
+    if getattr(scenario_cfg, "mass_known", False) and mass is not None:
+        m_lo = m_hi = float(mass)
+    eps_min = float(getattr(scenario_cfg, "eps_prior_min", 1.0))
+    e_lo = {"rotor_failure": (3.0 + eps_min) / 4.0, "power_loss": eps_min}.get(name, 1.0)
+    return np.array([e_lo / m_hi]), np.array([1.0 / m_lo])
+
+
+def gust_bound(scenario_cfg) -> float:
+    """The extra disturbance acceleration bound of `wind.mode=disturbance` (0 otherwise)."""
+    if getattr(scenario_cfg, "name", None) == "wind" and scenario_cfg.mode == "disturbance":
+        return float(scenario_cfg.gust)
+    return 0.0
 
 
 class QuadrotorAltitude:
@@ -48,10 +74,15 @@ class QuadrotorAltitude:
         disc = zoh_affine if cfg.discretization == "zoh" else euler_affine
         A0, B0, B, E0, E = disc(Ac, Bc0, Bc, ec0, ec, self.dt)
         self.exact = zoh_affine(Ac, Bc0, Bc, ec0, ec, self.dt)  # the truth integrates exactly
+        if getattr(getattr(scenario, "cfg", None), "name", None) in ("rotor_failure", "power_loss"):
+            self.param_names = ("eps_over_mass",)  # th = eps_bar/m: the collective efficiency over the mass
         self.model = AffineModel(A0=A0, B0=B0, E0=E0, A=np.zeros((1, 2, 2)), B=B, E=E,
                                  state_names=self.state_names, input_names=self.input_names,
                                  param_names=self.param_names, dt=self.dt)
-        a = float(cfg.a_max)
+        scfg = getattr(scenario, "cfg", None)
+        self.a_true = float(cfg.a_max) + gust_bound(scfg)  # the truth's disturbance acceleration bound
+        a = self.a_true + float(getattr(cfg, "w_margin", 0.0))  # W may add a model-error margin (decoupled)
+        self.w_true = np.array([self.a_true * self.dt ** 2 / 2, self.a_true * self.dt])
         self.w_max = np.array([a * self.dt ** 2 / 2, a * self.dt])
         self.W = Polytope.box(-self.w_max, self.w_max)
         F = np.array([[1.0, 0.0], [-1.0, 0.0], [0.0, 1.0], [0.0, -1.0], [0.0, 0.0], [0.0, 0.0]])
@@ -61,8 +92,7 @@ class QuadrotorAltitude:
         self.constraints = Constraints(F, G, f, names=("z_max", "z_min", "vz_max", "vz_min", "thrust_max",
                                                          "thrust_min"), scale=np.array([zr, zr, vr, vr, tr, tr]))
         self.x_ref = np.array([cfg.z_ref, 0.0])
-        self.theta_lo = np.array([1.0 / cfg.mass_prior[1]])
-        self.theta_hi = np.array([1.0 / cfg.mass_prior[0]])
+        self.theta_lo, self.theta_hi = altitude_prior(cfg.mass_prior, scfg, cfg.mass)
 
     # ---------------------------------------------------------------- what the controller may know
     def problem(self) -> ControlProblem:
@@ -79,8 +109,14 @@ class QuadrotorAltitude:
             return float(self.scenario.mass(t, self.cfg.mass))
         return float(self.cfg.mass)
 
+    def efficiencies(self, t: float) -> np.ndarray:
+        return self.scenario.efficiencies(t) if self.scenario is not None else np.ones(4)
+
+    def force(self, t: float) -> np.ndarray:
+        return self.scenario.force(t) if self.scenario is not None else np.zeros(3)
+
     def theta_true(self, t: float) -> np.ndarray:
-        return np.array([1.0 / self.mass_at(t)])
+        return np.array([float(np.mean(self.efficiencies(t))) / self.mass_at(t)])
 
     def initial_state(self) -> np.ndarray:
         return np.array(self.cfg.x0, dtype=float)
@@ -90,11 +126,11 @@ class QuadrotorAltitude:
         if law == "none":
             return np.zeros(2)
         if law == "uniform":
-            return rng.uniform(-self.w_max, self.w_max)
+            return rng.uniform(-self.w_true, self.w_true)
         if law == "vertex":
-            return self.w_max * rng.choice([-1.0, 1.0], size=2)
+            return self.w_true * rng.choice([-1.0, 1.0], size=2)
         a = rng.uniform(-1.0, 1.0)  # acceleration
-        return a * self.w_max
+        return a * self.w_true
 
     def pose(self, x) -> list[float]:
         """Position of the vehicle in the 3D view (the altitude loop flies on the z axis)."""
@@ -109,5 +145,8 @@ class QuadrotorAltitude:
         th = self.theta_true(t)
         T = self.saturate(u)
         w = self.disturbance(rng)
+        fz = float(self.force(t)[2]) / self.mass_at(t)  # a vertical wind force (its ZOH effect), if any
+        if fz:
+            w = w + fz * np.array([self.dt ** 2 / 2, self.dt])
         x_next = Ad @ x + th[0] * (Bd[0] @ T) + Ed0 + w
         return x_next, w

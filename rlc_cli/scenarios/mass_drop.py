@@ -4,16 +4,17 @@ The quadrotor carries an unknown package: the true mass is the plant's `mass` (d
 package) inside the prior [27, 37] g. With `at` set (seconds), the package is released at t = at and the mass drops
 by `package_mass`: a parameter jump that violates the constant-theta assumption of set-membership identification,
 which the audit (theta_true in Theta_k) then reports. `at: null` switches the event off (the default).
+Parameter: theta = 1/m.
 """
 
 from __future__ import annotations
 
+from .base import Scenario
 
-class MassDrop:
+
+class MassDrop(Scenario):
     name = "mass_drop"
-
-    def __init__(self, cfg):
-        self.cfg = cfg
+    kind = "mass"
 
     def mass(self, t: float, base_mass: float) -> float:
         at = self.cfg.at
@@ -21,8 +22,10 @@ class MassDrop:
             return base_mass - self.cfg.package_mass
         return base_mass
 
+    def changes(self) -> list[float]:
+        return [] if self.cfg.at is None else [float(self.cfg.at)]
+
     def events(self, t_prev: float, t: float) -> list[str]:
-        at = self.cfg.at
-        if at is not None and t_prev < at <= t:
+        if self._crossed(self.cfg.at, t_prev, t):
             return [f"package released: mass -{self.cfg.package_mass * 1e3:.1f} g"]
         return []

@@ -2,12 +2,8 @@
 
 from __future__ import annotations
 
+from .base import Scenario
 
-class NoScenario:
+
+class NoScenario(Scenario):
     name = "none"
-
-    def __init__(self, cfg=None):
-        self.cfg = cfg
-
-    def events(self, t_prev: float, t: float) -> list[str]:
-        return []

@@ -19,7 +19,7 @@ SCHEMA_VERSION = "1"
 
 
 def step_schema(state_names, input_names, param_names, horizon: int | None, extra=(),
-                trial: bool = False) -> pa.Schema:
+                trial: bool = False, measured=None, w_names=None) -> pa.Schema:
     """The step table. `extra`: a controller's own scalars (columns `c_<name>`); `trial`: a `trial` column for
     controllers that run several experiments per iteration (SQP-ILC's restoration line search)."""
     f = pa.float64()
@@ -28,9 +28,10 @@ def step_schema(state_names, input_names, param_names, horizon: int | None, extr
         fields.append(pa.field("trial", pa.int32()))
     fields.append(pa.field("t", f, metadata={"unit": "s"}))
     fields += [pa.field(f"x_{s}", f) for s in state_names]
+    fields += [pa.field(f"y_{s}", f) for s in (measured or ())]  # the controller's measured state, if it differs
     fields += [pa.field(f"u_{s}", f) for s in input_names]
     fields += [pa.field(f"u_applied_{s}", f) for s in input_names]
-    fields += [pa.field(f"w_{s}", f) for s in state_names]
+    fields += [pa.field(f"w_{s}", f) for s in (w_names if w_names is not None else state_names)]
     for kind in ("theta_true", "theta_hat", "theta_lo", "theta_hi"):
         fields += [pa.field(f"{kind}_{p}", f) for p in param_names]
     fields += [pa.field("theta_width", f), pa.field("stage_cost", f), pa.field("min_constraint_margin", f),

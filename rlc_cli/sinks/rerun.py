@@ -29,7 +29,8 @@ import rerun.blueprint as rrb
 class RerunSink:
     def __init__(self, path: Path, run_id: str, state_names, input_names, param_names, x_bounds, u_bounds,
                  x_ref, properties: dict, log_horizon: bool = True, deterministic: bool = False, pose=None,
-                 tube_every: int = 5, extra_paths: dict | None = None):
+                 tube_every: int = 5, extra_paths: dict | None = None, rotors=None, full_state_names=None,
+                 pred_axes: dict | None = None, tube_support: dict | None = None):
         self.rec = rr.RecordingStream(application_id="rlc", recording_id=run_id, send_properties=not deterministic)
         if deterministic:
             self.rec.set_log_time_enabled(False)
@@ -42,6 +43,13 @@ class RerunSink:
         self.tube_every = max(1, int(tube_every))  # the per-step bar chart is the one costly entity (~0.3 ms)
         self._now = (0, 0, 0.0)
         self.extra_paths = dict(extra_paths or {})  # a controller's own scalars: name -> entity path
+        self.rotors = rotors  # plant.rotors(x_full, u) -> (positions (4,3), thrust vectors (4,3)), if it has rotors
+        self.full_sn = list(full_state_names) if full_state_names else None  # the truth's states (/truth/<name>)
+        # the plan in the 3D view: world axis -> controller state index (default: z is state 0, the altitude loop)
+        self.pred_axes = dict(pred_axes) if pred_axes is not None else {2: 0}
+        # tube cross-sections: controller state index -> (support of X0 below, above) along that state
+        self.tube_support = dict(tube_support or {})
+        self._path: list = []
         self._iter_series: set[str] = set()
         self._vis_roots: list[str] = []  # 2D views of a controller's per-iteration geometry (added when it arrives)
         self.x_ref = np.asarray(x_ref, float)
@@ -54,6 +62,12 @@ class RerunSink:
                     static=True)
             rec.log("/world/quadrotor/thrust", rr.Arrows3D.from_fields(colors=[[44, 160, 44]]), static=True)
             rec.log("/world/prediction", rr.LineStrips3D.from_fields(colors=[[255, 127, 14]]), static=True)
+            rec.log("/world/path", rr.LineStrips3D.from_fields(colors=[[31, 119, 180]]), static=True)
+            rec.log("/world/tube", rr.Boxes3D.from_fields(colors=[[255, 127, 14, 60]]), static=True)
+            rec.log("/world/wind", rr.Arrows3D.from_fields(colors=[[140, 140, 255]], labels=["wind"]), static=True)
+            if rotors is not None:
+                rec.log("/world/rotors", rr.Arrows3D.from_fields(colors=[[214, 39, 40]] * 4,
+                                                                  labels=["M1", "M2", "M3", "M4"]), static=True)
         for s in self.sn:
             rec.log(f"/state/{s}", rr.SeriesLines(names=s, colors=[[31, 119, 180]]), static=True)
             rec.log(f"/state/{s}/bounds", rr.SeriesLines(names=["lower", "upper"], colors=[[200, 50, 50]] * 2),
@@ -111,7 +125,7 @@ class RerunSink:
     def event(self, text: str, level: str = "INFO") -> None:
         self.rec.log("/log", rr.TextLog(text, level=getattr(rr.TextLogLevel, level)))
 
-    def step(self, row: dict, x, u, info: dict) -> None:
+    def step(self, row: dict, x, u, info: dict, x_full=None, wind=None) -> None:
         """Buffer one step; the iteration is sent as columns (`send_columns`) by `end_iteration` (cheap per step)."""
         b = self._buf
         it, gstep, t = self._now
@@ -130,13 +144,46 @@ class RerunSink:
         tube = info.get("tube_s")
         ok = tube is not None and bool(np.all(np.isfinite(tube)))
         b.setdefault("tube", []).append(np.asarray(tube, float) if ok else None)
+        xf = x if x_full is None else x_full
+        if self.full_sn is not None:
+            for i, s in enumerate(self.full_sn):
+                b.setdefault(f"/truth/{s}", []).append(float(xf[i]))
         if self.pose is not None:
-            b.setdefault("pose", []).append(self.pose(x))
-            b.setdefault("thrust", []).append([0.0, 0.0, 0.3 * float(u[0])])
+            ps = self.pose(xf)
+            trans, quat = (ps if isinstance(ps, tuple) else (ps, None))
+            trans = np.asarray(trans, float)
+            b.setdefault("pose", []).append(trans)
+            b.setdefault("quat", []).append(quat if quat is not None else np.array([0.0, 0.0, 0.0, 1.0]))
+            b.setdefault("thrust", []).append([0.0, 0.0, 0.3 * float(np.sum(u))])
+            if self.rotors is not None:
+                pos, vec = self.rotors(xf, u)
+                b.setdefault("rotor_pos", []).append(np.asarray(pos, float))
+                b.setdefault("rotor_vec", []).append(np.asarray(vec, float) * 1.5)  # 1 N -> 1.5 m
+            w = np.zeros(3) if wind is None else np.asarray(wind, float)
+            b.setdefault("wind", []).append((trans + np.array([0.0, 0.25, 0.1]), w * 10.0))  # 0.01 N -> 0.1 m
+            self._path.append(trans.copy())
+            b.setdefault("path", []).append(len(self._path))
             xp = info.get("x_pred") if self.log_horizon else None
-            pts = ([[0.05 * l, 0.0, float(xp[l, 0])] for l in range(xp.shape[0])]
-                   if xp is not None and np.all(np.isfinite(xp)) else None)
+            ok = xp is not None and np.all(np.isfinite(xp))
+            pts, boxes = None, None
+            if ok:
+                tube = info.get("tube_s")
+                centers, halves = [], []
+                for l in range(xp.shape[0]):
+                    c = trans + np.array([0.05 * (l + 1), 0.0, 0.0])  # unmodelled axes: the horizon drawn ahead
+                    hs = np.full(3, 0.004)
+                    for ax, i in self.pred_axes.items():
+                        c[ax] = float(xp[l, i])
+                        if tube is not None and i in self.tube_support and np.isfinite(tube[l]):
+                            lo, hi = self.tube_support[i]  # X_l = x_bar_l + s_l X0: [x - s lo, x + s hi]
+                            c[ax] += 0.5 * float(tube[l]) * (hi - lo)
+                            hs[ax] = max(0.5 * float(tube[l]) * (hi + lo), 1e-4)
+                    centers.append(c)
+                    halves.append(hs)
+                pts = np.array(centers)
+                boxes = (pts, np.array(halves)) if self.tube_support else None
             b.setdefault("pred", []).append(pts)
+            b.setdefault("boxes", []).append(boxes)
 
     def _flush_buffer(self) -> None:
         b, self._buf = self._buf, {}
@@ -176,8 +223,26 @@ class RerunSink:
                 self.rec.set_time("step", sequence=int(steps[k]))
                 self.rec.set_time("sim_time", duration=float(times[k]))
                 self.rec.log("/tube/size", rr.BarChart(tube[k]))
+        if self.full_sn is not None:
+            for s in self.full_sn:
+                send(f"/truth/{s}", rr.Scalars.columns(scalars=np.asarray(b[f"/truth/{s}"], float)))
         if "pose" in b:
-            send("/world/quadrotor", rr.Transform3D.columns(translation=np.asarray(b["pose"], float)))
+            send("/world/quadrotor", rr.Transform3D.columns(translation=np.asarray(b["pose"], float),
+                                                            quaternion=np.asarray(b["quat"], float)))
+            if "rotor_pos" in b:
+                send("/world/rotors", rr.Arrows3D.columns(origins=np.concatenate(b["rotor_pos"]),
+                                                          vectors=np.concatenate(b["rotor_vec"])).partition([4] * n))
+            wo = np.array([o for o, _ in b["wind"]])
+            wv = np.array([v for _, v in b["wind"]])
+            send("/world/wind", rr.Arrows3D.columns(origins=wo, vectors=wv))
+            for k in np.flatnonzero(steps % self.tube_every == 0):  # the flown path so far, and the tube
+                self.rec.set_time("iteration", sequence=int(its[k]))
+                self.rec.set_time("step", sequence=int(steps[k]))
+                self.rec.set_time("sim_time", duration=float(times[k]))
+                self.rec.log("/world/path", rr.LineStrips3D([np.asarray(self._path[:b["path"][k]], float)]))
+                if b["boxes"][k] is not None:
+                    cen, half = b["boxes"][k]
+                    self.rec.log("/world/tube", rr.Boxes3D(centers=cen, half_sizes=half))
             send("/world/quadrotor/thrust", rr.Arrows3D.columns(vectors=np.asarray(b["thrust"], float),
                                                                 origins=np.zeros((n, 3))))
             pm = np.array([p is not None for p in b["pred"]], dtype=bool)

@@ -13,7 +13,14 @@ Hypercube update (Köhler; what the LC tube and the flight code use), Theta_k = 
     eta_k = eta',  th_bar_k = clip(c', th_bar_{k-1} -+ (eta_{k-1} - eta_k)/2)        (nested: Theta_k ⊆ Theta_{k-1})
 
 An empty intersection means the data contradict the assumptions (W too small, unmodelled dynamics, a parameter
-jump): the previous set is kept and the step is flagged (code behaviour), never silently "repaired".
+jump). It is always flagged (a breach). `on_breach="keep"` keeps the previous set (the code's behaviour);
+`on_breach="reinflate"` (default) restarts from Theta_0 intersected with the non-falsified sets of the newest
+`window` transitions, taken newest first and stopping before the intersection would be empty (so it holds the data
+after the change, not the stale ones); the set then narrows again. Nestedness holds between breaches only.
+
+Measurement noise (spec D.1): with measured x~ = x + n, |n| <= n_bar (a box), the non-falsified set is inflated to
+    g_k = h_w + H_w d(x~_k, x~_{k-1}, u) + |H_w| n_bar + max_{th in Theta_0} |H_w A(th)| n_bar,
+which keeps theta* non-falsified under any admissible noise.
 """
 
 from __future__ import annotations
@@ -108,13 +115,35 @@ class SetMembership:
     """Stateful wrapper around the pure update functions above (one instance per controller)."""
 
     def __init__(self, model: AffineModel, H_w, h_w, prior_lo, prior_hi, shape: str = "hypercube",
-                 enabled: bool = True):
+                 enabled: bool = True, noise=None, on_breach: str = "reinflate", window: int = 5):
         if shape not in ("hypercube", "box"):
             raise ValueError(f"unknown set shape {shape!r}")
+        if on_breach not in ("reinflate", "keep"):
+            raise ValueError(f"unknown breach policy {on_breach!r}")
         self.model, self.H_w, self.h_w = model, np.asarray(H_w, float), np.asarray(h_w, float)
         self.prior_lo, self.prior_hi = np.asarray(prior_lo, float), np.asarray(prior_hi, float)
         self.shape, self.enabled = shape, enabled
+        self.on_breach, self.window = on_breach, max(1, int(window))
+        self.noise = None if noise is None else np.asarray(noise, float)
+        self.h_eff = self.h_w + self.noise_inflation()
+        self._recent: list[tuple[np.ndarray, np.ndarray]] = []
+        self.breaches = 0
+        self.last_reinflated = False
         self.state = self.prior()
+
+    def noise_inflation(self) -> np.ndarray:
+        """|H_w| n_bar + max over the vertices of Theta_0 of |H_w A(th)| n_bar (zero without noise)."""
+        if self.noise is None or not np.any(self.noise):
+            return np.zeros_like(self.h_w)
+        from ..core.polytope import box_vertices
+        Hw, n = self.H_w, self.noise
+        out = np.abs(Hw) @ n
+        if hasattr(self.model, "A_of"):
+            out = out + np.max([np.abs(Hw @ self.model.A_of(th)) @ n
+                                for th in box_vertices(self.prior_lo, self.prior_hi)], axis=0)
+        else:  # x+ = x + F + G th: the x-term is the identity (F's state dependence is not bounded here)
+            out = out + np.abs(Hw) @ n
+        return out
 
     def prior(self) -> SetState:
         lo, hi = self.prior_lo.copy(), self.prior_hi.copy()
@@ -126,18 +155,25 @@ class SetMembership:
 
     def reset(self) -> None:
         self.state = self.prior()
+        self._recent = []
+        self.last_reinflated = False
 
     def update(self, x_prev, u_prev, x) -> bool:
         """One measured transition. Returns False if the data falsified the whole set (set kept)."""
         if not self.enabled:
             return True
-        G, g = nonfalsified(self.model, self.H_w, self.h_w, x_prev, u_prev, x)
+        G, g = nonfalsified(self.model, self.H_w, self.h_eff, x_prev, u_prev, x)
+        self._recent = [(G, g), *self._recent[:self.window - 1]]  # newest first
+        self.last_reinflated = False
         st = self.state
         lo, hi = box_intersect(st.lo, st.hi, G, g)
         st.updates += 1
         tol = 1e-9 * max(1.0, float(np.max(np.abs(st.hi))))  # an exactly pinned theta may cross by round-off
         if np.any(lo > hi + tol):
             st.infeasible += 1
+            self.breaches += 1
+            if self.on_breach == "reinflate":
+                self._reinflate(st)
             return False
         crossed = lo > hi  # within round-off: collapse to a point inside the previous set (stays nested)
         mid = np.clip(0.5 * (lo + hi), st.lo, st.hi)
@@ -150,3 +186,21 @@ class SetMembership:
             st.lo, st.hi = lo, hi
             st.theta_bar, st.eta = 0.5 * (lo + hi), float(np.max(hi - lo))
         return True
+
+    def _reinflate(self, st: SetState) -> None:
+        """Theta_0 ∩ the newest transitions' non-falsified sets (newest first, stop before it empties)."""
+        prior = self.prior()
+        lo, hi = prior.lo.copy(), prior.hi.copy()
+        for G, g in self._recent:
+            a, b = box_intersect(lo, hi, G, g)
+            if np.any(a > b):
+                break
+            lo, hi = a, b
+        self._recent = self._recent[:1]
+        if self.shape == "hypercube":  # the smallest prior-centred-width cube around the box, kept inside Theta_0
+            eta = float(np.max(hi - lo))
+            c = np.clip(0.5 * (lo + hi), prior.lo + eta / 2, prior.hi - eta / 2)
+            st.theta_bar, st.eta, st.lo, st.hi = c, eta, c - eta / 2, c + eta / 2
+        else:
+            st.lo, st.hi, st.theta_bar, st.eta = lo, hi, 0.5 * (lo + hi), float(np.max(hi - lo))
+        self.last_reinflated = True

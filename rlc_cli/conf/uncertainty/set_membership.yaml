@@ -9,3 +9,5 @@ prior:            # in theta units; null: the plant's prior (mass_prior)
 lms:
   mu: null        # null: 0.9 / sup ||D||^2 (Lemma-4 bound with margin)
   policy: enforce # enforce (error if mu breaks the bound) | warn
+on_breach: reinflate  # the data falsify Theta_k (a parameter jump): reinflate to Theta_0 ∩ newest data | keep the set
+breach_window: 5      # newest transitions intersected with Theta_0 on a reinflation (stops before it empties)

@@ -1,0 +1,39 @@
+"""What a scenario is: how the true quadrotor changes over time (spec E.5).
+
+A scenario answers, at time t: the true mass, the four rotor efficiencies, the external (wind) force, and the log
+lines of the events between two instants. It also declares which parameter the controller's model carries
+(`kind`, the direct-model parameterisation of spec E.5) and the instants at which the truth jumps (`changes`), so the
+runner can audit detection and recovery. Defaults: nothing changes.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+
+class Scenario:
+    name = "base"
+    kind = "mass"  # the parameterisation of the controller's model: mass | wind | rotor_failure | power_loss
+
+    def __init__(self, cfg=None):
+        self.cfg = cfg
+
+    def mass(self, t: float, base_mass: float) -> float:
+        return float(base_mass)
+
+    def efficiencies(self, t: float) -> np.ndarray:
+        return np.ones(4)
+
+    def force(self, t: float) -> np.ndarray:
+        """External force [N] in the world frame (wind)."""
+        return np.zeros(3)
+
+    def changes(self) -> list[float]:
+        return []
+
+    def events(self, t_prev: float, t: float) -> list[str]:
+        return []
+
+    @staticmethod
+    def _crossed(at, t_prev: float, t: float) -> bool:
+        return at is not None and t_prev < at <= t

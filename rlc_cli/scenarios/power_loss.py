@@ -1,0 +1,30 @@
+"""Power-delivery failure (thesis sec. 3.5; spec E.5): every rotor's efficiency drops to `efficiency` at `at`
+seconds (the flight code emulates it by scaling the thrust command by 0.7 from 20 s after RAMPC start).
+
+Decoupled / altitude: theta = eps/m, prior [eps_prior_min/m_max, 1/m_min] (code: [16.22, 37.04]); direct:
+theta = (eps/m, eps) (thrust and torque rows).
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from .base import Scenario
+
+
+class PowerLoss(Scenario):
+    name = "power_loss"
+    kind = "power_loss"
+
+    def efficiencies(self, t: float) -> np.ndarray:
+        if self.cfg.at is not None and t >= self.cfg.at:
+            return np.full(4, float(self.cfg.efficiency))
+        return np.ones(4)
+
+    def changes(self) -> list[float]:
+        return [] if self.cfg.at is None else [float(self.cfg.at)]
+
+    def events(self, t_prev: float, t: float) -> list[str]:
+        if self._crossed(self.cfg.at, t_prev, t):
+            return [f"power at {self.cfg.efficiency * 100:.0f} % (all rotors)"]
+        return []

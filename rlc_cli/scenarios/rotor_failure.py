@@ -1,0 +1,32 @@
+"""Single rotor failure (thesis sec. 3.4; spec E.5): rotor `rotor` (1..4, M1 front-right, M2 back-right,
+M3 back-left, M4 front-left) drops to efficiency `efficiency` at `at` seconds (PROPOSED: rotor 2, 0.7, 10 s).
+
+Direct architecture, mass known: theta = eps_r (its column of B, thrust and torques); decoupled architecture:
+the collective efficiency (3 + eps_r)/4 enters theta = eps_bar/m and the torque imbalance is the attitude loop's.
+Prior: eps in [eps_min, 1] (`eps_prior_min`, default 0.6).
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from .base import Scenario
+
+
+class RotorFailure(Scenario):
+    name = "rotor_failure"
+    kind = "rotor_failure"
+
+    def efficiencies(self, t: float) -> np.ndarray:
+        e = np.ones(4)
+        if self.cfg.at is not None and t >= self.cfg.at:
+            e[self.cfg.rotor - 1] = self.cfg.efficiency
+        return e
+
+    def changes(self) -> list[float]:
+        return [] if self.cfg.at is None else [float(self.cfg.at)]
+
+    def events(self, t_prev: float, t: float) -> list[str]:
+        if self._crossed(self.cfg.at, t_prev, t):
+            return [f"rotor {self.cfg.rotor} at {self.cfg.efficiency * 100:.0f} %"]
+        return []
