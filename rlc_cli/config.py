@@ -122,6 +122,73 @@ class QuadrotorDecoupledCfg(QuadrotorAltitudeCfg):
         return self
 
 
+class QuadrotorCfg(_M):
+    """The direct architecture (spec E.4): one MPC over 12 states and 4 rotor thrusts (plants/quadrotor_direct.py)."""
+
+    name: Literal["quadrotor"]
+    description: str = ""
+    dt: PosFloat = 0.1
+    h: PosFloat = 0.001
+    g: PosFloat = 9.81
+    mass: PosFloat = 0.032
+    mass_prior: tuple[PosFloat, PosFloat] = (0.027, 0.037)
+    discretization: Literal["zoh", "euler"] = "zoh"
+    a_max: Annotated[float, Field(ge=0)] = 0.384  # disturbance acceleration bound per axis [m/s^2]
+    w_margin: Annotated[float, Field(ge=0)] = 0.1  # linearisation error on the translational rows [m/s^2]
+    w_attitude: Annotated[float, Field(ge=0)] = 0.002  # W on the angle rows [rad]
+    w_rate: Annotated[float, Field(ge=0)] = 0.05  # W on the body-rate rows [rad/s]
+    disturbance: Literal["uniform", "vertex", "none"] = "uniform"
+    motor_tau: Optional[PosFloat] = None  # first-order motor lag [s]; null: ideal motors
+    xy_max: PosFloat = 0.7
+    z_ref: float = 0.8
+    z_min: float = 0.1
+    z_max: float = 1.5
+    v_max: PosFloat = 10.0
+    angle_max: PosFloat = 1.5707963
+    rotor_thrust_max: PosFloat = 0.1597
+    position0: tuple[float, float, float] = (0.1, -0.1, 0.6)
+    yaw0: float = 0.0
+    noise: bool = False
+    cost: CostWeights = CostWeights(Q=[0.9, 0.9, 1.0, 0.3, 0.3, 0.3, 0.05, 0.05, 0.1, 0.02, 0.02, 0.02], R=[0.4] * 4)
+
+    def n_params(self, scenario=None) -> int:
+        return len(self.default_prior(scenario)[0])
+
+    def theta_true0(self, scenario=None) -> np.ndarray:
+        lo, hi = self.default_prior(scenario)
+        kind = _direct_kind(scenario)
+        if kind in ("mass", "wind"):
+            th = np.zeros(len(lo))
+            th[0] = 1.0 / self.mass
+            return th
+        return np.array([1.0 / self.mass, 1.0]) if kind == "power_loss" else np.array([1.0])
+
+    def default_prior(self, scenario=None):
+        from .plants.quadrotor_direct import direct_prior
+        return direct_prior(self, scenario, _direct_kind(scenario))
+
+    @model_validator(mode="after")
+    def _check(self):
+        lo, hi = self.mass_prior
+        if not lo < hi or not lo <= self.mass <= hi:
+            raise ValueError(f"mass: {self.mass} must lie in an increasing mass_prior {list(self.mass_prior)}")
+        if not self.z_min < self.z_ref < self.z_max:
+            raise ValueError(f"z_ref: {self.z_ref} must lie strictly inside [z_min, z_max]")
+        if 4 * self.rotor_thrust_max <= self.g * hi:
+            raise ValueError(f"rotor_thrust_max: 4 x {self.rotor_thrust_max} N cannot hover {hi} kg")
+        x, y, z = self.position0
+        if max(abs(x), abs(y)) > self.xy_max or not self.z_min <= z <= self.z_max:
+            raise ValueError(f"position0: {list(self.position0)} violates the position constraints")
+        return self
+
+
+def _direct_kind(scenario) -> str:
+    name = getattr(scenario, "name", "none")
+    if name == "wind":
+        return "wind" if scenario.mode == "parameter" else "mass"
+    return name if name in ("rotor_failure", "power_loss") else "mass"
+
+
 QUADROTOR_PLANTS = {"quadrotor_altitude", "quadrotor_decoupled", "quadrotor"}
 
 Matrix = list[list[float]]
@@ -487,10 +554,11 @@ def _tag(builtin: set[str]):
 
 Plant = Annotated[Union[Annotated[QuadrotorAltitudeCfg, Tag("quadrotor_altitude")],
                         Annotated[QuadrotorDecoupledCfg, Tag("quadrotor_decoupled")],
-                        Annotated[LinearCfg, Tag("linear")],
+                        Annotated[QuadrotorCfg, Tag("quadrotor")], Annotated[LinearCfg, Tag("linear")],
                         Annotated[ControlAffineCfg, Tag("control_affine")], Annotated[BrakeCfg, Tag("brake")],
                         Annotated[MassSpringCfg, Tag("mass_spring_damper")], Annotated[PluginCfg, Tag("plugin")]],
-                  Discriminator(_tag({"quadrotor_altitude", "quadrotor_decoupled", "linear", "control_affine",
+                  Discriminator(_tag({"quadrotor_altitude", "quadrotor_decoupled", "quadrotor", "linear",
+                                      "control_affine",
                                       "brake", "mass_spring_damper"}),
                                 custom_error_type="unknown_plant",
                                 custom_error_message="unknown plant: give a built-in name or a _target_ class")]
@@ -526,7 +594,7 @@ class SetMembershipCfg(_M):
     prior: Prior = Prior()
     lms: LMSCfg = LMSCfg()
     on_breach: Literal["reinflate", "keep"] = "reinflate"  # the data falsify Theta_k (a parameter jump): restart
-    breach_window: Annotated[int, Field(ge=1, le=1000)] = 5  # reinflate to Theta_0 ∩ the newest transitions
+    breach_window: Annotated[int, Field(ge=1, le=1000)] = 1  # reinflate to Theta_0 ∩ the newest transitions
 
 
 class PeriodicCfg(_M):
@@ -800,7 +868,7 @@ class RunConfig(_M):
             raise ValueError("uncertainty.prior: give both H and h, or neither")
         if pr.lower is not None and pr.H is not None:
             raise ValueError("uncertainty.prior: give Theta_0 as a box (lower, upper) or as H theta <= h, not both")
-        p = self.plant.n_params()
+        p = self.plant.n_params(self.scenario) if self.plant.name == "quadrotor" else self.plant.n_params()
         if pr.H is not None:
             H, h = np.asarray(pr.H, float), np.asarray(pr.h, float)
             if H.ndim != 2 or H.shape[1] != p or h.shape != (H.shape[0],):
@@ -823,7 +891,7 @@ class RunConfig(_M):
                              f"{self.plant.name}), got {lo.size} and {hi.size}")
         if np.any(lo >= hi):
             raise ValueError(f"uncertainty.prior: empty, lower {lo.tolist()} is not below upper {hi.tolist()}")
-        th = self.plant.theta_true0()
+        th = self.plant.theta_true0(self.scenario) if self.plant.name == "quadrotor" else self.plant.theta_true0()
         inside = np.all(lo <= th) and np.all(th <= hi)
         if pr.H is not None:
             inside = inside and bool(np.all(np.asarray(pr.H) @ th <= np.asarray(pr.h) + 1e-12))

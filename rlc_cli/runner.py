@@ -131,6 +131,9 @@ def build_plant(rc: RunConfig):
         from .plants.control_affine import ControlAffinePlant
         return ControlAffinePlant(rc.plant, scenario, prior=rc.uncertainty.prior.box() or rc.plant.default_prior()), \
             scenario
+    if rc.plant.name == "quadrotor":
+        from .plants.quadrotor_direct import QuadrotorDirect
+        return QuadrotorDirect(rc.plant, scenario), scenario
     if rc.plant.name == "quadrotor_decoupled":
         from .plants.quadrotor_decoupled import QuadrotorDecoupled
         return QuadrotorDecoupled(rc.plant, scenario), scenario
@@ -251,6 +254,13 @@ def preflight(rc: RunConfig, pending: dict | None = None) -> None:
     if np.any(th < problem.theta_lo) or np.any(th > problem.theta_hi):
         raise ConfigError(f"invalid config:\n  uncertainty.prior: Theta_0 does not contain the true theta "
                           f"{np.round(th, 6).tolist()}")
+    if rc.controller.name in TUBE_CONTROLLERS and rc.plant.name == "quadrotor" and rc.controller.lam == "auto":
+        raise ConfigError(
+            "invalid config:\n  controller.lam: the tube designs on the 12-state direct model are intractable here "
+            "(measured: lambda = 0.9 gives a 70-facet X0 but w_bar = 0.29 and a stationary tube of 36 >> a_f = 0.83 "
+            "under the rigorous W; lambda <= 0.8 or >= 0.95 needs more than 200-400 facets), so lam=auto, which "
+            "tries six rates, is refused; give one controller.lam to try it (bounded to 60 s), or fly "
+            "plant=quadrotor_decoupled (altitude RAMPC) or controller=nominal_mpc")
     if rc.controller.name in TUBE_CONTROLLERS and not hasattr(rc.controller, "target"):
         cache = Path(rc.runner.cache_dir) if rc.runner.cache_dir else None
         try:
@@ -314,7 +324,7 @@ class _CtlCfg:
     rho_mode: str = "min"
     set_shape: str = "hypercube"
     on_breach: str = "reinflate"
-    breach_window: int = 5
+    breach_window: int = 1
 
 
 def build_controller(rc: RunConfig, plant, problem: ControlProblem, cache_dir: Path | None):

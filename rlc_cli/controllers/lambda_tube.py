@@ -47,7 +47,8 @@ class LambdaTube:
         self.adapt = bool(cfg.adapt)
         self.sme = SetMembership(m, problem.W.H, problem.W.h, problem.theta_lo, problem.theta_hi,
                                  shape=cfg.set_shape, enabled=self.adapt, noise=problem.noise,
-                                 on_breach=cfg.on_breach, window=cfg.breach_window)
+                                 on_breach=getattr(cfg, "on_breach", "reinflate"),
+                                 window=getattr(cfg, "breach_window", 1))
         # measurement noise (spec D.1): the tube starts around the measurement, x~ (+) N in s_0 X0
         nb = np.zeros(self.n) if problem.noise is None else np.asarray(problem.noise, float)
         self.s0 = float(np.max(np.abs(design.H_x) @ nb))

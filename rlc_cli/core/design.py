@@ -87,10 +87,17 @@ def lyapunov_residual(Acl, P, Q, K, R) -> np.ndarray:
 
 
 # ---------------------------------------------------------------------------------------------- X0
-def lambda_contractive_set(Acl_list, H0, lam: float, max_iter: int = 100, max_facets: int = 200) -> np.ndarray:
-    """Maximal lam-contractive subset of {H0 x <= 1} for all A_cl in Acl_list (normalised H_x, rhs 1)."""
+def lambda_contractive_set(Acl_list, H0, lam: float, max_iter: int = 100, max_facets: int = 200,
+                           time_limit: float = 60.0) -> np.ndarray:
+    """Maximal lam-contractive subset of {H0 x <= 1} for all A_cl in Acl_list (normalised H_x, rhs 1).
+    Gives up with a DesignError after `time_limit` seconds (high-dimensional models: the facet count explodes)."""
+    import time
+    t0 = time.perf_counter()
     H = Polytope(H0, np.ones(H0.shape[0])).remove_redundant().H
     for _ in range(max_iter):
+        if time.perf_counter() - t0 > time_limit:
+            raise DesignError(f"lambda-contractive X0 not found within {time_limit:.0f} s (lambda={lam}, "
+                              f"{H.shape[0]} facets so far in {H.shape[1]} dimensions): intractable for this model")
         new_rows = np.vstack([H @ Acl / lam for Acl in Acl_list])
         P = Polytope(np.vstack([H, new_rows]), np.ones(H.shape[0] + new_rows.shape[0])).remove_redundant()
         Hn = P.H / P.h[:, None]

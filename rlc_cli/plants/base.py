@@ -23,3 +23,22 @@ class ConstantThetaPlant:
 
     def saturate(self, u) -> np.ndarray:
         return np.clip(np.asarray(u, float), self.u_lo, self.u_hi)
+
+
+class ScenarioTruth:
+    """Mixin for the quadrotor plants: the truth's mass, rotor efficiencies and wind force over time come from
+    `self.scenario` (rlc_cli/scenarios/base.py), the nominal mass from `self.cfg.mass`."""
+
+    scenario: object
+    cfg: object
+
+    def mass_at(self, t: float) -> float:
+        if self.scenario is not None and hasattr(self.scenario, "mass"):
+            return float(self.scenario.mass(t, self.cfg.mass))
+        return float(self.cfg.mass)
+
+    def efficiencies(self, t: float) -> np.ndarray:
+        return self.scenario.efficiencies(t) if self.scenario is not None else np.ones(4)
+
+    def force(self, t: float) -> np.ndarray:
+        return self.scenario.force(t) if self.scenario is not None else np.zeros(3)

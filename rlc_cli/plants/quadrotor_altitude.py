@@ -29,6 +29,7 @@ import numpy as np
 from ..controllers.base import ControlProblem
 from ..core.models import AffineModel, Constraints, euler_affine, zoh_affine
 from ..core.polytope import Polytope
+from .base import ScenarioTruth
 
 
 def _mat(v) -> np.ndarray:
@@ -55,7 +56,7 @@ def gust_bound(scenario_cfg) -> float:
     return 0.0
 
 
-class QuadrotorAltitude:
+class QuadrotorAltitude(ScenarioTruth):
     name = "quadrotor_altitude"
     state_names = ("z", "z_dot")
     input_names = ("thrust",)
@@ -104,17 +105,6 @@ class QuadrotorAltitude:
                               Q=_mat(c.cost.Q), R=_mat(c.cost.R))
 
     # ---------------------------------------------------------------- the truth
-    def mass_at(self, t: float) -> float:
-        if self.scenario is not None and hasattr(self.scenario, "mass"):
-            return float(self.scenario.mass(t, self.cfg.mass))
-        return float(self.cfg.mass)
-
-    def efficiencies(self, t: float) -> np.ndarray:
-        return self.scenario.efficiencies(t) if self.scenario is not None else np.ones(4)
-
-    def force(self, t: float) -> np.ndarray:
-        return self.scenario.force(t) if self.scenario is not None else np.zeros(3)
-
     def theta_true(self, t: float) -> np.ndarray:
         return np.array([float(np.mean(self.efficiencies(t))) / self.mass_at(t)])
 

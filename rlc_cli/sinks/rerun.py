@@ -98,6 +98,8 @@ class RerunSink:
         roots = sorted({"/" + path.strip("/").split("/")[0] for path in self.extra_paths.values()} -
                        {"/state", "/input", "/parameter"})
         extra_views = [rrb.TimeSeriesView(origin=r, name=r.strip("/")) for r in roots]
+        if self.full_sn:  # the truth's full state (e.g. the 12-state quadrotor behind an altitude controller)
+            extra_views.append(rrb.TimeSeriesView(origin="/truth", name="truth (full state)"))
         left = (rrb.Vertical(rrb.Spatial3DView(origin="/world", name="3D"),
                              rrb.TextLogView(origin="/log", name="events"), row_shares=[3, 1])
                 if self.pose is not None else rrb.TextLogView(origin="/log", name="events"))

@@ -15,8 +15,9 @@ Hypercube update (Köhler; what the LC tube and the flight code use), Theta_k = 
 An empty intersection means the data contradict the assumptions (W too small, unmodelled dynamics, a parameter
 jump). It is always flagged (a breach). `on_breach="keep"` keeps the previous set (the code's behaviour);
 `on_breach="reinflate"` (default) restarts from Theta_0 intersected with the non-falsified sets of the newest
-`window` transitions, taken newest first and stopping before the intersection would be empty (so it holds the data
-after the change, not the stale ones); the set then narrows again. Nestedness holds between breaches only.
+`window` transitions (default 1: only the one that revealed the breach; older ones may predate the jump and,
+while still consistent with each other, exclude the new theta*), newest first, stopping before the intersection
+would be empty; the set then narrows again. Nestedness holds between breaches only.
 
 Measurement noise (spec D.1): with measured x~ = x + n, |n| <= n_bar (a box), the non-falsified set is inflated to
     g_k = h_w + H_w d(x~_k, x~_{k-1}, u) + |H_w| n_bar + max_{th in Theta_0} |H_w A(th)| n_bar,
@@ -115,7 +116,7 @@ class SetMembership:
     """Stateful wrapper around the pure update functions above (one instance per controller)."""
 
     def __init__(self, model: AffineModel, H_w, h_w, prior_lo, prior_hi, shape: str = "hypercube",
-                 enabled: bool = True, noise=None, on_breach: str = "reinflate", window: int = 5):
+                 enabled: bool = True, noise=None, on_breach: str = "reinflate", window: int = 1):
         if shape not in ("hypercube", "box"):
             raise ValueError(f"unknown set shape {shape!r}")
         if on_breach not in ("reinflate", "keep"):

@@ -10,4 +10,4 @@ lms:
   mu: null        # null: 0.9 / sup ||D||^2 (Lemma-4 bound with margin)
   policy: enforce # enforce (error if mu breaks the bound) | warn
 on_breach: reinflate  # the data falsify Theta_k (a parameter jump): reinflate to Theta_0 ∩ newest data | keep the set
-breach_window: 5      # newest transitions intersected with Theta_0 on a reinflation (stops before it empties)
+breach_window: 1      # newest transitions intersected with Theta_0 on a reinflation (> 1 may keep stale pre-jump data)

@@ -1,0 +1,130 @@
+"""The direct architecture (spec E.4, code experiment 3): one MPC over the 12 states and the 4 rotor thrusts.
+
+Truth: the nonlinear 12-state Crazyflie (rlc_cli/plants/quadrotor.py) integrated with RK4 at `h` under the held
+rotor thrusts (saturated to [0, f_max]), with the scenario's mass, efficiencies and wind force, a bounded disturbance
+acceleration |a_i| <= a_max on every axis (the `disturbance` law) and optional first-order motor lag.
+
+Controller's model: the hover linearisation, exact ZOH at `dt`, absolute rotor thrusts, gravity in E0, and the
+scenario's parameterisation (spec E.5): mass th = 1/m; wind (mode=parameter) th = (1/m, a_wx, a_wy); rotor_failure
+th = eps_r (mass known); power_loss th = (eps/m, eps). W is the box of the ZOH effect of the disturbance acceleration
+plus `w_margin` (linearisation error) on the translational rows and `w_attitude`, `w_rate` on the rotational rows
+(the nonlinear kinematics and gyroscopic terms the linear model leaves out).
+
+Constraints (spec E.4): x, y in [-0.7, 0.7] m, z in [0.1, 1.5] m, |v| <= v_max, |angles|, |rates| <= angle_max,
+rotor thrust in [0, f_max]. Cost weights: Q = diag(0.9, 0.9, 1, 0.3 x3, 0.05, 0.05, 0.1, 0.02 x3), R = 0.4 I.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from ..controllers.base import ControlProblem
+from ..core.models import Constraints
+from ..core.polytope import Polytope
+from .base import ScenarioTruth
+from . import quadrotor as qd
+
+
+class QuadrotorDirect(ScenarioTruth):
+    name = "quadrotor"
+
+    def __init__(self, cfg, scenario=None):
+        self.cfg, self.scenario = cfg, scenario
+        self.dt = float(cfg.dt)
+        self.params = qd.CrazyflieParams(m=cfg.mass, g=cfg.g, f_max=cfg.rotor_thrust_max)
+        self.kind = getattr(scenario, "kind", "mass") if scenario is not None else "mass"
+        scfg = getattr(scenario, "cfg", None)
+        self.rotor = getattr(scfg, "rotor", None) if self.kind == "rotor_failure" else None
+        m_nominal = cfg.mass if self.kind in ("rotor_failure", "power_loss") else 0.5 * sum(cfg.mass_prior)
+        self.model = qd.direct_model(qd.CrazyflieParams(m=m_nominal, g=cfg.g, f_max=cfg.rotor_thrust_max),
+                                     self.kind, self.dt, cfg.discretization, rotor=self.rotor, m_known=cfg.mass)
+        self.state_names, self.input_names = qd.STATE_NAMES, qd.INPUT_NAMES
+        gust = float(scfg.gust) if getattr(scfg, "name", None) == "wind" and scfg.mode == "disturbance" else 0.0
+        self.a_true = float(cfg.a_max) + gust
+        a = self.a_true + float(cfg.w_margin)
+        w = np.concatenate([np.full(3, a * self.dt ** 2 / 2), np.full(3, a * self.dt), np.full(3, cfg.w_attitude),
+                            np.full(3, cfg.w_rate)])
+        self.w_max = w
+        self.W = Polytope.box(-w, w)
+        pm, vm, am = cfg.xy_max, cfg.v_max, cfg.angle_max
+        self.x_lo = np.array([-pm, -pm, cfg.z_min, -vm, -vm, -vm, -am, -am, -am, -am, -am, -am])
+        self.x_hi = np.array([pm, pm, cfg.z_max, vm, vm, vm, am, am, am, am, am, am])
+        self.u_lo, self.u_hi = np.zeros(4), np.full(4, cfg.rotor_thrust_max)
+        F = np.vstack([np.eye(12), -np.eye(12), np.zeros((8, 12))])
+        G = np.vstack([np.zeros((24, 4)), np.eye(4), -np.eye(4)])
+        f = np.concatenate([self.x_hi, -self.x_lo, self.u_hi, -self.u_lo])
+        xr, ur = self.x_hi - self.x_lo, self.u_hi - self.u_lo
+        self.constraints = Constraints(F, G, f, scale=np.concatenate([xr, xr, ur, ur]))
+        self.x_ref = np.zeros(12)
+        self.x_ref[qd.IZ] = cfg.z_ref
+        self.theta_lo, self.theta_hi = direct_prior(cfg, scfg, self.kind)
+        self.x0 = qd.hover_state((cfg.position0[0], cfg.position0[1], cfg.position0[2]), cfg.yaw0)
+        self.noise = np.asarray(qd.NOISE_BOUNDS, float).copy() if cfg.noise else None
+        self._f_state = None
+        self._eps_last = np.ones(4)
+
+    # ---------------------------------------------------------------- what the controller may know
+    def problem(self) -> ControlProblem:
+        to = lambda v: np.diag(v) if np.ndim(v) == 1 else np.asarray(v, float)  # noqa: E731
+        return ControlProblem(model=self.model, constraints=self.constraints, theta_lo=self.theta_lo,
+                              theta_hi=self.theta_hi, W=self.W, x_ref=self.x_ref, x_bounds=(self.x_lo, self.x_hi),
+                              u_bounds=(self.u_lo, self.u_hi), Q=to(self.cfg.cost.Q), R=to(self.cfg.cost.R),
+                              noise=self.noise)
+
+    # ---------------------------------------------------------------- the truth
+    def theta_true(self, t: float) -> np.ndarray:
+        m = self.mass_at(t)
+        return qd.direct_theta(self.kind, m, self.efficiencies(t), self.force(t) / m, rotor=self.rotor)
+
+    def initial_state(self) -> np.ndarray:
+        self._f_state = None
+        return self.x0.copy()
+
+    def saturate(self, u) -> np.ndarray:
+        return np.clip(np.asarray(u, float), self.u_lo, self.u_hi)
+
+    def measure(self, x, rng) -> np.ndarray:
+        x = np.asarray(x, float)
+        return x if self.noise is None else x + rng.uniform(-self.noise, self.noise)
+
+    def disturbance_accel(self, rng) -> np.ndarray:
+        law, a = self.cfg.disturbance, self.a_true
+        if law == "none":
+            return np.zeros(3)
+        if law == "vertex":
+            return a * rng.choice([-1.0, 1.0], size=3)
+        return rng.uniform(-a, a, 3)
+
+    def simulate(self, x, u, t: float, rng) -> tuple[np.ndarray, np.ndarray]:
+        m, eps = self.mass_at(t), self.efficiencies(t)
+        a_ext = self.force(t) / m + self.disturbance_accel(rng)
+        f = self.saturate(u)
+        x_next, self._f_state = qd.simulate_hold(x, f, self.dt, self.params, m=m, eps=eps, a_ext=a_ext,
+                                                 h=self.cfg.h, motor_tau=self.cfg.motor_tau, f_state=self._f_state)
+        self._eps_last = eps
+        w = x_next - self.model.step(np.asarray(x, float), f, self.theta_true(t))  # what W must cover
+        return x_next, w
+
+    # ---------------------------------------------------------------- viewer
+    def pose(self, x):
+        return qd.pose(x)
+
+    def rotors(self, x, u) -> tuple[np.ndarray, np.ndarray]:
+        pos, axis = qd.rotor_positions(x, self.params)
+        f = self.saturate(u) * self._eps_last
+        return pos, np.outer(f, axis)
+
+
+def direct_prior(cfg, scfg, kind: str) -> tuple[np.ndarray, np.ndarray]:
+    """Theta_0 of the direct model's parameter (spec E.5): 1/m from the mass prior; wind accelerations within
+    +-accel_prior; rotor / power efficiencies in [eps_prior_min, 1] with the plant's (known) mass."""
+    m_lo, m_hi = cfg.mass_prior
+    if kind == "mass":
+        return np.array([1.0 / m_hi]), np.array([1.0 / m_lo])
+    if kind == "wind":
+        a = float(scfg.accel_prior)
+        return np.array([1.0 / m_hi, -a, -a]), np.array([1.0 / m_lo, a, a])
+    e_lo = float(getattr(scfg, "eps_prior_min", 0.6))
+    if kind == "rotor_failure":
+        return np.array([e_lo]), np.array([1.0])
+    return np.array([e_lo / cfg.mass, e_lo]), np.array([1.0 / cfg.mass, 1.0])

@@ -1,0 +1,180 @@
+"""The quadrotor in its four scenarios: the decoupled 12-state plant under the altitude RAMPC, the direct plant,
+scenario timing in the parquet, breach detection and recovery, noise-robust set membership, the 3D recording."""
+import numpy as np
+import pandas as pd
+import pytest
+import rerun as rr
+from typer.testing import CliRunner
+
+from rlc_cli.analysis.reproduce import run_all, steps_frame
+from rlc_cli.cli import app
+from rlc_cli.compose import compose_config
+from rlc_cli.runner import run_experiment
+
+DEC = ["plant=quadrotor_decoupled", "controller=lambda_tube", "logging.print_summary=false"]
+SCEN = {"mass_drop": ["scenario=mass_drop", "scenario.at=10.0"], "wind": ["scenario=wind", "scenario.at=5.0"],
+        "rotor_failure": ["scenario=rotor_failure", "scenario.at=10.0"],
+        "power_loss": ["scenario=power_loss", "scenario.at=20.0"]}
+
+
+@pytest.fixture(scope="module")
+def decoupled_runs(tmp_path_factory):
+    root = tmp_path_factory.mktemp("dec")
+    cache = root / "cache"
+    jobs, keys = [], []
+    for name, over in SCEN.items():
+        for s in range(5):
+            jobs.append(([*DEC, *over, f"seed={s}", "runner.steps=300", f"runner.cache_dir={cache}",
+                          "logging.rerun=false"], root / f"{name}{s}"))
+            keys.append((name, s))
+    dirs = run_all(jobs, 2)
+    return {k: d for k, d in zip(keys, dirs)}, dirs
+
+
+def _summary(d):
+    import json
+    return json.loads((d / "summary.json").read_text())
+
+
+def test_decoupled_four_scenarios_five_seeds_no_violations_breach_detected(decoupled_runs):
+    runs, _ = decoupled_runs
+    for (name, s), d in runs.items():
+        sm = _summary(d)
+        assert sm["violations"] == 0, (name, s)
+        if name == "wind":
+            assert sm["breaches"] == [] and sm["consistency_losses"] == 0, (name, s)
+            continue
+        (b,) = sm["breaches"]
+        assert b["detection_delay_steps"] is not None and b["detection_delay_steps"] <= 1, (name, s, b)
+        assert b["lost_steps"] <= 1 and b["relearned_t"] is not None, (name, s, b)
+        assert sm["consistency_losses"] == b["lost_steps"]  # theta* outside Theta_k only until the breach
+        df = steps_frame(d)
+        after = df[df["t"] >= b["t"] + 0.15]
+        assert after["in_set"].all()  # reinflated: theta* is back in the set and stays there
+
+
+def test_scenarios_change_the_truth_at_the_configured_time(decoupled_runs):
+    runs, _ = decoupled_runs
+    th = {"mass_drop": ("theta_true_inv_mass", 1 / 0.032, 1 / 0.027, 10.0),
+          "rotor_failure": ("theta_true_eps_over_mass", 1 / 0.032, 3.7 / 4 / 0.032, 10.0),
+          "power_loss": ("theta_true_eps_over_mass", 1 / 0.032, 0.7 / 0.032, 20.0)}
+    for name, (col, before, after, at) in th.items():
+        df = steps_frame(runs[(name, 0)])
+        np.testing.assert_allclose(df.loc[df["t"] < at - 1e-9, col], before, rtol=1e-12)
+        np.testing.assert_allclose(df.loc[df["t"] >= at - 1e-9, col], after, rtol=1e-12)
+    # the wind pushes the drone: the x/y LQR holds it near the reference, with a steady offset along the force
+    df = steps_frame(runs[("wind", 0)])
+    late = df[df["t"] > 20]
+    assert late["x_x"].mean() > 0.002 and np.abs(late[["x_x", "x_y"]]).max().max() < 0.2
+    # the full 12-state truth, the measured altitude state and the effective disturbance are logged
+    for c in ("x_x", "x_y", "x_z", "x_roll", "x_pitch", "x_yaw", "y_z", "y_z_dot", "w_z", "w_z_dot"):
+        assert c in df.columns
+
+
+def test_effective_disturbance_stays_in_W(decoupled_runs):
+    """The decoupling's model error plus the drawn disturbance is covered by the controller's W (else the set
+    membership would be falsified without a parameter jump)."""
+    runs, _ = decoupled_runs
+    dt, a = 0.1, 0.384 + 0.05
+    for s in range(5):
+        df = steps_frame(runs[("wind", s)])
+        assert np.abs(df["w_z"]).max() <= a * dt ** 2 / 2 + 1e-9
+        assert np.abs(df["w_z_dot"]).max() <= a * dt + 1e-9
+
+
+def test_noise_on_set_membership_keeps_theta_true_for_20_seeds(tmp_path):
+    jobs = [([*DEC, "scenario=mass_drop", "plant.noise=true", f"seed={s}", "runner.steps=60",
+              f"runner.cache_dir={tmp_path / 'cache'}", "logging.rerun=false", "logging.parquet=true"],
+             tmp_path / f"n{s}") for s in range(20)]
+    run_all(jobs[:1], 1)
+    run_all(jobs[1:], 2)
+    widths = []
+    for _, d in jobs:
+        sm = _summary(d)
+        assert sm["consistency_losses"] == 0 and sm["sme_infeasible"] == 0 and sm["violations"] == 0
+        df = steps_frame(d)
+        assert (df["y_z"] != df["x_z"]).all()  # the controller saw noisy measurements
+        assert np.abs(df["y_z"] - df["x_z"]).max() <= 0.01 + 1e-12
+        widths.append(sm["final_width"])
+    assert max(widths) < 0.5 * (1 / 0.027 - 1 / 0.037)  # and still learns
+
+
+def test_direct_architecture_flies_wind(tmp_path):
+    """Direct (12 states, 4 rotor thrusts) under wind: the rigorous tube designs are intractable on this model (see
+    test_direct_tube_design_is_refused_with_a_named_error), so this flight uses the nominal MPC. (A rotor failure is
+    not flown directly: a 20-30 % error in one rotor's torque column diverges under a fixed model.)"""
+    jobs = [(["plant=quadrotor", "controller=nominal_mpc", "scenario=wind", f"seed={s}", "runner.steps=150",
+              "logging.rerun=false", "logging.print_summary=false"], tmp_path / f"wind{s}") for s in range(5)]
+    for d in run_all(jobs, 2):
+        sm = _summary(d)
+        assert sm["violations"] == 0 and sm["infeasible"] == 0, d
+        df = steps_frame(d)
+        assert np.abs(df[["x_roll", "x_pitch"]]).max().max() < 0.3
+        assert abs(df["x_z"].iloc[-1] - 0.8) < 0.05 and np.abs(df[["x_x", "x_y"]].iloc[-1]).max() < 0.2
+        np.testing.assert_allclose(df["theta_true_wind_ax"], 0.01 / 0.032, rtol=1e-12)
+
+
+def test_direct_tube_design_is_refused_with_a_named_error(tmp_path, monkeypatch):
+    monkeypatch.chdir(tmp_path)
+    import time
+    t0 = time.time()
+    for ctl in ("robust_tube", "lambda_tube"):
+        r = CliRunner().invoke(app, ["run", "plant=quadrotor", "scenario=rotor_failure", f"controller={ctl}",
+                                     "runner.cache_dir=null"])
+        assert r.exit_code == 2, r.output
+        assert "controller.lam" in r.output and "intractable" in r.output
+    assert time.time() - t0 < 30  # refused at once, never a hang
+    assert not (tmp_path / "runs").exists()
+
+
+def test_recording_has_pose_rotors_path_events_and_tube(tmp_path):
+    rc = compose_config([*DEC, *SCEN["rotor_failure"], "scenario.at=2.0", "runner.steps=40",
+                         f"runner.cache_dir={tmp_path / 'cache'}"])
+    run_experiment(rc, tmp_path / "run", quiet=True)
+    store = rr.chunk.RrdReader(str(tmp_path / "run" / "recording.rrd")).stream().collect()
+    world = store.reader(index="step", contents="/world/**").to_pandas()
+    cols = set(world.columns)
+    for c in ("/world/quadrotor:Transform3D:translation", "/world/quadrotor:Transform3D:quaternion",
+              "/world/rotors:Arrows3D:vectors", "/world/rotors:Arrows3D:origins", "/world/path:LineStrips3D:strips",
+              "/world/tube:Boxes3D:half_sizes", "/world/wind:Arrows3D:vectors",
+              "/world/prediction:LineStrips3D:strips"):
+        assert c in cols, c
+    tr = world.dropna(subset=["/world/quadrotor:Transform3D:translation"]).sort_values("step")
+    assert len(tr) == 40
+    df = steps_frame(tmp_path / "run")
+    xyz = np.array([np.asarray(v[0]) for v in tr["/world/quadrotor:Transform3D:translation"]])
+    np.testing.assert_allclose(xyz, df[["x_x", "x_y", "x_z"]].to_numpy(), atol=1e-6)
+    rot = world.dropna(subset=["/world/rotors:Arrows3D:vectors"]).sort_values("step")
+    vec = [np.stack([np.asarray(a, float) for a in v]) for v in rot["/world/rotors:Arrows3D:vectors"]]
+    assert all(v.shape == (4, 3) for v in vec)
+    late = vec[-1]  # rotor 2 at 70 %: its arrow is shorter than the others
+    norms = np.linalg.norm(late, axis=1)
+    assert norms[1] == pytest.approx(0.7 * norms[0], rel=1e-6)
+    logs = store.reader(index="step", contents="/log").to_pandas()
+    text = " ".join(str(t) for t in logs["/log:TextLog:text"])
+    assert "rotor 2 at 70 %" in text and "breach" in text
+    truth = store.reader(index="step", contents="/truth/**").to_pandas()
+    assert "/truth/yaw:Scalars:scalars" in truth.columns
+
+
+def test_scenarios_refuse_plants_without_rotors(tmp_path, monkeypatch):
+    monkeypatch.chdir(tmp_path)
+    for sc in ("wind", "rotor_failure", "power_loss"):
+        r = CliRunner().invoke(app, ["run", "plant=linear", f"scenario={sc}"])
+        assert r.exit_code == 2 and "scenario" in r.output, r.output
+    r = CliRunner().invoke(app, ["run", "plant=quadrotor_decoupled", "scenario=rotor_failure", "scenario.rotor=5"])
+    assert r.exit_code == 2 and "scenario.rotor" in r.output
+    assert not (tmp_path / "runs").exists()
+
+
+def test_sweep_over_scenarios_on_the_default_plant(tmp_path, monkeypatch):
+    """The issue's sweep (default altitude plant, all four scenarios) validates and runs."""
+    monkeypatch.chdir(tmp_path)
+    r = CliRunner().invoke(app, ["run", "-m", "scenario=mass_drop,wind,rotor_failure,power_loss",
+                                 "controller=lambda_tube", "runner.steps=30", "logging.rerun=false",
+                                 "logging.print_summary=false"])
+    assert r.exit_code == 0, r.output
+    sums = list((tmp_path / "runs" / "multirun").glob("*/*/*/summary.json"))
+    assert len(sums) == 4
+    assert {pd.read_json(p, typ="series")["scenario"] for p in sums} == {"mass_drop", "wind", "rotor_failure",
+                                                                         "power_loss"}
