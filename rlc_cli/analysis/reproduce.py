@@ -263,9 +263,11 @@ def render(rows: list[Row], fmt: str = "terminal", title: str = "") -> str:
         return df.to_csv(index=False)
     if fmt == "markdown":
         out = ["| quantity | paper | measured | tolerance | result |", "|---|---|---|---|---|"]
+        cell = lambda v: str(v).replace("|", "\\|")  # noqa: E731 - "max |u|" must not split a cell
         for r in rows:
             res = verdict[r.passed] + ("" if r.required else " (reported)")
-            out.append(f"| {r.quantity} | {r.paper} | {mtxt(r.measured)} | {r.tolerance} | {res} |")
+            out.append(f"| {cell(r.quantity)} | {cell(r.paper)} | {cell(mtxt(r.measured))} | {cell(r.tolerance)} | "
+                       f"{res} |")
         return "\n".join(out)
     from io import StringIO
 
