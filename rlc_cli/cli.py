@@ -147,7 +147,11 @@ def validate_overrides(overrides: list[str], multirun: bool = False) -> None:
                                       rc.controller.model_dump(), rc.scenario.model_dump(), rc.runner.cache_dir],
                                      sort_keys=True, default=str)
                     if key not in checked:
-                        preflight(rc, pending)
+                        for w in preflight(rc, pending):
+                            shown = [j for j in job if j.split("=", 1)[0] not in patch] + \
+                                [f"{k}={v}" for k, v in patch.items()]
+                            typer.echo(f"rlc: warning: {w}" + (f" (job: {' '.join(shown)})" if multirun else ""),
+                                       err=True)
                         checked.add(key)
                 except ConfigError as e:
                     shown = [j for j in job if j.split("=", 1)[0] not in patch] + [f"{k}={v}" for k, v in patch.items()]

@@ -222,10 +222,12 @@ def write_pending(pending: dict) -> None:
         _write_json(p, data)
 
 
-def preflight(rc: RunConfig, pending: dict | None = None) -> None:
+def preflight(rc: RunConfig, pending: dict | None = None) -> list[str]:
     """Checks that need the built plant (run by `rlc run` before Hydra creates any directory): the parameter
     dimensions, theta*(0) in Theta_0 (plugin plants too), and for tube controllers the offline design (SDP, X0),
-    which is then cached for the run. Raises ConfigError naming the part that fails."""
+    which is then cached for the run. Raises ConfigError naming the part that fails; returns warnings (a tube that
+    cannot be feasible near the reference at the prior: in a comparison sweep that is a result, not an error)."""
+    warnings: list[str] = []
     from .config import TUBE_CONTROLLERS, ConfigError
     from .core.design import DesignError
     try:
@@ -270,17 +272,20 @@ def preflight(rc: RunConfig, pending: dict | None = None) -> None:
                 if "LP failed" in str(e) else ""
             raise ConfigError(f"invalid config:\n  plant: the prestabilising/tube design for {rc.controller.name} "
                               f"is infeasible: {e}{hint}") from None
-        if not d.s_stationary < d.a_f and not rc.controller.adapt:  # adaptive: feasible once the set shrinks
+        if not d.s_stationary < d.a_f:
             tip = "controller.lam=auto" if rc.controller.lam != "auto" else "a smaller W or prior, or wider bounds"
-            raise ConfigError(f"invalid config:\n  controller.lam: the stationary tube {d.s_stationary:.3g} does not "
-                              f"fit the terminal set (a_f = {d.a_f:.3g}): {rc.controller.name} cannot be feasible "
-                              f"near the reference; try {tip}")
+            when = ("until learning shrinks the set" if rc.controller.adapt else
+                    "at any step near the reference (no learning: fallback inputs throughout)")
+            warnings.append(f"controller.lam: the stationary tube {d.s_stationary:.3g} does not fit the terminal set "
+                            f"(a_f = {d.a_f:.3g}) at the prior: {rc.controller.name} is infeasible {when}; the run "
+                            f"goes on and counts its infeasible QPs (try {tip})")
     if rc.controller.name == "nominal_mpc" and not hasattr(rc.controller, "target"):
         try:
             build_controller(rc, plant, problem, None)
         except (np.linalg.LinAlgError, ValueError) as e:
             raise ConfigError(f"invalid config:\n  plant: nominal_mpc cannot be built for this model "
                               f"({type(e).__name__}: {e}); is (A, B) stabilisable at the nominal theta?") from None
+    return warnings
 
 
 AUTO_LAMBDAS = (0.5, 0.6, 0.7, 0.8, 0.9, 0.95)

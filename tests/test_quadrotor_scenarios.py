@@ -168,13 +168,18 @@ def test_scenarios_refuse_plants_without_rotors(tmp_path, monkeypatch):
 
 
 def test_sweep_over_scenarios_on_the_default_plant(tmp_path, monkeypatch):
-    """The issue's sweep (default altitude plant, all four scenarios) validates and runs."""
+    """The issue's sweep (default altitude plant, all four scenarios, three controllers) validates and runs; a tube
+    that cannot be feasible at the prior (robust_tube under power_loss) is a warning and a counted result."""
     monkeypatch.chdir(tmp_path)
     r = CliRunner().invoke(app, ["run", "-m", "scenario=mass_drop,wind,rotor_failure,power_loss",
-                                 "controller=lambda_tube", "runner.steps=30", "logging.rerun=false",
-                                 "logging.print_summary=false"])
+                                 "controller=nominal_mpc,robust_tube,lambda_tube", "runner.steps=30",
+                                 "logging.rerun=false", "logging.print_summary=false"])
     assert r.exit_code == 0, r.output
-    sums = list((tmp_path / "runs" / "multirun").glob("*/*/*/summary.json"))
-    assert len(sums) == 4
-    assert {pd.read_json(p, typ="series")["scenario"] for p in sums} == {"mass_drop", "wind", "rotor_failure",
-                                                                         "power_loss"}
+    sums = [pd.read_json(p, typ="series") for p in (tmp_path / "runs" / "multirun").glob("*/*/*/summary.json")]
+    assert len(sums) == 12
+    assert {(s["scenario"], s["controller"]) for s in sums} == {
+        (a, b) for a in ("mass_drop", "wind", "rotor_failure", "power_loss")
+        for b in ("nominal_mpc", "robust_tube", "lambda_tube")}
+    assert all(s["violations"] == 0 for s in sums)
+    rob = next(s for s in sums if s["scenario"] == "power_loss" and s["controller"] == "robust_tube")
+    assert rob["infeasible"] == 30  # infeasible at every step near the reference: reported, not hidden
