@@ -626,7 +626,7 @@ def _loop(rc: RunConfig, run_dir: Path, run_id: str, meta: dict, meta_path: Path
             iters.append(isum)
             all_rows.extend(rows)
             if replay:
-                _check_replay(run_dir, it, rows, sn, un)
+                _check_replay(run_dir, it, rows, full_sn, un)
                 if pq_sink:
                     pq_sink.add_summary(isum)
                 meta.update(iterations_done=it + 1)

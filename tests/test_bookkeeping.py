@@ -250,3 +250,34 @@ def test_ray_launcher_where_installed(proj):
                "runner.steps=10", *QUIET)
     assert r.exit_code == 0, r.output
     assert len(list((proj / "runs" / "multirun").glob("*/*/*/meta.json"))) == 2
+
+
+@pytest.mark.parametrize("over,keep", [
+    (["+experiment=raempc_brake", "seed=3", "runner.iterations=12"], 7),  # continuous: the state carries over
+    (["+experiment=sqp_ilc_msd", "runner.iterations=6"], 3),  # multi-trial iterations (restoration in iteration 0)
+    (["plant=quadrotor_decoupled", "scenario=rotor_failure", "scenario.at=2", "runner.steps=30",
+      "runner.iterations=3"], 1),  # a projecting plant: x_ is the 12-state truth, y_ the measurement
+])
+def test_resume_reproduces_the_learning_and_quadrotor_runs(tmp_path, over, keep):
+    import shutil
+
+    import pandas as pd
+    from rlc_cli.compose import compose_config
+    from rlc_cli.runner import run_experiment
+    rc = compose_config([*over, "logging.rerun=false", f"runner.cache_dir={tmp_path / 'cache'}"])
+    a, b = tmp_path / "a", tmp_path / "b"
+    run_experiment(rc, a, quiet=True)
+    shutil.copytree(a, b)
+    for f in sorted((b / "steps").glob("iter-*.parquet"))[keep:]:
+        f.unlink()
+    m = json.loads((b / "meta.json").read_text())
+    (b / "meta.json").write_text(json.dumps({**m, "status": "RUNNING"}))
+    run_experiment(rc, b, quiet=True, resume=True)
+    fa, fb = sorted((a / "steps").glob("*.parquet")), sorted((b / "steps").glob("*.parquet"))
+    assert len(fa) == len(fb)
+    for x, y in zip(fa, fb):
+        da, db = pd.read_parquet(x), pd.read_parquet(y)
+        cols = [c for c in da.columns if c.startswith(("x_", "y_", "u_", "w_", "theta_", "c_")) or c == "stage_cost"]
+        pd.testing.assert_frame_equal(da[cols], db[cols])
+    assert len(pd.read_parquet(b / "iterations.parquet")) == len(pd.read_parquet(a / "iterations.parquet"))
+    assert json.loads((b / "meta.json").read_text())["status"] == "COMPLETED"
