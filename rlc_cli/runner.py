@@ -647,7 +647,8 @@ def _loop(rc: RunConfig, run_dir: Path, run_id: str, meta: dict, meta_path: Path
         pq_sink.write_iterations()  # a resumed run: the table covers replayed iterations too
     qp_size = (list(ctl.qp_size) if hasattr(ctl, "qp_size") else list(ctl.qp.size) if hasattr(ctl, "qp") and
                hasattr(ctl.qp, "size") else None)
-    summary = run_summary(all_rows, iters, pn, problem, design, qp_size, rc)
+    summary = run_summary(all_rows, iters, pn, problem, design, qp_size, rc,
+                          changes=scenario.changes() if hasattr(scenario, "changes") else None)
     _write_json(run_dir / "summary.json", summary)
     if rr_sink:
         last = all_rows[-1]

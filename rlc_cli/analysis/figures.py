@@ -84,17 +84,28 @@ def _bounds(run: Run) -> dict:
 
 
 def plot_parameters(runs: list[Run]):
+    """One panel per parameter name found in any run (a sweep may mix parameterisations, e.g. 1/m and eps/m);
+    each run is drawn in the panels of the parameters it has."""
     tabs = [steps_table(r) for r in runs]
-    params = [k[len("theta_true_"):] for k in tabs[0] if k.startswith("theta_true_")]
+    params: list[str] = []
+    for t in tabs:
+        params += [k[len("theta_true_"):] for k in t if k.startswith("theta_true_") and k[11:] not in params]
+    if not params:
+        raise ValueError("no parameters to plot: these runs learn none (e.g. SQP-ILC)")
     fig, axes = plt.subplots(len(params), 1, figsize=(6.5, 2.2 * len(params)), sharex=True, squeeze=False)
     for ax, p in zip(axes[:, 0], params):
+        truth_drawn = False
         for i, (r, t) in enumerate(zip(runs, tabs)):
+            if f"theta_true_{p}" not in t:
+                continue
             tt = _time(t)
             col = f"C{i}"
             ax.fill_between(tt, t[f"theta_lo_{p}"], t[f"theta_hi_{p}"], color=col, alpha=0.2, lw=0,
                             label=f"Theta_k {_label(r, len(runs) > 1)}")
             ax.plot(tt, t[f"theta_hat_{p}"], color=col, lw=1.0, label=f"theta_hat {_label(r, len(runs) > 1)}")
-        ax.plot(_time(tabs[0]), tabs[0][f"theta_true_{p}"], color="k", lw=1.2, ls=":", label="theta true")
+            if not truth_drawn:
+                ax.plot(tt, t[f"theta_true_{p}"], color="k", lw=1.2, ls=":", label="theta true")
+                truth_drawn = True
         ax.set_ylabel(p.replace("_", " ") + _unit(p))
     axes[-1, 0].set_xlabel("time [s]")
     axes[0, 0].legend(loc="best", fontsize=7)

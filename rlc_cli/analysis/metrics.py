@@ -59,8 +59,9 @@ def first_breach(rows: list[dict]) -> dict | None:
     return None
 
 
-def breaches(rows: list[dict], param_names) -> list[dict]:
-    """Every jump of the true parameter (a scenario's abrupt change) with its detection and recovery:
+def breaches(rows: list[dict], param_names, changes=None) -> list[dict]:
+    """Every jump of the true parameter at a scenario's declared change time (`changes`, seconds; a periodic
+    parameter such as the brake's changes every step by design and is no jump) with its detection and recovery:
     detected = the first step at or after the jump whose set update was infeasible (the data falsified Theta_k);
     consistent = the first step at or after the jump with theta_true in Theta_k again; relearned = the first step
     after detection whose set is no wider than twice the set before the jump (or 10 % of the prior, if wider)."""
@@ -70,6 +71,8 @@ def breaches(rows: list[dict], param_names) -> list[dict]:
     out = []
     for k in range(1, len(rows)):
         if np.allclose(th[k], th[k - 1], rtol=1e-12, atol=0) or rows[k]["iteration"] != rows[k - 1]["iteration"]:
+            continue
+        if not any(float(rows[k - 1]["t"]) < at <= float(rows[k]["t"]) + 1e-9 for at in (changes or ())):
             continue
         det = next((j for j in range(k, len(rows)) if rows[j]["sme_infeasible"]), None)
         con = next((j for j in range(k, len(rows)) if rows[j]["in_set"]), None)
@@ -87,7 +90,7 @@ def breaches(rows: list[dict], param_names) -> list[dict]:
     return out
 
 
-def run_summary(rows, iters, param_names, problem, design, qp_size, rc) -> dict:
+def run_summary(rows, iters, param_names, problem, design, qp_size, rc, changes=None) -> dict:
     ms = _solves(rows)
     tube = _col(rows, "tube_s_mean").astype(float)
     prior_w = float(np.max(problem.theta_hi - problem.theta_lo)) if len(param_names) else 0.0
@@ -102,7 +105,7 @@ def run_summary(rows, iters, param_names, problem, design, qp_size, rc) -> dict:
          "infeasible": int(sum(i["infeasible"] for i in iters)),
          "sme_infeasible": int(sum(i["sme_infeasible"] for i in iters)),
          "min_constraint_margin": float(min(i["min_constraint_margin"] for i in iters)),
-         "first_breach": first_breach(rows), "breaches": breaches(rows, param_names),
+         "first_breach": first_breach(rows), "breaches": breaches(rows, param_names, changes),
          "prior_interval": {p: [float(problem.theta_lo[i]), float(problem.theta_hi[i])]
                             for i, p in enumerate(param_names)},
          "final_interval": final, "final_theta_hat": {p: float(last[f"theta_hat_{p}"]) for p in param_names},
