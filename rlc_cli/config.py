@@ -651,6 +651,7 @@ class LambdaTubeCfg(_MPCBase):
     rowwise: bool = False
     adapt: bool = True
     max_facets: Annotated[int, Field(ge=3)] = 200
+    hover_input: Literal["rigorous", "relinearised"] = "rigorous"  # spec D.2: Fix 1 (default) | the code's Fix 2
 
     @model_validator(mode="after")
     def _check(self):

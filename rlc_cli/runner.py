@@ -330,6 +330,7 @@ class _CtlCfg:
     set_shape: str = "hypercube"
     on_breach: str = "reinflate"
     breach_window: int = 1
+    hover_input: str = "rigorous"
 
 
 def build_controller(rc: RunConfig, plant, problem: ControlProblem, cache_dir: Path | None):
@@ -372,7 +373,8 @@ def build_controller(rc: RunConfig, plant, problem: ControlProblem, cache_dir: P
     design, key, cached = tube_design(rc, problem, cache_dir)
     cfg = _CtlCfg(**base, adapt=c.adapt, mu=rc.uncertainty.lms.mu, mu_policy=rc.uncertainty.lms.policy,
                   rowwise=c.rowwise, rho_mode=c.rho_mode, set_shape=rc.uncertainty.shape,
-                  on_breach=rc.uncertainty.on_breach, breach_window=rc.uncertainty.breach_window)
+                  on_breach=rc.uncertainty.on_breach, breach_window=rc.uncertainty.breach_window,
+                  hover_input=c.hover_input)
     cls = RobustTube if c.name == "robust_tube" else LambdaTube
     return cls(problem, cfg, design), design, {"hash": key, "cached": cached}
 

@@ -183,3 +183,27 @@ def test_sweep_over_scenarios_on_the_default_plant(tmp_path, monkeypatch):
     assert all(s["violations"] == 0 for s in sums)
     rob = next(s for s in sums if s["scenario"] == "power_loss" and s["controller"] == "robust_tube")
     assert rob["infeasible"] == 30  # infeasible at every step near the reference: reported, not hidden
+
+
+def test_relinearised_hover_input_shrinks_the_tube_and_is_otherwise_the_same_qp(tmp_path):
+    """spec D.2: Fix 2 (the flight code) takes the hover-thrust uncertainty out of the tube; at the reference, with
+    the same set, its planned tube is smaller, and with eta = 0 both readings are the same QP."""
+    from rlc_cli.runner import build_controller, build_plant, control_problem
+    outs = {}
+    for h in ("rigorous", "relinearised"):
+        rc = compose_config(["scenario=power_loss", "controller.lam=0.6", f"controller.hover_input={h}",
+                             f"runner.cache_dir={tmp_path / 'cache'}"])
+        plant, _ = build_plant(rc)
+        pr = control_problem(rc, plant)
+        ctl, _, _ = build_controller(rc, plant, pr, tmp_path / "cache")
+        tb = 0.5 * (pr.theta_lo + pr.theta_hi)
+        for eta in (0.0, 2.0):
+            prm = ctl.params_for(pr.x_ref, tb, tb, np.full(1, eta))
+            res = ctl.qp.solve(prm)
+            assert res.solved, (h, eta, res.status)
+            outs[(h, eta)] = (res.z[ctl.i_v], ctl.planned_tube(res.z, prm[ctl.o_rho:ctl.o_rho + ctl.n_H],
+                                                                np.full(1, eta), prm[ctl.o_eu0:]))
+    assert outs[("rigorous", 0.0)][0] == pytest.approx(outs[("relinearised", 0.0)][0], abs=1e-7)
+    np.testing.assert_allclose(outs[("rigorous", 0.0)][1], outs[("relinearised", 0.0)][1], atol=1e-9)
+    assert np.all(outs[("relinearised", 2.0)][1] <= outs[("rigorous", 2.0)][1] + 1e-9)
+    assert outs[("relinearised", 2.0)][1][-1] < 0.8 * outs[("rigorous", 2.0)][1][-1]

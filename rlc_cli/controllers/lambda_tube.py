@@ -19,6 +19,12 @@ Fix 1: rigorous). The applied input is u_k = K x_k + v_0*. Order at time k: upda
 transition (x_{k-1}, u_{k-1}) -> x_k (the textbook order), then solve.
 
 `adapt=False` gives the robust (non-adaptive) tube MPC: Theta_k = Theta_0 and th_hat = th_bar_0 for ever.
+
+Hover input (spec D.2): `hover_input=rigorous` (default, Fix 1) keeps the absolute thrust in the regressor, so the
+uncertain hover thrust widens the tube by eta [H_x]_i B_j u_ss per step. `hover_input=relinearised` is the flight
+code's heuristic (Fix 2): the tube regressor sees only the deviation u - u_0 from the current hover estimate
+u_0 = u_ss(th_bar_k), i.e. D(x_bar, K x_bar + v - u_0); the residual (th - th_bar) B_1 u_0 is in no set, so the
+tube guarantee is void (a named, reported reading, not a method).
 """
 
 from __future__ import annotations
@@ -109,17 +115,21 @@ class LambdaTube:
             kept.append((row[0], -row[1], -row[2], -row[3]))
         return kept
 
-    def planned_tube(self, z, rho, eta) -> np.ndarray:
-        """The tightest tube of a planned (x_bar, v): s_0 = 0, s_{l+1} = max_rows rho_i s_l + w_i + c(eta).(x,v,1)."""
+    def planned_tube(self, z, rho, eta, eu0=None) -> np.ndarray:
+        """The tightest tube of a planned (x_bar, v): s_0 = s0, s_{l+1} = max_rows rho_i s_l + w_i + c(eta).(x,v,1)
+        (minus c_v(eta) u_0 with the relinearised hover input, eu0 = eta (x) u_0)."""
         XB = z[self.i_xb:self.i_v].reshape(self.N + 1, self.n)[:-1]
         V = z[self.i_v:self.i_s].reshape(self.N, self.m_in)
         eta = np.broadcast_to(np.asarray(eta, float), (self.p,))
         Cx, Cv, ce = (np.einsum("j,rj...->r...", eta, M) for M in (self._Cx, self._Cv, self._ce))
         base = self._w_rows + XB @ Cx.T + V @ Cv.T + ce  # (N, rows)
+        if eu0 is not None:
+            base = base - np.einsum("rjk,jk->r", self._Cv, np.asarray(eu0, float).reshape(self.p, self.m_in))
         rr = rho[self._row_facet]
         s = np.zeros(self.N + 1)
+        s[0] = self.s0
         if np.all(rr == rr[0]):  # scalar contraction: s_{l+1} = rho s_l + max_rows base
-            peak, r0, acc = base.max(axis=1).tolist(), float(rr[0]), 0.0
+            peak, r0, acc = base.max(axis=1).tolist(), float(rr[0]), self.s0
             for l in range(self.N):
                 acc = r0 * acc + peak[l]
                 s[l + 1] = acc
@@ -137,13 +147,15 @@ class LambdaTube:
         self.i_s = self.i_v + m * N
         self.n_var = self.i_s + N + 1
         p, nH = self.p, self.n_H
-        # params = [th_hat (p), th_bar (p), eta (p: box widths), rho (n_H), x_k (n), x_ref (n), u_ss_hat (m)]
+        # params = [th_hat (p), th_bar (p), eta (p: box widths), rho (n_H), x_k (n), x_ref (n), u_ss_hat (m),
+        #           eta (x) u_0 (p m: zero unless the hover input is relinearised)]
         self.o_th, self.o_tb, self.o_eta = 0, p, 2 * p
         self.o_rho = 3 * p
         self.o_x = self.o_rho + nH
         self.o_ref = self.o_x + n
         self.o_uss = self.o_ref + n
-        self.n_params = self.o_uss + m
+        self.o_eu0 = self.o_uss + m
+        self.n_params = self.o_eu0 + p * m
 
     def xh(self, l):
         return self.i_xh + l * self.n
@@ -160,8 +172,13 @@ class LambdaTube:
     def pack(self, theta_hat, theta_bar, eta, rho, x, x_ref, uss) -> np.ndarray:
         rho = np.broadcast_to(np.asarray(rho, float), (self.n_H,))
         eta = np.broadcast_to(np.asarray(eta, float), (self.p,))
+        if getattr(self.cfg, "hover_input", "rigorous") == "relinearised":
+            u0 = self.problem.model.steady_input(np.atleast_1d(theta_bar), x_ref)
+            eu0 = np.outer(eta, u0).ravel()
+        else:
+            eu0 = np.zeros(self.p * self.m_in)
         return np.concatenate([np.atleast_1d(theta_hat), np.atleast_1d(theta_bar), eta, rho, x, x_ref,
-                               np.atleast_1d(uss)]).astype(float)
+                               np.atleast_1d(uss), eu0]).astype(float)
 
     # ------------------------------------------------------------------ QP assembly (run once per parameter basis)
     def _assemble(self, prm: np.ndarray) -> QPData:
@@ -171,6 +188,7 @@ class LambdaTube:
         th_hat, th_bar = prm[self.o_th:self.o_th + p], prm[self.o_tb:self.o_tb + p]
         eta, rho = prm[self.o_eta:self.o_eta + p], prm[self.o_rho:self.o_rho + nH]
         xk, xr, uss = prm[self.o_x:self.o_x + n], prm[self.o_ref:self.o_ref + n], prm[self.o_uss:self.o_uss + m]
+        eu0 = prm[self.o_eu0:self.o_eu0 + p * m].reshape(p, m)
         nv = self.n_var
         # cost
         Pm = SparseBuilder((nv, nv))
@@ -224,7 +242,7 @@ class LambdaTube:
                 Gm[r, self.s(l + 1)] = -1.0
                 Gm[r, self.xb(l):self.xb(l) + n] = eta @ cx
                 Gm[r, self.v(l):self.v(l) + m] = eta @ cv
-                h[r] = -self.w[i] - eta @ ce
+                h[r] = -self.w[i] - eta @ ce + float(np.sum(cv * eu0))  # eu0 = 0: the rigorous absolute thrust
                 r += 1
         Gm[r:r + nH, self.xb(N):self.xb(N) + n] = d.H_x
         Gm[r:r + nH, self.s(N)] = np.ones((nH, 1))
@@ -291,7 +309,8 @@ class LambdaTube:
             V = z[self.i_v:self.i_s].reshape(self.N, self.m_in)
             u = self.K @ x + V[0]
             self._last_v, self._shift = V, 0
-            info["tube_s"] = self.planned_tube(z, prm[self.o_rho:self.o_rho + self.n_H], eta)
+            info["tube_s"] = self.planned_tube(z, prm[self.o_rho:self.o_rho + self.n_H], eta,
+                                               prm[self.o_eu0:self.o_eu0 + self.p * self.m_in])
             info["x_pred"] = z[self.i_xb:self.i_v].reshape(self.N + 1, self.n)
         else:
             info["fallback"] = True

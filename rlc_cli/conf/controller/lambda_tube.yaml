@@ -13,3 +13,4 @@ max_facets: 200
 solver:
   eps: 1.0e-08
   max_iter: 200
+hover_input: rigorous   # rigorous (absolute thrust in the tube, spec D.2 Fix 1) | relinearised (the flight code's Fix 2: deviation from u_ss(theta_bar); the hover-thrust uncertainty is in no set, no guarantee)
