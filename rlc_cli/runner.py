@@ -259,7 +259,7 @@ def preflight(rc: RunConfig, pending: dict | None = None) -> list[str]:
     if rc.controller.name in TUBE_CONTROLLERS and rc.plant.name == "quadrotor" and rc.controller.lam == "auto":
         raise ConfigError(
             "invalid config:\n  controller.lam: the tube designs on the 12-state direct model are intractable here "
-            "(measured: lambda = 0.9 gives a 70-facet X0 but w_bar = 0.29 and a stationary tube of 36 >> a_f = 0.83 "
+            "(measured: lambda = 0.9 gives a 70-facet X0 but w_bar = 0.36 and a stationary tube of 37 >> a_f = 0.83 "
             "under the rigorous W; lambda <= 0.8 or >= 0.95 needs more than 200-400 facets), so lam=auto, which "
             "tries six rates, is refused; give one controller.lam to try it (bounded to 60 s), or fly "
             "plant=quadrotor_decoupled (altitude RAMPC) or controller=nominal_mpc")
@@ -486,7 +486,8 @@ def _loop(rc: RunConfig, run_dir: Path, run_id: str, meta: dict, meta_path: Path
                             pred_axes={ax: sn.index(nm) for ax, nm in enumerate(("x", "y", "z")) if nm in sn} or None,
                             tube_support=_tube_support(design, sn))
         if hasattr(plant, "pose"):
-            rr_sink.static_world(float(problem.x_ref[0]), float(lo[0]), float(hi[0]))
+            iz = sn.index("z") if "z" in sn else 0  # the altitude: the reference point and the limit lines
+            rr_sink.static_world(float(problem.x_ref[iz]), float(lo[iz]), float(hi[iz]))
         sinks.append(rr_sink)
         rr_sink.set_time(0, 0, 0.0)
         rr_sink.event(f"run {run_id}: {rc.controller.name} on {rc.plant.name}, scenario {rc.scenario.name}")

@@ -64,7 +64,7 @@ def breaches(rows: list[dict], param_names, changes=None) -> list[dict]:
     parameter such as the brake's changes every step by design and is no jump) with its detection and recovery:
     detected = the first step at or after the jump whose set update was infeasible (the data falsified Theta_k);
     consistent = the first step at or after the jump with theta_true in Theta_k again; relearned = the first step
-    after detection whose set is no wider than twice the set before the jump (or 10 % of the prior, if wider)."""
+    at or after detection whose set contains theta_true and is no wider than twice the set before the jump."""
     if not param_names or len(rows) < 2:
         return []
     th = np.array([[r[f"theta_true_{p}"] for p in param_names] for r in rows])
@@ -80,7 +80,8 @@ def breaches(rows: list[dict], param_names, changes=None) -> list[dict]:
         rel = None
         if det is not None:
             target = max(2 * w_before, 1e-12)
-            rel = next((j for j in range(det, len(rows)) if rows[j]["theta_width"] <= target), None)
+            rel = next((j for j in range(det, len(rows)) if rows[j]["theta_width"] <= target and rows[j]["in_set"]),
+                       None)
         t = lambda j: None if j is None else float(rows[j]["t"])  # noqa: E731
         out.append({"step": k, "t": float(rows[k]["t"]), "theta_before": th[k - 1].tolist(),
                     "theta_after": th[k].tolist(), "detected_t": t(det),
