@@ -522,6 +522,31 @@ def plot(target: Annotated[Path, typer.Argument(help="a run or a sweep directory
 
 
 @app.command()
+def compare(root: Annotated[Path, typer.Argument(help="a sweep (runs/multirun/<date>/<time>) or any runs directory")],
+            fmt: Annotated[str, typer.Option("--format", help="terminal | markdown | latex | csv")] = "terminal",
+            out: Annotated[Optional[Path], typer.Option("-o", "--out", help="also write the table to this file")]
+            = None) -> None:
+    """The comparison table of a sweep, per plant, scenario and controller, computed from the parquet files (cost,
+    cost ratio to the perfect-knowledge nominal MPC, violations, infeasible solves, solve ms, QP size, final set
+    width, mean tube size; definitions in docs/metrics.md)."""
+    from .analysis.compare import compare as build, render
+    if fmt not in ("terminal", "markdown", "latex", "csv"):
+        _fail(f"--format: expected terminal, markdown, latex or csv (got {fmt!r})")
+    if not root.exists():
+        _fail(f"{root}: no such directory")
+    try:
+        table, notes = build(root)
+    except FileNotFoundError as e:
+        _fail(str(e))
+    text = render(table, fmt)
+    typer.echo(text)
+    for n in notes:
+        typer.echo(f"note: {n}", err=True)
+    if out is not None:
+        out.write_text(text)
+
+
+@app.command()
 def reproduce(name: Annotated[str, typer.Argument(help="a registered reproduction (rlc reproduce --list)")] = "",
               seeds: Annotated[Optional[int], typer.Option(help="seeds per configuration (default: the paper's)")]
               = None,
