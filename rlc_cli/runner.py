@@ -240,7 +240,7 @@ def preflight(rc: RunConfig, pending: dict | None = None) -> list[str]:
         raise ConfigError(f"invalid config:\n  uncertainty.prior: Theta_0 needs {p} bounds per side for "
                           f"{rc.plant.name}")
     from .core.models import AffineModel
-    builtin_linear = {"nominal_mpc", "lambda_tube", "robust_tube"}
+    builtin_linear = {"nominal_mpc", "lambda_tube", "robust_tube", "homothetic_tube"}
     if not isinstance(problem.model, AffineModel) and rc.controller.name in builtin_linear and \
             not hasattr(rc.controller, "target"):
         raise ConfigError(f"invalid config:\n  controller: {rc.controller.name} needs an affine-in-theta linear model; "
@@ -375,7 +375,11 @@ def build_controller(rc: RunConfig, plant, problem: ControlProblem, cache_dir: P
                   rowwise=c.rowwise, rho_mode=c.rho_mode, set_shape=rc.uncertainty.shape,
                   on_breach=rc.uncertainty.on_breach, breach_window=rc.uncertainty.breach_window,
                   hover_input=c.hover_input)
-    cls = RobustTube if c.name == "robust_tube" else LambdaTube
+    if c.name == "homothetic_tube":
+        from .controllers.homothetic_tube import HomotheticTube
+        cls = HomotheticTube
+    else:
+        cls = RobustTube if c.name == "robust_tube" else LambdaTube
     return cls(problem, cfg, design), design, {"hash": key, "cached": cached}
 
 

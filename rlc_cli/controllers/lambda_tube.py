@@ -286,16 +286,28 @@ class LambdaTube:
         self._prev = None
         self._last_v = None
 
-    def step(self, k: int, x) -> Decision:
-        x = np.asarray(x, float)
+    def learn(self, x):
+        """Update Theta_k and th_hat with the transition (x_{k-1}, u_{k-1}) -> x_k; (sme_ok, set state, th_hat)."""
         sme_ok = True
         if self._prev is not None and self.adapt:
             xp, up = self._prev
             sme_ok = self.sme.update(xp, up, x)
             st = self.sme.state
             self.lms.update(xp, up, x, st.lo, st.hi)
-        st = self.sme.state
-        th_hat = self.lms.theta_hat
+        return sme_ok, self.sme.state, self.lms.theta_hat
+
+    def fallback_input(self, x, st) -> np.ndarray:
+        """No solution: the previous plan shifted (the proof's candidate), else K (x - x_ref) + u_ss(th_bar)."""
+        self._shift += 1
+        if self._last_v is not None and self._shift < self.N:
+            u = self.K @ x + self._last_v[self._shift]
+        else:
+            u = self.K @ (x - self.problem.x_ref) + self.problem.model.steady_input(st.theta_bar, self.problem.x_ref)
+        return np.clip(u, *self.problem.u_bounds)  # what is sent is what acts: learning sees the applied input
+
+    def step(self, k: int, x) -> Decision:
+        x = np.asarray(x, float)
+        sme_ok, st, th_hat = self.learn(x)
         eta = st.hi - st.lo  # box widths (all equal to eta_k for the hypercube)
         prm = self.params_for(x, th_hat, st.theta_bar, eta)
         res = self.qp.solve(prm)
@@ -314,13 +326,7 @@ class LambdaTube:
             info["x_pred"] = z[self.i_xb:self.i_v].reshape(self.N + 1, self.n)
         else:
             info["fallback"] = True
-            self._shift += 1
-            if self._last_v is not None and self._shift < self.N:
-                u = self.K @ x + self._last_v[self._shift]
-            else:
-                u = self.K @ (x - self.problem.x_ref) + self.problem.model.steady_input(st.theta_bar,
-                                                                                         self.problem.x_ref)
-            u = np.clip(u, *self.problem.u_bounds)  # what is sent is what acts: learning sees the applied input
+            u = self.fallback_input(x, st)
             info["tube_s"] = np.full(self.N + 1, np.nan)
             info["x_pred"] = np.full((self.N + 1, self.n), np.nan)
         self._prev = (x.copy(), np.asarray(u, float).copy())

@@ -1,0 +1,89 @@
+"""HT (homothetic tube, vertex form): the conservatism ordering against LC, tube inclusion checked independently,
+closed loop."""
+import numpy as np
+import pytest
+from typer.testing import CliRunner
+
+from rlc_cli.cli import app
+from rlc_cli.compose import compose_config
+from rlc_cli.core.polytope import box_vertices
+from rlc_cli.runner import build_controller, build_plant, control_problem, run_experiment
+
+
+@pytest.fixture(scope="module")
+def pair(tmp_path_factory):
+    cache = tmp_path_factory.mktemp("cache")
+    out = {}
+    for name in ("lambda_tube", "homothetic_tube"):
+        rc = compose_config([f"controller={name}", f"runner.cache_dir={cache}"])
+        plant, _ = build_plant(rc)
+        pr = control_problem(rc, plant)
+        out[name] = build_controller(rc, plant, pr, cache)[0]
+    return out, pr
+
+
+def _cost(ctl, pr, xh, v, uss):
+    J = 0.0
+    for l in range(ctl.N):
+        dx, du = xh[l] - pr.x_ref, ctl.K @ xh[l] + v[l] - uss
+        J += dx @ ctl.Q @ dx + du @ ctl.R @ du
+    dN = xh[-1] - pr.x_ref
+    return J + dN @ ctl.Pf @ dN
+
+
+CASES = [(np.array([0.4, 0.0]), 31.0, 27.03, 37.03), (np.array([1.2, -0.3]), 30.0, 28.0, 34.0),
+         (np.array([0.8, 0.1]), 31.25, 31.0, 31.5), (np.array([0.3, 0.5]), 33.0, 30.0, 36.0)]
+
+
+def test_ht_cost_is_never_above_lc_and_its_tube_contains_every_successor(pair):
+    (ctls, pr) = pair
+    lc, ht = ctls["lambda_tube"], ctls["homothetic_tube"]
+    mod, d = pr.model, ht.design
+    for x, th_hat, lo, hi in CASES:
+        lo_a, hi_a, th = np.array([lo]), np.array([hi]), np.array([th_hat])
+        eta = hi_a - lo_a
+        res = lc.qp.solve(lc.params_for(x, th, 0.5 * (lo_a + hi_a), eta))
+        assert res.solved
+        z = res.z
+        xh_lc = z[lc.i_xh:lc.i_xb].reshape(lc.N + 1, lc.n)
+        v_lc = z[lc.i_v:lc.i_s].reshape(lc.N, lc.m_in)
+        ok, status, _ = ht.solve_ht(x, th, lo_a, hi_a)
+        assert ok, status
+        uss = mod.steady_input(th, pr.x_ref)
+        J_lc = _cost(lc, pr, xh_lc, v_lc, uss)
+        J_ht = _cost(ht, pr, np.asarray(ht.v_xh.value), np.asarray(ht.v_v.value), uss)
+        assert J_ht <= J_lc + 1e-6 * (1 + J_lc), (x, J_ht, J_lc)
+        # independent inclusion check: vertices of z_l + alpha_l X0, every theta vertex, every vertex of W
+        Z, A, V = np.asarray(ht.v_z.value), np.asarray(ht.v_al.value), np.asarray(ht.v_v.value)
+        W = box_vertices(*pr.W.bounding_box())
+        assert np.max(d.H_x @ (x - Z[0])) <= A[0] + 1e-7
+        worst = -np.inf
+        for l in range(ht.N):
+            for tv in box_vertices(lo_a, hi_a):
+                for xv in Z[l] + A[l] * d.vertices:
+                    u = ht.K @ xv + V[l]
+                    nxt = mod.step(xv, u, tv)
+                    for w in W:
+                        worst = max(worst, float(np.max(d.H_x @ (nxt + w - Z[l + 1])) - A[l + 1]))
+            # the constraints hold on the whole cross-section
+            for xv in Z[l] + A[l] * d.vertices:
+                assert np.min(pr.constraints.f - pr.constraints.F @ xv - pr.constraints.G @ (ht.K @ xv + V[l])) \
+                    >= -1e-7
+        assert worst <= 1e-7
+        assert np.max(d.H_x @ (Z[-1] - pr.x_ref)) + A[-1] <= d.a_f + 1e-7
+
+
+def test_ht_closed_loop_three_seeds_vertex_disturbances(tmp_path):
+    for seed in range(3):
+        rc = compose_config(["controller=homothetic_tube", f"seed={seed}", "plant.disturbance=vertex",
+                             "runner.steps=60", "logging.rerun=false", f"runner.cache_dir={tmp_path / 'cache'}"])
+        s = run_experiment(rc, tmp_path / f"s{seed}", quiet=True)
+        assert s["violations"] == 0 and s["infeasible"] == 0 and s["consistency_losses"] == 0, s["first_breach"]
+        assert s["width_ratio"] > 5
+        assert s["qp_size"][1] > 1000  # vertex form: n_V n_H 2^p N inclusion rows
+
+
+def test_ht_rejects_the_relinearised_hover_input(tmp_path, monkeypatch):
+    monkeypatch.chdir(tmp_path)
+    r = CliRunner().invoke(app, ["run", "controller=homothetic_tube", "controller.hover_input=relinearised"])
+    assert r.exit_code == 2 and "controller.hover_input" in r.output
