@@ -240,7 +240,7 @@ def preflight(rc: RunConfig, pending: dict | None = None) -> list[str]:
         raise ConfigError(f"invalid config:\n  uncertainty.prior: Theta_0 needs {p} bounds per side for "
                           f"{rc.plant.name}")
     from .core.models import AffineModel
-    builtin_linear = {"nominal_mpc", "lambda_tube", "robust_tube", "homothetic_tube"}
+    builtin_linear = {"nominal_mpc", "lambda_tube", "robust_tube", "homothetic_tube", "efficient_homothetic"}
     if not isinstance(problem.model, AffineModel) and rc.controller.name in builtin_linear and \
             not hasattr(rc.controller, "target"):
         raise ConfigError(f"invalid config:\n  controller: {rc.controller.name} needs an affine-in-theta linear model; "
@@ -331,6 +331,7 @@ class _CtlCfg:
     on_breach: str = "reinflate"
     breach_window: int = 1
     hover_input: str = "rigorous"
+    beta: str = "online"
 
 
 def build_controller(rc: RunConfig, plant, problem: ControlProblem, cache_dir: Path | None):
@@ -374,10 +375,13 @@ def build_controller(rc: RunConfig, plant, problem: ControlProblem, cache_dir: P
     cfg = _CtlCfg(**base, adapt=c.adapt, mu=rc.uncertainty.lms.mu, mu_policy=rc.uncertainty.lms.policy,
                   rowwise=c.rowwise, rho_mode=c.rho_mode, set_shape=rc.uncertainty.shape,
                   on_breach=rc.uncertainty.on_breach, breach_window=rc.uncertainty.breach_window,
-                  hover_input=c.hover_input)
+                  hover_input=c.hover_input, beta=c.beta)
     if c.name == "homothetic_tube":
         from .controllers.homothetic_tube import HomotheticTube
         cls = HomotheticTube
+    elif c.name == "efficient_homothetic":
+        from .controllers.efficient_homothetic import EfficientHomothetic
+        cls = EfficientHomothetic
     else:
         cls = RobustTube if c.name == "robust_tube" else LambdaTube
     return cls(problem, cfg, design), design, {"hash": key, "cached": cached}

@@ -14,8 +14,10 @@ from rlc_cli.runner import build_controller, build_plant, control_problem, run_e
 def pair(tmp_path_factory):
     cache = tmp_path_factory.mktemp("cache")
     out = {}
-    for name in ("lambda_tube", "homothetic_tube"):
-        rc = compose_config([f"controller={name}", f"runner.cache_dir={cache}"])
+    for name, extra in (("lambda_tube", []), ("homothetic_tube", []), ("efficient_homothetic", []),
+                        ("eht_offline", ["controller.beta=offline"])):
+        ctl = "efficient_homothetic" if name == "eht_offline" else name
+        rc = compose_config([f"controller={ctl}", *extra, f"runner.cache_dir={cache}"])
         plant, _ = build_plant(rc)
         pr = control_problem(rc, plant)
         out[name] = build_controller(rc, plant, pr, cache)[0]
@@ -35,9 +37,11 @@ CASES = [(np.array([0.4, 0.0]), 31.0, 27.03, 37.03), (np.array([1.2, -0.3]), 30.
          (np.array([0.8, 0.1]), 31.25, 31.0, 31.5), (np.array([0.3, 0.5]), 33.0, 30.0, 36.0)]
 
 
-def test_ht_cost_is_never_above_lc_and_its_tube_contains_every_successor(pair):
+@pytest.mark.parametrize("name", ["homothetic_tube", "efficient_homothetic", "eht_offline"])
+def test_cost_never_above_lc_and_the_tube_contains_every_successor(pair, name):
+    """Conservatism ordering (spec C.4/C.5) and tube inclusion checked independently of the method's algebra."""
     (ctls, pr) = pair
-    lc, ht = ctls["lambda_tube"], ctls["homothetic_tube"]
+    lc, ht = ctls["lambda_tube"], ctls[name]
     mod, d = pr.model, ht.design
     for x, th_hat, lo, hi in CASES:
         lo_a, hi_a, th = np.array([lo]), np.array([hi]), np.array([th_hat])
@@ -73,14 +77,31 @@ def test_ht_cost_is_never_above_lc_and_its_tube_contains_every_successor(pair):
         assert np.max(d.H_x @ (Z[-1] - pr.x_ref)) + A[-1] <= d.a_f + 1e-7
 
 
-def test_ht_closed_loop_three_seeds_vertex_disturbances(tmp_path):
+def test_ordering_ht_eht_online_eht_offline(pair):
+    """HT <= EHT(online beta) <= EHT(offline lambda) at every case (same X0, K, data), costs up to solver tolerance."""
+    (ctls, pr) = pair
+    for x, th_hat, lo, hi in CASES:
+        J = {}
+        for name in ("homothetic_tube", "efficient_homothetic", "eht_offline"):
+            c = ctls[name]
+            ok, status, _ = c.solve_ht(x, np.array([th_hat]), np.array([lo]), np.array([hi]))
+            assert ok, status
+            J[name] = _cost(c, pr, np.asarray(c.v_xh.value), np.asarray(c.v_v.value),
+                            pr.model.steady_input(np.array([th_hat]), pr.x_ref))
+        tol = 1e-6 * (1 + J["eht_offline"])
+        assert J["homothetic_tube"] <= J["efficient_homothetic"] + tol <= J["eht_offline"] + 2 * tol
+
+
+@pytest.mark.parametrize("ctl", ["homothetic_tube", "efficient_homothetic"])
+def test_closed_loop_three_seeds_vertex_disturbances(tmp_path, ctl):
     for seed in range(3):
-        rc = compose_config(["controller=homothetic_tube", f"seed={seed}", "plant.disturbance=vertex",
+        rc = compose_config([f"controller={ctl}", f"seed={seed}", "plant.disturbance=vertex",
                              "runner.steps=60", "logging.rerun=false", f"runner.cache_dir={tmp_path / 'cache'}"])
         s = run_experiment(rc, tmp_path / f"s{seed}", quiet=True)
         assert s["violations"] == 0 and s["infeasible"] == 0 and s["consistency_losses"] == 0, s["first_breach"]
         assert s["width_ratio"] > 5
-        assert s["qp_size"][1] > 1000  # vertex form: n_V n_H 2^p N inclusion rows
+        if ctl == "homothetic_tube":
+            assert s["qp_size"][1] > 1000  # vertex form: n_V n_H 2^p N inclusion rows
 
 
 def test_ht_rejects_the_relinearised_hover_input(tmp_path, monkeypatch):

@@ -42,11 +42,12 @@ class HomotheticTube(LambdaTube):
         self._build_ht()
 
     def _build_ht(self) -> None:
+        self._build_extra()
         mod, cons, d = self.problem.model, self.problem.constraints, self.design
         n, m, p, N, K = self.n, self.m_in, self.p, self.N, self.K
         V = np.asarray(d.vertices, float)  # (n_V, n)
         Hx = d.H_x
-        nH, nV = Hx.shape[0], V.shape[0]
+        nV = V.shape[0]
         nT = 2 ** p
         self.p_x = cp.Parameter(n, name="x_k")
         self.p_th = cp.Parameter(p, name="theta_hat")
@@ -69,15 +70,7 @@ class HomotheticTube(LambdaTube):
                 nxt = nxt + self.p_th[r] * (mod.A[r] @ xh[l] + mod.B[r] @ uh + mod.E[r])
             cs.append(xh[l + 1] == nxt)
             cs.append(cons.F @ z[l] + cons.G @ (K @ z[l] + v[l]) + d.c * al[l] <= cons.f)
-            base0 = Hx @ (Acl0 @ z[l] + mod.B0 @ v[l] + mod.E0 - z[l + 1]) + d.w_tilde
-            GV0 = Hx @ Acl0 @ V.T  # (nH, nV)
-            for i in range(nT):
-                expr = cp.reshape(base0, (nH, 1), order="C") @ ones + al[l] * GV0
-                for r in range(p):
-                    br = Hx @ (Aclr[r] @ z[l] + mod.B[r] @ v[l] + mod.E[r])
-                    expr = expr + self.p_vert[i, r] * (cp.reshape(br, (nH, 1), order="C") @ ones +
-                                                       al[l] * (Hx @ Aclr[r] @ V.T))
-                cs.append(expr <= al[l + 1] * np.ones((nH, nV)))
+            cs += self._inclusion(l, z, v, al, Acl0, Aclr, V, ones)
         cost += cp.sum_squares(Lp @ (xh[N] - xr))
         cs.append(Hx @ (z[N] - xr) + al[N] <= d.a_f)
         self.ht = cp.Problem(cp.Minimize(cost), cs)
@@ -85,6 +78,30 @@ class HomotheticTube(LambdaTube):
             raise RuntimeError("homothetic_tube: the QP is not DPP (it would be rebuilt at every solve)")
         self.v_xh, self.v_z, self.v_v, self.v_al = xh, z, v, al
         self.ht_size = (sum(x.size for x in self.ht.variables()), sum(c.size for c in cs))
+
+    def _inclusion(self, l, z, v, al, Acl0, Aclr, V, ones) -> list:
+        """(c): H_x (A_cl(th^i)(z_l + alpha_l x^j) + B(th^i) v_l + E(th^i) - z_{l+1}) + w_tilde <= alpha_{l+1}, every
+        vertex th^i of Theta_k (the parameter `theta_vertices`) and x^j of X0."""
+        mod, d, p = self.problem.model, self.design, self.p
+        Hx = d.H_x
+        nH, nV = Hx.shape[0], V.shape[0]
+        base0 = Hx @ (Acl0 @ z[l] + mod.B0 @ v[l] + mod.E0 - z[l + 1]) + d.w_tilde
+        GV0 = Hx @ Acl0 @ V.T  # (nH, nV)
+        out = []
+        for i in range(2 ** p):
+            expr = cp.reshape(base0, (nH, 1), order="C") @ ones + al[l] * GV0
+            for r in range(p):
+                br = Hx @ (Aclr[r] @ z[l] + mod.B[r] @ v[l] + mod.E[r])
+                expr = expr + self.p_vert[i, r] * (cp.reshape(br, (nH, 1), order="C") @ ones +
+                                                   al[l] * (Hx @ Aclr[r] @ V.T))
+            out.append(expr <= al[l + 1] * np.ones((nH, nV)))
+        return out
+
+    def _build_extra(self) -> None:
+        """Parameters a subclass needs before the QP is built (none for HT)."""
+
+    def _set_extra(self, lo, hi) -> None:
+        """Online parameters beyond the set's vertices (none for HT)."""
 
     @property
     def qp_size(self):
@@ -96,6 +113,7 @@ class HomotheticTube(LambdaTube):
         self.p_th.value = np.atleast_1d(np.asarray(theta_hat, float))
         self.p_vert.value = box_vertices(np.atleast_1d(lo), np.atleast_1d(hi)).reshape(2 ** self.p, self.p)
         self.p_uss.value = np.atleast_1d(self.problem.model.steady_input(theta_hat, self.problem.x_ref))
+        self._set_extra(lo, hi)
         t0 = time.perf_counter()
         try:
             self.ht.solve(solver=cp.PIQP, eps_abs=self.cfg.solver_eps, eps_rel=self.cfg.solver_eps,

@@ -14,3 +14,4 @@ solver:
   eps: 1.0e-08
   max_iter: 200
 hover_input: rigorous   # the homothetic tube supports the rigorous form only
+beta: online           # used by efficient_homothetic only

@@ -14,3 +14,4 @@ solver:
   eps: 1.0e-08
   max_iter: 200
 hover_input: rigorous   # rigorous (absolute thrust in the tube, spec D.2 Fix 1) | relinearised (the flight code's Fix 2: deviation from u_ss(theta_bar); the hover-thrust uncertainty is in no set, no guarantee)
+beta: online           # used by efficient_homothetic only
