@@ -644,7 +644,7 @@ class NominalMPCCfg(_MPCBase):
 
 
 class LambdaTubeCfg(_MPCBase):
-    name: Literal["lambda_tube", "robust_tube", "homothetic_tube", "efficient_homothetic"]
+    name: Literal["lambda_tube", "robust_tube", "homothetic_tube", "efficient_homothetic", "flexible_tube"]
     lam: Union[Annotated[float, Field(gt=0, lt=1)], Literal["auto"]] = "auto"
     sdp_rate: Optional[Annotated[float, Field(gt=0, lt=1)]] = 0.57
     rho_mode: Literal["min", "lambda", "kohler"] = "min"
@@ -661,7 +661,8 @@ class LambdaTubeCfg(_MPCBase):
                              "needs the closed loop to contract faster than lambda")
         if self.name == "robust_tube" and self.adapt:
             raise ValueError("adapt: robust_tube is lambda_tube without learning, adapt must be false")
-        if self.name in ("homothetic_tube", "efficient_homothetic") and self.hover_input != "rigorous":
+        if self.name in ("homothetic_tube", "efficient_homothetic", "flexible_tube") and \
+                self.hover_input != "rigorous":
             raise ValueError("hover_input: the homothetic tube supports the rigorous (absolute-thrust) form only")
         return self
 
@@ -740,15 +741,16 @@ class SQPILCCfg(_M):
 Controller = Annotated[Union[Annotated[NominalMPCCfg, Tag("nominal_mpc")], Annotated[LambdaTubeCfg, Tag("lambda_tube")],
                              Annotated[LambdaTubeCfg, Tag("robust_tube")],
                              Annotated[LambdaTubeCfg, Tag("homothetic_tube")],
-                             Annotated[LambdaTubeCfg, Tag("efficient_homothetic")], Annotated[RAEMPCCfg, Tag("raempc")],
+                             Annotated[LambdaTubeCfg, Tag("efficient_homothetic")],
+                             Annotated[LambdaTubeCfg, Tag("flexible_tube")], Annotated[RAEMPCCfg, Tag("raempc")],
                              Annotated[RAEMPCCfg, Tag("rempc")], Annotated[SQPILCCfg, Tag("sqp_ilc")],
                              Annotated[PluginCfg, Tag("plugin")]],
                        Discriminator(_tag({"nominal_mpc", "lambda_tube", "robust_tube", "homothetic_tube",
-                                           "efficient_homothetic", "raempc", "rempc", "sqp_ilc"}),
+                                           "efficient_homothetic", "flexible_tube", "raempc", "rempc", "sqp_ilc"}),
                                      custom_error_type="unknown_controller",
                                      custom_error_message="unknown controller: give a built-in name or a _target_ "
                                                           "class")]
-TUBE_CONTROLLERS = {"lambda_tube", "robust_tube", "homothetic_tube", "efficient_homothetic"}
+TUBE_CONTROLLERS = {"lambda_tube", "robust_tube", "homothetic_tube", "efficient_homothetic", "flexible_tube"}
 LEARNING_PAIRS = {"raempc": ("brake", "periodic"), "rempc": ("brake", "periodic"),
                   "sqp_ilc": ("mass_spring_damper", "none")}  # controller -> (plant, unc.)
 
@@ -969,8 +971,8 @@ class RunConfig(_M):
         return self
 
 
-_TAGS = {"homothetic_tube", "efficient_homothetic", "quadrotor_altitude", "quadrotor_decoupled", "quadrotor", "wind",
-         "rotor_failure", "power_loss",
+_TAGS = {"homothetic_tube", "efficient_homothetic", "flexible_tube", "quadrotor_altitude", "quadrotor_decoupled",
+         "quadrotor", "wind", "rotor_failure", "power_loss",
          "linear", "control_affine", "brake", "periodic", "raempc", "rempc", "plugin",
          "mass_spring_damper", "sqp_ilc",
          "set_membership", "nominal_mpc", "lambda_tube",

@@ -240,7 +240,8 @@ def preflight(rc: RunConfig, pending: dict | None = None) -> list[str]:
         raise ConfigError(f"invalid config:\n  uncertainty.prior: Theta_0 needs {p} bounds per side for "
                           f"{rc.plant.name}")
     from .core.models import AffineModel
-    builtin_linear = {"nominal_mpc", "lambda_tube", "robust_tube", "homothetic_tube", "efficient_homothetic"}
+    builtin_linear = {"nominal_mpc", "lambda_tube", "robust_tube", "homothetic_tube", "efficient_homothetic",
+                      "flexible_tube"}
     if not isinstance(problem.model, AffineModel) and rc.controller.name in builtin_linear and \
             not hasattr(rc.controller, "target"):
         raise ConfigError(f"invalid config:\n  controller: {rc.controller.name} needs an affine-in-theta linear model; "
@@ -382,6 +383,9 @@ def build_controller(rc: RunConfig, plant, problem: ControlProblem, cache_dir: P
     elif c.name == "efficient_homothetic":
         from .controllers.efficient_homothetic import EfficientHomothetic
         cls = EfficientHomothetic
+    elif c.name == "flexible_tube":
+        from .controllers.flexible_tube import FlexibleTube
+        cls = FlexibleTube
     else:
         cls = RobustTube if c.name == "robust_tube" else LambdaTube
     return cls(problem, cfg, design), design, {"hash": key, "cached": cached}

@@ -15,7 +15,7 @@ def pair(tmp_path_factory):
     cache = tmp_path_factory.mktemp("cache")
     out = {}
     for name, extra in (("lambda_tube", []), ("homothetic_tube", []), ("efficient_homothetic", []),
-                        ("eht_offline", ["controller.beta=offline"])):
+                        ("eht_offline", ["controller.beta=offline"]), ("flexible_tube", [])):
         ctl = "efficient_homothetic" if name == "eht_offline" else name
         rc = compose_config([f"controller={ctl}", *extra, f"runner.cache_dir={cache}"])
         plant, _ = build_plant(rc)
@@ -92,7 +92,41 @@ def test_ordering_ht_eht_online_eht_offline(pair):
         assert J["homothetic_tube"] <= J["efficient_homothetic"] + tol <= J["eht_offline"] + 2 * tol
 
 
-@pytest.mark.parametrize("ctl", ["homothetic_tube", "efficient_homothetic"])
+def test_flexible_tube_cost_and_independent_inclusion(pair):
+    """FT: never above LC (an LC plan gives FT offsets alpha_l = V x_bar_l + s_l with the multipliers' row sums
+    <= lambda), and every vertex of {V x <= alpha_l}, under every theta vertex and W vertex, lands in the next tube."""
+    from rlc_cli.core.polytope import Polytope
+    (ctls, pr) = pair
+    lc, ft = ctls["lambda_tube"], ctls["flexible_tube"]
+    mod, d = pr.model, ft.design
+    W = box_vertices(*pr.W.bounding_box())
+    assert np.all(ft.Hc >= -1e-12) and np.all(ft.H0 + ft.Hr[0] * pr.theta_lo[0] >= -1e-9)
+    np.testing.assert_allclose(ft.Hc @ d.H_x, pr.constraints.F + pr.constraints.G @ ft.K, atol=1e-8)
+    for x, th_hat, lo, hi in CASES:
+        lo_a, hi_a, th = np.array([lo]), np.array([hi]), np.array([th_hat])
+        res = lc.qp.solve(lc.params_for(x, th, 0.5 * (lo_a + hi_a), hi_a - lo_a))
+        ok, status, _ = ft.solve_ht(x, th, lo_a, hi_a)
+        assert res.solved and ok, status
+        uss = mod.steady_input(th, pr.x_ref)
+        J_lc = _cost(lc, pr, res.z[lc.i_xh:lc.i_xb].reshape(lc.N + 1, lc.n),
+                     res.z[lc.i_v:lc.i_s].reshape(lc.N, lc.m_in), uss)
+        J_ft = _cost(ft, pr, np.asarray(ft.v_xh.value), np.asarray(ft.v_v.value), uss)
+        assert J_ft <= J_lc + 1e-6 * (1 + J_lc)
+        A, V = np.asarray(ft.v_al.value), np.asarray(ft.v_v.value)
+        assert np.all(d.H_x @ x <= A[0] + 1e-7)
+        for l in range(ft.N):
+            verts = Polytope(d.H_x, A[l]).vertices()
+            for tv in box_vertices(lo_a, hi_a):
+                for xv in verts:
+                    nxt = mod.step(xv, ft.K @ xv + V[l], tv)
+                    for w in W:
+                        assert np.max(d.H_x @ (nxt + w) - A[l + 1]) <= 1e-6
+                for xv in verts:
+                    assert np.min(pr.constraints.f - pr.constraints.F @ xv - pr.constraints.G @ (ft.K @ xv + V[l])) \
+                        >= -1e-6
+
+
+@pytest.mark.parametrize("ctl", ["homothetic_tube", "efficient_homothetic", "flexible_tube"])
 def test_closed_loop_three_seeds_vertex_disturbances(tmp_path, ctl):
     for seed in range(3):
         rc = compose_config([f"controller={ctl}", f"seed={seed}", "plant.disturbance=vertex",

@@ -307,3 +307,48 @@ def terminal_lhs(model: AffineModel, H_x, K, verts, rho, w_bar, eta, theta_verti
             growth = max(float(np.max(H_x @ Dm @ e)) for e in E)
             worst = max(worst, float(np.max(H_x @ Acl @ dx)) + rho * s + w_bar + eta * growth)
     return worst
+
+
+# ---------------------------------------------------------------------------------------------- flexible tubes
+def tube_multipliers(V, A_list, vertices) -> tuple[np.ndarray, np.ndarray]:
+    """Lu & Cannon's offline tube multipliers (spec C.3): the affine H(th) = H0 + sum_r th_r H_r (n_H x n_H each)
+    with H(th) V = V A_cl(th) for the affine A_cl(th) = A_list[0] + sum_r th_r A_list[r] and H(th) >= 0 at every
+    vertex of Theta_0 (hence on Theta_0), so that V x <= alpha implies V A_cl(th) x <= H(th) alpha. Row i is one LP
+    (minimise the sum of the row sums over the vertices). Returns (H0, Hr (p, n_H, n_H))."""
+    from scipy.optimize import linprog
+    V = np.asarray(V, float)
+    nH, n = V.shape
+    p = len(A_list) - 1
+    verts = np.asarray(vertices, float).reshape(-1, p)
+    nv = nH * (p + 1)  # unknowns of row i: [h0, h1, .., hp] (each n_H)
+    A_eq = np.zeros((n * (p + 1), nv))
+    for r in range(p + 1):
+        A_eq[r * n:(r + 1) * n, r * nH:(r + 1) * nH] = V.T
+    H0, Hr = np.zeros((nH, nH)), np.zeros((p, nH, nH))
+    for i in range(nH):
+        b_eq = np.concatenate([V[i] @ A for A in A_list])
+        A_ub = np.vstack([-np.hstack([np.eye(nH)] + [t[r] * np.eye(nH) for r in range(p)]) for t in verts])
+        c = np.concatenate([np.full(nH, len(verts))] + [np.full(nH, verts[:, r].sum()) for r in range(p)])
+        res = linprog(c, A_ub=A_ub, b_ub=np.zeros(A_ub.shape[0]), A_eq=A_eq, b_eq=b_eq, bounds=(None, None),
+                      method="highs")
+        if res.status != 0:
+            raise DesignError(f"flexible tube: no non-negative affine multiplier H(theta) for facet {i} "
+                              f"({res.message}); X0 is not contractive enough over Theta_0")
+        H0[i] = res.x[:nH]
+        for r in range(p):
+            Hr[r, i] = res.x[(r + 1) * nH:(r + 2) * nH]
+    return H0, Hr
+
+
+def constraint_multipliers(V, FK) -> np.ndarray:
+    """H_c >= 0 with H_c V = F + G K (row r: min H_c[r] 1, an LP), so V x <= alpha implies (F + G K) x <= H_c alpha."""
+    from scipy.optimize import linprog
+    V = np.asarray(V, float)
+    nH = V.shape[0]
+    out = np.zeros((FK.shape[0], nH))
+    for r, row in enumerate(np.asarray(FK, float)):
+        res = linprog(np.ones(nH), A_eq=V.T, b_eq=row, bounds=(0, None), method="highs")
+        if res.status != 0:
+            raise DesignError(f"flexible tube: constraint row {r} is not bounded on X0 ({res.message})")
+        out[r] = res.x
+    return out

@@ -1,0 +1,17 @@
+name: flexible_tube
+description: "Flexible tube RAMPC (Lu & Cannon): per-facet tube offsets with offline multipliers H(theta), H_c; quadratic cost"
+horizon: 20
+Q: null            # null: the plant's cost weights
+R: null
+lam: auto          # contraction rate of X0 over Theta_0; auto: the rate (0.5..0.95) with the smallest stationary tube relative to the terminal set (0.6, the flight code's value, for the altitude loop)
+sdp_rate: 0.57     # SDP (2.19) plus A_cl'P A_cl <= rate^2 P so a lam-contractive X0 exists (lam=auto uses 0.95 lam); null: plain (2.19)
+rho_mode: min      # not used by the flexible tube
+rowwise: false     # not used by the flexible tube
+adapt: true
+carry_over: true
+max_facets: 200
+solver:
+  eps: 1.0e-08
+  max_iter: 200
+hover_input: rigorous   # the flexible tube supports the rigorous form only
+beta: online           # used by efficient_homothetic only

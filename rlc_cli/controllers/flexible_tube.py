@@ -1,0 +1,95 @@
+"""FT: the flexible-tube RAMPC of Lu and Cannon (spec C.3): every facet of the tube moves on its own.
+
+Tube X_{l|k} = {x : V x <= alpha_l}, V = H_x of the shared offline design (the lambda-contractive X0), alpha_l in
+R^{n_H} free. Offline multipliers (core/design.py): H(th) = H0 + sum_r th_r H_r >= 0 on Theta_0 with
+H(th) V = V A_cl(th), and H_c >= 0 with H_c V = F + G K. With u = K x + v, for every vertex th^i of Theta_k:
+
+    min  sum_{l<N} ||x_hat_l - x_ref||_Q^2 + ||K x_hat_l + v_l - u_ss(th_hat)||_R^2 + ||x_hat_N - x_ref||_P^2
+    s.t. x_hat as in LC/HT (2.22-2.23)
+         V x_k <= alpha_0                                                      (initial)
+         H_c alpha_l + G v_l <= f                                              (constraints on the whole tube)
+         H(th^i) alpha_l + V B(th^i) v_l + V E(th^i) + w_tilde <= alpha_{l+1}  (tube: V x+ <= alpha_{l+1})
+         alpha_N <= a_f 1 + V x_ref                                            (terminal: inside x_ref + a_f X0)
+
+The inclusion is sufficient (not exact: the multipliers are fixed offline), so FT sits between HT and LC in
+conservatism (spec C.5). Cost: the quadratic (theta_hat) cost the thesis uses for its comparison; the min-max (LP)
+cost of [2] is not implemented. Learning is the LC tube's. Built once (cvxpy DPP, PIQP).
+"""
+
+from __future__ import annotations
+
+import cvxpy as cp
+import numpy as np
+
+from ..core.design import constraint_multipliers, tube_multipliers
+from ..core.polytope import box_vertices
+from .homothetic_tube import HomotheticTube
+
+
+class FlexibleTube(HomotheticTube):
+    name = "flexible_tube"
+
+    def __init__(self, problem, cfg, design):
+        mod, K = problem.model, design.K
+        A_list = [mod.A0 + mod.B0 @ K] + [mod.A[r] + mod.B[r] @ K for r in range(mod.p)]
+        self.H0, self.Hr = tube_multipliers(design.H_x, A_list, box_vertices(problem.theta_lo, problem.theta_hi))
+        self.Hc = constraint_multipliers(design.H_x, problem.constraints.F + problem.constraints.G @ K)
+        super().__init__(problem, cfg, design)
+
+    def _build_ht(self) -> None:
+        mod, cons, d = self.problem.model, self.problem.constraints, self.design
+        n, m, p, N, K = self.n, self.m_in, self.p, self.N, self.K
+        Vm = d.H_x
+        nH = Vm.shape[0]
+        self.p_x = cp.Parameter(n, name="x_k")
+        self.p_th = cp.Parameter(p, name="theta_hat")
+        self.p_vert = cp.Parameter((2 ** p, p), name="theta_vertices")
+        self.p_uss = cp.Parameter(m, name="u_ss")
+        xh, v, al = cp.Variable((N + 1, n)), cp.Variable((N, m)), cp.Variable((N + 1, nH))
+        Lq, Lr, Lp = (np.linalg.cholesky(M).T for M in (self.Q, self.R, self.Pf))
+        xr = self.problem.x_ref
+        nb = np.zeros(n) if self.problem.noise is None else np.asarray(self.problem.noise, float)
+        cost = 0
+        cs = [xh[0] == self.p_x, Vm @ self.p_x + np.abs(Vm) @ nb <= al[0]]
+        for l in range(N):
+            uh = K @ xh[l] + v[l]
+            cost += cp.sum_squares(Lq @ (xh[l] - xr)) + cp.sum_squares(Lr @ (uh - self.p_uss))
+            nxt = mod.A0 @ xh[l] + mod.B0 @ uh + mod.E0
+            for r in range(p):
+                nxt = nxt + self.p_th[r] * (mod.A[r] @ xh[l] + mod.B[r] @ uh + mod.E[r])
+            cs.append(xh[l + 1] == nxt)
+            cs.append(self.Hc @ al[l] + cons.G @ v[l] <= cons.f)
+            for i in range(2 ** p):
+                expr = self.H0 @ al[l] + Vm @ (mod.B0 @ v[l] + mod.E0) + d.w_tilde
+                for r in range(p):
+                    expr = expr + self.p_vert[i, r] * (self.Hr[r] @ al[l] + Vm @ (mod.B[r] @ v[l] + mod.E[r]))
+                cs.append(expr <= al[l + 1])
+        cost += cp.sum_squares(Lp @ (xh[N] - xr))
+        cs.append(al[N] <= d.a_f + Vm @ xr)
+        self.ht = cp.Problem(cp.Minimize(cost), cs)
+        if not self.ht.is_dpp():
+            raise RuntimeError("flexible_tube: the QP is not DPP")
+        self.v_xh, self.v_v, self.v_al = xh, v, al
+        self.v_z = xh  # the plan drawn in the recording: the x_hat trajectory (FT has no tube centre)
+        self.ht_size = (sum(x.size for x in self.ht.variables()), sum(c.size for c in cs))
+
+    def tightest_tube(self, x, Z, V, lo, hi) -> np.ndarray:
+        """A scalar size per step for the tables: the tube {V x <= alpha_l} of the plan fits in x_bar_l + s_l X0
+        with s_l = max_i (alpha_l - V x_bar_l)_i around the nominal x_bar (comparable with the LC/HT sizes); the
+        alphas are propagated tight with the multipliers at the vertices of Theta_k."""
+        mod, d, K = self.problem.model, self.design, self.K
+        Vm = d.H_x
+        tb = 0.5 * (np.atleast_1d(lo) + np.atleast_1d(hi))
+        xb = np.asarray(x, float)
+        a = Vm @ xb + (0 if self.problem.noise is None else np.abs(Vm) @ np.asarray(self.problem.noise, float))
+        s = np.zeros(self.N + 1)
+        s[0] = max(float(np.max(a - Vm @ xb)), 0.0)
+        for l in range(self.N):
+            nxt = -np.inf * np.ones(Vm.shape[0])
+            for th in box_vertices(np.atleast_1d(lo), np.atleast_1d(hi)):
+                H = self.H0 + np.tensordot(th, self.Hr, axes=1)
+                nxt = np.maximum(nxt, H @ a + Vm @ (mod.B_of(th) @ V[l] + mod.E_of(th)) + d.w_tilde)
+            a = nxt
+            xb = mod.step(xb, K @ xb + V[l], tb)
+            s[l + 1] = max(float(np.max(a - Vm @ xb)), 0.0)
+        return s
