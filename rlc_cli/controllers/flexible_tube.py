@@ -38,7 +38,7 @@ class FlexibleTube(HomotheticTube):
 
     def _build_ht(self) -> None:
         mod, cons, d = self.problem.model, self.problem.constraints, self.design
-        n, m, p, N, K = self.n, self.m_in, self.p, self.N, self.K
+        n, m, p, N = self.n, self.m_in, self.p, self.N
         Vm = d.H_x
         nH = Vm.shape[0]
         self.p_x = cp.Parameter(n, name="x_k")
@@ -46,25 +46,17 @@ class FlexibleTube(HomotheticTube):
         self.p_vert = cp.Parameter((2 ** p, p), name="theta_vertices")
         self.p_uss = cp.Parameter(m, name="u_ss")
         xh, v, al = cp.Variable((N + 1, n)), cp.Variable((N, m)), cp.Variable((N + 1, nH))
-        Lq, Lr, Lp = (np.linalg.cholesky(M).T for M in (self.Q, self.R, self.Pf))
         xr = self.problem.x_ref
         nb = np.zeros(n) if self.problem.noise is None else np.asarray(self.problem.noise, float)
-        cost = 0
-        cs = [xh[0] == self.p_x, Vm @ self.p_x + np.abs(Vm) @ nb <= al[0]]
+        cost, cs = self.cost_model(xh, v)
+        cs.append(Vm @ self.p_x + np.abs(Vm) @ nb <= al[0])
         for l in range(N):
-            uh = K @ xh[l] + v[l]
-            cost += cp.sum_squares(Lq @ (xh[l] - xr)) + cp.sum_squares(Lr @ (uh - self.p_uss))
-            nxt = mod.A0 @ xh[l] + mod.B0 @ uh + mod.E0
-            for r in range(p):
-                nxt = nxt + self.p_th[r] * (mod.A[r] @ xh[l] + mod.B[r] @ uh + mod.E[r])
-            cs.append(xh[l + 1] == nxt)
             cs.append(self.Hc @ al[l] + cons.G @ v[l] <= cons.f)
             for i in range(2 ** p):
                 expr = self.H0 @ al[l] + Vm @ (mod.B0 @ v[l] + mod.E0) + d.w_tilde
                 for r in range(p):
                     expr = expr + self.p_vert[i, r] * (self.Hr[r] @ al[l] + Vm @ (mod.B[r] @ v[l] + mod.E[r]))
                 cs.append(expr <= al[l + 1])
-        cost += cp.sum_squares(Lp @ (xh[N] - xr))
         cs.append(al[N] <= d.a_f + Vm @ xr)
         self.ht = cp.Problem(cp.Minimize(cost), cs)
         if not self.ht.is_dpp():

@@ -58,10 +58,25 @@ class HomotheticTube(LambdaTube):
         al = cp.Variable(N + 1, nonneg=True)
         Acl0 = mod.A0 + mod.B0 @ K
         Aclr = [mod.A[r] + mod.B[r] @ K for r in range(p)]
-        Lq, Lr, Lp = (np.linalg.cholesky(M).T for M in (self.Q, self.R, self.Pf))
         xr = self.problem.x_ref
-        cost, cs = 0, [xh[0] == self.p_x, Hx @ self.p_x - Hx @ z[0] + self.s0 <= al[0]]
+        cost, cs = self.cost_model(xh, v)
+        cs.append(Hx @ self.p_x - Hx @ z[0] + self.s0 <= al[0])
         ones = np.ones((1, nV))
+        for l in range(N):
+            cs.append(cons.F @ z[l] + cons.G @ (K @ z[l] + v[l]) + d.c * al[l] <= cons.f)
+            cs += self._inclusion(l, z, v, al, Acl0, Aclr, V, ones)
+        cs.append(Hx @ (z[N] - xr) + al[N] <= d.a_f)
+        self.ht = cp.Problem(cp.Minimize(cost), cs)
+        if not self.ht.is_dpp():
+            raise RuntimeError("homothetic_tube: the QP is not DPP (it would be rebuilt at every solve)")
+        self.v_xh, self.v_z, self.v_v, self.v_al = xh, z, v, al
+        self.ht_size = (sum(x.size for x in self.ht.variables()), sum(c.size for c in cs))
+
+    def cost_model(self, xh, v):
+        """The quadratic theta_hat cost (2.22-2.23) on x_hat (shared by HT, EHT and FT): (cost, constraints)."""
+        mod, K, p, N, xr = self.problem.model, self.K, self.p, self.N, self.problem.x_ref
+        Lq, Lr, Lp = (np.linalg.cholesky(M).T for M in (self.Q, self.R, self.Pf))
+        cost, cs = 0, [xh[0] == self.p_x]
         for l in range(N):
             uh = K @ xh[l] + v[l]
             cost += cp.sum_squares(Lq @ (xh[l] - xr)) + cp.sum_squares(Lr @ (uh - self.p_uss))
@@ -69,15 +84,7 @@ class HomotheticTube(LambdaTube):
             for r in range(p):
                 nxt = nxt + self.p_th[r] * (mod.A[r] @ xh[l] + mod.B[r] @ uh + mod.E[r])
             cs.append(xh[l + 1] == nxt)
-            cs.append(cons.F @ z[l] + cons.G @ (K @ z[l] + v[l]) + d.c * al[l] <= cons.f)
-            cs += self._inclusion(l, z, v, al, Acl0, Aclr, V, ones)
-        cost += cp.sum_squares(Lp @ (xh[N] - xr))
-        cs.append(Hx @ (z[N] - xr) + al[N] <= d.a_f)
-        self.ht = cp.Problem(cp.Minimize(cost), cs)
-        if not self.ht.is_dpp():
-            raise RuntimeError("homothetic_tube: the QP is not DPP (it would be rebuilt at every solve)")
-        self.v_xh, self.v_z, self.v_v, self.v_al = xh, z, v, al
-        self.ht_size = (sum(x.size for x in self.ht.variables()), sum(c.size for c in cs))
+        return cost + cp.sum_squares(Lp @ (xh[N] - xr)), cs
 
     def _inclusion(self, l, z, v, al, Acl0, Aclr, V, ones) -> list:
         """(c): H_x (A_cl(th^i)(z_l + alpha_l x^j) + B(th^i) v_l + E(th^i) - z_{l+1}) + w_tilde <= alpha_{l+1}, every
