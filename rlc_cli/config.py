@@ -653,6 +653,7 @@ class LambdaTubeCfg(_MPCBase):
     max_facets: Annotated[int, Field(ge=3)] = 200
     hover_input: Literal["rigorous", "relinearised"] = "rigorous"  # spec D.2: Fix 1 (default) | the code's Fix 2
     beta: Literal["online", "offline"] = "online"  # efficient_homothetic: dilation bound over Theta_k | lambda_i
+    form: Literal["vertex", "dual"] = "vertex"  # homothetic_tube: inclusion at the set's vertices | LP dual (2.30)
 
     @model_validator(mode="after")
     def _check(self):

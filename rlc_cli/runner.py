@@ -257,6 +257,13 @@ def preflight(rc: RunConfig, pending: dict | None = None) -> list[str]:
     if np.any(th < problem.theta_lo) or np.any(th > problem.theta_hi):
         raise ConfigError(f"invalid config:\n  uncertainty.prior: Theta_0 does not contain the true theta "
                           f"{np.round(th, 6).tolist()}")
+    needs_vertices = rc.controller.name == "homothetic_tube" or (
+        rc.controller.name == "efficient_homothetic" and getattr(rc.controller, "beta", "") == "online")
+    if needs_vertices and problem.model.n > 4:
+        raise ConfigError(f"invalid config:\n  controller: {rc.controller.name} needs the vertices of X0 online, "
+                          f"enumerated for n <= 4 states only (this model has {problem.model.n}: in 12 dimensions the "
+                          "vertex count explodes, spec B.2); use efficient_homothetic with controller.beta=offline, "
+                          "flexible_tube or lambda_tube")
     if rc.controller.name in TUBE_CONTROLLERS and rc.plant.name == "quadrotor" and rc.controller.lam == "auto":
         raise ConfigError(
             "invalid config:\n  controller.lam: the tube designs on the 12-state direct model are intractable here "
@@ -333,6 +340,7 @@ class _CtlCfg:
     breach_window: int = 1
     hover_input: str = "rigorous"
     beta: str = "online"
+    form: str = "vertex"
 
 
 def build_controller(rc: RunConfig, plant, problem: ControlProblem, cache_dir: Path | None):
@@ -376,7 +384,7 @@ def build_controller(rc: RunConfig, plant, problem: ControlProblem, cache_dir: P
     cfg = _CtlCfg(**base, adapt=c.adapt, mu=rc.uncertainty.lms.mu, mu_policy=rc.uncertainty.lms.policy,
                   rowwise=c.rowwise, rho_mode=c.rho_mode, set_shape=rc.uncertainty.shape,
                   on_breach=rc.uncertainty.on_breach, breach_window=rc.uncertainty.breach_window,
-                  hover_input=c.hover_input, beta=c.beta)
+                  hover_input=c.hover_input, beta=c.beta, form=c.form)
     if c.name == "homothetic_tube":
         from .controllers.homothetic_tube import HomotheticTube
         cls = HomotheticTube

@@ -142,3 +142,45 @@ def test_ht_rejects_the_relinearised_hover_input(tmp_path, monkeypatch):
     monkeypatch.chdir(tmp_path)
     r = CliRunner().invoke(app, ["run", "controller=homothetic_tube", "controller.hover_input=relinearised"])
     assert r.exit_code == 2 and "controller.hover_input" in r.output
+
+
+def test_dual_and_vertex_forms_agree(tmp_path, pair):
+    """The LP-dual form (2.30-2.32) and the vertex form give the same optimum (the cost is strictly convex in v)."""
+    (ctls, pr) = pair
+    rc = compose_config(["controller=homothetic_tube", "controller.form=dual",
+                         f"runner.cache_dir={tmp_path / 'cache'}"])
+    plant, _ = build_plant(rc)
+    dual = build_controller(rc, plant, control_problem(rc, plant), tmp_path / "cache")[0]
+    vert = ctls["homothetic_tube"]
+    assert dual.qp_size[0] > 10 * vert.qp_size[0]  # the multipliers
+    for x, th_hat, lo, hi in CASES:
+        args = (x, np.array([th_hat]), np.array([lo]), np.array([hi]))
+        assert vert.solve_ht(*args)[0] and dual.solve_ht(*args)[0]
+        np.testing.assert_allclose(np.asarray(dual.v_v.value), np.asarray(vert.v_v.value), atol=1e-6)
+        assert dual.ht.value == pytest.approx(vert.ht.value, rel=1e-6, abs=1e-6)
+
+
+@pytest.mark.parametrize("args", [["controller=homothetic_tube"], ["controller=efficient_homothetic"]])
+def test_vertex_methods_refuse_the_12_state_model_at_once(tmp_path, monkeypatch, args):
+    import time
+    monkeypatch.chdir(tmp_path)
+    t0 = time.time()
+    r = CliRunner().invoke(app, ["run", "plant=quadrotor", *args, "controller.lam=0.9", "runner.cache_dir=null"])
+    assert r.exit_code == 2 and "vertices of X0" in r.output and time.time() - t0 < 20, r.output
+
+
+@pytest.mark.parametrize("ctl", ["lambda_tube", "homothetic_tube", "efficient_homothetic", "flexible_tube"])
+def test_four_methods_ten_seeds_mass_without_release(tmp_path, ctl):
+    """Altitude model, disturbances at the vertices of W, mass_drop without release, 10 seeds: zero violations,
+    zero infeasible solves, theta_true always in the set; also robust (adapt=false) for one seed."""
+    from rlc_cli.analysis.reproduce import run_all
+    jobs = [([f"controller={ctl}", f"seed={s}", "plant.disturbance=vertex", "scenario=mass_drop", "runner.steps=60",
+              "logging.rerun=false", "logging.print_summary=false", f"runner.cache_dir={tmp_path / 'cache'}"],
+             tmp_path / f"s{s}") for s in range(10)]
+    jobs.append(([f"controller={ctl}", "controller.adapt=false", "seed=0", "plant.disturbance=vertex",
+                  "runner.steps=60", "logging.rerun=false", "logging.print_summary=false",
+                  f"runner.cache_dir={tmp_path / 'cache'}"], tmp_path / "robust"))
+    import json
+    for d in run_all(jobs, 2):
+        s = json.loads((d / "summary.json").read_text())
+        assert s["violations"] == 0 and s["infeasible"] == 0 and s["consistency_losses"] == 0, (d, s["first_breach"])

@@ -30,6 +30,7 @@ class EfficientHomothetic(HomotheticTube):
         super().__init__(problem, cfg, design)
 
     def _build_extra(self) -> None:
+        super()._build_extra()
         self.p_beta = cp.Parameter(self.design.H_x.shape[0], nonneg=True, name="beta")
         self.p_beta.value = np.asarray(self.design.lam_rows, float)
 

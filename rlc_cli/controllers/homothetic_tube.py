@@ -87,6 +87,32 @@ class HomotheticTube(LambdaTube):
         return cost + cp.sum_squares(Lp @ (xh[N] - xr)), cs
 
     def _inclusion(self, l, z, v, al, Acl0, Aclr, V, ones) -> list:
+        """(c) in the configured form (`controller.form`): vertex (default) or the LP-dual (2.30-2.32)."""
+        if getattr(self.cfg, "form", "vertex") == "dual":
+            return self._inclusion_dual(l, z, v, al, Acl0, Aclr, V)
+        return self._inclusion_vertex(l, z, v, al, Acl0, Aclr, V, ones)
+
+    def _inclusion_dual(self, l, z, v, al, Acl0, Aclr, V) -> list:
+        """(c), dual form: per vertex x^j of X0 a multiplier Lambda^j_l >= 0 (n_H x 2p) with
+        Lambda^j_l H_theta = H_x D(x^j_l, u^j_l) and Lambda^j_l h_k + H_x d^j_l - alpha_{l+1} 1 <= -w_tilde,
+        x^j_l = z_l + alpha_l x^j, the exact LP dual of max over Theta_k = {H_theta th <= h_k} (H_theta = [I; -I])."""
+        mod, d, p, K = self.problem.model, self.design, self.p, self.K
+        Hx = d.H_x
+        nH = Hx.shape[0]
+        Ht = np.vstack([np.eye(p), -np.eye(p)])
+        out = []
+        for xj in V:
+            lam = cp.Variable((nH, 2 * p), nonneg=True)
+            xl = z[l] + al[l] * xj
+            ul = K @ xl + v[l]
+            HD = cp.hstack([cp.reshape(Hx @ (mod.A[r] @ xl + mod.B[r] @ ul + mod.E[r]), (nH, 1), order="C")
+                            for r in range(p)])
+            out.append(lam @ Ht == HD)
+            dj = mod.A0 @ xl + mod.B0 @ ul + mod.E0 - z[l + 1]
+            out.append(lam @ self.p_h + Hx @ dj - al[l + 1] <= -d.w_tilde)
+        return out
+
+    def _inclusion_vertex(self, l, z, v, al, Acl0, Aclr, V, ones) -> list:
         """(c): H_x (A_cl(th^i)(z_l + alpha_l x^j) + B(th^i) v_l + E(th^i) - z_{l+1}) + w_tilde <= alpha_{l+1}, every
         vertex th^i of Theta_k (the parameter `theta_vertices`) and x^j of X0."""
         mod, d, p = self.problem.model, self.design, self.p
@@ -105,7 +131,9 @@ class HomotheticTube(LambdaTube):
         return out
 
     def _build_extra(self) -> None:
-        """Parameters a subclass needs before the QP is built (none for HT)."""
+        """Parameters a subclass needs before the QP is built (HT: the set's H_theta theta <= h_k for the dual form)."""
+        p = self.p
+        self.p_h = cp.Parameter(2 * p, name="h_theta")  # Theta_k = {[I; -I] theta <= [hi; -lo]}
 
     def _set_extra(self, lo, hi) -> None:
         """Online parameters beyond the set's vertices (none for HT)."""
@@ -120,6 +148,8 @@ class HomotheticTube(LambdaTube):
         self.p_th.value = np.atleast_1d(np.asarray(theta_hat, float))
         self.p_vert.value = box_vertices(np.atleast_1d(lo), np.atleast_1d(hi)).reshape(2 ** self.p, self.p)
         self.p_uss.value = np.atleast_1d(self.problem.model.steady_input(theta_hat, self.problem.x_ref))
+        if hasattr(self, "p_h"):
+            self.p_h.value = np.concatenate([np.atleast_1d(hi), -np.atleast_1d(lo)]).astype(float)
         self._set_extra(lo, hi)
         t0 = time.perf_counter()
         try:

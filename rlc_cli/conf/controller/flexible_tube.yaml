@@ -15,3 +15,4 @@ solver:
   max_iter: 200
 hover_input: rigorous   # the flexible tube supports the rigorous form only
 beta: online           # used by efficient_homothetic only
+form: vertex           # used by homothetic_tube only

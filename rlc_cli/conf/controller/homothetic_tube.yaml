@@ -15,3 +15,4 @@ solver:
   max_iter: 200
 hover_input: rigorous   # the homothetic tube supports the rigorous form only
 beta: online           # used by efficient_homothetic only
+form: vertex           # vertex (exact at the vertices of Theta_k, default) | dual (the LP-dual multipliers of (2.30)); same optimum
