@@ -31,6 +31,7 @@ bench: install          ## per-step timings, ratios against a baseline measured 
 	$(BIN)/python benchmarks/bench_step.py
 	$(BIN)/python benchmarks/bench_sweep.py
 	$(BIN)/python benchmarks/bench_learning.py
+	$(BIN)/python benchmarks/bench_methods.py
 
 lint: install
 	$(BIN)/python -m ruff check rlc_cli tests benchmarks

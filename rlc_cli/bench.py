@@ -234,3 +234,80 @@ def run_learning_bench(out_dir: Path | None = None, quiet: bool = False) -> dict
               f"{r['piqp_direct_ms']['median']:.3f} ms: ratio {r['ratio_cvxpy_to_direct']:.1f}")
         print(f"saved {res['path']}")
     return res
+
+
+PARAM_PLANTS = {  # n_theta -> overrides of a linear plant with that many parameters (tests/test_extending.py's family)
+    1: ["plant=linear", "plant.A0=[[1,0.1],[0,0.95]]", "plant.A=[[[0,0],[0,0.03]]]", "plant.B0=[[0],[0.1]]",
+        "plant.B=[[[0],[0]]]", "plant.E=[[0,0]]", "plant.theta_true=[0.5]", "plant.prior_lower=[-1]",
+        "plant.prior_upper=[1]", "plant.w_max=[0.005,0.005]", "plant.x_max=[5,2]", "plant.u_max=[2]",
+        "plant.x0=[0.5,0]", "uncertainty.shape=box", "scenario=none"],
+    2: ["plant=linear", "plant.A0=[[1,0.1],[0,0.95]]", "plant.A=[[[0,0],[0,0.03]],[[0,0],[0,0]]]",
+        "plant.B0=[[0],[0.1]]", "plant.B=[[[0],[0]],[[0],[0.02]]]", "plant.E=[[0,0],[0,0]]",
+        "plant.theta_true=[0.5,-0.3]", "plant.prior_lower=[-1,-1]", "plant.prior_upper=[1,1]",
+        "plant.w_max=[0.005,0.005]", "plant.x_max=[5,2]", "plant.u_max=[2]", "plant.x0=[0.5,0]",
+        "uncertainty.shape=box", "scenario=none"],
+    3: ["plant=linear", "plant.A0=[[1,0.1],[0,0.95]]", "plant.A=[[[0,0],[0,0.03]],[[0,0],[0,0]],[[0,0],[0,0]]]",
+        "plant.B0=[[0],[0.1]]", "plant.B=[[[0],[0]],[[0],[0.02]],[[0],[0]]]", "plant.E=[[0,0],[0,0],[0,0.01]]",
+        "plant.theta_true=[0.5,-0.3,0.4]", "plant.prior_lower=[-1,-1,-1]", "plant.prior_upper=[1,1,1]",
+        "plant.w_max=[0.005,0.005]", "plant.x_max=[5,2]", "plant.u_max=[2]", "plant.x0=[0.5,0]",
+        "uncertainty.shape=box", "scenario=none"],
+}
+METHODS = ("lambda_tube", "efficient_homothetic", "flexible_tube", "homothetic_tube")
+
+
+def run_methods_bench(steps: int = 60, out_dir: Path | None = None, quiet: bool = False) -> dict:
+    """Issue 4's benchmark: every tube method's closed-loop step time (learning + QP, median/p95) on the altitude
+    model with N = 20, against the hand-assembled PIQP nominal MPC of the same horizon measured in the same run and
+    on the same states (the LC closed loop's), with variable/row counts; and the step time against N in {10, 20, 40}
+    and n_theta in {1, 2, 3} (a linear plant family). The 12-state model is not tractable for these methods here
+    (see docs/design-notes.md)."""
+    from .runner import build_controller, build_plant, control_problem, run_experiment
+    res: dict = {"host": platform.node(), "python": platform.python_version(), "when": datetime.now().isoformat(),
+                 "steps": steps, "cases": []}
+    import tempfile
+
+    def case(over, label):
+        rc0 = _compose([*over, "controller=lambda_tube", "logging.rerun=false", "logging.parquet=false",
+                        f"runner.steps={steps}", "runner.cache_dir=runs/.cache"])
+        rows: list = []
+        with tempfile.TemporaryDirectory() as td:
+            run_experiment(rc0, Path(td), quiet=True, trace=rows)
+        states = [np.array([r[k] for k in r if k.startswith("x_")]) for r in rows]
+        out = {"case": label}
+        for name in ("nominal_mpc", *METHODS):
+            rc = _compose([*over, f"controller={name}", "runner.cache_dir=runs/.cache"])
+            plant, _ = build_plant(rc)
+            pr = control_problem(rc, plant)
+            try:
+                ctl, _, _ = build_controller(rc, plant, pr, Path("runs/.cache"))
+            except Exception as e:  # noqa: BLE001 - a method that cannot be built is reported, not fatal
+                out[name] = {"error": f"{type(e).__name__}: {e}"[:200]}
+                continue
+            ctl.reset(states[0], 0)
+            ms, solved = [], 0
+            for x in states:
+                t0 = time.perf_counter()
+                dec = ctl.step(0, x)
+                ms.append((time.perf_counter() - t0) * 1e3)
+                solved += bool(dec.info.get("solved", True))
+            size = getattr(ctl, "qp_size", None) or list(ctl.qp.size)
+            out[name] = {**_stats(ms[5:]), "solved": solved, "qp_size": list(size)}
+        base = out["nominal_mpc"]["median"]
+        for name in METHODS:
+            if "median" in out[name]:
+                out[name]["ratio_to_nominal"] = out[name]["median"] / base
+        res["cases"].append(out)
+        if not quiet:
+            print(f"{label}: nominal {base:.3f} ms; " + ", ".join(
+                f"{m} {out[m]['median']:.3f} ms (x{out[m]['ratio_to_nominal']:.1f}, {out[m]['qp_size'][0]}x"
+                f"{out[m]['qp_size'][1]})" if "median" in out[m] else f"{m}: {out[m]['error']}" for m in METHODS),
+                flush=True)
+    case([], "altitude N=20")
+    for N in (10, 40):
+        case([f"controller.horizon={N}"], f"altitude N={N}")
+    for p in (1, 2, 3):
+        case(PARAM_PLANTS[p], f"linear n_theta={p} N=20")
+    _save(res, out_dir, "methods")
+    if not quiet:
+        print(f"saved {res['path']}")
+    return res
