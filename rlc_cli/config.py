@@ -654,6 +654,7 @@ class LambdaTubeCfg(_MPCBase):
     hover_input: Literal["rigorous", "relinearised"] = "rigorous"  # spec D.2: Fix 1 (default) | the code's Fix 2
     beta: Literal["online", "offline"] = "online"  # efficient_homothetic: dilation bound over Theta_k | lambda_i
     form: Literal["vertex", "dual"] = "vertex"  # homothetic_tube: inclusion at the set's vertices | LP dual (2.30)
+    cost: Literal["quadratic", "minmax"] = "quadratic"  # flexible_tube: theta_hat quadratic | min-max LP ([2])
 
     @model_validator(mode="after")
     def _check(self):
@@ -662,6 +663,8 @@ class LambdaTubeCfg(_MPCBase):
                              "needs the closed loop to contract faster than lambda")
         if self.name == "robust_tube" and self.adapt:
             raise ValueError("adapt: robust_tube is lambda_tube without learning, adapt must be false")
+        if self.cost == "minmax" and self.name != "flexible_tube":
+            raise ValueError(f"cost: the min-max cost is the flexible tube's; {self.name} uses the quadratic cost")
         if self.name in ("homothetic_tube", "efficient_homothetic", "flexible_tube") and \
                 self.hover_input != "rigorous":
             raise ValueError("hover_input: the homothetic tube supports the rigorous (absolute-thrust) form only")

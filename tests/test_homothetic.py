@@ -184,3 +184,31 @@ def test_four_methods_ten_seeds_mass_without_release(tmp_path, ctl):
     for d in run_all(jobs, 2):
         s = json.loads((d / "summary.json").read_text())
         assert s["violations"] == 0 and s["infeasible"] == 0 and s["consistency_losses"] == 0, (d, s["first_breach"])
+
+
+def test_flexible_tube_minmax_cost(tmp_path, monkeypatch):
+    """FT with the min-max (LP) cost: the LP's epigraph bounds the worst stage cost over every cross-section (checked
+    on the vertices), and the closed loop keeps the constraints; cost=minmax is refused for the other methods."""
+    from rlc_cli.core.polytope import Polytope
+    rc = compose_config(["controller=flexible_tube", "controller.cost=minmax", f"runner.cache_dir={tmp_path / 'c'}"])
+    plant, _ = build_plant(rc)
+    pr = control_problem(rc, plant)
+    ft = build_controller(rc, plant, pr, tmp_path / "c")[0]
+    x = np.array([0.4, 0.0])
+    ok, status, _ = ft.solve_ht(x, np.array([31.0]), np.array([27.03]), np.array([37.03]))
+    assert ok, status
+    t_var = next(v for v in ft.ht.variables() if v.shape == (ft.N + 1,) and v is not ft.v_al)
+    SQ = np.sqrt(np.diag(ft.Q))
+    A = np.asarray(ft.v_al.value)
+    for l in range(ft.N + 1):
+        worst = max(float(np.max(np.abs(SQ * (xv - pr.x_ref)))) for xv in Polytope(ft.design.H_x, A[l]).vertices())
+        assert worst <= float(t_var.value[l]) + 1e-6
+    for seed in range(3):
+        rc = compose_config(["controller=flexible_tube", "controller.cost=minmax", f"seed={seed}",
+                             "plant.disturbance=vertex", "runner.steps=60", "logging.rerun=false",
+                             f"runner.cache_dir={tmp_path / 'c'}"])
+        s = run_experiment(rc, tmp_path / f"mm{seed}", quiet=True)
+        assert s["violations"] == 0 and s["infeasible"] == 0 and s["consistency_losses"] == 0
+    monkeypatch.chdir(tmp_path)
+    r = CliRunner().invoke(app, ["run", "controller=lambda_tube", "controller.cost=minmax"])
+    assert r.exit_code == 2 and "controller.cost" in r.output

@@ -12,8 +12,9 @@ H(th) V = V A_cl(th), and H_c >= 0 with H_c V = F + G K. With u = K x + v, for e
          alpha_N <= a_f 1 + V x_ref                                            (terminal: inside x_ref + a_f X0)
 
 The inclusion is sufficient (not exact: the multipliers are fixed offline), so FT sits between HT and LC in
-conservatism (spec C.5). Cost: the quadratic (theta_hat) cost the thesis uses for its comparison; the min-max (LP)
-cost of [2] is not implemented. Learning is the LC tube's. Built once (cvxpy DPP, PIQP).
+conservatism (spec C.5). Cost (`controller.cost`): `quadratic` (default), the theta_hat cost the thesis uses for its
+comparison, or `minmax`, the worst-case piecewise-linear cost of [2] (an LP, see `minmax_cost`). Learning is the LC
+tube's. Built once (cvxpy DPP, PIQP).
 """
 
 from __future__ import annotations
@@ -48,7 +49,10 @@ class FlexibleTube(HomotheticTube):
         xh, v, al = cp.Variable((N + 1, n)), cp.Variable((N, m)), cp.Variable((N + 1, nH))
         xr = self.problem.x_ref
         nb = np.zeros(n) if self.problem.noise is None else np.asarray(self.problem.noise, float)
-        cost, cs = self.cost_model(xh, v)
+        cost, cs = self.cost_model(xh, v)  # x_hat under th_hat (the cost, or with min-max the drawn prediction)
+        if getattr(self.cfg, "cost", "quadratic") == "minmax":
+            cost, extra = self.minmax_cost(al, v)
+            cs += extra
         cs.append(Vm @ self.p_x + np.abs(Vm) @ nb <= al[0])
         for l in range(N):
             cs.append(self.Hc @ al[l] + cons.G @ v[l] <= cons.f)
@@ -64,6 +68,31 @@ class FlexibleTube(HomotheticTube):
         self.v_xh, self.v_v, self.v_al = xh, v, al
         self.v_z = xh  # the plan drawn in the recording: the x_hat trajectory (FT has no tube centre)
         self.ht_size = (sum(x.size for x in self.ht.variables()), sum(c.size for c in cs))
+
+    def minmax_cost(self, al, v):
+        """Min-max (LP) cost of [2] (thesis eq. 2.24, spec C.3 option 2): the worst case over the tube of the
+        piecewise-linear stage cost max{Q_pl (x - x_ref)} + max{R_pl (u - u_ss)} with Q_pl = [S_Q; -S_Q],
+        S_Q = diag(sqrt(diag Q)) (so the stage cost is ||S_Q (x - x_ref)||_inf) and R_pl likewise from R, bounded by
+        offline multipliers H_Q V = Q_pl, H_RK V = R_pl K (>= 0):
+            t_l >= H_Q alpha_l - Q_pl x_ref,   r_l >= H_RK alpha_l + R_pl (v_l - u_ss),
+            J = sum_l (t_l + r_l) + gamma t_N,   gamma = 1/(1 - lambda)
+        (gamma is a PROPOSED terminal weight: the geometric tail of a lambda-contracting cost, no proof here).
+        Returns (cost, constraints)."""
+        from ..core.design import constraint_multipliers
+        d, xr, K, N = self.design, self.problem.x_ref, self.K, self.N
+        SQ = np.diag(np.sqrt(np.diag(self.Q)))
+        SR = np.diag(np.sqrt(np.diag(self.R)))
+        Qpl, Rpl = np.vstack([SQ, -SQ]), np.vstack([SR, -SR])
+        HQ = constraint_multipliers(d.H_x, Qpl)
+        HRK = constraint_multipliers(d.H_x, Rpl @ K)
+        t, r = cp.Variable(N + 1), cp.Variable(N)
+        cs = []
+        for l in range(N + 1):
+            cs.append(t[l] >= HQ @ al[l] - Qpl @ xr)
+        for l in range(N):
+            cs.append(r[l] >= HRK @ al[l] + Rpl @ (v[l] - self.p_uss))
+        gamma = 1.0 / (1.0 - d.lam)
+        return cp.sum(t[:N]) + cp.sum(r) + gamma * t[N], cs
 
     def tightest_tube(self, x, Z, V, lo, hi) -> np.ndarray:
         """A scalar size per step for the tables: the tube {V x <= alpha_l} of the plan fits in x_bar_l + s_l X0

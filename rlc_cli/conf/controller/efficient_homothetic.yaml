@@ -16,3 +16,4 @@ solver:
 hover_input: rigorous   # the homothetic tubes support the rigorous form only
 beta: online           # online: max over the vertices of Theta_k of the X0 contraction (default) | offline: lambda_i over Theta_0
 form: vertex           # used by homothetic_tube only
+cost: quadratic        # minmax is for flexible_tube only

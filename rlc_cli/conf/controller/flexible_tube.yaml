@@ -1,5 +1,5 @@
 name: flexible_tube
-description: "Flexible tube RAMPC (Lu & Cannon): per-facet tube offsets with offline multipliers H(theta), H_c; quadratic cost"
+description: "Flexible tube RAMPC (Lu & Cannon): per-facet tube offsets with offline multipliers H(theta), H_c; quadratic or min-max cost"
 horizon: 20
 Q: null            # null: the plant's cost weights
 R: null
@@ -16,3 +16,4 @@ solver:
 hover_input: rigorous   # the flexible tube supports the rigorous form only
 beta: online           # used by efficient_homothetic only
 form: vertex           # used by homothetic_tube only
+cost: quadratic        # quadratic (theta_hat cost, default) | minmax (the worst-case piecewise-linear LP cost of Lu & Cannon)

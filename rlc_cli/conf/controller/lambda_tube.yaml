@@ -16,3 +16,4 @@ solver:
 hover_input: rigorous   # rigorous (absolute thrust in the tube, spec D.2 Fix 1) | relinearised (the flight code's Fix 2: deviation from u_ss(theta_bar); the hover-thrust uncertainty is in no set, no guarantee)
 beta: online           # used by efficient_homothetic only
 form: vertex           # used by homothetic_tube only
+cost: quadratic        # minmax is for flexible_tube only
