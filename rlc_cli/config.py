@@ -655,6 +655,7 @@ class LambdaTubeCfg(_MPCBase):
     beta: Literal["online", "offline"] = "online"  # efficient_homothetic: dilation bound over Theta_k | lambda_i
     form: Literal["vertex", "dual"] = "vertex"  # homothetic_tube: inclusion at the set's vertices | LP dual (2.30)
     cost: Literal["quadratic", "minmax"] = "quadratic"  # flexible_tube: theta_hat quadratic | min-max LP ([2])
+    reading: Literal["split", "nominal_centre"] = "split"  # efficient_homothetic: spec C.4's two readings of sec. 2.8
 
     @model_validator(mode="after")
     def _check(self):

@@ -342,6 +342,7 @@ class _CtlCfg:
     beta: str = "online"
     form: str = "vertex"
     cost: str = "quadratic"
+    reading: str = "split"
 
 
 def build_controller(rc: RunConfig, plant, problem: ControlProblem, cache_dir: Path | None):
@@ -385,7 +386,7 @@ def build_controller(rc: RunConfig, plant, problem: ControlProblem, cache_dir: P
     cfg = _CtlCfg(**base, adapt=c.adapt, mu=rc.uncertainty.lms.mu, mu_policy=rc.uncertainty.lms.policy,
                   rowwise=c.rowwise, rho_mode=c.rho_mode, set_shape=rc.uncertainty.shape,
                   on_breach=rc.uncertainty.on_breach, breach_window=rc.uncertainty.breach_window,
-                  hover_input=c.hover_input, beta=c.beta, form=c.form, cost=c.cost)
+                  hover_input=c.hover_input, beta=c.beta, form=c.form, cost=c.cost, reading=c.reading)
     if c.name == "homothetic_tube":
         from .controllers.homothetic_tube import HomotheticTube
         cls = HomotheticTube

@@ -212,3 +212,27 @@ def test_flexible_tube_minmax_cost(tmp_path, monkeypatch):
     monkeypatch.chdir(tmp_path)
     r = CliRunner().invoke(app, ["run", "controller=lambda_tube", "controller.cost=minmax"])
     assert r.exit_code == 2 and "controller.cost" in r.output
+
+
+def test_eht_nominal_centre_reading_is_the_lc_tube(tmp_path):
+    """spec C.4's second reading of sec. 2.8 (centre = th_bar-nominal trajectory, lambda constant) is the LC tube with
+    row-wise constants: the same optimum at every case."""
+    cache = tmp_path / "c"
+    built = {}
+    for key, over in (("eht", ["controller=efficient_homothetic", "controller.reading=nominal_centre"]),
+                      ("lc", ["controller=lambda_tube", "controller.rowwise=true", "controller.rho_mode=lambda"])):
+        rc = compose_config([*over, f"runner.cache_dir={cache}"])
+        plant, _ = build_plant(rc)
+        pr = control_problem(rc, plant)
+        built[key] = build_controller(rc, plant, pr, cache)[0]
+    eht, lc = built["eht"], built["lc"]
+    for x, th_hat, lo, hi in CASES:
+        lo_a, hi_a, th = np.array([lo]), np.array([hi]), np.array([th_hat])
+        res = lc.qp.solve(lc.params_for(x, th, 0.5 * (lo_a + hi_a), hi_a - lo_a))
+        ok, status, _ = eht.solve_ht(x, th, lo_a, hi_a)
+        assert res.solved and ok, status
+        uss = pr.model.steady_input(th, pr.x_ref)
+        J_lc = _cost(lc, pr, res.z[lc.i_xh:lc.i_xb].reshape(lc.N + 1, lc.n),
+                     res.z[lc.i_v:lc.i_s].reshape(lc.N, lc.m_in), uss)
+        J_e = _cost(eht, pr, np.asarray(eht.v_xh.value), np.asarray(eht.v_v.value), uss)
+        assert J_e == pytest.approx(J_lc, rel=1e-5, abs=1e-6)

@@ -11,6 +11,11 @@ beta_i(Theta_k) = max over the vertices of Theta_k of max_{x in X0} [H_x]_i A_cl
 from the X0 vertices; a Parameter of the QP). Everything else (cost, constraints, initial and terminal sets,
 learning) is HT's (homothetic_tube.py). Ordering (same X0, K, data; spec C.4): HT <= EHT(online) <= EHT(offline)
 <= LC, since the nominal successor z_{l+1} = x_bar_{l+1} reproduces an LC-feasible plan. Rows per step: n_H 2^p.
+
+`reading` selects between the two readings of the lost sec. 2.8 that spec C.4 leaves open: `split` (default, the
+reconstruction above, free centre) and `nominal_centre` (the homothetic tube flown in the code: the centre is the
+th_bar-nominal trajectory z_0 = x_k, z_{l+1} = A(th_bar) z_l + B(th_bar)(K z_l + v_l) + E(th_bar), scalar dilation,
+beta = lambda_i constant), which is the LC tube with row-wise constants.
 """
 
 from __future__ import annotations
@@ -26,13 +31,15 @@ class EfficientHomothetic(HomotheticTube):
     name = "efficient_homothetic"
 
     def __init__(self, problem, cfg, design):
-        self.beta_mode = getattr(cfg, "beta", "online")
+        self.reading = getattr(cfg, "reading", "split")
+        self.beta_mode = "offline" if self.reading == "nominal_centre" else getattr(cfg, "beta", "online")
         super().__init__(problem, cfg, design)
 
     def _build_extra(self) -> None:
         super()._build_extra()
         self.p_beta = cp.Parameter(self.design.H_x.shape[0], nonneg=True, name="beta")
         self.p_beta.value = np.asarray(self.design.lam_rows, float)
+        self.p_tb = cp.Parameter(self.p, name="theta_bar")  # the nominal centre's parameter (reading nominal_centre)
 
     def beta(self, lo, hi) -> np.ndarray:
         d = self.design
@@ -46,6 +53,7 @@ class EfficientHomothetic(HomotheticTube):
 
     def _set_extra(self, lo, hi) -> None:
         self.p_beta.value = self.beta(lo, hi)
+        self.p_tb.value = 0.5 * (np.atleast_1d(lo) + np.atleast_1d(hi)).astype(float)
 
     def _inclusion(self, l, z, v, al, Acl0, Aclr, V, ones) -> list:
         mod, d, p = self.problem.model, self.design, self.p
@@ -56,6 +64,14 @@ class EfficientHomothetic(HomotheticTube):
             for r in range(p):
                 expr = expr + self.p_vert[i, r] * (Hx @ (Aclr[r] @ z[l] + mod.B[r] @ v[l] + mod.E[r]))
             out.append(expr <= al[l + 1])
+        if self.reading == "nominal_centre":  # the centre is the th_bar-nominal trajectory (the code's reading)
+            u = self.K @ z[l] + v[l]
+            nxt = mod.A0 @ z[l] + mod.B0 @ u + mod.E0
+            for r in range(p):
+                nxt = nxt + self.p_tb[r] * (mod.A[r] @ z[l] + mod.B[r] @ u + mod.E[r])
+            out.append(z[l + 1] == nxt)
+            if l == 0:
+                out.append(z[0] == self.p_x)
         return out
 
     def tightest_tube(self, x, Z, V, lo, hi) -> np.ndarray:

@@ -17,3 +17,4 @@ hover_input: rigorous   # the flexible tube supports the rigorous form only
 beta: online           # used by efficient_homothetic only
 form: vertex           # used by homothetic_tube only
 cost: quadratic        # quadratic (theta_hat cost, default) | minmax (the worst-case piecewise-linear LP cost of Lu & Cannon)
+reading: split         # used by efficient_homothetic only

@@ -17,3 +17,4 @@ hover_input: rigorous   # the homothetic tube supports the rigorous form only
 beta: online           # used by efficient_homothetic only
 form: vertex           # vertex (exact at the vertices of Theta_k, default) | dual (the LP-dual multipliers of (2.30)); same optimum
 cost: quadratic        # minmax is for flexible_tube only
+reading: split         # used by efficient_homothetic only

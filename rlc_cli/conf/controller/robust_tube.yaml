@@ -17,3 +17,4 @@ hover_input: rigorous   # rigorous (absolute thrust in the tube, spec D.2 Fix 1)
 beta: online           # used by efficient_homothetic only
 form: vertex           # used by homothetic_tube only
 cost: quadratic        # minmax is for flexible_tube only
+reading: split         # used by efficient_homothetic only
