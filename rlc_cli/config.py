@@ -841,6 +841,7 @@ class LoggingCfg(_M):
     rerun: bool = True
     rerun_horizon: bool = True  # log the predicted tube/trajectory every step
     rerun_tube_every: Annotated[int, Field(ge=1)] = 5  # the tube along the horizon (bar chart) every k-th step
+    tube_states: Optional[tuple[str, str]] = None  # two state names: the tube cross-sections drawn as 2D polygons
     print_summary: bool = True
 
 

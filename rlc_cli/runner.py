@@ -506,7 +506,8 @@ def _loop(rc: RunConfig, run_dir: Path, run_id: str, meta: dict, meta_path: Path
                             rotors=getattr(plant, "rotors", None),
                             full_state_names=full_sn if project is not None else None,
                             pred_axes={ax: sn.index(nm) for ax, nm in enumerate(("x", "y", "z")) if nm in sn} or None,
-                            tube_support=_tube_support(design, sn))
+                            tube_support=_tube_support(design, sn),
+                            tube_plane=_tube_plane(rc, design, sn))
         if hasattr(plant, "pose"):
             iz = sn.index("z") if "z" in sn else 0  # the altitude: the reference point and the limit lines
             rr_sink.static_world(float(problem.x_ref[iz]), float(lo[iz]), float(hi[iz]))
@@ -684,6 +685,19 @@ def _loop(rc: RunConfig, run_dir: Path, run_id: str, meta: dict, meta_path: Path
             sinks.remove(rr_sink)
             meta["recording_merge"] = merge_recordings([rrd_prev, rrd], rrd)
     return summary
+
+
+def _tube_plane(rc, design, state_names):
+    """`logging.tube_states`: (indices of the two states, the X0 vertices projected on them) for drawing the planned
+    cross-sections x_l + s_l X0 as polygons; None without the option or without X0 vertices."""
+    names = rc.logging.tube_states
+    if not names or design is None or design.vertices is None or len(design.vertices) == 0:
+        return None
+    from scipy.spatial import ConvexHull
+    idx = [state_names.index(nm) for nm in names]
+    P = np.asarray(design.vertices, float)[:, idx]
+    hull = ConvexHull(P)
+    return idx, P[hull.vertices]
 
 
 def _tube_support(design, state_names) -> dict:

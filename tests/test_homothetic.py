@@ -236,3 +236,21 @@ def test_eht_nominal_centre_reading_is_the_lc_tube(tmp_path):
                      res.z[lc.i_v:lc.i_s].reshape(lc.N, lc.m_in), uss)
         J_e = _cost(eht, pr, np.asarray(eht.v_xh.value), np.asarray(eht.v_v.value), uss)
         assert J_e == pytest.approx(J_lc, rel=1e-5, abs=1e-6)
+
+
+@pytest.mark.parametrize("ctl", ["lambda_tube", "homothetic_tube", "flexible_tube"])
+def test_recording_draws_the_cross_sections_in_the_chosen_plane(tmp_path, ctl):
+    import rerun as rr
+    rc = compose_config([f"controller={ctl}", "runner.steps=12", "logging.tube_states=[z,z_dot]",
+                         "logging.rerun_tube_every=4", f"runner.cache_dir={tmp_path / 'c'}"])
+    run_experiment(rc, tmp_path / "run", quiet=True)
+    store = rr.chunk.RrdReader(str(tmp_path / "run" / "recording.rrd")).stream().collect()
+    df = store.reader(index="step", contents="/tube/sections").to_pandas()
+    col = "/tube/sections:LineStrips2D:strips"
+    assert col in df.columns
+    secs = df.dropna(subset=[col]).sort_values("step")
+    assert list(secs["step"]) == [0, 4, 8]
+    strips = secs[col].iloc[0]
+    assert len(strips) == 21  # one closed polygon per cross-section of the horizon (N = 20)
+    first = np.asarray([np.asarray(p_, float) for p_ in strips[0]])
+    assert first.shape[1] == 2 and np.allclose(first[0], first[-1])

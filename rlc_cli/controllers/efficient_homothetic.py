@@ -89,4 +89,5 @@ class EfficientHomothetic(HomotheticTube):
             worst = max(float(np.max(d.H_x @ (mod.step(Zc[l], K @ Zc[l] + V[l], th) - Zc[l + 1]) + beta * a[l]
                                      + d.w_tilde)) for th in thv)
             a[l + 1] = max(worst, 0.0)
+        self._tube_centres = Zc
         return a

@@ -105,6 +105,7 @@ class FlexibleTube(HomotheticTube):
         a = Vm @ xb + (0 if self.problem.noise is None else np.abs(Vm) @ np.asarray(self.problem.noise, float))
         s = np.zeros(self.N + 1)
         s[0] = max(float(np.max(a - Vm @ xb)), 0.0)
+        centres = [xb.copy()]
         for l in range(self.N):
             nxt = -np.inf * np.ones(Vm.shape[0])
             for th in box_vertices(np.atleast_1d(lo), np.atleast_1d(hi)):
@@ -113,4 +114,6 @@ class FlexibleTube(HomotheticTube):
             a = nxt
             xb = mod.step(xb, K @ xb + V[l], tb)
             s[l + 1] = max(float(np.max(a - Vm @ xb)), 0.0)
+            centres.append(xb.copy())
+        self._tube_centres = np.array(centres)
         return s

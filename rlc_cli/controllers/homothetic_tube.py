@@ -173,6 +173,7 @@ class HomotheticTube(LambdaTube):
         Z[0] = np.asarray(x, float)
         for l in range(self.N):
             Z[l + 1] = mod.step(Z[l], K @ Z[l] + V[l], tb)
+        self._tube_centres = Z
         a = np.zeros(self.N + 1)
         a[0] = self.s0
         for l in range(self.N):
@@ -198,7 +199,7 @@ class HomotheticTube(LambdaTube):
             u = self.K @ x + V[0]
             self._last_v, self._shift = V, 0
             info["tube_s"] = self.tightest_tube(x, np.asarray(self.v_z.value), V, st.lo, st.hi)
-            info["x_pred"] = np.asarray(self.v_z.value, float).copy()
+            info["x_pred"] = self._tube_centres.copy()  # the centres of the reported tube (the nominal plan)
         else:
             u = self.fallback_input(x, st)
             info["tube_s"] = np.full(self.N + 1, np.nan)

@@ -30,7 +30,7 @@ class RerunSink:
     def __init__(self, path: Path, run_id: str, state_names, input_names, param_names, x_bounds, u_bounds,
                  x_ref, properties: dict, log_horizon: bool = True, deterministic: bool = False, pose=None,
                  tube_every: int = 5, extra_paths: dict | None = None, rotors=None, full_state_names=None,
-                 pred_axes: dict | None = None, tube_support: dict | None = None):
+                 pred_axes: dict | None = None, tube_support: dict | None = None, tube_plane=None):
         self.rec = rr.RecordingStream(application_id="rlc", recording_id=run_id, send_properties=not deterministic)
         if deterministic:
             self.rec.set_log_time_enabled(False)
@@ -50,6 +50,7 @@ class RerunSink:
         # tube cross-sections: controller state index -> (support of X0 below, above) along that state
         self.tube_support = dict(tube_support or {})
         self._path: list = []
+        self.tube_plane = tube_plane  # (state indices (2,), X0's projected hull vertices) or None
         self._iter_series: set[str] = set()
         self._vis_roots: list[str] = []  # 2D views of a controller's per-iteration geometry (added when it arrives)
         self.x_ref = np.asarray(x_ref, float)
@@ -105,6 +106,8 @@ class RerunSink:
                 if self.pose is not None else rrb.TextLogView(origin="/log", name="events"))
         if self._vis_roots:
             left = rrb.Vertical(*[rrb.Spatial2DView(origin=r, name=r.strip("/")) for r in self._vis_roots], left)
+        if self.tube_plane is not None:
+            left = rrb.Vertical(rrb.Spatial2DView(origin="/tube/sections", name="tube cross-sections"), left)
         return rrb.Blueprint(
             rrb.Horizontal(
                 left,
@@ -146,6 +149,14 @@ class RerunSink:
         tube = info.get("tube_s")
         ok = tube is not None and bool(np.all(np.isfinite(tube)))
         b.setdefault("tube", []).append(np.asarray(tube, float) if ok else None)
+        if self.tube_plane is not None:
+            xp = info.get("x_pred")
+            good = ok and xp is not None and np.all(np.isfinite(xp))
+            if good:
+                idx, hull = self.tube_plane
+                polys = [np.vstack([c + s_ * hull, c + s_ * hull[:1]])
+                         for c, s_ in zip(np.asarray(xp, float)[:, idx], np.asarray(tube, float))]
+            b.setdefault("sections", []).append(polys if good else None)
         xf = x if x_full is None else x_full
         if self.full_sn is not None:
             for i, s in enumerate(self.full_sn):
@@ -225,6 +236,8 @@ class RerunSink:
                 self.rec.set_time("step", sequence=int(steps[k]))
                 self.rec.set_time("sim_time", duration=float(times[k]))
                 self.rec.log("/tube/size", rr.BarChart(tube[k]))
+                if self.tube_plane is not None and b["sections"][k] is not None:
+                    self.rec.log("/tube/sections", rr.LineStrips2D(b["sections"][k], colors=[[255, 127, 14]]))
         if self.full_sn is not None:
             for s in self.full_sn:
                 send(f"/truth/{s}", rr.Scalars.columns(scalars=np.asarray(b[f"/truth/{s}"], float)))
