@@ -786,12 +786,11 @@ class WindCfg(_M):
     gust: Annotated[float, Field(ge=0)] = 0.5  # disturbance mode: |a| <= gust [m/s^2]
 
 
-class RotorFailureCfg(_M):
-    name: Literal["rotor_failure"]
+class _EfficiencyDropCfg(_M):
+    """What the failure scenarios share: efficiencies drop to `efficiency` at `at`, prior eps in [eps_prior_min, 1]."""
+
     description: str = ""
-    rotor: Annotated[int, Field(ge=1, le=4)] = 2
     efficiency: Annotated[float, Field(gt=0, le=1)] = 0.7
-    at: Optional[Annotated[float, Field(ge=0)]] = 10.0
     eps_prior_min: Annotated[float, Field(gt=0, le=1)] = 0.6
     mass_known: bool = True  # the prior is on the efficiency only (theta = eps_bar/m with the plant's mass)
 
@@ -803,20 +802,15 @@ class RotorFailureCfg(_M):
         return self
 
 
-class PowerLossCfg(_M):
-    name: Literal["power_loss"]
-    description: str = ""
-    efficiency: Annotated[float, Field(gt=0, le=1)] = 0.7
-    at: Optional[Annotated[float, Field(ge=0)]] = 20.0
-    eps_prior_min: Annotated[float, Field(gt=0, le=1)] = 0.6
-    mass_known: bool = True  # the prior is on the efficiency only (theta = eps/m with the plant's mass)
+class RotorFailureCfg(_EfficiencyDropCfg):
+    name: Literal["rotor_failure"]
+    rotor: Annotated[int, Field(ge=1, le=4)] = 2
+    at: Optional[Annotated[float, Field(ge=0)]] = 10.0
 
-    @model_validator(mode="after")
-    def _check(self):
-        if self.efficiency < self.eps_prior_min:
-            raise ValueError(f"efficiency: {self.efficiency} is below the prior's eps_prior_min={self.eps_prior_min}"
-                             ": theta* would leave Theta_0")
-        return self
+
+class PowerLossCfg(_EfficiencyDropCfg):
+    name: Literal["power_loss"]
+    at: Optional[Annotated[float, Field(ge=0)]] = 20.0
 
 
 Scenario = Annotated[Union[MassDropCfg, NoScenarioCfg, WindCfg, RotorFailureCfg, PowerLossCfg],

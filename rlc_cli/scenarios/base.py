@@ -29,10 +29,18 @@ class Scenario:
         return np.zeros(3)
 
     def changes(self) -> list[float]:
-        return []
+        """The instants of the truth's jumps: `cfg.at` for the one-event scenarios (none if null or absent)."""
+        at = getattr(self.cfg, "at", None)
+        return [] if at is None else [float(at)]
+
+    def event_text(self) -> str:
+        """The log line of the scenario's event at `cfg.at` (one-event scenarios override it)."""
+        return ""
 
     def events(self, t_prev: float, t: float) -> list[str]:
-        return []
+        at = getattr(self.cfg, "at", None)
+        text = self.event_text()
+        return [text] if text and self._crossed(at, t_prev, t) else []
 
     @staticmethod
     def _crossed(at, t_prev: float, t: float) -> bool:

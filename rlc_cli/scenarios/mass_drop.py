@@ -22,10 +22,5 @@ class MassDrop(Scenario):
             return base_mass - self.cfg.package_mass
         return base_mass
 
-    def changes(self) -> list[float]:
-        return [] if self.cfg.at is None else [float(self.cfg.at)]
-
-    def events(self, t_prev: float, t: float) -> list[str]:
-        if self._crossed(self.cfg.at, t_prev, t):
-            return [f"package released: mass -{self.cfg.package_mass * 1e3:.1f} g"]
-        return []
+    def event_text(self) -> str:
+        return f"package released: mass -{self.cfg.package_mass * 1e3:.1f} g"

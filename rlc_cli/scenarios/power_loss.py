@@ -21,10 +21,5 @@ class PowerLoss(Scenario):
             return np.full(4, float(self.cfg.efficiency))
         return np.ones(4)
 
-    def changes(self) -> list[float]:
-        return [] if self.cfg.at is None else [float(self.cfg.at)]
-
-    def events(self, t_prev: float, t: float) -> list[str]:
-        if self._crossed(self.cfg.at, t_prev, t):
-            return [f"power at {self.cfg.efficiency * 100:.0f} % (all rotors)"]
-        return []
+    def event_text(self) -> str:
+        return f"power at {self.cfg.efficiency * 100:.0f} % (all rotors)"

@@ -23,10 +23,5 @@ class RotorFailure(Scenario):
             e[self.cfg.rotor - 1] = self.cfg.efficiency
         return e
 
-    def changes(self) -> list[float]:
-        return [] if self.cfg.at is None else [float(self.cfg.at)]
-
-    def events(self, t_prev: float, t: float) -> list[str]:
-        if self._crossed(self.cfg.at, t_prev, t):
-            return [f"rotor {self.cfg.rotor} at {self.cfg.efficiency * 100:.0f} %"]
-        return []
+    def event_text(self) -> str:
+        return f"rotor {self.cfg.rotor} at {self.cfg.efficiency * 100:.0f} %"

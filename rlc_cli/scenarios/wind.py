@@ -29,10 +29,8 @@ class Wind(Scenario):
         return np.asarray(self.cfg.force, float)
 
     def changes(self) -> list[float]:
-        return [float(self.cfg.at)] if self.cfg.at > 0 else []
+        return [float(self.cfg.at)] if self.cfg.at > 0 else []  # wind from the start is no jump
 
-    def events(self, t_prev: float, t: float) -> list[str]:
-        if self._crossed(self.cfg.at, t_prev, t) or (self.cfg.at == 0 and t_prev < 0 <= t):
-            f = np.asarray(self.cfg.force, float)
-            return [f"wind on: force ({f[0]:.3g}, {f[1]:.3g}, {f[2]:.3g}) N, mode {self.cfg.mode}"]
-        return []
+    def event_text(self) -> str:  # logged at step 0 for at = 0 too (the runner asks for (t - dt, t])
+        f = np.asarray(self.cfg.force, float)
+        return f"wind on: force ({f[0]:.3g}, {f[1]:.3g}, {f[2]:.3g}) N, mode {self.cfg.mode}"
