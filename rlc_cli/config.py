@@ -497,6 +497,49 @@ class MassSpringCfg(_M):
         return self
 
 
+class CartPendulumCfg(_M):
+    """Ch. 4 cart-pendulum (rlc_cli/plants/cart_pendulum.py): dt = 0.04, drag theta(p_dot) unknown to the controller."""
+
+    name: Literal["cart_pendulum"]
+    description: str = ""
+    phi_max: PosFloat = 0.52
+    phi_dot_max: PosFloat = 1.57
+    p_max: PosFloat = 200.0
+    p_dot_max: PosFloat = 2.5
+    u_max: PosFloat = 5.0
+    noise: Annotated[float, Field(ge=0)] = 0.001  # M_d: ||d_t||_2 <= M_d, uniform in the 4-ball
+    x0: list[float] = [0.0, 0.0, 0.0, 0.0]
+    drag_a: Annotated[float, Field(ge=0)] = 0.1  # theta = a exp(-b / (p_dot^2 + eps)) p_dot^2 + base
+    drag_b: Annotated[float, Field(ge=0)] = 8.0
+    drag_eps: PosFloat = 0.01
+    drag_base: float = 0.9
+    prior_centre: float = 1.0  # Theta^0_{X_i} = B(1, 0.99) for every cell (sec. 4.5)
+    prior_radius: PosFloat = 0.99
+
+    def n_params(self) -> int:
+        return 1
+
+    def theta_true0(self) -> np.ndarray:
+        return np.array([self.drag_base])
+
+    def default_prior(self):
+        return np.array([self.prior_centre - self.prior_radius]), np.array([self.prior_centre + self.prior_radius])
+
+    @model_validator(mode="after")
+    def _check(self):
+        if len(self.x0) != 4:
+            raise ValueError(f"x0: (phi, phi_dot, p, p_dot), 4 values (got {len(self.x0)})")
+        hi = np.array([self.phi_max, self.phi_dot_max, self.p_max, self.p_dot_max])
+        if np.any(np.abs(self.x0) > hi):
+            raise ValueError(f"x0: {self.x0} violates the state bounds")
+        v = np.linspace(-self.p_dot_max, self.p_dot_max, 2001)
+        th = self.drag_a * np.exp(-self.drag_b / (v ** 2 + self.drag_eps)) * v ** 2 + self.drag_base
+        if np.any(np.abs(th - self.prior_centre) > self.prior_radius):
+            raise ValueError(f"prior_radius: B({self.prior_centre}, {self.prior_radius}) does not contain theta(p_dot) "
+                             f"over |p_dot| <= {self.p_dot_max} (range [{th.min():.4f}, {th.max():.4f}])")
+        return self
+
+
 class PluginCfg(BaseModel):
     """A class from any importable package: `_target_: pkg.module.Class` plus the class's own settings, which its
     `Config` (a pydantic model, optional) validates."""
@@ -556,10 +599,11 @@ Plant = Annotated[Union[Annotated[QuadrotorAltitudeCfg, Tag("quadrotor_altitude"
                         Annotated[QuadrotorDecoupledCfg, Tag("quadrotor_decoupled")],
                         Annotated[QuadrotorCfg, Tag("quadrotor")], Annotated[LinearCfg, Tag("linear")],
                         Annotated[ControlAffineCfg, Tag("control_affine")], Annotated[BrakeCfg, Tag("brake")],
-                        Annotated[MassSpringCfg, Tag("mass_spring_damper")], Annotated[PluginCfg, Tag("plugin")]],
+                        Annotated[MassSpringCfg, Tag("mass_spring_damper")],
+                        Annotated[CartPendulumCfg, Tag("cart_pendulum")], Annotated[PluginCfg, Tag("plugin")]],
                   Discriminator(_tag({"quadrotor_altitude", "quadrotor_decoupled", "quadrotor", "linear",
                                       "control_affine",
-                                      "brake", "mass_spring_damper"}),
+                                      "brake", "mass_spring_damper", "cart_pendulum"}),
                                 custom_error_type="unknown_plant",
                                 custom_error_message="unknown plant: give a built-in name or a _target_ class")]
 
@@ -609,6 +653,21 @@ class PeriodicCfg(_M):
     radius: Optional[PosFloat] = None
 
 
+class PartitionedCfg(_M):
+    """Ch. 4 sec. 4.4: one interval per cell along p_dot, per-cell estimator, Lipschitz propagation, interpolation
+    (rlc_cli/uncertainty/partitioned.py)."""
+
+    name: Literal["partitioned"]
+    description: str = ""
+    n_cells: Annotated[int, Field(ge=1, le=2000)] = 100
+    K_omega: Annotated[float, Field(gt=0, le=1)] = 0.95
+    beta: PosFloat = 0.01
+    L_theta: Optional[PosFloat] = None  # None: the Lipschitz constant of the plant's theta (assumed known, 0.3170)
+    interpolation: Literal["regularised", "printed"] = "regularised"
+    centre_mode: Literal["const", "smooth"] = "const"
+    propagate: bool = True
+
+
 class NoUncertaintyCfg(_M):
     """No parameter set: the method learns from trials with a fixed (wrong) model (SQP-ILC)."""
 
@@ -616,7 +675,8 @@ class NoUncertaintyCfg(_M):
     description: str = ""
 
 
-Uncertainty = Annotated[Union[SetMembershipCfg, PeriodicCfg, NoUncertaintyCfg], Field(discriminator="name")]
+Uncertainty = Annotated[Union[SetMembershipCfg, PeriodicCfg, PartitionedCfg, NoUncertaintyCfg],
+                        Field(discriminator="name")]
 
 
 # ---------------------------------------------------------------------------------------------- controllers
@@ -743,15 +803,48 @@ class SQPILCCfg(_M):
         return self
 
 
+class NLPSolverCfg(_M):
+    tol: Annotated[float, Field(gt=0, lt=1e-2)] = 1e-7
+    max_iter: Annotated[int, Field(ge=10)] = 150
+    interp: Literal["lookup", "hat"] = "lookup"  # CasADi parametric interpolant (MX) | hat basis (SX, expanded)
+
+
+class RAEILCCfg(_M):
+    """Ch. 4 Algorithm 4 (raeilc) and the single-partition comparator (adaptive_mpc_shrinking),
+    rlc_cli/controllers/raeilc.py; the defaults are the calibrated configuration of learning_ch4_calibration.md."""
+
+    name: Literal["raeilc", "adaptive_mpc_shrinking"]
+    description: str = ""
+    rho: Annotated[float, Field(gt=0, lt=1)] = 0.9  # the LMI contraction of ||.||_P on (phi, phi_dot, p_dot)
+    lmi_region: tuple[PosFloat, PosFloat] = (0.15, 0.5)  # |phi|, |phi_dot| of the design region (calibrated)
+    lmi_input_weight: Annotated[float, Field(ge=0)] = 0.0  # weight of c_u^2 = K P^-1 K' in the LMI objective
+    input_headroom: Union[Annotated[float, Field(ge=0)], Literal["literal"]] = 100.0  # |u_k| + h s_k <= u_max
+    q_tube: bool = True
+    q_prefix_max: Annotated[int, Field(ge=0, le=50)] = 5
+    q_constants: Literal["corrected", "literal"] = "corrected"
+    benchmark_gamma: Annotated[float, Field(ge=0)] = 1e-3
+    soft_fallback: Annotated[float, Field(ge=0)] = 1e3  # L1 weight of the phase-1 re-solve (0: none)
+    cold_retry: bool = False  # re-solve a failed step from a cold start before the phase-1 re-solve
+    solver: NLPSolverCfg = NLPSolverCfg()
+
+    @model_validator(mode="after")
+    def _check(self):
+        if self.name == "adaptive_mpc_shrinking" and self.q_tube:
+            raise ValueError("q_tube: the comparator has no q-tube (a_q = 0, spec 3.7); set controller.q_tube=false")
+        return self
+
+
 Controller = Annotated[Union[Annotated[NominalMPCCfg, Tag("nominal_mpc")], Annotated[LambdaTubeCfg, Tag("lambda_tube")],
                              Annotated[LambdaTubeCfg, Tag("robust_tube")],
                              Annotated[LambdaTubeCfg, Tag("homothetic_tube")],
                              Annotated[LambdaTubeCfg, Tag("efficient_homothetic")],
                              Annotated[LambdaTubeCfg, Tag("flexible_tube")], Annotated[RAEMPCCfg, Tag("raempc")],
                              Annotated[RAEMPCCfg, Tag("rempc")], Annotated[SQPILCCfg, Tag("sqp_ilc")],
+                             Annotated[RAEILCCfg, Tag("raeilc")], Annotated[RAEILCCfg, Tag("adaptive_mpc_shrinking")],
                              Annotated[PluginCfg, Tag("plugin")]],
                        Discriminator(_tag({"nominal_mpc", "lambda_tube", "robust_tube", "homothetic_tube",
-                                           "efficient_homothetic", "flexible_tube", "raempc", "rempc", "sqp_ilc"}),
+                                           "efficient_homothetic", "flexible_tube", "raempc", "rempc", "sqp_ilc",
+                                           "raeilc", "adaptive_mpc_shrinking"}),
                                      custom_error_type="unknown_controller",
                                      custom_error_message="unknown controller: give a built-in name or a _target_ "
                                                           "class")]
@@ -919,6 +1012,16 @@ class RunConfig(_M):
         """The learning chapters' plants, uncertainty models and controllers belong together."""
         c, pl, un = self.controller, self.plant, self.uncertainty
         cname = None if isinstance(c, PluginCfg) else c.name
+        if cname in ("raeilc", "adaptive_mpc_shrinking") or pl.name == "cart_pendulum" or un.name == "partitioned":
+            if pl.name != "cart_pendulum" or un.name != "partitioned":
+                raise ValueError("plant: the ch. 4 learning controllers, the cart_pendulum plant and uncertainty="
+                                 f"partitioned go together (got plant={pl.name}, uncertainty={un.name})")
+            if cname not in ("raeilc", "adaptive_mpc_shrinking", None):
+                raise ValueError(f"controller: the cart_pendulum learns over iterations; use controller=raeilc or "
+                                 f"adaptive_mpc_shrinking (got {cname})")
+            if self.runner.reset != "reset":
+                raise ValueError("runner.reset: every iteration restarts from x_0 (runner.reset=reset)")
+            return self
         if cname in LEARNING_PAIRS:
             want_plant, want_unc = LEARNING_PAIRS[cname]
             if pl.name != want_plant:
@@ -974,7 +1077,7 @@ class RunConfig(_M):
 _TAGS = {"homothetic_tube", "efficient_homothetic", "flexible_tube", "quadrotor_altitude", "quadrotor_decoupled",
          "quadrotor", "wind", "rotor_failure", "power_loss",
          "linear", "control_affine", "brake", "periodic", "raempc", "rempc", "plugin",
-         "mass_spring_damper", "sqp_ilc",
+         "mass_spring_damper", "sqp_ilc", "cart_pendulum", "partitioned", "raeilc", "adaptive_mpc_shrinking",
          "set_membership", "nominal_mpc", "lambda_tube",
          "robust_tube", "mass_drop", "none"}
 

@@ -141,6 +141,9 @@ def build_plant(rc: RunConfig):
         from .plants.mass_spring import MassSpringDamper
         c = rc.plant
         return MassSpringDamper(c.n_samples, c.u_max, c.tau_max, [tuple(w) for w in c.waypoints], c.band), scenario
+    if rc.plant.name == "cart_pendulum":
+        from .plants.cart_pendulum import CartPendulum
+        return CartPendulum(rc.plant, scenario), scenario
     if rc.plant.name == "brake":
         from .plants.brake import BrakePlant
         return BrakePlant(rc.plant, scenario), scenario
@@ -361,6 +364,24 @@ def build_controller(rc: RunConfig, plant, problem: ControlProblem, cache_dir: P
         return SQPILC(plant.model_matrices(), plant.restoration_point(), x0, cfg, n_samples=pc.n_samples,
                       u_max=pc.u_max, tau_max=pc.tau_max, waypoints=[tuple(w) for w in pc.waypoints],
                       band=pc.band), None, {}
+    if c.name in ("raeilc", "adaptive_mpc_shrinking"):
+        from types import SimpleNamespace
+        from .controllers.adaptive_mpc_shrinking import AdaptiveMPCShrinking
+        from .controllers.raeilc import RAEILC, tube_constants
+        from .plants.cart_pendulum import theta_lipschitz
+        pc, u = rc.plant, rc.uncertainty
+        consts = tube_constants(c.rho, c.lmi_region, pc.p_dot_max, pc.u_max, pc.noise, c.lmi_input_weight)
+        L_theta = u.L_theta if u.L_theta is not None else theta_lipschitz(pc.p_dot_max, a=pc.drag_a, b=pc.drag_b,
+                                                                          eps=pc.drag_eps, base=pc.drag_base)
+        unc = SimpleNamespace(n_cells=u.n_cells, K_omega=u.K_omega, beta=u.beta, noise=pc.noise,
+                              centre=pc.prior_centre, radius=pc.prior_radius, interpolation=u.interpolation,
+                              centre_mode=u.centre_mode, propagate=u.propagate)
+        if c.name == "raeilc":
+            ctl = RAEILC(problem, c, unc, consts, rc.runner.steps, L_theta)
+        else:
+            ctl = AdaptiveMPCShrinking(problem, c, unc, consts, rc.runner.steps, L_theta)
+        ctl.design_info = {**consts.to_json(), "L_theta": L_theta, "input_headroom": ctl.headroom}
+        return ctl, None, {}
     if c.name in ("raempc", "rempc"):
         from types import SimpleNamespace
         from .controllers.raempc import RAEMPC
@@ -466,6 +487,8 @@ def _loop(rc: RunConfig, run_dir: Path, run_id: str, meta: dict, meta_path: Path
     design_s = time.perf_counter() - t0
     if design is not None:
         _write_json(run_dir / "design.json", {**design.to_json(), **design_info, "build_s": round(design_s, 4)})
+    elif getattr(ctl, "design_info", None):  # a controller's own offline design (e.g. the ch. 4 LMI)
+        _write_json(run_dir / "design.json", {**ctl.design_info, "build_s": round(design_s, 4)})
     mod = problem.model
     sn, un, pn = mod.state_names, mod.input_names, mod.param_names
     project = getattr(plant, "project", None)  # the truth has more states than the controller's model
@@ -507,12 +530,14 @@ def _loop(rc: RunConfig, run_dir: Path, run_id: str, meta: dict, meta_path: Path
                             full_state_names=full_sn if project is not None else None,
                             pred_axes={ax: sn.index(nm) for ax, nm in enumerate(("x", "y", "z")) if nm in sn} or None,
                             tube_support=_tube_support(design, sn),
-                            tube_plane=_tube_plane(rc, design, sn))
+                            tube_plane=_tube_plane(rc, design, sn), scene=getattr(plant, "scene", None))
         if hasattr(plant, "pose"):
             iz = sn.index("z") if "z" in sn else 0  # the altitude: the reference point and the limit lines
             rr_sink.static_world(float(problem.x_ref[iz]), float(lo[iz]), float(hi[iz]))
         sinks.append(rr_sink)
         rr_sink.set_time(0, 0, 0.0)
+        if hasattr(plant, "truth_visuals"):
+            rr_sink.visuals(plant.truth_visuals())
         rr_sink.event(f"run {run_id}: {rc.controller.name} on {rc.plant.name}, scenario {rc.scenario.name}")
         if design is not None and design.s_stationary >= design.a_f:
             rr_sink.event(f"stationary tube {design.s_stationary:.3f} >= terminal scaling a_f {design.a_f:.3f} at the "
@@ -644,11 +669,19 @@ def _loop(rc: RunConfig, run_dir: Path, run_id: str, meta: dict, meta_path: Path
             else:
                 raise RuntimeError(f"{rc.controller.name}: more than {MAX_TRIALS} trials in iteration {it}")
             isum = iteration_summary(rows, pn)
+            term_fn = getattr(plant, "terminal_cost", None)  # V_f(x_{n_t - 1}) of an economic batch cost (4.5)
+            if term_fn is not None:
+                isum["terminal_cost"] = float(term_fn(x))
+                isum["cost"] += isum["terminal_cost"]
+                isum.update({f"x_final_{s}": float(x[i]) for i, s in enumerate(full_sn)})
             if multi_trial:
                 isum["trials"] = int(rows[-1]["trial"]) + 1
             if hasattr(ctl, "iteration_info"):
                 for key, val in ctl.iteration_info().items():
                     isum[key if key not in isum else f"ctl_{key}"] = val
+            arrays = ctl.iteration_arrays() if hasattr(ctl, "iteration_arrays") else None  # e.g. learned sets
+            if arrays and hasattr(plant, "audit_sets"):
+                isum["set_audit_margin"] = plant.audit_sets(arrays)  # the truth checked against them (plant side)
             iters.append(isum)
             all_rows.extend(rows)
             if replay:
@@ -659,6 +692,8 @@ def _loop(rc: RunConfig, run_dir: Path, run_id: str, meta: dict, meta_path: Path
                 continue
             if pq_sink:
                 pq_sink.end_iteration(it, isum)
+                if arrays:
+                    pq_sink.iteration_arrays(it, arrays)
             if rr_sink:
                 rr_sink.iteration_summary(isum)
                 if hasattr(ctl, "iteration_visuals"):

@@ -253,6 +253,104 @@ def reproduce_sqp_ilc(root: Path, seeds: int, jobs: int) -> list[Row]:
     return rows
 
 
+# ---------------------------------------------------------------------------------------------- ch. 4
+_CH4_NOTE = ("Calibrated configuration (spec/learning_ch4_calibration.md): metric on (phi, phi_dot, p_dot), LMI "
+             "region |phi| <= 0.15, |phi_dot| <= 0.5 (a calibration, not a reading), regularised set function. The "
+             "comparator runs untightened inputs (its calibrated configuration); RAEILC tightens inputs by 100 s_k, "
+             "without which it loses feasibility from iteration 1-2 (calibration note 6). RAEILC's iteration 0 is "
+             "the comparator under that headroom (same sets, same noise). The q-tube grows at rho_q > 1 and is "
+             "expected never to be selected beyond k = 1.")
+
+
+def _ch4_metrics(run_dir: Path) -> dict:
+    df, it = steps_frame(run_dir), iterations_frame(run_dir)
+    sets = sorted((Path(run_dir) / "sets").glob("iter-*.parquet"))
+    z = np.array([pd.read_parquet(f)["cell_hi"].dropna().to_numpy() - pd.read_parquet(f)["cell_lo"].dropna()
+                  .to_numpy() for f in sets]) / 2
+    mid = pd.read_parquet(sets[0])["cell_mid"].dropna().to_numpy()
+    red = 0.99 - z[-1]
+    return {"J": it["cost"].to_numpy(), "disp": it["x_final_p"].to_numpy(), "violations": int(df["violated"].sum()),
+            "u_max": float(np.max(np.abs(df["u_u"]))), "phi_max": float(np.max(np.abs(df["x_phi"]))),
+            "losses": int(df["in_set"].eq(False).sum()), "audit": float(it["set_audit_margin"].min()),
+            "fallbacks": int(it["fallbacks"].sum()), "failed": int(it["failed_solves"].sum()),
+            "q_selected": int(it["q_selected"].sum()), "bench": int(it["benchmark_updated"].sum()),
+            "rho_tot_max": float(it["rho_tot_next"].max()), "z_final": z[-1], "mid": mid, "reduction": red,
+            "z_mean_final": float(z[-1].mean()), "p_dot_mean": float(df["x_p_dot"].mean())}
+
+
+@register("raeilc", "Dissertation ch. 4: RAEILC vs the shrinking-horizon adaptive MPC on the cart-pendulum "
+          "(sec. 4.5), 10 iterations, 3 seeds, calibrated configuration", default_seeds=3, notes=(_CH4_NOTE,))
+def reproduce_raeilc(root: Path, seeds: int, jobs: int, iterations: int = 10, comparator_iterations: int = 3
+                     ) -> list[Row]:
+    jobs_list, keys = [], []
+    for ctl in ("raeilc", "adaptive_mpc_shrinking"):
+        for s in range(1, seeds + 1):
+            n_it = iterations if ctl == "raeilc" else min(iterations, comparator_iterations)
+            jobs_list.append((["+experiment=raeilc_cartpole", f"controller={ctl}", f"seed={s}",
+                               f"runner.iterations={n_it}", "logging.rerun=false",
+                               "logging.print_summary=false"], root / f"{ctl}_seed{s}"))
+            keys.append((ctl, s))
+    dirs = run_all(jobs_list, jobs)
+    m = {k: _ch4_metrics(d) for k, d in zip(keys, dirs)}
+    ra = [m[("raeilc", s)] for s in range(1, seeds + 1)]
+    co = [m[("adaptive_mpc_shrinking", s)] for s in range(1, seeds + 1)]
+    J_ra = float(np.mean([r["J"].mean() for r in ra]))
+    J_co = float(np.mean([c["J"].mean() for c in co]))
+    J0 = float(np.mean([r["J"][0] for r in ra]))
+    impr = float(np.mean([r["J"][0] - r["J"].mean() for r in ra]))
+    growth = float(np.mean([r["disp"][-1] / r["disp"][0] - 1 for r in ra]))
+    z_change = max(abs(c["z_mean_final"] - 0.99) / 0.99 for c in co)
+    red = np.mean([r["reduction"] for r in ra], axis=0)
+    mid = ra[0]["mid"]
+    i_best = int(np.argmax(red))
+    cruise = (np.abs(mid) >= 1.0)
+    n = f"{seeds} seeds x {iterations} iterations"
+    rows = [
+        Row("comparator: iteration-averaged cost (untightened inputs)", "-11.9", J_co, "+-0.6",
+            bool(abs(J_co + 11.9) <= 0.6),
+            note=f"{min(iterations, comparator_iterations)} iterations per seed (its set never changes, so every "
+                 f"iteration is iteration 0 on new noise); per seed and iteration "
+                 f"{[[round(float(v), 2) for v in c['J']] for c in co]}; violations "
+                 f"{[c['violations'] for c in co]}"),
+        Row("comparator: X and |u| <= 5 violations (untightened inputs)", "0", float(sum(c["violations"] for c in co)),
+            "exact", all(c["violations"] == 0 for c in co)),
+        Row("comparator: change of its radius after the last iteration", "none (z = 0.99)", z_change * 100, "< 1 %",
+            bool(z_change < 0.01)),
+        Row(f"RAEILC: X and |u| <= 5 violations ({n})", "0", float(sum(r["violations"] for r in ra)), "exact",
+            all(r["violations"] == 0 for r in ra), note=f"max |u| {max(r['u_max'] for r in ra):.4f}, max |phi| "
+                                                        f"{max(r['phi_max'] for r in ra):.4f}"),
+        Row("RAEILC: steps with theta(x_t) outside Theta^j(x_t)", "0", float(sum(r["losses"] for r in ra)), "exact",
+            all(r["losses"] == 0 for r in ra)),
+        Row("RAEILC: min over iterations of z^j - |theta - c^j| on a 5001-point p_dot grid", ">= 0",
+            min(r["audit"] for r in ra), ">= 0", all(r["audit"] >= 0 for r in ra)),
+        Row("RAEILC: improvement of the mean cost over iteration 0", "0.9 (-12.8 vs -11.9)", impr, "0.9 +- 0.5",
+            bool(abs(impr - 0.9) <= 0.5), note=f"per seed {[round(float(r['J'][0] - r['J'].mean()), 3) for r in ra]}"),
+        Row("RAEILC: displacement growth, last vs first iteration", "+9.4 %", growth * 100, "5-15 %",
+            bool(0.05 <= growth <= 0.15),
+            note=f"per seed {[round(float(r['disp'][-1] / r['disp'][0] - 1) * 100, 2) for r in ra]} %"),
+        Row("RAEILC: p_dot of the cell with the largest radius reduction", "cruise speeds (Fig. 4.4)",
+            float(mid[i_best]), "|p_dot| >= 1 m/s", bool(abs(mid[i_best]) >= 1.0),
+            note=f"mean reduction: cruise cells (|p_dot| >= 1) {red[cruise].mean():.3f}, others "
+                 f"{red[~cruise].mean():.3f}"),
+        Row("RAEILC: iteration-averaged cost (absolute)", "-12.8", J_ra, "reported", None, False,
+            "the input headroom costs speed (calibration note 7: -11.93 / -11.90)"),
+        Row("RAEILC: iteration 0 (= comparator with the same headroom)", "-", J0, "reported", None, False),
+        Row("RAEILC minus comparator, iteration-averaged", "-0.9", J_ra - J_co, "reported", None, False,
+            "different input readings: the comparator is untightened"),
+        Row("RAEILC: failed solves / fallbacks applied", "not reported",
+            f"{sum(r['failed'] for r in ra)} / {sum(r['fallbacks'] for r in ra)}", "reported", None, False,
+            f"of {seeds * iterations * 200} steps"),
+        Row("comparator: failed solves / fallbacks applied", "not reported",
+            f"{sum(c['failed'] for c in co)} / {sum(c['fallbacks'] for c in co)}", "reported", None, False),
+        Row("RAEILC: q-tube prefixes selected / benchmark updates", "-",
+            f"{sum(r['q_selected'] for r in ra)} / {sum(r['bench'] for r in ra)}", "reported", None, False,
+            "rho_q > 1: expected 0 / 0"),
+        Row("RAEILC: max rho + L^j + rho_x^j", "< 1", max(r["rho_tot_max"] for r in ra), "< 1",
+            bool(max(r["rho_tot_max"] for r in ra) < 1)),
+    ]
+    return rows
+
+
 # ---------------------------------------------------------------------------------------------- rendering
 def render(rows: list[Row], fmt: str = "terminal", title: str = "") -> str:
     def mtxt(v):

@@ -92,6 +92,18 @@ class ParquetSink:
         _atomic_write(pa.Table.from_pylist(self._iters), self.run_dir / "iterations.parquet")
         return path
 
+    def iteration_arrays(self, iteration: int, arrays: dict) -> Path:
+        """A controller's per-iteration arrays (e.g. the learned set function's knots) as one table per iteration,
+        `sets/iter-NNNN.parquet`, one column per array (padded with NaN to the longest)."""
+        n = max(len(np.atleast_1d(v)) for v in arrays.values())
+        cols = {k: np.concatenate([np.asarray(v, float).ravel(), np.full(n - np.asarray(v).size, np.nan)])
+                for k, v in arrays.items()}
+        d = self.run_dir / "sets"
+        d.mkdir(exist_ok=True)
+        path = d / f"iter-{iteration:04d}.parquet"
+        _atomic_write(pa.table(cols), path)
+        return path
+
     def add_summary(self, summary: dict) -> None:
         """An iteration already on disk (resume): counted in iterations.parquet, its step file left as it is."""
         self._iters.append(summary)

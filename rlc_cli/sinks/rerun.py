@@ -30,7 +30,7 @@ class RerunSink:
     def __init__(self, path: Path, run_id: str, state_names, input_names, param_names, x_bounds, u_bounds,
                  x_ref, properties: dict, log_horizon: bool = True, deterministic: bool = False, pose=None,
                  tube_every: int = 5, extra_paths: dict | None = None, rotors=None, full_state_names=None,
-                 pred_axes: dict | None = None, tube_support: dict | None = None, tube_plane=None):
+                 pred_axes: dict | None = None, tube_support: dict | None = None, tube_plane=None, scene=None):
         self.rec = rr.RecordingStream(application_id="rlc", recording_id=run_id, send_properties=not deterministic)
         if deterministic:
             self.rec.set_log_time_enabled(False)
@@ -51,6 +51,10 @@ class RerunSink:
         self.tube_support = dict(tube_support or {})
         self._path: list = []
         self.tube_plane = tube_plane  # (state indices (2,), X0's projected hull vertices) or None
+        # plant.scene(x_full, u) -> {path under /world: ("strips", [(k, 3) arrays]) | ("points", (k, 3)) |
+        # ("boxes", (centers (k, 3), half sizes (k, 3))) | ("arrows", (origins (k, 3), vectors (k, 3)))}: any plant's
+        # own 3D picture (the cart-pendulum), logged per step
+        self.scene = scene
         self._iter_series: set[str] = set()
         self._vis_roots: list[str] = []  # 2D views of a controller's per-iteration geometry (added when it arrives)
         self.x_ref = np.asarray(x_ref, float)
@@ -103,7 +107,7 @@ class RerunSink:
             extra_views.append(rrb.TimeSeriesView(origin="/truth", name="truth (full state)"))
         left = (rrb.Vertical(rrb.Spatial3DView(origin="/world", name="3D"),
                              rrb.TextLogView(origin="/log", name="events"), row_shares=[3, 1])
-                if self.pose is not None else rrb.TextLogView(origin="/log", name="events"))
+                if self.pose is not None or self.scene is not None else rrb.TextLogView(origin="/log", name="events"))
         if self._vis_roots:
             left = rrb.Vertical(*[rrb.Spatial2DView(origin=r, name=r.strip("/")) for r in self._vis_roots], left)
         if self.tube_plane is not None:
@@ -158,6 +162,8 @@ class RerunSink:
                          for c, s_ in zip(np.asarray(xp, float)[:, idx], np.asarray(tube, float))]
             b.setdefault("sections", []).append(polys if good else None)
         xf = x if x_full is None else x_full
+        if self.scene is not None:
+            b.setdefault("scene", []).append(self.scene(xf, u))
         if self.full_sn is not None:
             for i, s in enumerate(self.full_sn):
                 b.setdefault(f"/truth/{s}", []).append(float(xf[i]))
@@ -229,8 +235,8 @@ class RerunSink:
         tube = b.get("tube", [])
         mask = np.array([t is not None for t in tube], dtype=bool)
         if mask.any():
-            T = np.array([t for t in tube if t is not None])
-            send("/tube/s_mean", rr.Scalars.columns(scalars=T.mean(axis=1)), mask)
+            means = np.array([float(np.mean(t)) for t in tube if t is not None])  # horizons may shrink
+            send("/tube/s_mean", rr.Scalars.columns(scalars=means), mask)
             for k in np.flatnonzero(mask & (steps % self.tube_every == 0)):  # the tube along the horizon
                 self.rec.set_time("iteration", sequence=int(its[k]))
                 self.rec.set_time("step", sequence=int(steps[k]))
@@ -238,6 +244,12 @@ class RerunSink:
                 self.rec.log("/tube/size", rr.BarChart(tube[k]))
                 if self.tube_plane is not None and b["sections"][k] is not None:
                     self.rec.log("/tube/sections", rr.LineStrips2D(b["sections"][k], colors=[[255, 127, 14]]))
+        for k, sc in enumerate(b.get("scene", [])):
+            self.rec.set_time("iteration", sequence=int(its[k]))
+            self.rec.set_time("step", sequence=int(steps[k]))
+            self.rec.set_time("sim_time", duration=float(times[k]))
+            for path, (kind, data) in sc.items():
+                self.rec.log(path, _scene_archetype(kind, data))
         if self.full_sn is not None:
             for s in self.full_sn:
                 send(f"/truth/{s}", rr.Scalars.columns(scalars=np.asarray(b[f"/truth/{s}"], float)))
@@ -327,3 +339,18 @@ class RerunSink:
         self._flush_buffer()
         self.rec.flush()
         self.rec.disconnect()
+
+
+def _scene_archetype(kind: str, data):
+    """One of a plant's scene primitives as a Rerun archetype (colours: body grey, links blue, forces green)."""
+    if kind == "strips":
+        return rr.LineStrips3D([np.asarray(a, float) for a in data], colors=[[31, 119, 180]], radii=0.03)
+    if kind == "points":
+        return rr.Points3D(np.asarray(data, float), colors=[[214, 39, 40]], radii=0.08)
+    if kind == "boxes":
+        return rr.Boxes3D(centers=np.asarray(data[0], float), half_sizes=np.asarray(data[1], float),
+                          colors=[[80, 80, 80]])
+    if kind == "arrows":
+        return rr.Arrows3D(origins=np.asarray(data[0], float), vectors=np.asarray(data[1], float),
+                           colors=[[44, 160, 44]])
+    raise ValueError(f"scene primitive {kind!r}: use strips, points, boxes or arrows")
