@@ -224,8 +224,14 @@ def run_learning_bench(out_dir: Path | None = None, quiet: bool = False) -> dict
     res["raempc_qp"] = {"cvxpy_piqp_ms": _stats(cv_ms), "piqp_direct_ms": _stats(raw_ms),
                         "ratio_cvxpy_to_direct": float(np.median(cv_ms) / np.median(raw_ms)),
                         "all_solved": bool(all(direct_ok))}
+    res["raeilc_nlp"] = _raeilc_nlp_bench()
     _save(res, out_dir, "learning")
     if not quiet:
+        for N, v in res["raeilc_nlp"].items():
+            print(f"RAEILC tube NLP, N = {N}: IPOPT with the parametric lookup (MX) build {v['lookup_build_s']:.2f} s, "
+                  f"solve median {v['lookup_ms']['median']:.1f} ms; hat basis (SX, expanded) build "
+                  f"{v['hat_build_s']:.2f} s, solve {v['hat_ms']['median']:.1f} ms: solve ratio hat / lookup "
+                  f"{v['ratio_hat_to_lookup']:.2f}, build ratio {v['build_ratio_hat_to_lookup']:.1f}")
         s, r = res["sqp_ilc"], res["raempc_qp"]
         print(f"SQP-ILC: one Algorithm-1 iteration median {s['iteration_ms']['median']:.2f} ms "
               f"(p95 {s['iteration_ms']['p95']:.2f}), one simulated trial {s['trial_ms']['median']:.3f} ms: "
@@ -234,6 +240,37 @@ def run_learning_bench(out_dir: Path | None = None, quiet: bool = False) -> dict
               f"{r['piqp_direct_ms']['median']:.3f} ms: ratio {r['ratio_cvxpy_to_direct']:.1f}")
         print(f"saved {res['path']}")
     return res
+
+
+def _raeilc_nlp_bench(horizons=(50, 200), repeats: int = 5) -> dict:
+    """Ch. 4's problem R at t = n_t - 1 - N from rest with the prior sets (101 knots): IPOPT through CasADi with the
+    parametric lookup interpolant (MX, the default) against the hat basis (SX, expanded), warm-started from the
+    first solution; build time (once per horizon) and solve time."""
+    from .controllers.raeilc import tube_constants
+    from .controllers.shrinking_tube_nlp import NLPConstants, ShrinkingTubeNLP
+    k = tube_constants(0.9, (0.15, 0.5), 2.5, 5.0, 0.001)
+    d = k.design
+    nc = NLPConstants(P=d.P, c=d.c, b=k.bounds, u_max=5.0, w_d=k.w_d, knot_lo=-2.5, knot_hi=2.5, n_knots=101,
+                      terminal_trace=float(np.trace(np.linalg.inv(d.P))) / 5)
+    cK, zK = np.ones(101), np.full(101, 0.99)
+    out = {}
+    for N in horizons:
+        row = {}
+        for interp in ("lookup", "hat"):
+            nlp = ShrinkingTubeNLP(nc, expand=interp == "hat", interp=interp)
+            nlp.solver(N)
+            r = nlp.solve(N, np.zeros(3), cK, zK, 0.918, 100.0, np.zeros(N), np.zeros((N, 3)), np.zeros(N))
+            ms = []
+            for _ in range(repeats):
+                r2 = nlp.solve(N, np.zeros(3), cK, zK, 0.918, 100.0, r["u"], r["y"][1:], r["s"][1:])
+                ms.append(r2["ms"])
+            row[f"{interp}_build_s"] = nlp.build_s
+            row[f"{interp}_ms"] = _stats(ms)
+            row[f"{interp}_objective"] = r2["objective"]
+        row["ratio_hat_to_lookup"] = row["hat_ms"]["median"] / row["lookup_ms"]["median"]
+        row["build_ratio_hat_to_lookup"] = row["hat_build_s"] / row["lookup_build_s"]
+        out[str(N)] = row
+    return out
 
 
 PARAM_PLANTS = {  # n_theta -> overrides of a linear plant with that many parameters (tests/test_extending.py's family)

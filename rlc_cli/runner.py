@@ -28,7 +28,7 @@ from .controllers.base import ControlProblem, IterationTrace
 from .core.design import TubeDesign, design_hash, design_tube
 
 PACKAGES = ("rlc-cli", "numpy", "scipy", "cvxpy", "piqp", "clarabel", "hydra-core", "omegaconf", "pydantic",
-            "pyarrow", "pandas", "rerun-sdk", "typer")
+            "pyarrow", "pandas", "rerun-sdk", "typer", "casadi")
 DESIGN_VERSION = "3"
 MAX_TRIALS = 1000  # experiments one iteration may ask for (SQP-ILC restoration line search: <= 51)
 

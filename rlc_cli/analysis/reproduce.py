@@ -265,17 +265,19 @@ _CH4_NOTE = ("Calibrated configuration (spec/learning_ch4_calibration.md): metri
 def _ch4_metrics(run_dir: Path) -> dict:
     df, it = steps_frame(run_dir), iterations_frame(run_dir)
     sets = sorted((Path(run_dir) / "sets").glob("iter-*.parquet"))
-    z = np.array([pd.read_parquet(f)["cell_hi"].dropna().to_numpy() - pd.read_parquet(f)["cell_lo"].dropna()
-                  .to_numpy() for f in sets]) / 2
-    mid = pd.read_parquet(sets[0])["cell_mid"].dropna().to_numpy()
-    red = 0.99 - z[-1]
+    tabs = [pd.read_parquet(f) for f in sets]
+    z = np.array([(t["cell_hi"] - t["cell_lo"]).dropna().to_numpy() for t in tabs]) / 2
+    mid = tabs[0]["cell_mid"].dropna().to_numpy()
+    import yaml
+    r0 = float(yaml.safe_load((Path(run_dir) / ".hydra" / "config.yaml").read_text())["plant"]["prior_radius"])
+    red = r0 - z[-1]
     return {"J": it["cost"].to_numpy(), "disp": it["x_final_p"].to_numpy(), "violations": int(df["violated"].sum()),
             "u_max": float(np.max(np.abs(df["u_u"]))), "phi_max": float(np.max(np.abs(df["x_phi"]))),
             "losses": int(df["in_set"].eq(False).sum()), "audit": float(it["set_audit_margin"].min()),
             "fallbacks": int(it["fallbacks"].sum()), "failed": int(it["failed_solves"].sum()),
             "q_selected": int(it["q_selected"].sum()), "bench": int(it["benchmark_updated"].sum()),
             "rho_tot_max": float(it["rho_tot_next"].max()), "z_final": z[-1], "mid": mid, "reduction": red,
-            "z_mean_final": float(z[-1].mean()), "p_dot_mean": float(df["x_p_dot"].mean())}
+            "z_mean_final": float(z[-1].mean()), "prior_radius": r0}
 
 
 @register("raeilc", "Dissertation ch. 4: RAEILC vs the shrinking-horizon adaptive MPC on the cart-pendulum "
@@ -299,7 +301,7 @@ def reproduce_raeilc(root: Path, seeds: int, jobs: int, iterations: int = 10, co
     J0 = float(np.mean([r["J"][0] for r in ra]))
     impr = float(np.mean([r["J"][0] - r["J"].mean() for r in ra]))
     growth = float(np.mean([r["disp"][-1] / r["disp"][0] - 1 for r in ra]))
-    z_change = max(abs(c["z_mean_final"] - 0.99) / 0.99 for c in co)
+    z_change = max(abs(c["z_mean_final"] - c["prior_radius"]) / c["prior_radius"] for c in co)
     red = np.mean([r["reduction"] for r in ra], axis=0)
     mid = ra[0]["mid"]
     i_best = int(np.argmax(red))

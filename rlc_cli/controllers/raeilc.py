@@ -142,12 +142,25 @@ class RAEILC:
         self.Ph = _sqrtm(d.P)[0]
         self.u_max = float(problem.u_bounds[1][0])
         n_t = steps + 1
-        self.xb = np.zeros((n_t, 4))  # the initial benchmark: x_0 = 0 at rest, u = 0 (feasible; spec 3.8 CHOICE)
-        self.ub = np.zeros(steps)
+        self.xb, self.ub = np.zeros((n_t, 4)), np.zeros(steps)  # set from x_0 by reset(x_0, 0)
         self.iteration = 0
         self._new_iteration_constants()
         self._first_plan = None  # the t = 0 plan of the previous iteration (warm start)
         self._reset_counters()
+
+    def _initial_benchmark(self, x0, n_t: int):
+        """(x^b0, u^b0): the closed loop of u = K y from x_0 on the nominal model without noise (spec 3.8 CHOICE;
+        from x_0 = 0 this is rest)."""
+        xb = np.zeros((n_t, 4))
+        ub = np.zeros(n_t - 1)
+        xb[0] = x0
+        for t in range(n_t - 1):
+            ub[t] = float(np.clip(self.K[0] @ xb[t, list(cp.REDUCED)], -self.u_max, self.u_max))
+            xb[t + 1] = cp.step(xb[t], [ub[t]], self.unc.centre)
+        return xb, ub
+
+    def reset_benchmark(self, x0) -> None:
+        self.xb, self.ub = self._initial_benchmark(np.asarray(x0, float), self.steps + 1)
 
     # ------------------------------------------------------------------------------------------ per iteration
     def _new_iteration_constants(self) -> None:
@@ -176,6 +189,8 @@ class RAEILC:
         self.max_tube_ratio = 0.0
 
     def reset(self, x0, iteration: int) -> None:
+        if iteration == 0:
+            self.reset_benchmark(x0)
         self.iteration = iteration
         self._plan = None  # (t_s, u, y, s) of the last successful solve
         self._K_prev = 0
@@ -230,6 +245,7 @@ class RAEILC:
         r = self.nlp.solve(N, y, s.knot_c, s.knot_z, self.rho_tot, self.headroom, gu, gy[1:], gs[1:], soft=soft)
         r["prefix"] = 0
         r["q_solves"] = 0
+        r["all_iterations"] = r["iterations"]
         if not (r["ok"] and self.q_tube) or soft > 0:
             return r
         Kq = min(self.cfg.q_prefix_max, N)
@@ -256,8 +272,9 @@ class RAEILC:
             rq = self.nlp.solve(N, y, s.knot_c, s.knot_z, self.rho_tot, self.headroom, r["u"], r["y"][1:],
                                 r["s"][1:], sigma=sigma, xb=yb, ub=ub[t:t + N], q0=q0, qc=self.qc)
             best["q_solves"] = best.get("q_solves", 0) + 1
+            best["all_iterations"] += rq["iterations"]
             if rq["ok"] and rq["objective"] < best["objective"] - 1e-9:
-                rq["prefix"], rq["q_solves"] = K, best["q_solves"]
+                rq["prefix"], rq["q_solves"], rq["all_iterations"] = K, best["q_solves"], best["all_iterations"]
                 best = rq
         return best
 
@@ -276,7 +293,7 @@ class RAEILC:
         for kind, guess, soft in self._guesses(t, y, N):
             attempts += 1
             r = self._solve_R(t, y, N, self.xb, self.ub, x, guess, soft)
-            iters += r["iterations"]
+            iters += r["all_iterations"]
             if r["ok"]:
                 res = r
                 res["start"] = kind
@@ -286,8 +303,11 @@ class RAEILC:
         s_c, s_z = self.sets.ball(y[2])
         info = {"solve_ms": ms, "iterations": iters, "theta_hat": np.array([float(s_c)]),
                 "theta_lo": np.array([float(s_c - s_z)]), "theta_hi": np.array([float(s_c + s_z)])}
+        if res is not None and res["start"] == "soft" and res["slack"] <= 1e-7:
+            res["start"] = "soft, zero slack"  # the hard problem was feasible: IPOPT found it from the soft start
+        if attempts > 1 or res is None:
+            self.n_failed += 1  # the first (hard, candidate-started) solve failed
         if res is not None and res["start"] == "soft":  # the least-violating plan: applied, counted as a fallback
-            self.n_failed += 1
             self.n_soft += 1
             self.n_fallback += 1
             self.max_slack = max(self.max_slack, res["slack"])
@@ -310,7 +330,6 @@ class RAEILC:
                         extra={"rho_tot": self.rho_tot, "attempts": attempts, "q_prefix": res["prefix"],
                                "tube_ratio": ratio, "s1": float(res["s"][1]) if N >= 1 else 0.0})
             return Decision(np.array([u]), info)
-        self.n_failed += 1
         self.n_fallback += 1
         if self._plan is not None:
             ts, pu, py, _ = self._plan

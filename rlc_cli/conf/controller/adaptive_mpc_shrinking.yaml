@@ -9,6 +9,7 @@ q_prefix_max: 5
 q_constants: corrected    # corrected (sqrt(lambda_max(P)) M_d, G^P_max) | literal (sigma_max(P) M_d, Euclidean G_max)
 benchmark_gamma: 1.0e-3
 soft_fallback: 1000.0    # L1 weight of the phase-1 (soft state constraints) re-solve on a failed solve; 0: none
+cold_retry: false        # re-solve a failed step cold before the phase-1 re-solve
 solver:
   tol: 1.0e-7
   max_iter: 150
