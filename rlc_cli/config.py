@@ -805,7 +805,7 @@ class SQPILCCfg(_M):
 
 class NLPSolverCfg(_M):
     tol: Annotated[float, Field(gt=0, lt=1e-2)] = 1e-7
-    max_iter: Annotated[int, Field(ge=10)] = 150
+    max_iter: Annotated[int, Field(ge=10)] = 100
     interp: Literal["lookup", "hat"] = "lookup"  # CasADi parametric interpolant (MX) | hat basis (SX, expanded)
 
 

@@ -14,7 +14,7 @@ Per iteration j (spec learning.md 3.5, calibration note learning_ch4_calibration
    adopt (x^j, u^j) if R with it is feasible and J_new + gamma ||u^j - u^b|| <= J_old.
 
 Every step first solves from the proof's candidate (4.20) relative to the last successful plan, rolled out on the
-nominal model; a failure is re-solved cold if `cold_retry`; then (`soft_fallback` > 0) the phase-1 re-solve of
+nominal model; a failure is re-solved from the plain shift of that plan (and cold if `cold_retry`); then (`soft_fallback` > 0) the phase-1 re-solve of
 calibration note 6.5 (3): the tightened state constraints softened with an L1 penalty, whose least-violating plan's
 first input is applied (|u| <= 5 stays hard) and counted as a fallback; if that fails too the candidate input of
 the last successful plan made at t_s, sat(u_bar*_{t-t_s|t_s} + K (y_t - y_bar*_{t-t_s|t_s})), is applied (note
@@ -228,15 +228,26 @@ class RAEILC:
             return self._rollout(y, pu, py[:-1])
         return self._rollout(y, np.zeros(N), np.zeros((N, 3)))
 
+    def _shift(self, t: int, y, N: int):
+        """The last successful plan shifted to time t without feedback (multiple shooting does not need a guess
+        consistent with the dynamics), or a cold roll-out if there is none."""
+        if self._plan is not None and len(self._plan[1]) - (t - self._plan[0]) == N:
+            ts, pu, py, ps = self._plan
+            j = t - ts
+            return pu[j:], np.vstack([y[None, :], py[j + 1:]]), np.concatenate([[0.0], ps[j + 1:]])
+        return self._rollout(y, np.zeros(N), np.zeros((N, 3)))
+
     def _guesses(self, t: int, y, N: int):
-        """(kind, guess, soft) in the order tried: the candidate, optionally a cold start (hard), then the phase-1
-        soft-constrained re-solve from the candidate (a fallback: its plan may violate the tightened states)."""
-        cand = self._candidate(t, y, N)
-        yield "candidate", cand, 0.0
+        """(kind, guess, soft) in the order tried: the candidate (4.20) and the plain shift (hard), optionally a
+        cold start, then the phase-1 soft-constrained re-solve from the shift (a fallback: its plan may violate
+        the tightened state constraints)."""
+        yield "candidate", self._candidate(t, y, N), 0.0
+        shift = self._shift(t, y, N)
+        yield "shift", shift, 0.0
         if self.cfg.cold_retry:
             yield "cold", self._rollout(y, np.zeros(N), np.zeros((N, 3))), 0.0
         if self.cfg.soft_fallback > 0:
-            yield "soft", cand, float(self.cfg.soft_fallback)
+            yield "soft", shift, float(self.cfg.soft_fallback)
 
     # ------------------------------------------------------------------------------------------ the step
     def _solve_R(self, t: int, y, N: int, xb, ub, x_now4, guess, soft: float = 0.0) -> dict:

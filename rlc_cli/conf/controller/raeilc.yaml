@@ -12,5 +12,5 @@ soft_fallback: 1000.0    # L1 weight of the phase-1 (soft state constraints) re-
 cold_retry: false        # re-solve a failed step cold before the phase-1 re-solve
 solver:
   tol: 1.0e-7
-  max_iter: 150
+  max_iter: 100
   interp: lookup          # lookup (CasADi parametric interpolant) | hat (SX hat basis, expanded)
