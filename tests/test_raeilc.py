@@ -268,14 +268,9 @@ def test_bad_configs_exit_2_naming_the_field(override, field):
 
 @pytest.mark.slow
 def test_reproduce_raeilc_full(tmp_path):
-    from rlc_cli.analysis.reproduce import reproduce
+    """`rlc reproduce raeilc`: 3 seeds x 10 iterations of RAEILC, 3 x 3 of the comparator (about 20 min on 2 cores);
+    every required row (the issue's acceptance) passes."""
+    from rlc_cli.analysis.reproduce import all_required_pass, reproduce
     rows, _ = reproduce("raeilc", tmp_path, seeds=3, jobs=2)
-    by = {r.quantity: r for r in rows}
-    for q in ("RAEILC: X and |u| <= 5 violations (3 seeds x 10 iterations)",
-              "RAEILC: steps with theta(x_t) outside Theta^j(x_t)",
-              "RAEILC: min over iterations of z^j - |theta - c^j| on a 5001-point p_dot grid",
-              "RAEILC: displacement growth, last vs first iteration",
-              "RAEILC: improvement of the mean cost over iteration 0",
-              "RAEILC: p_dot of the cell with the largest radius reduction",
-              "comparator: change of its radius after the last iteration"):
-        assert by[q].passed, (q, by[q].measured)
+    failed = [(r.quantity, r.measured) for r in rows if r.required and not r.passed]
+    assert all_required_pass(rows), failed

@@ -14,11 +14,12 @@ Per iteration j (spec learning.md 3.5, calibration note learning_ch4_calibration
    adopt (x^j, u^j) if R with it is feasible and J_new + gamma ||u^j - u^b|| <= J_old.
 
 Every step first solves from the proof's candidate (4.20) relative to the last successful plan, rolled out on the
-nominal model; a failure is re-solved from the plain shift of that plan (and cold if `cold_retry`); then (`soft_fallback` > 0) the phase-1 re-solve of
-calibration note 6.5 (3): the tightened state constraints softened with an L1 penalty, whose least-violating plan's
-first input is applied (|u| <= 5 stays hard) and counted as a fallback; if that fails too the candidate input of
-the last successful plan made at t_s, sat(u_bar*_{t-t_s|t_s} + K (y_t - y_bar*_{t-t_s|t_s})), is applied (note
-6.3: saturating the high-gain candidate alone lets the pendulum fall). Every failure and fallback is counted.
+nominal model; a failure is re-solved from the plain shift of that plan (and cold if `cold_retry`); then
+(`soft_fallback` > 0) the phase-1 re-solve of calibration note 6.5 (3): the tightened state constraints softened
+with an L1 penalty (the inputs and the untightened region stay hard), whose least-violating plan's first input is
+applied and counted as a fallback; if that fails too the candidate input of the last successful plan made at t_s,
+sat(u_bar*_{t-t_s|t_s} + K (y_t - y_bar*_{t-t_s|t_s})), is applied (note 6.3: saturating the high-gain candidate
+alone lets the pendulum fall). Every failure and fallback is counted.
 
 The comparator (`adaptive_mpc_shrinking.py`) is this class with one partition, no q-tube and no benchmark.
 

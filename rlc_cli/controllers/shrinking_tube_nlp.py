@@ -151,7 +151,8 @@ class ShrinkingTubeNLP:
         """Solve R with horizon N from y0. guess_*: (N,), (N, 3), (N,) initial guesses (y_1..y_N, s_1..s_N).
 
         soft > 0: the phase-1 re-solve of calibration note 6.5 (3): the tightened state constraints get one slack
-        e_k >= 0 per stage with the L1 penalty soft * sum e_k (the least-violating plan; inputs stay hard)."""
+        e_k >= 0 per stage with the L1 penalty soft * sum e_k (the least-violating plan); the inputs and the
+        untightened region |y_bar_k| <= b stay hard, so the slack only eats the tube margin."""
         solver, lbg, ubg, Kq = self.solver(N)
         sigma = np.ones(N) if sigma is None else np.asarray(sigma, float)
         xb = np.zeros((N, 3)) if xb is None else np.asarray(xb, float)
@@ -160,9 +161,11 @@ class ShrinkingTubeNLP:
                             np.asarray(qc, float), [soft]])
         du0 = np.abs(np.asarray(guess_u, float)[:Kq] - ub[:Kq])
         x0 = np.concatenate([guess_u, np.asarray(guess_y, float).reshape(-1), guess_s, du0, np.zeros(N)])
-        nfree = 5 * N + Kq
-        lbx = np.concatenate([np.full(nfree, -np.inf), np.zeros(N)])
-        ubx = np.concatenate([np.full(nfree, np.inf), np.full(N, np.inf if soft > 0 else 0.0)])
+        # the nominal y_1..y_N stays in the region |y_i| <= b_i as hard bounds: redundant for the hard problem
+        # (c_i s_k >= 0), and in the soft re-solve the slack can drop the tube margin but never the bound itself
+        yb = np.tile(np.asarray(self.k.b, float), N)
+        lbx = np.concatenate([np.full(N, -np.inf), -yb, np.full(N + Kq, -np.inf), np.zeros(N)])
+        ubx = np.concatenate([np.full(N, np.inf), yb, np.full(N + Kq, np.inf), np.full(N, np.inf if soft > 0 else 0.0)])
         t0 = time.perf_counter()
         sol = solver(x0=x0, p=p, lbg=lbg, ubg=ubg, lbx=lbx, ubx=ubx)
         ms = 1e3 * (time.perf_counter() - t0)
