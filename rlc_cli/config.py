@@ -532,8 +532,9 @@ class CartPendulumCfg(_M):
         hi = np.array([self.phi_max, self.phi_dot_max, self.p_max, self.p_dot_max])
         if np.any(np.abs(self.x0) > hi):
             raise ValueError(f"x0: {self.x0} violates the state bounds")
+        from .plants.cart_pendulum import theta_true
         v = np.linspace(-self.p_dot_max, self.p_dot_max, 2001)
-        th = self.drag_a * np.exp(-self.drag_b / (v ** 2 + self.drag_eps)) * v ** 2 + self.drag_base
+        th = theta_true(v, self.drag_a, self.drag_b, self.drag_eps, self.drag_base)
         if np.any(np.abs(th - self.prior_centre) > self.prior_radius):
             raise ValueError(f"prior_radius: B({self.prior_centre}, {self.prior_radius}) does not contain theta(p_dot) "
                              f"over |p_dot| <= {self.p_dot_max} (range [{th.min():.4f}, {th.max():.4f}])")

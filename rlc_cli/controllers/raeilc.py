@@ -69,10 +69,8 @@ def _sqrtm(P):
 
 
 def _g_dir(phi):
-    """G on y divided by p_dot: 0.04 (0, -cos phi / D, -2 / D)."""
-    c = np.cos(phi)
-    D = 8.0 - c * c
-    return cp.DT * np.array([0.0, -c / D, -2.0 / D])
+    """G on y divided by p_dot (G is linear in p_dot): the plant's G at p_dot = 1."""
+    return cp.reduced_G(np.array([phi, 0.0, 1.0]))
 
 
 def tube_constants(rho: float, region, p_dot_max: float, u_max: float, noise: float, input_weight: float = 0.0,

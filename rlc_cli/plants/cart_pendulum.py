@@ -73,7 +73,14 @@ def G(x, u=None) -> np.ndarray:
 def step(x, u, theta) -> np.ndarray:
     """f(x, u) + G(x, u) theta (no disturbance)."""
     x = np.asarray(x, float)
-    return x + F(x, np.atleast_1d(u)) + G(x)[:, 0] * float(theta)
+    Fv, Gv = _terms(x[0], x[1], x[3], float(np.atleast_1d(u)[0]), np.sin, np.cos)
+    return x + np.array(Fv, float) + np.array(Gv, float) * float(theta)
+
+
+def reduced_G(y) -> np.ndarray:
+    """G on y = (phi, phi_dot, p_dot) (p's row dropped), shape (3,)."""
+    _, Gv = _terms(y[0], y[1], y[2], 0.0, np.sin, np.cos)
+    return np.array(Gv, float)[list(REDUCED)]
 
 
 def reduced_step(y, u, theta) -> np.ndarray:
