@@ -29,6 +29,7 @@ test-slow: install      ## long reproduction runs
 
 bench: install          ## per-step timings, ratios against a baseline measured in the same run
 	$(BIN)/python benchmarks/bench_step.py
+	$(BIN)/python benchmarks/bench_step.py --plant direct
 	$(BIN)/python benchmarks/bench_sweep.py
 	$(BIN)/python benchmarks/bench_learning.py
 	$(BIN)/python benchmarks/bench_methods.py

@@ -39,26 +39,17 @@ def _stats(a) -> dict:
             "max": float(a.max()), "n": int(a.size)}
 
 
-def run_bench(steps: int = 600, warmup: int = 20, horizon: int = 20, seed: int = 0, out_dir: Path | None = None,
-              quiet: bool = False) -> dict:
-    from .runner import build_controller, build_plant, control_problem
-    rc_lc = _compose([f"controller.horizon={horizon}", "runner.cache_dir=null", "plant.disturbance=uniform"])
-    rc_nm = _compose(["controller=nominal_mpc", f"controller.horizon={horizon}", "runner.cache_dir=null"])
-    plant, _ = build_plant(rc_lc)
-    pr = control_problem(rc_lc, plant)
-    lc, design, _ = build_controller(rc_lc, plant, pr, None)
-    nm, _, _ = build_controller(rc_nm, plant, pr, None)
+def _lockstep(lc, nm, plant, initial, steps: int, warmup: int, episode: int, seed: int) -> dict:
+    """Both controllers decide for the same measured state at every step (alternating order); the plant is driven by
+    the LC input; `initial(rng)` starts each episode. Returns the per-step wall/CPU/QP times and solve counts."""
     rng = np.random.default_rng(seed)
-    episode = 120
     wall = {"lc": [], "nominal": [], "lc_qp": [], "nominal_qp": []}
     cpu = {"lc": [], "nominal": []}
     solved = {"lc": 0, "nominal": 0}
-    total = steps + warmup
-    k = 0
     x = None
-    while k < total:
+    for k in range(steps + warmup):
         if k % episode == 0:
-            x = np.array([rng.uniform(0.3, 1.3), rng.uniform(-0.5, 0.5)])
+            x = initial(rng)
             lc.reset(x, k // episode)
         order = ("lc", "nominal") if k % 2 == 0 else ("nominal", "lc")
         dec = {}
@@ -73,19 +64,70 @@ def run_bench(steps: int = 600, warmup: int = 20, horizon: int = 20, seed: int =
                 wall[f"{name}_qp"].append(dec[name].info["solve_ms"])
                 solved[name] += bool(dec[name].info["solved"])
         x, _ = plant.simulate(x, dec["lc"].u, (k % episode) * plant.dt, rng)
-        k += 1
-    res = {"benchmark": "altitude LC RAMPC step (SME + LMS + QP) vs hand-assembled PIQP nominal MPC",
-           "when": datetime.now().isoformat(timespec="seconds"), "host": platform.node(),
-           "python": platform.python_version(), "horizon": horizon, "steps": steps,
-           "qp_size": {"lc": list(lc.qp.size), "nominal": list(nm.qp.size)},
-           "wall_ms": {k_: _stats(v) for k_, v in wall.items()}, "cpu_ms": {k_: _stats(v) for k_, v in cpu.items()},
-           "solved": solved}
+    return {"wall_ms": {k_: _stats(v) for k_, v in wall.items()}, "cpu_ms": {k_: _stats(v) for k_, v in cpu.items()},
+            "solved": solved}
+
+
+def _ratios(res: dict, ratio_le: float, lc_ms_le: float | None) -> dict:
     res["ratio_median_wall"] = res["wall_ms"]["lc"]["median"] / res["wall_ms"]["nominal"]["median"]
     res["ratio_p95_wall"] = res["wall_ms"]["lc"]["p95"] / res["wall_ms"]["nominal"]["p95"]
     res["ratio_median_cpu"] = res["cpu_ms"]["lc"]["median"] / res["cpu_ms"]["nominal"]["median"]
-    res["target"] = {"ratio_median_le": 3.0, "lc_median_ms_le": 1.0,
-                     "met": bool(res["ratio_median_wall"] <= 3.0 and res["wall_ms"]["lc"]["median"] <= 1.0)}
+    met = res["ratio_median_wall"] <= ratio_le and (lc_ms_le is None or res["wall_ms"]["lc"]["median"] <= lc_ms_le)
+    res["target"] = {"ratio_median_le": ratio_le, "lc_median_ms_le": lc_ms_le, "met": bool(met)}
+    return res
+
+
+def run_bench(steps: int = 600, warmup: int = 20, horizon: int = 20, seed: int = 0, out_dir: Path | None = None,
+              quiet: bool = False) -> dict:
+    from .runner import build_controller, build_plant, control_problem
+    rc_lc = _compose([f"controller.horizon={horizon}", "runner.cache_dir=null", "plant.disturbance=uniform"])
+    rc_nm = _compose(["controller=nominal_mpc", f"controller.horizon={horizon}", "runner.cache_dir=null"])
+    plant, _ = build_plant(rc_lc)
+    pr = control_problem(rc_lc, plant)
+    lc, design, _ = build_controller(rc_lc, plant, pr, None)
+    nm, _, _ = build_controller(rc_nm, plant, pr, None)
+    res = _lockstep(lc, nm, plant, lambda rng: np.array([rng.uniform(0.3, 1.3), rng.uniform(-0.5, 0.5)]),
+                    steps, warmup, 120, seed)
+    res = {"benchmark": "altitude LC RAMPC step (SME + LMS + QP) vs hand-assembled PIQP nominal MPC",
+           "when": datetime.now().isoformat(timespec="seconds"), "host": platform.node(),
+           "python": platform.python_version(), "horizon": horizon, "steps": steps,
+           "qp_size": {"lc": list(lc.qp.size), "nominal": list(nm.qp.size)}, **res}
+    _ratios(res, 3.0, 1.0)
     _save(res, out_dir, "bench")
+    if not quiet:
+        _print(res)
+    return res
+
+
+def run_direct_bench(steps: int = 300, warmup: int = 10, horizon: int = 20, seed: int = 0,
+                     out_dir: Path | None = None, quiet: bool = False) -> dict:
+    """The direct architecture's LC step (12 states, 4 rotor thrusts, wind: theta = (1/m, a_wx, a_wy), block design,
+    SME + LMS + QP) against the hand-assembled PIQP nominal MPC of the same model and horizon, in lock-step.
+    Episodes of 60 steps start hovering at spread positions (the set restarts at the prior: its first step is the
+    infeasible QP at the prior, counted like any other). Target ratio <= 2 (issue 3; the compass goal is 1.5)."""
+    from .plants import quadrotor as qd
+    from .runner import build_controller, build_plant, control_problem
+    base = ["plant=quadrotor", "scenario=wind", f"controller.horizon={horizon}", "runner.cache_dir=null"]
+    rc_lc = _compose([*base, "controller=lambda_tube"])
+    rc_nm = _compose([*base, "controller=nominal_mpc"])
+    plant, _ = build_plant(rc_lc)
+    pr = control_problem(rc_lc, plant)
+    t0 = time.perf_counter()
+    lc, design, _ = build_controller(rc_lc, plant, pr, None)
+    t_design = time.perf_counter() - t0
+    nm, _, _ = build_controller(rc_nm, plant, pr, None)
+
+    def initial(rng):
+        return qd.hover_state((rng.uniform(-0.3, 0.3), rng.uniform(-0.3, 0.3), rng.uniform(0.5, 1.1)),
+                              rng.uniform(-0.2, 0.2))
+    res = _lockstep(lc, nm, plant, initial, steps, warmup, 60, seed)
+    res = {"benchmark": "direct (12-state) LC RAMPC step (SME + LMS + QP) vs hand-assembled PIQP nominal MPC",
+           "when": datetime.now().isoformat(timespec="seconds"), "host": platform.node(),
+           "python": platform.python_version(), "horizon": horizon, "steps": steps,
+           "qp_size": {"lc": list(lc.qp.size), "nominal": list(nm.qp.size)},
+           "design": {"facets": int(design.H_x.shape[0]), "lam": design.lam, "seconds": t_design}, **res}
+    _ratios(res, 2.0, None)
+    _save(res, out_dir, "bench-direct")
     if not quiet:
         _print(res)
     return res
@@ -94,7 +136,7 @@ def run_bench(steps: int = 600, warmup: int = 20, horizon: int = 20, seed: int =
 def _print(res: dict) -> None:
     from rich.console import Console
     from rich.table import Table
-    t = Table(title=f"per-step time, N = {res['horizon']}, {res['steps']} steps (ms)")
+    t = Table(title=f"{res['benchmark']}: per-step time, N = {res['horizon']}, {res['steps']} steps (ms)")
     for c in ("what", "QP size", "wall median", "wall p95", "CPU median", "CPU p95", "QP-only median"):
         t.add_column(c)
     for name, label in (("lc", "LC RAMPC step (SME+LMS+QP)"), ("nominal", "nominal MPC (PIQP, hand-assembled)")):
@@ -104,9 +146,10 @@ def _print(res: dict) -> None:
     con = Console()
     con.print(t)
     tg = res["target"]
+    ms = f" and LC median <= {tg['lc_median_ms_le']} ms" if tg["lc_median_ms_le"] is not None else ""
     con.print(f"ratio LC / nominal: median {res['ratio_median_wall']:.2f} (wall), {res['ratio_median_cpu']:.2f} "
-              f"(CPU), p95 {res['ratio_p95_wall']:.2f};  target ratio <= {tg['ratio_median_le']} and LC median <= "
-              f"{tg['lc_median_ms_le']} ms: {'met' if tg['met'] else 'NOT met'}")
+              f"(CPU), p95 {res['ratio_p95_wall']:.2f};  target ratio <= {tg['ratio_median_le']}{ms}: "
+              f"{'met' if tg['met'] else 'NOT met'}")
     con.print(f"written to {res['path']}")
 
 

@@ -318,10 +318,15 @@ def new(kind: Annotated[str, typer.Argument(help="controller or plant")],
 @app.command()
 def bench(steps: Annotated[int, typer.Option(help="measured steps (>= 500 for the report)")] = 600,
           horizon: Annotated[int, typer.Option(help="MPC horizon N")] = 20,
-          seed: int = 0) -> None:
+          seed: int = 0,
+          plant: Annotated[str, typer.Option(help="altitude (2 states) | direct (the 12-state quadrotor, wind)")]
+          = "altitude") -> None:
     """Per-step timing of the LC RAMPC step vs a PIQP nominal MPC measured in the same run (writes runs/bench/)."""
-    from .bench import run_bench
-    run_bench(steps=steps, horizon=horizon, seed=seed)
+    from .bench import run_bench, run_direct_bench
+    if plant not in ("altitude", "direct"):
+        typer.echo(f"rlc: invalid option:\n  --plant: expected altitude or direct, got {plant!r}", err=True)
+        raise typer.Exit(2)
+    (run_bench if plant == "altitude" else run_direct_bench)(steps=steps, horizon=horizon, seed=seed)
 
 
 def _short(v) -> str:

@@ -138,6 +138,7 @@ class QuadrotorCfg(_M):
     w_attitude: Annotated[float, Field(ge=0)] = 0.002  # W on the angle rows [rad]
     w_rate: Annotated[float, Field(ge=0)] = 0.05  # W on the body-rate rows [rad/s]
     disturbance: Literal["uniform", "vertex", "none"] = "uniform"
+    disturbance_axes: Literal["z", "xyz"] = "z"  # where a_max acts: z (the flight code's W, spec E.4) | xyz
     motor_tau: Optional[PosFloat] = None  # first-order motor lag [s]; null: ideal motors
     xy_max: PosFloat = 0.7
     z_ref: float = 0.8
@@ -635,7 +636,7 @@ class LMSCfg(_M):
 class SetMembershipCfg(_M):
     name: Literal["set_membership"]
     description: str = ""
-    shape: Literal["hypercube", "box"] = "hypercube"
+    shape: Literal["hypercube", "box", "auto"] = "hypercube"  # auto: hypercube if the prior widths are equal, else box
     prior: Prior = Prior()
     lms: LMSCfg = LMSCfg()
     on_breach: Literal["reinflate", "keep"] = "reinflate"  # the data falsify Theta_k (a parameter jump): restart
@@ -712,6 +713,11 @@ class LambdaTubeCfg(_MPCBase):
     rowwise: bool = False
     adapt: bool = True
     max_facets: Annotated[int, Field(ge=3)] = 200
+    # K, P, X0: sdp (SDP 2.19 + the joint lambda-contractive recursion) | block (pole placement per decoupled block
+    # of the plant and a product X0, core.design.block_design) | auto (block where the plant declares blocks)
+    design: Literal["auto", "sdp", "block"] = "auto"
+    block_pole: Annotated[float, Field(gt=0, lt=1)] = 0.7  # block design: closed-loop poles pole * (1 .. 0.8)
+    block_shares: Optional[list[Annotated[float, Field(gt=0)]]] = None  # input margin per block; None: the plant's
     hover_input: Literal["rigorous", "relinearised"] = "rigorous"  # spec D.2: Fix 1 (default) | the code's Fix 2
     beta: Literal["online", "offline"] = "online"  # efficient_homothetic: dilation bound over Theta_k | lambda_i
     form: Literal["vertex", "dual"] = "vertex"  # homothetic_tube: inclusion at the set's vertices | LP dual (2.30)
@@ -723,6 +729,8 @@ class LambdaTubeCfg(_MPCBase):
         if self.sdp_rate is not None and self.lam != "auto" and self.sdp_rate >= self.lam:
             raise ValueError(f"sdp_rate: {self.sdp_rate} must be below lam={self.lam}: a lambda-contractive X0 "
                              "needs the closed loop to contract faster than lambda")
+        if self.block_shares is not None and sum(self.block_shares) > 1 + 1e-12:
+            raise ValueError(f"block_shares: {self.block_shares} sum to more than 1 (each input's margin is split)")
         if self.name == "robust_tube" and self.adapt:
             raise ValueError("adapt: robust_tube is lambda_tube without learning, adapt must be false")
         if self.cost == "minmax" and self.name != "flexible_tube":

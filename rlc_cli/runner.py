@@ -25,11 +25,11 @@ from omegaconf import DictConfig, OmegaConf
 
 from .config import RunConfig, validate
 from .controllers.base import ControlProblem, IterationTrace
-from .core.design import TubeDesign, design_hash, design_tube
+from .core.design import TubeDesign, block_design, design_hash, design_tube
 
 PACKAGES = ("rlc-cli", "numpy", "scipy", "cvxpy", "piqp", "clarabel", "hydra-core", "omegaconf", "pydantic",
             "pyarrow", "pandas", "rerun-sdk", "typer", "casadi")
-DESIGN_VERSION = "3"
+DESIGN_VERSION = "4"
 MAX_TRIALS = 1000  # experiments one iteration may ask for (SQP-ILC restoration line search: <= 51)
 
 
@@ -183,13 +183,15 @@ def _problem_payload(problem: ControlProblem) -> dict:
 
 
 def tube_design(rc: RunConfig, problem: ControlProblem, cache_dir: Path | None,
-                pending: dict | None = None) -> tuple[TubeDesign, str, bool]:
+                pending: dict | None = None, plant=None) -> tuple[TubeDesign, str, bool]:
     """Offline design for a tube controller, cached by a hash of plant + uncertainty + method config. With
     `pending` (a dict), a new design is not written but stored there (path -> json) for the caller to write."""
     c = rc.controller
     Q, R = _weights(rc, problem)
     payload = {"v": DESIGN_VERSION, "problem": _problem_payload(problem), "Q": Q, "R": R, "lam": c.lam,
                "sdp_rate": c.sdp_rate, "max_facets": c.max_facets}
+    if block_spec(rc, plant) is not None:
+        payload["block"] = {"pole": c.block_pole, "spec": block_spec(rc, plant)}
     key = design_hash(payload)
     path = cache_dir / f"design-{key}.json" if cache_dir is not None else None
     if pending is not None and path is not None and str(path) in pending:
@@ -201,11 +203,30 @@ def tube_design(rc: RunConfig, problem: ControlProblem, cache_dir: Path | None,
             pass
     eta0 = float(np.max(problem.theta_hi - problem.theta_lo))
 
+    from .core.design import DesignError
+    blocks = block_spec(rc, plant)
+    th_d = 0.5 * (problem.theta_lo + problem.theta_hi)
+
     def one(lam, rate):
+        if blocks is not None:
+            K, P, H_x = block_design(problem.model, problem.constraints, problem.theta_vertices, problem.x_ref, th_d,
+                                     blocks[0], blocks[1], Q, R, lam, c.block_pole, blocks[2], problem.x_bounds,
+                                     problem.u_bounds, max_facets=c.max_facets)
+            try:
+                return design_tube(problem.model, problem.constraints, problem.theta_vertices, problem.W, Q, R,
+                                   problem.x_ref, th_d, lam, eta0, max_facets=c.max_facets, K=K, P=P, H_x=H_x,
+                                   eta_widths=problem.theta_hi - problem.theta_lo)
+            except DesignError as e:
+                if "contracts only" not in str(e):
+                    raise
+                raise DesignError(f"{e}; block design: theta couples the plant's blocks (e.g. one rotor's efficiency "
+                                  "mixes its thrust into the torques), which a product X0 does not absorb") from None
         return design_tube(problem.model, problem.constraints, problem.theta_vertices, problem.W, Q, R,
-                           problem.x_ref, 0.5 * (problem.theta_lo + problem.theta_hi), lam, eta0,
-                           max_facets=c.max_facets, sdp_rate=rate)
-    if c.lam == "auto":
+                           problem.x_ref, th_d, lam, eta0, max_facets=c.max_facets, sdp_rate=rate,
+                           eta_widths=problem.theta_hi - problem.theta_lo)
+    if c.lam == "auto" and blocks is not None:
+        d = auto_lambda(one, False, BLOCK_LAMBDAS)
+    elif c.lam == "auto":
         d = auto_lambda(one, c.sdp_rate is not None)
     else:
         d = one(c.lam, c.sdp_rate)
@@ -251,7 +272,7 @@ def preflight(rc: RunConfig, pending: dict | None = None) -> list[str]:
                           f"the {rc.plant.name} plant gives x+ = x + F(x,u) + G(x,u) theta (use a controller for "
                           "control-affine models, e.g. a plugin)")
     widths = problem.theta_hi - problem.theta_lo
-    if rc.controller.name in TUBE_CONTROLLERS and rc.uncertainty.shape == "hypercube" and \
+    if rc.controller.name in TUBE_CONTROLLERS and set_shape(rc, problem) == "hypercube" and \
             not np.allclose(widths, widths[0], rtol=1e-9):
         raise ConfigError("invalid config:\n  uncertainty.shape: the hypercube set needs a prior with equal widths "
                           f"(got {np.round(widths, 6).tolist()}): the tube design holds on Theta_0 only; use "
@@ -267,17 +288,23 @@ def preflight(rc: RunConfig, pending: dict | None = None) -> list[str]:
                           f"enumerated for n <= 4 states only (this model has {problem.model.n}: in 12 dimensions the "
                           "vertex count explodes, spec B.2); use efficient_homothetic with controller.beta=offline, "
                           "flexible_tube or lambda_tube")
-    if rc.controller.name in TUBE_CONTROLLERS and rc.plant.name == "quadrotor" and rc.controller.lam == "auto":
+    if rc.controller.name in TUBE_CONTROLLERS and rc.plant.name == "quadrotor" and rc.controller.lam == "auto" \
+            and getattr(rc.controller, "design", "sdp") == "sdp":
         raise ConfigError(
-            "invalid config:\n  controller.lam: the tube designs on the 12-state direct model are intractable here "
-            "(measured: lambda = 0.9 gives a 70-facet X0 but w_bar = 0.36 and a stationary tube of 37 >> a_f = 0.83 "
-            "under the rigorous W; lambda <= 0.8 or >= 0.95 needs more than 200-400 facets), so lam=auto, which "
-            "tries six rates, is refused; give one controller.lam to try it (bounded to 60 s), or fly "
-            "plant=quadrotor_decoupled (altitude RAMPC) or controller=nominal_mpc")
+            "invalid config:\n  controller.lam: the SDP tube designs on the 12-state direct model are intractable "
+            "(measured: lambda = 0.9 gives a 70-facet X0 but w_bar = 0.36 and a stationary tube of 37 >> a_f = 0.83; "
+            "lambda <= 0.8 or >= 0.95 needs more than 200-400 facets), so lam=auto, which tries six rates, is "
+            "refused; use controller.design=block (the default), give one controller.lam to try it (bounded to "
+            "60 s), or fly plant=quadrotor_decoupled")
+    if rc.controller.name in TUBE_CONTROLLERS:
+        try:
+            block_spec(rc, plant)
+        except ValueError as e:
+            raise ConfigError(f"invalid config:\n  {e}") from None
     if rc.controller.name in TUBE_CONTROLLERS and not hasattr(rc.controller, "target"):
         cache = Path(rc.runner.cache_dir) if rc.runner.cache_dir else None
         try:
-            d, _, _ = tube_design(rc, problem, cache, pending)
+            d, _, _ = tube_design(rc, problem, cache, pending, plant)
         except (DesignError, RuntimeError) as e:
             hint = " (an LP failed numerically: check the scaling of the constraint bounds)" \
                 if "LP failed" in str(e) else ""
@@ -299,16 +326,46 @@ def preflight(rc: RunConfig, pending: dict | None = None) -> list[str]:
     return warnings
 
 
+def set_shape(rc: RunConfig, problem: ControlProblem) -> str:
+    """uncertainty.shape, with auto resolved: the hypercube (one width, Köhler's) if Theta_0 has equal widths, else
+    the box (one width per parameter)."""
+    shape = rc.uncertainty.shape
+    if shape != "auto":
+        return shape
+    w = problem.theta_hi - problem.theta_lo
+    return "hypercube" if np.allclose(w, w[0], rtol=1e-9) else "box"
+
+
 AUTO_LAMBDAS = (0.5, 0.6, 0.7, 0.8, 0.9, 0.95)
+BLOCK_LAMBDAS = (0.8, 0.9)  # the block design's candidates (below 0.8 the 4-state blocks need > 200 facets)
 
 
-def auto_lambda(design_fn, with_rate: bool) -> TubeDesign:
+def block_spec(rc: RunConfig, plant):
+    """(blocks, T, shares) for `core.design.block_design` when the controller's design is block (or auto and the
+    plant declares `design_blocks`), else None."""
+    c = rc.controller
+    mode = getattr(c, "design", "sdp")
+    if mode == "sdp" or not hasattr(plant, "design_blocks"):
+        if mode == "block":
+            raise ValueError(f"controller.design: block needs a plant that declares its decoupled blocks "
+                             f"({rc.plant.name} does not)")
+        return None
+    blocks, T, shares = plant.design_blocks()
+    if c.block_shares is not None:
+        if len(c.block_shares) != len(blocks):
+            raise ValueError(f"controller.block_shares: {len(blocks)} values needed (one per block), got "
+                             f"{len(c.block_shares)}")
+        shares = tuple(c.block_shares)
+    return blocks, T, shares
+
+
+def auto_lambda(design_fn, with_rate: bool, candidates=AUTO_LAMBDAS) -> TubeDesign:
     """`controller.lam=auto`: the contraction rate (from AUTO_LAMBDAS, SDP rate 0.95 lambda) whose design has the
     smallest stationary tube relative to the terminal scaling, s_inf / a_f (feasibility near the reference needs
     s_inf < a_f). Designs that fail are skipped; if all fail, the last error is raised."""
     from .core.design import DesignError
     best, err = None, None
-    for lam in AUTO_LAMBDAS:
+    for lam in candidates:
         try:
             d = design_fn(lam, 0.95 * lam if with_rate else None)
         except (DesignError, RuntimeError) as e:  # RuntimeError: an LP of the design failed numerically
@@ -319,7 +376,7 @@ def auto_lambda(design_fn, with_rate: bool) -> TubeDesign:
         if best is None or d.s_stationary / d.a_f < best.s_stationary / best.a_f:
             best = d
     if best is None:
-        raise DesignError(f"lam=auto: no contraction rate in {AUTO_LAMBDAS} gives a valid design (last: {err})")
+        raise DesignError(f"lam=auto: no contraction rate in {candidates} gives a valid design (last: {err})")
     return best
 
 
@@ -403,9 +460,9 @@ def build_controller(rc: RunConfig, plant, problem: ControlProblem, cache_dir: P
         else:
             theta = 0.5 * (problem.theta_lo + problem.theta_hi)
         return NominalMPC(problem, _CtlCfg(**base), theta), None, {}
-    design, key, cached = tube_design(rc, problem, cache_dir)
+    design, key, cached = tube_design(rc, problem, cache_dir, plant=plant)
     cfg = _CtlCfg(**base, adapt=c.adapt, mu=rc.uncertainty.lms.mu, mu_policy=rc.uncertainty.lms.policy,
-                  rowwise=c.rowwise, rho_mode=c.rho_mode, set_shape=rc.uncertainty.shape,
+                  rowwise=c.rowwise, rho_mode=c.rho_mode, set_shape=set_shape(rc, problem),
                   on_breach=rc.uncertainty.on_breach, breach_window=rc.uncertainty.breach_window,
                   hover_input=c.hover_input, beta=c.beta, form=c.form, cost=c.cost, reading=c.reading)
     if c.name == "homothetic_tube":

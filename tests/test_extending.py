@@ -238,11 +238,13 @@ def test_control_affine_plant_with_a_plugin_controller(tmp_path):
 
 def test_hypercube_needs_equal_prior_widths_and_box_runs(proj):
     three = [a for a in THREE if not a.startswith("plant.prior_upper")] + ["plant.prior_upper=[1,1,2]"]
-    r = CliRunner().invoke(app, ["run", *three, "controller=lambda_tube", "runner.steps=5"])
+    r = CliRunner().invoke(app, ["run", *three, "controller=lambda_tube", "uncertainty.shape=hypercube",
+                                 "runner.steps=5"])
     assert r.exit_code == 2 and "uncertainty.shape: the hypercube set needs a prior with equal widths" in r.output
-    r = CliRunner().invoke(app, ["run", *three, "controller=lambda_tube", "uncertainty.shape=box", "runner.steps=5",
-                                 "logging.rerun=false", "logging.print_summary=false"])
-    assert r.exit_code == 0, r.output
+    for shape in ("box", "auto"):  # auto (the default) resolves to the box for unequal widths
+        r = CliRunner().invoke(app, ["run", *three, "controller=lambda_tube", f"uncertainty.shape={shape}",
+                                     "runner.steps=5", "logging.rerun=false", "logging.print_summary=false"])
+        assert r.exit_code == 0, r.output
 
 
 def test_extra_constraint_rows_without_input_terms(proj):

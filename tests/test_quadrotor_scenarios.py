@@ -99,32 +99,124 @@ def test_noise_on_set_membership_keeps_theta_true_for_20_seeds(tmp_path):
     assert max(widths) < 0.5 * (1 / 0.027 - 1 / 0.037)  # and still learns
 
 
-def test_direct_architecture_flies_wind(tmp_path):
-    """Direct (12 states, 4 rotor thrusts) under wind: the rigorous tube designs are intractable on this model (see
-    test_direct_tube_design_is_refused_with_a_named_error), so this flight uses the nominal MPC. (A rotor failure is
-    not flown directly: a 20-30 % error in one rotor's torque column diverges under a fixed model.)"""
-    jobs = [(["plant=quadrotor", "controller=nominal_mpc", "scenario=wind", f"seed={s}", "runner.steps=150",
-              "logging.rerun=false", "logging.print_summary=false"], tmp_path / f"wind{s}") for s in range(5)]
+def test_direct_architecture_flies_wind_with_the_lambda_tube(tmp_path):
+    """Direct (12 states, 4 rotor thrusts) under wind, theta = (1/m, a_wx, a_wy) learned: lambda_tube with the block
+    design (product X0, controller.design=auto -> block). At the prior the stationary tube (1.9) exceeds a_f = 1, so
+    the first QP is infeasible (the shifted-plan fallback flies that step); after one set update every QP solves."""
+    cache = tmp_path / "cache"
+    jobs = [(["plant=quadrotor", "controller=lambda_tube", "scenario=wind", f"seed={s}", "runner.steps=150",
+              f"runner.cache_dir={cache}", "logging.rerun=false", "logging.print_summary=false"], tmp_path / f"w{s}")
+            for s in range(5)]
     for d in run_all(jobs, 2):
         sm = _summary(d)
-        assert sm["violations"] == 0 and sm["infeasible"] == 0, d
+        assert sm["violations"] == 0 and sm["consistency_losses"] == 0, d
         df = steps_frame(d)
+        assert not df["solved"].iloc[0] and df["solved"].iloc[1:].all(), d  # only the prior step is infeasible
+        for name in ("inv_mass", "wind_ax", "wind_ay"):  # theta* in Theta_k at every step
+            th = df[f"theta_true_{name}"]
+            assert ((df[f"theta_lo_{name}"] <= th + 1e-12) & (th <= df[f"theta_hi_{name}"] + 1e-12)).all()
+        assert sm["width_ratio"] > 5  # and it learns (1/m: prior width 10)
         assert np.abs(df[["x_roll", "x_pitch"]]).max().max() < 0.3
-        assert abs(df["x_z"].iloc[-1] - 0.8) < 0.05 and np.abs(df[["x_x", "x_y"]].iloc[-1]).max() < 0.2
+        assert abs(df["x_z"].iloc[-1] - 0.8) < 0.05 and np.abs(df[["x_x", "x_y"]].iloc[-1]).max() < 0.1
         np.testing.assert_allclose(df["theta_true_wind_ax"], 0.01 / 0.032, rtol=1e-12)
+        des = __import__("json").loads((d / "design.json").read_text())
+        assert des["H_x"].__len__() < 200 and des["lam"] <= 0.8 + 1e-9  # the product X0: 136 facets
 
 
-def test_direct_tube_design_is_refused_with_a_named_error(tmp_path, monkeypatch):
+def test_direct_nominal_mpc_flies_wind(tmp_path):
+    d = tmp_path / "nom"
+    run_experiment(compose_config(["plant=quadrotor", "controller=nominal_mpc", "scenario=wind", "runner.steps=100",
+                                   "logging.rerun=false", "logging.print_summary=false"]), d, quiet=True)
+    sm = _summary(d)
+    assert sm["violations"] == 0 and sm["infeasible"] == 0
+
+
+def test_direct_rotor_failure_at_10_hz_breaks_the_rate_bound_for_any_controller():
+    """Why the direct architecture does not fly rotor_failure at the code's 10 Hz: a 30 % drop of rotor 2 under the
+    hover thrusts spins the body past the +-pi/2 rad/s rate bound within one MPC period (no input of that period can
+    react); at 50 Hz the same drop stays inside it."""
+    from rlc_cli.plants import quadrotor as qd
+    p = qd.CrazyflieParams(m=0.032)
+    x0, f = qd.hover_state((0.0, 0.0, 0.8)), qd.trim_thrusts(p)
+    eps = np.array([1.0, 0.7, 1.0, 1.0])
+    x10, _ = qd.simulate_hold(x0, f, 0.1, p, m=0.032, eps=eps, a_ext=np.zeros(3), h=0.001)
+    x50, _ = qd.simulate_hold(x0, f, 0.02, p, m=0.032, eps=eps, a_ext=np.zeros(3), h=0.001)
+    assert np.abs(x10[qd.IP:qd.IQ + 1]).min() > 4.0 > np.pi / 2  # |p|, |q| = 4.6 rad/s
+    assert np.abs(x50[qd.IP:qd.IR + 1]).max() < 1.0 < np.pi / 2
+
+
+def test_direct_tube_designs_are_refused_with_a_named_error(tmp_path, monkeypatch):
+    """The SDP design with lam=auto is refused at once (intractable in 12-D); the block design of a rotor failure
+    fails with the coupling named (eps_r mixes rotor r's thrust into the torques: X0 contracts only by ~3)."""
     monkeypatch.chdir(tmp_path)
     import time
     t0 = time.time()
     for ctl in ("robust_tube", "lambda_tube"):
         r = CliRunner().invoke(app, ["run", "plant=quadrotor", "scenario=rotor_failure", f"controller={ctl}",
-                                     "runner.cache_dir=null"])
+                                     "controller.design=sdp", "runner.cache_dir=null"])
         assert r.exit_code == 2, r.output
         assert "controller.lam" in r.output and "intractable" in r.output
     assert time.time() - t0 < 30  # refused at once, never a hang
+    r = CliRunner().invoke(app, ["run", "plant=quadrotor", "scenario=rotor_failure", "controller=lambda_tube",
+                                 "runner.cache_dir=null"])
+    assert r.exit_code == 2, r.output
+    assert "contracts only by" in r.output and "couples the plant's blocks" in r.output
+    r = CliRunner().invoke(app, ["run", "plant=quadrotor_decoupled", "controller=lambda_tube",
+                                 "controller.design=block", "runner.cache_dir=null"])
+    assert r.exit_code == 2 and "controller.design" in r.output, r.output
     assert not (tmp_path / "runs").exists()
+
+
+def test_block_design_is_block_diagonal_admissible_and_contractive():
+    """core.design.block_design on the direct wind model: K is block diagonal in the virtual inputs v = T f, X0 is
+    a product (no facet mixes blocks), lies in the constraints (c_r <= the margin at hover) and contracts by lambda at
+    every vertex of Theta_0 (the LP check of design_tube, and sampled points of X0 mapped by A_cl(theta))."""
+    from rlc_cli.core.design import block_design, design_tube
+    from rlc_cli.core.polytope import Polytope
+    from rlc_cli.runner import _weights, build_plant, control_problem
+    rc = compose_config(["plant=quadrotor", "scenario=wind", "controller=lambda_tube"])
+    plant, _ = build_plant(rc)
+    pr = control_problem(rc, plant)
+    Q, R = _weights(rc, pr)
+    blocks, T, shares = plant.design_blocks()
+    th = 0.5 * (pr.theta_lo + pr.theta_hi)
+    K, P, H = block_design(pr.model, pr.constraints, pr.theta_vertices, pr.x_ref, th, blocks, T, Q, R, 0.8, 0.7,
+                           shares, pr.x_bounds, pr.u_bounds)
+    Kv = T @ K
+    for S, j in blocks:
+        other = [i for i in range(12) if i not in S]
+        assert np.abs(Kv[j, other]).max() < 1e-9 * np.abs(Kv[j]).max()
+    owner = [{b for b, (S, _) in enumerate(blocks) if np.any(np.abs(row[list(S)]) > 0)} for row in H]
+    assert all(len(o) == 1 for o in owner)
+    d = design_tube(pr.model, pr.constraints, pr.theta_vertices, pr.W, Q, R, pr.x_ref, th, 0.8, 10.0, K=K, P=P,
+                    H_x=H)
+    assert d.lam <= 0.8 + 1e-7
+    u_d = pr.model.steady_input(th, pr.x_ref)
+    margin = pr.constraints.f - pr.constraints.F @ pr.x_ref - pr.constraints.G @ u_d
+    assert np.all(d.c <= margin + 1e-9)
+    from scipy.optimize import linprog
+    rng = np.random.default_rng(0)
+    assert Polytope(H, np.ones(H.shape[0])).is_bounded()
+    for tv in pr.theta_vertices:  # boundary points of X0 (LP maximisers in random directions) land in lam X0
+        Acl = pr.model.A_of(tv) + pr.model.B_of(tv) @ K
+        for _ in range(20):
+            direc = rng.normal(size=12)
+            res = linprog(-direc, A_ub=H, b_ub=np.ones(H.shape[0]), bounds=(None, None), method="highs")
+            assert res.status == 0
+            assert np.max(H @ Acl @ res.x) <= 0.8 + 1e-7
+    for tv in pr.theta_vertices:  # the terminal weight decreases at every vertex
+        Acl = pr.model.A_of(tv) + pr.model.B_of(tv) @ K
+        assert np.linalg.eigvalsh(Acl.T @ P @ Acl - P + Q + K.T @ R @ K).max() <= 1e-6 * np.abs(P).max()
+
+
+def test_direct_disturbance_axes_set_w_and_the_truth():
+    from rlc_cli.runner import build_plant
+    for axes, xy in (("z", 0.0), ("xyz", 0.384)):
+        plant, _ = build_plant(compose_config(["plant=quadrotor", "scenario=wind", f"plant.disturbance_axes={axes}"]))
+        np.testing.assert_allclose(plant.a_true, [xy, xy, 0.384])
+        np.testing.assert_allclose(plant.w_max[3:6], (np.array([xy, xy, 0.384]) + 0.1) * 0.1)
+        a = np.array([plant.disturbance_accel(np.random.default_rng(s)) for s in range(50)])
+        assert np.all(np.abs(a) <= plant.a_true + 1e-15) and (xy == 0.0) == bool(np.all(a[:, :2] == 0))
 
 
 def test_recording_has_pose_rotors_path_events_and_tube(tmp_path):

@@ -146,6 +146,79 @@ def parametric_lipschitz(H_x, model: AffineModel, K) -> float:
     return best
 
 
+# ---------------------------------------------------------------------------------------------- block design
+def block_design(model: AffineModel, cons: Constraints, theta_vertices, x_ref, theta_design, blocks, T, Q, R,
+                 lam: float, pole: float, shares, x_bounds, u_bounds, max_facets: int = 200,
+                 time_limit: float = 60.0) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """K, P and a product X0 for a model that decouples into blocks under virtual inputs v = T u.
+
+    For the 12-state quadrotor with v = (collective thrust, roll, pitch, yaw torque accelerations) the hover model
+    splits exactly into (z, vz) <- v_1, (y, vy, roll, p) <- v_2, (x, vx, pitch, q) <- v_3, (yaw, r) <- v_4. Block b
+    (states S_b, virtual input j_b) gets a pole-placement gain K_b (real poles pole * linspace(1, 0.8)), so
+    A_cl = A + B T^-1 K_v is block diagonal (wherever theta leaves the blocks decoupled), and its own
+    lam-contractive set X0_b (the recursion of `lambda_contractive_set` in dim S_b, over the vertices of Theta_0)
+    inside its state bounds and the share `shares[b]` of every input's margin, |[T^-1]_{i j_b} K_b x_b| <=
+    shares[b] (u_i bound - u_d,i). X0 = X0_1 x ... x X0_B then satisfies all constraints (sum of shares <= 1) and
+    has sum_b facets(X0_b) facets, where the joint 12-D recursion needs hundreds (spec B.2). The contraction of the
+    product over Theta_0 (coupling included) is checked by `design_tube`, not assumed.
+    P: the smallest-trace common Lyapunov weight, A_cl(th_j)^T P A_cl(th_j) - P + Q + K^T R K <= 0 at every vertex.
+    Returns (K, P, H_x) in deviation coordinates (H_x (x - x_ref) <= 1)."""
+    from scipy.signal import place_poles
+    x_ref = np.asarray(x_ref, float)
+    lo_x, hi_x = (np.asarray(b, float) for b in x_bounds)
+    lo_u, hi_u = (np.asarray(b, float) for b in u_bounds)
+    u_d = model.steady_input(theta_design, x_ref)
+    if np.any(u_d <= lo_u) or np.any(u_d >= hi_u) or np.any(x_ref <= lo_x) or np.any(x_ref >= hi_x):
+        raise DesignError("block design: the reference/hover point is not strictly inside the bounds")
+    T = np.asarray(T, float)
+    Ti = np.linalg.inv(T)
+    shares = np.asarray(shares, float)
+    if len(shares) != len(blocks) or np.any(shares <= 0) or shares.sum() > 1 + 1e-12:
+        raise DesignError(f"block design: shares {shares.tolist()} must be positive, one per block, sum <= 1")
+    n, m = model.n, model.m
+    Kv = np.zeros((m, n))
+    H_blocks = []
+    for b, (S, j) in enumerate(blocks):
+        S = list(S)
+        A_b = model.A_of(theta_design)[np.ix_(S, S)]
+        B_b = (model.B_of(theta_design) @ Ti)[np.ix_(S, [j])]
+        poles = pole * np.linspace(1.0, 0.8, len(S))
+        K_b = -place_poles(A_b, B_b, poles).gain_matrix
+        Kv[j, S] = K_b[0]
+        Acl_b = [model.A_of(t)[np.ix_(S, S)] + (model.B_of(t) @ Ti)[np.ix_(S, [j])] @ K_b for t in theta_vertices]
+        rows = []
+        for k, i in enumerate(S):
+            e = np.zeros(len(S))
+            e[k] = 1.0
+            rows += [e / (hi_x[i] - x_ref[i]), -e / (x_ref[i] - lo_x[i])]
+        for i in range(m):
+            g = Ti[i, j] * K_b[0]
+            if np.any(g != 0):
+                rows += [g / (shares[b] * (hi_u[i] - u_d[i])), -g / (shares[b] * (u_d[i] - lo_u[i]))]
+        H_b = lambda_contractive_set(Acl_b, np.array(rows), lam, max_facets=max_facets, time_limit=time_limit)
+        H_full = np.zeros((H_b.shape[0], n))
+        H_full[:, S] = H_b
+        H_blocks.append(H_full)
+    K = Ti @ Kv
+    H_x = np.vstack(H_blocks)
+    Qm, Rm = np.asarray(Q, float), np.asarray(R, float)
+    Pv = cp.Variable((n, n), symmetric=True)
+    Sq = Qm + K.T @ Rm @ K
+    lmis = []
+    for t in theta_vertices:
+        Acl = model.A_of(t) + model.B_of(t) @ K
+        M = Acl.T @ Pv @ Acl - Pv + Sq
+        lmis.append(0.5 * (M + M.T) << 0)
+    prob = cp.Problem(cp.Minimize(cp.trace(Pv)), lmis)
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", UserWarning)
+        prob.solve(solver="CLARABEL")
+    if prob.status not in ("optimal", "optimal_inaccurate") or Pv.value is None:
+        raise DesignError(f"block design: no common Lyapunov terminal weight over Theta_0 ({prob.status})")
+    P = 0.5 * (Pv.value + Pv.value.T)
+    return K, P, H_x
+
+
 # ---------------------------------------------------------------------------------------------- LC design
 @dataclass
 class TubeDesign:
@@ -200,12 +273,13 @@ def design_hash(payload: dict) -> str:
 
 def design_tube(model: AffineModel, cons: Constraints, theta_vertices: np.ndarray, W: Polytope, Q, R, x_ref,
                 theta_design, lam: float, eta0: float, max_facets: int = 200, enumerate_vertices: bool = True,
-                sdp_rate: float | None = None, K=None, P=None, H_x=None) -> TubeDesign:
+                sdp_rate: float | None = None, K=None, P=None, H_x=None, eta_widths=None) -> TubeDesign:
     """K, P (SDP), X0 (lambda-contractive), c, w, L_B and the terminal scaling a_f for the LC tube.
 
     Design coordinates: dx = x - x_ref, du = u - u_d with u_d = u_ss(theta_design, x_ref); the constraints become
     F dx + G du <= f - F x_ref - G u_d (normalised to 1 for the SDP and X0). K, P, H_x may be given (e.g. the
-    thesis author's constants) to skip the corresponding step.
+    thesis author's constants) to skip the corresponding step. eta_widths (one prior width per parameter, a box
+    Theta_0) sharpens the stationary tube; eta0 (the largest width) bounds it otherwise.
     """
     x_ref = np.asarray(x_ref, float)
     u_d = model.steady_input(theta_design, x_ref)
@@ -268,23 +342,29 @@ def design_tube(model: AffineModel, cons: Constraints, theta_vertices: np.ndarra
                 mid = 0.5 * (lo_e + hi_e)
                 lo_e, hi_e = (mid, hi_e) if terminal_lhs(*args, mid, theta_vertices, x_ref, a_f) <= a_f else (lo_e, mid)
             eta_inv = lo_e
-    s_inf = stationary_tube(model, H_x, float(lam_rows.max()), float(wt.max()), eta0, theta_design, x_ref)
+    s_inf = stationary_tube(model, H_x, float(lam_rows.max()), float(wt.max()),
+                            eta0 if eta_widths is None else eta_widths, theta_design, x_ref)
     return TubeDesign(K=K, P=P, H_x=H_x, vertices=verts, c=c, lam=float(lam_rows.max()), lam_rows=lam_rows,
                       w_tilde=wt, w_bar=float(wt.max()), L_B=float(LB_rows.max()), L_B_rows=LB_rows, a_f=a_f,
                       terminal_lhs=term, eta_invariant=eta_inv, s_stationary=s_inf, lyapunov_max_eig=lyap,
                       sdp_source=source)
 
 
-def stationary_tube(model: AffineModel, H_x, lam: float, w_bar: float, eta: float, theta_bar, x_ref) -> float:
-    """s_inf = (w_bar + eta max_{i,j} [H_x]_i D(x_ref, u_ss(th_bar)) e_j) / (1 - lam): the size the LC tube settles
-    to while the system rests at the reference and the set is still the prior. A tube MPC is infeasible near the
-    reference unless s_inf < a_f."""
+def stationary_tube(model: AffineModel, H_x, lam: float, w_bar: float, eta, theta_bar, x_ref) -> float:
+    """s_inf = (w_bar + max_{i,j} [H_x]_i D(x_ref, u_ss(th_bar)) diag(eta) e_j) / (1 - lam): the size the LC tube
+    settles to while the system rests at the reference and the set is still the prior (eta: the width, or one width
+    per parameter for a box). A tube MPC is infeasible near the reference unless s_inf < a_f."""
     if lam >= 1.0:
         return float("inf")
     uss = model.steady_input(theta_bar, x_ref)
     Dm = model.regressor(x_ref, uss)
-    growth = max(float(np.max(H_x @ Dm @ e)) for e in unit_cube_vertices(model.p))
-    return max(0.0, (w_bar + eta * growth) / (1.0 - lam))
+    return max(0.0, (w_bar + _growth(H_x, Dm, eta)) / (1.0 - lam))
+
+
+def _growth(H_x, Dm, eta) -> float:
+    """max_{i,j} [H_x]_i Dm diag(eta) e_j over the vertices e_j of B (eta scalar or one width per parameter)."""
+    eta = np.broadcast_to(np.asarray(eta, float), (Dm.shape[1],))
+    return max(float(np.max(H_x @ Dm @ (eta * e))) for e in unit_cube_vertices(Dm.shape[1]))
 
 
 def terminal_lhs(model: AffineModel, H_x, K, verts, rho, w_bar, eta, theta_vertices, x_ref, a_f) -> float:
@@ -295,7 +375,6 @@ def terminal_lhs(model: AffineModel, H_x, K, verts, rho, w_bar, eta, theta_verti
     admissible th_bar (vertices of Theta_0). Invariant iff the result is <= a_f.
     """
     worst = -np.inf
-    E = unit_cube_vertices(model.p)
     for tb in theta_vertices:
         Acl = model.A_of(tb) + model.B_of(tb) @ K
         uss = model.steady_input(tb, x_ref)
@@ -304,8 +383,7 @@ def terminal_lhs(model: AffineModel, H_x, K, verts, rho, w_bar, eta, theta_verti
             xb = x_ref + dx
             u = K @ dx + uss
             Dm = model.regressor(xb, u)
-            growth = max(float(np.max(H_x @ Dm @ e)) for e in E)
-            worst = max(worst, float(np.max(H_x @ Acl @ dx)) + rho * s + w_bar + eta * growth)
+            worst = max(worst, float(np.max(H_x @ Acl @ dx)) + rho * s + w_bar + _growth(H_x, Dm, eta))
     return worst
 
 

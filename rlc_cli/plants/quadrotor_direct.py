@@ -40,9 +40,10 @@ class QuadrotorDirect(ScenarioTruth):
                                      self.kind, self.dt, cfg.discretization, rotor=self.rotor, m_known=cfg.mass)
         self.state_names, self.input_names = qd.STATE_NAMES, qd.INPUT_NAMES
         gust = float(scfg.gust) if getattr(scfg, "name", None) == "wind" and scfg.mode == "disturbance" else 0.0
-        self.a_true = float(cfg.a_max) + gust
+        axes = np.array([0.0, 0.0, 1.0]) if cfg.disturbance_axes == "z" else np.ones(3)
+        self.a_true = float(cfg.a_max) * axes + gust  # per axis (x, y, z) [m/s^2]
         a = self.a_true + float(cfg.w_margin)
-        w = np.concatenate([np.full(3, a * self.dt ** 2 / 2), np.full(3, a * self.dt), np.full(3, cfg.w_attitude),
+        w = np.concatenate([a * self.dt ** 2 / 2, a * self.dt, np.full(3, cfg.w_attitude),
                             np.full(3, cfg.w_rate)])
         self.w_max = w
         self.W = Polytope.box(-w, w)
@@ -71,6 +72,17 @@ class QuadrotorDirect(ScenarioTruth):
                               u_bounds=(self.u_lo, self.u_hi), Q=to(self.cfg.cost.Q), R=to(self.cfg.cost.R),
                               noise=self.noise)
 
+    def design_blocks(self):
+        """The hover model's decoupled blocks for `core.design.block_design`: virtual inputs v = T f with
+        T = [1 1 1 1; J^-1 M] (collective thrust, roll, pitch, yaw accelerations per N), blocks
+        (z, vz) <- v_1, (y, vy, roll, p) <- v_2, (x, vx, pitch, q) <- v_3, (yaw, r) <- v_4, and the default shares
+        of each rotor's thrust margin (z 0.4, roll 0.25, pitch 0.25, yaw 0.1). Exact for mass, wind and power_loss
+        (theta scales whole virtual inputs); a rotor failure couples the blocks (checked by the design)."""
+        T = np.vstack([np.ones(4), self.params.mixer / self.params.J_diag[:, None]])
+        blocks = [((qd.IZ, qd.IVZ), 0), ((qd.IY, qd.IVY, qd.IPHI, qd.IP), 1), ((qd.IX, qd.IVX, qd.ITH, qd.IQ), 2),
+                  ((qd.IPSI, qd.IR), 3)]
+        return blocks, T, (0.4, 0.25, 0.25, 0.1)
+
     # ---------------------------------------------------------------- the truth
     def theta_true(self, t: float) -> np.ndarray:
         m = self.mass_at(t)
@@ -93,7 +105,7 @@ class QuadrotorDirect(ScenarioTruth):
             return np.zeros(3)
         if law == "vertex":
             return a * rng.choice([-1.0, 1.0], size=3)
-        return rng.uniform(-a, a, 3)
+        return rng.uniform(-1.0, 1.0, 3) * a
 
     def simulate(self, x, u, t: float, rng) -> tuple[np.ndarray, np.ndarray]:
         m, eps = self.mass_at(t), self.efficiencies(t)

@@ -10,6 +10,9 @@ rowwise: false     # not used by the flexible tube
 adapt: true
 carry_over: true
 max_facets: 200
+design: auto       # K, P, X0: sdp (SDP 2.19 + the joint recursion) | block (per decoupled block of the plant, product X0) | auto: block where the plant declares blocks (the 12-state quadrotor)
+block_pole: 0.7    # block design: closed-loop poles 0.7 * (1 .. 0.8) per block
+block_shares: null # block design: each block's share of every input margin; null: the plant's (quadrotor: z 0.4, roll 0.25, pitch 0.25, yaw 0.1)
 solver:
   eps: 1.0e-08
   max_iter: 200

@@ -1,6 +1,6 @@
 name: set_membership
 description: "Fixed-complexity set-membership identification (hypercube, nested) + projected LMS point estimate"
-shape: hypercube   # hypercube (Koehler, the flight code: one width) | box (one width per parameter)
+shape: auto        # hypercube (Koehler, the flight code: one width) | box (one width per parameter) | auto: hypercube if the prior widths are equal, else box
 prior:            # in theta units; null: the plant's prior (mass_prior)
   lower: null
   upper: null
