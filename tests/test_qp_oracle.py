@@ -77,3 +77,60 @@ def test_nominal_mpc_qp_equals_cvxpy(tmp_path):
         prob.solve(solver=cp.CLARABEL)
         assert dec.info["solved"]
         np.testing.assert_allclose(dec.u, U.value[0], atol=1e-6)
+
+
+def test_direct_lambda_tube_stage_ordered_multistage_qp_equals_cvxpy_oracle(tmp_path):
+    """The 12-state LC QP goes to PIQP stage by stage with the multistage KKT (AffineQP order/kkt); its solution,
+    mapped back, is the cvxpy oracle's (wind, a learned set inside the prior)."""
+    from rlc_cli.compose import compose_config
+    rc = compose_config(["plant=quadrotor", "scenario=wind", "controller=lambda_tube",
+                         f"runner.cache_dir={tmp_path}"])
+    plant, _ = build_plant(rc)
+    pr = control_problem(rc, plant)
+    ctl, _, _ = build_controller(rc, plant, pr, None)
+    assert ctl.qp.order is not None and ctl.n == 12
+    x = plant.initial_state()
+    tb = np.array([31.2, 0.3, 0.15])
+    eta = np.array([0.6, 0.1, 0.1])
+    th_hat = tb + np.array([0.1, -0.02, 0.01])
+    res = ctl.qp.solve(ctl.params_for(x, th_hat, tb, eta))
+    assert res.solved, res.status
+    prob, var = ctl.cvxpy_oracle(x, th_hat, tb, eta)
+    prob.solve(solver=cp.CLARABEL)
+    assert prob.status == "optimal"
+    v = res.z[ctl.i_v:ctl.i_s].reshape(ctl.N, ctl.m_in)
+    np.testing.assert_allclose(v, var["v"].value, atol=2e-5)
+    var["xh"].value = res.z[:ctl.i_xb].reshape(-1, ctl.n)
+    var["xb"].value = res.z[ctl.i_xb:ctl.i_v].reshape(-1, ctl.n)
+    var["v"].value, var["s"].value = v, res.z[ctl.i_s:]
+    assert prob.objective.value == pytest.approx(prob.value, abs=1e-5, rel=1e-6)
+
+
+def test_affine_qp_order_returns_the_same_solution_and_data():
+    """A permuted AffineQP (any order, either KKT solver) solves the same QP: z and data() in the assembly's order."""
+    import scipy.sparse as sp
+    from rlc_cli.core.qp import AffineQP, QPData
+    rng = np.random.default_rng(3)
+    n, me, mi = 8, 3, 10
+    L = rng.normal(size=(n, n))
+    P0 = L @ L.T + np.eye(n)
+    A0, G0 = rng.normal(size=(me, n)), rng.normal(size=(mi, n))
+
+    def assemble(prm):
+        return QPData(P=sp.csc_matrix(P0), q=rng_q + prm[0] * np.ones(n), A=sp.csc_matrix(A0 * (1 + prm[1])),
+                      b=np.ones(me), G=sp.csc_matrix(G0), h_u=np.ones(mi) + prm[0], x_l=np.full(n, -5.0),
+                      x_u=np.full(n, 5.0))
+    rng_q = rng.normal(size=n)
+    plain = AffineQP(assemble, 2)
+    order = rng.permutation(n)
+    perm = AffineQP(assemble, 2, order=order, kkt="sparse_ldlt")
+    for prm in (np.zeros(2), np.array([0.3, -0.2])):
+        a, b = plain.solve(prm), perm.solve(prm)
+        assert a.solved and b.solved
+        np.testing.assert_allclose(a.z, b.z, atol=1e-7)
+        da, db = plain.data(prm), perm.data(prm)
+        for name in ("P", "A", "G"):
+            np.testing.assert_allclose(getattr(da, name).toarray(), getattr(db, name).toarray(), atol=1e-12)
+        np.testing.assert_allclose(da.q, db.q)
+    with pytest.raises(ValueError, match="permutation"):
+        AffineQP(assemble, 2, order=[0, 0, 1, 2, 3, 4, 5, 6])

@@ -101,6 +101,31 @@ def test_box_lp_matches_interval_closed_form_and_2d_truth(seed):
     assert np.all(lo <= th2 + 1e-9) and np.all(th2 <= hi + 1e-9)
 
 
+@settings(max_examples=40, deadline=None)
+@given(seed=st.integers(0, 10_000), p=st.integers(2, 4), tiny=st.booleans())
+def test_separable_rows_closed_form_equals_the_lp(seed, p, tiny):
+    """Rows that each involve one parameter (the direct quadrotor's wind model) take the closed form: the same box
+    as the stacked LP, and still sound when round-off leaves tiny cross terms (moved to the right-hand side)."""
+    from rlc_cli.uncertainty.set_membership import _box_lp, _separable
+    rng = np.random.default_rng(seed)
+    rows = 3 * p
+    G = np.zeros((rows, p))
+    G[np.arange(rows), rng.integers(0, p, rows)] = rng.normal(size=rows)
+    if tiny:
+        G += 1e-15 * rng.normal(size=G.shape)
+    th = rng.uniform(-1, 1, size=p)
+    g = G @ th + rng.uniform(0, 0.5, size=rows)
+    lo0, hi0 = -2 * np.ones(p), 2 * np.ones(p)
+    sep = _separable(G, g, lo0, hi0)
+    assert sep is not None
+    lo, hi = sep
+    assert np.all(lo <= th + 1e-12) and np.all(th <= hi + 1e-12)  # theta* kept
+    lo_lp, hi_lp = _box_lp(lo0, hi0, G, g)
+    np.testing.assert_allclose(lo, lo_lp, atol=1e-7)
+    np.testing.assert_allclose(hi, hi_lp, atol=1e-7)
+    assert _separable(np.ones((2, p)), np.ones(2), lo0, hi0) is None  # a coupled row goes to the LP
+
+
 @settings(max_examples=60, deadline=None)
 @given(tb=st.lists(st.floats(-1, 1), min_size=2, max_size=2), eta=st.floats(0.1, 2),
        cut=st.lists(st.floats(0, 1), min_size=4, max_size=4))

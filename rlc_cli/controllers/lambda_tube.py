@@ -75,7 +75,11 @@ class LambdaTube:
         self._w_rows = self.w[self._row_facet]
         self._rho_cache: tuple[np.ndarray, float, np.ndarray] | None = None
         self._layout()
-        self.qp = AffineQP(self._assemble, self.n_params, eps=cfg.solver_eps, max_iter=cfg.solver_max_iter)
+        # n >= 8 (the 12-state quadrotor): PIQP gets the variables stage by stage and its multistage KKT solver,
+        # 1.75x faster there (3.2 vs 5.6 ms per solve); for small models the default factorisation is faster
+        stage = self.n >= 8
+        self.qp = AffineQP(self._assemble, self.n_params, eps=cfg.solver_eps, max_iter=cfg.solver_max_iter,
+                           order=self.stage_order() if stage else None, kkt="sparse_multistage" if stage else None)
         self._prev: tuple[np.ndarray, np.ndarray] | None = None
         self._last_v: np.ndarray | None = None
         self._shift = 0
@@ -156,6 +160,17 @@ class LambdaTube:
         self.o_uss = self.o_ref + n
         self.o_eu0 = self.o_uss + m
         self.n_params = self.o_eu0 + p * m
+
+    def stage_order(self) -> np.ndarray:
+        """The variables stage by stage: (x_hat_l, x_bar_l, v_l, s_l) for l = 0..N (no v_N)."""
+        n, m, N = self.n, self.m_in, self.N
+        out = []
+        for l in range(N + 1):
+            out += list(range(self.xh(l), self.xh(l) + n)) + list(range(self.xb(l), self.xb(l) + n))
+            if l < N:
+                out += list(range(self.v(l), self.v(l) + m))
+            out.append(self.s(l))
+        return np.array(out)
 
     def xh(self, l):
         return self.i_xh + l * self.n

@@ -96,10 +96,28 @@ def _keys(M: sp.csc_matrix) -> np.ndarray:
     return cols.astype(np.int64) * M.shape[0] + M.indices.astype(np.int64)
 
 
+def _permuted(data: QPData, order: np.ndarray) -> QPData:
+    """The same QP with the variables reordered: new variable i is old variable order[i]."""
+    P = sp.csc_matrix(data.P)[order][:, order]
+    return QPData(P=sp.csc_matrix(P), q=np.asarray(data.q)[order], A=sp.csc_matrix(data.A)[:, order], b=data.b,
+                  G=sp.csc_matrix(data.G)[:, order], h_u=data.h_u, x_l=np.asarray(data.x_l)[order],
+                  x_u=np.asarray(data.x_u)[order])
+
+
 class AffineQP:
+    """`order` (optional) hands PIQP the variables in that order, e.g. stage by stage for `kkt="sparse_multistage"`
+    (PIQP's block-tridiagonal factorisation, which pays off for stage blocks of about 10+ states, see
+    shared/notes/performance.md); solutions and `data()` come back in the assembly's order."""
+
     def __init__(self, assemble: Callable[[np.ndarray], QPData], n_params: int, eps: float = 1e-8,
-                 max_iter: int = 200, check_seed: int = 0):
+                 max_iter: int = 200, check_seed: int = 0, order=None, kkt: str | None = None):
         self.n_params = n_params
+        self.order = None if order is None else np.asarray(order, int)
+        if self.order is not None:
+            if sorted(self.order.tolist()) != list(range(self.order.size)):
+                raise ValueError("AffineQP: order must be a permutation of the variables")
+            raw = assemble
+            assemble = lambda prm: _permuted(raw(prm), self.order)  # noqa: E731
         base = assemble(np.zeros(n_params))
         evals = [assemble(np.eye(n_params)[i]) for i in range(n_params)]
         self.n_var, self.n_eq, self.n_ineq = base.P.shape[0], base.A.shape[0], base.G.shape[0]
@@ -123,8 +141,9 @@ class AffineQP:
             d0 = cols[0]
             Dm = np.column_stack([c - d0 for c in cols[1:]]) if n_params else np.zeros((keys.size, 0))
             holder = pattern.copy()
-            self._mat[name] = (holder, d0, Dm)
-            self._deps[name] = np.flatnonzero(np.any(Dm != 0, axis=0))  # parameters this matrix depends on
+            deps = np.flatnonzero(np.any(Dm != 0, axis=0))  # parameters this matrix depends on
+            self._deps[name] = deps
+            self._mat[name] = (holder, d0, np.ascontiguousarray(Dm[:, deps]))  # only those columns are multiplied
         self._vec = {}
         for name in _VECS:
             v0 = np.asarray(getattr(base, name), float)
@@ -147,6 +166,8 @@ class AffineQP:
         self.solver = piqp.SparseSolver()
         s = self.solver.settings
         s.eps_abs, s.eps_rel, s.max_iter, s.verbose = eps, eps, max_iter, False
+        if kkt is not None:
+            s.kkt_solver = getattr(piqp.KKTSolver, kkt)
         self._h_l = np.full(self.n_ineq, -np.inf)
         self._setup = False
 
@@ -159,7 +180,7 @@ class AffineQP:
 
     def _matrix(self, name: str, params) -> sp.csc_matrix:
         holder, d0, Dm = self._mat[name]
-        holder.data = d0 + Dm @ params
+        holder.data = d0 + Dm @ params[self._deps[name]]
         return holder
 
     def _vector(self, name: str, params) -> np.ndarray:
@@ -171,9 +192,10 @@ class AffineQP:
         params = np.asarray(params, float)
         Pu = self._matrix("P", params).copy()
         P = Pu + sp.triu(Pu, k=1, format="csc").T
-        return QPData(P=P.tocsc(), q=self._vector("q", params), A=self._matrix("A", params).copy(),
-                      b=self._vector("b", params), G=self._matrix("G", params).copy(),
-                      h_u=self._vector("h_u", params), x_l=self.x_l, x_u=self.x_u)
+        out = QPData(P=P.tocsc(), q=self._vector("q", params), A=self._matrix("A", params).copy(),
+                     b=self._vector("b", params), G=self._matrix("G", params).copy(),
+                     h_u=self._vector("h_u", params), x_l=self.x_l, x_u=self.x_u)
+        return out if self.order is None else _permuted(out, np.argsort(self.order))
 
     @property
     def size(self) -> tuple[int, int]:
@@ -199,5 +221,10 @@ class AffineQP:
         res = self.solver.result
         solved = status == piqp.PIQP_SOLVED
         name = str(status).split(".")[-1].replace("PIQP_", "").lower()
-        return QPResult(z=np.array(res.x) if solved else None, status=name, solved=solved, solve_ms=ms,
+        z = None
+        if solved:
+            z = np.array(res.x)
+            if self.order is not None:
+                z[self.order] = np.array(res.x)
+        return QPResult(z=z, status=name, solved=solved, solve_ms=ms,
                         iterations=int(res.info.iter), objective=float(res.info.primal_obj) if solved else np.nan)

@@ -63,6 +63,13 @@ def box_intersect(lo, hi, G, g) -> tuple[np.ndarray, np.ndarray]:
     if p == 1:
         a, b = interval_intersect(float(lo[0]), float(hi[0]), G, g)
         return np.array([a]), np.array([b])
+    G = np.asarray(G, float)
+    sep = _separable(G, np.asarray(g, float), lo, hi)
+    return sep if sep is not None else _box_lp(lo, hi, G, g)
+
+
+def _box_lp(lo, hi, G, g) -> tuple[np.ndarray, np.ndarray]:
+    p = lo.size
     nr = G.shape[0]
     blocks = 2 * p
     A_ub = np.zeros((blocks * nr, blocks * p))
@@ -79,6 +86,27 @@ def box_intersect(lo, hi, G, g) -> tuple[np.ndarray, np.ndarray]:
         return np.ones(p), np.zeros(p)  # empty
     X = res.x.reshape(blocks, p)
     return np.array([X[2 * i + 1, i] for i in range(p)]), np.array([X[2 * i, i] for i in range(p)])
+
+
+def _separable(G, g, lo, hi, rel: float = 1e-12):
+    """Closed form of `box_intersect` when every row of G involves one parameter (e.g. the direct quadrotor's wind
+    model: 1/m on the z rows, a_wx on x, a_wy on y): the bounding box is then the product of p interval
+    intersections, exactly. Entries below rel x the row's largest are moved to the right-hand side at their worst
+    case over the box (sound). None if some row couples parameters."""
+    A = np.abs(G)
+    big = A > rel * np.max(A, axis=1, initial=0.0)[:, None]
+    if np.any(big.sum(axis=1) > 1):
+        return None
+    reach = np.maximum(np.abs(lo), np.abs(hi))
+    g = g - (np.where(big, 0.0, A) @ reach)
+    if np.any(g[~big.any(axis=1)] < -1e-12):
+        return np.ones(lo.size), np.zeros(lo.size)  # a row without parameters is violated: empty
+    out_lo, out_hi = lo.copy(), hi.copy()
+    for j in range(lo.size):
+        rows = big[:, j]
+        if np.any(rows):
+            out_lo[j], out_hi[j] = interval_intersect(float(lo[j]), float(hi[j]), G[rows, j], g[rows])
+    return out_lo, out_hi
 
 
 def hypercube_update(theta_bar, eta: float, lo, hi) -> tuple[np.ndarray, float]:
