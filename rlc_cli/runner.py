@@ -794,11 +794,16 @@ def _tube_plane(rc, design, state_names):
 
 def _tube_support(design, state_names) -> dict:
     """Support of X0 below/above along the position states (x, y, z) for drawing tube cross-sections."""
-    if design is None or design.vertices is None or len(design.vertices) == 0:
+    if design is None:
         return {}
-    V = np.asarray(design.vertices, float)
-    return {i: (float(np.max(-V[:, i])), float(np.max(V[:, i]))) for i, nm in enumerate(state_names)
-            if nm in ("x", "y", "z")}
+    idx = [i for i, nm in enumerate(state_names) if nm in ("x", "y", "z")]
+    if design.vertices is not None and len(design.vertices):
+        V = np.asarray(design.vertices, float)
+        return {i: (float(np.max(-V[:, i])), float(np.max(V[:, i]))) for i in idx}
+    from .core.polytope import Polytope  # no vertices (n > 4): two LPs per position state
+    X0 = Polytope(design.H_x, np.ones(design.H_x.shape[0]))
+    E = np.eye(design.H_x.shape[1])
+    return {i: (float(X0.support(-E[i])), float(X0.support(E[i]))) for i in idx}
 
 
 def _extra_columns(ctl) -> dict[str, str]:

@@ -105,9 +105,17 @@ def test_direct_architecture_flies_wind_with_the_lambda_tube(tmp_path):
     the first QP is infeasible (the shifted-plan fallback flies that step); after one set update every QP solves."""
     cache = tmp_path / "cache"
     jobs = [(["plant=quadrotor", "controller=lambda_tube", "scenario=wind", f"seed={s}", "runner.steps=150",
-              f"runner.cache_dir={cache}", "logging.rerun=false", "logging.print_summary=false"], tmp_path / f"w{s}")
-            for s in range(5)]
-    for d in run_all(jobs, 2):
+              f"runner.cache_dir={cache}", f"logging.rerun={'true' if s == 0 else 'false'}",
+              "logging.print_summary=false"], tmp_path / f"w{s}") for s in range(5)]
+    dirs = run_all(jobs, 2)
+    store = rr.chunk.RrdReader(str(dirs[0] / "recording.rrd")).stream().collect()  # seed 0 is recorded
+    half = store.reader(index="step", contents="/world/tube").to_pandas()["/world/tube:Boxes3D:half_sizes"].dropna()
+    assert len(half) >= 25  # every 5th step from step 5 on (step 0 has no plan)
+    h = np.array([np.asarray(list(v), float) for v in half.iloc[-1]])  # (N + 1, 3) along the horizon
+    assert h[0].max() < 1e-3 < h[1].min() and np.all(np.diff(h[:, 2]) >= -1e-9)  # s_0 = 0, then it grows
+    for path in ("/world/quadrotor", "/world/rotors", "/world/wind", "/world/path"):
+        assert len(store.reader(index="step", contents=path).to_pandas()) > 0, path
+    for d in dirs:
         sm = _summary(d)
         assert sm["violations"] == 0 and sm["consistency_losses"] == 0, d
         df = steps_frame(d)

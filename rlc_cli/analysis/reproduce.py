@@ -11,6 +11,7 @@ Register a reproduction with `@register("name")`; its function takes (out_dir, s
 from __future__ import annotations
 
 import json
+import multiprocessing
 from concurrent.futures import ProcessPoolExecutor
 from dataclasses import dataclass, field
 from datetime import datetime
@@ -80,7 +81,10 @@ def _one(args) -> str:
 def run_all(jobs: list[tuple[list[str], Path]], n_jobs: int = 1) -> list[Path]:
     args = [(list(o), str(d)) for o, d in jobs]
     if n_jobs > 1 and len(args) > 1:
-        with ProcessPoolExecutor(max_workers=n_jobs) as ex:
+        # forkserver, not fork: a child forked from a process whose solvers have started threads (PIQP's
+        # multistage KKT) can deadlock on their locks; measured: the direct-wind jobs hung after such a solve
+        ctx = multiprocessing.get_context("forkserver")
+        with ProcessPoolExecutor(max_workers=n_jobs, mp_context=ctx) as ex:
             return [Path(p) for p in ex.map(_one, args)]
     return [Path(_one(a)) for a in args]
 
