@@ -307,3 +307,20 @@ def test_relinearised_hover_input_shrinks_the_tube_and_is_otherwise_the_same_qp(
     np.testing.assert_allclose(outs[("rigorous", 0.0)][1], outs[("relinearised", 0.0)][1], atol=1e-9)
     assert np.all(outs[("relinearised", 2.0)][1] <= outs[("rigorous", 2.0)][1] + 1e-9)
     assert outs[("relinearised", 2.0)][1][-1] < 0.8 * outs[("rigorous", 2.0)][1][-1]
+
+
+def test_direct_bench_writes_ratios_from_the_same_run(tmp_path):
+    """`rlc bench --plant direct` in miniature: both controllers timed in lock-step, the ratios computed from the
+    medians of this run, the result file written; a wrong --plant exits 2."""
+    import json
+    from rlc_cli.bench import run_direct_bench
+    res = run_direct_bench(steps=8, warmup=1, out_dir=tmp_path, quiet=True)
+    saved = json.loads((tmp_path / next(p.name for p in tmp_path.glob("bench-direct-*.json"))).read_text())
+    assert saved["qp_size"] == {"lc": [605, 1401], "nominal": [332, 892]} and saved["design"]["facets"] == 136
+    w = saved["wall_ms"]
+    assert saved["ratio_median_wall"] == pytest.approx(w["lc"]["median"] / w["nominal"]["median"])
+    assert w["lc"]["n"] == w["nominal"]["n"] == 8 and saved["solved"]["nominal"] == 8
+    assert saved["solved"]["lc"] >= 7  # an episode's first step (the prior) is infeasible
+    assert saved["target"]["ratio_median_le"] == 2.0 and saved["target"]["met"] == (res["ratio_median_wall"] <= 2)
+    r = CliRunner().invoke(app, ["bench", "--plant", "decoupled"])
+    assert r.exit_code == 2 and "--plant" in r.output
