@@ -158,7 +158,8 @@ def block_design(model: AffineModel, cons: Constraints, theta_vertices, x_ref, t
     A_cl = A + B T^-1 K_v is block diagonal (wherever theta leaves the blocks decoupled), and its own
     lam-contractive set X0_b (the recursion of `lambda_contractive_set` in dim S_b, over the vertices of Theta_0)
     inside its state bounds and the share `shares[b]` of every input's margin, |[T^-1]_{i j_b} K_b x_b| <=
-    shares[b] (u_i bound - u_d,i). X0 = X0_1 x ... x X0_B then satisfies all constraints (sum of shares <= 1) and
+    shares[b] (u_i bound - u_d,i). X0 = X0_1 x ... x X0_B then satisfies the bounds (sum of shares <= 1; every row of
+    `cons` is checked by LP) and
     has sum_b facets(X0_b) facets, where the joint 12-D recursion needs hundreds (spec B.2). The contraction of the
     product over Theta_0 (coupling included) is checked by `design_tube`, not assumed.
     P: the smallest-trace common Lyapunov weight, A_cl(th_j)^T P A_cl(th_j) - P + Q + K^T R K <= 0 at every vertex.
@@ -201,6 +202,11 @@ def block_design(model: AffineModel, cons: Constraints, theta_vertices, x_ref, t
         H_blocks.append(H_full)
     K = Ti @ Kv
     H_x = np.vstack(H_blocks)
+    margin = cons.f - cons.F @ x_ref - cons.G @ u_d  # the product is built from the bounds: check every row
+    over = tightening(H_x, cons.F + cons.G @ K) - margin
+    if np.any(over > 1e-9 * np.maximum(1.0, np.abs(margin))):
+        raise DesignError(f"block design: X0 leaves constraint rows {np.flatnonzero(over > 0).tolist()} (the "
+                          "blocks see only the state and input bounds)")
     Qm, Rm = np.asarray(Q, float), np.asarray(R, float)
     Pv = cp.Variable((n, n), symmetric=True)
     Sq = Qm + K.T @ Rm @ K
