@@ -219,8 +219,9 @@ def tube_design(rc: RunConfig, problem: ControlProblem, cache_dir: Path | None,
             except DesignError as e:
                 if "contracts only" not in str(e):
                     raise
-                raise DesignError(f"{e}; block design: theta couples the plant's blocks (e.g. one rotor's efficiency "
-                                  "mixes its thrust into the torques), which a product X0 does not absorb") from None
+                raise DesignError(f"{e}; block design: theta couples the plant's blocks (e.g. one rotor's "
+                                  "efficiency mixes its thrust into the torques), which a product X0 does not absorb; "
+                                  "plant=quadrotor_decoupled flies this scenario") from None
         return design_tube(problem.model, problem.constraints, problem.theta_vertices, problem.W, Q, R,
                            problem.x_ref, th_d, lam, eta0, max_facets=c.max_facets, sdp_rate=rate,
                            eta_widths=problem.theta_hi - problem.theta_lo)

@@ -166,9 +166,10 @@ def test_direct_tube_designs_are_refused_with_a_named_error(tmp_path, monkeypatc
         assert "controller.lam" in r.output and "intractable" in r.output
     assert time.time() - t0 < 30  # refused at once, never a hang
     r = CliRunner().invoke(app, ["run", "plant=quadrotor", "scenario=rotor_failure", "controller=lambda_tube",
-                                 "runner.cache_dir=null"])
+                                 "controller.lam=0.9", "runner.cache_dir=null"])
     assert r.exit_code == 2, r.output
     assert "contracts only by" in r.output and "couples the plant's blocks" in r.output
+    assert "plant=quadrotor_decoupled" in r.output
     r = CliRunner().invoke(app, ["run", "plant=quadrotor_decoupled", "controller=lambda_tube",
                                  "controller.design=block", "runner.cache_dir=null"])
     assert r.exit_code == 2 and "controller.design" in r.output, r.output
