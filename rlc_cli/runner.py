@@ -282,13 +282,12 @@ def preflight(rc: RunConfig, pending: dict | None = None) -> list[str]:
     if np.any(th < problem.theta_lo) or np.any(th > problem.theta_hi):
         raise ConfigError(f"invalid config:\n  uncertainty.prior: Theta_0 does not contain the true theta "
                           f"{np.round(th, 6).tolist()}")
-    needs_vertices = rc.controller.name == "homothetic_tube" or (
-        rc.controller.name == "efficient_homothetic" and getattr(rc.controller, "beta", "") == "online")
+    # the homothetic family (HT, EHT with either beta, FT) is built on the enumerated vertices of X0
+    needs_vertices = rc.controller.name in ("homothetic_tube", "efficient_homothetic", "flexible_tube")
     if needs_vertices and problem.model.n > 4:
-        raise ConfigError(f"invalid config:\n  controller: {rc.controller.name} needs the vertices of X0 online, "
+        raise ConfigError(f"invalid config:\n  controller: {rc.controller.name} needs the vertices of X0, "
                           f"enumerated for n <= 4 states only (this model has {problem.model.n}: in 12 dimensions the "
-                          "vertex count explodes, spec B.2); use efficient_homothetic with controller.beta=offline, "
-                          "flexible_tube or lambda_tube")
+                          "vertex count explodes, spec B.2); use lambda_tube or robust_tube")
     if rc.controller.name in TUBE_CONTROLLERS and rc.plant.name == "quadrotor" and rc.controller.lam == "auto" \
             and getattr(rc.controller, "design", "sdp") == "sdp":
         raise ConfigError(
