@@ -68,6 +68,12 @@ def _lockstep(lc, nm, plant, initial, steps: int, warmup: int, episode: int, see
             "solved": solved}
 
 
+def _header(what: str, horizon: int, steps: int, lc, nm) -> dict:
+    return {"benchmark": what, "when": datetime.now().isoformat(timespec="seconds"), "host": platform.node(),
+            "python": platform.python_version(), "horizon": horizon, "steps": steps,
+            "qp_size": {"lc": list(lc.qp.size), "nominal": list(nm.qp.size)}}
+
+
 def _ratios(res: dict, ratio_le: float, lc_ms_le: float | None) -> dict:
     res["ratio_median_wall"] = res["wall_ms"]["lc"]["median"] / res["wall_ms"]["nominal"]["median"]
     res["ratio_p95_wall"] = res["wall_ms"]["lc"]["p95"] / res["wall_ms"]["nominal"]["p95"]
@@ -88,10 +94,8 @@ def run_bench(steps: int = 600, warmup: int = 20, horizon: int = 20, seed: int =
     nm, _, _ = build_controller(rc_nm, plant, pr, None)
     res = _lockstep(lc, nm, plant, lambda rng: np.array([rng.uniform(0.3, 1.3), rng.uniform(-0.5, 0.5)]),
                     steps, warmup, 120, seed)
-    res = {"benchmark": "altitude LC RAMPC step (SME + LMS + QP) vs hand-assembled PIQP nominal MPC",
-           "when": datetime.now().isoformat(timespec="seconds"), "host": platform.node(),
-           "python": platform.python_version(), "horizon": horizon, "steps": steps,
-           "qp_size": {"lc": list(lc.qp.size), "nominal": list(nm.qp.size)}, **res}
+    res = {**_header("altitude LC RAMPC step (SME + LMS + QP) vs hand-assembled PIQP nominal MPC", horizon, steps,
+                     lc, nm), **res}
     _ratios(res, 3.0, 1.0)
     _save(res, out_dir, "bench")
     if not quiet:
@@ -121,10 +125,8 @@ def run_direct_bench(steps: int = 300, warmup: int = 10, horizon: int = 20, seed
         return qd.hover_state((rng.uniform(-0.3, 0.3), rng.uniform(-0.3, 0.3), rng.uniform(0.5, 1.1)),
                               rng.uniform(-0.2, 0.2))
     res = _lockstep(lc, nm, plant, initial, steps, warmup, 60, seed)
-    res = {"benchmark": "direct (12-state) LC RAMPC step (SME + LMS + QP) vs hand-assembled PIQP nominal MPC",
-           "when": datetime.now().isoformat(timespec="seconds"), "host": platform.node(),
-           "python": platform.python_version(), "horizon": horizon, "steps": steps,
-           "qp_size": {"lc": list(lc.qp.size), "nominal": list(nm.qp.size)},
+    res = {**_header("direct (12-state) LC RAMPC step (SME + LMS + QP) vs hand-assembled PIQP nominal MPC", horizon,
+                     steps, lc, nm),
            "design": {"facets": int(design.H_x.shape[0]), "lam": design.lam, "seconds": t_design}, **res}
     _ratios(res, 2.0, None)
     _save(res, out_dir, "bench-direct")

@@ -188,10 +188,11 @@ def tube_design(rc: RunConfig, problem: ControlProblem, cache_dir: Path | None,
     `pending` (a dict), a new design is not written but stored there (path -> json) for the caller to write."""
     c = rc.controller
     Q, R = _weights(rc, problem)
+    blocks = block_spec(rc, plant)
     payload = {"v": DESIGN_VERSION, "problem": _problem_payload(problem), "Q": Q, "R": R, "lam": c.lam,
                "sdp_rate": c.sdp_rate, "max_facets": c.max_facets}
-    if block_spec(rc, plant) is not None:
-        payload["block"] = {"pole": c.block_pole, "spec": block_spec(rc, plant)}
+    if blocks is not None:
+        payload["block"] = {"pole": c.block_pole, "spec": blocks}
     key = design_hash(payload)
     path = cache_dir / f"design-{key}.json" if cache_dir is not None else None
     if pending is not None and path is not None and str(path) in pending:
@@ -201,30 +202,25 @@ def tube_design(rc: RunConfig, problem: ControlProblem, cache_dir: Path | None,
             return TubeDesign.from_json(json.loads(path.read_text())), key, True
         except (ValueError, TypeError, KeyError):
             pass
-    eta0 = float(np.max(problem.theta_hi - problem.theta_lo))
-
     from .core.design import DesignError
-    blocks = block_spec(rc, plant)
+    widths = problem.theta_hi - problem.theta_lo
     th_d = 0.5 * (problem.theta_lo + problem.theta_hi)
 
     def one(lam, rate):
+        K = P = H_x = None
         if blocks is not None:
             K, P, H_x = block_design(problem.model, problem.constraints, problem.theta_vertices, problem.x_ref, th_d,
                                      blocks[0], blocks[1], Q, R, lam, c.block_pole, blocks[2], problem.x_bounds,
                                      problem.u_bounds, max_facets=c.max_facets)
-            try:
-                return design_tube(problem.model, problem.constraints, problem.theta_vertices, problem.W, Q, R,
-                                   problem.x_ref, th_d, lam, eta0, max_facets=c.max_facets, K=K, P=P, H_x=H_x,
-                                   eta_widths=problem.theta_hi - problem.theta_lo)
-            except DesignError as e:
-                if "contracts only" not in str(e):
-                    raise
-                raise DesignError(f"{e}; block design: theta couples the plant's blocks (e.g. one rotor's "
-                                  "efficiency mixes its thrust into the torques), which a product X0 does not absorb; "
-                                  "plant=quadrotor_decoupled flies this scenario") from None
-        return design_tube(problem.model, problem.constraints, problem.theta_vertices, problem.W, Q, R,
-                           problem.x_ref, th_d, lam, eta0, max_facets=c.max_facets, sdp_rate=rate,
-                           eta_widths=problem.theta_hi - problem.theta_lo)
+        try:
+            return design_tube(problem.model, problem.constraints, problem.theta_vertices, problem.W, Q, R,
+                               problem.x_ref, th_d, lam, float(np.max(widths)), max_facets=c.max_facets,
+                               sdp_rate=rate, K=K, P=P, H_x=H_x, eta_widths=widths)
+        except DesignError as e:
+            if blocks is None or "contracts only" not in str(e):
+                raise
+            raise DesignError(f"{e}; block design: theta couples the plant's blocks, which a product X0 does not "
+                              f"absorb{getattr(plant, 'block_coupling_hint', '')}") from None
     if c.lam == "auto" and blocks is not None:
         d = auto_lambda(one, False, BLOCK_LAMBDAS)
     elif c.lam == "auto":

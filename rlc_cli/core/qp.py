@@ -221,10 +221,8 @@ class AffineQP:
         res = self.solver.result
         solved = status == piqp.PIQP_SOLVED
         name = str(status).split(".")[-1].replace("PIQP_", "").lower()
-        z = None
-        if solved:
-            z = np.array(res.x)
-            if self.order is not None:
-                z[self.order] = np.array(res.x)
+        z = np.array(res.x) if solved else None
+        if z is not None and self.order is not None:  # PIQP's variable i is the assembly's order[i]
+            z[self.order] = z.copy()
         return QPResult(z=z, status=name, solved=solved, solve_ms=ms,
                         iterations=int(res.info.iter), objective=float(res.info.primal_obj) if solved else np.nan)

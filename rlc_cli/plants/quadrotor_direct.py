@@ -72,6 +72,10 @@ class QuadrotorDirect(ScenarioTruth):
                               u_bounds=(self.u_lo, self.u_hi), Q=to(self.cfg.cost.Q), R=to(self.cfg.cost.R),
                               noise=self.noise)
 
+    # appended to the block design's coupling error (runner.tube_design)
+    block_coupling_hint = (" (a rotor failure: one rotor's efficiency mixes its thrust into the torques); "
+                           "plant=quadrotor_decoupled flies this scenario")
+
     def design_blocks(self):
         """The hover model's decoupled blocks for `core.design.block_design`: virtual inputs v = T f with
         T = [1 1 1 1; J^-1 M] (collective thrust, roll, pitch, yaw accelerations per N), blocks
