@@ -71,7 +71,8 @@ def _lockstep(lc, nm, plant, initial, steps: int, warmup: int, episode: int, see
 def _header(what: str, horizon: int, steps: int, lc, nm) -> dict:
     return {"benchmark": what, "when": datetime.now().isoformat(timespec="seconds"), "host": platform.node(),
             "python": platform.python_version(), "horizon": horizon, "steps": steps,
-            "qp_size": {"lc": list(lc.qp.size), "nominal": list(nm.qp.size)}}
+            "qp_size": {"lc": list(lc.qp_size), "nominal": list(nm.qp.size)},
+            "lc_qp_form": lc.qp_form}
 
 
 def _ratios(res: dict, ratio_le: float, lc_ms_le: float | None) -> dict:

@@ -719,6 +719,9 @@ class LambdaTubeCfg(_MPCBase):
     block_pole: Annotated[float, Field(gt=0, lt=1)] = 0.7  # block design: closed-loop poles pole * (1 .. 0.8)
     block_shares: Optional[list[Annotated[float, Field(gt=0)]]] = None  # input margin per block; None: the plant's
     hover_input: Literal["rigorous", "relinearised"] = "rigorous"  # spec D.2: Fix 1 (default) | the code's Fix 2
+    # lambda_tube / robust_tube QP: sparse (x_hat, x_bar, v, s; PIQP) | condensed (v, s; DAQP on a working set of
+    # rows, exact) | auto (condensed for n >= 8 states: the 12-state quadrotor)
+    qp_form: Literal["auto", "sparse", "condensed"] = "auto"
     beta: Literal["online", "offline"] = "online"  # efficient_homothetic: dilation bound over Theta_k | lambda_i
     form: Literal["vertex", "dual"] = "vertex"  # homothetic_tube: inclusion at the set's vertices | LP dual (2.30)
     cost: Literal["quadratic", "minmax"] = "quadratic"  # flexible_tube: theta_hat quadratic | min-max LP ([2])
@@ -733,6 +736,9 @@ class LambdaTubeCfg(_MPCBase):
             raise ValueError(f"block_shares: {self.block_shares} sum to more than 1 (each input's margin is split)")
         if self.name == "robust_tube" and self.adapt:
             raise ValueError("adapt: robust_tube is lambda_tube without learning, adapt must be false")
+        if self.qp_form == "condensed" and self.name not in ("lambda_tube", "robust_tube"):
+            raise ValueError(f"qp_form: the condensed form is the lambda-contractive tube's; {self.name} builds its "
+                             "own QP (use auto or sparse)")
         if self.cost == "minmax" and self.name != "flexible_tube":
             raise ValueError(f"cost: the min-max cost is the flexible tube's; {self.name} uses the quadratic cost")
         if self.name in ("homothetic_tube", "efficient_homothetic", "flexible_tube") and \

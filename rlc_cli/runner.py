@@ -395,6 +395,7 @@ class _CtlCfg:
     on_breach: str = "reinflate"
     breach_window: int = 1
     hover_input: str = "rigorous"
+    qp_form: str = "auto"
     beta: str = "online"
     form: str = "vertex"
     cost: str = "quadratic"
@@ -460,7 +461,8 @@ def build_controller(rc: RunConfig, plant, problem: ControlProblem, cache_dir: P
     cfg = _CtlCfg(**base, adapt=c.adapt, mu=rc.uncertainty.lms.mu, mu_policy=rc.uncertainty.lms.policy,
                   rowwise=c.rowwise, rho_mode=c.rho_mode, set_shape=set_shape(rc, problem),
                   on_breach=rc.uncertainty.on_breach, breach_window=rc.uncertainty.breach_window,
-                  hover_input=c.hover_input, beta=c.beta, form=c.form, cost=c.cost, reading=c.reading)
+                  hover_input=c.hover_input, qp_form=c.qp_form, beta=c.beta, form=c.form, cost=c.cost,
+                  reading=c.reading)
     if c.name == "homothetic_tube":
         from .controllers.homothetic_tube import HomotheticTube
         cls = HomotheticTube

@@ -104,6 +104,84 @@ def test_direct_lambda_tube_stage_ordered_multistage_qp_equals_cvxpy_oracle(tmp_
     var["xb"].value = res.z[ctl.i_xb:ctl.i_v].reshape(-1, ctl.n)
     var["v"].value, var["s"].value = v, res.z[ctl.i_s:]
     assert prob.objective.value == pytest.approx(prob.value, abs=1e-5, rel=1e-6)
+    # the condensed form (the default for n >= 8: v and s only, DAQP on a working set of rows) solves the same QP
+    assert ctl.qp_form == "condensed"
+    cond = ctl._solve_condensed(ctl.params_for(x, th_hat, tb, eta))
+    assert cond.solved, cond.status
+    np.testing.assert_allclose(cond.z[ctl.i_v:ctl.i_s].reshape(ctl.N, ctl.m_in), v, atol=1e-6)
+    np.testing.assert_allclose(cond.z[:ctl.i_v], res.z[:ctl.i_v], atol=1e-5)  # x_hat, x_bar (PIQP eps 1e-8)
+    assert cond.objective == pytest.approx(res.objective, rel=1e-7)
+    assert ctl._ws.last_rows < ctl._ws.n_rows / 5  # it got there on a fraction of the rows
+    # at the prior, at rest, the tube cannot fit (s_inf > a_f): both forms say infeasible
+    mid = 0.5 * (pr.theta_lo + pr.theta_hi)
+    prm0 = ctl.params_for(pr.x_ref, mid, mid, pr.theta_hi - pr.theta_lo)
+    assert not ctl.qp.solve(prm0).solved
+    bad = ctl._solve_condensed(prm0)
+    assert not bad.solved and bad.status == "primal_infeasible"
+
+
+@pytest.mark.parametrize("hover", ["rigorous", "relinearised"])
+def test_condensed_lambda_tube_equals_sparse_on_the_altitude_loop(tmp_path, hover):
+    """controller.qp_form=condensed on the 2-state loop: the same v, x and objective as the sparse PIQP QP over
+    random states and sets (both hover-input forms), and the same verdict where the QP is infeasible."""
+    from rlc_cli.compose import compose_config
+    rc = compose_config(["controller.qp_form=condensed", f"controller.hover_input={hover}",
+                         f"runner.cache_dir={tmp_path}"])
+    plant, _ = build_plant(rc)
+    pr = control_problem(rc, plant)
+    ctl, _, _ = build_controller(rc, plant, pr, tmp_path)
+    assert ctl.qp_form == "condensed" and ctl.qp_size[0] == ctl.N * (ctl.m_in + 1)
+    rng = np.random.default_rng(7)
+    lo, hi = pr.theta_lo[0], pr.theta_hi[0]
+    verdicts = []
+    for _ in range(12):
+        x = np.array([rng.uniform(0.3, 1.4), rng.uniform(-1.5, 1.5)])
+        eta = rng.uniform(0.05, 1.0) * (hi - lo)
+        tb = np.array([rng.uniform(lo + eta / 2, hi - eta / 2)])
+        th_hat = np.array([rng.uniform(tb[0] - eta / 2, tb[0] + eta / 2)])
+        prm = ctl.params_for(x, th_hat, tb, eta)
+        sp_, cd = ctl.qp.solve(prm), ctl._solve_condensed(prm)
+        assert sp_.solved == cd.solved, (x, eta, sp_.status, cd.status)
+        verdicts.append(cd.solved)
+        if cd.solved:
+            np.testing.assert_allclose(cd.z[:ctl.i_s], sp_.z[:ctl.i_s], atol=1e-6)
+            assert cd.objective == pytest.approx(sp_.objective, rel=1e-6, abs=1e-8)
+    assert any(verdicts)
+
+
+def test_working_set_qp_is_exact():
+    """Row generation gives the full QP's solution (random strictly convex QPs with many redundant rows), starting
+    from no rows or from a stale working set, and proves infeasibility where the full QP is infeasible."""
+    import daqp
+    from rlc_cli.core.condensed import INF, WorkingSetQP
+    rng = np.random.default_rng(11)
+    for _ in range(20):
+        n, r = int(rng.integers(3, 12)), int(rng.integers(20, 200))
+        L = rng.normal(size=(n, n))
+        H = L @ L.T + 0.1 * np.eye(n)
+        f = rng.normal(size=n) * 5
+        A = rng.normal(size=(r, n))
+        b = rng.uniform(0.1, 2.0, r)
+        lo, hi = np.full(n, -INF), np.full(n, INF)
+        lo[0] = -0.5  # one simple bound
+        full = daqp.solve(H, f, A, np.concatenate([hi, b]), np.concatenate([lo, np.full(r, -INF)]),
+                          np.zeros(n + r, dtype=np.int32))
+        assert full[2] == 1
+        ws = WorkingSetQP(r, tol=1e-10)
+        rows, resid = (lambda idx, A=A, b=b: (A[idx], b[idx])), (lambda y, A=A, b=b: A @ y - b)
+        for start in (np.zeros(0, int), rng.choice(r, 5, replace=False)):
+            res = ws.solve(H, f, lo, hi, rows, resid, start=start)
+            assert res.solved
+            np.testing.assert_allclose(res.z, full[0], atol=1e-7)
+            assert res.objective == pytest.approx(full[1], rel=1e-8, abs=1e-10)
+            assert np.all(A @ res.z <= b + 1e-9)
+    # infeasible: x_0 >= 1 and x_0 <= -1 among many slack rows
+    n, r = 4, 60
+    A = np.vstack([rng.normal(size=(r - 2, n)), -np.eye(n)[:1], np.eye(n)[:1]])
+    b = np.concatenate([np.full(r - 2, 50.0), [-1.0, -1.0]])
+    res = WorkingSetQP(r).solve(np.eye(n), np.zeros(n), np.full(n, -INF), np.full(n, INF),
+                                lambda idx: (A[idx], b[idx]), lambda y: A @ y - b)
+    assert not res.solved and res.status == "primal_infeasible"
 
 
 def test_affine_qp_order_returns_the_same_solution_and_data():

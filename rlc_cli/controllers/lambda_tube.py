@@ -29,11 +29,14 @@ tube guarantee is void (a named, reported reading, not a method).
 
 from __future__ import annotations
 
+import time
+
 import numpy as np
 
 from ..core.design import TubeDesign
+from ..core.condensed import WorkingSetQP, affine_chain
 from ..core.polytope import unit_cube_vertices
-from ..core.qp import AffineQP, QPData, SparseBuilder
+from ..core.qp import AffineQP, QPData, QPResult, SparseBuilder
 from ..uncertainty.point_estimate import LMSEstimator, lms_gain_bound
 from ..uncertainty.set_membership import SetMembership
 from ..core.polytope import box_vertices
@@ -75,14 +78,40 @@ class LambdaTube:
         self._w_rows = self.w[self._row_facet]
         self._rho_cache: tuple[np.ndarray, float, np.ndarray] | None = None
         self._layout()
-        # n >= 8 (the 12-state quadrotor): PIQP gets the variables stage by stage and its multistage KKT solver,
-        # 1.75x faster there (3.2 vs 5.6 ms per solve); for small models the default factorisation is faster
-        stage = self.n >= 8
-        self.qp = AffineQP(self._assemble, self.n_params, eps=cfg.solver_eps, max_iter=cfg.solver_max_iter,
-                           order=self.stage_order() if stage else None, kkt="sparse_multistage" if stage else None)
+        form = getattr(cfg, "qp_form", "auto")
+        self.qp_form = ("condensed" if self.n >= 8 else "sparse") if form == "auto" else form
+        self._qp: AffineQP | None = None
+        if self.qp_form == "condensed":
+            self._R_blk = np.kron(np.eye(self.N), self.R)
+            self._ws = WorkingSetQP(self.N * (problem.constraints.F.shape[0] + len(self.tube_rows)) + self.n_H,
+                                    tol=max(cfg.solver_eps, 1e-9))
+        else:
+            _ = self.qp  # built now (its setup evaluates the assembly at every parameter unit vector)
         self._prev: tuple[np.ndarray, np.ndarray] | None = None
         self._last_v: np.ndarray | None = None
         self._shift = 0
+
+    @property
+    def qp(self) -> AffineQP:
+        """The sparse QP (the `sparse` form; the reference the condensed form is tested against). For n >= 8 (the
+        12-state quadrotor) PIQP gets the variables stage by stage and its multistage KKT solver, 1.75x faster there
+        (3.2 vs 5.6 ms per solve); for small models the default factorisation is faster."""
+        if self._qp is None:
+            stage = self.n >= 8
+            self._qp = AffineQP(self._assemble, self.n_params, eps=self.cfg.solver_eps,
+                                max_iter=self.cfg.solver_max_iter, order=self.stage_order() if stage else None,
+                                kkt="sparse_multistage" if stage else None)
+        return self._qp
+
+    @property
+    def qp_size(self) -> tuple[int, int]:
+        """(variables, rows) of the QP the controller solves (condensed: v and s_1..s_N, every row it may use)."""
+        if self.qp_form == "condensed":
+            return self.N * (self.m_in + 1), self._ws.n_rows
+        return self.qp.size
+
+    def _solve(self, prm: np.ndarray):
+        return self._solve_condensed(prm) if self.qp_form == "condensed" else self.qp.solve(prm)
 
     # ------------------------------------------------------------------ tube rows
     def _tube_rows(self) -> list[tuple[int, np.ndarray, np.ndarray, np.ndarray]]:
@@ -195,15 +224,19 @@ class LambdaTube:
         return np.concatenate([np.atleast_1d(theta_hat), np.atleast_1d(theta_bar), eta, rho, x, x_ref,
                                np.atleast_1d(uss), eu0]).astype(float)
 
+    def unpack(self, prm: np.ndarray) -> tuple[np.ndarray, ...]:
+        """The inverse of `pack`: (theta_hat, theta_bar, eta, rho, x_k, x_ref, u_ss_hat, eta (x) u_0 as p x m)."""
+        n, m, p, nH = self.n, self.m_in, self.p, self.n_H
+        return (prm[self.o_th:self.o_th + p], prm[self.o_tb:self.o_tb + p], prm[self.o_eta:self.o_eta + p],
+                prm[self.o_rho:self.o_rho + nH], prm[self.o_x:self.o_x + n], prm[self.o_ref:self.o_ref + n],
+                prm[self.o_uss:self.o_uss + m], prm[self.o_eu0:self.o_eu0 + p * m].reshape(p, m))
+
     # ------------------------------------------------------------------ QP assembly (run once per parameter basis)
     def _assemble(self, prm: np.ndarray) -> QPData:
-        n, m, N, p, nH = self.n, self.m_in, self.N, self.p, self.n_H
+        n, m, N, nH = self.n, self.m_in, self.N, self.n_H
         mod, cons, d = self.problem.model, self.problem.constraints, self.design
         K, Q, R, Pf = self.K, self.Q, self.R, self.Pf
-        th_hat, th_bar = prm[self.o_th:self.o_th + p], prm[self.o_tb:self.o_tb + p]
-        eta, rho = prm[self.o_eta:self.o_eta + p], prm[self.o_rho:self.o_rho + nH]
-        xk, xr, uss = prm[self.o_x:self.o_x + n], prm[self.o_ref:self.o_ref + n], prm[self.o_uss:self.o_uss + m]
-        eu0 = prm[self.o_eu0:self.o_eu0 + p * m].reshape(p, m)
+        th_hat, th_bar, eta, rho, xk, xr, uss, eu0 = self.unpack(prm)
         nv = self.n_var
         # cost
         Pm = SparseBuilder((nv, nv))
@@ -267,6 +300,107 @@ class LambdaTube:
         x_l[self.i_s:] = 0.0
         return QPData(P=Pm.tocsc(), q=q, A=Aeq.tocsc(), b=beq, G=Gm.tocsc(), h_u=h, x_l=x_l, x_u=x_u)
 
+    # ------------------------------------------------------------------ condensed form (n >= 8 by default)
+    def _solve_condensed(self, prm: np.ndarray) -> QPResult:
+        """The QP of `_assemble` with x_hat, x_bar eliminated (x_l = a_l + Gam_l V by `affine_chain`), variables
+        y = (v_0..v_{N-1}, s_1..s_N) (s_0 = s0 is fixed), solved by DAQP on a working set of rows
+        (`core.condensed.WorkingSetQP`: exact, the rows a solution violates are added until none is). Rows, in this
+        order: the tightened constraints (l = 0..N-1), the tube rows (l = 0..N-1), the terminal facets. Returns the
+        solution in the sparse layout (x_hat, x_bar, v, s), so the rest of the step is the same for both forms."""
+        t0 = time.perf_counter()
+        n, m, N = self.n, self.m_in, self.N
+        mod, cons, d = self.problem.model, self.problem.constraints, self.design
+        K, Q, R, Pf = self.K, self.Q, self.R, self.Pf
+        th_hat, th_bar, eta, rho, xk, xr, uss, eu0 = self.unpack(prm)
+        nV = N * m
+        # cost over the theta_hat prediction (2.22-2.23)
+        Gh, ah = affine_chain(mod.A_of(th_hat) + mod.B_of(th_hat) @ K, mod.B_of(th_hat), mod.E_of(th_hat), xk, N)
+        H11, H12 = Q + K.T @ R @ K, K.T @ R
+        G0 = Gh[:N].reshape(N * n, nV)
+        W11 = np.matmul(H11, Gh[:N]).reshape(N * n, nV)
+        C = np.matmul(np.transpose(Gh[:N], (0, 2, 1)), H12)  # C[l] = Gam_l' H12 (nV x m)
+        Cm = np.transpose(C, (1, 0, 2)).reshape(nV, nV)
+        GN = Gh[N]
+        Hq = G0.T @ W11 + Cm + Cm.T + self._R_blk + GN.T @ Pf @ GN
+        qx, qv, qN = -2 * Q @ xr - 2 * K.T @ R @ uss, -2 * R @ uss, -2 * Pf @ xr
+        A0 = ah[:N]
+        g = 2 * W11.T @ A0.ravel() + 2 * (A0 @ H12).ravel() + G0.T @ np.tile(qx, N) + np.tile(qv, N) \
+            + GN.T @ (2 * Pf @ ah[N] + qN)
+        const = float(np.einsum("li,ij,lj->", A0, H11, A0) + A0.sum(0) @ qx + ah[N] @ Pf @ ah[N] + qN @ ah[N])
+        reg = 1e-8 * max(float(np.trace(Hq)) / nV, 1e-12)  # s has no cost; DAQP needs H > 0
+        H = np.zeros((nV + N, nV + N))
+        H[:nV, :nV] = 2 * Hq
+        H[nV:, nV:] = 2 * reg * np.eye(N)
+        f = np.concatenate([g, np.zeros(N)])
+        lo = np.concatenate([np.full(nV, -1e30), np.zeros(N)])
+        hi = np.full(nV + N, 1e30)
+        # constraint rows over the theta_bar prediction
+        Gb, ab = affine_chain(mod.A_of(th_bar) + mod.B_of(th_bar) @ K, mod.B_of(th_bar), mod.E_of(th_bar), xk, N)
+        FK, Gc, fc, c = cons.F + cons.G @ K, cons.G, cons.f, d.c
+        nz = FK.shape[0]
+        ex = np.einsum("j,rjn->rn", eta, self._Cx)
+        ev = np.einsum("j,rjm->rm", eta, self._Cv)
+        base = -self._w_rows - self._ce @ eta + np.einsum("rjk,jk->r", self._Cv, eu0)
+        rr = rho[self._row_facet]
+        nr = ex.shape[0]
+        o2, o3 = N * nz, N * (nz + nr)
+        s0 = self.s0
+        scale1 = np.maximum(1.0, np.abs(fc))
+
+        def rows(idx):
+            idx = np.asarray(idx, int)
+            Aw = np.zeros((len(idx), nV + N))
+            bw = np.zeros(len(idx))
+            for lo_, hi_, Mx, Mv, bvec, nrow, kind in ((0, o2, FK, Gc, fc, nz, 1), (o2, o3, ex, ev, base, nr, 2)):
+                sel = np.flatnonzero((idx >= lo_) & (idx < hi_))
+                if sel.size == 0:
+                    continue
+                l, r = np.divmod(idx[sel] - lo_, nrow)
+                Aw[sel, :nV] = np.einsum("kn,knv->kv", Mx[r], Gb[l])
+                for k, (li, ri) in enumerate(zip(l, r)):
+                    Aw[sel[k], li * m:(li + 1) * m] += Mv[ri]
+                coef = c[r] if kind == 1 else rr[r]
+                b = bvec[r] - np.einsum("kn,kn->k", Mx[r], ab[l]) - np.where(l == 0, coef * s0, 0.0)
+                has = l >= 1
+                Aw[sel[has], nV + l[has] - 1] = coef[has]
+                if kind == 2:
+                    Aw[sel, nV + l] = -1.0
+                if kind == 1:  # unit right-hand sides, as in `residual`
+                    Aw[sel] /= scale1[r][:, None]
+                    b = b / scale1[r]
+                bw[sel] = b
+            sel = np.flatnonzero(idx >= o3)
+            if sel.size:
+                r = idx[sel] - o3
+                Aw[sel, :nV] = d.H_x[r] @ Gb[N]
+                Aw[sel, nV + N - 1] = 1.0
+                bw[sel] = d.a_f + d.H_x[r] @ (xr - ab[N])
+            return Aw, bw
+
+        def predict(y):
+            V = y[:nV].reshape(N, m)
+            Xb = ab + Gb @ y[:nV]
+            S = np.concatenate([[s0], y[nV:]])
+            return V, Xb, S
+
+        def residual(y):
+            V, Xb, S = predict(y)
+            r1 = (Xb[:N] @ FK.T + V @ Gc.T + S[:N, None] * c[None, :] - fc[None, :]) / scale1[None, :]
+            r2 = rr[None, :] * S[:N, None] - S[1:, None] + Xb[:N] @ ex.T + V @ ev.T - base[None, :]
+            r3 = d.H_x @ (Xb[N] - xr) + S[N] - d.a_f
+            return np.concatenate([r1.ravel(), r2.ravel(), r3])
+
+        res = self._ws.solve(H, f, lo, hi, rows, residual)
+        z, obj = None, np.nan
+        if res.solved:
+            y = res.z
+            V, Xb, S = predict(y)
+            z = np.concatenate([(ah + Gh @ y[:nV]).ravel(), Xb.ravel(), V.ravel(), S])
+            obj = float(0.5 * y[:nV] @ H[:nV, :nV] @ y[:nV] + g @ y[:nV]) + const
+        ms = (time.perf_counter() - t0) * 1e3  # condensing and row generation included
+        return QPResult(z=z, status=res.status, solved=res.solved, solve_ms=ms, iterations=res.iterations,
+                        objective=obj)
+
     # ------------------------------------------------------------------ online
     def rho_t(self, theta_bar, eta) -> np.ndarray:
         c = self._rho_cache
@@ -325,7 +459,7 @@ class LambdaTube:
         sme_ok, st, th_hat = self.learn(x)
         eta = st.hi - st.lo  # box widths (all equal to eta_k for the hypercube)
         prm = self.params_for(x, th_hat, st.theta_bar, eta)
-        res = self.qp.solve(prm)
+        res = self._solve(prm)
         info = {"solved": res.solved, "status": res.status, "solve_ms": res.solve_ms, "iterations": res.iterations,
                 "objective": res.objective, "theta_hat": th_hat.copy(), "theta_lo": st.lo.copy(),
                 "theta_hi": st.hi.copy(), "sme_infeasible": not sme_ok, "fallback": False,

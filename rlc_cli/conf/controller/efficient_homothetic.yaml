@@ -17,6 +17,7 @@ solver:
   eps: 1.0e-08
   max_iter: 200
 hover_input: rigorous   # the homothetic tubes support the rigorous form only
+qp_form: auto          # used by lambda_tube / robust_tube only
 beta: online           # online: max over the vertices of Theta_k of the X0 contraction (default) | offline: lambda_i over Theta_0
 form: vertex           # used by homothetic_tube only
 cost: quadratic        # minmax is for flexible_tube only

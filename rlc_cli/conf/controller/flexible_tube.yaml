@@ -17,6 +17,7 @@ solver:
   eps: 1.0e-08
   max_iter: 200
 hover_input: rigorous   # the flexible tube supports the rigorous form only
+qp_form: auto          # used by lambda_tube / robust_tube only
 beta: online           # used by efficient_homothetic only
 form: vertex           # used by homothetic_tube only
 cost: quadratic        # quadratic (theta_hat cost, default) | minmax (the worst-case piecewise-linear LP cost of Lu & Cannon)

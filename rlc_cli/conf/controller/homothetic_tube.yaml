@@ -17,6 +17,7 @@ solver:
   eps: 1.0e-08
   max_iter: 200
 hover_input: rigorous   # the homothetic tube supports the rigorous form only
+qp_form: auto          # used by lambda_tube / robust_tube only
 beta: online           # used by efficient_homothetic only
 form: vertex           # vertex (exact at the vertices of Theta_k, default) | dual (the LP-dual multipliers of (2.30)); same optimum
 cost: quadratic        # minmax is for flexible_tube only

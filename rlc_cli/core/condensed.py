@@ -1,0 +1,97 @@
+"""Condensed QPs solved on a working set of rows with DAQP (dual active set), for MPCs whose full row count dwarfs the
+rows that can ever be active.
+
+`affine_chain` gives the prediction of x_{l+1} = A x_l + B v_l + E from x_0 as x_l = a_l + Gam_l V (V = stacked v).
+
+`WorkingSetQP.solve` minimises 1/2 y'Hy + f'y over lo <= y <= hi and all rows A_r y <= b_r of a family that is never
+formed as a whole: `rows(idx)` builds the requested rows, `residual(y)` evaluates A y - b for every row (scaled to
+unit right-hand sides, so one tolerance fits all) from the problem's structure, e.g. by simulating the prediction.
+It solves the QP restricted to a working set W, adds every row the solution violates, and repeats. Each restricted
+QP relaxes the full one, so a restricted optimum that satisfies every row is the full optimum, and an infeasible
+restriction proves the full QP infeasible: the answer is exact, not a heuristic. After `max_rounds` the remaining
+rows are all added (one last exact solve).
+
+DAQP needs a positive definite H; the caller regularises variables without a cost (here the tube sizes s, with
+weight ~1e-8 of the cost's scale, which only picks the smallest admissible s among equal-cost solutions).
+"""
+
+from __future__ import annotations
+
+import time
+from typing import Callable
+
+import daqp
+import numpy as np
+
+from .qp import QPResult
+
+INF = 1e30  # DAQP's infinity
+
+
+def affine_chain(A, B, E, x0, N: int) -> tuple[np.ndarray, np.ndarray]:
+    """(Gam (N+1, n, N m), a (N+1, n)) with x_l = a_l + Gam_l V for x_{l+1} = A x_l + B v_l + E from x_0."""
+    n, m = B.shape
+    Gam = np.zeros((N + 1, n, N * m))
+    a = np.empty((N + 1, n))
+    a[0] = x0
+    for l in range(N):
+        Gam[l + 1, :, :l * m] = A @ Gam[l, :, :l * m]
+        Gam[l + 1, :, l * m:(l + 1) * m] = B
+        a[l + 1] = A @ a[l] + E
+    return Gam, a
+
+
+_STATUS = {1: "solved", 2: "solved", -1: "primal_infeasible", -2: "dual_infeasible", -3: "cycling",
+           -4: "unbounded", -5: "max_iter_reached", -6: "nonconvex", -7: "overdetermined_working_set"}
+
+
+class WorkingSetQP:
+    """Exact row generation around DAQP (module docstring). Keeps the last working set for the next solve."""
+
+    def __init__(self, n_rows: int, tol: float = 1e-8, max_rounds: int = 8):
+        self.n_rows, self.tol, self.max_rounds = int(n_rows), float(tol), int(max_rounds)
+        self.working = np.zeros(0, dtype=int)
+        self.active = np.zeros(0, dtype=int)
+        self.warm = True
+        self.last_rounds = 0
+        self.last_rows = 0
+
+    def solve(self, H, f, lo, hi, rows: Callable[[np.ndarray], tuple[np.ndarray, np.ndarray]],
+              residual: Callable[[np.ndarray], np.ndarray], start: np.ndarray | None = None) -> QPResult:
+        t0 = time.perf_counter()
+        W = np.unique(self.working if start is None else np.asarray(start, int))
+        iters, y, status = 0, None, "solved"
+        for rnd in range(self.max_rounds + 1):
+            A_w, b_w = rows(W)
+            bu = np.concatenate([hi, b_w])
+            bl = np.concatenate([lo, np.full(len(W), -INF)])
+            sense = np.zeros(len(bu), dtype=np.int32)
+            if self.warm and self.active.size:  # the last solution's active rows start DAQP's active set
+                sense[len(hi) + np.flatnonzero(np.isin(W, self.active))] = 1
+            y, fval, flag, info = daqp.solve(H, f, A_w.reshape(len(W), len(f)), bu, bl, sense)
+            if flag not in (1, 2) and np.any(sense):  # a stale warm set can be rejected: solve cold
+                y, fval, flag, info = daqp.solve(H, f, A_w.reshape(len(W), len(f)), bu, bl, np.zeros_like(sense))
+            iters += int(info["iterations"])
+            if flag not in (1, 2):
+                status = _STATUS.get(int(flag), f"daqp_{flag}")
+                y = None
+                break
+            r = residual(y)
+            viol = np.flatnonzero(r > self.tol)
+            new = np.setdiff1d(viol, W, assume_unique=False)
+            if new.size == 0:
+                break
+            W = np.union1d(W, new) if rnd < self.max_rounds - 1 else np.arange(self.n_rows)
+        else:
+            status = "max_rounds"
+            y = None
+        self.last_rounds, self.last_rows = rnd + 1, len(W)
+        if y is not None:  # keep the rows that are active (or nearly) for the next solve
+            r = residual(y)
+            self.working = np.flatnonzero(r > -1e-6)
+            self.active = np.flatnonzero(r > -1e-9)
+            obj = float(0.5 * y @ H @ y + f @ y)
+        else:
+            obj = np.nan
+        ms = (time.perf_counter() - t0) * 1e3
+        return QPResult(z=y, status=status, solved=y is not None, solve_ms=ms, iterations=iters, objective=obj)
