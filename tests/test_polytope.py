@@ -52,6 +52,60 @@ def test_remove_redundant_preserves_the_set(points):
         assert R.support(d) == pytest.approx(P.support(d), abs=1e-7)
 
 
+@settings(max_examples=40, deadline=None)
+@given(st.integers(2, 4), st.integers(0, 40), st.floats(-3.0, 3.0), st.integers(0, 10_000))
+def test_ray_certificates_never_change_the_lp_result(n, extra, shift, seed):
+    """remove_redundant keeps exactly the rows of the LP-only pass: rays only skip LPs of rows they prove needed.
+    Random polytopes around a box, with duplicates, near-duplicates and an off-origin interior (shift)."""
+    rng = np.random.default_rng(seed)
+    H = np.vstack([np.eye(n), -np.eye(n), rng.normal(size=(extra, n))])
+    h = np.concatenate([np.ones(2 * n), rng.uniform(0.5, 2.0, extra) * np.linalg.norm(H[2 * n:], axis=1)])
+    if extra:
+        H = np.vstack([H, H[:2], H[:1] * (1 + 1e-7)])
+        h = np.concatenate([h, h[:2], h[:1] * (1 + 1e-7)])
+    c = np.full(n, shift)  # translate by c: for |shift| >= 1 the origin is outside and rays start at the centre
+    P = Polytope(H, h + H @ c)
+    lp = P.remove_redundant(rays=0)
+    fast = P.remove_redundant()
+    np.testing.assert_array_equal(fast.H, lp.H)
+    np.testing.assert_array_equal(fast.h, lp.h)
+    for d in rng.normal(size=(6, n)):
+        assert fast.support(d) == pytest.approx(P.support(d), abs=1e-7)
+
+
+@settings(max_examples=40, deadline=None)
+@given(st.lists(st.integers(1, 5), min_size=1, max_size=4), st.integers(0, 10_000))
+def test_support_of_a_product_by_block_vertices_equals_the_lps(dims, seed):
+    """support_rows through the block vertices (products of blocks of dim <= 4) equals one LP per direction; a
+    block of dim 5 falls back to the LPs; columns are shuffled so the blocks are not contiguous."""
+    rng = np.random.default_rng(seed)
+    n = sum(dims)
+    perm = rng.permutation(n)
+    Hs, hs, start = [], [], 0
+    for d in dims:
+        Hb = np.vstack([np.eye(d), -np.eye(d), rng.normal(size=(rng.integers(1, 12), d))])  # >= 1 dense row: one block
+        hb = rng.uniform(0.3, 2.0, Hb.shape[0]) * np.maximum(np.linalg.norm(Hb, axis=1), 1e-3)
+        Hf = np.zeros((Hb.shape[0], n))
+        Hf[:, perm[start:start + d]] = Hb
+        Hs.append(Hf)
+        hs.append(hb)
+        start += d
+    P = Polytope(np.vstack(Hs), np.concatenate(hs))
+    D = rng.normal(size=(10, n))
+    fast = P.support_rows(D)
+    assert (P._blocks() is None) == (max(dims) > 4)
+    slow = np.array([P.support(d) for d in D])
+    np.testing.assert_allclose(fast, slow, rtol=1e-7, atol=1e-7)
+
+
+def test_block_supports_refuse_unbounded_and_off_origin_sets():
+    half = Polytope(np.array([[1.0, 0.0], [0.0, 1.0], [-1.0, 0.0]]), np.ones(3))  # y unbounded below
+    assert half._blocks() is None and half.support_rows(np.tile([0.0, -1.0], (4, 1)))[0] == np.inf
+    shifted = Polytope.box([0.5, -1.0], [1.0, 1.0])  # the origin is outside: h has a negative entry
+    assert shifted._blocks() is None
+    np.testing.assert_allclose(shifted.support_rows(np.eye(2).repeat(2, axis=0)), [1, 1, 1, 1])
+
+
 def test_containment_and_emptiness():
     big, small = Polytope.box([-2, -2], [2, 2]), Polytope.box([-1, 0], [1, 1])
     assert big.contains_polytope(small) and not small.contains_polytope(big)

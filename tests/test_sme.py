@@ -1,5 +1,6 @@
 """Set-membership identification: consistency (theta* in Theta_k) and nestedness, as property tests."""
 import numpy as np
+import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
@@ -151,3 +152,19 @@ def test_regressor_and_offset_recover_the_disturbance():
     G, g = nonfalsified(mod, pl.W.H, pl.W.h, x, u, x_next)
     assert np.all(G @ th <= g + 1e-12)
     assert isinstance(mod, AffineModel)
+
+
+@settings(max_examples=20, deadline=None)
+@given(st.integers(1, 6), st.integers(1, 3), st.integers(1, 3), st.integers(0, 10_000))
+def test_lms_gain_bound_is_the_max_over_vertex_pairs(n, m, p, seed):
+    """The batched Lemma-4 bound equals max ||D(x, u)||_2^2 over every (x, u) vertex pair, one by one."""
+    import itertools
+
+    from rlc_cli.uncertainty.point_estimate import lms_gain_bound
+    rng = np.random.default_rng(seed)
+    mod = AffineModel(np.eye(n), np.zeros((n, m)), np.zeros(n), rng.normal(size=(p, n, n)),
+                      rng.normal(size=(p, n, m)), rng.normal(size=(p, n)))
+    X = np.array(list(itertools.product(*[sorted(rng.normal(size=2))] * n)))
+    U = np.array(list(itertools.product(*[sorted(rng.normal(size=2))] * m)))
+    want = max(float(np.linalg.norm(mod.regressor(x, u), 2) ** 2) for x in X for u in U)
+    assert lms_gain_bound(mod, X, U) == pytest.approx(want, rel=1e-12)

@@ -62,9 +62,61 @@ class Polytope:
         return _lp_max(np.asarray(d, float), self.H, self.h)[0]
 
     def support_rows(self, D) -> np.ndarray:
-        """Support function for every row of D."""
+        """Support function for every row of D: one LP each, or, for a product of small blocks (`_blocks`), the
+        sum over blocks of the largest value at the block's vertices (exact: a bounded polytope attains the max at
+        a vertex, and the support of a product is the sum of its factors' supports)."""
         D = np.atleast_2d(np.asarray(D, float))
+        blocks = self._blocks() if D.shape[0] >= 4 else None
+        if blocks is not None:
+            return sum((D[:, S] @ V.T).max(axis=1) for S, V in blocks)
         return np.array([self.support(d) for d in D])
+
+    def _blocks(self, max_dim: int = 4) -> list[tuple[np.ndarray, np.ndarray]] | None:
+        """[(columns S_b, vertices of X_b)] if P = X_1 x ... x X_B, i.e. every row touches the columns of one block,
+        with every block of dimension <= max_dim, bounded and with the origin inside (h > 0); else None. Vertices
+        by qhull (halfspace intersection about the origin); boundedness: the origin is interior to the hull of the
+        points H_i / h_i. Computed once per object."""
+        if "_block_cache" in self.__dict__:
+            return self.__dict__["_block_cache"]
+        out = None
+        H, h = self.H, self.h
+        used = np.abs(H) > 0
+        if np.all(h > 1e-12 * np.maximum(1.0, np.abs(H).max(axis=1))) and np.all(used.any(axis=0)):
+            from scipy.sparse import csr_matrix
+            from scipy.sparse.csgraph import connected_components
+            from scipy.spatial import ConvexHull, HalfspaceIntersection
+            u = used.astype(np.int8)
+            n_c, label = connected_components(csr_matrix((u.T @ u) > 0), directed=False)
+            out = []
+            for b in range(n_c):
+                S = np.flatnonzero(label == b)
+                rows = np.flatnonzero(used[:, S].any(axis=1))
+                Hb, hb = H[np.ix_(rows, S)], h[rows]
+                if len(S) > max_dim:
+                    out = None
+                    break
+                try:
+                    if len(S) == 1:
+                        a = Hb[:, 0] / hb
+                        if not (a.max() > 0 > a.min()):
+                            out = None
+                            break
+                        V = np.array([[1.0 / a.max()], [1.0 / a.min()]])
+                    else:
+                        hull = ConvexHull(Hb / hb[:, None])
+                        if np.any(hull.equations[:, -1] >= -1e-12):  # origin not strictly inside: unbounded
+                            out = None
+                            break
+                        V = HalfspaceIntersection(np.c_[Hb, -hb], np.zeros(len(S))).intersections
+                except Exception:  # qhull: degenerate input
+                    out = None
+                    break
+                if not np.all(np.isfinite(V)) or np.any(Hb @ V.T > hb[:, None] + 1e-9 * np.maximum(1.0, hb[:, None])):
+                    out = None
+                    break
+                out.append((S, V))
+        object.__setattr__(self, "_block_cache", out)
+        return out
 
     def bounding_box(self) -> tuple[np.ndarray, np.ndarray]:
         eye = np.eye(self.dim)
@@ -96,24 +148,42 @@ class Polytope:
             raise ValueError("normalisation needs h > 0 (origin in the interior)")
         return Polytope(self.H / self.h[:, None], np.ones_like(self.h))
 
-    def remove_redundant(self, tol: float = 1e-9) -> "Polytope":
-        """Drop rows implied by the others (one LP per row) and exact duplicates."""
+    def remove_redundant(self, tol: float = 1e-9, rays: int | None = None, seed: int = 0) -> "Polytope":
+        """Drop rows implied by the others and (near-)duplicates.
+
+        A row is kept iff max H_r x over the other rows, with row r relaxed by 1, exceeds h_r + tol (one LP per row,
+        rows scaled to unit norm). Before the LPs, rays from an interior point c settle most rows without one: if the
+        ray c + t d leaves P through row r alone, with the next row at least `tol` further on, the exit point lies on
+        row r and strictly inside every other row, so the LP of row r would exceed h_r + tol: row r is kept. Rays
+        never remove a row, so the result is the LP-only one (`rays=0`: no rays); `rays` is the number of random
+        directions, shot besides the row normals (default 4 per row)."""
         H, h = self.H, self.h
         scale = np.maximum(np.abs(h), np.linalg.norm(H, axis=1))
         scale[scale == 0] = 1.0
         Hs, hs = H / scale[:, None], h / scale
-        # remove duplicates first
-        keep: list[int] = []
+        keep: list[int] = []  # near-duplicates first: |a - b| <= 1e-10 + 1e-5 |b| entrywise (np.allclose's test)
         for i in range(Hs.shape[0]):
-            if not any(np.allclose(Hs[i], Hs[j], atol=1e-10) and np.isclose(hs[i], hs[j], atol=1e-10) for j in keep):
-                keep.append(i)
+            if keep:
+                Hk, hk = Hs[keep], hs[keep]
+                dup = np.all(np.abs(Hk - Hs[i]) <= 1e-10 + 1e-5 * np.abs(Hk), axis=1)
+                dup &= np.abs(hk - hs[i]) <= 1e-10 + 1e-5 * np.abs(hk)
+                if dup.any():
+                    continue
+            keep.append(i)
         rows = list(keep)
+        rays = 4 * len(rows) if rays is None else int(rays)
+        sure = set()
+        if rays > 0:
+            sure = {r for r, c in zip(rows, self._exits_by_rays(Hs[rows], hs[rows], tol, rays, seed)) if c}
         i = 0
         while i < len(rows):
             r = rows[i]
             others = [q for q in rows if q != r]
             if not others:
                 break
+            if r in sure:
+                i += 1
+                continue
             Ho = np.vstack([Hs[others], Hs[r]])
             ho = np.concatenate([hs[others], [hs[r] + 1.0]])
             val, _ = _lp_max(Hs[r], Ho, ho)
@@ -122,6 +192,35 @@ class Polytope:
             else:
                 i += 1
         return Polytope(H[rows], h[rows])
+
+    @staticmethod
+    def _exits_by_rays(Hs: np.ndarray, hs: np.ndarray, tol: float, rays: int, seed: int) -> np.ndarray:
+        """Rows (unit norm) proven irredundant by a ray (see `remove_redundant`); all False if no interior point."""
+        R, n = Hs.shape
+        out = np.zeros(R, bool)
+        if R < 2:
+            return out
+        if np.all(hs > 10 * tol):
+            c = np.zeros(n)
+        else:  # Chebyshev centre: max t s.t. Hs x + t <= hs (rows have unit norm)
+            res = linprog(np.r_[np.zeros(n), -1.0], A_ub=np.c_[Hs, np.ones(R)], b_ub=hs,
+                          bounds=[(None, None)] * n + [(None, 1.0)], method="highs")
+            if res.status != 0 or -res.fun <= 10 * tol:
+                return out
+            c = res.x[:n]
+        slack = hs - Hs @ c  # > 0
+        D = np.vstack([Hs, np.random.default_rng(seed).standard_normal((rays, n))])
+        HD = D @ Hs.T  # (rays, R)
+        with np.errstate(all="ignore"):  # inf where a ray never meets a row; inf - inf where it never leaves P
+            T = np.where(HD > 1e-12, slack[None, :] / HD, np.inf)
+            two = np.partition(T, 1, axis=1)[:, :2]
+            first = np.argmin(T, axis=1)
+            t1, t2 = two[:, 0], two[:, 1]
+            hd = HD[np.arange(len(D)), first]
+            gain = np.minimum((t2 - t1) * hd, 1.0)  # the LP of row `first` exceeds h_r by at least this
+        ok = np.isfinite(t1) & (gain > 10 * tol)
+        out[first[ok]] = True
+        return out
 
     def vertices(self, tol: float = 1e-8) -> np.ndarray:
         """Vertices by enumerating n-subsets of facets (exact for small n and few facets; offline only)."""

@@ -9,7 +9,6 @@ Gain bound (Lemma 4): 1/mu > sup_{(x,u) in Z} ||D(x,u)||_2^2. Then
 
 from __future__ import annotations
 
-import itertools
 import warnings
 
 import numpy as np
@@ -18,10 +17,19 @@ from ..core.models import AffineModel
 
 
 def lms_gain_bound(model: AffineModel, x_vertices: np.ndarray, u_vertices: np.ndarray) -> float:
-    """sup ||D(x,u)||_2^2 over the box of (x, u) vertices (||D||^2 is convex, so a vertex attains the max)."""
-    best = 0.0
-    for x, u in itertools.product(x_vertices, u_vertices):
-        best = max(best, float(np.linalg.norm(model.regressor(x, u), 2) ** 2))
+    """sup ||D(x,u)||_2^2 over the box of (x, u) vertices (||D||^2 is convex, so a vertex attains the max).
+
+    D(x, u) = Dx(x) + Du(u) is affine, so every vertex pair is one sum; ||D||_2^2 is the largest eigenvalue of the
+    p x p matrix D'D, taken in batches (2^n x 2^m pairs for a box: 65536 for the 12-state quadrotor)."""
+    X = np.atleast_2d(np.asarray(x_vertices, float))
+    U = np.atleast_2d(np.asarray(u_vertices, float))
+    Dx = np.einsum("pij,aj->aip", model.A, X)  # (nx, n, p)
+    Du = np.einsum("pij,bj->bip", model.B, U) + model.E.T[None]  # (nu, n, p)
+    best, chunk = 0.0, max(1, 200_000 // max(1, len(U)))
+    for a0 in range(0, len(X), chunk):
+        D = Dx[a0:a0 + chunk, None] + Du[None]  # (chunk, nu, n, p)
+        G = np.einsum("abip,abiq->abpq", D, D)
+        best = max(best, float(np.linalg.eigvalsh(G)[..., -1].max()))
     return best
 
 
