@@ -149,6 +149,27 @@ def test_condensed_lambda_tube_equals_sparse_on_the_altitude_loop(tmp_path, hove
     assert any(verdicts)
 
 
+@pytest.mark.parametrize("N", [1, 2, 7, 20])
+def test_affine_chain_is_the_simulated_prediction(N):
+    """x_l = a_l + Gam_l V equals the recursion x_{l+1} = A x_l + B v_l + E for random V, one chain or two batched."""
+    from rlc_cli.core.condensed import affine_chain
+    rng = np.random.default_rng(N)
+    n, m = 5, 2
+    A, B, E = rng.normal(size=(2, n, n)) * 0.5, rng.normal(size=(2, n, m)), rng.normal(size=(2, n))
+    x0, V = rng.normal(size=n), rng.normal(size=N * m)
+    Gam2, a2 = affine_chain(A, B, E, x0, N)
+    for c in range(2):
+        Gam, a = affine_chain(A[c], B[c], E[c], x0, N)
+        assert Gam.shape == (N + 1, n, N * m) and a.shape == (N + 1, n)
+        np.testing.assert_array_equal(Gam, Gam2[c])
+        np.testing.assert_array_equal(a, a2[c])
+        x = x0
+        for l in range(N + 1):
+            np.testing.assert_allclose(a[l] + Gam[l] @ V, x, rtol=1e-12, atol=1e-12)
+            if l < N:
+                x = A[c] @ x + B[c] @ V[l * m:(l + 1) * m] + E[c]
+
+
 def test_working_set_qp_is_exact():
     """Row generation gives the full QP's solution (random strictly convex QPs with many redundant rows), starting
     from no rows or from a stale working set, and proves infeasibility where the full QP is infeasible."""

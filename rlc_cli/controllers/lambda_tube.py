@@ -314,7 +314,10 @@ class LambdaTube:
         th_hat, th_bar, eta, rho, xk, xr, uss, eu0 = self.unpack(prm)
         nV = N * m
         # cost over the theta_hat prediction (2.22-2.23)
-        Gh, ah = affine_chain(mod.A_of(th_hat) + mod.B_of(th_hat) @ K, mod.B_of(th_hat), mod.E_of(th_hat), xk, N)
+        A2 = np.stack([mod.A_of(t) for t in (th_hat, th_bar)])
+        B2 = np.stack([mod.B_of(t) for t in (th_hat, th_bar)])
+        E2 = np.stack([mod.E_of(t) for t in (th_hat, th_bar)])
+        (Gh, Gb), (ah, ab) = affine_chain(A2 + B2 @ K, B2, E2, xk, N)  # the theta_hat and theta_bar predictions
         H11, H12 = Q + K.T @ R @ K, K.T @ R
         G0 = Gh[:N].reshape(N * n, nV)
         W11 = np.matmul(H11, Gh[:N]).reshape(N * n, nV)
@@ -335,7 +338,6 @@ class LambdaTube:
         lo = np.concatenate([np.full(nV, -1e30), np.zeros(N)])
         hi = np.full(nV + N, 1e30)
         # constraint rows over the theta_bar prediction
-        Gb, ab = affine_chain(mod.A_of(th_bar) + mod.B_of(th_bar) @ K, mod.B_of(th_bar), mod.E_of(th_bar), xk, N)
         FK, Gc, fc, c = cons.F + cons.G @ K, cons.G, cons.f, d.c
         nz = FK.shape[0]
         ex = np.einsum("j,rjn->rn", eta, self._Cx)
@@ -357,8 +359,7 @@ class LambdaTube:
                     continue
                 l, r = np.divmod(idx[sel] - lo_, nrow)
                 Aw[sel, :nV] = np.einsum("kn,knv->kv", Mx[r], Gb[l])
-                for k, (li, ri) in enumerate(zip(l, r)):
-                    Aw[sel[k], li * m:(li + 1) * m] += Mv[ri]
+                Aw[sel[:, None], l[:, None] * m + np.arange(m)] += Mv[r]  # one (row, column) pair each: no clash
                 coef = c[r] if kind == 1 else rr[r]
                 b = bvec[r] - np.einsum("kn,kn->k", Mx[r], ab[l]) - np.where(l == 0, coef * s0, 0.0)
                 has = l >= 1

@@ -29,15 +29,28 @@ INF = 1e30  # DAQP's infinity
 
 
 def affine_chain(A, B, E, x0, N: int) -> tuple[np.ndarray, np.ndarray]:
-    """(Gam (N+1, n, N m), a (N+1, n)) with x_l = a_l + Gam_l V for x_{l+1} = A x_l + B v_l + E from x_0."""
-    n, m = B.shape
-    Gam = np.zeros((N + 1, n, N * m))
-    a = np.empty((N + 1, n))
-    a[0] = x0
-    for l in range(N):
-        Gam[l + 1, :, :l * m] = A @ Gam[l, :, :l * m]
-        Gam[l + 1, :, l * m:(l + 1) * m] = B
-        a[l + 1] = A @ a[l] + E
+    """(Gam (..., N+1, n, N m), a (..., N+1, n)) with x_l = a_l + Gam_l V for x_{l+1} = A x_l + B v_l + E from x_0.
+
+    Gam_l's block j is A^(l-1-j) B (j < l, else 0) and a_l = A^l x_0 + sum_{k<l} A^k E. The powers A^k [B x_0 E]
+    come by doubling (log2 N batched products) and Gam by one gather. Leading axes of A, B, E batch several
+    chains with the same x_0 (e.g. the theta_hat and theta_bar predictions in one call)."""
+    A, B, E = (np.asarray(M, float) for M in (A, B, E))
+    n, m = B.shape[-2:]
+    lead = np.broadcast_shapes(A.shape[:-2], B.shape[:-2], E.shape[:-1])
+    x0 = np.broadcast_to(np.asarray(x0, float), (*lead, n))
+    P = np.concatenate([np.broadcast_to(B, (*lead, n, m)), x0[..., None],
+                        np.broadcast_to(E, (*lead, n))[..., None]], axis=-1)[..., None, :, :]  # k = 0
+    Ap = np.broadcast_to(A, (*lead, n, n))[..., None, :, :]
+    while P.shape[-3] < N + 1:  # P[k] = A^k [B x0 E] for k < 2^i
+        P = np.concatenate([P, Ap @ P], axis=-3)
+        Ap = Ap @ Ap
+    P = P[..., :N + 1, :, :]
+    l, j = np.arange(N + 1)[:, None], np.arange(N)[None, :]
+    Pz = np.concatenate([np.zeros((*lead, 1, n, m)), P[..., :N, :, :m]], axis=-3)  # Pz[k] = A^(k-1) B, Pz[0] = 0
+    Gam = Pz[..., np.where(j < l, l - j, 0), :, :]  # (..., N+1, N, n, m)
+    Gam = np.swapaxes(Gam, -3, -2).reshape(*lead, N + 1, n, N * m)
+    a = P[..., :, m].copy()
+    a[..., 1:, :] += np.cumsum(P[..., :N, :, m + 1], axis=-2)
     return Gam, a
 
 
@@ -86,8 +99,7 @@ class WorkingSetQP:
             status = "max_rounds"
             y = None
         self.last_rounds, self.last_rows = rnd + 1, len(W)
-        if y is not None:  # keep the rows that are active (or nearly) for the next solve
-            r = residual(y)
+        if y is not None:  # keep the rows that are active (or nearly) for the next solve (r: y's residual)
             self.working = np.flatnonzero(r > -1e-6)
             self.active = np.flatnonzero(r > -1e-9)
             obj = float(0.5 * y @ H @ y + f @ y)
