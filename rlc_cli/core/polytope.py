@@ -152,11 +152,15 @@ class Polytope:
         """Drop rows implied by the others and (near-)duplicates.
 
         A row is kept iff max H_r x over the other rows, with row r relaxed by 1, exceeds h_r + tol (one LP per row,
-        rows scaled to unit norm). Before the LPs, rays from an interior point c settle most rows without one: if the
-        ray c + t d leaves P through row r alone, with the next row at least `tol` further on, the exit point lies on
-        row r and strictly inside every other row, so the LP of row r would exceed h_r + tol: row r is kept. Rays
-        never remove a row, so the result is the LP-only one (`rays=0`: no rays); `rays` is the number of random
-        directions, shot besides the row normals (default 4 per row)."""
+        rows scaled to unit norm). Two certificates settle most rows without their LP and never change a decision:
+        * rays from an interior point c: if the ray c + t d leaves P through row r alone, with the next row at
+          least `tol` further on, the exit point lies on row r and strictly inside every other row, so the LP of
+          row r would exceed h_r + tol: row r is kept;
+        * in dimension 2-4, for a bounded P with the origin inside: the rows whose points H_i / h_i are vertices of
+          their convex hull (qhull) form a subset F; the vertices V of {H_F x <= h_F} (a superset of P) bound the
+          LP of any row r outside F while every row of F is still kept, so max_V H_r v <= h_r + tol removes r.
+        The result is the LP-only one (`rays=0`: no certificates); `rays` is the number of random directions, shot
+        besides the row normals (default 4 per row)."""
         H, h = self.H, self.h
         scale = np.maximum(np.abs(h), np.linalg.norm(H, axis=1))
         scale[scale == 0] = 1.0
@@ -172,9 +176,14 @@ class Polytope:
             keep.append(i)
         rows = list(keep)
         rays = 4 * len(rows) if rays is None else int(rays)
-        sure = set()
+        sure: set[int] = set()
+        F: set[int] = set()
+        V = None
         if rays > 0:
             sure = {r for r, c in zip(rows, self._exits_by_rays(Hs[rows], hs[rows], tol, rays, seed)) if c}
+            cert = self._hull_rows(Hs[rows], hs[rows], tol)
+            if cert is not None:
+                F, V = {rows[k] for k in cert[0]}, cert[1]
         i = 0
         while i < len(rows):
             r = rows[i]
@@ -184,14 +193,39 @@ class Polytope:
             if r in sure:
                 i += 1
                 continue
+            if V is not None and r not in F and float((V @ Hs[r]).max()) + 1e-11 <= hs[r] + tol:
+                rows.pop(i)
+                continue
             Ho = np.vstack([Hs[others], Hs[r]])
             ho = np.concatenate([hs[others], [hs[r] + 1.0]])
             val, _ = _lp_max(Hs[r], Ho, ho)
             if val <= hs[r] + tol:
+                if r in F:  # a row of F goes: {H_F x <= h_F} no longer contains the LPs' sets
+                    V = None
                 rows.pop(i)
             else:
                 i += 1
         return Polytope(H[rows], h[rows])
+
+    @staticmethod
+    def _hull_rows(Hs: np.ndarray, hs: np.ndarray, tol: float) -> tuple[np.ndarray, np.ndarray] | None:
+        """(indices F of the rows whose H_i / h_i are hull vertices, vertices of {H_F x <= h_F}) for 2 <= n <= 4,
+        h > 0 and a bounded set (the origin strictly inside the hull); else None."""
+        R, n = Hs.shape
+        if not 2 <= n <= 4 or R <= n or np.any(hs <= 10 * tol):
+            return None
+        from scipy.spatial import ConvexHull, HalfspaceIntersection
+        try:
+            hull = ConvexHull(Hs / hs[:, None])
+            if np.any(hull.equations[:, -1] >= -1e-12):
+                return None
+            Fi = np.sort(hull.vertices)
+            V = HalfspaceIntersection(np.c_[Hs[Fi], -hs[Fi]], np.zeros(n)).intersections
+        except Exception:  # qhull: degenerate input
+            return None
+        if not np.all(np.isfinite(V)) or np.any(Hs[Fi] @ V.T > hs[Fi][:, None] + 1e-9):
+            return None
+        return Fi, V
 
     @staticmethod
     def _exits_by_rays(Hs: np.ndarray, hs: np.ndarray, tol: float, rays: int, seed: int) -> np.ndarray:
