@@ -112,8 +112,8 @@ def test_separable_rows_closed_form_equals_the_lp(seed, p, tiny):
     rows = 3 * p
     G = np.zeros((rows, p))
     G[np.arange(rows), rng.integers(0, p, rows)] = rng.normal(size=rows)
-    if tiny:
-        G += 1e-15 * rng.normal(size=G.shape)
+    if tiny:  # round-off is relative to the row's scale (an absolute 1e-15 on a 1e-3 row is a real coupling)
+        G += 1e-15 * np.abs(G).max(axis=1, keepdims=True) * rng.normal(size=G.shape)
     th = rng.uniform(-1, 1, size=p)
     g = G @ th + rng.uniform(0, 0.5, size=rows)
     lo0, hi0 = -2 * np.ones(p), 2 * np.ones(p)
