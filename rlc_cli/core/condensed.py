@@ -65,7 +65,6 @@ class WorkingSetQP:
         self.n_rows, self.tol, self.max_rounds = int(n_rows), float(tol), int(max_rounds)
         self.working = np.zeros(0, dtype=int)
         self.active = np.zeros(0, dtype=int)
-        self.warm = True
         self.last_rounds = 0
         self.last_rows = 0
 
@@ -79,7 +78,7 @@ class WorkingSetQP:
             bu = np.concatenate([hi, b_w])
             bl = np.concatenate([lo, np.full(len(W), -INF)])
             sense = np.zeros(len(bu), dtype=np.int32)
-            if self.warm and self.active.size:  # the last solution's active rows start DAQP's active set
+            if self.active.size:  # the last solution's active rows start DAQP's active set
                 sense[len(hi) + np.flatnonzero(np.isin(W, self.active))] = 1
             y, fval, flag, info = daqp.solve(H, f, A_w.reshape(len(W), len(f)), bu, bl, sense)
             if flag not in (1, 2) and np.any(sense):  # a stale warm set can be rejected: solve cold

@@ -27,6 +27,27 @@ def _lp_max(c: np.ndarray, H: np.ndarray, h: np.ndarray) -> tuple[float, np.ndar
     return float(-res.fun), res.x
 
 
+def _qhull_vertices(H: np.ndarray, h: np.ndarray, max_dim: int = 4) -> tuple[np.ndarray, np.ndarray] | None:
+    """For {H x <= h} with h > 0 in dimension 2..max_dim: (F, V), F the rows whose points H_i / h_i are vertices of
+    their convex hull (qhull), V the vertices of {H_F x <= h_F}. None if the set is unbounded (the origin is not
+    strictly inside that hull), qhull fails, or V is not finite and feasible for the rows F."""
+    R, n = H.shape
+    if not 2 <= n <= max_dim or R <= n:
+        return None
+    from scipy.spatial import ConvexHull, HalfspaceIntersection
+    try:
+        hull = ConvexHull(H / h[:, None])
+        if np.any(hull.equations[:, -1] >= -1e-12):
+            return None
+        F = np.sort(hull.vertices)
+        V = HalfspaceIntersection(np.c_[H[F], -h[F]], np.zeros(n)).intersections
+    except Exception:  # qhull: degenerate input
+        return None
+    if not np.all(np.isfinite(V)) or np.any(H[F] @ V.T > h[F][:, None] + 1e-9 * np.maximum(1.0, h[F][:, None])):
+        return None
+    return F, V
+
+
 @dataclass(frozen=True)
 class Polytope:
     """{x : H x <= h}. Immutable; every operation returns a new object or an array."""
@@ -74,48 +95,41 @@ class Polytope:
     def _blocks(self, max_dim: int = 4) -> list[tuple[np.ndarray, np.ndarray]] | None:
         """[(columns S_b, vertices of X_b)] if P = X_1 x ... x X_B, i.e. every row touches the columns of one block,
         with every block of dimension <= max_dim, bounded and with the origin inside (h > 0); else None. Vertices
-        by qhull (halfspace intersection about the origin); boundedness: the origin is interior to the hull of the
-        points H_i / h_i. Computed once per object."""
+        by `_qhull_vertices`, checked against every row of the block. Computed once per object."""
         if "_block_cache" in self.__dict__:
             return self.__dict__["_block_cache"]
-        out = None
+        object.__setattr__(self, "_block_cache", self._find_blocks(max_dim))
+        return self.__dict__["_block_cache"]
+
+    def _find_blocks(self, max_dim: int) -> list[tuple[np.ndarray, np.ndarray]] | None:
         H, h = self.H, self.h
         used = np.abs(H) > 0
-        if np.all(h > 1e-12 * np.maximum(1.0, np.abs(H).max(axis=1))) and np.all(used.any(axis=0)):
-            from scipy.sparse import csr_matrix
-            from scipy.sparse.csgraph import connected_components
-            from scipy.spatial import ConvexHull, HalfspaceIntersection
-            u = used.astype(np.int8)
-            n_c, label = connected_components(csr_matrix((u.T @ u) > 0), directed=False)
-            out = []
-            for b in range(n_c):
-                S = np.flatnonzero(label == b)
-                rows = np.flatnonzero(used[:, S].any(axis=1))
-                Hb, hb = H[np.ix_(rows, S)], h[rows]
-                if len(S) > max_dim:
-                    out = None
-                    break
-                try:
-                    if len(S) == 1:
-                        a = Hb[:, 0] / hb
-                        if not (a.max() > 0 > a.min()):
-                            out = None
-                            break
-                        V = np.array([[1.0 / a.max()], [1.0 / a.min()]])
-                    else:
-                        hull = ConvexHull(Hb / hb[:, None])
-                        if np.any(hull.equations[:, -1] >= -1e-12):  # origin not strictly inside: unbounded
-                            out = None
-                            break
-                        V = HalfspaceIntersection(np.c_[Hb, -hb], np.zeros(len(S))).intersections
-                except Exception:  # qhull: degenerate input
-                    out = None
-                    break
-                if not np.all(np.isfinite(V)) or np.any(Hb @ V.T > hb[:, None] + 1e-9 * np.maximum(1.0, hb[:, None])):
-                    out = None
-                    break
-                out.append((S, V))
-        object.__setattr__(self, "_block_cache", out)
+        if not (np.all(h > 1e-12 * np.maximum(1.0, np.abs(H).max(axis=1))) and np.all(used.any(axis=0))):
+            return None
+        from scipy.sparse import csr_matrix
+        from scipy.sparse.csgraph import connected_components
+        u = used.astype(np.int8)
+        n_c, label = connected_components(csr_matrix((u.T @ u) > 0), directed=False)
+        out = []
+        for b in range(n_c):
+            S = np.flatnonzero(label == b)
+            if len(S) > max_dim:
+                return None
+            rows = np.flatnonzero(used[:, S].any(axis=1))
+            Hb, hb = H[np.ix_(rows, S)], h[rows]
+            if len(S) == 1:
+                a = Hb[:, 0] / hb
+                if not a.max() > 0 > a.min():
+                    return None
+                V = np.array([[1.0 / a.max()], [1.0 / a.min()]])
+            else:
+                found = _qhull_vertices(Hb, hb)
+                if found is None:
+                    return None
+                V = found[1]
+            if np.any(Hb @ V.T > hb[:, None] + 1e-9 * np.maximum(1.0, hb[:, None])):
+                return None
+            out.append((S, V))
         return out
 
     def bounding_box(self) -> tuple[np.ndarray, np.ndarray]:
@@ -157,8 +171,9 @@ class Polytope:
           least `tol` further on, the exit point lies on row r and strictly inside every other row, so the LP of
           row r would exceed h_r + tol: row r is kept;
         * in dimension 2-4, for a bounded P with the origin inside: the rows whose points H_i / h_i are vertices of
-          their convex hull (qhull) form a subset F; the vertices V of {H_F x <= h_F} (a superset of P) bound the
-          LP of any row r outside F while every row of F is still kept, so max_V H_r v <= h_r + tol removes r.
+          their convex hull (`_qhull_vertices`) form a subset F; the vertices V of {H_F x <= h_F} (a superset of
+          P) bound the LP of any row r outside F while every row of F is still kept, so max_V H_r v <= h_r + tol
+          removes r.
         The result is the LP-only one (`rays=0`: no certificates); `rays` is the number of random directions, shot
         besides the row normals (default 4 per row)."""
         H, h = self.H, self.h
@@ -181,7 +196,7 @@ class Polytope:
         V = None
         if rays > 0:
             sure = {r for r, c in zip(rows, self._exits_by_rays(Hs[rows], hs[rows], tol, rays, seed)) if c}
-            cert = self._hull_rows(Hs[rows], hs[rows], tol)
+            cert = _qhull_vertices(Hs[rows], hs[rows]) if np.all(hs[rows] > 10 * tol) else None
             if cert is not None:
                 F, V = {rows[k] for k in cert[0]}, cert[1]
         i = 0
@@ -206,26 +221,6 @@ class Polytope:
             else:
                 i += 1
         return Polytope(H[rows], h[rows])
-
-    @staticmethod
-    def _hull_rows(Hs: np.ndarray, hs: np.ndarray, tol: float) -> tuple[np.ndarray, np.ndarray] | None:
-        """(indices F of the rows whose H_i / h_i are hull vertices, vertices of {H_F x <= h_F}) for 2 <= n <= 4,
-        h > 0 and a bounded set (the origin strictly inside the hull); else None."""
-        R, n = Hs.shape
-        if not 2 <= n <= 4 or R <= n or np.any(hs <= 10 * tol):
-            return None
-        from scipy.spatial import ConvexHull, HalfspaceIntersection
-        try:
-            hull = ConvexHull(Hs / hs[:, None])
-            if np.any(hull.equations[:, -1] >= -1e-12):
-                return None
-            Fi = np.sort(hull.vertices)
-            V = HalfspaceIntersection(np.c_[Hs[Fi], -hs[Fi]], np.zeros(n)).intersections
-        except Exception:  # qhull: degenerate input
-            return None
-        if not np.all(np.isfinite(V)) or np.any(Hs[Fi] @ V.T > hs[Fi][:, None] + 1e-9):
-            return None
-        return Fi, V
 
     @staticmethod
     def _exits_by_rays(Hs: np.ndarray, hs: np.ndarray, tol: float, rays: int, seed: int) -> np.ndarray:
