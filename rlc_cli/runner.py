@@ -24,7 +24,7 @@ import numpy as np
 from omegaconf import DictConfig, OmegaConf
 
 from .config import RunConfig, validate
-from .controllers.base import ControlProblem, IterationTrace
+from .core.contracts import ControlProblem, IterationTrace
 from .core.design import TubeDesign, block_design, design_hash, design_tube
 
 PACKAGES = ("rlc-cli", "numpy", "scipy", "cvxpy", "piqp", "clarabel", "hydra-core", "omegaconf", "pydantic",

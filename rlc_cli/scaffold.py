@@ -30,7 +30,7 @@ import numpy as np
 from pydantic import BaseModel, ConfigDict, Field
 from scipy.linalg import solve_discrete_are
 
-from rlc_cli.controllers.base import ControlProblem, Decision, IterationTrace
+from rlc_cli.core.contracts import ControlProblem, Decision, IterationTrace
 
 
 class {cls}:
@@ -82,7 +82,7 @@ from __future__ import annotations
 import numpy as np
 from pydantic import BaseModel, ConfigDict, Field
 
-from rlc_cli.controllers.base import ControlProblem
+from rlc_cli.core.contracts import ControlProblem
 from rlc_cli.core.models import AffineModel, Constraints
 from rlc_cli.core.polytope import Polytope
 

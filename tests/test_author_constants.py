@@ -103,7 +103,7 @@ def test_qp_size_matches_flight_code_layout(constants):
     125 x 615 layout (spec H item 8); the default merges parallel tube rows (exact) to 125 x 255."""
     from types import SimpleNamespace as NS
 
-    from rlc_cli.controllers.base import ControlProblem
+    from rlc_cli.core.contracts import ControlProblem
     from rlc_cli.controllers.lambda_tube import LambdaTube
     d = constants["decoupled_mass"]
     mod = altitude_euler()

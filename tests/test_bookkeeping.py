@@ -52,7 +52,7 @@ def test_submitit_local_sweep_and_ls(proj):
 BOOM = '''
 import numpy as np
 from pydantic import BaseModel, ConfigDict
-from rlc_cli.controllers.base import Decision
+from rlc_cli.core.contracts import Decision
 
 
 class Boom:

@@ -184,7 +184,7 @@ def test_entry_point_plugin_is_discovered(tmp_path):
 
 CA_CONTROLLER = '''
 import numpy as np
-from rlc_cli.controllers.base import Decision
+from rlc_cli.core.contracts import Decision
 from rlc_cli.uncertainty.set_membership import SetMembership
 
 

@@ -6,7 +6,7 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from rlc_cli.controllers.base import IterationTrace
+from rlc_cli.core.contracts import IterationTrace
 from rlc_cli.controllers.sqp_ilc import KINDS, Filter, SQPFilterILC, SQPILC, SQPILCConfig
 from rlc_cli.plants import mass_spring as ms
 

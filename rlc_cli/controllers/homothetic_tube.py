@@ -28,7 +28,7 @@ import cvxpy as cp
 import numpy as np
 
 from ..core.polytope import box_vertices
-from .base import Decision
+from ..core.contracts import Decision
 from .lambda_tube import LambdaTube
 
 

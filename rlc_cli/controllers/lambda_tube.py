@@ -40,7 +40,7 @@ from ..core.qp import AffineQP, QPData, QPResult, SparseBuilder
 from ..uncertainty.point_estimate import LMSEstimator, lms_gain_bound
 from ..uncertainty.set_membership import SetMembership
 from ..core.polytope import box_vertices
-from .base import ControlProblem, Decision, IterationTrace
+from ..core.contracts import ControlProblem, Decision, IterationTrace
 
 
 class LambdaTube:

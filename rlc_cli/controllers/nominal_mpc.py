@@ -16,7 +16,7 @@ import scipy.sparse as sp
 from scipy.linalg import solve_discrete_are
 
 from ..core.qp import AffineQP, QPData, SparseBuilder
-from .base import ControlProblem, Decision, IterationTrace
+from ..core.contracts import ControlProblem, Decision, IterationTrace
 
 
 class NominalMPC:

@@ -38,7 +38,7 @@ import numpy as np
 from ..core import incremental
 from ..plants import cart_pendulum as cp
 from ..uncertainty.partitioned import PartitionedSet, approximation_error
-from .base import ControlProblem, Decision, IterationTrace
+from ..core.contracts import ControlProblem, Decision, IterationTrace
 from .shrinking_tube_nlp import NLPConstants, ShrinkingTubeNLP
 
 

@@ -37,7 +37,7 @@ import cvxpy as cp
 import numpy as np
 
 from ..uncertainty.periodic import PeriodicEstimator
-from .base import ControlProblem, Decision, IterationTrace
+from ..core.contracts import ControlProblem, Decision, IterationTrace
 
 
 class RAEMPC:

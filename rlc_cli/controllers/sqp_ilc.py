@@ -47,7 +47,7 @@ import numpy as np
 
 from ..config import SQPILCCfg
 from ..plants.mass_spring import output_jacobians
-from .base import Decision, IterationTrace
+from ..core.contracts import Decision, IterationTrace
 
 KINDS = ("initial", "accepted", "rejected_filter", "rejected_ratio", "restoration", "converged")
 

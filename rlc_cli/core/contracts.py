@@ -1,23 +1,29 @@
-"""The Controller protocol and what a controller returns.
+"""The contracts between the runner, the plants and the controllers, in one place (docs/extending.md).
 
-Every method is one class behind `Controller`; the runner only ever calls `reset`, `step` and `end_iteration`.
-Controllers never see the true parameter: they get a `ControlProblem` (what the plant lets them know).
+* A plant is a `Plant` (required methods) plus any of the small capability protocols below (`Projected`,
+  `Measured`, `EconomicCost`, ...). The runner checks them once when it builds a run (`runner.build`), never in the
+  step loop.
+* A controller is a `Controller`; the runner calls `reset`, `step` and `end_iteration` only, and reads the optional
+  capabilities (`TubeReporting`, `IterationReporting`, ...) once at build time.
+* Controllers never see the plant: they get a `ControlProblem` (what the plant lets them know, its model included:
+  `problem.model` carries the dynamics, projections and Jacobians a method needs) and a `BuildContext`.
 """
 
 from __future__ import annotations
 
 from dataclasses import dataclass, field
-from typing import Any, Protocol, runtime_checkable
+from typing import Any, Callable, ClassVar, Protocol, runtime_checkable
 
 import numpy as np
 
-from ..core.models import AffineModel, Constraints
-from ..core.polytope import Polytope
+from .models import AffineModel, Constraints
+from .polytope import Polytope
 
 
 @dataclass(frozen=True)
 class ControlProblem:
-    """What the controller is allowed to know (DESIGN.md: `plant.model()`)."""
+    """What the controller is allowed to know: the model (`AffineModel`, `ControlAffineModel` or a plant's own model
+    object with the methods its controllers use), the constraints, the prior Theta_0 and the disturbance set W."""
 
     model: AffineModel
     constraints: Constraints
@@ -34,7 +40,7 @@ class ControlProblem:
 
     @property
     def theta_vertices(self) -> np.ndarray:
-        from ..core.polytope import box_vertices
+        from .polytope import box_vertices
         return box_vertices(self.theta_lo, self.theta_hi)
 
 
@@ -68,3 +74,183 @@ class Controller(Protocol):
     def step(self, k: int, x: np.ndarray) -> Decision: ...
 
     def end_iteration(self, trace: IterationTrace) -> None: ...
+
+
+@dataclass(frozen=True)
+class BuildContext:
+    """What the runner hands a controller class besides the problem and its own validated config.
+
+    run: the validated run config (read-only: the uncertainty, runner and plant sections);
+    Q, R: the weights the controller optimises (its own `Q`/`R` if set, else the plant's);
+    design: the offline tube design (`core.design.TubeDesign`) for classes that declare `offline_design = "tube"`;
+    truth: theta*(t), handed over for oracle reference runs only (a perfect-knowledge comparator), else None.
+    """
+
+    run: Any
+    Q: np.ndarray
+    R: np.ndarray
+    design: Any = None
+    truth: Callable[[float], np.ndarray] | None = None
+
+
+@runtime_checkable
+class ControllerClass(Protocol):
+    """A controller class: its name, its pydantic config (validated before anything runs) and how it is built."""
+
+    name: ClassVar[str]
+    Config: ClassVar[type]
+
+    @classmethod
+    def build(cls, problem: ControlProblem, cfg: Any, ctx: BuildContext) -> Controller: ...
+
+
+# ------------------------------------------------------------------------------------------- controller capabilities
+@runtime_checkable
+class TubeReporting(Protocol):
+    """A tube method: `N` (horizon) and `tube_rows`; Decision.info["tube_s"] holds the N+1 tube sizes."""
+
+    N: int
+    tube_rows: Any
+
+
+@runtime_checkable
+class ExtraColumns(Protocol):
+    """Own per-step scalars: names (or name -> Rerun entity path) whose values are in Decision.info["extra"]."""
+
+    extra_columns: Any
+
+
+@runtime_checkable
+class IterationReporting(Protocol):
+    """Per-iteration scalars for iterations.parquet (e.g. the learned set's width)."""
+
+    def iteration_info(self) -> dict: ...
+
+
+@runtime_checkable
+class IterationArrays(Protocol):
+    """Per-iteration arrays (e.g. learned sets) written to arrays/iter-NNNN.npz and audited by a `SetAudit` plant."""
+
+    def iteration_arrays(self) -> dict: ...
+
+
+@runtime_checkable
+class IterationVisuals(Protocol):
+    """Per-iteration drawings for the recording."""
+
+    def iteration_visuals(self) -> list: ...
+
+
+@runtime_checkable
+class QPSized(Protocol):
+    """(variables, constraints) of the QP solved every step."""
+
+    qp_size: tuple[int, int]
+
+
+@runtime_checkable
+class OwnDesign(Protocol):
+    """A controller's own offline design (written to design.json), e.g. the ch. 4 LMI."""
+
+    design_info: dict
+
+
+# ------------------------------------------------------------------------------------------------- plants
+@runtime_checkable
+class Plant(Protocol):
+    """The simulated truth. `problem()` is all a controller may know of it."""
+
+    name: str
+
+    def problem(self) -> ControlProblem: ...
+
+    def initial_state(self) -> np.ndarray: ...
+
+    def theta_true(self, t: float) -> np.ndarray: ...
+
+    def saturate(self, u) -> np.ndarray: ...
+
+    def simulate(self, x: np.ndarray, u: np.ndarray, t: float, rng) -> tuple[np.ndarray, np.ndarray]: ...
+
+
+@runtime_checkable
+class Projected(Protocol):
+    """The truth has more states than the controller's model: `project(x)` maps it to the model's coordinates."""
+
+    full_state_names: tuple[str, ...]
+
+    def project(self, x: np.ndarray) -> np.ndarray: ...
+
+
+@runtime_checkable
+class Measured(Protocol):
+    """The controller sees a (noisy) measurement of the (projected) state."""
+
+    def measure(self, x: np.ndarray, rng) -> np.ndarray: ...
+
+
+@runtime_checkable
+class EconomicCost(Protocol):
+    """The plant's own stage cost l(x, u) (learning chapters), instead of the quadratic tracking cost."""
+
+    def stage_cost(self, x: np.ndarray, u: np.ndarray, x_prev: np.ndarray, t: float) -> float: ...
+
+
+@runtime_checkable
+class TerminalCost(Protocol):
+    """V_f(x) added to an iteration's batch cost."""
+
+    def terminal_cost(self, x: np.ndarray) -> float: ...
+
+
+@runtime_checkable
+class VariablePeriod(Protocol):
+    """Sample periods that are decisions (SQP-ILC: tau is part of u): the time advances by duration(u)."""
+
+    def duration(self, u: np.ndarray) -> float: ...
+
+
+@runtime_checkable
+class SetAudit(Protocol):
+    """Checks a controller's learned sets (`IterationArrays`) against the truth; returns the worst margin."""
+
+    def audit_sets(self, arrays: dict) -> float: ...
+
+
+@runtime_checkable
+class Posed(Protocol):
+    """A vehicle drawn in 3D: pose(x) -> (position, quaternion xyzw)."""
+
+    def pose(self, x: np.ndarray): ...
+
+
+@runtime_checkable
+class Forced(Protocol):
+    """An external force acting on the truth (wind), drawn in the recording."""
+
+    def force(self, t: float) -> np.ndarray: ...
+
+
+@runtime_checkable
+class TruthVisuals(Protocol):
+    """Static drawings of the truth for the recording (e.g. the true drag curve)."""
+
+    def truth_visuals(self) -> list: ...
+
+
+@runtime_checkable
+class DesignBlocks(Protocol):
+    """Decoupled blocks of the model for the block tube design (core.design.block_design)."""
+
+    def design_blocks(self): ...
+
+
+@runtime_checkable
+class PlantClass(Protocol):
+    """A plant class: its name, its pydantic config and how it is built from it and the scenario."""
+
+    name: ClassVar[str]
+    Config: ClassVar[type]
+
+    @classmethod
+    def build(cls, cfg: Any, scenario: Any, run: Any) -> Plant: ...

@@ -24,7 +24,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from ..controllers.base import ControlProblem
+from ..core.contracts import ControlProblem
 from ..core.models import Constraints, ControlAffineModel
 from ..core.polytope import Polytope
 

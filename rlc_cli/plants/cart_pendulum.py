@@ -27,7 +27,7 @@ import math
 
 import numpy as np
 
-from ..controllers.base import ControlProblem
+from ..core.contracts import ControlProblem
 from ..core.models import Constraints, ControlAffineModel
 from ..core.polytope import Polytope
 

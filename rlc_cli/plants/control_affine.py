@@ -11,7 +11,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from ..controllers.base import ControlProblem
+from ..core.contracts import ControlProblem
 from .base import ConstantThetaPlant
 from ..core.models import Constraints, ControlAffineModel
 from ..core.polytope import Polytope

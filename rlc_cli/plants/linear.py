@@ -13,7 +13,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from ..controllers.base import ControlProblem
+from ..core.contracts import ControlProblem
 from .base import ConstantThetaPlant
 from ..core.models import AffineModel, Constraints
 from ..core.polytope import Polytope

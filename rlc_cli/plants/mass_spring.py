@@ -450,7 +450,7 @@ class MassSpringDamper:
 
     def problem(self):
         """What SQP-ILC may know: the user MODEL (2.37) (gradients), the boxes U x T, no parameter set."""
-        from ..controllers.base import ControlProblem
+        from ..core.contracts import ControlProblem
         from ..core.models import Constraints
         from ..core.polytope import Polytope
         G = np.vstack([np.eye(2), -np.eye(2)])

@@ -26,7 +26,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from ..controllers.base import ControlProblem
+from ..core.contracts import ControlProblem
 from ..core.models import AffineModel, Constraints, euler_affine, zoh_affine
 from ..core.polytope import Polytope
 from .base import ScenarioTruth

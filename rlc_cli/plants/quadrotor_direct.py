@@ -18,7 +18,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from ..controllers.base import ControlProblem
+from ..core.contracts import ControlProblem
 from ..core.models import Constraints
 from ..core.polytope import Polytope
 from .base import ScenarioTruth
