@@ -1,8 +1,9 @@
 """`make bench`: the LC RAMPC step against a hand-assembled PIQP nominal MPC of the same model and horizon, in the
-same run (rlc_cli/bench.py): the altitude loop (`--plant altitude`) or the direct 12-state quadrotor (`direct`)."""
+same run (rlc_cli/tasks/bench.py): the altitude loop (`--plant altitude`) or the direct 12-state quadrotor
+(`direct`)."""
 import argparse
 
-from rlc_cli.bench import run_bench, run_direct_bench
+from rlc_cli.tasks.bench import run_bench, run_direct_bench
 
 if __name__ == "__main__":
     ap = argparse.ArgumentParser(description=__doc__)

@@ -16,6 +16,7 @@ from typing import Annotated, Optional
 import typer
 
 from .compose import conf_dir, hydra_context
+from .sinks.rrd import rerun_binary
 
 app = typer.Typer(no_args_is_help=True, add_completion=True,
                   help="rlc: a laboratory for robust, adaptive and learning control.\n\n"
@@ -322,7 +323,7 @@ def bench(steps: Annotated[int, typer.Option(help="measured steps (>= 500 for th
           plant: Annotated[str, typer.Option(help="altitude (2 states) | direct (the 12-state quadrotor, wind)")]
           = "altitude") -> None:
     """Per-step timing of the LC RAMPC step vs a PIQP nominal MPC measured in the same run (writes runs/bench/)."""
-    from .bench import run_bench, run_direct_bench
+    from .tasks.bench import run_bench, run_direct_bench
     if plant not in ("altitude", "direct"):
         typer.echo(f"rlc: invalid option:\n  --plant: expected altitude or direct, got {plant!r}", err=True)
         raise typer.Exit(2)
@@ -459,21 +460,6 @@ def resume(run_dir: Annotated[Path, typer.Argument(help="an interrupted run dire
     print_summary(run_dir, summary)
 
 
-def rerun_binary() -> str | None:
-    """The native `rerun` executable shipped in the rerun-sdk wheel (not its Python wrapper script, which would
-    spawn the binary as a child that outlives a terminated wrapper)."""
-    import os
-    import shutil
-    try:
-        import rerun_cli
-        exe = Path(rerun_cli.__file__).parent / "rerun"
-        if exe.is_file() and os.access(exe, os.X_OK):
-            return str(exe)
-    except ImportError:
-        pass
-    return shutil.which("rerun")
-
-
 @app.command()
 def view(runs: Annotated[list[Path], typer.Argument(help="run directories (or .rrd files)")],
          web: Annotated[bool, typer.Option("--web", help="serve the web viewer on 127.0.0.1")] = False,
@@ -561,8 +547,8 @@ def reproduce(name: Annotated[str, typer.Argument(help="a registered reproductio
               list_: Annotated[bool, typer.Option("--list", help="list the reproductions")] = False) -> None:
     """Run a named reproduction and print paper vs measured with tolerances; exit 0 only if every required row
     passes (rows marked "reported" are shown, not judged)."""
-    from .analysis.reproduce import REGISTRY, all_required_pass, render
-    from .analysis.reproduce import reproduce as run_reproduction
+    from .tasks.reproduce import REGISTRY, all_required_pass, render
+    from .tasks.reproduce import reproduce as run_reproduction
     if list_ or not name:
         for rep in REGISTRY.values():
             typer.echo(f"{rep.name}\t{rep.description}")

@@ -1,7 +1,9 @@
 """Where the configs live and how one job's config is composed outside `@hydra.main` (validation, tests, bench).
 
-The packaged `rlc_cli/conf` is the primary config directory (so `rlc` works from any directory after a plain
-`pip install`); `RLC_CONF_DIR` replaces it. Extra config directories (a user's own plants and controllers) are
+The repository's top-level `conf/` is the one copy of the built-in configs and the primary config directory
+(`conf_dir()`): a source checkout or an editable install (`pip install -e .`) reads it in place; a wheel
+(`pip install .`) ships it as `rlc_cli/conf` (pyproject.toml maps the package `rlc_cli.conf` to `conf/`), so `rlc`
+works from any directory. `RLC_CONF_DIR` replaces it. Extra config directories (a user's own plants and controllers) are
 added to Hydra's search path from
   * `RLC_CONFIG_PATH` (directories separated by the OS path separator),
   * installed packages that declare an entry point in the group `rlc_cli.plugins`; the entry point names an
@@ -67,9 +69,20 @@ def with_searchpath(overrides: list[str]) -> list[str]:
 
 
 def conf_dir() -> Path:
+    """The primary config directory: `RLC_CONF_DIR`, else the checkout's `conf/` (source tree, editable install),
+    else the copy a wheel ships in the package (`rlc_cli/conf`)."""
     if env := os.environ.get("RLC_CONF_DIR"):
         return Path(env).resolve()
-    return Path(__file__).resolve().parent / "conf"
+    pkg = Path(__file__).resolve().parent
+    checkout = pkg.parent / "conf"  # rlc_cli/ next to conf/ and pyproject.toml: running from the repository
+    if (checkout / "config.yaml").is_file() and (pkg.parent / "pyproject.toml").is_file():
+        return checkout
+    from importlib.resources import files
+    shipped = Path(str(files(__package__) / "conf"))  # installed from a wheel
+    if (shipped / "config.yaml").is_file():
+        return shipped
+    raise FileNotFoundError(f"rlc: no config directory: neither {checkout} (a source checkout) nor {shipped} "
+                            "(an installed wheel) holds config.yaml; set RLC_CONF_DIR")
 
 
 @contextmanager

@@ -173,7 +173,7 @@ def test_vertex_methods_refuse_the_12_state_model_at_once(tmp_path, monkeypatch,
 def test_four_methods_ten_seeds_mass_without_release(tmp_path, ctl):
     """Altitude model, disturbances at the vertices of W, mass_drop without release, 10 seeds: zero violations,
     zero infeasible solves, theta_true always in the set; also robust (adapt=false) for one seed."""
-    from rlc_cli.analysis.reproduce import run_all
+    from rlc_cli.tasks.reproduce import run_all
     jobs = [([f"controller={ctl}", f"seed={s}", "plant.disturbance=vertex", "scenario=mass_drop", "runner.steps=60",
               "logging.rerun=false", "logging.print_summary=false", f"runner.cache_dir={tmp_path / 'cache'}"],
              tmp_path / f"s{s}") for s in range(10)]

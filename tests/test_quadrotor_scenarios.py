@@ -6,7 +6,7 @@ import pytest
 import rerun as rr
 from typer.testing import CliRunner
 
-from rlc_cli.analysis.reproduce import run_all, steps_frame
+from rlc_cli.tasks.reproduce import run_all, steps_frame
 from rlc_cli.cli import app
 from rlc_cli.compose import compose_config
 from rlc_cli.runner import run_experiment
@@ -317,7 +317,7 @@ def test_direct_bench_writes_ratios_from_the_same_run(tmp_path):
     """`rlc bench --plant direct` in miniature: both controllers timed in lock-step, the ratios computed from the
     medians of this run, the result file written; a wrong --plant exits 2."""
     import json
-    from rlc_cli.bench import run_direct_bench
+    from rlc_cli.tasks.bench import run_direct_bench
     res = run_direct_bench(steps=8, warmup=1, out_dir=tmp_path, quiet=True)
     saved = json.loads((tmp_path / next(p.name for p in tmp_path.glob("bench-direct-*.json"))).read_text())
     assert saved["qp_size"] == {"lc": [100, 896], "nominal": [332, 892]} and saved["design"]["facets"] == 136

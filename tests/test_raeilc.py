@@ -25,7 +25,7 @@ L_THETA = 0.3170
 
 @pytest.fixture(scope="module")
 def consts():
-    return tube_constants(0.9, (0.15, 0.5), 2.5, 5.0, 0.001)
+    return tube_constants(0.9, (0.15, 0.5), 2.5, 5.0, 0.001, model=cp.CartPendulumModel.create())
 
 
 # ------------------------------------------------------------------------------------------------ plant
@@ -181,7 +181,7 @@ def test_nlp_plan_satisfies_its_tube_and_matches_the_numpy_model(consts, interp)
     d = consts.design
     k = NLPConstants(P=d.P, c=d.c, b=consts.bounds, u_max=5.0, w_d=consts.w_d, knot_lo=-2.5, knot_hi=2.5,
                      n_knots=11, terminal_trace=float(np.trace(np.linalg.inv(d.P))) / 5)
-    nlp = ShrinkingTubeNLP(k, expand=interp == "hat", interp=interp)
+    nlp = ShrinkingTubeNLP(k, cp.CartPendulumModel.terms, expand=interp == "hat", interp=interp)
     N = 30
     cK = np.linspace(0.95, 1.05, 11)
     zK = np.full(11, 0.5)
@@ -270,7 +270,7 @@ def test_bad_configs_exit_2_naming_the_field(override, field):
 def test_reproduce_raeilc_full(tmp_path):
     """`rlc reproduce raeilc`: 3 seeds x 10 iterations of RAEILC, 3 x 3 of the comparator (about 20 min on 2 cores);
     every required row (the issue's acceptance) passes."""
-    from rlc_cli.analysis.reproduce import all_required_pass, reproduce
+    from rlc_cli.tasks.reproduce import all_required_pass, reproduce
     rows, _ = reproduce("raeilc", tmp_path, seeds=3, jobs=2)
     failed = [(r.quantity, r.measured) for r in rows if r.required and not r.passed]
     assert all_required_pass(rows), failed

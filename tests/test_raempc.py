@@ -6,7 +6,7 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 from typer.testing import CliRunner
 
-from rlc_cli.analysis.reproduce import _ch3_metrics, iterations_frame, run_all, steps_frame
+from rlc_cli.tasks.reproduce import _ch3_metrics, iterations_frame, run_all, steps_frame
 from rlc_cli.cli import app
 from rlc_cli.compose import compose_config
 from rlc_cli.controllers.raempc import RAEMPC

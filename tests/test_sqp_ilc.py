@@ -5,7 +5,7 @@ import pytest
 import rerun as rr
 from typer.testing import CliRunner
 
-from rlc_cli.analysis.reproduce import _ch2_iterate, iterations_frame, steps_frame
+from rlc_cli.tasks.reproduce import _ch2_iterate, iterations_frame, steps_frame
 from rlc_cli.cli import app
 from rlc_cli.compose import compose_config
 from rlc_cli.plants.mass_spring import A_TRUE, B_TRUE, C_OUT, simulate, time_optimal_reference

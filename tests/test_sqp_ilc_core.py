@@ -175,7 +175,8 @@ def test_config_and_dpp():
     with pytest.raises(ValueError):
         SQPILCConfig(tr_norm="1")
     for norm in ("2", "inf"):
-        alg = SQPFilterILC((ms.A_MODEL, ms.B_MODEL, ms.C_OUT), {"tr_norm": norm}, x_bar=ms.restoration_point())
+        alg = SQPFilterILC(ms.SampledModel(ms.A_MODEL, ms.B_MODEL, ms.C_OUT, 1 / 80), {"tr_norm": norm},
+                           x_bar=ms.restoration_point())
         assert alg.prob_n.is_dpp() and alg.prob_t.is_dpp() and alg.prob_chi.is_dpp()
 
 

@@ -8,11 +8,20 @@ q-tube (a_q = 0: the s-tube constraints at every k) and no benchmark update. The
 
 from __future__ import annotations
 
+from typing import Literal
+
 from .raeilc import RAEILC
+from .raeilc import RAEILCCfg
+
+
+class AdaptiveMPCShrinkingCfg(RAEILCCfg):
+    name: Literal["adaptive_mpc_shrinking"] = "adaptive_mpc_shrinking"
+    q_tube: bool = False  # the comparator has no q-tube (a_q = 0, sec. 3.7)
 
 
 class AdaptiveMPCShrinking(RAEILC):
     name = "adaptive_mpc_shrinking"
+    Config = AdaptiveMPCShrinkingCfg
 
     def __init__(self, problem, cfg, unc, consts, steps: int, L_theta: float):
         super().__init__(problem, cfg, unc, consts, steps, L_theta, single_partition=True)

@@ -20,20 +20,28 @@ beta = lambda_i constant), which is the LC tube with row-wise constants.
 
 from __future__ import annotations
 
+from typing import Literal
+
 import cvxpy as cp
 import numpy as np
 
 from ..core.polytope import box_vertices
 from .homothetic_tube import HomotheticTube
+from .lambda_tube import TubeCfg
+
+
+class EfficientHomotheticCfg(TubeCfg):
+    name: Literal["efficient_homothetic"] = "efficient_homothetic"
 
 
 class EfficientHomothetic(HomotheticTube):
     name = "efficient_homothetic"
+    Config = EfficientHomotheticCfg
 
-    def __init__(self, problem, cfg, design):
-        self.reading = getattr(cfg, "reading", "split")
-        self.beta_mode = "offline" if self.reading == "nominal_centre" else getattr(cfg, "beta", "online")
-        super().__init__(problem, cfg, design)
+    def __init__(self, problem, cfg, design, ctx):
+        self.reading = cfg.reading
+        self.beta_mode = "offline" if self.reading == "nominal_centre" else cfg.beta
+        super().__init__(problem, cfg, design, ctx)
 
     def _build_extra(self) -> None:
         super()._build_extra()

@@ -19,23 +19,31 @@ tube's. Built once (cvxpy DPP, PIQP).
 
 from __future__ import annotations
 
+from typing import Literal
+
 import cvxpy as cp
 import numpy as np
 
 from ..core.design import constraint_multipliers, tube_multipliers
 from ..core.polytope import box_vertices
 from .homothetic_tube import HomotheticTube
+from .lambda_tube import TubeCfg
+
+
+class FlexibleTubeCfg(TubeCfg):
+    name: Literal["flexible_tube"] = "flexible_tube"
 
 
 class FlexibleTube(HomotheticTube):
     name = "flexible_tube"
+    Config = FlexibleTubeCfg
 
-    def __init__(self, problem, cfg, design):
+    def __init__(self, problem, cfg, design, ctx):
         mod, K = problem.model, design.K
         A_list = [mod.A0 + mod.B0 @ K] + [mod.A[r] + mod.B[r] @ K for r in range(mod.p)]
         self.H0, self.Hr = tube_multipliers(design.H_x, A_list, box_vertices(problem.theta_lo, problem.theta_hi))
         self.Hc = constraint_multipliers(design.H_x, problem.constraints.F + problem.constraints.G @ K)
-        super().__init__(problem, cfg, design)
+        super().__init__(problem, cfg, design, ctx)
 
     def _build_ht(self) -> None:
         mod, cons, d = self.problem.model, self.problem.constraints, self.design
@@ -50,7 +58,7 @@ class FlexibleTube(HomotheticTube):
         xr = self.problem.x_ref
         nb = np.zeros(n) if self.problem.noise is None else np.asarray(self.problem.noise, float)
         cost, cs = self.cost_model(xh, v)  # x_hat under th_hat (the cost, or with min-max the drawn prediction)
-        if getattr(self.cfg, "cost", "quadratic") == "minmax":
+        if self.cfg.cost == "minmax":
             cost, extra = self.minmax_cost(al, v)
             cs += extra
         cs.append(Vm @ self.p_x + np.abs(Vm) @ nb <= al[0])

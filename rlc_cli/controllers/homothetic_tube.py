@@ -22,6 +22,8 @@ Learning (set membership + LMS) is the LC tube's; `adapt=false` is the robust ho
 
 from __future__ import annotations
 
+from typing import Literal
+
 import time
 
 import cvxpy as cp
@@ -30,13 +32,20 @@ import numpy as np
 from ..core.polytope import box_vertices
 from ..core.contracts import Decision
 from .lambda_tube import LambdaTube
+from .lambda_tube import TubeCfg
+
+
+class HomotheticTubeCfg(TubeCfg):
+    name: Literal["homothetic_tube"] = "homothetic_tube"
 
 
 class HomotheticTube(LambdaTube):
     name = "homothetic_tube"
+    Config = HomotheticTubeCfg
+    needs_x0_vertices = True  # HT, EHT, FT are built on the enumerated vertices of X0 (n <= 4)
 
-    def __init__(self, problem, cfg, design):
-        super().__init__(problem, cfg, design)
+    def __init__(self, problem, cfg, design, ctx):
+        super().__init__(problem, cfg, design, ctx)
         if design.vertices is None or len(design.vertices) == 0:
             raise ValueError("homothetic_tube needs the vertices of X0 (enumerated for n <= 4 only)")
         self._build_ht()
@@ -88,7 +97,7 @@ class HomotheticTube(LambdaTube):
 
     def _inclusion(self, l, z, v, al, Acl0, Aclr, V, ones) -> list:
         """(c) in the configured form (`controller.form`): vertex (default) or the LP-dual (2.30-2.32)."""
-        if getattr(self.cfg, "form", "vertex") == "dual":
+        if self.cfg.form == "dual":
             return self._inclusion_dual(l, z, v, al, Acl0, Aclr, V)
         return self._inclusion_vertex(l, z, v, al, Acl0, Aclr, V, ones)
 
@@ -153,8 +162,8 @@ class HomotheticTube(LambdaTube):
         self._set_extra(lo, hi)
         t0 = time.perf_counter()
         try:
-            self.ht.solve(solver=cp.PIQP, eps_abs=self.cfg.solver_eps, eps_rel=self.cfg.solver_eps,
-                          max_iter=self.cfg.solver_max_iter)
+            self.ht.solve(solver=cp.PIQP, eps_abs=self.cfg.solver.eps, eps_rel=self.cfg.solver.eps,
+                          max_iter=self.cfg.solver.max_iter)
             status = self.ht.status
         except cp.SolverError as e:
             status = f"solver_error: {e}"

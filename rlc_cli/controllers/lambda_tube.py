@@ -29,6 +29,12 @@ tube guarantee is void (a named, reported reading, not a method).
 
 from __future__ import annotations
 
+from typing import Annotated, Literal, Optional, Union
+
+from pydantic import Field, model_validator
+
+from ..core.schema import (MPCBase)
+
 import time
 
 import numpy as np
@@ -38,34 +44,90 @@ from ..core.condensed import WorkingSetQP, affine_chain
 from ..core.polytope import unit_cube_vertices
 from ..core.qp import AffineQP, QPData, QPResult, SparseBuilder
 from ..uncertainty.point_estimate import LMSEstimator, lms_gain_bound
-from ..uncertainty.set_membership import SetMembership
+from ..uncertainty.set_membership import SetMembership, resolve_shape
 from ..core.polytope import box_vertices
-from ..core.contracts import ControlProblem, Decision, IterationTrace
+from ..core.contracts import BuildContext, ControlProblem, Decision, IterationTrace
+
+
+class TubeCfg(MPCBase):
+    """What the tube methods share (LC, HT, EHT, FT and the non-adaptive robust tube): the offline design of K, P, X0
+    and the online options; each method's config narrows `name` (and its defaults)."""
+
+    name: str
+    lam: Union[Annotated[float, Field(gt=0, lt=1)], Literal["auto"]] = "auto"
+    sdp_rate: Optional[Annotated[float, Field(gt=0, lt=1)]] = 0.57
+    rho_mode: Literal["min", "lambda", "kohler"] = "min"
+    rowwise: bool = False
+    adapt: bool = True
+    max_facets: Annotated[int, Field(ge=3)] = 200
+    # K, P, X0: sdp (SDP 2.19 + the joint lambda-contractive recursion) | block (pole placement per decoupled block
+    # of the plant and a product X0, core.design.block_design) | auto (block where the plant declares blocks)
+    design: Literal["auto", "sdp", "block"] = "auto"
+    block_pole: Annotated[float, Field(gt=0, lt=1)] = 0.7  # block design: closed-loop poles pole * (1 .. 0.8)
+    block_shares: Optional[list[Annotated[float, Field(gt=0)]]] = None  # input margin per block; None: the plant's
+    hover_input: Literal["rigorous", "relinearised"] = "rigorous"  # spec D.2: Fix 1 (default) | the code's Fix 2
+    # lambda_tube / robust_tube QP: sparse (x_hat, x_bar, v, s; PIQP) | condensed (v, s; DAQP on a working set of
+    # rows, exact) | auto (condensed for n >= 8 states: the 12-state quadrotor)
+    qp_form: Literal["auto", "sparse", "condensed"] = "auto"
+    beta: Literal["online", "offline"] = "online"  # efficient_homothetic: dilation bound over Theta_k | lambda_i
+    form: Literal["vertex", "dual"] = "vertex"  # homothetic_tube: inclusion at the set's vertices | LP dual (2.30)
+    cost: Literal["quadratic", "minmax"] = "quadratic"  # flexible_tube: theta_hat quadratic | min-max LP ([2])
+    reading: Literal["split", "nominal_centre"] = "split"  # efficient_homothetic: spec C.4's two readings of sec. 2.8
+
+    @model_validator(mode="after")
+    def _check(self):
+        if self.sdp_rate is not None and self.lam != "auto" and self.sdp_rate >= self.lam:
+            raise ValueError(f"sdp_rate: {self.sdp_rate} must be below lam={self.lam}: a lambda-contractive X0 "
+                             "needs the closed loop to contract faster than lambda")
+        if self.block_shares is not None and sum(self.block_shares) > 1 + 1e-12:
+            raise ValueError(f"block_shares: {self.block_shares} sum to more than 1 (each input's margin is split)")
+        if self.name == "robust_tube" and self.adapt:
+            raise ValueError("adapt: robust_tube is lambda_tube without learning, adapt must be false")
+        if self.qp_form == "condensed" and self.name not in ("lambda_tube", "robust_tube"):
+            raise ValueError(f"qp_form: the condensed form is the lambda-contractive tube's; {self.name} builds its "
+                             "own QP (use auto or sparse)")
+        if self.cost == "minmax" and self.name != "flexible_tube":
+            raise ValueError(f"cost: the min-max cost is the flexible tube's; {self.name} uses the quadratic cost")
+        if self.name in ("homothetic_tube", "efficient_homothetic", "flexible_tube") and \
+                self.hover_input != "rigorous":
+            raise ValueError("hover_input: the homothetic tube supports the rigorous (absolute-thrust) form only")
+        return self
+
+
+class LambdaTubeCfg(TubeCfg):
+    name: Literal["lambda_tube"] = "lambda_tube"
 
 
 class LambdaTube:
     name = "lambda_tube"
+    Config = LambdaTubeCfg
+    offline_design = "tube"  # the runner computes K, P, X0 (core.design) before building it
+    needs_affine_model = True
 
-    def __init__(self, problem: ControlProblem, cfg, design: TubeDesign):
+    @classmethod
+    def build(cls, problem: ControlProblem, cfg: TubeCfg, ctx: BuildContext):
+        return cls(problem, cfg, ctx.design, ctx)
+
+    def __init__(self, problem: ControlProblem, cfg: TubeCfg, design: TubeDesign, ctx: BuildContext):
         self.problem, self.cfg, self.design = problem, cfg, design
         m = problem.model
+        unc = ctx.run.uncertainty  # the set-membership estimator's settings (uncertainty=set_membership)
         self.n, self.m_in, self.p, self.N = m.n, m.m, m.p, int(cfg.horizon)
-        self.Q = np.diag(cfg.Q) if np.ndim(cfg.Q) == 1 else np.asarray(cfg.Q, float)
-        self.R = np.diag(cfg.R) if np.ndim(cfg.R) == 1 else np.asarray(cfg.R, float)
+        self.Q, self.R = ctx.Q, ctx.R
         self.K, self.Pf = design.K, design.P
         self.adapt = bool(cfg.adapt)
         self.sme = SetMembership(m, problem.W.H, problem.W.h, problem.theta_lo, problem.theta_hi,
-                                 shape=cfg.set_shape, enabled=self.adapt, noise=problem.noise,
-                                 on_breach=getattr(cfg, "on_breach", "reinflate"),
-                                 window=getattr(cfg, "breach_window", 1))
+                                 shape=resolve_shape(unc.shape, problem.theta_lo, problem.theta_hi),
+                                 enabled=self.adapt, noise=problem.noise, on_breach=unc.on_breach,
+                                 window=unc.breach_window)
         # measurement noise (spec D.1): the tube starts around the measurement, x~ (+) N in s_0 X0
         nb = np.zeros(self.n) if problem.noise is None else np.asarray(problem.noise, float)
         self.s0 = float(np.max(np.abs(design.H_x) @ nb))
         xv = box_vertices(*problem.x_bounds)
         uv = box_vertices(*problem.u_bounds)
         self.sup_D2 = lms_gain_bound(m, xv, uv)
-        mu = cfg.mu if cfg.mu is not None else 0.9 / self.sup_D2
-        self.lms = LMSEstimator(m, self.sme.state.theta_bar, mu, self.sup_D2, policy=cfg.mu_policy,
+        mu = unc.lms.mu if unc.lms.mu is not None else 0.9 / self.sup_D2
+        self.lms = LMSEstimator(m, self.sme.state.theta_bar, mu, self.sup_D2, policy=unc.lms.policy,
                                 enabled=self.adapt)
         self.E_cube = unit_cube_vertices(self.p)
         self.n_H = design.H_x.shape[0]
@@ -78,13 +140,13 @@ class LambdaTube:
         self._w_rows = self.w[self._row_facet]
         self._rho_cache: tuple[np.ndarray, float, np.ndarray] | None = None
         self._layout()
-        form = getattr(cfg, "qp_form", "auto")
+        form = cfg.qp_form
         self.qp_form = ("condensed" if self.n >= 8 else "sparse") if form == "auto" else form
         self._qp: AffineQP | None = None
         if self.qp_form == "condensed":
             self._R_blk = np.kron(np.eye(self.N), self.R)
             self._ws = WorkingSetQP(self.N * (problem.constraints.F.shape[0] + len(self.tube_rows)) + self.n_H,
-                                    tol=max(cfg.solver_eps, 1e-9))
+                                    tol=max(cfg.solver.eps, 1e-9))
         else:
             _ = self.qp  # built now (its setup evaluates the assembly at every parameter unit vector)
         self._prev: tuple[np.ndarray, np.ndarray] | None = None
@@ -98,8 +160,8 @@ class LambdaTube:
         (3.2 vs 5.6 ms per solve); for small models the default factorisation is faster."""
         if self._qp is None:
             stage = self.n >= 8
-            self._qp = AffineQP(self._assemble, self.n_params, eps=self.cfg.solver_eps,
-                                max_iter=self.cfg.solver_max_iter, order=self.stage_order() if stage else None,
+            self._qp = AffineQP(self._assemble, self.n_params, eps=self.cfg.solver.eps,
+                                max_iter=self.cfg.solver.max_iter, order=self.stage_order() if stage else None,
                                 kkt="sparse_multistage" if stage else None)
         return self._qp
 
@@ -216,7 +278,7 @@ class LambdaTube:
     def pack(self, theta_hat, theta_bar, eta, rho, x, x_ref, uss) -> np.ndarray:
         rho = np.broadcast_to(np.asarray(rho, float), (self.n_H,))
         eta = np.broadcast_to(np.asarray(eta, float), (self.p,))
-        if getattr(self.cfg, "hover_input", "rigorous") == "relinearised":
+        if self.cfg.hover_input == "relinearised":
             u0 = self.problem.model.steady_input(np.atleast_1d(theta_bar), x_ref)
             eu0 = np.outer(eta, u0).ravel()
         else:

@@ -11,30 +11,53 @@ hand for PIQP (the same `AffineQP` route as the tube methods), so it is also the
 
 from __future__ import annotations
 
+from typing import Literal, Optional
+
+
+from ..core.schema import (MPCBase)
+
 import numpy as np
 import scipy.sparse as sp
 from scipy.linalg import solve_discrete_are
 
 from ..core.qp import AffineQP, QPData, SparseBuilder
-from ..core.contracts import ControlProblem, Decision, IterationTrace
+from ..core.contracts import BuildContext, ControlProblem, Decision, IterationTrace
+
+
+class NominalMPCCfg(MPCBase):
+    name: Literal["nominal_mpc"]
+    theta: Optional[list[float]] = None  # None: the prior centre
+    oracle: bool = False  # true: the true initial parameter ("perfect model knowledge" reference)
 
 
 class NominalMPC:
     name = "nominal_mpc"
+    Config = NominalMPCCfg
+    needs_affine_model = True  # x+ = A(th) x + B(th) u + E(th): refused on control-affine plants
 
-    def __init__(self, problem: ControlProblem, cfg, theta):
+    @classmethod
+    def build(cls, problem: ControlProblem, cfg: NominalMPCCfg, ctx: BuildContext):
+        """theta: the truth at t = 0 for the oracle reference, else the configured theta, else the prior's centre."""
+        if cfg.oracle:
+            theta = ctx.truth(0.0)
+        elif cfg.theta is not None:
+            theta = np.asarray(cfg.theta, float)
+        else:
+            theta = 0.5 * (problem.theta_lo + problem.theta_hi)
+        return cls(problem, cfg, theta, ctx.Q, ctx.R)
+
+    def __init__(self, problem: ControlProblem, cfg: NominalMPCCfg, theta, Q: np.ndarray, R: np.ndarray):
         self.problem, self.cfg = problem, cfg
         mod = problem.model
         self.theta = np.asarray(theta, float)
         self.n, self.m_in, self.N = mod.n, mod.m, int(cfg.horizon)
-        self.Q = np.diag(cfg.Q) if np.ndim(cfg.Q) == 1 else np.asarray(cfg.Q, float)
-        self.R = np.diag(cfg.R) if np.ndim(cfg.R) == 1 else np.asarray(cfg.R, float)
+        self.Q, self.R = Q, R
         A, B = mod.A_of(self.theta), mod.B_of(self.theta)
         self.Pf = solve_discrete_are(A, B, self.Q, self.R)
         self.K = -np.linalg.solve(self.R + B.T @ self.Pf @ B, B.T @ self.Pf @ A)
         self.n_var = self.n * (self.N + 1) + self.m_in * self.N
         self.n_params = 2 * self.n + self.m_in  # x_k, x_ref, u_ss
-        self.qp = AffineQP(self._assemble, self.n_params, eps=cfg.solver_eps, max_iter=cfg.solver_max_iter)
+        self.qp = AffineQP(self._assemble, self.n_params, eps=cfg.solver.eps, max_iter=cfg.solver.max_iter)
         self.uss = mod.steady_input(self.theta, problem.x_ref)
 
     def x(self, l):

@@ -30,15 +30,20 @@ Readings exposed as settings (calibration note 5): `input_headroom` (100 calibra
 
 from __future__ import annotations
 
+from typing import Annotated, Literal, Union
+
+from pydantic import Field, model_validator
+
+from ..core.schema import (Model, PosFloat)
+
 import time
 from dataclasses import dataclass
 
 import numpy as np
 
 from ..core import incremental
-from ..plants import cart_pendulum as cp
 from ..uncertainty.partitioned import PartitionedSet, approximation_error
-from ..core.contracts import ControlProblem, Decision, IterationTrace
+from ..core.contracts import ControlProblem, Decision, IterationTrace, ReducedControlAffine
 from .shrinking_tube_nlp import NLPConstants, ShrinkingTubeNLP
 
 
@@ -68,17 +73,36 @@ def _sqrtm(P):
     return V @ np.diag(np.sqrt(w)) @ V.T, V @ np.diag(1 / np.sqrt(w)) @ V.T
 
 
-def _g_dir(phi):
-    """G on y divided by p_dot (G is linear in p_dot): the plant's G at p_dot = 1."""
-    return cp.reduced_G(np.array([phi, 0.0, 1.0]))
+def _g_dir(model, phi):
+    """G on y divided by p_dot (G is linear in p_dot): the model's G at p_dot = 1."""
+    return model.reduced_G(np.array([phi, 0.0, 1.0]))
+
+
+class _UnboundTubeConstants:
+    """`tube_constants` called without the model (runner.build_controller's call from before `RAEILC.build`): the
+    constants are computed when RAEILC binds it to `problem.model`. Transitional: goes with that call."""
+
+    def __init__(self, args: tuple):
+        self.args, self.bound = args, None
+
+    def bind(self, model) -> TubeConstants:
+        if self.bound is None:
+            self.bound = tube_constants(*self.args, model=model)
+        return self.bound
+
+    def to_json(self) -> dict:
+        return self.bound.to_json()
 
 
 def tube_constants(rho: float, region, p_dot_max: float, u_max: float, noise: float, input_weight: float = 0.0,
-                   theta_range=(0.01, 1.99)) -> TubeConstants:
+                   theta_range=(0.01, 1.99), model=None) -> TubeConstants:
     """The LMI design on the region |phi| <= region[0], |phi_dot| <= region[1], |p_dot| <= p_dot_max (108-point
-    grid of the calibration note, verified on a 9x9x9x3x3 grid) and the numerical tube constants."""
+    grid of the calibration note, verified on a 9x9x9x3x3 grid) and the numerical tube constants. `model`: the
+    problem's model (`reduced_jacobians`, `reduced_G`, `g_norm_bound` on y = (phi, phi_dot, p_dot))."""
+    if model is None:
+        return _UnboundTubeConstants((rho, region, p_dot_max, u_max, noise, input_weight, theta_range))
     b = np.array([region[0], region[1], p_dot_max], float)
-    jac = lambda phi, dphi, dp, u, th: cp.reduced_jacobians([phi, dphi, dp], u, th)  # noqa: E731
+    jac = lambda phi, dphi, dp, u, th: model.reduced_jacobians([phi, dphi, dp], u, th)  # noqa: E731
     pts = incremental.grid([[-b[0], 0, b[0]], [-b[1], 0, b[1]], [-b[2], 0, b[2]], [-u_max, u_max], theta_range])
     ver = incremental.grid([np.linspace(-b[0], b[0], 9), np.linspace(-b[1], b[1], 9), np.linspace(-b[2], b[2], 9),
                             [-u_max, 0, u_max], [theta_range[0], 0.5 * sum(theta_range), theta_range[1]]])
@@ -86,7 +110,7 @@ def tube_constants(rho: float, region, p_dot_max: float, u_max: float, noise: fl
     P, Pi = d.P, np.linalg.inv(d.P)
     Ph, Pmh = _sqrtm(P)
     phis = np.linspace(-b[0], b[0], 301)
-    gp = np.array([np.sqrt(_g_dir(f) @ P @ _g_dir(f)) for f in phis])
+    gp = np.array([np.sqrt(_g_dir(model, f) @ P @ _g_dir(model, f)) for f in phis])
     g_P = float(gp.max())
     # gradient of ||G(y)||_P = |p_dot| gp(phi) w.r.t. y: (|p_dot| gp'(phi), 0, gp(phi)), worst at |p_dot| = max
     dgp = np.gradient(gp, phis)
@@ -95,26 +119,82 @@ def tube_constants(rho: float, region, p_dot_max: float, u_max: float, noise: fl
     L_f_x = L_f_u = L_G_x = 0.0
     for phi, dphi, dp, u in incremental.grid([np.linspace(-b[0], b[0], 5), np.linspace(-b[1], b[1], 5),
                                               np.linspace(-b[2], b[2], 5), [-u_max, 0, u_max]]):
-        A0, B0 = cp.reduced_jacobians([phi, dphi, dp], u, 0.0)
-        A1, _ = cp.reduced_jacobians([phi, dphi, dp], u, 1.0)
+        A0, B0 = model.reduced_jacobians([phi, dphi, dp], u, 0.0)
+        A1, _ = model.reduced_jacobians([phi, dphi, dp], u, 1.0)
         L_f_x = max(L_f_x, float(np.linalg.norm(Ph @ A0 @ Pmh, 2)))
         L_f_u = max(L_f_u, float(np.sqrt(B0[:, 0] @ P @ B0[:, 0])))
         L_G_x = max(L_G_x, float(np.linalg.norm(Ph @ (A1 - A0) @ Pmh, 2)))
-    G_max_2 = float(cp.g_norm_bound(p_dot_max))
+    G_max_2 = float(model.g_norm_bound(p_dot_max))
     return TubeConstants(design=d, bounds=b, w_d=float(noise * np.sqrt(d.lam_max)), g_P=g_P, L_G=L_G, L_f_x=L_f_x,
                          L_f_u=L_f_u, L_G_x=L_G_x, G_max_P=g_P * p_dot_max, G_max_2=G_max_2)
+
+
+class NLPSolverCfg(Model):
+    tol: Annotated[float, Field(gt=0, lt=1e-2)] = 1e-7
+    max_iter: Annotated[int, Field(ge=10)] = 100
+    interp: Literal["lookup", "hat"] = "lookup"  # CasADi parametric interpolant (MX) | hat basis (SX, expanded)
+
+
+class RAEILCCfg(Model):
+    """Ch. 4 Algorithm 4 (raeilc) and the single-partition comparator (adaptive_mpc_shrinking),
+    rlc_cli/controllers/raeilc.py; the defaults are the calibrated configuration of learning_ch4_calibration.md."""
+
+    name: Literal["raeilc", "adaptive_mpc_shrinking"] = "raeilc"
+    description: str = ""
+    rho: Annotated[float, Field(gt=0, lt=1)] = 0.9  # the LMI contraction of ||.||_P on (phi, phi_dot, p_dot)
+    lmi_region: tuple[PosFloat, PosFloat] = (0.15, 0.5)  # |phi|, |phi_dot| of the design region (calibrated)
+    lmi_input_weight: Annotated[float, Field(ge=0)] = 0.0  # weight of c_u^2 = K P^-1 K' in the LMI objective
+    input_headroom: Union[Annotated[float, Field(ge=0)], Literal["literal"]] = 100.0  # |u_k| + h s_k <= u_max
+    q_tube: bool = True
+    q_prefix_max: Annotated[int, Field(ge=0, le=50)] = 5
+    q_constants: Literal["corrected", "literal"] = "corrected"
+    benchmark_gamma: Annotated[float, Field(ge=0)] = 1e-3
+    soft_fallback: Annotated[float, Field(ge=0)] = 1e3  # L1 weight of the phase-1 re-solve (0: none)
+    cold_retry: bool = False  # re-solve a failed step from a cold start before the phase-1 re-solve
+    solver: NLPSolverCfg = NLPSolverCfg()
+
+    @model_validator(mode="after")
+    def _check(self):
+        if self.name == "adaptive_mpc_shrinking" and self.q_tube:
+            raise ValueError("q_tube: the comparator has no q-tube (a_q = 0, spec 3.7); set controller.q_tube=false")
+        return self
 
 
 class RAEILC:
     """Algorithm 4 behind the Controller protocol (see the module docstring)."""
 
     name = "raeilc"
+    Config = RAEILCCfg
     extra_columns = {"rho_tot": "/tube/rho_tot", "attempts": "/solver/attempts", "q_prefix": "/tube/q_prefix",
                      "tube_ratio": "/tube/ratio", "s1": "/tube/s1"}
 
+    @classmethod
+    def build(cls, problem: ControlProblem, cfg, ctx) -> RAEILC:
+        """The LMI design and tube constants (`tube_constants`) on the plant config's region (p_dot_max, u_max, M_d)
+        with the problem's model, L_theta = `uncertainty.L_theta` or else the model's, the estimator settings of the
+        partitioned uncertainty config, one iteration = `runner.steps` inputs; `design_info` is the offline design."""
+        if not isinstance(problem.model, ReducedControlAffine):
+            raise ValueError(f"{cls.name}: the problem's model must be a ReducedControlAffine (core.contracts), "
+                             f"got {type(problem.model).__name__}")
+        pc, u = ctx.run.plant, ctx.run.uncertainty
+        consts = tube_constants(cfg.rho, cfg.lmi_region, pc.p_dot_max, pc.u_max, pc.noise, cfg.lmi_input_weight,
+                                model=problem.model)
+        L_theta = u.L_theta if u.L_theta is not None else problem.model.L_theta
+        ctl = cls(problem, cfg, u, consts, ctx.run.runner.steps, L_theta)
+        ctl.design_info = {**consts.to_json(), "L_theta": L_theta, "input_headroom": ctl.headroom}
+        return ctl
+
     def __init__(self, problem: ControlProblem, cfg, unc, consts: TubeConstants, steps: int, L_theta: float,
                  single_partition: bool = False):
+        """`unc`: the partitioned estimator's settings (n_cells, K_omega, beta, interpolation, centre_mode,
+        propagate); the noise bound M_d and the prior ball B(centre, radius) are the problem's (`economic`)."""
+        if isinstance(consts, _UnboundTubeConstants):  # runner.build_controller's call from before `build`
+            consts = consts.bind(problem.model)
         self.problem, self.cfg, self.unc, self.k = problem, cfg, unc, consts
+        self.model = problem.model
+        self._red = list(self.model.reduced)  # y = x[reduced] = (phi, phi_dot, p_dot)
+        eco = problem.economic
+        self.noise, self.centre0, self.radius0 = eco["noise_radius"], eco["prior_centre"], eco["prior_radius"]
         self.steps = steps
         self.single = single_partition
         self.q_tube = bool(cfg.q_tube) and not single_partition
@@ -122,9 +202,9 @@ class RAEILC:
         p_max = float(problem.x_bounds[1][3])
         self.p_dot_max = p_max
         edges = np.array([-p_max, p_max]) if single_partition else np.linspace(-p_max, p_max, unc.n_cells + 1)
-        M_w = approximation_error(edges, L_theta, cp.g_norm_bound)
-        self.sets = PartitionedSet(edges=edges, axis=3, centre0=unc.centre, radius0=unc.radius, L_theta=L_theta,
-                                   K_omega=unc.K_omega, beta=unc.beta, noise=unc.noise, M_w=M_w,
+        M_w = approximation_error(edges, L_theta, self.model.g_norm_bound)
+        self.sets = PartitionedSet(edges=edges, axis=3, centre0=self.centre0, radius0=self.radius0, L_theta=L_theta,
+                                   K_omega=unc.K_omega, beta=unc.beta, noise=self.noise, M_w=M_w,
                                    interpolation=unc.interpolation, centre_mode=unc.centre_mode,
                                    propagate=unc.propagate and not single_partition)
         d = consts.design
@@ -136,7 +216,7 @@ class RAEILC:
             P=d.P, c=d.c, b=consts.bounds, u_max=float(problem.u_bounds[1][0]), w_d=consts.w_d,
             knot_lo=float(self.sets.knot_v[0]), knot_hi=float(self.sets.knot_v[-1]), n_knots=nk,
             q_prefix_max=int(cfg.q_prefix_max) if self.q_tube else 0, terminal_trace=float(np.trace(Pi)) / 5.0,
-            tol=cfg.solver.tol, max_iter=cfg.solver.max_iter), interp=cfg.solver.interp,
+            tol=cfg.solver.tol, max_iter=cfg.solver.max_iter), self.model.terms, interp=cfg.solver.interp,
             expand=cfg.solver.interp == "hat")
         self.Ph = _sqrtm(d.P)[0]
         self.u_max = float(problem.u_bounds[1][0])
@@ -154,8 +234,8 @@ class RAEILC:
         ub = np.zeros(n_t - 1)
         xb[0] = x0
         for t in range(n_t - 1):
-            ub[t] = float(np.clip(self.K[0] @ xb[t, list(cp.REDUCED)], -self.u_max, self.u_max))
-            xb[t + 1] = cp.step(xb[t], [ub[t]], self.unc.centre)
+            ub[t] = float(np.clip(self.K[0] @ xb[t, self._red], -self.u_max, self.u_max))
+            xb[t + 1] = self.model.step(xb[t], [ub[t]], self.centre0)
         return xb, ub
 
     def reset_benchmark(self, x0) -> None:
@@ -173,7 +253,7 @@ class RAEILC:
         G_max = k.G_max_2 if self.cfg.q_constants == "literal" else k.G_max_P
         L_th_x = self.L_theta * c_pd
         lam = d.lam_max
-        w_dq = self.unc.noise * (lam if self.cfg.q_constants == "literal" else np.sqrt(lam))
+        w_dq = self.noise * (lam if self.cfg.q_constants == "literal" else np.sqrt(lam))
         self.qc = np.array([k.L_f_x + k.L_G_x * th_max + L_th_x * G_max, d.kappa_max * k.L_f_u, k.L_f_u, 2 * w_dq])
 
     def _reset_counters(self) -> None:
@@ -207,8 +287,8 @@ class RAEILC:
             fb = 0.0 if y_ref is None else float(self.K[0] @ (y[k] - y_ref[k]))
             u[k] = float(np.clip(u_ref[k] + fb, -self.u_max, self.u_max))
             c, z = self.sets.ball(y[k, 2])
-            y[k + 1] = cp.reduced_step(y[k], [u[k]], float(c))
-            g = _g_dir(y[k, 0]) * y[k, 2]
+            y[k + 1] = self.model.reduced_step(y[k], [u[k]], float(c))
+            g = _g_dir(self.model, y[k, 0]) * y[k, 2]
             s[k + 1] = self.rho_tot * s[k] + float(z) * float(np.sqrt(g @ self.k.design.P @ g)) + self.k.w_d
             if not np.all(np.isfinite(y[k + 1])) or abs(y[k + 1, 0]) > 3.0:
                 y[k + 1:] = y[k]
@@ -265,8 +345,8 @@ class RAEILC:
         slack = self.k.bounds[None, :] - np.abs(yk) - self.k.design.c[None, :] * sk[:, None]
         if np.all(slack > 1e-6):
             return r  # no s-tube state constraint active on the prefix: no q-prefix can improve the local optimum
-        yb = xb[t + 1:t + N + 1][:, list(cp.REDUCED)]
-        e0 = (xb[t] - x_now4)[list(cp.REDUCED)]
+        yb = xb[t + 1:t + N + 1][:, self._red]
+        e0 = (xb[t] - x_now4)[self._red]
         q0 = float(np.linalg.norm(self.Ph @ e0))
         best = r
         q_min, ok_upto = q0, 0
@@ -291,7 +371,7 @@ class RAEILC:
     def step(self, k: int, x) -> Decision:
         t = k
         x = np.asarray(x, float)
-        y = x[list(cp.REDUCED)]
+        y = x[self._red]
         N = self.steps - t
         ratio = np.nan
         if self._plan is not None and self._plan[0] == t - 1:  # the measured state against last step's tube
@@ -331,7 +411,7 @@ class RAEILC:
             if t == 0:
                 self._first_plan = (res["u"], res["y"], res["s"])
             u = float(np.clip(res["u"][0], -self.u_max, self.u_max))
-            p_pred = x[2] + cp.DT * np.concatenate([[0.0], np.cumsum(res["y"][:-1, 2])])
+            p_pred = x[2] + self.model.dt * np.concatenate([[0.0], np.cumsum(res["y"][:-1, 2])])
             xp = np.column_stack([res["y"][:, 0], res["y"][:, 1], p_pred, res["y"][:, 2]])
             soft_used = res["start"] == "soft"
             info.update(solved=not soft_used, fallback=soft_used,
@@ -356,8 +436,8 @@ class RAEILC:
     def end_iteration(self, trace: IterationTrace) -> bool:
         X, U = np.asarray(trace.x, float), np.asarray(trace.u, float)
         z_before = self.sets.radius.copy()
-        f = lambda x, u: x + cp.F(x, u)  # noqa: E731 - the known part f(x, u) of (4.1)
-        self.set_stats = self.sets.update(X, U, f, lambda x, u: cp.G(x))
+        f = lambda x, u: x + self.model.F(x, u)  # noqa: E731 - the known part f(x, u) of (4.1)
+        self.set_stats = self.sets.update(X, U, f, lambda x, u: self.model.G(x))
         self.z_change = self.sets.radius - z_before
         self._new_iteration_constants()
         self.bench = {"benchmark_updated": False, "J_new": np.nan, "J_old": np.nan}
@@ -369,8 +449,8 @@ class RAEILC:
         """Alg. 4 lines 9-13 at t = 0 from x_0 with the new sets."""
         N = self.steps
         x0 = X[0]
-        y0 = x0[list(cp.REDUCED)]
-        guess = self._rollout(y0, U[:, 0], X[:-1][:, list(cp.REDUCED)])
+        y0 = x0[self._red]
+        guess = self._rollout(y0, U[:, 0], X[:-1][:, self._red])
         saved = self._K_prev
         self._K_prev = 0
         old = self._solve_R(0, y0, N, self.xb, self.ub, x0, guess)

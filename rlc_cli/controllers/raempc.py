@@ -31,6 +31,12 @@ Model switch (Alg. 3, line 5), at every solve k > 0: adopt the latest centres c_
 
 from __future__ import annotations
 
+from typing import Annotated, Literal
+
+from pydantic import Field, model_validator
+
+from ..core.schema import (Model, SolverCfg)
+
 import time
 
 import cvxpy as cp
@@ -40,8 +46,51 @@ from ..uncertainty.periodic import PeriodicEstimator
 from ..core.contracts import ControlProblem, Decision, IterationTrace
 
 
+class RAEMPCCfg(Model):
+    """Ch. 3 Algorithm 3 (raempc) and its non-adaptive comparator (rempc), rlc_cli/controllers/raempc.py."""
+
+    name: Literal["raempc", "rempc"] = "raempc"
+    description: str = ""
+    horizon: Annotated[int, Field(ge=2, le=500)] = 15  # n_h
+    period: Annotated[int, Field(ge=1)] = 5  # P: solve every P steps (a multiple of n_c)
+    adapt: bool = True
+    switch_test: bool = True  # Alg. 3 line 5 candidate test before adopting a new model
+    terminal: Literal["tightened", "none"] = "tightened"  # X_bar^f = X_bar_j (V^f = 0), or no terminal set
+    oracle: bool = False  # rempc only: the true periodic theta, z = 0 (a perfect-knowledge reference)
+    carry_over: bool = True
+    solver: SolverCfg = SolverCfg(eps=1e-10)
+
+    @model_validator(mode="after")
+    def _check(self):
+        if self.name == "rempc" and self.adapt:
+            raise ValueError("adapt: rempc is raempc without adaptation, adapt must be false")
+        if self.oracle and self.name != "rempc":
+            raise ValueError("oracle: only rempc (no adaptation) can run with the true parameter")
+        if self.period > self.horizon:
+            raise ValueError(f"period: P = {self.period} must not exceed the horizon {self.horizon}")
+        return self
+
+
 class RAEMPC:
     name = "raempc"
+    Config = RAEMPCCfg
+    pairs_with = ("brake", "periodic")  # the plant and uncertainty model it is written for
+
+    @classmethod
+    def build(cls, problem: ControlProblem, cfg, ctx) -> RAEMPC:
+        """The periodic uncertainty config with its prior ball defaulting to the plant config's B(prior_centre,
+        prior_radius); `controller.oracle` (rempc): the true schedule theta*(k dt), k = 0..n_c - 1, from ctx.truth."""
+        u, pc = ctx.run.uncertainty, ctx.run.plant
+        unc = u.model_copy(update={"centre": pc.prior_centre if u.centre is None else u.centre,
+                                   "radius": pc.prior_radius if u.radius is None else u.radius})
+        oracle = None
+        if getattr(cfg, "oracle", False):  # a reference run may see the truth, handed over as theta*(t)
+            if ctx.truth is None:
+                raise ValueError(f"{cls.name}: controller.oracle needs the true parameter (BuildContext.truth)")
+            mod = problem.model
+            oracle = np.concatenate([np.asarray(ctx.truth(k * mod.dt), float).reshape(-1)
+                                     for k in range(int(mod.meta["n_c"]))])
+        return cls(problem, cfg, unc, oracle)
 
     def __init__(self, problem: ControlProblem, cfg, unc, oracle_theta=None):
         mod = problem.model

@@ -7,11 +7,20 @@ noise only), the "perfect model knowledge" bound the chapter-3 cost ratio is jud
 
 from __future__ import annotations
 
+from typing import Literal
+
 from .raempc import RAEMPC
+from .raempc import RAEMPCCfg
+
+
+class REMPCCfg(RAEMPCCfg):
+    name: Literal["rempc"] = "rempc"
+    adapt: bool = False  # raempc without adaptation
 
 
 class REMPC(RAEMPC):
     name = "rempc"
+    Config = REMPCCfg
 
     def __init__(self, problem, cfg, unc, oracle_theta=None):
         if cfg.adapt:

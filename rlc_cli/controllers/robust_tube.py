@@ -6,13 +6,22 @@ eqs. 2.12/2.20 removed). This is the baseline that shows what adaptation buys: s
 
 from __future__ import annotations
 
+from typing import Literal
+
 from .lambda_tube import LambdaTube
+from .lambda_tube import TubeCfg
+
+
+class RobustTubeCfg(TubeCfg):
+    name: Literal["robust_tube"] = "robust_tube"
+    adapt: bool = False  # lambda_tube without learning
 
 
 class RobustTube(LambdaTube):
     name = "robust_tube"
+    Config = RobustTubeCfg
 
-    def __init__(self, problem, cfg, design):
+    def __init__(self, problem, cfg, design, ctx):
         if cfg.adapt:
             raise ValueError("robust_tube is lambda_tube without adaptation: controller.adapt must be false")
-        super().__init__(problem, cfg, design)
+        super().__init__(problem, cfg, design, ctx)

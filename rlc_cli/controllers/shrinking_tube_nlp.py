@@ -44,10 +44,13 @@ class NLPConstants:
 
 
 class ShrinkingTubeNLP:
-    """One IPOPT problem per horizon N (cached); `solve` returns a plan dict."""
+    """One IPOPT problem per horizon N (cached); `solve` returns a plan dict. `terms(phi, phi_dot, p_dot, u, sin,
+    cos) -> (F, G)`: the model's x+ = x + F + G theta term by term (4-tuples over x = (phi, phi_dot, p, p_dot)) in the
+    array library of `sin`/`cos`, here CasADi's (the problem's model: `problem.model.terms`)."""
 
-    def __init__(self, k: NLPConstants, expand: bool = True, interp: str = "hat"):
+    def __init__(self, k: NLPConstants, terms, expand: bool = True, interp: str = "hat"):
         self.k = k
+        self.terms = terms
         self._solvers: dict[int, object] = {}
         self.build_s = 0.0
         self.expand = expand
@@ -57,7 +60,6 @@ class ShrinkingTubeNLP:
     def _stage(self):
         """One SX stage (y, u, s, c-knots, z-knots, rho) -> (y+, s+, l), mapped over the horizon."""
         import casadi as ca
-        from ..plants.cart_pendulum import _terms
         kc = self.k
         nk = kc.n_knots
         h = (kc.knot_hi - kc.knot_lo) / (nk - 1)
@@ -75,7 +77,7 @@ class ShrinkingTubeNLP:
         else:
             hat = ca.fmax(0, 1 - ca.fabs(vv - ca.DM(knots)) / h)  # the piecewise-linear basis at p_dot
             cen, rad = ca.dot(cK, hat), ca.dot(zK, hat)
-        F, Gv = _terms(y[0], y[1], y[2], u, ca.sin, ca.cos)
+        F, Gv = self.terms(y[0], y[1], y[2], u, ca.sin, ca.cos)
         Gy = ca.vertcat(Gv[0], Gv[1], Gv[3])  # G on y (p's row dropped)
         nG = ca.sqrt(ca.mtimes([Gy.T, ca.DM(kc.P), Gy]) + 1e-12)
         y_next = y + ca.vertcat(F[0], F[1], F[3]) + Gy * cen

@@ -38,18 +38,67 @@ Every convex program is built once with cvxpy Parameters (DPP) and re-solved.
 
 from __future__ import annotations
 
+from typing import Annotated, Any, Literal, Optional
+
+from pydantic import Field, field_validator, model_validator
+
+from ..core.schema import (Model, PosFloat)
+
 import time
 from dataclasses import dataclass, field
-from typing import Any, Literal, Optional
 
 import cvxpy as cp
 import numpy as np
 
-from ..config import SQPILCCfg
-from ..plants.mass_spring import output_jacobians
-from ..core.contracts import Decision, IterationTrace
+from ..core.contracts import Decision, IterationTrace, SampledLTI
 
 KINDS = ("initial", "accepted", "rejected_filter", "rejected_ratio", "restoration", "converged")
+
+
+class SQPILCCfg(Model):
+    """Ch. 2 Algorithm 1 (rlc_cli/controllers/sqp_ilc.py): Table 2.1 constants and the spec's resolutions."""
+
+    name: Literal["sqp_ilc"]
+    description: str = ""
+    gamma0: PosFloat = 0.1
+    gamma1: PosFloat = 0.5
+    gamma2: PosFloat = 2.0
+    eta1: PosFloat = 0.01
+    eta2: PosFloat = 0.9
+    gamma_theta: PosFloat = 1e-4
+    kappa_delta: PosFloat = 0.7
+    kappa_mu: PosFloat = 5.0
+    mu: Annotated[float, Field(gt=0, lt=1)] = 0.01
+    kappa_theta: PosFloat = 1e-4
+    kappa_tmd: PosFloat = 0.01
+    psi: PosFloat = 2.0
+    delta0: PosFloat = 6.0
+    tr_norm: Literal["2", "inf"] = "2"
+    expand: Literal["keep", "double"] = "keep"
+    shrink_factor: Optional[Annotated[float, Field(gt=0, lt=1)]] = None
+    clamp_delta_min: bool = True
+    on_deadlock: Literal["log", "unclamp"] = "log"
+    theta_target: Annotated[float, Field(ge=0)] = 0.01
+    restoration_grid: Annotated[int, Field(ge=1, le=1000)] = 50
+    tie_break_eps: Annotated[float, Field(ge=0)] = 0.0
+    chi_tol: Annotated[float, Field(ge=0)] = 0.0
+    debug: bool = False
+
+    @field_validator("tr_norm", mode="before")
+    @classmethod
+    def _norm_str(cls, v):
+        return str(v)
+
+    @model_validator(mode="after")
+    def _check(self):
+        if not (self.gamma0 < self.gamma1 <= 1 <= self.gamma2):
+            raise ValueError(f"gamma1: need 0 < gamma0 < gamma1 <= 1 <= gamma2 (got {self.gamma0}, {self.gamma1}, "
+                             f"{self.gamma2})")
+        if not self.eta1 <= self.eta2 < 1:
+            raise ValueError(f"eta1: need 0 < eta1 <= eta2 < 1 (got {self.eta1}, {self.eta2})")
+        if not self.psi > 1 / (1 + self.mu):
+            raise ValueError(f"psi: need psi > 1/(1+mu) = {1 / (1 + self.mu):.4g} (got {self.psi})")
+        return self
 
 
 class SQPILCConfig(SQPILCCfg):
@@ -133,9 +182,10 @@ class SQPFilterILC:
     takes its measured outputs y_1..y_n and returns True while the current Algorithm-1 iteration needs another
     experiment (the initial experiment of Step 0, the restoration line search), False when the iteration is done.
 
-    `model = (A_m, B_m, C)` (continuous time, user model: gradients only); `x0` the initial lifted point; `x_bar` the
-    restoration target (spec 1.5). Records: `history` (one dict per iterate, `history[0]` the initial experiment,
-    `history[j]` the iteration that produced x_j), `trials` (every experiment), `filter.entries`, `flags`.
+    `model` the user model (continuous time, gradients only: `problem.model`, a `SampledLTI` with A, B, C and
+    `output_jacobians(u, tau, z0)`); `x0` the initial lifted point; `x_bar` the restoration target (spec 1.5).
+    Records: `history` (one dict per iterate, `history[0]` the initial experiment, `history[j]` the iteration that
+    produced x_j), `trials` (every experiment), `filter.entries`, `flags`.
 
     A history record: j; kind (KINDS); T, theta, J of the iterate x_j it produced and y_first, y_last (its waypoint
     outputs y_40, y_80); Delta (Delta_{j-1}, used for the step) and Delta_next (Delta_j); chi, n_norm (the TR norm
@@ -148,7 +198,8 @@ class SQPFilterILC:
     def __init__(self, model, cfg=None, x0=None, x_bar=None, *, n_samples: int = 80, u_max: float = 40.0,
                  tau_max: float = 1.0, waypoints=((40, 1.0), (80, 0.0)), band: float = 0.2, z0=None):
         self.cfg = SQPILCConfig.from_any(cfg)
-        self.Am, self.Bm, self.C = (np.asarray(v, float) for v in model)
+        self.model = model
+        self.Am, self.Bm, self.C = (np.asarray(v, float) for v in (model.A, model.B, model.C))
         self.n = int(n_samples)
         self.nx = 2 * self.n
         self.u_max, self.tau_max = float(u_max), float(tau_max)
@@ -261,7 +312,7 @@ class SQPFilterILC:
         """A^M_I(x): model Jacobians of the waypoint outputs along the MODEL-simulated states at x."""
         if p.Jc is None:
             n = self.n
-            Ju, Jt, _ = output_jacobians(self.Am, self.Bm, self.C, p.x[:n], p.x[n:], self.z0)
+            Ju, Jt, _ = self.model.output_jacobians(p.x[:n], p.x[n:], self.z0)
             rows = []
             for k, _r in self.waypoints:
                 gk = np.concatenate([Ju[k - 1], Jt[k - 1]])
@@ -548,8 +599,23 @@ class SQPILC:
     """
 
     name = "sqp_ilc"
+    Config = SQPILCCfg
+    pairs_with = ("mass_spring_damper", "none")
     multi_trial = True  # Step 0 and the restoration line search run several experiments in one iteration
     extra_columns = {"y": "/output/y", "delta": "/trust_region/delta", "filter_size": "/trust_region/filter_size"}
+
+    @classmethod
+    def build(cls, problem, cfg, ctx) -> SQPILC:
+        """From the problem's model (its matrices, output Jacobians and x_bar) and the plant config's trial: n
+        samples, x_0 = [0; T0/n ... T0/n], the boxes U x T, the waypoint bands."""
+        if not isinstance(problem.model, SampledLTI):
+            raise ValueError(f"sqp_ilc: the problem's model must be a SampledLTI (core.contracts), got "
+                             f"{type(problem.model).__name__}")
+        pc = ctx.run.plant
+        n = pc.n_samples
+        x0 = np.concatenate([np.zeros(n), np.full(n, pc.T0 / n)])
+        return cls(problem.model, problem.model.x_bar, x0, SQPILCConfig(**cfg.model_dump()), n_samples=n,
+                   u_max=pc.u_max, tau_max=pc.tau_max, waypoints=[tuple(w) for w in pc.waypoints], band=pc.band)
 
     def __init__(self, model, x_bar, x0_lifted=None, cfg=None, **problem_kw):
         self.alg = SQPFilterILC(model, cfg, x0_lifted, x_bar, **problem_kw)

@@ -254,3 +254,44 @@ class PlantClass(Protocol):
 
     @classmethod
     def build(cls, cfg: Any, scenario: Any, run: Any) -> Plant: ...
+
+
+# ------------------------------------------------------------------------------------- models of specific methods
+@runtime_checkable
+class ReducedControlAffine(Protocol):
+    """`problem.model` for the ch. 4 learning controllers (RAEILC, its comparator): x+ = x + F(x, u) + G(x) theta(x)
+    with one scalar theta that depends on the state x[3] (Lipschitz constant L_theta, assumed known), studied on the
+    reduced coordinates y = x[reduced] (G linear in y[2]); e.g. `plants.cart_pendulum.CartPendulumModel`."""
+
+    dt: float
+    reduced: tuple[int, ...]
+    L_theta: float
+
+    def F(self, x, u) -> np.ndarray: ...
+
+    def G(self, x, u=None) -> np.ndarray: ...
+
+    def step(self, x, u, th) -> np.ndarray: ...
+
+    def terms(self, phi, dphi, p_dot, u, sin, cos) -> tuple: ...  # (F, G) term by term, for symbolic libraries
+
+    def reduced_G(self, y) -> np.ndarray: ...
+
+    def reduced_step(self, y, u, theta) -> np.ndarray: ...
+
+    def reduced_jacobians(self, y, u, theta, h: float = 1e-6) -> tuple[np.ndarray, np.ndarray]: ...
+
+    def g_norm_bound(self, p_dot) -> np.ndarray: ...  # max over the other states of ||G(x)||_2
+
+
+@runtime_checkable
+class SampledLTI(Protocol):
+    """`problem.model` for SQP-ILC: z' = A z + B u, y = C z held over free sample periods, its output Jacobians along
+    its own states and the restoration target x_bar; e.g. `plants.mass_spring.SampledModel`."""
+
+    A: np.ndarray
+    B: np.ndarray
+    C: np.ndarray
+    x_bar: np.ndarray | None
+
+    def output_jacobians(self, u, tau, z0=None) -> tuple[np.ndarray, np.ndarray, np.ndarray]: ...

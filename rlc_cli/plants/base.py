@@ -3,7 +3,38 @@ theta_true(t), saturate(u), simulate(x, u, t, rng) -> (x_next, w), and optionall
 
 from __future__ import annotations
 
+from typing import Optional
+
+from pydantic import model_validator
+
+from ..core.schema import (Model)
+
 import numpy as np
+
+
+class UserPlantCfg(Model):
+    """What the user plants share: theta_true and an optional own prior (prior_lower/prior_upper)."""
+
+    theta_true: list[float]
+    prior_lower: Optional[list[float]] = None
+    prior_upper: Optional[list[float]] = None
+
+    def n_params(self, scenario=None) -> int:
+        return len(self.theta_true)
+
+    def theta_true0(self, scenario=None) -> np.ndarray:
+        return np.asarray(self.theta_true, float)
+
+    def default_prior(self, scenario=None):
+        if self.prior_lower is None or self.prior_upper is None:
+            return None
+        return np.asarray(self.prior_lower, float), np.asarray(self.prior_upper, float)
+
+    @model_validator(mode="after")
+    def _prior_pair(self):
+        if (self.prior_lower is None) != (self.prior_upper is None):
+            raise ValueError("prior_lower: give prior_lower and prior_upper together")
+        return self
 
 
 class ConstantThetaPlant:

@@ -22,6 +22,12 @@ seeded stream, so two controllers with the same seed see the same sequence.
 
 from __future__ import annotations
 
+from typing import Annotated, Literal, Union
+
+from pydantic import Field, model_validator
+
+from ..core.schema import (Model, PosFloat)
+
 import numpy as np
 
 from ..core.contracts import ControlProblem
@@ -42,8 +48,63 @@ class BrakeDynamics:
         return np.array([[self.g]])
 
 
+class BrakeCfg(Model):
+    """The bilinear brake of ch. 3 (rlc_cli/plants/brake.py): x+ = (1-a) x - b x u1 + c u2 + g theta^{k mod n_c} + v."""
+
+    name: Literal["brake"]
+    description: str = ""
+    dt: PosFloat = 1.0
+    theta: list[float] = [1.0, 3.9, 2.8, -0.8, -1.9]  # the n_c-periodic true parameter (sec. 3.6)
+    decay: Annotated[float, Field(gt=0, lt=1)] = 0.15
+    brake_gain: PosFloat = 0.01
+    engine_gain: PosFloat = 0.05
+    theta_gain: float = 0.3
+    v_max: Annotated[float, Field(ge=0)] = 0.1
+    noise: Literal["sign", "uniform", "worst", "none"] = "sign"
+    x_min: float = -10.0
+    x_max: float = 10.0
+    brake_max: PosFloat = 30.0
+    engine_max: PosFloat = 10.0
+    x0: float = 0.0
+    x_ref: Union[float, list[float]] = 6.154
+    fuel_weight: Annotated[float, Field(ge=0)] = 0.1  # as printed; 0.05 is the calibrated reading
+    rate_weight: Annotated[float, Field(ge=0)] = 1.5
+    prior_centre: float = 0.9
+    prior_radius: PosFloat = 3.5
+
+    def n_params(self, scenario=None) -> int:
+        return 1
+
+    def theta_true0(self, scenario=None) -> np.ndarray:
+        return np.array([self.theta[0]])
+
+    def default_prior(self, scenario=None):
+        return np.array([self.prior_centre - self.prior_radius]), np.array([self.prior_centre + self.prior_radius])
+
+    @model_validator(mode="after")
+    def _check(self):
+        if not self.theta:
+            raise ValueError("theta: give the periodic schedule (at least one value)")
+        if isinstance(self.x_ref, list) and len(self.x_ref) not in (1, len(self.theta)):
+            raise ValueError(f"x_ref: a constant or one value per phase ({len(self.theta)}), got {len(self.x_ref)}")
+        if not self.x_min < self.x0 < self.x_max:
+            raise ValueError(f"x0: {self.x0} must lie inside [x_min, x_max] = [{self.x_min}, {self.x_max}]")
+        if self.brake_gain * self.brake_max > 2 * (1 - self.decay):
+            raise ValueError("brake_gain: b u1_max must be <= 2 (1 - decay) for the error dynamics to contract")
+        far = [t for t in self.theta if abs(t - self.prior_centre) > self.prior_radius]
+        if far:
+            raise ValueError(f"prior_radius: Theta_0 = B({self.prior_centre}, {self.prior_radius}) does not contain "
+                             f"the true theta {far}")
+        return self
+
+
 class BrakePlant:
     name = "brake"
+    Config = BrakeCfg
+
+    @classmethod
+    def build(cls, cfg, scenario, run):
+        return cls(cfg, scenario)
 
     def __init__(self, cfg, scenario=None):
         self.cfg = cfg

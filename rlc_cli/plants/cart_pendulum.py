@@ -23,7 +23,14 @@ controllers share it.
 
 from __future__ import annotations
 
+from typing import Annotated, Literal
+
+from pydantic import Field, model_validator
+
+from ..core.schema import (Model, PosFloat)
+
 import math
+from dataclasses import dataclass
 
 import numpy as np
 
@@ -113,18 +120,109 @@ def ball_noise(rng, radius: float, n: int = 4) -> np.ndarray:
     return radius * rng.uniform() ** (1.0 / n) * v
 
 
+@dataclass(frozen=True)
+class CartPendulumModel(ControlAffineModel):
+    """What the ch. 4 controllers (RAEILC, its comparator, their CasADi NLP) know of the cart-pendulum: the class
+    form x+ = x + F(x, u) + G(x) theta (inherited: F, G, n, m, p, names, dt), the reduced coordinates
+    y = x[reduced] = (phi, phi_dot, p_dot) and their maps, the bound on ||G||, the symbolic terms and L_theta, the
+    Lipschitz constant of the drag theta(p_dot) on |p_dot| <= p_dot_max (assumed known, spec 3.6.1). Never the
+    drag law itself. `problem().model` of `CartPendulum`; `create` builds it from the plant's config values."""
+
+    L_theta: float = float("nan")
+    reduced: tuple[int, ...] = REDUCED
+
+    @classmethod
+    def create(cls, p_dot_max: float = 2.5, a: float = 0.1, b: float = 8.0, eps: float = 0.01,
+               base: float = 0.9) -> CartPendulumModel:
+        return cls(F=F, G=G, n=4, m=1, p=1, state_names=STATE_NAMES, input_names=("u",), param_names=("theta",),
+                   dt=DT, meta={"state_dependent_theta": True},
+                   L_theta=theta_lipschitz(p_dot_max, a=a, b=b, eps=eps, base=base))
+
+    @staticmethod
+    def terms(phi, dphi, p_dot, u, sin, cos):
+        """(F_1..F_4, G_1..G_4) as scalars of the array library of `sin`/`cos` (numpy, or CasADi's ca.sin/ca.cos)."""
+        return _terms(phi, dphi, p_dot, u, sin, cos)
+
+    def step(self, x, u, th) -> np.ndarray:
+        """x + F(x, u) + G(x) theta (no disturbance); theta a scalar or a 1-vector."""
+        return step(x, u, float(np.asarray(th, float).reshape(-1)[0]))
+
+    @staticmethod
+    def reduced_G(y) -> np.ndarray:
+        return reduced_G(y)
+
+    @staticmethod
+    def reduced_step(y, u, theta) -> np.ndarray:
+        return reduced_step(y, u, theta)
+
+    @staticmethod
+    def reduced_jacobians(y, u, theta, h: float = 1e-6) -> tuple[np.ndarray, np.ndarray]:
+        return reduced_jacobians(y, u, theta, h)
+
+    @staticmethod
+    def g_norm_bound(p_dot) -> np.ndarray:
+        return g_norm_bound(p_dot)
+
+
+class CartPendulumCfg(Model):
+    """Ch. 4 cart-pendulum (rlc_cli/plants/cart_pendulum.py): dt = 0.04, drag theta(p_dot) unknown to the controller."""
+
+    name: Literal["cart_pendulum"]
+    description: str = ""
+    phi_max: PosFloat = 0.52
+    phi_dot_max: PosFloat = 1.57
+    p_max: PosFloat = 200.0
+    p_dot_max: PosFloat = 2.5
+    u_max: PosFloat = 5.0
+    noise: Annotated[float, Field(ge=0)] = 0.001  # M_d: ||d_t||_2 <= M_d, uniform in the 4-ball
+    x0: list[float] = [0.0, 0.0, 0.0, 0.0]
+    drag_a: Annotated[float, Field(ge=0)] = 0.1  # theta = a exp(-b / (p_dot^2 + eps)) p_dot^2 + base
+    drag_b: Annotated[float, Field(ge=0)] = 8.0
+    drag_eps: PosFloat = 0.01
+    drag_base: float = 0.9
+    prior_centre: float = 1.0  # Theta^0_{X_i} = B(1, 0.99) for every cell (sec. 4.5)
+    prior_radius: PosFloat = 0.99
+
+    def n_params(self, scenario=None) -> int:
+        return 1
+
+    def theta_true0(self, scenario=None) -> np.ndarray:
+        return np.array([self.drag_base])
+
+    def default_prior(self, scenario=None):
+        return np.array([self.prior_centre - self.prior_radius]), np.array([self.prior_centre + self.prior_radius])
+
+    @model_validator(mode="after")
+    def _check(self):
+        if len(self.x0) != 4:
+            raise ValueError(f"x0: (phi, phi_dot, p, p_dot), 4 values (got {len(self.x0)})")
+        hi = np.array([self.phi_max, self.phi_dot_max, self.p_max, self.p_dot_max])
+        if np.any(np.abs(self.x0) > hi):
+            raise ValueError(f"x0: {self.x0} violates the state bounds")
+        v = np.linspace(-self.p_dot_max, self.p_dot_max, 2001)
+        th = theta_true(v, self.drag_a, self.drag_b, self.drag_eps, self.drag_base)
+        if np.any(np.abs(th - self.prior_centre) > self.prior_radius):
+            raise ValueError(f"prior_radius: B({self.prior_centre}, {self.prior_radius}) does not contain theta(p_dot) "
+                             f"over |p_dot| <= {self.p_dot_max} (range [{th.min():.4f}, {th.max():.4f}])")
+        return self
+
+
 class CartPendulum:
     """The runner's plant: reset to x_0 every iteration, true drag theta(p_dot), uniform ball noise."""
 
     name = "cart_pendulum"
+    Config = CartPendulumCfg
     state_names = STATE_NAMES
     input_names = ("u",)
+
+    @classmethod
+    def build(cls, cfg, scenario, run):
+        return cls(cfg, scenario)
 
     def __init__(self, cfg, scenario=None):
         self.cfg = cfg
         self.x0 = np.asarray(cfg.x0, float)
-        self.model = ControlAffineModel(F=F, G=G, n=4, m=1, p=1, state_names=STATE_NAMES, input_names=("u",),
-                                        param_names=("theta",), dt=DT, meta={"state_dependent_theta": True})
+        self.model = CartPendulumModel.create(cfg.p_dot_max, cfg.drag_a, cfg.drag_b, cfg.drag_eps, cfg.drag_base)
         self.x_hi = np.array([cfg.phi_max, cfg.phi_dot_max, cfg.p_max, cfg.p_dot_max], float)
         self.x_lo = -self.x_hi
         self.u_hi = np.array([cfg.u_max], float)

@@ -9,19 +9,85 @@ linear model), plugin controllers (and the learning controllers of chapters 3/4)
 
 from __future__ import annotations
 
+from typing import Annotated, Literal, Optional
+
+from pydantic import Field, model_validator
+
+from ..core.schema import (PosFloat, load_target)
+
 import numpy as np
 
 from ..core.contracts import ControlProblem
-from .base import ConstantThetaPlant
+from .base import ConstantThetaPlant, UserPlantCfg
 from ..core.models import Constraints, ControlAffineModel
 from ..core.polytope import Polytope
 
 
+class ControlAffineCfg(UserPlantCfg):
+    """x+ = x + F(x, u) + G(x, u) th + d from callables (rlc_cli/plants/control_affine.py)."""
+
+    name: Literal["control_affine"]
+    description: str = ""
+    dt: PosFloat = 1.0
+    F: str
+    G: str
+    d_max: list[Annotated[float, Field(ge=0)]]
+    x_min: Optional[list[float]] = None
+    x_max: list[float]
+    u_min: Optional[list[float]] = None
+    u_max: list[float]
+    x0: list[float]
+    x_ref: Optional[list[float]] = None
+    state_names: Optional[list[str]] = None
+    input_names: Optional[list[str]] = None
+    param_names: Optional[list[str]] = None
+    disturbance: Literal["uniform", "vertex", "none"] = "uniform"
+
+    def x_bounds(self):
+        hi = np.asarray(self.x_max, float)
+        return (np.asarray(self.x_min, float) if self.x_min is not None else -hi), hi
+
+    def u_bounds(self):
+        hi = np.asarray(self.u_max, float)
+        return (np.asarray(self.u_min, float) if self.u_min is not None else -hi), hi
+
+    @model_validator(mode="after")
+    def _check(self):
+        n, m = len(self.x_max), len(self.u_max)
+        for key in ("F", "G"):
+            try:
+                fn = load_target(getattr(self, key))
+            except ValueError as e:
+                raise ValueError(f"{key}: {str(e).split(': ', 1)[-1]}") from None
+            if not callable(fn):
+                raise ValueError(f"{key}: {getattr(self, key)!r} is not callable")
+        for key, v, size in (("x_min", self.x_min, n), ("x0", self.x0, n), ("x_ref", self.x_ref, n),
+                             ("d_max", self.d_max, n), ("u_min", self.u_min, m)):
+            if v is not None and len(v) != size:
+                raise ValueError(f"{key}: expected {size} entries, got {len(v)}")
+        lo, hi = self.x_bounds()
+        if np.any(lo >= hi):
+            raise ValueError("x_min: must be below x_max")
+        ulo, uhi = self.u_bounds()
+        if np.any(ulo >= uhi):
+            raise ValueError("u_min: must be below u_max")
+        if np.any(np.asarray(self.x0) < lo) or np.any(np.asarray(self.x0) > hi):
+            raise ValueError(f"x0: {self.x0} violates the state bounds")
+        if self.x_ref is not None and (np.any(np.asarray(self.x_ref) <= lo) or np.any(np.asarray(self.x_ref) >= hi)):
+            raise ValueError(f"x_ref: {self.x_ref} must lie strictly inside the state bounds")
+        return self
+
+
 class ControlAffinePlant(ConstantThetaPlant):
     name = "control_affine"
+    Config = ControlAffineCfg
+
+    @classmethod
+    def build(cls, cfg, scenario, run):
+        """Theta_0: the uncertainty section's prior if it gives one, else the plant's own."""
+        return cls(cfg, scenario, prior=run.uncertainty.prior.box() or cfg.default_prior())
 
     def __init__(self, cfg, scenario=None, prior=None):
-        from ..config import load_target
         self.cfg = cfg
         n, m, p = len(cfg.x_max), len(cfg.u_max), len(cfg.theta_true)
         self.model = ControlAffineModel(F=load_target(cfg.F), G=load_target(cfg.G), n=n, m=m, p=p,

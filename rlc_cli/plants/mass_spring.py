@@ -18,6 +18,12 @@ waypoints (2.39) "41st and 81st sample" are read as y_40 = C z_40 and y_80 = C z
 
 from __future__ import annotations
 
+from typing import Annotated, Literal
+
+from pydantic import Field, model_validator
+
+from ..core.schema import (Model, PosFloat)
+
 from dataclasses import dataclass
 
 import numpy as np
@@ -372,7 +378,10 @@ def min_tau_squared_multistart(ref: TimeOptimal, waypoints=WAYPOINTS, **kw):
 # --------------------------------------------------------------------------- the plant for the runner
 @dataclass(frozen=True)
 class SampledModel:
-    """The user's continuous-time model z' = A z + B u, y = C z sampled with a free period (input [u, tau])."""
+    """The user's continuous-time model z' = A z + B u, y = C z sampled with a free period (input [u, tau]): what
+    SQP-ILC knows (`problem().model`): the matrices, their output Jacobians along the model's own states
+    (`output_jacobians`) and the restoration target x_bar (spec 1.5; built on the true plant, which the method
+    assumes 'known')."""
 
     A: np.ndarray
     B: np.ndarray
@@ -382,6 +391,11 @@ class SampledModel:
     input_names: tuple = ("u", "tau")
     param_names: tuple = ()
     meta: dict | None = None
+    x_bar: np.ndarray | None = None
+
+    def output_jacobians(self, u, tau, z0=None):
+        """(dy/du, dy/dtau, z) of the outputs y_1..y_n along the states of (A, B) (module `output_jacobians`)."""
+        return output_jacobians(self.A, self.B, self.C, u, tau, z0)
 
     @property
     def n(self) -> int:
@@ -396,13 +410,50 @@ class SampledModel:
         return 0
 
 
+class MassSpringCfg(Model):
+    """Ch. 2 mass-spring-damper (rlc_cli/plants/mass_spring.py): true (2.36) vs model (2.37), free sample periods."""
+
+    name: Literal["mass_spring_damper"]
+    description: str = ""
+    n_samples: Annotated[int, Field(ge=2, le=1000)] = 80
+    u_max: PosFloat = 40.0
+    tau_max: PosFloat = 1.0
+    waypoints: list[tuple[int, float]] = [(40, 1.0), (80, 0.0)]  # (k of y_k = C z_k, target), (2.39)
+    band: PosFloat = 0.2
+    T0: PosFloat = 1.0  # the initial trial duration: tau_k = T0 / n, u = 0
+
+    def n_params(self, scenario=None) -> int:
+        return 0
+
+    def theta_true0(self, scenario=None) -> np.ndarray:
+        return np.zeros(0)
+
+    def default_prior(self, scenario=None):
+        return np.zeros(0), np.zeros(0)
+
+    @model_validator(mode="after")
+    def _check(self):
+        ks = [k for k, _ in self.waypoints]
+        if not self.waypoints or any(not 1 <= k <= self.n_samples for k in ks) or len(set(ks)) != len(ks):
+            raise ValueError(f"waypoints: sample indices must be distinct and in 1..n_samples={self.n_samples} "
+                             f"(got {ks})")
+        if self.T0 / self.n_samples > self.tau_max:
+            raise ValueError(f"T0: {self.T0} s over {self.n_samples} samples exceeds tau_max={self.tau_max}")
+        return self
+
+
 class MassSpringDamper:
     """The TRUE mass-spring-damper (2.36) as a runner plant: one trial = n_samples steps with input
     u = [force, tau] (force held for tau seconds, exact ZOH (2.38)); z_0 = 0 before every trial; deterministic."""
 
-    name = "mass_spring"
+    name = "mass_spring_damper"
+    Config = MassSpringCfg
     state_names = ("p1", "v1", "p2", "v2")  # positions and velocities of mass 1 and mass 2 (force on mass 2)
     input_names = ("u", "tau")
+
+    @classmethod
+    def build(cls, cfg, scenario, run):
+        return cls(cfg.n_samples, cfg.u_max, cfg.tau_max, [tuple(w) for w in cfg.waypoints], cfg.band)
 
     def __init__(self, n_samples: int = N_SAMPLES, u_max: float = U_MAX, tau_max: float = TAU_MAX,
                  waypoints=WAYPOINTS, band: float = BAND):
@@ -411,6 +462,8 @@ class MassSpringDamper:
         self.band = float(band)
         self.A, self.B, self.C = A_TRUE.copy(), B_TRUE.copy(), C_OUT.copy()
         self.A_model, self.B_model = A_MODEL.copy(), B_MODEL.copy()
+        self.model = SampledModel(self.A_model, self.B_model, self.C, 1.0 / self.n_samples,
+                                  x_bar=restoration_point(self.A, self.B, self.C, self.n_samples, 1.0, self.waypoints))
         self.x0 = Z0.copy()
         self.u_lo = np.array([-self.u_max, 0.0])
         self.u_hi = np.array([self.u_max, self.tau_max])
@@ -436,13 +489,14 @@ class MassSpringDamper:
         Ad, Gam = discretise(self.A, self.B, tau)
         return Ad @ np.asarray(x, float) + Gam * f, np.zeros(4)
 
-    def model_matrices(self):
-        """The user's model (A_m, B_m, C) of (2.37): what a learning controller may use."""
-        return self.A_model.copy(), self.B_model.copy(), self.C.copy()
+    def model_matrices(self) -> SampledModel:
+        """The user's model (2.37) as a learning controller may use it: `problem().model` (A_m, B_m, C, the output
+        Jacobians, x_bar)."""
+        return self.model
 
     def restoration_point(self) -> np.ndarray:
         """x_bar of spec 1.5 (built on the TRUE plant, which the method assumes 'known')."""
-        return restoration_point(self.A, self.B, self.C, self.n_samples, 1.0, self.waypoints)
+        return self.model.x_bar.copy()
 
     def stage_cost(self, x, u, x_prev, t: float) -> float:
         """The ILC cost J = tau'tau (spec 1.6) per sample: tau_k^2 (the trial's cost is their sum)."""
@@ -457,9 +511,8 @@ class MassSpringDamper:
         cons = Constraints(np.zeros((4, 4)), G, np.concatenate([self.u_hi, -self.u_lo]),
                            names=("u<=max", "tau<=max", "u>=-max", "tau>=0"),
                            scale=np.concatenate([self.u_hi - self.u_lo] * 2))
-        model = SampledModel(self.A_model, self.B_model, self.C, 1.0 / self.n_samples)
         inf = np.full(4, np.inf)
-        return ControlProblem(model=model, constraints=cons, theta_lo=np.zeros(0), theta_hi=np.zeros(0),
+        return ControlProblem(model=self.model, constraints=cons, theta_lo=np.zeros(0), theta_hi=np.zeros(0),
                               W=Polytope.box(np.zeros(4), np.zeros(4)), x_ref=np.zeros(4), x_bounds=(-inf, inf),
                               u_bounds=(self.u_lo.copy(), self.u_hi.copy()), Q=np.zeros((4, 4)), R=np.zeros((2, 2)),
                               economic={"cost": "tau'tau", "waypoints": self.waypoints, "band": self.band})

@@ -24,6 +24,12 @@ has no effect on the altitude loop); `wind.mode=disturbance` adds its gust bound
 
 from __future__ import annotations
 
+from typing import Annotated, Literal
+
+from pydantic import Field, model_validator
+
+from ..core.schema import (CostWeights, Model, PosFloat)
+
 import numpy as np
 
 from ..core.contracts import ControlProblem
@@ -56,11 +62,63 @@ def gust_bound(scenario_cfg) -> float:
     return 0.0
 
 
+class QuadrotorAltitudeCfg(Model):
+    name: Literal["quadrotor_altitude"]
+    description: str = ""
+    dt: PosFloat = 0.1
+    g: PosFloat = 9.81
+    mass: PosFloat = 0.032
+    mass_prior: tuple[PosFloat, PosFloat] = (0.027, 0.037)
+    discretization: Literal["zoh", "euler"] = "zoh"
+    a_max: Annotated[float, Field(ge=0)] = 0.384
+    disturbance: Literal["uniform", "vertex", "acceleration", "none"] = "uniform"
+    z_ref: float = 0.8
+    z_min: float = 0.1
+    z_max: float = 1.5
+    vz_max: PosFloat = 10.0
+    thrust_max: PosFloat = 0.6388
+    x0: tuple[float, float] = (0.4, 0.0)
+    cost: CostWeights = CostWeights()
+
+    @model_validator(mode="after")
+    def _check(self):
+        lo, hi = self.mass_prior
+        if not lo < hi:
+            raise ValueError(f"mass_prior: must be increasing (got {list(self.mass_prior)})")
+        if not lo <= self.mass <= hi:
+            raise ValueError(f"mass: the true mass {self.mass} is outside mass_prior {list(self.mass_prior)}: "
+                             "theta* must lie in Theta_0")
+        if not self.z_min < self.z_ref < self.z_max:
+            raise ValueError(f"z_ref: {self.z_ref} must lie strictly inside [z_min, z_max] = [{self.z_min}, "
+                             f"{self.z_max}]")
+        if not self.z_min <= self.x0[0] <= self.z_max or abs(self.x0[1]) > self.vz_max:
+            raise ValueError(f"x0: {list(self.x0)} violates the state constraints")
+        if self.thrust_max <= self.g * hi:
+            raise ValueError(f"thrust_max: {self.thrust_max} N cannot hover the heaviest prior mass {hi} kg")
+        return self
+
+
+    def n_params(self, scenario=None) -> int:
+        return 1
+
+    def theta_true0(self, scenario=None) -> np.ndarray:
+        return np.array([1.0 / self.mass])
+
+    def default_prior(self, scenario=None):
+        return altitude_prior(self.mass_prior, scenario, self.mass)
+
+
 class QuadrotorAltitude(ScenarioTruth):
     name = "quadrotor_altitude"
+    Config = QuadrotorAltitudeCfg
+    vehicle = "quadrotor"  # the quadrotor scenarios (mass, wind, rotors) apply
     state_names = ("z", "z_dot")
     input_names = ("thrust",)
     param_names = ("inv_mass",)
+
+    @classmethod
+    def build(cls, cfg, scenario, run):
+        return cls(cfg, scenario)
 
     def __init__(self, cfg, scenario=None):
         self.cfg = cfg

@@ -18,14 +18,46 @@ effective disturbance w = x_c+ - (A x_c + th* B_1 T + E_0) (what W must cover) i
 
 from __future__ import annotations
 
+from typing import Annotated, Literal
+
+from pydantic import Field, model_validator
+
+from ..core.schema import (PosFloat)
+
 import numpy as np
 
 from . import quadrotor as qd
-from .quadrotor_altitude import QuadrotorAltitude
+from .quadrotor_altitude import QuadrotorAltitude, QuadrotorAltitudeCfg
+
+
+class QuadrotorDecoupledCfg(QuadrotorAltitudeCfg):
+    """The decoupled architecture on the full 12-state Crazyflie (spec E.4): altitude RAMPC on (z, z_dot) with the
+    collective thrust, x/y/yaw by the flight code's rate-mode LQR at `loop_dt` (plants/quadrotor_decoupled.py)."""
+
+    name: Literal["quadrotor_decoupled"]
+    loop_dt: PosFloat = 0.005  # the inner loop (LQR + rate loop) period [s] (200 Hz)
+    h: PosFloat = 0.001  # RK4 step of the truth [s]
+    w_margin: Annotated[float, Field(ge=0)] = 0.05  # acceleration added to W for the tilt/linearisation error
+    position0: tuple[float, float] = (0.1, -0.1)  # initial x, y [m] (z from x0)
+    yaw0: float = 0.2
+    xy_ref: tuple[float, float] = (0.0, 0.0)
+    yaw_ref: float = 0.0
+    noise: bool = False  # bounded measurement noise (spec D.1): the SME inflates, the tube starts around it
+    noise_bounds: tuple[PosFloat, PosFloat, PosFloat, PosFloat] = (0.01, 0.02, 0.0044, 0.02)  # pos, vel, ang, rate
+
+    @model_validator(mode="after")
+    def _check_loop(self):
+        k = self.dt / self.loop_dt
+        if abs(k - round(k)) > 1e-9 or k < 1:
+            raise ValueError(f"loop_dt: the MPC period dt={self.dt} must be a multiple of loop_dt={self.loop_dt}")
+        if self.h > self.loop_dt:
+            raise ValueError(f"h: the integration step {self.h} must not exceed loop_dt={self.loop_dt}")
+        return self
 
 
 class QuadrotorDecoupled(QuadrotorAltitude):
     name = "quadrotor_decoupled"
+    Config = QuadrotorDecoupledCfg
     full_state_names = qd.STATE_NAMES
 
     def __init__(self, cfg, scenario=None):

@@ -16,6 +16,12 @@ rotor thrust in [0, f_max]. Cost weights: Q = diag(0.9, 0.9, 1, 0.3 x3, 0.05, 0.
 
 from __future__ import annotations
 
+from typing import Annotated, Literal, Optional
+
+from pydantic import Field, model_validator
+
+from ..core.schema import (CostWeights, Model, PosFloat)
+
 import numpy as np
 
 from ..core.contracts import ControlProblem
@@ -25,8 +31,81 @@ from .base import ScenarioTruth
 from . import quadrotor as qd
 
 
+class QuadrotorCfg(Model):
+    """The direct architecture (spec E.4): one MPC over 12 states and 4 rotor thrusts (plants/quadrotor_direct.py)."""
+
+    name: Literal["quadrotor"]
+    description: str = ""
+    dt: PosFloat = 0.1
+    h: PosFloat = 0.001
+    g: PosFloat = 9.81
+    mass: PosFloat = 0.032
+    mass_prior: tuple[PosFloat, PosFloat] = (0.027, 0.037)
+    discretization: Literal["zoh", "euler"] = "zoh"
+    a_max: Annotated[float, Field(ge=0)] = 0.384  # disturbance acceleration bound per axis [m/s^2]
+    w_margin: Annotated[float, Field(ge=0)] = 0.1  # linearisation error on the translational rows [m/s^2]
+    w_attitude: Annotated[float, Field(ge=0)] = 0.002  # W on the angle rows [rad]
+    w_rate: Annotated[float, Field(ge=0)] = 0.05  # W on the body-rate rows [rad/s]
+    disturbance: Literal["uniform", "vertex", "none"] = "uniform"
+    disturbance_axes: Literal["z", "xyz"] = "z"  # where a_max acts: z (the flight code's W, spec E.4) | xyz
+    motor_tau: Optional[PosFloat] = None  # first-order motor lag [s]; null: ideal motors
+    xy_max: PosFloat = 0.7
+    z_ref: float = 0.8
+    z_min: float = 0.1
+    z_max: float = 1.5
+    v_max: PosFloat = 10.0
+    angle_max: PosFloat = 1.5707963
+    rotor_thrust_max: PosFloat = 0.1597
+    position0: tuple[float, float, float] = (0.1, -0.1, 0.6)
+    yaw0: float = 0.0
+    noise: bool = False
+    cost: CostWeights = CostWeights(Q=[0.9, 0.9, 1.0, 0.3, 0.3, 0.3, 0.05, 0.05, 0.1, 0.02, 0.02, 0.02], R=[0.4] * 4)
+
+    def n_params(self, scenario=None) -> int:
+        return len(self.default_prior(scenario)[0])
+
+    def theta_true0(self, scenario=None) -> np.ndarray:
+        lo, hi = self.default_prior(scenario)
+        kind = _direct_kind(scenario)
+        if kind in ("mass", "wind"):
+            th = np.zeros(len(lo))
+            th[0] = 1.0 / self.mass
+            return th
+        return np.array([1.0 / self.mass, 1.0]) if kind == "power_loss" else np.array([1.0])
+
+    def default_prior(self, scenario=None):
+        return direct_prior(self, scenario, _direct_kind(scenario))
+
+    @model_validator(mode="after")
+    def _check(self):
+        lo, hi = self.mass_prior
+        if not lo < hi or not lo <= self.mass <= hi:
+            raise ValueError(f"mass: {self.mass} must lie in an increasing mass_prior {list(self.mass_prior)}")
+        if not self.z_min < self.z_ref < self.z_max:
+            raise ValueError(f"z_ref: {self.z_ref} must lie strictly inside [z_min, z_max]")
+        if 4 * self.rotor_thrust_max <= self.g * hi:
+            raise ValueError(f"rotor_thrust_max: 4 x {self.rotor_thrust_max} N cannot hover {hi} kg")
+        x, y, z = self.position0
+        if max(abs(x), abs(y)) > self.xy_max or not self.z_min <= z <= self.z_max:
+            raise ValueError(f"position0: {list(self.position0)} violates the position constraints")
+        return self
+
+
+def _direct_kind(scenario) -> str:
+    name = getattr(scenario, "name", "none")
+    if name == "wind":
+        return "wind" if scenario.mode == "parameter" else "mass"
+    return name if name in ("rotor_failure", "power_loss") else "mass"
+
+
 class QuadrotorDirect(ScenarioTruth):
     name = "quadrotor"
+    Config = QuadrotorCfg
+    vehicle = "quadrotor"
+
+    @classmethod
+    def build(cls, cfg, scenario, run):
+        return cls(cfg, scenario)
 
     def __init__(self, cfg, scenario=None):
         self.cfg, self.scenario = cfg, scenario

@@ -8,7 +8,29 @@ runner can audit detection and recovery. Defaults: nothing changes.
 
 from __future__ import annotations
 
+from typing import Annotated
+
+from pydantic import Field, model_validator
+
+from ..core.schema import (Model)
+
 import numpy as np
+
+
+class EfficiencyDropCfg(Model):
+    """What the failure scenarios share: efficiencies drop to `efficiency` at `at`, prior eps in [eps_prior_min, 1]."""
+
+    description: str = ""
+    efficiency: Annotated[float, Field(gt=0, le=1)] = 0.7
+    eps_prior_min: Annotated[float, Field(gt=0, le=1)] = 0.6
+    mass_known: bool = True  # the prior is on the efficiency only (theta = eps_bar/m with the plant's mass)
+
+    @model_validator(mode="after")
+    def _check(self):
+        if self.efficiency < self.eps_prior_min:
+            raise ValueError(f"efficiency: {self.efficiency} is below the prior's eps_prior_min={self.eps_prior_min}"
+                             ": theta* would leave Theta_0")
+        return self
 
 
 class Scenario:

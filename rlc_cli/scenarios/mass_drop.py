@@ -9,11 +9,25 @@ Parameter: theta = 1/m.
 
 from __future__ import annotations
 
+from typing import Annotated, Literal, Optional
+
+from pydantic import Field
+
+from ..core.schema import (Model)
+
 from .base import Scenario
+
+
+class MassDropCfg(Model):
+    name: Literal["mass_drop"]
+    description: str = ""
+    at: Optional[Annotated[float, Field(ge=0)]] = None  # release time [s]; None: no release
+    package_mass: Annotated[float, Field(ge=0)] = 0.005
 
 
 class MassDrop(Scenario):
     name = "mass_drop"
+    Config = MassDropCfg
     kind = "mass"
 
     def mass(self, t: float, base_mass: float) -> float:

@@ -2,8 +2,22 @@
 
 from __future__ import annotations
 
+from typing import Literal
+
+
+from ..core.schema import (Model)
+
 from .base import Scenario
+
+
+class NoScenarioCfg(Model):
+    name: Literal["none"]
+    description: str = ""
+
+    def events(self, t_prev: float, t: float) -> list[str]:
+        return []
 
 
 class NoScenario(Scenario):
     name = "none"
+    Config = NoScenarioCfg

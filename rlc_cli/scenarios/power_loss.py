@@ -7,13 +7,25 @@ theta = (eps/m, eps) (thrust and torque rows).
 
 from __future__ import annotations
 
+from typing import Annotated, Literal, Optional
+
+from pydantic import Field
+
+
 import numpy as np
 
-from .base import Scenario
+from .base import EfficiencyDropCfg, Scenario
+
+
+class PowerLossCfg(EfficiencyDropCfg):
+    name: Literal["power_loss"]
+    at: Optional[Annotated[float, Field(ge=0)]] = 20.0
 
 
 class PowerLoss(Scenario):
     name = "power_loss"
+    Config = PowerLossCfg
+    needs_vehicle = "quadrotor"  # changes rotors/wind: a plant with vehicle = "quadrotor"
     kind = "power_loss"
 
     def efficiencies(self, t: float) -> np.ndarray:

@@ -8,13 +8,26 @@ Prior: eps in [eps_min, 1] (`eps_prior_min`, default 0.6).
 
 from __future__ import annotations
 
+from typing import Annotated, Literal, Optional
+
+from pydantic import Field
+
+
 import numpy as np
 
-from .base import Scenario
+from .base import EfficiencyDropCfg, Scenario
+
+
+class RotorFailureCfg(EfficiencyDropCfg):
+    name: Literal["rotor_failure"]
+    rotor: Annotated[int, Field(ge=1, le=4)] = 2
+    at: Optional[Annotated[float, Field(ge=0)]] = 10.0
 
 
 class RotorFailure(Scenario):
     name = "rotor_failure"
+    Config = RotorFailureCfg
+    needs_vehicle = "quadrotor"  # changes rotors/wind: a plant with vehicle = "quadrotor"
     kind = "rotor_failure"
 
     def efficiencies(self, t: float) -> np.ndarray:

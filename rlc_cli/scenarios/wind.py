@@ -11,13 +11,31 @@ controller models (ZOH effect |w_p| <= a Ts^2/2, |w_v| <= a Ts); the truth then 
 
 from __future__ import annotations
 
+from typing import Annotated, Literal
+
+from pydantic import Field
+
+from ..core.schema import (Model, PosFloat)
+
 import numpy as np
 
 from .base import Scenario
 
 
+class WindCfg(Model):
+    name: Literal["wind"]
+    description: str = ""
+    mode: Literal["parameter", "disturbance"] = "parameter"
+    force: tuple[float, float, float] = (0.01, 0.005, 0.0)  # world-frame force [N]
+    at: Annotated[float, Field(ge=0)] = 0.0
+    accel_prior: PosFloat = 0.5  # parameter mode: |a_w| <= accel_prior per axis [m/s^2]
+    gust: Annotated[float, Field(ge=0)] = 0.5  # disturbance mode: |a| <= gust [m/s^2]
+
+
 class Wind(Scenario):
     name = "wind"
+    Config = WindCfg
+    needs_vehicle = "quadrotor"  # changes rotors/wind: a plant with vehicle = "quadrotor"
 
     @property
     def kind(self) -> str:

@@ -20,31 +20,11 @@ SCHEMA_VERSION = "1"
 
 def step_schema(state_names, input_names, param_names, horizon: int | None, extra=(),
                 trial: bool = False, measured=None, w_names=None) -> pa.Schema:
-    """The step table. `extra`: a controller's own scalars (columns `c_<name>`); `trial`: a `trial` column for
-    controllers that run several experiments per iteration (SQP-ILC's restoration line search)."""
-    f = pa.float64()
-    fields = [pa.field("run_id", pa.string()), pa.field("iteration", pa.int32()), pa.field("step", pa.int32())]
-    if trial:
-        fields.append(pa.field("trial", pa.int32()))
-    fields.append(pa.field("t", f, metadata={"unit": "s"}))
-    fields += [pa.field(f"x_{s}", f) for s in state_names]
-    fields += [pa.field(f"y_{s}", f) for s in (measured or ())]  # the controller's measured state, if it differs
-    fields += [pa.field(f"u_{s}", f) for s in input_names]
-    fields += [pa.field(f"u_applied_{s}", f) for s in input_names]
-    fields += [pa.field(f"w_{s}", f) for s in (w_names if w_names is not None else state_names)]
-    for kind in ("theta_true", "theta_hat", "theta_lo", "theta_hi"):
-        fields += [pa.field(f"{kind}_{p}", f) for p in param_names]
-    fields += [pa.field("theta_width", f), pa.field("stage_cost", f), pa.field("min_constraint_margin", f),
-               pa.field("violated", pa.bool_()), pa.field("in_set", pa.bool_()),
-               pa.field("solve_ms", f, metadata={"unit": "ms"}),
-               pa.field("solver_status", pa.dictionary(pa.int8(), pa.string())), pa.field("solved", pa.bool_()),
-               pa.field("qp_iterations", pa.int32()), pa.field("fallback", pa.bool_()),
-               pa.field("sme_infeasible", pa.bool_()), pa.field("objective", f), pa.field("rho_t", f),
-               pa.field("tube_s_mean", f), pa.field("tube_s_max", f)]
-    if horizon is not None:
-        fields.append(pa.field("tube_s", pa.list_(f, horizon + 1)))
-    fields += [pa.field(f"c_{c}", f) for c in extra]
-    return pa.schema(fields)
+    """The step table (see `sinks.record.StepColumns`, the one definition of its columns)."""
+    from .record import StepColumns
+    return StepColumns(tuple(state_names), tuple(input_names), tuple(param_names),
+                       tuple(w_names if w_names is not None else state_names), tuple(measured) if measured else None,
+                       horizon, tuple(extra), trial).schema()
 
 
 def _atomic_write(table: pa.Table, path: Path) -> None:

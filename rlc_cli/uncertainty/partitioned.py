@@ -30,6 +30,12 @@ Numerics only: arrays in, arrays out; f and G are parameters.
 
 from __future__ import annotations
 
+from typing import Annotated, Literal, Optional
+
+from pydantic import Field
+
+from ..core.schema import (Model, PosFloat)
+
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -42,8 +48,26 @@ class CellStats:
     accepted: int = 0
 
 
+class PartitionedCfg(Model):
+    """Ch. 4 sec. 4.4: one interval per cell along p_dot, per-cell estimator, Lipschitz propagation, interpolation
+    (rlc_cli/uncertainty/partitioned.py)."""
+
+    name: Literal["partitioned"]
+    description: str = ""
+    n_cells: Annotated[int, Field(ge=1, le=2000)] = 100
+    K_omega: Annotated[float, Field(gt=0, le=1)] = 0.95
+    beta: PosFloat = 0.01
+    L_theta: Optional[PosFloat] = None  # None: the Lipschitz constant of the plant's theta (assumed known, 0.3170)
+    interpolation: Literal["regularised", "printed"] = "regularised"
+    centre_mode: Literal["const", "smooth"] = "const"
+    propagate: bool = True
+
+
 @dataclass
 class PartitionedSet:
+
+    name = "partitioned"
+    Config = PartitionedCfg
     edges: np.ndarray  # (n + 1,) along the partitioned state
     axis: int  # the index of that state in x
     centre0: float

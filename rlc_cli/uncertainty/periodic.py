@@ -29,6 +29,12 @@ Timing: the transition of cycle j enters x~ after it is measured, so it first mo
 
 from __future__ import annotations
 
+from typing import Annotated, Literal, Optional
+
+from pydantic import Field
+
+from ..core.schema import (Model, PosFloat)
+
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -99,8 +105,23 @@ class PhaseEstimator:
         return ok
 
 
+class PeriodicCfg(Model):
+    """Ch. 3 Algorithm 2: one ball B(c^i, z^i) per intra-cycle index (rlc_cli/uncertainty/periodic.py)."""
+
+    name: Literal["periodic"]
+    description: str = ""
+    K_omega: Annotated[float, Field(gt=0, lt=1)] = 0.99
+    beta: PosFloat = 1.0
+    reading: Literal["decoupled", "literal"] = "decoupled"
+    centre: Optional[float] = None  # None: the plant's prior centre
+    radius: Optional[PosFloat] = None
+
+
 class PeriodicEstimator:
     """n_c phase estimators; `update(k, x, u, x_next)` routes the transition of global step k to phase k mod n_c."""
+
+    name = "periodic"
+    Config = PeriodicCfg
 
     def __init__(self, model, n_c: int, centre, radius, K: float, beta: float, v_max: float,
                  reading: str = "decoupled"):

@@ -26,6 +26,12 @@ which keeps theta* non-falsified under any admissible noise.
 
 from __future__ import annotations
 
+from typing import Annotated, Literal, Optional
+
+from pydantic import Field
+
+from ..core.schema import (Model, PosFloat, Prior)
+
 from dataclasses import dataclass
 
 import numpy as np
@@ -120,6 +126,15 @@ def hypercube_update(theta_bar, eta: float, lo, hi) -> tuple[np.ndarray, float]:
     return np.clip(centre, theta_bar - half, theta_bar + half), eta_new
 
 
+def resolve_shape(shape: str, theta_lo, theta_hi) -> str:
+    """`uncertainty.shape` with auto resolved: the hypercube (one width, Köhler's) if Theta_0 has equal widths, else
+    the box (one width per parameter)."""
+    if shape != "auto":
+        return shape
+    w = np.asarray(theta_hi, float) - np.asarray(theta_lo, float)
+    return "hypercube" if np.allclose(w, w[0], rtol=1e-9) else "box"
+
+
 @dataclass
 class SetState:
     """The learned parameter set: a box [lo, hi] (for `hypercube`, lo/hi = th_bar -+ eta/2)."""
@@ -140,8 +155,26 @@ class SetState:
         return bool(np.all(th >= self.lo - tol) and np.all(th <= self.hi + tol))
 
 
+class LMSCfg(Model):
+    mu: Optional[PosFloat] = None  # None: 0.9 / sup ||D||^2 (spec A.4, PROPOSED)
+    policy: Literal["enforce", "warn"] = "enforce"
+
+
+class SetMembershipCfg(Model):
+    name: Literal["set_membership"]
+    description: str = ""
+    shape: Literal["hypercube", "box", "auto"] = "auto"  # auto: hypercube if the prior widths are equal, else box
+    prior: Prior = Prior()
+    lms: LMSCfg = LMSCfg()
+    on_breach: Literal["reinflate", "keep"] = "reinflate"  # the data falsify Theta_k (a parameter jump): restart
+    breach_window: Annotated[int, Field(ge=1, le=1000)] = 1  # reinflate to Theta_0 ∩ the newest transitions
+
+
 class SetMembership:
     """Stateful wrapper around the pure update functions above (one instance per controller)."""
+
+    name = "set_membership"
+    Config = SetMembershipCfg
 
     def __init__(self, model: AffineModel, H_w, h_w, prior_lo, prior_hi, shape: str = "hypercube",
                  enabled: bool = True, noise=None, on_breach: str = "reinflate", window: int = 1):

@@ -2,7 +2,8 @@
 
 `python -m tests.golden.record` writes their step parquet and summary headline numbers into tests/golden/data/
 (recorded before the issue-16 redesign on the main of 2026-12-17); `tests/test_golden.py` runs them again and
-compares. Timing columns (solve_ms, build times) and the random run_id are excluded: they are the only values allowed to differ.
+compares. Timing columns (solve_ms, build times) and the random run_id are excluded: they are the only values
+allowed to differ.
 """
 
 from __future__ import annotations

@@ -19,7 +19,7 @@ import numpy as np
 
 
 def _compose(overrides):
-    from .compose import compose_config
+    from ..compose import compose_config
     return compose_config(overrides)
 
 
@@ -86,7 +86,7 @@ def _ratios(res: dict, ratio_le: float, lc_ms_le: float | None) -> dict:
 
 def run_bench(steps: int = 600, warmup: int = 20, horizon: int = 20, seed: int = 0, out_dir: Path | None = None,
               quiet: bool = False) -> dict:
-    from .runner import build_controller, build_plant, control_problem
+    from ..runner import build_controller, build_plant, control_problem
     rc_lc = _compose([f"controller.horizon={horizon}", "runner.cache_dir=null", "plant.disturbance=uniform"])
     rc_nm = _compose(["controller=nominal_mpc", f"controller.horizon={horizon}", "runner.cache_dir=null"])
     plant, _ = build_plant(rc_lc)
@@ -110,8 +110,8 @@ def run_direct_bench(steps: int = 300, warmup: int = 10, horizon: int = 20, seed
     SME + LMS + QP) against the hand-assembled PIQP nominal MPC of the same model and horizon, in lock-step.
     Episodes of 60 steps start hovering at spread positions (the set restarts at the prior: its first step is the
     infeasible QP at the prior, counted like any other). Target ratio <= 2 (issue 3; the compass goal is 1.5)."""
-    from .plants import quadrotor as qd
-    from .runner import build_controller, build_plant, control_problem
+    from ..plants import quadrotor as qd
+    from ..runner import build_controller, build_plant, control_problem
     base = ["plant=quadrotor", "scenario=wind", f"controller.horizon={horizon}", "runner.cache_dir=null"]
     rc_lc = _compose([*base, "controller=lambda_tube"])
     rc_nm = _compose([*base, "controller=nominal_mpc"])
@@ -164,7 +164,7 @@ def run_sweep_bench(out_dir: Path | None = None, steps: int = 150, quiet: bool =
     import sys
     import tempfile
 
-    from .runner import run_experiment
+    from ..runner import run_experiment
     sweep = ["scenario=mass_drop,none", "controller=nominal_mpc,lambda_tube,robust_tube", "seed=0,1,2,3",
              f"runner.steps={steps}", "logging.print_summary=false"]
     exe = [sys.executable, "-c", "from rlc_cli.cli import main; main()"]
@@ -218,8 +218,8 @@ def run_learning_bench(out_dir: Path | None = None, quiet: bool = False) -> dict
     """
     import cvxpy as cp
 
-    from .plants.mass_spring import A_TRUE, B_TRUE, C_OUT, simulate
-    from .runner import build_controller, build_plant, control_problem
+    from ..plants.mass_spring import A_TRUE, B_TRUE, C_OUT, simulate
+    from ..runner import build_controller, build_plant, control_problem
     res: dict = {"host": platform.node(), "python": platform.python_version(), "when": datetime.now().isoformat()}
     # ---- SQP-ILC
     rc = _compose(["+experiment=sqp_ilc_msd", "runner.cache_dir=null"])
@@ -292,9 +292,10 @@ def _raeilc_nlp_bench(horizons=(50, 200), repeats: int = 5) -> dict:
     """Ch. 4's problem R at t = n_t - 1 - N from rest with the prior sets (101 knots): IPOPT through CasADi with the
     parametric lookup interpolant (MX, the default) against the hat basis (SX, expanded), warm-started from the
     first solution; build time (once per horizon) and solve time."""
-    from .controllers.raeilc import tube_constants
-    from .controllers.shrinking_tube_nlp import NLPConstants, ShrinkingTubeNLP
-    k = tube_constants(0.9, (0.15, 0.5), 2.5, 5.0, 0.001)
+    from ..controllers.raeilc import tube_constants
+    from ..controllers.shrinking_tube_nlp import NLPConstants, ShrinkingTubeNLP
+    from ..plants.cart_pendulum import CartPendulumModel
+    k = tube_constants(0.9, (0.15, 0.5), 2.5, 5.0, 0.001, model=CartPendulumModel.create())
     d = k.design
     nc = NLPConstants(P=d.P, c=d.c, b=k.bounds, u_max=5.0, w_d=k.w_d, knot_lo=-2.5, knot_hi=2.5, n_knots=101,
                       terminal_trace=float(np.trace(np.linalg.inv(d.P))) / 5)
@@ -303,7 +304,7 @@ def _raeilc_nlp_bench(horizons=(50, 200), repeats: int = 5) -> dict:
     for N in horizons:
         row = {}
         for interp in ("lookup", "hat"):
-            nlp = ShrinkingTubeNLP(nc, expand=interp == "hat", interp=interp)
+            nlp = ShrinkingTubeNLP(nc, CartPendulumModel.terms, expand=interp == "hat", interp=interp)
             nlp.solver(N)
             r = nlp.solve(N, np.zeros(3), cK, zK, 0.918, 100.0, np.zeros(N), np.zeros((N, 3)), np.zeros(N))
             ms = []
@@ -344,7 +345,7 @@ def run_methods_bench(steps: int = 60, out_dir: Path | None = None, quiet: bool 
     on the same states (the LC closed loop's), with variable/row counts; and the step time against N in {10, 20, 40}
     and n_theta in {1, 2, 3} (a linear plant family). The 12-state model is not tractable for these methods here
     (see docs/design-notes.md)."""
-    from .runner import build_controller, build_plant, control_problem, run_experiment
+    from ..runner import build_controller, build_plant, control_problem, run_experiment
     res: dict = {"host": platform.node(), "python": platform.python_version(), "when": datetime.now().isoformat(),
                  "steps": steps, "cases": []}
     import tempfile

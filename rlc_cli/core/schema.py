@@ -1,0 +1,96 @@
+"""What every config model shares: the pydantic base, positive numbers, weights, priors, solver settings.
+
+The config of each built-in plant, controller, uncertainty model and scenario lives beside its class (its `Config`
+attribute); `rlc_cli.config` assembles the run config from them through `rlc_cli.registry`.
+"""
+
+from __future__ import annotations
+
+from typing import Annotated, Any, Optional
+
+import numpy as np
+from pydantic import BaseModel, ConfigDict, Field, field_validator
+
+PosFloat = Annotated[float, Field(gt=0)]
+Matrix = list[list[float]]
+
+
+class Model(BaseModel):
+    """Every built-in config: unknown keys are errors, values are frozen after validation."""
+
+    model_config = ConfigDict(extra="forbid", frozen=True)
+
+
+def positive_definite(name: str, v: Optional[list]) -> Optional[list]:
+    """Q/R given as a diagonal (list of numbers) or a full matrix (list of lists); must be positive definite."""
+    if v is None:
+        return v
+    M = np.diag(v) if np.ndim(v) == 1 else np.asarray(v, float)
+    if M.ndim != 2 or M.shape[0] != M.shape[1]:
+        raise ValueError(f"{name} must be a diagonal list or a square matrix")
+    if not np.allclose(M, M.T) or np.linalg.eigvalsh(0.5 * (M + M.T)).min() <= 0:
+        raise ValueError(f"{name} must be symmetric positive definite")
+    return v
+
+
+class CostWeights(Model):
+    """Performance weights the runs are scored with (controllers default to them)."""
+
+    Q: list[Any] = [1.0, 0.3]
+    R: list[Any] = [0.4]
+
+    _q = field_validator("Q")(lambda v: positive_definite("Q", v))
+    _r = field_validator("R")(lambda v: positive_definite("R", v))
+
+
+def shape_of(v) -> tuple:
+    """The numpy shape of a (nested) list."""
+    return np.asarray(v, float).shape
+
+
+def load_target(path: str):
+    """The object a dotted path `pkg.module.Name` (or `pkg.module:Name`) names."""
+    import importlib
+    mod, _, attr = path.replace(":", ".").rpartition(".")
+    if not mod:
+        raise ValueError(f"_target_: {path!r} is not a dotted path pkg.module.Class")
+    try:
+        return getattr(importlib.import_module(mod), attr)
+    except (ImportError, AttributeError) as e:
+        raise ValueError(f"_target_: cannot import {path!r} ({type(e).__name__}: {e})") from None
+
+
+class Prior(Model):
+    """Theta_0 as a box (lower, upper) or as H theta <= h (its bounding box seeds the hypercube/box estimator)."""
+
+    lower: Optional[list[float]] = None
+    upper: Optional[list[float]] = None
+    H: Optional[list[list[float]]] = None
+    h: Optional[list[float]] = None
+
+    def box(self):
+        if self.lower is not None:
+            return np.asarray(self.lower, float), np.asarray(self.upper, float)
+        if self.H is not None:
+            from .polytope import Polytope
+            return Polytope(np.asarray(self.H, float), np.asarray(self.h, float)).bounding_box()
+        return None
+
+
+class SolverCfg(Model):
+    eps: Annotated[float, Field(gt=0, lt=1e-2)] = 1e-8
+    max_iter: Annotated[int, Field(ge=10)] = 200
+
+
+class MPCBase(Model):
+    """What the MPC controllers share: horizon, weights (None: the plant's), QP solver settings."""
+
+    description: str = ""
+    horizon: Annotated[int, Field(ge=1, le=500)] = 20
+    Q: Optional[list[Any]] = None  # None: the plant's cost weights
+    R: Optional[list[Any]] = None
+    solver: SolverCfg = SolverCfg()
+    carry_over: bool = True
+
+    _q = field_validator("Q")(lambda v: positive_definite("Q", v))
+    _r = field_validator("R")(lambda v: positive_definite("R", v))

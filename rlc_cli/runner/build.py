@@ -1,0 +1,200 @@
+"""Building a run: the scenario, the plant, what the controller may know (`ControlProblem`), the controller, and
+the checks that need the built plant (`preflight`, run before any directory exists). Every class comes from the
+registry; the plant's and the controller's optional capabilities are read here, once (`PlantView`,
+`ControllerView`), never probed in the step loop."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any, Callable
+
+import numpy as np
+
+from .. import registry
+from ..config import TUBE_CONTROLLERS, ConfigError, PluginCfg, RunConfig, load_target
+from ..core import contracts as C
+from ..core.contracts import BuildContext, ControlProblem
+from ..uncertainty.set_membership import resolve_shape
+from .design import block_spec, tube_design, weights
+
+
+def build_scenario(rc: RunConfig):
+    return registry.entry("scenario", rc.scenario.name).cls(rc.scenario)
+
+
+def build_plant(rc: RunConfig):
+    """(plant, scenario): a built-in plant from its class's `build`, a plugin plant as `cls(settings, scenario)`."""
+    scenario = build_scenario(rc)
+    if isinstance(rc.plant, PluginCfg):
+        return load_target(rc.plant.target)(rc.plant.settings(), scenario), scenario
+    return registry.entry("plant", rc.plant.name).cls.build(rc.plant, scenario, rc), scenario
+
+
+def control_problem(rc: RunConfig, plant) -> ControlProblem:
+    pr = plant.problem()
+    prior = getattr(rc.uncertainty, "prior", None)
+    box = prior.box() if prior is not None else None
+    if box is not None:
+        pr = ControlProblem(**{**pr.__dict__, "theta_lo": np.asarray(box[0], float),
+                               "theta_hi": np.asarray(box[1], float)})
+    n, m = pr.model.n, pr.model.m
+    if pr.Q is None or pr.R is None:
+        pr = ControlProblem(**{**pr.__dict__, "Q": np.eye(n) if pr.Q is None else pr.Q,
+                               "R": np.eye(m) if pr.R is None else pr.R})
+    return pr
+
+
+def controller_class(rc: RunConfig):
+    c = rc.controller
+    return load_target(c.target) if isinstance(c, PluginCfg) else registry.entry("controller", c.name).cls
+
+
+def build_controller(rc: RunConfig, plant, problem: ControlProblem, cache_dir: Path | None):
+    """(controller, tube design or None, design info). A class declaring `offline_design = "tube"` gets the cached
+    offline design in its `BuildContext`; a plugin class is built as `cls(problem, settings)` unless it declares a
+    `build` classmethod."""
+    c, cls = rc.controller, controller_class(rc)
+    if isinstance(c, PluginCfg) and not hasattr(cls, "build"):
+        return cls(problem, c.settings()), None, {}
+    cfg = c.settings() if isinstance(c, PluginCfg) else c
+    Q, R = weights(rc, problem)
+    design, info = None, {}
+    if getattr(cls, "offline_design", None) == "tube":
+        design, key, cached = tube_design(rc, problem, cache_dir, plant=plant)
+        info = {"hash": key, "cached": cached}
+    ctx = BuildContext(run=rc, Q=Q, R=R, design=design, truth=plant.theta_true)
+    return cls.build(problem, cfg, ctx), design, info
+
+
+def set_shape(rc: RunConfig, problem: ControlProblem) -> str:
+    return resolve_shape(rc.uncertainty.shape, problem.theta_lo, problem.theta_hi)
+
+
+def preflight(rc: RunConfig, pending: dict | None = None) -> list[str]:
+    """Checks that need the built plant (run by `rlc run` before Hydra creates any directory): the parameter
+    dimensions, theta*(0) in Theta_0 (plugin plants too), and for tube controllers the offline design (SDP, X0),
+    which is then cached for the run. Raises ConfigError naming the part that fails; returns warnings (a tube that
+    cannot be feasible near the reference at the prior: in a comparison sweep that is a result, not an error)."""
+    warnings: list[str] = []
+    from ..core.design import DesignError
+    try:
+        plant, _ = build_plant(rc)
+        problem = control_problem(rc, plant)
+    except (ValueError, TypeError) as e:
+        raise ConfigError(f"invalid config:\n  plant: {e}") from None
+    p = problem.model.p
+    if problem.theta_lo is None or problem.theta_lo.shape != (p,) or problem.theta_hi.shape != (p,):
+        raise ConfigError(f"invalid config:\n  uncertainty.prior: Theta_0 needs {p} bounds per side for "
+                          f"{rc.plant.name}")
+    from ..core.models import AffineModel
+    cls = controller_class(rc)
+    if not isinstance(problem.model, AffineModel) and getattr(cls, "needs_affine_model", False):
+        raise ConfigError(f"invalid config:\n  controller: {rc.controller.name} needs an affine-in-theta linear model; "
+                          f"the {rc.plant.name} plant gives x+ = x + F(x,u) + G(x,u) theta (use a controller for "
+                          "control-affine models, e.g. a plugin)")
+    widths = problem.theta_hi - problem.theta_lo
+    if rc.controller.name in TUBE_CONTROLLERS and set_shape(rc, problem) == "hypercube" and \
+            not np.allclose(widths, widths[0], rtol=1e-9):
+        raise ConfigError("invalid config:\n  uncertainty.shape: the hypercube set needs a prior with equal widths "
+                          f"(got {np.round(widths, 6).tolist()}): the tube design holds on Theta_0 only; use "
+                          "uncertainty.shape=box")
+    th = plant.theta_true(0.0)
+    if np.any(th < problem.theta_lo) or np.any(th > problem.theta_hi):
+        raise ConfigError(f"invalid config:\n  uncertainty.prior: Theta_0 does not contain the true theta "
+                          f"{np.round(th, 6).tolist()}")
+    # the homothetic family (HT, EHT with either beta, FT) is built on the enumerated vertices of X0
+    if getattr(cls, "needs_x0_vertices", False) and problem.model.n > 4:
+        raise ConfigError(f"invalid config:\n  controller: {rc.controller.name} needs the vertices of X0, "
+                          f"enumerated for n <= 4 states only (this model has {problem.model.n}: in 12 dimensions the "
+                          "vertex count explodes, spec B.2); use lambda_tube or robust_tube")
+    if rc.controller.name in TUBE_CONTROLLERS and rc.plant.name == "quadrotor" and rc.controller.lam == "auto" \
+            and getattr(rc.controller, "design", "sdp") == "sdp":
+        raise ConfigError(
+            "invalid config:\n  controller.lam: the SDP tube designs on the 12-state direct model are intractable "
+            "(measured: lambda = 0.9 gives a 70-facet X0 but w_bar = 0.36 and a stationary tube of 37 >> a_f = 0.83; "
+            "lambda <= 0.8 or >= 0.95 needs more than 200-400 facets), so lam=auto, which tries six rates, is "
+            "refused; use controller.design=block (the default), give one controller.lam to try it (bounded to "
+            "60 s), or fly plant=quadrotor_decoupled")
+    if rc.controller.name in TUBE_CONTROLLERS:
+        try:
+            block_spec(rc, plant)
+        except ValueError as e:
+            raise ConfigError(f"invalid config:\n  {e}") from None
+    if rc.controller.name in TUBE_CONTROLLERS and not hasattr(rc.controller, "target"):
+        cache = Path(rc.runner.cache_dir) if rc.runner.cache_dir else None
+        try:
+            d, _, _ = tube_design(rc, problem, cache, pending, plant)
+        except (DesignError, RuntimeError) as e:
+            hint = " (an LP failed numerically: check the scaling of the constraint bounds)" \
+                if "LP failed" in str(e) else ""
+            raise ConfigError(f"invalid config:\n  plant: the prestabilising/tube design for {rc.controller.name} "
+                              f"is infeasible: {e}{hint}") from None
+        if not d.s_stationary < d.a_f:
+            tip = "controller.lam=auto" if rc.controller.lam != "auto" else "a smaller W or prior, or wider bounds"
+            when = ("until learning shrinks the set" if rc.controller.adapt else
+                    "at any step near the reference (no learning: fallback inputs throughout)")
+            warnings.append(f"controller.lam: the stationary tube {d.s_stationary:.3g} does not fit the terminal set "
+                            f"(a_f = {d.a_f:.3g}) at the prior: {rc.controller.name} is infeasible {when}; the run "
+                            f"goes on and counts its infeasible QPs (try {tip})")
+    if rc.controller.name == "nominal_mpc" and not hasattr(rc.controller, "target"):
+        try:
+            build_controller(rc, plant, problem, None)
+        except (np.linalg.LinAlgError, ValueError) as e:
+            raise ConfigError(f"invalid config:\n  plant: nominal_mpc cannot be built for this model "
+                              f"({type(e).__name__}: {e}); is (A, B) stabilisable at the nominal theta?") from None
+    return warnings
+
+
+@dataclass(frozen=True)
+class PlantView:
+    """A plant's optional capabilities (core.contracts), resolved once: the loop calls these, never `hasattr`."""
+
+    plant: Any
+    state_names: tuple[str, ...]  # the truth's states (more than the model's when projected)
+    projected: bool
+    project: Callable
+    measure: Callable | None
+    stage_cost: Callable | None
+    terminal_cost: Callable | None
+    duration: Callable | None
+    audit_sets: Callable | None
+    force: Callable | None
+
+    @classmethod
+    def of(cls, plant, model_state_names) -> "PlantView":
+        proj = isinstance(plant, C.Projected)
+        cap = lambda proto, attr: getattr(plant, attr) if isinstance(plant, proto) else None  # noqa: E731
+        return cls(plant, tuple(plant.full_state_names) if proj else tuple(model_state_names), proj,
+                   plant.project if proj else (lambda x: x), cap(C.Measured, "measure"),
+                   cap(C.EconomicCost, "stage_cost"), cap(C.TerminalCost, "terminal_cost"),
+                   cap(C.VariablePeriod, "duration"), cap(C.SetAudit, "audit_sets"), cap(C.Forced, "force"))
+
+
+@dataclass(frozen=True)
+class ControllerView:
+    """A controller's optional capabilities (core.contracts), resolved once."""
+
+    ctl: Any
+    tube_horizon: int | None
+    extra_columns: dict[str, str]
+    multi_trial: bool
+    iteration_info: Callable[[], dict]
+    iteration_arrays: Callable[[], dict | None]
+    iteration_visuals: Callable[[], Any] | None
+    qp_size: list | None
+    design_info: dict | None
+
+    @classmethod
+    def of(cls, ctl) -> "ControllerView":
+        ex = ctl.extra_columns if isinstance(ctl, C.ExtraColumns) else None
+        ex = ({str(k): str(v) for k, v in ex.items()} if isinstance(ex, dict) else
+              {str(k): f"/controller/{k}" for k in (ex or ())})
+        qp = getattr(ctl, "qp", None)
+        size = (list(ctl.qp_size) if isinstance(ctl, C.QPSized) else list(qp.size) if hasattr(qp, "size") else None)
+        multi = bool(getattr(ctl, "multi_trial", False))  # SQP-ILC: several experiments per iteration
+        return cls(ctl, ctl.N if isinstance(ctl, C.TubeReporting) else None, ex, multi,
+                   ctl.iteration_info if isinstance(ctl, C.IterationReporting) else dict,
+                   ctl.iteration_arrays if isinstance(ctl, C.IterationArrays) else (lambda: None),
+                   ctl.iteration_visuals if isinstance(ctl, C.IterationVisuals) else None, size,
+                   ctl.design_info if isinstance(ctl, C.OwnDesign) else None)

@@ -1,0 +1,278 @@
+"""The run: open the run directory, build once, then iterations x steps of measure, decide, simulate, record.
+
+`run_experiment` does the work from a validated `RunConfig` and a run directory (tests and benchmarks call it without
+Hydra). Every optional capability of the plant and the controller was resolved when the run was built
+(`build.PlantView`, `build.ControllerView`); the loop below only calls them.
+"""
+
+from __future__ import annotations
+
+import sys
+import time
+import traceback
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+
+from ..config import RunConfig
+from ..core.contracts import ControlProblem, IterationTrace
+from ..sinks.record import StepColumns, StepRecord
+from .build import ControllerView, PlantView, build_controller, build_plant, control_problem
+from .recorders import Parquet, Recorder, Recording
+from .rundir import RunDir, initial_meta, now
+
+MAX_TRIALS = 1000  # experiments one iteration may ask for (SQP-ILC restoration line search: <= 51)
+
+
+@dataclass
+class Run:
+    """Everything a run is built from, once."""
+
+    rc: RunConfig
+    rd: RunDir
+    meta: dict
+    plant: PlantView
+    scenario: object
+    problem: ControlProblem
+    ctl: ControllerView
+    design: object
+    columns: StepColumns
+    recorders: list[Recorder] = field(default_factory=list)
+    trace: list | None = None
+
+    @property
+    def run_id(self) -> str:
+        return self.meta["run_id"]
+
+    @property
+    def model_state_names(self) -> tuple[str, ...]:
+        return tuple(self.problem.model.state_names)
+
+    @property
+    def properties(self) -> dict:
+        rc = self.rc
+        return {"controller": rc.controller.name, "plant": rc.plant.name, "scenario": rc.scenario.name,
+                "seed": rc.seed}
+
+
+@dataclass
+class _State:
+    """The simulation's state carried across steps and iterations."""
+
+    x: np.ndarray
+    x_prev: np.ndarray
+    t_run: float = 0.0
+    gstep: int = -1
+
+
+def run_experiment(rc: RunConfig, run_dir: Path, hydra_meta: dict | None = None, quiet: bool = False,
+                   trace: list | None = None, resume: bool = False) -> dict:
+    """One run into `run_dir`. `trace`, if given, receives every per-step row as it is logged (tests).
+
+    `resume=True` finishes an interrupted run in place: iterations whose parquet exists are replayed (simulated
+    again without being written, so the controller's learned state is restored, and checked against the files),
+    the remaining ones are run and logged, the recording is continued and merged, meta.json says COMPLETED."""
+    rd = RunDir(run_dir)
+    rd.path.mkdir(parents=True, exist_ok=True)
+    started = time.time()
+    meta = initial_meta(rc, rd, hydra_meta, resume)
+    rd.write_meta(meta)
+    run = None
+    try:
+        run = _build(rc, rd, meta, quiet, trace, resume)
+        summary = _loop(run, rd.finished_iterations() if resume else 0, quiet)
+        meta.update(status="COMPLETED", end=now(), duration_s=round(time.time() - started, 3))
+        rd.write_meta(meta)
+        return summary
+    except KeyboardInterrupt:
+        meta.update(status="INTERRUPTED", end=now(), duration_s=round(time.time() - started, 3))
+        rd.write_meta(meta)
+        raise
+    except BaseException as e:
+        meta.update(status="FAILED", end=now(), duration_s=round(time.time() - started, 3),
+                    error=f"{type(e).__name__}: {e}", traceback=traceback.format_exc()[-4000:])
+        rd.write_meta(meta)
+        raise
+    finally:
+        for r in (run.recorders if run is not None else []):
+            try:
+                r.close()
+            except Exception:  # noqa: BLE001 - closing must not mask the run's own error
+                pass
+
+
+def _build(rc: RunConfig, rd: RunDir, meta: dict, quiet: bool, trace, resume: bool) -> Run:
+    plant, scenario = build_plant(rc)
+    problem = control_problem(rc, plant)
+    t0 = time.perf_counter()
+    ctl, design, design_info = build_controller(rc, plant, problem, Path(rc.runner.cache_dir)
+                                                if rc.runner.cache_dir else None)
+    build_s = round(time.perf_counter() - t0, 4)
+    cv = ControllerView.of(ctl)
+    if design is not None:
+        rd.write_json(RunDir.DESIGN, {**design.to_json(), **design_info, "build_s": build_s})
+    elif cv.design_info:  # a controller's own offline design (e.g. the ch. 4 LMI)
+        rd.write_json(RunDir.DESIGN, {**cv.design_info, "build_s": build_s})
+    mod = problem.model
+    pv = PlantView.of(plant, mod.state_names)
+    columns = StepColumns(pv.state_names, tuple(mod.input_names), tuple(mod.param_names), tuple(mod.state_names),
+                          tuple(mod.state_names) if pv.projected else None, cv.tube_horizon,
+                          tuple(cv.extra_columns), cv.multi_trial)
+    run = Run(rc, rd, meta, pv, scenario, problem, cv, design, columns, trace=trace)
+    if rc.logging.parquet:
+        run.recorders.append(Parquet(rd, run.run_id, columns, {"controller": rc.controller.name,
+                                                                "plant": rc.plant.name, "seed": rc.seed}))
+    if rc.logging.rerun:
+        run.recorders.append(Recording(run, resume))
+    return run
+
+
+def _loop(run: Run, done: int, quiet: bool) -> dict:
+    """Every iteration; iterations below `done` are on disk already (resume): replayed, checked, not logged."""
+    from ..analysis.metrics import run_summary
+    rc, pv = run.rc, run.plant
+    state = _State(pv.plant.initial_state(), pv.plant.initial_state())
+    iters, all_rows = [], []
+    progress = _progress(rc, quiet)
+    try:
+        for it in range(rc.runner.iterations):
+            rows, isum = _iteration(run, it, state, replay=it < done, progress=progress)
+            iters.append(isum)
+            all_rows.extend(rows)
+            run.meta.update(iterations_done=it + 1, **({} if it < done else {"heartbeat": now()}))
+            if it >= done:
+                run.rd.write_meta(run.meta)
+    finally:
+        if progress:
+            progress[0].stop()
+    summary = run_summary(all_rows, iters, run.problem.model.param_names, run.problem, run.design, run.ctl.qp_size,
+                          rc, changes=run.scenario.changes())
+    run.rd.write_json(RunDir.SUMMARY, summary)
+    for r in run.recorders:
+        r.finish(run, summary, all_rows[-1], state.gstep)
+    return summary
+
+
+def _iteration(run: Run, it: int, st: _State, replay: bool, progress) -> tuple[list[dict], dict]:
+    """One iteration: trials of `steps` steps until the controller asks for no more, then its summary."""
+    rc, pv, ctl = run.rc, run.plant, run.ctl.ctl
+    steps, dt, rng, rows = rc.runner.steps, run.problem.model.dt, np.random.default_rng([rc.seed, it]), []
+    for trial in range(MAX_TRIALS):
+        if it == 0 or rc.runner.reset == "reset":
+            st.x = pv.plant.initial_state()
+            st.x_prev, st.t_run = st.x.copy(), 0.0
+        ctl.reset(st.x.copy(), it)
+        xs, us, costs = [st.x.copy()], [], []
+        t_base = 0.0 if rc.runner.reset == "reset" else it * steps * dt
+        for k in range(steps):
+            t = st.t_run if pv.duration is not None else t_base + k * dt
+            rec = _step(run, it, k, trial, t, st, rng, dt)
+            row = run.columns.row(run.run_id, rec)
+            for r in ([] if replay else run.recorders):
+                r.step(rec, row)
+            rows.append(row)
+            if run.trace is not None:
+                run.trace.append(row)
+            if pv.projected:
+                xs[-1] = rec.y.copy()  # the controller's trace holds what it measured
+            xs.append(rec.x_next_model)
+            us.append(rec.u.copy())
+            costs.append(rec.stage_cost)
+            if progress:
+                progress[0].advance(progress[1])
+        if not ctl.end_iteration(IterationTrace(it, np.array(xs), np.array(us), np.array(costs))):
+            break
+        if not run.ctl.multi_trial or rc.runner.reset != "reset":
+            raise RuntimeError(f"{rc.controller.name} asked for another trial in iteration {it}, which needs "
+                               "runner.reset=reset and a controller declaring multi_trial")
+    else:
+        raise RuntimeError(f"{rc.controller.name}: more than {MAX_TRIALS} trials in iteration {it}")
+    return rows, _end_iteration(run, it, rows, st.x, replay)
+
+
+def _step(run: Run, it: int, k: int, trial: int, t: float, st: _State, rng, dt: float) -> StepRecord:
+    """Measure, decide, simulate; the record of the step (the state advances in `st`)."""
+    pv, problem = run.plant, run.problem
+    st.gstep += 1
+    x = st.x
+    th_true = pv.plant.theta_true(t)
+    xc = pv.project(x)  # the truth in the controller's coordinates
+    y = pv.measure(x, rng) if pv.measure is not None else xc
+    dec = run.ctl.ctl.step(k, y)
+    u = np.asarray(dec.u, float)
+    u_app = pv.plant.saturate(u)
+    info = {"solved": True, "status": "ok", "solve_ms": 0.0, "iterations": 0, "objective": float("nan"),
+            "theta_hat": 0.5 * (problem.theta_lo + problem.theta_hi), "theta_lo": problem.theta_lo,
+            "theta_hi": problem.theta_hi, **dec.info}
+    margins = problem.constraints.margins(xc, u)  # the controller's decision is audited, not the actuator's clip
+    stage = float(pv.stage_cost(x, u_app, st.x_prev, t)) if pv.stage_cost is not None else \
+        _tracking_cost(problem, xc, u_app, th_true)
+    x_next, w = pv.plant.simulate(x, u, t, rng)
+    rec = StepRecord(it, k, t, trial, x, y, u, u_app, w, th_true, info, stage, margins, xc, st.gstep,
+                     pv.force(t) if pv.force is not None else None, run.scenario.events(t - dt, t))
+    rec.x_next_model = pv.project(x_next) if pv.projected else x_next.copy()
+    st.x_prev, st.x = x, x_next
+    st.t_run += float(pv.duration(u_app)) if pv.duration is not None else dt
+    return rec
+
+
+def _tracking_cost(problem: ControlProblem, xc, u_app, th_true) -> float:
+    """(x - x_ref)' Q (x - x_ref) + (u - u_ss(theta*))' R (u - u_ss(theta*)); a control-affine model has no u_ss, its
+    input itself is penalised."""
+    mod = problem.model
+    uss = mod.steady_input(th_true, problem.x_ref) if hasattr(mod, "steady_input") else np.zeros(mod.m)
+    dx, du = xc - problem.x_ref, u_app - uss
+    return float(dx @ problem.Q @ dx + du @ problem.R @ du)
+
+
+def _end_iteration(run: Run, it: int, rows: list[dict], x_end, replay: bool) -> dict:
+    """The iteration's summary row; written by every recorder, or checked against the files when replayed."""
+    from ..analysis.metrics import iteration_summary
+    pv, cv = run.plant, run.ctl
+    isum = iteration_summary(rows, run.problem.model.param_names)
+    if pv.terminal_cost is not None:  # V_f(x_{n_t - 1}) of an economic batch cost (4.5)
+        isum["terminal_cost"] = float(pv.terminal_cost(x_end))
+        isum["cost"] += isum["terminal_cost"]
+        isum.update({f"x_final_{s}": float(x_end[i]) for i, s in enumerate(pv.state_names)})
+    if cv.multi_trial:
+        isum["trials"] = int(rows[-1]["trial"]) + 1
+    for key, val in cv.iteration_info().items():
+        isum[key if key not in isum else f"ctl_{key}"] = val
+    arrays = cv.iteration_arrays()  # e.g. learned sets
+    if arrays and pv.audit_sets is not None:
+        isum["set_audit_margin"] = pv.audit_sets(arrays)  # the truth checked against them (plant side)
+    if replay:
+        _check_replay(run.rd, it, rows, pv.state_names, run.problem.model.input_names)
+        for r in run.recorders:
+            r.replayed(isum)
+    else:
+        for r in run.recorders:
+            r.iteration(it, isum, arrays, cv.iteration_visuals)
+    return isum
+
+
+def _check_replay(rd: RunDir, it: int, rows: list[dict], sn, un) -> None:
+    """A replayed iteration must reproduce its parquet (else the code, config or environment changed)."""
+    import pyarrow.parquet as pq
+    t = pq.read_table(rd.step_file(it)).to_pydict()
+    if len(t["step"]) != len(rows):
+        raise RuntimeError(f"resume: iteration {it} on disk has {len(t['step'])} steps, the config {len(rows)}")
+    for col in [f"x_{s}" for s in sn] + [f"u_{s}" for s in un]:
+        dev = float(np.max(np.abs(np.asarray(t[col]) - np.array([r[col] for r in rows]))))
+        if dev > 1e-9:
+            raise RuntimeError(f"resume: replaying iteration {it} does not reproduce its parquet ({col} differs by "
+                               f"{dev:.3g}); the code, the config or the environment changed since the run started")
+
+
+def _progress(rc: RunConfig, quiet: bool):
+    """(rich Progress, task) for a long run in a terminal, else None."""
+    mode = rc.runner.progress
+    total = rc.runner.iterations * rc.runner.steps
+    if quiet or mode == "never" or (mode == "auto" and (not sys.stdout.isatty() or total < 500)):
+        return None
+    from rich.progress import BarColumn, MofNCompleteColumn, Progress, TimeRemainingColumn
+    p = Progress("[progress.description]{task.description}", BarColumn(), MofNCompleteColumn(),
+                 TimeRemainingColumn(), transient=True)
+    p.start()
+    return p, p.add_task(rc.controller.name, total=total)

@@ -1,0 +1,154 @@
+"""The sinks of a run as a list of recorders: each gets every step record, every finished iteration and the end of
+the run. `Parquet` writes steps/ and iterations.parquet, `Recording` the Rerun recording (sinks/)."""
+
+from __future__ import annotations
+
+import os
+
+import numpy as np
+
+from ..sinks.record import StepColumns, StepRecord
+from .rundir import RunDir
+
+
+class Recorder:
+    """Does nothing; recorders override what they record."""
+
+    def step(self, rec: StepRecord, row: dict) -> None: ...
+
+    def iteration(self, it: int, isum: dict, arrays: dict | None, visuals) -> None: ...
+
+    def replayed(self, isum: dict) -> None: ...
+
+    def finish(self, run, summary: dict, last: dict, gstep: int) -> None: ...
+
+    def close(self) -> None: ...
+
+
+class Parquet(Recorder):
+    def __init__(self, rd: RunDir, run_id: str, columns: StepColumns, props: dict):
+        from ..sinks.parquet import ParquetSink
+        self.sink = ParquetSink(rd.path, run_id, columns.schema(), props)
+        self.replays = 0
+
+    def step(self, rec, row):
+        self.sink.step(row)
+
+    def iteration(self, it, isum, arrays, visuals):
+        self.sink.end_iteration(it, isum)
+        if arrays:
+            self.sink.iteration_arrays(it, arrays)
+
+    def replayed(self, isum):
+        self.sink.add_summary(isum)
+        self.replays += 1
+
+    def finish(self, run, summary, last, gstep):
+        if self.replays:
+            self.sink.write_iterations()  # a resumed run: the table covers the replayed iterations too
+
+
+class Recording(Recorder):
+    """The Rerun recording; on resume the earlier segment is kept aside and merged with the new one at the end."""
+
+    def __init__(self, run, resume: bool):
+        from ..sinks.rerun import RerunSink
+        from ..sinks.rrd import merge_recordings
+        rd, rc, problem, pv = run.rd, run.rc, run.problem, run.plant
+        self.merge, self.prev = merge_recordings, rd.recording_before_resume
+        if resume and rd.recording.is_file():
+            if self.prev.is_file():  # an earlier resume failed before merging: keep both of its segments
+                merge_recordings([self.prev, rd.recording], self.prev)
+            else:
+                os.replace(rd.recording, self.prev)  # continued below in a new segment; merged at the end
+        sn, plant = run.model_state_names, pv.plant
+        lo, hi = problem.x_bounds
+        self.sink = RerunSink(
+            rd.recording, run.run_id, sn, problem.model.input_names, problem.model.param_names, (lo, hi),
+            problem.u_bounds, problem.x_ref, run.properties, log_horizon=rc.logging.rerun_horizon,
+            pose=getattr(plant, "pose", None), tube_every=rc.logging.rerun_tube_every,
+            extra_paths=run.ctl.extra_columns, rotors=getattr(plant, "rotors", None),
+            full_state_names=pv.state_names if pv.projected else None,
+            pred_axes={ax: sn.index(nm) for ax, nm in enumerate(("x", "y", "z")) if nm in sn} or None,
+            tube_support=_tube_support(run.design, sn), tube_plane=_tube_plane(rc, run.design, sn),
+            scene=getattr(plant, "scene", None))
+        self._start(run, sn, lo, hi)
+
+    def _start(self, run, sn, lo, hi):
+        s, rc, d = self.sink, run.rc, run.design
+        if hasattr(run.plant.plant, "pose"):
+            iz = sn.index("z") if "z" in sn else 0  # the altitude: the reference point and the limit lines
+            s.static_world(float(run.problem.x_ref[iz]), float(lo[iz]), float(hi[iz]))
+        s.set_time(0, 0, 0.0)
+        if hasattr(run.plant.plant, "truth_visuals"):
+            s.visuals(run.plant.plant.truth_visuals())
+        s.event(f"run {run.run_id}: {rc.controller.name} on {rc.plant.name}, scenario {rc.scenario.name}")
+        if d is not None and d.s_stationary >= d.a_f:
+            s.event(f"stationary tube {d.s_stationary:.3f} >= terminal scaling a_f {d.a_f:.3f} at the prior: the tube "
+                    "MPC is infeasible near the reference until learning shrinks the set (fallback inputs meanwhile, "
+                    "counted as infeasible)", "ERROR")
+        if d is not None and np.isfinite(d.terminal_lhs) and not d.terminal_invariant:
+            s.event(f"terminal set not invariant at the prior (bound {d.terminal_lhs:.3f} > a_f {d.a_f:.3f}); "
+                    f"invariant once eta <= {d.eta_invariant:.4g}", "WARN")
+
+    def step(self, rec, row):
+        s, it, k = self.sink, rec.iteration, rec.step
+        s.set_time(it, rec.gstep, rec.t)
+        s.step(row, rec.x_model, rec.u, rec.info, x_full=rec.x, wind=rec.wind)
+        if not row["solved"]:
+            s.event(f"QP {row['solver_status']} at iteration {it} step {k}; fallback input", "WARN")
+        if not row["in_set"]:
+            s.event(f"theta_true left Theta_k at iteration {it} step {k}", "ERROR")
+        if row["sme_infeasible"]:
+            lo, hi = rec.info["theta_lo"], rec.info["theta_hi"]
+            what = (f"reinflated to [{', '.join(f'{v:.4g}' for v in lo)}] .. [{', '.join(f'{v:.4g}' for v in hi)}]"
+                    if rec.info.get("sme_reinflated") else "set kept")
+            s.event(f"breach: set-membership update infeasible at iteration {it} step {k}, the data falsify Theta_k "
+                    f"({what})", "ERROR")
+        for ev in rec.events:
+            s.event(ev, "WARN")
+
+    def iteration(self, it, isum, arrays, visuals):
+        self.sink.iteration_summary(isum)
+        if visuals is not None:
+            self.sink.visuals(visuals())
+        self.sink.end_iteration()
+
+    def finish(self, run, summary, last, gstep):
+        self.sink.set_time(int(last["iteration"]), gstep, float(last["t"]))
+        self.sink.event(f"run finished: cost {summary['total_cost']:.4g}, violations {summary['violations']}")
+        if self.prev.is_file():
+            self.close()
+            run.meta["recording_merge"] = self.merge([self.prev, run.rd.recording], run.rd.recording)
+
+    def close(self):
+        if self.sink is not None:
+            self.sink.close()
+            self.sink = None
+
+
+def _tube_plane(rc, design, state_names):
+    """`logging.tube_states`: (indices of the two states, the X0 vertices projected on them) for drawing the planned
+    cross-sections x_l + s_l X0 as polygons; None without the option or without X0 vertices."""
+    names = rc.logging.tube_states
+    if not names or design is None or design.vertices is None or len(design.vertices) == 0:
+        return None
+    from scipy.spatial import ConvexHull
+    idx = [state_names.index(nm) for nm in names]
+    P = np.asarray(design.vertices, float)[:, idx]
+    hull = ConvexHull(P)
+    return idx, P[hull.vertices]
+
+
+def _tube_support(design, state_names) -> dict:
+    """Support of X0 below/above along the position states (x, y, z) for drawing tube cross-sections."""
+    if design is None:
+        return {}
+    idx = [i for i, nm in enumerate(state_names) if nm in ("x", "y", "z")]
+    if design.vertices is not None and len(design.vertices):
+        V = np.asarray(design.vertices, float)
+        return {i: (float(np.max(-V[:, i])), float(np.max(V[:, i]))) for i in idx}
+    from ..core.polytope import Polytope  # no vertices (n > 4): two LPs per position state
+    X0 = Polytope(design.H_x, np.ones(design.H_x.shape[0]))
+    E = np.eye(design.H_x.shape[1])
+    return {i: (float(X0.support(-E[i])), float(X0.support(E[i]))) for i in idx}

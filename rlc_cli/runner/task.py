@@ -1,0 +1,45 @@
+"""The Hydra task of `rlc run` (the CLI rewrites argv and calls `hydra_entry`) and the run-directory naming."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import hydra
+from omegaconf import DictConfig, OmegaConf
+
+from ..config import validate
+from .loop import run_experiment
+
+
+def dir_suffix(overrides: str, limit: int = 120) -> str:
+    """Run directory names: "<time>_<overrides>", just "<time>" without overrides. "/" (nested groups, paths)
+    becomes "-"; names past `limit` characters are cut and end in a hash of the whole (filenames stop at 255 bytes;
+    the full overrides are in .hydra/overrides.yaml and meta.json)."""
+    if not overrides:
+        return ""
+    s = str(overrides).replace("/", "-")
+    if len(s) > limit:
+        import hashlib
+        s = s[:limit - 10] + "--" + hashlib.sha1(s.encode()).hexdigest()[:8]
+    return f"_{s}"
+
+
+if not OmegaConf.has_resolver("rlc_suffix"):
+    OmegaConf.register_new_resolver("rlc_suffix", dir_suffix)
+
+
+@hydra.main(version_base="1.3", config_path=None, config_name="config")
+def hydra_entry(cfg: DictConfig) -> float:
+    from hydra.core.hydra_config import HydraConfig
+    data = OmegaConf.to_container(cfg, resolve=True, throw_on_missing=True)
+    rc = validate(data)
+    hc = HydraConfig.get()
+    run_dir = Path(hc.runtime.output_dir)
+    hmeta = {"overrides": list(hc.overrides.task), "choices": {k: v for k, v in hc.runtime.choices.items()
+                                                               if not k.startswith("hydra/")},
+             "job_num": hc.job.get("num"), "mode": str(hc.mode).split(".")[-1]}
+    summary = run_experiment(rc, run_dir, hmeta)
+    if rc.logging.print_summary:
+        from ..analysis.metrics import print_summary
+        print_summary(run_dir, summary)
+    return float(summary["total_cost"])
