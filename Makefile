@@ -21,11 +21,11 @@ install: $(STAMP)
 run: install            ## the default experiment
 	$(BIN)/rlc run
 
-test: install           ## the default (fast) suite
-	$(BIN)/python -m pytest -q
+test: install           ## the default (fast) suite, on every core (independent tests, grouped by module)
+	$(BIN)/python -m pytest -q -n auto --dist loadscope
 
 test-slow: install      ## long reproduction runs
-	$(BIN)/python -m pytest -q -m slow
+	$(BIN)/python -m pytest -q -m slow -n auto --dist loadscope
 
 bench: install          ## per-step timings, ratios against a baseline measured in the same run
 	$(BIN)/python benchmarks/bench_step.py
@@ -34,8 +34,9 @@ bench: install          ## per-step timings, ratios against a baseline measured 
 	$(BIN)/python benchmarks/bench_learning.py
 	$(BIN)/python benchmarks/bench_methods.py
 
-lint: install
+lint: install           ## style, and the architecture's import contracts (pyproject.toml)
 	$(BIN)/python -m ruff check rlc_cli tests benchmarks
+	$(BIN)/lint-imports
 
 clean:
 	rm -rf $(VENV) .pytest_cache

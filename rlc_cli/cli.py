@@ -1,4 +1,4 @@
-"""`rlc`: the command line. `rlc run` hands its raw tokens to a `@hydra.main` task (shared/notes/ecosystem.md).
+"""`rlc`: the command line. `rlc run` hands its raw tokens to a `@hydra.main` task.
 
 Before Hydra runs (and so before any run directory exists) every job of the command line is composed with the
 Compose API and validated with pydantic; a typo, a bad value or an impossible combination exits with code 2 and a

@@ -17,6 +17,6 @@ def rc_factory(tmp_path):
 
 @pytest.fixture
 def constants():
-    """The thesis author's flight-code constants (a copy of shared/data/rampc_code_constants.json, numbers only)."""
+    """The thesis author's flight-code constants (tests/data/rampc_code_constants.json, numbers only)."""
     import json
     return json.loads((ROOT / "tests" / "data" / "rampc_code_constants.json").read_text())

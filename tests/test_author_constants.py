@@ -70,7 +70,7 @@ def test_lyapunov_full_state(constants):
     for t in THETA_VERTS:
         Acl = A0 + (B0 + t * B[0]) @ K
         worst = max(worst, np.linalg.eigvalsh(D.lyapunov_residual(Acl, P, Q, K, R)).max())
-    assert worst < 0  # spec: max eigenvalue about -0.31
+    assert worst < 0  # max eigenvalue about -0.31
     assert worst == pytest.approx(-0.31, abs=0.02)
 
 
@@ -95,12 +95,12 @@ def test_kohler_constants(constants):
     rho = X0.support_rows(H @ (mod.A_of([tb]) + mod.B_of([tb]) @ K)).max()
     assert rho == pytest.approx(0.600, abs=5e-4)
     assert D.parametric_lipschitz(H, mod, K) == pytest.approx(0.0296, abs=5e-5)
-    assert X0.vertices().shape[0] == 10  # spec B.2: 10 facets, 10 vertices
+    assert X0.vertices().shape[0] == 10  # the code's X0: 10 facets, 10 vertices
 
 
 def test_qp_size_matches_flight_code_layout(constants):
     """With the code's X0 (10 facets) and one tube row per facet and vertex, our LC QP has the flight code's
-    125 x 615 layout (spec H item 8); the default merges parallel tube rows (exact) to 125 x 255."""
+    125 x 615 layout; the default merges parallel tube rows (exact) to 125 x 255."""
     from types import SimpleNamespace as NS
 
     from rlc_cli.core.contracts import ControlProblem

@@ -52,7 +52,8 @@ def test_csv_values_are_recomputed_from_the_parquet(sweep):
     assert t.loc["nominal_mpc (oracle)", "cost_ratio"] == pytest.approx(1.0)
     assert np.isnan(t.loc["nominal_mpc", "tube_size"]) and t.loc["lambda_tube", "tube_size"] > 0
     assert t.loc["lambda_tube", "set_width"] < t.loc["robust_tube", "set_width"]  # learning shrinks the set
-    # conservatism (spec C.5): the exact homothetic tube is the tightest of the homothetic family, LC the loosest
+    # conservatism (docs/design-notes.md, "The RAMPC family"): the exact homothetic tube is the tightest of the
+    # homothetic family, LC the loosest
     assert t.loc["homothetic_tube", "tube_size"] <= t.loc["efficient_homothetic", "tube_size"] + 1e-9
     assert t.loc["efficient_homothetic", "tube_size"] <= t.loc["lambda_tube", "tube_size"] + 1e-9
 

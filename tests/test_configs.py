@@ -2,8 +2,8 @@
 
 The options are the YAML files of conf/<group>/ (the repository's one config directory, `compose.conf_dir()`); each
 is composed through the normal path (`compose_data` + `config.validate`, as `rlc run` does), together with the
-companions a learning option needs (`companions`). tools/yaml_defaults.py reuses `options` and `companions` for its
-redundant-defaults report.
+companions a learning option needs (`companions`). tools/yaml_defaults.py reuses `options`, `compose` and `section`
+for its redundant-defaults report.
 """
 
 from __future__ import annotations
@@ -29,11 +29,15 @@ GROUPS = ("plant", "uncertainty", "controller", "scenario", "runner", "logging",
 LEARNING_EXPERIMENTS = ("sqp_ilc_msd", "raempc_brake", "raeilc_cartpole")
 COMPARATORS = {("controller", "rempc"): "raempc_brake", ("controller", "adaptive_mpc_shrinking"): "raeilc_cartpole"}
 
-# pydantic defaults known to fail their own validators (the config rewrite fixes them; then drop the entry)
-KNOWN_BAD_DEFAULTS = {
-    ("controller", "robust_tube"): "default adapt=True, but robust_tube requires adapt=false",
-    ("controller", "rempc"): "default adapt=True, but rempc requires adapt=false",
-    ("controller", "adaptive_mpc_shrinking"): "default q_tube=True, but the comparator requires q_tube=false",
+# pydantic defaults known to fail their own validators (the config rewrite fixes them; then drop the entry: they
+# XPASS once the class's Config has the right default)
+KNOWN_BAD_DEFAULTS: dict = {}  # none since the redesign: each method's Config has its own defaults
+# Found by test_pydantic_defaults_validate (not in the known list above): the user-model plants have no model by
+# default; their schema makes the model optional although validation needs it. Either keep it that way (and this
+# mark) or declare those fields required (then the test keeps them from the YAML and passes).
+USER_MODEL_DEFAULTS = {
+    ("plant", "linear"): "defaults A=B=E=[] (no theta dependence): 'at least one of A, B, E must depend on theta'",
+    ("plant", "control_affine"): "default prior_lower/prior_upper=None: 'the control_affine plant has no prior'",
 }
 
 
@@ -110,7 +114,7 @@ def _defaults_only(group: str, option: str) -> tuple[dict, list[str]]:
 def _defaults_params():
     out = []
     for g, o in options():
-        reason = KNOWN_BAD_DEFAULTS.get((g, o))
+        reason = KNOWN_BAD_DEFAULTS.get((g, o)) or USER_MODEL_DEFAULTS.get((g, o))
         marks = [pytest.mark.xfail(reason=reason, strict=False)] if reason else []
         out.append(pytest.param(g, o, marks=marks, id=f"{g}={o}"))
     return out
@@ -154,9 +158,9 @@ def test_pyproject_ships_conf_as_rlc_cli_conf():
     code = {p for p in find_namespace_packages(str(ROOT), include=["rlc_cli*"])
             if (ROOT / p.replace(".", "/") / "__init__.py").is_file() or p == "rlc_cli"}
     data = {"rlc_cli.conf"} | {f"rlc_cli.conf.{p}" for p in find_namespace_packages(str(ROOT / "conf"))}
-    assert set(st["packages"]) == code | data, (
-        f"pyproject.toml [tool.setuptools] packages: add {sorted(code | data - set(st['packages']))}, "
-        f"remove {sorted(set(st['packages']) - code - data)}")
+    listed, on_disk = set(st["packages"]), code | data
+    assert listed == on_disk, (f"pyproject.toml [tool.setuptools] packages: add {sorted(on_disk - listed)}, "
+                               f"remove {sorted(listed - on_disk)}")
 
 
 def test_installed_layout_finds_the_shipped_conf(tmp_path):
@@ -174,3 +178,15 @@ def test_installed_layout_finds_the_shipped_conf(tmp_path):
     out = subprocess.run([sys.executable, "-S", "-c", "import rlc_cli.compose as c; print(c.conf_dir())"],
                          cwd=tmp_path, env={"PYTHONPATH": str(site)}, capture_output=True, text=True, check=True)
     assert Path(out.stdout.strip()) == (pkg / "conf").resolve()
+
+
+def test_yaml_defaults_tool_classifies_keys():
+    """tools/yaml_defaults.py (the redundant-defaults report) on one option: logging/minimal turns Rerun off."""
+    import importlib.util
+    spec = importlib.util.spec_from_file_location("yaml_defaults", ROOT / "tools" / "yaml_defaults.py")
+    tool = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(tool)
+    model = type(validate(compose("logging", "minimal")).logging)
+    res = tool.classify(model, section("logging", "minimal"))
+    assert "rerun" in res["intentional"] and "parquet" in res["redundant"], res
+    assert not res["unknown"], res

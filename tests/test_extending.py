@@ -256,3 +256,70 @@ def test_extra_constraint_rows_without_input_terms(proj):
     assert r.exit_code == 0, r.output
     s = json.loads(next(proj.glob("runs/2*/*/summary.json")).read_text())
     assert s["violations"] == 0 and s["infeasible"] == 0
+
+
+HOLD_LAST = '''
+from __future__ import annotations
+
+from typing import Literal
+
+import numpy as np
+
+from ..core.contracts import BuildContext, ControlProblem, Decision
+from ..core.schema import Model
+
+
+class HoldLastCfg(Model):
+    name: Literal["hold_last"] = "hold_last"
+    description: str = ""
+    gain: float = 0.5
+
+
+class HoldLast:
+    name = "hold_last"
+    Config = HoldLastCfg
+
+    @classmethod
+    def build(cls, problem: ControlProblem, cfg: HoldLastCfg, ctx: BuildContext):
+        return cls(problem, cfg)
+
+    def __init__(self, problem, cfg):
+        self.problem, self.gain = problem, cfg.gain
+        self.uss = problem.model.steady_input(0.5 * (problem.theta_lo + problem.theta_hi), problem.x_ref)
+
+    def reset(self, x0, iteration):
+        pass
+
+    def step(self, k, x):
+        u = self.uss - self.gain * (x[0] - self.problem.x_ref[0])
+        return Decision(u=np.clip(u, *self.problem.u_bounds))
+
+    def end_iteration(self, trace):
+        pass
+'''
+
+
+def test_a_builtin_controller_is_two_files(tmp_path):
+    """docs/extending.md section 0: a new built-in is its module and its YAML, nothing else (a copy of the package)."""
+    import shutil
+    root = Path(__file__).resolve().parents[1]
+    shutil.copytree(root / "rlc_cli", tmp_path / "rlc_cli", ignore=shutil.ignore_patterns("__pycache__"))
+    shutil.copytree(root / "conf", tmp_path / "conf")
+    shutil.copy(root / "pyproject.toml", tmp_path / "pyproject.toml")
+    (tmp_path / "rlc_cli" / "controllers" / "hold_last.py").write_text(HOLD_LAST)
+    yaml = 'name: hold_last\ndescription: "a toy"\ngain: 0.5\n'
+    (tmp_path / "conf" / "controller" / "hold_last.yaml").write_text(yaml)
+    env = {**os.environ, "PYTHONPATH": str(tmp_path)}
+    env.pop("RLC_CONF_DIR", None)
+
+    def rlc(*args):
+        return subprocess.run([sys.executable, "-m", "rlc_cli.cli", *args], cwd=tmp_path, env=env,
+                              capture_output=True, text=True, timeout=300)
+    out = rlc("run", "controller=hold_last", "runner.steps=20", "logging.rerun=false", "controller.gain=2.0",
+              f"hydra.run.dir={tmp_path / 'run'}", f"runner.cache_dir={tmp_path / 'cache'}")
+    assert out.returncode == 0, out.stderr[-2000:]
+    summary = json.loads((tmp_path / "run" / "summary.json").read_text())
+    assert summary["controller"] == "hold_last" and summary["steps"] == 20
+    bad = rlc("run", "controller=hold_last", "controller.gain=abc", f"hydra.run.dir={tmp_path / 'bad'}")
+    assert bad.returncode == 2 and "controller.gain" in bad.stderr + bad.stdout
+    assert not (tmp_path / "bad").exists()

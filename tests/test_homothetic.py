@@ -39,7 +39,8 @@ CASES = [(np.array([0.4, 0.0]), 31.0, 27.03, 37.03), (np.array([1.2, -0.3]), 30.
 
 @pytest.mark.parametrize("name", ["homothetic_tube", "efficient_homothetic", "eht_offline"])
 def test_cost_never_above_lc_and_the_tube_contains_every_successor(pair, name):
-    """Conservatism ordering (spec C.4/C.5) and tube inclusion checked independently of the method's algebra."""
+    """Conservatism ordering (docs/design-notes.md, "The RAMPC family") and tube inclusion checked independently
+    of the method's algebra."""
     (ctls, pr) = pair
     lc, ht = ctls["lambda_tube"], ctls[name]
     mod, d = pr.model, ht.design
@@ -215,7 +216,7 @@ def test_flexible_tube_minmax_cost(tmp_path, monkeypatch):
 
 
 def test_eht_nominal_centre_reading_is_the_lc_tube(tmp_path):
-    """spec C.4's second reading of sec. 2.8 (centre = th_bar-nominal trajectory, lambda constant) is the LC tube with
+    """The second reading of thesis sec. 2.8 (centre = th_bar-nominal trajectory, lambda constant) is the LC tube with
     row-wise constants: the same optimum at every case."""
     cache = tmp_path / "c"
     built = {}

@@ -1,4 +1,4 @@
-"""Physics of the 12-state Crazyflie model and its controller models (spec E.1-E.5, D.1-D.2)."""
+"""Physics of the 12-state Crazyflie model and its controller models (thesis secs. 2.9-2.10, 3.2-3.5)."""
 
 import math
 

@@ -290,7 +290,7 @@ def test_sweep_over_scenarios_on_the_default_plant(tmp_path, monkeypatch):
 
 
 def test_relinearised_hover_input_shrinks_the_tube_and_is_otherwise_the_same_qp(tmp_path):
-    """spec D.2: Fix 2 (the flight code) takes the hover-thrust uncertainty out of the tube; at the reference, with
+    """Fix 2 (the flight code) takes the hover-thrust uncertainty out of the tube; at the reference, with
     the same set, its planned tube is smaller, and with eta = 0 both readings are the same QP."""
     from rlc_cli.runner import build_controller, build_plant, control_problem
     outs = {}

@@ -61,7 +61,7 @@ def test_lmi_design_constants(consts):
     d = consts.design
     assert d.rho_verified <= 0.9 + 1e-5
     assert d.lam_max == pytest.approx(1.0, abs=1e-6)  # the scale X >= I is active
-    np.testing.assert_allclose(d.c, [2.882, 15.305, 30.784], rtol=2e-3)  # calibration note 2.2
+    np.testing.assert_allclose(d.c, [2.882, 15.305, 30.784], rtol=2e-3)  # calibrated LMI (docs/design-notes.md)
     assert consts.w_d == pytest.approx(1e-3, rel=1e-6)
     assert consts.g_P == pytest.approx(5.8e-4, rel=0.01)
     assert consts.L_f_x == pytest.approx(1.28, abs=0.01)
@@ -143,7 +143,7 @@ def test_learning_shrinks_the_visited_cells_and_the_comparator_does_not_shrink(c
     assert s.empty_intersections == 0
     one = _set(n=1, propagate=False)
     one.update(X, U, lambda x, u: x + cp.F(x, u), lambda x, u: cp.G(x))
-    assert abs(one.radius[0] - 0.99) / 0.99 < 0.01  # spec 3.7: the single partition never shrinks
+    assert abs(one.radius[0] - 0.99) / 0.99 < 0.01  # dissertation sec. 4.5: the single partition never shrinks
 
 
 @settings(max_examples=30, deadline=None)

@@ -49,7 +49,7 @@ def test_decoupled_estimator_radius_bounds_the_error_and_never_grows(theta, seed
 
 
 def test_estimator_gain_is_the_matrix_inversion_lemma_form():
-    """(3.16): Sigma^-1 w' (I + w Sigma^-1 w')^-1 equals Sigma_{j+1}^-1 w' (spec 2.2)."""
+    """(3.16): Sigma^-1 w' (I + w Sigma^-1 w')^-1 equals Sigma_{j+1}^-1 w' (sec. 3.4)."""
     rng = np.random.default_rng(3)
     S = np.eye(2) * 2.0 + 0.3
     w = rng.normal(size=(3, 2))
@@ -75,7 +75,8 @@ def test_lifted_qp_equals_the_bilinear_dynamics_at_its_solution():
                                             for t in range(ctl.N)], atol=1e-9)
         assert np.all(u[:, 0] >= -1e-9) and np.all(u[:, 0] <= 30 + 1e-6) and np.all(u[:, 1] <= 10 + 1e-9)
         assert np.max(np.abs(xb[1:])) <= 10 - ctl.r_use + 1e-8  # the tightened set X_bar
-        # complementarity at the optimum (spec 2.6, step 3): exact argument, numerically up to the solver tolerance;
+        # complementarity at the optimum (the lifted QP of docs/design-notes.md, ch. 3): exact argument, numerically
+        # up to the solver tolerance;
         # the last input only moves the uncosted x_bar_N, so there it is as loose as w_fuel u2^2 ~ eps
         assert np.max(u[:ctl.P, 0] * u[:ctl.P, 1]) < 1e-6
         assert np.max(np.minimum(0.01 * xb[:-1] * u[:, 0], 0.05 * u[:, 1])) < 1e-4
@@ -139,7 +140,7 @@ def test_same_noise_for_both_controllers_and_exact_bookkeeping(ten_seeds):
 
 
 def test_literal_reading_breaks_the_radius_bound_and_the_audit_reports_it(tmp_path):
-    """Reading (L) freezes the estimate on rejection; the calibration note shows it violates |theta - c| <= z.
+    """Reading (L) freezes the estimate on rejection; docs/design-notes.md (ch. 3) shows it violates |theta - c| <= z.
     The in_set audit must catch it (a check that can fail)."""
     rc = compose_config([*CAL, "uncertainty.reading=literal", "seed=0", "logging.rerun=false"])
     s = run_experiment(rc, tmp_path, quiet=True)

@@ -138,7 +138,7 @@ def test_hypercube_update_is_nested_and_contains_the_intersection_centre_window(
     tb2, eta2 = hypercube_update(tb, eta, lo, hi)
     assert eta2 <= eta
     assert np.all(tb2 - eta2 / 2 >= lo0 - 1e-12) and np.all(tb2 + eta2 / 2 <= hi0 + 1e-12)
-    # the new cube contains the intersection box (consistency, spec A.3)
+    # the new cube contains the intersection box (consistency of the nested rule)
     assert np.all(tb2 - eta2 / 2 <= lo + 1e-12) and np.all(tb2 + eta2 / 2 >= hi - 1e-12)
 
 

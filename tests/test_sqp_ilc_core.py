@@ -94,7 +94,7 @@ def test_restoration_point_is_feasible_and_interior():
     u, tau = xb[:80], xb[80:]
     _, y = ms.simulate(ms.A_TRUE, ms.B_TRUE, ms.C_OUT, u, tau)
     assert abs(y[40] - 1.0) < 1e-9 and abs(y[80]) < 1e-9
-    assert np.allclose(tau, 1 / 80) and 14.0 < np.max(np.abs(u)) < 16.0  # spec 1.5 [PILOT]: 14.8
+    assert np.allclose(tau, 1 / 80) and 14.0 < np.max(np.abs(u)) < 16.0  # a pilot run gave 14.8
 
 
 def test_time_optimal_reference():

@@ -21,4 +21,4 @@ qp_form: auto          # used by lambda_tube / robust_tube only
 beta: online           # online: max over the vertices of Theta_k of the X0 contraction (default) | offline: lambda_i over Theta_0
 form: vertex           # used by homothetic_tube only
 cost: quadratic        # minmax is for flexible_tube only
-reading: split         # split (spec C.4 reconstruction: free centre, split inclusion) | nominal_centre (the code-flown reading: theta_bar-nominal centre, lambda constant)
+reading: split         # split (the thesis sec. 2.8 reconstruction: free centre, split inclusion) | nominal_centre (the code-flown reading: theta_bar-nominal centre, lambda constant)

@@ -16,7 +16,7 @@ block_shares: null # block design: each block's share of every input margin; nul
 solver:
   eps: 1.0e-08
   max_iter: 200
-hover_input: rigorous   # rigorous (absolute thrust in the tube, spec D.2 Fix 1) | relinearised (the flight code's Fix 2: deviation from u_ss(theta_bar); the hover-thrust uncertainty is in no set, no guarantee)
+hover_input: rigorous   # rigorous (absolute thrust in the tube, thesis sec. 2.10, Fix 1) | relinearised (the flight code's Fix 2: deviation from u_ss(theta_bar); the hover-thrust uncertainty is in no set, no guarantee)
 qp_form: auto          # sparse (x_hat, x_bar, v, s; PIQP) | condensed (v, s; DAQP on a working set of rows, exact) | auto: condensed for n >= 8 (the 12-state quadrotor)
 beta: online           # used by efficient_homothetic only
 form: vertex           # used by homothetic_tube only

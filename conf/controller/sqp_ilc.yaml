@@ -14,7 +14,7 @@ kappa_theta: 1.0e-4
 kappa_tmd: 0.01
 psi: 2.0
 delta0: 6.0
-# resolutions of what the text leaves open (spec learning.md 1.4, 1.5, 1.10)
+# resolutions of what the text leaves open (docs/design-notes.md, "Dissertation ch. 2")
 tr_norm: "2"         # "2": l2 trust region (SOCP, Clarabel) | "inf": l-inf (QP, PIQP)
 expand: keep         # f-type step: keep Delta | double it (gamma2)
 shrink_factor: null  # rejection: Delta <- shrink_factor Delta (null: gamma1)

@@ -1,6 +1,6 @@
 # @package _global_
 # Dissertation ch. 4 (sec. 4.5): RAEILC learns the state-dependent cart drag over 10 iterations of 8 s
-# (n_t = 201), in the calibrated configuration of shared/spec/learning_ch4_calibration.md (metric on
+# (n_t = 201), in the calibrated configuration of docs/design-notes.md, "Dissertation ch. 4" (metric on
 # (phi, phi_dot, p_dot), LMI region |phi| <= 0.15, |phi_dot| <= 0.5, input headroom 100, regularised sets).
 # `controller=adaptive_mpc_shrinking` runs the single-partition comparator on the same noise.
 defaults:

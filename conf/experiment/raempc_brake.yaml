@@ -1,6 +1,6 @@
 # @package _global_
 # Dissertation ch. 3 (sec. 3.6): RAEMPC vs REMPC on the bilinear brake, in the calibrated reading
-# (shared/spec/learning_ch3_calibration.md): fuel weight 0.05 instead of the printed 0.1, x_ref = 6.154,
+# (docs/design-notes.md, "Dissertation ch. 3"): fuel weight 0.05 instead of the printed 0.1, x_ref = 6.154,
 # noise +-0.1 with a random sign, Algorithm 2 decoupled. `+experiment=raempc_brake_printed` keeps 0.1.
 defaults:
   - override /plant: brake

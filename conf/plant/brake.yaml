@@ -14,7 +14,7 @@ brake_max: 30.0
 engine_max: 10.0
 x0: 0.0
 x_ref: 6.154         # a constant, or one value per phase (the text leaves x_ref unspecified; 6.154 calibrated)
-fuel_weight: 0.1     # as printed in sec. 3.6; 0.05 reproduces the reported costs (calibration note)
+fuel_weight: 0.1     # as printed in sec. 3.6; 0.05 reproduces the reported costs (docs/design-notes.md, ch. 3)
 rate_weight: 1.5
 prior_centre: 0.9    # Theta^i_0 = B(0.9, 3.5) for every phase
 prior_radius: 3.5

@@ -11,7 +11,7 @@ w_margin: 0.1           # W: + linearisation error on the translational rows [m/
 w_attitude: 0.002       # W on the angle rows [rad]
 w_rate: 0.05            # W on the body-rate rows [rad/s]
 disturbance: uniform    # uniform | vertex | none (acceleration per axis)
-disturbance_axes: z     # z: a_max on the vertical axis only (the flight code's W, spec E.4) | xyz: on every axis
+disturbance_axes: z     # z: a_max on the vertical axis only (the flight code's W) | xyz: on every axis
 motor_tau: null         # first-order motor lag [s]; null: ideal motors
 xy_max: 0.7
 z_ref: 0.8

@@ -20,7 +20,7 @@ position0: [0.1, -0.1]  # initial (x, y) [m]
 yaw0: 0.2               # initial yaw [rad]
 xy_ref: [0.0, 0.0]
 yaw_ref: 0.0
-noise: false            # bounded measurement noise (spec D.1)
+noise: false            # bounded measurement noise (thesis sec. 2.9)
 noise_bounds: [0.01, 0.02, 0.0044, 0.02]   # position, velocity, angle, rate half-widths
 cost:
   Q: [1.0, 0.3]

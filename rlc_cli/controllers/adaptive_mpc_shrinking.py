@@ -1,7 +1,7 @@
 """The comparator of the dissertation's ch. 4 ("a variant of [78]", labelled [73] in Figs. 4.4/4.5).
 
-The shrinking-horizon robust adaptive MPC of RAEILC (`raeilc.py`, problem (4.18)) with the changes of spec
-learning.md 3.7: one partition X_0 = X (so Theta^j is one interval B(c, z) for every state, M_w = 2 L_theta
+The shrinking-horizon robust adaptive MPC of RAEILC (`raeilc.py`, problem (4.18)) with the changes of
+dissertation sec. 4.5: one partition X_0 = X (so Theta^j is one interval B(c, z) for every state, M_w = 2 L_theta
 (p_dot_max) max ||G|| = 0.0506), the same estimator (4.32-4.48) but no Lipschitz propagation or interpolation, no
 q-tube (a_q = 0: the s-tube constraints at every k) and no benchmark update. The same NLP, fallback and readings.
 """
@@ -10,13 +10,14 @@ from __future__ import annotations
 
 from typing import Literal
 
+
 from .raeilc import RAEILC
 from .raeilc import RAEILCCfg
 
 
 class AdaptiveMPCShrinkingCfg(RAEILCCfg):
     name: Literal["adaptive_mpc_shrinking"] = "adaptive_mpc_shrinking"
-    q_tube: bool = False  # the comparator has no q-tube (a_q = 0, sec. 3.7)
+    q_tube: bool = False  # the comparator has no q-tube (a_q = 0, dissertation sec. 4.5)
 
 
 class AdaptiveMPCShrinking(RAEILC):

@@ -1,4 +1,4 @@
-"""EHT: the efficient homothetic tube (thesis sec. 2.8 as reconstructed in spec C.4; the text of 2.8 is lost).
+"""EHT: the efficient homothetic tube (thesis sec. 2.8, reconstructed: the text of 2.8 is lost).
 
 HT's free centre z_l and dilation alpha_l, but the tube inclusion splits centre and dilation, so it needs no
 vertices of X0 online: for x = z_l + alpha_l x0, A_cl(th) x + B(th) v = [A_cl(th) z_l + B(th) v] + alpha_l A_cl(th) x0,
@@ -9,10 +9,11 @@ and, row-wise for every vertex th^i of Theta_k,
 with beta_i = lambda_i (`beta=offline`: the row-wise contraction of X0 over Theta_0, from the design) or
 beta_i(Theta_k) = max over the vertices of Theta_k of max_{x in X0} [H_x]_i A_cl(th) x (`beta=online`, default,
 from the X0 vertices; a Parameter of the QP). Everything else (cost, constraints, initial and terminal sets,
-learning) is HT's (homothetic_tube.py). Ordering (same X0, K, data; spec C.4): HT <= EHT(online) <= EHT(offline)
-<= LC, since the nominal successor z_{l+1} = x_bar_{l+1} reproduces an LC-feasible plan. Rows per step: n_H 2^p.
+learning) is HT's (homothetic_tube.py). Ordering (same X0, K, data; docs/design-notes.md, "The RAMPC family"): HT
+<= EHT(online) <= EHT(offline) <= LC, since the nominal successor z_{l+1} = x_bar_{l+1} reproduces an LC-feasible
+plan. Rows per step: n_H 2^p.
 
-`reading` selects between the two readings of the lost sec. 2.8 that spec C.4 leaves open: `split` (default, the
+`reading` selects between the two readings of the lost sec. 2.8 the reconstruction leaves open: `split` (default, the
 reconstruction above, free centre) and `nominal_centre` (the homothetic tube flown in the code: the centre is the
 th_bar-nominal trajectory z_0 = x_k, z_{l+1} = A(th_bar) z_l + B(th_bar)(K z_l + v_l) + E(th_bar), scalar dilation,
 beta = lambda_i constant), which is the LC tube with row-wise constants.

@@ -1,4 +1,4 @@
-"""FT: the flexible-tube RAMPC of Lu and Cannon (spec C.3): every facet of the tube moves on its own.
+"""FT: the flexible-tube RAMPC of Lu and Cannon (thesis sec. 2.7): every facet of the tube moves on its own.
 
 Tube X_{l|k} = {x : V x <= alpha_l}, V = H_x of the shared offline design (the lambda-contractive X0), alpha_l in
 R^{n_H} free. Offline multipliers (core/design.py): H(th) = H0 + sum_r th_r H_r >= 0 on Theta_0 with
@@ -12,9 +12,9 @@ H(th) V = V A_cl(th), and H_c >= 0 with H_c V = F + G K. With u = K x + v, for e
          alpha_N <= a_f 1 + V x_ref                                            (terminal: inside x_ref + a_f X0)
 
 The inclusion is sufficient (not exact: the multipliers are fixed offline), so FT sits between HT and LC in
-conservatism (spec C.5). Cost (`controller.cost`): `quadratic` (default), the theta_hat cost the thesis uses for its
-comparison, or `minmax`, the worst-case piecewise-linear cost of [2] (an LP, see `minmax_cost`). Learning is the LC
-tube's. Built once (cvxpy DPP, PIQP).
+conservatism (docs/design-notes.md, "The RAMPC family"). Cost (`controller.cost`): `quadratic` (default), the
+theta_hat cost the thesis uses for its comparison, or `minmax`, the worst-case piecewise-linear cost of [2] (an LP,
+see `minmax_cost`). Learning is the LC tube's. Built once (cvxpy DPP, PIQP).
 """
 
 from __future__ import annotations
@@ -78,7 +78,7 @@ class FlexibleTube(HomotheticTube):
         self.ht_size = (sum(x.size for x in self.ht.variables()), sum(c.size for c in cs))
 
     def minmax_cost(self, al, v):
-        """Min-max (LP) cost of [2] (thesis eq. 2.24, spec C.3 option 2): the worst case over the tube of the
+        """Min-max (LP) cost of [2] (thesis eq. 2.24): the worst case over the tube of the
         piecewise-linear stage cost max{Q_pl (x - x_ref)} + max{R_pl (u - u_ss)} with Q_pl = [S_Q; -S_Q],
         S_Q = diag(sqrt(diag Q)) (so the stage cost is ||S_Q (x - x_ref)||_inf) and R_pl likewise from R, bounded by
         offline multipliers H_Q V = Q_pl, H_RK V = R_pl K (>= 0):

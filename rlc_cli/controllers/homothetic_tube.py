@@ -1,4 +1,4 @@
-"""HT: the homothetic-tube RAMPC of Lorenzen, Cannon and Allgöwer (thesis sec. 2.5, eqs. 2.25-2.36; spec C.1),
+"""HT: the homothetic-tube RAMPC of Lorenzen, Cannon and Allgöwer (thesis sec. 2.5, eqs. 2.25-2.36),
 vertex form (exact for a box Theta_k: the inclusion condition is affine in theta, so its vertices suffice).
 
 Tube X_{l|k} = z_l (+) alpha_l X0 = z_l + alpha_l co{x^1..x^{n_V}} with X0 = {H_x x <= 1} from the shared offline
@@ -14,9 +14,10 @@ design (core/design.py: the same K, P, X0, c, w_tilde as the LC tube). With u = 
 
 (c) states A_cl(th) X_{l|k} (+) B(th) v_l (+) E(th) (+) W ⊆ X_{l+1|k} for all th in Theta_k exactly, where the LC tube
 bounds the same growth by a scalar recursion: any LC-feasible plan is HT-feasible (with z = x_bar, alpha = s), so
-HT's optimal cost is never above LC's for the same X0, K, data (spec C.5). The terminal set is the LC one
-(spec C.1 "simple valid choice"). Built once with cvxpy Parameters (DPP: theta vertices, th_hat, x_k, u_ss) and
-re-solved with PIQP; its size grows with n_V n_H 2^p N rows, which is why it is kept to small models.
+HT's optimal cost is never above LC's for the same X0, K, data (docs/design-notes.md, "The RAMPC family"). The
+terminal set is the LC one (a simple valid choice). Built once with cvxpy Parameters (DPP: theta vertices, th_hat,
+x_k, u_ss) and re-solved with PIQP; its size grows with n_V n_H 2^p N rows, which is why it is kept to small
+models.
 Learning (set membership + LMS) is the LC tube's; `adapt=false` is the robust homothetic tube.
 """
 

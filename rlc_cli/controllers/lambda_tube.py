@@ -1,9 +1,9 @@
 """LC: lambda-contractive (fixed-shape) tube RAMPC of Köhler et al. (CDC 2019), the variant flown in the thesis
-author's code (spec C.2, thesis sec. 2.6; cost: thesis eqs. 2.22-2.23; learning: eqs. 2.8-2.12, 2.20-2.21).
+author's code (thesis sec. 2.6; cost: thesis eqs. 2.22-2.23; learning: eqs. 2.8-2.12, 2.20-2.21).
 
-Parameter set: hypercube Theta_k = th_bar_k (+) eta_k B (spec A.3, nested; `uncertainty.shape=box` generalises it
-to a box th_bar_k (+) diag(eta_k) B with one width per parameter). Tube X_{l|k} = x_bar_l (+) s_l X0,
-X0 = {x : H_x x <= 1} lambda-contractive over Theta_0. With u = K x + v:
+Parameter set: hypercube Theta_k = th_bar_k (+) eta_k B (thesis LP (2.12) on a hypercube, nested;
+`uncertainty.shape=box` generalises it to a box th_bar_k (+) diag(eta_k) B with one width per parameter). Tube
+X_{l|k} = x_bar_l (+) s_l X0, X0 = {x : H_x x <= 1} lambda-contractive over Theta_0. With u = K x + v:
 
     min  sum_{l<N} ||x_hat_l - x_ref||_Q^2 + ||K x_hat_l + v_l - u_ss(th_hat_k)||_R^2 + ||x_hat_N - x_ref||_P^2
     s.t. x_hat_0 = x_k,  x_hat_{l+1} = A(th_hat) x_hat_l + B(th_hat)(K x_hat_l + v_l) + E(th_hat)     (2.22-2.23)
@@ -14,17 +14,18 @@ X0 = {x : H_x x <= 1} lambda-contractive over Theta_0. With u = K x + v:
          H_x (x_bar_N - x_ref) + s_N 1 <= a_f                                             (terminal: tube in a_f X0)
 
 Contraction factor: rho_t = min(lambda, rho(th_bar_k) + eta_k L_B) (both valid; `rho_mode` picks one or the min).
-The regressor D contains the affine (gravity/hover) part, so the absolute thrust enters the tube growth (spec D.2,
-Fix 1: rigorous). The applied input is u_k = K x_k + v_0*. Order at time k: update Theta and th_hat with the
-transition (x_{k-1}, u_{k-1}) -> x_k (the textbook order), then solve.
+The regressor D contains the affine (gravity/hover) part, so the absolute thrust enters the tube growth (thesis
+sec. 2.10, Fix 1: rigorous; docs/design-notes.md, "Model and coordinates"). The applied input is u_k = K x_k + v_0*.
+Order at time k: update Theta and th_hat with the transition (x_{k-1}, u_{k-1}) -> x_k (the textbook order), then
+solve.
 
 `adapt=False` gives the robust (non-adaptive) tube MPC: Theta_k = Theta_0 and th_hat = th_bar_0 for ever.
 
-Hover input (spec D.2): `hover_input=rigorous` (default, Fix 1) keeps the absolute thrust in the regressor, so the
-uncertain hover thrust widens the tube by eta [H_x]_i B_j u_ss per step. `hover_input=relinearised` is the flight
-code's heuristic (Fix 2): the tube regressor sees only the deviation u - u_0 from the current hover estimate
-u_0 = u_ss(th_bar_k), i.e. D(x_bar, K x_bar + v - u_0); the residual (th - th_bar) B_1 u_0 is in no set, so the
-tube guarantee is void (a named, reported reading, not a method).
+Hover input (thesis sec. 2.10; docs/design-notes.md, "Hover input"): `hover_input=rigorous` (default, Fix 1) keeps
+the absolute thrust in the regressor, so the uncertain hover thrust widens the tube by eta [H_x]_i B_j u_ss per
+step. `hover_input=relinearised` is the flight code's heuristic (Fix 2): the tube regressor sees only the deviation
+u - u_0 from the current hover estimate u_0 = u_ss(th_bar_k), i.e. D(x_bar, K x_bar + v - u_0); the residual
+(th - th_bar) B_1 u_0 is in no set, so the tube guarantee is void (a named, reported reading, not a method).
 """
 
 from __future__ import annotations
@@ -65,14 +66,14 @@ class TubeCfg(MPCBase):
     design: Literal["auto", "sdp", "block"] = "auto"
     block_pole: Annotated[float, Field(gt=0, lt=1)] = 0.7  # block design: closed-loop poles pole * (1 .. 0.8)
     block_shares: Optional[list[Annotated[float, Field(gt=0)]]] = None  # input margin per block; None: the plant's
-    hover_input: Literal["rigorous", "relinearised"] = "rigorous"  # spec D.2: Fix 1 (default) | the code's Fix 2
+    hover_input: Literal["rigorous", "relinearised"] = "rigorous"  # sec. 2.10: Fix 1 (default) | the code's Fix 2
     # lambda_tube / robust_tube QP: sparse (x_hat, x_bar, v, s; PIQP) | condensed (v, s; DAQP on a working set of
     # rows, exact) | auto (condensed for n >= 8 states: the 12-state quadrotor)
     qp_form: Literal["auto", "sparse", "condensed"] = "auto"
     beta: Literal["online", "offline"] = "online"  # efficient_homothetic: dilation bound over Theta_k | lambda_i
     form: Literal["vertex", "dual"] = "vertex"  # homothetic_tube: inclusion at the set's vertices | LP dual (2.30)
     cost: Literal["quadratic", "minmax"] = "quadratic"  # flexible_tube: theta_hat quadratic | min-max LP ([2])
-    reading: Literal["split", "nominal_centre"] = "split"  # efficient_homothetic: spec C.4's two readings of sec. 2.8
+    reading: Literal["split", "nominal_centre"] = "split"  # efficient_homothetic: the two readings of thesis sec. 2.8
 
     @model_validator(mode="after")
     def _check(self):
@@ -120,7 +121,7 @@ class LambdaTube:
                                  shape=resolve_shape(unc.shape, problem.theta_lo, problem.theta_hi),
                                  enabled=self.adapt, noise=problem.noise, on_breach=unc.on_breach,
                                  window=unc.breach_window)
-        # measurement noise (spec D.1): the tube starts around the measurement, x~ (+) N in s_0 X0
+        # measurement noise (thesis sec. 2.9): the tube starts around the measurement, x~ (+) N in s_0 X0
         nb = np.zeros(self.n) if problem.noise is None else np.asarray(problem.noise, float)
         self.s0 = float(np.max(np.abs(design.H_x) @ nb))
         xv = box_vertices(*problem.x_bounds)
@@ -363,19 +364,12 @@ class LambdaTube:
         return QPData(P=Pm.tocsc(), q=q, A=Aeq.tocsc(), b=beq, G=Gm.tocsc(), h_u=h, x_l=x_l, x_u=x_u)
 
     # ------------------------------------------------------------------ condensed form (n >= 8 by default)
-    def _solve_condensed(self, prm: np.ndarray) -> QPResult:
-        """The QP of `_assemble` with x_hat, x_bar eliminated (x_l = a_l + Gam_l V by `affine_chain`), variables
-        y = (v_0..v_{N-1}, s_1..s_N) (s_0 = s0 is fixed), solved by DAQP on a working set of rows
-        (`core.condensed.WorkingSetQP`: exact, the rows a solution violates are added until none is). Rows, in this
-        order: the tightened constraints (l = 0..N-1), the tube rows (l = 0..N-1), the terminal facets. Returns the
-        solution in the sparse layout (x_hat, x_bar, v, s), so the rest of the step is the same for both forms."""
-        t0 = time.perf_counter()
+    def _condensed_cost(self, th_hat, th_bar, xk, xr, uss):
+        """The condensed QP's cost over the theta_hat prediction (2.22-2.23) in y = (V, s), with the variable bounds;
+        also both prediction chains (x_l = a_l + Gam_l V for theta_hat and theta_bar)."""
         n, m, N = self.n, self.m_in, self.N
-        mod, cons, d = self.problem.model, self.problem.constraints, self.design
-        K, Q, R, Pf = self.K, self.Q, self.R, self.Pf
-        th_hat, th_bar, eta, rho, xk, xr, uss, eu0 = self.unpack(prm)
+        mod, K, Q, R, Pf = self.problem.model, self.K, self.Q, self.R, self.Pf
         nV = N * m
-        # cost over the theta_hat prediction (2.22-2.23)
         A2 = np.stack([mod.A_of(t) for t in (th_hat, th_bar)])
         B2 = np.stack([mod.B_of(t) for t in (th_hat, th_bar)])
         E2 = np.stack([mod.E_of(t) for t in (th_hat, th_bar)])
@@ -399,6 +393,20 @@ class LambdaTube:
         f = np.concatenate([g, np.zeros(N)])
         lo = np.concatenate([np.full(nV, -1e30), np.zeros(N)])
         hi = np.full(nV + N, 1e30)
+        return H, f, lo, hi, g, const, (Gh, Gb), (ah, ab)
+
+    def _solve_condensed(self, prm: np.ndarray) -> QPResult:
+        """The QP of `_assemble` with x_hat, x_bar eliminated (x_l = a_l + Gam_l V by `affine_chain`), variables
+        y = (v_0..v_{N-1}, s_1..s_N) (s_0 = s0 is fixed), solved by DAQP on a working set of rows
+        (`core.condensed.WorkingSetQP`: exact, the rows a solution violates are added until none is). Rows, in this
+        order: the tightened constraints (l = 0..N-1), the tube rows (l = 0..N-1), the terminal facets. Returns the
+        solution in the sparse layout (x_hat, x_bar, v, s), so the rest of the step is the same for both forms."""
+        t0 = time.perf_counter()
+        m, N, K = self.m_in, self.N, self.K
+        cons, d = self.problem.constraints, self.design
+        th_hat, th_bar, eta, rho, xk, xr, uss, eu0 = self.unpack(prm)
+        nV = N * m
+        H, f, lo, hi, g, const, (Gh, Gb), (ah, ab) = self._condensed_cost(th_hat, th_bar, xk, xr, uss)
         # constraint rows over the theta_bar prediction
         FK, Gc, fc, c = cons.F + cons.G @ K, cons.G, cons.f, d.c
         nz = FK.shape[0]

@@ -1,13 +1,13 @@
 """RAEILC: robust adaptive economic ILC (dissertation ch. 4, Algorithm 4), and its offline design.
 
-Per iteration j (spec learning.md 3.5, calibration note learning_ch4_calibration.md 2):
+Per iteration j (Algorithm 4, in the calibrated reading of docs/design-notes.md, "Dissertation ch. 4"):
 
-1. rho^j, L^j from the learned set function Theta^j(p_dot) = B(c^j, z^j) (3.6.6-3.6.7):
+1. rho^j, L^j from the learned set function Theta^j(p_dot) = B(c^j, z^j):
        L^j = z^j_max L_G + c_pdot g_P max_seg(|dz^j/dp_dot| max|p_dot|),
        rho_x^j = c_pdot g_P p_dot_max max|dc^j/dp_dot|,
    and the tube contracts at rho_tot = rho + L^j + rho_x^j (must stay < 1: logged);
 2. for t = 0 .. n_t - 2: solve R(Theta^j, x_t, x^b, u^b, t) (4.18, `shrinking_tube_nlp.py`), apply u_t = u_bar*_{0|t};
-   the q-tube (4.14) on a prefix k <= K (spec 3.4 (ii)): K searched in {K_prev - 2, .., K_prev + 2} only when a
+   the q-tube (4.14) on a prefix k <= K (the q-prefix search): K searched in {K_prev - 2, .., K_prev + 2} only when a
    state constraint of the s-tube plan is active on the prefix (otherwise no prefix can change the local optimum);
 3. adaptive update with (x^j, u^j) -> Theta^{j+1} (sec. 4.4, `uncertainty/partitioned.py`);
 4. benchmark update: J_new = J^int*(Theta^{j+1}, (x^j, u^j)), J_old = J^int*(Theta^{j+1}, (x^b, u^b)) at t = 0;
@@ -15,15 +15,15 @@ Per iteration j (spec learning.md 3.5, calibration note learning_ch4_calibration
 
 Every step first solves from the proof's candidate (4.20) relative to the last successful plan, rolled out on the
 nominal model; a failure is re-solved from the plain shift of that plan (and cold if `cold_retry`); then
-(`soft_fallback` > 0) the phase-1 re-solve of calibration note 6.5 (3): the tightened state constraints softened
+(`soft_fallback` > 0) the phase-1 re-solve of the fallback chain: the tightened state constraints softened
 with an L1 penalty (the inputs and the untightened region stay hard), whose least-violating plan's first input is
 applied and counted as a fallback; if that fails too the candidate input of the last successful plan made at t_s,
-sat(u_bar*_{t-t_s|t_s} + K (y_t - y_bar*_{t-t_s|t_s})), is applied (note 6.3: saturating the high-gain candidate
+sat(u_bar*_{t-t_s|t_s} + K (y_t - y_bar*_{t-t_s|t_s})), is applied (saturating the high-gain candidate
 alone lets the pendulum fall). Every failure and fallback is counted.
 
 The comparator (`adaptive_mpc_shrinking.py`) is this class with one partition, no q-tube and no benchmark.
 
-Readings exposed as settings (calibration note 5): `input_headroom` (100 calibrated; 0 = H2, untightened;
+Readings exposed as settings (same section): `input_headroom` (100 calibrated; 0 = H2, untightened;
 "literal" = kappa_max s_k, H1), `uncertainty.interpolation` (regularised | printed), `lmi_region`, `q_constants`
 (corrected P-norm forms | literal sigma_max(P) M_d and Euclidean G_max).
 """
@@ -49,7 +49,7 @@ from .shrinking_tube_nlp import NLPConstants, ShrinkingTubeNLP
 
 @dataclass(frozen=True)
 class TubeConstants:
-    """The offline design and every constant the tubes use (calibration note 2.2)."""
+    """The offline design and every constant the tubes use (docs/design-notes.md, "The LMI design")."""
 
     design: incremental.IncrementalDesign
     bounds: np.ndarray  # the region |y_i| <= b_i (the LMI's validity region the tube must stay in)
@@ -78,29 +78,11 @@ def _g_dir(model, phi):
     return model.reduced_G(np.array([phi, 0.0, 1.0]))
 
 
-class _UnboundTubeConstants:
-    """`tube_constants` called without the model (runner.build_controller's call from before `RAEILC.build`): the
-    constants are computed when RAEILC binds it to `problem.model`. Transitional: goes with that call."""
-
-    def __init__(self, args: tuple):
-        self.args, self.bound = args, None
-
-    def bind(self, model) -> TubeConstants:
-        if self.bound is None:
-            self.bound = tube_constants(*self.args, model=model)
-        return self.bound
-
-    def to_json(self) -> dict:
-        return self.bound.to_json()
-
-
 def tube_constants(rho: float, region, p_dot_max: float, u_max: float, noise: float, input_weight: float = 0.0,
-                   theta_range=(0.01, 1.99), model=None) -> TubeConstants:
+                   theta_range=(0.01, 1.99), *, model) -> TubeConstants:
     """The LMI design on the region |phi| <= region[0], |phi_dot| <= region[1], |p_dot| <= p_dot_max (108-point
-    grid of the calibration note, verified on a 9x9x9x3x3 grid) and the numerical tube constants. `model`: the
+    grid of docs/design-notes.md, ch. 4, verified on a 9x9x9x3x3 grid) and the numerical tube constants. `model`: the
     problem's model (`reduced_jacobians`, `reduced_G`, `g_norm_bound` on y = (phi, phi_dot, p_dot))."""
-    if model is None:
-        return _UnboundTubeConstants((rho, region, p_dot_max, u_max, noise, input_weight, theta_range))
     b = np.array([region[0], region[1], p_dot_max], float)
     jac = lambda phi, dphi, dp, u, th: model.reduced_jacobians([phi, dphi, dp], u, th)  # noqa: E731
     pts = incremental.grid([[-b[0], 0, b[0]], [-b[1], 0, b[1]], [-b[2], 0, b[2]], [-u_max, u_max], theta_range])
@@ -137,7 +119,7 @@ class NLPSolverCfg(Model):
 
 class RAEILCCfg(Model):
     """Ch. 4 Algorithm 4 (raeilc) and the single-partition comparator (adaptive_mpc_shrinking),
-    rlc_cli/controllers/raeilc.py; the defaults are the calibrated configuration of learning_ch4_calibration.md."""
+    rlc_cli/controllers/raeilc.py; the defaults are the calibrated configuration (docs/design-notes.md, ch. 4)."""
 
     name: Literal["raeilc", "adaptive_mpc_shrinking"] = "raeilc"
     description: str = ""
@@ -156,7 +138,8 @@ class RAEILCCfg(Model):
     @model_validator(mode="after")
     def _check(self):
         if self.name == "adaptive_mpc_shrinking" and self.q_tube:
-            raise ValueError("q_tube: the comparator has no q-tube (a_q = 0, spec 3.7); set controller.q_tube=false")
+            raise ValueError("q_tube: the comparator has no q-tube (a_q = 0, dissertation sec. 4.5); set "
+                             "controller.q_tube=false")
         return self
 
 
@@ -188,8 +171,6 @@ class RAEILC:
                  single_partition: bool = False):
         """`unc`: the partitioned estimator's settings (n_cells, K_omega, beta, interpolation, centre_mode,
         propagate); the noise bound M_d and the prior ball B(centre, radius) are the problem's (`economic`)."""
-        if isinstance(consts, _UnboundTubeConstants):  # runner.build_controller's call from before `build`
-            consts = consts.bind(problem.model)
         self.problem, self.cfg, self.unc, self.k = problem, cfg, unc, consts
         self.model = problem.model
         self._red = list(self.model.reduced)  # y = x[reduced] = (phi, phi_dot, p_dot)
@@ -228,8 +209,8 @@ class RAEILC:
         self._reset_counters()
 
     def _initial_benchmark(self, x0, n_t: int):
-        """(x^b0, u^b0): the closed loop of u = K y from x_0 on the nominal model without noise (spec 3.8 CHOICE;
-        from x_0 = 0 this is rest)."""
+        """(x^b0, u^b0): the closed loop of u = K y from x_0 on the nominal model without noise (a choice: the
+        text gives no initial benchmark; from x_0 = 0 this is rest)."""
         xb = np.zeros((n_t, 4))
         ub = np.zeros(n_t - 1)
         xb[0] = x0

@@ -13,7 +13,8 @@ and the tightened sets are X_bar_j = [x_min + r_j, x_max - r_j], U_bar = U (3.24
 
 MPC problem P^RAEMPC (3.31), solved every P steps (P a multiple of n_c) from the NOMINAL state x_bar (never reset
 to the measurement). The integrated cost (3.29) is 2 r l(x_bar, u_bar) + const for a fixed Omega, so the nominal
-economic cost has the same minimiser (spec 2.6). The bilinear term is lifted exactly (spec 2.6, calibration s. 3):
+economic cost has the same minimiser (sec. 3.6). The bilinear term is lifted exactly (docs/design-notes.md,
+"Dissertation ch. 3"):
 
     a_t = b u1_t x_bar_t,   0 <= a_t <= b u1_max x_bar_t  (so x_bar_t >= 0),   u1 u2 = 0 dropped
     min  sum_{t=1}^{n_h-1} (x_bar_t - x_ref_t)^2 + w_acc (x_bar_t - x_bar_{t-1})^2 + w_fuel sum_{t=0}^{n_h-1} u2_t^2

@@ -1,4 +1,4 @@
-"""REMPC: the chapter-3 comparator ([65] in the dissertation, not identifiable; spec learning.md 2.6 reads it as
+"""REMPC: the chapter-3 comparator ([65] in the dissertation, not identifiable; read here as
 Algorithm 3 without adaptation): the same economic tube MPC as `raempc.py` with theta_hat = the prior centre and
 Omega = Omega_0 = [-r_0, r_0] for the whole run (no estimator, no model switch).
 

@@ -1,6 +1,6 @@
 """Robust (non-adaptive) tube MPC: the lambda-contractive tube of `lambda_tube` with learning switched off.
 
-Theta_k = Theta_0 and th_hat_k = th_bar_0 for all k (spec C.2 with the set-membership update and the LMS of
+Theta_k = Theta_0 and th_hat_k = th_bar_0 for all k (thesis sec. 2.6 with the set-membership update and the LMS of
 eqs. 2.12/2.20 removed). This is the baseline that shows what adaptation buys: same tube, same QP, same solver.
 """
 

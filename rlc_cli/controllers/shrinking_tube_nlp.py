@@ -1,9 +1,9 @@
 """The shrinking-horizon robust problem R(Theta^j, x_t, x^b, u^b, t) of the dissertation's (4.18), as a CasADi NLP.
 
-With y = (phi, phi_dot, p_dot) (the metric's states), N = n_t - 1 - t remaining inputs (the index fix of spec
-learning.md 3.4), nominal y_bar, tube s and, on a prefix k <= K, the benchmark tube q:
+With y = (phi, phi_dot, p_dot) (the metric's states), N = n_t - 1 - t remaining inputs (the index fix of
+docs/design-notes.md, "Dissertation ch. 4"), nominal y_bar, tube s and, on a prefix k <= K, the benchmark tube q:
 
-    min   sum_{k=0}^{N-1} -dt p_dot_bar_k  +  |y_bar_N|^2 + s_N^2 tr(P^{-1}) / (n_y + 2)        (normalised 3.3)
+    min   sum_{k=0}^{N-1} -dt p_dot_bar_k  +  |y_bar_N|^2 + s_N^2 tr(P^{-1}) / (n_y + 2)        (normalised)
     s.t.  y_bar_{k+1} = f(y_bar_k, u_bar_k) + G(y_bar_k) c^j(p_dot_bar_k),   y_bar_0 = y_t            (4.18b)
           s_{k+1} = rho_tot s_k + z^j(p_dot_bar_k) ||G(y_bar_k)||_P + w_d,     s_0 = 0                (4.18c-e)
           |u_bar_k| + h_u s_k <= u_max                          (h_u: the input headroom; 0 = H2, kappa_max = H1)
@@ -152,9 +152,10 @@ class ShrinkingTubeNLP:
               sigma=None, xb=None, ub=None, q0: float = 0.0, qc=(0.0, 0.0, 0.0, 0.0), soft: float = 0.0) -> dict:
         """Solve R with horizon N from y0. guess_*: (N,), (N, 3), (N,) initial guesses (y_1..y_N, s_1..s_N).
 
-        soft > 0: the phase-1 re-solve of calibration note 6.5 (3): the tightened state constraints get one slack
-        e_k >= 0 per stage with the L1 penalty soft * sum e_k (the least-violating plan); the inputs and the
-        untightened region |y_bar_k| <= b stay hard, so the slack only eats the tube margin."""
+        soft > 0: the phase-1 re-solve (docs/design-notes.md, "The fallback chain"): the tightened state
+        constraints get one slack e_k >= 0 per stage with the L1 penalty soft * sum e_k (the least-violating
+        plan); the inputs and the untightened region |y_bar_k| <= b stay hard, so the slack only eats the tube
+        margin."""
         solver, lbg, ubg, Kq = self.solver(N)
         sigma = np.ones(N) if sigma is None else np.asarray(sigma, float)
         xb = np.zeros((N, 3)) if xb is None else np.asarray(xb, float)

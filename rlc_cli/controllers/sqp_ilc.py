@@ -8,7 +8,7 @@ the model-simulated states at x_j. Constraint violation (2.11 ff.)
 
     theta(x) = max(0, max_i c^R_i(x)).
 
-One Algorithm-1 iteration (spec 1.4, Table 2.1 constants) from (x_j, Delta_j, F):
+One Algorithm-1 iteration (Table 2.1 constants) from (x_j, Delta_j, F):
 
     (a) normal step (2.11), the projection of x_j on the linearised feasible set L_j = {c^R + A^M_I n <= 0, box}:
             n_j = argmin 1/2 ||n||^2  s.t.  c^R(x_j) + A^M_I n <= 0,  x_j + n in U x T         (a QP, PIQP)
@@ -25,9 +25,9 @@ One Algorithm-1 iteration (spec 1.4, Table 2.1 constants) from (x_j, Delta_j, F)
     Step 6: x_{j+1} = x_j + s_j; Delta kept (or doubled, `expand="double"`, for the f-type step)
 
 Filter (2.17)-(2.18): (theta, J) is acceptable for F and x_j when, for every (theta_k, J_k) in F + {(theta_j, J_j)},
-theta <= (1 - gamma_theta) theta_k or J <= J_k - gamma_theta theta_k. No pruning (spec 1.3 [CHOICE]).
+theta <= (1 - gamma_theta) theta_k or J <= J_k - gamma_theta theta_k. No pruning (a choice: the text is silent).
 
-Restoration (spec 1.5): a line search on the segment x_j -> x_bar (x_bar interior to U x T with p(x_bar) in Y,
+Restoration: a line search on the segment x_j -> x_bar (x_bar interior to U x T with p(x_bar) in Y,
 given by the caller), alpha = 1/N_r, 2/N_r, ..., 1, one experiment each; the first alpha with theta <= theta_target
 (or alpha = 1), acceptable for F, and TRQP(x_alpha, Delta_{j+1}) compatible with Delta_{j+1} = max(Delta_j, Delta_min)
 is taken. Its extra experiments are trials, not iterates.
@@ -56,7 +56,7 @@ KINDS = ("initial", "accepted", "rejected_filter", "rejected_ratio", "restoratio
 
 
 class SQPILCCfg(Model):
-    """Ch. 2 Algorithm 1 (rlc_cli/controllers/sqp_ilc.py): Table 2.1 constants and the spec's resolutions."""
+    """Ch. 2 Algorithm 1 (rlc_cli/controllers/sqp_ilc.py): Table 2.1 constants and rlc's readings."""
 
     name: Literal["sqp_ilc"]
     description: str = ""
@@ -102,7 +102,7 @@ class SQPILCCfg(Model):
 
 
 class SQPILCConfig(SQPILCCfg):
-    """Algorithm-1 constants (Table 2.1) and the [CHOICE] options of spec 1.4/1.5/1.10 (defaults = spec defaults):
+    """Algorithm-1 constants (Table 2.1) and rlc's readings (docs/design-notes.md, ch. 2):
     the validated `controller` config (rlc_cli/config.py, one source of the numbers) plus solver choices."""
 
     name: Literal["sqp_ilc"] = "sqp_ilc"
@@ -140,7 +140,7 @@ class SQPILCConfig(SQPILCCfg):
 
 
 class Filter:
-    """The SQP filter (2.17)-(2.18): a list of (theta_k, J_k); no pruning (spec 1.3 [CHOICE])."""
+    """The SQP filter (2.17)-(2.18): a list of (theta_k, J_k); no pruning (a choice: the text is silent)."""
 
     def __init__(self, gamma_theta: float = 1e-4):
         self.gamma_theta = float(gamma_theta)
@@ -183,7 +183,7 @@ class SQPFilterILC:
     experiment (the initial experiment of Step 0, the restoration line search), False when the iteration is done.
 
     `model` the user model (continuous time, gradients only: `problem.model`, a `SampledLTI` with A, B, C and
-    `output_jacobians(u, tau, z0)`); `x0` the initial lifted point; `x_bar` the restoration target (spec 1.5).
+    `output_jacobians(u, tau, z0)`); `x0` the initial lifted point; `x_bar` the restoration target.
     Records: `history` (one dict per iterate, `history[0]` the initial experiment, `history[j]` the iteration that
     produced x_j), `trials` (every experiment), `filter.entries`, `flags`.
 
@@ -192,7 +192,7 @@ class SQPFilterILC:
     of n_{j-1}), compatible; T_trial, theta_trial, J_trial of the (last) experiment; pred, ared, rho; theta_type
     (x_{j-1} added in Step 5); filter_size after the iteration; restoration_trials; experiments; solve_ms (all
     subproblems of the iteration); sufficient_decrease (2.15); deadlock (a clamped rejection that changed nothing,
-    spec 1.10.2); consecutive_restoration; flags (violated theory properties when debug is off).
+    docs/design-notes.md, ch. 2); consecutive_restoration; flags (violated theory properties when debug is off).
     """
 
     def __init__(self, model, cfg=None, x0=None, x_bar=None, *, n_samples: int = 80, u_max: float = 40.0,
@@ -448,7 +448,7 @@ class SQPFilterILC:
                 self._it["consecutive_restoration"] = True
                 self._flag(f"two restorations in a row at iteration {self.j}")
             self._add_filter(p, "restoration")
-            self._it["delta_next"] = max(self.delta, self.cfg.delta_min)  # [CHOICE]
+            self._it["delta_next"] = max(self.delta, self.cfg.delta_min)  # a choice (the text is silent)
             if self.x_bar is None:
                 raise RuntimeError("TRQP incompatible and no restoration point x_bar was given")
             self._it["alphas"] = list(np.arange(1, self.cfg.restoration_grid + 1) / self.cfg.restoration_grid)
@@ -545,7 +545,7 @@ class SQPFilterILC:
             new = cfg.shrink * self.delta
             if cfg.clamp_delta_min and new < dmin:
                 new = dmin
-                if new >= self.delta:  # nothing changes: the same step would repeat (spec 1.10.2)
+                if new >= self.delta:  # nothing changes: the same step would repeat (a deadlock)
                     self._it["deadlock"] = True
                     if cfg.on_deadlock == "unclamp":
                         new = cfg.shrink * self.delta
@@ -557,7 +557,7 @@ class SQPFilterILC:
             self._record("rejected_filter", trial=pt)
             return
         if pred >= thr and rho < cfg.eta1:  # 4(b)
-            self.delta = shrink()  # [CHOICE] clamp here too
+            self.delta = shrink()  # a choice: clamp here too
             self.j += 1
             self._record("rejected_ratio", trial=pt)
             return

@@ -36,7 +36,7 @@ class ControlProblem:
     Q: np.ndarray | None = None  # the plant's performance weights (the cost every run is scored with)
     R: np.ndarray | None = None
     economic: dict | None = None  # an economic stage cost the controller knows (learning chapters), else None
-    noise: np.ndarray | None = None  # measurement-noise box |n| <= noise on the controller's state (spec D.1)
+    noise: np.ndarray | None = None  # measurement-noise box |n| <= noise on the controller's state (thesis sec. 2.9)
 
     @property
     def theta_vertices(self) -> np.ndarray:

@@ -1,13 +1,13 @@
-"""Offline design shared by the tube methods (spec B.1-B.3, C.2).
+"""Offline design shared by the tube methods (thesis eq. 2.19, secs. 2.5-2.7; docs/design-notes.md, "Offline design").
 
 * `sdp_gain`: pre-stabilising K and terminal weight P from the SDP (thesis eq. 2.19),
       max log det X  s.t.  [[X, (A_j X + B_j Y)^T, X Q^1/2, Y^T R^1/2], [A_j X + B_j Y, X, 0, 0],
                             [Q^1/2 X, 0, I, 0], [R^1/2 Y, 0, 0, I]] >= 0  at every vertex th_j of Theta_0,
                            [[1, F_r X + G_r Y], [., X]] >= 0  for every constraint row r,
       P = X^-1, K = Y X^-1.
-* `lambda_contractive_set`: X0 = {x : H_x x <= 1} with H_x A_cl(th_j) x <= lam for x in X0 (spec B.2), by the
+* `lambda_contractive_set`: X0 = {x : H_x x <= 1} with H_x A_cl(th_j) x <= lam for x in X0, by the
   recursion Omega_{i+1} = Omega_i ∩ {x : H_Omega_i A_cl(th_j) x <= lam h_Omega_i}.
-* constants (spec B.3): c_r = max_{X0} (F+GK)_r x, lam = max_{j,i} max_{X0} [H_x]_i A_cl(th_j) x,
+* constants: c_r = max_{X0} (F+GK)_r x, lam = max_{j,i} max_{X0} [H_x]_i A_cl(th_j) x,
   w_tilde_i = max_W [H_x]_i w, w_bar = max_i w_tilde_i, rho(th_bar), L_B.
 
 Everything here takes arrays and returns arrays; the runner caches the result in `runner.cache_dir` (keyed by a hash
@@ -160,7 +160,7 @@ def block_design(model: AffineModel, cons: Constraints, theta_vertices, x_ref, t
     inside its state bounds and the share `shares[b]` of every input's margin, |[T^-1]_{i j_b} K_b x_b| <=
     shares[b] (u_i bound - u_d,i). X0 = X0_1 x ... x X0_B then satisfies the bounds (sum of shares <= 1; every row of
     `cons` is checked by LP) and
-    has sum_b facets(X0_b) facets, where the joint 12-D recursion needs hundreds (spec B.2). The contraction of the
+    has sum_b facets(X0_b) facets, where the joint 12-D recursion needs hundreds. The contraction of the
     product over Theta_0 (coupling included) is checked by `design_tube`, not assumed.
     P: the smallest-trace common Lyapunov weight, A_cl(th_j)^T P A_cl(th_j) - P + Q + K^T R K <= 0 at every vertex.
     Returns (K, P, H_x) in deviation coordinates (H_x (x - x_ref) <= 1)."""
@@ -374,7 +374,8 @@ def _growth(H_x, Dm, eta) -> float:
 
 
 def terminal_lhs(model: AffineModel, H_x, K, verts, rho, w_bar, eta, theta_vertices, x_ref, a_f) -> float:
-    """Largest next-step tube bound from the terminal set {H_x (xb - x_ref) + s <= a_f} (spec C.2 check).
+    """Largest next-step tube bound from the terminal set {H_x (xb - x_ref) + s <= a_f} (the LC invariance
+    check of docs/design-notes.md, "Offline design").
 
     With u = K (xb - x_ref) + u_ss(th_bar) the LHS max_i [H_x]_i A_cl(th_bar)(xb - x_ref) + rho s + w_bar
     + eta max_{i,j} [H_x]_i D(xb, u) e_j is convex in (xb, s): evaluated at (a_f x^j, 0) and (0, a_f) for every
@@ -395,7 +396,7 @@ def terminal_lhs(model: AffineModel, H_x, K, verts, rho, w_bar, eta, theta_verti
 
 # ---------------------------------------------------------------------------------------------- flexible tubes
 def tube_multipliers(V, A_list, vertices) -> tuple[np.ndarray, np.ndarray]:
-    """Lu & Cannon's offline tube multipliers (spec C.3): the affine H(th) = H0 + sum_r th_r H_r (n_H x n_H each)
+    """Lu & Cannon's offline tube multipliers (thesis sec. 2.7): the affine H(th) = H0 + sum_r th_r H_r (n_H x n_H each)
     with H(th) V = V A_cl(th) for the affine A_cl(th) = A_list[0] + sum_r th_r A_list[r] and H(th) >= 0 at every
     vertex of Theta_0 (hence on Theta_0), so that V x <= alpha implies V A_cl(th) x <= H(th) alpha. Row i is one LP
     (minimise the sum of the row sums over the vertices). Returns (H0, Hr (p, n_H, n_H))."""

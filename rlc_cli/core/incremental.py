@@ -9,7 +9,7 @@ A = d(f + G theta)/dy, B = d(f + G theta)/du. With X = P^{-1} and Y = K X this i
     [[rho^2 X, (A X + B Y)^T], [A X + B Y, X]] >= 0,       X >= I  (the scale: lambda_max(P) <= 1),
 
 minimising sum_i X_ii / b_i^2 (the tube-induced tightening c_i^2 = (P^{-1})_ii relative to the bounds b_i), plus
-optionally w_u c_u^2 with [[c_u^2, Y], [Y^T, X]] >= 0 (spec learning.md 3.8 "LMI recipe"; calibration note 2.2).
+optionally w_u c_u^2 with [[c_u^2, Y], [Y^T, X]] >= 0 (docs/design-notes.md, "The LMI design").
 
 The claimed contraction is then verified on a finer grid (`verify`), and the tube constants are computed
 numerically: c_i = sqrt((P^{-1})_ii), kappa_max = sqrt(K P^{-1} K^T), w_d = M_d sqrt(lambda_max(P)).

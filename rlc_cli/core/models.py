@@ -1,6 +1,6 @@
 """Models the controllers are allowed to know.
 
-AffineModel (spec A.1, with the affine extension):
+AffineModel (thesis eqs. 2.1-2.5, with the affine extension):
 
     x+ = A(th) x + B(th) u + E(th) + w,   A(th) = A0 + sum_i th_i A_i,  B(th) = B0 + sum_i th_i B_i,
                                           E(th) = E0 + sum_i th_i E_i,   w in W.

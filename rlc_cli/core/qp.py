@@ -8,7 +8,7 @@ stacked layout). `AffineQP` evaluates it at params = 0 and at every unit vector,
 
 checks them at a random point (a non-affine assembly is rejected), and sets up one `piqp.SparseSolver`. A step then
 costs a few small matrix-vector products plus `update()` + `solve()`; no problem is ever rebuilt in the loop
-(cvxpy's 1.4-2 ms per-solve floor is avoided; see shared/notes/performance.md). Controllers keep an independent
+(cvxpy's 1.4-2 ms per-solve floor is avoided). Controllers keep an independent
 cvxpy formulation of the same QP as a test oracle.
 """
 
@@ -107,7 +107,7 @@ def _permuted(data: QPData, order: np.ndarray) -> QPData:
 class AffineQP:
     """`order` (optional) hands PIQP the variables in that order, e.g. stage by stage for `kkt="sparse_multistage"`
     (PIQP's block-tridiagonal factorisation, which pays off for stage blocks of about 10+ states, see
-    shared/notes/performance.md); solutions and `data()` come back in the assembly's order."""
+    docs/design-notes.md, "Benchmarks"); solutions and `data()` come back in the assembly's order."""
 
     def __init__(self, assemble: Callable[[np.ndarray], QPData], n_params: int, eps: float = 1e-8,
                  max_iter: int = 200, check_seed: int = 0, order=None, kkt: str | None = None):

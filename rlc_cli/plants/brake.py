@@ -1,6 +1,7 @@
 """The bilinear brake of the dissertation's chapter 3 (sec. 3.6, eq. 3.54) with its 5-periodic parameter.
 
-In the class form (3.1), x+ = x + F(x, u) + G(x, u) theta + v (spec learning.md 2.6, the inferred leading x_k):
+In the class form (3.1), x+ = x + F(x, u) + G(x, u) theta + v (the inferred leading x_k,
+docs/design-notes.md, ch. 3):
 
     x_{k+1} = (1 - a) x_k - b x_k u1_k + c u2_k + g theta^{k mod n_c} + v_k,     |v_k| <= v_max,
     a = 0.15, b = 0.01, c = 0.05, g = 0.30,  theta = (1.0, 3.9, 2.8, -0.8, -1.9),  n_c = 5,
@@ -13,7 +14,7 @@ Economic stage cost (sec. 3.6), the cost every run is scored with:
 
     l(x_k, u_k) = (x_k - x_ref^{k mod n_c})^2 + w_fuel u2_k^2 + w_acc (x_k - x_{k-1})^2,   x_{-1} = x_0,
 
-with w_fuel = 0.1 as printed and 0.05 in the calibrated reading (spec learning_ch3_calibration.md s. 1, 4).
+with w_fuel = 0.1 as printed and 0.05 in the calibrated reading (docs/design-notes.md, "Dissertation ch. 3").
 
 Noise laws (`noise`): "sign" v = +-v_max with a random sign (the calibrated law), "uniform" on [-v_max, v_max],
 "worst" v = v_max sign(x) (pushes away from 0, towards the bounds), "none". One draw per step from the runner's

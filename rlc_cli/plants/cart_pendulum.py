@@ -11,11 +11,11 @@ State x = (phi, phi_dot, p, p_dot), input u (force, |u| <= 5), dt = 0.04, D(phi)
     theta(p_dot) = 0.1 exp(-8 / (p_dot^2 + 0.01)) p_dot^2 + 0.9                       (the unknown drag)
 
 i.e. the class form (4.1) x+ = f(x, u) + G(x, u) theta(x) + d with f = x + F. A cart-pole with cart mass 3.5,
-bob mass 0.5, length 2 (spec learning.md 3.8). X = {|phi| <= 0.52, |phi_dot| <= 1.57, |p| <= 200, |p_dot| <= 2.5},
+bob mass 0.5, length 2 (sec. 4.5). X = {|phi| <= 0.52, |phi_dot| <= 1.57, |p| <= 200, |p_dot| <= 2.5},
 U = {|u| <= 5}, M_d = 0.001, n_t = 201 states (200 inputs, 8 s), reset to x_0 = 0 every iteration.
 
 Economic cost (4.5), scored on true data: J = V_f(x_200) + sum_t l(x_t, u_t), l = -0.04 p_dot, V_f = |y|^2 with
-y = (phi, phi_dot, p_dot) (p left out, calibration note 2.1). So J ~ -(displacement) + V_f.
+y = (phi, phi_dot, p_dot) (p left out: docs/design-notes.md, "Dissertation ch. 4"). So J ~ -(displacement) + V_f.
 
 The math is written once (`_terms`) over an array namespace, so the numpy plant and the CasADi NLP of the
 controllers share it.
@@ -40,7 +40,7 @@ from ..core.polytope import Polytope
 
 DT = 0.04
 STATE_NAMES = ("phi", "phi_dot", "p", "p_dot")
-REDUCED = (0, 1, 3)  # y = (phi, phi_dot, p_dot): p feeds back into nothing (calibration note 1.1)
+REDUCED = (0, 1, 3)  # y = (phi, phi_dot, p_dot): p feeds back into nothing (docs/design-notes.md, "Dissertation ch. 4")
 
 
 def theta_true(p_dot, a: float = 0.1, b: float = 8.0, eps: float = 0.01, base: float = 0.9):
@@ -50,7 +50,7 @@ def theta_true(p_dot, a: float = 0.1, b: float = 8.0, eps: float = 0.01, base: f
 
 
 def theta_lipschitz(p_max: float = 2.5, n: int = 20001, **kw) -> float:
-    """max |d theta / d p_dot| on |p_dot| <= p_max (spec 3.6.1: 0.3170 at |p_dot| = 2.5), by a fine grid."""
+    """max |d theta / d p_dot| on |p_dot| <= p_max (0.3170 at |p_dot| = 2.5), by a fine grid."""
     v = np.linspace(-p_max, p_max, n)
     return float(np.max(np.abs(np.gradient(theta_true(v, **kw), v))))
 
@@ -114,7 +114,7 @@ def g_norm_bound(p_dot) -> np.ndarray:
 
 
 def ball_noise(rng, radius: float, n: int = 4) -> np.ndarray:
-    """Uniform in the n-ball of `radius`: Gaussian direction, radius r U^{1/n} (calibration note 2.1)."""
+    """Uniform in the n-ball of `radius`: Gaussian direction, radius r U^{1/n} (docs/design-notes.md, ch. 4)."""
     v = rng.standard_normal(n)
     v /= max(np.linalg.norm(v), 1e-300)
     return radius * rng.uniform() ** (1.0 / n) * v
@@ -125,7 +125,7 @@ class CartPendulumModel(ControlAffineModel):
     """What the ch. 4 controllers (RAEILC, its comparator, their CasADi NLP) know of the cart-pendulum: the class
     form x+ = x + F(x, u) + G(x) theta (inherited: F, G, n, m, p, names, dt), the reduced coordinates
     y = x[reduced] = (phi, phi_dot, p_dot) and their maps, the bound on ||G||, the symbolic terms and L_theta, the
-    Lipschitz constant of the drag theta(p_dot) on |p_dot| <= p_dot_max (assumed known, spec 3.6.1). Never the
+    Lipschitz constant of the drag theta(p_dot) on |p_dot| <= p_dot_max (assumed known, Assumption 15). Never the
     drag law itself. `problem().model` of `CartPendulum`; `create` builds it from the plant's config values."""
 
     L_theta: float = float("nan")

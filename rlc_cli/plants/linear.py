@@ -113,7 +113,6 @@ class LinearCfg(UserPlantCfg):
 
     @model_validator(mode="after")
     def _check(self):
-        from ..core.polytope import Polytope
         sA0 = shape_of(self.A0)
         if len(sA0) != 2 or sA0[0] != sA0[1] or sA0[0] == 0:
             raise ValueError(f"A0: expected a square n x n matrix, got shape {sA0}")
@@ -146,6 +145,13 @@ class LinearCfg(UserPlantCfg):
                                  ("param_names", self.param_names, p)):
             if names is not None and (len(names) != size or len(set(names)) != size):
                 raise ValueError(f"{key}: expected {size} distinct names, got {names}")
+        return self
+
+    @model_validator(mode="after")
+    def _check_sets(self):
+        """W, the extra rows F x + G u <= 1, the bounds, x0, x_ref and the weights (shapes checked above)."""
+        from ..core.polytope import Polytope
+        n, m = shape_of(self.A0)[0], shape_of(self.B0)[1]
         if self.W_H is not None or self.W_h is not None:
             if self.W_H is None or self.W_h is None:
                 raise ValueError("W_H: give W_H and W_h together")

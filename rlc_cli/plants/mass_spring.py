@@ -12,7 +12,7 @@ hold with a free sample period tau_k (the SQP-ILC decision variable) gives (2.38
 computed from one matrix exponential expm([[A, B], [0, 0]] tau) = [[e^{A tau}, Gamma(tau)], [0, 1]]. Its
 tau-derivatives are d e^{A tau}/d tau = A e^{A tau} and d Gamma/d tau = e^{A tau} B (= A Gamma + B).
 
-Index convention (spec 1.6): the trial has n = 80 samples, the outputs are y_1..y_n with y_k = C z_k, and the
+Index convention (sec. 2.5): the trial has n = 80 samples, the outputs are y_1..y_n with y_k = C z_k, and the
 waypoints (2.39) "41st and 81st sample" are read as y_40 = C z_40 and y_80 = C z_80 (counting y_0).
 """
 
@@ -91,7 +91,7 @@ def simulate(A, B, C, u, tau, z0=None):
 def output_jacobians(A, B, C, u, tau, z0=None):
     """dy/du and dy/dtau, both (n, n), of the outputs y_1..y_n (row m-1 is y_m) along the states of (A, B).
 
-    With Phi_{m,k+1} = Ad(tau_{m-1}) ... Ad(tau_{k+1}) (Phi_{m,m} = I), for k < m (spec 1.6, from (2.38)):
+    With Phi_{m,k+1} = Ad(tau_{m-1}) ... Ad(tau_{k+1}) (Phi_{m,m} = I), for k < m (from (2.38)):
 
         dy_m/du_k   = C Phi_{m,k+1} Gamma(tau_k),
         dy_m/dtau_k = C Phi_{m,k+1} (A z_{k+1} + B u_k),
@@ -124,12 +124,12 @@ def output_jacobians(A, B, C, u, tau, z0=None):
     return J[:, :n], J[:, n:], z
 
 
-# --------------------------------------------------------------------------- the restoration target x_bar (spec 1.5)
+# --------------------------------------------------------------------------- the restoration target x_bar
 def restoration_point(A=A_TRUE, B=B_TRUE, C=C_OUT, n: int = N_SAMPLES, T: float = 1.0, waypoints=WAYPOINTS):
     """x_bar = [u_bar; tau_bar]: tau_bar_k = T/n and u_bar the minimum-norm input with y_k = target at the waypoints.
 
     With z_0 = 0 and fixed tau the outputs are linear in u, y = (dy/du) u, so u_bar = G^+ r (least squares) with G
-    the waypoint rows of dy/du (spec 1.5 [CHOICE]; on the true plant max|u_bar| is about 14.8, interior to U).
+    the waypoint rows of dy/du (a choice; on the true plant max|u_bar| is about 14.8, interior to U).
     """
     tau = np.full(n, T / n)
     Ju, _, _ = output_jacobians(A, B, C, np.zeros(n), tau)
@@ -139,10 +139,10 @@ def restoration_point(A=A_TRUE, B=B_TRUE, C=C_OUT, n: int = N_SAMPLES, T: float 
     return np.concatenate([u_bar, tau])
 
 
-# --------------------------------------------------------------------------- the time-optimal reference (spec 1.7)
+# --------------------------------------------------------------------------- the time-optimal reference
 @dataclass(frozen=True)
 class TimeOptimal:
-    """Minimum-duration bang-bang control of the true plant under U and the waypoints (spec 1.7).
+    """Minimum-duration bang-bang control of the true plant under U and the waypoints (docs/metrics.md, "Chapter 2").
 
     segments: ((u, duration), ...) in time order; t_waypoint: the time of the first waypoint sample (y_40);
     y_waypoints: (y_40, y_80); x: a lifted 80-sample [u; tau] that realises it (40 samples before the waypoint,
@@ -192,7 +192,7 @@ def _solve_pieces(A, B, C, signs, iw, d0, u_max, band, targets):
 def time_optimal_reference(A=A_TRUE, B=B_TRUE, C=C_OUT, u_max: float = U_MAX, band: float = BAND,
                            waypoints=WAYPOINTS, n: int = N_SAMPLES, max_switches: int = 3, starts: int = 4,
                            seed: int = 0, tol: float = 1e-9) -> TimeOptimal:
-    """min sum(tau) s.t. |u| <= u_max, tau >= 0, |y_40 - 1| <= band, |y_80| <= band on (A, B, C) (spec 1.7).
+    """min sum(tau) s.t. |u| <= u_max, tau >= 0, |y_40 - 1| <= band, |y_80| <= band on (A, B, C).
 
     With free tau_k the 80-sample problem can place the waypoint sample and the switches anywhere, so it equals the
     continuous-time problem with one interior waypoint time. We search bang-bang controls u = +-u_max: for each number
@@ -322,8 +322,8 @@ def fine_grid_min_duration(A=A_TRUE, B=B_TRUE, C=C_OUT, N: int = 200, u_max: flo
 
 def min_tau_squared_reference(x0, A=A_TRUE, B=B_TRUE, C=C_OUT, u_max: float = U_MAX, tau_max: float = TAU_MAX,
                               waypoints=WAYPOINTS, band: float = BAND, maxiter: int = 500):
-    """Local minimiser of the ILC's actual cost tau'tau over the 80-sample [u; tau] on (A, B, C) (spec 1.7,
-    [PILOT] 0.3596 s on the true plant), by SLSQP from x0. Returns (x, T, tau'tau)."""
+    """Local minimiser of the ILC's actual cost tau'tau over the 80-sample [u; tau] on (A, B, C) (a
+    pilot gave 0.3596 s on the true plant), by SLSQP from x0. Returns (x, T, tau'tau)."""
     x0 = np.asarray(x0, float)
     n = x0.size // 2
     idx = [k - 1 for k, _ in waypoints]
@@ -380,7 +380,7 @@ def min_tau_squared_multistart(ref: TimeOptimal, waypoints=WAYPOINTS, **kw):
 class SampledModel:
     """The user's continuous-time model z' = A z + B u, y = C z sampled with a free period (input [u, tau]): what
     SQP-ILC knows (`problem().model`): the matrices, their output Jacobians along the model's own states
-    (`output_jacobians`) and the restoration target x_bar (spec 1.5; built on the true plant, which the method
+    (`output_jacobians`) and the restoration target x_bar (built on the true plant, which the method
     assumes 'known')."""
 
     A: np.ndarray
@@ -495,11 +495,11 @@ class MassSpringDamper:
         return self.model
 
     def restoration_point(self) -> np.ndarray:
-        """x_bar of spec 1.5 (built on the TRUE plant, which the method assumes 'known')."""
+        """The restoration target x_bar (built on the TRUE plant, which the method assumes 'known')."""
         return self.model.x_bar.copy()
 
     def stage_cost(self, x, u, x_prev, t: float) -> float:
-        """The ILC cost J = tau'tau (spec 1.6) per sample: tau_k^2 (the trial's cost is their sum)."""
+        """The ILC cost J = tau'tau (sec. 2.5) per sample: tau_k^2 (the trial's cost is their sum)."""
         return float(np.asarray(u, float)[1]) ** 2
 
     def problem(self):

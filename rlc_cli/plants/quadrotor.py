@@ -1,8 +1,8 @@
-"""Crazyflie 2.x full quadrotor: nonlinear 12-state truth and the controllers' affine models (spec E.1-E.5, D.1-D.2).
+"""Crazyflie 2.x full quadrotor: nonlinear 12-state truth and the controllers' affine models (thesis ch. 3).
 
 Pure numerics (no I/O, no configuration classes). Units: SI throughout (m, s, kg, N, rad).
 
-Frames and conventions (spec E.1/E.2): right-handed world frame with z up; body frame x forward, y left, z up;
+Frames and conventions: right-handed world frame with z up; body frame x forward, y left, z up;
 ZYX Euler angles eta = (phi, theta, psi) = (roll, pitch, yaw), R(eta) = R_z(psi) R_y(theta) R_x(phi) maps body to
 world. Rotors are numbered 1..4 in the public API (M1 front-right, M2 back-right, M3 back-left, M4 front-left, X
 configuration, M1/M3 spinning CCW); arrays over rotors are indexed 0..3 = M1..M4.
@@ -10,7 +10,7 @@ configuration, M1/M3 spinning CCW); arrays over rotors are indexed 0..3 = M1..M4
 State  x = (x, y, z, vx, vy, vz, phi, theta, psi, p, q, r)   (position, world velocity, ZYX angles, body rates)
 Input  f = (f1, f2, f3, f4)   rotor thrusts [N], saturated to [0, f_max]; eps = (eps_1..eps_4) rotor efficiencies.
 
-Nonlinear model (spec E.2):
+Nonlinear model (the standard rigid body):
 
     p_dot     = v
     v_dot     = (1/m) R(eta) [0; 0; sum_i eps_i f_i] - [0; 0; g] + a_ext
@@ -23,7 +23,7 @@ with the mixer (torque = r_i x (0, 0, f_i) for rotor i at r_i = (+-l, +-l, 0), p
          [-l,  l,  l, -l],            pitch (-,+,+,-): the back rotors M2, M3 push the nose down (+theta)
          [-k,  k, -k,  k]]            yaw   (-,+,-,+): the CCW rotors M1, M3 react clockwise
 
-Sign check of the hover linearisation (spec E.3): R e_3 = (s_th c_phi, -s_phi, c_th c_phi) at psi = 0, so a positive
+Sign check of the hover linearisation: R e_3 = (s_th c_phi, -s_phi, c_th c_phi) at psi = 0, so a positive
 pitch accelerates +x (vx_dot = g theta) and a positive roll accelerates -y (vy_dot = -g phi).
 """
 
@@ -43,13 +43,13 @@ DIRECT_KINDS = ("mass", "wind", "rotor_failure", "power_loss")
 # state indices
 IX, IY, IZ, IVX, IVY, IVZ, IPHI, ITH, IPSI, IP, IQ, IR = range(12)
 
-# bounded measurement noise (spec D.1 / E.1): position, velocity, angles, body rates (half-widths of the box)
+# bounded measurement noise (thesis sec. 2.9): position, velocity, angles, body rates (half-widths of the box)
 NOISE_BOUNDS = np.array([0.01] * 3 + [0.02] * 3 + [0.0044] * 3 + [0.02] * 3)
 
 
 @dataclass(frozen=True)
 class CrazyflieParams:
-    """Crazyflie 2.0 parameters of spec E.1.
+    """Crazyflie 2.0 parameters (the flight code's and Förster's 2015 identification).
 
     m [kg] true mass (27 g bare + 5 g package), g [m/s^2], L [m] centre-to-rotor arm (moment arm l = L/sqrt 2),
     J [kg m^2] principal inertia (diagonal), kappa [m] yaw-torque / thrust ratio, f_max [N] per-rotor thrust limit.
@@ -63,7 +63,7 @@ class CrazyflieParams:
     f_max: float = 0.1597
 
     @property
-    def l(self) -> float:  # noqa: E743 (the spec's symbol)
+    def l(self) -> float:  # noqa: E743 (the moment arm's usual symbol)
         """Moment arm l = L / sqrt(2) [m] (X configuration)."""
         return self.L / math.sqrt(2.0)
 
@@ -73,7 +73,7 @@ class CrazyflieParams:
 
     @property
     def mixer(self) -> np.ndarray:
-        """M (3x4): body torques (tau_x, tau_y, tau_z) = M f for rotor thrusts f = (f1..f4) (spec E.2)."""
+        """M (3x4): body torques (tau_x, tau_y, tau_z) = M f for rotor thrusts f = (f1..f4)."""
         l, k = self.l, self.kappa
         return np.array([[-l, -l, l, l], [-l, l, l, -l], [-k, k, -k, k]])
 
@@ -117,7 +117,7 @@ def _vec(v, n: int, default: float) -> np.ndarray:
 
 
 def rhs(x, f, eps=None, m=None, a_ext=None, p: CrazyflieParams = DEFAULT_PARAMS) -> np.ndarray:
-    """x_dot of the nonlinear 12-state model (spec E.2); the readable reference implementation.
+    """x_dot of the nonlinear 12-state model; the readable reference implementation.
 
     x (12,) state, f (4,) rotor thrusts [N] (used as given: saturation is the simulator's job), eps (4,) rotor
     efficiencies (default 1), m [kg] (default p.m), a_ext (3,) external acceleration in the world frame [m/s^2]
@@ -145,7 +145,7 @@ def _deriv(s, T, tx, ty, tz, c, rate_cmd=None):
     """Scalar core of `rhs` with the collective body thrust T = sum eps_i f_i and torques (tx, ty, tz) given.
 
     c = (1/m, g, ax, ay, az, Jx, Jy, Jz, tau_rate). With rate_cmd = (p_c, q_c, r_c) the body-rate equation is
-    replaced by the ideal inner rate loop omega_dot = (omega_cmd - omega) / tau_rate (spec E.4).
+    replaced by the ideal inner rate loop omega_dot = (omega_cmd - omega) / tau_rate (the onboard rate loop).
     """
     _, _, _, vx, vy, vz, ph, th, ps, wp, wq, wr = s
     inv_m, g, ax, ay, az, Jx, Jy, Jz, tau_r = c
@@ -255,7 +255,7 @@ def trim_thrusts(p: CrazyflieParams = DEFAULT_PARAMS, m=None, eps=None) -> np.nd
 
 
 def hover_jacobians(p: CrazyflieParams = DEFAULT_PARAMS, m=None, eps=None) -> tuple[np.ndarray, np.ndarray]:
-    """Analytic linearisation (Ac (12x12), Bc (12x4)) of `rhs` at hover (spec E.3).
+    """Analytic linearisation (Ac (12x12), Bc (12x4)) of `rhs` at hover.
 
     Operating point: angles 0, rates 0, velocity 0, f = trim_thrusts(p, m, eps) (m g / 4 per rotor for eps = 1),
     a_ext = 0. Then d(R e3 T/m)/d(theta, phi) = g (e_x, -e_y), dvz/df_i = eps_i / m, domega/df = J^{-1} M diag(eps),
@@ -308,7 +308,8 @@ def _rotor_index(rotor) -> int:
 
 
 def direct_model_ct(p: CrazyflieParams = DEFAULT_PARAMS, kind: str = "mass", rotor=None, m_known=None):
-    """Continuous-time affine pieces of the DIRECT architecture's model (spec E.3/E.5, D.2 Fix 1).
+    """Continuous-time affine pieces of the DIRECT architecture's model (absolute thrust:
+    Fix 1 of docs/design-notes.md, "Model and coordinates").
 
     x_dot = Ac x + (Bc0 + sum_i th_i Bc_i) f + ec0 + sum_i th_i ec_i, with f the ABSOLUTE rotor thrusts and the
     known gravity term ec0 = -g e_vz (no constant state). Ac is the hover Ac of `hover_jacobians` for every kind.
@@ -410,7 +411,7 @@ def _wrap(a: float) -> float:
 
 @dataclass(frozen=True)
 class DecoupledInnerLoop:
-    """x/y/yaw loop of the DECOUPLED architecture (spec E.4): the flight code's 200 Hz rate-mode LQR.
+    """x/y/yaw loop of the DECOUPLED architecture: the flight code's 200 Hz rate-mode LQR.
 
     With e = x - x_ref, the x/y errors (position and velocity) rotated into the yaw frame
     (e_xb = c_psi e_x + s_psi e_y, e_yb = -s_psi e_x + c_psi e_y) and e_yaw wrapped to [-pi, pi):
@@ -473,7 +474,7 @@ def simulate_decoupled(x, T_cmd: float, duration: float, p: CrazyflieParams = DE
 
 # ------------------------------------------------------------------------------------------------ measurement, viewer
 def measure(x, rng: np.random.Generator, bounds=None) -> np.ndarray:
-    """x + n with n uniform in the box |n| <= bounds (spec D.1/E.1).
+    """x + n with n uniform in the box |n| <= bounds (thesis sec. 2.9).
 
     bounds: (12,) per state, (4,) per group (position, velocity, angles, rates), a scalar, or None for
     NOISE_BOUNDS = (0.01 m, 0.02 m/s, 0.0044 rad, 0.02 rad/s).

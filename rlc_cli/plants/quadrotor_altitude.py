@@ -1,21 +1,22 @@
-"""Decoupled quadrotor altitude loop (spec E.3/E.4, code experiment 1 "mass").
+"""Decoupled quadrotor altitude loop (the thesis flight code's experiment 1 "mass").
 
 State x = (z, z_dot) [m, m/s], input u = collective (absolute) thrust T [N], parameter th = 1/m [1/kg]:
 
     z_ddot = th T - g + a,      |a| <= a_max  (bounded vertical disturbance acceleration)
 
-Controller's model (spec A.1 with the affine term, spec D.2 Fix 1): exact ZOH at the MPC rate (or the code's
+Controller's model (thesis eqs. 2.1-2.5 with the affine term; the absolute-thrust Fix 1 of
+docs/design-notes.md, "Model and coordinates"): exact ZOH at the MPC rate (or the code's
 forward Euler), x+ = A x + th B_1 T + E_0 + w with E_0 = ZOH of (0, -g) (gravity, known) and
 W = {|w_z| <= a_max Ts^2/2, |w_zdot| <= a_max Ts} (exact ZOH effect of the bounded acceleration; with a_max = 0.384
 this is the code's |w_z| <= 1.92e-3, |w_zdot| <= 3.84e-2).
 
-Constraints (spec E.4): z in [0.1, 1.5] m, |z_dot| <= 10 m/s, T in [0, 0.6388] N. Prior m in [27, 37] g.
+Constraints (the flight code's): z in [0.1, 1.5] m, |z_dot| <= 10 m/s, T in [0, 0.6388] N. Prior m in [27, 37] g.
 
 Truth: exact integration over the step with the true mass (the scenario may change it) plus a disturbance drawn in W
 by the configured law (`uniform`, `vertex` = random vertices of W, `acceleration` = ZOH of a uniform a, `none`),
 and thrust saturation to [0, T_max].
 
-Scenarios (spec E.5, decoupled reading): the parameter is the collective efficiency over the mass,
+Scenarios (thesis secs. 3.2-3.5, decoupled reading): the parameter is the collective efficiency over the mass,
 th = eps_bar / m with eps_bar the mean rotor efficiency (= 1/m without failures). mass_drop and wind keep the mass
 prior th in [1/m_max, 1/m_min]; rotor_failure widens it to eps_bar in [(3 + eps_min)/4, 1], power_loss to
 eps in [eps_min, 1]. A wind's vertical force enters as a known-to-the-truth acceleration F_z/m (its horizontal part
@@ -43,7 +44,7 @@ def _mat(v) -> np.ndarray:
 
 
 def altitude_prior(mass_prior, scenario_cfg, mass=None) -> tuple[np.ndarray, np.ndarray]:
-    """Theta_0 of th = eps_bar/m for the scenario (spec E.5; code: power loss [16.22, 37.04]). The failure
+    """Theta_0 of th = eps_bar/m for the scenario (code: power loss [16.22, 37.04]). The failure
     scenarios take the mass as known (`mass_known`, default true: the payload is not the unknown there), so
     th in [eps_bar_min/m, 1/m]; otherwise the mass prior widens it to [eps_bar_min/m_max, 1/m_min]."""
     m_lo, m_hi = float(mass_prior[0]), float(mass_prior[1])

@@ -1,6 +1,6 @@
-"""The decoupled architecture on the full nonlinear Crazyflie (spec E.4, code experiments 1 and 2).
+"""The decoupled architecture on the full nonlinear Crazyflie (the flight code's experiments 1 and 2).
 
-Truth: the 12-state rigid body of spec E.2 (rlc_cli/plants/quadrotor.py), RK4 at `h` (1 ms); every MPC period
+Truth: the 12-state rigid body of rlc_cli/plants/quadrotor.py, RK4 at `h` (1 ms); every MPC period
 (`dt`, 0.1 s) the altitude controller's collective thrust T is held (zero-order hold) and split equally over the
 rotors (each times its efficiency); inside the period the flight code's rate-mode LQR on x, y and yaw runs every
 `loop_dt` (200 Hz) on the (optionally noisy) measured state and its body-rate commands are tracked by the onboard
@@ -10,7 +10,7 @@ disturbance acceleration |a| <= a_max is drawn per MPC period (the `disturbance`
 What the altitude controller knows (same as `quadrotor_altitude`): x_c = (z, z_dot), u = T, th = eps_bar/m, the exact
 ZOH model x_c+ = A x_c + th B_1 T + E_0 + w, W from a_max plus `w_margin` (the tilt and linearisation error of the
 decoupling: lift T cos(roll) cos(pitch) instead of T), and with `noise=true` the measurement-noise box on (z, z_dot)
-(spec D.1), which the set-membership update inflates by and the tube starts around.
+(thesis sec. 2.9), which the set-membership update inflates by and the tube starts around.
 
 The runner logs the full 12-state truth (x_<name> columns), the controller's measured state (y_z, y_z_dot) and the
 effective disturbance w = x_c+ - (A x_c + th* B_1 T + E_0) (what W must cover) in the controller's coordinates.
@@ -31,10 +31,11 @@ from .quadrotor_altitude import QuadrotorAltitude, QuadrotorAltitudeCfg
 
 
 class QuadrotorDecoupledCfg(QuadrotorAltitudeCfg):
-    """The decoupled architecture on the full 12-state Crazyflie (spec E.4): altitude RAMPC on (z, z_dot) with the
+    """The decoupled architecture on the full 12-state Crazyflie: altitude RAMPC on (z, z_dot) with the
     collective thrust, x/y/yaw by the flight code's rate-mode LQR at `loop_dt` (plants/quadrotor_decoupled.py)."""
 
     name: Literal["quadrotor_decoupled"]
+    disturbance: Literal["uniform", "vertex", "acceleration", "none"] = "acceleration"  # as the flight code
     loop_dt: PosFloat = 0.005  # the inner loop (LQR + rate loop) period [s] (200 Hz)
     h: PosFloat = 0.001  # RK4 step of the truth [s]
     w_margin: Annotated[float, Field(ge=0)] = 0.05  # acceleration added to W for the tilt/linearisation error
@@ -42,7 +43,7 @@ class QuadrotorDecoupledCfg(QuadrotorAltitudeCfg):
     yaw0: float = 0.2
     xy_ref: tuple[float, float] = (0.0, 0.0)
     yaw_ref: float = 0.0
-    noise: bool = False  # bounded measurement noise (spec D.1): the SME inflates, the tube starts around it
+    noise: bool = False  # bounded measurement noise (thesis sec. 2.9): the SME inflates, the tube starts around it
     noise_bounds: tuple[PosFloat, PosFloat, PosFloat, PosFloat] = (0.01, 0.02, 0.0044, 0.02)  # pos, vel, ang, rate
 
     @model_validator(mode="after")

@@ -1,16 +1,16 @@
-"""The direct architecture (spec E.4, code experiment 3): one MPC over the 12 states and the 4 rotor thrusts.
+"""The direct architecture (the thesis flight code's experiment 3): one MPC over the 12 states and the 4 rotor thrusts.
 
 Truth: the nonlinear 12-state Crazyflie (rlc_cli/plants/quadrotor.py) integrated with RK4 at `h` under the held
 rotor thrusts (saturated to [0, f_max]), with the scenario's mass, efficiencies and wind force, a bounded disturbance
 acceleration |a_i| <= a_max on every axis (the `disturbance` law) and optional first-order motor lag.
 
 Controller's model: the hover linearisation, exact ZOH at `dt`, absolute rotor thrusts, gravity in E0, and the
-scenario's parameterisation (spec E.5): mass th = 1/m; wind (mode=parameter) th = (1/m, a_wx, a_wy); rotor_failure
+scenario's parameterisation (thesis ch. 3): mass th = 1/m; wind (mode=parameter) th = (1/m, a_wx, a_wy); rotor_failure
 th = eps_r (mass known); power_loss th = (eps/m, eps). W is the box of the ZOH effect of the disturbance acceleration
 plus `w_margin` (linearisation error) on the translational rows and `w_attitude`, `w_rate` on the rotational rows
 (the nonlinear kinematics and gyroscopic terms the linear model leaves out).
 
-Constraints (spec E.4): x, y in [-0.7, 0.7] m, z in [0.1, 1.5] m, |v| <= v_max, |angles|, |rates| <= angle_max,
+Constraints (the flight code's): x, y in [-0.7, 0.7] m, z in [0.1, 1.5] m, |v| <= v_max, |angles|, |rates| <= angle_max,
 rotor thrust in [0, f_max]. Cost weights: Q = diag(0.9, 0.9, 1, 0.3 x3, 0.05, 0.05, 0.1, 0.02 x3), R = 0.4 I.
 """
 
@@ -32,7 +32,7 @@ from . import quadrotor as qd
 
 
 class QuadrotorCfg(Model):
-    """The direct architecture (spec E.4): one MPC over 12 states and 4 rotor thrusts (plants/quadrotor_direct.py)."""
+    """The direct architecture: one MPC over 12 states and 4 rotor thrusts (plants/quadrotor_direct.py)."""
 
     name: Literal["quadrotor"]
     description: str = ""
@@ -47,7 +47,7 @@ class QuadrotorCfg(Model):
     w_attitude: Annotated[float, Field(ge=0)] = 0.002  # W on the angle rows [rad]
     w_rate: Annotated[float, Field(ge=0)] = 0.05  # W on the body-rate rows [rad/s]
     disturbance: Literal["uniform", "vertex", "none"] = "uniform"
-    disturbance_axes: Literal["z", "xyz"] = "z"  # where a_max acts: z (the flight code's W, spec E.4) | xyz
+    disturbance_axes: Literal["z", "xyz"] = "z"  # where a_max acts: z (the flight code's W) | xyz
     motor_tau: Optional[PosFloat] = None  # first-order motor lag [s]; null: ideal motors
     xy_max: PosFloat = 0.7
     z_ref: float = 0.8
@@ -211,7 +211,7 @@ class QuadrotorDirect(ScenarioTruth):
 
 
 def direct_prior(cfg, scfg, kind: str) -> tuple[np.ndarray, np.ndarray]:
-    """Theta_0 of the direct model's parameter (spec E.5): 1/m from the mass prior; wind accelerations within
+    """Theta_0 of the direct model's parameter (thesis ch. 3): 1/m from the mass prior; wind accelerations within
     +-accel_prior; rotor / power efficiencies in [eps_prior_min, 1] with the plant's (known) mass."""
     m_lo, m_hi = cfg.mass_prior
     if kind == "mass":

@@ -1,8 +1,8 @@
-"""What a scenario is: how the true quadrotor changes over time (spec E.5).
+"""What a scenario is: how the true quadrotor changes over time (thesis secs. 3.2-3.5).
 
 A scenario answers, at time t: the true mass, the four rotor efficiencies, the external (wind) force, and the log
 lines of the events between two instants. It also declares which parameter the controller's model carries
-(`kind`, the direct-model parameterisation of spec E.5) and the instants at which the truth jumps (`changes`), so the
+(`kind`, the direct-model parameterisation) and the instants at which the truth jumps (`changes`), so the
 runner can audit detection and recovery. Defaults: nothing changes.
 """
 

@@ -1,4 +1,4 @@
-"""Unknown package mass, optionally released mid-flight (thesis sec. 3.2; spec E.5).
+"""Unknown package mass, optionally released mid-flight (thesis sec. 3.2).
 
 The quadrotor carries an unknown package: the true mass is the plant's `mass` (default 32 g = 27 g frame + 5 g
 package) inside the prior [27, 37] g. With `at` set (seconds), the package is released at t = at and the mass drops

@@ -1,4 +1,4 @@
-"""Power-delivery failure (thesis sec. 3.5; spec E.5): every rotor's efficiency drops to `efficiency` at `at`
+"""Power-delivery failure (thesis sec. 3.5): every rotor's efficiency drops to `efficiency` at `at`
 seconds (the flight code emulates it by scaling the thrust command by 0.7 from 20 s after RAMPC start).
 
 Decoupled / altitude: theta = eps/m, prior [eps_prior_min/m_max, 1/m_min] (code: [16.22, 37.04]); direct:

@@ -1,4 +1,4 @@
-"""Single rotor failure (thesis sec. 3.4; spec E.5): rotor `rotor` (1..4, M1 front-right, M2 back-right,
+"""Single rotor failure (thesis sec. 3.4): rotor `rotor` (1..4, M1 front-right, M2 back-right,
 M3 back-left, M4 front-left) drops to efficiency `efficiency` at `at` seconds (PROPOSED: rotor 2, 0.7, 10 s).
 
 Direct architecture, mass known: theta = eps_r (its column of B, thrust and torques); decoupled architecture:

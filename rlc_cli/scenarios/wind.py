@@ -1,4 +1,4 @@
-"""Constant wind (thesis sec. 3.3; spec E.5), as unknown parameters or as a bounded disturbance.
+"""Constant wind (thesis sec. 3.3), as unknown parameters or as a bounded disturbance.
 
 The wind is a constant horizontal force `force` [N] in the world frame (PROPOSED 0.01 N, a ~ 0.3 m/s^2 on 32 g),
 acting from `at` seconds (0: from the start).

@@ -4,7 +4,7 @@ The box around X is cut along one state (here p_dot) into cells X_i (edges e_0 <
 ball (interval) Theta_i = B(theta_bar_i, z_bar_i) of the constant that theta(x) is close to on X_i (Remark 2:
 |theta(x) - theta(x')| <= L_theta r(X_i) inside a cell). After every iteration:
 
-1. per-cell estimator (4.32-4.48, spec learning.md 3.6.2), over every contiguous visit window t in [t_in, t_out]
+1. per-cell estimator (4.32-4.48), over every contiguous visit window t in [t_in, t_out]
    of cell i, re-initialised at each entry (omega = 0, Sigma = beta, x_tilde = 0, theta_hat = theta_bar,
    z = z_bar, V = beta z_bar^2):
 
@@ -20,7 +20,7 @@ ball (interval) Theta_i = B(theta_bar_i, z_bar_i) of the constant that theta(x) 
    Theta_a <- Theta_a ∩ (Theta_i ⊕ B(0, L_theta m(X_a, X_i))),  m = |mid_a - mid_i| + w;
 3. the continuous set function Theta^j(x) = B(c^j(p_dot), z^j(p_dot)) by piecewise-linear interpolation (4.53-4.54):
    - "printed": knots at the cell midpoints (the cell ball) and the edges (the hull of the two adjacent balls);
-   - "regularised" (calibration note 2.7, default): edge knots only (the hull intervals), centre "const" (c = the
+   - "regularised" (default; docs/design-notes.md, ch. 4): edge knots only (the hull intervals), centre "const" (c = the
      prior centre) or "smooth" (5-edge moving average of the hull centres), radius = the hull's half width about
      that centre, then its upper L_theta-Lipschitz envelope. Every step only enlarges the balls (Lemma 30).
 
@@ -225,7 +225,8 @@ class PartitionedSet:
         return (float(np.max(np.abs(np.diff(self.knot_c)) / dv)), float(np.max(np.abs(np.diff(self.knot_z)) / dv)))
 
     def weighted_z_slope(self) -> float:
-        """max over segments of |dz/dv| * max |v| on the segment (the L^j term of calibration note 2.3)."""
+        """max over segments of |dz/dv| * max |v| on the segment (the L^j term of the
+        tube constants, docs/design-notes.md ch. 4)."""
         dv = np.diff(self.knot_v)
         vmax = np.maximum(np.abs(self.knot_v[:-1]), np.abs(self.knot_v[1:]))
         return float(np.max(np.abs(np.diff(self.knot_z)) / dv * vmax))

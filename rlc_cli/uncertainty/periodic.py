@@ -1,7 +1,7 @@
 """Cycle-wise adaptation of an n_c-periodic parameter (dissertation ch. 3, sec. 3.4, Algorithm 2).
 
 One independent estimator per intra-cycle index i, fed one transition per cycle j: (x^i_j, u^i_j) -> x^{i+1}_j of
-x+ = x + F(x, u) + G(x, u) theta^i + v, |v| <= v_max. Recursions (j-domain, fixed i; spec learning.md 2.2):
+x+ = x + F(x, u) + G(x, u) theta^i + v, |v| <= v_max. Recursions (j-domain, fixed i; sec. 3.4):
 
     omega_{j+1} = (1 - K) omega_j + G(x^i_j, u^i_j),  omega_0 = 0                              (3.6)
     Sigma_{j+1} = Sigma_j + omega_j' omega_j,         Sigma_0 = beta I                         (3.12)
@@ -18,10 +18,10 @@ Acceptance (Alg. 2, line 4): the new ball must lie in the old one, z_bar + ||the
 (c, z) <- (theta_bar, z_bar). So z is non-increasing and, by Lemma 14, bounds ||theta^i - c^i|| (audited).
 
 Readings (`reading`):
-  decoupled (default, spec CHOICE (D)): a running estimate theta_j always takes theta_bar; only the accepted pair
+  decoupled (default, docs/design-notes.md): a running estimate theta_j always takes theta_bar; only the accepted pair
              (c, z) waits for the containment test. The controller uses c.
   literal   (L): estimator state and accepted set are one object: on rejection theta is frozen (V, Sigma evolve).
-             Can break the radius bound (calibration note s. 5), which the audit then reports.
+             Can break the radius bound (docs/design-notes.md, "Dissertation ch. 3"), which the audit then reports.
 
 Timing: the transition of cycle j enters x~ after it is measured, so it first moves the estimate used in cycle j+2
 ("lag 2", exactly the indices of (3.7) and (3.14)).

@@ -1,4 +1,4 @@
-"""Projected LMS point estimate (thesis eqs. 2.20-2.21, Lemma 4; spec A.4).
+"""Projected LMS point estimate (thesis eqs. 2.20-2.21, Lemma 4).
 
     th_tilde_k = th_hat_{k-1} + mu D_{k-1}^T (x_k - A(th_hat_{k-1}) x_{k-1} - B(th_hat_{k-1}) u_{k-1} - E(th_hat_{k-1}))
     th_hat_k   = Proj_{Theta_k}(th_tilde_k)              (Euclidean projection; a clip for a box Theta_k)

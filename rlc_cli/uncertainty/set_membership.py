@@ -1,4 +1,4 @@
-"""Fixed-complexity set-membership identification (spec A.2, A.3).
+"""Fixed-complexity set-membership identification (thesis eqs. 2.8-2.10 and LP 2.12).
 
 Non-falsified set of one transition (x_{k-1}, u_{k-1}) -> x_k (thesis eqs. 2.8-2.10):
 
@@ -19,7 +19,7 @@ jump). It is always flagged (a breach). `on_breach="keep"` keeps the previous se
 while still consistent with each other, exclude the new theta*), newest first, stopping before the intersection
 would be empty; the set then narrows again. Nestedness holds between breaches only.
 
-Measurement noise (spec D.1): with measured x~ = x + n, |n| <= n_bar (a box), the non-falsified set is inflated to
+Measurement noise (thesis sec. 2.9): measured x~ = x + n, |n| <= n_bar (a box), the non-falsified set is inflated to
     g_k = h_w + H_w d(x~_k, x~_{k-1}, u) + |H_w| n_bar + max_{th in Theta_0} |H_w A(th)| n_bar,
 which keeps theta* non-falsified under any admissible noise.
 """
@@ -116,7 +116,7 @@ def _separable(G, g, lo, hi, rel: float = 1e-12):
 
 
 def hypercube_update(theta_bar, eta: float, lo, hi) -> tuple[np.ndarray, float]:
-    """Nested hypercube rule of spec A.3 (never enlarges the set)."""
+    """Nested hypercube rule (LP 2.12 on a hypercube; never enlarges the set)."""
     theta_bar = np.asarray(theta_bar, float)
     eta_new = max(float(np.max(hi - lo)), 0.0)
     if not eta_new < eta:  # the code also requires eta' > 0; that rejects an exactly identified theta (eta' = 0)
@@ -156,7 +156,7 @@ class SetState:
 
 
 class LMSCfg(Model):
-    mu: Optional[PosFloat] = None  # None: 0.9 / sup ||D||^2 (spec A.4, PROPOSED)
+    mu: Optional[PosFloat] = None  # None: 0.9 / sup ||D||^2 (proposed; Lemma 4 needs 1/mu > sup ||D||^2)
     policy: Literal["enforce", "warn"] = "enforce"
 
 
