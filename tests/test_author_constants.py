@@ -116,9 +116,12 @@ def test_qp_size_matches_flight_code_layout(constants):
                         u_bounds=(np.array([-M0 * G_ACC]), np.array([0.6388 - M0 * G_ACC])))
     des = D.design_tube(mod, cons, pr.theta_vertices, W_CODE, np.diag(d["Q_diag"]), np.array(d["R"]),
                         np.zeros(2), [d["theta_bar0"]], 0.6, 10.01, K=K, P=P, H_x=H)
+    from rlc_cli.controllers.lambda_tube import LambdaTubeCfg
+    from rlc_cli.core.contracts import BuildContext
+    from rlc_cli.uncertainty.set_membership import LMSCfg, SetMembershipCfg
+    unc = SetMembershipCfg(name="set_membership", shape="hypercube", lms=LMSCfg(policy="warn"))
+    ctx = BuildContext(run=NS(uncertainty=unc), Q=np.diag(d["Q_diag"]), R=np.array(d["R"]), design=des)
     for rowwise, size in ((True, (125, 615)), (False, (125, 255))):
-        cfg = NS(horizon=20, Q=np.diag(d["Q_diag"]), R=np.array(d["R"]), adapt=True, mu=None, mu_policy="warn",
-                 rowwise=rowwise, rho_mode="lambda", solver_eps=1e-8, solver_max_iter=200, carry_over=True,
-                 set_shape="hypercube")
-        ctl = LambdaTube(pr, cfg, des)
+        cfg = LambdaTubeCfg(horizon=20, rowwise=rowwise, rho_mode="lambda")
+        ctl = LambdaTube(pr, cfg, des, ctx)
         assert ctl.qp.size == size
