@@ -1,5 +1,14 @@
 # rlc default experiment: decoupled quadrotor altitude loop, set-membership learning, lambda-contractive RAMPC.
+# Each option's YAML holds only what differs from its class's pydantic defaults: the `schema/...` entries merge those
+# defaults (registered by rlc_cli/compose.py: register_defaults) under the chosen option, so every key can be
+# overridden and `rlc run --cfg job` prints them all. A plugin option (`_target_`) has no schema node: its YAML is whole.
 defaults:
+  - optional schema/plant@plant: ${plant}
+  - optional schema/uncertainty@uncertainty: ${uncertainty}
+  - optional schema/controller@controller: ${controller}
+  - optional schema/scenario@scenario: ${scenario}
+  - schema/runner@runner: base
+  - schema/logging@logging: base
   - plant: quadrotor_altitude
   - uncertainty: set_membership
   - controller: lambda_tube

@@ -91,6 +91,7 @@ def hydra_context():
     from hydra import initialize_config_dir
     from hydra.core.global_hydra import GlobalHydra
     GlobalHydra.instance().clear()
+    register_defaults()
     try:
         with initialize_config_dir(config_dir=str(conf_dir()), version_base="1.3"):
             yield
@@ -115,3 +116,41 @@ def compose_config(overrides=()):
     from .config import validate
     with hydra_context():
         return validate(compose_data(overrides))
+
+
+# ---------------------------------------------------------------------------------------------- defaults
+SCHEMA_GROUP = "schema"
+
+
+def default_node(model) -> dict:
+    """The defaults of a pydantic config class as a plain (YAML-able) dict, by alias; fields without a default
+    are left out (the option's YAML must give them)."""
+    from pydantic import BaseModel
+    from pydantic_core import to_jsonable_python
+    out = {}
+    for name, field in model.model_fields.items():
+        if field.is_required():
+            continue
+        value = field.get_default(call_default_factory=True)
+        if isinstance(value, BaseModel):
+            value = value.model_dump(by_alias=True)
+        out[field.alias or name] = to_jsonable_python(value)
+    return out
+
+
+def register_defaults() -> None:
+    """Put every built-in's pydantic defaults into Hydra's ConfigStore as `schema/<group>/<name>`, and the runner
+    and logging defaults as `schema/<group>/base`. conf/config.yaml merges the node of the chosen option under the
+    option's YAML (`optional schema/<group>@<group>: ${<group>}`), so a YAML holds only what differs from the
+    class's defaults, while `group.key=value` still overrides every key and `--cfg job` shows them all. The
+    pydantic class stays the one place a default is written."""
+    from hydra.core.config_store import ConfigStore
+
+    from . import registry
+    from .config import LoggingCfg, RunnerCfg
+    cs = ConfigStore.instance()
+    for group in registry.GROUPS:
+        for name, e in registry.builtins(group).items():
+            cs.store(group=f"{SCHEMA_GROUP}/{group}", name=name, node=default_node(e.config))
+    for group, model in (("runner", RunnerCfg), ("logging", LoggingCfg)):
+        cs.store(group=f"{SCHEMA_GROUP}/{group}", name="base", node=default_node(model))

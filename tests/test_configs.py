@@ -180,13 +180,43 @@ def test_installed_layout_finds_the_shipped_conf(tmp_path):
     assert Path(out.stdout.strip()) == (pkg / "conf").resolve()
 
 
-def test_yaml_defaults_tool_classifies_keys():
-    """tools/yaml_defaults.py (the redundant-defaults report) on one option: logging/minimal turns Rerun off."""
+def _minimize_tool():
     import importlib.util
-    spec = importlib.util.spec_from_file_location("yaml_defaults", ROOT / "tools" / "yaml_defaults.py")
+    spec = importlib.util.spec_from_file_location("minimize_yaml", ROOT / "tools" / "minimize_yaml.py")
     tool = importlib.util.module_from_spec(spec)
     spec.loader.exec_module(tool)
-    model = type(validate(compose("logging", "minimal")).logging)
-    res = tool.classify(model, section("logging", "minimal"))
-    assert "rerun" in res["intentional"] and "parquet" in res["redundant"], res
-    assert not res["unknown"], res
+    return tool
+
+
+@pytest.mark.parametrize(("group", "option"), [(g, o) for g, o in options() if g != "experiment"], ids=str)
+def test_option_yaml_holds_only_what_differs(group, option):
+    """A built-in option's YAML repeats no default of its class (the defaults come from the class through
+    compose.register_defaults); `tools/minimize_yaml.py` drops any that do."""
+    tool = _minimize_tool()
+    path = conf_dir() / group / f"{option}.yaml"
+    default = tool.default_for(path)
+    if default is None:
+        pytest.skip(f"{group}/{option} is not a built-in class (a plugin's YAML is whole)")
+    text = path.read_text()
+    assert tool.minimize(text, default) == text, f"{path}: keys that repeat a default (tools/minimize_yaml.py)"
+
+
+def test_minimize_keeps_what_differs():
+    tool = _minimize_tool()
+    text = ("name: x\nhorizon: 20  # a comment\nlam: 0.6   # kept\nsolver:\n  eps: 1.0e-08\n  max_iter: 50\n"
+            "flag: true\n")
+    default = {"name": "x", "horizon": 20, "lam": "auto", "solver": {"eps": 1e-8, "max_iter": 200}, "flag": 1}
+    assert tool.minimize(text, default) == "name: x\nlam: 0.6   # kept\nsolver:\n  max_iter: 50\nflag: true\n"
+
+
+def test_every_default_key_can_be_overridden():
+    """Keys a YAML leaves out are still in the composed config: plain `group.key=value` overrides work (no `+`)."""
+    from rlc_cli.config import validate as _v
+    with hydra_context():
+        rc = _v(compose_data(["controller.horizon=7", "controller.solver.max_iter=33", "runner.cache_dir=null",
+                              "uncertainty.lms.mu=0.5", "logging.rerun_tube_every=2"]))
+    assert rc.controller.horizon == 7 and rc.controller.solver.max_iter == 33 and rc.runner.cache_dir is None
+    assert rc.uncertainty.lms.mu == 0.5 and rc.logging.rerun_tube_every == 2
+    with hydra_context():
+        data = compose_data(["controller=flexible_tube"])
+    assert data["controller"]["cost"] == "quadratic" and data["controller"]["lam"] == "auto"

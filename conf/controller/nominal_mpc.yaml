@@ -1,11 +1,4 @@
+# Only what differs from the defaults of the class's pydantic Config; every key and its default:
+#   rlc run controller=nominal_mpc --cfg job
 name: nominal_mpc
 description: "Certainty-equivalence MPC on the nominal model (no tube, no learning); oracle=true uses the true theta"
-horizon: 20
-Q: null
-R: null
-theta: null        # null: the prior centre
-oracle: false
-carry_over: true
-solver:
-  eps: 1.0e-08
-  max_iter: 200

@@ -1,8 +1,6 @@
+# Only what differs from the defaults of the class's pydantic Config; every key and its default:
+#   rlc run logging=minimal --cfg job
 name: minimal
 description: "parquet only (no Rerun recording): for large sweeps"
-parquet: true
 rerun: false
 rerun_horizon: false
-rerun_tube_every: 5   # the tube s_l along the horizon (bar chart) every k-th step
-print_summary: true
-tube_states: null      # two state names, e.g. [z, z_dot]: the planned tube cross-sections as polygons in that plane

@@ -1,6 +1,7 @@
+# Only what differs from the defaults of the class's pydantic Config; every key and its default:
+#   rlc run plant=control_affine --cfg job
 name: control_affine
 description: "Your own control-affine plant x+ = x + F(x,u) + G(x,u) th + d from Python callables (ch. 3/4 class)"
-dt: 1.0
 F: rlc_cli.plants.examples.brake_F   # dotted path of F(x, u) -> R^n
 G: rlc_cli.plants.examples.brake_G   # dotted path of G(x, u) -> R^{n x p}
 theta_true: [0.5]
@@ -12,8 +13,3 @@ x_max: [3.0]
 u_min: [0.0, 0.0]
 u_max: [10.0, 10.0]
 x0: [1.0]
-x_ref: null
-state_names: null
-input_names: null
-param_names: null
-disturbance: uniform   # uniform | vertex | none

@@ -7,6 +7,7 @@ from pathlib import Path
 import hydra
 from omegaconf import DictConfig, OmegaConf
 
+from ..compose import register_defaults
 from ..config import validate
 from .loop import run_experiment
 
@@ -23,6 +24,8 @@ def dir_suffix(overrides: str, limit: int = 120) -> str:
         s = s[:limit - 10] + "--" + hashlib.sha1(s.encode()).hexdigest()[:8]
     return f"_{s}"
 
+
+register_defaults()  # the built-ins' defaults in Hydra's ConfigStore (launcher workers import this module too)
 
 if not OmegaConf.has_resolver("rlc_suffix"):
     OmegaConf.register_new_resolver("rlc_suffix", dir_suffix)

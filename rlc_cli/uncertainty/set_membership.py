@@ -5,7 +5,9 @@ Non-falsified set of one transition (x_{k-1}, u_{k-1}) -> x_k (thesis eqs. 2.8-2
     Delta_k = {th : G_k th <= g_k},   G_k = -H_w D(x_{k-1}, u_{k-1}),   g_k = h_w + H_w d(x_k, x_{k-1}, u_{k-1}).
 
 Box update (LP 2.12 in its row-separable dual form): [h_k]_i = max_th [H_th]_i th over Theta_{k-1} ∩ Delta_k; for a
-box Theta this is the bounding box of the intersection (closed form for p = 1, one stacked LP otherwise).
+box Theta this is the bounding box of the intersection: closed form for p = 1 and for rows in one parameter each,
+otherwise the 2p LPs solved exactly by one batched dual simplex from the box's corners (docs/performance.md), with
+the stacked HiGHS LP as the fallback and the reference.
 
 Hypercube update (Köhler; what the LC tube and the flight code use), Theta_k = th_bar_k (+) eta_k B:
     eta' = max_i (hi_i - lo_i), c' = (lo + hi)/2; only if eta' < eta_{k-1} (the code also asks eta' > 0, which
@@ -61,17 +63,93 @@ def interval_intersect(lo: float, hi: float, G, g, tol: float = 1e-12) -> tuple[
     return lo, hi
 
 
-def box_intersect(lo, hi, G, g) -> tuple[np.ndarray, np.ndarray]:
-    """Bounding box of {lo <= th <= hi} ∩ {G th <= g}: one stacked LP (2p block-diagonal copies, HiGHS)."""
+def box_intersect(lo, hi, G, g, method: str = "auto") -> tuple[np.ndarray, np.ndarray]:
+    """Bounding box of {lo <= th <= hi} ∩ {G th <= g} (LP 2.12 on a box): the interval closed form for p = 1, the
+    separable closed form, else (`auto`) the exact batched dual simplex `_box_dual_simplex` (the stacked HiGHS LP
+    only as its fallback) or (`lp`, the earlier path, kept as the reference) the stacked HiGHS LP. Returns lo > hi
+    when empty."""
     lo = np.asarray(lo, float)
     hi = np.asarray(hi, float)
-    p = lo.size
-    if p == 1:
+    G = np.asarray(G, float)
+    g = np.asarray(g, float)
+    if lo.size == 1:
         a, b = interval_intersect(float(lo[0]), float(hi[0]), G, g)
         return np.array([a]), np.array([b])
-    G = np.asarray(G, float)
-    sep = _separable(G, np.asarray(g, float), lo, hi)
-    return sep if sep is not None else _box_lp(lo, hi, G, g)
+    sep = _separable(G, g, lo, hi)
+    if sep is not None:
+        return sep
+    out = _box_dual_simplex(lo, hi, G, g) if method == "auto" else None
+    return out if out is not None else _box_lp(lo, hi, G, g)
+
+
+def _box_dual_simplex(lo, hi, G, g, tol: float = 1e-10, max_iter: int = 100):
+    """Exact bounding box of {lo <= th <= hi} ∩ {G th <= g} by the 2p LPs max/min th_j (LP 2.12), solved together
+    by a batched dual simplex over active sets of p constraints (rows of G, scaled to unit inf-norm, and the 2p box
+    faces). Each LP starts at a box corner that is optimal for the box alone (dual feasible: y = e_j on the face
+    th_j <= hi_j; the other coordinates at the face the cutting rows push towards), then enters the most violated
+    row and leaves by the dual ratio test (Bland's rule on ties) until the vertex satisfies every row: a vertex with
+    a nonnegative dual certificate, i.e. the LP optimum. Rows that cannot cut the box (interval arithmetic) are
+    dropped first; none left: the box itself. Returns lo > hi when the intersection is empty, None when it did not
+    converge (the caller falls back to the HiGHS LP)."""
+    p = lo.size
+    scale = np.max(np.abs(G), axis=1)
+    zero = scale == 0.0
+    if np.any(g[zero] < -tol):
+        return np.ones(p), np.zeros(p)
+    Gn, gn = G[~zero] / scale[~zero, None], g[~zero] / scale[~zero]
+    c, r = 0.5 * (lo + hi), 0.5 * (hi - lo)
+    at_c = Gn @ c - gn
+    spread = np.abs(Gn) @ r
+    if np.any(at_c - spread > tol):  # a row that excludes the whole box
+        return np.ones(p), np.zeros(p)
+    depth = at_c + spread  # > 0: the row cuts the box
+    cut = depth > 0.0
+    if not np.any(cut):
+        return lo.copy(), hi.copy()
+    Gc = Gn[cut]
+    eye = np.eye(p)
+    A = np.vstack([Gc, eye, -eye])  # rows: the cutting rows, then th_j <= hi_j, then -th_j <= -lo_j
+    b = np.concatenate([gn[cut], hi, -lo])
+    m0 = Gc.shape[0]
+    nb, rows = 2 * p, np.arange(2 * p)  # LP k maximises sgn_k th_{j_k}: k = 2j (max th_j), 2j + 1 (min th_j)
+    j = rows // 2
+    sgn = np.where(rows % 2 == 0, 1.0, -1.0)
+    C = eye[j] * sgn[:, None]
+    side = np.where(depth[cut] @ Gc > 0.0, -1.0, 1.0)  # the corner the cutting rows push towards
+    S = np.tile(side, (nb, 1))
+    S[rows, j] = sgn
+    act = np.where(S > 0, m0 + np.arange(p), m0 + p + np.arange(p))
+    Binv = S[:, :, None] * eye  # B = diag(S): its own inverse
+    AT, big = np.ascontiguousarray(A.T), A.shape[0]
+    CA = np.empty((nb, p, 2))
+    CA[:, :, 0] = C
+    for _ in range(max_iter):
+        viol = (Binv @ b[act][:, :, None])[:, :, 0] @ AT - b
+        ent = np.argmax(viol, axis=1)
+        todo = viol[rows, ent] > tol
+        if not todo.any():
+            break
+        ent = np.where(todo, ent, act[:, 0])  # a finished LP re-enters its own first row: the pivot is a no-op
+        CA[:, :, 1] = A[ent]
+        yl = Binv.transpose(0, 2, 1) @ CA  # the active constraints' duals (>= 0) and the entering row in the basis
+        lam = yl[:, :, 1]
+        pos = lam > 1e-12
+        if not pos.any(axis=1).all():
+            return np.ones(p), np.zeros(p)  # dual unbounded: the rows contradict each other on the box
+        ratio = np.where(pos, np.maximum(yl[:, :, 0], 0.0) / np.where(pos, lam, 1.0), np.inf)
+        tie = ratio <= ratio.min(axis=1, keepdims=True) + 1e-14
+        leave = np.argmin(np.where(tie, act, big), axis=1)  # Bland: the smallest row index among the ties
+        col = Binv[rows, :, leave] / lam[rows, leave][:, None]
+        Binv = Binv - col[:, :, None] * lam[:, None, :]
+        Binv[rows, :, leave] = col
+        act[rows, leave] = ent
+    else:
+        return None
+    v = np.linalg.solve(A[act], b[act][:, :, None])[:, :, 0]  # the optimal vertices, refactorised
+    if np.max(v @ A.T - b) > 1e3 * tol:
+        return None
+    out = v[rows, j]
+    return np.clip(out[1::2], lo, hi), np.clip(out[0::2], lo, hi)
 
 
 def _box_lp(lo, hi, G, g) -> tuple[np.ndarray, np.ndarray]:
@@ -177,7 +255,8 @@ class SetMembership:
     Config = SetMembershipCfg
 
     def __init__(self, model: AffineModel, H_w, h_w, prior_lo, prior_hi, shape: str = "hypercube",
-                 enabled: bool = True, noise=None, on_breach: str = "reinflate", window: int = 1):
+                 enabled: bool = True, noise=None, on_breach: str = "reinflate", window: int = 1,
+                 method: str = "auto"):
         if shape not in ("hypercube", "box"):
             raise ValueError(f"unknown set shape {shape!r}")
         if on_breach not in ("reinflate", "keep"):
@@ -185,6 +264,7 @@ class SetMembership:
         self.model, self.H_w, self.h_w = model, np.asarray(H_w, float), np.asarray(h_w, float)
         self.prior_lo, self.prior_hi = np.asarray(prior_lo, float), np.asarray(prior_hi, float)
         self.shape, self.enabled = shape, enabled
+        self.method = method  # box_intersect: "auto" (closed forms, dual simplex) or "lp" (the HiGHS reference)
         self.on_breach, self.window = on_breach, max(1, int(window))
         self.noise = None if noise is None else np.asarray(noise, float)
         self.h_eff = self.h_w + self.noise_inflation()
@@ -228,7 +308,7 @@ class SetMembership:
         self._recent = [(G, g), *self._recent[:self.window - 1]]  # newest first
         self.last_reinflated = False
         st = self.state
-        lo, hi = box_intersect(st.lo, st.hi, G, g)
+        lo, hi = box_intersect(st.lo, st.hi, G, g, self.method)
         st.updates += 1
         tol = 1e-9 * max(1.0, float(np.max(np.abs(st.hi))))  # an exactly pinned theta may cross by round-off
         if np.any(lo > hi + tol):
@@ -254,7 +334,7 @@ class SetMembership:
         prior = self.prior()
         lo, hi = prior.lo.copy(), prior.hi.copy()
         for G, g in self._recent:
-            a, b = box_intersect(lo, hi, G, g)
+            a, b = box_intersect(lo, hi, G, g, self.method)
             if np.any(a > b):
                 break
             lo, hi = a, b
