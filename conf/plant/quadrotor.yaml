@@ -8,8 +8,8 @@ mass_prior: [0.027, 0.037]
 discretization: zoh     # zoh (exact) | euler (the flight code's)
 a_max: 0.384            # disturbance acceleration bound per axis [m/s^2]
 w_margin: 0.1           # W: + linearisation error on the translational rows [m/s^2]
-w_attitude: 0.002       # W on the angle rows [rad]
-w_rate: 0.05            # W on the body-rate rows [rad/s]
+w_angle_rate: 0.02      # unmodelled angle rate [rad/s]: W on the angle rows = w_angle_rate * dt (0.002 rad at 10 Hz)
+w_rate_accel: 0.5       # unmodelled angular acceleration [rad/s^2]: W on the rate rows = w_rate_accel * dt (0.05 rad/s at 10 Hz)
 disturbance: uniform    # uniform | vertex | none (acceleration per axis)
 disturbance_axes: z     # z: a_max on the vertical axis only (the flight code's W) | xyz: on every axis
 motor_tau: null         # first-order motor lag [s]; null: ideal motors

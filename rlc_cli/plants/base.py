@@ -62,6 +62,7 @@ class ScenarioTruth:
 
     scenario: object
     cfg: object
+    wind_vertical = 0.0  # the plant's default vertical wind force [N] (scenarios/wind.py, `force: null`)
 
     def mass_at(self, t: float) -> float:
         if self.scenario is not None and hasattr(self.scenario, "mass"):
@@ -72,4 +73,4 @@ class ScenarioTruth:
         return self.scenario.efficiencies(t) if self.scenario is not None else np.ones(4)
 
     def force(self, t: float) -> np.ndarray:
-        return self.scenario.force(t) if self.scenario is not None else np.zeros(3)
+        return self.scenario.force(t, self.wind_vertical) if self.scenario is not None else np.zeros(3)

@@ -19,8 +19,12 @@ and thrust saturation to [0, T_max].
 Scenarios (thesis secs. 3.2-3.5, decoupled reading): the parameter is the collective efficiency over the mass,
 th = eps_bar / m with eps_bar the mean rotor efficiency (= 1/m without failures). mass_drop and wind keep the mass
 prior th in [1/m_max, 1/m_min]; rotor_failure widens it to eps_bar in [(3 + eps_min)/4, 1], power_loss to
-eps in [eps_min, 1]. A wind's vertical force enters as a known-to-the-truth acceleration F_z/m (its horizontal part
-has no effect on the altitude loop); `wind.mode=disturbance` adds its gust bound to W and draws it in the truth.
+eps in [eps_min, 1]. The wind in mode=parameter adds its vertical acceleration a_wz = F_z/m as a second unknown
+parameter, th = (eps_bar/m, a_wz), z_ddot = th_1 T - g + th_2 + a, i.e. E_2 = ZOH of e_vz = (Ts^2/2, Ts), with the
+prior |a_wz| <= accel_prior; its default force has a downdraft of -0.01 N (a_wz = -0.3125 m/s^2 on 32 g; the numbers
+and the thrust margin in docs/design-notes.md, "Wind that the altitude loop feels"); the horizontal part has no
+effect on the altitude loop (the x/y LQR's business on the decoupled plant). `wind.mode=disturbance` adds its gust
+bound to W and draws it in the truth; a vertical force given there is a known-to-the-truth acceleration F_z/m.
 """
 
 from __future__ import annotations
@@ -36,6 +40,7 @@ import numpy as np
 from ..core.contracts import ControlProblem
 from ..core.models import AffineModel, Constraints, euler_affine, zoh_affine
 from ..core.polytope import Polytope
+from ..scenarios.wind import VERTICAL_DEFAULT, learns_vertical, wind_vector
 from .base import ScenarioTruth
 
 
@@ -54,6 +59,19 @@ def altitude_prior(mass_prior, scenario_cfg, mass=None) -> tuple[np.ndarray, np.
     eps_min = float(getattr(scenario_cfg, "eps_prior_min", 1.0))
     e_lo = {"rotor_failure": (3.0 + eps_min) / 4.0, "power_loss": eps_min}.get(name, 1.0)
     return np.array([e_lo / m_hi]), np.array([1.0 / m_lo])
+
+
+def wind_prior(theta_lo, theta_hi, scenario_cfg) -> tuple[np.ndarray, np.ndarray]:
+    """Theta_0 with the wind's a_wz appended (|a_wz| <= accel_prior) when the altitude loop learns it."""
+    if not learns_vertical(scenario_cfg):
+        return theta_lo, theta_hi
+    a = float(scenario_cfg.accel_prior)
+    return np.append(theta_lo, -a), np.append(theta_hi, a)
+
+
+def wind_vertical_default(scenario_cfg) -> float:
+    """The altitude loops' default vertical wind force [N]: the downdraft when they learn it, else none."""
+    return VERTICAL_DEFAULT if learns_vertical(scenario_cfg) else 0.0
 
 
 def gust_bound(scenario_cfg) -> float:
@@ -100,13 +118,17 @@ class QuadrotorAltitudeCfg(Model):
 
 
     def n_params(self, scenario=None) -> int:
-        return 1
+        return 2 if learns_vertical(scenario) else 1
 
     def theta_true0(self, scenario=None) -> np.ndarray:
-        return np.array([1.0 / self.mass])
+        """th* with the wind on (the value Theta_0 must contain, also for a wind that starts later)."""
+        if not learns_vertical(scenario):
+            return np.array([1.0 / self.mass])
+        fz = float(wind_vector(scenario, wind_vertical_default(scenario))[2])
+        return np.array([1.0 / self.mass, fz / self.mass])
 
     def default_prior(self, scenario=None):
-        return altitude_prior(self.mass_prior, scenario, self.mass)
+        return wind_prior(*altitude_prior(self.mass_prior, scenario, self.mass), scenario)
 
 
 class QuadrotorAltitude(ScenarioTruth):
@@ -126,20 +148,27 @@ class QuadrotorAltitude(ScenarioTruth):
         self.scenario = scenario
         self.dt = float(cfg.dt)
         g = float(cfg.g)
+        scfg = getattr(scenario, "cfg", None)
+        self.learns_wind = learns_vertical(scfg)
+        self.wind_vertical = wind_vertical_default(scfg)
         Ac = np.array([[0.0, 1.0], [0.0, 0.0]])
         Bc0 = np.zeros((2, 1))
         Bc = np.array([[[0.0], [1.0]]])
         ec0 = np.array([0.0, -g])
         ec = np.zeros((1, 2))
+        if self.learns_wind:  # th_2 = a_wz enters v_z like gravity: E_2 = ZOH of e_vz
+            Bc = np.concatenate([Bc, np.zeros((1, 2, 1))])
+            ec = np.array([[0.0, 0.0], [0.0, 1.0]])
         disc = zoh_affine if cfg.discretization == "zoh" else euler_affine
         A0, B0, B, E0, E = disc(Ac, Bc0, Bc, ec0, ec, self.dt)
         self.exact = zoh_affine(Ac, Bc0, Bc, ec0, ec, self.dt)  # the truth integrates exactly
-        if getattr(getattr(scenario, "cfg", None), "name", None) in ("rotor_failure", "power_loss"):
+        if getattr(scfg, "name", None) in ("rotor_failure", "power_loss"):
             self.param_names = ("eps_over_mass",)  # th = eps_bar/m: the collective efficiency over the mass
-        self.model = AffineModel(A0=A0, B0=B0, E0=E0, A=np.zeros((1, 2, 2)), B=B, E=E,
+        if self.learns_wind:
+            self.param_names = (*self.param_names, "wind_az")
+        self.model = AffineModel(A0=A0, B0=B0, E0=E0, A=np.zeros((len(self.param_names), 2, 2)), B=B, E=E,
                                  state_names=self.state_names, input_names=self.input_names,
                                  param_names=self.param_names, dt=self.dt)
-        scfg = getattr(scenario, "cfg", None)
         self.a_true = float(cfg.a_max) + gust_bound(scfg)  # the truth's disturbance acceleration bound
         a = self.a_true + float(getattr(cfg, "w_margin", 0.0))  # W may add a model-error margin (decoupled)
         self.w_true = np.array([self.a_true * self.dt ** 2 / 2, self.a_true * self.dt])
@@ -152,7 +181,7 @@ class QuadrotorAltitude(ScenarioTruth):
         self.constraints = Constraints(F, G, f, names=("z_max", "z_min", "vz_max", "vz_min", "thrust_max",
                                                          "thrust_min"), scale=np.array([zr, zr, vr, vr, tr, tr]))
         self.x_ref = np.array([cfg.z_ref, 0.0])
-        self.theta_lo, self.theta_hi = altitude_prior(cfg.mass_prior, scfg, cfg.mass)
+        self.theta_lo, self.theta_hi = wind_prior(*altitude_prior(cfg.mass_prior, scfg, cfg.mass), scfg)
 
     # ---------------------------------------------------------------- what the controller may know
     def problem(self) -> ControlProblem:
@@ -165,7 +194,9 @@ class QuadrotorAltitude(ScenarioTruth):
 
     # ---------------------------------------------------------------- the truth
     def theta_true(self, t: float) -> np.ndarray:
-        return np.array([float(np.mean(self.efficiencies(t))) / self.mass_at(t)])
+        m = self.mass_at(t)
+        th = float(np.mean(self.efficiencies(t))) / m
+        return np.array([th, float(self.force(t)[2]) / m]) if self.learns_wind else np.array([th])
 
     def initial_state(self) -> np.ndarray:
         return np.array(self.cfg.x0, dtype=float)
@@ -190,10 +221,12 @@ class QuadrotorAltitude(ScenarioTruth):
 
     def simulate(self, x, u, t: float, rng: np.random.Generator) -> tuple[np.ndarray, np.ndarray]:
         """One MPC period of the truth. Returns (x_next, w) with w the disturbance that acted."""
-        Ad, _, Bd, Ed0, _ = self.exact
+        Ad, _, Bd, Ed0, Ed = self.exact
         th = self.theta_true(t)
         T = self.saturate(u)
         w = self.disturbance(rng)
+        if self.learns_wind:  # the wind is the parameter th_2 (E_2 its exact ZOH), not part of w
+            return Ad @ x + th[0] * (Bd[0] @ T) + Ed0 + th[1] * Ed[1] + w, w
         fz = float(self.force(t)[2]) / self.mass_at(t)  # a vertical wind force (its ZOH effect), if any
         if fz:
             w = w + fz * np.array([self.dt ** 2 / 2, self.dt])

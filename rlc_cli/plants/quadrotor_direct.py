@@ -7,8 +7,8 @@ acceleration |a_i| <= a_max on every axis (the `disturbance` law) and optional f
 Controller's model: the hover linearisation, exact ZOH at `dt`, absolute rotor thrusts, gravity in E0, and the
 scenario's parameterisation (thesis ch. 3): mass th = 1/m; wind (mode=parameter) th = (1/m, a_wx, a_wy); rotor_failure
 th = eps_r (mass known); power_loss th = (eps/m, eps). W is the box of the ZOH effect of the disturbance acceleration
-plus `w_margin` (linearisation error) on the translational rows and `w_attitude`, `w_rate` on the rotational rows
-(the nonlinear kinematics and gyroscopic terms the linear model leaves out).
+plus `w_margin` (linearisation error) on the translational rows and, on the rotational rows, the per-step effect of
+per-second bounds (the nonlinear kinematics and gyroscopic terms the linear model leaves out): `rotational_w`.
 
 Constraints (the flight code's): x, y in [-0.7, 0.7] m, z in [0.1, 1.5] m, |v| <= v_max, |angles|, |rates| <= angle_max,
 rotor thrust in [0, f_max]. Cost weights: Q = diag(0.9, 0.9, 1, 0.3 x3, 0.05, 0.05, 0.1, 0.02 x3), R = 0.4 I.
@@ -44,8 +44,8 @@ class QuadrotorCfg(Model):
     discretization: Literal["zoh", "euler"] = "zoh"
     a_max: Annotated[float, Field(ge=0)] = 0.384  # disturbance acceleration bound per axis [m/s^2]
     w_margin: Annotated[float, Field(ge=0)] = 0.1  # linearisation error on the translational rows [m/s^2]
-    w_attitude: Annotated[float, Field(ge=0)] = 0.002  # W on the angle rows [rad]
-    w_rate: Annotated[float, Field(ge=0)] = 0.05  # W on the body-rate rows [rad/s]
+    w_angle_rate: Annotated[float, Field(ge=0)] = 0.02  # unmodelled angle rate [rad/s]: W = w_angle_rate dt
+    w_rate_accel: Annotated[float, Field(ge=0)] = 0.5  # unmodelled body angular acceleration [rad/s^2]: W = .. dt
     disturbance: Literal["uniform", "vertex", "none"] = "uniform"
     disturbance_axes: Literal["z", "xyz"] = "z"  # where a_max acts: z (the flight code's W) | xyz
     motor_tau: Optional[PosFloat] = None  # first-order motor lag [s]; null: ideal motors
@@ -113,6 +113,10 @@ class QuadrotorDirect(ScenarioTruth):
         self.params = qd.CrazyflieParams(m=cfg.mass, g=cfg.g, f_max=cfg.rotor_thrust_max)
         self.kind = getattr(scenario, "kind", "mass") if scenario is not None else "mass"
         scfg = getattr(scenario, "cfg", None)
+        if self.kind == "wind" and scfg.force is not None and scfg.force[2] != 0.0:
+            raise ValueError(f"scenario.force: the direct model learns theta = (1/m, a_wx, a_wy) only; a vertical "
+                             f"force ({scfg.force[2]} N) would act outside W (fly it on plant=quadrotor_altitude or "
+                             "quadrotor_decoupled, which learn a_wz, or use scenario.mode=disturbance)")
         self.rotor = getattr(scfg, "rotor", None) if self.kind == "rotor_failure" else None
         m_nominal = cfg.mass if self.kind in ("rotor_failure", "power_loss") else 0.5 * sum(cfg.mass_prior)
         self.model = qd.direct_model(qd.CrazyflieParams(m=m_nominal, g=cfg.g, f_max=cfg.rotor_thrust_max),
@@ -122,8 +126,8 @@ class QuadrotorDirect(ScenarioTruth):
         axes = np.array([0.0, 0.0, 1.0]) if cfg.disturbance_axes == "z" else np.ones(3)
         self.a_true = float(cfg.a_max) * axes + gust  # per axis (x, y, z) [m/s^2]
         a = self.a_true + float(cfg.w_margin)
-        w = np.concatenate([a * self.dt ** 2 / 2, a * self.dt, np.full(3, cfg.w_attitude),
-                            np.full(3, cfg.w_rate)])
+        w = np.concatenate([a * self.dt ** 2 / 2, a * self.dt, rotational_w(cfg.w_angle_rate, cfg.w_rate_accel,
+                                                                           self.dt)])
         self.w_max = w
         self.W = Polytope.box(-w, w)
         pm, vm, am = cfg.xy_max, cfg.v_max, cfg.angle_max
@@ -208,6 +212,14 @@ class QuadrotorDirect(ScenarioTruth):
         pos, axis = qd.rotor_positions(x, self.params)
         f = self.saturate(u) * self._eps_last
         return pos, np.outer(f, axis)
+
+
+def rotational_w(angle_rate: float, rate_accel: float, dt: float) -> np.ndarray:
+    """W's half-widths on (roll, pitch, yaw, p, q, r) for one MPC period dt [s] (docs/design-notes.md, "W per
+    second"). The rotational model error enters each row as a bounded derivative, |e_angle'| <= angle_rate [rad/s]
+    and |e_rate'| <= rate_accel [rad/s^2]; over one period its effect is |int_0^dt e'| <= bound * dt, linear in dt.
+    The defaults 0.02 rad/s and 0.5 rad/s^2 give the flight code's 10 Hz rows, 0.002 rad and 0.05 rad/s."""
+    return np.concatenate([np.full(3, angle_rate * dt), np.full(3, rate_accel * dt)])
 
 
 def direct_prior(cfg, scfg, kind: str) -> tuple[np.ndarray, np.ndarray]:

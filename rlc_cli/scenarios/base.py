@@ -46,8 +46,8 @@ class Scenario:
     def efficiencies(self, t: float) -> np.ndarray:
         return np.ones(4)
 
-    def force(self, t: float) -> np.ndarray:
-        """External force [N] in the world frame (wind)."""
+    def force(self, t: float, vertical: float = 0.0) -> np.ndarray:
+        """External force [N] in the world frame (wind); `vertical`: the plant's default vertical part."""
         return np.zeros(3)
 
     def changes(self) -> list[float]:

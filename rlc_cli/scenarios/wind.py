@@ -1,17 +1,20 @@
 """Constant wind (thesis sec. 3.3), as unknown parameters or as a bounded disturbance.
 
-The wind is a constant horizontal force `force` [N] in the world frame (PROPOSED 0.01 N, a ~ 0.3 m/s^2 on 32 g),
-acting from `at` seconds (0: from the start).
+The wind is a constant force `force` [N] in the world frame, acting from `at` seconds (0: from the start). With
+`force: null` (the default) it is the plant's default wind (`wind_vector`): the horizontal (0.01, 0.005) N (PROPOSED
+0.01 N, a ~ 0.3 m/s^2 on 32 g) plus the plant's vertical default, a downdraft of VERTICAL_DEFAULT = -0.01 N on the
+altitude loops in mode=parameter (docs/design-notes.md, "Wind that the altitude loop feels") and 0 elsewhere.
 
 `mode=parameter`: the direct controller's model carries theta = (1/m, a_wx, a_wy) (E_1 = e_vx, E_2 = e_vy) with the
-prior |a_w| <= `accel_prior` per axis; the decoupled altitude loop keeps theta = 1/m (the horizontal force is the x/y
-LQR's disturbance). `mode=disturbance`: theta = 1/m and the bound `gust` [m/s^2] is added to W on every axis the
-controller models (ZOH effect |w_p| <= a Ts^2/2, |w_v| <= a Ts); the truth then also gusts uniformly within it.
+prior |a_w| <= `accel_prior` per axis; the altitude loops (quadrotor_altitude, quadrotor_decoupled) carry
+theta = (eps_bar/m, a_wz) with E_2 = e_vz (the horizontal force is the x/y LQR's disturbance).
+`mode=disturbance`: theta = 1/m and the bound `gust` [m/s^2] is added to W on every axis the controller models (ZOH
+effect |w_p| <= a Ts^2/2, |w_v| <= a Ts); the truth then also gusts uniformly within it.
 """
 
 from __future__ import annotations
 
-from typing import Annotated, Literal
+from typing import Annotated, Literal, Optional
 
 from pydantic import Field
 
@@ -26,10 +29,26 @@ class WindCfg(Model):
     name: Literal["wind"]
     description: str = ""
     mode: Literal["parameter", "disturbance"] = "parameter"
-    force: tuple[float, float, float] = (0.01, 0.005, 0.0)  # world-frame force [N]
+    force: Optional[tuple[float, float, float]] = None  # world-frame force [N]; null: the plant's default wind
     at: Annotated[float, Field(ge=0)] = 0.0
     accel_prior: PosFloat = 0.5  # parameter mode: |a_w| <= accel_prior per axis [m/s^2]
     gust: Annotated[float, Field(ge=0)] = 0.5  # disturbance mode: |a| <= gust [m/s^2]
+
+
+HORIZONTAL_DEFAULT = (0.01, 0.005)  # [N] spec E.5, PROPOSED
+VERTICAL_DEFAULT = -0.01  # [N] downdraft learned by the altitude loops (docs/design-notes.md)
+
+
+def wind_vector(cfg, vertical: float = 0.0) -> np.ndarray:
+    """The wind force [N]: `cfg.force`, or the horizontal default with the plant's vertical default."""
+    if cfg.force is not None:
+        return np.asarray(cfg.force, float)
+    return np.array([*HORIZONTAL_DEFAULT, float(vertical)])
+
+
+def learns_vertical(cfg) -> bool:
+    """Whether the altitude loops carry a_wz in theta: a wind scenario in mode=parameter."""
+    return getattr(cfg, "name", None) == "wind" and cfg.mode == "parameter"
 
 
 class Wind(Scenario):
@@ -41,14 +60,18 @@ class Wind(Scenario):
     def kind(self) -> str:
         return "wind" if self.cfg.mode == "parameter" else "mass"
 
-    def force(self, t: float) -> np.ndarray:
+    def force(self, t: float, vertical: float = 0.0) -> np.ndarray:
+        """The force at t; `vertical` is the plant's default vertical part (used when `force` is null)."""
         if t < self.cfg.at:
             return np.zeros(3)
-        return np.asarray(self.cfg.force, float)
+        return wind_vector(self.cfg, vertical)
 
     def changes(self) -> list[float]:
         return [float(self.cfg.at)] if self.cfg.at > 0 else []  # wind from the start is no jump
 
     def event_text(self) -> str:  # logged at step 0 for at = 0 too (the runner asks for (t - dt, t])
+        if self.cfg.force is None:
+            h = HORIZONTAL_DEFAULT
+            return f"wind on: force ({h[0]:.3g}, {h[1]:.3g}, the plant's vertical default) N, mode {self.cfg.mode}"
         f = np.asarray(self.cfg.force, float)
         return f"wind on: force ({f[0]:.3g}, {f[1]:.3g}, {f[2]:.3g}) N, mode {self.cfg.mode}"
