@@ -14,6 +14,10 @@ from ..config import RunConfig
 from .rundir import json_default, write_json
 
 DESIGN_VERSION = "4"
+# key -> design JSON of every design this process computed or read: `rlc run` validates (preflight designs) and then
+# runs the job in the same process, and a test session builds the same designs many times; a design is a pure
+# function of its key, so it is computed once per process (each caller gets its own TubeDesign from the JSON)
+_MEMO: dict[str, dict] = {}
 
 
 def weights(rc: RunConfig, problem: ControlProblem):
@@ -45,11 +49,17 @@ def tube_design(rc: RunConfig, problem: ControlProblem, cache_dir: Path | None,
         payload["block"] = {"pole": c.block_pole, "spec": blocks}
     key = design_hash(payload)
     path = cache_dir / f"design-{key}.json" if cache_dir is not None else None
+    if key in _MEMO:
+        _keep(_MEMO[key], path, pending)
+        return TubeDesign.from_json(_MEMO[key]), key, True
     if pending is not None and path is not None and str(path) in pending:
         return TubeDesign.from_json(pending[str(path)]), key, True
     if path is not None and path.is_file():
         try:
-            return TubeDesign.from_json(json.loads(path.read_text())), key, True
+            data = json.loads(path.read_text())
+            d = TubeDesign.from_json(data)
+            _MEMO[key] = data
+            return d, key, True
         except (ValueError, TypeError, KeyError):
             pass
     from ..core.design import DesignError
@@ -77,12 +87,20 @@ def tube_design(rc: RunConfig, problem: ControlProblem, cache_dir: Path | None,
         d = auto_lambda(one, c.sdp_rate is not None)
     else:
         d = one(c.lam, c.sdp_rate)
-    if path is not None and pending is not None:
-        pending[str(path)] = json.loads(json.dumps(d.to_json(), default=json_default))
-    elif path is not None:
-        path.parent.mkdir(parents=True, exist_ok=True)
-        write_json(path, d.to_json())
+    _MEMO[key] = json.loads(json.dumps(d.to_json(), default=json_default))
+    _keep(_MEMO[key], path, pending, fresh=True)
     return d, key, False
+
+
+def _keep(data: dict, path: Path | None, pending: dict | None, fresh: bool = False) -> None:
+    """Put a design into the disk cache (or, while validating, into `pending`) unless it is there already."""
+    if path is None or (not fresh and (path.is_file() or (pending is not None and str(path) in pending))):
+        return
+    if pending is not None:
+        pending[str(path)] = data
+    else:
+        path.parent.mkdir(parents=True, exist_ok=True)
+        write_json(path, data)
 
 
 def write_pending(pending: dict) -> None:
