@@ -21,6 +21,8 @@ from typing import Callable
 import numpy as np
 import pandas as pd
 
+from ..core import layout
+
 
 @dataclass
 class Row:
@@ -90,12 +92,12 @@ def run_all(jobs: list[tuple[list[str], Path]], n_jobs: int = 1) -> list[Path]:
 
 
 def steps_frame(run_dir: Path) -> pd.DataFrame:
-    files = sorted((Path(run_dir) / "steps").glob("iter-*.parquet"))
+    files = sorted((Path(run_dir) / layout.STEPS).glob(layout.ITER_GLOB))
     return pd.concat([pd.read_parquet(f) for f in files], ignore_index=True)
 
 
 def iterations_frame(run_dir: Path) -> pd.DataFrame:
-    return pd.read_parquet(Path(run_dir) / "iterations.parquet")
+    return pd.read_parquet(Path(run_dir) / layout.ITERATIONS)
 
 
 def out_root(base: Path, name: str) -> Path:
@@ -200,7 +202,7 @@ def _ch2_iterate(run_dir: Path, j: int) -> dict:
     it = iterations_frame(run_dir)
     prod = it[it["kind"].isin(["initial", "accepted", "restoration", "converged"]) & (it["j"] <= j)]
     row = prod.iloc[-1]
-    df = pd.read_parquet(Path(run_dir) / "steps" / f"iter-{int(row['iteration']):04d}.parquet")
+    df = pd.read_parquet(layout.step_file(run_dir, int(row["iteration"])))
     df = df[df["trial"] == df["trial"].max()]
     tau, u = df["u_tau"].to_numpy(), df["u_u"].to_numpy()
     k1 = 40
@@ -223,7 +225,7 @@ def reproduce_sqp_ilc(root: Path, seeds: int, jobs: int) -> list[Row]:
     it = iterations_frame(run_dir)
     last_j = int(it["j"].iloc[-1])
     x = _ch2_iterate(run_dir, last_j)
-    T0 = float(pd.read_parquet(Path(run_dir) / "steps" / "iter-0000.parquet").query("trial == 0")["u_tau"].sum())
+    T0 = float(pd.read_parquet(layout.step_file(run_dir, 0)).query("trial == 0")["u_tau"].sum())
     red, gap = 1 - x["T"] / T0, (x["T"] - ref.T) / ref.T
     early = it[(it["j"] <= 30) & (it["theta"] >= 0.01)]
     dip = float(early["T"].min()) if len(early) else float("nan")
@@ -268,7 +270,7 @@ _CH4_NOTE = ("Calibrated configuration (spec/learning_ch4_calibration.md): metri
 
 def _ch4_metrics(run_dir: Path) -> dict:
     df, it = steps_frame(run_dir), iterations_frame(run_dir)
-    sets = sorted((Path(run_dir) / "sets").glob("iter-*.parquet"))
+    sets = sorted((Path(run_dir) / layout.SETS).glob(layout.ITER_GLOB))
     tabs = [pd.read_parquet(f) for f in sets]
     z = np.array([(t["cell_hi"] - t["cell_lo"]).dropna().to_numpy() for t in tabs]) / 2
     mid = tabs[0]["cell_mid"].dropna().to_numpy()
