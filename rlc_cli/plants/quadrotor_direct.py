@@ -155,9 +155,21 @@ class QuadrotorDirect(ScenarioTruth):
                               u_bounds=(self.u_lo, self.u_hi), Q=to(self.cfg.cost.Q), R=to(self.cfg.cost.R),
                               noise=self.noise)
 
-    # appended to the block design's coupling error (runner.tube_design)
-    block_coupling_hint = (" (a rotor failure: one rotor's efficiency mixes its thrust into the torques); "
-                           "plant=quadrotor_decoupled flies this scenario")
+    @property
+    def block_coupling_hint(self) -> str:
+        """Appended to the block design's error (runner.tube_design): why the scenario is not flown directly, with
+        the measured reasons of docs/design-notes.md ("rotor_failure is not flown directly", "power_loss is refused
+        on the direct plant")."""
+        if self.kind == "power_loss":
+            return ("; power_loss does not couple the blocks (eps scales the attitude blocks' torques by [0.6, 1]), "
+                    "but no block X0 of the tried rates is usable: measured, lambda 0.8 needs more than 200 facets, "
+                    "0.9 contracts only by 2.93, and 0.95 (controller.lam=0.95) gives 168 facets with a stationary "
+                    "tube of 17.6 at the prior and w_bar/(1 - lambda) = 2.9 even for a known theta, against "
+                    "a_f = 0.75 (150 of 150 QPs infeasible, fallback throughout); plant=quadrotor_decoupled flies "
+                    "this scenario")
+        return (" (a rotor failure: one rotor's efficiency mixes its thrust into the torques; a joint 12-D "
+                "ellipsoidal tube does not fly it either: at 20/50/100 Hz its stationary tube is 3-10 times too large "
+                "for the rate rows, even after learning); plant=quadrotor_decoupled flies this scenario")
 
     def design_blocks(self):
         """The hover model's decoupled blocks for `core.design.block_design`: virtual inputs v = T f with
