@@ -214,23 +214,28 @@ def test_plot_data_matches_the_parquet(proj):
                   "logging.rerun=false", *QUIET).exit_code == 0
     sweep = next((proj / "runs" / "multirun").glob("*/*"))
     runs = find_runs(sweep)
-    tabs = [figures.steps_table(r) for r in runs]
-    fig = figures.plot_trajectory(runs)
+    data = figures.load(runs)
+    tabs = [d.steps for d in data]
+    fig = figures.render("trajectory", data)
     ax_z = fig.axes[0]
-    for line, t in zip(ax_z.get_lines()[:2], tabs):
+    for line, t in zip(ax_z.get_lines()[:2], tabs):  # one method each: the line is the run's z over both iterations
         np.testing.assert_array_equal(line.get_ydata(), t["x_z"])
-    assert [ln.get_ydata()[0] for ln in ax_z.get_lines()[2:]] == [0.1, 1.5]  # the altitude bounds
-    fig = figures.plot_parameters(runs)
+        assert np.all(np.diff(line.get_xdata()) > 0)
+    assert sorted(ln.get_ydata()[0] for ln in ax_z.get_lines()[2:]) == [0.1, 0.8]  # z_min and the reference
+    fig = figures.render("parameters", data)
     coll = fig.axes[0].collections[0]
     ys = np.concatenate([p.vertices[:, 1] for p in coll.get_paths()])
     assert ys.min() == pytest.approx(min(tabs[0]["theta_lo_inv_mass"]))
     assert ys.max() == pytest.approx(max(tabs[0]["theta_hi_inv_mass"]))
-    fig = figures.plot_cost(runs)
+    fig = figures.render("cost", data)
     it = pq.read_table(runs[0].path / "iterations.parquet").to_pydict()
     np.testing.assert_allclose(fig.axes[0].get_lines()[0].get_ydata(), it["cost"])
     for kind in figures.KINDS:
         out = proj / f"{kind}.png"
         r = invoke("plot", str(sweep), "--kind", kind, "-o", str(out))
+        if kind == "tube":  # no recording (logging.rerun=false): the message says how to record the tube
+            assert r.exit_code == 1 and "logging.tube_states" in r.output, r.output
+            continue
         assert r.exit_code == 0, r.output
         assert out.stat().st_size > 5000 and out.read_bytes()[:4] == b"\x89PNG"
 
