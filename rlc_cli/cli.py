@@ -464,7 +464,9 @@ def resume(run_dir: Annotated[Path, typer.Argument(help="an interrupted run dire
 def view(runs: Annotated[list[Path], typer.Argument(help="run directories (or .rrd files)")],
          web: Annotated[bool, typer.Option("--web", help="serve the web viewer on 127.0.0.1")] = False,
          port: Annotated[int, typer.Option(help="web viewer port")] = 9090,
-         grpc_port: Annotated[int, typer.Option(help="gRPC data port")] = 9876) -> None:
+         grpc_port: Annotated[int, typer.Option(help="gRPC data port")] = 9876,
+         renderer: Annotated[str, typer.Option(help="web viewer renderer: auto (webgl without a GPU), webgl or "
+                                                    "webgpu")] = "auto") -> None:
     """Open recordings in the Rerun viewer shipped with rerun-sdk (several runs: one viewer, one recording each)."""
     import os
     files = []
@@ -481,8 +483,11 @@ def view(runs: Annotated[list[Path], typer.Argument(help="run directories (or .r
     if web:
         cmd = [exe, "--web-viewer", "--bind", "127.0.0.1", "--web-viewer-port", str(port), "--port", str(grpc_port),
                *files]
-        typer.echo(f"web viewer: http://127.0.0.1:{port}  (bound to 127.0.0.1; from another machine: "
-                   f"ssh -L {port}:127.0.0.1:{port} -L {grpc_port}:127.0.0.1:{grpc_port} HOST)")
+        if renderer not in ("auto", "webgl", "webgpu"):
+            _fail(f"--renderer: {renderer!r} is not one of auto, webgl, webgpu")
+        from .sinks.rrd import web_viewer_url
+        typer.echo(f"web viewer: {web_viewer_url(port, grpc_port, renderer)}\n  (bound to 127.0.0.1; from "
+                   f"another machine: ssh -L {port}:127.0.0.1:{port} -L {grpc_port}:127.0.0.1:{grpc_port} HOST)")
     else:
         if not (os.environ.get("DISPLAY") or os.environ.get("WAYLAND_DISPLAY")):
             typer.echo("rlc: no display (DISPLAY/WAYLAND_DISPLAY unset); use `rlc view ... --web` and open the URL "

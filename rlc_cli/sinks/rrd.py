@@ -37,3 +37,19 @@ def merge_recordings(parts: list[Path], out: Path) -> str:
         if p != out and p.exists():
             p.unlink()
     return "merged"
+
+
+def has_gpu() -> bool:
+    """A GPU the browser could render with (a DRM render node); without one WebGPU falls back to nothing useful."""
+    return any(Path("/dev/dri").glob("renderD*")) if Path("/dev/dri").is_dir() else False
+
+
+def web_viewer_url(port: int, grpc_port: int, renderer: str = "auto") -> str:
+    """The address that opens the served web viewer on the recordings (the bare http://host:port shows Rerun's
+    welcome page): `url=rerun+http://.../proxy` names the viewer's own gRPC proxy; `renderer=webgl` where no GPU
+    is found (`auto`) or asked for, since WebGPU needs a GPU."""
+    from urllib.parse import quote
+    url = f"http://127.0.0.1:{port}/?url=" + quote(f"rerun+http://127.0.0.1:{grpc_port}/proxy", safe="")
+    if renderer == "auto":
+        renderer = "webgpu" if has_gpu() else "webgl"
+    return url + ("&renderer=webgl" if renderer == "webgl" else "")
