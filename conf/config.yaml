@@ -31,7 +31,7 @@ hydra:
     chdir: false
     config:
       override_dirname:
-        exclude_keys: [hydra.launcher.n_jobs, logging.rerun, logging.parquet, logging.print_summary, runner.progress, runner.cache_dir]
+        exclude_keys: [hydra.launcher.n_jobs, logging.rerun, logging.parquet, logging.print_summary, runner.progress, runner.cache_dir, runner.overwrite]
   help:
     app_name: rlc run
     header: |

@@ -158,12 +158,80 @@ def validate_overrides(overrides: list[str], multirun: bool = False) -> None:
                     shown = [j for j in job if j.split("=", 1)[0] not in patch] + [f"{k}={v}" for k, v in patch.items()]
                     label = f" (job: {' '.join(shown)})" if multirun else ""
                     _fail(f"{e}{label}")
-    write_pending(pending)
+    try:
+        write_pending(pending)
+    except OSError as e:  # an unwritable runner.cache_dir: nothing has run yet
+        from .runner.rundir import RunDirUnwritable
+        _fail(str(RunDirUnwritable(Path(next(iter(pending))).parent, e, what="runner.cache_dir")))
 
 
 def _fail(msg: str):
     typer.echo(f"rlc: {msg}", err=True)
     raise typer.Exit(code=2)
+
+
+def _override_values(overrides: list[str], key: str) -> list[str] | None:
+    """The values (a sweep: each of them) the last override of `key` gives, or None without one."""
+    from hydra.core.override_parser.overrides_parser import OverridesParser
+    found = None
+    for o in OverridesParser.create().parse_overrides([o for o in overrides if o.split("=", 1)[0].lstrip("+~")
+                                                       == key]):
+        found = list(o.sweep_string_iterator()) if o.is_sweep_override() else [str(o.value() or "")]
+    return found
+
+
+def claim_output(overrides: list[str], multirun: bool):
+    """Before Hydra writes anything (.hydra/, the log): a run directory named literally by `hydra.run.dir=` is checked,
+    created and locked (the job reuses this process's lock; the caller releases it), and refused if unsafe, a
+    file, unwritable, locked by another writer or already holding a run without runner.overwrite=true; a literal
+    `hydra.sweep.dir=` of a sweep is refused if it holds runs. An interpolated directory: its literal part must be
+    writable. Exits 2 with the reason (docs/outputs.md)."""
+    import os
+
+    from .runner.rundir import RunDir, RunDirError, open_run_dir, unsafe_reason
+    key = "hydra.sweep.dir" if multirun else "hydra.run.dir"
+    vals = _override_values(overrides, key)
+    value = vals[0] if vals else None
+    if value is None:
+        import yaml
+        value = str(((yaml.safe_load((conf_dir() / "config.yaml").read_text()) or {}).get("hydra", {})
+                     .get("sweep" if multirun else "run", {})).get("dir", "runs"))
+    if "${" in value:  # resolvable without a Hydra run (oc.env, now): judged as resolved
+        from omegaconf import OmegaConf
+        try:
+            value = str(OmegaConf.create({"d": value}).d)
+        except Exception:  # noqa: BLE001 - hydra:... needs the run; its literal part is checked below
+            pass
+    if vals is not None and unsafe_reason(value, forbid_cwd=True):
+        _fail(f"{key}: unsafe run directory {value!r}: {unsafe_reason(value, forbid_cwd=True)}")
+    if "${" in value or (multirun and vals is None):
+        anc = Path(value.split("${", 1)[0] or ".")
+        anc = anc if value.split("${", 1)[0].endswith("/") or anc == Path(".") else anc.parent
+        while not anc.exists() and anc != anc.parent:
+            anc = anc.parent
+        if not anc.is_dir() or not os.access(anc, os.W_OK | os.X_OK):
+            _fail(f"cannot write run directory {value}: {anc} is "
+                  f"{'not a directory' if not anc.is_dir() else 'not writable'}")
+        return None
+    ow = _override_values(overrides, "runner.overwrite")
+    overwrite = ow is not None and any(v.strip().lower() == "true" for v in ow)
+    if multirun:
+        sweep = Path(value)
+        if sweep.exists() and not sweep.is_dir():
+            _fail(f"cannot write run directory {sweep}: it is an existing file, not a directory")
+        held = sorted({m.parent for m in sweep.glob("**/" + RunDir.META)}) if sweep.is_dir() else []
+        if held and not overwrite:
+            _fail(f"{key}: {sweep} already holds {len(held)} run(s) (e.g. {held[0]}): pass runner.overwrite=true "
+                  "to replace the jobs' directories, or choose another directory")
+        return None
+    if ow is None:  # a runner option may set it: the composed value decides
+        from .compose import compose_data
+        with hydra_context():
+            overwrite = bool(compose_data(overrides)["runner"].get("overwrite", False))
+    try:
+        return open_run_dir(RunDir(value), overwrite=overwrite, forbid_cwd=True)
+    except RunDirError as e:
+        _fail(str(e))
 
 
 # ---------------------------------------------------------------------------------------------- commands
@@ -180,6 +248,7 @@ def run(overrides: Annotated[Optional[list[str]], typer.Argument(
         _fail("-m (multirun) cannot be combined with --cfg or --info: show one job's config without -m")
     if runs and not custom_cp:
         validate_overrides(ovr, multirun)
+    lock = claim_output(ovr, multirun) if runs and not custom_cp else None
     if not custom_cp:
         argv = ["--config-path", str(conf_dir()), *argv]
     from .compose import with_searchpath
@@ -198,6 +267,8 @@ def run(overrides: Annotated[Optional[list[str]], typer.Argument(
         hydra_entry()
     finally:
         sys.argv = old
+        if lock is not None:
+            lock.release()
 
 
 @app.command("list")
@@ -456,7 +527,12 @@ def resume(run_dir: Annotated[Path, typer.Argument(help="an interrupted run dire
     except ConfigError as e:
         typer.echo(f"rlc: {e}", err=True)
         raise typer.Exit(code=2) from None
-    summary = run_experiment(rc, run_dir, resume=True)
+    from .runner.rundir import RunDirError
+    try:
+        summary = run_experiment(rc, run_dir, resume=True)
+    except RunDirError as e:  # locked by a live writer, or output that cannot be written
+        typer.echo(f"rlc: {e}", err=True)
+        raise typer.Exit(code=e.code) from None
     print_summary(run_dir, summary)
 
 

@@ -101,6 +101,7 @@ class RunnerCfg(Model):
     reset: Literal["reset", "continuous"] = "reset"
     progress: Literal["auto", "always", "never"] = "auto"
     cache_dir: Optional[str] = "runs/.cache"
+    overwrite: bool = False  # replace a run already in the run directory (its files are removed first)
 
 
 class LoggingCfg(Model):

@@ -20,7 +20,7 @@ from ..core.contracts import ControlProblem, IterationTrace
 from ..sinks.record import StepColumns, StepRecord
 from .build import ControllerView, PlantView, build_controller, build_plant, control_problem
 from .recorders import Parquet, Recorder, Recording
-from .rundir import RunDir, initial_meta, now
+from .rundir import RunDir, RunDirUnwritable, initial_meta, now, open_run_dir, output_error_root
 
 MAX_TRIALS = 1000  # experiments one iteration may ask for (SQP-ILC restoration line search: <= 51)
 
@@ -72,12 +72,26 @@ def run_experiment(rc: RunConfig, run_dir: Path, hydra_meta: dict | None = None,
 
     `resume=True` finishes an interrupted run in place: iterations whose parquet exists are replayed (simulated
     again without being written, so the controller's learned state is restored, and checked against the files),
-    the remaining ones are run and logged, the recording is continued and merged, meta.json says COMPLETED."""
+    the remaining ones are run and logged, the recording is continued and merged, meta.json says COMPLETED.
+
+    The directory is refused (`RunDirError`, nothing written) if it already holds a run (unless
+    `runner.overwrite` or `resume`) or another writer holds its lock; output that cannot be written ends the run
+    FAILED with `RunDirUnwritable` (docs/outputs.md)."""
     rd = RunDir(run_dir)
-    rd.path.mkdir(parents=True, exist_ok=True)
+    lock = open_run_dir(rd, overwrite=rc.runner.overwrite, resume=resume)
+    try:
+        return _run(rc, rd, hydra_meta, quiet, trace, resume)
+    finally:
+        lock.release()
+
+
+def _run(rc: RunConfig, rd: RunDir, hydra_meta: dict | None, quiet: bool, trace, resume: bool) -> dict:
     started = time.time()
     meta = initial_meta(rc, rd, hydra_meta, resume)
-    rd.write_meta(meta)
+    try:
+        rd.write_meta(meta)
+    except OSError as e:
+        raise RunDirUnwritable(rd.path, e) from None  # nothing ran: exit 2
     run = None
     try:
         run = _build(rc, rd, meta, quiet, trace, resume)
@@ -87,12 +101,19 @@ def run_experiment(rc: RunConfig, run_dir: Path, hydra_meta: dict | None = None,
         return summary
     except KeyboardInterrupt:
         meta.update(status="INTERRUPTED", end=now(), duration_s=round(time.time() - started, 3))
-        rd.write_meta(meta)
+        _final_meta(rd, meta)
         raise
     except BaseException as e:
+        root = output_error_root(e, [rd.path, rc.runner.cache_dir])
         meta.update(status="FAILED", end=now(), duration_s=round(time.time() - started, 3),
-                    error=f"{type(e).__name__}: {e}", traceback=traceback.format_exc()[-4000:])
-        rd.write_meta(meta)
+                    error=f"{type(e).__name__}: {e}")
+        if root is None:  # output errors are no bug: their reason is the whole story (and a full disk has no room)
+            meta["traceback"] = traceback.format_exc()[-4000:]
+        _final_meta(rd, meta)
+        if root is not None:
+            what = "run directory" if root == rd.path.resolve() else "runner.cache_dir"
+            raise RunDirUnwritable(rd.path if what == "run directory" else rc.runner.cache_dir, e, code=1,
+                                   what=what) from e
         raise
     finally:
         for r in (run.recorders if run is not None else []):
@@ -100,6 +121,14 @@ def run_experiment(rc: RunConfig, run_dir: Path, hydra_meta: dict | None = None,
                 r.close()
             except Exception:  # noqa: BLE001 - closing must not mask the run's own error
                 pass
+
+
+def _final_meta(rd: RunDir, meta: dict) -> None:
+    """meta.json with the final status where it can still be written (a full disk may refuse even that)."""
+    try:
+        rd.write_meta(meta)
+    except OSError:
+        pass
 
 
 def _build(rc: RunConfig, rd: RunDir, meta: dict, quiet: bool, trace, resume: bool) -> Run:

@@ -2,8 +2,10 @@
 
 from __future__ import annotations
 
+import errno
 import json
 import os
+import shutil
 import socket
 import subprocess
 import sys
@@ -18,6 +20,61 @@ PACKAGES = ("rlc-cli", "numpy", "scipy", "cvxpy", "piqp", "clarabel", "hydra-cor
             "pyarrow", "pandas", "rerun-sdk", "typer", "casadi")
 
 
+class RunDirError(Exception):
+    """A run directory that cannot be used; `code` is the exit status (2: refused before the run started, 1: the
+    run failed while writing). The message is what `rlc` prints after "rlc: "."""
+
+    def __init__(self, message: str, code: int = 2):
+        super().__init__(message)
+        self.code = code
+
+
+class RunDirReused(RunDirError):
+    """The directory already holds a run (finished, failed or killed)."""
+
+
+class RunDirLocked(RunDirError):
+    """Another writer holds the directory's lock."""
+
+
+class RunDirUnwritable(RunDirError):
+    """The output cannot be written (read-only, full, a file, a name too long, ...); `what` names the output."""
+
+    def __init__(self, path, reason, code: int = 2, what: str = "run directory"):
+        self.reason = _reason(reason, path)
+        super().__init__(f"cannot write {what} {path}: {self.reason}", code)
+
+
+def _reason(e, path) -> str:
+    """An OSError's reason with the file it names (when that is not `path` itself)."""
+    if isinstance(e, OSError) and e.strerror:
+        named = os.fsdecode(e.filename) if e.filename else None
+        return e.strerror + (f" ({named})" if named and Path(named) != Path(path) else "")
+    return str(e)
+
+
+# errno values that mean "the output cannot be written" (not a bug of rlc): reported as RunDirUnwritable
+OUTPUT_ERRNOS = {errno.ENOSPC, errno.EDQUOT, errno.EROFS, errno.EACCES, errno.EPERM, errno.ENAMETOOLONG,
+                 errno.EFBIG, errno.EIO, errno.ENOTDIR, errno.EISDIR}
+_OUTPUT_TEXTS = ("No space left", "Disk quota", "Read-only file system", "Permission denied", "File too large",
+                 "File name too long")
+
+
+def output_error_root(e: BaseException, roots) -> Path | None:
+    """Which of `roots` (the run directory, the cache directory) an OSError failed to write, or None when it is not
+    an output error. An error naming a file elsewhere is not ours; one naming none (pyarrow's IO errors carry the
+    reason in the text, not in errno) is the first root's."""
+    if not isinstance(e, OSError):
+        return None
+    if e.errno not in OUTPUT_ERRNOS and not any(t in str(e) for t in _OUTPUT_TEXTS):
+        return None
+    roots = [Path(r).resolve() for r in roots if r is not None]
+    if not e.filename:
+        return roots[0]
+    f = Path(os.fsdecode(e.filename)).resolve()
+    return next((r for r in roots if f == r or r in f.parents), None)
+
+
 class RunDir:
     """One run's directory and the names of everything in it."""
 
@@ -29,9 +86,43 @@ class RunDir:
     STEPS = "steps"
     ITERATIONS = "iterations.parquet"
     SETS = "sets"
+    LOCK = ".rlc.lock"  # "pid@host" of the writer; held with flock for the run's lifetime (docs/outputs.md)
+    # what makes a directory hold a run: any of these present (Hydra's .hydra/ and rlc.log are not run files)
+    RUN_FILES = (META, SUMMARY, DESIGN, RECORDING, RECORDING_BEFORE_RESUME, STEPS, ITERATIONS, SETS)
 
     def __init__(self, path):
         self.path = Path(path)
+
+    @property
+    def lock(self) -> Path:
+        return self.path / self.LOCK
+
+    def run_files(self) -> list[str]:
+        """The run files present (a directory holding any of them holds a run)."""
+        return [n for n in self.RUN_FILES if os.path.lexists(self.path / n)]
+
+    def clear(self) -> None:
+        """Remove an earlier run's files and leftover temp files (runner.overwrite=true); .hydra/ and the lock are
+        left (Hydra rewrites the first, the writer holds the second)."""
+        for n in self.RUN_FILES:
+            p = self.path / n
+            if p.is_dir() and not p.is_symlink():
+                shutil.rmtree(p)
+            elif os.path.lexists(p):
+                p.unlink()
+        for p in self.path.glob(".*.tmp"):
+            p.unlink()
+
+    def check_target(self, forbid_cwd: bool = False) -> None:
+        """Refuse a run directory that is empty, ".", the home or root directory (or the current directory when
+        `forbid_cwd`: the job's output dir is the current directory only when hydra.run.dir was empty or "."), or
+        an existing non-directory."""
+        raw = str(self.path)
+        reason = unsafe_reason(raw, forbid_cwd)
+        if reason:
+            raise RunDirError(f"unsafe run directory {raw!r}: {reason}")
+        if os.path.lexists(self.path) and not self.path.is_dir():
+            raise RunDirUnwritable(self.path, "it is an existing file, not a directory")
 
     def __truediv__(self, name: str) -> Path:
         return self.path / name
@@ -68,6 +159,158 @@ class RunDir:
         write_meta(self.meta, meta)
 
 
+def unsafe_reason(raw: str, forbid_cwd: bool = False) -> str | None:
+    """Why `raw` must not be a run directory, or None."""
+    if raw.strip() in ("", "."):
+        return "empty or '.' (the run would be written into the current directory; an unset variable?)"
+    p = Path(raw).resolve()
+    if p == Path.home().resolve():
+        return "the home directory"
+    if p == Path(p.anchor):
+        return "the filesystem root"
+    if forbid_cwd and p == Path.cwd().resolve():
+        return "the current directory"
+    return None
+
+
+_HELD: dict[str, "RunLock"] = {}  # run directories this process holds (`rlc run` locks before Hydra, the job reuses)
+
+
+class RunLock:
+    """The exclusive lock of a run directory for the run's lifetime: `RunDir.LOCK` holds "pid@host" and is locked
+    with flock (released by the kernel when the process dies, so a dead writer's lock is taken over). Re-entrant in
+    one process; the file is removed on the last release."""
+
+    def __init__(self, path: Path, fd: int, key: str):
+        self.path, self.fd, self.key, self.depth = path, fd, key, 1
+
+    @staticmethod
+    def holder_text() -> str:
+        return f"{os.getpid()}@{socket.gethostname()}"
+
+    @classmethod
+    def acquire(cls, rd: RunDir) -> "RunLock":
+        """Lock `rd` or raise RunDirLocked naming the holder (RunDirUnwritable if the lock cannot be created)."""
+        import fcntl
+        path = rd.lock
+        key = str(path.resolve())
+        if key in _HELD:
+            _HELD[key].depth += 1
+            return _HELD[key]
+        for _ in range(20):  # a holder that finished may unlink the file between our open and flock: retry
+            try:
+                fd = os.open(path, os.O_RDWR | os.O_CREAT | os.O_CLOEXEC, 0o644)
+            except OSError as e:
+                raise RunDirUnwritable(rd.path, e) from None
+            try:
+                fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
+            except BlockingIOError:
+                holder = _read_holder(fd)
+                os.close(fd)
+                raise RunDirLocked(f"run directory {rd.path} is in use by another writer ({holder}, lock file "
+                                   f"{path}); wait for it to finish or stop it") from None
+            except OSError:  # no flock on this filesystem: the pid in the file decides (same host only)
+                holder = _read_holder(fd)
+                if _live_other(holder):
+                    os.close(fd)
+                    raise RunDirLocked(f"run directory {rd.path} is in use by another writer ({holder}, lock file "
+                                       f"{path})") from None
+            try:
+                st, now_st = os.fstat(fd), os.stat(path)
+                same = (st.st_ino, st.st_dev) == (now_st.st_ino, now_st.st_dev)
+            except FileNotFoundError:
+                same = False
+            if not same:
+                os.close(fd)
+                continue
+            try:
+                os.ftruncate(fd, 0)
+                os.pwrite(fd, (cls.holder_text() + "\n").encode(), 0)
+            except OSError as e:
+                os.close(fd)
+                raise RunDirUnwritable(rd.path, e) from None
+            lock = _HELD[key] = cls(path, fd, key)
+            return lock
+        raise RunDirLocked(f"run directory {rd.path}: its lock file {path} keeps being replaced by another writer")
+
+    def release(self) -> None:
+        self.depth -= 1
+        if self.depth > 0:
+            return
+        _HELD.pop(self.key, None)
+        try:
+            st, now_st = os.fstat(self.fd), os.stat(self.path)
+            if (st.st_ino, st.st_dev) == (now_st.st_ino, now_st.st_dev):
+                self.path.unlink()  # still ours (unlinked while locked: a waiting writer re-opens and retries)
+        except OSError:
+            pass
+        os.close(self.fd)  # releases the flock
+
+
+def open_run_dir(rd: RunDir, overwrite: bool = False, resume: bool = False, forbid_cwd: bool = False) -> RunLock:
+    """Check, create and lock a run directory before anything is written into it: refuse an unsafe target, one that
+    already holds a run (unless `overwrite`, which clears the old run's files, or `resume`) and one another writer
+    holds. The caller releases the returned lock when the run ends."""
+    rd.check_target(forbid_cwd)
+    missing, p = [], rd.path
+    while not os.path.lexists(p) and p != p.parent:
+        missing.append(p)
+        p = p.parent
+    try:
+        rd.path.mkdir(parents=True, exist_ok=True)
+    except OSError as e:
+        for m in missing:  # deepest first: a refused directory leaves no empty parents behind
+            try:
+                m.rmdir()
+            except OSError:
+                pass
+        raise RunDirUnwritable(rd.path, e) from None
+    lock = RunLock.acquire(rd)
+    try:
+        present = rd.run_files()
+        if present and not resume and not overwrite:
+            try:
+                status = json.loads(rd.meta.read_text()).get("status", "unknown")
+            except (OSError, ValueError, AttributeError):
+                status = "no readable meta.json"
+            raise RunDirReused(f"run directory {rd.path} already holds a run (status {status}; "
+                               f"{', '.join(present)}): pass runner.overwrite=true to replace it, or "
+                               f"`rlc resume {rd.path}` to finish it")
+        if present and not resume:
+            try:
+                rd.clear()
+            except OSError as e:
+                raise RunDirUnwritable(rd.path, e) from None
+    except BaseException:
+        lock.release()
+        raise
+    return lock
+
+
+def _read_holder(fd: int) -> str:
+    """The "pid@host" a lock file names (a holder that has just created it may not have written it yet)."""
+    import time
+    for _ in range(20):
+        text = os.pread(fd, 256, 0).decode(errors="replace").strip()
+        if text:
+            return f"held by pid {text}" if "@" in text else f"held by {text!r}"
+        time.sleep(0.05)
+    return "held by a process that has not written its pid yet"
+
+
+def _live_other(holder: str) -> bool:
+    """The lock text names a live process on this host other than this one."""
+    try:
+        pid_s, host = holder.rsplit(" ", 1)[-1].split("@", 1)
+        pid = int(pid_s)
+    except ValueError:
+        return False
+    if host != socket.gethostname():
+        return True  # another host's process cannot be checked: assume it is live
+    from ..analysis.runs import _alive  # the liveness test of `rlc ls` (KILLED)
+    return pid != os.getpid() and _alive(pid)
+
+
 def _finite(o):
     """inf/nan are not JSON: written as null."""
     if isinstance(o, float) and not np.isfinite(o):
@@ -90,12 +333,20 @@ def json_default(o):
 def write_json(path: Path, data: dict) -> None:
     """`data` as JSON at `path`, atomically (a unique temp file per writer, fsync, rename)."""
     path = Path(path)
+    text = json.dumps(_finite(json.loads(json.dumps(data, default=json_default))), indent=2, allow_nan=False)
     tmp = path.with_name(f".{path.name}.{os.getpid()}.{uuid.uuid4().hex[:8]}.tmp")
-    with open(tmp, "w") as fh:
-        json.dump(_finite(json.loads(json.dumps(data, default=json_default))), fh, indent=2, allow_nan=False)
-        fh.flush()
-        os.fsync(fh.fileno())
-    os.replace(tmp, path)
+    try:
+        with open(tmp, "w") as fh:
+            fh.write(text)
+            fh.flush()
+            os.fsync(fh.fileno())
+        os.replace(tmp, path)
+    except BaseException:
+        try:  # a full disk or a kill between open and rename: no temp file left behind
+            tmp.unlink()
+        except OSError:
+            pass
+        raise
 
 
 def write_meta(path: Path, meta: dict) -> None:

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import sys
 from pathlib import Path
 
 import hydra
@@ -10,6 +11,7 @@ from omegaconf import DictConfig, OmegaConf
 from ..compose import register_defaults
 from ..config import validate
 from .loop import run_experiment
+from .rundir import RunDir, RunDirError
 
 
 def dir_suffix(overrides: str, limit: int = 120) -> str:
@@ -34,6 +36,7 @@ if not OmegaConf.has_resolver("rlc_suffix"):
 @hydra.main(version_base="1.3", config_path=None, config_name="config")
 def hydra_entry(cfg: DictConfig) -> float:
     from hydra.core.hydra_config import HydraConfig
+    from hydra.types import RunMode
     data = OmegaConf.to_container(cfg, resolve=True, throw_on_missing=True)
     rc = validate(data)
     hc = HydraConfig.get()
@@ -41,7 +44,14 @@ def hydra_entry(cfg: DictConfig) -> float:
     hmeta = {"overrides": list(hc.overrides.task), "choices": {k: v for k, v in hc.runtime.choices.items()
                                                                if not k.startswith("hydra/")},
              "job_num": hc.job.get("num"), "mode": str(hc.mode).split(".")[-1]}
-    summary = run_experiment(rc, run_dir, hmeta)
+    try:
+        RunDir(run_dir).check_target(forbid_cwd=True)  # Hydra puts an empty or "." hydra.run.dir at the cwd
+        summary = run_experiment(rc, run_dir, hmeta)
+    except RunDirError as e:  # a named failure, no traceback: reused, locked, unsafe or unwritable run directory
+        print(f"rlc: {e}", file=sys.stderr)
+        if hc.mode == RunMode.RUN:
+            sys.exit(e.code)
+        raise  # a sweep's job: Hydra records it FAILED
     if rc.logging.print_summary:
         from ..analysis.metrics import print_summary
         print_summary(run_dir, summary)
