@@ -137,7 +137,10 @@ def validate_overrides(overrides: list[str], multirun: bool = False) -> None:
                 base = compose_data(job)
             except Exception as e:  # noqa: BLE001 - Hydra composition errors: typos, unknown options
                 msg = str(e).strip() or type(e).__name__
-                _fail(f"invalid override: {msg}")
+                hint = _did_you_mean(msg, job)
+                if hint:  # Hydra's "+key=value" advice: a key the config class does not declare is refused anyway
+                    msg = "\n".join(ln for ln in msg.splitlines() if not ln.startswith("To append to your config"))
+                _fail(f"invalid override: {msg}{hint}")
             for patch in patches:
                 data = copy.deepcopy(base)
                 for k, v in patch.items():
@@ -163,6 +166,33 @@ def validate_overrides(overrides: list[str], multirun: bool = False) -> None:
     except OSError as e:  # an unwritable runner.cache_dir: nothing has run yet
         from .runner.rundir import RunDirUnwritable
         _fail(str(RunDirUnwritable(Path(next(iter(pending))).parent, e, what="runner.cache_dir")))
+
+
+def _did_you_mean(msg: str, job: list[str]) -> str:
+    """For Hydra's "Could not override 'a.b'" (a key typo): the closest keys of the composed config."""
+    import difflib
+    import re
+    m = re.search(r"Could not override '([^']+)'", msg)
+    if not m:
+        return ""
+    key = m.group(1)
+    from .compose import compose_data
+    try:
+        data = compose_data([o for o in job if o.split("=", 1)[0].lstrip("+~") != key])
+    except Exception:  # noqa: BLE001 - another error in the same job: no suggestion
+        return ""
+
+    def flat(d, prefix=""):
+        for k, v in d.items():
+            yield prefix + k
+            if isinstance(v, dict):
+                yield from flat(v, f"{prefix}{k}.")
+    keys = list(flat(data))
+    parent, _, leaf = key.rpartition(".")
+    siblings = {k.rpartition(".")[2]: k for k in keys if k.rpartition(".")[0] == parent}
+    close = [siblings[c] for c in difflib.get_close_matches(leaf, list(siblings), n=2, cutoff=0.7)] if siblings \
+        else difflib.get_close_matches(key, keys, n=2, cutoff=0.8)
+    return f"\n  did you mean {' or '.join(close)}?" if close else ""
 
 
 def _fail(msg: str):

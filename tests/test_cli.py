@@ -100,6 +100,14 @@ def test_bad_override_exits_2_names_the_field_and_writes_nothing(proj, args, fie
     assert not (proj / "runs").exists()
 
 
+@pytest.mark.parametrize(("typo", "meant"), [("controller.horzon=3", "controller.horizon"),
+                                             ("runner.step=3", "runner.steps"), ("contrler.horizon=3", "controller.horizon")])
+def test_key_typo_suggests_the_key(proj, typo, meant):
+    r = invoke("run", typo)
+    assert r.exit_code == 2 and f"did you mean {meant}?" in r.output, r.output
+    assert "+" + typo not in r.output  # not Hydra's advice to append an unknown key (pydantic refuses it)
+
+
 def test_list_describes_every_option(proj):
     r = invoke("list")
     assert r.exit_code == 0, r.output
