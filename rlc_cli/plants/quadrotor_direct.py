@@ -171,6 +171,12 @@ class QuadrotorDirect(ScenarioTruth):
                 "ellipsoidal tube does not fly it either: at 20/50/100 Hz its stationary tube is 3-10 times too large "
                 "for the rate rows, even after learning); plant=quadrotor_decoupled flies this scenario")
 
+    # appended to the preflight's refusal of the methods built on X0's vertices (HT, EHT, FT; runner.build.preflight):
+    # measured on the block X0 of the wind and mass models (docs/design-notes.md, "HT on the direct plant")
+    x0_vertices_hint = ("; measured: the block X0 (20, 52, 52 and 12 facets, n_H = 136) has 20 x 252 x 252 x 12 = "
+                        "15,240,960 vertices, so HT's inclusion needs n_H n_V 2^p N = 3.3e11 rows at N = 20 for the "
+                        "wind (p = 3) and 8.3e10 for the mass (p = 1)")
+
     def design_blocks(self):
         """The hover model's decoupled blocks for `core.design.block_design`: virtual inputs v = T f with
         T = [1 1 1 1; J^-1 M] (collective thrust, roll, pitch, yaw accelerations per N), blocks

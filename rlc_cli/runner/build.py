@@ -107,7 +107,8 @@ def preflight(rc: RunConfig, pending: dict | None = None) -> list[str]:
     if getattr(cls, "needs_x0_vertices", False) and problem.model.n > 4:
         raise ConfigError(f"invalid config:\n  controller: {rc.controller.name} needs the vertices of X0, "
                           f"enumerated for n <= 4 states only (this model has {problem.model.n}: in 12 dimensions the "
-                          "vertex count explodes, docs/design-notes.md); use lambda_tube or robust_tube")
+                          f"vertex count explodes, docs/design-notes.md{getattr(plant, 'x0_vertices_hint', '')}); "
+                          "use lambda_tube or robust_tube")
     if rc.controller.name in TUBE_CONTROLLERS and rc.plant.name == "quadrotor" and rc.controller.lam == "auto" \
             and getattr(rc.controller, "design", "sdp") == "sdp":
         raise ConfigError(
