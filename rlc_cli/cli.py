@@ -130,7 +130,7 @@ def validate_overrides(overrides: list[str], multirun: bool = False) -> None:
         jobs = expand_jobs(overrides, multirun)
     except Exception as e:  # noqa: BLE001 - override grammar errors
         _fail(f"bad override: {e}")
-    checked: set[str] = set()  # preflight depends on plant, uncertainty, controller and scenario only
+    checked: set[str] = set()  # preflight depends on plant, uncertainty, controller, scenario, tube_states only
     with hydra_context():
         for job, patches in jobs:
             try:
@@ -148,7 +148,8 @@ def validate_overrides(overrides: list[str], multirun: bool = False) -> None:
                 try:
                     rc = validate(data)
                     key = json.dumps([rc.plant.model_dump(), rc.uncertainty.model_dump(),
-                                      rc.controller.model_dump(), rc.scenario.model_dump(), rc.runner.cache_dir],
+                                      rc.controller.model_dump(), rc.scenario.model_dump(), rc.runner.cache_dir,
+                                      rc.logging.tube_states],
                                      sort_keys=True, default=str)
                     if key not in checked:
                         for w in preflight(rc, pending):
@@ -198,6 +199,78 @@ def _did_you_mean(msg: str, job: list[str]) -> str:
 def _fail(msg: str):
     typer.echo(f"rlc: {msg}", err=True)
     raise typer.Exit(code=2)
+
+
+# ---------------------------------------------------------------------------------------------- option checks
+RUN_STATUSES = ("COMPLETED", "FAILED", "RUNNING", "KILLED", "INTERRUPTED", "DAMAGED")  # what `rlc ls` shows
+
+
+def _take_config_path(argv: list[str]) -> tuple[list[str], Path | None]:
+    """(argv without `--config-path DIR`/`-cp DIR`, DIR resolved against the current directory, or None). rlc then
+    composes, validates and runs from DIR as if RLC_CONF_DIR=DIR (the same checks as its own conf/)."""
+    rest, found, i = [], None, 0
+    while i < len(argv):
+        a = argv[i]
+        flag, eq, val = a.partition("=")
+        if flag in ("--config-path", "-cp"):
+            if not eq:
+                if i + 1 >= len(argv):
+                    _fail(f"{flag}: give a config directory")
+                val, i = argv[i + 1], i + 1
+            found = val
+        else:
+            rest.append(a)
+        i += 1
+    if found is None:
+        return argv, None
+    d = Path(found).expanduser().resolve()
+    if not (d / "config.yaml").is_file():
+        _fail(f"--config-path: {found} is not a config directory (no {d / 'config.yaml'})")
+    return rest, d
+
+
+def _check_config_name(argv: list[str]) -> None:
+    """rlc validates every job from its primary config `config.yaml`: another `--config-name` would run unchecked."""
+    for i, a in enumerate(argv):
+        flag, eq, val = a.partition("=")
+        if flag in ("--config-name", "-cn"):
+            val = val if eq else (argv[i + 1] if i + 1 < len(argv) else "")
+            if Path(val).stem != "config":
+                _fail(f"--config-name: rlc runs the primary config config.yaml (got {val!r}); select a named "
+                      "experiment with +experiment=NAME, or point --config-path at a directory whose config.yaml "
+                      "is yours")
+
+
+def _check_output_file(opt: str, out: Path, suffixes: tuple[str, ...] | None = None, mkdir: bool = False) -> None:
+    """An output file option: a known suffix (when `suffixes` is given), not a directory, a parent directory that
+    exists (or, with `mkdir`, can be created below an existing writable one)."""
+    import os
+    if suffixes is not None and out.suffix.lower() not in suffixes:
+        _fail(f"{opt}: {out}: unknown file type {out.suffix or '(no suffix)'!r}; use one of {', '.join(suffixes)}")
+    if out.is_dir():
+        _fail(f"{opt}: {out} is a directory; give a file name")
+    parent = out.parent
+    if not mkdir and not parent.is_dir():
+        _fail(f"{opt}: cannot write {out}: the directory {parent} does not exist")
+    anc = parent
+    while not anc.exists() and anc != anc.parent:
+        anc = anc.parent
+    if not anc.is_dir() or not os.access(anc, os.W_OK | os.X_OK):
+        _fail(f"{opt}: cannot write {out}: {anc} is {'not a directory' if not anc.is_dir() else 'not writable'}")
+
+
+def _check_tags(tags: list[str]) -> None:
+    """A tag is one printable word-ish string: not blank, no control character (newline, tab, escape: they break
+    `rlc ls --plain`), no comma (`rlc ls` joins tags with commas)."""
+    import unicodedata
+    for t in tags:
+        if not t.strip():
+            _fail(f"tag {t!r}: a tag must not be empty or blank")
+        bad = next((c for c in t if unicodedata.category(c) in ("Cc", "Cf", "Zl", "Zp")), None)
+        if bad is not None:
+            _fail(f"tag {t!r}: a tag must not contain control characters (found {bad!r})")
+        if "," in t:
+            _fail(f"tag {t!r}: a tag must not contain a comma (rlc ls joins tags with commas)")
 
 
 def _override_values(overrides: list[str], key: str) -> list[str] | None:
@@ -271,7 +344,19 @@ def run(overrides: Annotated[Optional[list[str]], typer.Argument(
         help="Hydra overrides and flags (-m, --cfg job, --help, ...)", autocompletion=_complete_overrides)] = None
         ) -> None:
     """Run one experiment (or a sweep with -m). Everything after `run` is Hydra's command line."""
-    argv = list(overrides or [])
+    argv, conf = _take_config_path(list(overrides or []))
+    if conf is not None:  # --config-path DIR: validated and run from DIR, exactly as from rlc's conf/
+        import os
+        old_conf = os.environ.get("RLC_CONF_DIR")
+        os.environ["RLC_CONF_DIR"] = str(conf)
+        try:
+            return run(argv)
+        finally:
+            if old_conf is None:
+                os.environ.pop("RLC_CONF_DIR", None)
+            else:
+                os.environ["RLC_CONF_DIR"] = old_conf
+    _check_config_name(argv)
     ovr, multirun, runs = _split_argv(argv)
     custom_cp = any(a in ("-cp", "--config-path") or a.startswith("--config-path=") for a in argv)
     if multirun and not runs and any(a.split("=", 1)[0] in ("--cfg", "-c", "--info", "-i") for a in argv):
@@ -400,7 +485,7 @@ def new(kind: Annotated[str, typer.Argument(help="controller or plant")],
         dir: Annotated[Path, typer.Option("--dir", help="the package directory to write into")] = Path("my_rlc"),
         force: Annotated[bool, typer.Option(help="overwrite existing files")] = False) -> None:
     """Scaffold a controller or plant in your package: the class, its yaml and a closed-loop test."""
-    from .scaffold import scaffold
+    from .scaffold import project_dir, scaffold
     try:
         written = scaffold(kind, name, dir, force=force)
     except (ValueError, FileExistsError) as e:
@@ -409,18 +494,23 @@ def new(kind: Annotated[str, typer.Argument(help="controller or plant")],
     pkg = dir.resolve()
     for p in written:
         typer.echo(f"wrote {p}")
+    installable = project_dir(pkg) is not None or (pkg.parent / "pyproject.toml").exists()
+    if not installable:
+        typer.echo(f"note: no pyproject.toml written: --dir {dir} is the current directory or above it, so its "
+                   f"place ({pkg.parent}) is outside the directory you named; to pip-install the package, run "
+                   "rlc new from the directory above it")
     group = "controller" if kind == "controller" else "plant"
     extra = " controller=nominal_mpc scenario=none" if kind == "plant" else ""
+    install = (f"\nor install the package (pip install -e {pkg.parent}): its rlc_cli.plugins entry point adds the "
+               "configs." if installable else "")
     typer.echo(f"\nuse it:\n  export RLC_CONFIG_PATH={pkg / 'conf'} PYTHONPATH={pkg.parent}\n"
-               f"  rlc run {group}={pkg.name}/{name}{extra}"
-               f"\nor install the package (pip install -e {pkg.parent}): its rlc_cli.plugins entry point adds the "
-               f"configs.\ntest it: pytest {pkg / 'tests'}")
+               f"  rlc run {group}={pkg.name}/{name}{extra}{install}\ntest it: pytest {pkg / 'tests'}")
 
 
 @app.command()
-def bench(steps: Annotated[int, typer.Option(help="measured steps (>= 500 for the report)")] = 600,
-          horizon: Annotated[int, typer.Option(help="MPC horizon N")] = 20,
-          seed: int = 0,
+def bench(steps: Annotated[int, typer.Option(min=1, help="measured steps (>= 500 for the report)")] = 600,
+          horizon: Annotated[int, typer.Option(min=1, max=500, help="MPC horizon N (1..500)")] = 20,
+          seed: Annotated[int, typer.Option(min=0)] = 0,
           plant: Annotated[str, typer.Option(help="altitude (2 states) | direct (the 12-state quadrotor, wind)")]
           = "altitude") -> None:
     """Per-step timing of the LC RAMPC step vs a PIQP nominal MPC measured in the same run (writes runs/bench/)."""
@@ -450,6 +540,13 @@ def ls(root: Annotated[Path, typer.Argument(help="a runs directory, a sweep or a
     from rich.table import Table
 
     from .analysis.runs import find_runs, matches
+    if status is not None and status.upper() not in RUN_STATUSES:
+        _fail(f"--status: expected one of {', '.join(RUN_STATUSES)} (got {status!r})")
+    for cond in where or []:
+        if "=" not in cond or not cond.partition("=")[0].strip():
+            _fail(f"--where: expected key=value, e.g. controller=lambda_tube (got {cond!r})")
+    if tag is not None:
+        _check_tags([tag])
     if not root.exists():
         typer.echo(f"rlc: {root} does not exist", err=True)
         raise typer.Exit(code=2)
@@ -515,6 +612,8 @@ def tag(run_dir: Annotated[Path, typer.Argument(help="run directory")],
         remove: Annotated[bool, typer.Option("--remove", help="remove the tags instead")] = False) -> None:
     """Add (or remove) tags in a run's meta.json (written atomically)."""
     from .runner import _write_json
+    if not remove:
+        _check_tags(tags)
     meta_p = run_dir / "meta.json"
     if not meta_p.is_file():
         typer.echo(f"rlc: {run_dir} is not a run directory (no meta.json)", err=True)
@@ -610,8 +709,12 @@ def plot(target: Annotated[Path, typer.Argument(help="a run or a sweep directory
          kind: Annotated[str, typer.Option(help="trajectory | parameters | cost | solve_time")] = "trajectory",
          out: Annotated[Path, typer.Option("-o", "--out", help="PNG or PDF file")] = Path("fig.png")) -> None:
     """A paper-style figure from the parquet files (matplotlib)."""
+    from matplotlib.backend_bases import FigureCanvasBase
+
     from .analysis.figures import KINDS, save
     from .analysis.runs import find_runs
+    _check_output_file("--out", out, tuple(sorted(f".{s}" for s in FigureCanvasBase.get_supported_filetypes())),
+                       mkdir=True)  # figures.save creates missing directories
     if kind not in KINDS:
         typer.echo(f"rlc: --kind must be one of {', '.join(KINDS)} (got {kind!r})", err=True)
         raise typer.Exit(code=2)
@@ -636,6 +739,8 @@ def compare(root: Annotated[Path, typer.Argument(help="a sweep (runs/multirun/<d
         _fail(f"--format: expected terminal, markdown, latex or csv (got {fmt!r})")
     if not root.exists():
         _fail(f"{root}: no such directory")
+    if out is not None:
+        _check_output_file("--out", out)
     try:
         table, notes = build(root)
     except FileNotFoundError as e:
@@ -645,7 +750,11 @@ def compare(root: Annotated[Path, typer.Argument(help="a sweep (runs/multirun/<d
     for n in notes:
         typer.echo(f"note: {n}", err=True)
     if out is not None:
-        out.write_text(text)
+        try:
+            out.write_text(text)
+        except OSError as e:
+            typer.echo(f"rlc: cannot write {out}: {e.strerror or e}", err=True)
+            raise typer.Exit(code=1) from None
 
 
 @app.command()

@@ -40,10 +40,23 @@ def plugin_dirs() -> list[tuple[str, Path]]:
         out.append((f"plugin {ep.name}", Path(obj).resolve()))
     seen, uniq = set(), []
     for s, d in out:
-        if d.is_dir() and d not in seen:
+        if not d.is_dir():
+            _warn_once(f"{s} names {d}, which is not a directory: its configs are ignored")
+        elif d not in seen:
             seen.add(d)
             uniq.append((s, d))
     return uniq
+
+
+_WARNED: set[str] = set()
+
+
+def _warn_once(msg: str) -> None:
+    """A warning on stderr, once per process (plugin_dirs runs at every composition)."""
+    import sys
+    if msg not in _WARNED:
+        _WARNED.add(msg)
+        print(f"rlc: warning: {msg}", file=sys.stderr)
 
 
 def searchpath_override(user: list[str] | None = None) -> str | None:

@@ -10,6 +10,7 @@ Hydra creates a directory, and the job validates again (the same function) befor
 
 from __future__ import annotations
 
+import math
 import re
 from typing import Annotated, Literal, Optional, Union
 
@@ -58,7 +59,24 @@ def load_settings(cfg: "PluginCfg"):
             err = e.errors()[0]
             loc = ".".join(str(p) for p in err["loc"]) or "<root>"
             raise ValueError(f"{loc}: {err['msg']} (got {err.get('input')!r})") from None
+    for key, value in data.items():  # no schema: every number at least finite (core.schema.Model refuses inf/nan)
+        bad = _nonfinite(value)
+        if bad is not None:
+            raise ValueError(f"{key}: must hold finite numbers (got {bad!r}; the class declares no Config that "
+                             "says inf or nan means something)")
     return SimpleNamespace(**data)
+
+
+def _nonfinite(value):
+    """The first inf/nan float in a (nested) value, else None."""
+    if isinstance(value, float):
+        return None if math.isfinite(value) else value
+    items = value.values() if isinstance(value, dict) else value if isinstance(value, (list, tuple)) else ()
+    for v in items:
+        bad = _nonfinite(v)
+        if bad is not None:
+            return bad
+    return None
 
 
 def _tag(builtin: set[str]):
@@ -67,7 +85,7 @@ def _tag(builtin: set[str]):
         if isinstance(v, PluginCfg) or (isinstance(d, dict) and "_target_" in d):
             return "plugin"
         name = d.get("name") if isinstance(d, dict) else getattr(v, "name", None)
-        return name if name in builtin else "unknown"
+        return name if isinstance(name, str) and name in builtin else "unknown"  # a list or a dict: unknown
     return pick
 
 

@@ -3,7 +3,8 @@
 Writes PKG/NAME.py (the class behind the protocol, with a docstring template for the math and a pydantic Config),
 PKG/conf/<group>/PKG/NAME.yaml (so `rlc run controller=PKG/NAME` finds it), PKG/tests/test_NAME.py (runs it closed
 loop for a few steps) and, if missing, PKG/__init__.py (exporting CONF_DIR) and a pyproject.toml beside PKG that
-declares the `rlc_cli.plugins` entry point (so `pip install -e .` makes the configs visible to rlc).
+declares the `rlc_cli.plugins` entry point (so `pip install -e .` makes the configs visible to rlc); never outside
+the directory named (with `--dir .` the place beside PKG is the parent: no pyproject.toml then, `project_dir`).
 """
 
 from __future__ import annotations
@@ -39,7 +40,7 @@ class {cls}:
     class Config(BaseModel):
         """The yaml's keys, validated before anything runs (a bad value exits rlc with code 2 naming the key)."""
 
-        model_config = ConfigDict(extra="forbid")
+        model_config = ConfigDict(extra="forbid", allow_inf_nan=False)
         name: str = "{name}"
         description: str = ""
         gain_scale: float = Field(1.0, gt=0, le=2)
@@ -93,7 +94,7 @@ class {cls}:
     class Config(BaseModel):
         """The yaml's keys, validated before anything runs (a bad value exits rlc with code 2 naming the key)."""
 
-        model_config = ConfigDict(extra="forbid")
+        model_config = ConfigDict(extra="forbid", allow_inf_nan=False)
         name: str = "{name}"
         description: str = ""
         dt: float = Field(0.1, gt=0)
@@ -197,6 +198,16 @@ def _class_name(name: str) -> str:
     return "".join(p.capitalize() for p in name.split("_"))
 
 
+def project_dir(pkg_dir: Path) -> Path | None:
+    """Where the package's pyproject.toml goes: beside the package directory, unless the package directory is the
+    current directory or one above it (`--dir .`): its parent is then outside anything the user named, and
+    nothing is written there (None)."""
+    pkg_dir, cwd = Path(pkg_dir).resolve(), Path.cwd().resolve()
+    if cwd == pkg_dir or pkg_dir in cwd.parents:
+        return None
+    return pkg_dir.parent
+
+
 def scaffold(kind: str, name: str, pkg_dir: Path, force: bool = False) -> list[Path]:
     if kind not in ("controller", "plant"):
         raise ValueError(f"kind must be controller or plant, got {kind!r}")
@@ -221,8 +232,9 @@ def scaffold(kind: str, name: str, pkg_dir: Path, force: bool = False) -> list[P
     existing = [p for p in files if p.exists()]
     if existing and not force:
         raise FileExistsError(f"{existing[0]} exists (use --force to overwrite)")
-    optional = {pkg_dir / "__init__.py": INIT.format(pkg=pkg), pkg_dir.parent / "pyproject.toml":
-                PYPROJECT.format(pkg=pkg)}
+    optional = {pkg_dir / "__init__.py": INIT.format(pkg=pkg)}
+    if (project := project_dir(pkg_dir)) is not None:
+        optional[project / "pyproject.toml"] = PYPROJECT.format(pkg=pkg)
     written = []
     for path, text in {**files, **{p: t for p, t in optional.items() if not p.exists()}}.items():
         path.parent.mkdir(parents=True, exist_ok=True)

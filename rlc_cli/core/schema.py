@@ -6,6 +6,7 @@ attribute); `rlc_cli.config` assembles the run config from them through `rlc_cli
 
 from __future__ import annotations
 
+import math
 from typing import Annotated, Any, Optional
 
 import numpy as np
@@ -15,18 +16,53 @@ PosFloat = Annotated[float, Field(gt=0)]
 Matrix = list[list[float]]
 
 
-class Model(BaseModel):
-    """Every built-in config: unknown keys are errors, values are frozen after validation."""
+def _strict_numbers(schema) -> None:
+    """Mark every int and float of a core schema strict (in place): a bool, a numeric string or, for an int, a
+    float is refused instead of coerced (`controller.horizon=true` would otherwise run N = 1)."""
+    if isinstance(schema, dict):
+        if schema.get("type") in ("int", "float"):
+            schema["strict"] = True
+        for v in schema.values():
+            _strict_numbers(v)
+    elif isinstance(schema, list):
+        for v in schema:
+            _strict_numbers(v)
 
-    model_config = ConfigDict(extra="forbid", frozen=True)
+
+class Model(BaseModel):
+    """Every built-in config: unknown keys are errors, values are frozen after validation, numbers are finite
+    (inf and nan are refused: a field where inf means something must say so and take it as a string or None)
+    and of their declared type (strict ints and floats: no bool, no numeric string, no float for an int). A
+    subclass inherits all of it."""
+
+    model_config = ConfigDict(extra="forbid", frozen=True, allow_inf_nan=False)
+
+    @classmethod
+    def __get_pydantic_core_schema__(cls, source, handler):
+        schema = handler(source)
+        _strict_numbers(schema)
+        return schema
+
+
+def finite_numbers(name: str, v) -> None:
+    """A (nested) list of real numbers, all finite: no bool, no string, no inf/nan (for `list[Any]` fields)."""
+    if isinstance(v, (list, tuple)):
+        for x in v:
+            finite_numbers(name, x)
+    elif isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(v):
+        raise ValueError(f"{name} must hold finite numbers, not {v!r}")
 
 
 def positive_definite(name: str, v: Optional[list]) -> Optional[list]:
     """Q/R given as a diagonal (list of numbers) or a full matrix (list of lists); must be positive definite."""
     if v is None:
         return v
-    M = np.diag(v) if np.ndim(v) == 1 else np.asarray(v, float)
-    if M.ndim != 2 or M.shape[0] != M.shape[1]:
+    finite_numbers(name, v)
+    try:
+        M = np.diag(v) if np.ndim(v) == 1 else np.asarray(v, float)
+    except ValueError:  # ragged: numbers mixed with rows, rows of different lengths
+        M = np.zeros(0)
+    if M.ndim != 2 or M.shape[0] != M.shape[1] or not M.size:
         raise ValueError(f"{name} must be a diagonal list or a square matrix")
     if not np.allclose(M, M.T) or np.linalg.eigvalsh(0.5 * (M + M.T)).min() <= 0:
         raise ValueError(f"{name} must be symmetric positive definite")

@@ -83,6 +83,7 @@ def preflight(rc: RunConfig, pending: dict | None = None) -> list[str]:
         problem = control_problem(rc, plant)
     except (ValueError, TypeError) as e:
         raise ConfigError(f"invalid config:\n  plant: {e}") from None
+    _check_tube_states(rc, problem)
     p = problem.model.p
     if problem.theta_lo is None or problem.theta_lo.shape != (p,) or problem.theta_hi.shape != (p,):
         raise ConfigError(f"invalid config:\n  uncertainty.prior: Theta_0 needs {p} bounds per side for "
@@ -123,6 +124,7 @@ def preflight(rc: RunConfig, pending: dict | None = None) -> list[str]:
         except ValueError as e:
             raise ConfigError(f"invalid config:\n  {e}") from None
     if rc.controller.name in TUBE_CONTROLLERS and not hasattr(rc.controller, "target"):
+        warnings += _check_lms_gain(rc, problem)
         cache = Path(rc.runner.cache_dir) if rc.runner.cache_dir else None
         try:
             d, _, _ = tube_design(rc, problem, cache, pending, plant)
@@ -145,6 +147,38 @@ def preflight(rc: RunConfig, pending: dict | None = None) -> list[str]:
             raise ConfigError(f"invalid config:\n  plant: nominal_mpc cannot be built for this model "
                               f"({type(e).__name__}: {e}); is (A, B) stabilisable at the nominal theta?") from None
     return warnings
+
+
+def _check_tube_states(rc: RunConfig, problem: ControlProblem) -> None:
+    """`logging.tube_states` names two different states of the model (the recorder projects X0 on them)."""
+    names = rc.logging.tube_states
+    if names is None:
+        return
+    states = tuple(problem.model.state_names)
+    unknown = [nm for nm in names if nm not in states]
+    if unknown:
+        raise ConfigError(f"invalid config:\n  logging.tube_states: {', '.join(map(repr, unknown))} is not a state of "
+                          f"the {rc.plant.name} plant (its states: {', '.join(states)})")
+    if names[0] == names[1]:
+        raise ConfigError(f"invalid config:\n  logging.tube_states: give two different states (got {list(names)})")
+
+
+def _check_lms_gain(rc: RunConfig, problem: ControlProblem) -> list[str]:
+    """The tube controllers' LMS point estimate: a given `uncertainty.lms.mu` must keep the Lemma-4 gain bound
+    1/mu > sup ||D||^2 over the state and input box (point_estimate.py); policy=warn makes it a warning."""
+    lms = getattr(rc.uncertainty, "lms", None)
+    if lms is None or lms.mu is None:
+        return []
+    from ..core.polytope import box_vertices
+    from ..uncertainty.point_estimate import lms_bound_violation, lms_gain_bound
+    sup_D2 = lms_gain_bound(problem.model, box_vertices(*problem.x_bounds), box_vertices(*problem.u_bounds))
+    msg = lms_bound_violation(lms.mu, sup_D2)
+    if msg is None:
+        return []
+    if lms.policy == "enforce":
+        raise ConfigError(f"invalid config:\n  uncertainty.lms.mu: {msg} (give a smaller mu, leave it null for "
+                          "0.9 / sup||D||^2, or uncertainty.lms.policy=warn)")
+    return [f"uncertainty.lms.mu: {msg}"]
 
 
 @dataclass(frozen=True)

@@ -39,13 +39,21 @@ def lms_step(model: AffineModel, theta_hat, mu: float, x_prev, u_prev, x, lo, hi
     return np.clip(th, lo, hi)
 
 
+def lms_bound_violation(mu: float, sup_D2: float) -> str | None:
+    """Why the gain `mu` breaks the Lemma-4 bound 1/mu > sup ||D||^2, or None when it keeps it."""
+    bound = 1.0 / sup_D2 if sup_D2 > 0 else np.inf
+    if mu < bound:
+        return None
+    return (f"LMS gain mu={mu:g} violates the Lemma-4 bound 1/sup||D||^2 = {bound:g}; "
+            "the l2 prediction-error guarantee does not hold")
+
+
 class LMSEstimator:
     def __init__(self, model: AffineModel, theta0, mu: float, sup_D2: float, policy: str = "enforce",
                  enabled: bool = True):
         self.bound = 1.0 / sup_D2 if sup_D2 > 0 else np.inf
-        if mu >= self.bound:
-            msg = (f"LMS gain mu={mu:g} violates the Lemma-4 bound 1/sup||D||^2 = {self.bound:g}; "
-                   "the l2 prediction-error guarantee does not hold")
+        msg = lms_bound_violation(mu, sup_D2)
+        if msg is not None:
             if policy == "enforce":
                 raise ValueError(msg)
             warnings.warn(msg, stacklevel=2)
