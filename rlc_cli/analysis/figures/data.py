@@ -192,16 +192,21 @@ def run_time(df: pd.DataFrame, dt: float) -> np.ndarray:
     return out
 
 
+def pick_iteration(df: pd.DataFrame, iteration: int | None) -> int:
+    """The iteration `iteration` names (None: the last; negative: counted from the end)."""
+    its = np.unique(df["iteration"].to_numpy())
+    if iteration is not None and not (-len(its) <= iteration < 0 or iteration in its):
+        raise ValueError(f"--iteration {iteration}: the run has iterations {int(its[0])}..{int(its[-1])}")
+    return int(its[-1] if iteration is None else (its[iteration] if iteration < 0 else iteration))
+
+
 def select(df: pd.DataFrame, dt: float, iteration: int | None) -> tuple[pd.DataFrame, np.ndarray, str]:
     """(rows, their time, a note for the axis) of what a time-series figure draws: `iteration` (negative counts
     from the end) or, by default, the whole run on `run_time`, except for multi-trial controllers (SQP-ILC), where
     the default is the last iteration's last trial on the experiment's own time axis."""
-    its = np.unique(df["iteration"].to_numpy())
     if iteration is None and "trial" not in df.columns:
         return df, run_time(df, dt), ""
-    it = int(its[-1]) if iteration is None else int(its[iteration] if iteration < 0 else iteration)
-    if it not in its:
-        raise ValueError(f"--iteration {iteration}: the run has iterations {int(its[0])}..{int(its[-1])}")
+    it = pick_iteration(df, iteration)
     rows = df[df["iteration"] == it]
     note = f"iteration {it}"
     if "trial" in rows.columns:

@@ -15,7 +15,7 @@ import matplotlib.pyplot as plt
 import numpy as np
 
 from . import style
-from .data import RunData, groups
+from .data import RunData, groups, pick_iteration
 from .timeseries import limits
 
 RECORD_HINT = ("record the planned cross-sections with `rlc run ... logging.rerun=true logging.tube_states=[a,b]` "
@@ -133,9 +133,7 @@ def tube(data: list[RunData], states: list[str] | None = None, iteration: int | 
 
 
 def _in_iteration(d: RunData, secs: list[dict], iteration: int | None) -> list[dict]:
-    its = np.unique(d.steps["iteration"].to_numpy())
-    it = int(its[-1] if iteration is None else (its[iteration] if iteration < 0 else iteration))
-    rows = np.flatnonzero(d.steps["iteration"].to_numpy() == it)
+    rows = np.flatnonzero(d.steps["iteration"].to_numpy() == pick_iteration(d.steps, iteration))
     return [s for s in secs if s["row"] in set(rows.tolist())]
 
 
