@@ -1,0 +1,82 @@
+"""Feedback on a sweep: jobs done/N, running, failed and an ETA, read from the job directories' meta.json.
+
+Every launcher (basic in-process, joblib workers, SLURM) writes each job's meta.json atomically into the sweep
+directory, so one watcher thread in the `rlc run -m` process sees them all without a channel to the workers."""
+
+from __future__ import annotations
+
+import json
+import sys
+import threading
+import time
+from pathlib import Path
+
+from ..core import layout
+
+DONE = ("COMPLETED", "FAILED", "INTERRUPTED", "KILLED")
+
+
+def job_statuses(sweep_dir: Path) -> dict[str, str]:
+    """job directory name -> meta.json status, for the jobs that have started."""
+    out = {}
+    for meta in Path(sweep_dir).glob(f"*/{layout.META}"):
+        try:
+            out[meta.parent.name] = str(json.loads(meta.read_text()).get("status", "?"))
+        except (OSError, ValueError, AttributeError):
+            out[meta.parent.name] = "?"  # being replaced, or damaged: counted as running
+    return out
+
+
+def _clock(s: float) -> str:
+    s = int(round(s))
+    return f"{s // 3600}h{s % 3600 // 60:02d}m" if s >= 3600 else f"{s // 60}m{s % 60:02d}s"
+
+
+def progress_line(statuses: dict[str, str], total: int, elapsed: float) -> str:
+    done = sum(v in DONE for v in statuses.values())
+    failed = sum(v in ("FAILED", "INTERRUPTED", "KILLED") for v in statuses.values())
+    running = len(statuses) - done
+    eta = f", ETA {_clock(elapsed / done * (total - done))}" if 0 < done < total else ""
+    return (f"rlc: sweep {done}/{total} jobs done, {running} running, {failed} failed, "
+            f"{_clock(elapsed)} elapsed{eta}")
+
+
+class SweepProgress:
+    """A background thread printing `progress_line` to stderr whenever it changes (in a terminal: one line
+    rewritten in place)."""
+
+    def __init__(self, sweep_dir: Path, total: int, every: float = 1.0, stream=None):
+        self.sweep_dir, self.total, self.every = Path(sweep_dir), total, every
+        self.stream = stream or sys.stderr
+        self.tty = hasattr(self.stream, "isatty") and self.stream.isatty()
+        self._stop = threading.Event()
+        self._thread = threading.Thread(target=self._run, name="rlc-sweep-progress", daemon=True)
+        self._last = None
+        self.started = time.time()
+
+    def __enter__(self):
+        self._thread.start()
+        return self
+
+    def __exit__(self, *exc):
+        self._stop.set()
+        self._thread.join(timeout=5)
+        self._show(final=True)
+
+    def _show(self, final: bool = False) -> None:
+        st = job_statuses(self.sweep_dir)
+        counts = (len(st), sorted(st.values()))
+        line = progress_line(st, self.total, time.time() - self.started)
+        if self.tty:  # one line rewritten in place every tick
+            self.stream.write("\r\033[2K" + line + ("\n" if final else ""))
+        elif counts != self._last:  # a log file: a line when a job starts or ends
+            self.stream.write(line + "\n")
+        self.stream.flush()
+        self._last = counts
+
+    def _run(self) -> None:
+        while not self._stop.wait(self.every):
+            try:
+                self._show()
+            except OSError:
+                pass
