@@ -165,3 +165,18 @@ def test_the_decoupled_plant_flies_the_downdraft(tmp_path):
     s, df, _ = _run(tmp_path, "dec", "plant=quadrotor_decoupled", "runner.steps=8")
     assert s["violations"] == 0 and df["in_set"].all()
     assert (df["theta_lo_wind_az"] <= A_WZ).all() and (A_WZ <= df["theta_hi_wind_az"]).all()
+
+
+def test_the_recording_shows_the_wind_estimate(tmp_path, cache):
+    import rerun as rr
+    out = tmp_path / "rec"
+    run_experiment(compose_config(["scenario=wind", "controller=lambda_tube", "runner.steps=5",
+                                   f"runner.cache_dir={cache}", "logging.rerun=true", "logging.parquet=false",
+                                   "logging.print_summary=false", "runner.progress=never"]), out, quiet=True)
+    store = rr.chunk.RrdReader(str(out / "recording.rrd")).stream().collect()
+    par = store.reader(index="step", contents="/parameter/**").to_pandas()
+    for k in ("true", "hat", "lower", "upper"):
+        col = f"/parameter/wind_az/{k}:Scalars:scalars"
+        assert col in par.columns, sorted(par.columns)
+    true = [float(np.asarray(v).ravel()[0]) for v in par["/parameter/wind_az/true:Scalars:scalars"].dropna()]
+    assert len(true) == 5 and np.allclose(true, A_WZ)
