@@ -228,3 +228,20 @@ def test_sqp_ilc_trajectory_time_is_the_trial_time(tmp_path):
     check(fig, 1)
     x = fig.axes[0].get_lines()[0].get_xdata()
     assert x.min() == 0 and x.max() < 2.0  # one experiment of about a second
+
+
+def test_figures_render_without_a_display_and_name_variants_by_their_overrides():
+    import matplotlib
+
+    from rlc_cli.analysis.figures.data import _variants
+    from rlc_cli.analysis.runs import Run
+    assert matplotlib.get_backend().lower() == "agg"
+
+    def r(*ov):
+        return Run(path=None, meta={}, summary=None, overrides=list(ov))
+    runs = [r("controller=lambda_tube", "controller.horizon=10", "seed=0", "hydra.run.dir=a", "logging=minimal"),
+            r("controller=lambda_tube", "controller.horizon=10", "seed=1", "hydra.run.dir=b", "logging=minimal"),
+            r("controller=lambda_tube", "controller.horizon=20", "seed=0", "hydra.run.dir=c", "logging=minimal"),
+            r("controller=nominal_mpc", "controller.oracle=true", "controller.horizon=20", "seed=0")]
+    assert _variants(runs) == [["controller.horizon=10"], ["controller.horizon=10"], ["controller.horizon=20"],
+                               ["controller.horizon=20"]]

@@ -18,12 +18,12 @@ from ..runs import Run, flatten, step_files
 # overrides that never distinguish two methods in a legend (the seed is pooled, the controller and its oracle flag
 # are the method; the rest is bookkeeping)
 IGNORED_KEYS = ("seed", "controller", "controller.oracle", "runner.cache_dir", "runner.progress", "runner.overwrite")
-IGNORED_PREFIXES = ("hydra.", "logging.")
+IGNORED_GROUPS = ("hydra", "logging")  # the groups themselves, their keys (logging.rerun) and options (hydra/launcher)
 
 
 def _ignored(override: str) -> bool:
     key = override.lstrip("+~").split("=", 1)[0]
-    return key in IGNORED_KEYS or key.startswith(IGNORED_PREFIXES)
+    return key in IGNORED_KEYS or key.replace("/", ".").split(".")[0] in IGNORED_GROUPS
 
 
 @dataclass
