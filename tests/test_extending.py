@@ -307,7 +307,7 @@ def test_a_builtin_controller_is_two_files(tmp_path):
     shutil.copytree(root / "conf", tmp_path / "conf")
     shutil.copy(root / "pyproject.toml", tmp_path / "pyproject.toml")
     (tmp_path / "rlc_cli" / "controllers" / "hold_last.py").write_text(HOLD_LAST)
-    yaml = 'name: hold_last\ndescription: "a toy"\ngain: 0.5\n'
+    yaml = 'name: hold_last\ndescription: "a toy"\n'  # no gain: the class's default, still overridable below
     (tmp_path / "conf" / "controller" / "hold_last.yaml").write_text(yaml)
     env = {**os.environ, "PYTHONPATH": str(tmp_path)}
     env.pop("RLC_CONF_DIR", None)
@@ -320,6 +320,7 @@ def test_a_builtin_controller_is_two_files(tmp_path):
     assert out.returncode == 0, out.stderr[-2000:]
     summary = json.loads((tmp_path / "run" / "summary.json").read_text())
     assert summary["controller"] == "hold_last" and summary["steps"] == 20
+    assert "gain: 2.0" in (tmp_path / "run" / ".hydra" / "config.yaml").read_text()
     bad = rlc("run", "controller=hold_last", "controller.gain=abc", f"hydra.run.dir={tmp_path / 'bad'}")
     assert bad.returncode == 2 and "controller.gain" in bad.stderr + bad.stdout
     assert not (tmp_path / "bad").exists()
