@@ -437,46 +437,54 @@ def list_options(plain: Annotated[bool, typer.Option("--plain", help="tab-separa
 
 @app.command()
 def show(run_dir: Annotated[Path, typer.Argument(help="a run directory (runs/<date>/<time>_...)")]) -> None:
-    """Summarise one run: status, provenance, headline metrics, per-iteration table, files."""
+    """Summarise one run: status, provenance, headline metrics, per-iteration table, files. A damaged file is named
+    in a warning and the rest is shown; a damaged meta.json exits 1 (docs/outputs.md, "Damaged run directories")."""
     from rich.console import Console
     from rich.table import Table
 
     from .analysis.metrics import print_summary
-    con = Console()
-    meta_p = run_dir / "meta.json"
-    if not meta_p.is_file():
-        typer.echo(f"rlc: {run_dir} is not a run directory (no meta.json)", err=True)
-        raise typer.Exit(code=2)
-    meta = json.loads(meta_p.read_text())
-    from .analysis.runs import load_run
-    status = load_run(run_dir).status
-    git = meta.get("git") or {}
-    con.print(f"[bold]{meta.get('run_id')}[/bold]  status [bold]{status}[/bold]  "
-              f"{meta.get('start')} -> {meta.get('end')}  iterations {meta.get('iterations_done')}/"
-              f"{meta.get('iterations_planned')}")
-    con.print(f"git {git.get('commit')}{' (dirty)' if git.get('dirty') else ''}  seed {meta.get('seed')}  "
-              f"host {meta.get('host')}  overrides {' '.join(meta.get('overrides') or []) or '(none)'}")
+    from .analysis.runs import Damaged, markup
+    run = _open_run(run_dir)
+    con, meta = Console(), run.meta
+    status = run.status if not run.damage else f"DAMAGED (meta.json says {meta.get('status')})"
+    git = meta.get("git") if isinstance(meta.get("git"), dict) else {}
+    ovr = meta.get("overrides") if isinstance(meta.get("overrides"), list) else []
+    con.print(f"[bold]{markup(meta.get('run_id'))}[/bold]  status [bold]{markup(status)}[/bold]  " + markup(
+        f"{meta.get('start')} -> {meta.get('end')}  iterations {meta.get('iterations_done')}/"
+        f"{meta.get('iterations_planned')}"))
+    con.print(markup(f"git {git.get('commit')}{' (dirty)' if git.get('dirty') else ''}  seed {meta.get('seed')}  "
+                     f"host {meta.get('host')}  overrides {' '.join(str(o) for o in ovr) or '(none)'}"))
     if meta.get("error"):
-        con.print(f"[red]error: {meta['error']}[/red]")
-    summ = run_dir / "summary.json"
-    if summ.is_file():
-        print_summary(run_dir, json.loads(summ.read_text()))
-    it_p = run_dir / "iterations.parquet"
-    if it_p.is_file():
-        import pyarrow.parquet as pq
-        rows = pq.read_table(it_p).to_pylist()
-        t = Table(title="iterations")
-        cols = ["iteration", "cost", "violations", "infeasible", "consistency_losses", "theta_width", "tube_mean",
-                "solve_ms_median"]
-        for c in cols:
-            t.add_column(c)
-        for r in rows:
-            t.add_row(*[f"{r[c]:.5g}" if isinstance(r.get(c), float) else str(r.get(c)) for c in cols])
-        con.print(t)
-    files = sorted(p for p in run_dir.rglob("*")
-                   if p.is_file() and not any(part.startswith(".") for part in p.relative_to(run_dir).parts))
-    con.print("files: " + ", ".join(f"{p.relative_to(run_dir)} ({p.stat().st_size / 1024:.1f} KiB)"
-                                    for p in files))
+        con.print(f"[red]error: {markup(meta['error'])}[/red]")
+    if run.summary is not None:
+        try:
+            print_summary(run_dir, run.summary)
+        except (KeyError, TypeError, ValueError, AttributeError, IndexError) as e:  # valid JSON, foreign content
+            run.damage.append(Damaged(run.path, "summary.json", f"unexpected content ({type(e).__name__}: {e})"))
+    if (run.path / "iterations.parquet").is_file():
+        try:
+            rows = run.iterations().to_pylist()
+        except Damaged:
+            rows = None
+        if rows is not None:
+            t = Table(title="iterations")
+            cols = ["iteration", "status", "cost", "violations", "infeasible", "consistency_losses", "theta_width",
+                    "tube_mean", "solve_ms_median"]
+            cols = [c for c in cols if c != "status" or any("status" in r for r in rows)]
+            for c in cols:
+                t.add_column(c)
+            for r in rows:
+                t.add_row(*[markup(f"{r[c]:.5g}" if isinstance(r.get(c), float) else r.get(c)) for c in cols])
+            con.print(t)
+    files = []
+    for p in sorted(run.path.rglob("*")):
+        try:
+            if p.is_file() and not any(part.startswith(".") for part in p.relative_to(run.path).parts):
+                files.append(f"{p.relative_to(run.path)} ({p.stat().st_size / 1024:.1f} KiB)")
+        except OSError:
+            continue
+    con.print(markup("files: " + ", ".join(files)))
+    _warn_damage([run])
 
 
 @app.command()
@@ -527,19 +535,48 @@ def _short(v) -> str:
     return "-" if v is None else str(v)
 
 
+def _open_run(path: Path):
+    """The one run a command names (analysis.runs.load_run, every file checked): exit 2 if it is no run directory,
+    exit 1 with the named damage if its meta.json is damaged (nothing about the run can be trusted)."""
+    from .analysis.runs import load_run
+    try:
+        run = load_run(path)
+    except FileNotFoundError as e:
+        typer.echo(f"rlc: {e}", err=True)
+        raise typer.Exit(code=2) from None
+    run.check()
+    if run.meta_damaged:
+        _warn_damage([run], skip="meta.json")
+        typer.echo(f"rlc: {next(d for d in run.damage if d.name == 'meta.json')}", err=True)
+        raise typer.Exit(code=1)
+    return run
+
+
+def _warn_damage(runs, skip: str | None = None) -> None:
+    """`rlc: warning: <run>: <file> is damaged: <reason>` on stderr, once per damaged file."""
+    seen = set()
+    for r in runs:
+        for d in r.damage:
+            if d.name != skip and str(d) not in seen:
+                seen.add(str(d))
+                typer.echo(f"rlc: warning: {d}", err=True)
+
+
 @app.command("ls")
 def ls(root: Annotated[Path, typer.Argument(help="a runs directory, a sweep or a run")] = Path("runs"),
-       status: Annotated[Optional[str], typer.Option(help="COMPLETED, FAILED, RUNNING, KILLED, INTERRUPTED")] = None,
+       status: Annotated[Optional[str], typer.Option(help="COMPLETED, FAILED, RUNNING, KILLED, INTERRUPTED, "
+                                                     "DAMAGED")] = None,
        where: Annotated[Optional[list[str]], typer.Option(help="key=value on meta, summary or the resolved "
                                                           "config, e.g. controller=lambda_tube")] = None,
        tag: Annotated[Optional[str], typer.Option(help="only runs with this tag")] = None,
        plain: Annotated[bool, typer.Option("--plain", help="tab-separated lines")] = False) -> None:
-    """Runs with their status, key overrides and headline metrics (from the files only)."""
+    """Runs with their status, key overrides and headline metrics (from the files only). A run with a damaged file
+    has status DAMAGED and the damage in its error column."""
     from rich.console import Console
-    from rich.markup import escape
     from rich.table import Table
 
-    from .analysis.runs import find_runs, matches
+    from .analysis.runs import find_runs, markup, matches
+    from .analysis.runs import plain as text
     if status is not None and status.upper() not in RUN_STATUSES:
         _fail(f"--status: expected one of {', '.join(RUN_STATUSES)} (got {status!r})")
     for cond in where or []:
@@ -550,7 +587,10 @@ def ls(root: Annotated[Path, typer.Argument(help="a runs directory, a sweep or a
     if not root.exists():
         typer.echo(f"rlc: {root} does not exist", err=True)
         raise typer.Exit(code=2)
-    runs = [r for r in find_runs(root) if (status is None or r.status.upper() == status.upper())
+    found = find_runs(root)
+    for r in found:
+        r.check()
+    runs = [r for r in found if (status is None or r.status.upper() == status.upper())
             and (tag is None or tag in r.tags) and matches(r, list(where or []))]
     cols = ["run", "status", "controller", "scenario", "seed", "overrides", "cost", "viol", "infeas", "narrower",
             "tags", "error"]
@@ -566,44 +606,41 @@ def ls(root: Annotated[Path, typer.Argument(help="a runs directory, a sweep or a
                      s.get("infeasible"), s.get("width_ratio"), ",".join(r.tags), r.error_line()])
     if plain:
         for row in rows:
-            typer.echo("\t".join(_short(c) for c in row))
+            typer.echo("\t".join(text(_short(c), keep_newlines=False) for c in row))
         return
-    t = Table(title=f"{len(rows)} runs under {root}")
+    t = Table(title=markup(f"{len(rows)} runs under {root}"))
     for c in cols:
         t.add_column(c, overflow="fold")
     for row in rows:
-        t.add_row(*(escape(_short(c)) for c in row))
+        t.add_row(*(markup(_short(c)) for c in row))
     Console().print(t)
 
 
 @app.command()
 def diff(run_a: Annotated[Path, typer.Argument(help="run directory A")],
          run_b: Annotated[Path, typer.Argument(help="run directory B")]) -> None:
-    """The resolved-config keys that differ between two runs, and the headline-metric deltas (B - A)."""
+    """The resolved-config keys that differ between two runs, and the headline-metric deltas (B - A). A damaged
+    file is named in a warning (its part is left out); a damaged meta.json exits 1."""
     from rich.console import Console
-    from rich.markup import escape
     from rich.table import Table
 
-    from .analysis.runs import config_diff, load_run, metric_deltas
-    try:
-        a, b = load_run(run_a), load_run(run_b)
-    except FileNotFoundError as e:
-        typer.echo(f"rlc: {e}", err=True)
-        raise typer.Exit(code=2) from None
+    from .analysis.runs import config_diff, markup, metric_deltas
+    a, b = _open_run(run_a), _open_run(run_b)
     con = Console()
     t = Table(title="config: changed keys")
     for c in ("key", "A", "B"):
         t.add_column(c, overflow="fold")
     changes = config_diff(a, b)
     for k, va, vb in changes:
-        t.add_row(escape(k), escape(str(va)), escape(str(vb)))
+        t.add_row(markup(k), markup(va), markup(vb))
     con.print(t if changes else "config: identical")
     m = Table(title="metrics (B - A)")
     for c in ("metric", "A", "B", "delta"):
         m.add_column(c)
     for k, va, vb, d in metric_deltas(a, b):
-        m.add_row(k, _short(va), _short(vb), _short(d) if d is not None else "-")
+        m.add_row(k, markup(_short(va)), markup(_short(vb)), _short(d) if d is not None else "-")
     con.print(m)
+    _warn_damage([a, b])
 
 
 @app.command()
@@ -614,43 +651,62 @@ def tag(run_dir: Annotated[Path, typer.Argument(help="run directory")],
     from .runner import _write_json
     if not remove:
         _check_tags(tags)
+    from .analysis.runs import Damaged, read_json
     meta_p = run_dir / "meta.json"
     if not meta_p.is_file():
         typer.echo(f"rlc: {run_dir} is not a run directory (no meta.json)", err=True)
         raise typer.Exit(code=2)
-    meta = json.loads(meta_p.read_text())
-    cur = set(meta.get("tags", []))
+    try:
+        meta = read_json(run_dir, "meta.json")
+    except Damaged as d:
+        typer.echo(f"rlc: {d}", err=True)
+        raise typer.Exit(code=1) from None
+    cur = {str(t) for t in (meta["tags"] if isinstance(meta.get("tags"), list) else [])}
     meta["tags"] = sorted(cur - set(tags)) if remove else sorted(cur | set(tags))
     _write_json(meta_p, meta)
     typer.echo(f"{run_dir}: tags {', '.join(meta['tags']) or '(none)'}")
 
 
 @app.command()
-def resume(run_dir: Annotated[Path, typer.Argument(help="an interrupted run directory")]) -> None:
-    """Finish an interrupted run in place: finished iterations are replayed (not rewritten), the rest are run."""
-    import yaml
+def resume(run_dir: Annotated[Path, typer.Argument(help="an interrupted run directory")],
+           trust_config: Annotated[bool, typer.Option(
+               "--trust-config", help="run the stored .hydra/config.yaml even where its `_target_` classes or its "
+               "runner.cache_dir differ from what this installation composes for the run's overrides (resume "
+               "imports and calls every `_target_` it names and writes to its cache_dir: use it only for a run "
+               "directory you trust)")] = False) -> None:
+    """Finish an interrupted run in place: finished iterations are replayed (not rewritten), the rest are run.
 
+    A run directory from elsewhere is refused when its stored config names a `_target_` or a runner.cache_dir that
+    this installation would not compose for the same overrides, unless --trust-config (docs/outputs.md, "Resuming a
+    run directory you received")."""
     from .analysis.metrics import print_summary
-    from .analysis.runs import load_run
     from .config import ConfigError, validate
     from .runner import run_experiment
-    try:
-        run = load_run(run_dir)
-    except FileNotFoundError as e:
-        typer.echo(f"rlc: {e}", err=True)
-        raise typer.Exit(code=2) from None
+    from .runner.loop import RunFailed
+    run = _open_run(run_dir)
+    if run.damage:
+        _warn_damage([run])
+        typer.echo(f"rlc: cannot resume {run_dir}: {run.damage[0].short} (resume replays every file of the run; "
+                   "a damaged step file can be moved away to run its iteration again)", err=True)
+        raise typer.Exit(code=1)
     if run.status == "COMPLETED":
         typer.echo(f"{run_dir} is already COMPLETED; nothing to resume")
         return
     if run.status == "RUNNING":
         typer.echo(f"rlc: {run_dir} is still RUNNING (pid {run.meta.get('pid')} on {run.meta.get('host')})", err=True)
         raise typer.Exit(code=2)
-    cfg_p = run_dir / ".hydra" / "config.yaml"
-    if not cfg_p.is_file():
+    if not (run.path / ".hydra" / "config.yaml").is_file():
         typer.echo(f"rlc: {run_dir} has no .hydra/config.yaml to resume from", err=True)
         raise typer.Exit(code=2)
-    data = yaml.safe_load(cfg_p.read_text())
+    data = dict(run.config())
     data.pop("out_dir", None)
+    if not trust_config:
+        untrusted = _untrusted_config(data, run.overrides)
+        if untrusted:
+            _fail(f"resume: the stored config of {run_dir} is not what this installation composes for its overrides "
+                  f"({' '.join(run.overrides) or 'none'}):\n  " + "\n  ".join(untrusted) +
+                  "\nresume would import and call every _target_ the stored config names and write to its "
+                  "runner.cache_dir; check .hydra/config.yaml and pass --trust-config to resume it as stored")
     try:
         rc = validate(data)
     except ConfigError as e:
@@ -662,6 +718,15 @@ def resume(run_dir: Annotated[Path, typer.Argument(help="an interrupted run dire
     except RunDirError as e:  # locked by a live writer, or output that cannot be written
         typer.echo(f"rlc: {e}", err=True)
         raise typer.Exit(code=e.code) from None
+    except RunFailed as e:  # a step failed again (non-finite state, controller error): named, no traceback
+        print_summary(run_dir, e.summary)
+        typer.echo(f"rlc: run FAILED: {e}", err=True)
+        raise typer.Exit(code=1) from None
+    except Exception as e:  # noqa: BLE001 - e.g. a trusted plugin that fails: meta.json keeps the traceback
+        from .analysis.runs import plain
+        typer.echo(f"rlc: resume FAILED: {plain(f'{type(e).__name__}: {e}', False)[:500]} (the traceback is in "
+                   f"{run_dir / 'meta.json'})", err=True)
+        raise typer.Exit(code=1) from None
     print_summary(run_dir, summary)
 
 
@@ -672,15 +737,24 @@ def view(runs: Annotated[list[Path], typer.Argument(help="run directories (or .r
          grpc_port: Annotated[int, typer.Option(help="gRPC data port")] = 9876,
          renderer: Annotated[str, typer.Option(help="web viewer renderer: auto (webgl without a GPU), webgl or "
                                                     "webgpu")] = "auto") -> None:
-    """Open recordings in the Rerun viewer shipped with rerun-sdk (several runs: one viewer, one recording each)."""
+    """Open recordings in the Rerun viewer shipped with rerun-sdk (several runs: one viewer, one recording each).
+    Of several runs, one without a usable recording is named in a warning and left out."""
     import os
-    files = []
+
+    from .analysis.runs import plain
+    files, bad = [], []
     for r in runs:
         f = r if r.suffix == ".rrd" else r / "recording.rrd"
-        if not f.is_file():
-            typer.echo(f"rlc: no recording at {f}", err=True)
-            raise typer.Exit(code=2)
-        files.append(str(f))
+        why = _recording_problem(f)
+        if why is None:
+            files.append(str(f))
+        else:
+            bad.append(plain(why, False) if why.startswith("no recording") else f"{plain(r, False)}: {why}")
+    for b in bad if files else bad[:-1]:
+        typer.echo(f"rlc: warning: {b}", err=True)
+    if not files:
+        typer.echo(f"rlc: {bad[-1]}", err=True)
+        raise typer.Exit(code=2)
     exe = rerun_binary()
     if exe is None:
         typer.echo("rlc: the `rerun` viewer binary was not found (it ships with rerun-sdk)", err=True)
@@ -704,11 +778,32 @@ def view(runs: Annotated[list[Path], typer.Argument(help="run directories (or .r
     os.execv(exe, cmd)  # become the viewer: signals (Ctrl-C, kill) reach it directly, no orphaned child
 
 
+def _recording_problem(f: Path) -> str | None:
+    """Why `f` is no Rerun recording the viewer can open (None: it is one)."""
+    if not f.is_file():
+        return f"no recording at {f}"
+    try:
+        with open(f, "rb") as fh:
+            head = fh.read(4)
+    except OSError as e:
+        return f"{f.name} is damaged: {e.strerror or e}"
+    if not head:
+        return f"{f.name} is damaged: empty file"
+    if not head.startswith(b"RRF"):  # every .rrd file starts with the magic RRF<version>
+        return f"{f.name} is damaged: not a Rerun recording (starts with {head!r})"
+    return None
+
+
 @app.command()
 def plot(target: Annotated[Path, typer.Argument(help="a run or a sweep directory")],
-         kind: Annotated[str, typer.Option(help="trajectory | parameters | cost | solve_time")] = "trajectory",
-         out: Annotated[Path, typer.Option("-o", "--out", help="PNG or PDF file")] = Path("fig.png")) -> None:
-    """A paper-style figure from the parquet files (matplotlib)."""
+         kind: Annotated[str, typer.Option(help="trajectory | parameters | tube | cost | solve_time")] = "trajectory",
+         out: Annotated[Path, typer.Option("-o", "--out", help="the figure file: .pdf, .svg or .png (the format "
+                                           "follows the suffix)")] = Path("fig.png"),
+         states: Annotated[Optional[str], typer.Option(help="comma-separated names to draw: states or inputs "
+                                                       "(trajectory), one state or a pair (tube), parameters")] = None,
+         iteration: Annotated[Optional[int], typer.Option(help="draw this iteration only (negative: from the end)")]
+         = None) -> None:
+    """A paper-style figure from the run files (matplotlib; kinds, style and options in docs/figures.md)."""
     from matplotlib.backend_bases import FigureCanvasBase
 
     from .analysis.figures import KINDS, save
@@ -718,12 +813,56 @@ def plot(target: Annotated[Path, typer.Argument(help="a run or a sweep directory
     if kind not in KINDS:
         typer.echo(f"rlc: --kind must be one of {', '.join(KINDS)} (got {kind!r})", err=True)
         raise typer.Exit(code=2)
-    runs = [r for r in find_runs(target) if (r.path / "steps").is_dir()]
+    from .analysis.runs import Damaged, plain
+    found = [r for r in find_runs(target) if (r.path / "steps").is_dir()]
+    runs = []
+    for r in found:  # every file a figure reads, read (and checked) once here; a damaged run is named and left out
+        r.check()
+        try:
+            if not r.damage:
+                r.steps()
+                if kind == "cost":
+                    r.iterations()
+        except Damaged:
+            pass
+        if not r.damage:
+            runs.append(r)
+    _warn_damage(found)
     if not runs:
-        typer.echo(f"rlc: no run with parquet files under {target}", err=True)
-        raise typer.Exit(code=2)
-    path = save(KINDS[kind](runs), out)
+        what = "usable run" if found else "run"
+        typer.echo(f"rlc: no {what} with parquet files under {plain(target)}", err=True)
+        raise typer.Exit(code=1 if found else 2)
+    from .analysis.figures import load, render
+    try:
+        names = [n.strip() for n in states.split(",") if n.strip()] if states else None
+        fig = render(kind, load(runs), states=names, iteration=iteration)
+    except (ValueError, FileNotFoundError, KeyError) as e:  # e.g. runs without parameters for --kind parameters
+        typer.echo(f"rlc: cannot plot {kind}: {plain(e)}", err=True)
+        raise typer.Exit(code=2 if str(e).startswith(("--states", "--iteration")) else 1) from None
+    path = save(fig, out)
     typer.echo(f"wrote {path} ({len(runs)} runs)")
+
+
+def _untrusted_config(stored: dict, overrides: list[str]) -> list[str]:
+    """Where a stored config differs from what this installation composes for `overrides`, in the keys that make
+    `rlc resume` import code (`_target_`) or write outside the run directory (`runner.cache_dir`); a readable line
+    per key (docs/outputs.md)."""
+    from .analysis.runs import flatten, plain
+    from .compose import compose_data
+    try:
+        with hydra_context():
+            here = compose_data(list(overrides))
+    except Exception as e:  # noqa: BLE001 - e.g. a plugin option this installation does not have
+        return [f"its overrides do not compose here: {plain(str(e).strip() or type(e).__name__, False)[:300]}"]
+    fs, fh = flatten(stored), flatten(here)
+    keys = sorted(k for k in set(fs) | set(fh) if k == "_target_" or k.endswith("._target_"))
+    out = [f"{k} = {fs.get(k, '<absent>')!r} (this installation: {fh.get(k, '<absent>')!r})" for k in keys
+           if fs.get(k, "<absent>") != fh.get(k, "<absent>")]
+    cs, ch = (flatten(stored.get("runner")).get("cache_dir") if isinstance(stored.get("runner"), dict) else None,
+              flatten(here.get("runner")).get("cache_dir"))
+    if cs != ch:
+        out.append(f"runner.cache_dir = {cs!r} (this installation: {ch!r})")
+    return [plain(o, keep_newlines=False) for o in out]
 
 
 @app.command()
@@ -741,14 +880,20 @@ def compare(root: Annotated[Path, typer.Argument(help="a sweep (runs/multirun/<d
         _fail(f"{root}: no such directory")
     if out is not None:
         _check_output_file("--out", out)
+    from .analysis.runs import plain
+    damaged: list = []
     try:
-        table, notes = build(root)
+        table, notes = build(root, damaged)
     except FileNotFoundError as e:
-        _fail(str(e))
+        for d in damaged:
+            typer.echo(f"rlc: warning: {d}", err=True)
+        _fail(plain(e))
     text = render(table, fmt)
     typer.echo(text)
+    for d in damaged:
+        typer.echo(f"rlc: warning: {d}", err=True)
     for n in notes:
-        typer.echo(f"note: {n}", err=True)
+        typer.echo(f"note: {plain(n)}", err=True)
     if out is not None:
         try:
             out.write_text(text)

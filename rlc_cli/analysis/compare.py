@@ -24,15 +24,15 @@ from pathlib import Path
 import numpy as np
 import pandas as pd
 
-from .runs import Run, find_runs, flatten
+from .runs import Damaged, Run, find_runs, flatten, markup, plain
 
 COLUMNS = ("plant", "scenario", "controller", "runs", "cost", "cost_std", "cost_ratio", "violations", "infeasible",
            "solve_ms_median", "solve_ms_p95", "qp_size", "set_width", "tube_size")
 
 
 def _steps(run: Run) -> pd.DataFrame:
-    files = sorted((run.path / "steps").glob("iter-*.parquet"))
-    return pd.concat([pd.read_parquet(f) for f in files], ignore_index=True) if files else pd.DataFrame()
+    """The run's step table (runs.Run.steps: a damaged file raises runs.Damaged)."""
+    return run.steps().to_pandas()
 
 
 def _label(run: Run) -> str:
@@ -49,7 +49,7 @@ def run_metrics(run: Run) -> dict:
     ms = df["solve_ms"].to_numpy(float)
     tube = df["tube_s_mean"].to_numpy(float)
     qp = (run.summary or {}).get("qp_size")
-    return {"path": str(run.path), "plant": run.meta.get("plant"), "scenario": run.meta.get("scenario"),
+    return {"path": str(run.path), "plant": str(run.meta.get("plant")), "scenario": str(run.meta.get("scenario")),
             "controller": _label(run), "seed": run.meta.get("seed"), "cost": float(df["stage_cost"].sum()),
             "violations": int(df["violated"].sum()), "infeasible": int((~df["solved"]).sum()),
             "solve_ms": ms[ms > 0], "set_width": float(df["theta_width"].iloc[-1]),
@@ -57,14 +57,28 @@ def run_metrics(run: Run) -> dict:
             "qp_size": f"{qp[0]} x {qp[1]}" if qp else "-"}
 
 
-def compare(root: Path) -> tuple[pd.DataFrame, list[str]]:
-    """The comparison table (one row per group) and notes (skipped runs)."""
+def compare(root: Path, damaged: list | None = None) -> tuple[pd.DataFrame, list[str]]:
+    """The comparison table (one row per group) and notes (skipped runs). Runs with a damaged file are skipped and
+    their `runs.Damaged` appended to `damaged` (the CLI prints them as warnings)."""
     notes, per = [], []
+    damaged = [] if damaged is None else damaged
     for r in find_runs(Path(root)):
-        if r.status != "COMPLETED" or not (r.path / "steps").is_dir():
+        r.check()
+        if r.status == "COMPLETED" and not r.damage and not any((r.path / "steps").glob("iter-*.parquet")):
+            notes.append(f"skipped {r.path} (no step files)")
+            continue
+        if r.status != "COMPLETED":
+            damaged.extend(r.damage)
             notes.append(f"skipped {r.path} ({r.status})")
             continue
-        per.append(run_metrics(r))
+        try:
+            per.append(run_metrics(r))
+        except Damaged as d:
+            damaged.append(d)
+            notes.append(f"skipped {r.path} (DAMAGED)")
+        except (KeyError, IndexError, TypeError, ValueError) as e:  # a readable table without the step columns
+            damaged.append(Damaged(r.path, "steps/", f"{type(e).__name__}: {e}"))
+            notes.append(f"skipped {r.path} (DAMAGED)")
     if not per:
         raise FileNotFoundError(f"no completed runs under {root}")
     rows = []
@@ -100,6 +114,10 @@ def _cells(row) -> list[str]:
         if isinstance(v, float):
             return f"{v:.{d}g}" if np.isfinite(v) else "-"
         return str(v)
+    return [plain(c, keep_newlines=False) for c in _raw_cells(row, f)]
+
+
+def _raw_cells(row, f) -> list:
     return [row["plant"], row["scenario"], row["controller"], str(row["runs"]),
             f"{f(row['cost'])} ± {f(row['cost_std'], 2)}", f(row["cost_ratio"]), str(row["violations"]),
             str(row["infeasible"]), f(row["solve_ms_median"], 3), f(row["solve_ms_p95"], 3), row["qp_size"],
@@ -125,13 +143,12 @@ def render(table: pd.DataFrame, fmt: str = "terminal") -> str:
     from io import StringIO
 
     from rich.console import Console
-    from rich.markup import escape
     from rich.table import Table
     t = Table(title="rlc compare")
     for h in heads:
         t.add_column(h)
     for cells in lines:
-        t.add_row(*[escape(c) for c in cells])
+        t.add_row(*[markup(c) for c in cells])
     buf = StringIO()
     Console(file=buf, width=200, force_terminal=False).print(t)
     return buf.getvalue()

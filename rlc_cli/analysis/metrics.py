@@ -2,7 +2,8 @@
 
   cost                 sum of stage costs (x - x_ref)'Q(x - x_ref) + (u - u_ss(th*))'R(u - u_ss(th*)), plant weights,
                        u = the applied (saturated) input, u_ss at the true parameter
-  violations           steps whose (x_k, u_k) leave Z by more than 1e-7 (normalised margin)
+  violations           steps whose (x_k, u_k) leave Z by more than 1e-7 (normalised margin), a NaN margin included,
+                       and every failed step (STEP_FAILURES: nothing certifies its constraints)
   consistency losses   steps with theta_true outside Theta_k
   infeasible           steps whose QP was not solved (fallback input applied)
   sme infeasible       set-membership updates whose data falsified the whole set (set kept, assumptions broken)
@@ -14,6 +15,10 @@
 from __future__ import annotations
 
 import numpy as np
+
+# the named failures of a step (runner.loop._step; docs/outputs.md, "Failed steps"): the step's solver_status, the
+# iteration's status in iterations.parquet and summary["failure"]["kind"]
+STEP_FAILURES = ("nonfinite_state", "nonfinite_input", "nonfinite_parameter", "controller_error")
 
 
 def _col(rows, key) -> np.ndarray:
@@ -27,7 +32,7 @@ def iteration_summary(rows: list[dict], param_names) -> dict:
     ms = _solves(rows)
     tube = _col(rows, "tube_s_mean").astype(float)
     last = rows[-1]
-    out = {"iteration": int(rows[0]["iteration"]), "steps": len(rows),
+    out = {"iteration": int(rows[0]["iteration"]), "status": "completed", "steps": len(rows),
            "cost": float(_col(rows, "stage_cost").sum()), "violations": int(viol.sum()),
            "consistency_losses": int((~in_set).sum()), "infeasible": int((~solved).sum()),
            "sme_infeasible": int(_col(rows, "sme_infeasible").sum()),
@@ -50,7 +55,8 @@ def _solves(rows) -> np.ndarray:
 
 def first_breach(rows: list[dict]) -> dict | None:
     for r in rows:
-        kinds = [k for k, bad in (("constraint violation", r["violated"]), ("theta_true outside Theta_k",
+        kinds = [k for k, bad in ((r["solver_status"], r["solver_status"] in STEP_FAILURES),
+                                  ("constraint violation", r["violated"]), ("theta_true outside Theta_k",
                                                                             not r["in_set"]),
                                   ("QP not solved", not r["solved"])) if bad]
         if kinds:
@@ -131,43 +137,57 @@ def run_summary(rows, iters, param_names, problem, design, qp_size, rc, changes=
     return s
 
 
+def _g(v, spec: str = ".5g") -> str:
+    """A number as `spec`; "-" for a missing one (JSON writes inf and NaN as null, docs/outputs.md)."""
+    return format(v, spec) if isinstance(v, (int, float)) and not isinstance(v, bool) else "-"
+
+
 def print_summary(run_dir, s: dict) -> None:
     from rich.console import Console
     from rich.table import Table
+    from .runs import markup
     con = Console()
-    con.print(f"run directory: {run_dir}", soft_wrap=True)
-    t = Table(title=f"rlc run: {s['controller']} on {s['plant']} ({s['scenario']}, seed {s['seed']})",
+    con.print(f"run directory: {markup(run_dir)}", soft_wrap=True)
+    t = Table(title=markup(f"rlc run: {s['controller']} on {s['plant']} ({s['scenario']}, seed {s['seed']})"),
               show_header=False)
+
+    def add(key, value):  # stored strings are text, never markup (runs.markup)
+        t.add_row(markup(key), markup(value))
     t.add_column(style="bold")
     t.add_column()
     if s.get("trials"):
-        t.add_row("iterations, trials", f"{s['iterations']} iterations, {s['trials']} trials of "
+        add("iterations, trials", f"{s['iterations']} iterations, {s['trials']} trials of "
                                         f"{s['steps'] // max(s['trials'], 1)} steps")
     else:
-        t.add_row("iterations x steps", f"{s['iterations']} x {s['steps'] // max(s['iterations'], 1)}")
-    t.add_row("total cost", f"{s['total_cost']:.6g}")
-    t.add_row("constraint violations", str(s["violations"]))
-    t.add_row("theta_true outside Theta_k", str(s["consistency_losses"]))
-    t.add_row("infeasible QPs", str(s["infeasible"]))
+        add("iterations x steps", f"{s['iterations']} x {s['steps'] // max(s['iterations'], 1)}")
+    if s.get("failure"):
+        f = s["failure"]
+        t.add_row("[red]run failed[/red]", markup(f"{f.get('kind')} at iteration {f.get('iteration')} step "
+                                                  f"{f.get('step')}: {f.get('message')} ({s['iterations']} "
+                                                  "iteration(s) kept, the failed one up to that step)"))
+    add("total cost", _g(s["total_cost"], ".6g"))
+    add("constraint violations", str(s["violations"]))
+    add("theta_true outside Theta_k", str(s["consistency_losses"]))
+    add("infeasible QPs", str(s["infeasible"]))
     if s.get("sme_infeasible"):
-        t.add_row("falsified set updates", str(s["sme_infeasible"]))
+        add("falsified set updates", str(s["sme_infeasible"]))
     for p, (lo, hi) in s["final_interval"].items():
         plo, phi = s["prior_interval"][p]
-        ratio = (phi - plo) / (hi - lo) if hi > lo else float("inf")
-        t.add_row(f"Theta_k ({p})", f"[{lo:.5g}, {hi:.5g}]  (prior [{plo:.5g}, {phi:.5g}], "
-                                    f"{ratio:.3g}x narrower; true {s['theta_true'][p]:.5g})")
+        ratio = ((phi - plo) / (hi - lo) if hi > lo else float("inf")) if None not in (lo, hi, plo, phi) else None
+        add(f"Theta_k ({p})", f"[{_g(lo)}, {_g(hi)}]  (prior [{_g(plo)}, {_g(phi)}], "
+                              f"{_g(ratio, '.3g')}x narrower; true {_g(s['theta_true'][p])})")
     if s.get("tube_mean") is not None:
-        t.add_row("mean tube size", f"{s['tube_mean']:.4g}")
-    t.add_row("solve time", f"median {s['solve_ms_median']:.3f} ms, p95 {s['solve_ms_p95']:.3f} ms")
+        add("mean tube size", f"{s['tube_mean']:.4g}")
+    add("solve time", f"median {_g(s['solve_ms_median'], '.3f')} ms, p95 {_g(s['solve_ms_p95'], '.3f')} ms")
     if s.get("qp_size"):
-        t.add_row("QP size", f"{s['qp_size'][0]} variables x {s['qp_size'][1]} rows")
+        add("QP size", f"{s['qp_size'][0]} variables x {s['qp_size'][1]} rows")
     d = s.get("design")
     if d:
         eta_inv = d["eta_terminal_invariant"]
         inv = {True: "yes", None: "not checked (no X0 vertices)"}.get(
             d["terminal_invariant_at_prior"], "no (not even for a point set)" if eta_inv is not None and eta_inv < 0
             else f"no (invariant once eta <= {eta_inv:.4g})")
-        t.add_row("tube design", f"X0 {d['n_facets_X0']} facets, lambda {d['lambda']:.3g}, w_bar {d['w_bar']:.4g}, "
+        add("tube design", f"X0 {d['n_facets_X0']} facets, lambda {d['lambda']:.3g}, w_bar {d['w_bar']:.4g}, "
                                  f"stationary tube {d['s_stationary_at_prior']:.3g} (a_f {d['a_f']:.3g}), "
                                  f"terminal set invariant at the prior: {inv}")
         if d["s_stationary_at_prior"] is not None and d["s_stationary_at_prior"] >= d["a_f"]:
@@ -177,14 +197,14 @@ def print_summary(run_dir, s: dict) -> None:
         det = ("not detected" if b["detected_t"] is None else
                f"detected after {b['detection_delay_steps']} step(s)")
         rec = "not relearned" if b["recovery_s"] is None else f"relearned in {b['recovery_s']:.2f} s"
-        t.add_row("parameter jump", f"t={b['t']:.2f} s: {b['theta_before']} -> {b['theta_after']}, {det}, "
+        add("parameter jump", f"t={b['t']:.2f} s: {b['theta_before']} -> {b['theta_after']}, {det}, "
                                     f"theta_true outside Theta_k for {b['lost_steps']} step(s), {rec}")
     fin = s.get("final_iteration") or {}
     if fin:
         shown = ", ".join(f"{k}={v:.5g}" if isinstance(v, float) else f"{k}={v}" for k, v in list(fin.items())[:12]
                           if v != "")
-        t.add_row("last iteration", shown)
+        add("last iteration", shown)
     if s.get("first_breach"):
         b = s["first_breach"]
-        t.add_row("first breach", f"{b['kind']} at iteration {b['iteration']} step {b['step']} (t={b['t']:.2f} s)")
+        add("first breach", f"{b['kind']} at iteration {b['iteration']} step {b['step']} (t={_g(b['t'], '.2f')} s)")
     con.print(t)

@@ -1,17 +1,103 @@
 """Run bookkeeping from the files alone: find runs, their status, overrides, config and headline metrics.
 
-Used by `rlc ls`, `rlc diff`, `rlc tag`, `rlc resume` (cli.py). A run is a directory with a `meta.json`.
+Used by `rlc ls`, `show`, `diff`, `compare`, `plot`, `resume` (cli.py). A run is a directory with a `meta.json`.
+
+Every file of a run is read here and nowhere else (docs/outputs.md, "Damaged run directories"): a file that cannot
+be parsed (truncated, not JSON, not a dict, a parquet file without its footer) never raises out of this module as a
+parser error; it becomes a `Damaged` note on the run, and the run's status reads DAMAGED. Stored strings reach a
+terminal only through `plain` (control characters stripped) or `markup` (also Rich-escaped).
 """
 
 from __future__ import annotations
 
 import json
 import os
+import re
 import socket
 from dataclasses import dataclass, field
 from pathlib import Path
 
 import yaml
+
+# ANSI CSI / OSC sequences, then any other control character except newline and tab
+_ANSI = re.compile(r"\x1b\[[0-?]*[ -/]*[@-~]|\x1b\][^\x07\x1b]*(?:\x07|\x1b\\)?|\x1b[@-_]?")
+_CTRL = re.compile(r"[\x00-\x08\x0b-\x1f\x7f-\x9f]")
+
+
+def plain(value, keep_newlines: bool = True) -> str:
+    """A stored value as text safe for a terminal: escape sequences and control characters removed (newline and tab
+    kept unless `keep_newlines` is false, then they become spaces: one line per record, as `ls --plain` needs)."""
+    s = _CTRL.sub("", _ANSI.sub("", str(value)))
+    return s if keep_newlines else s.replace("\n", " ").replace("\t", " ")
+
+
+def markup(value) -> str:
+    """A stored value for Rich: `plain` and then escaped, so `[z,z_dot]` or `[/bold]` print as written."""
+    from rich.markup import escape
+    return escape(plain(value))
+
+
+class Damaged(Exception):
+    """A file of a run that exists but cannot be read: `<run>: <file> is damaged: <reason>`."""
+
+    def __init__(self, run: Path, name: str, reason: str):
+        self.run, self.name, self.reason = Path(run), name, plain(reason, keep_newlines=False)[:300]
+        super().__init__(f"{plain(self.run)}: {name} is damaged: {self.reason}")
+
+    @property
+    def short(self) -> str:
+        return f"{self.name} is damaged: {self.reason}"
+
+
+def _reason(e: BaseException) -> str:
+    return f"{type(e).__name__}: {e}".strip()
+
+
+def read_json(run: Path, name: str) -> dict | None:
+    """`run/name` as a dict; None if absent; `Damaged` if unreadable, not JSON or not an object."""
+    p = Path(run) / name
+    if not p.is_file():
+        return None
+    try:
+        data = json.loads(p.read_text())
+    except (OSError, ValueError) as e:  # UnicodeDecodeError and JSONDecodeError are ValueErrors
+        raise Damaged(run, name, _reason(e)) from None
+    if not isinstance(data, dict):
+        raise Damaged(run, name, f"expected a JSON object, got {type(data).__name__}")
+    return data
+
+
+def read_yaml(run: Path, name: str, kind: type):
+    """`run/name` (YAML) as `kind` (dict or list); None if absent; `Damaged` if unreadable or of another type."""
+    p = Path(run) / name
+    if not p.is_file():
+        return None
+    try:
+        data = yaml.safe_load(p.read_text())
+    except (OSError, ValueError, yaml.YAMLError) as e:
+        raise Damaged(run, name, _reason(e)) from None
+    if data is None:
+        return kind()
+    if not isinstance(data, kind):
+        raise Damaged(run, name, f"expected a YAML {kind.__name__}, got {type(data).__name__}")
+    return data
+
+
+def read_table(run: Path, name: str):
+    """A parquet file of a run as a pyarrow Table; `Damaged` if it cannot be read (e.g. truncated: no footer)."""
+    import pyarrow.parquet as pq
+    try:
+        return pq.read_table(Path(run) / name)
+    except Exception as e:  # noqa: BLE001 - pyarrow raises ArrowInvalid, OSError, ... for a damaged file
+        raise Damaged(run, name, _reason(e)) from None
+
+
+META_KEYS = ("run_id", "status")  # written by every run from its start (runner.rundir.initial_meta)
+SUMMARY_KEYS = ("controller", "plant", "scenario", "seed", "iterations", "steps", "total_cost", "violations")
+
+
+def step_files(run: Path) -> list[Path]:
+    return sorted((Path(run) / "steps").glob("iter-*.parquet"))
 
 
 @dataclass
@@ -20,11 +106,17 @@ class Run:
     meta: dict
     summary: dict | None
     overrides: list[str] = field(default_factory=list)
+    damage: list[Damaged] = field(default_factory=list)  # files found damaged so far
+    _config: dict | None = field(default=None, repr=False)
+    _steps: object = field(default=None, repr=False)
 
     @property
     def status(self) -> str:
-        """meta's status; a RUNNING run whose process is gone (same host) reads KILLED."""
-        st = self.meta.get("status", "?")
+        """DAMAGED if a file of the run is damaged; else meta's status, where a RUNNING run whose process is gone
+        (same host) reads KILLED."""
+        if self.damage:
+            return "DAMAGED"
+        st = str(self.meta.get("status", "?"))
         if st == "RUNNING" and self.meta.get("host") == socket.gethostname():
             pid = self.meta.get("pid")
             if isinstance(pid, int) and not _alive(pid):
@@ -32,16 +124,93 @@ class Run:
         return st
 
     @property
+    def meta_damaged(self) -> bool:
+        return any(d.name == "meta.json" for d in self.damage)
+
+    @property
     def tags(self) -> list[str]:
-        return list(self.meta.get("tags", []))
+        t = self.meta.get("tags", [])
+        return [str(x) for x in t] if isinstance(t, list) else []
+
+    def _note(self, d: Damaged) -> None:
+        if all(str(x) != str(d) for x in self.damage):
+            self.damage.append(d)
 
     def config(self) -> dict:
-        p = self.path / ".hydra" / "config.yaml"
-        return yaml.safe_load(p.read_text()) if p.is_file() else {}
+        """The resolved config (.hydra/config.yaml); {} if absent or damaged (noted)."""
+        if self._config is None:
+            try:
+                self._config = read_yaml(self.path, ".hydra/config.yaml", dict) or {}
+            except Damaged as d:
+                self._note(d)
+                self._config = {}
+        return self._config
+
+    def steps(self):
+        """Every step file concatenated (pyarrow Table, cached); `Damaged` (also noted) for the first bad file."""
+        if self._steps is None:
+            import pyarrow as pa
+            files = step_files(self.path)
+            tabs = []
+            for f in files:
+                try:
+                    tabs.append(read_table(self.path, f"steps/{f.name}"))
+                except Damaged as d:
+                    self._note(d)
+                    raise
+            try:
+                self._steps = pa.concat_tables(tabs) if tabs else pa.table({})
+            except Exception as e:  # noqa: BLE001 - step files of different schemas
+                d = Damaged(self.path, "steps/", _reason(e))
+                self._note(d)
+                raise d from None
+        return self._steps
+
+    def iterations(self):
+        """iterations.parquet (pyarrow Table); `Damaged` (also noted) if unreadable or absent."""
+        if not (self.path / "iterations.parquet").is_file():
+            d = Damaged(self.path, "iterations.parquet", "missing")
+            self._note(d)
+            raise d
+        try:
+            return read_table(self.path, "iterations.parquet")
+        except Damaged as d:
+            self._note(d)
+            raise
+
+    def check(self) -> list[Damaged]:
+        """Check every file the commands read (JSON/YAML parsed, parquet footers read, no step file missing below
+        the last one or below meta's iterations_done); the damage found, also noted on the run."""
+        import pyarrow.parquet as pq
+        self.config()
+        files = [f"steps/{f.name}" for f in step_files(self.path)]
+        if (self.path / "iterations.parquet").is_file():
+            files.append("iterations.parquet")
+        for name in files:
+            try:
+                pq.read_metadata(self.path / name)
+            except Exception as e:  # noqa: BLE001 - a truncated or foreign file
+                self._note(Damaged(self.path, name, _reason(e)))
+        idx = sorted(int(f.stem.split("-")[1]) for f in step_files(self.path) if f.stem.split("-")[1].isdigit())
+        done = self.meta.get("iterations_done")
+        logs_parquet = (self.config().get("logging") or {}).get("parquet", True) is not False
+        want = max([*(i + 1 for i in idx[-1:]), *([done] if isinstance(done, int) and logs_parquet else [])],
+                   default=0)
+        missing = sorted(set(range(want)) - set(idx))
+        if missing:
+            self._note(Damaged(self.path, f"steps/iter-{missing[0]:04d}.parquet",
+                               f"missing ({len(missing)} of {want} step files absent)"))
+        if self.meta.get("status") == "COMPLETED" and self.summary is None and not \
+                any(d.name == "summary.json" for d in self.damage):
+            self._note(Damaged(self.path, "summary.json", "missing (meta.json says COMPLETED)"))
+        return self.damage
 
     def error_line(self) -> str:
+        if self.damage:
+            return self.damage[0].short
         err = self.meta.get("error") or ""
-        return err.strip().splitlines()[-1][:200] if err else ""
+        lines = str(err).strip().splitlines()
+        return lines[-1][:200] if lines else ""
 
 
 def _alive(pid: int) -> bool:
@@ -59,31 +228,48 @@ def _alive(pid: int) -> bool:
 
 
 def load_run(path: Path) -> Run:
+    """The run at `path` (FileNotFoundError if it has no meta.json). Damaged files do not raise: they are noted in
+    `Run.damage` (a damaged meta.json leaves `meta` empty), and the run's status reads DAMAGED."""
     path = Path(path)
-    meta_p = path / "meta.json"
-    if not meta_p.is_file():
-        raise FileNotFoundError(f"{path} is not a run directory (no meta.json)")
-    meta = json.loads(meta_p.read_text())
-    summ_p = path / "summary.json"
-    summary = json.loads(summ_p.read_text()) if summ_p.is_file() else None
-    ov_p = path / ".hydra" / "overrides.yaml"
-    overrides = (yaml.safe_load(ov_p.read_text()) or []) if ov_p.is_file() else list(meta.get("overrides") or [])
-    return Run(path=path, meta=meta, summary=summary, overrides=[str(o) for o in overrides])
+    if not (path / "meta.json").is_file():
+        raise FileNotFoundError(f"{plain(path)} is not a run directory (no meta.json)")
+    damage: list[Damaged] = []
+
+    def get(reader, *args):
+        try:
+            return reader(path, *args)
+        except Damaged as d:
+            damage.append(d)
+            return None
+    meta = get(read_json, "meta.json") or {}
+    summary = get(read_json, "summary.json")
+    for name, data, keys in (("meta.json", meta, META_KEYS), ("summary.json", summary, SUMMARY_KEYS)):
+        absent = [k for k in keys if k not in (data or {})]
+        if absent and (data is not None and not any(d.name == name for d in damage)):
+            damage.append(Damaged(path, name, f"not a run's {name} (no {', '.join(repr(k) for k in absent)})"))
+    if any(d.name == "meta.json" for d in damage):
+        meta = {}
+    if any(d.name == "summary.json" for d in damage):
+        summary = None
+    overrides = get(read_yaml, ".hydra/overrides.yaml", list)
+    if overrides is None:
+        overrides = meta.get("overrides") if isinstance(meta.get("overrides"), list) else []
+    return Run(path=path, meta=meta, summary=summary, overrides=[str(o) for o in overrides], damage=damage)
 
 
 def find_runs(root: Path) -> list[Run]:
-    """Every run below `root` (or `root` itself), oldest first."""
+    """Every run below `root` (or `root` itself), oldest first; damaged runs included (status DAMAGED)."""
     root = Path(root)
     metas = [root / "meta.json"] if (root / "meta.json").is_file() else sorted(root.rglob("meta.json"))
     runs = []
     for m in metas:
-        if any(part.startswith(".") for part in m.relative_to(root).parts[:-1]):
+        if any(part.startswith(".") for part in m.relative_to(root).parts[:-1]) or not m.is_file():
             continue
         try:
             runs.append(load_run(m.parent))
-        except (ValueError, OSError):
+        except OSError:  # vanished meanwhile
             continue
-    return sorted(runs, key=lambda r: (r.meta.get("start") or "", str(r.path)))
+    return sorted(runs, key=lambda r: (str(r.meta.get("start") or ""), str(r.path)))
 
 
 def flatten(d, prefix: str = "") -> dict:

@@ -25,6 +25,17 @@ from .rundir import RunDir, RunDirUnwritable, initial_meta, now, open_run_dir, o
 MAX_TRIALS = 1000  # experiments one iteration may ask for (SQP-ILC restoration line search: <= 51)
 
 
+class RunFailed(RuntimeError):
+    """A run that ended with a named failure at one step (docs/outputs.md, "Failed steps"): a non-finite state,
+    input or parameter, or a controller exception. Every finished iteration, the failed one up to the failed step,
+    iterations.parquet and summary.json (with `failure`) are written before it is raised."""
+
+    def __init__(self, failure: dict, summary: dict):
+        self.failure, self.summary = failure, summary
+        super().__init__(f"{failure['kind']} at iteration {failure['iteration']} step {failure['step']}: "
+                         f"{failure['message']}")
+
+
 @dataclass
 class Run:
     """Everything a run is built from, once."""
@@ -164,11 +175,15 @@ def _loop(run: Run, done: int, quiet: bool) -> dict:
     state = _State(pv.plant.initial_state(), pv.plant.initial_state())
     iters, all_rows = [], []
     progress = _progress(rc, quiet)
+    failure = None
     try:
         for it in range(rc.runner.iterations):
-            rows, isum = _iteration(run, it, state, replay=it < done, progress=progress)
+            rows, isum, failure = _iteration(run, it, state, replay=it < done, progress=progress)
             iters.append(isum)
             all_rows.extend(rows)
+            if failure is not None:  # the run stops: the state (and what was learned from it) is not usable
+                run.meta["failure"] = failure
+                break
             run.meta.update(iterations_done=it + 1, **({} if it < done else {"heartbeat": now()}))
             if it >= done:
                 run.rd.write_meta(run.meta)
@@ -177,16 +192,22 @@ def _loop(run: Run, done: int, quiet: bool) -> dict:
             progress[0].stop()
     summary = run_summary(all_rows, iters, run.problem.model.param_names, run.problem, run.design, run.ctl.qp_size,
                           rc, changes=run.scenario.changes())
+    if failure is not None:
+        summary.update(status="FAILED", failure=failure)
     run.rd.write_json(RunDir.SUMMARY, summary)
     for r in run.recorders:
         r.finish(run, summary, all_rows[-1], state.gstep)
+    if failure is not None:
+        raise RunFailed(failure, summary)
     return summary
 
 
-def _iteration(run: Run, it: int, st: _State, replay: bool, progress) -> tuple[list[dict], dict]:
-    """One iteration: trials of `steps` steps until the controller asks for no more, then its summary."""
+def _iteration(run: Run, it: int, st: _State, replay: bool, progress) -> tuple[list[dict], dict, dict | None]:
+    """One iteration: trials of `steps` steps until the controller asks for no more, then its summary; a failed
+    step (`_step`) ends it there (its row is the last one) and is returned as the third element."""
     rc, pv, ctl = run.rc, run.plant, run.ctl.ctl
     steps, dt, rng, rows = rc.runner.steps, run.problem.model.dt, np.random.default_rng([rc.seed, it]), []
+    failure = None
     for trial in range(MAX_TRIALS):
         if it == 0 or rc.runner.reset == "reset":
             st.x = pv.plant.initial_state()
@@ -196,8 +217,12 @@ def _iteration(run: Run, it: int, st: _State, replay: bool, progress) -> tuple[l
         t_base = 0.0 if rc.runner.reset == "reset" else it * steps * dt
         for k in range(steps):
             t = st.t_run if pv.duration is not None else t_base + k * dt
-            rec = _step(run, it, k, trial, t, st, rng, dt)
+            rec, fail = _step(run, it, k, trial, t, st, rng, dt)
             row = run.columns.row(run.run_id, rec)
+            if fail is not None:  # the failed step: no solution, and no constraint satisfaction to certify
+                row.update(solver_status=fail[0], solved=False, violated=True)
+                failure = {"kind": fail[0], "iteration": it, "step": k, "trial": trial, "t": float(t),
+                           "message": fail[1]}
             for r in ([] if replay else run.recorders):
                 r.step(rec, row)
             rows.append(row)
@@ -210,6 +235,10 @@ def _iteration(run: Run, it: int, st: _State, replay: bool, progress) -> tuple[l
             costs.append(rec.stage_cost)
             if progress:
                 progress[0].advance(progress[1])
+            if failure is not None:
+                break
+        if failure is not None:
+            break
         if not ctl.end_iteration(IterationTrace(it, np.array(xs), np.array(us), np.array(costs))):
             break
         if not run.ctl.multi_trial or rc.runner.reset != "reset":
@@ -217,33 +246,63 @@ def _iteration(run: Run, it: int, st: _State, replay: bool, progress) -> tuple[l
                                "runner.reset=reset and a controller declaring multi_trial")
     else:
         raise RuntimeError(f"{rc.controller.name}: more than {MAX_TRIALS} trials in iteration {it}")
-    return rows, _end_iteration(run, it, rows, st.x, replay)
+    return rows, _end_iteration(run, it, rows, st.x, replay, failure), failure
 
 
-def _step(run: Run, it: int, k: int, trial: int, t: float, st: _State, rng, dt: float) -> StepRecord:
-    """Measure, decide, simulate; the record of the step (the state advances in `st`)."""
+def _step(run: Run, it: int, k: int, trial: int, t: float, st: _State, rng, dt: float
+          ) -> tuple[StepRecord, tuple[str, str] | None]:
+    """Measure, decide, simulate; the record of the step (the state advances in `st`) and its failure, if any:
+    (kind, message) for a non-finite state (at the start of the step or after it), parameter or input, or a
+    controller exception (docs/outputs.md, "Failed steps"). After a failure nothing more is simulated."""
     pv, problem = run.plant, run.problem
     st.gstep += 1
     x = st.x
     th_true = pv.plant.theta_true(t)
     xc = pv.project(x)  # the truth in the controller's coordinates
     y = pv.measure(x, rng) if pv.measure is not None else xc
-    dec = run.ctl.ctl.step(k, y)
-    u = np.asarray(dec.u, float)
-    u_app = pv.plant.saturate(u)
+    fail = _nonfinite("nonfinite_state", "the state", (pv.state_names, x), (run.model_state_names, y)) or \
+        _nonfinite("nonfinite_parameter", "the true parameter", (problem.model.param_names, th_true))
+    dec = None
+    if fail is None:
+        try:
+            dec = run.ctl.ctl.step(k, y)
+        except Exception as e:  # noqa: BLE001 - a controller's exception fails the step with its message
+            fail = ("controller_error", f"{run.rc.controller.name}.step raised {type(e).__name__}: {e}")
+    u = np.asarray(dec.u, float) if dec is not None else np.full(len(problem.model.input_names), np.nan)
     info = {"solved": True, "status": "ok", "solve_ms": 0.0, "iterations": 0, "objective": float("nan"),
             "theta_hat": 0.5 * (problem.theta_lo + problem.theta_hi), "theta_lo": problem.theta_lo,
-            "theta_hi": problem.theta_hi, **dec.info}
+            "theta_hi": problem.theta_hi, **(dec.info if dec is not None else {})}
+    if fail is None:
+        names = problem.model.param_names
+        fail = _nonfinite("nonfinite_input", "the input", (problem.model.input_names, u)) or \
+            _nonfinite("nonfinite_parameter", "the controller's parameter set",
+                       *((names, np.asarray(info[key], float)) for key in ("theta_hat", "theta_lo", "theta_hi")))
+    u_app = pv.plant.saturate(u)
     margins = problem.constraints.margins(xc, u)  # the controller's decision is audited, not the actuator's clip
-    stage = float(pv.stage_cost(x, u_app, st.x_prev, t)) if pv.stage_cost is not None else \
-        _tracking_cost(problem, xc, u_app, th_true)
-    x_next, w = pv.plant.simulate(x, u, t, rng)
+    stage = float("nan") if fail is not None else float(pv.stage_cost(x, u_app, st.x_prev, t)) \
+        if pv.stage_cost is not None else _tracking_cost(problem, xc, u_app, th_true)
+    if fail is None:
+        x_next, w = pv.plant.simulate(x, u, t, rng)
+        fail = _nonfinite("nonfinite_state", f"the state after step {k}", (pv.state_names, x_next))
+    else:
+        x_next, w = np.asarray(x, float).copy(), np.full(len(run.columns.w_names), np.nan)
     rec = StepRecord(it, k, t, trial, x, y, u, u_app, w, th_true, info, stage, margins, xc, st.gstep,
-                     pv.force(t) if pv.force is not None else None, run.scenario.events(t - dt, t))
+                     pv.force(t) if pv.force is not None else None)  # scenario events: the Recording asks
     rec.x_next_model = pv.project(x_next) if pv.projected else x_next.copy()
     st.x_prev, st.x = x, x_next
     st.t_run += float(pv.duration(u_app)) if pv.duration is not None else dt
-    return rec
+    return rec, fail
+
+
+def _nonfinite(kind: str, what: str, *named) -> tuple[str, str] | None:
+    """(kind, message naming the first non-finite entries) if any of the (names, values) pairs is not finite."""
+    for names, values in named:
+        v = np.asarray(values, float).ravel()
+        bad = np.flatnonzero(~np.isfinite(v))
+        if bad.size:
+            shown = ", ".join(f"{names[i] if i < len(names) else i} = {v[i]}" for i in bad[:4])
+            return kind, f"{what} is not finite ({shown})"
+    return None
 
 
 def _tracking_cost(problem: ControlProblem, xc, u_app, th_true) -> float:
@@ -255,11 +314,31 @@ def _tracking_cost(problem: ControlProblem, xc, u_app, th_true) -> float:
     return float(dx @ problem.Q @ dx + du @ problem.R @ du)
 
 
-def _end_iteration(run: Run, it: int, rows: list[dict], x_end, replay: bool) -> dict:
-    """The iteration's summary row; written by every recorder, or checked against the files when replayed."""
+def _end_iteration(run: Run, it: int, rows: list[dict], x_end, replay: bool, failure: dict | None = None) -> dict:
+    """The iteration's summary row; written by every recorder, or checked against the files when replayed. A failed
+    iteration's row has `status` = the failure kind; its end-of-iteration values (terminal cost, the controller's
+    iteration info and arrays) are not computed from a non-finite state."""
     from ..analysis.metrics import iteration_summary
     pv, cv = run.plant, run.ctl
     isum = iteration_summary(rows, run.problem.model.param_names)
+    arrays, visuals = None, None
+    if failure is not None:
+        isum["status"] = failure["kind"]
+    else:
+        arrays, visuals = _iteration_values(run, isum, rows, x_end), cv.iteration_visuals
+    if replay:
+        _check_replay(run.rd, it, rows, pv.state_names, run.problem.model.input_names)
+        for r in run.recorders:
+            r.replayed(isum)
+    else:
+        for r in run.recorders:
+            r.iteration(it, isum, arrays, visuals)
+    return isum
+
+
+def _iteration_values(run: Run, isum: dict, rows: list[dict], x_end) -> dict | None:
+    """The end-of-iteration values of a finished iteration, added to `isum`; the controller's arrays, if any."""
+    pv, cv = run.plant, run.ctl
     if pv.terminal_cost is not None:  # V_f(x_{n_t - 1}) of an economic batch cost (4.5)
         isum["terminal_cost"] = float(pv.terminal_cost(x_end))
         isum["cost"] += isum["terminal_cost"]
@@ -271,14 +350,7 @@ def _end_iteration(run: Run, it: int, rows: list[dict], x_end, replay: bool) -> 
     arrays = cv.iteration_arrays()  # e.g. learned sets
     if arrays and pv.audit_sets is not None:
         isum["set_audit_margin"] = pv.audit_sets(arrays)  # the truth checked against them (plant side)
-    if replay:
-        _check_replay(run.rd, it, rows, pv.state_names, run.problem.model.input_names)
-        for r in run.recorders:
-            r.replayed(isum)
-    else:
-        for r in run.recorders:
-            r.iteration(it, isum, arrays, cv.iteration_visuals)
-    return isum
+    return arrays
 
 
 def _check_replay(rd: RunDir, it: int, rows: list[dict], sn, un) -> None:

@@ -10,8 +10,10 @@ from omegaconf import DictConfig, OmegaConf
 
 from ..compose import register_defaults
 from ..config import validate
-from .loop import run_experiment
+from .loop import RunFailed, run_experiment
 from .rundir import RunDir, RunDirError
+
+FAILED_RUNS: list[str] = []  # run directories of this process's jobs that ended FAILED at a step (docs/outputs.md)
 
 
 def dir_suffix(overrides: str, limit: int = 120) -> str:
@@ -52,6 +54,16 @@ def hydra_entry(cfg: DictConfig) -> float:
         if hc.mode == RunMode.RUN:
             sys.exit(e.code)
         raise  # a sweep's job: Hydra records it FAILED
+    except RunFailed as e:  # a named failure of one step (non-finite state, controller error): no traceback
+        if rc.logging.print_summary:
+            from ..analysis.metrics import print_summary
+            print_summary(run_dir, e.summary)
+        print(f"rlc: run FAILED: {e} ({run_dir}: {e.summary['iterations'] - 1} finished iteration(s) kept, the "
+              "failed one up to that step)", file=sys.stderr)
+        FAILED_RUNS.append(str(run_dir))
+        if hc.mode == RunMode.RUN:
+            sys.exit(1)
+        raise  # a sweep's job: Hydra records it FAILED, runs the other jobs of the batch, then exits nonzero
     if rc.logging.print_summary:
         from ..analysis.metrics import print_summary
         print_summary(run_dir, summary)

@@ -101,7 +101,7 @@ class StepColumns:
         margin = float(r.margins.min())
         row.update({"theta_width": float(np.max(hi - lo)) if len(self.param_names) else 0.0,
                     "stage_cost": r.stage_cost, "min_constraint_margin": margin,
-                    "violated": bool(margin < -VIOLATION_TOL), "in_set": r.in_set,
+                    "violated": not bool(margin >= -VIOLATION_TOL), "in_set": r.in_set,  # NaN: violated
                     "solve_ms": float(info["solve_ms"]), "solver_status": str(info["status"]),
                     "solved": bool(info["solved"]), "qp_iterations": int(info.get("iterations", 0)),
                     "fallback": bool(info.get("fallback")), "sme_infeasible": bool(info.get("sme_infeasible", False)),
