@@ -153,6 +153,14 @@ def load(runs: list[Run]) -> list[RunData]:
     return out
 
 
+def one_plant(data: list[RunData], kind: str) -> None:
+    """A figure over the states or parameters of one plant: refuse a folder that mixes plants."""
+    plants = sorted({d.plant for d in data})
+    if len(plants) > 1:
+        raise ValueError(f"--kind {kind}: these runs are of {len(plants)} plants ({', '.join(plants)}); plot the "
+                         "runs of one plant (its sweep or run directory)")
+
+
 def groups(data: list[RunData]) -> dict[str, list[RunData]]:
     """label -> its runs (the seeds of one method and variant), in legend order."""
     out: dict[str, list[RunData]] = {}

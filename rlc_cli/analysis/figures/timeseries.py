@@ -12,7 +12,7 @@ from matplotlib.gridspec import GridSpec
 from matplotlib.patches import Rectangle
 
 from . import style
-from .data import RunData, aggregate, groups, legend_label, select
+from .data import RunData, aggregate, groups, legend_label, one_plant, select
 
 
 def _layout(n_states: int, n_inputs: int) -> tuple[int, int, int, int]:
@@ -69,6 +69,7 @@ def limits(ax, values: np.ndarray, lines: list[tuple[str, float]], used: dict, n
 
 def trajectory(data: list[RunData], states: list[str] | None = None, iteration: int | None = None):
     """States (then inputs) over time; `states` picks names (states or inputs) from the step table."""
+    one_plant(data, "trajectory")
     d0 = data[0]
     names = list(states) if states else d0.model_states + d0.inputs
     for n in names:
@@ -142,6 +143,7 @@ def parameters(data: list[RunData], states: list[str] | None = None, iteration: 
                times: int = 4):
     """Theta_k = [theta_lo, theta_hi] per parameter over time (band), theta_hat (line), the true theta (dotted);
     with two parameters also the boxes Theta_k in the parameter plane at `times` instants."""
+    one_plant(data, "parameters")
     params = list(dict.fromkeys(p for d in data for p in d.params))
     if states:
         bad = [p for p in states if p not in params]
