@@ -63,6 +63,7 @@ DAMAGE = {
     "step_missing": ("steps/iter-0000.parquet", lambda p: p.unlink()),
     "config_truncated": (".hydra/config.yaml", _write("plant: {name: [")),
     "config_list": (".hydra/config.yaml", _write("- 1\n- 2\n")),
+    "overrides_truncated": (".hydra/overrides.yaml", _write("- [runner.steps=3\n")),
 }
 META_KINDS = {k for k, (f, _) in DAMAGE.items() if f == "meta.json"}
 # what the damaged file is called in the messages

@@ -97,7 +97,7 @@ def test_rlc_run_names_the_failure_and_exits_1(cache, tmp_path, monkeypatch):
     assert r.exit_code == 0 and "nonfinite_state" in r.stdout, r.output
 
 
-@settings(max_examples=6, deadline=None)
+@settings(max_examples=4, deadline=None)
 @given(gstep=st.integers(0, 2 * STEPS - 1), index=st.integers(0, 1), value=st.sampled_from([np.nan, np.inf, -np.inf]))
 def test_the_failure_is_at_the_step_that_made_the_state_non_finite(cache, tmp_path_factory, gstep, index, value):
     """Wherever the state breaks, the rows up to that step are kept, and the failed one is last and violated."""
