@@ -155,7 +155,9 @@ def print_summary(run_dir, s: dict) -> None:
         t.add_row(markup(key), markup(value))
     t.add_column(style="bold")
     t.add_column()
-    if s.get("trials"):
+    if s.get("failure"):
+        add("iterations, steps", f"{s['iterations'] - 1} finished and 1 failed iteration(s), {s['steps']} steps")
+    elif s.get("trials"):
         add("iterations, trials", f"{s['iterations']} iterations, {s['trials']} trials of "
                                         f"{s['steps'] // max(s['trials'], 1)} steps")
     else:
