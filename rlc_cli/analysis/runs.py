@@ -73,7 +73,7 @@ def read_yaml(run: Path, name: str, kind: type):
     if not p.is_file():
         return None
     try:
-        data = yaml.safe_load(p.read_text())
+        data = yaml.load(p.read_text(), Loader=_SAFE)  # the safe loader (its C version where built)
     except (OSError, ValueError, yaml.YAMLError) as e:
         raise Damaged(run, name, _reason(e)) from None
     if data is None:
@@ -92,6 +92,7 @@ def read_table(run: Path, name: str):
         raise Damaged(run, name, _reason(e)) from None
 
 
+_SAFE = getattr(yaml, "CSafeLoader", yaml.SafeLoader)
 META_KEYS = ("run_id", "status")  # written by every run from its start (runner.rundir.initial_meta)
 SUMMARY_KEYS = ("controller", "plant", "scenario", "seed", "iterations", "steps", "total_cost", "violations")
 
