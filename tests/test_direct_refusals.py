@@ -17,6 +17,7 @@ def test_each_failure_scenario_gets_its_own_reason():
     pl, rf = _hint("power_loss"), _hint("rotor_failure")
     assert "does not couple the blocks" in pl and "2.93" in pl and "17.6" in pl and "rotor failure" not in pl
     assert "mixes its thrust into the torques" in rf and "ellipsoidal" in rf and "3-10 times" in rf
+    assert "couples the plant's blocks" in rf and "couples the plant's blocks" not in pl  # no contradiction
     assert all("plant=quadrotor_decoupled" in h for h in (pl, rf))
 
 

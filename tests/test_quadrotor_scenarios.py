@@ -41,8 +41,8 @@ def test_decoupled_four_scenarios_five_seeds_no_violations_breach_detected(decou
     for (name, s), d in runs.items():
         sm = _summary(d)
         assert sm["violations"] == 0, (name, s)
-        if name == "wind":
-            assert sm["breaches"] == [] and sm["consistency_losses"] == 0, (name, s)
+        if name == "wind":  # the onset is a jump of the learned a_wz (0 -> -0.3125): inside Theta_k, never lost
+            assert all(b["lost_steps"] == 0 for b in sm["breaches"]) and sm["consistency_losses"] == 0, (name, s)
             continue
         (b,) = sm["breaches"]
         assert b["detection_delay_steps"] is not None and b["detection_delay_steps"] <= 1, (name, s, b)

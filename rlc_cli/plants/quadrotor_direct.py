@@ -161,13 +161,14 @@ class QuadrotorDirect(ScenarioTruth):
         the measured reasons of docs/design-notes.md ("rotor_failure is not flown directly", "power_loss is refused
         on the direct plant")."""
         if self.kind == "power_loss":
-            return ("; power_loss does not couple the blocks (eps scales the attitude blocks' torques by [0.6, 1]), "
+            return ("power_loss does not couple the blocks (eps scales the attitude blocks' torques by [0.6, 1]), "
                     "but no block X0 of the tried rates is usable: measured, lambda 0.8 needs more than 200 facets, "
                     "0.9 contracts only by 2.93, and 0.95 (controller.lam=0.95) gives 168 facets with a stationary "
                     "tube of 17.6 at the prior and w_bar/(1 - lambda) = 2.9 even for a known theta, against "
                     "a_f = 0.75 (150 of 150 QPs infeasible, fallback throughout); plant=quadrotor_decoupled flies "
                     "this scenario")
-        return (" (a rotor failure: one rotor's efficiency mixes its thrust into the torques; a joint 12-D "
+        return ("theta couples the plant's blocks, which a product X0 does not absorb (a rotor failure: one "
+                "rotor's efficiency mixes its thrust into the torques; a joint 12-D "
                 "ellipsoidal tube does not fly it either: at 20/50/100 Hz its stationary tube is 3-10 times too large "
                 "for the rate rows, even after learning); plant=quadrotor_decoupled flies this scenario")
 

@@ -79,8 +79,9 @@ def tube_design(rc: RunConfig, problem: ControlProblem, cache_dir: Path | None,
         except DesignError as e:
             if blocks is None or "contracts only" not in str(e):
                 raise
-            raise DesignError(f"{e}; block design: theta couples the plant's blocks, which a product X0 does not "
-                              f"absorb{getattr(plant, 'block_coupling_hint', '')}") from None
+            why = getattr(plant, "block_coupling_hint", None) or \
+                "theta couples the plant's blocks, which a product X0 does not absorb"
+            raise DesignError(f"{e}; block design: {why}") from None
     if c.lam == "auto" and blocks is not None:
         d = auto_lambda(one, False, BLOCK_LAMBDAS)
     elif c.lam == "auto":
