@@ -205,6 +205,18 @@ def test_the_issues_values_exit_2(tmp_path, monkeypatch, override, field):
 
 
 # ------------------------------------------------------------------------------ preflight
+@pytest.mark.parametrize("override,named", [
+    ("plant.dt=1e308", "plant: building the plant failed (OverflowError"),  # dt^2 overflows in W
+    ("plant.thrust_max=1e308", "plant: sup ||D(x,u)||^2 over the state and input box is not finite"),  # LMS mu = 0
+])
+def test_finite_settings_that_overflow_are_named_before_the_run(tmp_path, monkeypatch, override, named):
+    monkeypatch.chdir(tmp_path)
+    r = invoke("run", override, "runner.steps=2", "logging=minimal")
+    assert r.exit_code == 2, r.output
+    assert named in r.output and "Traceback" not in r.output, r.output
+    assert not any(tmp_path.iterdir())
+
+
 def test_lms_gain_bound_is_checked_before_anything_is_written(tmp_path, monkeypatch):
     from rlc_cli.compose import compose_config
     from rlc_cli.runner import preflight

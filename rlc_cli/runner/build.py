@@ -83,6 +83,10 @@ def preflight(rc: RunConfig, pending: dict | None = None) -> list[str]:
         problem = control_problem(rc, plant)
     except (ValueError, TypeError) as e:
         raise ConfigError(f"invalid config:\n  plant: {e}") from None
+    except ArithmeticError as e:  # finite settings whose products overflow (plant.dt=1e308)
+        raise ConfigError(f"invalid config:\n  plant: building the plant failed ({type(e).__name__}: {e}); check the "
+                          "magnitudes of its settings") from None
+    _check_finite_problem(rc, problem)
     _check_tube_states(rc, problem)
     p = problem.model.p
     if problem.theta_lo is None or problem.theta_lo.shape != (p,) or problem.theta_hi.shape != (p,):
@@ -128,7 +132,7 @@ def preflight(rc: RunConfig, pending: dict | None = None) -> list[str]:
         cache = Path(rc.runner.cache_dir) if rc.runner.cache_dir else None
         try:
             d, _, _ = tube_design(rc, problem, cache, pending, plant)
-        except (DesignError, RuntimeError) as e:
+        except (DesignError, RuntimeError, ArithmeticError, np.linalg.LinAlgError) as e:
             hint = " (an LP failed numerically: check the scaling of the constraint bounds)" \
                 if "LP failed" in str(e) else ""
             raise ConfigError(f"invalid config:\n  plant: the prestabilising/tube design for {rc.controller.name} "
@@ -163,15 +167,48 @@ def _check_tube_states(rc: RunConfig, problem: ControlProblem) -> None:
         raise ConfigError(f"invalid config:\n  logging.tube_states: give two different states (got {list(names)})")
 
 
+def _arrays(obj, name: str, depth: int = 0):
+    """(name, float array) of a built problem: its arrays, those of its fields and of their fields."""
+    if isinstance(obj, np.ndarray):
+        if obj.dtype.kind in "fc":
+            yield name, obj
+    elif isinstance(obj, (tuple, list)) and depth < 3:
+        for i, v in enumerate(obj):
+            yield from _arrays(v, f"{name}[{i}]", depth + 1)
+    elif depth < 2 and hasattr(obj, "__dict__") and not isinstance(obj, type):
+        for k, v in vars(obj).items():
+            yield from _arrays(v, f"{name}.{k}", depth + 1)
+
+
+def _check_finite_problem(rc: RunConfig, problem: ControlProblem) -> None:
+    """The built model, constraints, prior and W hold finite numbers: finite settings can still overflow (a huge
+    plant.a_max makes W infinite). The state and input boxes may be infinite (unbounded states), never nan."""
+    for name, a in _arrays(problem, "problem"):
+        unbounded_ok = name.startswith(("problem.x_bounds", "problem.u_bounds"))
+        if np.any(np.isnan(a)) or (not unbounded_ok and not np.all(np.isfinite(a))):
+            raise ConfigError(f"invalid config:\n  plant: the built {rc.plant.name} plant is not finite ({name} holds "
+                              "inf or nan: a setting overflowed); check the magnitudes of its settings")
+
+
 def _check_lms_gain(rc: RunConfig, problem: ControlProblem) -> list[str]:
-    """The tube controllers' LMS point estimate: a given `uncertainty.lms.mu` must keep the Lemma-4 gain bound
-    1/mu > sup ||D||^2 over the state and input box (point_estimate.py); policy=warn makes it a warning."""
+    """The tube controllers' LMS point estimate: its gain keeps the Lemma-4 bound 1/mu > sup ||D||^2 over the state
+    and input box (point_estimate.py). A given `uncertainty.lms.mu` that breaks it is refused (policy=warn: a
+    warning); the default 0.9 / sup ||D||^2 needs a finite, positive sup."""
     lms = getattr(rc.uncertainty, "lms", None)
-    if lms is None or lms.mu is None:
+    if lms is None:
         return []
     from ..core.polytope import box_vertices
     from ..uncertainty.point_estimate import lms_bound_violation, lms_gain_bound
-    sup_D2 = lms_gain_bound(problem.model, box_vertices(*problem.x_bounds), box_vertices(*problem.u_bounds))
+    with np.errstate(over="ignore", invalid="ignore"):
+        sup_D2 = lms_gain_bound(problem.model, box_vertices(*problem.x_bounds), box_vertices(*problem.u_bounds))
+    if not np.isfinite(sup_D2):
+        raise ConfigError("invalid config:\n  plant: sup ||D(x,u)||^2 over the state and input box is not finite (an "
+                          "unbounded or overflowing bound); the LMS gain (Lemma 4) needs finite state and input bounds")
+    if lms.mu is None:
+        if sup_D2 <= 0:
+            raise ConfigError("invalid config:\n  uncertainty.lms.mu: sup ||D(x,u)||^2 is 0 over the state and input "
+                              "box, so the default 0.9 / sup ||D||^2 is undefined; give uncertainty.lms.mu")
+        return []
     msg = lms_bound_violation(lms.mu, sup_D2)
     if msg is None:
         return []
