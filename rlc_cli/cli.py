@@ -118,8 +118,9 @@ def _patch(data: dict, key: str, value) -> dict:
     return data
 
 
-def validate_overrides(overrides: list[str], multirun: bool = False) -> None:
-    """Compose and validate every job; raises typer.Exit(2) with a message naming the field."""
+def validate_overrides(overrides: list[str], multirun: bool = False) -> int:
+    """Compose and validate every job (returns their number); raises typer.Exit(2) with a message naming the
+    field. A sweep's check says which job it is at (it builds every distinct offline design)."""
     import copy
 
     from .compose import compose_data
@@ -131,6 +132,9 @@ def validate_overrides(overrides: list[str], multirun: bool = False) -> None:
     except Exception as e:  # noqa: BLE001 - override grammar errors
         _fail(f"bad override: {e}")
     checked: set[str] = set()  # preflight depends on plant, uncertainty, controller, scenario, tube_states only
+    total, jn = sum(len(p) for _, p in jobs), 0
+    tell = multirun and total > 1
+    tty = sys.stderr.isatty()
     with hydra_context():
         for job, patches in jobs:
             try:
@@ -142,9 +146,14 @@ def validate_overrides(overrides: list[str], multirun: bool = False) -> None:
                     msg = "\n".join(ln for ln in msg.splitlines() if not ln.startswith("To append to your config"))
                 _fail(f"invalid override: {msg}{hint}")
             for patch in patches:
+                jn += 1
+                if tell and (tty or jn == 1):
+                    typer.echo(("\r\033[2K" if tty else "") + f"rlc: checking {total} jobs before any runs "
+                               f"(offline designs included)" + (f": {jn}/{total}" if tty else ""), err=True,
+                               nl=not tty)
                 data = copy.deepcopy(base)
-                for k, v in patch.items():
-                    _patch(data, k, v)
+                for key_, v in patch.items():
+                    _patch(data, key_, v)
                 try:
                     rc = validate(data)
                     key = json.dumps([rc.plant.model_dump(), rc.uncertainty.model_dump(),
@@ -167,6 +176,9 @@ def validate_overrides(overrides: list[str], multirun: bool = False) -> None:
     except OSError as e:  # an unwritable runner.cache_dir: nothing has run yet
         from .runner.rundir import RunDirUnwritable
         _fail(str(RunDirUnwritable(Path(next(iter(pending))).parent, e, what="runner.cache_dir")))
+    if tell:
+        typer.echo(("\r\033[2K" if tty else "") + f"rlc: {total} jobs valid", err=True)
+    return total
 
 
 def _did_you_mean(msg: str, job: list[str]) -> str:
@@ -361,29 +373,80 @@ def run(overrides: Annotated[Optional[list[str]], typer.Argument(
     custom_cp = any(a in ("-cp", "--config-path") or a.startswith("--config-path=") for a in argv)
     if multirun and not runs and any(a.split("=", 1)[0] in ("--cfg", "-c", "--info", "-i") for a in argv):
         _fail("-m (multirun) cannot be combined with --cfg or --info: show one job's config without -m")
-    if runs and not custom_cp:
-        validate_overrides(ovr, multirun)
+    total = validate_overrides(ovr, multirun) if runs and not custom_cp else 0
     lock = claim_output(ovr, multirun) if runs and not custom_cp else None
     if not custom_cp:
         argv = ["--config-path", str(conf_dir()), *argv]
     from .compose import with_searchpath
     flags = [a for a in argv if a not in ovr]
-    extra = []
+    extra, sweep_dir = [], None
     if multirun and runs and not any(o.startswith("hydra.sweep.dir=") for o in ovr):
         # an absolute, literal sweep directory: launcher workers (joblib/loky processes that may be reused, SLURM
         # jobs) resolve interpolations themselves, against their own working directory and clock
         from datetime import datetime
         stamp = datetime.now().strftime("%Y-%m-%d/%H-%M-%S-%f")
-        extra.append(f"hydra.sweep.dir='{(Path.cwd() / 'runs' / 'multirun' / stamp).as_posix()}'")
+        sweep_dir = Path.cwd() / "runs" / "multirun" / stamp
+        extra.append(f"hydra.sweep.dir='{sweep_dir.as_posix()}'")
+    elif multirun and runs:
+        given = (_override_values(ovr, "hydra.sweep.dir") or [""])[0].strip("'\"")
+        sweep_dir = Path(given) if given and "${" not in given else None
     argv = flags + with_searchpath(ovr) + extra  # plugin config dirs (RLC_CONFIG_PATH, entry points) on the path
     from .runner import hydra_entry
     old, sys.argv = sys.argv, ["rlc run", *argv]
+    from contextlib import nullcontext
+
+    from .runner.progress import SweepProgress
+    from .runner.task import FAILED_RUNS, RUN_DIRS
+    n_failed, n_runs = len(FAILED_RUNS), len(RUN_DIRS)
+    watch = SweepProgress(sweep_dir, total) if sweep_dir is not None and total > 1 else nullcontext()
     try:
-        hydra_entry()
+        with watch:
+            hydra_entry()
+    except KeyboardInterrupt:
+        _say_interrupted(RUN_DIRS[n_runs:], sweep_dir)
+        raise typer.Exit(code=130) from None
     finally:
         sys.argv = old
         if lock is not None:
             lock.release()
+    if sweep_dir is not None and sweep_dir.is_dir():
+        _closing_table(sweep_dir)
+    if len(FAILED_RUNS) > n_failed:  # runs that ended FAILED at a step (named on stderr, docs/outputs.md)
+        raise typer.Exit(code=1)
+
+
+def _say_interrupted(run_dirs: list[str], sweep_dir: Path | None) -> None:
+    """Ctrl-C: what was kept and how to go on (the loop has set meta.json INTERRUPTED, docs/outputs.md)."""
+    from .core import layout
+    for d in run_dirs[-1:] if sweep_dir is None else run_dirs:
+        done = len(list((Path(d) / layout.STEPS).glob(layout.ITER_GLOB)))
+        typer.echo(f"rlc: interrupted: {d} keeps its {done} finished iteration(s); continue with: rlc resume {d}",
+                   err=True)
+    if sweep_dir is not None:
+        typer.echo(f"rlc: interrupted sweep {sweep_dir}: finished jobs are complete; `rlc ls {sweep_dir}` lists "
+                   "them, `rlc resume JOB_DIR` continues an interrupted one", err=True)
+
+
+def _closing_table(sweep_dir: Path) -> None:
+    """After a sweep: one table of every job (status, cost, violations) and the next command."""
+    from rich.console import Console
+    from rich.table import Table
+
+    from .analysis.runs import find_runs, markup
+    runs = sorted(find_runs(sweep_dir), key=lambda r: (len(r.path.name.split("_", 1)[0]), r.path.name))
+    t = Table(title=markup(f"{len(runs)} jobs in {sweep_dir}"), title_justify="left")
+    for c, just in (("job", "right"), ("controller", "left"), ("scenario", "left"), ("seed", "right"),
+                    ("status", "left"), ("cost", "right"), ("viol", "right"), ("infeas", "right")):
+        t.add_column(c, justify=just, no_wrap=True)
+    for r in runs:
+        s = r.summary or {}
+        cost = s.get("total_cost")
+        t.add_row(*(markup(x) for x in (r.path.name.split("_", 1)[0], r.meta.get("controller"),
+                                        r.meta.get("scenario"), r.meta.get("seed"), r.status,
+                                        f"{cost:.5g}" if isinstance(cost, (int, float)) else "-",
+                                        s.get("violations", "-"), s.get("infeasible", "-"))))
+    Console(stderr=False).print(t)
+    typer.echo(f"next: rlc compare {sweep_dir}   (rlc ls {sweep_dir} for every column)")
 
 
 @app.command("list")

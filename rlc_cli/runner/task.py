@@ -14,6 +14,7 @@ from .loop import RunFailed, run_experiment
 from .rundir import RunDir, RunDirError
 
 FAILED_RUNS: list[str] = []  # run directories of this process's jobs that ended FAILED at a step (docs/outputs.md)
+RUN_DIRS: list[str] = []  # run directories of this process's jobs, in order (cli.run: what Ctrl-C kept)
 
 
 def dir_suffix(overrides: str, limit: int = 120) -> str:
@@ -46,6 +47,7 @@ def hydra_entry(cfg: DictConfig) -> float:
     hmeta = {"overrides": list(hc.overrides.task), "choices": {k: v for k, v in hc.runtime.choices.items()
                                                                if not k.startswith("hydra/")},
              "job_num": hc.job.get("num"), "mode": str(hc.mode).split(".")[-1]}
+    RUN_DIRS.append(str(run_dir))
     try:
         RunDir(run_dir).check_target(forbid_cwd=True)  # Hydra puts an empty or "." hydra.run.dir at the cwd
         summary = run_experiment(rc, run_dir, hmeta)
@@ -64,7 +66,10 @@ def hydra_entry(cfg: DictConfig) -> float:
         if hc.mode == RunMode.RUN:
             sys.exit(1)
         raise  # a sweep's job: Hydra records it FAILED, runs the other jobs of the batch, then exits nonzero
-    if rc.logging.print_summary:
+    if rc.logging.print_summary and hc.mode == RunMode.RUN:
         from ..analysis.metrics import print_summary
         print_summary(run_dir, summary)
+    elif rc.logging.print_summary:  # a sweep's job: one line each, the closing table at the end (cli.run)
+        print(f"rlc: job {hmeta['job_num']} {summary.get('status', 'completed')}: cost {summary['total_cost']:.6g}, "
+              f"{summary.get('violations', 0)} violation(s) -> {run_dir}")
     return float(summary["total_cost"])
