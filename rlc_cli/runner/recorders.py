@@ -3,7 +3,9 @@ the run. `Parquet` writes steps/ and iterations.parquet, `Recording` the Rerun r
 
 from __future__ import annotations
 
+import errno
 import os
+from contextlib import contextmanager
 
 import numpy as np
 
@@ -56,6 +58,7 @@ class Recording(Recorder):
         from ..sinks.rrd import merge_recordings
         rd, rc, problem, pv = run.rd, run.rc, run.problem, run.plant
         self.merge, self.prev = merge_recordings, rd.recording_before_resume
+        self.path, self.sink = rd.recording, None
         if resume and rd.recording.is_file():
             if self.prev.is_file():  # an earlier resume failed before merging: keep both of its segments
                 merge_recordings([self.prev, rd.recording], self.prev)
@@ -72,6 +75,7 @@ class Recording(Recorder):
             pred_axes={ax: sn.index(nm) for ax, nm in enumerate(("x", "y", "z")) if nm in sn} or None,
             tube_support=_tube_support(run.design, sn), tube_plane=_tube_plane(rc, run.design, sn),
             scene=getattr(plant, "scene", None))
+        self.scenario, self.dt = run.scenario, float(problem.model.dt)  # its events are logged here, not per step
         self._start(run, sn, lo, hi)
 
     def _start(self, run, sn, lo, hi):
@@ -105,26 +109,61 @@ class Recording(Recorder):
                     if rec.info.get("sme_reinflated") else "set kept")
             s.event(f"breach: set-membership update infeasible at iteration {it} step {k}, the data falsify Theta_k "
                     f"({what})", "ERROR")
-        for ev in rec.events:
+        for ev in self.scenario.events(rec.t - self.dt, rec.t):  # the scenario's events in (t - dt, t]
             s.event(ev, "WARN")
 
     def iteration(self, it, isum, arrays, visuals):
-        self.sink.iteration_summary(isum)
-        if visuals is not None:
-            self.sink.visuals(visuals())
-        self.sink.end_iteration()
+        with self._writing():
+            self.sink.iteration_summary(isum)
+            if visuals is not None:
+                self.sink.visuals(visuals())
+            self.sink.end_iteration()
 
     def finish(self, run, summary, last, gstep):
-        self.sink.set_time(int(last["iteration"]), gstep, float(last["t"]))
-        self.sink.event(f"run finished: cost {summary['total_cost']:.4g}, violations {summary['violations']}")
-        if self.prev.is_file():
-            self.close()
-            run.meta["recording_merge"] = self.merge([self.prev, run.rd.recording], run.rd.recording)
+        with self._writing():
+            self.sink.set_time(int(last["iteration"]), gstep, float(last["t"]))
+            self.sink.event(f"run finished: cost {summary['total_cost']:.4g}, violations {summary['violations']}")
+            if self.prev.is_file():
+                self.close()
+                run.meta["recording_merge"] = self.merge([self.prev, run.rd.recording], run.rd.recording)
 
     def close(self):
         if self.sink is not None:
-            self.sink.close()
+            with self._writing():
+                self.sink.close()
             self.sink = None
+
+    @contextmanager
+    def _writing(self):
+        """Rerun's file writer stops on a failed write (full disk, file size limit) and the next flush raises a
+        RuntimeError without the reason (Rerun logs it), or times out (sinks.rerun.FLUSH_TIMEOUT_S): an OSError of
+        the recording instead, so the run ends as output that cannot be written (docs/outputs.md)."""
+        try:
+            yield
+        except RuntimeError as e:
+            if "File-writer" not in str(e) and "timed out" not in str(e):
+                raise
+            broken, self.sink = self.sink, None  # never flushed or closed again: each would fail or wait again
+            _BROKEN.append(broken)
+            import atexit
+
+            import rerun as rr
+            atexit.unregister(rr.rerun_shutdown)  # its flush-everything at exit would wait for the dead writer
+            raise _recording_error(e, self.path) from e
+
+
+_BROKEN: list = []  # recordings whose file writer stopped
+
+
+def _recording_error(e: Exception, path) -> OSError:
+    try:
+        full = os.statvfs(os.path.dirname(path)).f_bavail == 0
+    except OSError:
+        full = False
+    if full:
+        return OSError(errno.ENOSPC, f"{os.strerror(errno.ENOSPC)} (the Rerun recording stopped: {e})", str(path))
+    return OSError(errno.EIO, f"the Rerun recording could not be written ({e}; Rerun's log above says why)",
+                   str(path))
 
 
 def _tube_plane(rc, design, state_names):

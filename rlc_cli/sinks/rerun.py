@@ -14,7 +14,10 @@ Entity paths (docs/outputs.md):
     /log                       TextLog: run start/end, infeasible solves, set inconsistency, scenario events
 
 Steps are buffered and sent as columns (`rr.send_columns`) at the end of every iteration, then flushed: a killed run
-keeps every finished iteration readable, and per-step logging costs a list append instead of ~20 log calls.
+keeps every finished iteration readable, and per-step logging costs a few list appends (the state, input and row
+scalars as one array each; the planned tube boxes computed as arrays) instead of ~20 log calls. The timelines are
+set on the stream only where something is logged directly (events, the bar chart), not every step
+(docs/performance.md).
 """
 
 from __future__ import annotations
@@ -24,6 +27,10 @@ from pathlib import Path
 import numpy as np
 import rerun as rr
 import rerun.blueprint as rrb
+
+# a flush waits at most this long: Rerun's file writer that stopped on a failed write (full disk) can leave a flush
+# waiting forever; the timeout raises instead (runner.recorders names it as output that cannot be written)
+FLUSH_TIMEOUT_S = 60.0
 
 
 class RerunSink:
@@ -58,6 +65,12 @@ class RerunSink:
         self._iter_series: set[str] = set()
         self._vis_roots: list[str] = []  # 2D views of a controller's per-iteration geometry (added when it arrives)
         self.x_ref = np.asarray(x_ref, float)
+        # the row's scalars, in the order of one buffered row: (entity path, row key)
+        self._row_paths = [(f"/parameter/{p}/{k}", f"{col}_{p}") for p in self.pn
+                           for k, col in (("true", "theta_true"), ("hat", "theta_hat"), ("lower", "theta_lo"),
+                                          ("upper", "theta_hi"))]
+        self._row_paths += [("/solver/solve_ms", "solve_ms"), ("/solver/iterations", "qp_iterations")]
+        self._row_paths += [(path, f"c_{name}") for name, path in self.extra_paths.items()]
         rec = self.rec
         if not deterministic:
             rec.send_property("config", rr.AnyValues(**{k: str(v) for k, v in properties.items()}))
@@ -126,30 +139,25 @@ class RerunSink:
             rrb.TimePanel(timeline="step"), collapse_panels=True)
 
     def set_time(self, iteration: int, global_step: int, t: float) -> None:
+        """The current step; put on the stream only when something is logged directly (`_at`)."""
         self._now = (iteration, global_step, t)
+
+    def _at(self, iteration: int, global_step: int, t: float) -> None:
         self.rec.set_time("iteration", sequence=iteration)
         self.rec.set_time("step", sequence=global_step)
         self.rec.set_time("sim_time", duration=t)
 
     def event(self, text: str, level: str = "INFO") -> None:
+        self._at(*self._now)
         self.rec.log("/log", rr.TextLog(text, level=getattr(rr.TextLogLevel, level)))
 
     def step(self, row: dict, x, u, info: dict, x_full=None, wind=None) -> None:
         """Buffer one step; the iteration is sent as columns (`send_columns`) by `end_iteration` (cheap per step)."""
         b = self._buf
-        it, gstep, t = self._now
-        b.setdefault("index", []).append((it, gstep, t))
-        for i, s in enumerate(self.sn):
-            b.setdefault(f"/state/{s}", []).append(float(x[i]))
-        for i, s in enumerate(self.un):
-            b.setdefault(f"/input/{s}", []).append(float(u[i]))
-        for p in self.pn:
-            for k, col in (("true", "theta_true"), ("hat", "theta_hat"), ("lower", "theta_lo"), ("upper", "theta_hi")):
-                b.setdefault(f"/parameter/{p}/{k}", []).append(row[f"{col}_{p}"])
-        b.setdefault("/solver/solve_ms", []).append(row["solve_ms"])
-        for name, path in self.extra_paths.items():
-            b.setdefault(path, []).append(row[f"c_{name}"])
-        b.setdefault("/solver/iterations", []).append(float(row["qp_iterations"]))
+        b.setdefault("index", []).append(self._now)
+        b.setdefault("x", []).append(np.array(x[:len(self.sn)], float))
+        b.setdefault("u", []).append(np.array(u[:len(self.un)], float))
+        b.setdefault("row", []).append([row[key] for _, key in self._row_paths])
         tube = info.get("tube_s")
         ok = tube is not None and bool(np.all(np.isfinite(tube)))
         b.setdefault("tube", []).append(np.asarray(tube, float) if ok else None)
@@ -165,8 +173,7 @@ class RerunSink:
         if self.scene is not None:
             b.setdefault("scene", []).append(self.scene(xf, u))
         if self.full_sn is not None:
-            for i, s in enumerate(self.full_sn):
-                b.setdefault(f"/truth/{s}", []).append(float(xf[i]))
+            b.setdefault("truth", []).append(np.array(xf[:len(self.full_sn)], float))
         if self.pose is not None:
             ps = self.pose(xf)
             trans, quat = (ps if isinstance(ps, tuple) else (ps, None))
@@ -186,23 +193,33 @@ class RerunSink:
             ok = xp is not None and np.all(np.isfinite(xp))
             pts, boxes = None, None
             if ok:
-                tube = info.get("tube_s")
-                centers, halves = [], []
-                for l in range(xp.shape[0]):
-                    c = trans + np.array([0.05 * (l + 1), 0.0, 0.0])  # unmodelled axes: the horizon drawn ahead
-                    hs = np.full(3, 0.004)
-                    for ax, i in self.pred_axes.items():
-                        c[ax] = float(xp[l, i])
-                        if tube is not None and i in self.tube_support and np.isfinite(tube[l]):
-                            lo, hi = self.tube_support[i]  # X_l = x_bar_l + s_l X0: [x - s lo, x + s hi]
-                            c[ax] += 0.5 * float(tube[l]) * (hi - lo)
-                            hs[ax] = max(0.5 * float(tube[l]) * (hi + lo), 1e-4)
-                    centers.append(c)
-                    halves.append(hs)
-                pts = np.array(centers)
-                boxes = (pts, np.array(halves)) if self.tube_support else None
+                pts, halves = self._planned_boxes(trans, np.asarray(xp, float), info.get("tube_s"))
+                boxes = (pts, halves) if self.tube_support else None
             b.setdefault("pred", []).append(pts)
             b.setdefault("boxes", []).append(boxes)
+
+    def _planned_boxes(self, trans, xp, tube) -> tuple[np.ndarray, np.ndarray]:
+        """Centres and half sizes of the planned tube X_l = x_bar_l + s_l X0 in the 3D view, l along the horizon:
+        the modelled axes from the plan, the others drawn ahead of the vehicle (0.05 m per step)."""
+        L = xp.shape[0]
+        centers = np.empty((L, 3))
+        centers[:] = trans
+        centers[:, 0] += 0.05 * np.arange(1, L + 1)
+        halves = np.full((L, 3), 0.004)
+        s = None if tube is None else np.asarray(tube, float)[:L]
+        fin = None if s is None else np.isfinite(s)
+        every = fin is not None and bool(fin.all())
+        for ax, i in self.pred_axes.items():
+            centers[:, ax] = xp[:, i]
+            if fin is not None and i in self.tube_support:
+                lo, hi = self.tube_support[i]  # X_l = x_bar_l + s_l X0: [x - s lo, x + s hi]
+                if every:
+                    centers[:, ax] += (0.5 * (hi - lo)) * s
+                    halves[:, ax] = np.maximum((0.5 * (hi + lo)) * s, 1e-4)
+                else:
+                    centers[fin, ax] += 0.5 * s[fin] * (hi - lo)
+                    halves[fin, ax] = np.maximum(0.5 * s[fin] * (hi + lo), 1e-4)
+        return centers, halves
 
     def _flush_buffer(self) -> None:
         b, self._buf = self._buf, {}
@@ -219,40 +236,43 @@ class RerunSink:
                     rr.TimeColumn("sim_time", duration=times[sel])]
         n = len(steps)
         send = lambda path, c, m=None: rr.send_columns(path, indexes=cols(m), columns=c, recording=self.rec)  # noqa
+        X, U = np.array(b["x"]), np.array(b["u"])
         for i, s in enumerate(self.sn):
-            send(f"/state/{s}", rr.Scalars.columns(scalars=np.asarray(b[f"/state/{s}"], float)))
+            send(f"/state/{s}", rr.Scalars.columns(scalars=X[:, i]))
             if np.isfinite(self.x_bounds[0][i]) and np.isfinite(self.x_bounds[1][i]):
                 bounds = np.tile([self.x_bounds[0][i], self.x_bounds[1][i]], n)
                 send(f"/state/{s}/bounds", rr.Scalars.columns(scalars=bounds).partition([2] * n))
             send(f"/state/{s}/reference", rr.Scalars.columns(scalars=np.full(n, float(self.x_ref[i]))))
         for i, s in enumerate(self.un):
-            send(f"/input/{s}", rr.Scalars.columns(scalars=np.asarray(b[f"/input/{s}"], float)))
+            send(f"/input/{s}", rr.Scalars.columns(scalars=U[:, i]))
             bounds = np.tile([self.u_bounds[0][i], self.u_bounds[1][i]], n)
             send(f"/input/{s}/bounds", rr.Scalars.columns(scalars=bounds).partition([2] * n))
-        scalar_keys = {*self.extra_paths.values()}
-        for key in [k for k in b if k.startswith("/parameter/") or k.startswith("/solver/") or k in scalar_keys]:
-            send(key, rr.Scalars.columns(scalars=np.asarray(b[key], float)))
+        R = np.array(b["row"], float).reshape(n, len(self._row_paths))
+        for j, (path, _) in enumerate(self._row_paths):
+            send(path, rr.Scalars.columns(scalars=R[:, j]))
         tube = b.get("tube", [])
         mask = np.array([t is not None for t in tube], dtype=bool)
         if mask.any():
             means = np.array([float(np.mean(t)) for t in tube if t is not None])  # horizons may shrink
             send("/tube/s_mean", rr.Scalars.columns(scalars=means), mask)
-            for k in np.flatnonzero(mask & (steps % self.tube_every == 0)):  # the tube along the horizon
-                self.rec.set_time("iteration", sequence=int(its[k]))
-                self.rec.set_time("step", sequence=int(steps[k]))
-                self.rec.set_time("sim_time", duration=float(times[k]))
-                self.rec.log("/tube/size", rr.BarChart(tube[k]))
+            bars = mask & (steps % self.tube_every == 0)  # the tube along the horizon
+            column = _bar_chart_column([tube[k] for k in np.flatnonzero(bars)]) if bars.any() else None
+            if column is not None:
+                send("/tube/size", [column], bars)
+            for k in np.flatnonzero(bars if column is None or self.tube_plane is not None else []):
+                self._at(int(its[k]), int(steps[k]), float(times[k]))
+                if column is None:
+                    self.rec.log("/tube/size", rr.BarChart(tube[k]))
                 if self.tube_plane is not None and b["sections"][k] is not None:
                     self.rec.log("/tube/sections", rr.LineStrips2D(b["sections"][k], colors=[[255, 127, 14]]))
         for k, sc in enumerate(b.get("scene", [])):
-            self.rec.set_time("iteration", sequence=int(its[k]))
-            self.rec.set_time("step", sequence=int(steps[k]))
-            self.rec.set_time("sim_time", duration=float(times[k]))
+            self._at(int(its[k]), int(steps[k]), float(times[k]))
             for path, (kind, data) in sc.items():
                 self.rec.log(path, _scene_archetype(kind, data))
         if self.full_sn is not None:
-            for s in self.full_sn:
-                send(f"/truth/{s}", rr.Scalars.columns(scalars=np.asarray(b[f"/truth/{s}"], float)))
+            T = np.array(b["truth"])
+            for i, s in enumerate(self.full_sn):
+                send(f"/truth/{s}", rr.Scalars.columns(scalars=T[:, i]))
         if "pose" in b:
             send("/world/quadrotor", rr.Transform3D.columns(translation=np.asarray(b["pose"], float),
                                                             quaternion=np.asarray(b["quat"], float)))
@@ -262,14 +282,18 @@ class RerunSink:
             wo = np.array([o for o, _ in b["wind"]])
             wv = np.array([v for _, v in b["wind"]])
             send("/world/wind", rr.Arrows3D.columns(origins=wo, vectors=wv))
-            for k in np.flatnonzero(steps % self.tube_every == 0):  # the flown path so far, and the tube
-                self.rec.set_time("iteration", sequence=int(its[k]))
-                self.rec.set_time("step", sequence=int(steps[k]))
-                self.rec.set_time("sim_time", duration=float(times[k]))
-                self.rec.log("/world/path", rr.LineStrips3D([np.asarray(self._path[:b["path"][k]], float)]))
-                if b["boxes"][k] is not None:
-                    cen, half = b["boxes"][k]
-                    self.rec.log("/world/tube", rr.Boxes3D(centers=cen, half_sizes=half))
+            every = steps % self.tube_every == 0  # the flown path so far, and the tube, every tube_every-th step
+            if every.any():
+                path = np.asarray(self._path, float)
+                ks = np.flatnonzero(every)
+                send("/world/path", rr.LineStrips3D.columns(strips=[path[:b["path"][k]] for k in ks])
+                     .partition([1] * ks.size), every)
+                has = every & np.array([bx is not None for bx in b["boxes"]], dtype=bool)
+                if has.any():
+                    bx = [b["boxes"][k] for k in np.flatnonzero(has)]
+                    send("/world/tube", rr.Boxes3D.columns(centers=np.concatenate([c for c, _ in bx]),
+                                                           half_sizes=np.concatenate([h for _, h in bx]))
+                         .partition([len(c) for c, _ in bx]), has)
             send("/world/quadrotor/thrust", rr.Arrows3D.columns(vectors=np.asarray(b["thrust"], float),
                                                                 origins=np.zeros((n, 3))))
             pm = np.array([p is not None for p in b["pred"]], dtype=bool)
@@ -288,10 +312,8 @@ class RerunSink:
         """Per-iteration values on the `iteration` timeline (at the iteration's last step): every number of the
         iteration row under /iteration/<key>; (k, 2) arrays (e.g. a filter's (theta, J) pairs) as Points2D;
         strings (e.g. the step kind) as a log line."""
-        it, gstep, t = self._now
-        self.rec.set_time("iteration", sequence=it)
-        self.rec.set_time("step", sequence=gstep)
-        self.rec.set_time("sim_time", duration=t)
+        it = self._now[0]
+        self._at(*self._now)
         words = []
         for key, val in isum.items():
             if key in ("iteration",) or key.startswith("theta_lo_") or key.startswith("theta_hi_"):
@@ -316,6 +338,7 @@ class RerunSink:
     def visuals(self, vis: dict) -> None:
         """A controller's per-iteration geometry (path -> (kind, array)) on the iteration timeline: "line" (k, 2)
         points, "lines" (s, k, 2) strips, "points" (k, 2), "boxes" rows (cx, cy, half_x, half_y)."""
+        self._at(*self._now)
         roots = sorted({"/" + path.strip("/").split("/")[0] for path in vis})
         if roots and not self._vis_roots:
             self._vis_roots = roots
@@ -333,12 +356,42 @@ class RerunSink:
 
     def end_iteration(self) -> None:
         self._flush_buffer()
-        self.rec.flush()
+        self.rec.flush(timeout_sec=FLUSH_TIMEOUT_S)
 
     def close(self) -> None:
         self._flush_buffer()
-        self.rec.flush()
+        self.rec.flush(timeout_sec=FLUSH_TIMEOUT_S)
         self.rec.disconnect()
+
+
+def _bar_chart_column(tensors: list):
+    """BarChart values of many steps as one column: the SDK converts one tensor per `rr.BarChart` (about 1 ms each)
+    and refuses tensor batches, so the Arrow array of its TensorData type is built here (the same layout that
+    `rr.BarChart(values)` logs: shape [len], no names, an F64 buffer). None if this SDK's layout differs (the
+    caller then logs one BarChart per step)."""
+    try:
+        import pyarrow as pa
+        from rerun._unions import build_dense_union
+        proto = rr.BarChart(np.zeros(1)).as_component_batches()[0]
+        typ = proto.as_arrow_array().type
+        lens = np.array([len(t) for t in tensors], dtype=np.int64)
+        shape = pa.ListArray.from_arrays(pa.array(np.arange(lens.size + 1, dtype=np.int32)),
+                                         pa.array(lens.astype(np.uint64))).cast(typ.field("shape").type)
+        child = pa.ListArray.from_arrays(pa.array(np.concatenate([[0], np.cumsum(lens)]).astype(np.int32)),
+                                         pa.array(np.concatenate(tensors).astype(np.float64)))
+        buf = build_dense_union(typ.field("buffer").type, discriminant="F64", child=child)
+        arr = pa.StructArray.from_arrays([shape, pa.nulls(lens.size, type=typ.field("names").type), buf],
+                                         fields=list(typ)).cast(typ)
+    except Exception:  # noqa: BLE001 - another SDK layout: fall back to one log call per step
+        return None
+
+    class _Batch:
+        def component_descriptor(self):
+            return proto.component_descriptor()
+
+        def as_arrow_array(self):
+            return arr
+    return rr.ComponentColumn(proto.component_descriptor(), _Batch())
 
 
 def _scene_archetype(kind: str, data):
