@@ -16,6 +16,8 @@ import numpy as np
 import pyarrow as pa
 import pyarrow.parquet as pq
 
+from ..core import layout
+
 SCHEMA_VERSION = "1"
 
 
@@ -53,7 +55,7 @@ def _atomic_write(table: pa.Table, path: Path) -> None:
 
 class ParquetSink:
     def __init__(self, run_dir: Path, run_id: str, schema: pa.Schema, meta: dict):
-        self.dir = Path(run_dir) / "steps"
+        self.dir = Path(run_dir) / layout.STEPS
         self.dir.mkdir(parents=True, exist_ok=True)
         self.run_dir = Path(run_dir)
         self.schema = schema.with_metadata({"rlc.schema_version": SCHEMA_VERSION, "rlc.run": json.dumps(meta)})
@@ -76,11 +78,11 @@ class ParquetSink:
             else:
                 arrays.append(pa.array(vals, f.type))
         table = pa.Table.from_arrays(arrays, schema=self.schema)
-        path = self.dir / f"iter-{iteration:04d}.parquet"
+        path = layout.step_file(self.run_dir, iteration)
         _atomic_write(table, path)
         self._rows = {k: [] for k in self._rows}
         self._iters.append(summary)
-        _atomic_write(pa.Table.from_pylist(self._iters), self.run_dir / "iterations.parquet")
+        _atomic_write(pa.Table.from_pylist(self._iters), self.run_dir / layout.ITERATIONS)
         return path
 
     def iteration_arrays(self, iteration: int, arrays: dict) -> Path:
@@ -89,9 +91,9 @@ class ParquetSink:
         n = max(len(np.atleast_1d(v)) for v in arrays.values())
         cols = {k: np.concatenate([np.asarray(v, float).ravel(), np.full(n - np.asarray(v).size, np.nan)])
                 for k, v in arrays.items()}
-        d = self.run_dir / "sets"
+        d = self.run_dir / layout.SETS
         d.mkdir(exist_ok=True)
-        path = d / f"iter-{iteration:04d}.parquet"
+        path = layout.set_file(self.run_dir, iteration)
         _atomic_write(pa.table(cols), path)
         return path
 
@@ -102,7 +104,7 @@ class ParquetSink:
     def write_iterations(self) -> None:
         """(Re)write iterations.parquet from every iteration counted so far."""
         if self._iters:
-            _atomic_write(pa.Table.from_pylist(self._iters), self.run_dir / "iterations.parquet")
+            _atomic_write(pa.Table.from_pylist(self._iters), self.run_dir / layout.ITERATIONS)
 
     def close(self) -> None:
         return None
@@ -110,5 +112,5 @@ class ParquetSink:
 
 def read_steps(run_dir) -> "pa.Table":
     """All finished iterations of a run (skips temp files)."""
-    files = sorted((Path(run_dir) / "steps").glob("iter-*.parquet"))
+    files = sorted((Path(run_dir) / layout.STEPS).glob(layout.ITER_GLOB))
     return pa.concat_tables([pq.read_table(f) for f in files]) if files else pa.table({})

@@ -13,6 +13,7 @@ from pathlib import Path
 import numpy as np
 import pandas as pd
 
+from ...core import layout
 from ..runs import Run, flatten, step_files
 
 # overrides that never distinguish two methods in a legend (the seed is pooled, the controller and its oracle flag
@@ -129,7 +130,7 @@ def load(runs: list[Run]) -> list[RunData]:
             it = r.iterations().to_pandas()
         except Exception:  # noqa: BLE001 - runs.Damaged: the cost figure then says so
             it = None
-        design_p = r.path / "design.json"
+        design_p = r.path / layout.DESIGN
         design = json.loads(design_p.read_text()) if design_p.is_file() else None
         bounds, ref = _problem(cfg, cache)
         d = RunData(path=r.path, method=method_of(cfg, r.meta), seed=r.meta.get("seed"),

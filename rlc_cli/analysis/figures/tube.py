@@ -14,6 +14,7 @@ from __future__ import annotations
 import matplotlib.pyplot as plt
 import numpy as np
 
+from ...core import layout
 from . import style
 from .data import RunData, groups, pick_iteration
 from .timeseries import limits
@@ -38,7 +39,7 @@ def read_sections(d: RunData) -> list[dict]:
     """The recorded plans: per logged step {row, t, polys (N+1, V+1, 2), centres (N+1, 2), s (N+1,)}; cached."""
     if "sections" in d.cache:
         return d.cache["sections"]
-    rec = d.path / "recording.rrd"
+    rec = d.path / layout.RECORDING
     pair = (d.config.get("logging") or {}).get("tube_states")
     out: list[dict] = []
     if rec.is_file() and pair and d.design and d.design.get("vertices") and "tube_s" in d.steps.columns:
