@@ -367,3 +367,23 @@ def test_without_flock_the_pid_in_the_lock_file_decides(tmp_path, monkeypatch):
     assert rd.lock.read_text().strip() == f"{os.getpid()}@{socket.gethostname()}"
     lock.release()
     assert not rd.lock.exists()
+
+
+def test_recording_that_cannot_be_written_is_a_named_failure(tmp_path, file_size_limit, monkeypatch):
+    """Rerun's file writer stops on a failed write and its next flush fails or waits: the run ends FAILED as
+    output that cannot be written (not a RuntimeError, not a hang), iteration 0 intact."""
+    from rlc_cli.sinks import rerun as rerun_sink
+    monkeypatch.setattr(rerun_sink, "FLUSH_TIMEOUT_S", 3.0)
+    d = tmp_path / "run"
+    rc = compose_config(["controller=nominal_mpc", "runner.steps=150", "runner.iterations=3", "runner.cache_dir=null",
+                         "logging.print_summary=false"])
+    try:
+        with pytest.raises(RunDirUnwritable) as ei:  # the recording passes 60 kB in iteration 1, the step files not
+            run_experiment(rc, d, quiet=True, trace=_FileSizeLimitAt(1, 60_000))
+    finally:
+        resource.setrlimit(resource.RLIMIT_FSIZE, file_size_limit)
+    assert ei.value.code == 1 and "the Rerun recording could not be written" in str(ei.value)
+    meta = _meta(d)
+    assert meta["status"] == "FAILED" and "Rerun recording" in meta["error"]
+    assert pq.read_table(d / "steps" / "iter-0000.parquet").num_rows == 150
+    assert not _temp_files(d) and not (d / RunDir.LOCK).exists()

@@ -144,15 +144,21 @@ class Recording(Recorder):
             if "File-writer" not in str(e) and "timed out" not in str(e):
                 raise
             broken, self.sink = self.sink, None  # never flushed or closed again: each would fail or wait again
-            _BROKEN.append(broken)
-            import atexit
-
-            import rerun as rr
-            atexit.unregister(rr.rerun_shutdown)  # its flush-everything at exit would wait for the dead writer
+            _abandon(broken.rec)
             raise _recording_error(e, self.path) from e
 
 
-_BROKEN: list = []  # recordings whose file writer stopped
+def _abandon(rec) -> None:
+    """A Rerun recording whose file writer stopped: every flush of it, including the one when it is freed and
+    Rerun's flush-everything at exit, can wait forever, so it is never freed (a deliberate leak of one object;
+    the process is ending with a failed run) and Rerun's exit hook is dropped."""
+    import atexit
+    import ctypes
+
+    import rerun as rr
+    ctypes.pythonapi.Py_IncRef(ctypes.py_object(rec))
+    ctypes.pythonapi.Py_IncRef(ctypes.py_object(rec.inner))
+    atexit.unregister(rr.rerun_shutdown)
 
 
 def _recording_error(e: Exception, path) -> OSError:
