@@ -353,5 +353,6 @@ def test_fuzz_run_never_tracebacks_and_writes_only_completed_runs(ovr):
             return
         assert r.exit_code == 2, (args, r.exit_code, r.output)
         assert r.output.startswith("rlc:") or "\nrlc:" in r.output, (args, r.output)
-        assert any(k in r.output or k.rsplit(".", 1)[-1] in r.output for k, _ in ovr), (args, r.output)
+        # the key, or its group where the failure is the built plant's (preflight: "plant: ... overflowed")
+        assert any(k in r.output or _names(r.output, k.split(".")[0]) for k, _ in ovr), (args, r.output)
         assert not any(Path(d).iterdir()), (args, list(Path(d).iterdir()))
