@@ -17,6 +17,9 @@ plan. Rows per step: n_H 2^p.
 reconstruction above, free centre) and `nominal_centre` (the homothetic tube flown in the code: the centre is the
 th_bar-nominal trajectory z_0 = x_k, z_{l+1} = A(th_bar) z_l + B(th_bar)(K z_l + v_l) + E(th_bar), scalar dilation,
 beta = lambda_i constant), which is the LC tube with row-wise constants.
+
+`backend` (default `assembled`): the QP assembled once and re-solved by PIQP through `core.qp.AffineQP`
+(controllers/assembled_tube.py), or `cvxpy`, the same QP in cvxpy (DPP), kept as the test oracle.
 """
 
 from __future__ import annotations
@@ -27,15 +30,17 @@ import cvxpy as cp
 import numpy as np
 
 from ..core.polytope import box_vertices
+from .assembled_tube import AssembledTube
 from .homothetic_tube import HomotheticTube
 from .lambda_tube import TubeCfg
 
 
 class EfficientHomotheticCfg(TubeCfg):
     name: Literal["efficient_homothetic"] = "efficient_homothetic"
+    backend: Literal["assembled", "cvxpy"] = "assembled"  # the QP through core.qp.AffineQP | cvxpy (the oracle)
 
 
-class EfficientHomothetic(HomotheticTube):
+class EfficientHomothetic(AssembledTube, HomotheticTube):
     name = "efficient_homothetic"
     Config = EfficientHomotheticCfg
 
@@ -44,6 +49,79 @@ class EfficientHomothetic(HomotheticTube):
         self.beta_mode = "offline" if self.reading == "nominal_centre" else cfg.beta
         super().__init__(problem, cfg, design, ctx)
 
+    def _build_cvxpy(self) -> None:
+        HomotheticTube._build_ht(self)
+
+    # ------------------------------------------------------------------ assembled backend (AssembledTube)
+    def _n_extra(self) -> int:
+        return self.design.H_x.shape[0] + self.p  # beta (n_H), th_bar (p)
+
+    def _extra_params(self, lo, hi) -> np.ndarray:
+        return np.concatenate([self.beta(lo, hi), 0.5 * (lo + hi)])
+
+    def _layout_tube(self) -> None:
+        """Variables (x_hat, z, v, alpha), stage-major blocks; rows in the cvxpy formulation's order."""
+        n, m, N, nH = self.n, self.m_in, self.N, self.design.H_x.shape[0]
+        nz = self.problem.constraints.F.shape[0]
+        self.i_z = self.i_v  # z after x_hat; v after z
+        self.i_v = self.i_z + n * (N + 1)
+        self.i_al = self.i_v + m * N
+        self.n_var = self.i_al + N + 1
+        self.n_eq_rows = n * (N + 1) + (n * (N + 1) if self.reading == "nominal_centre" else 0)
+        self.n_in_rows = nH + N * (nz + self.nT * nH) + nH
+
+    def _assemble_tube(self, prm, verts, xk, Aeq, beq, r, Gm, h, x_l, x_u) -> None:
+        mod, cons, d, K = self.problem.model, self.problem.constraints, self.design, self.K
+        n, m, N, p = self.n, self.m_in, self.N, self.p
+        Hx = d.H_x
+        nH, nz = Hx.shape[0], cons.F.shape[0]
+        beta = prm[self.o_extra:self.o_extra + nH]
+        tb = prm[self.o_extra + nH:self.o_extra + nH + p]
+        z = lambda l: self._sl(self.i_z + l * n, n)  # noqa: E731
+        v = lambda l: self._sl(self.i_v + l * m, m)  # noqa: E731
+        al = lambda l: self.i_al + l  # noqa: E731
+        FK = cons.F + cons.G @ K
+        acl = [mod.A_of(t) + mod.B_of(t) @ K for t in verts]
+        bs, es = [mod.B_of(t) for t in verts], [mod.E_of(t) for t in verts]
+        Gm[0:nH, z(0)] = -Hx  # initial: H_x (x_k - z_0) + s0 <= alpha_0
+        Gm[0:nH, al(0)] = -np.ones((nH, 1))
+        h[0:nH] = -Hx @ xk - self.s0
+        g = nH
+        for l in range(N):
+            Gm[g:g + nz, z(l)] = FK
+            Gm[g:g + nz, v(l)] = cons.G
+            Gm[g:g + nz, al(l)] = d.c.reshape(-1, 1)
+            h[g:g + nz] = cons.f
+            g += nz
+            for i in range(self.nT):  # split inclusion at the vertex th^i
+                Gm[g:g + nH, z(l)] = Hx @ acl[i]
+                Gm[g:g + nH, v(l)] = Hx @ bs[i]
+                Gm[g:g + nH, z(l + 1)] = -Hx
+                Gm[g:g + nH, al(l)] = beta.reshape(-1, 1)
+                Gm[g:g + nH, al(l + 1)] = -np.ones((nH, 1))
+                h[g:g + nH] = -Hx @ es[i] - d.w_tilde
+                g += nH
+        Gm[g:g + nH, z(N)] = Hx  # terminal: H_x (z_N - x_ref) + alpha_N <= a_f
+        Gm[g:g + nH, al(N)] = np.ones((nH, 1))
+        h[g:g + nH] = d.a_f + Hx @ self.problem.x_ref
+        x_l[self.i_al:] = 0.0
+        if self.reading == "nominal_centre":  # z_0 = x_k, z_{l+1} the th_bar-nominal successor
+            Aeq[r:r + n, z(0)] = np.eye(n)
+            beq[r:r + n] = xk
+            r += n
+            Acl, Bt = mod.A_of(tb) + mod.B_of(tb) @ K, mod.B_of(tb)
+            for l in range(N):
+                Aeq[r:r + n, z(l + 1)] = np.eye(n)
+                Aeq[r:r + n, z(l)] = -Acl
+                Aeq[r:r + n, v(l)] = -Bt
+                beq[r:r + n] = mod.E_of(tb)
+                r += n
+
+    def _set_tube_values(self, sol) -> None:
+        self.v_z.value = sol[self.i_z:self.i_v].reshape(self.N + 1, self.n)
+        self.v_al.value = sol[self.i_al:self.i_al + self.N + 1]
+
+    # ------------------------------------------------------------------ cvxpy backend
     def _build_extra(self) -> None:
         super()._build_extra()
         self.p_beta = cp.Parameter(self.design.H_x.shape[0], nonneg=True, name="beta")
@@ -51,14 +129,27 @@ class EfficientHomothetic(HomotheticTube):
         self.p_tb = cp.Parameter(self.p, name="theta_bar")  # the nominal centre's parameter (reading nominal_centre)
 
     def beta(self, lo, hi) -> np.ndarray:
+        """beta_i(Theta_k) = max over the vertices th of Theta_k and x of X0 of [H_x]_i A_cl(th) x, clipped at 0
+        (`beta=online`), or lambda_i (`offline`). A_cl(th) is affine in th, so H_x A_cl(th) V' = G_0 + sum_r th_r G_r
+        with G_r = H_x A_cl,r V' precomputed; cached for an unchanged Theta_k."""
         d = self.design
         if self.beta_mode == "offline":
             return np.asarray(d.lam_rows, float)
-        mod, K = self.problem.model, self.K
-        V = np.asarray(d.vertices, float)
-        vals = [np.max(d.H_x @ (mod.A_of(th) + mod.B_of(th) @ K) @ V.T, axis=1)
-                for th in box_vertices(np.atleast_1d(lo), np.atleast_1d(hi))]
-        return np.maximum(np.max(vals, axis=0), 0.0)
+        lo, hi = np.atleast_1d(np.asarray(lo, float)), np.atleast_1d(np.asarray(hi, float))
+        c = getattr(self, "_beta_cache", None)
+        if c is not None and np.array_equal(c[0], lo) and np.array_equal(c[1], hi):
+            return c[2]
+        if getattr(self, "_beta_G", None) is None:
+            mod, K = self.problem.model, self.K
+            V = np.asarray(d.vertices, float)
+            self._beta_G = np.stack([d.H_x @ (mod.A0 + mod.B0 @ K) @ V.T] +
+                                    [d.H_x @ (mod.A[r] + mod.B[r] @ K) @ V.T for r in range(self.p)])
+        G = self._beta_G
+        thv = box_vertices(lo, hi).reshape(-1, self.p)
+        vals = G[0][None] + np.einsum("ir,rhv->ihv", thv, G[1:])  # (vertices of Theta_k, n_H, n_V)
+        out = np.maximum(vals.max(axis=(0, 2)), 0.0)
+        self._beta_cache = (lo.copy(), hi.copy(), out)
+        return out
 
     def _set_extra(self, lo, hi) -> None:
         self.p_beta.value = self.beta(lo, hi)
@@ -84,19 +175,28 @@ class EfficientHomothetic(HomotheticTube):
         return out
 
     def tightest_tube(self, x, Z, V, lo, hi) -> np.ndarray:
-        """EHT's own bound on the plan around the nominal centre (its split inclusion, not HT's exact one)."""
+        """EHT's own bound on the plan around the nominal centre (its split inclusion, not HT's exact one):
+        Zc_0 = x, Zc_{l+1} = th_bar-nominal successor, alpha_0 = s0,
+        alpha_{l+1} = max(0, max_{i, th^i} [H_x (step(Zc_l, u_l, th^i) - Zc_{l+1})]_i + beta_i alpha_l + w_i);
+        step(., th) - step(., th_bar) = D(Zc_l, u_l)(th - th_bar), so the vertices enter through one product."""
         mod, d, K = self.problem.model, self.design, self.K
-        thv = box_vertices(np.atleast_1d(lo), np.atleast_1d(hi)).reshape(-1, self.p)
-        tb = 0.5 * (np.atleast_1d(lo) + np.atleast_1d(hi))
+        lo, hi = np.atleast_1d(np.asarray(lo, float)), np.atleast_1d(np.asarray(hi, float))
+        thv = box_vertices(lo, hi).reshape(-1, self.p)
+        tb = 0.5 * (lo + hi)
         beta = self.beta(lo, hi)
+        At, Bt, Et = mod.A_of(tb), mod.B_of(tb), mod.E_of(tb)
         Zc = np.zeros((self.N + 1, self.n))
         Zc[0] = np.asarray(x, float)
+        U = np.zeros((self.N, self.m_in))
+        for l in range(self.N):
+            U[l] = K @ Zc[l] + V[l]
+            Zc[l + 1] = At @ Zc[l] + Bt @ U[l] + Et
+        # D_l[:, r] = A_r Zc_l + B_r u_l + E_r  ->  H_x D_l (th^i - th_bar): (N, n_H, vertices)
+        D = np.einsum("rab,lb->lar", mod.A, Zc[:-1]) + np.einsum("rab,lb->lar", mod.B, U) + mod.E.T[None]
+        grow = np.einsum("ha,lar,ir->lhi", d.H_x, D, thv - tb).max(axis=2) + d.w_tilde  # (N, n_H)
         a = np.zeros(self.N + 1)
         a[0] = self.s0
         for l in range(self.N):
-            Zc[l + 1] = mod.step(Zc[l], K @ Zc[l] + V[l], tb)
-            worst = max(float(np.max(d.H_x @ (mod.step(Zc[l], K @ Zc[l] + V[l], th) - Zc[l + 1]) + beta * a[l]
-                                     + d.w_tilde)) for th in thv)
-            a[l + 1] = max(worst, 0.0)
+            a[l + 1] = max(float(np.max(grow[l] + beta * a[l])), 0.0)
         self._tube_centres = Zc
         return a

@@ -14,7 +14,9 @@ H(th) V = V A_cl(th), and H_c >= 0 with H_c V = F + G K. With u = K x + v, for e
 The inclusion is sufficient (not exact: the multipliers are fixed offline), so FT sits between HT and LC in
 conservatism (docs/design-notes.md, "The RAMPC family"). Cost (`controller.cost`): `quadratic` (default), the
 theta_hat cost the thesis uses for its comparison, or `minmax`, the worst-case piecewise-linear cost of [2] (an LP,
-see `minmax_cost`). Learning is the LC tube's. Built once (cvxpy DPP, PIQP).
+see `minmax_cost`). Learning is the LC tube's. `backend` (default `assembled`): the quadratic-cost QP assembled once
+and re-solved by PIQP through `core.qp.AffineQP` (controllers/assembled_tube.py), or `cvxpy` (DPP, PIQP), the same
+QP kept as the test oracle; the min-max cost is built in cvxpy.
 """
 
 from __future__ import annotations
@@ -24,17 +26,32 @@ from typing import Literal
 import cvxpy as cp
 import numpy as np
 
+from pydantic import model_validator
+
 from ..core.design import constraint_multipliers, tube_multipliers
 from ..core.polytope import box_vertices
+from .assembled_tube import AssembledTube
 from .homothetic_tube import HomotheticTube
 from .lambda_tube import TubeCfg
 
 
 class FlexibleTubeCfg(TubeCfg):
     name: Literal["flexible_tube"] = "flexible_tube"
+    # the QP through core.qp.AffineQP | cvxpy (the oracle) | auto: assembled for the quadratic cost, cvxpy for minmax
+    backend: Literal["auto", "assembled", "cvxpy"] = "auto"
+
+    @model_validator(mode="after")
+    def _check_backend(self):
+        if self.backend == "assembled" and self.cost == "minmax":
+            raise ValueError("backend: the min-max cost is built in cvxpy only (use backend=auto or cvxpy)")
+        return self
+
+    @property
+    def resolved_backend(self) -> str:
+        return ("cvxpy" if self.cost == "minmax" else "assembled") if self.backend == "auto" else self.backend
 
 
-class FlexibleTube(HomotheticTube):
+class FlexibleTube(AssembledTube, HomotheticTube):
     name = "flexible_tube"
     Config = FlexibleTubeCfg
 
@@ -45,7 +62,49 @@ class FlexibleTube(HomotheticTube):
         self.Hc = constraint_multipliers(design.H_x, problem.constraints.F + problem.constraints.G @ K)
         super().__init__(problem, cfg, design, ctx)
 
-    def _build_ht(self) -> None:
+    # ------------------------------------------------------------------ assembled backend (AssembledTube)
+    def _layout_tube(self) -> None:
+        """Variables (x_hat, v, alpha_0..alpha_N, each n_H); rows in the cvxpy formulation's order."""
+        N, nH = self.N, self.design.H_x.shape[0]
+        nz = self.problem.constraints.F.shape[0]
+        self.i_al = self.i_v + self.m_in * N
+        self.n_var = self.i_al + (N + 1) * nH
+        self.n_eq_rows = self.n * (N + 1)
+        self.n_in_rows = nH + N * (nz + self.nT * nH) + nH
+
+    def _assemble_tube(self, prm, verts, xk, Aeq, beq, r, Gm, h, x_l, x_u) -> None:
+        mod, cons, d = self.problem.model, self.problem.constraints, self.design
+        m, N = self.m_in, self.N
+        Vm = d.H_x
+        nH, nz = Vm.shape[0], cons.F.shape[0]
+        nb = np.zeros(self.n) if self.problem.noise is None else np.asarray(self.problem.noise, float)
+        v = lambda l: self._sl(self.i_v + l * m, m)  # noqa: E731
+        al = lambda l: self._sl(self.i_al + l * nH, nH)  # noqa: E731
+        Hs = [self.H0 + np.tensordot(t, self.Hr, axes=1) for t in verts]
+        VB, VE = [Vm @ mod.B_of(t) for t in verts], [Vm @ mod.E_of(t) for t in verts]
+        Gm[0:nH, al(0)] = -np.eye(nH)  # initial: V x_k + |V| n_bar <= alpha_0
+        h[0:nH] = -Vm @ xk - np.abs(Vm) @ nb
+        g = nH
+        for l in range(N):
+            Gm[g:g + nz, al(l)] = self.Hc
+            Gm[g:g + nz, v(l)] = cons.G
+            h[g:g + nz] = cons.f
+            g += nz
+            for i in range(self.nT):  # H(th^i) alpha_l + V B(th^i) v_l + V E(th^i) + w_tilde <= alpha_{l+1}
+                Gm[g:g + nH, al(l)] = Hs[i]
+                Gm[g:g + nH, v(l)] = VB[i]
+                Gm[g:g + nH, al(l + 1)] = -np.eye(nH)
+                h[g:g + nH] = -VE[i] - d.w_tilde
+                g += nH
+        Gm[g:g + nH, al(N)] = np.eye(nH)  # terminal: alpha_N <= a_f 1 + V x_ref
+        h[g:g + nH] = d.a_f + Vm @ self.problem.x_ref
+
+    def _set_tube_values(self, sol) -> None:
+        self.v_al.value = sol[self.i_al:].reshape(self.N + 1, self.design.H_x.shape[0])
+        self.v_z.value = self.v_xh.value  # the plan drawn in the recording: the x_hat trajectory
+
+    # ------------------------------------------------------------------ cvxpy backend
+    def _build_cvxpy(self) -> None:
         mod, cons, d = self.problem.model, self.problem.constraints, self.design
         n, m, p, N = self.n, self.m_in, self.p, self.N
         Vm = d.H_x
@@ -108,20 +167,22 @@ class FlexibleTube(HomotheticTube):
         alphas are propagated tight with the multipliers at the vertices of Theta_k."""
         mod, d, K = self.problem.model, self.design, self.K
         Vm = d.H_x
-        tb = 0.5 * (np.atleast_1d(lo) + np.atleast_1d(hi))
+        lo, hi = np.atleast_1d(np.asarray(lo, float)), np.atleast_1d(np.asarray(hi, float))
+        tb = 0.5 * (lo + hi)
+        thv = box_vertices(lo, hi)
+        Hs = np.stack([self.H0 + np.tensordot(th, self.Hr, axes=1) for th in thv])  # per vertex, once per step
+        VB, VE = np.stack([Vm @ mod.B_of(th) for th in thv]), np.stack([Vm @ mod.E_of(th) for th in thv])
+        At, Bt, Et = mod.A_of(tb), mod.B_of(tb), mod.E_of(tb)
         xb = np.asarray(x, float)
         a = Vm @ xb + (0 if self.problem.noise is None else np.abs(Vm) @ np.asarray(self.problem.noise, float))
         s = np.zeros(self.N + 1)
         s[0] = max(float(np.max(a - Vm @ xb)), 0.0)
-        centres = [xb.copy()]
+        centres = np.zeros((self.N + 1, self.n))
+        centres[0] = xb
         for l in range(self.N):
-            nxt = -np.inf * np.ones(Vm.shape[0])
-            for th in box_vertices(np.atleast_1d(lo), np.atleast_1d(hi)):
-                H = self.H0 + np.tensordot(th, self.Hr, axes=1)
-                nxt = np.maximum(nxt, H @ a + Vm @ (mod.B_of(th) @ V[l] + mod.E_of(th)) + d.w_tilde)
-            a = nxt
-            xb = mod.step(xb, K @ xb + V[l], tb)
+            a = np.max(Hs @ a + VB @ V[l] + VE + d.w_tilde, axis=0)
+            xb = At @ xb + Bt @ (K @ xb + V[l]) + Et
             s[l + 1] = max(float(np.max(a - Vm @ xb)), 0.0)
-            centres.append(xb.copy())
-        self._tube_centres = np.array(centres)
+            centres[l + 1] = xb
+        self._tube_centres = centres
         return s

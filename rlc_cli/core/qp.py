@@ -226,3 +226,11 @@ class AffineQP:
             z[self.order] = z.copy()
         return QPResult(z=z, status=name, solved=solved, solve_ms=ms,
                         iterations=int(res.info.iter), objective=float(res.info.primal_obj) if solved else np.nan)
+
+
+class ValueHolder:
+    """A solution slot read as `.value`, like a cvxpy Variable's or Problem's (None before a successful solve), for
+    controllers whose assembled backend stands in for a cvxpy formulation."""
+
+    def __init__(self, value=None):
+        self.value = value

@@ -1,0 +1,137 @@
+"""The assembled backend of the tube QPs that HT's class family writes in cvxpy (EHT, FT): the same QP, written
+once as `assemble(params) -> QPData` on the stacked variables and re-solved by a persistent PIQP solver through
+`core.qp.AffineQP` (the LC tube's path; docs/design-notes.md, "Benchmarks"). Only the data that depend on the
+step's parameters (theta_hat, the vertices of Theta_k, x_k, u_ss, EHT's beta) are updated per step; the cvxpy
+formulation stays as the oracle (`controller.backend=cvxpy`).
+
+Both methods share the theta_hat cost (thesis eqs. 2.22-2.23) on x_hat, the first block of the variables:
+
+    sum_{l<N} (x_hat_l - x_ref)' Q (.) + (K x_hat_l + v_l - u_ss)' R (.) + (x_hat_N - x_ref)' P (.)
+    x_hat_0 = x_k,  x_hat_{l+1} = A_cl(th_hat) x_hat_l + B(th_hat) v_l + E(th_hat)
+
+The method adds its own variables and rows (`_assemble_tube`). The QP's reported objective includes the constant of
+the squares, so it equals the cvxpy problem's value.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from ..core.polytope import box_vertices
+from ..core.qp import AffineQP, QPData, SparseBuilder, ValueHolder
+
+
+class AssembledTube:
+    """Mixin for a HomotheticTube subclass: `backend=assembled` replaces the cvxpy problem by an `AffineQP` with the
+    same rows and exposes the solution through `ht.value`, `v_xh.value`, `v_z.value`, `v_v.value`, `v_al.value` as
+    the cvxpy variables do (so HT's `step` and the tests read either backend alike)."""
+
+    backend = "cvxpy"
+
+    def _build_ht(self) -> None:
+        self.backend = getattr(self.cfg, "resolved_backend", self.cfg.backend)
+        if self.backend == "cvxpy":
+            return self._build_cvxpy()
+        n, m, p, N = self.n, self.m_in, self.p, self.N
+        self.nT = 2 ** p
+        # params = [th_hat (p), vertices of Theta_k (2^p x p, box_vertices order), x_k (n), u_ss (m), extra]
+        self.o_th, self.o_vert = 0, p
+        self.o_x = p + self.nT * p
+        self.o_uss = self.o_x + n
+        self.o_extra = self.o_uss + m
+        self.n_params = self.o_extra + self._n_extra()
+        self.i_xh, self.i_v = 0, n * (N + 1)
+        self._layout_tube()
+        # eps / 100: the solution then lies within the cvxpy oracle's own accuracy of the optimum (at the configured
+        # eps the two backends' plans differed by ~2e-9 relative, the golden runs' round-off tolerance is 1e-9)
+        self._aqp = AffineQP(self._assemble_all, self.n_params, eps=self.cfg.solver.eps * 1e-2,
+                             max_iter=self.cfg.solver.max_iter)
+        self.ht = ValueHolder()
+        self.v_xh, self.v_z, self.v_v, self.v_al = ValueHolder(), ValueHolder(), ValueHolder(), ValueHolder()
+        self.ht_size = self._aqp.size
+        self._vert_cache: tuple[np.ndarray, np.ndarray, np.ndarray] | None = None
+
+    # ------------------------------------------------------------------ assembly (once per parameter basis)
+    def _assemble_all(self, prm: np.ndarray) -> QPData:
+        n, m, p, N, K = self.n, self.m_in, self.p, self.N, self.K
+        mod, xr = self.problem.model, self.problem.x_ref
+        th = prm[self.o_th:self.o_th + p]
+        xk, uss = prm[self.o_x:self.o_x + n], prm[self.o_uss:self.o_uss + m]
+        verts = prm[self.o_vert:self.o_x].reshape(self.nT, p)
+        nv = self.n_var
+        Pm = SparseBuilder((nv, nv))
+        q = np.zeros(nv)
+        Q, R, Pf = self.Q, self.R, self.Pf
+        H11, H12 = Q + K.T @ R @ K, K.T @ R
+        for l in range(N):
+            a, b = self._sl(self.i_xh + l * n, n), self._sl(self.i_v + l * m, m)
+            Pm[a, a], Pm[a, b], Pm[b, a], Pm[b, b] = 2 * H11, 2 * H12, 2 * H12.T, 2 * R
+            q[a] += -2 * Q @ xr - 2 * K.T @ R @ uss
+            q[b] += -2 * R @ uss
+        a = self._sl(self.i_xh + N * n, n)
+        Pm[a, a] = 2 * Pf
+        q[a] += -2 * Pf @ xr
+        Aeq = SparseBuilder((self.n_eq_rows, nv))
+        beq = np.zeros(self.n_eq_rows)
+        Aeq[0:n, self._sl(self.i_xh, n)] = np.eye(n)
+        beq[0:n] = xk
+        r = n
+        Acl, Bt, Et = mod.A_of(th) + mod.B_of(th) @ K, mod.B_of(th), mod.E_of(th)
+        for l in range(N):
+            Aeq[r:r + n, self._sl(self.i_xh + (l + 1) * n, n)] = np.eye(n)
+            Aeq[r:r + n, self._sl(self.i_xh + l * n, n)] = -Acl
+            Aeq[r:r + n, self._sl(self.i_v + l * m, m)] = -Bt
+            beq[r:r + n] = Et
+            r += n
+        Gm = SparseBuilder((self.n_in_rows, nv))
+        h = np.zeros(self.n_in_rows)
+        x_l, x_u = np.full(nv, -np.inf), np.full(nv, np.inf)
+        self._assemble_tube(prm, verts, xk, Aeq, beq, r, Gm, h, x_l, x_u)
+        return QPData(P=Pm.tocsc(), q=q, A=Aeq.tocsc(), b=beq, G=Gm.tocsc(), h_u=h, x_l=x_l, x_u=x_u)
+
+    @staticmethod
+    def _sl(start: int, size: int) -> slice:
+        return slice(start, start + size)
+
+    # ------------------------------------------------------------------ online
+    def _vertices(self, lo, hi) -> np.ndarray:
+        c = self._vert_cache
+        if c is not None and np.array_equal(c[0], lo) and np.array_equal(c[1], hi):
+            return c[2]
+        V = box_vertices(lo, hi).reshape(self.nT, self.p)
+        self._vert_cache = (lo.copy(), hi.copy(), V)
+        return V
+
+    def _constant(self, uss) -> float:
+        """The squares' constant the QP drops (x_ref' Q x_ref + u_ss' R u_ss per stage, x_ref' P x_ref)."""
+        xr = self.problem.x_ref
+        return float(self.N * (xr @ self.Q @ xr + uss @ self.R @ uss) + xr @ self.Pf @ xr)
+
+    def solve_ht(self, x, theta_hat, lo, hi):
+        """One solve; returns (ok, status, ms) and sets the holders (status "optimal" when solved, as cvxpy's)."""
+        if self.backend == "cvxpy":
+            return super().solve_ht(x, theta_hat, lo, hi)
+        lo, hi = np.atleast_1d(np.asarray(lo, float)), np.atleast_1d(np.asarray(hi, float))
+        th = np.atleast_1d(np.asarray(theta_hat, float))
+        uss = np.atleast_1d(self.problem.model.steady_input(th, self.problem.x_ref)).astype(float)
+        prm = np.concatenate([th, self._vertices(lo, hi).ravel(), np.asarray(x, float), uss,
+                              self._extra_params(lo, hi)])
+        res = self._aqp.solve(prm)
+        if res.solved:
+            z = res.z
+            n, m, N = self.n, self.m_in, self.N
+            self.ht.value = res.objective + self._constant(uss)
+            self.v_xh.value = z[self.i_xh:self.i_xh + n * (N + 1)].reshape(N + 1, n)
+            self.v_v.value = z[self.i_v:self.i_v + N * m].reshape(N, m)
+            self._set_tube_values(z)
+        else:
+            for hold in (self.ht, self.v_xh, self.v_z, self.v_v, self.v_al):
+                hold.value = None
+        return res.solved, ("optimal" if res.solved else res.status), res.solve_ms
+
+    # ------------------------------------------------------------------ what a method provides
+    def _n_extra(self) -> int:
+        return 0
+
+    def _extra_params(self, lo, hi) -> np.ndarray:
+        return np.zeros(0)
