@@ -179,9 +179,12 @@ def test_temp_files_are_unique_per_writer(tmp_path, monkeypatch):
     ("", "empty or '.'"), (".", "empty or '.'"), ("${oc.env:RLC_TEST_UNSET_DIR,''}", "empty or '.'"),
     ("HOME", "the home directory"), ("CWD", "the current directory"), ("FILE", "an existing file"),
     ("LONG", "File name too long")])
-def test_unsafe_or_impossible_run_dir_is_refused_and_nothing_written(proj, value, reason):
+def test_unsafe_or_impossible_run_dir_is_refused_and_nothing_written(proj, monkeypatch, value, reason):
     (proj / "afile").write_text("x")
-    value = {"HOME": str(Path.home()), "CWD": str(proj), "FILE": "afile", "LONG": "runs/" + "a" * 300}.get(value, value)
+    (proj / "home").mkdir()
+    monkeypatch.setenv("HOME", str(proj / "home"))  # a broken check must not write a run into the real home
+    value = {"HOME": str(proj / "home"), "CWD": str(proj), "FILE": "afile", "LONG": "runs/" + "a" * 300}.get(value,
+                                                                                                           value)
     before = _tree(proj)
     r = invoke("run", *FAST, f"hydra.run.dir={value}")
     assert r.exit_code == 2, r.output
