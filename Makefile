@@ -27,12 +27,8 @@ test: install           ## the default (fast) suite, on every core (independent 
 test-slow: install      ## long reproduction runs
 	$(BIN)/python -m pytest -q -m slow -n auto --dist loadscope
 
-bench: install          ## per-step timings, ratios against a baseline measured in the same run
-	$(BIN)/python benchmarks/bench_step.py
-	$(BIN)/python benchmarks/bench_step.py --plant direct
-	$(BIN)/python benchmarks/bench_sweep.py
-	$(BIN)/python benchmarks/bench_learning.py
-	$(BIN)/python benchmarks/bench_methods.py
+bench: install          ## every figure in one table, ratios against a baseline measured in the same run
+	$(BIN)/python benchmarks/bench_all.py    # -> benchmarks/results/bench.{json,md}; parts: --only NAME...
 
 lint: install           ## style, and the architecture's import contracts (pyproject.toml)
 	$(BIN)/python -m ruff check rlc_cli tests benchmarks

@@ -1,0 +1,153 @@
+"""`make bench`: every benchmark of the project in one process, and one table of every figure with its baseline
+measured in the same run (the ratio is the figure; absolute times vary with the load of a shared machine).
+
+Parts (each also runs alone): the LC step against the PIQP nominal (altitude, direct: benchmarks/bench_step.py), the
+tube methods and the N / n_theta sweeps (bench_methods.py), the learning chapters (bench_learning.py), the sweep
+throughput (bench_sweep.py), the set-membership update (bench_sme.py) and the logging overhead
+(bench_logging.py). Writes benchmarks/results/bench.json and bench.md (docs/performance.md explains the figures).
+A part that fails is reported as a row with its error; the others still run."""
+from __future__ import annotations
+
+import argparse
+import json
+import platform
+import sys
+import time
+import traceback
+from datetime import datetime
+from pathlib import Path
+
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+
+import bench_logging  # noqa: E402
+import bench_sme  # noqa: E402
+
+from rlc_cli.tasks import bench as tb  # noqa: E402
+
+RESULTS = Path(__file__).resolve().parent / "results"
+
+
+def _row(part, figure, value, baseline, unit, goal=None, ratio=None, met=None) -> dict:
+    if ratio is None and baseline:
+        ratio = value / baseline
+    return {"part": part, "figure": figure, "value": value, "baseline": baseline, "unit": unit, "ratio": ratio,
+            "goal": goal, "met": met}
+
+
+def _step_rows(res: dict, plant: str) -> list[dict]:
+    w, c, t = res["wall_ms"], res["cpu_ms"], res["target"]
+    return [_row("LC step", f"{plant}: LC step (median wall) / PIQP nominal, N = {res['horizon']}",
+                 w["lc"]["median"], w["nominal"]["median"], "ms", f"ratio <= {t['ratio_median_le']}",
+                 met=t["met"]),
+            _row("LC step", f"{plant}: LC step (median CPU) / PIQP nominal", c["lc"]["median"],
+                 c["nominal"]["median"], "ms")]
+
+
+def _methods_rows(res: dict) -> list[dict]:
+    rows = []
+    for case in res["cases"]:
+        base = case["nominal_mpc"].get("median")
+        for name, v in case.items():
+            if name in ("case", "nominal_mpc"):
+                continue
+            if "median" in v:
+                rows.append(_row("methods", f"{case['case']}: {name}", v["median"], base, "ms"))
+            else:
+                rows.append(_row("methods", f"{case['case']}: {name} ({v.get('error', '')[:60]})", float("nan"),
+                                 base, "ms"))
+    return rows
+
+
+def _learning_rows(res: dict) -> list[dict]:
+    s, r = res["sqp_ilc"], res["raempc_qp"]
+    rows = [_row("learning", "SQP-ILC iteration / one simulated trial", s["iteration_ms"]["median"],
+                 s["trial_ms"]["median"], "ms"),
+            _row("learning", "RAEMPC lifted QP: cvxpy+PIQP / PIQP direct", r["cvxpy_piqp_ms"]["median"],
+                 r["piqp_direct_ms"]["median"], "ms")]
+    for N, v in res.get("raeilc_nlp", {}).items():
+        rows.append(_row("learning", f"RAEILC tube NLP N = {N}: hat basis / lookup solve", v["hat_ms"]["median"],
+                         v["lookup_ms"]["median"], "ms"))
+    return rows
+
+
+def _sweep_rows(res: dict) -> list[dict]:
+    return [_row("sweep", "24-run sweep: joblib x2 wall / (basic wall / 2) (parallel efficiency = 1 / ratio)",
+                 res["joblib_2"]["wall_s"], res["basic"]["wall_s"] / 2, "s", "efficiency >= 0.8",
+                 met=bool(res["parallel_efficiency"] >= 0.8)),
+            _row("sweep", "whole runs, logging on / off (wall)", res["logging"]["on_s"], res["logging"]["off_s"], "s",
+                 "ratio <= 1.10", met=bool(res["logging_overhead_ratio"] <= 1.10))]
+
+
+def _sme_rows(res: dict) -> list[dict]:
+    return [_row("set membership", f"update, n = {r['n']}, p = {r['p']} ({r['shape']}): dual simplex / HiGHS LP",
+                 r["auto_ms"], r["lp_ms"], "ms CPU", f"<= {res['goal_ms']} ms",
+                 met=bool(r["auto_ms"] <= res["goal_ms"]))
+            for r in res["rows"]]
+
+
+def _logging_rows(res: dict) -> list[dict]:
+    rows = []
+    for r in res["rows"]:
+        for mode in ("minimal", "default"):
+            s, x = r["step_ms"][mode], r["recorder_ms"][mode]
+            rows.append(_row("logging", f"{r['plant']}: step + recorders / step, logging={mode}", s + x, s, "ms CPU",
+                             "ratio <= 1.10" if mode == "default" else None,
+                             met=bool((s + x) / s <= 1.10) if mode == "default" else None))
+    return rows
+
+
+PARTS = {
+    "step_altitude": (lambda q: tb.run_bench(steps=300 if q else 600, quiet=True, out_dir=RESULTS / "runs"),
+                      lambda r: _step_rows(r, "altitude")),
+    "step_direct": (lambda q: tb.run_direct_bench(steps=100 if q else 300, quiet=True, out_dir=RESULTS / "runs"),
+                    lambda r: _step_rows(r, "direct")),
+    "sme": (lambda q: bench_sme.main(steps=100 if q else 200, quiet=True), _sme_rows),
+    "logging": (lambda q: bench_logging.main(steps=60 if q else 150, quiet=True), _logging_rows),
+    "methods": (lambda q: tb.run_methods_bench(steps=30 if q else 60, quiet=True, out_dir=RESULTS / "runs"),
+                _methods_rows),
+    "learning": (lambda q: tb.run_learning_bench(quiet=True, out_dir=RESULTS / "runs"), _learning_rows),
+    "sweep": (lambda q: tb.run_sweep_bench(steps=60 if q else 150, quiet=True, out_dir=RESULTS / "runs"),
+              _sweep_rows),
+}
+
+
+def markdown(rows: list[dict]) -> str:
+    def num(v):
+        return "" if v is None else f"{v:.3g}" if isinstance(v, float) else str(v)
+    out = ["| part | figure | value | baseline (same run) | unit | ratio | goal | met |",
+           "|---|---|---|---|---|---|---|---|"]
+    for r in rows:
+        met = "" if r["met"] is None else ("yes" if r["met"] else "no")
+        out.append(f"| {r['part']} | {r['figure']} | {num(r['value'])} | {num(r['baseline'])} | {r['unit']} | "
+                   f"{num(r['ratio'])} | {r['goal'] or ''} | {met} |")
+    return "\n".join(out) + "\n"
+
+
+def main(parts, quick: bool = False, out_dir: Path = RESULTS) -> dict:
+    rows, raw, t0 = [], {}, time.perf_counter()
+    for name in parts:
+        run, table = PARTS[name]
+        try:
+            raw[name] = run(quick)
+            rows += table(raw[name])
+        except Exception as e:  # noqa: BLE001 - one failing part is reported, the others still run
+            raw[name] = {"error": traceback.format_exc()[-2000:]}
+            rows.append(_row(name, f"FAILED: {type(e).__name__}: {str(e)[:100]}", float("nan"), None, ""))
+        print(f"[bench] {name} done ({time.perf_counter() - t0:.0f} s)", flush=True)
+    res = {"when": datetime.now().isoformat(timespec="seconds"), "host": platform.node(),
+           "python": platform.python_version(), "quick": quick, "rows": rows, "parts": raw}
+    out_dir.mkdir(parents=True, exist_ok=True)
+    (out_dir / "bench.json").write_text(json.dumps(res, indent=2, default=str))
+    md = markdown(rows)
+    (out_dir / "bench.md").write_text(f"Measured {res['when']} on {res['host']} (Python {res['python']}); "
+                                      f"ratios within the run.\n\n" + md)
+    print(md)
+    return res
+
+
+if __name__ == "__main__":
+    ap = argparse.ArgumentParser(description=__doc__)
+    ap.add_argument("--only", nargs="+", choices=list(PARTS), default=list(PARTS))
+    ap.add_argument("--quick", action="store_true", help="fewer steps everywhere (a smoke run, noisier figures)")
+    a = ap.parse_args()
+    main(a.only, a.quick)
