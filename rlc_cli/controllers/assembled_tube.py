@@ -46,6 +46,9 @@ class AssembledTube:
         # eps the two backends' plans differed by ~2e-9 relative, the golden runs' round-off tolerance is 1e-9)
         self._aqp = AffineQP(self._assemble_all, self.n_params, eps=self.cfg.solver.eps * 1e-2,
                              max_iter=self.cfg.solver.max_iter)
+        # Theta_k moves G every step: keep PIQP's equilibration of the first setup instead of redoing it per update
+        # (about 20 % of the solve here; the plans move by ~1e-11)
+        self._aqp.solver.settings.preconditioner_reuse_on_update = True
         self.ht = ValueHolder()
         self.v_xh, self.v_z, self.v_v, self.v_al = ValueHolder(), ValueHolder(), ValueHolder(), ValueHolder()
         self.ht_size = self._aqp.size
