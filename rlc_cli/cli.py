@@ -23,6 +23,28 @@ app = typer.Typer(no_args_is_help=True, add_completion=True,
                        "`rlc run --help` shows Hydra's help with the config groups; `rlc list` describes every "
                        "option.")
 
+
+
+def _plain_help() -> None:
+    """Typer (0.29) writes every flag's type as `<bool>` and a required argument as `{run_dir}` in --help; print a
+    flag without a type and an argument as RUN_DIR (required) or [RUN_DIR], click's convention."""
+    from typer import core
+    if not hasattr(core.TyperOption, "display_type_rich") or not hasattr(core.TyperArgument, "_usage_display_name"):
+        return
+    typed = core.TyperOption.display_type_rich
+
+    def display_type_rich(self, ctx):
+        return None if (self.is_flag or self.count) else typed(self, ctx)
+
+    def usage_name(self):
+        name = str(self.metavar or self.name).upper()
+        return (name if self.required else f"[{name}]") + ("..." if self.nargs != 1 else "")
+    core.TyperOption.display_type_rich = display_type_rich
+    core.TyperArgument._usage_display_name = usage_name
+
+
+_plain_help()
+
 # Hydra flags that do not run a job (nothing to validate); flags that take a value
 _NO_RUN_FLAGS = {"--help", "-h", "--hydra-help", "--cfg", "-c", "--info", "-i", "--version", "--shell-completion",
                  "-sc"}
@@ -390,6 +412,9 @@ def run(overrides: Annotated[Optional[list[str]], typer.Argument(
     elif multirun and runs:
         given = (_override_values(ovr, "hydra.sweep.dir") or [""])[0].strip("'\"")
         sweep_dir = Path(given) if given and "${" not in given else None
+    if "--hydra-help" in flags and not custom_cp and (conf_dir() / "hydra" / "hydra_help" / "rlc.yaml").is_file() \
+            and not any(o.startswith("hydra/hydra_help=") for o in ovr):
+        extra.append("hydra/hydra_help=rlc")  # Hydra composes this help without config.yaml: name rlc's template
     argv = flags + with_searchpath(ovr) + extra  # plugin config dirs (RLC_CONFIG_PATH, entry points) on the path
     from .runner import hydra_entry
     old, sys.argv = sys.argv, ["rlc run", *argv]
@@ -519,6 +544,9 @@ def show(run_dir: Annotated[Path, typer.Argument(help="a run directory (runs/<da
                      f"host {meta.get('host')}  overrides {' '.join(str(o) for o in ovr) or '(none)'}"))
     if meta.get("error"):
         con.print(f"[red]error: {markup(meta['error'])}[/red]")
+    for n in meta.get("notes") if isinstance(meta.get("notes"), list) else []:  # rlc note
+        if isinstance(n, dict):
+            con.print(f"note {markup(n.get('time'))}: {markup(n.get('text'))}")
     if run.summary is not None:
         try:
             print_summary(run_dir, run.summary)
@@ -581,7 +609,8 @@ def new(kind: Annotated[str, typer.Argument(help="controller or plant")],
 @app.command()
 def bench(steps: Annotated[int, typer.Option(min=1, help="measured steps (>= 500 for the report)")] = 600,
           horizon: Annotated[int, typer.Option(min=1, max=500, help="MPC horizon N (1..500)")] = 20,
-          seed: Annotated[int, typer.Option(min=0)] = 0,
+          seed: Annotated[int, typer.Option(min=0, help="seed of the random initial state of each episode (both "
+                                            "controllers see the same states)")] = 0,
           plant: Annotated[str, typer.Option(help="altitude (2 states) | direct (the 12-state quadrotor, wind)")]
           = "altitude") -> None:
     """Per-step timing of the LC RAMPC step vs a PIQP nominal MPC measured in the same run (writes runs/bench/)."""
@@ -629,17 +658,25 @@ def _warn_damage(runs, skip: str | None = None) -> None:
 def ls(root: Annotated[Path, typer.Argument(help="a runs directory, a sweep or a run")] = Path("runs"),
        status: Annotated[Optional[str], typer.Option(help="COMPLETED, FAILED, RUNNING, KILLED, INTERRUPTED, "
                                                      "DAMAGED")] = None,
-       where: Annotated[Optional[list[str]], typer.Option(help="key=value on meta, summary or the resolved "
-                                                          "config, e.g. controller=lambda_tube")] = None,
+       where: Annotated[Optional[list[str]], typer.Option(metavar="KEY=VALUE", help="a value of meta, summary or "
+                                                          "the resolved config (repeatable), e.g. "
+                                                          "controller=lambda_tube")] = None,
        tag: Annotated[Optional[str], typer.Option(help="only runs with this tag")] = None,
-       plain: Annotated[bool, typer.Option("--plain", help="tab-separated lines")] = False) -> None:
-    """Runs with their status, key overrides and headline metrics (from the files only). A run with a damaged file
-    has status DAMAGED and the damage in its error column."""
+       plain: Annotated[bool, typer.Option("--plain", help="tab-separated lines")] = False,
+       sort: Annotated[Optional[str], typer.Option(help="sort by a column: run, status, plant, controller, "
+                                                   "scenario, seed, start, duration, cost, viol, infeas, narrower, "
+                                                   "tags (default: start)")] = None,
+       desc: Annotated[bool, typer.Option("--desc", help="sort in descending order")] = False,
+       as_json: Annotated[bool, typer.Option("--json", help="one JSON list of the runs' fields")] = False,
+       wide: Annotated[bool, typer.Option("--wide", help="every column (overrides, metrics, notes, error), "
+                                          "not the compact set")] = False) -> None:
+    """Runs with their status, plant, controller, scenario, seed, start time, duration and cost (from the files
+    only; --wide adds overrides, metrics, notes and the error). A run with a damaged file has status DAMAGED and the
+    damage as its error. Folders whose name starts with a dot (e.g. .archive/) are skipped."""
     from rich.console import Console
     from rich.table import Table
 
     from .analysis.runs import find_runs, markup, matches
-    from .analysis.runs import plain as text
     if status is not None and status.upper() not in RUN_STATUSES:
         _fail(f"--status: expected one of {', '.join(RUN_STATUSES)} (got {status!r})")
     for cond in where or []:
@@ -655,28 +692,47 @@ def ls(root: Annotated[Path, typer.Argument(help="a runs directory, a sweep or a
         r.check()
     runs = [r for r in found if (status is None or r.status.upper() == status.upper())
             and (tag is None or tag in r.tags) and matches(r, list(where or []))]
-    cols = ["run", "status", "controller", "scenario", "seed", "overrides", "cost", "viol", "infeas", "narrower",
-            "tags", "error"]
-    rows = []
-    for r in runs:
-        s = r.summary or {}
-        try:
-            rel = str(r.path.relative_to(root))
-        except ValueError:
-            rel = str(r.path)
-        rows.append([rel if rel != "." else r.path.name, r.status, r.meta.get("controller"), r.meta.get("scenario"),
-                     r.meta.get("seed"), " ".join(r.overrides), s.get("total_cost"), s.get("violations"),
-                     s.get("infeasible"), s.get("width_ratio"), ",".join(r.tags), r.error_line()])
-    if plain:
-        for row in rows:
-            typer.echo("\t".join(text(_short(c), keep_newlines=False) for c in row))
+    from .analysis.listing import COLUMNS, COMPACT, FOLD, PLAIN, WIDE, cell, fit, record, sort_key
+    if sort is not None and sort not in COLUMNS:
+        _fail(f"--sort: expected one of {', '.join(COLUMNS)} (got {sort!r})")
+    recs = [record(r, root) for r in runs]
+    if sort is not None:
+        recs.sort(key=lambda rec: sort_key(rec, sort))
+        if desc:  # missing values stay last
+            recs = [r for r in recs if sort_key(r, sort)[0] < 2][::-1] + [r for r in recs if sort_key(r, sort)[0] == 2]
+    elif desc:
+        recs.reverse()
+    if as_json:
+        typer.echo(json.dumps(recs, indent=1, default=str))  # ensure_ascii: no control character reaches a terminal
         return
-    t = Table(title=markup(f"{len(rows)} runs under {root}"))
+    if plain:
+        for rec in recs:
+            typer.echo("\t".join(cell(rec, c) for c in PLAIN))
+        return
+    from rich import box
+    con = Console()
+    cols, const, dropped = fit(recs, WIDE if wide else COMPACT, con.width, wide)
+    if wide:  # every column at its full width (up to 300 characters a line), as `ps ww` does
+        con = Console(width=max(con.width, min(300, sum(2 + max([len(c), *(len(cell(r, c)) for r in recs)])
+                                                        for c in cols))))
+    title = f"{len(recs)} runs under {root}" + "".join(f", {k} {v}" for k, v in const.items())
+    t = Table(title=markup(title), box=box.SIMPLE_HEAD, pad_edge=False, collapse_padding=True,
+              caption=f"left out to fit: {', '.join(dropped)} (rlc ls --wide or --json)" if dropped else None)
     for c in cols:
-        t.add_column(c, overflow="fold")
-    for row in rows:
-        t.add_row(*(markup(_short(c)) for c in row))
-    Console().print(t)
+        full = max([len(c), *(len(cell(rec, c)) for rec in recs)])
+        if c in FOLD:  # an error is cut with an ellipsis (rlc show RUN has all of it)
+            t.add_column(c, overflow="ellipsis" if c == "error" else "fold", no_wrap=c == "error",
+                         min_width=min(full, 32 if c == "run" else 12))
+        else:  # never wrapped, never cut: a status is one word on one line
+            t.add_column(c, no_wrap=True, min_width=full, justify="right" if c in (
+                "seed", "duration", "cost", "viol", "infeas", "narrower") else "left")
+    for rec in recs:
+        t.add_row(*(markup(cell(rec, c)) for c in cols))
+    con.print(t)
+    if "error" not in cols:  # the compact table has no error column: the errors below it
+        for rec in recs:
+            if rec["error"]:
+                con.print(f"[red]{markup(rec['status'])}[/red] {markup(rec['run'])}: {markup(cell(rec, 'error'))}")
 
 
 @app.command()
@@ -728,6 +784,94 @@ def tag(run_dir: Annotated[Path, typer.Argument(help="run directory")],
     meta["tags"] = sorted(cur - set(tags)) if remove else sorted(cur | set(tags))
     _write_json(meta_p, meta)
     typer.echo(f"{run_dir}: tags {', '.join(meta['tags']) or '(none)'}")
+
+
+def _run_meta(run_dir: Path) -> dict:
+    """A run directory's meta.json for a command that changes or moves the run: exit 2 if `run_dir` is no run
+    directory, 1 if its meta.json is damaged."""
+    from .analysis.runs import Damaged, plain, read_json
+    if not (run_dir / "meta.json").is_file():
+        _fail(f"{plain(run_dir)} is not a run directory (no meta.json)")
+    try:
+        return read_json(run_dir, "meta.json")
+    except Damaged as d:
+        typer.echo(f"rlc: {d}", err=True)
+        raise typer.Exit(code=1) from None
+
+
+@app.command()
+def note(run_dir: Annotated[Path, typer.Argument(help="run directory")],
+         text: Annotated[str, typer.Argument(help="the note (one line)")]) -> None:
+    """Append a timestamped note to a run (meta.json `notes`, written atomically; shown by rlc show and by
+    rlc ls --wide)."""
+    import unicodedata
+    from datetime import datetime, timezone
+
+    from .analysis.runs import plain
+    from .runner import _write_json
+    if not text.strip():
+        _fail("note: the text must not be empty or blank")
+    bad = next((c for c in text if unicodedata.category(c) in ("Cc", "Cf", "Zl", "Zp")), None)
+    if bad is not None:
+        _fail(f"note: the text must be one line without control characters (found {bad!r})")
+    meta = _run_meta(run_dir)
+    notes = meta["notes"] if isinstance(meta.get("notes"), list) else []
+    notes.append({"time": datetime.now(timezone.utc).isoformat(timespec="seconds"), "text": text})
+    meta["notes"] = notes
+    _write_json(run_dir / "meta.json", meta)
+    typer.echo(f"{plain(run_dir)}: {len(notes)} note(s)")
+
+
+@app.command()
+def archive(runs: Annotated[list[Path], typer.Argument(help="run directories")],
+            root: Annotated[Path, typer.Option(help="the runs directory the runs lie in; they move to "
+                                               "ROOT/.archive/ (same relative path), which rlc ls skips")]
+            = Path("runs")) -> None:
+    """Move runs out of the way, into ROOT/.archive/ (rlc ls skips folders whose name starts with a dot; rlc ls
+    ROOT/.archive lists them)."""
+    from .analysis.runs import plain
+    base = root.resolve()
+    moves = []
+    for r in runs:
+        _run_meta(r)
+        src = r.resolve()
+        try:
+            rel = src.relative_to(base)
+        except ValueError:
+            _fail(f"{plain(r)} is not under --root {plain(root)} (name the runs directory it lies in)")
+        if rel.parts[:1] == (".archive",):
+            _fail(f"{plain(r)} is archived already")
+        dest = base / ".archive" / rel
+        if dest.exists():
+            _fail(f"{plain(dest)} exists already")
+        moves.append((src, dest))
+    import shutil
+    for src, dest in moves:
+        dest.parent.mkdir(parents=True, exist_ok=True)
+        shutil.move(str(src), str(dest))
+        typer.echo(f"archived {plain(src)} -> {plain(dest)}")
+
+
+@app.command()
+def rm(runs: Annotated[list[Path], typer.Argument(help="run directories")],
+       yes: Annotated[bool, typer.Option("--yes", help="really delete (without it rm only lists what it would "
+                                         "delete and exits 2)")] = False) -> None:
+    """Delete run directories (each must hold a meta.json: a directory that is not a run is refused)."""
+    import shutil
+
+    from .analysis.runs import plain
+    for r in runs:
+        if r.is_symlink() or not r.is_dir():
+            _fail(f"{plain(r)} is not a run directory")
+        _run_meta(r)
+        if any(p != r / "meta.json" for p in r.glob("*/**/meta.json")):
+            _fail(f"{plain(r)} holds other runs below it; remove those one by one")
+    if not yes:
+        _fail("rm deletes " + ", ".join(plain(r) for r in runs) + " for good; pass --yes to do it (or rlc "
+              "archive to move them away)")
+    for r in runs:
+        shutil.rmtree(r)
+        typer.echo(f"deleted {plain(r)}")
 
 
 @app.command()
@@ -930,28 +1074,57 @@ def _untrusted_config(stored: dict, overrides: list[str]) -> list[str]:
 
 @app.command()
 def compare(root: Annotated[Path, typer.Argument(help="a sweep (runs/multirun/<date>/<time>) or any runs directory")],
-            fmt: Annotated[str, typer.Option("--format", help="terminal | markdown | latex | csv")] = "terminal",
+            fmt: Annotated[Optional[str], typer.Option(
+                "--format", help="terminal | markdown | latex | csv (default: terminal; with -o FILE.tex, .md or "
+                ".csv the file gets that format)", show_default=False)] = None,
             out: Annotated[Optional[Path], typer.Option("-o", "--out", help="also write the table to this file")]
-            = None) -> None:
-    """The comparison table of a sweep, per plant, scenario and controller, computed from the parquet files (cost,
-    cost ratio to the perfect-knowledge nominal MPC, violations, infeasible solves, solve ms, QP size, final set
-    width, mean tube size; definitions in docs/metrics.md)."""
-    from .analysis.compare import compare as build, render
-    if fmt not in ("terminal", "markdown", "latex", "csv"):
+            = None,
+            where: Annotated[Optional[list[str]], typer.Option(
+                metavar="KEY=VALUE", help="only runs that match (repeatable), as in rlc ls --where")] = None,
+            group_by: Annotated[str, typer.Option(
+                help="comma-separated keys, one row per value (within each plant and scenario), e.g. "
+                "controller,controller.horizon")] = "controller",
+            sort: Annotated[Optional[str], typer.Option(
+                help="sort the rows by this column (a csv column name, e.g. cost, cost_ratio, solve_ms_median)")]
+            = None,
+            desc: Annotated[bool, typer.Option("--desc", help="sort in descending order")] = False,
+            allow_duplicates: Annotated[bool, typer.Option(
+                "--allow-duplicates", help="pool runs of one group that share a seed (several sweeps in one "
+                "folder) and count them in a dup column, instead of refusing")] = False,
+            caption: Annotated[Optional[str], typer.Option(help="LaTeX caption (default: what the columns are)")]
+            = None,
+            label: Annotated[str, typer.Option(help="LaTeX label")] = "tab:compare") -> None:
+    """The comparison table of a sweep, computed from the parquet files: per plant, scenario and --group-by keys
+    the cost, cost ratio to the perfect-knowledge nominal MPC, violations, infeasible solves, solve ms, QP size,
+    final set width and mean tube size (definitions in docs/metrics.md). Two runs of one group with the same seed
+    are refused (exit 2) unless --allow-duplicates. A "-" cell is explained in a footnote."""
+    from .analysis.compare import Duplicates, compare as build, render
+    formats = ("terminal", "markdown", "latex", "csv")
+    if fmt is not None and fmt not in formats:
         _fail(f"--format: expected terminal, markdown, latex or csv (got {fmt!r})")
+    for cond in where or []:
+        if "=" not in cond or not cond.partition("=")[0].strip():
+            _fail(f"--where: expected key=value, e.g. controller=lambda_tube (got {cond!r})")
+    keys = tuple(k.strip() for k in group_by.split(",") if k.strip())
+    if not keys:
+        _fail(f"--group-by: expected comma-separated keys, e.g. scenario,controller (got {group_by!r})")
     if not root.exists():
         _fail(f"{root}: no such directory")
     if out is not None:
         _check_output_file("--out", out)
+    file_fmt = fmt or {".tex": "latex", ".md": "markdown", ".csv": "csv"}.get(out.suffix.lower() if out else "",
+                                                                             "terminal")
+    fmt = fmt or "terminal"
     from .analysis.runs import plain
     damaged: list = []
     try:
-        table, notes = build(root, damaged)
-    except FileNotFoundError as e:
+        table, notes = build(root, damaged, where=list(where or []), group_by=keys,
+                             allow_duplicates=allow_duplicates, sort=sort, descending=desc)
+    except (FileNotFoundError, Duplicates, ValueError) as e:
         for d in damaged:
             typer.echo(f"rlc: warning: {d}", err=True)
         _fail(plain(e))
-    text = render(table, fmt)
+    text = render(table, fmt, caption=caption, label=label)
     typer.echo(text)
     for d in damaged:
         typer.echo(f"rlc: warning: {d}", err=True)
@@ -959,10 +1132,11 @@ def compare(root: Annotated[Path, typer.Argument(help="a sweep (runs/multirun/<d
         typer.echo(f"note: {plain(n)}", err=True)
     if out is not None:
         try:
-            out.write_text(text)
+            out.write_text(text if file_fmt == fmt else render(table, file_fmt, caption=caption, label=label))
         except OSError as e:
             typer.echo(f"rlc: cannot write {out}: {e.strerror or e}", err=True)
             raise typer.Exit(code=1) from None
+        typer.echo(f"wrote {plain(out)} ({file_fmt})", err=True)
 
 
 @app.command()
@@ -970,8 +1144,14 @@ def reproduce(name: Annotated[str, typer.Argument(help="a registered reproductio
               seeds: Annotated[Optional[int], typer.Option(help="seeds per configuration (default: the paper's)")]
               = None,
               jobs: Annotated[int, typer.Option("-j", "--jobs", help="parallel worker processes")] = 1,
-              out: Annotated[Path, typer.Option(help="where the run directories go")] = Path("runs/reproduce"),
-              fmt: Annotated[str, typer.Option("--format", help="terminal | markdown | csv")] = "terminal",
+              out: Annotated[Path, typer.Option(
+                  "--runs-dir", "--out", help="the FOLDER the run directories go into (a new <name>/<time>/ "
+                  "below it; --out is the older name of this option, unlike plot/compare -o, which name a file)")]
+              = Path("runs/reproduce"),
+              fmt: Annotated[str, typer.Option("--format", help="terminal | markdown | csv | latex")] = "terminal",
+              caption: Annotated[Optional[str], typer.Option(help="LaTeX caption (default: the reproduction)")]
+              = None,
+              label: Annotated[Optional[str], typer.Option(help="LaTeX label (default: tab:NAME)")] = None,
               list_: Annotated[bool, typer.Option("--list", help="list the reproductions")] = False) -> None:
     """Run a named reproduction and print paper vs measured with tolerances; exit 0 only if every required row
     passes (rows marked "reported" are shown, not judged)."""
@@ -983,13 +1163,14 @@ def reproduce(name: Annotated[str, typer.Argument(help="a registered reproductio
         raise typer.Exit(0 if list_ else 2)
     if name not in REGISTRY:
         _fail(f"unknown reproduction {name!r}; known: {', '.join(sorted(REGISTRY))}")
-    if fmt not in ("terminal", "markdown", "csv"):
-        _fail(f"--format: expected terminal, markdown or csv (got {fmt!r})")
+    if fmt not in ("terminal", "markdown", "csv", "latex"):
+        _fail(f"--format: expected terminal, markdown, csv or latex (got {fmt!r})")
     if seeds is not None and seeds < 1:
         _fail("--seeds: must be >= 1")
     rows, root = run_reproduction(name, out, seeds, max(1, jobs))
     ok = all_required_pass(rows)
-    typer.echo(render(rows, fmt, title=f"rlc reproduce {name}"))
+    typer.echo(render(rows, fmt, title=f"rlc reproduce {name}", caption=caption, label=label,
+                      notes=REGISTRY[name].notes if fmt == "latex" else ()))
     if fmt == "terminal":
         for note in REGISTRY[name].notes:
             typer.echo(f"note: {note}")

@@ -14,7 +14,13 @@ One row per (plant, scenario, controller) group, aggregated over the group's run
     tube size     mean over runs of the mean over steps of tube_s_mean (the planned tube along the horizon; the
                   measure of conservatism); "-" for methods without a tube
 
-Formats: terminal (rich), markdown, latex, csv.
+Rows: one per plant and scenario (costs of different plants or scenarios are never pooled) and per value of the
+`group_by` keys (default: the controller; any key `rlc ls --where` accepts, e.g. controller.horizon). `where` selects
+the runs first (the semantics of `rlc ls --where`: analysis.runs.matches). Two runs of one group with the same seed
+(a date folder that holds several sweeps) are refused (`Duplicates`) unless `allow_duplicates`: then the `dup`
+column counts the extra runs and a footnote names them.
+
+Formats: terminal (rich), markdown, latex (analysis.latex: booktabs, caption, label), csv.
 """
 
 from __future__ import annotations
@@ -24,10 +30,11 @@ from pathlib import Path
 import numpy as np
 import pandas as pd
 
-from .runs import Damaged, Run, find_runs, flatten, markup, plain
+from . import latex
+from .runs import Damaged, Run, find_runs, flatten, lookup, markup, matches, plain
 
-COLUMNS = ("plant", "scenario", "controller", "runs", "cost", "cost_std", "cost_ratio", "violations", "infeasible",
-           "solve_ms_median", "solve_ms_p95", "qp_size", "set_width", "tube_size")
+COLUMNS = ("plant", "scenario", "controller", "runs", "dup", "cost", "cost_std", "cost_ratio", "violations",
+           "infeasible", "solve_ms_median", "solve_ms_p95", "qp_size", "set_width", "tube_size")
 
 
 def _steps(run: Run) -> pd.DataFrame:
@@ -57,11 +64,55 @@ def run_metrics(run: Run) -> dict:
             "qp_size": f"{qp[0]} x {qp[1]}" if qp else "-"}
 
 
-def compare(root: Path, damaged: list | None = None) -> tuple[pd.DataFrame, list[str]]:
+class Duplicates(ValueError):
+    """Runs of one group with the same seed: pooling them would count a seed twice."""
+
+
+def _key(m: dict, group_by: tuple[str, ...]) -> tuple:
+    return (m["plant"], m["scenario"], *(m["group"][k] for k in group_by))
+
+
+def group_columns(group_by: tuple[str, ...]) -> list[str]:
+    return ["plant", "scenario", *(k for k in group_by if k not in ("plant", "scenario"))]
+
+
+def _differing(paths: list[str]) -> list[str]:
+    """The resolved-config keys whose values differ between the runs at `paths` (what tells the sweeps apart)."""
+    from .runs import load_run
+    flats = [flatten(load_run(Path(p)).config()) for p in paths]
+    keys = sorted(set().union(*flats))
+    return [k for k in keys if k != "out_dir" and not k.startswith("hydra.")
+            and len({repr(f.get(k)) for f in flats}) > 1]
+
+
+def duplicates(per: list[dict], group_by: tuple[str, ...]) -> dict[tuple, list[str]]:
+    """{(plant, scenario, *group, seed): [run paths]} for every (group, seed) held by more than one run."""
+    seen: dict[tuple, list[str]] = {}
+    for m in per:
+        seen.setdefault((*_key(m, group_by), m["seed"]), []).append(m["path"])
+    return {k: v for k, v in seen.items() if len(v) > 1}
+
+
+def describe_duplicates(dups: dict[tuple, list[str]], group_by: tuple[str, ...]) -> list[str]:
+    cols = ["plant", "scenario", *group_by, "seed"]
+    out = []
+    for k, paths in sorted(dups.items(), key=lambda kv: tuple(str(x) for x in kv[0])):
+        what = " ".join(f"{c}={v}" for c, v in zip(cols, k))
+        diff = _differing(paths)
+        why = f"differ in {', '.join(diff[:6])}" if diff else "identical configs (copies or reruns)"
+        out.append(f"{what}: {len(paths)} runs ({why}): " + ", ".join(plain(p) for p in paths))
+    return out
+
+
+def compare(root: Path, damaged: list | None = None, where: list[str] | None = None,
+            group_by: tuple[str, ...] = ("controller",), allow_duplicates: bool = False,
+            sort: str | None = None, descending: bool = False) -> tuple[pd.DataFrame, list[str]]:
     """The comparison table (one row per group) and notes (skipped runs). Runs with a damaged file are skipped and
-    their `runs.Damaged` appended to `damaged` (the CLI prints them as warnings)."""
+    their `runs.Damaged` appended to `damaged` (the CLI prints them as warnings). `Duplicates` if a (group, seed)
+    has several runs and not `allow_duplicates`; ValueError for an unknown `sort` column."""
     notes, per = [], []
     damaged = [] if damaged is None else damaged
+    group_by = tuple(k for k in group_by if k not in ("plant", "scenario"))
     for r in find_runs(Path(root)):
         r.check()
         if r.status == "COMPLETED" and not r.damage and not any((r.path / "steps").glob("iter-*.parquet")):
@@ -71,80 +122,148 @@ def compare(root: Path, damaged: list | None = None) -> tuple[pd.DataFrame, list
             damaged.extend(r.damage)
             notes.append(f"skipped {r.path} ({r.status})")
             continue
+        if where and not matches(r, list(where)):
+            continue
         try:
-            per.append(run_metrics(r))
+            m = run_metrics(r)
         except Damaged as d:
             damaged.append(d)
             notes.append(f"skipped {r.path} (DAMAGED)")
+            continue
         except (KeyError, IndexError, TypeError, ValueError) as e:  # a readable table without the step columns
             damaged.append(Damaged(r.path, "steps/", f"{type(e).__name__}: {e}"))
             notes.append(f"skipped {r.path} (DAMAGED)")
+            continue
+        m["group"] = {k: m["controller"] if k == "controller" else _show(lookup(r, k)) for k in group_by}
+        per.append(m)
     if not per:
-        raise FileNotFoundError(f"no completed runs under {root}")
+        raise FileNotFoundError(f"no completed runs under {root}" + (f" with {' '.join(where)}" if where else ""))
+    dups = duplicates(per, group_by) if "seed" not in group_by else {}  # grouped by seed: one seed per group
+    if dups and not allow_duplicates:
+        raise Duplicates("runs of the same group and seed would be pooled (several sweeps in one folder?):\n  "
+                         + "\n  ".join(describe_duplicates(dups, group_by))
+                         + "\nselect one sweep with --where, split the groups with --group-by, or pass "
+                           "--allow-duplicates to pool them (marked in the dup column)")
     rows = []
-    keys = sorted({(m["plant"], m["scenario"], m["controller"]) for m in per})
-    for plant, scen, ctl in keys:
-        g = [m for m in per if (m["plant"], m["scenario"], m["controller"]) == (plant, scen, ctl)]
-        base = [m for m in per if (m["plant"], m["scenario"], m["controller"]) == (plant, scen, "nominal_mpc (oracle)")]
+    for key in sorted({_key(m, group_by) for m in per}, key=lambda k: tuple(str(x) for x in k)):
+        g = [m for m in per if _key(m, group_by) == key]
+        plant, scen = key[:2]
+        base = [m for m in per if (m["plant"], m["scenario"], m["controller"]) == (plant, scen, ORACLE)]
         seeds = {m["seed"] for m in g}
         base = [m for m in base if m["seed"] in seeds]
         ratio = (np.mean([m["cost"] for m in g]) / np.mean([m["cost"] for m in base])
                  if base and {m["seed"] for m in base} == seeds else float("nan"))
         ms = np.concatenate([m["solve_ms"] for m in g]) if g else np.zeros(0)
-        rows.append({"plant": plant, "scenario": scen, "controller": ctl, "runs": len(g),
-                     "cost": float(np.mean([m["cost"] for m in g])),
-                     "cost_std": float(np.std([m["cost"] for m in g])), "cost_ratio": float(ratio),
-                     "violations": int(sum(m["violations"] for m in g)),
-                     "infeasible": int(sum(m["infeasible"] for m in g)),
-                     "solve_ms_median": float(np.median(ms)) if ms.size else float("nan"),
-                     "solve_ms_p95": float(np.percentile(ms, 95)) if ms.size else float("nan"),
-                     "qp_size": g[0]["qp_size"], "set_width": float(np.mean([m["set_width"] for m in g])),
-                     "tube_size": float(np.mean([m["tube_size"] for m in g]))})
-    return pd.DataFrame(rows, columns=list(COLUMNS)), notes
+        row = dict(zip(group_columns(group_by), key))
+        row.update({"runs": len(g), "dup": len(g) - len(seeds),
+                    "cost": float(np.mean([m["cost"] for m in g])),
+                    "cost_std": float(np.std([m["cost"] for m in g])), "cost_ratio": float(ratio),
+                    "violations": int(sum(m["violations"] for m in g)),
+                    "infeasible": int(sum(m["infeasible"] for m in g)),
+                    "solve_ms_median": float(np.median(ms)) if ms.size else float("nan"),
+                    "solve_ms_p95": float(np.percentile(ms, 95)) if ms.size else float("nan"),
+                    "qp_size": g[0]["qp_size"], "set_width": float(np.mean([m["set_width"] for m in g])),
+                    "tube_size": float(np.mean([m["tube_size"] for m in g]))})
+        rows.append(row)
+    cols = [*group_columns(group_by), *(c for c in COLUMNS[3:] if c != "dup" or dups)]
+    table = pd.DataFrame(rows, columns=cols)
+    if sort is not None:
+        if sort not in table.columns:
+            raise ValueError(f"--sort: expected one of {', '.join(table.columns)} (got {sort!r})")
+        table = table.sort_values(sort, ascending=not descending, na_position="last", kind="stable")
+        table = table.reset_index(drop=True)
+    if dups:
+        notes.extend(f"duplicate {d}" for d in describe_duplicates(dups, group_by))
+    return table, notes
 
 
-HEAD = {"plant": "plant", "scenario": "scenario", "controller": "controller", "runs": "runs", "cost": "cost",
-        "cost_ratio": "cost / oracle", "violations": "violations", "infeasible": "infeasible",
+ORACLE = "nominal_mpc (oracle)"
+
+
+def _show(v) -> str:
+    return "-" if v is None else str(v)
+
+
+HEAD = {"plant": "plant", "scenario": "scenario", "controller": "controller", "runs": "runs", "dup": "dup",
+        "cost": "cost", "cost_ratio": "cost / oracle", "violations": "violations", "infeasible": "infeasible",
         "solve_ms_median": "solve ms (median)", "solve_ms_p95": "solve ms (p95)", "qp_size": "QP size",
         "set_width": "set width", "tube_size": "tube size"}
+# why a cell reads "-" (the footnote under the table names the first row of each)
+UNDEFINED = {"cost_ratio": "no oracle run (controller=nominal_mpc controller.oracle=true) of the same plant, scenario "
+                           "and seeds",
+             "tube_size": "the method plans no tube", "set_width": "the method learns no parameter set",
+             "solve_ms_median": "no step solved an optimisation problem",
+             "solve_ms_p95": "no step solved an optimisation problem", "qp_size": "the method reports no QP size",
+             "cost": "no finite cost"}
 
 
-def _cells(row) -> list[str]:
-    def f(v, d=4):
-        if isinstance(v, float):
-            return f"{v:.{d}g}" if np.isfinite(v) else "-"
-        return str(v)
-    return [plain(c, keep_newlines=False) for c in _raw_cells(row, f)]
+def _fmt(v, d=4) -> str:
+    if isinstance(v, float):
+        return f"{v:.{d}g}" if np.isfinite(v) else "-"
+    return str(v)
 
 
-def _raw_cells(row, f) -> list:
-    return [row["plant"], row["scenario"], row["controller"], str(row["runs"]),
-            f"{f(row['cost'])} ± {f(row['cost_std'], 2)}", f(row["cost_ratio"]), str(row["violations"]),
-            str(row["infeasible"]), f(row["solve_ms_median"], 3), f(row["solve_ms_p95"], 3), row["qp_size"],
-            f(row["set_width"]), f(row["tube_size"])]
+def _display_columns(table: pd.DataFrame) -> list[str]:
+    return [c for c in table.columns if c != "cost_std"]
 
 
-def render(table: pd.DataFrame, fmt: str = "terminal") -> str:
-    heads = list(HEAD.values())
+def _cell(row, c: str) -> str:
+    if c == "cost":
+        txt = f"{_fmt(row['cost'])} ± {_fmt(row['cost_std'], 2)}" if np.isfinite(row["cost"]) else "-"
+    else:
+        d = 3 if c.startswith("solve_ms") else 4
+        txt = _fmt(row[c], d) if c in HEAD else _fmt(row[c])
+    return plain(txt, keep_newlines=False)
+
+
+def _name(row, table: pd.DataFrame) -> str:
+    groups = [c for c in table.columns if c not in COLUMNS]
+    return " ".join(str(row[c]) for c in ("controller", *groups) if c in table.columns) or str(row["scenario"])
+
+
+def footnotes(table: pd.DataFrame) -> list[str]:
+    """One line per column with a "-" cell: why it is undefined, with the first such row as the example; and the
+    meaning of the dup column."""
+    parts = []
+    for c in _display_columns(table):
+        for _, row in table.iterrows():
+            if _cell(row, c) == "-":
+                parts.append(f"{HEAD.get(c, c)} of {_name(row, table)}: {UNDEFINED.get(c, 'no value')}")
+                break
+    out = ["-: not defined for this method or these runs, e.g. " + "; ".join(parts)] if parts else []
+    if "dup" in table.columns and (table["dup"] > 0).any():
+        out.append("dup: runs of the group that repeat a seed of another run of the group (pooled by "
+                   "--allow-duplicates; listed in the notes)")
+    return out
+
+
+def render(table: pd.DataFrame, fmt: str = "terminal", caption: str | None = None, label: str = "tab:compare",
+           footnote: bool = True) -> str:
+    """The table in `fmt`; terminal, markdown and latex carry the footnotes (`footnotes`), csv only the values."""
     if fmt == "csv":
         return table.to_csv(index=False)
-    lines = [_cells(r) for _, r in table.iterrows()]
+    cols = _display_columns(table)
+    heads = [HEAD.get(c, c) for c in cols]
+    lines = [[_cell(r, c) for c in cols] for _, r in table.iterrows()]
+    notes = footnotes(table) if footnote else []
     if fmt == "markdown":
         out = ["| " + " | ".join(heads) + " |", "|" + "---|" * len(heads)]
         out += ["| " + " | ".join(c.replace("|", "\\|") for c in cells) + " |" for cells in lines]
-        return "\n".join(out)
+        return "\n".join(out + ([""] + notes if notes else []))
     if fmt == "latex":
-        esc = lambda c: c.replace("_", r"\_").replace("±", r"$\pm$").replace("%", r"\%")  # noqa: E731
-        out = [r"\begin{tabular}{lll" + "r" * (len(heads) - 3) + "}", r"\hline",
-               " & ".join(esc(h) for h in heads) + r" \\", r"\hline"]
-        out += [" & ".join(esc(c) for c in cells) + r" \\" for cells in lines]
-        out += [r"\hline", r"\end{tabular}"]
-        return "\n".join(out)
+        n = int(table["runs"].sum()) if len(table) else 0
+        cap = caption if caption is not None else (
+            f"Comparison of {n} runs: mean cost ± std over seeds, cost relative to the perfect-knowledge nominal "
+            "MPC, constraint violations and infeasible solves (steps, summed), solve time, QP size, final "
+            "parameter-set width and mean tube size (docs/metrics.md).")
+        align = "".join("r" if c not in ("plant", "scenario", "controller", "qp_size") and c in HEAD else "l"
+                        for c in cols)
+        return latex.table(heads, lines, align, cap, label, notes)
     from io import StringIO
 
     from rich.console import Console
     from rich.table import Table
-    t = Table(title="rlc compare")
+    t = Table(title="rlc compare", caption="\n".join(markup(n) for n in notes) or None, caption_justify="left")
     for h in heads:
         t.add_column(h)
     for cells in lines:

@@ -291,11 +291,23 @@ def lookup(run: Run, key: str):
     return flatten(run.config()).get(key)
 
 
+def _same(got, val: str) -> bool:
+    """`val` as written equals the stored value, as text or as the YAML scalar it spells (false, 1.0, null)."""
+    if str(got) == val:
+        return True
+    try:
+        typed = yaml.load(val, Loader=_SAFE)
+    except yaml.YAMLError:
+        return False
+    return type(typed) is type(got) and typed == got
+
+
 def matches(run: Run, where: list[str]) -> bool:
+    """Every `key=value` of `where` holds for the run (lookup; or the run was started with that override)."""
     for cond in where:
         key, _, val = cond.partition("=")
         got = lookup(run, key)
-        if got is None or str(got) != val:
+        if got is None or not _same(got, val):
             sel = [o for o in run.overrides if o == cond]
             if not sel:
                 return False

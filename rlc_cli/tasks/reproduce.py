@@ -127,7 +127,8 @@ def all_required_pass(rows: list[Row]) -> bool:
 _CH3_NOTE = ("fuel weight 0.1 (as printed): no controller can reach the reported ratio. REMPC sits on its tightened "
              "bound, so its cost fixes x_ref ~ 6.15; the best 5-periodic orbit of the TRUE plant (no noise, no tube) "
              "then costs ~45.9 per iteration, and an oracle MPC with the true theta averages ~48.4 (ratio ~0.675), "
-             "above the 0.66 tolerance (spec/learning_ch3_calibration.md s. 4). Weight 0.05 reproduces all four.")
+             "above the 0.66 tolerance (docs/design-notes.md, \"Dissertation ch. 3\"). Weight 0.05 reproduces all "
+             "four.")
 
 
 def _ch3_metrics(run_dir: Path) -> dict:
@@ -216,7 +217,8 @@ def _ch2_iterate(run_dir: Path, j: int) -> dict:
 @register("sqp_ilc", "Dissertation ch. 2: SQP-ILC on the mass-spring-damper, 100 iterations (sec. 2.5, Fig. 2.4-2.6)",
           default_seeds=1, notes=("T* is computed here (bang-bang switching-time optimisation on the true plant, "
                                   "checked by an exact LP on a fine grid), not assumed. The early infeasible dip "
-                                  "(0.15 s at j = 20) is qualitative (spec s. 6): reported, not judged.",))
+                                  "(0.15 s at j = 20) is qualitative (docs/design-notes.md, \"Dissertation ch. "
+                                  "2\"): reported, not judged.",))
 def reproduce_sqp_ilc(root: Path, seeds: int, jobs: int) -> list[Row]:
     from ..plants.mass_spring import fine_grid_min_duration, time_optimal_reference
     ref = time_optimal_reference()
@@ -247,12 +249,12 @@ def reproduce_sqp_ilc(root: Path, seeds: int, jobs: int) -> list[Row]:
                 ">= 70 %", bool(x["bang_share"] >= 0.7)),
             Row("early infeasible dip: min T_j (j <= 30) with theta_j >= xi [s]", "0.15 at j = 20", dip,
                 "qualitative: < T*", bool(dip < ref.T) if np.isfinite(dip) else False, False,
-                "the spec's pilot did not reproduce the dip either"),
+                "no pilot variant reproduced the dip either (docs/design-notes.md, ch. 2)"),
             Row("restorations", ">= 1 (after the dip)", float(n_rest), "qualitative: >= 1", n_rest >= 1, False,
                 "here: from the infeasible 1 s start (theta = 0.8)" if n_rest else ""),
             Row("iterations with a violated theory property (flags)", "0", float((it["flags"] != "").sum()),
                 "exact", bool((it["flags"] == "").all())),
-            Row("deadlocked iterations (clamped rejection at Delta_min, spec 1.10.2)", "-",
+            Row("deadlocked iterations (clamped rejection at Delta_min)", "-",
                 float(it["deadlock"].sum()), "-", None, False, "the step repeats; the iterate no longer changes"),
             Row("experiments in total (trials incl. restoration line search)", "-", float(it["trials"].sum()), "-",
                 None, False)]
@@ -260,12 +262,12 @@ def reproduce_sqp_ilc(root: Path, seeds: int, jobs: int) -> list[Row]:
 
 
 # ---------------------------------------------------------------------------------------------- ch. 4
-_CH4_NOTE = ("Calibrated configuration (spec/learning_ch4_calibration.md): metric on (phi, phi_dot, p_dot), LMI "
-             "region |phi| <= 0.15, |phi_dot| <= 0.5 (a calibration, not a reading), regularised set function. The "
-             "comparator runs untightened inputs (its calibrated configuration); RAEILC tightens inputs by 100 s_k, "
-             "without which it loses feasibility from iteration 1-2 (calibration note 6). RAEILC's iteration 0 is "
-             "the comparator under that headroom (same sets, same noise). The q-tube grows at rho_q > 1 and is "
-             "expected never to be selected beyond k = 1.")
+_CH4_NOTE = ("Calibrated configuration (docs/design-notes.md, \"Dissertation ch. 4\"): metric on (phi, phi_dot, "
+             "p_dot), LMI region |phi| <= 0.15, |phi_dot| <= 0.5 (a calibration, not a reading), regularised set "
+             "function. The comparator runs untightened inputs (its calibrated configuration); RAEILC tightens "
+             "inputs by 100 s_k, without which it loses feasibility from iteration 1-2 (docs/design-notes.md, "
+             "\"Input headroom\"). RAEILC's iteration 0 is the comparator under that headroom (same sets, same "
+             "noise). The q-tube grows at rho_q > 1 and is expected never to be selected beyond k = 1.")
 
 
 def _ch4_metrics(run_dir: Path) -> dict:
@@ -360,13 +362,24 @@ def reproduce_raeilc(root: Path, seeds: int, jobs: int, iterations: int = 10, co
 
 
 # ---------------------------------------------------------------------------------------------- rendering
-def render(rows: list[Row], fmt: str = "terminal", title: str = "") -> str:
+def render(rows: list[Row], fmt: str = "terminal", title: str = "", caption: str | None = None,
+           label: str | None = None, notes: tuple[str, ...] = ()) -> str:
+    """The reproduction table: terminal (rich), markdown, csv, or latex (analysis.latex, with `notes` below it)."""
     def mtxt(v):
         return v if isinstance(v, str) else f"{v:.4g}"
     verdict = {True: "pass", False: "FAIL", None: "-"}
     if fmt == "csv":
         df = pd.DataFrame([r.to_dict() for r in rows])
         return df.to_csv(index=False)
+    if fmt == "latex":
+        from ..analysis import latex
+        cells = [[r.quantity, r.paper, mtxt(r.measured), r.tolerance, verdict[r.passed] + ("" if r.required else
+                                                                                            " (reported)")]
+                 for r in rows]
+        return latex.table(["quantity", "paper", "measured", "tolerance", "result"], cells, "lllll",
+                           caption or f"{title}: paper vs measured, with the tolerance of each row (rows marked "
+                           "reported are shown, not judged).", label or f"tab:{title.split()[-1] or 'reproduce'}",
+                           notes)
     if fmt == "markdown":
         out = ["| quantity | paper | measured | tolerance | result |", "|---|---|---|---|---|"]
         cell = lambda v: str(v).replace("|", "\\|")  # noqa: E731 - "max |u|" must not split a cell
