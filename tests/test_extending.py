@@ -85,18 +85,18 @@ def test_three_parameter_set_update_is_consistent(theta, seed, vertex):
 def test_three_parameter_plant_runs_with_lambda_tube_through_the_lp_path(tmp_path, monkeypatch):
     import rlc_cli.uncertainty.set_membership as smod
     calls = {"lp": 0}
-    real = smod.linprog
+    real = smod._box_dual_simplex  # the general LP path (the exact dual simplex; HiGHS only as its fallback)
 
     def counting(*a, **k):
         calls["lp"] += 1
         return real(*a, **k)
-    monkeypatch.setattr(smod, "linprog", counting)
+    monkeypatch.setattr(smod, "_box_dual_simplex", counting)
     rc = compose_config(THREE + ["controller=lambda_tube", "uncertainty.shape=box", "runner.steps=80",
                                  "logging.rerun=false",
                                  "logging.parquet=false", f"runner.cache_dir={tmp_path}"])
     rows = []
     s = run_experiment(rc, tmp_path / "run", quiet=True, trace=rows)
-    assert calls["lp"] >= 79  # one stacked LP per update: the general path, not the p = 1 closed form
+    assert calls["lp"] >= 79  # the 2p LPs once per update: the general path, not the p = 1 closed form
     assert s["violations"] == 0 and s["consistency_losses"] == 0 and s["infeasible"] == 0
     widths = lambda r: np.array([r[f"theta_hi_theta{i}"] - r[f"theta_lo_theta{i}"] for i in range(3)])  # noqa: E731
     assert np.all(widths(rows[-1]) <= widths(rows[0])) and widths(rows[-1]).min() < 0.5 * widths(rows[0]).min()
