@@ -106,8 +106,8 @@ def cell(rec: dict, column: str) -> str:
     return plain(txt, keep_newlines=False)
 
 
-DROP_FIRST = ("scenario", "plant", "duration", "start", "seed", "viol", "infeas", "narrower", "cost", "notes",
-              "overrides", "controller")  # what a narrow terminal leaves out first (the run and status stay)
+DROP_FIRST = ("scenario", "plant", "duration", "start", "tags", "viol", "infeas", "narrower", "seed", "cost",
+              "notes", "overrides", "controller")  # what a narrow terminal leaves out first (the run and status stay)
 FOLD = ("run", "overrides", "notes", "error")  # columns that may wrap (or, error, be cut with an ellipsis)
 
 
@@ -131,7 +131,7 @@ def fit(recs: list[dict], columns: tuple[str, ...], width: int, wide: bool = Fal
 
     def need(c):
         w = max([len(c), *(len(cell(r, c)) for r in recs)])
-        return min(w, 32 if c == "run" else 12 if c in FOLD else w) + 3
+        return min(w, 32 if c == "run" else 12 if c in FOLD else w) + 2  # a column and its gap
     for c in DROP_FIRST:
         if sum(need(x) for x in cols) <= width:
             break
