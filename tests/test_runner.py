@@ -45,12 +45,14 @@ def test_margins_are_fractions_of_the_constraint_ranges():
 
 def test_first_breach_names_kind_and_place():
     base = {"violated": False, "in_set": True, "solved": True, "iteration": 0, "t": 0.0,
-            "min_constraint_margin": 0.5}
+            "min_constraint_margin": 0.5, "solver_status": "optimal"}
     rows = [dict(base, step=k) for k in range(5)]
     rows[3] = dict(rows[3], in_set=False, violated=True, min_constraint_margin=-0.2, t=0.3)
     b = first_breach(rows)
     assert b["step"] == 3 and "constraint violation" in b["kind"] and "Theta_k" in b["kind"]
     assert first_breach([dict(base, step=0)]) is None
+    rows[1] = dict(rows[1], solver_status="nonfinite_state", violated=True, solved=False)  # a failed step
+    assert first_breach(rows)["step"] == 1 and first_breach(rows)["kind"].startswith("nonfinite_state")
 
 
 def test_mass_drop_is_caught_by_the_audit(tmp_path):

@@ -49,9 +49,10 @@ def tube_design(rc: RunConfig, problem: ControlProblem, cache_dir: Path | None,
         payload["block"] = {"pole": c.block_pole, "spec": blocks}
     key = design_hash(payload)
     path = cache_dir / f"design-{key}.json" if cache_dir is not None else None
-    if key in _MEMO:
+    if key in _MEMO:  # `cached` keeps its meaning: the design was in the disk cache (or this process's memory only)
+        on_disk = path is None or path.is_file() or (pending is not None and str(path) in pending)
         _keep(_MEMO[key], path, pending)
-        return TubeDesign.from_json(_MEMO[key]), key, True
+        return TubeDesign.from_json(_MEMO[key]), key, on_disk
     if pending is not None and path is not None and str(path) in pending:
         return TubeDesign.from_json(pending[str(path)]), key, True
     if path is not None and path.is_file():
