@@ -11,11 +11,14 @@ from rlc_cli.runner import build_controller, build_plant, control_problem
 # (overrides, closed-loop steps); wind: two parameters (2^2 vertices of Theta_k)
 CASES = {
     "eht": (["controller=efficient_homothetic"], 20),
-    "eht_wind_nominal_centre": (["controller=efficient_homothetic", "controller.reading=nominal_centre",
-                                 "scenario=wind"], 6),
+    "eht_nominal_centre": (["controller=efficient_homothetic", "controller.reading=nominal_centre"], 6),
     "ft": (["controller=flexible_tube"], 20),
     "ft_wind": (["controller=flexible_tube", "scenario=wind"], 6),
+    "eht_wind_offline": (["controller=efficient_homothetic", "controller.beta=offline", "scenario=wind"], 20),
+    "eht_wind_nominal_centre": (["controller=efficient_homothetic", "controller.reading=nominal_centre",
+                                 "scenario=wind"], 20),
 }
+SLOW = {"eht_wind_offline", "eht_wind_nominal_centre"}  # make test-slow; the fast cases cover both readings and p=2
 
 
 @pytest.fixture(scope="module")
@@ -40,7 +43,7 @@ def _pair(over, cache):
     return out, plant, pr
 
 
-@pytest.mark.parametrize("case", sorted(CASES))
+@pytest.mark.parametrize("case", [pytest.param(c, marks=pytest.mark.slow) if c in SLOW else c for c in sorted(CASES)])
 def test_assembled_backend_decides_as_the_cvxpy_oracle(case, pairs):
     """Each backend flies its own closed loop (the same plant, seed and start): per step the inputs agree to 1e-6 of
     the input range, the plans (x_pred), the reported tubes and the QP's objective to solver tolerance; the
