@@ -16,6 +16,8 @@ from pathlib import Path
 
 import numpy as np
 
+from ..core import layout
+
 PACKAGES = ("rlc-cli", "numpy", "scipy", "cvxpy", "piqp", "clarabel", "hydra-core", "omegaconf", "pydantic",
             "pyarrow", "pandas", "rerun-sdk", "typer", "casadi")
 
@@ -78,14 +80,14 @@ def output_error_root(e: BaseException, roots) -> Path | None:
 class RunDir:
     """One run's directory and the names of everything in it."""
 
-    META = "meta.json"
-    SUMMARY = "summary.json"
-    DESIGN = "design.json"
-    RECORDING = "recording.rrd"
-    RECORDING_BEFORE_RESUME = ".recording-before-resume.rrd"
-    STEPS = "steps"
-    ITERATIONS = "iterations.parquet"
-    SETS = "sets"
+    META = layout.META  # the names every reader uses too (core/layout.py)
+    SUMMARY = layout.SUMMARY
+    DESIGN = layout.DESIGN
+    RECORDING = layout.RECORDING
+    RECORDING_BEFORE_RESUME = layout.RECORDING_BEFORE_RESUME
+    STEPS = layout.STEPS
+    ITERATIONS = layout.ITERATIONS
+    SETS = layout.SETS
     LOCK = ".rlc.lock"  # "pid@host" of the writer; held with flock for the run's lifetime (docs/outputs.md)
     # what makes a directory hold a run: any of these present (Hydra's .hydra/ and rlc.log are not run files)
     RUN_FILES = (META, SUMMARY, DESIGN, RECORDING, RECORDING_BEFORE_RESUME, STEPS, ITERATIONS, SETS)
@@ -140,7 +142,7 @@ class RunDir:
         return self.path / self.RECORDING_BEFORE_RESUME
 
     def step_file(self, iteration: int) -> Path:
-        return self.path / self.STEPS / f"iter-{iteration:04d}.parquet"
+        return layout.step_file(self.path, iteration)
 
     def finished_iterations(self) -> int:
         """Iterations whose step file exists (they are written atomically: complete or absent)."""
