@@ -25,13 +25,13 @@ from __future__ import annotations
 
 from typing import Literal
 
-import time
 
 import cvxpy as cp
 import numpy as np
 
 from ..core.polytope import box_vertices
 from ..core.contracts import Decision
+from ..core.cvx import solve_piqp
 from .lambda_tube import LambdaTube
 from .lambda_tube import TubeCfg
 
@@ -161,14 +161,7 @@ class HomotheticTube(LambdaTube):
         if hasattr(self, "p_h"):
             self.p_h.value = np.concatenate([np.atleast_1d(hi), -np.atleast_1d(lo)]).astype(float)
         self._set_extra(lo, hi)
-        t0 = time.perf_counter()
-        try:
-            self.ht.solve(solver=cp.PIQP, eps_abs=self.cfg.solver.eps, eps_rel=self.cfg.solver.eps,
-                          max_iter=self.cfg.solver.max_iter)
-            status = self.ht.status
-        except cp.SolverError as e:
-            status = f"solver_error: {e}"
-        ms = (time.perf_counter() - t0) * 1e3
+        status, ms = solve_piqp(self.ht, self.cfg.solver)
         return status in ("optimal", "optimal_inaccurate") and self.v_v.value is not None, status, ms
 
     def tightest_tube(self, x, Z, V, lo, hi) -> np.ndarray:

@@ -38,13 +38,13 @@ from pydantic import Field, model_validator
 
 from ..core.schema import (Model, SolverCfg)
 
-import time
 
 import cvxpy as cp
 import numpy as np
 
 from ..uncertainty.periodic import PeriodicEstimator
 from ..core.contracts import ControlProblem, Decision, IterationTrace
+from ..core.cvx import solve_piqp
 
 
 class RAEMPCCfg(Model):
@@ -182,14 +182,7 @@ class RAEMPC:
         self.p_th.value = self.theta_use[idx[:N]]
         self.p_ref.value = self.x_ref[idx]
         self.p_bnd.value = max(self.x_hi - self.r_use, 0.0)
-        t0 = time.perf_counter()
-        try:
-            self.qp.solve(solver=cp.PIQP, eps_abs=self.cfg.solver.eps, eps_rel=self.cfg.solver.eps,
-                          max_iter=self.cfg.solver.max_iter)
-            status = self.qp.status
-        except cp.SolverError as e:
-            status = f"solver_error: {e}"
-        ms = (time.perf_counter() - t0) * 1e3
+        status, ms = solve_piqp(self.qp, self.cfg.solver)
         ok = status in ("optimal", "optimal_inaccurate") and self.v_xb.value is not None
         if ok:
             xb, al, u2 = self.v_xb.value, np.maximum(self.v_a.value, 0.0), np.maximum(self.v_u2.value, 0.0)

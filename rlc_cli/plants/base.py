@@ -46,6 +46,11 @@ class ConstantThetaPlant:
     u_lo: np.ndarray
     u_hi: np.ndarray
 
+    @classmethod
+    def build(cls, cfg, scenario, run):
+        """Theta_0: the uncertainty section's prior if it gives one, else the plant's own (`cfg.default_prior()`)."""
+        return cls(cfg, scenario, prior=run.uncertainty.prior.box() or cfg.default_prior())
+
     def theta_true(self, t: float) -> np.ndarray:
         return self.theta
 

@@ -82,11 +82,6 @@ class ControlAffinePlant(ConstantThetaPlant):
     name = "control_affine"
     Config = ControlAffineCfg
 
-    @classmethod
-    def build(cls, cfg, scenario, run):
-        """Theta_0: the uncertainty section's prior if it gives one, else the plant's own."""
-        return cls(cfg, scenario, prior=run.uncertainty.prior.box() or cfg.default_prior())
-
     def __init__(self, cfg, scenario=None, prior=None):
         self.cfg = cfg
         n, m, p = len(cfg.x_max), len(cfg.u_max), len(cfg.theta_true)

@@ -210,11 +210,6 @@ class LinearPlant(ConstantThetaPlant):
     name = "linear"
     Config = LinearCfg
 
-    @classmethod
-    def build(cls, cfg, scenario, run):
-        """Theta_0: the uncertainty section's prior if it gives one, else the plant's own."""
-        return cls(cfg, scenario, prior=run.uncertainty.prior.box() or cfg.default_prior())
-
     def __init__(self, cfg, scenario=None, prior=None):
         self.cfg = cfg
         n, m, p, A0, A, B0, B, E0, E = linear_parts(cfg)
