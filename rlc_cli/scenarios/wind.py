@@ -35,7 +35,7 @@ class WindCfg(Model):
     gust: Annotated[float, Field(ge=0)] = 0.5  # disturbance mode: |a| <= gust [m/s^2]
 
 
-HORIZONTAL_DEFAULT = (0.01, 0.005)  # [N] spec E.5, PROPOSED
+HORIZONTAL_DEFAULT = (0.01, 0.005)  # [N] proposed, not the thesis' (docs/design-notes.md: Quadrotor scenarios)
 VERTICAL_DEFAULT = -0.01  # [N] downdraft learned by the altitude loops (docs/design-notes.md)
 
 
