@@ -154,6 +154,29 @@ def test_a_controller_exception_is_a_failed_step_with_its_message(cache, tmp_pat
     assert r.exit_code == 0 and "SVD did not converge [/bold]" in r.stdout, r.output
 
 
+def test_a_tube_method_falls_back_when_its_step_raises(cache, tmp_path, monkeypatch):
+    """lambda_tube declares `Fallback` (core/contracts.py): its step raising gives the no-solution input, the row
+    names the error, and the run completes (a method without one fails, as above)."""
+    from rlc_cli.controllers.lambda_tube import LambdaTube
+    orig = LambdaTube._solve
+    calls = {"n": 0}
+
+    def solve(self, prm):
+        calls["n"] += 1
+        if calls["n"] == 2:
+            raise ValueError("KKT factorisation failed")
+        return orig(self, prm)
+    monkeypatch.setattr(LambdaTube, "_solve", solve)
+    d = tmp_path / "run"
+    run_experiment(compose_config(_overrides(cache, "lambda_tube", iterations=1)), d, quiet=True)
+    meta, summary, iters, steps = _files(d)
+    assert meta["status"] == "COMPLETED" and "failure" not in summary
+    status = steps[0]["solver_status"]
+    assert status[1] == "controller_error_fallback: lambda_tube.step raised ValueError: KKT factorisation failed"
+    assert steps[0]["solved"][1] is False and all(s != status[1] for s in status[:1] + status[2:])
+    assert np.isfinite(np.asarray(steps[0]["u_thrust"], float)).all()
+
+
 def _record(margins) -> StepRecord:
     z = np.zeros(2)
     info = {"theta_lo": np.zeros(1), "theta_hi": np.ones(1), "theta_hat": np.full(1, 0.5), "solve_ms": 0.0,

@@ -525,6 +525,17 @@ class LambdaTube:
             u = self.K @ (x - self.problem.x_ref) + self.problem.model.steady_input(st.theta_bar, self.problem.x_ref)
         return np.clip(u, *self.problem.u_bounds)  # what is sent is what acts: learning sees the applied input
 
+    def fallback(self, k: int, x) -> Decision:
+        """Contract `Fallback` (the step raised): the no-solution input of `fallback_input` at the current set."""
+        x = np.asarray(x, float)
+        st = self.sme.state
+        u = self.fallback_input(x, st)
+        self._prev = (x.copy(), np.asarray(u, float).copy())
+        return Decision(u=np.asarray(u, float), info={
+            "theta_hat": np.asarray(self.lms.theta_hat, float).copy(), "theta_lo": st.lo.copy(),
+            "theta_hi": st.hi.copy(), "tube_s": np.full(self.N + 1, np.nan),
+            "x_pred": np.full((self.N + 1, self.n), np.nan)})
+
     def step(self, k: int, x) -> Decision:
         x = np.asarray(x, float)
         sme_ok, st, th_hat = self.learn(x)

@@ -149,6 +149,14 @@ class QPSized(Protocol):
 
 
 @runtime_checkable
+class Fallback(Protocol):
+    """The method's own answer when its `step` raised (e.g. the tube methods' shifted plan or K x + u_ss): the run
+    goes on with it and the step's status names the error; a controller without one fails the run at that step."""
+
+    def fallback(self, k: int, x) -> Decision: ...
+
+
+@runtime_checkable
 class OwnDesign(Protocol):
     """A controller's own offline design (written to design.json), e.g. the ch. 4 LMI."""
 

@@ -256,6 +256,7 @@ class ControllerView:
     iteration_visuals: Callable[[], Any] | None
     qp_size: list | None
     design_info: dict | None
+    fallback: Callable[[int, Any], Any] | None
 
     @classmethod
     def of(cls, ctl) -> "ControllerView":
@@ -269,4 +270,5 @@ class ControllerView:
                    ctl.iteration_info if isinstance(ctl, C.IterationReporting) else dict,
                    ctl.iteration_arrays if isinstance(ctl, C.IterationArrays) else (lambda: None),
                    ctl.iteration_visuals if isinstance(ctl, C.IterationVisuals) else None, size,
-                   ctl.design_info if isinstance(ctl, C.OwnDesign) else None)
+                   ctl.design_info if isinstance(ctl, C.OwnDesign) else None,
+                   ctl.fallback if isinstance(ctl, C.Fallback) else None)

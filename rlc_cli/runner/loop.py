@@ -266,8 +266,10 @@ def _step(run: Run, it: int, k: int, trial: int, t: float, st: _State, rng, dt: 
     if fail is None:
         try:
             dec = run.ctl.ctl.step(k, y)
-        except Exception as e:  # noqa: BLE001 - a controller's exception fails the step with its message
+        except Exception as e:  # noqa: BLE001 - a controller's exception: its fallback, else the step fails
             fail = ("controller_error", f"{run.rc.controller.name}.step raised {type(e).__name__}: {e}")
+            dec = _fall_back(run, k, y, fail[1]) if run.ctl.fallback is not None else None
+            fail = None if dec is not None else fail
     u = np.asarray(dec.u, float) if dec is not None else np.full(len(problem.model.input_names), np.nan)
     info = {"solved": True, "status": "ok", "solve_ms": 0.0, "iterations": 0, "objective": float("nan"),
             "theta_hat": 0.5 * (problem.theta_lo + problem.theta_hi), "theta_lo": problem.theta_lo,
@@ -292,6 +294,17 @@ def _step(run: Run, it: int, k: int, trial: int, t: float, st: _State, rng, dt: 
     st.x_prev, st.x = x, x_next
     st.t_run += float(pv.duration(u_app)) if pv.duration is not None else dt
     return rec, fail
+
+
+def _fall_back(run: Run, k: int, y, error: str):
+    """The controller's `Fallback` after its step raised `error`; the row's solver_status says so (None: the
+    fallback raised too, and the step fails with the first error)."""
+    try:
+        dec = run.ctl.fallback(k, y)
+    except Exception:  # noqa: BLE001 - no second chance: the run fails with the step's error
+        return None
+    dec.info.update(solved=False, status=f"controller_error_fallback: {error}"[:500], fallback=True)
+    return dec
 
 
 def _nonfinite(kind: str, what: str, *named) -> tuple[str, str] | None:
