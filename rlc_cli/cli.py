@@ -16,6 +16,7 @@ from typing import Annotated, Optional
 import typer
 
 from .compose import conf_dir, hydra_context
+from .core import layout
 from .sinks.rrd import rerun_binary
 
 app = typer.Typer(no_args_is_help=True, add_completion=True,
@@ -551,8 +552,8 @@ def show(run_dir: Annotated[Path, typer.Argument(help="a run directory (runs/<da
         try:
             print_summary(run_dir, run.summary)
         except (KeyError, TypeError, ValueError, AttributeError, IndexError) as e:  # valid JSON, foreign content
-            run.damage.append(Damaged(run.path, "summary.json", f"unexpected content ({type(e).__name__}: {e})"))
-    if (run.path / "iterations.parquet").is_file():
+            run.damage.append(Damaged(run.path, layout.SUMMARY, f"unexpected content ({type(e).__name__}: {e})"))
+    if (run.path / layout.ITERATIONS).is_file():
         try:
             rows = run.iterations().to_pylist()
         except Damaged:
@@ -638,7 +639,7 @@ def _open_run(path: Path):
         raise typer.Exit(code=2) from None
     run.check()
     if run.meta_damaged:
-        _warn_damage([run], skip="meta.json")
+        _warn_damage([run], skip=layout.META)
         typer.echo(f"rlc: {next(d for d in run.damage if d.name == 'meta.json')}", err=True)
         raise typer.Exit(code=1)
     return run
@@ -771,12 +772,12 @@ def tag(run_dir: Annotated[Path, typer.Argument(help="run directory")],
     if not remove:
         _check_tags(tags)
     from .analysis.runs import Damaged, read_json
-    meta_p = run_dir / "meta.json"
+    meta_p = run_dir / layout.META
     if not meta_p.is_file():
         typer.echo(f"rlc: {run_dir} is not a run directory (no meta.json)", err=True)
         raise typer.Exit(code=2)
     try:
-        meta = read_json(run_dir, "meta.json")
+        meta = read_json(run_dir, layout.META)
     except Damaged as d:
         typer.echo(f"rlc: {d}", err=True)
         raise typer.Exit(code=1) from None
@@ -790,10 +791,10 @@ def _run_meta(run_dir: Path) -> dict:
     """A run directory's meta.json for a command that changes or moves the run: exit 2 if `run_dir` is no run
     directory, 1 if its meta.json is damaged."""
     from .analysis.runs import Damaged, plain, read_json
-    if not (run_dir / "meta.json").is_file():
+    if not (run_dir / layout.META).is_file():
         _fail(f"{plain(run_dir)} is not a run directory (no meta.json)")
     try:
-        return read_json(run_dir, "meta.json")
+        return read_json(run_dir, layout.META)
     except Damaged as d:
         typer.echo(f"rlc: {d}", err=True)
         raise typer.Exit(code=1) from None
@@ -818,7 +819,7 @@ def note(run_dir: Annotated[Path, typer.Argument(help="run directory")],
     notes = meta["notes"] if isinstance(meta.get("notes"), list) else []
     notes.append({"time": datetime.now(timezone.utc).isoformat(timespec="seconds"), "text": text})
     meta["notes"] = notes
-    _write_json(run_dir / "meta.json", meta)
+    _write_json(run_dir / layout.META, meta)
     typer.echo(f"{plain(run_dir)}: {len(notes)} note(s)")
 
 
@@ -864,7 +865,7 @@ def rm(runs: Annotated[list[Path], typer.Argument(help="run directories")],
         if r.is_symlink() or not r.is_dir():
             _fail(f"{plain(r)} is not a run directory")
         _run_meta(r)
-        if any(p != r / "meta.json" for p in r.glob("*/**/meta.json")):
+        if any(p != r / layout.META for p in r.glob(f"*/**/{layout.META}")):
             _fail(f"{plain(r)} holds other runs below it; remove those one by one")
     if not yes:
         _fail("rm deletes " + ", ".join(plain(r) for r in runs) + " for good; pass --yes to do it (or rlc "
@@ -902,7 +903,7 @@ def resume(run_dir: Annotated[Path, typer.Argument(help="an interrupted run dire
     if run.status == "RUNNING":
         typer.echo(f"rlc: {run_dir} is still RUNNING (pid {run.meta.get('pid')} on {run.meta.get('host')})", err=True)
         raise typer.Exit(code=2)
-    if not (run.path / ".hydra" / "config.yaml").is_file():
+    if not (run.path / layout.HYDRA / "config.yaml").is_file():
         typer.echo(f"rlc: {run_dir} has no .hydra/config.yaml to resume from", err=True)
         raise typer.Exit(code=2)
     data = dict(run.config())
@@ -937,6 +938,28 @@ def resume(run_dir: Annotated[Path, typer.Argument(help="an interrupted run dire
     print_summary(run_dir, summary)
 
 
+def _untrusted_config(stored: dict, overrides: list[str]) -> list[str]:
+    """Where a stored config differs from what this installation composes for `overrides`, in the keys that make
+    `rlc resume` import code (`_target_`) or write outside the run directory (`runner.cache_dir`); a readable line
+    per key (docs/outputs.md)."""
+    from .analysis.runs import flatten, plain
+    from .compose import compose_data
+    try:
+        with hydra_context():
+            here = compose_data(list(overrides))
+    except Exception as e:  # noqa: BLE001 - e.g. a plugin option this installation does not have
+        return [f"its overrides do not compose here: {plain(str(e).strip() or type(e).__name__, False)[:300]}"]
+    fs, fh = flatten(stored), flatten(here)
+    keys = sorted(k for k in set(fs) | set(fh) if k == "_target_" or k.endswith("._target_"))
+    out = [f"{k} = {fs.get(k, '<absent>')!r} (this installation: {fh.get(k, '<absent>')!r})" for k in keys
+           if fs.get(k, "<absent>") != fh.get(k, "<absent>")]
+    cs, ch = (flatten(stored.get("runner")).get("cache_dir") if isinstance(stored.get("runner"), dict) else None,
+              flatten(here.get("runner")).get("cache_dir"))
+    if cs != ch:
+        out.append(f"runner.cache_dir = {cs!r} (this installation: {ch!r})")
+    return [plain(o, keep_newlines=False) for o in out]
+
+
 @app.command()
 def view(runs: Annotated[list[Path], typer.Argument(help="run directories (or .rrd files)")],
          web: Annotated[bool, typer.Option("--web", help="serve the web viewer on 127.0.0.1")] = False,
@@ -951,7 +974,7 @@ def view(runs: Annotated[list[Path], typer.Argument(help="run directories (or .r
     from .analysis.runs import plain
     files, bad = [], []
     for r in runs:
-        f = r if r.suffix == ".rrd" else r / "recording.rrd"
+        f = r if r.suffix == ".rrd" else r / layout.RECORDING
         why = _recording_problem(f)
         if why is None:
             files.append(str(f))
@@ -1021,7 +1044,7 @@ def plot(target: Annotated[Path, typer.Argument(help="a run or a sweep directory
         typer.echo(f"rlc: --kind must be one of {', '.join(KINDS)} (got {kind!r})", err=True)
         raise typer.Exit(code=2)
     from .analysis.runs import Damaged, plain
-    found = [r for r in find_runs(target) if (r.path / "steps").is_dir()]
+    found = [r for r in find_runs(target) if (r.path / layout.STEPS).is_dir()]
     runs = []
     for r in found:  # every file a figure reads, read (and checked) once here; a damaged run is named and left out
         r.check()
@@ -1048,28 +1071,6 @@ def plot(target: Annotated[Path, typer.Argument(help="a run or a sweep directory
         raise typer.Exit(code=2 if str(e).startswith(("--states", "--iteration")) else 1) from None
     path = save(fig, out)
     typer.echo(f"wrote {path} ({len(runs)} runs)")
-
-
-def _untrusted_config(stored: dict, overrides: list[str]) -> list[str]:
-    """Where a stored config differs from what this installation composes for `overrides`, in the keys that make
-    `rlc resume` import code (`_target_`) or write outside the run directory (`runner.cache_dir`); a readable line
-    per key (docs/outputs.md)."""
-    from .analysis.runs import flatten, plain
-    from .compose import compose_data
-    try:
-        with hydra_context():
-            here = compose_data(list(overrides))
-    except Exception as e:  # noqa: BLE001 - e.g. a plugin option this installation does not have
-        return [f"its overrides do not compose here: {plain(str(e).strip() or type(e).__name__, False)[:300]}"]
-    fs, fh = flatten(stored), flatten(here)
-    keys = sorted(k for k in set(fs) | set(fh) if k == "_target_" or k.endswith("._target_"))
-    out = [f"{k} = {fs.get(k, '<absent>')!r} (this installation: {fh.get(k, '<absent>')!r})" for k in keys
-           if fs.get(k, "<absent>") != fh.get(k, "<absent>")]
-    cs, ch = (flatten(stored.get("runner")).get("cache_dir") if isinstance(stored.get("runner"), dict) else None,
-              flatten(here.get("runner")).get("cache_dir"))
-    if cs != ch:
-        out.append(f"runner.cache_dir = {cs!r} (this installation: {ch!r})")
-    return [plain(o, keep_newlines=False) for o in out]
 
 
 @app.command()

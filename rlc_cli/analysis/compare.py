@@ -30,6 +30,7 @@ from pathlib import Path
 import numpy as np
 import pandas as pd
 
+from ..core import layout
 from . import latex
 from .runs import Damaged, Run, find_runs, flatten, lookup, markup, matches, plain
 
@@ -115,7 +116,7 @@ def compare(root: Path, damaged: list | None = None, where: list[str] | None = N
     group_by = tuple(k for k in group_by if k not in ("plant", "scenario"))
     for r in find_runs(Path(root)):
         r.check()
-        if r.status == "COMPLETED" and not r.damage and not any((r.path / "steps").glob("iter-*.parquet")):
+        if r.status == "COMPLETED" and not r.damage and not any((r.path / layout.STEPS).glob(layout.ITER_GLOB)):
             notes.append(f"skipped {r.path} (no step files)")
             continue
         if r.status != "COMPLETED":

@@ -19,6 +19,8 @@ from pathlib import Path
 
 import yaml
 
+from ..core import layout
+
 # ANSI CSI / OSC sequences, then any other control character except newline and tab
 _ANSI = re.compile(r"\x1b\[[0-?]*[ -/]*[@-~]|\x1b\][^\x07\x1b]*(?:\x07|\x1b\\)?|\x1b[@-_]?")
 _CTRL = re.compile(r"[\x00-\x08\x0b-\x1f\x7f-\x9f]")
@@ -98,7 +100,7 @@ SUMMARY_KEYS = ("controller", "plant", "scenario", "seed", "iterations", "steps"
 
 
 def step_files(run: Path) -> list[Path]:
-    return sorted((Path(run) / "steps").glob("iter-*.parquet"))
+    return sorted((Path(run) / layout.STEPS).glob(layout.ITER_GLOB))
 
 
 @dataclass
@@ -126,7 +128,7 @@ class Run:
 
     @property
     def meta_damaged(self) -> bool:
-        return any(d.name == "meta.json" for d in self.damage)
+        return any(d.name == layout.META for d in self.damage)
 
     @property
     def tags(self) -> list[str]:
@@ -169,12 +171,12 @@ class Run:
 
     def iterations(self):
         """iterations.parquet (pyarrow Table); `Damaged` (also noted) if unreadable or absent."""
-        if not (self.path / "iterations.parquet").is_file():
-            d = Damaged(self.path, "iterations.parquet", "missing")
+        if not (self.path / layout.ITERATIONS).is_file():
+            d = Damaged(self.path, layout.ITERATIONS, "missing")
             self._note(d)
             raise d
         try:
-            return read_table(self.path, "iterations.parquet")
+            return read_table(self.path, layout.ITERATIONS)
         except Damaged as d:
             self._note(d)
             raise
@@ -185,8 +187,8 @@ class Run:
         import pyarrow.parquet as pq
         self.config()
         files = [f"steps/{f.name}" for f in step_files(self.path)]
-        if (self.path / "iterations.parquet").is_file():
-            files.append("iterations.parquet")
+        if (self.path / layout.ITERATIONS).is_file():
+            files.append(layout.ITERATIONS)
         for name in files:
             try:
                 pq.read_metadata(self.path / name)
@@ -199,11 +201,11 @@ class Run:
                    default=0)
         missing = sorted(set(range(want)) - set(idx))
         if missing:
-            self._note(Damaged(self.path, f"steps/iter-{missing[0]:04d}.parquet",
+            self._note(Damaged(self.path, f"{layout.STEPS}/{layout.iter_name(missing[0])}",
                                f"missing ({len(missing)} of {want} step files absent)"))
         if self.meta.get("status") == "COMPLETED" and self.summary is None and not \
-                any(d.name == "summary.json" for d in self.damage):
-            self._note(Damaged(self.path, "summary.json", "missing (meta.json says COMPLETED)"))
+                any(d.name == layout.SUMMARY for d in self.damage):
+            self._note(Damaged(self.path, layout.SUMMARY, "missing (meta.json says COMPLETED)"))
         return self.damage
 
     def error_line(self) -> str:
@@ -232,7 +234,7 @@ def load_run(path: Path) -> Run:
     """The run at `path` (FileNotFoundError if it has no meta.json). Damaged files do not raise: they are noted in
     `Run.damage` (a damaged meta.json leaves `meta` empty), and the run's status reads DAMAGED."""
     path = Path(path)
-    if not (path / "meta.json").is_file():
+    if not (path / layout.META).is_file():
         raise FileNotFoundError(f"{plain(path)} is not a run directory (no meta.json)")
     damage: list[Damaged] = []
 
@@ -242,15 +244,15 @@ def load_run(path: Path) -> Run:
         except Damaged as d:
             damage.append(d)
             return None
-    meta = get(read_json, "meta.json") or {}
-    summary = get(read_json, "summary.json")
-    for name, data, keys in (("meta.json", meta, META_KEYS), ("summary.json", summary, SUMMARY_KEYS)):
+    meta = get(read_json, layout.META) or {}
+    summary = get(read_json, layout.SUMMARY)
+    for name, data, keys in ((layout.META, meta, META_KEYS), (layout.SUMMARY, summary, SUMMARY_KEYS)):
         absent = [k for k in keys if k not in (data or {})]
         if absent and (data is not None and not any(d.name == name for d in damage)):
             damage.append(Damaged(path, name, f"not a run's {name} (no {', '.join(repr(k) for k in absent)})"))
-    if any(d.name == "meta.json" for d in damage):
+    if any(d.name == layout.META for d in damage):
         meta = {}
-    if any(d.name == "summary.json" for d in damage):
+    if any(d.name == layout.SUMMARY for d in damage):
         summary = None
     overrides = get(read_yaml, ".hydra/overrides.yaml", list)
     if overrides is None:
@@ -261,7 +263,7 @@ def load_run(path: Path) -> Run:
 def find_runs(root: Path) -> list[Run]:
     """Every run below `root` (or `root` itself), oldest first; damaged runs included (status DAMAGED)."""
     root = Path(root)
-    metas = [root / "meta.json"] if (root / "meta.json").is_file() else sorted(root.rglob("meta.json"))
+    metas = [root / layout.META] if (root / layout.META).is_file() else sorted(root.rglob(layout.META))
     runs = []
     for m in metas:
         if any(part.startswith(".") for part in m.relative_to(root).parts[:-1]) or not m.is_file():

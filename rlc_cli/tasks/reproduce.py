@@ -73,9 +73,9 @@ def _one(args) -> str:
         data = compose_data(overrides)
     rc = validate(data)
     run_dir = Path(run_dir)
-    (run_dir / ".hydra").mkdir(parents=True, exist_ok=True)
-    (run_dir / ".hydra" / "config.yaml").write_text(yaml.safe_dump(data, sort_keys=False))
-    (run_dir / ".hydra" / "overrides.yaml").write_text(yaml.safe_dump(list(overrides)))
+    (run_dir / layout.HYDRA).mkdir(parents=True, exist_ok=True)
+    (run_dir / layout.HYDRA / "config.yaml").write_text(yaml.safe_dump(data, sort_keys=False))
+    (run_dir / layout.HYDRA / "overrides.yaml").write_text(yaml.safe_dump(list(overrides)))
     run_experiment(rc, run_dir, {"overrides": list(overrides), "mode": "REPRODUCE"}, quiet=True)
     return str(run_dir)
 
@@ -277,7 +277,7 @@ def _ch4_metrics(run_dir: Path) -> dict:
     z = np.array([(t["cell_hi"] - t["cell_lo"]).dropna().to_numpy() for t in tabs]) / 2
     mid = tabs[0]["cell_mid"].dropna().to_numpy()
     import yaml
-    r0 = float(yaml.safe_load((Path(run_dir) / ".hydra" / "config.yaml").read_text())["plant"]["prior_radius"])
+    r0 = float(yaml.safe_load((Path(run_dir) / layout.HYDRA / "config.yaml").read_text())["plant"]["prior_radius"])
     red = r0 - z[-1]
     return {"J": it["cost"].to_numpy(), "disp": it["x_final_p"].to_numpy(), "violations": int(df["violated"].sum()),
             "u_max": float(np.max(np.abs(df["u_u"]))), "phi_max": float(np.max(np.abs(df["x_phi"]))),
