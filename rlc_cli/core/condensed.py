@@ -20,7 +20,6 @@ from __future__ import annotations
 import time
 from typing import Callable
 
-import daqp
 import numpy as np
 
 from .qp import QPResult
@@ -70,6 +69,7 @@ class WorkingSetQP:
 
     def solve(self, H, f, lo, hi, rows: Callable[[np.ndarray], tuple[np.ndarray, np.ndarray]],
               residual: Callable[[np.ndarray], np.ndarray], start: np.ndarray | None = None) -> QPResult:
+        import daqp
         t0 = time.perf_counter()
         W = np.unique(self.working if start is None else np.asarray(start, int))
         iters, y, status = 0, None, "solved"

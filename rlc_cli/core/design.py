@@ -21,9 +21,7 @@ import json
 import warnings
 from dataclasses import asdict, dataclass, fields
 
-import cvxpy as cp
 import numpy as np
-from scipy.linalg import sqrtm
 
 from .models import AffineModel, Constraints
 from .polytope import Polytope, unit_cube_vertices
@@ -42,6 +40,8 @@ def sdp_gain(A_list, B_list, Q, R, Fn, Gn, rate: float | None = None,
     i.e. A_cl(th_j)^T P A_cl(th_j) <= rate^2 P at every vertex: it bounds the joint spectral radius of A_cl over
     Theta_0 by `rate`, which a lambda-contractive X0 with lambda > rate needs (plain (2.19) maximises the
     ellipsoid volume and tends to return soft gains whose contraction is too slow for lambda = 0.6)."""
+    import cvxpy as cp
+    from scipy.linalg import sqrtm
     n, m = B_list[0].shape
     X = cp.Variable((n, n), symmetric=True)
     Y = cp.Variable((m, n))
@@ -164,6 +164,7 @@ def block_design(model: AffineModel, cons: Constraints, theta_vertices, x_ref, t
     product over Theta_0 (coupling included) is checked by `design_tube`, not assumed.
     P: the smallest-trace common Lyapunov weight, A_cl(th_j)^T P A_cl(th_j) - P + Q + K^T R K <= 0 at every vertex.
     Returns (K, P, H_x) in deviation coordinates (H_x (x - x_ref) <= 1)."""
+    import cvxpy as cp
     from scipy.signal import place_poles
     x_ref = np.asarray(x_ref, float)
     lo_x, hi_x = (np.asarray(b, float) for b in x_bounds)

@@ -18,7 +18,6 @@ from __future__ import annotations
 from dataclasses import dataclass, field
 
 import numpy as np
-from scipy.linalg import expm
 
 
 @dataclass(frozen=True)
@@ -106,6 +105,7 @@ def zoh_affine(Ac, Bc0, Bc, ec0, ec, dt: float) -> tuple[np.ndarray, ...]:
     Then Ad = e^{Ac dt} and Gamma = int_0^dt e^{Ac s} ds, and Bd(th) = Gamma Bc(th), Ed(th) = Gamma ec(th)
     stay affine in th.
     """
+    from scipy.linalg import expm
     Ac = np.asarray(Ac, float)
     n = Ac.shape[0]
     M = np.zeros((2 * n, 2 * n))

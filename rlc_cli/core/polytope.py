@@ -10,13 +10,13 @@ import itertools
 from dataclasses import dataclass
 
 import numpy as np
-from scipy.optimize import linprog
 
 _TOL = 1e-9
 
 
 def _lp_max(c: np.ndarray, H: np.ndarray, h: np.ndarray) -> tuple[float, np.ndarray | None]:
     """max c^T x s.t. H x <= h. Returns (value, argmax); value is +inf if unbounded, -inf if infeasible."""
+    from scipy.optimize import linprog
     res = linprog(-np.asarray(c, float), A_ub=H, b_ub=h, bounds=[(None, None)] * H.shape[1], method="highs")
     if res.status == 2:
         return -np.inf, None
@@ -142,6 +142,7 @@ class Polytope:
         return bool(np.all(self.H @ np.asarray(x, float) <= self.h + tol))
 
     def is_empty(self) -> bool:
+        from scipy.optimize import linprog
         res = linprog(np.zeros(self.dim), A_ub=self.H, b_ub=self.h, bounds=[(None, None)] * self.dim, method="highs")
         return res.status == 2
 
@@ -225,6 +226,7 @@ class Polytope:
     @staticmethod
     def _exits_by_rays(Hs: np.ndarray, hs: np.ndarray, tol: float, rays: int, seed: int) -> np.ndarray:
         """Rows (unit norm) proven irredundant by a ray (see `remove_redundant`); all False if no interior point."""
+        from scipy.optimize import linprog
         R, n = Hs.shape
         out = np.zeros(R, bool)
         if R < 2:

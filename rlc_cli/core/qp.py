@@ -16,11 +16,12 @@ from __future__ import annotations
 
 import time
 from dataclasses import dataclass
-from typing import Callable
+from typing import TYPE_CHECKING, Callable
 
 import numpy as np
-import piqp
-import scipy.sparse as sp
+
+if TYPE_CHECKING:
+    import scipy.sparse as sp
 
 _MATS = ("P", "A", "G")
 _VECS = ("q", "b", "h_u")
@@ -83,6 +84,7 @@ class SparseBuilder:
         self._v.append(val.ravel())
 
     def tocsc(self) -> sp.csc_matrix:
+        import scipy.sparse as sp
         if not self._r:
             return sp.csc_matrix(self.shape)
         return sp.coo_matrix((np.concatenate(self._v), (np.concatenate(self._r), np.concatenate(self._c))),
@@ -98,6 +100,7 @@ def _keys(M: sp.csc_matrix) -> np.ndarray:
 
 def _permuted(data: QPData, order: np.ndarray) -> QPData:
     """The same QP with the variables reordered: new variable i is old variable order[i]."""
+    import scipy.sparse as sp
     P = sp.csc_matrix(data.P)[order][:, order]
     return QPData(P=sp.csc_matrix(P), q=np.asarray(data.q)[order], A=sp.csc_matrix(data.A)[:, order], b=data.b,
                   G=sp.csc_matrix(data.G)[:, order], h_u=data.h_u, x_l=np.asarray(data.x_l)[order],
@@ -111,6 +114,7 @@ class AffineQP:
 
     def __init__(self, assemble: Callable[[np.ndarray], QPData], n_params: int, eps: float = 1e-8,
                  max_iter: int = 200, check_seed: int = 0, order=None, kkt: str | None = None):
+        import piqp
         self.n_params = n_params
         self.order = None if order is None else np.asarray(order, int)
         if self.order is not None:
@@ -173,6 +177,7 @@ class AffineQP:
 
     @staticmethod
     def _prep(name: str, M) -> sp.csc_matrix:
+        import scipy.sparse as sp
         M = sp.csc_matrix(M)
         M = sp.triu(M, format="csc") if name == "P" else M
         M.eliminate_zeros()  # explicit zeros would index past the union pattern
@@ -189,6 +194,7 @@ class AffineQP:
 
     def data(self, params) -> QPData:
         """The QP at `params` (full symmetric P), e.g. for an oracle or a report."""
+        import scipy.sparse as sp
         params = np.asarray(params, float)
         Pu = self._matrix("P", params).copy()
         P = Pu + sp.triu(Pu, k=1, format="csc").T
@@ -204,6 +210,7 @@ class AffineQP:
     def solve(self, params) -> QPResult:
         """Update the persistent solver with the data at `params` and solve. A matrix is passed to PIQP only when a
         parameter it depends on changed since the last solve (the vectors are cheap and always passed)."""
+        import piqp
         params = np.asarray(params, float)
         t0 = time.perf_counter()
         q, b, h_u = (self._vector(n, params) for n in _VECS)
