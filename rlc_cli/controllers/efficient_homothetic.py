@@ -26,7 +26,6 @@ from __future__ import annotations
 
 from typing import Literal
 
-import cvxpy as cp
 import numpy as np
 
 from ..core.polytope import box_vertices
@@ -123,6 +122,7 @@ class EfficientHomothetic(AssembledTube, HomotheticTube):
 
     # ------------------------------------------------------------------ cvxpy backend
     def _build_extra(self) -> None:
+        import cvxpy as cp
         super()._build_extra()
         self.p_beta = cp.Parameter(self.design.H_x.shape[0], nonneg=True, name="beta")
         self.p_beta.value = np.asarray(self.design.lam_rows, float)
@@ -156,6 +156,7 @@ class EfficientHomothetic(AssembledTube, HomotheticTube):
         self.p_tb.value = 0.5 * (np.atleast_1d(lo) + np.atleast_1d(hi)).astype(float)
 
     def _inclusion(self, l, z, v, al, Acl0, Aclr, V, ones) -> list:
+        import cvxpy as cp
         mod, d, p = self.problem.model, self.design, self.p
         Hx = d.H_x
         out = []

@@ -23,7 +23,6 @@ from __future__ import annotations
 
 from typing import Literal
 
-import cvxpy as cp
 import numpy as np
 
 from pydantic import model_validator
@@ -105,6 +104,7 @@ class FlexibleTube(AssembledTube, HomotheticTube):
 
     # ------------------------------------------------------------------ cvxpy backend
     def _build_cvxpy(self) -> None:
+        import cvxpy as cp
         mod, cons, d = self.problem.model, self.problem.constraints, self.design
         n, m, p, N = self.n, self.m_in, self.p, self.N
         Vm = d.H_x
@@ -145,6 +145,7 @@ class FlexibleTube(AssembledTube, HomotheticTube):
             J = sum_l (t_l + r_l) + gamma t_N,   gamma = 1/(1 - lambda)
         (gamma is a PROPOSED terminal weight: the geometric tail of a lambda-contracting cost, no proof here).
         Returns (cost, constraints)."""
+        import cvxpy as cp
         from ..core.design import constraint_multipliers
         d, xr, K, N = self.design, self.problem.x_ref, self.K, self.N
         SQ = np.diag(np.sqrt(np.diag(self.Q)))

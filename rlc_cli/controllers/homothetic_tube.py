@@ -26,7 +26,6 @@ from __future__ import annotations
 from typing import Literal
 
 
-import cvxpy as cp
 import numpy as np
 
 from ..core.polytope import box_vertices
@@ -52,6 +51,7 @@ class HomotheticTube(LambdaTube):
         self._build_ht()
 
     def _build_ht(self) -> None:
+        import cvxpy as cp
         self._build_extra()
         mod, cons, d = self.problem.model, self.problem.constraints, self.design
         n, m, p, N, K = self.n, self.m_in, self.p, self.N, self.K
@@ -84,6 +84,7 @@ class HomotheticTube(LambdaTube):
 
     def cost_model(self, xh, v):
         """The quadratic theta_hat cost (2.22-2.23) on x_hat (shared by HT, EHT and FT): (cost, constraints)."""
+        import cvxpy as cp
         mod, K, p, N, xr = self.problem.model, self.K, self.p, self.N, self.problem.x_ref
         Lq, Lr, Lp = (np.linalg.cholesky(M).T for M in (self.Q, self.R, self.Pf))
         cost, cs = 0, [xh[0] == self.p_x]
@@ -106,6 +107,7 @@ class HomotheticTube(LambdaTube):
         """(c), dual form: per vertex x^j of X0 a multiplier Lambda^j_l >= 0 (n_H x 2p) with
         Lambda^j_l H_theta = H_x D(x^j_l, u^j_l) and Lambda^j_l h_k + H_x d^j_l - alpha_{l+1} 1 <= -w_tilde,
         x^j_l = z_l + alpha_l x^j, the exact LP dual of max over Theta_k = {H_theta th <= h_k} (H_theta = [I; -I])."""
+        import cvxpy as cp
         mod, d, p, K = self.problem.model, self.design, self.p, self.K
         Hx = d.H_x
         nH = Hx.shape[0]
@@ -125,6 +127,7 @@ class HomotheticTube(LambdaTube):
     def _inclusion_vertex(self, l, z, v, al, Acl0, Aclr, V, ones) -> list:
         """(c): H_x (A_cl(th^i)(z_l + alpha_l x^j) + B(th^i) v_l + E(th^i) - z_{l+1}) + w_tilde <= alpha_{l+1}, every
         vertex th^i of Theta_k (the parameter `theta_vertices`) and x^j of X0."""
+        import cvxpy as cp
         mod, d, p = self.problem.model, self.design, self.p
         Hx = d.H_x
         nH, nV = Hx.shape[0], V.shape[0]
@@ -142,6 +145,7 @@ class HomotheticTube(LambdaTube):
 
     def _build_extra(self) -> None:
         """Parameters a subclass needs before the QP is built (HT: the set's H_theta theta <= h_k for the dual form)."""
+        import cvxpy as cp
         p = self.p
         self.p_h = cp.Parameter(2 * p, name="h_theta")  # Theta_k = {[I; -I] theta <= [hi; -lo]}
 

@@ -17,8 +17,6 @@ from typing import Literal, Optional
 from ..core.schema import (MPCBase)
 
 import numpy as np
-import scipy.sparse as sp
-from scipy.linalg import solve_discrete_are
 
 from ..core.qp import AffineQP, QPData, SparseBuilder
 from ..core.contracts import BuildContext, ControlProblem, Decision, IterationTrace
@@ -47,6 +45,7 @@ class NominalMPC:
         return cls(problem, cfg, theta, ctx.Q, ctx.R)
 
     def __init__(self, problem: ControlProblem, cfg: NominalMPCCfg, theta, Q: np.ndarray, R: np.ndarray):
+        from scipy.linalg import solve_discrete_are
         self.problem, self.cfg = problem, cfg
         mod = problem.model
         self.theta = np.asarray(theta, float)
@@ -67,6 +66,7 @@ class NominalMPC:
         return self.n * (self.N + 1) + l * self.m_in
 
     def _assemble(self, prm) -> QPData:
+        import scipy.sparse as sp
         n, m, N = self.n, self.m_in, self.N
         mod, cons = self.problem.model, self.problem.constraints
         xk, xr, uss = prm[:n], prm[n:2 * n], prm[2 * n:]

@@ -39,7 +39,6 @@ from pydantic import Field, model_validator
 from ..core.schema import (Model, SolverCfg)
 
 
-import cvxpy as cp
 import numpy as np
 
 from ..uncertainty.periodic import PeriodicEstimator
@@ -127,6 +126,7 @@ class RAEMPC:
         return (abs(self.g) * z_max + self.v_max) / self.a
 
     def _build_qp(self) -> None:
+        import cvxpy as cp
         N = self.N
         self.p_x0 = cp.Parameter(name="x_bar0")
         self.p_th = cp.Parameter(N, name="theta_hat")

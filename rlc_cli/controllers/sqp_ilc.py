@@ -47,7 +47,6 @@ from ..core.schema import (Model, PosFloat)
 import time
 from dataclasses import dataclass, field
 
-import cvxpy as cp
 import numpy as np
 
 from ..core.contracts import Decision, IterationTrace, SampledLTI
@@ -235,6 +234,7 @@ class SQPFilterILC:
 
     # ------------------------------------------------------------------ convex programs, built once (DPP)
     def _build(self):
+        import cvxpy as cp
         nx, n, cfg = self.nx, self.n, self.cfg
         nc = 2 * len(self.waypoints)
         self.p_Jc = cp.Parameter((nc, nx), name="A_I")  # A^M_I(x_j)
@@ -276,6 +276,7 @@ class SQPFilterILC:
 
     @staticmethod
     def _solve(prob, solver):
+        import cvxpy as cp
         t0 = time.perf_counter()
         try:
             prob.solve(solver=solver)
@@ -325,6 +326,7 @@ class SQPFilterILC:
 
     def _normal_step(self, p: _Point):
         """(a): n_j or None (incompatible: infeasible QP); cached per point (x does not change on a rejection)."""
+        import cvxpy as cp
         if "n" not in p.lin_cache and np.all(p.c <= 0) and np.all(p.x >= self.lo) and np.all(p.x <= self.hi):
             p.lin_cache["n"], p.lin_cache["n_status"] = np.zeros(self.nx), "x_j in L_j"  # the projection is x_j
         if "n" not in p.lin_cache:
@@ -360,6 +362,7 @@ class SQPFilterILC:
 
     def _chi(self, p: _Point, nj) -> float:
         """(2.14), with the tangent parameters already set."""
+        import cvxpy as cp
         status, ms = self._solve(self.prob_chi, self.solver_chi)
         self._it["solve_ms"] = self._it.get("solve_ms", 0.0) + ms
         if status not in (cp.OPTIMAL, cp.OPTIMAL_INACCURATE) or self.prob_chi.value is None:
@@ -439,6 +442,7 @@ class SQPFilterILC:
 
     def _begin_iteration(self):
         """Steps 1-3 at (x_j, Delta_j): prepare the next experiment (a trial step or the first restoration point)."""
+        import cvxpy as cp
         self._it = {"solve_ms": 0.0, "Delta": self.delta, "experiments": 0}
         p = self.cur
         ok, nj, nn = self._compatible(p, self.delta)
