@@ -27,8 +27,6 @@ from ..core.schema import (Model, PosFloat)
 from dataclasses import dataclass
 
 import numpy as np
-from scipy.linalg import expm
-from scipy.optimize import minimize
 
 # (2.36): the true system
 A_TRUE = np.array([[0.0, 1.0, 0.0, 0.0],
@@ -62,6 +60,7 @@ def discretise(A, B, tau, derivatives: bool = False):
     `tau` is a scalar or an array of periods (batched). Returns (Ad, Gamma) with shapes (..., n, n) and (..., n); with
     `derivatives=True` also (dAd, dGamma) = (A Ad, Ad B), the derivatives with respect to tau.
     """
+    from scipy.linalg import expm
     A = np.asarray(A, float)
     b = _vec(B)
     n = A.shape[0]
@@ -169,6 +168,7 @@ def _pieces_outputs(A, B, C, u, d, iw):
 
 
 def _solve_pieces(A, B, C, signs, iw, d0, u_max, band, targets):
+    from scipy.optimize import minimize
     u = u_max * np.asarray(signs, float)
     lo = np.array([targets[0] - band, targets[1] - band])
     hi = np.array([targets[0] + band, targets[1] + band])
@@ -324,6 +324,7 @@ def min_tau_squared_reference(x0, A=A_TRUE, B=B_TRUE, C=C_OUT, u_max: float = U_
                               waypoints=WAYPOINTS, band: float = BAND, maxiter: int = 500):
     """Local minimiser of the ILC's actual cost tau'tau over the 80-sample [u; tau] on (A, B, C) (a
     pilot gave 0.3596 s on the true plant), by SLSQP from x0. Returns (x, T, tau'tau)."""
+    from scipy.optimize import minimize
     x0 = np.asarray(x0, float)
     n = x0.size // 2
     idx = [k - 1 for k, _ in waypoints]

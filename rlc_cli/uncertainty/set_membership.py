@@ -37,7 +37,6 @@ from ..core.schema import (Model, PosFloat, Prior)
 from dataclasses import dataclass
 
 import numpy as np
-from scipy.optimize import linprog
 
 from ..core.models import AffineModel
 
@@ -153,6 +152,7 @@ def _box_dual_simplex(lo, hi, G, g, tol: float = 1e-10, max_iter: int = 100):
 
 
 def _box_lp(lo, hi, G, g) -> tuple[np.ndarray, np.ndarray]:
+    from scipy.optimize import linprog
     p = lo.size
     nr = G.shape[0]
     blocks = 2 * p
