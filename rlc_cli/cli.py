@@ -966,9 +966,13 @@ def view(runs: Annotated[list[Path], typer.Argument(help="run directories (or .r
          port: Annotated[int, typer.Option(help="web viewer port")] = 9090,
          grpc_port: Annotated[int, typer.Option(help="gRPC data port")] = 9876,
          renderer: Annotated[str, typer.Option(help="web viewer renderer: auto (webgl without a GPU), webgl or "
-                                                    "webgpu")] = "auto") -> None:
-    """Open recordings in the Rerun viewer shipped with rerun-sdk (several runs: one viewer, one recording each).
-    Of several runs, one without a usable recording is named in a warning and left out."""
+                                                    "webgpu")] = "auto",
+         separate: Annotated[bool, typer.Option("--separate", help="several runs as separate recordings (one "
+                                                                    "at a time) instead of overlaid")] = False) -> None:
+    """Open recordings in the Rerun viewer shipped with rerun-sdk. Several runs are overlaid on one timeline: one
+    recording with each run under /run<k>, every panel showing that series of each run, named and coloured by run
+    (controller / scenario / seed); `--separate` opens them as separate recordings instead. Of several runs, one
+    without a usable recording is named in a warning and left out."""
     import os
 
     from .analysis.runs import plain
@@ -989,6 +993,8 @@ def view(runs: Annotated[list[Path], typer.Argument(help="run directories (or .r
     if exe is None:
         typer.echo("rlc: the `rerun` viewer binary was not found (it ships with rerun-sdk)", err=True)
         raise typer.Exit(code=1)
+    if len(files) > 1 and not separate:
+        files = [_overlay(files)]
     if web:
         cmd = [exe, "--web-viewer", "--bind", "127.0.0.1", "--web-viewer-port", str(port), "--port", str(grpc_port),
                *files]
@@ -1006,6 +1012,35 @@ def view(runs: Annotated[list[Path], typer.Argument(help="run directories (or .r
     sys.stdout.flush()
     sys.stderr.flush()
     os.execv(exe, cmd)  # become the viewer: signals (Ctrl-C, kill) reach it directly, no orphaned child
+
+
+def _overlay(files: list[str]) -> str:
+    """The runs' recordings overlaid in one recording (sinks/rerun.py `overlay`), written to the temporary folder
+    (rlc-view/overlay-<hash of the runs' paths>.rrd, rewritten on every call; the runs are not touched); each run
+    named by its recording's name, else its run folder's meta.json (controller / scenario / seed), else its
+    folder, and a repeated name gets its folder appended."""
+    import hashlib
+    import tempfile
+
+    from .sinks.rerun import overlay, read_recording_name, recording_name
+    labels = []
+    for f in files:
+        label = read_recording_name(f)
+        meta = Path(f).parent / "meta.json"
+        if label is None and meta.is_file():
+            m = json.loads(meta.read_text())
+            if m.get("controller"):
+                label = recording_name(m["controller"], m.get("scenario"), m.get("seed"))
+        label = label or Path(f).parent.name
+        n = sum(1 for lb in labels if lb == label or lb.startswith(f"{label} ("))
+        labels.append(label if n == 0 else f"{label} ({Path(f).parent.name})")
+    key = hashlib.sha1("\0".join(str(Path(f).resolve()) for f in files).encode()).hexdigest()[:12]
+    out = Path(tempfile.gettempdir()) / "rlc-view" / f"overlay-{key}.rrd"
+    out.parent.mkdir(parents=True, exist_ok=True)
+    prefixes = overlay(files, labels, out)
+    for label, pre in prefixes.items():
+        typer.echo(f"{pre}: {label}")
+    return str(out)
 
 
 def _recording_problem(f: Path) -> str | None:

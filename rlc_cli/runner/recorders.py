@@ -54,7 +54,7 @@ class Recording(Recorder):
     """The Rerun recording; on resume the earlier segment is kept aside and merged with the new one at the end."""
 
     def __init__(self, run, resume: bool):
-        from ..sinks.rerun import RerunSink
+        from ..sinks.rerun import RerunSink, recording_name
         from ..sinks.rrd import merge_recordings
         rd, rc, problem, pv = run.rd, run.rc, run.problem, run.plant
         self.merge, self.prev = merge_recordings, rd.recording_before_resume
@@ -74,7 +74,7 @@ class Recording(Recorder):
             full_state_names=pv.state_names if pv.projected else None,
             pred_axes={ax: sn.index(nm) for ax, nm in enumerate(("x", "y", "z")) if nm in sn} or None,
             tube_support=_tube_support(run.design, sn), tube_plane=_tube_plane(rc, run.design, sn),
-            scene=getattr(plant, "scene", None))
+            scene=getattr(plant, "scene", None), name=recording_name(rc.controller.name, rc.scenario.name, rc.seed))
         self.scenario, self.dt = run.scenario, float(problem.model.dt)  # its events are logged here, not per step
         self._start(run, sn, lo, hi)
 

@@ -26,7 +26,6 @@ from pathlib import Path
 
 import numpy as np
 import rerun as rr
-import rerun.blueprint as rrb
 
 # a flush waits at most this long: Rerun's file writer that stopped on a failed write (full disk) can leave a flush
 # waiting forever; the timeout raises instead (runner.recorders names it as output that cannot be written)
@@ -37,12 +36,15 @@ class RerunSink:
     def __init__(self, path: Path, run_id: str, state_names, input_names, param_names, x_bounds, u_bounds,
                  x_ref, properties: dict, log_horizon: bool = True, deterministic: bool = False, pose=None,
                  tube_every: int = 5, extra_paths: dict | None = None, rotors=None, full_state_names=None,
-                 pred_axes: dict | None = None, tube_support: dict | None = None, tube_plane=None, scene=None):
+                 pred_axes: dict | None = None, tube_support: dict | None = None, tube_plane=None, scene=None,
+                 name: str | None = None):
         self.rec = rr.RecordingStream(application_id="rlc", recording_id=run_id, send_properties=not deterministic)
         if deterministic:
             self.rec.set_log_time_enabled(False)
             self.rec.set_log_tick_enabled(False)
         self.rec.save(str(path))
+        if name:  # the recording's name in the viewer (recording_name: controller / scenario / seed)
+            self.rec.send_recording_name(name)
         self.sn, self.un, self.pn = list(state_names), list(input_names), list(param_names)
         self.log_horizon = log_horizon
         self.pose = pose  # plant.pose(x) -> [x, y, z] for the 3D view (plants without one get no 3D view)
@@ -110,33 +112,10 @@ class RerunSink:
         rec.send_blueprint(self._blueprint())
 
     def _blueprint(self):
-        state_views = [rrb.TimeSeriesView(origin=f"/state/{s}", name=s) for s in self.sn]
-        input_views = [rrb.TimeSeriesView(origin=f"/input/{s}", name=s) for s in self.un]
-        param_views = [rrb.TimeSeriesView(origin=f"/parameter/{p}", name=f"Theta_k: {p}") for p in self.pn]
-        roots = sorted({"/" + path.strip("/").split("/")[0] for path in self.extra_paths.values()} -
-                       {"/state", "/input", "/parameter"})
-        extra_views = [rrb.TimeSeriesView(origin=r, name=r.strip("/")) for r in roots]
-        if self.full_sn:  # the truth's full state (e.g. the 12-state quadrotor behind an altitude controller)
-            extra_views.append(rrb.TimeSeriesView(origin="/truth", name="truth (full state)"))
-        left = (rrb.Vertical(rrb.Spatial3DView(origin="/world", name="3D"),
-                             rrb.TextLogView(origin="/log", name="events"), row_shares=[3, 1])
-                if self.pose is not None or self.scene is not None else rrb.TextLogView(origin="/log", name="events"))
-        if self._vis_roots:
-            left = rrb.Vertical(*[rrb.Spatial2DView(origin=r, name=r.strip("/")) for r in self._vis_roots], left)
-        if self.tube_plane is not None:
-            left = rrb.Vertical(rrb.Spatial2DView(origin="/tube/sections", name="tube cross-sections"), left)
-        return rrb.Blueprint(
-            rrb.Horizontal(
-                left,
-                rrb.Vertical(*state_views, *input_views),
-                rrb.Vertical(*param_views, *extra_views,
-                             *([] if self.extra_paths else
-                               [rrb.BarChartView(origin="/tube/size", name="tube s_l over the horizon"),
-                                rrb.TimeSeriesView(origin="/tube/s_mean", name="mean tube size")]),
-                             rrb.TimeSeriesView(origin="/iteration", name="per iteration"),
-                             rrb.TimeSeriesView(origin="/solver", name="solver")),
-                column_shares=[2, 2, 2]),
-            rrb.TimePanel(timeline="step"), collapse_panels=True)
+        return blueprint(self.sn, self.un, self.pn, full_state_names=self.full_sn, extra_paths=self.extra_paths,
+                         vehicle="/world/quadrotor" if self.pose is not None else None,
+                         scene=self.pose is not None or self.scene is not None, vis_roots=self._vis_roots,
+                         tube_sections=self.tube_plane is not None)
 
     def set_time(self, iteration: int, global_step: int, t: float) -> None:
         """The current step; put on the stream only when something is logged directly (`_at`)."""
@@ -407,3 +386,193 @@ def _scene_archetype(kind: str, data):
         return rr.Arrows3D(origins=np.asarray(data[0], float), vectors=np.asarray(data[1], float),
                            colors=[[44, 160, 44]])
     raise ValueError(f"scene primitive {kind!r}: use strips, points, boxes or arrows")
+
+
+# ---------------------------------------------------------------- the viewer's layout (docs/outputs.md)
+# At most this many time-series panels share a tab: in the right 3/5 of a 1600 x 1000 viewer each is then at least
+# ~200 px tall (4 as a 2 x 2 grid), instead of one column of every series.
+MAX_PANELS = 4
+# named groups of the 12-state vehicle's states (plants/quadrotor.py STATE_NAMES); only used where a plant has more
+# states than fit one tab, so a small plant's `p` (the cart position) is never taken for the roll rate
+STATE_GROUPS = (("position", ("x", "y", "z")), ("velocity", ("vx", "vy", "vz")),
+                ("attitude", ("roll", "pitch", "yaw")), ("rates", ("p", "q", "r")))
+
+
+def recording_name(controller: str, scenario: str, seed) -> str:
+    """The recording's name in the viewer's recording list (several runs opened together): `lambda_tube / wind /
+    seed 0`."""
+    return f"{controller} / {scenario} / seed {seed}"
+
+
+def _chunks(items: list, title: str) -> list[tuple[str, list]]:
+    """`items` in tabs of at most MAX_PANELS, titled `title` (or `title 1-4`, `title 5-8`, ... when split)."""
+    if len(items) <= MAX_PANELS:
+        return [(title, items)] if items else []
+    spans = [(i + 1, min(i + MAX_PANELS, len(items))) for i in range(0, len(items), MAX_PANELS)]
+    return [(f"{title} {a}" if a == b else f"{title} {a}-{b}", items[a - 1:b]) for a, b in spans]
+
+
+def _view(kind: str, origin: str, name: str, prefixes=None, **kw):
+    """One view of `origin`'s subtree; with `prefixes` (runs overlaid: `overlay`) the view is rooted at `/` and
+    holds that subtree of every run (`/run0/state/z`, `/run1/state/z`, ...)."""
+    import rerun.blueprint as rrb
+    cls = {"ts": rrb.TimeSeriesView, "bar": rrb.BarChartView, "2d": rrb.Spatial2DView, "3d": rrb.Spatial3DView,
+           "log": rrb.TextLogView}[kind]
+    if not prefixes:
+        return cls(origin=origin, name=name, **kw)
+    return cls(origin="/", contents=[f"{p}{origin}/**" for p in prefixes], name=name, **kw)
+
+
+def _state_tabs(names: list, root: str, suffix: str = "", prefixes=None) -> list[tuple[str, list]]:
+    """Tabs of one panel per state under `root`: one `states` tab when they fit, else the named groups (position,
+    velocity, attitude, rates) and the rest in tabs of at most MAX_PANELS."""
+    view = lambda s: _view("ts", f"{root}/{s}", s, prefixes)  # noqa: E731
+    if len(names) <= MAX_PANELS:
+        return _chunks([view(s) for s in names], "states" + suffix)
+    tabs, used = [], set()
+    for title, members in STATE_GROUPS:
+        group = [s for s in names if s in members]
+        if len(group) == len(members):
+            tabs += _chunks([view(s) for s in group], title + suffix)
+            used.update(group)
+    return tabs + _chunks([view(s) for s in names if s not in used], "states" + suffix)
+
+
+def _tab(title: str, views: list):
+    import rerun.blueprint as rrb
+    if len(views) == MAX_PANELS:
+        return rrb.Grid(*views, grid_columns=2, name=title)
+    return rrb.Vertical(*views, name=title)
+
+
+def blueprint(state_names, input_names, param_names, *, full_state_names=None, extra_paths: dict | None = None,
+              vehicle: str | None = None, scene: bool = False, vis_roots=(), tube_sections: bool = False,
+              prefixes=None):
+    """The viewer's layout of one run: a 3D view on the left that follows `vehicle` (the entity of its Transform3D;
+    the eye controls' tracking entity) above the event log, and on the right tabs of at most MAX_PANELS panels:
+    the controller's states (grouped as position, velocity, attitude, rates where there are many), the truth's full
+    state (a plant behind a projected controller: the decoupled quadrotor), inputs, Theta_k (theta_true, theta_hat
+    and the interval per parameter), the tube, a controller's own series and geometry, and the solver. Without a
+    3D scene the tabs take the full width above the log. `prefixes`: the entity roots of several runs in one
+    recording (`overlay`), every panel showing that series of each run; the 3D view follows the first run's
+    vehicle."""
+    import rerun.blueprint as rrb
+    pre = list(prefixes) if prefixes else None
+    extra_paths = dict(extra_paths or {})
+    tabs = _state_tabs(list(state_names), "/state", prefixes=pre)
+    if full_state_names:
+        tabs += _state_tabs(list(full_state_names), "/truth", " (truth)", prefixes=pre)
+    tabs += _chunks([_view("ts", f"/input/{s}", s, pre) for s in input_names], "inputs")
+    tabs += _chunks([_view("ts", f"/parameter/{p}", f"Theta_k: {p}", pre) for p in param_names], "Theta_k")
+    if not extra_paths:
+        tube = [_view("bar", "/tube/size", "tube s_l over the horizon", pre[:1] if pre else None),
+                _view("ts", "/tube/s_mean", "mean tube size", pre)]
+        if tube_sections:
+            tube.append(_view("2d", "/tube/sections", "tube cross-sections", pre))
+        tabs.append(("tube", tube))
+    roots = sorted({"/" + path.strip("/").split("/")[0] for path in extra_paths.values()} -
+                   {"/state", "/input", "/parameter"})
+    tabs += _chunks([_view("ts", r, r.strip("/"), pre) for r in roots], "controller")
+    tabs += _chunks([_view("2d", r, r.strip("/"), pre) for r in vis_roots], "geometry")
+    tabs.append(("solver", [_view("ts", "/solver", "solver: solve ms, QP iterations", pre),
+                            _view("ts", "/iteration", "per iteration", pre)]))
+    right = rrb.Tabs(*[_tab(title, views) for title, views in tabs], active_tab=0, name="series")
+    log = _view("log", "/log", "events", pre)
+    if scene:
+        track = None if vehicle is None else (pre[0] if pre else "") + vehicle
+        eye = rrb.EyeControls3D(tracking_entity=track) if track is not None else None
+        view3d = _view("3d", "/world", "3D (follows the vehicle)" if vehicle else "3D", pre, eye_controls=eye)
+        root = rrb.Horizontal(rrb.Vertical(view3d, log, row_shares=[3, 1]), right, column_shares=[2, 3])
+    else:
+        root = rrb.Vertical(right, log, row_shares=[4, 1])
+    return rrb.Blueprint(root, rrb.TimePanel(timeline="step"), collapse_panels=True)
+
+
+# one colour per overlaid run (matplotlib's tab10)
+RUN_COLOURS = ((31, 119, 180), (255, 127, 14), (44, 160, 44), (214, 39, 40), (148, 103, 189), (140, 86, 75),
+               (227, 119, 194), (127, 127, 127), (188, 189, 34), (23, 190, 207))
+_FIXED_ROOTS = {"state", "input", "parameter", "truth", "world", "tube", "solver", "iteration", "iteration_points",
+                "log", "__properties"}
+
+
+def read_recording_name(path) -> str | None:
+    """The name a recording was given (`recording_name`), or None (a recording from before names were set)."""
+    import rerun.chunk as rc
+    reader = rc.RrdReader(str(path))
+    for ch in reader.store(store=reader.recordings()[0]).stream():
+        if ch.entity_path == "/__properties":
+            rb = ch.to_record_batch()
+            if "RecordingInfo:name" in rb.schema.names:
+                return rb.column("RecordingInfo:name").to_pylist()[-1][0]
+    return None
+
+
+def overlay(paths, labels, out) -> dict:
+    """Several runs' recordings as one recording for `rlc view RUN_A RUN_B`: run k's entities under `/run<k>` on the
+    shared timelines (step, sim_time, iteration), its series renamed `<label>: <series>` and drawn in the run's
+    colour, and one layout (`blueprint` with the runs as prefixes) in which every panel holds that series of every
+    run. Returns the prefix of each label."""
+    import rerun.chunk as rc
+    rec = rr.RecordingStream(application_id="rlc", recording_id="overlay")
+    rec.save(str(out))
+    rec.send_recording_name(" | ".join(labels))
+    rec.log("/", rr.ViewCoordinates.RIGHT_HAND_Z_UP, static=True)
+    names: dict = {"state": [], "input": [], "parameter": [], "truth": [], "extra": [], "vis": []}
+    flags = {"vehicle": False, "scene": False, "sections": False}
+    prefixes = {}
+    for k, (path, label) in enumerate(zip(paths, labels)):
+        pre, colour = f"/run{k}", RUN_COLOURS[k % len(RUN_COLOURS)]
+        prefixes[label] = pre
+        reader = rc.RrdReader(str(path))
+        chunks, styles = [], []
+        for ch in reader.store(store=reader.recordings()[0]).stream():
+            ep = ch.entity_path
+            if ep.startswith("/__"):
+                continue  # the recording's own properties (its name, start time, config)
+            chunks.append(ch.with_entity_path(pre + ep))
+            parts = ep.strip("/").split("/")
+            _note_entity(parts, ch, names, flags)
+            if ch.is_static:
+                rb = ch.to_record_batch()
+                for kind in ("SeriesLines", "SeriesPoints"):
+                    if f"{kind}:names" in rb.schema.names:
+                        old = rb.column(f"{kind}:names").to_pylist()[-1] or []
+                        styles.append((pre + ep, kind, [f"{label}: {n}" for n in old],
+                                       ep.endswith("/bounds")))
+        rec.send_chunks(chunks)
+        for ep, kind, new, bounds in styles:  # static: the later write replaces the run's own style
+            cls = rr.SeriesLines if kind == "SeriesLines" else rr.SeriesPoints
+            rec.log(ep, cls(names=new, colors=[[200, 50, 50] if bounds else list(colour)] * len(new)), static=True)
+    rec.send_blueprint(blueprint(names["state"], names["input"], names["parameter"],
+                                 full_state_names=names["truth"] or None,
+                                 extra_paths={r: "/" + r for r in names["extra"]},
+                                 vehicle="/world/quadrotor" if flags["vehicle"] else None,
+                                 scene=flags["vehicle"] or flags["scene"], vis_roots=["/" + r for r in names["vis"]],
+                                 tube_sections=flags["sections"], prefixes=list(prefixes.values())))
+    rec.flush(timeout_sec=FLUSH_TIMEOUT_S)
+    rec.disconnect()
+    return prefixes
+
+
+def _note_entity(parts: list, ch, names: dict, flags: dict) -> None:
+    """What the layout needs to know of one entity of a recording (its states, inputs, parameters, ...), in the
+    order of first appearance."""
+    def add(key, v):
+        if v not in names[key]:
+            names[key].append(v)
+    root = parts[0] if parts and parts[0] else ""
+    if root in ("state", "input", "truth") and len(parts) == 2:
+        add(root, parts[1])
+    elif root == "parameter" and len(parts) >= 2:
+        add("parameter", parts[1])
+    elif root == "world" and len(parts) > 1:
+        flags["vehicle"] |= parts[1] == "quadrotor"
+        flags["scene"] = True
+    elif root == "tube" and parts[1:2] == ["sections"]:
+        flags["sections"] = True
+    elif root and root not in _FIXED_ROOTS:
+        cols = ch.to_record_batch().schema.names
+        if any(c.startswith(("Scalars:", "SeriesLines:")) for c in cols):
+            add("extra", root)
+        elif any(c.startswith(("LineStrips2D:", "Points2D:", "Boxes2D:")) for c in cols):
+            add("vis", root)

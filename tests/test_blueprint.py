@@ -1,0 +1,153 @@
+"""The viewer's layout per plant (rlc_cli/sinks/rerun.py `blueprint`, docs/outputs.md): read back from the blueprint
+store of real 3-step recordings, a 3D view that tracks the vehicle, tabs of at most MAX_PANELS panels, and each
+recording's name (controller / scenario / seed) for `rlc view RUN_A RUN_B`."""
+
+from __future__ import annotations
+
+import uuid
+from pathlib import Path
+
+import pytest
+import rerun.blueprint as rrb
+import rerun.chunk as rc
+from typer.testing import CliRunner
+
+from rlc_cli.cli import app
+from rlc_cli.sinks.rerun import MAX_PANELS, blueprint
+
+# ContainerBlueprint:container_kind as stored (rerun.blueprint.components.ContainerKind)
+KIND = {1: "tabs", 2: "horizontal", 3: "vertical", 4: "grid"}
+
+
+def _run(d: Path, *overrides: str) -> Path:
+    r = CliRunner().invoke(app, ["run", "runner.steps=3", "logging.print_summary=false", f"hydra.run.dir={d}",
+                                 f"runner.cache_dir={d.parent / 'cache'}", *overrides])
+    assert r.exit_code == 0, r.output
+    return d / "recording.rrd"
+
+
+def _tree(path: Path) -> dict:
+    """The last blueprint of a recording as a nested dict: containers {kind, name, children}, views {view, name,
+    origin, tracking}."""
+    reader = rc.RrdReader(str(path))
+    (entry,) = reader.blueprints()
+    rows: dict = {}
+    for ch in reader.store(store=entry).stream():
+        rb = ch.to_record_batch()
+        rows.setdefault(ch.entity_path.strip("/"), {}).update(
+            {n.split(":")[-1]: rb.column(n).to_pylist()[-1] for n in rb.schema.names if ":" in n})
+    root = "container/" + str(uuid.UUID(bytes=bytes(rows["viewport"]["root_container"][0])))
+
+    def node(key):
+        r = rows[key]
+        name = (r.get("display_name") or [None])[0]
+        if key.startswith("container/"):
+            return {"kind": KIND[r["container_kind"][0]], "name": name,
+                    "children": [node(c) for c in r["contents"]]}
+        eye = rows.get(f"{key}/EyeControls3D", {})
+        return {"view": r["class_identifier"][0], "name": name, "origin": r["space_origin"][0],
+                "tracking": (eye.get("tracking_entity") or [None])[0]}
+    return node(root)
+
+
+def _recording_name(path: Path) -> str | None:
+    reader = rc.RrdReader(str(path))
+    for ch in reader.store(store=reader.recordings()[0]).stream():
+        rb = ch.to_record_batch()
+        if ch.entity_path == "/__properties" and "RecordingInfo:name" in rb.schema.names:
+            return rb.column("RecordingInfo:name").to_pylist()[-1][0]
+    return None
+
+
+def _views(n: dict) -> list[dict]:
+    return [n] if "view" in n else [v for c in n["children"] for v in _views(c)]
+
+
+def _tabs(tree: dict) -> dict:
+    """Tab title -> the views of that tab (the one Tabs container of the layout)."""
+    found = [n for n in _containers(tree) if n["kind"] == "tabs"]
+    assert len(found) == 1
+    return {t["name"]: _views(t) for t in found[0]["children"]}
+
+
+def _containers(n: dict) -> list[dict]:
+    return [] if "view" in n else [n] + [c for ch in n["children"] for c in _containers(ch)]
+
+
+@pytest.fixture(scope="module")
+def recordings(tmp_path_factory) -> dict:
+    base = tmp_path_factory.mktemp("blueprint")
+    return {"direct": _run(base / "direct", "plant=quadrotor"),
+            "decoupled": _run(base / "decoupled", "plant=quadrotor_decoupled", "scenario=wind", "seed=3"),
+            "altitude": _run(base / "altitude")}
+
+
+def _check_tabs(tabs: dict) -> None:
+    for title, views in tabs.items():
+        assert 1 <= len(views) <= MAX_PANELS, (title, len(views))
+
+
+def test_direct_plant_tracks_the_vehicle_and_groups_the_twelve_states(recordings):
+    tree = _tree(recordings["direct"])
+    assert tree["kind"] == "horizontal"
+    (v3d,) = [v for v in _views(tree) if v["view"] == "3D"]
+    assert v3d["origin"] == "/world" and v3d["tracking"] == "/world/quadrotor"
+    tabs = _tabs(tree)
+    _check_tabs(tabs)
+    assert [v["origin"] for v in tabs["position"]] == ["/state/x", "/state/y", "/state/z"]
+    assert [v["origin"] for v in tabs["attitude"]] == ["/state/roll", "/state/pitch", "/state/yaw"]
+    assert [v["origin"] for v in tabs["rates"]] == ["/state/p", "/state/q", "/state/r"]
+    assert [v["origin"] for v in tabs["inputs"]] == [f"/input/f{i}" for i in range(1, 5)]
+    assert {"velocity", "Theta_k", "tube", "solver"} <= set(tabs)
+    # every state, input and parameter is in exactly one panel
+    origins = [v["origin"] for vs in tabs.values() for v in vs]
+    assert len([o for o in origins if o.startswith("/state/")]) == 12
+    assert len(origins) == len(set(origins))
+    assert all(v["origin"].startswith("/parameter/") for v in tabs["Theta_k"])
+
+
+def test_decoupled_plant_shows_the_truth_in_groups_and_is_named(recordings):
+    tree = _tree(recordings["decoupled"])
+    (v3d,) = [v for v in _views(tree) if v["view"] == "3D"]
+    assert v3d["tracking"] == "/world/quadrotor"
+    tabs = _tabs(tree)
+    _check_tabs(tabs)
+    assert [v["origin"] for v in tabs["states"]] == ["/state/z", "/state/z_dot"]
+    assert [v["origin"] for v in tabs["position (truth)"]] == ["/truth/x", "/truth/y", "/truth/z"]
+    assert [v["origin"] for v in tabs["attitude (truth)"]] == ["/truth/roll", "/truth/pitch", "/truth/yaw"]
+    assert _recording_name(recordings["decoupled"]) == "lambda_tube / wind / seed 3"
+
+
+def test_altitude_plant_has_fewer_tabs(recordings):
+    tree = _tree(recordings["altitude"])
+    tabs = _tabs(tree)
+    _check_tabs(tabs)
+    assert list(tabs) == ["states", "inputs", "Theta_k", "tube", "solver"]
+    assert _recording_name(recordings["altitude"]) == "lambda_tube / mass_drop / seed 0"
+
+
+def _obj_tree(n) -> dict:
+    """The Blueprint object before it is sent, in the shape of `_tree`."""
+    if isinstance(n, rrb.Blueprint):
+        return _obj_tree(n.root_container)
+    if isinstance(n, rrb.Container):
+        kind = {rrb.Tabs: "tabs", rrb.Horizontal: "horizontal", rrb.Vertical: "vertical", rrb.Grid: "grid"}[type(n)]
+        return {"kind": kind, "name": n.name, "children": [_obj_tree(c) for c in n.contents]}
+    return {"view": n.class_identifier, "name": n.name, "origin": n.origin}
+
+
+def test_learning_plant_without_3d_gets_the_full_width_and_controller_tabs():
+    """A learning controller's own series (extra paths) replace the tube tab; many states split into tabs of at most
+    MAX_PANELS; no 3D scene: the tabs over the log."""
+    tree = _obj_tree(blueprint([f"x{i}" for i in range(9)], ["u"], ["a", "b"],
+                               extra_paths={"J": "/ilc/J", "step": "/ilc/step", "lam": "/dual/lam"},
+                               vis_roots=["/filter"]))
+    assert tree["kind"] == "vertical" and tree["children"][1]["view"] == "TextLog"
+    tabs = _tabs(tree)
+    _check_tabs(tabs)
+    assert list(tabs) == ["states 1-4", "states 5-8", "states 9", "inputs", "Theta_k", "controller", "geometry",
+                          "solver"]
+    assert [v["origin"] for v in tabs["controller"]] == ["/dual", "/ilc"]
+    assert not any(v["view"] == "3D" for v in _views(tree))
+    grid = [c for c in _containers(tree) if c["kind"] == "grid"]
+    assert [len(g["children"]) for g in grid] == [MAX_PANELS, MAX_PANELS]
