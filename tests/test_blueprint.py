@@ -46,7 +46,8 @@ def _tree(path: Path) -> dict:
                     "children": [node(c) for c in r["contents"]]}
         eye = rows.get(f"{key}/EyeControls3D", {})
         return {"view": r["class_identifier"][0], "name": name, "origin": r["space_origin"][0],
-                "tracking": (eye.get("tracking_entity") or [None])[0]}
+                "tracking": (eye.get("tracking_entity") or [None])[0],
+                "contents": rows.get(f"{key}/ViewContents", {}).get("query")}
     return node(root)
 
 
@@ -151,3 +152,71 @@ def test_learning_plant_without_3d_gets_the_full_width_and_controller_tabs():
     assert not any(v["view"] == "3D" for v in _views(tree))
     grid = [c for c in _containers(tree) if c["kind"] == "grid"]
     assert [len(g["children"]) for g in grid] == [MAX_PANELS, MAX_PANELS]
+
+
+def _static_names(path: Path, entity: str) -> list:
+    """The series names of `entity` as the viewer shows them (the last static SeriesLines write)."""
+    reader = rc.RrdReader(str(path))
+    names = None
+    for ch in reader.store(store=reader.recordings()[0]).stream():
+        rb = ch.to_record_batch()
+        if ch.entity_path == entity and ch.is_static and "SeriesLines:names" in rb.schema.names:
+            names = rb.column("SeriesLines:names").to_pylist()[-1]
+    return names
+
+
+def _series(path: Path, entity: str) -> list:
+    t = rc.RrdReader(str(path)).stream().collect().reader(index="step").to_arrow_table()
+    return [v for v in t.column(f"{entity}:Scalars:scalars").to_pylist() if v is not None]
+
+
+def test_view_of_two_runs_overlays_them_on_one_timeline(recordings, monkeypatch, tmp_path):
+    """`rlc view A B`: one recording with run k under /run<k>, the same step values, the series named by run, one
+    panel per series holding both runs, the 3D view following the first run's vehicle."""
+    import os
+    a, b = recordings["altitude"], recordings["decoupled"]
+    called = {}
+
+    def execv(exe, cmd):
+        called["cmd"] = cmd
+        raise SystemExit(0)
+    monkeypatch.setattr(os, "execv", execv)
+    monkeypatch.setenv("DISPLAY", ":99")
+    import tempfile
+    monkeypatch.setattr(tempfile, "tempdir", str(tmp_path))
+    r = CliRunner().invoke(app, ["view", str(a.parent), str(b.parent)])
+    assert r.exit_code == 0, r.output
+    assert "/run0: lambda_tube / mass_drop / seed 0" in r.output
+    assert "/run1: lambda_tube / wind / seed 3" in r.output
+    (out,) = called["cmd"][1:]
+    assert Path(out).parent.parent == tmp_path
+    assert _series(Path(out), "/run0/state/z") == _series(a, "/state/z") != []
+    assert _series(Path(out), "/run1/state/z") == _series(b, "/state/z") != []
+    assert _static_names(Path(out), "/run1/state/z") == ["lambda_tube / wind / seed 3: z"]
+    assert _recording_name(Path(out)) == "lambda_tube / mass_drop / seed 0 | lambda_tube / wind / seed 3"
+    tree = _tree(Path(out))
+    (v3d,) = [v for v in _views(tree) if v["view"] == "3D"]
+    assert v3d["tracking"] == "/run0/world/quadrotor"
+    tabs = _tabs(tree)
+    _check_tabs(tabs)
+    assert [v["contents"] for v in tabs["states"]] == [["/run0/state/z/**", "/run1/state/z/**"],
+                                                       ["/run0/state/z_dot/**", "/run1/state/z_dot/**"]]
+    assert "position (truth)" in tabs  # the decoupled run's truth, which the altitude run lacks
+
+    r = CliRunner().invoke(app, ["view", "--separate", str(a.parent), str(b.parent)])
+    assert r.exit_code == 0, r.output
+    assert called["cmd"][1:] == [str(a), str(b)]
+
+
+def test_runs_with_the_same_name_get_their_folder(recordings, tmp_path, monkeypatch):
+    import tempfile
+
+    from rlc_cli.cli import _overlay
+    monkeypatch.setattr(tempfile, "tempdir", str(tmp_path))
+    a = recordings["altitude"]
+    copy = tmp_path / "again" / "recording.rrd"
+    copy.parent.mkdir()
+    copy.write_bytes(a.read_bytes())
+    out = _overlay([str(a), str(copy)])
+    assert _recording_name(Path(out)) == ("lambda_tube / mass_drop / seed 0 | "
+                                          "lambda_tube / mass_drop / seed 0 (again)")
