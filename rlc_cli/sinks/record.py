@@ -4,9 +4,12 @@ schema and each row, so the two cannot drift (docs/outputs.md lists the columns)
 from __future__ import annotations
 
 from dataclasses import dataclass, field
+from typing import TYPE_CHECKING
 
 import numpy as np
-import pyarrow as pa
+
+if TYPE_CHECKING:
+    import pyarrow as pa
 
 VIOLATION_TOL = 1e-7  # a constraint margin below -VIOLATION_TOL is a violation
 
@@ -56,6 +59,7 @@ class StepColumns:
     trial: bool = False
 
     def schema(self) -> pa.Schema:
+        import pyarrow as pa
         f = pa.float64()
         fields = [pa.field("run_id", pa.string()), pa.field("iteration", pa.int32()), pa.field("step", pa.int32())]
         if self.trial:
