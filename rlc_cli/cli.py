@@ -993,6 +993,10 @@ def view(runs: Annotated[list[Path], typer.Argument(help="run directories (or .r
     if exe is None:
         typer.echo("rlc: the `rerun` viewer binary was not found (it ships with rerun-sdk)", err=True)
         raise typer.Exit(code=1)
+    if not web and not (os.environ.get("DISPLAY") or os.environ.get("WAYLAND_DISPLAY")):
+        typer.echo("rlc: no display (DISPLAY/WAYLAND_DISPLAY unset); use `rlc view ... --web` and open the URL "
+                   "in a browser", err=True)
+        raise typer.Exit(code=1)
     if len(files) > 1 and not separate:
         files = [_overlay(files)]
     if web:
@@ -1004,10 +1008,6 @@ def view(runs: Annotated[list[Path], typer.Argument(help="run directories (or .r
         typer.echo(f"web viewer: {web_viewer_url(port, grpc_port, renderer)}\n  (bound to 127.0.0.1; from "
                    f"another machine: ssh -L {port}:127.0.0.1:{port} -L {grpc_port}:127.0.0.1:{grpc_port} HOST)")
     else:
-        if not (os.environ.get("DISPLAY") or os.environ.get("WAYLAND_DISPLAY")):
-            typer.echo("rlc: no display (DISPLAY/WAYLAND_DISPLAY unset); use `rlc view ... --web` and open the URL "
-                       "in a browser", err=True)
-            raise typer.Exit(code=1)
         cmd = [exe, *files]
     sys.stdout.flush()
     sys.stderr.flush()

@@ -30,12 +30,15 @@ def _tree(path: Path) -> dict:
     """The last blueprint of a recording as a nested dict: containers {kind, name, children}, views {view, name,
     origin, tracking}."""
     reader = rc.RrdReader(str(path))
-    (entry,) = reader.blueprints()
-    rows: dict = {}
-    for ch in reader.store(store=entry).stream():
-        rb = ch.to_record_batch()
-        rows.setdefault(ch.entity_path.strip("/"), {}).update(
-            {n.split(":")[-1]: rb.column(n).to_pylist()[-1] for n in rb.schema.names if ":" in n})
+    stores = []  # the layout is sent again when a controller's geometry arrives: the viewer shows the last one sent
+    for entry in reader.blueprints():
+        rows: dict = {}
+        for ch in reader.store(store=entry).stream():
+            rb = ch.to_record_batch()
+            rows.setdefault(ch.entity_path.strip("/"), {}).update(
+                {n.split(":")[-1]: rb.column(n).to_pylist()[-1] for n in rb.schema.names})
+        stores.append(rows)
+    rows = max(stores, key=lambda r: r["viewport"]["rerun.controls.RowId"])  # row ids grow with logging time
     root = "container/" + str(uuid.UUID(bytes=bytes(rows["viewport"]["root_container"][0])))
 
     def node(key):
@@ -137,18 +140,39 @@ def _obj_tree(n) -> dict:
     return {"view": n.class_identifier, "name": n.name, "origin": n.origin}
 
 
+@pytest.fixture(scope="module")
+def raeilc(tmp_path_factory) -> Path:
+    return _run(tmp_path_factory.mktemp("raeilc") / "run", "+experiment=raeilc_cartpole", "runner.iterations=1")
+
+
+def test_learning_plant_gets_the_controller_and_geometry_tabs_once_its_geometry_arrives(raeilc):
+    """raeilc on the cart-pendulum: the layout sent again with the geometry tab (the last one sent is shown), the
+    scene's 3D view without a vehicle to follow, the controller's /tube series instead of the tube tab."""
+    tree = _tree(raeilc)
+    tabs = _tabs(tree)
+    _check_tabs(tabs)
+    assert list(tabs) == ["states", "inputs", "Theta_k", "controller", "geometry", "solver"]
+    assert [v["origin"] for v in tabs["controller"]] == ["/tube"]
+    assert all(v["view"] == "2D" for v in tabs["geometry"])
+    (v3d,) = [v for v in _views(tree) if v["view"] == "3D"]
+    assert v3d["tracking"] is None
+    assert _recording_name(raeilc) == "raeilc / none / seed 0"
+
+
 def test_learning_plant_without_3d_gets_the_full_width_and_controller_tabs():
     """A learning controller's own series (extra paths) replace the tube tab; many states split into tabs of at most
     MAX_PANELS; no 3D scene: the tabs over the log."""
     tree = _obj_tree(blueprint([f"x{i}" for i in range(9)], ["u"], ["a", "b"],
-                               extra_paths={"J": "/ilc/J", "step": "/ilc/step", "lam": "/dual/lam"},
+                               extra_paths={"J": "/ilc/J", "step": "/ilc/step", "lam": "/dual/lam",
+                                            "ms": "/solver/nlp_ms"},
                                vis_roots=["/filter"]))
     assert tree["kind"] == "vertical" and tree["children"][1]["view"] == "TextLog"
     tabs = _tabs(tree)
     _check_tabs(tabs)
     assert list(tabs) == ["states 1-4", "states 5-8", "states 9", "inputs", "Theta_k", "controller", "geometry",
                           "solver"]
-    assert [v["origin"] for v in tabs["controller"]] == ["/dual", "/ilc"]
+    assert [v["origin"] for v in tabs["controller"]] == ["/dual", "/ilc"]  # /solver: in the solver tab only
+    assert [v["origin"] for v in tabs["solver"]] == ["/solver", "/iteration"]
     assert not any(v["view"] == "3D" for v in _views(tree))
     grid = [c for c in _containers(tree) if c["kind"] == "grid"]
     assert [len(g["children"]) for g in grid] == [MAX_PANELS, MAX_PANELS]
@@ -220,3 +244,13 @@ def test_runs_with_the_same_name_get_their_folder(recordings, tmp_path, monkeypa
     out = _overlay([str(a), str(copy)])
     assert _recording_name(Path(out)) == ("lambda_tube / mass_drop / seed 0 | "
                                           "lambda_tube / mass_drop / seed 0 (again)")
+
+
+def test_view_of_two_runs_without_a_display_writes_nothing(recordings, monkeypatch, tmp_path):
+    import tempfile
+    monkeypatch.delenv("DISPLAY", raising=False)
+    monkeypatch.delenv("WAYLAND_DISPLAY", raising=False)
+    monkeypatch.setattr(tempfile, "tempdir", str(tmp_path))
+    r = CliRunner().invoke(app, ["view", str(recordings["altitude"].parent), str(recordings["direct"].parent)])
+    assert r.exit_code == 1 and "--web" in r.output
+    assert not (tmp_path / "rlc-view").exists()

@@ -471,7 +471,7 @@ def blueprint(state_names, input_names, param_names, *, full_state_names=None, e
             tube.append(_view("2d", "/tube/sections", "tube cross-sections", pre))
         tabs.append(("tube", tube))
     roots = sorted({"/" + path.strip("/").split("/")[0] for path in extra_paths.values()} -
-                   {"/state", "/input", "/parameter"})
+                   {"/state", "/input", "/parameter", "/solver", "/iteration"})  # the last two: the solver tab
     tabs += _chunks([_view("ts", r, r.strip("/"), pre) for r in roots], "controller")
     tabs += _chunks([_view("2d", r, r.strip("/"), pre) for r in vis_roots], "geometry")
     tabs.append(("solver", [_view("ts", "/solver", "solver: solve ms, QP iterations", pre),
@@ -513,7 +513,7 @@ def overlay(paths, labels, out) -> dict:
     colour, and one layout (`blueprint` with the runs as prefixes) in which every panel holds that series of every
     run. Returns the prefix of each label."""
     import rerun.chunk as rc
-    rec = rr.RecordingStream(application_id="rlc", recording_id="overlay")
+    rec = rr.RecordingStream(application_id="rlc", recording_id=Path(out).stem)  # one id per set of runs
     rec.save(str(out))
     rec.send_recording_name(" | ".join(labels))
     rec.log("/", rr.ViewCoordinates.RIGHT_HAND_Z_UP, static=True)
