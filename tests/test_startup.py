@@ -1,0 +1,72 @@
+"""Start-up stays cheap (issue 19): composing and validating a config, `rlc --help`, `rlc ls` and a rejected override
+import no solver, optimiser, dataframe, parquet, plotting or viewer module; the built-in modules import those inside
+the functions that use them. A structural check in a fresh interpreter, not a timing (benchmarks/bench_startup.py
+measures the time)."""
+from __future__ import annotations
+
+import json
+import subprocess
+import sys
+import textwrap
+
+import pytest
+
+HEAVY = ("cvxpy", "scipy.optimize", "scipy.linalg", "scipy.sparse", "casadi", "piqp", "daqp", "clarabel", "pandas",
+         "pyarrow", "matplotlib", "rerun")
+
+
+def _loaded_after(body: str, tmp_path) -> dict:
+    """Run `body` in a fresh interpreter; return {"heavy": [heavy modules in sys.modules at exit], "exit": code}."""
+    script = ("import json, sys\ncode = 0\ntry:\n" + textwrap.indent(textwrap.dedent(body).strip(), "    ")
+              + "\nexcept SystemExit as e:\n    code = e.code if isinstance(e.code, int) else 1\n"
+              + f"heavy = sorted(m for m in {HEAVY!r} if m in sys.modules)\n"
+              + 'print("\\n" + json.dumps({"heavy": heavy, "exit": code}))\n')
+    out = subprocess.run([sys.executable, "-c", script], capture_output=True, text=True, cwd=tmp_path, timeout=120)
+    assert out.returncode == 0, out.stderr[-3000:]
+    return json.loads(out.stdout.strip().splitlines()[-1])
+
+
+def test_register_defaults_and_validation_import_no_heavy_module(tmp_path):
+    got = _loaded_after("""
+        import rlc_cli.config, rlc_cli.compose
+        rlc_cli.compose.register_defaults()
+        from rlc_cli.config import ConfigError, validate
+        from rlc_cli.compose import compose_data, hydra_context
+        with hydra_context():
+            data = compose_data(["controller.horizon=abc"])
+        try:
+            validate(data)
+        except ConfigError as e:
+            assert "controller.horizon" in str(e), str(e)
+        else:
+            raise AssertionError("horizon=abc validated")
+        validate(data | {"controller": data["controller"] | {"horizon": 7}})
+    """, tmp_path)
+    assert got["heavy"] == []
+
+
+@pytest.mark.parametrize("argv, code", [
+    (["--help"], 0),
+    (["ls", "runs"], 0),
+    (["run", "controller.horizon=abc"], 2),
+    (["run", "controller.horzon=3"], 2),
+])
+def test_cli_start_imports_no_heavy_module(tmp_path, argv, code):
+    (tmp_path / "runs").mkdir()
+    got = _loaded_after(f"""
+        from rlc_cli.cli import main
+        sys.argv = ["rlc", *{argv!r}]
+        main()
+    """, tmp_path)
+    assert (got["exit"], got["heavy"]) == (code, [])
+
+
+def test_the_guard_sees_a_lazy_import_once_it_runs(tmp_path):
+    """The check is not vacuous: the first LP of a Polytope imports scipy.optimize, inside the method."""
+    got = _loaded_after("""
+        from rlc_cli.core.polytope import Polytope
+        before = "scipy.optimize" in sys.modules
+        assert not Polytope.box([-1.0, -1.0], [1.0, 1.0]).is_empty()
+        assert not before
+    """, tmp_path)
+    assert "scipy.optimize" in got["heavy"]
