@@ -7,13 +7,14 @@ from __future__ import annotations
 import uuid
 from pathlib import Path
 
+import numpy as np
 import pytest
 import rerun.blueprint as rrb
 import rerun.chunk as rc
 from typer.testing import CliRunner
 
 from rlc_cli.cli import app
-from rlc_cli.sinks.rerun import MAX_PANELS, blueprint
+from rlc_cli.sinks.rerun import MAX_PANELS, RerunSink, blueprint
 
 # ContainerBlueprint:container_kind as stored (rerun.blueprint.components.ContainerKind)
 KIND = {1: "tabs", 2: "horizontal", 3: "vertical", 4: "grid"}
@@ -82,8 +83,15 @@ def _containers(n: dict) -> list[dict]:
 def recordings(tmp_path_factory) -> dict:
     base = tmp_path_factory.mktemp("blueprint")
     return {"direct": _run(base / "direct", "plant=quadrotor"),
-            "decoupled": _run(base / "decoupled", "plant=quadrotor_decoupled", "scenario=wind", "seed=3"),
-            "altitude": _run(base / "altitude")}
+            "decoupled": _run(base / "decoupled", "plant=quadrotor_decoupled", "scenario=wind", "seed=3")}
+
+
+def _sink(path: Path, sn, un, pn, **kw) -> RerunSink:
+    """A recording written by the sink alone (the layout does not depend on the run; the runs above check the
+    wiring)."""
+    n, m = len(sn), len(un)
+    return RerunSink(path, "0123456789abcdef", sn, un, pn, (-np.ones(n), np.ones(n)), (np.zeros(m), np.ones(m)),
+                     np.zeros(n), {"plant": "test"}, **kw)
 
 
 def _check_tabs(tabs: dict) -> None:
@@ -122,12 +130,18 @@ def test_decoupled_plant_shows_the_truth_in_groups_and_is_named(recordings):
     assert _recording_name(recordings["decoupled"]) == "lambda_tube / wind / seed 3"
 
 
-def test_altitude_plant_has_fewer_tabs(recordings):
-    tree = _tree(recordings["altitude"])
+def test_altitude_plant_has_fewer_tabs(tmp_path):
+    f = tmp_path / "altitude.rrd"
+    _sink(f, ["z", "z_dot"], ["thrust"], ["inv_mass"], pose=lambda x: [0.0, 0.0, float(x[0])],
+          name="lambda_tube / mass_drop / seed 0").close()
+    tree = _tree(f)
     tabs = _tabs(tree)
     _check_tabs(tabs)
     assert list(tabs) == ["states", "inputs", "Theta_k", "tube", "solver"]
-    assert _recording_name(recordings["altitude"]) == "lambda_tube / mass_drop / seed 0"
+    assert [v["origin"] for v in tabs["states"]] == ["/state/z", "/state/z_dot"]
+    (v3d,) = [v for v in _views(tree) if v["view"] == "3D"]
+    assert v3d["tracking"] == "/world/quadrotor"
+    assert _recording_name(f) == "lambda_tube / mass_drop / seed 0"
 
 
 def _obj_tree(n) -> dict:
@@ -140,23 +154,27 @@ def _obj_tree(n) -> dict:
     return {"view": n.class_identifier, "name": n.name, "origin": n.origin}
 
 
-@pytest.fixture(scope="module")
-def raeilc(tmp_path_factory) -> Path:
-    return _run(tmp_path_factory.mktemp("raeilc") / "run", "+experiment=raeilc_cartpole", "runner.iterations=1")
-
-
-def test_learning_plant_gets_the_controller_and_geometry_tabs_once_its_geometry_arrives(raeilc):
-    """raeilc on the cart-pendulum: the layout sent again with the geometry tab (the last one sent is shown), the
-    scene's 3D view without a vehicle to follow, the controller's /tube series instead of the tube tab."""
-    tree = _tree(raeilc)
+def test_learning_plant_gets_the_controller_and_geometry_tabs_once_its_geometry_arrives(tmp_path):
+    """A learning controller on a plant with a scene (raeilc on the cart-pendulum: its extra columns /tube and
+    /solver, the plant's geometry /drag at step 0): the layout is sent again with the geometry tab and the last one
+    sent is shown; the scene's 3D view has no vehicle to follow; the controller's /tube series replace the tube
+    tab."""
+    f = tmp_path / "learning.rrd"
+    sink = _sink(f, ["phi", "phi_dot", "p", "p_dot"], ["u"], ["theta"],
+                 extra_paths={"tube_s": "/tube/s", "nlp_ms": "/solver/nlp_ms"},
+                 scene=lambda x, u: {"/world/cart": ("points", np.zeros((1, 3)))})
+    sink.set_time(0, 0, 0.0)
+    sink.visuals({"/drag/truth": ("line", np.zeros((3, 2)))})
+    sink.close()
+    assert len(rc.RrdReader(str(f)).blueprints()) == 2
+    tree = _tree(f)
     tabs = _tabs(tree)
     _check_tabs(tabs)
     assert list(tabs) == ["states", "inputs", "Theta_k", "controller", "geometry", "solver"]
     assert [v["origin"] for v in tabs["controller"]] == ["/tube"]
-    assert all(v["view"] == "2D" for v in tabs["geometry"])
+    assert [(v["view"], v["origin"]) for v in tabs["geometry"]] == [("2D", "/drag")]
     (v3d,) = [v for v in _views(tree) if v["view"] == "3D"]
     assert v3d["tracking"] is None
-    assert _recording_name(raeilc) == "raeilc / none / seed 0"
 
 
 def test_learning_plant_without_3d_gets_the_full_width_and_controller_tabs():
@@ -198,7 +216,7 @@ def test_view_of_two_runs_overlays_them_on_one_timeline(recordings, monkeypatch,
     """`rlc view A B`: one recording with run k under /run<k>, the same step values, the series named by run, one
     panel per series holding both runs, the 3D view following the first run's vehicle."""
     import os
-    a, b = recordings["altitude"], recordings["decoupled"]
+    a, b = recordings["direct"], recordings["decoupled"]
     called = {}
 
     def execv(exe, cmd):
@@ -223,9 +241,13 @@ def test_view_of_two_runs_overlays_them_on_one_timeline(recordings, monkeypatch,
     assert v3d["tracking"] == "/run0/world/quadrotor"
     tabs = _tabs(tree)
     _check_tabs(tabs)
-    assert [v["contents"] for v in tabs["states"]] == [["/run0/state/z/**", "/run1/state/z/**"],
-                                                       ["/run0/state/z_dot/**", "/run1/state/z_dot/**"]]
-    assert "position (truth)" in tabs  # the decoupled run's truth, which the altitude run lacks
+    assert [v["contents"] for v in tabs["position"]] == [[f"/run0/state/{s}/**", f"/run1/state/{s}/**"]
+                                                         for s in ("x", "y", "z")]
+    assert [v["contents"] for v in tabs["states"]] == [["/run0/state/z_dot/**", "/run1/state/z_dot/**"]]
+    # the order each run logged its names in (the direct run, recorded first, then the decoupled run's thrust)
+    assert [v["contents"][0] for v in tabs["inputs 1-4"] + tabs["inputs 5"]] == \
+        [f"/run0/input/{u}/**" for u in ("f1", "f2", "f3", "f4", "thrust")]
+    assert "position (truth)" in tabs  # the decoupled run's truth, which the direct run lacks
 
     r = CliRunner().invoke(app, ["view", "--separate", str(a.parent), str(b.parent)])
     assert r.exit_code == 0, r.output
@@ -237,13 +259,12 @@ def test_runs_with_the_same_name_get_their_folder(recordings, tmp_path, monkeypa
 
     from rlc_cli.cli import _overlay
     monkeypatch.setattr(tempfile, "tempdir", str(tmp_path))
-    a = recordings["altitude"]
+    a = recordings["decoupled"]
     copy = tmp_path / "again" / "recording.rrd"
     copy.parent.mkdir()
     copy.write_bytes(a.read_bytes())
     out = _overlay([str(a), str(copy)])
-    assert _recording_name(Path(out)) == ("lambda_tube / mass_drop / seed 0 | "
-                                          "lambda_tube / mass_drop / seed 0 (again)")
+    assert _recording_name(Path(out)) == "lambda_tube / wind / seed 3 | lambda_tube / wind / seed 3 (again)"
 
 
 def test_view_of_two_runs_without_a_display_writes_nothing(recordings, monkeypatch, tmp_path):
@@ -251,6 +272,6 @@ def test_view_of_two_runs_without_a_display_writes_nothing(recordings, monkeypat
     monkeypatch.delenv("DISPLAY", raising=False)
     monkeypatch.delenv("WAYLAND_DISPLAY", raising=False)
     monkeypatch.setattr(tempfile, "tempdir", str(tmp_path))
-    r = CliRunner().invoke(app, ["view", str(recordings["altitude"].parent), str(recordings["direct"].parent)])
+    r = CliRunner().invoke(app, ["view", str(recordings["decoupled"].parent), str(recordings["direct"].parent)])
     assert r.exit_code == 1 and "--web" in r.output
     assert not (tmp_path / "rlc-view").exists()

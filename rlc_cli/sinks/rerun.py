@@ -431,7 +431,7 @@ def _state_tabs(names: list, root: str, suffix: str = "", prefixes=None) -> list
         return _chunks([view(s) for s in names], "states" + suffix)
     tabs, used = [], set()
     for title, members in STATE_GROUPS:
-        group = [s for s in names if s in members]
+        group = [s for s in members if s in names]
         if len(group) == len(members):
             tabs += _chunks([view(s) for s in group], title + suffix)
             used.update(group)
@@ -543,6 +543,7 @@ def overlay(paths, labels, out) -> dict:
         for ep, kind, new, bounds in styles:  # static: the later write replaces the run's own style
             cls = rr.SeriesLines if kind == "SeriesLines" else rr.SeriesPoints
             rec.log(ep, cls(names=new, colors=[[200, 50, 50] if bounds else list(colour)] * len(new)), static=True)
+    names = {key: [n for _, n in sorted(found, key=lambda e: e[0])] for key, found in names.items()}
     rec.send_blueprint(blueprint(names["state"], names["input"], names["parameter"],
                                  full_state_names=names["truth"] or None,
                                  extra_paths={r: "/" + r for r in names["extra"]},
@@ -557,9 +558,9 @@ def overlay(paths, labels, out) -> dict:
 def _note_entity(parts: list, ch, names: dict, flags: dict) -> None:
     """What the layout needs to know of one entity of a recording (its states, inputs, parameters, ...), in the
     order of first appearance."""
-    def add(key, v):
-        if v not in names[key]:
-            names[key].append(v)
+    def add(key, v):  # kept with the chunk's first row id: the order the run logged its names in
+        if v not in [n for _, n in names[key]]:
+            names[key].append((ch.to_record_batch().column("rerun.controls.RowId")[0].as_py(), v))
     root = parts[0] if parts and parts[0] else ""
     if root in ("state", "input", "truth") and len(parts) == 2:
         add(root, parts[1])
