@@ -998,7 +998,7 @@ def view(runs: Annotated[list[Path], typer.Argument(help="run directories (or .r
                    "in a browser", err=True)
         raise typer.Exit(code=1)
     if len(files) > 1 and not separate:
-        files = [_overlay(files)]
+        files = _overlay(files)
     if web:
         cmd = [exe, "--web-viewer", "--bind", "127.0.0.1", "--web-viewer-port", str(port), "--port", str(grpc_port),
                *files]
@@ -1014,18 +1014,22 @@ def view(runs: Annotated[list[Path], typer.Argument(help="run directories (or .r
     os.execv(exe, cmd)  # become the viewer: signals (Ctrl-C, kill) reach it directly, no orphaned child
 
 
-def _overlay(files: list[str]) -> str:
+def _overlay(files: list[str]) -> list[str]:
     """The runs' recordings overlaid in one recording (sinks/rerun.py `overlay`), written to the temporary folder
     (rlc-view/overlay-<hash of the runs' paths>.rrd, rewritten on every call; the runs are not touched); each run
     named by its recording's name, else its run folder's meta.json (controller / scenario / seed), else its
-    folder, and a repeated name gets its folder appended."""
+    folder, and a repeated name gets its folder appended. A recording that cannot be read for it (damaged after its
+    header): a warning, and the files are opened as separate recordings."""
     import hashlib
     import tempfile
 
     from .sinks.rerun import overlay, read_recording_name, recording_name
     labels = []
     for f in files:
-        label = read_recording_name(f)
+        try:
+            label = read_recording_name(f)
+        except Exception:  # noqa: BLE001 - unreadable: overlay() below says so
+            label = None
         meta = Path(f).parent / "meta.json"
         if label is None and meta.is_file():
             m = json.loads(meta.read_text())
@@ -1037,10 +1041,15 @@ def _overlay(files: list[str]) -> str:
     key = hashlib.sha1("\0".join(str(Path(f).resolve()) for f in files).encode()).hexdigest()[:12]
     out = Path(tempfile.gettempdir()) / "rlc-view" / f"overlay-{key}.rrd"
     out.parent.mkdir(parents=True, exist_ok=True)
-    prefixes = overlay(files, labels, out)
+    try:
+        prefixes = overlay(files, labels, out)
+    except Exception as e:  # noqa: BLE001 - any reader error: the viewer may still open the files one by one
+        typer.echo(f"rlc: warning: the runs could not be overlaid ({str(e).splitlines()[0] if str(e) else e!r}); "
+                   "opening them as separate recordings", err=True)
+        return files
     for label, pre in prefixes.items():
         typer.echo(f"{pre}: {label}")
-    return str(out)
+    return [str(out)]
 
 
 def _recording_problem(f: Path) -> str | None:

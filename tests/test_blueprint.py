@@ -263,7 +263,7 @@ def test_runs_with_the_same_name_get_their_folder(recordings, tmp_path, monkeypa
     copy = tmp_path / "again" / "recording.rrd"
     copy.parent.mkdir()
     copy.write_bytes(a.read_bytes())
-    out = _overlay([str(a), str(copy)])
+    (out,) = _overlay([str(a), str(copy)])
     assert _recording_name(Path(out)) == "lambda_tube / wind / seed 3 | lambda_tube / wind / seed 3 (again)"
 
 
@@ -275,3 +275,16 @@ def test_view_of_two_runs_without_a_display_writes_nothing(recordings, monkeypat
     r = CliRunner().invoke(app, ["view", str(recordings["decoupled"].parent), str(recordings["direct"].parent)])
     assert r.exit_code == 1 and "--web" in r.output
     assert not (tmp_path / "rlc-view").exists()
+
+
+def test_runs_that_cannot_be_overlaid_open_separately(recordings, tmp_path, monkeypatch):
+    """A recording whose header is fine but whose contents are not (cli._recording_problem checks the header only)."""
+    import tempfile
+
+    from rlc_cli.cli import _overlay
+    monkeypatch.setattr(tempfile, "tempdir", str(tmp_path))
+    bad = tmp_path / "bad" / "recording.rrd"
+    bad.parent.mkdir()
+    bad.write_bytes(b"RRF2" + b"\x00" * 16)
+    good = str(recordings["decoupled"])
+    assert _overlay([good, str(bad)]) == [good, str(bad)]
