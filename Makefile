@@ -6,7 +6,7 @@ STAMP  := $(VENV)/.rlc-installed
 export OMP_NUM_THREADS ?= 1
 export OPENBLAS_NUM_THREADS ?= 1
 
-.PHONY: install run test test-slow bench lint clean
+.PHONY: install run test test-quick test-slow bench lint clean
 
 $(BIN)/python:
 	$(PYTHON) -m venv $(VENV)
@@ -20,9 +20,21 @@ install: $(STAMP)
 
 run: install            ## the default experiment
 	$(BIN)/rlc run
+	@echo ""
+	@echo "Next (the run above is the newest directory under runs/):"
+	@echo "  $(BIN)/rlc ls runs                       every run, its status and headline numbers"
+	@echo "  $(BIN)/rlc plot RUN_DIR -o fig.pdf       a figure (--kind tube | parameters | trajectory ...)"
+	@echo "  $(BIN)/rlc view RUN_DIR --web            the Rerun recording in a browser"
+	@echo "  $(BIN)/rlc run -m controller=lambda_tube,robust_tube,nominal_mpc seed=0,1   a sweep, then rlc compare"
 
 test: install           ## the default (fast) suite, on every core (independent tests, grouped by module)
 	$(BIN)/python -m pytest -q -n auto --dist loadscope
+
+QUICK := tests/test_polytope.py tests/test_sme.py tests/test_sme_closed_form.py tests/test_architecture.py \
+         tests/test_author_constants.py tests/test_sqp_ilc_core.py
+
+test-quick: install     ## the inner loop (under a minute): set algebra, set membership, the architecture, constants
+	$(BIN)/python -m pytest -q -n auto $(QUICK)
 
 test-slow: install      ## long reproduction runs
 	$(BIN)/python -m pytest -q -m slow -n auto --dist loadscope
