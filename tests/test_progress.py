@@ -85,3 +85,11 @@ def test_ctrl_c_says_what_was_kept_and_how_to_resume(tmp_path):
     assert kept >= 2
     assert f"rlc: interrupted: {d} keeps its {kept} finished iteration(s); continue with: rlc resume {d}" in err
     assert "Traceback" not in err
+
+
+def test_reproduce_runs_show_progress(tmp_path, capsys):
+    from rlc_cli.tasks.reproduce import run_all
+    small = ["controller=nominal_mpc", "runner.steps=2", "logging=minimal", "runner.cache_dir=null"]
+    dirs = run_all([([*small, "seed=0"], tmp_path / "a"), ([*small, "seed=1"], tmp_path / "b")])
+    assert [d.name for d in dirs] == ["a", "b"] and all((d / "summary.json").is_file() for d in dirs)
+    assert "rlc: reproduce 2/2 jobs done, 0 running, 0 failed" in capsys.readouterr().err

@@ -32,12 +32,12 @@ def _clock(s: float) -> str:
     return f"{s // 3600}h{s % 3600 // 60:02d}m" if s >= 3600 else f"{s // 60}m{s % 60:02d}s"
 
 
-def progress_line(statuses: dict[str, str], total: int, elapsed: float) -> str:
+def progress_line(statuses: dict[str, str], total: int, elapsed: float, what: str = "sweep") -> str:
     done = sum(v in DONE for v in statuses.values())
     failed = sum(v in ("FAILED", "INTERRUPTED", "KILLED") for v in statuses.values())
     running = len(statuses) - done
     eta = f", ETA {_clock(elapsed / done * (total - done))}" if 0 < done < total else ""
-    return (f"rlc: sweep {done}/{total} jobs done, {running} running, {failed} failed, "
+    return (f"rlc: {what} {done}/{total} jobs done, {running} running, {failed} failed, "
             f"{_clock(elapsed)} elapsed{eta}")
 
 
@@ -45,8 +45,8 @@ class SweepProgress:
     """A background thread printing `progress_line` to stderr whenever it changes (in a terminal: one line
     rewritten in place)."""
 
-    def __init__(self, sweep_dir: Path, total: int, every: float = 1.0, stream=None):
-        self.sweep_dir, self.total, self.every = Path(sweep_dir), total, every
+    def __init__(self, sweep_dir: Path, total: int, every: float = 1.0, stream=None, what: str = "sweep"):
+        self.sweep_dir, self.total, self.every, self.what = Path(sweep_dir), total, every, what
         self.stream = stream or sys.stderr
         self.tty = hasattr(self.stream, "isatty") and self.stream.isatty()
         self._stop = threading.Event()
@@ -66,7 +66,7 @@ class SweepProgress:
     def _show(self, final: bool = False) -> None:
         st = job_statuses(self.sweep_dir)
         counts = (len(st), sorted(st.values()))
-        line = progress_line(st, self.total, time.time() - self.started)
+        line = progress_line(st, self.total, time.time() - self.started, self.what)
         if self.tty:  # one line rewritten in place every tick
             self.stream.write("\r\033[2K" + line + ("\n" if final else ""))
         elif counts != self._last:  # a log file: a line when a job starts or ends

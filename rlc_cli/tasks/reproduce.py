@@ -81,14 +81,23 @@ def _one(args) -> str:
 
 
 def run_all(jobs: list[tuple[list[str], Path]], n_jobs: int = 1) -> list[Path]:
+    """Run the jobs (in `n_jobs` processes); with several jobs in one folder, a progress line on stderr (jobs done,
+    running, ETA: runner/progress.py reads their meta.json)."""
+    from contextlib import nullcontext
+
+    from ..runner.progress import SweepProgress
     args = [(list(o), str(d)) for o, d in jobs]
-    if n_jobs > 1 and len(args) > 1:
-        # forkserver, not fork: a child forked from a process whose solvers have started threads (PIQP's
-        # multistage KKT) can deadlock on their locks; measured: the direct-wind jobs hung after such a solve
-        ctx = multiprocessing.get_context("forkserver")
-        with ProcessPoolExecutor(max_workers=n_jobs, mp_context=ctx) as ex:
-            return [Path(p) for p in ex.map(_one, args)]
-    return [Path(_one(a)) for a in args]
+    parents = {Path(d).parent for _, d in args}
+    watch = SweepProgress(parents.pop(), len(args), what="reproduce") if len(args) > 1 and len(parents) == 1 \
+        else nullcontext()
+    with watch:
+        if n_jobs > 1 and len(args) > 1:
+            # forkserver, not fork: a child forked from a process whose solvers have started threads (PIQP's
+            # multistage KKT) can deadlock on their locks; measured: the direct-wind jobs hung after such a solve
+            ctx = multiprocessing.get_context("forkserver")
+            with ProcessPoolExecutor(max_workers=n_jobs, mp_context=ctx) as ex:
+                return [Path(p) for p in ex.map(_one, args)]
+        return [Path(_one(a)) for a in args]
 
 
 def steps_frame(run_dir: Path) -> pd.DataFrame:
