@@ -458,9 +458,10 @@ def _closing_table(sweep_dir: Path) -> None:
     from rich.console import Console
     from rich.table import Table
 
-    from .analysis.runs import find_runs, markup
+    from .analysis.runs import find_runs, markup, plain
     runs = sorted(find_runs(sweep_dir), key=lambda r: (len(r.path.name.split("_", 1)[0]), r.path.name))
-    t = Table(title=markup(f"{len(runs)} jobs in {sweep_dir}"), title_justify="left")
+    typer.echo(plain(f"{len(runs)} jobs in {sweep_dir}", False))  # a line of its own: a long path never wraps
+    t = Table()
     for c, just in (("job", "right"), ("controller", "left"), ("scenario", "left"), ("seed", "right"),
                     ("status", "left"), ("cost", "right"), ("viol", "right"), ("infeas", "right")):
         t.add_column(c, justify=just, no_wrap=True)

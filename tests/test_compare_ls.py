@@ -171,7 +171,8 @@ def test_ls_at_80_columns_never_wraps_a_status(sweeps):
     assert all(len(ln) <= 80 for ln in lines), r.stdout
     assert sum(ln.count("COMPLETED") for ln in lines) == 8  # one whole word per run, none split over lines
     assert not any(re.search(r"\bCOMPL(?!ETED)|…", ln) for ln in lines), r.stdout
-    assert "plant quadrotor_altitude" in " ".join(lines[:3])  # one plant for all: said once, in the title
+    title = re.sub(r"\s+", " ", " ".join(lines[:3]))  # the title may wrap (a long temporary path)
+    assert "plant quadrotor_altitude" in title  # one plant for all: said once, in the title
     assert "left out to fit:" in r.stdout  # and what did not fit is named
     wide = invoke("ls", sweeps / "a", "--wide")
     head = next(ln for ln in wide.stdout.splitlines() if " status " in ln)
