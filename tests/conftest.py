@@ -20,3 +20,13 @@ def constants():
     """The thesis author's flight-code constants (tests/data/rampc_code_constants.json, numbers only)."""
     import json
     return json.loads((ROOT / "tests" / "data" / "rampc_code_constants.json").read_text())
+
+
+# ---------------------------------------------------------------------------------------------- shared designs
+# The offline tube designs the suite builds are committed as tests/data/designs/<hash>.json, keyed by the runner's
+# cache key (design.DESIGN_VERSION, the plant's matrices, W, Theta_0, the weights, the method's design settings).
+# RLC_DESIGN_STORE (runner/design.py) makes every process of the session (this one, xdist workers, the CLI
+# subprocesses and process pools the tests start) read a design from there instead of computing it; a changed key
+# misses and is computed as without the store, so a stale file is never used.
+# `RLC_DESIGN_STORE_RECORD=1 make test` adds the designs of keys not yet stored.
+os.environ.setdefault("RLC_DESIGN_STORE", str(ROOT / "tests" / "data" / "designs"))

@@ -72,3 +72,23 @@ def test_design_is_cached_and_copied_into_the_run(tmp_path):
     _run(tmp_path / "second", f"runner.cache_dir={tmp_path / 'cache'}")
     again = json.loads((tmp_path / "second" / "run" / "design.json").read_text())
     assert again["cached"] is True and again["H_x"] == run_design["H_x"]
+
+
+def test_design_store_is_read_before_computing_and_recorded_on_request(tmp_path, monkeypatch):
+    """RLC_DESIGN_STORE (runner/design.py): a new design is added with RLC_DESIGN_STORE_RECORD=1 and read back by a
+    process that has not computed it (its memo empty), identical to the computed one."""
+    from rlc_cli.runner import control_problem, design
+    store = tmp_path / "store"
+    monkeypatch.setenv("RLC_DESIGN_STORE", str(store))
+    monkeypatch.setenv("RLC_DESIGN_STORE_RECORD", "1")
+    monkeypatch.setattr(design, "_MEMO", {})
+    rc = compose_config(["runner.cache_dir=null"])
+    plant, _ = build_plant(rc)
+    problem = control_problem(rc, plant)
+    d1, key, cached = design.tube_design(rc, problem, None, plant=plant)
+    assert not cached and (store / f"{key}.json").is_file()
+    monkeypatch.setattr(design, "_MEMO", {})
+    monkeypatch.delenv("RLC_DESIGN_STORE_RECORD")
+    d2, key2, _ = design.tube_design(rc, problem, None, plant=plant)
+    assert key2 == key and np.array_equal(d1.H_x, d2.H_x) and d1.s_stationary == d2.s_stationary
+    assert list(store.iterdir()) == [store / f"{key}.json"]

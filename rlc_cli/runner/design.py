@@ -49,6 +49,8 @@ def tube_design(rc: RunConfig, problem: ControlProblem, cache_dir: Path | None,
         payload["block"] = {"pole": c.block_pole, "spec": blocks}
     key = design_hash(payload)
     path = cache_dir / f"design-{key}.json" if cache_dir is not None else None
+    if key not in _MEMO and (stored := _from_store(key)) is not None:
+        _MEMO[key] = stored
     if key in _MEMO:  # `cached` keeps its meaning: the design was in the disk cache (or this process's memory only)
         on_disk = path is None or path.is_file() or (pending is not None and str(path) in pending)
         _keep(_MEMO[key], path, pending)
@@ -91,7 +93,36 @@ def tube_design(rc: RunConfig, problem: ControlProblem, cache_dir: Path | None,
         d = one(c.lam, c.sdp_rate)
     _MEMO[key] = json.loads(json.dumps(d.to_json(), default=json_default))
     _keep(_MEMO[key], path, pending, fresh=True)
+    _to_store(key, _MEMO[key])
     return d, key, False
+
+
+def _store_dir() -> Path | None:
+    """`RLC_DESIGN_STORE`: a directory of designs (<hash>.json) consulted before one is computed, shared by every
+    process that sees the variable (a team's or a test session's designs; the key changes with anything the design
+    depends on, so a stale file is never read); with `RLC_DESIGN_STORE_RECORD=1` new designs are added to it."""
+    import os
+    d = os.environ.get("RLC_DESIGN_STORE")
+    return Path(d) if d else None
+
+
+def _from_store(key: str) -> dict | None:
+    d = _store_dir()
+    if d is None or not (d / f"{key}.json").is_file():
+        return None
+    try:
+        return json.loads((d / f"{key}.json").read_text())
+    except (OSError, ValueError):
+        return None
+
+
+def _to_store(key: str, data: dict) -> None:
+    import os
+    d = _store_dir()
+    if d is None or os.environ.get("RLC_DESIGN_STORE_RECORD") != "1" or (d / f"{key}.json").is_file():
+        return
+    d.mkdir(parents=True, exist_ok=True)
+    write_json(d / f"{key}.json", data)
 
 
 def _keep(data: dict, path: Path | None, pending: dict | None, fresh: bool = False) -> None:
