@@ -28,7 +28,7 @@ run: install            ## the default experiment
 	@echo "  $(BIN)/rlc run -m controller=lambda_tube,robust_tube,nominal_mpc seed=0,1   a sweep, then rlc compare"
 
 test: install           ## the default (fast) suite, on every core (independent tests, grouped by module)
-	$(BIN)/python -m pytest -q -n auto --dist loadscope
+	$(BIN)/python -m pytest -q -n auto --dist loadgroup
 
 QUICK := tests/test_polytope.py tests/test_sme.py tests/test_sme_closed_form.py tests/test_architecture.py \
          tests/test_author_constants.py tests/test_sqp_ilc_core.py
@@ -37,7 +37,7 @@ test-quick: install     ## the inner loop (under a minute): set algebra, set mem
 	$(BIN)/python -m pytest -q -n auto $(QUICK)
 
 test-slow: install      ## long reproduction runs
-	$(BIN)/python -m pytest -q -m slow -n auto --dist loadscope
+	$(BIN)/python -m pytest -q -m slow -n auto --dist loadgroup
 
 bench: install          ## every figure in one table, ratios against a baseline measured in the same run
 	$(BIN)/python benchmarks/bench_all.py    # -> benchmarks/results/bench.{json,md}; parts: --only NAME...

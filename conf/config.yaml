@@ -48,7 +48,7 @@ hydra:
       == Configuration groups ==
       Compose your configuration from those groups (group=option)
 
-      $APP_CONFIG_GROUPS
+      ${rlc_config_groups:}
       == Config ==
       Override anything in the config (foo.bar=value)
 

@@ -30,3 +30,14 @@ def constants():
 # misses and is computed as without the store, so a stale file is never used.
 # `RLC_DESIGN_STORE_RECORD=1 make test` adds the designs of keys not yet stored.
 os.environ.setdefault("RLC_DESIGN_STORE", str(ROOT / "tests" / "data" / "designs"))
+
+
+def pytest_collection_modifyitems(config, items):
+    """`make test` runs `-n auto --dist loadgroup`: a test that uses a module-scoped fixture (a module's shared runs)
+    stays with its module's other such tests on one worker, so the fixture is built once; every other test is
+    distributed on its own, which keeps both workers busy to the end."""
+    for item in items:
+        info = getattr(item, "_fixtureinfo", None)
+        defs = [fd for fds in (info.name2fixturedefs.values() if info else ()) for fd in fds]
+        if any(fd.scope in ("module", "class", "package") for fd in defs):
+            item.add_marker(pytest.mark.xdist_group(item.module.__name__))

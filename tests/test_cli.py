@@ -79,6 +79,8 @@ def test_help_lists_config_groups(proj):
     r = invoke("run", "--help")
     assert r.exit_code == 0, r.output
     assert "Configuration groups" in r.output and "lambda_tube" in r.output and "robust_tube" in r.output
+    groups = r.output.split("== Configuration groups ==")[1].split("== Config ==")[0]
+    assert "controller: adaptive_mpc_shrinking" in groups and "schema/" not in groups  # not the defaults nodes
 
 
 @pytest.mark.parametrize("args,field", [
@@ -101,7 +103,8 @@ def test_bad_override_exits_2_names_the_field_and_writes_nothing(proj, args, fie
 
 
 @pytest.mark.parametrize(("typo", "meant"), [("controller.horzon=3", "controller.horizon"),
-                                             ("runner.step=3", "runner.steps"), ("contrler.horizon=3", "controller.horizon")])
+                                             ("runner.step=3", "runner.steps"),
+                                             ("contrler.horizon=3", "controller.horizon")])
 def test_key_typo_suggests_the_key(proj, typo, meant):
     r = invoke("run", typo)
     assert r.exit_code == 2 and f"did you mean {meant}?" in r.output, r.output

@@ -170,14 +170,16 @@ def test_vertex_methods_refuse_the_12_state_model_at_once(tmp_path, monkeypatch,
     assert r.exit_code == 2 and "vertices of X0" in r.output and time.time() - t0 < 20, r.output
 
 
+@pytest.mark.parametrize("seeds", [3, pytest.param(10, marks=pytest.mark.slow)])
 @pytest.mark.parametrize("ctl", ["lambda_tube", "homothetic_tube", "efficient_homothetic", "flexible_tube"])
-def test_four_methods_ten_seeds_mass_without_release(tmp_path, ctl):
-    """Altitude model, disturbances at the vertices of W, mass_drop without release, 10 seeds: zero violations,
-    zero infeasible solves, theta_true always in the set; also robust (adapt=false) for one seed."""
+def test_four_methods_ten_seeds_mass_without_release(tmp_path, ctl, seeds):
+    """Altitude model, disturbances at the vertices of W, mass_drop without release, 10 seeds (make test-slow; 3 in
+    the default suite): zero violations, zero infeasible solves, theta_true always in the set; also robust
+    (adapt=false) for one seed."""
     from rlc_cli.tasks.reproduce import run_all
     jobs = [([f"controller={ctl}", f"seed={s}", "plant.disturbance=vertex", "scenario=mass_drop", "runner.steps=60",
               "logging.rerun=false", "logging.print_summary=false", f"runner.cache_dir={tmp_path / 'cache'}"],
-             tmp_path / f"s{s}") for s in range(10)]
+             tmp_path / f"s{s}") for s in range(seeds)]
     jobs.append(([f"controller={ctl}", "controller.adapt=false", "seed=0", "plant.disturbance=vertex",
                   "runner.steps=60", "logging.rerun=false", "logging.print_summary=false",
                   f"runner.cache_dir={tmp_path / 'cache'}"], tmp_path / "robust"))

@@ -82,10 +82,12 @@ def test_effective_disturbance_stays_in_W(decoupled_runs):
         assert np.abs(df["w_z_dot"]).max() <= a * dt + 1e-9
 
 
-def test_noise_on_set_membership_keeps_theta_true_for_20_seeds(tmp_path):
+@pytest.mark.parametrize("seeds", [5, pytest.param(20, marks=pytest.mark.slow)])
+def test_noise_on_set_membership_keeps_theta_true_for_20_seeds(tmp_path, seeds):
+    """20 seeds in make test-slow, 5 in the default suite."""
     jobs = [([*DEC, "scenario=mass_drop", "plant.noise=true", f"seed={s}", "runner.steps=60",
               f"runner.cache_dir={tmp_path / 'cache'}", "logging.rerun=false", "logging.parquet=true"],
-             tmp_path / f"n{s}") for s in range(20)]
+             tmp_path / f"n{s}") for s in range(seeds)]
     run_all(jobs[:1], 1)
     run_all(jobs[1:], 2)
     widths = []

@@ -36,6 +36,23 @@ if not OmegaConf.has_resolver("rlc_suffix"):
     OmegaConf.register_new_resolver("rlc_suffix", dir_suffix)
 
 
+def config_groups() -> str:
+    """`rlc run --help`'s group list: the option files of conf/ and the plugin directories ("group: a, b"); Hydra's
+    own list ($APP_CONFIG_GROUPS) would also show the `schema/...` defaults nodes of compose.register_defaults."""
+    from ..compose import conf_dir, plugin_dirs
+    groups: dict[str, set[str]] = {}
+    for base in [conf_dir(), *(d for _, d in plugin_dirs())]:
+        for f in base.rglob("*.yaml"):
+            rel = f.relative_to(base).with_suffix("")
+            if len(rel.parts) >= 2 and rel.parts[0] != "hydra":
+                groups.setdefault(rel.parts[0], set()).add("/".join(rel.parts[1:]))
+    return "\n".join(f"{g}: {', '.join(sorted(o))}" for g, o in sorted(groups.items())) + "\n"
+
+
+if not OmegaConf.has_resolver("rlc_config_groups"):
+    OmegaConf.register_new_resolver("rlc_config_groups", config_groups)
+
+
 @hydra.main(version_base="1.3", config_path=None, config_name="config")
 def hydra_entry(cfg: DictConfig) -> float:
     from hydra.core.hydra_config import HydraConfig
