@@ -9,6 +9,13 @@ os.environ.setdefault("OMP_NUM_THREADS", "1")
 
 
 @pytest.fixture
+def proj(tmp_path, monkeypatch):
+    """A fresh working directory (tests that run `rlc` as a user would, writing runs/ where they stand)."""
+    monkeypatch.chdir(tmp_path)
+    return tmp_path
+
+
+@pytest.fixture
 def rc_factory(tmp_path):
     def make(*overrides):
         return compose_config([f"runner.cache_dir={tmp_path / 'cache'}", *overrides])

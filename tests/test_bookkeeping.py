@@ -31,12 +31,6 @@ def _rlc_cmd():
     return [str(rlc)] if rlc.exists() else [sys.executable, "-c", "from rlc_cli.cli import main; main()"]
 
 
-@pytest.fixture
-def proj(tmp_path, monkeypatch):
-    monkeypatch.chdir(tmp_path)
-    return tmp_path
-
-
 def test_submitit_local_sweep_and_ls(proj):
     r = invoke("run", "-m", "hydra/launcher=submitit_local", "controller=nominal_mpc,lambda_tube", "seed=0,1",
                "runner.steps=15", *QUIET)

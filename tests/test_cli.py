@@ -14,12 +14,6 @@ from rlc_cli.cli import app
 SMALL = ["runner.steps=12", "logging.print_summary=false"]
 
 
-@pytest.fixture
-def proj(tmp_path, monkeypatch):
-    monkeypatch.chdir(tmp_path)
-    return tmp_path
-
-
 def invoke(*args):
     return CliRunner().invoke(app, list(args))
 

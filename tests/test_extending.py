@@ -27,12 +27,6 @@ THREE = ["plant=linear", "plant.A0=[[1,0.1],[0,0.95]]", "plant.A=[[[0,0],[0,0.03
          "plant.w_max=[0.005,0.005]", "plant.x_max=[5,2]", "plant.u_max=[2]", "plant.x0=[0.5,0]"]
 
 
-@pytest.fixture
-def proj(tmp_path, monkeypatch):
-    monkeypatch.chdir(tmp_path)
-    return tmp_path
-
-
 def test_user_plant_on_the_command_line_runs_with_nominal_and_lambda_tube(proj):
     r = CliRunner().invoke(app, ["run", "-m", *ISSUE_PLANT, "controller=nominal_mpc,lambda_tube",
                                  "seed=0,1,2,3,4", "runner.steps=60", "logging.rerun=false",

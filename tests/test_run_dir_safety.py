@@ -24,12 +24,6 @@ FAST = ["controller=nominal_mpc", "runner.steps=3", "logging=minimal", "logging.
         "runner.cache_dir=null"]
 
 
-@pytest.fixture
-def proj(tmp_path, monkeypatch):
-    monkeypatch.chdir(tmp_path)
-    return tmp_path
-
-
 def invoke(*args):
     return CliRunner().invoke(app, list(args))
 
