@@ -93,3 +93,28 @@ def test_reproduce_runs_show_progress(tmp_path, capsys):
     dirs = run_all([([*small, "seed=0"], tmp_path / "a"), ([*small, "seed=1"], tmp_path / "b")])
     assert [d.name for d in dirs] == ["a", "b"] and all((d / "summary.json").is_file() for d in dirs)
     assert "rlc: reproduce 2/2 jobs done, 0 running, 0 failed" in capsys.readouterr().err
+
+
+def test_a_single_run_reports_progress_in_a_log(tmp_path):
+    """Not a terminal: a line every `every` seconds with steps k/N and an ETA, and a closing count; a run shorter
+    than `every` prints nothing."""
+    from rlc_cli.runner.progress import RunProgress, run_line
+    assert run_line("x", 30, 120, 15.0) == "rlc: run x 30/120 steps (25 %), 0m15s elapsed, ETA 0m45s"
+    out = io.StringIO()
+    p = RunProgress("lambda_tube (quadrotor, wind, seed 0)", total=40, tty=False, every=0.02, stream=out)
+    for _ in range(40):
+        p.advance()
+        time.sleep(0.002)
+    p.stop()
+    lines = out.getvalue().splitlines()
+    assert len(lines) >= 2 and all(ln.startswith("rlc: run lambda_tube (quadrotor, wind, seed 0) ") for ln in lines)
+    counts = [int(ln.split(") ")[1].split("/")[0]) for ln in lines]
+    assert counts == sorted(counts) and counts[-1] == 40 and "40/40 steps (100 %)" in lines[-1]
+    assert all("ETA" in ln for ln in lines[:-1]) and "ETA" not in lines[-1]
+    quiet = io.StringIO()
+    q = RunProgress("x", total=5, tty=False, every=60.0, stream=quiet)
+    for _ in range(5):
+        q.advance()
+    q.stop()
+    assert quiet.getvalue() == ""
+

@@ -74,9 +74,10 @@ def test_design_is_cached_and_copied_into_the_run(tmp_path):
     assert again["cached"] is True and again["H_x"] == run_design["H_x"]
 
 
-def test_design_store_is_read_before_computing_and_recorded_on_request(tmp_path, monkeypatch):
+def test_design_store_is_read_before_computing_and_recorded_on_request(tmp_path, monkeypatch, capsys):
     """RLC_DESIGN_STORE (runner/design.py): a new design is added with RLC_DESIGN_STORE_RECORD=1 and read back by a
-    process that has not computed it (its memo empty), identical to the computed one."""
+    process that has not computed it (its memo empty), identical to the computed one. Computing it is a long phase
+    of its own and says so on stderr; reading it back says nothing."""
     from rlc_cli.runner import control_problem, design
     store = tmp_path / "store"
     monkeypatch.setenv("RLC_DESIGN_STORE", str(store))
@@ -87,8 +88,11 @@ def test_design_store_is_read_before_computing_and_recorded_on_request(tmp_path,
     problem = control_problem(rc, plant)
     d1, key, cached = design.tube_design(rc, problem, None, plant=plant)
     assert not cached and (store / f"{key}.json").is_file()
+    err = capsys.readouterr().err
+    assert err.count("rlc: computing the offline tube design for lambda_tube") == 1 and "offline design done in" in err
     monkeypatch.setattr(design, "_MEMO", {})
     monkeypatch.delenv("RLC_DESIGN_STORE_RECORD")
     d2, key2, _ = design.tube_design(rc, problem, None, plant=plant)
     assert key2 == key and np.array_equal(d1.H_x, d2.H_x) and d1.s_stationary == d2.s_stationary
     assert list(store.iterdir()) == [store / f"{key}.json"]
+    assert "offline tube design" not in capsys.readouterr().err

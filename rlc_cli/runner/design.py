@@ -4,6 +4,8 @@ depends on, and the weights a controller optimises."""
 from __future__ import annotations
 
 import json
+import sys
+import time
 from pathlib import Path
 
 import numpy as np
@@ -66,6 +68,9 @@ def tube_design(rc: RunConfig, problem: ControlProblem, cache_dir: Path | None,
         except (ValueError, TypeError, KeyError):
             pass
     from ..core.design import DesignError
+    started = time.monotonic()  # a long phase of its own (seconds to a minute): say so, then how long it took
+    print(f"rlc: computing the offline tube design for {c.name} (lambda {c.lam}; not cached, it is kept "
+          f"for the next run{f' in {cache_dir}' if cache_dir is not None else ''})", file=sys.stderr, flush=True)
     widths = problem.theta_hi - problem.theta_lo
     th_d = 0.5 * (problem.theta_lo + problem.theta_hi)
 
@@ -91,6 +96,7 @@ def tube_design(rc: RunConfig, problem: ControlProblem, cache_dir: Path | None,
         d = auto_lambda(one, c.sdp_rate is not None)
     else:
         d = one(c.lam, c.sdp_rate)
+    print(f"rlc: offline design done in {time.monotonic() - started:.1f} s", file=sys.stderr, flush=True)
     _MEMO[key] = json.loads(json.dumps(d.to_json(), default=json_default))
     _keep(_MEMO[key], path, pending, fresh=True)
     _to_store(key, _MEMO[key])

@@ -98,6 +98,7 @@ def run_experiment(rc: RunConfig, run_dir: Path, hydra_meta: dict | None = None,
 
 def _run(rc: RunConfig, rd: RunDir, hydra_meta: dict | None, quiet: bool, trace, resume: bool) -> dict:
     started = time.time()
+    quiet = quiet or (hydra_meta or {}).get("mode") == "MULTIRUN"  # a sweep's job: the sweep shows the progress
     meta = initial_meta(rc, rd, hydra_meta, resume)
     try:
         rd.write_meta(meta)
@@ -189,7 +190,7 @@ def _loop(run: Run, done: int, quiet: bool) -> dict:
                 run.rd.write_meta(run.meta)
     finally:
         if progress:
-            progress[0].stop()
+            progress.stop()
     summary = run_summary(all_rows, iters, run.problem.model.param_names, run.problem, run.design, run.ctl.qp_size,
                           rc, changes=run.scenario.changes())
     if failure is not None:
@@ -234,7 +235,7 @@ def _iteration(run: Run, it: int, st: _State, replay: bool, progress) -> tuple[l
             us.append(rec.u.copy())
             costs.append(rec.stage_cost)
             if progress:
-                progress[0].advance(progress[1])
+                progress.advance()
             if failure is not None:
                 break
         if failure is not None:
@@ -380,13 +381,12 @@ def _check_replay(rd: RunDir, it: int, rows: list[dict], sn, un) -> None:
 
 
 def _progress(rc: RunConfig, quiet: bool):
-    """(rich Progress, task) for a long run in a terminal, else None."""
+    """A single run's progress (runner/progress.RunProgress): a bar in a terminal, a line every 10 s elsewhere;
+    none when quiet (a sweep's job: the sweep shows its own) or runner.progress=never."""
+    from .progress import RunProgress
     mode = rc.runner.progress
-    total = rc.runner.iterations * rc.runner.steps
-    if quiet or mode == "never" or (mode == "auto" and (not sys.stdout.isatty() or total < 500)):
+    if quiet or mode == "never":
         return None
-    from rich.progress import BarColumn, MofNCompleteColumn, Progress, TimeRemainingColumn
-    p = Progress("[progress.description]{task.description}", BarColumn(), MofNCompleteColumn(),
-                 TimeRemainingColumn(), transient=True)
-    p.start()
-    return p, p.add_task(rc.controller.name, total=total)
+    total = rc.runner.iterations * rc.runner.steps
+    return RunProgress(f"{rc.controller.name} ({rc.plant.name}, {rc.scenario.name}, seed {rc.seed})", total,
+                       tty=sys.stdout.isatty())

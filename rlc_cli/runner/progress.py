@@ -80,3 +80,50 @@ class SweepProgress:
                 self._show()
             except OSError:
                 pass
+
+
+def run_line(what: str, done: int, total: int, elapsed: float) -> str:
+    """One run's progress: steps done/N, the share, elapsed and ETA (from the mean step so far)."""
+    eta = f", ETA {_clock(elapsed / done * (total - done))}" if 0 < done < total else ""
+    return f"rlc: run {what} {done}/{total} steps ({100 * done // max(total, 1)} %), {_clock(elapsed)} elapsed{eta}"
+
+
+class RunProgress:
+    """A single run's feedback. In a terminal: a rich bar (transient). Elsewhere (a log file, CI, a pipe): one plain
+    line on stderr every `every` seconds, so a short run prints nothing and a long one is never silent. `advance`
+    costs a counter and a clock read."""
+
+    def __init__(self, what: str, total: int, tty: bool, every: float = 10.0, stream=None):
+        self.what, self.total, self.every, self.done = what, total, every, 0
+        self.stream = stream or sys.stderr
+        self.started = self._last = time.monotonic()
+        self._bar = None
+        if tty:
+            from rich.progress import BarColumn, MofNCompleteColumn, Progress, TimeRemainingColumn
+            self._bar = Progress("[progress.description]{task.description}", BarColumn(), MofNCompleteColumn(),
+                                 TimeRemainingColumn(), transient=True)
+            self._bar.start()
+            self._task = self._bar.add_task(what, total=total)
+
+    def advance(self) -> None:
+        self.done += 1
+        if self._bar is not None:
+            self._bar.advance(self._task)
+            return
+        now = time.monotonic()
+        if now - self._last >= self.every:
+            self._last = now
+            self._write(run_line(self.what, self.done, self.total, now - self.started))
+
+    def _write(self, line: str) -> None:
+        try:
+            self.stream.write(line + "\n")
+            self.stream.flush()
+        except (OSError, ValueError):
+            pass  # a closed pipe: the run goes on
+
+    def stop(self) -> None:
+        if self._bar is not None:
+            self._bar.stop()
+        elif self._last > self.started:  # it reported: close with the final count
+            self._write(run_line(self.what, self.done, self.total, time.monotonic() - self.started))
