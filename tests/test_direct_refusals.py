@@ -31,13 +31,18 @@ def test_power_loss_is_refused_with_the_measured_contraction(tmp_path, monkeypat
     assert not (tmp_path / "runs").exists()
 
 
-def test_the_vertex_methods_are_refused_with_the_measured_vertex_count(tmp_path, monkeypatch):
+def test_ht_is_refused_with_the_measured_vertex_count(tmp_path, monkeypatch):
+    """HT's exact inclusion needs X0's vertices (refused on 12 states); EHT and FT do not (tests/test_direct_tubes.py
+    flies them), and the refusal points to them."""
     monkeypatch.chdir(tmp_path)
-    for ctl in ("homothetic_tube", "efficient_homothetic", "flexible_tube"):
-        r = CliRunner().invoke(app, ["run", "plant=quadrotor", "scenario=wind", f"controller={ctl}"])
-        assert r.exit_code == 2 and "needs the vertices of X0" in r.output, r.output
-        assert "15,240,960 vertices" in r.output and "3.3e11 rows" in r.output
+    r = CliRunner().invoke(app, ["run", "plant=quadrotor", "scenario=wind", "controller=homothetic_tube"])
+    assert r.exit_code == 2 and "needs the vertices of X0" in r.output, r.output
+    assert "15,240,960 vertices" in r.output and "3.3e11 rows" in r.output
+    assert "efficient_homothetic" in r.output and "flexible_tube" in r.output
     assert not (tmp_path / "runs").exists()
+    from rlc_cli import registry
+    assert all(not getattr(registry.entry("controller", c).cls, "needs_x0_vertices", False)
+               for c in ("efficient_homothetic", "flexible_tube"))
 
 
 @pytest.mark.slow

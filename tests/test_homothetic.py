@@ -161,7 +161,7 @@ def test_dual_and_vertex_forms_agree(tmp_path, pair):
         assert dual.ht.value == pytest.approx(vert.ht.value, rel=1e-6, abs=1e-6)
 
 
-@pytest.mark.parametrize("args", [["controller=homothetic_tube"], ["controller=efficient_homothetic"]])
+@pytest.mark.parametrize("args", [["controller=homothetic_tube"]])  # EHT, FT fly it: tests/test_direct_tubes.py
 def test_vertex_methods_refuse_the_12_state_model_at_once(tmp_path, monkeypatch, args):
     import time
     monkeypatch.chdir(tmp_path)

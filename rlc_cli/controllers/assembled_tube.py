@@ -11,6 +11,16 @@ Both methods share the theta_hat cost (thesis eqs. 2.22-2.23) on x_hat, the firs
 
 The method adds its own variables and rows (`_assemble_tube`). The QP's reported objective includes the constant of
 the squares, so it equals the cvxpy problem's value.
+
+Where X0's vertices are not enumerated (the 12-state direct plant's product X0, docs/design-notes.md, "The direct
+matrix"), a parameter that enters E only (A_r = B_r = 0: the wind accelerations a_wx, a_wy) leaves the inclusion
+rows' coefficients of the decision variables alone, so its maximum over Theta_k is a constant per row:
+
+    max_{th_r in [lo_r, hi_r]} M E_r th_r = M E_r c_r + |M E_r| r_r,   c_r, r_r the centre and half-width,
+
+(M = H_x for EHT, the facets V for FT). The inclusion is then imposed at the 2^{p_AB} vertices of the other
+parameters (E-only coordinates at their centres) with `e_spread` added: the same feasible set with 2^{p_E} times
+fewer rows (8 -> 2 vertices for the direct wind model). The altitude plants keep the full vertex form.
 """
 
 from __future__ import annotations
@@ -33,13 +43,19 @@ class AssembledTube:
         if self.backend == "cvxpy":
             return self._build_cvxpy()
         n, m, p, N = self.n, self.m_in, self.p, self.N
-        self.nT = 2 ** p
-        # params = [th_hat (p), vertices of Theta_k (2^p x p, box_vertices order), x_k (n), u_ss (m), extra]
+        mod = self.problem.model
+        self.e_only = [r for r in range(p) if self.design.vertices.size == 0 and not np.any(mod.A[r]) and
+                       not np.any(mod.B[r])]  # parameters reduced to `e_spread` (module docstring)
+        self.ab = [r for r in range(p) if r not in self.e_only]
+        self.nT = 2 ** len(self.ab)
+        # params = [th_hat (p), vertices of Theta_k (nT x p, box_vertices order), x_k (n), u_ss (m), extra,
+        #           half-widths of the E-only parameters]
         self.o_th, self.o_vert = 0, p
         self.o_x = p + self.nT * p
         self.o_uss = self.o_x + n
         self.o_extra = self.o_uss + m
-        self.n_params = self.o_extra + self._n_extra()
+        self.o_eh = self.o_extra + self._n_extra()
+        self.n_params = self.o_eh + len(self.e_only)
         self.i_xh, self.i_v = 0, n * (N + 1)
         self._layout_tube()
         # eps / 100: the solution then lies within the cvxpy oracle's own accuracy of the optimum (at the configured
@@ -92,18 +108,38 @@ class AssembledTube:
         self._assemble_tube(prm, verts, xk, Aeq, beq, r, Gm, h, x_l, x_u)
         return QPData(P=Pm.tocsc(), q=q, A=Aeq.tocsc(), b=beq, G=Gm.tocsc(), h_u=h, x_l=x_l, x_u=x_u)
 
+    @property
+    def qp(self):
+        """The QP this method solves (its `AffineQP`; None on the cvxpy backend), not the LC tube's it inherits:
+        the LC QP is never built for EHT/FT (its layout offsets are this QP's once `_build_ht` has run)."""
+        return getattr(self, "_aqp", None)
+
     @staticmethod
     def _sl(start: int, size: int) -> slice:
         return slice(start, start + size)
 
     # ------------------------------------------------------------------ online
     def _vertices(self, lo, hi) -> np.ndarray:
+        """The vertices of Theta_k the inclusion rows are written at: all 2^p, or, with E-only parameters, those of
+        the other parameters with the E-only ones at their centres (module docstring)."""
         c = self._vert_cache
         if c is not None and np.array_equal(c[0], lo) and np.array_equal(c[1], hi):
             return c[2]
-        V = box_vertices(lo, hi).reshape(self.nT, self.p)
+        if self.e_only:
+            V = np.tile(0.5 * (lo + hi), (self.nT, 1))
+            V[:, self.ab] = box_vertices(lo[self.ab], hi[self.ab]).reshape(self.nT, len(self.ab))
+        else:
+            V = box_vertices(lo, hi).reshape(self.nT, self.p)
         self._vert_cache = (lo.copy(), hi.copy(), V)
         return V
+
+    def e_spread(self, M, prm) -> np.ndarray:
+        """sum over the E-only parameters r of |M E_r| r_r (r_r: the half-width in the parameter vector), the part of
+        max_{Theta_k} M E(th) beyond its value at the centre; zeros without E-only parameters."""
+        out = np.zeros(M.shape[0])
+        for k, r in enumerate(self.e_only):
+            out += np.abs(M @ self.problem.model.E[r]) * prm[self.o_eh + k]
+        return out
 
     def _constant(self, uss) -> float:
         """The squares' constant the QP drops (x_ref' Q x_ref + u_ss' R u_ss per stage, x_ref' P x_ref)."""
@@ -118,7 +154,7 @@ class AssembledTube:
         th = np.atleast_1d(np.asarray(theta_hat, float))
         uss = np.atleast_1d(self.problem.model.steady_input(th, self.problem.x_ref)).astype(float)
         prm = np.concatenate([th, self._vertices(lo, hi).ravel(), np.asarray(x, float), uss,
-                              self._extra_params(lo, hi)])
+                              self._extra_params(lo, hi), 0.5 * (hi - lo)[self.e_only]])
         res = self._aqp.solve(prm)
         if res.solved:
             z = res.z

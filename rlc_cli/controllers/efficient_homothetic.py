@@ -28,10 +28,15 @@ from typing import Literal
 
 import numpy as np
 
-from ..core.polytope import box_vertices
+from ..core.polytope import Polytope, box_vertices, product_blocks
 from .assembled_tube import AssembledTube
 from .homothetic_tube import HomotheticTube
-from .lambda_tube import TubeCfg
+from .lambda_tube import LambdaTube, TubeCfg
+
+
+def _x0_blocks(design):
+    """The blocks of a product X0 (`core.polytope.product_blocks`), or None."""
+    return product_blocks(Polytope(design.H_x, np.ones(design.H_x.shape[0])))
 
 
 class EfficientHomotheticCfg(TubeCfg):
@@ -42,11 +47,16 @@ class EfficientHomotheticCfg(TubeCfg):
 class EfficientHomothetic(AssembledTube, HomotheticTube):
     name = "efficient_homothetic"
     Config = EfficientHomotheticCfg
+    needs_x0_vertices = False  # beta by the support of X0 (its vertices, or its blocks' for a product X0)
 
     def __init__(self, problem, cfg, design, ctx):
         self.reading = cfg.reading
         self.beta_mode = "offline" if self.reading == "nominal_centre" else cfg.beta
-        super().__init__(problem, cfg, design, ctx)
+        if design.vertices.size == 0 and self.beta_mode == "online" and _x0_blocks(design) is None:
+            raise ValueError("efficient_homothetic: beta=online needs the vertices of X0 or a product X0 of small "
+                             "blocks (the block design); use controller.beta=offline")
+        LambdaTube.__init__(self, problem, cfg, design, ctx)  # HT's own __init__ insists on X0's vertices
+        self._build_ht()
 
     def _build_cvxpy(self) -> None:
         HomotheticTube._build_ht(self)
@@ -82,6 +92,7 @@ class EfficientHomothetic(AssembledTube, HomotheticTube):
         FK = cons.F + cons.G @ K
         acl = [mod.A_of(t) + mod.B_of(t) @ K for t in verts]
         bs, es = [mod.B_of(t) for t in verts], [mod.E_of(t) for t in verts]
+        spread = self.e_spread(Hx, prm)  # E-only parameters (assembled_tube.py)
         Gm[0:nH, z(0)] = -Hx  # initial: H_x (x_k - z_0) + s0 <= alpha_0
         Gm[0:nH, al(0)] = -np.ones((nH, 1))
         h[0:nH] = -Hx @ xk - self.s0
@@ -98,7 +109,7 @@ class EfficientHomothetic(AssembledTube, HomotheticTube):
                 Gm[g:g + nH, z(l + 1)] = -Hx
                 Gm[g:g + nH, al(l)] = beta.reshape(-1, 1)
                 Gm[g:g + nH, al(l + 1)] = -np.ones((nH, 1))
-                h[g:g + nH] = -Hx @ es[i] - d.w_tilde
+                h[g:g + nH] = -Hx @ es[i] - d.w_tilde - spread
                 g += nH
         Gm[g:g + nH, z(N)] = Hx  # terminal: H_x (z_N - x_ref) + alpha_N <= a_f
         Gm[g:g + nH, al(N)] = np.ones((nH, 1))
@@ -130,7 +141,8 @@ class EfficientHomothetic(AssembledTube, HomotheticTube):
 
     def beta(self, lo, hi) -> np.ndarray:
         """beta_i(Theta_k) = max over the vertices th of Theta_k and x of X0 of [H_x]_i A_cl(th) x, clipped at 0
-        (`beta=online`), or lambda_i (`offline`). A_cl(th) is affine in th, so H_x A_cl(th) V' = G_0 + sum_r th_r G_r
+        (`beta=online`), or lambda_i (`offline`). For a product X0 (the direct plant's block design, no vertices
+        enumerated) the max over x is the sum over blocks of the max over the block's vertices (exact). A_cl(th) is affine in th, so H_x A_cl(th) V' = G_0 + sum_r th_r G_r
         with G_r = H_x A_cl,r V' precomputed; cached for an unchanged Theta_k."""
         d = self.design
         if self.beta_mode == "offline":
@@ -141,13 +153,15 @@ class EfficientHomothetic(AssembledTube, HomotheticTube):
             return c[2]
         if getattr(self, "_beta_G", None) is None:
             mod, K = self.problem.model, self.K
-            V = np.asarray(d.vertices, float)
-            self._beta_G = np.stack([d.H_x @ (mod.A0 + mod.B0 @ K) @ V.T] +
-                                    [d.H_x @ (mod.A[r] + mod.B[r] @ K) @ V.T for r in range(self.p)])
-        G = self._beta_G
+            HA = [d.H_x @ (mod.A0 + mod.B0 @ K)] + [d.H_x @ (mod.A[r] + mod.B[r] @ K) for r in range(self.p)]
+            # X0's vertices, or per block of a product X0: max over X0 = sum_b max over X0_b's vertices
+            parts = [(slice(None), np.asarray(d.vertices, float))] if d.vertices.size else \
+                [(S, Vb) for S, _, Vb in _x0_blocks(d)]
+            self._beta_G = [np.stack([M[:, S] @ Vb.T for M in HA]) for S, Vb in parts]
         thv = box_vertices(lo, hi).reshape(-1, self.p)
-        vals = G[0][None] + np.einsum("ir,rhv->ihv", thv, G[1:])  # (vertices of Theta_k, n_H, n_V)
-        out = np.maximum(vals.max(axis=(0, 2)), 0.0)
+        # (vertices of Theta_k, n_H): the support of X0 in the direction [H_x]_i A_cl(th^j)
+        vals = sum((G[0][None] + np.einsum("ir,rhv->ihv", thv, G[1:])).max(axis=2) for G in self._beta_G)
+        out = np.maximum(vals.max(axis=0), 0.0)
         self._beta_cache = (lo.copy(), hi.copy(), out)
         return out
 

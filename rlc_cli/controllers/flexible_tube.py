@@ -31,7 +31,7 @@ from ..core.design import constraint_multipliers, tube_multipliers
 from ..core.polytope import box_vertices
 from .assembled_tube import AssembledTube
 from .homothetic_tube import HomotheticTube
-from .lambda_tube import TubeCfg
+from .lambda_tube import LambdaTube, TubeCfg
 
 
 class FlexibleTubeCfg(TubeCfg):
@@ -53,13 +53,15 @@ class FlexibleTubeCfg(TubeCfg):
 class FlexibleTube(AssembledTube, HomotheticTube):
     name = "flexible_tube"
     Config = FlexibleTubeCfg
+    needs_x0_vertices = False  # multipliers by LP per facet (per block for a product X0), no vertices
 
     def __init__(self, problem, cfg, design, ctx):
         mod, K = problem.model, design.K
         A_list = [mod.A0 + mod.B0 @ K] + [mod.A[r] + mod.B[r] @ K for r in range(mod.p)]
         self.H0, self.Hr = tube_multipliers(design.H_x, A_list, box_vertices(problem.theta_lo, problem.theta_hi))
         self.Hc = constraint_multipliers(design.H_x, problem.constraints.F + problem.constraints.G @ K)
-        super().__init__(problem, cfg, design, ctx)
+        LambdaTube.__init__(self, problem, cfg, design, ctx)  # HT's own __init__ insists on X0's vertices
+        self._build_ht()
 
     # ------------------------------------------------------------------ assembled backend (AssembledTube)
     def _layout_tube(self) -> None:
@@ -81,6 +83,7 @@ class FlexibleTube(AssembledTube, HomotheticTube):
         al = lambda l: self._sl(self.i_al + l * nH, nH)  # noqa: E731
         Hs = [self.H0 + np.tensordot(t, self.Hr, axes=1) for t in verts]
         VB, VE = [Vm @ mod.B_of(t) for t in verts], [Vm @ mod.E_of(t) for t in verts]
+        spread = self.e_spread(Vm, prm)  # E-only parameters (assembled_tube.py)
         Gm[0:nH, al(0)] = -np.eye(nH)  # initial: V x_k + |V| n_bar <= alpha_0
         h[0:nH] = -Vm @ xk - np.abs(Vm) @ nb
         g = nH
@@ -93,7 +96,7 @@ class FlexibleTube(AssembledTube, HomotheticTube):
                 Gm[g:g + nH, al(l)] = Hs[i]
                 Gm[g:g + nH, v(l)] = VB[i]
                 Gm[g:g + nH, al(l + 1)] = -np.eye(nH)
-                h[g:g + nH] = -VE[i] - d.w_tilde
+                h[g:g + nH] = -VE[i] - d.w_tilde - spread
                 g += nH
         Gm[g:g + nH, al(N)] = np.eye(nH)  # terminal: alpha_N <= a_f 1 + V x_ref
         h[g:g + nH] = d.a_f + Vm @ self.problem.x_ref

@@ -400,12 +400,58 @@ def tube_multipliers(V, A_list, vertices) -> tuple[np.ndarray, np.ndarray]:
     """Lu & Cannon's offline tube multipliers (thesis sec. 2.7): the affine H(th) = H0 + sum_r th_r H_r (n_H x n_H each)
     with H(th) V = V A_cl(th) for the affine A_cl(th) = A_list[0] + sum_r th_r A_list[r] and H(th) >= 0 at every
     vertex of Theta_0 (hence on Theta_0), so that V x <= alpha implies V A_cl(th) x <= H(th) alpha. Row i is one LP
-    (minimise the sum of the row sums over the vertices). Returns (H0, Hr (p, n_H, n_H))."""
-    from scipy.optimize import linprog
+    (minimise the sum of the row sums over the vertices). Returns (H0, Hr (p, n_H, n_H)).
+
+    For a product X0 = X0_1 x ... x X0_B (`multiplier_blocks`: the 12-state block design) whose blocks A_cl(th)
+    leaves uncoupled, row i of block b needs only the rows of its own block (any weight on another block's rows
+    must sum to a zero combination of that bounded block's normals, which only adds to the LP's cost), and only
+    the parameters that move its block (H_r = 0 for a parameter with V_b A_cl,r = 0, e.g. a wind acceleration,
+    which enters E only): the LP per row shrinks from n_H (p + 1) unknowns to n_H,b (p_b + 1)."""
     V = np.asarray(V, float)
-    nH, n = V.shape
+    nH = V.shape[0]
     p = len(A_list) - 1
     verts = np.asarray(vertices, float).reshape(-1, p)
+    blocks = multiplier_blocks(V, A_list)
+    if blocks is None:
+        return _multiplier_rows(V, A_list, verts)
+    H0, Hr = np.zeros((nH, nH)), np.zeros((p, nH, nH))
+    for S, R, active in blocks:
+        Vb = V[np.ix_(R, S)]
+        Ab = [A_list[0][np.ix_(S, S)]] + [A_list[r + 1][np.ix_(S, S)] for r in active]
+        vb = np.unique(verts[:, active], axis=0) if active else np.zeros((1, 0))
+        h0, hr = _multiplier_rows(Vb, Ab, vb, first_row=R[0])
+        H0[np.ix_(R, R)] = h0
+        for k, r in enumerate(active):
+            Hr[r][np.ix_(R, R)] = hr[k]
+    return H0, Hr
+
+
+def multiplier_blocks(V, A_list, tol: float = 1e-10) -> list[tuple[np.ndarray, np.ndarray, list[int]]] | None:
+    """[(columns S_b, rows R_b, parameters moving the block)] when {V x <= 1} is a product of at least two blocks
+    (`polytope.product_blocks`) and every V_b A_cl,r (r = 0..p) stays in the columns S_b; else None. Entries below
+    `tol` relative to the row's largest are the round-off of the virtual-input map T^-1 (exactly zero in exact
+    arithmetic for the direct plant's mass and wind models, core/design.py `block_design`)."""
+    from .polytope import product_blocks
+    V = np.asarray(V, float)
+    blocks = product_blocks(Polytope(V, np.ones(V.shape[0])))
+    if blocks is None or len(blocks) < 2:
+        return None
+    out = []
+    for S, R, _ in blocks:
+        off = np.setdiff1d(np.arange(V.shape[1]), S)
+        scale = max(1.0, max(float(np.abs(V[R] @ A).max()) for A in A_list))
+        if any(float(np.abs((V[R] @ A)[:, off]).max(initial=0.0)) > tol * scale for A in A_list):
+            return None
+        active = [r for r in range(len(A_list) - 1) if float(np.abs(V[R] @ A_list[r + 1]).max()) > tol * scale]
+        out.append((S, R, active))
+    return out
+
+
+def _multiplier_rows(V, A_list, verts, first_row: int = 0) -> tuple[np.ndarray, np.ndarray]:
+    """The LP of `tube_multipliers` for every row of V (facet numbers in messages start at `first_row`)."""
+    from scipy.optimize import linprog
+    nH, n = V.shape
+    p = len(A_list) - 1
     nv = nH * (p + 1)  # unknowns of row i: [h0, h1, .., hp] (each n_H)
     A_eq = np.zeros((n * (p + 1), nv))
     for r in range(p + 1):
@@ -418,7 +464,7 @@ def tube_multipliers(V, A_list, vertices) -> tuple[np.ndarray, np.ndarray]:
         res = linprog(c, A_ub=A_ub, b_ub=np.zeros(A_ub.shape[0]), A_eq=A_eq, b_eq=b_eq, bounds=(None, None),
                       method="highs")
         if res.status != 0:
-            raise DesignError(f"flexible tube: no non-negative affine multiplier H(theta) for facet {i} "
+            raise DesignError(f"flexible tube: no non-negative affine multiplier H(theta) for facet {first_row + i} "
                               f"({res.message}); X0 is not contractive enough over Theta_0")
         H0[i] = res.x[:nH]
         for r in range(p):

@@ -297,3 +297,22 @@ def box_support_rows(D, half_widths, center=None) -> np.ndarray:
     if center is not None:
         val = val + D @ np.asarray(center, float)
     return val
+
+
+def product_blocks(P: Polytope) -> list[tuple[np.ndarray, np.ndarray, np.ndarray]] | None:
+    """P = X_1 x ... x X_B as [(columns S_b, rows R_b, vertices of X_b)], or None if P is not such a product of
+    bounded blocks of dimension <= 4 with the origin inside (see `Polytope._blocks`). Every row of P lies in R_b of
+    exactly one block; the vertices of P are the products of the blocks' vertices (never enumerated here), and the
+    support of P in a direction d is sum_b max_{v in V_b} d[S_b] v."""
+    blocks = P._blocks()
+    if blocks is None:
+        return None
+    used = np.abs(P.H) > 0
+    return [(S, np.flatnonzero(used[:, S].any(axis=1)), V) for S, V in blocks]
+
+
+def product_support(blocks, D) -> np.ndarray:
+    """The support of a product polytope (`product_blocks`) for every row of D: sum_b max_{v in V_b} D[:, S_b] v
+    (exact; no LP)."""
+    D = np.atleast_2d(np.asarray(D, float))
+    return sum((D[:, S] @ V.T).max(axis=1) for S, _, V in blocks)
