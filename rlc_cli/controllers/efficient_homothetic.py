@@ -142,8 +142,9 @@ class EfficientHomothetic(AssembledTube, HomotheticTube):
     def beta(self, lo, hi) -> np.ndarray:
         """beta_i(Theta_k) = max over the vertices th of Theta_k and x of X0 of [H_x]_i A_cl(th) x, clipped at 0
         (`beta=online`), or lambda_i (`offline`). For a product X0 (the direct plant's block design, no vertices
-        enumerated) the max over x is the sum over blocks of the max over the block's vertices (exact). A_cl(th) is affine in th, so H_x A_cl(th) V' = G_0 + sum_r th_r G_r
-        with G_r = H_x A_cl,r V' precomputed; cached for an unchanged Theta_k."""
+        enumerated) the max over x is the sum over blocks of the max over the block's vertices (exact). A_cl(th) is
+        affine in th, so H_x A_cl(th) V' = G_0 + sum_r th_r G_r with G_r = H_x A_cl,r V' precomputed (V' the vertices
+        of X0, or of each block); cached for an unchanged Theta_k."""
         d = self.design
         if self.beta_mode == "offline":
             return np.asarray(d.lam_rows, float)
