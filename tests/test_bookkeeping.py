@@ -95,6 +95,26 @@ def test_joblib_sweep_with_one_failing_job_keeps_the_others(proj, monkeypatch):
             assert pq.read_table(run / "steps" / "iter-0000.parquet").num_rows == 10
 
 
+def test_a_sweep_jobs_errors_survive_the_process_pool():
+    """A joblib job's failure comes back to the sweep pickled (Hydra keeps it as the job's return value): one that
+    cannot be unpickled made loky declare the pool broken and kill the jobs still running (the flaky sweep test
+    above lost a job that way under load)."""
+    import pickle
+
+    from rlc_cli.runner.rundir import RunDirLocked, RunDirUnwritable
+    from rlc_cli.runner.task import SweepJobFailed
+    e = pickle.loads(pickle.dumps(SweepJobFailed({"kind": "controller_error", "iteration": 0, "step": 4,
+                                                  "message": "boom"}, {"iterations": 1, "total_cost": 2.0})))
+    assert isinstance(e, SweepJobFailed) and e.failure["step"] == 4 and e.summary["total_cost"] == 2.0
+    assert str(e) == "controller_error at iteration 0 step 4: boom"
+    u = pickle.loads(pickle.dumps(RunDirUnwritable("/r", OSError(28, "No space left on device"), code=1,
+                                                   what="runner.cache_dir")))
+    assert (type(u), u.code, u.reason, str(u)) == (RunDirUnwritable, 1, "No space left on device",
+                                                    "cannot write runner.cache_dir /r: No space left on device")
+    locked = pickle.loads(pickle.dumps(RunDirLocked("run directory r is in use", code=2)))
+    assert type(locked) is RunDirLocked and locked.code == 2
+
+
 def test_resume_after_sigkill_matches_an_uninterrupted_run(proj):
     common = ["runner.iterations=4", "runner.steps=300", "seed=3", *QUIET]
     full = subprocess.run(_rlc_cmd() + ["run", *common, "hydra.run.dir=runs/full"], cwd=proj,

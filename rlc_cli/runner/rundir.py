@@ -30,6 +30,11 @@ class RunDirError(Exception):
         super().__init__(message)
         self.code = code
 
+    def __reduce__(self):
+        """Picklable with every attribute (a sweep job's error goes back to the sweep through a process pool; the
+        subclasses' own `__init__` arguments are not `args`)."""
+        return _rebuild_error, (type(self), self.args, dict(vars(self)))
+
 
 class RunDirReused(RunDirError):
     """The directory already holds a run (finished, failed or killed)."""
@@ -45,6 +50,13 @@ class RunDirUnwritable(RunDirError):
     def __init__(self, path, reason, code: int = 2, what: str = "run directory"):
         self.reason = _reason(reason, path)
         super().__init__(f"cannot write {what} {path}: {self.reason}", code)
+
+
+def _rebuild_error(cls, args, state):
+    e = cls.__new__(cls)
+    e.args = args
+    e.__dict__.update(state)
+    return e
 
 
 def _reason(e, path) -> str:

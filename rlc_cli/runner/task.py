@@ -13,6 +13,16 @@ from ..config import validate
 from .loop import RunFailed, run_experiment
 from .rundir import RunDir, RunDirError
 
+class SweepJobFailed(RunFailed):
+    """A sweep job's `RunFailed` as Hydra keeps it in the job's return value. A launcher that runs jobs in other
+    processes (joblib/loky) pickles that value back to the sweep; `RunFailed(failure, summary)` has two arguments,
+    which `Exception`'s pickling (one message argument) cannot rebuild, and loky then declares the whole pool broken
+    and kills the jobs still running."""
+
+    def __reduce__(self):
+        return type(self), (self.failure, self.summary)
+
+
 FAILED_RUNS: list[str] = []  # run directories of this process's jobs that ended FAILED at a step (docs/outputs.md)
 RUN_DIRS: list[str] = []  # run directories of this process's jobs, in order (cli.run: what Ctrl-C kept)
 
@@ -82,7 +92,8 @@ def hydra_entry(cfg: DictConfig) -> float:
         FAILED_RUNS.append(str(run_dir))
         if hc.mode == RunMode.RUN:
             sys.exit(1)
-        raise  # a sweep's job: Hydra records it FAILED, runs the other jobs of the batch, then exits nonzero
+        # a sweep's job: Hydra records it FAILED, runs the other jobs of the batch, then exits nonzero
+        raise SweepJobFailed(e.failure, e.summary) from None
     if rc.logging.print_summary and hc.mode == RunMode.RUN:
         from ..analysis.metrics import print_summary
         print_summary(run_dir, summary)
