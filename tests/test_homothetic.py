@@ -136,7 +136,9 @@ def test_closed_loop_three_seeds_vertex_disturbances(tmp_path, ctl):
         assert s["violations"] == 0 and s["infeasible"] == 0 and s["consistency_losses"] == 0, s["first_breach"]
         assert s["width_ratio"] > 5
         if ctl == "homothetic_tube":
-            assert s["qp_size"][1] > 1000  # vertex form: n_V n_H 2^p N inclusion rows
+            # the assembled backend's reduced vertex form (c'): 2^p n_H tube rows per stage (the cvxpy oracle has
+            # n_V times as many, 9192 rows; tests/test_assembled_ht.py)
+            assert s["qp_size"] == [125, 792]
 
 
 def test_ht_rejects_the_relinearised_hover_input(tmp_path, monkeypatch):

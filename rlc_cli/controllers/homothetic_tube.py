@@ -19,29 +19,56 @@ terminal set is the LC one (a simple valid choice). Built once with cvxpy Parame
 x_k, u_ss) and re-solved with PIQP; its size grows with n_V n_H 2^p N rows, which is why it is kept to small
 models.
 Learning (set membership + LMS) is the LC tube's; `adapt=false` is the robust homothetic tube.
+
+`backend` (default `auto`: `assembled` for the vertex form, `cvxpy` for the dual form): the assembled backend is the
+same QP written once on the stacked variables and re-solved by a persistent PIQP solver through `core.qp.AffineQP`
+(the EHT/FT path, controllers/assembled_tube.py), with the n_V rows of (c) per (l, th^i, facet h) collapsed exactly
+into one. They differ only in the coefficient of alpha_l ([H_x A_cl(th^i) x^j]_h), and alpha_l >= 0, so the row
+with the largest coefficient implies the others:
+
+    H_x (A_cl(th^i) z_l + B(th^i) v_l + E(th^i) - z_{l+1}) + beta^i alpha_l + w_tilde <= alpha_{l+1} 1,
+    beta^i_h = max_j [H_x A_cl(th^i) x^j]_h = max_{x in X0} [H_x A_cl(th^i) x]_h                         (c')
+
+(the support function of A_cl(th^i) X0 at the facet normals; EHT's online beta is its maximum over i, clipped at 0).
+The feasible set is the same, rows per stage n_z + 2^p n_H instead of n_z + 2^p n_H n_V (altitude: 36 against 456);
+beta^i is a parameter of the QP, computed per Theta_k. `backend=cvxpy` keeps the full vertex form as the oracle.
 """
 
 from __future__ import annotations
 
 from typing import Literal
 
-
 import numpy as np
+from pydantic import model_validator
 
-from ..core.polytope import box_vertices
 from ..core.contracts import Decision
 from ..core.cvx import solve_piqp
-from .lambda_tube import LambdaTube
-from .lambda_tube import TubeCfg
+from ..core.polytope import box_vertices
+from .assembled_tube import AssembledTube
+from .lambda_tube import LambdaTube, TubeCfg
 
 
 class HomotheticTubeCfg(TubeCfg):
     name: Literal["homothetic_tube"] = "homothetic_tube"
+    # the reduced vertex form through core.qp.AffineQP | cvxpy (the oracle) | auto: assembled, cvxpy for form=dual
+    backend: Literal["auto", "assembled", "cvxpy"] = "auto"
+
+    @model_validator(mode="after")
+    def _check_backend(self):
+        if self.backend == "assembled" and self.form == "dual":
+            raise ValueError("backend: the dual form (form=dual) is built in cvxpy only (use backend=auto or cvxpy)")
+        return self
+
+    @property
+    def resolved_backend(self) -> str:
+        return ("cvxpy" if self.form == "dual" else "assembled") if self.backend == "auto" else self.backend
 
 
 class HomotheticTube(LambdaTube):
+    """The cvxpy formulation (vertex or dual form) and what HT, EHT and FT share (cost, learning, step); the
+    registered method is `HomotheticTubeRAMPC` below, which adds the assembled backend."""
+
     name = "homothetic_tube"
-    Config = HomotheticTubeCfg
     needs_x0_vertices = True  # HT, EHT, FT are built on the enumerated vertices of X0 (n <= 4)
 
     def __init__(self, problem, cfg, design, ctx):
@@ -213,3 +240,90 @@ class HomotheticTube(LambdaTube):
             info["x_pred"] = np.full((self.N + 1, self.n), np.nan)
         self._prev = (x.copy(), np.asarray(u, float).copy())
         return Decision(u=np.asarray(u, float), info=info)
+
+    def vertex_beta(self, lo, hi) -> np.ndarray:
+        """beta^i_h = max_j [H_x A_cl(th^i) x^j]_h for every vertex th^i of Theta_k (box_vertices order) and facet h,
+        (2^p, n_H): the coefficient of alpha_l in (c'). A_cl(th) is affine in th, so H_x A_cl(th) V' = G_0 +
+        sum_r th_r G_r with G_r = H_x A_cl,r V' precomputed; cached for an unchanged Theta_k."""
+        lo, hi = np.atleast_1d(np.asarray(lo, float)), np.atleast_1d(np.asarray(hi, float))
+        c = getattr(self, "_vbeta_cache", None)
+        if c is not None and np.array_equal(c[0], lo) and np.array_equal(c[1], hi):
+            return c[2]
+        if getattr(self, "_vbeta_G", None) is None:
+            mod, K, d = self.problem.model, self.K, self.design
+            V = np.asarray(d.vertices, float)
+            self._vbeta_G = np.stack([d.H_x @ (mod.A0 + mod.B0 @ K) @ V.T] +
+                                     [d.H_x @ (mod.A[r] + mod.B[r] @ K) @ V.T for r in range(self.p)])
+        G = self._vbeta_G
+        thv = box_vertices(lo, hi).reshape(-1, self.p)
+        out = (G[0][None] + np.einsum("ir,rhv->ihv", thv, G[1:])).max(axis=2)
+        self._vbeta_cache = (lo.copy(), hi.copy(), out)
+        return out
+
+
+class HomotheticTubeRAMPC(AssembledTube, HomotheticTube):
+    """HT with the assembled backend (the default): the reduced vertex form (c') through `core.qp.AffineQP`, the
+    same rows in the cvxpy formulation's order with the n_V rows of each (l, th^i, h) collapsed into one."""
+
+    name = "homothetic_tube"
+    Config = HomotheticTubeCfg
+
+    def _build_cvxpy(self) -> None:
+        HomotheticTube._build_ht(self)
+
+    def _n_extra(self) -> int:
+        return 2 ** self.p * self.design.H_x.shape[0]  # beta^i_h
+
+    def _extra_params(self, lo, hi) -> np.ndarray:
+        return self.vertex_beta(lo, hi).ravel()
+
+    def _layout_tube(self) -> None:
+        """Variables (x_hat, z, v, alpha), stage-major blocks."""
+        n, m, N, nH = self.n, self.m_in, self.N, self.design.H_x.shape[0]
+        nz = self.problem.constraints.F.shape[0]
+        self.i_z = self.i_v  # z after x_hat; v after z
+        self.i_v = self.i_z + n * (N + 1)
+        self.i_al = self.i_v + m * N
+        self.n_var = self.i_al + N + 1
+        self.n_eq_rows = n * (N + 1)
+        self.n_in_rows = nH + N * (nz + self.nT * nH) + nH
+
+    def _assemble_tube(self, prm, verts, xk, Aeq, beq, r, Gm, h, x_l, x_u) -> None:
+        """(b) initial, per stage (a) constraints and (c') at every vertex th^i, (d) terminal; alpha >= 0."""
+        mod, cons, d, K = self.problem.model, self.problem.constraints, self.design, self.K
+        n, m, N = self.n, self.m_in, self.N
+        Hx = d.H_x
+        nH, nz = Hx.shape[0], cons.F.shape[0]
+        beta = prm[self.o_extra:self.o_extra + self.nT * nH].reshape(self.nT, nH)
+        z = lambda l: self._sl(self.i_z + l * n, n)  # noqa: E731
+        v = lambda l: self._sl(self.i_v + l * m, m)  # noqa: E731
+        al = lambda l: self.i_al + l  # noqa: E731
+        FK = cons.F + cons.G @ K
+        HAcl = [Hx @ (mod.A_of(t) + mod.B_of(t) @ K) for t in verts]
+        HB, HE = [Hx @ mod.B_of(t) for t in verts], [Hx @ mod.E_of(t) for t in verts]
+        Gm[0:nH, z(0)] = -Hx  # (b): H_x (x_k - z_0) + s0 <= alpha_0
+        Gm[0:nH, al(0)] = -np.ones((nH, 1))
+        h[0:nH] = -Hx @ xk - self.s0
+        g = nH
+        for l in range(N):
+            Gm[g:g + nz, z(l)] = FK  # (a)
+            Gm[g:g + nz, v(l)] = cons.G
+            Gm[g:g + nz, al(l)] = d.c.reshape(-1, 1)
+            h[g:g + nz] = cons.f
+            g += nz
+            for i in range(self.nT):  # (c') at the vertex th^i
+                Gm[g:g + nH, z(l)] = HAcl[i]
+                Gm[g:g + nH, v(l)] = HB[i]
+                Gm[g:g + nH, z(l + 1)] = -Hx
+                Gm[g:g + nH, al(l)] = beta[i].reshape(-1, 1)
+                Gm[g:g + nH, al(l + 1)] = -np.ones((nH, 1))
+                h[g:g + nH] = -HE[i] - d.w_tilde
+                g += nH
+        Gm[g:g + nH, z(N)] = Hx  # (d): H_x (z_N - x_ref) + alpha_N <= a_f
+        Gm[g:g + nH, al(N)] = np.ones((nH, 1))
+        h[g:g + nH] = d.a_f + Hx @ self.problem.x_ref
+        x_l[self.i_al:] = 0.0
+
+    def _set_tube_values(self, sol) -> None:
+        self.v_z.value = sol[self.i_z:self.i_v].reshape(self.N + 1, self.n)
+        self.v_al.value = sol[self.i_al:self.i_al + self.N + 1]
