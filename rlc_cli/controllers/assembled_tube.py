@@ -20,7 +20,10 @@ rows' coefficients of the decision variables alone, so its maximum over Theta_k 
 
 (M = H_x for EHT, the facets V for FT). The inclusion is then imposed at the 2^{p_AB} vertices of the other
 parameters (E-only coordinates at their centres) with `e_spread` added: the same feasible set with 2^{p_E} times
-fewer rows (8 -> 2 vertices for the direct wind model). The altitude plants keep the full vertex form.
+fewer rows (8 -> 2 vertices for the direct wind model). And a facet row whose coefficients no parameter moves (for
+the mass and wind models every facet outside the (z, vz) block: 1/m scales the collective thrust only) is the same
+row at every vertex, so it is written once (`vertex_rows`): 156 instead of 272 inclusion rows per stage. The
+altitude plants keep the full vertex form.
 """
 
 from __future__ import annotations
@@ -48,6 +51,9 @@ class AssembledTube:
                        not np.any(mod.B[r])]  # parameters reduced to `e_spread` (module docstring)
         self.ab = [r for r in range(p) if r not in self.e_only]
         self.nT = 2 ** len(self.ab)
+        # rows of the inclusion written at the vertices after the first: all, or (reduced form) the moving ones
+        self.vrows = self._moving_rows() if self.design.vertices.size == 0 else \
+            np.arange(self.design.H_x.shape[0])
         # params = [th_hat (p), vertices of Theta_k (nT x p, box_vertices order), x_k (n), u_ss (m), extra,
         #           half-widths of the E-only parameters]
         self.o_th, self.o_vert = 0, p
@@ -60,8 +66,10 @@ class AssembledTube:
         self._layout_tube()
         # eps / 100: the solution then lies within the cvxpy oracle's own accuracy of the optimum (at the configured
         # eps the two backends' plans differed by ~2e-9 relative, the golden runs' round-off tolerance is 1e-9)
+        order = self._stage_order() if self.n >= 8 else None  # the 12-state plant: PIQP's multistage KKT
         self._aqp = AffineQP(self._assemble_all, self.n_params, eps=self.cfg.solver.eps * 1e-2,
-                             max_iter=self.cfg.solver.max_iter)
+                             max_iter=self.cfg.solver.max_iter, order=order,
+                             kkt=None if order is None else "sparse_multistage")
         # Theta_k moves G every step: keep PIQP's equilibration of the first setup instead of redoing it per update
         # (about 20 % of the solve here; the plans move by ~1e-11)
         self._aqp.solver.settings.preconditioner_reuse_on_update = True
@@ -133,6 +141,19 @@ class AssembledTube:
         self._vert_cache = (lo.copy(), hi.copy(), V)
         return V
 
+    def moving(self, M) -> np.ndarray:
+        """Rows of M M' with a coefficient that moves with a parameter in `ab` (M A_r, M B_r or M E_r nonzero): only
+        those differ between the vertices; the others are one row written once (exact zeros, no tolerance)."""
+        mod = self.problem.model
+        out = np.zeros(M.shape[0], bool)
+        for r in self.ab:
+            out |= np.any(M @ mod.A[r] != 0, axis=1) | np.any(M @ mod.B[r] != 0, axis=1) | (M @ mod.E[r] != 0)
+        return out
+
+    def vertex_rows(self, i) -> np.ndarray | slice:
+        """The inclusion rows written at the vertex i: all at the first, the moving ones (`vrows`) at the others."""
+        return slice(None) if i == 0 else self.vrows
+
     def e_spread(self, M, prm) -> np.ndarray:
         """sum over the E-only parameters r of |M E_r| r_r (r_r: the half-width in the parameter vector), the part of
         max_{Theta_k} M E(th) beyond its value at the centre; zeros without E-only parameters."""
@@ -169,6 +190,10 @@ class AssembledTube:
         return res.solved, ("optimal" if res.solved else res.status), res.solve_ms
 
     # ------------------------------------------------------------------ what a method provides
+    def _stage_order(self) -> np.ndarray | None:
+        """The variables stage by stage for PIQP's multistage KKT solver (None: the assembly's order)."""
+        return None
+
     def _n_extra(self) -> int:
         return 0
 

@@ -77,7 +77,24 @@ class EfficientHomothetic(AssembledTube, HomotheticTube):
         self.i_al = self.i_v + m * N
         self.n_var = self.i_al + N + 1
         self.n_eq_rows = n * (N + 1) + (n * (N + 1) if self.reading == "nominal_centre" else 0)
-        self.n_in_rows = nH + N * (nz + self.nT * nH) + nH
+        self.n_in_rows = nH + N * (nz + nH + (self.nT - 1) * len(self.vrows)) + nH
+
+    def _stage_order(self) -> np.ndarray:
+        """(x_hat_l, z_l, v_l, alpha_l) for l = 0..N (no v_N): on the 12-state plant PIQP's multistage KKT solver
+        factors this about 1.5x faster than its default LDL' (measured: 55 vs 89 ms per solve, N = 20, load 6 on
+        2 cores; docs/design-notes.md, "The direct matrix")."""
+        n, m, N = self.n, self.m_in, self.N
+        out: list[int] = []
+        for l in range(N + 1):
+            out += list(range(self.i_xh + l * n, self.i_xh + (l + 1) * n))
+            out += list(range(self.i_z + l * n, self.i_z + (l + 1) * n))
+            if l < N:
+                out += list(range(self.i_v + l * m, self.i_v + (l + 1) * m))
+            out.append(self.i_al + l)
+        return np.array(out)
+
+    def _moving_rows(self) -> np.ndarray:
+        return np.flatnonzero(self.moving(self.design.H_x))
 
     def _assemble_tube(self, prm, verts, xk, Aeq, beq, r, Gm, h, x_l, x_u) -> None:
         mod, cons, d, K = self.problem.model, self.problem.constraints, self.design, self.K
@@ -103,14 +120,17 @@ class EfficientHomothetic(AssembledTube, HomotheticTube):
             Gm[g:g + nz, al(l)] = d.c.reshape(-1, 1)
             h[g:g + nz] = cons.f
             g += nz
-            for i in range(self.nT):  # split inclusion at the vertex th^i
-                Gm[g:g + nH, z(l)] = Hx @ acl[i]
-                Gm[g:g + nH, v(l)] = Hx @ bs[i]
-                Gm[g:g + nH, z(l + 1)] = -Hx
-                Gm[g:g + nH, al(l)] = beta.reshape(-1, 1)
-                Gm[g:g + nH, al(l + 1)] = -np.ones((nH, 1))
-                h[g:g + nH] = -Hx @ es[i] - d.w_tilde - spread
-                g += nH
+            for i in range(self.nT):  # split inclusion at the vertex th^i (rows: assembled_tube.vertex_rows)
+                rw = self.vertex_rows(i)
+                Hr = Hx[rw]
+                k = Hr.shape[0]
+                Gm[g:g + k, z(l)] = Hr @ acl[i]
+                Gm[g:g + k, v(l)] = Hr @ bs[i]
+                Gm[g:g + k, z(l + 1)] = -Hr
+                Gm[g:g + k, al(l)] = beta[rw].reshape(-1, 1)
+                Gm[g:g + k, al(l + 1)] = -np.ones((k, 1))
+                h[g:g + k] = (-Hx @ es[i] - d.w_tilde - spread)[rw]
+                g += k
         Gm[g:g + nH, z(N)] = Hx  # terminal: H_x (z_N - x_ref) + alpha_N <= a_f
         Gm[g:g + nH, al(N)] = np.ones((nH, 1))
         h[g:g + nH] = d.a_f + Hx @ self.problem.x_ref

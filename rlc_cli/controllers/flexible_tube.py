@@ -71,7 +71,14 @@ class FlexibleTube(AssembledTube, HomotheticTube):
         self.i_al = self.i_v + self.m_in * N
         self.n_var = self.i_al + (N + 1) * nH
         self.n_eq_rows = self.n * (N + 1)
-        self.n_in_rows = nH + N * (nz + self.nT * nH) + nH
+        self.n_in_rows = nH + N * (nz + nH + (self.nT - 1) * len(self.vrows)) + nH
+
+    def _moving_rows(self) -> np.ndarray:
+        """Rows whose multiplier row H_r (r in `ab`) or V B_r, V E_r is nonzero (assembled_tube.vertex_rows)."""
+        mov = self.moving(self.design.H_x)
+        for r in self.ab:
+            mov |= np.any(self.Hr[r] != 0, axis=1)
+        return np.flatnonzero(mov)
 
     def _assemble_tube(self, prm, verts, xk, Aeq, beq, r, Gm, h, x_l, x_u) -> None:
         mod, cons, d = self.problem.model, self.problem.constraints, self.design
@@ -93,11 +100,13 @@ class FlexibleTube(AssembledTube, HomotheticTube):
             h[g:g + nz] = cons.f
             g += nz
             for i in range(self.nT):  # H(th^i) alpha_l + V B(th^i) v_l + V E(th^i) + w_tilde <= alpha_{l+1}
-                Gm[g:g + nH, al(l)] = Hs[i]
-                Gm[g:g + nH, v(l)] = VB[i]
-                Gm[g:g + nH, al(l + 1)] = -np.eye(nH)
-                h[g:g + nH] = -VE[i] - d.w_tilde - spread
-                g += nH
+                rw = self.vertex_rows(i)  # all rows at the first vertex, the moving ones after (assembled_tube.py)
+                k = Hs[i][rw].shape[0]
+                Gm[g:g + k, al(l)] = Hs[i][rw]
+                Gm[g:g + k, v(l)] = VB[i][rw]
+                Gm[g:g + k, al(l + 1)] = -np.eye(nH)[rw]
+                h[g:g + k] = (-VE[i] - d.w_tilde - spread)[rw]
+                g += k
         Gm[g:g + nH, al(N)] = np.eye(nH)  # terminal: alpha_N <= a_f 1 + V x_ref
         h[g:g + nH] = d.a_f + Vm @ self.problem.x_ref
 
