@@ -198,26 +198,30 @@ class HomotheticTube(LambdaTube):
     def tightest_tube(self, x, Z, V, lo, hi) -> np.ndarray:
         """The tube of the planned inputs v for reporting (the QP leaves z and alpha free wherever the constraints
         are slack, so its own alpha measures nothing): centres z_l = the nominal trajectory under th_bar (the LC
-        tube's x_bar, so the two sizes compare), alpha_0 = s0, alpha_{l+1} = the largest left-hand side of (c)."""
+        tube's x_bar, so the two sizes compare), alpha_0 = s0, alpha_{l+1} = the largest left-hand side of (c),
+        max(0, max_{i,h} [H_x (A_cl(th^i) z_l + B(th^i) v_l + E(th^i) - z_{l+1}) + w_tilde]_h + beta^i_h alpha_l),
+        which is (c)'s maximum over the vertices of X0 since alpha_l >= 0 (`vertex_beta`, (c'))."""
         mod, d, K = self.problem.model, self.design, self.K
-        Hx, Vx = d.H_x, np.asarray(d.vertices, float)
-        thv = box_vertices(np.atleast_1d(lo), np.atleast_1d(hi)).reshape(-1, self.p)
-        tb = 0.5 * (np.atleast_1d(lo) + np.atleast_1d(hi))
+        lo, hi = np.atleast_1d(np.asarray(lo, float)), np.atleast_1d(np.asarray(hi, float))
+        thv = box_vertices(lo, hi).reshape(-1, self.p)
+        tb = 0.5 * (lo + hi)
+        V = np.asarray(V, float).reshape(self.N, self.m_in)
+        At, Bt, Et = mod.A_of(tb), mod.B_of(tb), mod.E_of(tb)
         Z = np.zeros((self.N + 1, self.n))
         Z[0] = np.asarray(x, float)
         for l in range(self.N):
-            Z[l + 1] = mod.step(Z[l], K @ Z[l] + V[l], tb)
+            Z[l + 1] = At @ Z[l] + Bt @ (K @ Z[l] + V[l]) + Et
         self._tube_centres = Z
+        Acl = np.stack([mod.A_of(th) + mod.B_of(th) @ K for th in thv])  # (vertices, n, n)
+        Bv, Ev = np.stack([mod.B_of(th) for th in thv]), np.stack([mod.E_of(th) for th in thv])
+        nxt = (np.einsum("iab,lb->lia", Acl, Z[:-1]) + np.einsum("iab,lb->lia", Bv, V) + Ev[None]
+               - Z[1:, None, :])  # (N, vertices, n)
+        C = (nxt @ d.H_x.T + d.w_tilde).reshape(self.N, -1)  # (N, vertices x n_H), in vertex_beta's order
+        beta = self.vertex_beta(lo, hi).ravel()
         a = np.zeros(self.N + 1)
         a[0] = self.s0
         for l in range(self.N):
-            worst = -np.inf
-            for th in thv:
-                Acl = mod.A_of(th) + mod.B_of(th) @ K
-                pts = Z[l][None, :] + a[l] * Vx  # vertices of X_{l|k}
-                nxt = pts @ Acl.T + mod.B_of(th) @ V[l] + mod.E_of(th) - Z[l + 1]
-                worst = max(worst, float(np.max(nxt @ Hx.T + d.w_tilde[None, :])))
-            a[l + 1] = max(worst, 0.0)
+            a[l + 1] = max(float(np.max(C[l] + beta * a[l])), 0.0)
         return a
 
     def step(self, k: int, x) -> Decision:
