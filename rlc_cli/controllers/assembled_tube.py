@@ -66,10 +66,10 @@ class AssembledTube:
         self._layout_tube()
         # eps / 100: the solution then lies within the cvxpy oracle's own accuracy of the optimum (at the configured
         # eps the two backends' plans differed by ~2e-9 relative, the golden runs' round-off tolerance is 1e-9)
-        order = self._stage_order() if self.n >= 8 else None  # the 12-state plant: PIQP's multistage KKT
+        big = self.n >= 8  # the 12-state plant: the method's variable order and KKT solver (`_kkt`)
         self._aqp = AffineQP(self._assemble_all, self.n_params, eps=self.cfg.solver.eps * 1e-2,
-                             max_iter=self.cfg.solver.max_iter, order=order,
-                             kkt=None if order is None else "sparse_multistage")
+                             max_iter=self.cfg.solver.max_iter, order=self._stage_order() if big else None,
+                             kkt=self._kkt() if big else None)
         # Theta_k moves G every step: keep PIQP's equilibration of the first setup instead of redoing it per update
         # (about 20 % of the solve here; the plans move by ~1e-11)
         self._aqp.solver.settings.preconditioner_reuse_on_update = True
@@ -192,6 +192,10 @@ class AssembledTube:
     # ------------------------------------------------------------------ what a method provides
     def _stage_order(self) -> np.ndarray | None:
         """The variables stage by stage for PIQP's multistage KKT solver (None: the assembly's order)."""
+        return None
+
+    def _kkt(self) -> str | None:
+        """PIQP's KKT solver on the 12-state plant (None: its default)."""
         return None
 
     def _n_extra(self) -> int:

@@ -79,6 +79,9 @@ class EfficientHomothetic(AssembledTube, HomotheticTube):
         self.n_eq_rows = n * (N + 1) + (n * (N + 1) if self.reading == "nominal_centre" else 0)
         self.n_in_rows = nH + N * (nz + nH + (self.nT - 1) * len(self.vrows)) + nH
 
+    def _kkt(self) -> str:
+        return "sparse_multistage"
+
     def _stage_order(self) -> np.ndarray:
         """(x_hat_l, z_l, v_l, alpha_l) for l = 0..N (no v_N): on the 12-state plant PIQP's multistage KKT solver
         factors this about 1.5x faster than its default LDL' (measured: 55 vs 89 ms per solve, N = 20, load 6 on
