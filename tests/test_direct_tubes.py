@@ -1,0 +1,195 @@
+"""FT and EHT on the 12-state direct quadrotor (plant=quadrotor; docs/design-notes.md, "The direct matrix").
+
+Neither method needs X0's vertices: FT's multipliers are LPs per facet (per block of the product X0), EHT's online
+beta is a support function (per block). The default suite flies one short run per method (mass_drop, seed 0, with
+the LC tube as the baseline of the conservatism ordering) and checks the planned tubes of those controllers
+independently; the full matrix (mass_drop and wind, seeds 0-2, the default 150 steps) is `make test-slow`.
+"""
+import json
+
+import numpy as np
+import pytest
+from scipy.optimize import linprog
+from scipy.spatial import HalfspaceIntersection
+
+from rlc_cli.analysis.compare import compare
+from rlc_cli.compose import compose_config
+from rlc_cli.core.polytope import Polytope, box_vertices, product_blocks
+from rlc_cli.runner import build_controller, build_plant, control_problem, run_experiment
+from rlc_cli.tasks.reproduce import steps_frame
+
+METHODS = ("lambda_tube", "efficient_homothetic", "flexible_tube")
+FAST_STEPS = 40
+
+
+def _fly(root, scenario, ctl, seed, steps, cache):
+    d = root / f"{scenario}-{ctl}-{seed}"
+    run_experiment(compose_config(["plant=quadrotor", f"scenario={scenario}", f"controller={ctl}", f"seed={seed}",
+                                   f"runner.steps={steps}", f"runner.cache_dir={cache}", "logging.rerun=false",
+                                   "logging.print_summary=false"]), d, quiet=True)
+    return d
+
+
+@pytest.fixture(scope="module")
+def fast_runs(tmp_path_factory):
+    root = tmp_path_factory.mktemp("direct")
+    return root, {c: _fly(root, "mass_drop", c, 0, FAST_STEPS, root / "cache") for c in METHODS}
+
+
+def _check_run(d, names):
+    sm = json.loads((d / "summary.json").read_text())
+    df = steps_frame(d)
+    assert sm["violations"] == 0 and int(df["violated"].sum()) == 0, d
+    for name in names:  # theta* in Theta_k at every step
+        th = df[f"theta_true_{name}"]
+        assert ((df[f"theta_lo_{name}"] <= th + 1e-12) & (th <= df[f"theta_hi_{name}"] + 1e-12)).all(), (d, name)
+    assert df["solved"].iloc[1:].all(), d  # the prior step may be infeasible (stationary tube 1.9 > a_f = 1)
+    return sm, df
+
+
+def test_ft_and_eht_fly_mass_drop_without_violations(fast_runs):
+    _, runs = fast_runs
+    for c in ("efficient_homothetic", "flexible_tube"):
+        sm, df = _check_run(runs[c], ["inv_mass"])
+        assert df["theta_hi_inv_mass"].iloc[-1] - df["theta_lo_inv_mass"].iloc[-1] < 0.2 * (1 / 0.027 - 1 / 0.037)
+        assert abs(df["x_z"].iloc[-1] - 0.8) < 0.1
+
+
+def _ordering(root, scenarios):
+    """Per scenario, from the parquet logs as `rlc compare` reads them: mean tube size and cost of EHT and FT <= LC."""
+    table, _ = compare(root)
+    out = {}
+    for sc in scenarios:
+        t = table[table["scenario"] == sc].set_index("controller")
+        out[sc] = {c: (float(t.loc[c, "tube_size"]), float(t.loc[c, "cost"])) for c in METHODS}
+    return out
+
+
+def test_conservatism_ordering_single_seed(fast_runs):
+    root, _ = fast_runs
+    o = _ordering(root, ["mass_drop"])["mass_drop"]
+    lc = o["lambda_tube"]
+    for c in ("efficient_homothetic", "flexible_tube"):
+        assert o[c][0] <= lc[0] and o[c][1] <= lc[1], o
+
+
+@pytest.mark.slow
+def test_direct_matrix_three_seeds(tmp_path):
+    """mass_drop and wind, seeds 0-2, 150 steps: zero violations, theta* in Theta_k, and the thesis' ordering of the
+    mean tube size and the cost (EHT <= LC, FT <= LC) per scenario."""
+    names = {"mass_drop": ["inv_mass"], "wind": ["inv_mass", "wind_ax", "wind_ay"]}
+    for sc in names:
+        for c in METHODS:
+            for s in range(3):
+                _check_run(_fly(tmp_path, sc, c, s, 150, tmp_path / "cache"), names[sc])
+    for sc, o in _ordering(tmp_path, list(names)).items():
+        for c in ("efficient_homothetic", "flexible_tube"):
+            assert o[c][0] <= o["lambda_tube"][0] and o[c][1] <= o["lambda_tube"][1], (sc, o)
+
+
+# ---------------------------------------------------------------------------------------------- tube inclusion
+def _controller(tmp_path, scenario, ctl):
+    rc = compose_config(["plant=quadrotor", f"scenario={scenario}", f"controller={ctl}",
+                         f"runner.cache_dir={tmp_path}"])
+    plant, _ = build_plant(rc)
+    pr = control_problem(rc, plant)
+    return build_controller(rc, plant, pr, tmp_path)[0], pr, plant
+
+
+def _block_vertices(Hb, hb):
+    """Vertices of {Hb x <= hb} (dimension 1-4) by qhull around its Chebyshev centre."""
+    n = Hb.shape[1]
+    nrm = np.linalg.norm(Hb, axis=1)
+    res = linprog(np.r_[np.zeros(n), -1.0], A_ub=np.c_[Hb, nrm], b_ub=hb, bounds=[(None, None)] * n + [(0, None)],
+                  method="highs")
+    assert res.status == 0 and res.x[-1] > 0
+    if n == 1:
+        a = Hb[:, 0]
+        return np.array([[np.min(hb[a > 0] / a[a > 0])], [np.max(hb[a < 0] / a[a < 0])]])
+    return HalfspaceIntersection(np.c_[Hb, -hb], res.x[:n]).intersections
+
+
+def _inclusion_excess(ctl, pr, lo, hi, sections):
+    """The largest excess of (A_cl(th) x + B(th) v_l + E(th) + w) over the next cross-section, over every vertex x of
+    each block of the cross-section l, every vertex th of Theta_k and w of W's block; and of the constraints over
+    the cross-sections (sum over blocks of the per-block maxima). `sections(l, b)` = (vertices of block b of X_l,
+    (H_b, h_b) of block b of X_{l+1})."""
+    mod, d, K = pr.model, ctl.design, ctl.K
+    blocks = product_blocks(Polytope(d.H_x, np.ones(d.H_x.shape[0])))
+    wlo, whi = pr.W.bounding_box()
+    V = np.asarray(ctl.v_v.value)
+    cons = pr.constraints
+    FK = cons.F + cons.G @ K
+    worst, worst_c = -np.inf, -np.inf
+    for l in range(ctl.N):
+        sup = np.zeros(FK.shape[0])
+        for b, (S, _, _) in enumerate(blocks):
+            pts, (Hn, hn) = sections(l, b)
+            sup += (FK[:, S] @ pts.T).max(axis=1)
+            for th in box_vertices(lo, hi):
+                Acl = mod.A_of(th) + mod.B_of(th) @ K
+                off = np.delete(Acl[S], S, axis=1)
+                assert np.abs(off).max(initial=0.0) <= 1e-12  # A_cl block diagonal: the per-block check is exact
+                c = (mod.B_of(th) @ V[l] + mod.E_of(th))[S]
+                nxt = pts @ Acl[np.ix_(S, S)].T + c
+                for w in box_vertices(wlo[S], whi[S]):
+                    worst = max(worst, float(np.max((nxt + w) @ Hn.T - hn[None, :])))
+        worst_c = max(worst_c, float(np.max(sup + cons.G @ V[l] - cons.f)))
+    return worst, worst_c
+
+
+def _sample_steps(tmp_path, scenario, ctl_name, check, steps=12, every=3):
+    """Fly the controller in closed loop (the plant's truth, seed 0) and check the planned tube every few steps."""
+    ctl, pr, plant = _controller(tmp_path, scenario, ctl_name)
+    x = plant.initial_state()
+    rng = np.random.default_rng(0)
+    checked = 0
+    for k in range(steps):
+        dec = ctl.step(k, x)
+        if dec.info["solved"] and k % every == 0:
+            check(ctl, pr, dec.info["theta_lo"], dec.info["theta_hi"])
+            checked += 1
+        x, _ = plant.simulate(x, dec.u, k * plant.dt, rng)
+    assert checked >= steps // every - 1
+
+
+def _check_eht(ctl, pr, lo, hi):
+    """EHT's cross-sections z_l + alpha_l X0 (X0 = product of blocks: the block's vertices scaled and shifted)."""
+    d = ctl.design
+    blocks = product_blocks(Polytope(d.H_x, np.ones(d.H_x.shape[0])))
+    Z, al = np.asarray(ctl.v_z.value), np.asarray(ctl.v_al.value)
+
+    def sections(l, b):
+        S, R, Vb = blocks[b]
+        Hb = d.H_x[np.ix_(R, S)]
+        return Z[l][S] + al[l] * Vb, (Hb, al[l + 1] + Hb @ Z[l + 1][S])
+    worst, worst_c = _inclusion_excess(ctl, pr, lo, hi, sections)
+    assert worst <= 1e-7 and worst_c <= 1e-7, (worst, worst_c)
+
+
+def _check_ft(ctl, pr, lo, hi):
+    """FT's cross-sections {V x <= alpha_l}: per block {V_b x_b <= alpha_l[R_b]} (its vertices by qhull)."""
+    d = ctl.design
+    blocks = product_blocks(Polytope(d.H_x, np.ones(d.H_x.shape[0])))
+    A = np.asarray(ctl.v_al.value)
+
+    def sections(l, b):
+        S, R, _ = blocks[b]
+        Hb = d.H_x[np.ix_(R, S)]
+        return _block_vertices(Hb, A[l][R]), (Hb, A[l + 1][R])
+    worst, worst_c = _inclusion_excess(ctl, pr, lo, hi, sections)
+    assert worst <= 1e-7 and worst_c <= 1e-7, (worst, worst_c)
+
+
+@pytest.mark.parametrize("scenario", ["mass_drop", pytest.param("wind", marks=pytest.mark.slow)])
+@pytest.mark.parametrize("ctl,check", [("efficient_homothetic", _check_eht), ("flexible_tube", _check_ft)])
+def test_planned_tubes_contain_every_successor_per_block(tmp_path, scenario, ctl, check):
+    """The independent inclusion check of tests/test_tube_inclusion.py on 12 states, per block: X0 is the product of
+    the blocks (z, vz), (y, vy, roll, p), (x, vx, pitch, q), (yaw, r), A_cl(th) is block diagonal for the mass and
+    wind models (asserted at every vertex of Theta_k), W is a box and EHT's cross-sections z + alpha X0, FT's
+    {V x <= alpha} are products of their blocks, so the image of a cross-section under (th, w) is the product of the
+    blocks' images and lies in the next cross-section iff every block's does: checking every vertex of each block
+    under every vertex of Theta_k and of W's block is exact (bilinear in (x, th), affine in w). The constraints are
+    checked on the whole cross-section by the support of the product (the sum of the blocks' maxima). Sampled over
+    the steps of a closed-loop run."""
+    _sample_steps(tmp_path, scenario, ctl, check)
