@@ -41,7 +41,8 @@ import time
 import numpy as np
 
 from ..core.design import TubeDesign
-from ..core.condensed import WorkingSetQP, affine_chain
+from ..core.condensed import (WorkingSetQP, chain_offset, chain_powers, condensed_hessian, gamma_of,
+                              toeplitz_mul, toeplitz_tmul)
 from ..core.polytope import unit_cube_vertices
 from ..core.qp import AffineQP, QPData, QPResult, SparseBuilder
 from ..uncertainty.point_estimate import LMSEstimator, lms_gain_bound
@@ -145,11 +146,12 @@ class LambdaTube:
         self.qp_form = ("condensed" if self.n >= 8 else "sparse") if form == "auto" else form
         self._qp: AffineQP | None = None
         if self.qp_form == "condensed":
-            self._R_blk = np.kron(np.eye(self.N), self.R)
-            self._ws = WorkingSetQP(self.N * (problem.constraints.F.shape[0] + len(self.tube_rows)) + self.n_H,
+            self._ws = WorkingSetQP(self.N * (problem.constraints.F.shape[0] + len(self.tube_rows) + 1) + self.n_H,
                                     tol=max(cfg.solver.eps, 1e-9))
         else:
             _ = self.qp  # built now (its setup evaluates the assembly at every parameter unit vector)
+        self._bar: tuple | None = None  # (key, rows) of `_bar_rows`
+        self._hat: tuple | None = None  # (key, cost) of `_hat_cost`
         self._prev: tuple[np.ndarray, np.ndarray] | None = None
         self._last_v: np.ndarray | None = None
         self._shift = 0
@@ -168,9 +170,10 @@ class LambdaTube:
 
     @property
     def qp_size(self) -> tuple[int, int]:
-        """(variables, rows) of the QP the controller solves (condensed: v and s_1..s_N, every row it may use)."""
+        """(variables, rows) of the QP the controller solves (condensed: v and s_1..s_N, every row it may use; the
+        bounds s >= 0, rows of the working-set family, are not counted, as in `QPData.shape`)."""
         if self.qp_form == "condensed":
-            return self.N * (self.m_in + 1), self._ws.n_rows
+            return self.N * (self.m_in + 1), self._ws.n_rows - self.N
         return self.qp.size
 
     def _solve(self, prm: np.ndarray):
@@ -364,110 +367,110 @@ class LambdaTube:
         return QPData(P=Pm.tocsc(), q=q, A=Aeq.tocsc(), b=beq, G=Gm.tocsc(), h_u=h, x_l=x_l, x_u=x_u)
 
     # ------------------------------------------------------------------ condensed form (n >= 8 by default)
-    def _condensed_cost(self, th_hat, th_bar, xk, xr, uss):
-        """The condensed QP's cost over the theta_hat prediction (2.22-2.23) in y = (V, s), with the variable bounds;
-        also both prediction chains (x_l = a_l + Gam_l V for theta_hat and theta_bar)."""
-        n, m, N = self.n, self.m_in, self.N
-        mod, K, Q, R, Pf = self.problem.model, self.K, self.Q, self.R, self.Pf
-        nV = N * m
-        A2 = np.stack([mod.A_of(t) for t in (th_hat, th_bar)])
-        B2 = np.stack([mod.B_of(t) for t in (th_hat, th_bar)])
-        E2 = np.stack([mod.E_of(t) for t in (th_hat, th_bar)])
-        (Gh, Gb), (ah, ab) = affine_chain(A2 + B2 @ K, B2, E2, xk, N)  # the theta_hat and theta_bar predictions
-        H11, H12 = Q + K.T @ R @ K, K.T @ R
-        G0 = Gh[:N].reshape(N * n, nV)
-        W11 = np.matmul(H11, Gh[:N]).reshape(N * n, nV)
-        C = np.matmul(np.transpose(Gh[:N], (0, 2, 1)), H12)  # C[l] = Gam_l' H12 (nV x m)
-        Cm = np.transpose(C, (1, 0, 2)).reshape(nV, nV)
-        GN = Gh[N]
-        Hq = G0.T @ W11 + Cm + Cm.T + self._R_blk + GN.T @ Pf @ GN
-        qx, qv, qN = -2 * Q @ xr - 2 * K.T @ R @ uss, -2 * R @ uss, -2 * Pf @ xr
-        A0 = ah[:N]
-        g = 2 * W11.T @ A0.ravel() + 2 * (A0 @ H12).ravel() + G0.T @ np.tile(qx, N) + np.tile(qv, N) \
-            + GN.T @ (2 * Pf @ ah[N] + qN)
-        const = float(np.einsum("li,ij,lj->", A0, H11, A0) + A0.sum(0) @ qx + ah[N] @ Pf @ ah[N] + qN @ ah[N])
-        reg = 1e-8 * max(float(np.trace(Hq)) / nV, 1e-12)  # s has no cost; DAQP needs H > 0
-        H = np.zeros((nV + N, nV + N))
-        H[:nV, :nV] = 2 * Hq
-        H[nV:, nV:] = 2 * reg * np.eye(N)
-        f = np.concatenate([g, np.zeros(N)])
-        lo = np.concatenate([np.full(nV, -1e30), np.zeros(N)])
-        hi = np.full(nV + N, 1e30)
-        return H, f, lo, hi, g, const, (Gh, Gb), (ah, ab)
-
-    def _solve_condensed(self, prm: np.ndarray) -> QPResult:
-        """The QP of `_assemble` with x_hat, x_bar eliminated (x_l = a_l + Gam_l V by `affine_chain`), variables
-        y = (v_0..v_{N-1}, s_1..s_N) (s_0 = s0 is fixed), solved by DAQP on a working set of rows
-        (`core.condensed.WorkingSetQP`: exact, the rows a solution violates are added until none is). Rows, in this
-        order: the tightened constraints (l = 0..N-1), the tube rows (l = 0..N-1), the terminal facets. Returns the
-        solution in the sparse layout (x_hat, x_bar, v, s), so the rest of the step is the same for both forms."""
-        t0 = time.perf_counter()
-        m, N, K = self.m_in, self.N, self.K
+    def _bar_rows(self, th_bar, eta, rho, eu0, xr):
+        """Every row of the condensed QP over the theta_bar prediction x_bar_l = Phi_l x_k + c_l + Gam_l V, as one
+        dense family A y <= b0 + bx x_k, in this order: the tightened constraints (l = 0..N-1, unit right-hand
+        sides), the tube rows (l = 0..N-1), the terminal facets, s_l >= 0 (l = 1..N). It depends on (theta_bar,
+        eta, rho, eta (x) u_0, x_ref) only, so it is built when the set changes and reused on the other steps."""
+        key = np.concatenate([th_bar, eta, rho, eu0.ravel(), xr]).tobytes()
+        if self._bar is not None and self._bar[0] == key:
+            return self._bar[1]
+        m, N, n, K, mod = self.m_in, self.N, self.n, self.K, self.problem.model
         cons, d = self.problem.constraints, self.design
-        th_hat, th_bar, eta, rho, xk, xr, uss, eu0 = self.unpack(prm)
-        nV = N * m
-        H, f, lo, hi, g, const, (Gh, Gb), (ah, ab) = self._condensed_cost(th_hat, th_bar, xk, xr, uss)
-        # constraint rows over the theta_bar prediction
+        Bb = mod.B_of(th_bar)
+        Pw, Pz = chain_powers(mod.A_of(th_bar) + Bb @ K, Bb, N)
+        Gb, cb = gamma_of(Pz), chain_offset(Pw, mod.E_of(th_bar), np.zeros(n))
         FK, Gc, fc, c = cons.F + cons.G @ K, cons.G, cons.f, d.c
-        nz = FK.shape[0]
         ex = np.einsum("j,rjn->rn", eta, self._Cx)
         ev = np.einsum("j,rjm->rm", eta, self._Cv)
         base = -self._w_rows - self._ce @ eta + np.einsum("rjk,jk->r", self._Cv, eu0)
         rr = rho[self._row_facet]
-        nr = ex.shape[0]
-        o2, o3 = N * nz, N * (nz + nr)
-        s0 = self.s0
-        scale1 = np.maximum(1.0, np.abs(fc))
+        nV, s0, sc = N * m, self.s0, np.maximum(1.0, np.abs(fc))
+        fam = []
+        for Mx, Mv, bvec, coef, nxt, scale in ((FK, Gc, fc, c, 0.0, sc), (ex, ev, base, rr, -1.0, None)):
+            nr = Mx.shape[0]
+            A = np.zeros((N, nr, nV + N))
+            A[:, :, :nV] = Mx @ Gb[:N]
+            for l in range(N):
+                A[l, :, l * m:(l + 1) * m] += Mv
+                if l >= 1:
+                    A[l, :, nV + l - 1] = coef
+                A[l, :, nV + l] += nxt
+            b0 = bvec[None, :] - np.einsum("rn,ln->lr", Mx, cb[:N])
+            b0[0] -= coef * s0
+            bx = -(Mx @ Pw[:N])  # (N, nr, n)
+            if scale is not None:  # unit right-hand sides, as in `residual`
+                A, b0, bx = A / scale[:, None], b0 / scale, bx / scale[:, None]
+            fam.append((A.reshape(N * nr, -1), b0.ravel(), bx.reshape(N * nr, n)))
+        At = np.zeros((self.n_H, nV + N))
+        At[:, :nV] = d.H_x @ Gb[N]
+        At[:, nV + N - 1] = 1.0
+        fam.append((At, d.a_f + d.H_x @ (xr - cb[N]), -d.H_x @ Pw[N]))
+        As = np.zeros((N, nV + N))
+        As[:, nV:] = -np.eye(N)
+        fam.append((As, np.zeros(N), np.zeros((N, n))))
+        out = (np.ascontiguousarray(np.vstack([f_[0] for f_ in fam])), np.concatenate([f_[1] for f_ in fam]),
+               np.vstack([f_[2] for f_ in fam]), Gb, Pw, cb)
+        self._bar = (key, out)
+        return out
 
-        def rows(idx):
-            idx = np.asarray(idx, int)
-            Aw = np.zeros((len(idx), nV + N))
-            bw = np.zeros(len(idx))
-            for lo_, hi_, Mx, Mv, bvec, nrow, kind in ((0, o2, FK, Gc, fc, nz, 1), (o2, o3, ex, ev, base, nr, 2)):
-                sel = np.flatnonzero((idx >= lo_) & (idx < hi_))
-                if sel.size == 0:
-                    continue
-                l, r = np.divmod(idx[sel] - lo_, nrow)
-                Aw[sel, :nV] = np.einsum("kn,knv->kv", Mx[r], Gb[l])
-                Aw[sel[:, None], l[:, None] * m + np.arange(m)] += Mv[r]  # one (row, column) pair each: no clash
-                coef = c[r] if kind == 1 else rr[r]
-                b = bvec[r] - np.einsum("kn,kn->k", Mx[r], ab[l]) - np.where(l == 0, coef * s0, 0.0)
-                has = l >= 1
-                Aw[sel[has], nV + l[has] - 1] = coef[has]
-                if kind == 2:
-                    Aw[sel, nV + l] = -1.0
-                if kind == 1:  # unit right-hand sides, as in `residual`
-                    Aw[sel] /= scale1[r][:, None]
-                    b = b / scale1[r]
-                bw[sel] = b
-            sel = np.flatnonzero(idx >= o3)
-            if sel.size:
-                r = idx[sel] - o3
-                Aw[sel, :nV] = d.H_x[r] @ Gb[N]
-                Aw[sel, nV + N - 1] = 1.0
-                bw[sel] = d.a_f + d.H_x[r] @ (xr - ab[N])
-            return Aw, bw
+    def _hat_cost(self, th_hat):
+        """The theta_hat prediction's powers (`core.condensed.chain_powers`), the cost's Hessian over V by the
+        structured condensing (`condensed_hessian`) and the Cholesky factor of the whole H (the s block is the
+        regulariser): cached by theta_hat."""
+        key = np.asarray(th_hat, float).tobytes()
+        if self._hat is not None and self._hat[0] == key:
+            return self._hat[1]
+        from scipy.linalg.lapack import dpotrf
+        m, N, K, mod = self.m_in, self.N, self.K, self.problem.model
+        Bh = mod.B_of(th_hat)
+        Pw, Pz = chain_powers(mod.A_of(th_hat) + Bh @ K, Bh, N)
+        Q, R = self.Q, self.R
+        Hq = condensed_hessian(Pw, Pz, Q + K.T @ R @ K, K.T @ R, R, self.Pf)
+        nV = N * m
+        reg = 1e-8 * max(float(np.trace(Hq)) / nV, 1e-12)  # s has no cost; DAQP needs H > 0
+        U, info = dpotrf(2 * Hq, lower=0)
+        if info != 0:
+            raise np.linalg.LinAlgError(f"condensed Hessian not positive definite (dpotrf info {info})")
+        Rf = np.zeros((nV + N, nV + N))
+        Rf[:nV, :nV] = U
+        Rf[nV:, nV:] = np.sqrt(2 * reg) * np.eye(N)
+        out = (Pw, Pz, mod.E_of(th_hat), 2 * Hq, Rf)
+        self._hat = (key, out)
+        return out
 
-        def predict(y):
-            V = y[:nV].reshape(N, m)
-            Xb = ab + Gb @ y[:nV]
-            S = np.concatenate([[s0], y[nV:]])
-            return V, Xb, S
-
-        def residual(y):
-            V, Xb, S = predict(y)
-            r1 = (Xb[:N] @ FK.T + V @ Gc.T + S[:N, None] * c[None, :] - fc[None, :]) / scale1[None, :]
-            r2 = rr[None, :] * S[:N, None] - S[1:, None] + Xb[:N] @ ex.T + V @ ev.T - base[None, :]
-            r3 = d.H_x @ (Xb[N] - xr) + S[N] - d.a_f
-            return np.concatenate([r1.ravel(), r2.ravel(), r3])
-
-        res = self._ws.solve(H, f, lo, hi, rows, residual)
+    def _solve_condensed(self, prm: np.ndarray) -> QPResult:
+        """The QP of `_assemble` with x_hat, x_bar eliminated (x_l = a_l + Gam_l V), variables y = (v_0..v_{N-1},
+        s_1..s_N) (s_0 = s0 is fixed), solved by DAQP on a working set of rows (`core.condensed.WorkingSetQP`:
+        exact, the rows a solution violates are added until none is), with H passed by its Cholesky factor. The
+        rows (`_bar_rows`) are reused while the set is unchanged, the Hessian (`_hat_cost`) while theta_hat is;
+        per step only the gradient and the right-hand sides (affine in x_k) are new. Returns the solution in the
+        sparse layout (x_hat, x_bar, v, s), so the rest of the step is the same for both forms."""
+        t0 = time.perf_counter()
+        m, N, K, Q, R, Pf = self.m_in, self.N, self.K, self.Q, self.R, self.Pf
+        th_hat, th_bar, eta, rho, xk, xr, uss, eu0 = self.unpack(prm)
+        nV = N * m
+        A, b0, bx, Gb, Pw_b, cb = self._bar_rows(th_bar, eta, rho, eu0, xr)
+        Pw, Pz, Eh, Hvv, Rf = self._hat_cost(th_hat)
+        # the gradient over V (thesis eqs. 2.22-2.23 condensed): sum_l Gam_l' c_l + 2 H12' a_l + q_v
+        H11, H12 = Q + K.T @ R @ K, K.T @ R
+        qx, qv, qN = -2 * Q @ xr - 2 * K.T @ R @ uss, -2 * R @ uss, -2 * Pf @ xr
+        ah = chain_offset(Pw, Eh, xk)
+        C = np.empty_like(ah)
+        C[:N] = 2 * ah[:N] @ H11 + qx
+        C[N] = 2 * Pf @ ah[N] + qN
+        g = toeplitz_tmul(Pz, C).ravel() + 2 * (ah[:N] @ H12).ravel() + np.tile(qv, N)
+        A0 = ah[:N]
+        const = float(np.einsum("li,ij,lj->", A0, H11, A0) + A0.sum(0) @ qx + ah[N] @ Pf @ ah[N] + qN @ ah[N])
+        res = self._ws.solve_factored(Rf, np.concatenate([g, np.zeros(N)]), A, b0 + bx @ xk)
         z, obj = None, np.nan
         if res.solved:
             y = res.z
-            V, Xb, S = predict(y)
-            z = np.concatenate([(ah + Gh @ y[:nV]).ravel(), Xb.ravel(), V.ravel(), S])
-            obj = float(0.5 * y[:nV] @ H[:nV, :nV] @ y[:nV] + g @ y[:nV]) + const
+            V = y[:nV].reshape(N, m)
+            Xb = Pw_b @ xk + cb + Gb @ y[:nV]
+            Xh = ah + toeplitz_mul(Pz, V)
+            z = np.concatenate([Xh.ravel(), Xb.ravel(), V.ravel(), [self.s0], y[nV:]])
+            obj = float(0.5 * y[:nV] @ Hvv @ y[:nV] + g @ y[:nV]) + const
         ms = (time.perf_counter() - t0) * 1e3  # condensing and row generation included
         return QPResult(z=z, status=res.status, solved=res.solved, solve_ms=ms, iterations=res.iterations,
                         objective=obj)

@@ -13,6 +13,16 @@ rows are all added (one last exact solve).
 
 DAQP needs a positive definite H; the caller regularises variables without a cost (here the tube sizes s, with
 weight ~1e-8 of the cost's scale, which only picks the smallest admissible s among equal-cost solutions).
+
+`WorkingSetQP.solve_factored` is the same row generation for a family given as one dense (A, b) and H given by its
+Cholesky factor R (H = R'R, from LAPACK): in z = R y the QP is DAQP's least-distance form (H = I), so DAQP does
+not refactorise H on every call (its own unblocked Cholesky cost 0.3-0.5 ms of a 100 x 100 H, LAPACK's 0.05 ms);
+the variable bounds become rows of the family. Same optimum: a change of variables, not of the problem.
+
+The structured condensing (`chain_powers`, `condensed_hessian`, `toeplitz_mul`, `toeplitz_tmul`) uses that the
+prediction matrix is block Toeplitz, Gam_l's block j = A^(l-1-j) B, so the Hessian of a stage cost
+sum_l x_l' Q_l x_l + 2 x_l' S v_l + v_l' R v_l comes from N stage matrices (a backward sum, no (N n) x (N m) product):
+O(N^2 m^2 n) instead of O(N^3 m^2 n), the difference between 26 ms and < 1 ms at N = 80 on the 12-state plant.
 """
 
 from __future__ import annotations
@@ -51,6 +61,93 @@ def affine_chain(A, B, E, x0, N: int) -> tuple[np.ndarray, np.ndarray]:
     a = P[..., :, m].copy()
     a[..., 1:, :] += np.cumsum(P[..., :N, :, m + 1], axis=-2)
     return Gam, a
+
+
+def chain_powers(A, B, N: int) -> tuple[np.ndarray, np.ndarray]:
+    """(Pw (N+1, n, n), Pz (N+1, n, m)): Pw[k] = A^k and Pz[k] = A^(k-1) B (Pz[0] = 0), by doubling (log2 N
+    products of stacked matrices). Pz[l - j] is block j of Gam_l (see `affine_chain`)."""
+    A, B = np.asarray(A, float), np.asarray(B, float)
+    n, m = B.shape
+    P = np.concatenate([B, np.eye(n)], axis=1)[None]  # P[k] = A^k [B I]
+    Ap = A[None]
+    while P.shape[0] < N + 1:
+        P = np.concatenate([P, Ap @ P], axis=0)
+        Ap = Ap @ Ap
+    P = P[:N + 1]
+    Pz = np.concatenate([np.zeros((1, n, m)), P[:N, :, :m]], axis=0)
+    return np.ascontiguousarray(P[:, :, m:]), Pz
+
+
+def chain_offset(Pw, E, x0) -> np.ndarray:
+    """a (N+1, n) with a_l = A^l x_0 + sum_{k<l} A^k E (the prediction at V = 0), from the powers Pw[k] = A^k."""
+    a = Pw @ np.asarray(x0, float)
+    a[1:] += np.cumsum(Pw[:-1] @ np.asarray(E, float), axis=0)
+    return a
+
+
+def gamma_of(Pz) -> np.ndarray:
+    """Gam (N+1, n, N m) from Pz (`chain_powers`): Gam_l's block j = Pz[l - j] for j < l, else 0."""
+    N = Pz.shape[0] - 1
+    n, m = Pz.shape[1:]
+    l, j = np.arange(N + 1)[:, None], np.arange(N)[None, :]
+    G = Pz[np.where(j < l, l - j, 0)]  # (N+1, N, n, m)
+    return np.swapaxes(G, 1, 2).reshape(N + 1, n, N * m)
+
+
+def _skew(Y, lead: int, shape, strides_of):
+    """A strided view of Y padded with `lead` zero blocks in front along axis 0 (so that block indices that fall
+    below 0 read zeros): element idx of the view is Yp[lead + sum_i c_i idx_i, ...] for the integer coefficients of
+    `strides_of` (one tuple (c_0, c_1, ...) of multipliers of Yp's strides per view axis). No copy."""
+    from numpy.lib.stride_tricks import as_strided
+    Yp = np.zeros((lead + Y.shape[0], *Y.shape[1:]))
+    Yp[lead:] = Y
+    st = Yp.strides
+    return as_strided(Yp[lead:], shape=shape, strides=[sum(c * s_ for c, s_ in zip(cs, st)) for cs in strides_of],
+                      writeable=False)
+
+
+def toeplitz_mul(Pz, V) -> np.ndarray:
+    """(N+1, n): row l = Gam_l V = sum_{j<l} Pz[l-j] v_j, for V (N, m): one product Pz[k] v_j for every (k, j)
+    and a skewed sum (Pz[0] = 0 covers j = l, the zero padding j > l)."""
+    N1, n, m = Pz.shape
+    N = N1 - 1
+    Y = (Pz.reshape(N1 * n, m) @ np.asarray(V, float).reshape(N, m).T).reshape(N1, n, N)  # Y[k, :, j] = Pz[k] v_j
+    # X[l, a] = sum_j Y[l - j, a, j]
+    return _skew(Y, N - 1, (N1, n, N), ((1, 0, 0), (0, 1, 0), (-1, 0, 1))).sum(axis=2)
+
+
+def toeplitz_tmul(Pz, C) -> np.ndarray:
+    """(N, m): row j = sum_{l>j} Pz[l-j]' c_l = (sum_l Gam_l' c_l)'s block j, for C (N+1, n) (row 0 unused): one
+    product Pz[k]' c_l for every (k, l) and a skewed sum (Pz[0] = 0 covers l = j, the zero padding l < j)."""
+    N1, n, m = Pz.shape
+    N = N1 - 1
+    Y = (np.swapaxes(Pz, 1, 2).reshape(N1 * m, n) @ np.asarray(C, float).T).reshape(N1, m, N1)  # Pz[k]' c_l
+    # g[j, a] = sum_l Y[l - j, a, l]
+    return _skew(Y, N - 1, (N, m, N1), ((-1, 0, 0), (0, 1, 0), (1, 0, 1))).sum(axis=2)
+
+
+def condensed_hessian(Pw, Pz, Q, S, R, P) -> np.ndarray:
+    """Hq (N m x N m) with V' Hq V the quadratic part of sum_{l<N} x_l'Q x_l + 2 x_l'S v_l + v_l'R v_l + x_N'P x_N
+    over x_l = a_l + Gam_l V (Q, P symmetric). With S_j = sum_{l>j} (A^(l-1-j))' Q_l A^(l-1-j) (Q_N = P), block (i, j)
+    for i <= j is Pz[j-i+1]' S_j B + Pz[j-i]' S, plus R on the diagonal; the lower blocks are the transposes.
+    All products Pz[k]' S_j B come from one (N m x n) (n x N m) product; block (i, j) reads its entry (j - i, j)
+    through a skewed view."""
+    N = Pz.shape[0] - 1
+    n, m = Pz.shape[1:]
+    B = Pz[1]
+    Pt = np.swapaxes(Pw[:N], 1, 2)
+    U = Pt @ Q @ Pw[:N]  # U[k] = (A^k)' Q A^k
+    cs = np.concatenate([np.zeros((1, n, n)), np.cumsum(U[:N - 1], axis=0)])  # cs[t] = sum_{k<t} U_k
+    rev = np.arange(N - 1, -1, -1)  # j -> N-1-j
+    T = (cs[rev] + Pt[rev] @ P @ Pw[rev]) @ B  # S_j B, S_j = sum_{k<N-1-j} U_k + (A^(N-1-j))' P A^(N-1-j)
+    Z = (np.swapaxes(Pz[1:], 1, 2).reshape(N * m, n) @ np.swapaxes(T, 0, 1).reshape(n, N * m)).reshape(N, m, N, m)
+    Z += (np.swapaxes(Pz[:N], 1, 2) @ S)[:, :, None, :]  # Z[d, :, j, :] = Pz[d+1]' S_j B + Pz[d]' S (Pz[0] = 0)
+    Z[0] += R[:, None, :]
+    Hu = np.ascontiguousarray(_skew(Z, N - 1, (N, m, N, m), ((-1, 0, 0, 0), (0, 1, 0, 0), (1, 0, 1, 0),
+                                                             (0, 0, 0, 1)))).reshape(N * m, N * m)
+    D = np.zeros((N, m, N, m))
+    D[np.arange(N), :, np.arange(N), :] = np.swapaxes(Z[0], 0, 1)
+    return Hu + Hu.T - D.reshape(N * m, N * m)
 
 
 _STATUS = {1: "solved", 2: "solved", -1: "primal_infeasible", -2: "dual_infeasible", -3: "cycling",
@@ -106,3 +203,62 @@ class WorkingSetQP:
             obj = np.nan
         ms = (time.perf_counter() - t0) * 1e3
         return QPResult(z=y, status=status, solved=y is not None, solve_ms=ms, iterations=iters, objective=obj)
+
+    def solve_factored(self, R, f, A, b, start: np.ndarray | None = None) -> QPResult:
+        """min 1/2 y'R'R y + f'y over A y <= b (every row of the family, dense; variable bounds as rows), by row
+        generation as `solve`, each restricted QP passed to DAQP in z = R y (R upper triangular): min 1/2 z'z +
+        (R^-T f)'z over (A_W R^-1) z <= b_W. `R` is H's Cholesky factor, computed once per H by the caller."""
+        import daqp
+        from scipy.linalg.lapack import dtrtrs
+        t0 = time.perf_counter()
+        nv, n_rows = len(f), A.shape[0]
+        inW = np.zeros(n_rows, bool)
+        inW[self.working if start is None else np.asarray(start, int)] = True
+        was_active = np.zeros(n_rows, bool)
+        was_active[self.active] = True
+        fz = dtrtrs(R, f, lower=0, trans=1)[0]
+        eye = self._eye(nv)
+        iters, y, status, r = 0, None, "solved", None
+        for rnd in range(self.max_rounds + 1):
+            W = np.flatnonzero(inW)
+            if W.size == 0:  # no rows: the unconstrained optimum (DAQP counts its check as one iteration)
+                z, flag = -fz, 1
+                iters += 1
+            else:
+                Mw = np.ascontiguousarray(dtrtrs(R, A[W].T, lower=0, trans=1)[0].T)  # A_W R^-1
+                bu, bl = b[W], np.full(W.size, -INF)
+                sense = was_active[W].astype(np.int32)
+                z, _, flag, info = daqp.solve(eye, fz, Mw, bu, bl, sense)
+                if flag not in (1, 2) and np.any(sense):  # a stale warm set can be rejected: solve cold
+                    z, _, flag, info = daqp.solve(eye, fz, Mw, bu, bl, np.zeros_like(sense))
+                iters += int(info["iterations"])
+            if flag not in (1, 2):
+                status = _STATUS.get(int(flag), f"daqp_{flag}")
+                y = None
+                break
+            y = dtrtrs(R, z, lower=0, trans=0)[0]
+            r = A @ y - b
+            new = (r > self.tol) & ~inW
+            if not new.any():
+                break
+            if rnd < self.max_rounds - 1:
+                inW |= new
+            else:
+                inW[:] = True
+        else:
+            status, y = "max_rounds", None
+        self.last_rounds, self.last_rows = rnd + 1, int(inW.sum())
+        if y is not None:
+            self.working = np.flatnonzero(r > -1e-6)
+            self.active = np.flatnonzero(r > -1e-9)
+            obj = float(0.5 * z @ z + f @ y)
+        else:
+            obj = np.nan
+        ms = (time.perf_counter() - t0) * 1e3
+        return QPResult(z=y, status=status, solved=y is not None, solve_ms=ms, iterations=iters, objective=obj)
+
+    def _eye(self, n: int) -> np.ndarray:
+        e = getattr(self, "_eye_n", None)
+        if e is None or e.shape[0] != n:
+            e = self._eye_n = np.eye(n)
+        return e
