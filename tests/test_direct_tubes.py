@@ -193,3 +193,34 @@ def test_planned_tubes_contain_every_successor_per_block(tmp_path, scenario, ctl
     checked on the whole cross-section by the support of the product (the sum of the blocks' maxima). Sampled over
     the steps of a closed-loop run."""
     _sample_steps(tmp_path, scenario, ctl, check)
+
+
+@pytest.mark.parametrize("ctl", ["efficient_homothetic", "flexible_tube"])
+def test_reduced_assembled_qp_matches_the_cvxpy_oracle_on_wind(tmp_path, ctl):
+    """The assembled QP on the direct wind model writes the inclusion at 2 vertices (the E-only a_wx, a_wy as a
+    per-row spread) and a facet row no parameter moves once (controllers/assembled_tube.py); the cvxpy oracle writes
+    all 8 vertices and every row. Same plan and objective at N = 5 on states and sets of a closed-loop run."""
+    base = ["plant=quadrotor", "scenario=wind", f"controller={ctl}", "controller.horizon=5",
+            f"runner.cache_dir={tmp_path}"]
+    ctls = {}
+    for be in ("assembled", "cvxpy"):
+        rc = compose_config([*base, f"controller.backend={be}"])
+        plant, _ = build_plant(rc)
+        pr = control_problem(rc, plant)
+        ctls[be] = build_controller(rc, plant, pr, tmp_path)[0]
+    a, o = ctls["assembled"], ctls["cvxpy"]
+    assert a.nT == 2 and a.e_only == [1, 2] and a.qp_size[1] < o.qp_size[1] / 2
+    x = plant.initial_state()
+    rng = np.random.default_rng(0)
+    compared = 0
+    for k in range(8):
+        dec = a.step(k, x)
+        lo, hi, th = dec.info["theta_lo"], dec.info["theta_hi"], dec.info["theta_hat"]
+        if dec.info["solved"]:
+            ok, _, _ = o.solve_ht(x, th, lo, hi)
+            assert ok
+            np.testing.assert_allclose(np.asarray(o.v_v.value), np.asarray(a.v_v.value), atol=1e-5)
+            assert float(o.ht.value) == pytest.approx(float(a.ht.value), rel=1e-6, abs=1e-6)
+            compared += 1
+        x, _ = plant.simulate(x, dec.u, k * plant.dt, rng)
+    assert compared >= 6
