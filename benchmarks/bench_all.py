@@ -2,7 +2,8 @@
 measured in the same run (the ratio is the figure; absolute times vary with the load of a shared machine).
 
 Parts (each also runs alone): the LC step against the PIQP nominal (altitude, direct: benchmarks/bench_step.py), the
-tube methods and the N / n_theta sweeps (bench_methods.py), the learning chapters (bench_learning.py), the sweep
+tube methods and the N / n_theta sweeps (tasks/bench.py), the EHT/FT/HT assembled backends against their cvxpy oracles
+and the cost growth table (bench_methods.py --backends, --growth), the learning chapters (bench_learning.py), the sweep
 throughput (bench_sweep.py), the set-membership update (bench_sme.py) and the logging overhead
 (bench_logging.py). Writes benchmarks/results/bench.json and bench.md (docs/performance.md explains the figures).
 A part that fails is reported as a row with its error; the others still run."""
@@ -20,6 +21,7 @@ from pathlib import Path
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 
 import bench_logging  # noqa: E402
+import bench_methods  # noqa: E402
 import bench_sme  # noqa: E402
 
 from rlc_cli.tasks import bench as tb  # noqa: E402
@@ -55,6 +57,35 @@ def _methods_rows(res: dict) -> list[dict]:
             else:
                 rows.append(_row("methods", f"{case['case']}: {name} ({v.get('error', '')[:60]})", float("nan"),
                                  base, "ms"))
+    return rows
+
+
+def _backends_rows(res: dict) -> list[dict]:
+    c, t = res["cpu_ms"], res["targets"]
+    rows = []
+    for k in ("eht", "ft", "ht"):
+        goal = f"ratio <= {t[k]['ratio_le']}" + (f", <= {t[k]['ms_le']} ms" if "ms_le" in t[k] else "")
+        rows.append(_row("tube backends", f"altitude: {k.upper()} assembled step (median CPU) / PIQP nominal, "
+                         f"N = {res['horizon']}", c[k]["median"], c["nominal"]["median"], "ms CPU", goal,
+                         met=t[k]["met"]))
+        rows.append(_row("tube backends", f"altitude: {k.upper()} cvxpy oracle step / PIQP nominal",
+                         c[f"{k}_cvxpy"]["median"], c["nominal"]["median"], "ms CPU"))
+    return rows
+
+
+def _growth_rows(res: dict) -> list[dict]:
+    rows = []
+    for axis, label in (("horizon", "altitude N = {}"), ("n_theta", "linear n_theta = {}, N = 20")):
+        for x, pt in res[axis].items():
+            base = pt["nominal"]["cpu_ms"]["median"]
+            for key, v in pt.items():
+                if key != "nominal":
+                    rows.append(_row("cost growth", f"{label.format(x)}: {key} step (median CPU) / nominal",
+                                     v["cpu_ms"]["median"] if "cpu_ms" in v else float("nan"), base, "ms CPU"))
+    for name, what in (("exponent_N", "N"), ("exponent_n_theta", "n_theta")):
+        for key, slope in res[name].items():
+            rows.append(_row("cost growth", f"{key}: fitted exponent of step time vs {what} (log-log slope)",
+                             float("nan") if slope is None else slope, None, "exponent"))
     return rows
 
 
@@ -105,6 +136,8 @@ PARTS = {
     "logging": (lambda q: bench_logging.main(steps=60 if q else 150, quiet=True), _logging_rows),
     "methods": (lambda q: tb.run_methods_bench(steps=30 if q else 60, quiet=True, out_dir=RESULTS / "runs"),
                 _methods_rows),
+    "backends": (lambda q: bench_methods.bench_backends(steps=100 if q else 300, quiet=True), _backends_rows),
+    "growth": (lambda q: bench_methods.bench_growth(quick=q, quiet=True), _growth_rows),
     "learning": (lambda q: tb.run_learning_bench(quiet=True, out_dir=RESULTS / "runs"), _learning_rows),
     "sweep": (lambda q: tb.run_sweep_bench(steps=60 if q else 150, quiet=True, out_dir=RESULTS / "runs"),
               _sweep_rows),
