@@ -48,3 +48,34 @@ def test_planned_boxes_match_the_per_step_formula(tmp_path):
                 hh[ax] = max(0.5 * tube[l] * (hi + lo), 1e-4)
         np.testing.assert_allclose(c[l], cc, rtol=1e-14, atol=1e-15)
         np.testing.assert_allclose(h[l], hh, rtol=1e-14, atol=1e-15)
+
+
+def test_ready_scalar_columns_are_the_sdks_columns(tmp_path):
+    """The flush's scalar columns (built as Arrow directly) equal rr.Scalars.columns, partitioned or not, and read
+    back the same from a recording."""
+    from rlc_cli.sinks.rerun import _scalars, _Sender
+    v = np.array([0.5, np.nan, -1.25, 3.0])
+    for width in (1, 2):
+        mine = _scalars(v, width)[0]
+        sdk = rr.Scalars.columns(scalars=v)
+        sdk = next(iter(sdk.partition([width] * (v.size // width)) if width > 1 else sdk))
+        a, b = mine.as_arrow_array(), sdk.as_arrow_array()
+        assert a.type == b.type and a.offsets.equals(b.offsets) and a.null_count == b.null_count == 0
+        np.testing.assert_array_equal(a.values.to_numpy(), b.values.to_numpy())  # NaN where NaN
+        assert mine.component_descriptor() == sdk.component_descriptor()
+    f = tmp_path / "s.rrd"
+    rec = rr.RecordingStream("test-scalars")
+    rec.save(str(f))
+    its, steps, times = np.zeros(4, np.int64), np.arange(4, dtype=np.int64), 0.02 * np.arange(4)
+    send = _Sender(rec, its, steps, times)
+    send("/mine", _scalars(v))
+    send("/mine_masked", _scalars(v[[0, 2]]), np.array([True, False, True, False]))
+    idx = [rr.TimeColumn("iteration", sequence=its), rr.TimeColumn("step", sequence=steps),
+           rr.TimeColumn("sim_time", duration=times)]
+    rr.send_columns("/sdk", indexes=idx, columns=rr.Scalars.columns(scalars=v), recording=rec)
+    rec.flush()
+    rec.disconnect()
+    t = rr.chunk.RrdReader(str(f)).stream().collect().reader(index="step").to_arrow_table()
+    a, b = t.column("/mine:Scalars:scalars").to_pylist(), t.column("/sdk:Scalars:scalars").to_pylist()
+    assert [x if x == x else "nan" for r in a for x in r] == [x if x == x else "nan" for r in b for x in r]
+    assert t.column("/mine_masked:Scalars:scalars").to_pylist() == [[0.5], None, [-1.25], None]

@@ -60,27 +60,32 @@ class ParquetSink:
         self.run_dir = Path(run_dir)
         self.schema = schema.with_metadata({"rlc.schema_version": SCHEMA_VERSION, "rlc.run": json.dumps(meta)})
         self.run_id = run_id
-        self._rows: dict[str, list] = {f.name: [] for f in self.schema}
+        self._rows: list[dict] = []  # the iteration's step rows, kept as they come (columns built at its end)
         self._iters: list[dict] = []
 
     def step(self, row: dict) -> None:
-        for k in self._rows:
-            self._rows[k].append(row[k])
+        self._rows.append(row)
+
+    def _column(self, f: pa.Field, rows: list[dict]) -> pa.Array:
+        """One column of the step table from the rows: floats through numpy, a fixed-size list (the tube) from one
+        stacked array, the solver status dictionary-encoded."""
+        name = f.name
+        if pa.types.is_dictionary(f.type):
+            return pa.array([r[name] for r in rows], pa.string()).dictionary_encode().cast(f.type)
+        if pa.types.is_fixed_size_list(f.type):
+            flat = np.concatenate([np.asarray(r[name], float).ravel() for r in rows]) if rows else np.zeros(0)
+            if flat.size != len(rows) * f.type.list_size:
+                return pa.array([np.asarray(r[name], float).tolist() for r in rows], f.type)  # the size check's error
+            return pa.FixedSizeListArray.from_arrays(pa.array(flat, f.type.value_type), f.type.list_size).cast(f.type)
+        if pa.types.is_float64(f.type):
+            return pa.array(np.fromiter((r[name] for r in rows), np.float64, len(rows)), f.type)
+        return pa.array([r[name] for r in rows], f.type)
 
     def end_iteration(self, iteration: int, summary: dict) -> Path:
-        arrays = []
-        for f in self.schema:
-            vals = self._rows[f.name]
-            if pa.types.is_dictionary(f.type):
-                arrays.append(pa.array(vals, pa.string()).dictionary_encode().cast(f.type))
-            elif pa.types.is_fixed_size_list(f.type):
-                arrays.append(pa.array([np.asarray(v, float).tolist() for v in vals], f.type))
-            else:
-                arrays.append(pa.array(vals, f.type))
-        table = pa.Table.from_arrays(arrays, schema=self.schema)
+        rows, self._rows = self._rows, []
+        table = pa.Table.from_arrays([self._column(f, rows) for f in self.schema], schema=self.schema)
         path = layout.step_file(self.run_dir, iteration)
         _atomic_write(table, path)
-        self._rows = {k: [] for k in self._rows}
         self._iters.append(summary)
         _atomic_write(pa.Table.from_pylist(self._iters), self.run_dir / layout.ITERATIONS)
         return path

@@ -140,6 +140,9 @@ class RerunSink:
         tube = info.get("tube_s")
         ok = tube is not None and bool(np.all(np.isfinite(tube)))
         b.setdefault("tube", []).append(np.asarray(tube, float) if ok else None)
+        # the row's tube_s_mean is the mean of this tube (sinks.record.StepColumns.row), NaN where it is not finite
+        b.setdefault("tube_mean", []).append(row["tube_s_mean"] if "tube_s_mean" in row
+                                             else float(np.mean(b["tube"][-1])) if ok else float("nan"))
         if self.tube_plane is not None:
             xp = info.get("x_pred")
             good = ok and xp is not None and np.all(np.isfinite(xp))
@@ -204,46 +207,23 @@ class RerunSink:
         b, self._buf = self._buf, {}
         if not b.get("index"):
             return
-        idx = np.array(b.pop("index"), dtype=object)
-        its = np.array([i[0] for i in idx], dtype=np.int64)
-        steps = np.array([i[1] for i in idx], dtype=np.int64)
-        times = np.array([i[2] for i in idx], dtype=np.float64)
-
-        def cols(mask=None):
-            sel = slice(None) if mask is None else mask
-            return [rr.TimeColumn("iteration", sequence=its[sel]), rr.TimeColumn("step", sequence=steps[sel]),
-                    rr.TimeColumn("sim_time", duration=times[sel])]
+        its, steps, times = (np.array(v, dtype=d) for v, d in zip(zip(*b.pop("index")),
+                                                                  (np.int64, np.int64, np.float64)))
+        send = _Sender(self.rec, its, steps, times)
         n = len(steps)
-        send = lambda path, c, m=None: rr.send_columns(path, indexes=cols(m), columns=c, recording=self.rec)  # noqa
         X, U = np.array(b["x"]), np.array(b["u"])
         for i, s in enumerate(self.sn):
-            send(f"/state/{s}", rr.Scalars.columns(scalars=X[:, i]))
+            send(f"/state/{s}", _scalars(X[:, i]))
             if np.isfinite(self.x_bounds[0][i]) and np.isfinite(self.x_bounds[1][i]):
-                bounds = np.tile([self.x_bounds[0][i], self.x_bounds[1][i]], n)
-                send(f"/state/{s}/bounds", rr.Scalars.columns(scalars=bounds).partition([2] * n))
-            send(f"/state/{s}/reference", rr.Scalars.columns(scalars=np.full(n, float(self.x_ref[i]))))
+                send(f"/state/{s}/bounds", _scalars(np.tile([self.x_bounds[0][i], self.x_bounds[1][i]], n), 2))
+            send(f"/state/{s}/reference", _scalars(np.full(n, float(self.x_ref[i]))))
         for i, s in enumerate(self.un):
-            send(f"/input/{s}", rr.Scalars.columns(scalars=U[:, i]))
-            bounds = np.tile([self.u_bounds[0][i], self.u_bounds[1][i]], n)
-            send(f"/input/{s}/bounds", rr.Scalars.columns(scalars=bounds).partition([2] * n))
+            send(f"/input/{s}", _scalars(U[:, i]))
+            send(f"/input/{s}/bounds", _scalars(np.tile([self.u_bounds[0][i], self.u_bounds[1][i]], n), 2))
         R = np.array(b["row"], float).reshape(n, len(self._row_paths))
         for j, (path, _) in enumerate(self._row_paths):
-            send(path, rr.Scalars.columns(scalars=R[:, j]))
-        tube = b.get("tube", [])
-        mask = np.array([t is not None for t in tube], dtype=bool)
-        if mask.any():
-            means = np.array([float(np.mean(t)) for t in tube if t is not None])  # horizons may shrink
-            send("/tube/s_mean", rr.Scalars.columns(scalars=means), mask)
-            bars = mask & (steps % self.tube_every == 0)  # the tube along the horizon
-            column = _bar_chart_column([tube[k] for k in np.flatnonzero(bars)]) if bars.any() else None
-            if column is not None:
-                send("/tube/size", [column], bars)
-            for k in np.flatnonzero(bars if column is None or self.tube_plane is not None else []):
-                self._at(int(its[k]), int(steps[k]), float(times[k]))
-                if column is None:
-                    self.rec.log("/tube/size", rr.BarChart(tube[k]))
-                if self.tube_plane is not None and b["sections"][k] is not None:
-                    self.rec.log("/tube/sections", rr.LineStrips2D(b["sections"][k], colors=[[255, 127, 14]]))
+            send(path, _scalars(R[:, j]))
+        self._send_tube(b, send, its, steps, times)
         for k, sc in enumerate(b.get("scene", [])):
             self._at(int(its[k]), int(steps[k]), float(times[k]))
             for path, (kind, data) in sc.items():
@@ -251,34 +231,62 @@ class RerunSink:
         if self.full_sn is not None:
             T = np.array(b["truth"])
             for i, s in enumerate(self.full_sn):
-                send(f"/truth/{s}", rr.Scalars.columns(scalars=T[:, i]))
+                send(f"/truth/{s}", _scalars(T[:, i]))
         if "pose" in b:
-            send("/world/quadrotor", rr.Transform3D.columns(translation=np.asarray(b["pose"], float),
-                                                            quaternion=np.asarray(b["quat"], float)))
-            if "rotor_pos" in b:
-                send("/world/rotors", rr.Arrows3D.columns(origins=np.concatenate(b["rotor_pos"]),
-                                                          vectors=np.concatenate(b["rotor_vec"])).partition([4] * n))
-            wo = np.array([o for o, _ in b["wind"]])
-            wv = np.array([v for _, v in b["wind"]])
-            send("/world/wind", rr.Arrows3D.columns(origins=wo, vectors=wv))
-            every = steps % self.tube_every == 0  # the flown path so far, and the tube, every tube_every-th step
-            if every.any():
-                path = np.asarray(self._path, float)
-                ks = np.flatnonzero(every)
-                send("/world/path", rr.LineStrips3D.columns(strips=[path[:b["path"][k]] for k in ks])
-                     .partition([1] * ks.size), every)
-                has = every & np.array([bx is not None for bx in b["boxes"]], dtype=bool)
-                if has.any():
-                    bx = [b["boxes"][k] for k in np.flatnonzero(has)]
-                    send("/world/tube", rr.Boxes3D.columns(centers=np.concatenate([c for c, _ in bx]),
-                                                           half_sizes=np.concatenate([h for _, h in bx]))
-                         .partition([len(c) for c, _ in bx]), has)
-            send("/world/quadrotor/thrust", rr.Arrows3D.columns(vectors=np.asarray(b["thrust"], float),
-                                                                origins=np.zeros((n, 3))))
-            pm = np.array([p is not None for p in b["pred"]], dtype=bool)
-            if pm.any():
-                strips = [np.asarray(p, float) for p in b["pred"] if p is not None]
-                send("/world/prediction", rr.LineStrips3D.columns(strips=strips).partition([1] * len(strips)), pm)
+            self._send_world(b, send, steps)
+
+    def _send_tube(self, b: dict, send, its, steps, times) -> None:
+        """The mean tube size (every step with a finite tube) and the tube along the horizon (bar chart and
+        cross-sections, every `tube_every`-th step)."""
+        tube = b.get("tube", [])
+        mask = np.array([t is not None for t in tube], dtype=bool)
+        if not mask.any():
+            return
+        means = np.array([m for m, t in zip(b["tube_mean"], tube) if t is not None], float)  # horizons may shrink
+        send("/tube/s_mean", _scalars(means), mask)
+        bars = mask & (steps % self.tube_every == 0)  # the tube along the horizon
+        column = _bar_chart_column([tube[k] for k in np.flatnonzero(bars)]) if bars.any() else None
+        if column is not None:
+            send("/tube/size", [column], bars)
+        for k in np.flatnonzero(bars if column is None or self.tube_plane is not None else []):
+            self._at(int(its[k]), int(steps[k]), float(times[k]))
+            if column is None:
+                self.rec.log("/tube/size", rr.BarChart(tube[k]))
+            if self.tube_plane is not None and b["sections"][k] is not None:
+                self.rec.log("/tube/sections", rr.LineStrips2D(b["sections"][k], colors=[[255, 127, 14]]))
+
+    def _send_world(self, b: dict, send, steps) -> None:
+        """The 3D view's columns: pose, rotors, wind, the flown path and planned tube boxes (every `tube_every`-th
+        step), thrust and the planned tube centres."""
+        n = len(steps)
+        send("/world/quadrotor", rr.Transform3D.columns(translation=np.asarray(b["pose"], float),
+                                                        quaternion=np.asarray(b["quat"], float)))
+        if "rotor_pos" in b:
+            send("/world/rotors", rr.Arrows3D.columns(origins=np.concatenate(b["rotor_pos"]),
+                                                      vectors=np.concatenate(b["rotor_vec"])).partition([4] * n))
+        wo = np.array([o for o, _ in b["wind"]])
+        wv = np.array([v for _, v in b["wind"]])
+        send("/world/wind", rr.Arrows3D.columns(origins=wo, vectors=wv))
+        every = steps % self.tube_every == 0  # the flown path so far, and the tube, every tube_every-th step
+        if every.any():
+            path = np.asarray(self._path, float)
+            ks = np.flatnonzero(every)
+            send("/world/path", rr.LineStrips3D.columns(strips=[path[:b["path"][k]] for k in ks])
+                 .partition([1] * ks.size), every)
+            has = every & np.array([bx is not None for bx in b["boxes"]], dtype=bool)
+            if has.any():
+                bx = [b["boxes"][k] for k in np.flatnonzero(has)]
+                send("/world/tube", rr.Boxes3D.columns(centers=np.concatenate([c for c, _ in bx]),
+                                                       half_sizes=np.concatenate([h for _, h in bx]))
+                     .partition([len(c) for c, _ in bx]), has)
+        send("/world/quadrotor/thrust", rr.Arrows3D.columns(vectors=np.asarray(b["thrust"], float),
+                                                            origins=np.zeros((n, 3))))
+        pm = np.array([p is not None for p in b["pred"]], dtype=bool)
+        if pm.any():
+            strips = [np.asarray(p, float) for p in b["pred"] if p is not None]
+            if len({s.shape for s in strips}) == 1:
+                strips = np.stack(strips)  # one conversion of all strips (the SDK's array path), not one each
+            send("/world/prediction", rr.LineStrips3D.columns(strips=strips).partition([1] * len(strips)), pm)
 
     def static_world(self, z_ref: float, z_min: float, z_max: float) -> None:
         self.rec.log("/world/reference", rr.Points3D([[0.0, 0.0, z_ref]], radii=0.01, colors=[[120, 120, 120]]),
@@ -341,6 +349,57 @@ class RerunSink:
         self._flush_buffer()
         self.rec.flush(timeout_sec=FLUSH_TIMEOUT_S)
         self.rec.disconnect()
+
+
+class _Sender:
+    """`rr.send_columns` with the flush's three timelines (iteration, step, sim_time) built once, and once per mask
+    of the steps that log an entity (rr.TimeColumn converts its values on every construction)."""
+
+    def __init__(self, rec, its, steps, times):
+        self.rec, self.its, self.steps, self.times = rec, its, steps, times
+        self._index: dict = {}
+
+    def indexes(self, mask=None) -> list:
+        key = None if mask is None else mask.tobytes()
+        if key not in self._index:
+            sel = slice(None) if mask is None else mask
+            self._index[key] = [rr.TimeColumn("iteration", sequence=self.its[sel]),
+                                rr.TimeColumn("step", sequence=self.steps[sel]),
+                                rr.TimeColumn("sim_time", duration=self.times[sel])]
+        return self._index[key]
+
+    def __call__(self, path: str, columns, mask=None) -> None:
+        rr.send_columns(path, indexes=self.indexes(mask), columns=columns, recording=self.rec)
+
+
+_SCALARS: list = []  # the descriptor of Scalars:scalars (taken once from the SDK)
+
+
+class _ReadyColumn:
+    """A component column whose Arrow array is built already (the interface `rr.send_columns` reads)."""
+
+    __slots__ = ("descriptor", "array")
+
+    def __init__(self, descriptor, array):
+        self.descriptor, self.array = descriptor, array
+
+    def component_descriptor(self):
+        return self.descriptor
+
+    def as_arrow_array(self):
+        return self.array
+
+
+def _scalars(values, width: int = 1) -> list:
+    """`rr.Scalars.columns(scalars=values)` (`.partition([width] * n)` for width > 1) as one ready column: the same
+    Arrow list array of float64 that the SDK builds, without its per-call validation and conversion (about 0.2 ms
+    per entity and flush)."""
+    import pyarrow as pa
+    if not _SCALARS:
+        _SCALARS.append(next(iter(rr.Scalars.columns(scalars=[0.0]))).component_descriptor())
+    v = np.ascontiguousarray(values, dtype=np.float64).ravel()
+    offsets = np.arange(0, v.size + 1, width, dtype=np.int32)
+    return [_ReadyColumn(_SCALARS[0], pa.ListArray.from_arrays(offsets, pa.array(v, pa.float64())))]
 
 
 def _bar_chart_column(tensors: list):
