@@ -97,12 +97,18 @@ def _controller(tmp_path, scenario, ctl):
 
 
 def _block_vertices(Hb, hb):
-    """Vertices of {Hb x <= hb} (dimension 1-4) by qhull around its Chebyshev centre."""
+    """Vertices of {Hb x <= hb} (dimension 1-4) by qhull around its Chebyshev centre; a set without interior must be
+    a single point (FT's first cross-section {V x <= V x_k} of the facets whose alphas are eliminated), checked by
+    its bounding box."""
     n = Hb.shape[1]
     nrm = np.linalg.norm(Hb, axis=1)
     res = linprog(np.r_[np.zeros(n), -1.0], A_ub=np.c_[Hb, nrm], b_ub=hb, bounds=[(None, None)] * n + [(0, None)],
                   method="highs")
-    assert res.status == 0 and res.x[-1] > 0
+    assert res.status == 0
+    if res.x[-1] <= 1e-9:
+        box = Polytope(Hb, hb).bounding_box()
+        assert np.all(box[1] - box[0] <= 1e-7), box
+        return res.x[:n][None, :]
     if n == 1:
         a = Hb[:, 0]
         return np.array([[np.min(hb[a > 0] / a[a > 0])], [np.max(hb[a < 0] / a[a < 0])]])

@@ -176,6 +176,7 @@ class AssembledTube:
         uss = np.atleast_1d(self.problem.model.steady_input(th, self.problem.x_ref)).astype(float)
         prm = np.concatenate([th, self._vertices(lo, hi).ravel(), np.asarray(x, float), uss,
                               self._extra_params(lo, hi), 0.5 * (hi - lo)[self.e_only]])
+        self._last_prm = prm
         res = self._aqp.solve(prm)
         if res.solved:
             z = res.z

@@ -65,10 +65,19 @@ class FlexibleTube(AssembledTube, HomotheticTube):
 
     # ------------------------------------------------------------------ assembled backend (AssembledTube)
     def _layout_tube(self) -> None:
-        """Variables (x_hat, v, alpha_0..alpha_N, each n_H); rows in the cvxpy formulation's order."""
+        """Variables (x_hat, v, alpha_0..alpha_N, each n_H); rows in the cvxpy formulation's order. On a product X0
+        whose unmoved facets form their own blocks (`_unmoved_rows`), those facets' alphas are eliminated
+        (`_assemble_condensed`)."""
         N, nH = self.N, self.design.H_x.shape[0]
         nz = self.problem.constraints.F.shape[0]
         self.i_al = self.i_v + self.m_in * N
+        self.nm = self._unmoved_rows()
+        if self.nm is not None:
+            nmv = len(self.vrows)
+            self.n_var = self.i_al + (N + 1) * nmv
+            self.n_eq_rows = self.n * (N + 1)
+            self.n_in_rows = nmv + N * (nz + self.nT * nmv) + nH
+            return
         self.n_var = self.i_al + (N + 1) * nH
         self.n_eq_rows = self.n * (N + 1)
         self.n_in_rows = nH + N * (nz + nH + (self.nT - 1) * len(self.vrows)) + nH
@@ -86,7 +95,80 @@ class FlexibleTube(AssembledTube, HomotheticTube):
             mov |= np.any(self.Hr[r] != 0, axis=1)
         return np.flatnonzero(mov)
 
+    def _unmoved_rows(self) -> np.ndarray | None:
+        """The facets no parameter moves (not in `vrows`), if their multiplier rows H0 stay among them (H(th)[nm, mv]
+        = 0 at every vertex) and the moving rows' among the moving ones; else None (no elimination: the altitude
+        plants, where every row moves)."""
+        nH = self.design.H_x.shape[0]
+        mv = np.asarray(self.vrows, int)
+        nm = np.setdiff1d(np.arange(nH), mv)
+        if self.design.vertices.size or nm.size == 0 or mv.size == nH:
+            return None
+        Hall = [self.H0] + [self.Hr[r] for r in range(self.p)]
+        if any(np.any(H[np.ix_(nm, mv)] != 0) or np.any(H[np.ix_(mv, nm)] != 0) for H in Hall):
+            return None
+        return nm
+
+    def _unmoved_alphas(self, prm) -> tuple[list[np.ndarray], list[np.ndarray]]:
+        """The tight alphas of the unmoved facets as affine functions of the inputs: alpha_l[nm] = C_l v + c_l with
+        alpha_0[nm] = (V x_k + |V| n_bar)[nm] and alpha_{l+1}[nm] = H0[nm, nm] alpha_l[nm] + (V B0 v_l + V E(th) +
+        w_tilde + spread)[nm] (the same row at every vertex). Eliminating them is exact: H0[nm], H_c >= 0 and the
+        terminal bound make every row monotone in alpha, so the smallest alphas are feasible whenever any are, and the
+        cost does not involve alpha. Returns ([C_l], [c_l]) for l = 0..N."""
+        mod, d, N, m = self.problem.model, self.design, self.N, self.m_in
+        Vm, nm = d.H_x, self.nm
+        nb = np.zeros(self.n) if self.problem.noise is None else np.asarray(self.problem.noise, float)
+        xk = prm[self.o_x:self.o_x + self.n]
+        t0 = prm[self.o_vert:self.o_vert + self.p]  # any vertex: the unmoved rows do not see the ab parameters
+        Hn = self.H0[np.ix_(nm, nm)]
+        VB = (Vm @ mod.B_of(t0))[nm]
+        ce = (Vm @ mod.E_of(t0) + d.w_tilde + self.e_spread(Vm, prm))[nm]
+        C, c = [np.zeros((nm.size, m * N))], [(Vm @ xk + np.abs(Vm) @ nb)[nm]]
+        for l in range(N):
+            Cn = Hn @ C[-1]
+            Cn[:, l * m:(l + 1) * m] += VB
+            C.append(Cn)
+            c.append(Hn @ c[-1] + ce)
+        return C, c
+
+    def _assemble_condensed(self, prm, verts, xk, Gm, h) -> None:
+        """`_assemble_tube` with the unmoved facets' alphas eliminated (`_unmoved_alphas`); variables alpha_l[mv]."""
+        mod, cons, d = self.problem.model, self.problem.constraints, self.design
+        m, N, Vm, mv, nm = self.m_in, self.N, self.design.H_x, self.vrows, self.nm
+        k, nz = len(mv), cons.F.shape[0]
+        nb = np.zeros(self.n) if self.problem.noise is None else np.asarray(self.problem.noise, float)
+        vall = self._sl(self.i_v, m * N)
+        al = lambda l: self._sl(self.i_al + l * k, k)  # noqa: E731
+        C, c = self._unmoved_alphas(prm)
+        Hs = [(self.H0 + np.tensordot(t, self.Hr, axes=1))[np.ix_(mv, mv)] for t in verts]
+        VB, VE = [(Vm @ mod.B_of(t))[mv] for t in verts], [(Vm @ mod.E_of(t))[mv] for t in verts]
+        spread = self.e_spread(Vm, prm)[mv]
+        Gm[0:k, al(0)] = -np.eye(k)  # initial (moving facets): V x_k + |V| n_bar <= alpha_0
+        h[0:k] = -(Vm @ xk + np.abs(Vm) @ nb)[mv]
+        g = k
+        Hcm, Hcn = self.Hc[:, mv], self.Hc[:, nm]
+        for l in range(N):  # H_c alpha_l + G v_l <= f, alpha_l[nm] = C_l v + c_l
+            Gm[g:g + nz, al(l)] = Hcm
+            Cv = Hcn @ C[l]
+            Cv[:, l * m:(l + 1) * m] += cons.G
+            Gm[g:g + nz, vall] = Cv
+            h[g:g + nz] = cons.f - Hcn @ c[l]
+            g += nz
+            for i in range(self.nT):
+                Gm[g:g + k, al(l)] = Hs[i]
+                Gm[g:g + k, self._sl(self.i_v + l * m, m)] = VB[i]
+                Gm[g:g + k, al(l + 1)] = -np.eye(k)
+                h[g:g + k] = -VE[i] - d.w_tilde[mv] - spread
+                g += k
+        top = d.a_f + Vm @ self.problem.x_ref  # terminal: alpha_N <= a_f 1 + V x_ref
+        Gm[g:g + k, al(N)] = np.eye(k)
+        h[g:g + k] = top[mv]
+        Gm[g + k:g + k + nm.size, vall] = C[N]
+        h[g + k:g + k + nm.size] = top[nm] - c[N]
+
     def _assemble_tube(self, prm, verts, xk, Aeq, beq, r, Gm, h, x_l, x_u) -> None:
+        if self.nm is not None:
+            return self._assemble_condensed(prm, verts, xk, Gm, h)
         mod, cons, d = self.problem.model, self.problem.constraints, self.design
         m, N = self.m_in, self.N
         Vm = d.H_x
@@ -117,7 +199,17 @@ class FlexibleTube(AssembledTube, HomotheticTube):
         h[g:g + nH] = d.a_f + Vm @ self.problem.x_ref
 
     def _set_tube_values(self, sol) -> None:
-        self.v_al.value = sol[self.i_al:].reshape(self.N + 1, self.design.H_x.shape[0])
+        nH = self.design.H_x.shape[0]
+        if self.nm is not None:  # the eliminated alphas from the inputs (`_unmoved_alphas` at the solve's data)
+            C, c = self._unmoved_alphas(self._last_prm)
+            vv = sol[self.i_v:self.i_al]
+            A = np.zeros((self.N + 1, nH))
+            A[:, self.vrows] = sol[self.i_al:].reshape(self.N + 1, len(self.vrows))
+            A[:, self.nm] = np.stack([Cl @ vv + cl for Cl, cl in zip(C, c)])
+            self.v_al.value = A
+            self.v_z.value = self.v_xh.value
+            return
+        self.v_al.value = sol[self.i_al:].reshape(self.N + 1, nH)
         self.v_z.value = self.v_xh.value  # the plan drawn in the recording: the x_hat trajectory
 
     # ------------------------------------------------------------------ cvxpy backend
