@@ -108,8 +108,7 @@ def preflight(rc: RunConfig, pending: dict | None = None) -> list[str]:
     if np.any(th < problem.theta_lo) or np.any(th > problem.theta_hi):
         raise ConfigError(f"invalid config:\n  uncertainty.prior: Theta_0 does not contain the true theta "
                           f"{np.round(th, 6).tolist()}")
-    # HT's exact inclusion is built on the enumerated vertices of X0 (EHT and FT are not: their per-facet numbers come
-    # from LPs or, for the block design's product X0, from the blocks' vertices)
+    # HT's exact inclusion needs X0's vertices (EHT, FT: per-facet LPs or the product X0's block vertices)
     if getattr(cls, "needs_x0_vertices", False) and problem.model.n > 4:
         raise ConfigError(f"invalid config:\n  controller: {rc.controller.name} needs the vertices of X0, "
                           f"enumerated for n <= 4 states only (this model has {problem.model.n}: in 12 dimensions the "
