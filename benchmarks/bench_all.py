@@ -82,10 +82,12 @@ def _growth_rows(res: dict) -> list[dict]:
                 if key != "nominal":
                     rows.append(_row("cost growth", f"{label.format(x)}: {key} step (median CPU) / nominal",
                                      v["cpu_ms"]["median"] if "cpu_ms" in v else float("nan"), base, "ms CPU"))
-    for name, what in (("exponent_N", "N"), ("exponent_n_theta", "n_theta")):
-        for key, slope in res[name].items():
-            rows.append(_row("cost growth", f"{key}: fitted exponent of step time vs {what} (log-log slope)",
-                             float("nan") if slope is None else slope, None, "exponent"))
+    for name, what in (("exponent_N", "fitted exponent of step time vs N (log-log slope)"),
+                       ("exponent_n_theta", "fitted exponent of step time vs n_theta (log-log slope)"),
+                       ("factor_per_theta", "fitted factor of step time per added parameter")):
+        for key, slope in res.get(name, {}).items():
+            rows.append(_row("cost growth", f"{key}: {what}", float("nan") if slope is None else slope, None,
+                             "exponent" if name.startswith("exponent") else "factor"))
     return rows
 
 

@@ -12,7 +12,8 @@ altitude loop, N = 20): EHT <= 3x, FT <= 4x, HT <= 20x the nominal and HT <= 2 m
 loop, n_theta = 1) and against n_theta in {1, 2, 3, 4} (N = 20, the linear 2-state family of `linear_family`), each
 point a lock-step run of its own (every controller flies its own closed loop from the same start and disturbance
 draws, rotating order, CPU time per step, median), and the fitted exponents: the least-squares slope of log(step
-time) against log N and against log n_theta. `--quick` times 8 steps per point (a smoke run)."""
+time) against log N and against log n_theta, and, since the tube rows grow as 2^n_theta, the fitted factor per added
+parameter (exp of the slope of log(step time) against n_theta). `--quick` times 8 steps per point (a smoke run)."""
 from __future__ import annotations
 
 import argparse
@@ -142,6 +143,11 @@ def exponent(xs, ys) -> float:
     return float(np.polyfit(np.log(np.asarray(xs, float)), np.log(np.asarray(ys, float)), 1)[0])
 
 
+def growth_factor(xs, ys) -> float:
+    """exp of the least-squares slope of log y against x (step time ~ factor^x)."""
+    return float(np.exp(np.polyfit(np.asarray(xs, float), np.log(np.asarray(ys, float)), 1)[0]))
+
+
 def _growth_point(over: list[str], steps: int, warmup: int, seed: int) -> dict:
     """One point of the growth table: every method of GROWTH built for `over` and flown in lock-step; CPU median
     and p95 per step (ms), QP size, solved count; a method that cannot be built is reported with its error."""
@@ -181,11 +187,13 @@ def bench_growth(steps: int = 20, warmup: int = 3, seed: int = 0, quick: bool = 
         res["n_theta"][str(p)] = _growth_point([*linear_family(p), "controller.horizon=20"], steps, warmup, seed)
         if not quiet:
             _print_point(f"linear n_theta={p} N=20", res["n_theta"][str(p)])
-    res["exponent_N"], res["exponent_n_theta"] = {}, {}
+    res["exponent_N"], res["exponent_n_theta"], res["factor_per_theta"] = {}, {}, {}
     for key, _ in GROWTH:
         for axis, xs, name in (("horizon", HORIZONS, "exponent_N"), ("n_theta", N_THETA, "exponent_n_theta")):
             pts = [(x, res[axis][str(x)][key]["cpu_ms"]["median"]) for x in xs if "cpu_ms" in res[axis][str(x)][key]]
             res[name][key] = exponent(*zip(*pts)) if len(pts) >= 2 else None
+            if axis == "n_theta":  # the tube rows grow as 2^n_theta: the fitted factor per added parameter
+                res["factor_per_theta"][key] = growth_factor(*zip(*pts)) if len(pts) >= 2 else None
     res["seconds"] = time.perf_counter() - t0
     _save(res, None, "bench-growth")
     if not quiet:
@@ -201,7 +209,8 @@ def _print_point(label: str, pt: dict) -> None:
 
 def growth_markdown(res: dict) -> str:
     """The growth table: one row per method, the CPU median (ms) at every N and n_theta, the fitted exponents."""
-    head = ([f"N={N}" for N in HORIZONS] + ["slope vs N"] + [f"n_theta={p}" for p in N_THETA] + ["slope vs n_theta"])
+    head = ([f"N={N}" for N in HORIZONS] + ["slope vs N"] + [f"n_theta={p}" for p in N_THETA] + ["slope vs n_theta",
+                                                                                                  "factor per theta"])
     out = ["| method | " + " | ".join(head) + " |", "|---" * (len(head) + 1) + "|"]
 
     def cell(pt):
@@ -211,7 +220,8 @@ def growth_markdown(res: dict) -> str:
         return "" if v is None else f"{v:.2f}"
     for key, _ in GROWTH:
         row = [cell(res["horizon"][str(N)][key]) for N in HORIZONS] + [slope(res["exponent_N"][key])]
-        row += [cell(res["n_theta"][str(p)][key]) for p in N_THETA] + [slope(res["exponent_n_theta"][key])]
+        row += [cell(res["n_theta"][str(p)][key]) for p in N_THETA] + [slope(res["exponent_n_theta"][key]),
+                                                                      slope(res.get("factor_per_theta", {}).get(key))]
         out.append(f"| {key} | " + " | ".join(row) + " |")
     return "\n".join(out) + "\n"
 
