@@ -41,8 +41,8 @@ import time
 import numpy as np
 
 from ..core.design import TubeDesign
-from ..core.condensed import (WorkingSetQP, chain_offset, chain_powers, condensed_hessian, gamma_of,
-                              toeplitz_mul, toeplitz_tmul)
+from ..core.condensed import (WorkingSetQP, chain_offset, chain_powers, condensed_hessian, gamma_of, simulate,
+                              toeplitz_tmul)
 from ..core.polytope import unit_cube_vertices
 from ..core.qp import AffineQP, QPData, QPResult, SparseBuilder
 from ..uncertainty.point_estimate import LMSEstimator, lms_gain_bound
@@ -409,33 +409,31 @@ class LambdaTube:
         As = np.zeros((N, nV + N))
         As[:, nV:] = -np.eye(N)
         fam.append((As, np.zeros(N), np.zeros((N, n))))
+        Acl = mod.A_of(th_bar) + Bb @ K
         out = (np.ascontiguousarray(np.vstack([f_[0] for f_ in fam])), np.concatenate([f_[1] for f_ in fam]),
-               np.vstack([f_[2] for f_ in fam]), Gb, Pw, cb)
+               np.vstack([f_[2] for f_ in fam]), (Acl, Bb, mod.E_of(th_bar)), (ex, ev, base, rr, sc))
         self._bar = (key, out)
         return out
 
     def _hat_cost(self, th_hat):
-        """The theta_hat prediction's powers (`core.condensed.chain_powers`), the cost's Hessian over V by the
-        structured condensing (`condensed_hessian`) and the Cholesky factor of the whole H (the s block is the
-        regulariser): cached by theta_hat."""
+        """The theta_hat prediction's powers (`core.condensed.chain_powers`), the Cholesky factor U (upper, H_VV =
+        U'U) of the cost's Hessian over V by the structured condensing (`condensed_hessian`), and the scale of the
+        s block (the regulariser): cached by theta_hat."""
         key = np.asarray(th_hat, float).tobytes()
         if self._hat is not None and self._hat[0] == key:
             return self._hat[1]
         from scipy.linalg.lapack import dpotrf
         m, N, K, mod = self.m_in, self.N, self.K, self.problem.model
         Bh = mod.B_of(th_hat)
-        Pw, Pz = chain_powers(mod.A_of(th_hat) + Bh @ K, Bh, N)
+        Acl = mod.A_of(th_hat) + Bh @ K
+        Pw, Pz = chain_powers(Acl, Bh, N)
         Q, R = self.Q, self.R
-        Hq = condensed_hessian(Pw, Pz, Q + K.T @ R @ K, K.T @ R, R, self.Pf)
-        nV = N * m
-        reg = 1e-8 * max(float(np.trace(Hq)) / nV, 1e-12)  # s has no cost; DAQP needs H > 0
-        U, info = dpotrf(2 * Hq, lower=0)
+        Hq = condensed_hessian(Pw, Pz, Q + K.T @ R @ K, K.T @ R, R, self.Pf)  # upper triangle, Fortran order
+        reg = 1e-8 * max(float(np.trace(Hq)) / (N * m), 1e-12)  # s has no cost; DAQP needs H > 0
+        U, info = dpotrf(2 * Hq, lower=0, overwrite_a=1)
         if info != 0:
             raise np.linalg.LinAlgError(f"condensed Hessian not positive definite (dpotrf info {info})")
-        Rf = np.zeros((nV + N, nV + N))
-        Rf[:nV, :nV] = U
-        Rf[nV:, nV:] = np.sqrt(2 * reg) * np.eye(N)
-        out = (Pw, Pz, mod.E_of(th_hat), 2 * Hq, Rf)
+        out = (Pw, Pz, (Acl, Bh, mod.E_of(th_hat)), U, np.full(N, np.sqrt(2 * reg)))
         self._hat = (key, out)
         return out
 
@@ -450,8 +448,8 @@ class LambdaTube:
         m, N, K, Q, R, Pf = self.m_in, self.N, self.K, self.Q, self.R, self.Pf
         th_hat, th_bar, eta, rho, xk, xr, uss, eu0 = self.unpack(prm)
         nV = N * m
-        A, b0, bx, Gb, Pw_b, cb = self._bar_rows(th_bar, eta, rho, eu0, xr)
-        Pw, Pz, Eh, Hvv, Rf = self._hat_cost(th_hat)
+        A, b0, bx, (Ab, Bb, Eb), (ex, ev, base, rr, sc) = self._bar_rows(th_bar, eta, rho, eu0, xr)
+        Pw, Pz, (Ah, Bh, Eh), U, ds = self._hat_cost(th_hat)
         # the gradient over V (thesis eqs. 2.22-2.23 condensed): sum_l Gam_l' c_l + 2 H12' a_l + q_v
         H11, H12 = Q + K.T @ R @ K, K.T @ R
         qx, qv, qN = -2 * Q @ xr - 2 * K.T @ R @ uss, -2 * R @ uss, -2 * Pf @ xr
@@ -462,15 +460,28 @@ class LambdaTube:
         g = toeplitz_tmul(Pz, C).ravel() + 2 * (ah[:N] @ H12).ravel() + np.tile(qv, N)
         A0 = ah[:N]
         const = float(np.einsum("li,ij,lj->", A0, H11, A0) + A0.sum(0) @ qx + ah[N] @ Pf @ ah[N] + qN @ ah[N])
-        res = self._ws.solve_factored(Rf, np.concatenate([g, np.zeros(N)]), A, b0 + bx @ xk)
+        cons, d, s0 = self.problem.constraints, self.design, self.s0
+        FK = cons.F + cons.G @ K
+
+        def residual(y):  # A y - b by simulating the theta_bar prediction (the rows of `_bar_rows`, in order)
+            V = y[:nV].reshape(N, m)
+            Xb = simulate(Ab, Bb, Eb, xk, V)
+            S = np.concatenate([[s0], y[nV:]])
+            r1 = (Xb[:N] @ FK.T + V @ cons.G.T + S[:N, None] * d.c[None, :] - cons.f[None, :]) / sc[None, :]
+            r2 = rr[None, :] * S[:N, None] - S[1:, None] + Xb[:N] @ ex.T + V @ ev.T - base[None, :]
+            r3 = d.H_x @ (Xb[N] - xr) + S[N] - d.a_f
+            return np.concatenate([r1.ravel(), r2.ravel(), r3, -S[1:]])
+
+        res = self._ws.solve_factored(U, ds, np.concatenate([g, np.zeros(N)]), A, b0 + bx @ xk, residual)
         z, obj = None, np.nan
         if res.solved:
             y = res.z
             V = y[:nV].reshape(N, m)
-            Xb = Pw_b @ xk + cb + Gb @ y[:nV]
-            Xh = ah + toeplitz_mul(Pz, V)
+            Xb = simulate(Ab, Bb, Eb, xk, V)
+            Xh = simulate(Ah, Bh, Eh, xk, V)
             z = np.concatenate([Xh.ravel(), Xb.ravel(), V.ravel(), [self.s0], y[nV:]])
-            obj = float(0.5 * y[:nV] @ Hvv @ y[:nV] + g @ y[:nV]) + const
+            uv = U @ y[:nV]
+            obj = float(0.5 * uv @ uv + g @ y[:nV]) + const
         ms = (time.perf_counter() - t0) * 1e3  # condensing and row generation included
         return QPResult(z=z, status=res.status, solved=res.solved, solve_ms=ms, iterations=res.iterations,
                         objective=obj)

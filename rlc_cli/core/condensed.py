@@ -128,10 +128,13 @@ def toeplitz_tmul(Pz, C) -> np.ndarray:
 
 def condensed_hessian(Pw, Pz, Q, S, R, P) -> np.ndarray:
     """Hq (N m x N m) with V' Hq V the quadratic part of sum_{l<N} x_l'Q x_l + 2 x_l'S v_l + v_l'R v_l + x_N'P x_N
-    over x_l = a_l + Gam_l V (Q, P symmetric). With S_j = sum_{l>j} (A^(l-1-j))' Q_l A^(l-1-j) (Q_N = P), block (i, j)
-    for i <= j is Pz[j-i+1]' S_j B + Pz[j-i]' S, plus R on the diagonal; the lower blocks are the transposes.
-    All products Pz[k]' S_j B come from one (N m x n) (n x N m) product; block (i, j) reads its entry (j - i, j)
-    through a skewed view."""
+    over x_l = a_l + Gam_l V (Q, P symmetric), returned by its upper triangle (the diagonal blocks in full, the rest
+    zero) in Fortran order: what LAPACK's Cholesky (`dpotrf`, upper) reads, without a copy.
+
+    With S_j = sum_{l>j} (A^(l-1-j))' Q_l A^(l-1-j) (Q_N = P), block (i, j) for i <= j is Pz[j-i+1]' S_j B +
+    Pz[j-i]' S, plus R on the diagonal. Every product (S_j B)' Pz[d+1] comes from one (N m x n) (n x (2N-1) m) product
+    (d = j - i from -(N-1), zero blocks, to N-1) and block (j, i) of the transpose reads entry (j, d) through a
+    skewed view that walks memory forward (cache-friendly at N = 80, where H has 10^5 entries)."""
     N = Pz.shape[0] - 1
     n, m = Pz.shape[1:]
     B = Pz[1]
@@ -140,14 +143,28 @@ def condensed_hessian(Pw, Pz, Q, S, R, P) -> np.ndarray:
     cs = np.concatenate([np.zeros((1, n, n)), np.cumsum(U[:N - 1], axis=0)])  # cs[t] = sum_{k<t} U_k
     rev = np.arange(N - 1, -1, -1)  # j -> N-1-j
     T = (cs[rev] + Pt[rev] @ P @ Pw[rev]) @ B  # S_j B, S_j = sum_{k<N-1-j} U_k + (A^(N-1-j))' P A^(N-1-j)
-    Z = (np.swapaxes(Pz[1:], 1, 2).reshape(N * m, n) @ np.swapaxes(T, 0, 1).reshape(n, N * m)).reshape(N, m, N, m)
-    Z += (np.swapaxes(Pz[:N], 1, 2) @ S)[:, :, None, :]  # Z[d, :, j, :] = Pz[d+1]' S_j B + Pz[d]' S (Pz[0] = 0)
-    Z[0] += R[:, None, :]
-    Hu = np.ascontiguousarray(_skew(Z, N - 1, (N, m, N, m), ((-1, 0, 0, 0), (0, 1, 0, 0), (1, 0, 1, 0),
-                                                             (0, 0, 0, 1)))).reshape(N * m, N * m)
-    D = np.zeros((N, m, N, m))
-    D[np.arange(N), :, np.arange(N), :] = np.swapaxes(Z[0], 0, 1)
-    return Hu + Hu.T - D.reshape(N * m, N * m)
+    PX = np.zeros((n, 2 * N - 1, m))  # PX[:, c] = Pz[c - N + 2] for c >= N - 1 (d = c - N + 1 >= 0), else 0
+    PX[:, N - 1:] = np.swapaxes(Pz[1:], 0, 1)
+    Y = (np.swapaxes(T, 1, 2).reshape(N * m, n) @ PX.reshape(n, -1)).reshape(N, m, 2 * N - 1, m)
+    WX = np.zeros((m, 2 * N - 1, m))  # S' Pz[d] (the cross term, transposed), d >= 1
+    WX[:, N:] = (S.T @ Pz[1:N]).transpose(1, 0, 2)
+    Y += WX[None]
+    Y[:, :, N - 1] += R  # the diagonal blocks (d = 0), R symmetric
+    from numpy.lib.stride_tricks import as_strided
+    s0, s1, s2, s3 = Y.strides  # lower[j, b, i, a] = Y[j, b, N-1 + j - i, a]
+    low = as_strided(Y[:, :, N - 1:], shape=(N, m, N, m), strides=(s0 + s2, s1, -s2, s3), writeable=False)
+    return np.ascontiguousarray(low).reshape(N * m, N * m).T
+
+
+def simulate(A, B, E, x0, V) -> np.ndarray:
+    """(N+1, n): x_{l+1} = A x_l + B v_l + E from x_0 (V: (N, m)), the prediction a_l + Gam_l V by recursion."""
+    V = np.asarray(V, float)
+    BV = V @ np.asarray(B, float).T + E
+    X = np.empty((V.shape[0] + 1, len(x0)))
+    X[0] = x = np.asarray(x0, float)
+    for l in range(V.shape[0]):
+        X[l + 1] = x = A @ x + BV[l]
+    return X
 
 
 _STATUS = {1: "solved", 2: "solved", -1: "primal_infeasible", -2: "dual_infeasible", -3: "cycling",
@@ -204,19 +221,22 @@ class WorkingSetQP:
         ms = (time.perf_counter() - t0) * 1e3
         return QPResult(z=y, status=status, solved=y is not None, solve_ms=ms, iterations=iters, objective=obj)
 
-    def solve_factored(self, R, f, A, b, start: np.ndarray | None = None) -> QPResult:
-        """min 1/2 y'R'R y + f'y over A y <= b (every row of the family, dense; variable bounds as rows), by row
-        generation as `solve`, each restricted QP passed to DAQP in z = R y (R upper triangular): min 1/2 z'z +
-        (R^-T f)'z over (A_W R^-1) z <= b_W. `R` is H's Cholesky factor, computed once per H by the caller."""
+    def solve_factored(self, R, d, f, A, b, residual: Callable[[np.ndarray], np.ndarray] | None = None,
+                       start: np.ndarray | None = None) -> QPResult:
+        """min 1/2 y'Hy + f'y over A y <= b (every row of the family, dense; variable bounds as rows), with
+        H = blkdiag(R'R, diag(d)^2) (R upper triangular, Fortran order: H's Cholesky factor, computed once per H by
+        the caller; d > 0 for the trailing variables), by row generation as `solve`; each restricted QP goes to
+        DAQP in z = (R y_1, d y_2): min 1/2 z'z + (H^-1/2 f)'z over (A_W H^-1/2) z <= b_W. `residual(y)` (optional)
+        evaluates A y - b from the problem's structure (default: the product)."""
         import daqp
         from scipy.linalg.lapack import dtrtrs
         t0 = time.perf_counter()
-        nv, n_rows = len(f), A.shape[0]
+        nv, n_rows, n1 = len(f), A.shape[0], R.shape[0]
         inW = np.zeros(n_rows, bool)
         inW[self.working if start is None else np.asarray(start, int)] = True
         was_active = np.zeros(n_rows, bool)
         was_active[self.active] = True
-        fz = dtrtrs(R, f, lower=0, trans=1)[0]
+        fz = np.concatenate([dtrtrs(R, f[:n1], lower=0, trans=1)[0], f[n1:] / d])
         eye = self._eye(nv)
         iters, y, status, r = 0, None, "solved", None
         for rnd in range(self.max_rounds + 1):
@@ -225,7 +245,10 @@ class WorkingSetQP:
                 z, flag = -fz, 1
                 iters += 1
             else:
-                Mw = np.ascontiguousarray(dtrtrs(R, A[W].T, lower=0, trans=1)[0].T)  # A_W R^-1
+                AW = A[W]
+                Mw = np.empty_like(AW)  # A_W H^-1/2
+                Mw[:, :n1] = dtrtrs(R, AW[:, :n1].T, lower=0, trans=1)[0].T
+                Mw[:, n1:] = AW[:, n1:] / d
                 bu, bl = b[W], np.full(W.size, -INF)
                 sense = was_active[W].astype(np.int32)
                 z, _, flag, info = daqp.solve(eye, fz, Mw, bu, bl, sense)
@@ -236,8 +259,8 @@ class WorkingSetQP:
                 status = _STATUS.get(int(flag), f"daqp_{flag}")
                 y = None
                 break
-            y = dtrtrs(R, z, lower=0, trans=0)[0]
-            r = A @ y - b
+            y = np.concatenate([dtrtrs(R, z[:n1], lower=0, trans=0)[0], z[n1:] / d])
+            r = A @ y - b if residual is None else residual(y)
             new = (r > self.tol) & ~inW
             if not new.any():
                 break
