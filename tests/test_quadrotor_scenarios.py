@@ -17,13 +17,14 @@ SCEN = {"mass_drop": ["scenario=mass_drop", "scenario.at=10.0"], "wind": ["scena
         "power_loss": ["scenario=power_loss", "scenario.at=20.0"]}
 
 
-@pytest.fixture(scope="module")
-def decoupled_runs(tmp_path_factory):
+@pytest.fixture(scope="module", params=[2, pytest.param(5, marks=pytest.mark.slow)], ids=lambda n: f"{n}seeds")
+def decoupled_runs(tmp_path_factory, request):
+    """Every scenario over seeds 0..n-1: 2 in the default suite, 5 in make test-slow (the same checks)."""
     root = tmp_path_factory.mktemp("dec")
     cache = root / "cache"
     jobs, keys = [], []
     for name, over in SCEN.items():
-        for s in range(5):
+        for s in range(request.param):
             jobs.append(([*DEC, *over, f"seed={s}", "runner.steps=300", f"runner.cache_dir={cache}",
                           "logging.rerun=false"], root / f"{name}{s}"))
             keys.append((name, s))
@@ -36,7 +37,7 @@ def _summary(d):
     return json.loads((d / "summary.json").read_text())
 
 
-def test_decoupled_four_scenarios_five_seeds_no_violations_breach_detected(decoupled_runs):
+def test_decoupled_four_scenarios_every_seed_no_violations_breach_detected(decoupled_runs):
     runs, _ = decoupled_runs
     for (name, s), d in runs.items():
         sm = _summary(d)
@@ -76,7 +77,7 @@ def test_effective_disturbance_stays_in_W(decoupled_runs):
     membership would be falsified without a parameter jump)."""
     runs, _ = decoupled_runs
     dt, a = 0.1, 0.384 + 0.05
-    for s in range(5):
+    for s in sorted({s for _, s in runs}):
         df = steps_frame(runs[("wind", s)])
         assert np.abs(df["w_z"]).max() <= a * dt ** 2 / 2 + 1e-9
         assert np.abs(df["w_z_dot"]).max() <= a * dt + 1e-9
@@ -101,14 +102,15 @@ def test_noise_on_set_membership_keeps_theta_true_for_20_seeds(tmp_path, seeds):
     assert max(widths) < 0.5 * (1 / 0.027 - 1 / 0.037)  # and still learns
 
 
-def test_direct_architecture_flies_wind_with_the_lambda_tube(tmp_path):
+@pytest.mark.parametrize("seeds", [2, pytest.param(5, marks=pytest.mark.slow)])
+def test_direct_architecture_flies_wind_with_the_lambda_tube(tmp_path, seeds):
     """Direct (12 states, 4 rotor thrusts) under wind, theta = (1/m, a_wx, a_wy) learned: lambda_tube with the block
     design (product X0, controller.design=auto -> block). At the prior the stationary tube (1.9) exceeds a_f = 1, so
     the first QP is infeasible (the shifted-plan fallback flies that step); after one set update every QP solves."""
     cache = tmp_path / "cache"
     jobs = [(["plant=quadrotor", "controller=lambda_tube", "scenario=wind", f"seed={s}", "runner.steps=150",
               f"runner.cache_dir={cache}", f"logging.rerun={'true' if s == 0 else 'false'}",
-              "logging.print_summary=false"], tmp_path / f"w{s}") for s in range(5)]
+              "logging.print_summary=false"], tmp_path / f"w{s}") for s in range(seeds)]
     dirs = run_all(jobs, 2)
     store = rr.chunk.RrdReader(str(dirs[0] / "recording.rrd")).stream().collect()  # seed 0 is recorded
     half = store.reader(index="step", contents="/world/tube").to_pandas()["/world/tube:Boxes3D:half_sizes"].dropna()
