@@ -201,28 +201,41 @@ class HomotheticTube(LambdaTube):
         tube's x_bar, so the two sizes compare), alpha_0 = s0, alpha_{l+1} = the largest left-hand side of (c),
         max(0, max_{i,h} [H_x (A_cl(th^i) z_l + B(th^i) v_l + E(th^i) - z_{l+1}) + w_tilde]_h + beta^i_h alpha_l),
         which is (c)'s maximum over the vertices of X0 since alpha_l >= 0 (`vertex_beta`, (c'))."""
-        mod, d, K = self.problem.model, self.design, self.K
+        d = self.design
         lo, hi = np.atleast_1d(np.asarray(lo, float)), np.atleast_1d(np.asarray(hi, float))
+        beta, HAcl, HB, HE, Acl_t, Bt, Et = self._vertex_data(lo, hi)
+        V = np.asarray(V, float).reshape(self.N, self.m_in)
+        Z = np.empty((self.N + 1, self.n))
+        Z[0] = np.asarray(x, float)
+        BV = V @ Bt.T + Et
+        for l in range(self.N):
+            Z[l + 1] = Acl_t @ Z[l] + BV[l]
+        self._tube_centres = Z
+        # (N, vertices x n_H): H_x (A_cl(th^i) z_l + B(th^i) v_l + E(th^i) - z_{l+1}) + w_tilde, vertex_beta's order
+        nT = len(beta) // d.H_x.shape[0]
+        C = Z[:-1] @ HAcl.T + V @ HB.T + (HE + np.tile(d.w_tilde, nT)) - np.tile(Z[1:] @ d.H_x.T, (1, nT))
+        a = np.empty(self.N + 1)
+        a[0] = al = self.s0
+        for l in range(self.N):
+            al = a[l + 1] = max((C[l] + beta * al).max(), 0.0)
+        return a
+
+    def _vertex_data(self, lo, hi) -> tuple:
+        """Per Theta_k (cached): beta (vertices x n_H, flat), H_x A_cl(th^i), H_x B(th^i), H_x E(th^i) stacked over
+        the vertices (rows in vertex_beta's order), and A_cl(th_bar), B(th_bar), E(th_bar) of the nominal centres."""
+        c = getattr(self, "_vdata_cache", None)
+        if c is not None and np.array_equal(c[0], lo) and np.array_equal(c[1], hi):
+            return c[2]
+        mod, d, K = self.problem.model, self.design, self.K
         thv = box_vertices(lo, hi).reshape(-1, self.p)
         tb = 0.5 * (lo + hi)
-        V = np.asarray(V, float).reshape(self.N, self.m_in)
-        At, Bt, Et = mod.A_of(tb), mod.B_of(tb), mod.E_of(tb)
-        Z = np.zeros((self.N + 1, self.n))
-        Z[0] = np.asarray(x, float)
-        for l in range(self.N):
-            Z[l + 1] = At @ Z[l] + Bt @ (K @ Z[l] + V[l]) + Et
-        self._tube_centres = Z
-        Acl = np.stack([mod.A_of(th) + mod.B_of(th) @ K for th in thv])  # (vertices, n, n)
-        Bv, Ev = np.stack([mod.B_of(th) for th in thv]), np.stack([mod.E_of(th) for th in thv])
-        nxt = (np.einsum("iab,lb->lia", Acl, Z[:-1]) + np.einsum("iab,lb->lia", Bv, V) + Ev[None]
-               - Z[1:, None, :])  # (N, vertices, n)
-        C = (nxt @ d.H_x.T + d.w_tilde).reshape(self.N, -1)  # (N, vertices x n_H), in vertex_beta's order
-        beta = self.vertex_beta(lo, hi).ravel()
-        a = np.zeros(self.N + 1)
-        a[0] = self.s0
-        for l in range(self.N):
-            a[l + 1] = max(float(np.max(C[l] + beta * a[l])), 0.0)
-        return a
+        At, Bt = mod.A_of(tb), mod.B_of(tb)
+        HAcl = np.concatenate([d.H_x @ (mod.A_of(th) + mod.B_of(th) @ K) for th in thv])
+        HB = np.concatenate([d.H_x @ mod.B_of(th) for th in thv])
+        HE = np.concatenate([d.H_x @ mod.E_of(th) for th in thv])
+        out = (self.vertex_beta(lo, hi).ravel(), HAcl, HB, HE, At + Bt @ K, Bt, mod.E_of(tb))
+        self._vdata_cache = (lo.copy(), hi.copy(), out)
+        return out
 
     def step(self, k: int, x) -> Decision:
         x = np.asarray(x, float)
