@@ -1,7 +1,8 @@
 """`make bench`: every benchmark of the project in one process, and one table of every figure with its baseline
 measured in the same run (the ratio is the figure; absolute times vary with the load of a shared machine).
 
-Parts (each also runs alone): the LC step against the PIQP nominal (altitude, direct: benchmarks/bench_step.py), the
+Parts (each also runs alone): the LC step against the condensed DAQP and the PIQP nominal (altitude, direct, N = 20
+and 80: benchmarks/bench_step.py), the
 tube methods and the N / n_theta sweeps (tasks/bench.py), the EHT/FT/HT assembled backends against their cvxpy oracles
 and the cost growth table (bench_methods.py --backends, --growth), the learning chapters (bench_learning.py), the sweep
 throughput (bench_sweep.py), the set-membership update (bench_sme.py) and the logging overhead
@@ -23,6 +24,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parent))
 import bench_logging  # noqa: E402
 import bench_methods  # noqa: E402
 import bench_sme  # noqa: E402
+import bench_step  # noqa: E402
 
 from rlc_cli.tasks import bench as tb  # noqa: E402
 
@@ -37,12 +39,16 @@ def _row(part, figure, value, baseline, unit, goal=None, ratio=None, met=None) -
 
 
 def _step_rows(res: dict, plant: str) -> list[dict]:
-    w, c, t = res["wall_ms"], res["cpu_ms"], res["target"]
-    return [_row("LC step", f"{plant}: LC step (median wall) / PIQP nominal, N = {res['horizon']}",
-                 w["lc"]["median"], w["nominal"]["median"], "ms", f"ratio <= {t['ratio_median_le']}",
-                 met=t["met"]),
-            _row("LC step", f"{plant}: LC step (median CPU) / PIQP nominal", c["lc"]["median"],
-                 c["nominal"]["median"], "ms")]
+    """bench_step.run: per horizon, LC / condensed DAQP nominal (the goal) and LC / PIQP nominal, CPU medians."""
+    rows = []
+    for c in res["cases"]:
+        cpu, N = c["cpu_ms"], c["horizon"]
+        rows.append(_row("LC step", f"{plant}: LC step ({c['lc_qp_form']}, median CPU) / condensed DAQP nominal, "
+                         f"N = {N}", cpu["lc"]["median"], cpu["daqp_nominal"]["median"], "ms CPU",
+                         f"ratio <= {c['goal_ratio_le']}" if c["goal_ratio_le"] else None, met=c["met"]))
+        rows.append(_row("LC step", f"{plant}: LC step (median CPU) / PIQP nominal, N = {N}", cpu["lc"]["median"],
+                         cpu["piqp_nominal"]["median"], "ms CPU"))
+    return rows
 
 
 def _methods_rows(res: dict) -> list[dict]:
@@ -130,10 +136,10 @@ def _logging_rows(res: dict) -> list[dict]:
 
 
 PARTS = {
-    "step_altitude": (lambda q: tb.run_bench(steps=300 if q else 600, quiet=True, out_dir=RESULTS / "runs"),
-                      lambda r: _step_rows(r, "altitude")),
-    "step_direct": (lambda q: tb.run_direct_bench(steps=100 if q else 300, quiet=True, out_dir=RESULTS / "runs"),
-                    lambda r: _step_rows(r, "direct")),
+    "step_altitude": (lambda q: bench_step.run("altitude", (20, 80), steps=300 if q else 600, quiet=True,
+                                               out_dir=RESULTS / "runs"), lambda r: _step_rows(r, "altitude")),
+    "step_direct": (lambda q: bench_step.run("direct", (20, 80), steps=100 if q else 300, quiet=True,
+                                             out_dir=RESULTS / "runs"), lambda r: _step_rows(r, "direct")),
     "sme": (lambda q: bench_sme.main(steps=100 if q else 200, quiet=True), _sme_rows),
     "logging": (lambda q: bench_logging.main(steps=60 if q else 150, quiet=True), _logging_rows),
     "methods": (lambda q: tb.run_methods_bench(steps=30 if q else 60, quiet=True, out_dir=RESULTS / "runs"),

@@ -102,6 +102,7 @@ class LambdaTubeCfg(TubeCfg):
 
 class LambdaTube:
     name = "lambda_tube"
+    DENSE_RESIDUAL = 200_000  # condensed form: up to this many entries in the row family, A y - b as one product
     Config = LambdaTubeCfg
     offline_design = "tube"  # the runner computes K, P, X0 (core.design) before building it
     needs_affine_model = True
@@ -141,6 +142,7 @@ class LambdaTube:
         self._ce = np.array([r[3] for r in self.tube_rows])  # (rows, p)
         self._w_rows = self.w[self._row_facet]
         self._rho_cache: tuple[np.ndarray, float, np.ndarray] | None = None
+        self._tube_c: tuple | None = None  # (eta, the tube rows at eta) of `planned_tube`
         self._layout()
         form = cfg.qp_form
         self.qp_form = ("condensed" if self.n >= 8 else "sparse") if form == "auto" else form
@@ -150,6 +152,7 @@ class LambdaTube:
                                     tol=max(cfg.solver.eps, 1e-9))
         else:
             _ = self.qp  # built now (its setup evaluates the assembly at every parameter unit vector)
+        self._H11, self._H12 = self.Q + self.K.T @ self.R @ self.K, self.K.T @ self.R  # stage cost in (x, v)
         self._bar: tuple | None = None  # (key, rows) of `_bar_rows`
         self._hat: tuple | None = None  # (key, cost) of `_hat_cost`
         self._prev: tuple[np.ndarray, np.ndarray] | None = None
@@ -220,7 +223,10 @@ class LambdaTube:
         XB = z[self.i_xb:self.i_v].reshape(self.N + 1, self.n)[:-1]
         V = z[self.i_v:self.i_s].reshape(self.N, self.m_in)
         eta = np.broadcast_to(np.asarray(eta, float), (self.p,))
-        Cx, Cv, ce = (np.einsum("j,rj...->r...", eta, M) for M in (self._Cx, self._Cv, self._ce))
+        key = eta.tobytes()
+        if self._tube_c is None or self._tube_c[0] != key:  # the rows at eta, kept while the set is unchanged
+            self._tube_c = (key, *(np.einsum("j,rj...->r...", eta, M) for M in (self._Cx, self._Cv, self._ce)))
+        _, Cx, Cv, ce = self._tube_c
         base = self._w_rows + XB @ Cx.T + V @ Cv.T + ce  # (N, rows)
         if eu0 is not None:
             base = base - np.einsum("rjk,jk->r", self._Cv, np.asarray(eu0, float).reshape(self.p, self.m_in))
@@ -411,7 +417,8 @@ class LambdaTube:
         fam.append((As, np.zeros(N), np.zeros((N, n))))
         Acl = mod.A_of(th_bar) + Bb @ K
         out = (np.ascontiguousarray(np.vstack([f_[0] for f_ in fam])), np.concatenate([f_[1] for f_ in fam]),
-               np.vstack([f_[2] for f_ in fam]), (Acl, Bb, mod.E_of(th_bar)), (ex, ev, base, rr, sc))
+               np.vstack([f_[2] for f_ in fam]), (Acl, Bb, mod.E_of(th_bar), Gb.reshape(-1, nV), Pw, cb),
+               (ex, ev, base, rr, sc))
         self._bar = (key, out)
         return out
 
@@ -427,8 +434,7 @@ class LambdaTube:
         Bh = mod.B_of(th_hat)
         Acl = mod.A_of(th_hat) + Bh @ K
         Pw, Pz = chain_powers(Acl, Bh, N)
-        Q, R = self.Q, self.R
-        Hq = condensed_hessian(Pw, Pz, Q + K.T @ R @ K, K.T @ R, R, self.Pf)  # upper triangle, Fortran order
+        Hq = condensed_hessian(Pw, Pz, self._H11, self._H12, self.R, self.Pf)  # upper triangle, Fortran order
         reg = 1e-8 * max(float(np.trace(Hq)) / (N * m), 1e-12)  # s has no cost; DAQP needs H > 0
         U, info = dpotrf(2 * Hq, lower=0, overwrite_a=1)
         if info != 0:
@@ -448,38 +454,44 @@ class LambdaTube:
         m, N, K, Q, R, Pf = self.m_in, self.N, self.K, self.Q, self.R, self.Pf
         th_hat, th_bar, eta, rho, xk, xr, uss, eu0 = self.unpack(prm)
         nV = N * m
-        A, b0, bx, (Ab, Bb, Eb), (ex, ev, base, rr, sc) = self._bar_rows(th_bar, eta, rho, eu0, xr)
+        A, b0, bx, (Ab, Bb, Eb, Gb, Pw_b, cb), (ex, ev, base, rr, sc) = self._bar_rows(th_bar, eta, rho, eu0, xr)
+        b = b0 + bx @ xk
+        small = A.size <= self.DENSE_RESIDUAL  # the family's product is cheaper than simulating (small N n)
+
+        def x_bar(V):  # the theta_bar prediction at V
+            if small:
+                return (Pw_b @ xk + cb).ravel() + Gb @ V.ravel()
+            return simulate(Ab, Bb, Eb, xk, V).ravel()
         Pw, Pz, (Ah, Bh, Eh), U, ds = self._hat_cost(th_hat)
         # the gradient over V (thesis eqs. 2.22-2.23 condensed): sum_l Gam_l' c_l + 2 H12' a_l + q_v
-        H11, H12 = Q + K.T @ R @ K, K.T @ R
-        qx, qv, qN = -2 * Q @ xr - 2 * K.T @ R @ uss, -2 * R @ uss, -2 * Pf @ xr
+        H11, H12 = self._H11, self._H12
+        qx, qv, qN = -2 * Q @ xr - 2 * H12 @ uss, -2 * R @ uss, -2 * Pf @ xr
         ah = chain_offset(Pw, Eh, xk)
         C = np.empty_like(ah)
         C[:N] = 2 * ah[:N] @ H11 + qx
         C[N] = 2 * Pf @ ah[N] + qN
         g = toeplitz_tmul(Pz, C).ravel() + 2 * (ah[:N] @ H12).ravel() + np.tile(qv, N)
         A0 = ah[:N]
-        const = float(np.einsum("li,ij,lj->", A0, H11, A0) + A0.sum(0) @ qx + ah[N] @ Pf @ ah[N] + qN @ ah[N])
+        const = float(np.sum((A0 @ H11) * A0) + A0.sum(0) @ qx + ah[N] @ Pf @ ah[N] + qN @ ah[N])
         cons, d, s0 = self.problem.constraints, self.design, self.s0
         FK = cons.F + cons.G @ K
 
         def residual(y):  # A y - b by simulating the theta_bar prediction (the rows of `_bar_rows`, in order)
             V = y[:nV].reshape(N, m)
-            Xb = simulate(Ab, Bb, Eb, xk, V)
+            Xb = x_bar(V).reshape(N + 1, -1)
             S = np.concatenate([[s0], y[nV:]])
             r1 = (Xb[:N] @ FK.T + V @ cons.G.T + S[:N, None] * d.c[None, :] - cons.f[None, :]) / sc[None, :]
             r2 = rr[None, :] * S[:N, None] - S[1:, None] + Xb[:N] @ ex.T + V @ ev.T - base[None, :]
             r3 = d.H_x @ (Xb[N] - xr) + S[N] - d.a_f
             return np.concatenate([r1.ravel(), r2.ravel(), r3, -S[1:]])
 
-        res = self._ws.solve_factored(U, ds, np.concatenate([g, np.zeros(N)]), A, b0 + bx @ xk, residual)
+        res = self._ws.solve_factored(U, ds, np.concatenate([g, np.zeros(N)]), A, b, None if small else residual)
         z, obj = None, np.nan
         if res.solved:
             y = res.z
             V = y[:nV].reshape(N, m)
-            Xb = simulate(Ab, Bb, Eb, xk, V)
             Xh = simulate(Ah, Bh, Eh, xk, V)
-            z = np.concatenate([Xh.ravel(), Xb.ravel(), V.ravel(), [self.s0], y[nV:]])
+            z = np.concatenate([Xh.ravel(), x_bar(V), V.ravel(), [self.s0], y[nV:]])
             uv = U @ y[:nV]
             obj = float(0.5 * uv @ uv + g @ y[:nV]) + const
         ms = (time.perf_counter() - t0) * 1e3  # condensing and row generation included
