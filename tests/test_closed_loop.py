@@ -1,19 +1,19 @@
-"""Closed loop on the altitude model, 10 seeds, disturbances at the vertices of W (issue acceptance)."""
+"""Closed loop on the altitude model, disturbances at the vertices of W (issue acceptance): seeds 0-9 in make
+test-slow, 0-3 in the default suite (the same checks on every seed)."""
 import numpy as np
 import pytest
 
 from rlc_cli.runner import run_experiment
 
-SEEDS = range(10)
 
 
-@pytest.fixture(scope="module")
-def results(tmp_path_factory):
+@pytest.fixture(scope="module", params=[4, pytest.param(10, marks=pytest.mark.slow)], ids=lambda n: f"{n}seeds")
+def results(tmp_path_factory, request):
     from rlc_cli.compose import compose_config
     cache = tmp_path_factory.mktemp("cache")
     out = {}
     for ctl in ("lambda_tube", "robust_tube"):
-        for seed in SEEDS:
+        for seed in range(request.param):
             rc = compose_config([f"controller={ctl}", f"seed={seed}", "plant.disturbance=vertex",
                                  "logging.parquet=false", "logging.rerun=false", f"runner.cache_dir={cache}"])
             rows = []
@@ -22,9 +22,13 @@ def results(tmp_path_factory):
     return out
 
 
+def _seeds(results) -> list[int]:
+    return sorted({seed for _, seed in results})
+
+
 @pytest.mark.parametrize("ctl", ["lambda_tube", "robust_tube"])
 def test_no_violation_and_every_qp_solved(results, ctl):
-    for seed in SEEDS:
+    for seed in _seeds(results):
         summ, rows = results[ctl, seed]
         assert summ["violations"] == 0, (seed, summ["first_breach"])
         assert summ["infeasible"] == 0, (seed, summ["first_breach"])
@@ -36,7 +40,7 @@ def test_no_violation_and_every_qp_solved(results, ctl):
 
 
 def test_learning_narrows_the_set_and_the_tube(results):
-    for seed in SEEDS:
+    for seed in _seeds(results):
         lc, _ = results["lambda_tube", seed]
         rt, _ = results["robust_tube", seed]
         assert lc["width_ratio"] >= 5.0, (seed, lc["final_interval"])
@@ -46,7 +50,7 @@ def test_learning_narrows_the_set_and_the_tube(results):
 
 
 def test_theta_true_inside_every_step(results):
-    for seed in SEEDS:
+    for seed in _seeds(results):
         _, rows = results["lambda_tube", seed]
         lo = np.array([r["theta_lo_inv_mass"] for r in rows])
         hi = np.array([r["theta_hi_inv_mass"] for r in rows])
