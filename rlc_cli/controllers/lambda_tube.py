@@ -42,7 +42,7 @@ import numpy as np
 
 from ..core.design import TubeDesign
 from ..core.condensed import (WorkingSetQP, chain_offset, chain_powers, condensed_hessian, gamma_of, simulate,
-                              toeplitz_tmul)
+                              toeplitz_mul, toeplitz_tmul)
 from ..core.polytope import unit_cube_vertices
 from ..core.qp import AffineQP, QPData, QPResult, SparseBuilder
 from ..uncertainty.point_estimate import LMSEstimator, lms_gain_bound
@@ -69,7 +69,7 @@ class TubeCfg(MPCBase):
     block_shares: Optional[list[Annotated[float, Field(gt=0)]]] = None  # input margin per block; None: the plant's
     hover_input: Literal["rigorous", "relinearised"] = "rigorous"  # sec. 2.10: Fix 1 (default) | the code's Fix 2
     # lambda_tube / robust_tube QP: sparse (x_hat, x_bar, v, s; PIQP) | condensed (v, s; DAQP on a working set of
-    # rows, exact) | auto (condensed for n >= 8 states: the 12-state quadrotor)
+    # rows, exact) | auto (the smaller predicted cost, LambdaTube.qp_cost_ms: condensed on the 12-state quadrotor)
     qp_form: Literal["auto", "sparse", "condensed"] = "auto"
     beta: Literal["online", "offline"] = "online"  # efficient_homothetic: dilation bound over Theta_k | lambda_i
     form: Literal["vertex", "dual"] = "vertex"  # homothetic_tube: inclusion at the set's vertices | LP dual (2.30)
@@ -145,7 +145,7 @@ class LambdaTube:
         self._tube_c: tuple | None = None  # (eta, the tube rows at eta) of `planned_tube`
         self._layout()
         form = cfg.qp_form
-        self.qp_form = ("condensed" if self.n >= 8 else "sparse") if form == "auto" else form
+        self.qp_form = self.auto_form(self.n, self.m_in, self.N) if form == "auto" else form
         self._qp: AffineQP | None = None
         if self.qp_form == "condensed":
             self._ws = WorkingSetQP(self.N * (problem.constraints.F.shape[0] + len(self.tube_rows) + 1) + self.n_H,
@@ -158,6 +158,22 @@ class LambdaTube:
         self._prev: tuple[np.ndarray, np.ndarray] | None = None
         self._last_v: np.ndarray | None = None
         self._shift = 0
+
+    @staticmethod
+    def qp_cost_ms(n: int, m: int, N: int) -> dict[str, float]:
+        """Predicted CPU ms per solve of each QP form, fitted to lock-step measurements (docs/performance.md, "LC
+        step"): sparse PIQP grows with N times the stage block (2n + m + 1)^2 (x_hat, x_bar, v, s per stage);
+        the condensed form pays a fixed Python cost, the DAQP active set (~N tube rows active) and the Cholesky of
+        the (N m)^2 Hessian. Measured (solve part of the step, CPU, load 4-5): altitude (n 2, m 1) N 20 sparse 0.5
+        / condensed 0.74, N 80 about 2.3 both; direct (n 12, m 4) N 20 sparse 9.5 / condensed 2.2."""
+        return {"sparse": 0.15 + 4.9e-4 * N * (2 * n + m + 1) ** 2,
+                "condensed": 0.4 + 0.025 * N + 1.1e-7 * (N * m) ** 3 + 2e-3 * N * n}
+
+    @classmethod
+    def auto_form(cls, n: int, m: int, N: int) -> str:
+        """`qp_form=auto`: the form of the smaller predicted cost (`qp_cost_ms`)."""
+        cost = cls.qp_cost_ms(n, m, N)
+        return min(cost, key=cost.get)
 
     @property
     def qp(self) -> AffineQP:
@@ -490,7 +506,8 @@ class LambdaTube:
         if res.solved:
             y = res.z
             V = y[:nV].reshape(N, m)
-            Xh = simulate(Ah, Bh, Eh, xk, V)
+            # x_hat: one product and a skewed sum for small (N, n), the recursion (a Python loop) for large
+            Xh = ah + toeplitz_mul(Pz, V) if (N + 1) * N * self.n <= 50_000 else simulate(Ah, Bh, Eh, xk, V)
             z = np.concatenate([Xh.ravel(), x_bar(V), V.ravel(), [self.s0], y[nV:]])
             uv = U @ y[:nV]
             obj = float(0.5 * uv @ uv + g @ y[:nV]) + const
