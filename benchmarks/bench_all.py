@@ -113,6 +113,8 @@ def _sweep_rows(res: dict) -> list[dict]:
     return [_row("sweep", "24-run sweep: joblib x2 wall / (basic wall / 2) (parallel efficiency = 1 / ratio)",
                  res["joblib_2"]["wall_s"], res["basic"]["wall_s"] / 2, "s", "efficiency >= 0.8",
                  met=bool(res["parallel_efficiency"] >= 0.8)),
+            _row("sweep", "24-run sweep: CPU of joblib x2 / CPU of basic (the work rlc adds in parallel)",
+                 res["joblib_2"]["cpu_s"], res["basic"]["cpu_s"], "s CPU"),
             _row("sweep", "whole runs, logging on / off (wall)", res["logging"]["on_s"], res["logging"]["off_s"], "s",
                  "ratio <= 1.10", met=bool(res["logging_overhead_ratio"] <= 1.10))]
 
@@ -147,7 +149,8 @@ PARTS = {
     "backends": (lambda q: bench_methods.bench_backends(steps=100 if q else 300, quiet=True), _backends_rows),
     "growth": (lambda q: bench_methods.bench_growth(quick=q, quiet=True), _growth_rows),
     "learning": (lambda q: tb.run_learning_bench(quiet=True, out_dir=RESULTS / "runs"), _learning_rows),
-    "sweep": (lambda q: tb.run_sweep_bench(steps=60 if q else 150, quiet=True, out_dir=RESULTS / "runs"),
+    "sweep": (lambda q: tb.run_sweep_bench(steps=60 if q else 150, quiet=True, out_dir=RESULTS / "runs",
+                                           repeats=1 if q else 2),
               _sweep_rows),
 }
 

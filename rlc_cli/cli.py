@@ -422,11 +422,11 @@ def run(overrides: Annotated[Optional[list[str]], typer.Argument(
     from contextlib import nullcontext
 
     from .runner.progress import SweepProgress
-    from .runner.task import FAILED_RUNS, RUN_DIRS
+    from .runner.task import FAILED_RUNS, RUN_DIRS, sweep_launch
     n_failed, n_runs = len(FAILED_RUNS), len(RUN_DIRS)
     watch = SweepProgress(sweep_dir, total) if sweep_dir is not None and total > 1 else nullcontext()
     try:
-        with watch:
+        with watch, sweep_launch(multirun, validated=total > 0):
             hydra_entry()
     except KeyboardInterrupt:
         _say_interrupted(RUN_DIRS[n_runs:], sweep_dir)

@@ -74,6 +74,24 @@ class Boom:
 
 
 def test_joblib_sweep_with_one_failing_job_keeps_the_others(proj, monkeypatch):
+    _boom_sweep(proj, monkeypatch)
+
+
+def test_a_second_joblib_sweep_in_one_process_runs_in_its_own_setting(proj, monkeypatch):
+    """Loky workers outlive a sweep and were reused by the next one in the same process (a test session) with the
+    first sweep's sys.path, environment and working directory: the plugin controller of the second sweep did not
+    import ("invalid config", no job ran). `rlc run` now stops the workers when its sweep ends."""
+    first = proj / "first"
+    first.mkdir()
+    monkeypatch.chdir(first)
+    r = invoke("run", "-m", "hydra/launcher=joblib", "hydra.launcher.n_jobs=2", "controller=nominal_mpc",
+               "seed=0,1", "runner.steps=2", "logging.rerun=false", *QUIET)
+    assert r.exit_code == 0, r.output
+    monkeypatch.chdir(proj)
+    _boom_sweep(proj, monkeypatch)
+
+
+def _boom_sweep(proj, monkeypatch):
     pkg = proj / "boom_pkg"
     (pkg / "conf" / "controller").mkdir(parents=True)
     (pkg / "__init__.py").write_text("")

@@ -382,6 +382,20 @@ def _git(*args: str) -> str | None:
     return out.stdout.strip() if out.returncode == 0 else None
 
 
+_PROVENANCE: dict = {}  # this process's git commit/dirty and package versions, taken once (see provenance)
+
+
+def provenance() -> dict:
+    """{"git": {"commit", "dirty"}, "packages": {name: version}} of the code this process runs, taken once per
+    process: a sweep's jobs in one process (the basic launcher) or in a reused worker (joblib) share it instead of
+    starting two git processes and reading every package's metadata per job (docs/performance.md)."""
+    if not _PROVENANCE:
+        dirty = _git("status", "--porcelain")
+        _PROVENANCE.update(git={"commit": _git("rev-parse", "HEAD"),
+                                "dirty": bool(dirty) if dirty is not None else None}, packages=_versions())
+    return {"git": dict(_PROVENANCE["git"]), "packages": dict(_PROVENANCE["packages"])}
+
+
 def _versions() -> dict:
     res = {}
     for p in PACKAGES:
@@ -398,14 +412,13 @@ def now() -> str:
 
 def initial_meta(rc, run_dir: RunDir, hydra_meta: dict | None, resume: bool) -> dict:
     """meta.json at the start of a run (a resumed run keeps its id, start, argv and Hydra choices)."""
-    dirty = _git("status", "--porcelain")
+    prov = provenance()
     prev = run_dir.read_meta() if resume else {}
     meta = {"run_id": prev.get("run_id") or uuid.uuid4().hex[:16], "run_dir": str(run_dir.path),
             "status": "RUNNING", "start": prev.get("start", now()), "end": None, "heartbeat": now(),
             "seed": rc.seed, "host": socket.gethostname(), "pid": os.getpid(), "python": sys.version.split()[0],
             "argv": prev.get("argv", sys.argv),
-            "git": {"commit": _git("rev-parse", "HEAD"), "dirty": bool(dirty) if dirty is not None else None},
-            "packages": _versions(), "plant": rc.plant.name, "controller": rc.controller.name,
+            "git": prov["git"], "packages": prov["packages"], "plant": rc.plant.name, "controller": rc.controller.name,
             "scenario": rc.scenario.name, "uncertainty": rc.uncertainty.name,
             "iterations_planned": rc.runner.iterations, "iterations_done": 0,
             "experiment": rc.experiment.model_dump() if rc.experiment else None, **(hydra_meta or {})}

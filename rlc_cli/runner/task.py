@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import sys
+from contextlib import contextmanager
 from pathlib import Path
 
 import hydra
@@ -61,6 +62,35 @@ def config_groups() -> str:
 
 if not OmegaConf.has_resolver("rlc_config_groups"):
     OmegaConf.register_new_resolver("rlc_config_groups", config_groups)
+
+
+@contextmanager
+def sweep_launch(multirun: bool, validated: bool):
+    """Around Hydra's launch of an `rlc run` sweep (docs/performance.md):
+
+    - when rlc has composed and validated every job itself (cli.validate_overrides, offline designs included),
+      Hydra's sweeper does not compose every job once more only to check it (`Sweeper.validate_batch_is_legal`:
+      serial in the sweep process before any job starts, about 0.3-0.5 s a job); the launcher still composes each
+      job when it runs it, and an error there fails that job;
+    - at the end, the joblib (loky) workers the sweep used are stopped: a reused worker keeps the working
+      directory, environment and sys.path of the sweep that started it (RLC_CONFIG_PATH, PYTHONPATH, a relative
+      runner.cache_dir), so a later sweep in the same process (a test session, a notebook) would run its jobs in
+      the earlier sweep's setting."""
+    if not multirun:
+        yield
+        return
+    from hydra.plugins.sweeper import Sweeper
+    check = Sweeper.__dict__["validate_batch_is_legal"]
+    if validated:
+        Sweeper.validate_batch_is_legal = lambda self, batch: None
+    try:
+        yield
+    finally:
+        Sweeper.validate_batch_is_legal = check
+        loky = sys.modules.get("joblib.externals.loky.reusable_executor")
+        executor = getattr(loky, "_executor", None)
+        if executor is not None:
+            executor.shutdown(wait=True)
 
 
 @hydra.main(version_base="1.3", config_path=None, config_name="config")

@@ -156,32 +156,74 @@ def _print(res: dict) -> None:
     con.print(f"written to {res['path']}")
 
 
-def run_sweep_bench(out_dir: Path | None = None, steps: int = 150, quiet: bool = False) -> dict:
-    """Throughput of a 24-run sweep (2 scenarios x 3 controllers x 4 seeds, altitude loop) with the basic launcher
-    vs joblib with 2 workers (runs per minute, parallel efficiency), and the logging overhead (parquet + Rerun on vs
-    both off, same runs in-process) as a ratio. Each sweep runs as a real `rlc run -m` subprocess."""
+SWEEP = ["scenario=mass_drop,none", "controller=nominal_mpc,lambda_tube,robust_tube", "seed=0,1,2,3"]
+LAUNCHERS = {"basic": [], "joblib_2": ["hydra/launcher=joblib", "hydra.launcher.n_jobs=2"]}
+
+
+def _timed_sweep(exe: list, args: list, cwd: str) -> dict:
+    """One `rlc run -m` subprocess: wall time, the CPU of the sweep's processes (its launcher workers included:
+    they are its children and are reaped when the sweep ends), the load before, and the time until the first job
+    started (start-up, rlc's validation of every job, worker start: the sweep's serial part)."""
+    import json as _json
+    import os
+    import resource
     import subprocess
+    load0 = os.getloadavg()[0]
+    r0 = resource.getrusage(resource.RUSAGE_CHILDREN)
+    t_start = datetime.now().astimezone()
+    t0 = time.perf_counter()
+    p = subprocess.run(exe + ["run", "-m", *args], cwd=cwd, capture_output=True, text=True)
+    wall = time.perf_counter() - t0
+    r1 = resource.getrusage(resource.RUSAGE_CHILDREN)
+    if p.returncode != 0:
+        raise RuntimeError(f"sweep {args} failed: {p.stderr[-2000:]}")
+    starts = [datetime.fromisoformat(_json.loads(m.read_text())["start"])
+              for m in Path(cwd, "runs", "multirun").rglob("meta.json")
+              if datetime.fromisoformat(_json.loads(m.read_text())["start"]) >= t_start]
+    return {"wall_s": wall, "cpu_s": (r1.ru_utime + r1.ru_stime) - (r0.ru_utime + r0.ru_stime),
+            "load_before": load0, "to_first_job_s": (min(starts) - t_start).total_seconds() if starts else None}
+
+
+def _sweep_throughput(exe: list, steps: int, repeats: int, tmp: str) -> dict:
+    """Both launchers `repeats` times each, in the order basic, joblib, joblib, basic, ... (a drifting load falls
+    on both alike); medians. Parallel efficiency = speed-up / workers = basic wall / (2 x joblib wall)."""
+    import subprocess
+    sweep = [*SWEEP, f"runner.steps={steps}", "logging.print_summary=false"]
+    # the designs of every controller, imports and files warm before anything is timed (both launchers alike)
+    subprocess.run(exe + ["run", "-m", "controller=nominal_mpc,lambda_tube,robust_tube", "runner.steps=2",
+                          "logging.print_summary=false"], cwd=tmp, check=True, capture_output=True)
+    order = [n for k in range(repeats) for n in (("basic", "joblib_2") if k % 2 == 0 else ("joblib_2", "basic"))]
+    runs: dict = {n: [] for n in LAUNCHERS}
+    for name in order:
+        runs[name].append(_timed_sweep(exe, [*sweep, *LAUNCHERS[name]], tmp))
+    res: dict = {}
+    for name, rs in runs.items():
+        wall = float(np.median([r["wall_s"] for r in rs]))
+        res[name] = {"wall_s": wall, "runs_per_min": 24 * 60 / wall,
+                     "cpu_s": float(np.median([r["cpu_s"] for r in rs])), "repeats": rs}
+    res["parallel_efficiency"] = res["basic"]["wall_s"] / (2 * res["joblib_2"]["wall_s"])
+    res["cpu_ratio_joblib_to_basic"] = res["joblib_2"]["cpu_s"] / res["basic"]["cpu_s"]
+    return res
+
+
+def run_sweep_bench(out_dir: Path | None = None, steps: int = 150, quiet: bool = False, repeats: int = 2) -> dict:
+    """Throughput of a 24-run sweep (2 scenarios x 3 controllers x 4 seeds, altitude loop) with the basic launcher
+    vs joblib with 2 workers (runs per minute, parallel efficiency, CPU of each sweep, the load), and the logging
+    overhead (parquet + Rerun on vs both off, same runs in-process) as a ratio. Each sweep runs as a real
+    `rlc run -m` subprocess. On a shared machine the efficiency is bounded by the cores the other users leave:
+    the CPU ratio (joblib / basic) is the part that depends on rlc alone (docs/performance.md)."""
+    import os
     import sys
     import tempfile
 
     from ..runner import run_experiment
-    sweep = ["scenario=mass_drop,none", "controller=nominal_mpc,lambda_tube,robust_tube", "seed=0,1,2,3",
-             f"runner.steps={steps}", "logging.print_summary=false"]
     exe = [sys.executable, "-c", "from rlc_cli.cli import main; main()"]
     res: dict = {"benchmark": "sweep throughput and logging overhead", "runs": 24, "steps_per_run": steps,
-                 "when": datetime.now().isoformat(timespec="seconds"), "host": platform.node()}
+                 "when": datetime.now().isoformat(timespec="seconds"), "host": platform.node(),
+                 "cpus": os.cpu_count()}
     with tempfile.TemporaryDirectory() as tmp:
-        # warm the design cache so both launchers do the same work
-        subprocess.run(exe + ["run", "runner.steps=2", "logging.print_summary=false", "controller=lambda_tube"],
-                       cwd=tmp, check=True, capture_output=True)
-        for name, extra in (("basic", []), ("joblib_2", ["hydra/launcher=joblib", "hydra.launcher.n_jobs=2"])):
-            t0 = time.perf_counter()
-            p = subprocess.run(exe + ["run", "-m", *sweep, *extra], cwd=tmp, capture_output=True, text=True)
-            wall = time.perf_counter() - t0
-            if p.returncode != 0:
-                raise RuntimeError(f"{name} sweep failed: {p.stderr[-2000:]}")
-            res[name] = {"wall_s": wall, "runs_per_min": 24 * 60 / wall}
-        res["parallel_efficiency"] = res["basic"]["wall_s"] / (2 * res["joblib_2"]["wall_s"])
+        res.update(_sweep_throughput(exe, steps, repeats, tmp))
+        res["load_after"] = os.getloadavg()[0]
         times = {"on": [], "off": []}
         for rep in range(3):
             for mode in ("on", "off"):
@@ -199,9 +241,12 @@ def run_sweep_bench(out_dir: Path | None = None, steps: int = 150, quiet: bool =
     if not quiet:
         from rich.console import Console
         con = Console()
-        con.print(f"24-run sweep: basic {res['basic']['wall_s']:.1f} s ({res['basic']['runs_per_min']:.1f} runs/min), "
-                  f"joblib x2 {res['joblib_2']['wall_s']:.1f} s ({res['joblib_2']['runs_per_min']:.1f} runs/min); "
-                  f"parallel efficiency {res['parallel_efficiency']:.0%} (target >= 80 %)")
+        b, j = res["basic"], res["joblib_2"]
+        con.print(f"24-run sweep (median of {repeats}): basic {b['wall_s']:.1f} s ({b['runs_per_min']:.1f} runs/min, "
+                  f"CPU {b['cpu_s']:.1f} s), joblib x2 {j['wall_s']:.1f} s ({j['runs_per_min']:.1f} runs/min, CPU "
+                  f"{j['cpu_s']:.1f} s); parallel efficiency {res['parallel_efficiency']:.0%} (target >= 80 %), "
+                  f"CPU joblib / basic {res['cpu_ratio_joblib_to_basic']:.2f}; load "
+                  f"{b['repeats'][0]['load_before']:.1f} -> {res['load_after']:.1f} on {res['cpus']} cores")
         con.print(f"logging overhead (parquet + Rerun vs off): x{res['logging_overhead_ratio']:.3f} "
                   f"(target < 1.10); written to {path}")
     return res
