@@ -56,7 +56,7 @@ def test_ft_and_eht_fly_mass_drop_without_violations(fast_runs):
 
 
 def _ordering(root, scenarios):
-    """Per scenario, from the parquet logs as `rlc compare` reads them: mean tube size and cost of EHT and FT <= LC."""
+    """Per scenario, from the parquet logs as `rlc compare` reads them: {method: (mean tube size, mean cost)}."""
     table, _ = compare(root)
     out = {}
     for sc in scenarios:
@@ -65,12 +65,19 @@ def _ordering(root, scenarios):
     return out
 
 
+def _ordered(o, c):
+    """The thesis' ordering: tube size and cost of c <= LC's. EHT's cost ties LC's where no tube constraint is
+    active along the run (both then plan the theta_hat-optimal inputs; measured per run within 5e-7 relative, either
+    side, from the solvers' tolerances): the cost compares to 1e-5 relative."""
+    (t, j), (t_lc, j_lc) = o[c], o["lambda_tube"]
+    return t <= t_lc and j <= j_lc * (1 + 1e-5)
+
+
 def test_conservatism_ordering_single_seed(fast_runs):
     root, _ = fast_runs
     o = _ordering(root, ["mass_drop"])["mass_drop"]
-    lc = o["lambda_tube"]
     for c in ("efficient_homothetic", "flexible_tube"):
-        assert o[c][0] <= lc[0] and o[c][1] <= lc[1], o
+        assert _ordered(o, c), o
 
 
 @pytest.mark.slow
@@ -84,7 +91,7 @@ def test_direct_matrix_three_seeds(tmp_path):
                 _check_run(_fly(tmp_path, sc, c, s, 150, tmp_path / "cache"), names[sc])
     for sc, o in _ordering(tmp_path, list(names)).items():
         for c in ("efficient_homothetic", "flexible_tube"):
-            assert o[c][0] <= o["lambda_tube"][0] and o[c][1] <= o["lambda_tube"][1], (sc, o)
+            assert _ordered(o, c), (sc, o)
 
 
 # ---------------------------------------------------------------------------------------------- tube inclusion

@@ -174,7 +174,7 @@ def test_direct_tube_designs_are_refused_with_a_named_error(tmp_path, monkeypatc
     assert r.exit_code == 2, r.output
     assert "contracts only by" in r.output and "couples the plant's blocks" in r.output
     assert "plant=quadrotor_decoupled" in r.output
-    for ctl in ("homothetic_tube", "efficient_homothetic", "flexible_tube"):  # built on X0's vertices (n <= 4)
+    for ctl in ("homothetic_tube",):  # built on X0's vertices (n <= 4); EHT and FT fly it (test_direct_tubes.py)
         r = CliRunner().invoke(app, ["run", "plant=quadrotor", "scenario=wind", f"controller={ctl}"])
         assert r.exit_code == 2 and "needs the vertices of X0" in r.output, r.output
     r = CliRunner().invoke(app, ["run", "plant=quadrotor_decoupled", "controller=lambda_tube",
