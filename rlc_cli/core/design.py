@@ -427,12 +427,15 @@ def tube_multipliers(V, A_list, vertices) -> tuple[np.ndarray, np.ndarray]:
 
 
 def multiplier_blocks(V, A_list, tol: float = 1e-10) -> list[tuple[np.ndarray, np.ndarray, list[int]]] | None:
-    """[(columns S_b, rows R_b, parameters moving the block)] when {V x <= 1} is a product of at least two blocks
+    """[(columns S_b, rows R_b, parameters moving the block)] when the model has more than 4 states (where X0's
+    vertices are not enumerated; smaller models keep the joint LP), {V x <= 1} is a product of at least two blocks
     (`polytope.product_blocks`) and every V_b A_cl,r (r = 0..p) stays in the columns S_b; else None. Entries below
     `tol` relative to the row's largest are the round-off of the virtual-input map T^-1 (exactly zero in exact
     arithmetic for the direct plant's mass and wind models, core/design.py `block_design`)."""
     from .polytope import product_blocks
     V = np.asarray(V, float)
+    if V.shape[1] <= 4:
+        return None
     blocks = product_blocks(Polytope(V, np.ones(V.shape[0])))
     if blocks is None or len(blocks) < 2:
         return None
