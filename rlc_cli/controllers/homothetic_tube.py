@@ -316,8 +316,11 @@ class HomotheticTubeRAMPC(AssembledTube, HomotheticTube):
         v = lambda l: self._sl(self.i_v + l * m, m)  # noqa: E731
         al = lambda l: self.i_al + l  # noqa: E731
         FK = cons.F + cons.G @ K
-        HAcl = [Hx @ (mod.A_of(t) + mod.B_of(t) @ K) for t in verts]
-        HB, HE = [Hx @ mod.B_of(t) for t in verts], [Hx @ mod.E_of(t) for t in verts]
+        # (c') at every vertex th^i, stacked vertex after vertex: the rows of one stage in one block per variable
+        HAcl = np.concatenate([Hx @ (mod.A_of(t) + mod.B_of(t) @ K) for t in verts])
+        HB = np.concatenate([Hx @ mod.B_of(t) for t in verts])
+        hc = np.concatenate([-Hx @ mod.E_of(t) - d.w_tilde for t in verts])
+        mHx, nc = np.tile(-Hx, (self.nT, 1)), self.nT * nH
         Gm[0:nH, z(0)] = -Hx  # (b): H_x (x_k - z_0) + s0 <= alpha_0
         Gm[0:nH, al(0)] = -np.ones((nH, 1))
         h[0:nH] = -Hx @ xk - self.s0
@@ -328,14 +331,13 @@ class HomotheticTubeRAMPC(AssembledTube, HomotheticTube):
             Gm[g:g + nz, al(l)] = d.c.reshape(-1, 1)
             h[g:g + nz] = cons.f
             g += nz
-            for i in range(self.nT):  # (c') at the vertex th^i
-                Gm[g:g + nH, z(l)] = HAcl[i]
-                Gm[g:g + nH, v(l)] = HB[i]
-                Gm[g:g + nH, z(l + 1)] = -Hx
-                Gm[g:g + nH, al(l)] = beta[i].reshape(-1, 1)
-                Gm[g:g + nH, al(l + 1)] = -np.ones((nH, 1))
-                h[g:g + nH] = -HE[i] - d.w_tilde
-                g += nH
+            Gm[g:g + nc, z(l)] = HAcl  # (c')
+            Gm[g:g + nc, v(l)] = HB
+            Gm[g:g + nc, z(l + 1)] = mHx
+            Gm[g:g + nc, al(l)] = beta.reshape(-1, 1)
+            Gm[g:g + nc, al(l + 1)] = -np.ones((nc, 1))
+            h[g:g + nc] = hc
+            g += nc
         Gm[g:g + nH, z(N)] = Hx  # (d): H_x (z_N - x_ref) + alpha_N <= a_f
         Gm[g:g + nH, al(N)] = np.ones((nH, 1))
         h[g:g + nH] = d.a_f + Hx @ self.problem.x_ref
