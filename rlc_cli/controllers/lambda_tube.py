@@ -153,6 +153,7 @@ class LambdaTube:
         else:
             _ = self.qp  # built now (its setup evaluates the assembly at every parameter unit vector)
         self._H11, self._H12 = self.Q + self.K.T @ self.R @ self.K, self.K.T @ self.R  # stage cost in (x, v)
+        self._FK = problem.constraints.F + problem.constraints.G @ self.K  # the constraints in (x, v)
         self._bar: tuple | None = None  # (key, rows) of `_bar_rows`
         self._hat: tuple | None = None  # (key, cost) of `_hat_cost`
         self._prev: tuple[np.ndarray, np.ndarray] | None = None
@@ -388,7 +389,7 @@ class LambdaTube:
         x_l[self.i_s:] = 0.0
         return QPData(P=Pm.tocsc(), q=q, A=Aeq.tocsc(), b=beq, G=Gm.tocsc(), h_u=h, x_l=x_l, x_u=x_u)
 
-    # ------------------------------------------------------------------ condensed form (n >= 8 by default)
+    # ------------------------------------------------------------------ condensed form (auto: the 12-state plant)
     def _bar_rows(self, th_bar, eta, rho, eu0, xr):
         """Every row of the condensed QP over the theta_bar prediction x_bar_l = Phi_l x_k + c_l + Gam_l V, as one
         dense family A y <= b0 + bx x_k, in this order: the tightened constraints (l = 0..N-1, unit right-hand
@@ -467,7 +468,7 @@ class LambdaTube:
         per step only the gradient and the right-hand sides (affine in x_k) are new. Returns the solution in the
         sparse layout (x_hat, x_bar, v, s), so the rest of the step is the same for both forms."""
         t0 = time.perf_counter()
-        m, N, K, Q, R, Pf = self.m_in, self.N, self.K, self.Q, self.R, self.Pf
+        m, N, Q, R, Pf = self.m_in, self.N, self.Q, self.R, self.Pf
         th_hat, th_bar, eta, rho, xk, xr, uss, eu0 = self.unpack(prm)
         nV = N * m
         A, b0, bx, (Ab, Bb, Eb, Gb, Pw_b, cb), (ex, ev, base, rr, sc) = self._bar_rows(th_bar, eta, rho, eu0, xr)
@@ -489,8 +490,7 @@ class LambdaTube:
         g = toeplitz_tmul(Pz, C).ravel() + 2 * (ah[:N] @ H12).ravel() + np.tile(qv, N)
         A0 = ah[:N]
         const = float(np.sum((A0 @ H11) * A0) + A0.sum(0) @ qx + ah[N] @ Pf @ ah[N] + qN @ ah[N])
-        cons, d, s0 = self.problem.constraints, self.design, self.s0
-        FK = cons.F + cons.G @ K
+        cons, d, s0, FK = self.problem.constraints, self.design, self.s0, self._FK
 
         def residual(y):  # A y - b by simulating the theta_bar prediction (the rows of `_bar_rows`, in order)
             V = y[:nV].reshape(N, m)
