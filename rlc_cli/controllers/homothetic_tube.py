@@ -15,9 +15,9 @@ design (core/design.py: the same K, P, X0, c, w_tilde as the LC tube). With u = 
 (c) states A_cl(th) X_{l|k} (+) B(th) v_l (+) E(th) (+) W ⊆ X_{l+1|k} for all th in Theta_k exactly, where the LC tube
 bounds the same growth by a scalar recursion: any LC-feasible plan is HT-feasible (with z = x_bar, alpha = s), so
 HT's optimal cost is never above LC's for the same X0, K, data (docs/design-notes.md, "The RAMPC family"). The
-terminal set is the LC one (a simple valid choice). Built once with cvxpy Parameters (DPP: theta vertices, th_hat,
-x_k, u_ss) and re-solved with PIQP; its size grows with n_V n_H 2^p N rows, which is why it is kept to small
-models.
+terminal set is the LC one (a simple valid choice). The cvxpy form (the oracle, `backend=cvxpy`) is built once with
+cvxpy Parameters (DPP: theta vertices, th_hat, x_k, u_ss) and re-solved with PIQP; its size grows with n_V n_H 2^p N
+rows. Both backends need the vertices of X0, which is why HT is kept to small models (n <= 4).
 Learning (set membership + LMS) is the LC tube's; `adapt=false` is the robust homothetic tube.
 
 `backend` (default `auto`: `assembled` for the vertex form, `cvxpy` for the dual form): the assembled backend is the
