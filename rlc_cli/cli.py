@@ -373,6 +373,30 @@ def claim_output(overrides: list[str], multirun: bool):
 
 
 # ---------------------------------------------------------------------------------------------- commands
+def _run_help(ovr: list[str]) -> None:
+    """`rlc run --help`: rlc's template (conf/config.yaml, hydra.help) with rlc's group list and the composed config
+    (unresolved, as Hydra prints it). Hydra's own app help formats its group lists by building a config repository
+    per group, 121 deep copies of a ConfigStore that holds rlc's schema/ defaults (measured: 7 s CPU, 90 % of the
+    command), for the group list that rlc's template replaces anyway."""
+    import string
+
+    from hydra import compose
+    from omegaconf import OmegaConf, open_dict
+
+    from .compose import hydra_context, with_searchpath
+    from .runner.task import config_groups  # registers the template's ${rlc_config_groups:} resolver
+    try:
+        with hydra_context():
+            cfg = compose(config_name="config", overrides=with_searchpath(ovr), return_hydra_config=True)
+    except Exception as e:  # noqa: BLE001 - a bad override in a help request: Hydra's message, exit 2
+        _fail(f"invalid config:\n  {' '.join(str(e).split())}")
+    template = str(cfg.hydra.help.template)
+    with open_dict(cfg):
+        del cfg["hydra"]
+    typer.echo(string.Template(template).safe_substitute(CONFIG=OmegaConf.to_yaml(cfg),
+                                                         APP_CONFIG_GROUPS=config_groups(), HYDRA_CONFIG_GROUPS=""))
+
+
 @app.command(context_settings={"ignore_unknown_options": True, "allow_extra_args": True},
              add_help_option=False)
 def run(overrides: Annotated[Optional[list[str]], typer.Argument(
@@ -394,6 +418,8 @@ def run(overrides: Annotated[Optional[list[str]], typer.Argument(
     _check_config_name(argv)
     ovr, multirun, runs = _split_argv(argv)
     custom_cp = any(a in ("-cp", "--config-path") or a.startswith("--config-path=") for a in argv)
+    if not custom_cp and any(a in ("--help", "-h") for a in argv if a not in ovr):
+        return _run_help(ovr)
     if multirun and not runs and any(a.split("=", 1)[0] in ("--cfg", "-c", "--info", "-i") for a in argv):
         _fail("-m (multirun) cannot be combined with --cfg or --info: show one job's config without -m")
     total = validate_overrides(ovr, multirun) if runs and not custom_cp else 0

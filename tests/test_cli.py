@@ -75,6 +75,28 @@ def test_help_lists_config_groups(proj):
     assert "Configuration groups" in r.output and "lambda_tube" in r.output and "robust_tube" in r.output
     groups = r.output.split("== Configuration groups ==")[1].split("== Config ==")[0]
     assert "controller: adaptive_mpc_shrinking" in groups and "schema/" not in groups  # not the defaults nodes
+    config = r.output.split("== Config ==")[1]
+    assert "\n  horizon: 20\n" in config and "\nseed: 0\n" in config and "Examples:" in config
+    r = invoke("run", "controller.horizon=7", "seed=3", "--help")  # the overrides are composed into the config
+    assert r.exit_code == 0 and "\n  horizon: 7\n" in r.output and "\nseed: 3\n" in r.output
+    bad = invoke("run", "controller=nosuch", "--help")
+    assert bad.exit_code == 2 and "controller/nosuch" in bad.output
+
+
+@pytest.mark.slow
+def test_run_help_is_hydras_own_help_text(capsys):
+    """rlc renders `rlc run --help` itself (cli._run_help: Hydra's app help costs 7 s CPU formatting group lists
+    that rlc's template replaces); the text is Hydra's, byte for byte."""
+    from rlc_cli.compose import conf_dir
+    from rlc_cli.runner import hydra_entry
+    ours = invoke("run", "--help").output
+    old, sys.argv = sys.argv, ["rlc run", "--config-path", str(conf_dir()), "--help"]
+    try:
+        with pytest.raises(SystemExit):
+            hydra_entry()
+    finally:
+        sys.argv = old
+    assert capsys.readouterr().out == ours
 
 
 @pytest.mark.parametrize("args,field", [
