@@ -22,8 +22,9 @@ rows' coefficients of the decision variables alone, so its maximum over Theta_k 
 parameters (E-only coordinates at their centres) with `e_spread` added: the same feasible set with 2^{p_E} times
 fewer rows (8 -> 2 vertices for the direct wind model). And a facet row whose coefficients no parameter moves (for
 the mass and wind models every facet outside the (z, vz) block: 1/m scales the collective thrust only) is the same
-row at every vertex, so it is written once (`vertex_rows`): 156 instead of 272 inclusion rows per stage. The
-altitude plants keep the full vertex form.
+row at every vertex, so it is written once (`vertex_rows`): 156 instead of 272 inclusion rows per stage (FT goes
+further and eliminates those facets' alphas, flexible_tube.py `_unmoved_alphas`). The altitude plants keep the full
+vertex form.
 """
 
 from __future__ import annotations
@@ -142,7 +143,7 @@ class AssembledTube:
         return V
 
     def moving(self, M) -> np.ndarray:
-        """Rows of M M' with a coefficient that moves with a parameter in `ab` (M A_r, M B_r or M E_r nonzero): only
+        """Rows of M with a coefficient that moves with a parameter in `ab` (M A_r, M B_r or M E_r nonzero): only
         those differ between the vertices; the others are one row written once (exact zeros, no tolerance)."""
         mod = self.problem.model
         out = np.zeros(M.shape[0], bool)
