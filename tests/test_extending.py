@@ -108,7 +108,10 @@ def test_three_parameter_plant_runs_with_lambda_tube_through_the_lp_path(tmp_pat
     (["plant.w_max=null", "plant.W_H=[[1,0],[0,1]]", "plant.W_h=[0.1,0.1]"], "plant.W_H: W is unbounded"),
     (["plant.w_max=null", "plant.W_H=[[1,0],[-1,0],[0,1],[0,-1]]", "plant.W_h=[0.1,-0.05,0.1,0.1]"],
      "plant.W_h: W must contain w = 0"),
-    (["plant.u_max=[0.0001]"], "plant: the prestabilising/tube design for lambda_tube is infeasible"),
+    (["plant.u_max=[0.0001]", "controller.lam=0.9"],
+     "plant: the prestabilising/tube design for lambda_tube is infeasible: lambda-contractive X0 did not converge"),
+    pytest.param(["plant.u_max=[0.0001]"], "plant: the prestabilising/tube design for lambda_tube is infeasible: "
+                 "lam=auto: no contraction rate", marks=pytest.mark.slow),  # six failed designs: 30 s CPU
     (["plant.B=[[[0],[0]]]"], "plant.theta_true: parameter 0 has no effect"),
     (["plant.prior_upper=null"], "plant.prior_lower: give prior_lower and prior_upper together"),
 ])
