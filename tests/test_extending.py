@@ -1,4 +1,5 @@
 """Bring your own plant and controller (issue: user plants from matrices, plugins, `rlc new`)."""
+import functools
 import json
 import os
 import subprocess
@@ -52,13 +53,18 @@ def test_user_plant_on_the_command_line_runs_with_nominal_and_lambda_tube(proj):
                 assert res <= 1e-6 * np.abs(P).max(), res
 
 
+@functools.cache
+def _three_problem():
+    rc = compose_config(THREE + ["runner.cache_dir=null"])
+    plant, _ = build_plant(rc)
+    return control_problem(rc, plant)
+
+
 @settings(max_examples=25, deadline=None)
 @given(theta=st.lists(st.floats(-0.95, 0.95), min_size=3, max_size=3), seed=st.integers(0, 2 ** 20),
        vertex=st.booleans())
 def test_three_parameter_set_update_is_consistent(theta, seed, vertex):
-    rc = compose_config(THREE + ["runner.cache_dir=null"])
-    plant, _ = build_plant(rc)
-    pr = control_problem(rc, plant)
+    pr = _three_problem()  # composed once: the property is about the set update, not the composition
     mod = pr.model
     sme = SetMembership(mod, pr.W.H, pr.W.h, pr.theta_lo, pr.theta_hi, shape="box")
     rng = np.random.default_rng(seed)
