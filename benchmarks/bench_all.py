@@ -115,7 +115,7 @@ def _sweep_rows(res: dict) -> list[dict]:
                  met=bool(res["parallel_efficiency"] >= 0.8)),
             _row("sweep", "24-run sweep: CPU of joblib x2 / CPU of basic (the work rlc adds in parallel)",
                  res["joblib_2"]["cpu_s"], res["basic"]["cpu_s"], "s CPU"),
-            _row("sweep", "whole runs, logging on / off (wall)", res["logging"]["on_s"], res["logging"]["off_s"], "s",
+            _row("sweep", "whole runs, logging on / off (CPU)", res["logging"]["on_s"], res["logging"]["off_s"], "s",
                  "ratio <= 1.10", met=bool(res["logging_overhead_ratio"] <= 1.10))]
 
 

@@ -224,16 +224,20 @@ def run_sweep_bench(out_dir: Path | None = None, steps: int = 150, quiet: bool =
     with tempfile.TemporaryDirectory() as tmp:
         res.update(_sweep_throughput(exe, steps, repeats, tmp))
         res["load_after"] = os.getloadavg()[0]
-        times = {"on": [], "off": []}
+        times: dict = {"on": [], "off": [], "on_wall": [], "off_wall": []}
+        run_experiment(_compose(["runner.steps=2", f"runner.cache_dir={tmp}/runs/.cache"]), Path(tmp) / "log-warm",
+                       quiet=True)  # Rerun, pyarrow and the design imported/read before anything is timed
         for rep in range(3):
-            for mode in ("on", "off"):
+            for mode in (("on", "off") if rep % 2 == 0 else ("off", "on")):
                 rc = _compose([f"seed={rep}", f"runner.steps={2 * steps}", f"runner.cache_dir={tmp}/runs/.cache",
                                f"logging.parquet={'true' if mode == 'on' else 'false'}",
                                f"logging.rerun={'true' if mode == 'on' else 'false'}"])
-                t0 = time.perf_counter()
+                c0, t0 = time.process_time(), time.perf_counter()
                 run_experiment(rc, Path(tmp) / f"log-{mode}-{rep}", quiet=True)
-                times[mode].append(time.perf_counter() - t0)
-        res["logging"] = {"on_s": float(np.median(times["on"])), "off_s": float(np.median(times["off"]))}
+                times[mode].append(time.process_time() - c0)  # CPU: the other users' load is not counted
+                times[f"{mode}_wall"].append(time.perf_counter() - t0)
+        res["logging"] = {"what": "whole runs, CPU (process_time)", **{f"{k}_s": float(np.median(v))
+                                                                       for k, v in times.items()}}
         res["logging_overhead_ratio"] = res["logging"]["on_s"] / res["logging"]["off_s"]
     res["targets"] = {"parallel_efficiency_ge": 0.8, "logging_overhead_lt": 1.10,
                       "met": bool(res["parallel_efficiency"] >= 0.8 and res["logging_overhead_ratio"] < 1.10)}
@@ -247,7 +251,7 @@ def run_sweep_bench(out_dir: Path | None = None, steps: int = 150, quiet: bool =
                   f"{j['cpu_s']:.1f} s); parallel efficiency {res['parallel_efficiency']:.0%} (target >= 80 %), "
                   f"CPU joblib / basic {res['cpu_ratio_joblib_to_basic']:.2f}; load "
                   f"{b['repeats'][0]['load_before']:.1f} -> {res['load_after']:.1f} on {res['cpus']} cores")
-        con.print(f"logging overhead (parquet + Rerun vs off): x{res['logging_overhead_ratio']:.3f} "
+        con.print(f"logging overhead (parquet + Rerun vs off, whole runs, CPU): x{res['logging_overhead_ratio']:.3f} "
                   f"(target < 1.10); written to {path}")
     return res
 
