@@ -452,7 +452,9 @@ def run(overrides: Annotated[Optional[list[str]], typer.Argument(
     n_failed, n_runs = len(FAILED_RUNS), len(RUN_DIRS)
     watch = SweepProgress(sweep_dir, total) if sweep_dir is not None and total > 1 else nullcontext()
     try:
-        with watch, sweep_launch(multirun, validated=total > 0):
+        from .compose import groups_without_schema
+        helping = groups_without_schema() if "--hydra-help" in flags else nullcontext()
+        with watch, sweep_launch(multirun, validated=total > 0), helping:
             hydra_entry()
     except KeyboardInterrupt:
         _say_interrupted(RUN_DIRS[n_runs:], sweep_dir)

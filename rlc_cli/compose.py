@@ -167,3 +167,29 @@ def register_defaults() -> None:
             cs.store(group=f"{SCHEMA_GROUP}/{group}", name=name, node=default_node(e.config))
     for group, model in (("runner", RunnerCfg), ("logging", LoggingCfg)):
         cs.store(group=f"{SCHEMA_GROUP}/{group}", name="base", node=default_node(model))
+
+
+@contextmanager
+def groups_without_schema():
+    """Hydra's help lists config groups by building a config repository per group, each a deep copy of the
+    ConfigStore; with rlc's schema/ defaults nodes in it that is 4.5 s CPU for `rlc run --hydra-help` (1.3 s
+    without). The listing leaves the schema/ nodes out for the duration (they are not options anyone picks); the
+    composition before it has used them. Hydra's `Hydra.format_config_groups` is internal API (hydra-core pinned
+    <1.4); the help text is unchanged (tests/test_compare_ls.py)."""
+    from hydra._internal.hydra import Hydra
+    from hydra.core.config_store import ConfigStore
+    original = Hydra.format_config_groups
+
+    def listing(self, predicate, compact=True):
+        repo = ConfigStore.instance().repo
+        saved = repo.pop(SCHEMA_GROUP, None)
+        try:
+            return original(self, predicate, compact)
+        finally:
+            if saved is not None:
+                repo[SCHEMA_GROUP] = saved
+    Hydra.format_config_groups = listing
+    try:
+        yield
+    finally:
+        Hydra.format_config_groups = original
