@@ -41,6 +41,7 @@ test-slow: install      ## long reproduction runs
 
 bench: install          ## every figure in one table, ratios against a baseline measured in the same run
 	$(BIN)/python benchmarks/bench_all.py    # -> benchmarks/results/bench.{json,md}; parts: --only NAME...
+	$(BIN)/python benchmarks/readme_table.py # the README's performance table is that bench.md
 
 lint: install           ## style, and the architecture's import contracts (pyproject.toml)
 	$(BIN)/python -m ruff check rlc_cli tests benchmarks
