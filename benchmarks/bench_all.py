@@ -2,8 +2,9 @@
 measured in the same run (the ratio is the figure; absolute times vary with the load of a shared machine).
 
 Parts (each also runs alone): the LC step against the condensed DAQP and the PIQP nominal (altitude, direct, N = 20
-and 80: benchmarks/bench_step.py), the
-tube methods and the N / n_theta sweeps (tasks/bench.py), the EHT/FT/HT assembled backends against their cvxpy oracles
+and 80: benchmarks/bench_step.py), FT and EHT on the 12-state direct plant against the PIQP nominal (N = 20:
+benchmarks/bench_direct_tubes.py), the tube methods and the N / n_theta sweeps (tasks/bench.py), the EHT/FT/HT
+assembled backends against their cvxpy oracles
 and the cost growth table (bench_methods.py --backends, --growth), the learning chapters (bench_learning.py), the sweep
 throughput (bench_sweep.py), the set-membership update (bench_sme.py) and the logging overhead
 (bench_logging.py). Writes benchmarks/results/bench.json and bench.md (docs/performance.md explains the figures).
@@ -21,6 +22,7 @@ from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 
+import bench_direct_tubes  # noqa: E402
 import bench_logging  # noqa: E402
 import bench_methods  # noqa: E402
 import bench_sme  # noqa: E402
@@ -48,6 +50,21 @@ def _step_rows(res: dict, plant: str) -> list[dict]:
                          f"ratio <= {c['goal_ratio_le']}" if c["goal_ratio_le"] else None, met=c["met"]))
         rows.append(_row("LC step", f"{plant}: LC step (median CPU) / PIQP nominal, N = {N}", cpu["lc"]["median"],
                          cpu["piqp_nominal"]["median"], "ms CPU"))
+    return rows
+
+
+def _direct_tubes_rows(res: dict) -> list[dict]:
+    """bench_direct_tubes.run: per scenario, the EHT and FT step (median and p95 CPU) / the PIQP nominal's."""
+    rows = []
+    for c in res["cases"]:
+        cpu, sc = c["cpu_ms"], c["overrides"][1].split("=", 1)[1]
+        for k in ("eht", "ft"):
+            t = c["targets"][k]
+            rows.append(_row("direct tubes", f"direct {sc}: {k.upper()} step (median CPU) / PIQP nominal, "
+                             f"N = {c['horizon']}", cpu[k]["median"], cpu["nominal"]["median"], "ms CPU",
+                             f"ratio <= {t['ratio_le']}", met=t["met"]))
+            rows.append(_row("direct tubes", f"direct {sc}: {k.upper()} step (p95 CPU) / PIQP nominal p95",
+                             cpu[k]["p95"], cpu["nominal"]["p95"], "ms CPU"))
     return rows
 
 
@@ -142,6 +159,7 @@ PARTS = {
                                                out_dir=RESULTS / "runs"), lambda r: _step_rows(r, "altitude")),
     "step_direct": (lambda q: bench_step.run("direct", (20, 80), steps=100 if q else 300, quiet=True,
                                              out_dir=RESULTS / "runs"), lambda r: _step_rows(r, "direct")),
+    "direct_tubes": (lambda q: bench_direct_tubes.run(quick=q), _direct_tubes_rows),
     "sme": (lambda q: bench_sme.main(steps=100 if q else 200, quiet=True), _sme_rows),
     "logging": (lambda q: bench_logging.main(steps=60 if q else 150, quiet=True), _logging_rows),
     "methods": (lambda q: tb.run_methods_bench(steps=30 if q else 60, quiet=True, out_dir=RESULTS / "runs"),

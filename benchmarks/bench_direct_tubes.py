@@ -6,7 +6,8 @@ closed loop from the plant's start (the same seed and disturbance draws), one st
 time (process_time) and wall time per step (learning + QP + reported tube), median and p95, and the ratios of the
 medians against the nominal of the same run. Targets (issue 17, N = 20): EHT <= 2x, FT <= 3x the nominal. The
 result goes to runs/bench/bench-direct-tubes-*.json. Keep --steps short on a shared machine (FT's step is slow:
-docs/design-notes.md, "The direct matrix").
+docs/design-notes.md, "The direct matrix"). `make bench` runs `run` (part `direct_tubes` of bench_all.py): both
+scenarios, mass_drop and wind, one after the other.
 """
 from __future__ import annotations
 
@@ -91,6 +92,13 @@ def _print(res: dict, keys, steps: int) -> None:
     for k, t in res["targets"].items():
         print(f"target {k} <= {t['ratio_le']}x nominal (CPU median): {'met' if t['met'] else 'NOT met'}")
     print(f"saved {res['path']}")
+
+
+def run(quick: bool = False, quiet: bool = True) -> dict:
+    """bench_all's part: mass_drop and wind at N = 20 (15 timed steps each with --quick, 40 without)."""
+    steps = 15 if quick else 40
+    return {"cases": [bench(steps=steps, warmup=3 if quick else 5, scenario=sc, quiet=quiet)
+                      for sc in ("mass_drop", "wind")]}
 
 
 if __name__ == "__main__":
