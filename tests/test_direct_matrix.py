@@ -1,0 +1,112 @@
+"""The direct-plant matrix with a mid-flight package release (issue 17; docs/design-notes.md, "The direct matrix").
+
+`scenario=mass_drop scenario.at=T` releases the 5 g package at t = T: the true mass drops from 32 to 27 g, so
+theta* = 1/m jumps from 31.25 to 37.04 (the upper edge of the prior) and leaves Theta_k. The set-membership update
+detects the breach at the next sample and reinflates (`on_breach=reinflate`); `summary.json`'s `breaches` declares
+the jump with its detection delay and the steps theta* spent outside Theta_k. The checks: zero constraint
+violations for every tube job, theta* in Theta_k at every step outside the declared breach windows, the jump
+detected within one step and relearned.
+
+The default suite flies one seed of LC, FT and EHT with the release at 2 s of a 4 s flight; `make test-slow` flies
+the full matrix (mass_drop with the release at 7.5 s of the default 15 s, wind; seeds 0-2; nominal, robust, LC,
+FT, EHT) through `rlc run -m` and counts power_loss's refusal: the sweep's pre-check refuses a sweep that holds
+power_loss with exit 2 before any job runs, so the matrix is swept without it and the refusal is asserted apart.
+"""
+import json
+
+import numpy as np
+import pytest
+from typer.testing import CliRunner
+
+from rlc_cli.cli import app
+from rlc_cli.compose import compose_config
+from rlc_cli.runner import run_experiment
+from rlc_cli.tasks.reproduce import steps_frame
+
+TUBES = ("lambda_tube", "efficient_homothetic", "flexible_tube")
+ALL = ("nominal_mpc", "robust_tube", *TUBES)
+RELEASE_FAST, STEPS_FAST = 2.0, 40  # release at step 20 of 40: 20 steps of learning before, 20 after
+RELEASE_MATRIX = 7.5  # the middle of the default 150 steps at 10 Hz
+NAMES = {"mass_drop": ["inv_mass"], "wind": ["inv_mass", "wind_ax", "wind_ay"]}
+
+
+def _windows(sm) -> set[int]:
+    """The steps of the declared breach windows: from the jump's step for the steps theta* was outside Theta_k."""
+    return {b["step"] + i for b in sm["breaches"] for i in range(b["lost_steps"] or 0)}
+
+
+def check_run(d, names, release=None):
+    """Zero violations; theta* in Theta_k at every step outside the declared breach windows; with a release, exactly
+    one breach at the release step, detected at the next sample, theta* outside for at most that step, relearned."""
+    sm = json.loads((d / "summary.json").read_text())
+    df = steps_frame(d)
+    assert sm["violations"] == 0 and int(df["violated"].sum()) == 0, d
+    inside = df["step"].isin(_windows(sm))
+    for name in names:
+        th = df[f"theta_true_{name}"]
+        ok = (df[f"theta_lo_{name}"] <= th + 1e-12) & (th <= df[f"theta_hi_{name}"] + 1e-12)
+        assert (ok | inside).all(), (d, name, list(df["step"][~ok]))
+    if release is not None:
+        (b,) = sm["breaches"]
+        assert b["step"] == round(release / 0.1) and b["theta_after"][0] == pytest.approx(1 / 0.027), b
+        assert b["detection_delay_steps"] == 1 and b["lost_steps"] <= 1 and b["relearned_t"] is not None, b
+        assert len(_windows(sm)) == b["lost_steps"] == sm["consistency_losses"], (b, sm["consistency_losses"])
+        after = df[df["t"] >= b["t"] + 0.15]
+        assert after["in_set"].all()  # reinflated: theta* back in Theta_k from the detection on
+    return sm, df
+
+
+@pytest.fixture(scope="module")
+def release_runs(tmp_path_factory):
+    root = tmp_path_factory.mktemp("release")
+    runs = {}
+    for c in TUBES:
+        runs[c] = root / c
+        run_experiment(compose_config(["plant=quadrotor", "scenario=mass_drop", f"scenario.at={RELEASE_FAST}",
+                                       f"controller={c}", "seed=0", f"runner.steps={STEPS_FAST}",
+                                       f"runner.cache_dir={root / 'cache'}", "logging.rerun=false",
+                                       "logging.print_summary=false"]), runs[c], quiet=True)
+    return runs
+
+
+def test_release_mid_flight_lc_ft_eht(release_runs):
+    for c, d in release_runs.items():
+        sm, df = check_run(d, ["inv_mass"], RELEASE_FAST)
+        after = df[df["t"] >= RELEASE_FAST]
+        np.testing.assert_allclose(after["theta_true_inv_mass"], 1 / 0.027, rtol=1e-12)
+        assert df["solved"].iloc[1:].all(), c  # only the prior step may be infeasible (stationary tube 1.9 > a_f)
+        assert abs(df["x_z"].iloc[-1] - 0.8) < 0.1, c  # the lighter vehicle holds the reference
+
+
+@pytest.mark.slow
+def test_direct_matrix_with_release(tmp_path, monkeypatch):
+    """The issue's sweep on the direct plant, mass_drop with a release at 7.5 s, wind, seeds 0-2, five controllers:
+    every job runs, every tube job has zero violations and theta* in Theta_k outside its breach windows."""
+    monkeypatch.chdir(tmp_path)
+    ctl = ",".join(ALL)
+    common = [f"controller={ctl}", "seed=0,1,2", "logging.rerun=false", "logging.print_summary=false"]
+    for over in (["scenario=mass_drop", f"scenario.at={RELEASE_MATRIX}"], ["scenario=wind"]):
+        r = CliRunner().invoke(app, ["run", "-m", "plant=quadrotor", *over, *common])
+        assert r.exit_code == 0, r.output
+    sums = {}
+    for p in (tmp_path / "runs" / "multirun").glob("*/*/*/summary.json"):
+        sm = json.loads(p.read_text())
+        sums[(sm["scenario"], sm["controller"], sm["seed"])] = p.parent
+    assert set(sums) == {(s, c, k) for s in NAMES for c in ALL for k in range(3)}
+    for (sc, c, _), d in sums.items():
+        if c in TUBES:
+            check_run(d, NAMES[sc], RELEASE_MATRIX if sc == "mass_drop" else None)
+        else:  # nominal (the prior centre) and robust (no learning, fallback where infeasible): counted, no violation
+            assert json.loads((d / "summary.json").read_text())["violations"] == 0, d
+
+
+@pytest.mark.slow
+def test_power_loss_refused_in_the_sweep(tmp_path, monkeypatch):
+    """power_loss in the issue's sweep: the pre-check refuses the whole sweep (exit 2, no job run) with the
+    measured reason; the nominal MPC alone flies it (no tube design)."""
+    monkeypatch.chdir(tmp_path)
+    r = CliRunner().invoke(app, ["run", "-m", "plant=quadrotor", "scenario=mass_drop,wind,power_loss",
+                                 f"controller={','.join(ALL)}", "seed=0,1,2"])
+    assert r.exit_code == 2, r.output
+    assert "contracts only by 2.93" in r.output and "power_loss does not couple the blocks" in r.output
+    assert not (tmp_path / "runs" / "multirun").exists() or not any((tmp_path / "runs" / "multirun").rglob("*.json"))
