@@ -83,14 +83,16 @@ def sweep_launch(multirun: bool, validated: bool):
     check = Sweeper.__dict__["validate_batch_is_legal"]
     if validated:
         Sweeper.validate_batch_is_legal = lambda self, batch: None
+    finished = False
     try:
         yield
+        finished = True
     finally:
         Sweeper.validate_batch_is_legal = check
         loky = sys.modules.get("joblib.externals.loky.reusable_executor")
         executor = getattr(loky, "_executor", None)
-        if executor is not None:
-            executor.shutdown(wait=True)
+        if executor is not None:  # after Ctrl-C or an error: not waiting on workers that may still be ending jobs
+            executor.shutdown(wait=finished)
 
 
 @hydra.main(version_base="1.3", config_path=None, config_name="config")
