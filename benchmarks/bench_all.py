@@ -4,10 +4,10 @@ measured in the same run (the ratio is the figure; absolute times vary with the 
 Parts (each also runs alone): the LC step against the condensed DAQP and the PIQP nominal (altitude, direct, N = 20
 and 80: benchmarks/bench_step.py), FT and EHT on the 12-state direct plant against the PIQP nominal (N = 20:
 benchmarks/bench_direct_tubes.py), the tube methods and the N / n_theta sweeps (tasks/bench.py), the EHT/FT/HT
-assembled backends against their cvxpy oracles
-and the cost growth table (bench_methods.py --backends, --growth), the learning chapters (bench_learning.py), the sweep
-throughput (bench_sweep.py), the set-membership update (bench_sme.py) and the logging overhead
-(bench_logging.py). Writes benchmarks/results/bench.json and bench.md (docs/performance.md explains the figures).
+assembled backends against their cvxpy oracles and the cost growth table (bench_methods.py --backends, --growth),
+the learning chapters (bench_learning.py), the sweep throughput (bench_sweep.py), the set-membership update
+(bench_sme.py), the logging overhead (bench_logging.py) and the CLI's start-up (bench_startup.py). Writes
+benchmarks/results/bench.json and bench.md (docs/performance.md explains the figures).
 A part that fails is reported as a row with its error; the others still run."""
 from __future__ import annotations
 
@@ -26,6 +26,7 @@ import bench_direct_tubes  # noqa: E402
 import bench_logging  # noqa: E402
 import bench_methods  # noqa: E402
 import bench_sme  # noqa: E402
+import bench_startup  # noqa: E402
 import bench_step  # noqa: E402
 
 from rlc_cli.tasks import bench as tb  # noqa: E402
@@ -126,6 +127,19 @@ def _learning_rows(res: dict) -> list[dict]:
     return rows
 
 
+def _startup_rows(res: dict) -> list[dict]:
+    """bench_startup.run: each command's median CPU against `python -c pass` in the same run (goal: about 1 s)."""
+    base = res["results"]["python -c pass"]
+    rows = []
+    for name, r in res["results"].items():
+        if name == "python -c pass":
+            continue
+        goal = "about 1 s" if name != "rlc run --help" else None
+        rows.append(_row("startup", f"{name} (median CPU; wall {r['wall_s']:.2f} s) / python -c pass", r["cpu_s"],
+                         base["cpu_s"], "s CPU", goal, met=(r["cpu_s"] <= 1.1) if goal else None))
+    return rows
+
+
 def _sweep_rows(res: dict) -> list[dict]:
     return [_row("sweep", "24-run sweep: joblib x2 wall / (basic wall / 2) (parallel efficiency = 1 / ratio)",
                  res["joblib_2"]["wall_s"], res["basic"]["wall_s"] / 2, "s", "efficiency >= 0.8",
@@ -160,6 +174,7 @@ PARTS = {
     "step_direct": (lambda q: bench_step.run("direct", (20, 80), steps=100 if q else 300, quiet=True,
                                              out_dir=RESULTS / "runs"), lambda r: _step_rows(r, "direct")),
     "direct_tubes": (lambda q: bench_direct_tubes.run(quick=q), _direct_tubes_rows),
+    "startup": (lambda q: bench_startup.run(repeat=3 if q else 5, quiet=True), _startup_rows),
     "sme": (lambda q: bench_sme.main(steps=100 if q else 200, quiet=True), _sme_rows),
     "logging": (lambda q: bench_logging.main(steps=60 if q else 150, quiet=True), _logging_rows),
     "methods": (lambda q: tb.run_methods_bench(steps=30 if q else 60, quiet=True, out_dir=RESULTS / "runs"),

@@ -37,15 +37,9 @@ def _time(cmd: list[str], cwd: Path, expect: int, env: dict) -> tuple[float, flo
     return wall, cpu
 
 
-def main() -> None:
-    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--repeat", type=int, default=5, help="runs per command (the median is reported)")
-    ap.add_argument("--out", type=Path, default=ROOT / "benchmarks" / "results" / "startup.json")
-    ap.add_argument("--src", type=Path, default=ROOT,
-                    help="a checkout whose rlc_cli/ and conf/ to time (e.g. an exported older commit, for a "
-                         "before/after comparison on the same machine); default: this one")
-    args = ap.parse_args()
-    src = args.src.resolve()
+def run(repeat: int = 5, src: Path = ROOT, quiet: bool = False) -> dict:
+    """Every command's median wall and CPU seconds, with `python -c pass` (the baseline) measured in the same run."""
+    src = Path(src).resolve()
     with tempfile.TemporaryDirectory() as tmp:
         # PYTHONPATH precedes the editable install. Bytecode goes to a private cache that the uncounted first run
         # of each command fills: what an installed rlc meets from its second start on, also where the environment
@@ -60,24 +54,38 @@ def main() -> None:
             "rlc ls <empty dir>": ([*RLC, "ls", str(empty)], 0),
             "rlc run controller.horzon=3": ([*RLC, "run", "controller.horzon=3"], 2),
             "rlc run controller.horizon=abc": ([*RLC, "run", "controller.horizon=abc"], 2),
+            "rlc run --help": ([*RLC, "run", "--help"], 0),
         }
         results = {}
         for name, (cmd, expect) in cases.items():
             _time(cmd, src, expect, env)  # warm the file cache and the bytecode once, not counted
-            samples = [_time(cmd, src, expect, env) for _ in range(args.repeat)]
+            samples = [_time(cmd, src, expect, env) for _ in range(repeat)]
             results[name] = {"wall_s": statistics.median(w for w, _ in samples),
                              "cpu_s": statistics.median(c for _, c in samples),
-                             "exit": expect, "runs": args.repeat}
-
+                             "exit": expect, "runs": repeat}
     base = results["python -c pass"]
-    print(f"{'command':34s} {'wall s':>8s} {'cpu s':>8s} {'wall/py':>8s} {'cpu/py':>8s}")
+    if not quiet:
+        print(f"{'command':34s} {'wall s':>8s} {'cpu s':>8s} {'wall/py':>8s} {'cpu/py':>8s}")
     for name, r in results.items():
         r["wall_ratio"] = r["wall_s"] / base["wall_s"]
         r["cpu_ratio"] = r["cpu_s"] / max(base["cpu_s"], 1e-6)
-        print(f"{name:34s} {r['wall_s']:8.3f} {r['cpu_s']:8.3f} {r['wall_ratio']:8.1f} {r['cpu_ratio']:8.1f}")
+        if not quiet:
+            print(f"{name:34s} {r['wall_s']:8.3f} {r['cpu_s']:8.3f} {r['wall_ratio']:8.1f} {r['cpu_ratio']:8.1f}")
+    return {"src": str(src), "python": sys.version.split()[0], "cpus": os.cpu_count(),
+            "load_1min": os.getloadavg()[0], "results": results}
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--repeat", type=int, default=5, help="runs per command (the median is reported)")
+    ap.add_argument("--out", type=Path, default=ROOT / "benchmarks" / "results" / "startup.json")
+    ap.add_argument("--src", type=Path, default=ROOT,
+                    help="a checkout whose rlc_cli/ and conf/ to time (e.g. an exported older commit, for a "
+                         "before/after comparison on the same machine); default: this one")
+    args = ap.parse_args()
+    res = run(args.repeat, args.src)
     args.out.parent.mkdir(parents=True, exist_ok=True)
-    args.out.write_text(json.dumps({"src": str(src), "python": sys.version.split()[0], "cpus": os.cpu_count(),
-                                    "load_1min": os.getloadavg()[0], "results": results}, indent=2) + "\n")
+    args.out.write_text(json.dumps(res, indent=2) + "\n")
     print(f"wrote {args.out}")
 
 
