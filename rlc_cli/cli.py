@@ -148,7 +148,6 @@ def validate_overrides(overrides: list[str], multirun: bool = False) -> int:
 
     from .compose import compose_data
     from .config import ConfigError, validate
-    from .runner import preflight, write_pending
     pending: dict = {}  # offline designs computed while validating, cached only once everything is valid
     try:
         jobs = expand_jobs(overrides, multirun)
@@ -184,6 +183,7 @@ def validate_overrides(overrides: list[str], multirun: bool = False) -> int:
                                       rc.logging.tube_states],
                                      sort_keys=True, default=str)
                     if key not in checked:
+                        from .runner import preflight  # the runner (solvers, designs) only for a valid config
                         for w in preflight(rc, pending):
                             shown = [j for j in job if j.split("=", 1)[0] not in patch] + \
                                 [f"{k}={v}" for k, v in patch.items()]
@@ -195,7 +195,9 @@ def validate_overrides(overrides: list[str], multirun: bool = False) -> int:
                     label = f" (job: {' '.join(shown)})" if multirun else ""
                     _fail(f"{e}{label}")
     try:
-        write_pending(pending)
+        if pending:
+            from .runner import write_pending
+            write_pending(pending)
     except OSError as e:  # an unwritable runner.cache_dir: nothing has run yet
         from .runner.rundir import RunDirUnwritable
         _fail(str(RunDirUnwritable(Path(next(iter(pending))).parent, e, what="runner.cache_dir")))
