@@ -18,6 +18,7 @@ import numpy as np
 import pytest
 from typer.testing import CliRunner
 
+from rlc_cli.analysis.compare import compare
 from rlc_cli.cli import app
 from rlc_cli.compose import compose_config
 from rlc_cli.runner import run_experiment
@@ -56,6 +57,17 @@ def check_run(d, names, release=None):
     return sm, df
 
 
+def ordered(root, scenario) -> dict:
+    """The thesis' ordering from the parquet logs as `rlc compare` reads them: mean tube size and cost of EHT and FT
+    <= LC's. EHT's cost ties LC's (no tube constraint active after the first step; 5e-7 relative either side in the
+    measured runs): the cost compares to 1e-5 relative. Returns {method: (tube size, cost)}."""
+    t = compare(root, where=[f"scenario={scenario}"])[0].set_index("controller")
+    o = {c: (float(t.loc[c, "tube_size"]), float(t.loc[c, "cost"])) for c in TUBES}
+    for c in ("efficient_homothetic", "flexible_tube"):
+        assert o[c][0] <= o["lambda_tube"][0] and o[c][1] <= o["lambda_tube"][1] * (1 + 1e-5), (scenario, o)
+    return o
+
+
 @pytest.fixture(scope="module")
 def release_runs(tmp_path_factory):
     root = tmp_path_factory.mktemp("release")
@@ -81,7 +93,8 @@ def test_release_mid_flight_lc_ft_eht(release_runs):
 @pytest.mark.slow
 def test_direct_matrix_with_release(tmp_path, monkeypatch):
     """The issue's sweep on the direct plant, mass_drop with a release at 7.5 s, wind, seeds 0-2, five controllers:
-    every job runs, every tube job has zero violations and theta* in Theta_k outside its breach windows."""
+    every job runs, every tube job has zero violations and theta* in Theta_k outside its breach windows, and the
+    thesis' ordering (EHT <= LC, FT <= LC in tube size and cost) holds per scenario."""
     monkeypatch.chdir(tmp_path)
     ctl = ",".join(ALL)
     common = [f"controller={ctl}", "seed=0,1,2", "logging.rerun=false", "logging.print_summary=false"]
@@ -98,6 +111,8 @@ def test_direct_matrix_with_release(tmp_path, monkeypatch):
             check_run(d, NAMES[sc], RELEASE_MATRIX if sc == "mass_drop" else None)
         else:  # nominal (the prior centre) and robust (no learning, fallback where infeasible): counted, no violation
             assert json.loads((d / "summary.json").read_text())["violations"] == 0, d
+    for sc in NAMES:
+        ordered(tmp_path / "runs" / "multirun", sc)
 
 
 @pytest.mark.slow
