@@ -97,6 +97,7 @@ class RunProgress:
         self.what, self.total, self.every, self.done = what, total, every, 0
         self.stream = stream or sys.stderr
         self.started = self._last = time.monotonic()
+        self._shown = 0  # the step count of the last line written
         self._bar = None
         if tty:
             from rich.progress import BarColumn, MofNCompleteColumn, Progress, TimeRemainingColumn
@@ -112,7 +113,7 @@ class RunProgress:
             return
         now = time.monotonic()
         if now - self._last >= self.every:
-            self._last = now
+            self._last, self._shown = now, self.done
             self._write(run_line(self.what, self.done, self.total, now - self.started))
 
     def _write(self, line: str) -> None:
@@ -125,5 +126,5 @@ class RunProgress:
     def stop(self) -> None:
         if self._bar is not None:
             self._bar.stop()
-        elif self._last > self.started:  # it reported: close with the final count
+        elif 0 < self._shown < self.done:  # it reported, but not this count: close with the final one
             self._write(run_line(self.what, self.done, self.total, time.monotonic() - self.started))
