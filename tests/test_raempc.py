@@ -89,12 +89,14 @@ def test_tube_is_the_printed_omega():
 
 
 # ------------------------------------------------------------------------------------------- closed loop
-@pytest.fixture(scope="module")
-def ten_seeds(tmp_path_factory):
+@pytest.fixture(scope="module", params=[3, pytest.param(10, marks=pytest.mark.slow)], ids=lambda n: f"{n}seeds")
+def ten_seeds(tmp_path_factory, request):
+    """Both controllers over seeds 0..n-1 on the same noise: the paper's ten (make test-slow: the reproduction of
+    its means) and three in the default suite (every per-seed check, and the direction of the result)."""
     root = tmp_path_factory.mktemp("ch3")
     jobs, keys = [], []
     for ctl in ("rempc", "raempc"):
-        for s in range(10):
+        for s in range(request.param):
             jobs.append(([*CAL, f"controller={ctl}", f"seed={s}", "logging.rerun=false"], root / f"{ctl}{s}"))
             keys.append((ctl, s))
     dirs = run_all(jobs, 2)
@@ -103,13 +105,18 @@ def ten_seeds(tmp_path_factory):
 
 def test_ten_seeds_calibrated_reproduce_the_paper(ten_seeds):
     m = {k: _ch3_metrics(d) for k, d in ten_seeds.items()}
-    mean = lambda ctl, key: np.mean([m[(ctl, s)][key] for s in range(10)])  # noqa: E731
-    assert mean("rempc", "e2") == pytest.approx(0.44, rel=0.2)
-    assert mean("raempc", "e2") == pytest.approx(0.16, rel=0.4)
-    assert mean("rempc", "pcost") == pytest.approx(72.1, rel=0.1)
-    assert mean("raempc", "pcost") == pytest.approx(40.3, rel=0.1)
-    assert mean("raempc", "pcost") / mean("rempc", "pcost") == pytest.approx(0.56, abs=0.1)
-    for s in range(10):
+    seeds = sorted({s for _, s in m})
+    mean = lambda ctl, key: np.mean([m[(ctl, s)][key] for s in seeds])  # noqa: E731
+    if len(seeds) == 10:  # the paper's means are over its ten seeds
+        assert mean("rempc", "e2") == pytest.approx(0.44, rel=0.2)
+        assert mean("raempc", "e2") == pytest.approx(0.16, rel=0.4)
+        assert mean("rempc", "pcost") == pytest.approx(72.1, rel=0.1)
+        assert mean("raempc", "pcost") == pytest.approx(40.3, rel=0.1)
+        assert mean("raempc", "pcost") / mean("rempc", "pcost") == pytest.approx(0.56, abs=0.1)
+    else:  # fewer seeds: the direction of the result, adaptation lowers the periodic cost and the error
+        assert mean("raempc", "pcost") < 0.8 * mean("rempc", "pcost")
+        assert mean("raempc", "e2") < mean("rempc", "e2")
+    for s in seeds:
         for i in (0, 1):  # the model switch needs data: the first two iterations are the same
             a, r = m[("raempc", s)][f"cost{i}"], m[("rempc", s)][f"cost{i}"]
             assert abs(a - r) <= 0.05 * r
@@ -120,7 +127,7 @@ def test_ten_seeds_calibrated_reproduce_the_paper(ten_seeds):
 
 
 def test_same_noise_for_both_controllers_and_exact_bookkeeping(ten_seeds):
-    a, r = steps_frame(ten_seeds[("raempc", 3)]), steps_frame(ten_seeds[("rempc", 3)])
+    a, r = steps_frame(ten_seeds[("raempc", 2)]), steps_frame(ten_seeds[("rempc", 2)])
     np.testing.assert_array_equal(a["w_v"].to_numpy(), r["w_v"].to_numpy())
     assert set(np.round(np.abs(a["w_v"]), 12)) == {0.1}  # +-v_max with a random sign
     assert len(a) == 200 and a["iteration"].max() == 39
@@ -133,7 +140,7 @@ def test_same_noise_for_both_controllers_and_exact_bookkeeping(ten_seeds):
     # the stage cost column is the economic cost with w_fuel = 0.05, x_{-1} = x_0, across iteration boundaries
     xp = np.concatenate([[x[0]], x[:-1]])
     np.testing.assert_allclose(a["stage_cost"], (x - 6.154) ** 2 + 0.05 * u2 ** 2 + 1.5 * (x - xp) ** 2, atol=1e-12)
-    it = iterations_frame(ten_seeds[("raempc", 3)])
+    it = iterations_frame(ten_seeds[("raempc", 2)])
     np.testing.assert_allclose(it["cost"], a.groupby("iteration")["stage_cost"].sum(), rtol=1e-12)
     assert it["z_max"].is_monotonic_decreasing and it["z_max"].iloc[-1] < 3.5
     assert it["switches"].iloc[-1] > 0
