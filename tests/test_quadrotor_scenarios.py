@@ -12,9 +12,10 @@ from rlc_cli.compose import compose_config
 from rlc_cli.runner import run_experiment
 
 DEC = ["plant=quadrotor_decoupled", "controller=lambda_tube", "logging.print_summary=false"]
-SCEN = {"mass_drop": ["scenario=mass_drop", "scenario.at=10.0"], "wind": ["scenario=wind", "scenario.at=5.0"],
-        "rotor_failure": ["scenario=rotor_failure", "scenario.at=10.0"],
-        "power_loss": ["scenario=power_loss", "scenario.at=20.0"]}
+# the events fall after the climb to the reference (about 3 s from x0) and leave 10 s to detect and relearn
+AT = {"mass_drop": 6.0, "wind": 3.0, "rotor_failure": 6.0, "power_loss": 10.0}
+SCEN = {name: [f"scenario={name}", f"scenario.at={at}"] for name, at in AT.items()}
+STEPS = 200  # 20 s
 
 
 @pytest.fixture(scope="module", params=[2, pytest.param(5, marks=pytest.mark.slow)], ids=lambda n: f"{n}seeds")
@@ -25,7 +26,7 @@ def decoupled_runs(tmp_path_factory, request):
     jobs, keys = [], []
     for name, over in SCEN.items():
         for s in range(request.param):
-            jobs.append(([*DEC, *over, f"seed={s}", "runner.steps=300", f"runner.cache_dir={cache}",
+            jobs.append(([*DEC, *over, f"seed={s}", f"runner.steps={STEPS}", f"runner.cache_dir={cache}",
                           "logging.rerun=false"], root / f"{name}{s}"))
             keys.append((name, s))
     dirs = run_all(jobs, 2)
@@ -56,16 +57,16 @@ def test_decoupled_four_scenarios_every_seed_no_violations_breach_detected(decou
 
 def test_scenarios_change_the_truth_at_the_configured_time(decoupled_runs):
     runs, _ = decoupled_runs
-    th = {"mass_drop": ("theta_true_inv_mass", 1 / 0.032, 1 / 0.027, 10.0),
-          "rotor_failure": ("theta_true_eps_over_mass", 1 / 0.032, 3.7 / 4 / 0.032, 10.0),
-          "power_loss": ("theta_true_eps_over_mass", 1 / 0.032, 0.7 / 0.032, 20.0)}
+    th = {"mass_drop": ("theta_true_inv_mass", 1 / 0.032, 1 / 0.027, AT["mass_drop"]),
+          "rotor_failure": ("theta_true_eps_over_mass", 1 / 0.032, 3.7 / 4 / 0.032, AT["rotor_failure"]),
+          "power_loss": ("theta_true_eps_over_mass", 1 / 0.032, 0.7 / 0.032, AT["power_loss"])}
     for name, (col, before, after, at) in th.items():
         df = steps_frame(runs[(name, 0)])
         np.testing.assert_allclose(df.loc[df["t"] < at - 1e-9, col], before, rtol=1e-12)
         np.testing.assert_allclose(df.loc[df["t"] >= at - 1e-9, col], after, rtol=1e-12)
     # the wind pushes the drone: the x/y LQR holds it near the reference, with a steady offset along the force
     df = steps_frame(runs[("wind", 0)])
-    late = df[df["t"] > 20]
+    late = df[df["t"] > AT["wind"] + 9]
     assert late["x_x"].mean() > 0.002 and np.abs(late[["x_x", "x_y"]]).max().max() < 0.2
     # the full 12-state truth, the measured altitude state and the effective disturbance are logged
     for c in ("x_x", "x_y", "x_z", "x_roll", "x_pitch", "x_yaw", "y_z", "y_z_dot", "w_z", "w_z_dot"):
