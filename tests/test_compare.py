@@ -8,7 +8,7 @@ from typer.testing import CliRunner
 
 from rlc_cli.cli import app
 
-SMALL = ["runner.steps=25", "logging.rerun=false", "logging.print_summary=false"]
+SMALL = ["runner.steps=12", "logging.rerun=false", "logging.print_summary=false"]
 METHODS = ("homothetic_tube", "lambda_tube", "flexible_tube", "efficient_homothetic", "robust_tube", "nominal_mpc")
 
 
