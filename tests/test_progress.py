@@ -72,7 +72,11 @@ def test_ctrl_c_says_what_was_kept_and_how_to_resume(tmp_path):
     env = {**os.environ, "OMP_NUM_THREADS": "1"}
     p = subprocess.Popen([sys.executable, "-m", "rlc_cli.cli", "run", "controller=nominal_mpc", "runner.iterations=500",
                           "runner.steps=2", "logging=minimal", "logging.print_summary=false", "runner.cache_dir=null",
-                          f"hydra.run.dir={d}"], stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, env=env)
+                          f"hydra.run.dir={d}"], stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, env=env,
+                         # a shell's background job (or a test worker) may run with SIGINT ignored, which the child
+                         # would inherit (Python then never raises KeyboardInterrupt): give it the default, as a
+                         # terminal does
+                         preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_DFL))
     deadline = time.time() + 120
     while not (d / "steps" / "iter-0001.parquet").is_file() and time.time() < deadline and p.poll() is None:
         time.sleep(0.2)
