@@ -14,12 +14,27 @@ from rlc_cli.runner import run_experiment
 EXP = ["+experiment=sqp_ilc_msd", "logging.print_summary=false"]
 
 
+def json_status(d) -> str:
+    import json
+    return json.loads((d / "meta.json").read_text())["status"]
+
+
 @pytest.fixture(scope="module")
-def full_run(tmp_path_factory):
-    d = tmp_path_factory.mktemp("sqp")
-    rc = compose_config(EXP)
-    summary = run_experiment(rc, d, quiet=True)
-    return d, summary
+def reproduction(tmp_path_factory):
+    """`rlc reproduce sqp_ilc --format csv` once: its table, and its one run (the same +experiment=sqp_ilc_msd
+    100-iteration run that `rlc run +experiment=sqp_ilc_msd` makes), which the other tests read."""
+    root = tmp_path_factory.mktemp("sqp")
+    r = CliRunner().invoke(app, ["reproduce", "sqp_ilc", "--format", "csv", "--runs-dir", str(root)])
+    assert r.exit_code == 0, r.output
+    (d,) = root.glob("sqp_ilc/*/sqp_ilc_msd")
+    return d, r.output
+
+
+@pytest.fixture(scope="module")
+def full_run(reproduction):
+    import json
+    d, _ = reproduction
+    return d, json.loads((d / "summary.json").read_text())
 
 
 def test_hundred_iterations_reach_the_paper_numbers(full_run):
@@ -120,11 +135,10 @@ def test_bad_ch2_configs_exit_2_naming_the_field(tmp_path, monkeypatch, args, fi
     assert not (tmp_path / "runs").exists()
 
 
-def test_reproduce_sqp_ilc_passes(tmp_path, monkeypatch):
-    monkeypatch.chdir(tmp_path)
-    r = CliRunner().invoke(app, ["reproduce", "sqp_ilc", "--format", "csv"])
-    assert r.exit_code == 0, r.output
-    table = pd.read_csv(__import__("io").StringIO(r.output))
+def test_reproduce_sqp_ilc_passes(reproduction):
+    d, output = reproduction
+    assert (d / "recording.rrd").is_file() and json_status(d) == "COMPLETED"
+    table = pd.read_csv(__import__("io").StringIO(output))
     req = table[table["required"]]
     assert req["passed"].all() and len(req) >= 10
     dur = table[table["quantity"].str.startswith("trial duration")]["measured"].iloc[0]
