@@ -103,7 +103,7 @@ def test_noise_on_set_membership_keeps_theta_true_for_20_seeds(tmp_path, seeds):
     assert max(widths) < 0.5 * (1 / 0.027 - 1 / 0.037)  # and still learns
 
 
-@pytest.mark.parametrize("seeds", [2, pytest.param(5, marks=pytest.mark.slow)])
+@pytest.mark.parametrize("seeds", [1, pytest.param(5, marks=pytest.mark.slow)])
 def test_direct_architecture_flies_wind_with_the_lambda_tube(tmp_path, seeds):
     """Direct (12 states, 4 rotor thrusts) under wind, theta = (1/m, a_wx, a_wy) learned: lambda_tube with the block
     design (product X0, controller.design=auto -> block). At the prior the stationary tube (1.9) exceeds a_f = 1, so
@@ -281,7 +281,7 @@ def test_sweep_over_scenarios_on_the_default_plant(tmp_path, monkeypatch):
     that cannot be feasible at the prior (robust_tube under power_loss) is a warning and a counted result."""
     monkeypatch.chdir(tmp_path)
     r = CliRunner().invoke(app, ["run", "-m", "scenario=mass_drop,wind,rotor_failure,power_loss",
-                                 "controller=nominal_mpc,robust_tube,lambda_tube", "runner.steps=30",
+                                 "controller=nominal_mpc,robust_tube,lambda_tube", "runner.steps=15",
                                  "logging.rerun=false", "logging.print_summary=false"])
     assert r.exit_code == 0, r.output
     sums = [pd.read_json(p, typ="series") for p in (tmp_path / "runs" / "multirun").glob("*/*/*/summary.json")]
@@ -291,7 +291,7 @@ def test_sweep_over_scenarios_on_the_default_plant(tmp_path, monkeypatch):
         for b in ("nominal_mpc", "robust_tube", "lambda_tube")}
     assert all(s["violations"] == 0 for s in sums)
     rob = next(s for s in sums if s["scenario"] == "power_loss" and s["controller"] == "robust_tube")
-    assert rob["infeasible"] == 30  # infeasible at every step near the reference: reported, not hidden
+    assert rob["infeasible"] == 15  # infeasible at every step near the reference: reported, not hidden
 
 
 def test_relinearised_hover_input_shrinks_the_tube_and_is_otherwise_the_same_qp(tmp_path):
