@@ -27,8 +27,12 @@ run: install            ## the default experiment
 	@echo "  $(BIN)/rlc view RUN_DIR --web            the Rerun recording in a browser"
 	@echo "  $(BIN)/rlc run -m controller=lambda_tube,robust_tube,nominal_mpc seed=0,1   a sweep, then rlc compare"
 
+# one xdist worker more than the cores this process may use: some tests wait (subprocess start-up, signals, the web
+# viewer's socket), and the extra worker runs another test meanwhile (TEST_WORKERS=N overrides)
+TEST_WORKERS ?= $(shell $(PYTHON) -c 'import os; print(len(os.sched_getaffinity(0)) + 1)')
+
 test: install           ## the default (fast) suite, on every core (independent tests, grouped by module)
-	$(BIN)/python -m pytest -q -n auto --dist loadgroup
+	$(BIN)/python -m pytest -q -n $(TEST_WORKERS) --dist loadgroup
 
 QUICK := tests/test_polytope.py tests/test_sme.py tests/test_sme_closed_form.py tests/test_architecture.py \
          tests/test_author_constants.py tests/test_sqp_ilc_core.py
