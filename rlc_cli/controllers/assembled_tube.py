@@ -205,3 +205,12 @@ class AssembledTube:
 
     def _extra_params(self, lo, hi) -> np.ndarray:
         return np.zeros(0)
+
+    def _layout_centre_dilation(self) -> None:
+        """The homothetic family's variables (x_hat, z, v, alpha), stage-major blocks: z after x_hat, v after z,
+        one dilation alpha_l per stage (HT and EHT)."""
+        n, m, N = self.n, self.m_in, self.N
+        self.i_z = self.i_v
+        self.i_v = self.i_z + n * (N + 1)
+        self.i_al = self.i_v + m * N
+        self.n_var = self.i_al + N + 1

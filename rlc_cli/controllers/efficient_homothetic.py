@@ -70,12 +70,9 @@ class EfficientHomothetic(AssembledTube, HomotheticTube):
 
     def _layout_tube(self) -> None:
         """Variables (x_hat, z, v, alpha), stage-major blocks; rows in the cvxpy formulation's order."""
-        n, m, N, nH = self.n, self.m_in, self.N, self.design.H_x.shape[0]
+        n, N, nH = self.n, self.N, self.design.H_x.shape[0]
         nz = self.problem.constraints.F.shape[0]
-        self.i_z = self.i_v  # z after x_hat; v after z
-        self.i_v = self.i_z + n * (N + 1)
-        self.i_al = self.i_v + m * N
-        self.n_var = self.i_al + N + 1
+        self._layout_centre_dilation()
         self.n_eq_rows = n * (N + 1) + (n * (N + 1) if self.reading == "nominal_centre" else 0)
         self.n_in_rows = nH + N * (nz + nH + (self.nT - 1) * len(self.vrows)) + nH
 
