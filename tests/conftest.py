@@ -42,9 +42,15 @@ os.environ.setdefault("RLC_DESIGN_STORE", str(ROOT / "tests" / "data" / "designs
 def pytest_collection_modifyitems(config, items):
     """`make test` runs `-n auto --dist loadgroup`: a test that uses a module-scoped fixture (a module's shared runs)
     stays with its module's other such tests on one worker, so the fixture is built once; every other test is
-    distributed on its own, which keeps both workers busy to the end."""
+    distributed on its own, which keeps both workers busy to the end.
+
+    A session-scoped fixture named `shared_*` (runs that tests in several modules read) groups every test that uses
+    it under the fixture's name instead, so that one worker builds it once for all of them."""
     for item in items:
         info = getattr(item, "_fixtureinfo", None)
         defs = [fd for fds in (info.name2fixturedefs.values() if info else ()) for fd in fds]
-        if any(fd.scope in ("module", "class", "package") for fd in defs):
+        shared = sorted(fd.argname for fd in defs if fd.scope == "session" and fd.argname.startswith("shared_"))
+        if shared:
+            item.add_marker(pytest.mark.xdist_group(shared[0]))
+        elif any(fd.scope in ("module", "class", "package") for fd in defs):
             item.add_marker(pytest.mark.xdist_group(item.module.__name__))
