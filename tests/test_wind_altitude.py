@@ -96,41 +96,77 @@ def test_a_persistently_exciting_thrust_learns_the_downdraft_5x():
     assert ratio[1] >= 5.0 and ratio[0] >= 5.0, ratio
 
 
-def _run(tmp_path, name, *ovr):
+@pytest.fixture(scope="module")
+def cache(tmp_path_factory):
+    return tmp_path_factory.mktemp("wind_cache")  # one offline design serves every tube controller
+
+
+def _run(tmp_path, cache, name, *ovr):
     out = tmp_path / name
-    summary = run_experiment(compose_config(["scenario=wind", f"runner.cache_dir={tmp_path / 'cache'}", *QUIET,
-                                             *ovr]), out, quiet=True)
+    summary = run_experiment(compose_config(["scenario=wind", f"runner.cache_dir={cache}", *QUIET, *ovr]), out,
+                             quiet=True)
     steps = pq.read_table(sorted((out / "steps").glob("iter-*.parquet"))[0]).to_pandas()
     return summary, steps, out
 
 
-def test_the_headline_flexible_tube_learns_both_parameters_and_beats_the_robust_tube(tmp_path):
-    """`rlc run scenario=wind controller=flexible_tube` (30 of its 150 steps): the two-parameter set shrinks and
-    contains theta* at every step, the wind estimate is in the summary and the steps, and the robust tube (no
-    learning) pays more cost with a larger tube."""
-    s, df, out = _run(tmp_path, "ft", "controller=flexible_tube", "runner.steps=30")
+def test_the_headline_flexible_tube_learns_the_downdraft_5x(tmp_path, cache):
+    """`rlc run scenario=wind controller=flexible_tube` as it is (150 steps, seed 0, the identification steps
+    z_ref +- 0.2 m every 0.4 s): Theta_k(a_wz) contains a_wz* at every step and ends >= 5x narrower than its prior
+    (measured 7.99x: [-0.3632, -0.2380]; theta_1 27.0x), 0 violations, 0 infeasible QPs; the wind estimate is in
+    the summary and the steps, the reference in the steps."""
+    s, df, out = _run(tmp_path, cache, "ft", "controller=flexible_tube")
+    assert len(df) == 150
     for name in ("inv_mass", "wind_az"):
         assert (df[f"theta_lo_{name}"] <= df[f"theta_true_{name}"]).all()
         assert (df[f"theta_true_{name}"] <= df[f"theta_hi_{name}"]).all()
         assert np.all(np.diff(df[f"theta_hi_{name}"] - df[f"theta_lo_{name}"]) <= 1e-12)  # nested
-    assert s["violations"] == 0 and s["infeasible"] == 0
+    assert s["violations"] == 0 and s["infeasible"] == 0 and df["in_set"].all()
     assert s["theta_true"]["wind_az"] == pytest.approx(A_WZ)
     lo, hi = s["final_interval"]["wind_az"]
-    assert lo <= A_WZ <= hi and hi - lo < 0.9  # the downdraft's set has shrunk (measured 0.80 of the prior's 1)
+    assert lo <= A_WZ <= hi and 1.0 / (hi - lo) >= 5.0, (lo, hi)  # the prior's width is 1
+    assert 1.0 / (hi - lo) == pytest.approx(7.99, abs=0.05)  # the measured narrowing (docs/design-notes.md)
     lo, hi = s["final_interval"]["inv_mass"]
-    assert hi - lo < 0.3 * (1 / 0.027 - 1 / 0.037)  # measured 2.4 of 10.0
+    assert (1 / 0.027 - 1 / 0.037) / (hi - lo) > 20  # measured 27.0x
     assert "final_theta_hat" in s and "wind_az" in s["final_theta_hat"]
     assert json.loads((out / "summary.json").read_text())["final_interval"]["wind_az"] == \
         s["final_interval"]["wind_az"]
-    r, _, _ = _run(tmp_path, "rt", "controller=robust_tube", "runner.steps=30")
+    np.testing.assert_allclose(df["ref_z"][:10], [1.0] * 4 + [0.6] * 4 + [1.0] * 2, rtol=1e-12)  # z_ref +- 0.2
+
+
+def test_the_hover_flight_learns_the_sum_only_and_the_robust_tube_pays_more(tmp_path, cache):
+    """`scenario.manoeuvre=hover` (30 of its 150 steps): the take-off, then hover; at hover only T th_1 + th_2 is
+    identifiable, so a_wz hardly narrows (150 steps: 1.29x), and the robust tube (no learning) pays more cost with a
+    larger tube. No reference columns: the set-point is constant."""
+    s, df, _ = _run(tmp_path, cache, "hover", "controller=flexible_tube", "scenario.manoeuvre=hover",
+                    "runner.steps=30")
+    assert s["violations"] == 0 and s["infeasible"] == 0 and df["in_set"].all()
+    assert not [c for c in df.columns if c.startswith("ref_")]
+    lo, hi = s["final_interval"]["wind_az"]
+    assert lo <= A_WZ <= hi and 0.7 < hi - lo < 0.9  # measured 0.80 of the prior's 1
+    lo, hi = s["final_interval"]["inv_mass"]
+    assert hi - lo < 0.3 * (1 / 0.027 - 1 / 0.037)  # measured 2.4 of 10.0
+    r, _, _ = _run(tmp_path, cache, "rt", "controller=robust_tube", "scenario.manoeuvre=hover", "runner.steps=30")
     assert r["violations"] == 0 and r["final_interval"]["wind_az"] == [-0.5, 0.5]
     # measured at 30 steps: cost 1.0778 against 1.0507, mean tube 0.65 against 0.21 (150 steps: 1.2538 / 1.0825)
     assert r["total_cost"] > 1.02 * s["total_cost"] and r["tube_mean"] > 2 * s["tube_mean"]
 
 
-@pytest.fixture(scope="module")
-def cache(tmp_path_factory):
-    return tmp_path_factory.mktemp("wind_cache")  # one offline design serves every tube controller
+def test_the_hover_option_keeps_the_flight_of_before(tmp_path):
+    """The decoupled wind golden run as recorded before the identification steps (tests/golden/data/
+    decoupled_wind_hover.*) is reproduced column by column with scenario.manoeuvre=hover."""
+    from golden.cases import DATA, headline, is_timing, overrides, same
+    want = pq.read_table(DATA / "decoupled_wind_hover.parquet")
+    out = tmp_path / "run"
+    s = run_experiment(compose_config([*overrides("decoupled_wind", tmp_path / "cache"), "scenario.manoeuvre=hover"]),
+                       out, quiet=True)
+    got = pq.read_table(out / "steps" / "iter-0000.parquet")
+    assert got.column_names == want.column_names
+    bad = [c for c in want.column_names if not is_timing(c) and
+           not same(got.column(c).to_pylist(), want.column(c).to_pylist())]
+    assert not bad, bad
+    head = json.loads((DATA / "decoupled_wind_hover.summary.json").read_text())
+    mine = headline(json.loads(json.dumps(s, default=str)))
+    assert not [k for k in head if not same(mine[k], head[k])]
 
 
 TUBES = ["homothetic_tube", "lambda_tube", "flexible_tube", "efficient_homothetic", "robust_tube"]
@@ -161,13 +197,13 @@ def test_the_homothetic_tubes_fly_the_wind(tmp_path, cache, ctl):
     _flies(tmp_path, cache, ctl)
 
 
-def test_the_decoupled_plant_flies_the_downdraft(tmp_path):
-    s, df, _ = _run(tmp_path, "dec", "plant=quadrotor_decoupled", "runner.steps=8")
+def test_the_decoupled_plant_flies_the_downdraft(tmp_path, cache):
+    s, df, _ = _run(tmp_path, cache, "dec", "plant=quadrotor_decoupled", "runner.steps=8")
     assert s["violations"] == 0 and df["in_set"].all()
     assert (df["theta_lo_wind_az"] <= A_WZ).all() and (A_WZ <= df["theta_hi_wind_az"]).all()
 
 
-def test_the_recording_shows_the_wind_estimate(tmp_path, cache):
+def test_the_recording_shows_the_wind_estimate_and_the_reference(tmp_path, cache):
     import rerun as rr
     out = tmp_path / "rec"
     run_experiment(compose_config(["scenario=wind", "controller=lambda_tube", "runner.steps=5",
@@ -180,3 +216,6 @@ def test_the_recording_shows_the_wind_estimate(tmp_path, cache):
         assert col in par.columns, sorted(par.columns)
     true = [float(np.asarray(v).ravel()[0]) for v in par["/parameter/wind_az/true:Scalars:scalars"].dropna()]
     assert len(true) == 5 and np.allclose(true, A_WZ)
+    ref = store.reader(index="step", contents="/state/z/reference").to_pandas()
+    zr = [float(np.asarray(v).ravel()[0]) for v in ref["/state/z/reference:Scalars:scalars"].dropna()]
+    assert zr == pytest.approx([1.0, 1.0, 1.0, 1.0, 0.6])  # the identification steps: z_ref + 0.2, then - 0.2

@@ -56,13 +56,14 @@ class AssembledTube:
         self.vrows = self._moving_rows() if self.design.vertices.size == 0 else \
             np.arange(self.design.H_x.shape[0])
         # params = [th_hat (p), vertices of Theta_k (nT x p, box_vertices order), x_k (n), u_ss (m), extra,
-        #           half-widths of the E-only parameters]
+        #           half-widths of the E-only parameters, x_ref (n: the set-point, `set_reference`)]
         self.o_th, self.o_vert = 0, p
         self.o_x = p + self.nT * p
         self.o_uss = self.o_x + n
         self.o_extra = self.o_uss + m
         self.o_eh = self.o_extra + self._n_extra()
-        self.n_params = self.o_eh + len(self.e_only)
+        self.o_ref = self.o_eh + len(self.e_only)
+        self.n_params = self.o_ref + n
         self.i_xh, self.i_v = 0, n * (N + 1)
         self._layout_tube()
         # eps / 100: the solution then lies within the cvxpy oracle's own accuracy of the optimum (at the configured
@@ -82,7 +83,7 @@ class AssembledTube:
     # ------------------------------------------------------------------ assembly (once per parameter basis)
     def _assemble_all(self, prm: np.ndarray) -> QPData:
         n, m, p, N, K = self.n, self.m_in, self.p, self.N, self.K
-        mod, xr = self.problem.model, self.problem.x_ref
+        mod, xr = self.problem.model, self.xr_of(prm)
         th = prm[self.o_th:self.o_th + p]
         xk, uss = prm[self.o_x:self.o_x + n], prm[self.o_uss:self.o_uss + m]
         verts = prm[self.o_vert:self.o_x].reshape(self.nT, p)
@@ -122,6 +123,10 @@ class AssembledTube:
         """The QP this method solves (its `AffineQP`; None on the cvxpy backend), not the LC tube's it inherits:
         the LC QP is never built for EHT/FT (its layout offsets are this QP's once `_build_ht` has run)."""
         return getattr(self, "_aqp", None)
+
+    def xr_of(self, prm) -> np.ndarray:
+        """The set-point in the parameter vector (it enters the cost's linear term and the terminal rows' h)."""
+        return prm[self.o_ref:self.o_ref + self.n]
 
     @staticmethod
     def _sl(start: int, size: int) -> slice:
@@ -165,7 +170,7 @@ class AssembledTube:
 
     def _constant(self, uss) -> float:
         """The squares' constant the QP drops (x_ref' Q x_ref + u_ss' R u_ss per stage, x_ref' P x_ref)."""
-        xr = self.problem.x_ref
+        xr = self.x_ref
         return float(self.N * (xr @ self.Q @ xr + uss @ self.R @ uss) + xr @ self.Pf @ xr)
 
     def solve_ht(self, x, theta_hat, lo, hi):
@@ -174,9 +179,9 @@ class AssembledTube:
             return super().solve_ht(x, theta_hat, lo, hi)
         lo, hi = np.atleast_1d(np.asarray(lo, float)), np.atleast_1d(np.asarray(hi, float))
         th = np.atleast_1d(np.asarray(theta_hat, float))
-        uss = np.atleast_1d(self.problem.model.steady_input(th, self.problem.x_ref)).astype(float)
+        uss = np.atleast_1d(self.problem.model.steady_input(th, self.x_ref)).astype(float)
         prm = np.concatenate([th, self._vertices(lo, hi).ravel(), np.asarray(x, float), uss,
-                              self._extra_params(lo, hi), 0.5 * (hi - lo)[self.e_only]])
+                              self._extra_params(lo, hi), 0.5 * (hi - lo)[self.e_only], self.x_ref])
         self._last_prm = prm
         res = self._aqp.solve(prm)
         if res.solved:

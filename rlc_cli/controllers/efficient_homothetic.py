@@ -133,7 +133,7 @@ class EfficientHomothetic(AssembledTube, HomotheticTube):
                 g += k
         Gm[g:g + nH, z(N)] = Hx  # terminal: H_x (z_N - x_ref) + alpha_N <= a_f
         Gm[g:g + nH, al(N)] = np.ones((nH, 1))
-        h[g:g + nH] = d.a_f + Hx @ self.problem.x_ref
+        h[g:g + nH] = d.a_f + Hx @ self.xr_of(prm)
         x_l[self.i_al:] = 0.0
         if self.reading == "nominal_centre":  # z_0 = x_k, z_{l+1} the th_bar-nominal successor
             Aeq[r:r + n, z(0)] = np.eye(n)

@@ -160,7 +160,7 @@ class FlexibleTube(AssembledTube, HomotheticTube):
                 Gm[g:g + k, al(l + 1)] = -np.eye(k)
                 h[g:g + k] = -VE[i] - d.w_tilde[mv] - spread
                 g += k
-        top = d.a_f + Vm @ self.problem.x_ref  # terminal: alpha_N <= a_f 1 + V x_ref
+        top = d.a_f + Vm @ self.xr_of(prm)  # terminal: alpha_N <= a_f 1 + V x_ref
         Gm[g:g + k, al(N)] = np.eye(k)
         h[g:g + k] = top[mv]
         Gm[g + k:g + k + nm.size, vall] = C[N]
@@ -196,7 +196,7 @@ class FlexibleTube(AssembledTube, HomotheticTube):
                 h[g:g + k] = (-VE[i] - d.w_tilde - spread)[rw]
                 g += k
         Gm[g:g + nH, al(N)] = np.eye(nH)  # terminal: alpha_N <= a_f 1 + V x_ref
-        h[g:g + nH] = d.a_f + Vm @ self.problem.x_ref
+        h[g:g + nH] = d.a_f + Vm @ self.xr_of(prm)
 
     def _set_tube_values(self, sol) -> None:
         nH = self.design.H_x.shape[0]
@@ -223,8 +223,9 @@ class FlexibleTube(AssembledTube, HomotheticTube):
         self.p_th = cp.Parameter(p, name="theta_hat")
         self.p_vert = cp.Parameter((2 ** p, p), name="theta_vertices")
         self.p_uss = cp.Parameter(m, name="u_ss")
+        self.p_ref = cp.Parameter(n, name="x_ref")  # the set-point (`set_reference`)
         xh, v, al = cp.Variable((N + 1, n)), cp.Variable((N, m)), cp.Variable((N + 1, nH))
-        xr = self.problem.x_ref
+        xr = self.p_ref
         nb = np.zeros(n) if self.problem.noise is None else np.asarray(self.problem.noise, float)
         cost, cs = self.cost_model(xh, v)  # x_hat under th_hat (the cost, or with min-max the drawn prediction)
         if self.cfg.cost == "minmax":
@@ -257,7 +258,7 @@ class FlexibleTube(AssembledTube, HomotheticTube):
         Returns (cost, constraints)."""
         import cvxpy as cp
         from ..core.design import constraint_multipliers
-        d, xr, K, N = self.design, self.problem.x_ref, self.K, self.N
+        d, xr, K, N = self.design, self.p_ref, self.K, self.N
         SQ = np.diag(np.sqrt(np.diag(self.Q)))
         SR = np.diag(np.sqrt(np.diag(self.R)))
         Qpl, Rpl = np.vstack([SQ, -SQ]), np.vstack([SR, -SR])

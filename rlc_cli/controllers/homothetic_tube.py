@@ -90,12 +90,13 @@ class HomotheticTube(LambdaTube):
         self.p_th = cp.Parameter(p, name="theta_hat")
         self.p_vert = cp.Parameter((nT, p), name="theta_vertices")
         self.p_uss = cp.Parameter(m, name="u_ss")
+        self.p_ref = cp.Parameter(n, name="x_ref")  # the set-point (`set_reference`)
         # x_hat under th_hat: A(th) = A0 + sum th_r A_r (DPP: parameter x variable terms)
         xh, z, v = cp.Variable((N + 1, n)), cp.Variable((N + 1, n)), cp.Variable((N, m))
         al = cp.Variable(N + 1, nonneg=True)
         Acl0 = mod.A0 + mod.B0 @ K
         Aclr = [mod.A[r] + mod.B[r] @ K for r in range(p)]
-        xr = self.problem.x_ref
+        xr = self.p_ref
         cost, cs = self.cost_model(xh, v)
         cs.append(Hx @ self.p_x - Hx @ z[0] + self.s0 <= al[0])
         ones = np.ones((1, nV))
@@ -112,7 +113,7 @@ class HomotheticTube(LambdaTube):
     def cost_model(self, xh, v):
         """The quadratic theta_hat cost (2.22-2.23) on x_hat (shared by HT, EHT and FT): (cost, constraints)."""
         import cvxpy as cp
-        mod, K, p, N, xr = self.problem.model, self.K, self.p, self.N, self.problem.x_ref
+        mod, K, p, N, xr = self.problem.model, self.K, self.p, self.N, self.p_ref
         Lq, Lr, Lp = (np.linalg.cholesky(M).T for M in (self.Q, self.R, self.Pf))
         cost, cs = 0, [xh[0] == self.p_x]
         for l in range(N):
@@ -188,7 +189,8 @@ class HomotheticTube(LambdaTube):
         self.p_x.value = np.asarray(x, float)
         self.p_th.value = np.atleast_1d(np.asarray(theta_hat, float))
         self.p_vert.value = box_vertices(np.atleast_1d(lo), np.atleast_1d(hi)).reshape(2 ** self.p, self.p)
-        self.p_uss.value = np.atleast_1d(self.problem.model.steady_input(theta_hat, self.problem.x_ref))
+        self.p_uss.value = np.atleast_1d(self.problem.model.steady_input(theta_hat, self.x_ref))
+        self.p_ref.value = np.asarray(self.x_ref, float)
         if hasattr(self, "p_h"):
             self.p_h.value = np.concatenate([np.atleast_1d(hi), -np.atleast_1d(lo)]).astype(float)
         self._set_extra(lo, hi)
@@ -337,7 +339,7 @@ class HomotheticTubeRAMPC(AssembledTube, HomotheticTube):
             g += nc
         Gm[g:g + nH, z(N)] = Hx  # (d): H_x (z_N - x_ref) + alpha_N <= a_f
         Gm[g:g + nH, al(N)] = np.ones((nH, 1))
-        h[g:g + nH] = d.a_f + Hx @ self.problem.x_ref
+        h[g:g + nH] = d.a_f + Hx @ self.xr_of(prm)
         x_l[self.i_al:] = 0.0
 
     def _set_tube_values(self, sol) -> None:

@@ -113,6 +113,7 @@ class LambdaTube:
 
     def __init__(self, problem: ControlProblem, cfg: TubeCfg, design: TubeDesign, ctx: BuildContext):
         self.problem, self.cfg, self.design = problem, cfg, design
+        self.x_ref = np.asarray(problem.x_ref, float).copy()  # the set-point (`set_reference`)
         m = problem.model
         unc = ctx.run.uncertainty  # the set-membership estimator's settings (uncertainty=set_membership)
         self.n, self.m_in, self.p, self.N = m.n, m.m, m.p, int(cfg.horizon)
@@ -537,8 +538,14 @@ class LambdaTube:
         kohler = rk + eta * LB
         return kohler if mode == "kohler" else np.minimum(lam, kohler)
 
+    def set_reference(self, x_ref) -> None:
+        """Contract `ReferenceTracking`: the set-point of the next solves. It is a parameter of the QP (the cost's
+        linear term and the terminal set x_ref + a_f X0 in h), so nothing is rebuilt; a target not reachable at
+        once leaves the QP infeasible and the no-solution path (`fallback_input`: the shifted plan) flies."""
+        self.x_ref = np.asarray(x_ref, float).copy()
+
     def params_for(self, x, theta_hat, theta_bar, eta) -> np.ndarray:
-        mod, xr = self.problem.model, self.problem.x_ref
+        mod, xr = self.problem.model, self.x_ref
         uss = mod.steady_input(theta_hat, xr)
         return self.pack(theta_hat, theta_bar, eta, self.rho_t(theta_bar, eta), x, xr, uss)
 
@@ -565,7 +572,7 @@ class LambdaTube:
         if self._last_v is not None and self._shift < self.N:
             u = self.K @ x + self._last_v[self._shift]
         else:
-            u = self.K @ (x - self.problem.x_ref) + self.problem.model.steady_input(st.theta_bar, self.problem.x_ref)
+            u = self.K @ (x - self.x_ref) + self.problem.model.steady_input(st.theta_bar, self.x_ref)
         return np.clip(u, *self.problem.u_bounds)  # what is sent is what acts: learning sees the applied input
 
     def fallback(self, k: int, x) -> Decision:
@@ -614,7 +621,7 @@ class LambdaTube:
         """The same QP written in cvxpy modelling terms (independent of `_assemble`); returns (problem, vars)."""
         import cvxpy as cp
         mod, cons, d, N, n, m = self.problem.model, self.problem.constraints, self.design, self.N, self.n, self.m_in
-        xr = self.problem.x_ref
+        xr = self.x_ref
         K = self.K
         uss = mod.steady_input(theta_hat, xr)
         rho = self.rho_t(theta_bar, eta)

@@ -57,7 +57,13 @@ class NominalMPC:
         self.n_var = self.n * (self.N + 1) + self.m_in * self.N
         self.n_params = 2 * self.n + self.m_in  # x_k, x_ref, u_ss
         self.qp = AffineQP(self._assemble, self.n_params, eps=cfg.solver.eps, max_iter=cfg.solver.max_iter)
-        self.uss = mod.steady_input(self.theta, problem.x_ref)
+        self.x_ref = np.asarray(problem.x_ref, float).copy()
+        self.uss = mod.steady_input(self.theta, self.x_ref)
+
+    def set_reference(self, x_ref) -> None:
+        """Contract `ReferenceTracking`: x_ref and u_ss(th, x_ref) are parameters of the QP, nothing is rebuilt."""
+        self.x_ref = np.asarray(x_ref, float).copy()
+        self.uss = self.problem.model.steady_input(self.theta, self.x_ref)
 
     def x(self, l):
         return l * self.n
@@ -115,7 +121,7 @@ class NominalMPC:
 
     def step(self, k: int, x) -> Decision:
         x = np.asarray(x, float)
-        prm = np.concatenate([x, self.problem.x_ref, self.uss])
+        prm = np.concatenate([x, self.x_ref, self.uss])
         res = self.qp.solve(prm)
         info = {"solved": res.solved, "status": res.status, "solve_ms": res.solve_ms, "iterations": res.iterations,
                 "objective": res.objective, "theta_hat": self.theta.copy(), "theta_lo": self.problem.theta_lo.copy(),
@@ -124,7 +130,7 @@ class NominalMPC:
             u = res.z[self.u(0):self.u(0) + self.m_in]
             info["x_pred"] = res.z[:self.n * (self.N + 1)].reshape(self.N + 1, self.n)
         else:
-            u = np.clip(self.K @ (x - self.problem.x_ref) + self.uss, *self.problem.u_bounds)
+            u = np.clip(self.K @ (x - self.x_ref) + self.uss, *self.problem.u_bounds)
             info["x_pred"] = np.full((self.N + 1, self.n), np.nan)
         return Decision(u=np.asarray(u, float), info=info)
 

@@ -157,6 +157,16 @@ class Fallback(Protocol):
 
 
 @runtime_checkable
+class ReferenceTracking(Protocol):
+    """A controller that follows a time-varying set-point (`ReferenceSchedule` plants): the runner calls
+    `set_reference(x_ref)` before the step at which the reference changes (and at the first step of each iteration).
+    The set-point enters the QP through its data only (the linear cost term and the terminal set x_ref + a_f X0 in
+    h, cvxpy Parameters); the QP is never rebuilt. A controller without it is refused when the reference varies."""
+
+    def set_reference(self, x_ref: np.ndarray) -> None: ...
+
+
+@runtime_checkable
 class OwnDesign(Protocol):
     """A controller's own offline design (written to design.json), e.g. the ch. 4 LMI."""
 
@@ -244,6 +254,17 @@ class TruthVisuals(Protocol):
     """Static drawings of the truth for the recording (e.g. the true drag curve)."""
 
     def truth_visuals(self) -> list: ...
+
+
+@runtime_checkable
+class ReferenceSchedule(Protocol):
+    """A set-point that varies in time: `reference(t)` is x_ref(t) in the model's coordinates, `reference_points()`
+    every set-point the schedule visits (k x n, for the preflight's checks). `problem().x_ref` stays the design
+    point (the offline tube design is made there); when every point equals it the reference does not vary."""
+
+    def reference(self, t: float) -> np.ndarray: ...
+
+    def reference_points(self) -> np.ndarray: ...
 
 
 @runtime_checkable

@@ -29,7 +29,7 @@ bound to W and draws it in the truth; a vertical force given there is a known-to
 
 from __future__ import annotations
 
-from typing import Annotated, Literal
+from typing import Annotated, Literal, Optional
 
 from pydantic import Field, model_validator
 
@@ -40,7 +40,7 @@ import numpy as np
 from ..core.contracts import ControlProblem
 from ..core.models import AffineModel, Constraints, euler_affine, zoh_affine
 from ..core.polytope import Polytope
-from ..scenarios.wind import VERTICAL_DEFAULT, learns_vertical, wind_vector
+from ..scenarios.wind import VERTICAL_DEFAULT, identification_steps, learns_vertical, wind_vector
 from .base import ScenarioTruth
 
 
@@ -97,6 +97,9 @@ class QuadrotorAltitudeCfg(Model):
     vz_max: PosFloat = 10.0
     thrust_max: PosFloat = 0.6388
     x0: tuple[float, float] = (0.4, 0.0)
+    # a piecewise-constant altitude set-point: (t [s], z_ref [m]) pairs, t increasing; before the first t the
+    # set-point is z_ref. None: the scenario's flight (the wind's identification steps, else the constant z_ref)
+    reference: Optional[list[tuple[Annotated[float, Field(ge=0)], float]]] = None
     cost: CostWeights = CostWeights()
 
     @model_validator(mode="after")
@@ -110,6 +113,14 @@ class QuadrotorAltitudeCfg(Model):
         if not self.z_min < self.z_ref < self.z_max:
             raise ValueError(f"z_ref: {self.z_ref} must lie strictly inside [z_min, z_max] = [{self.z_min}, "
                              f"{self.z_max}]")
+        if self.reference is not None:
+            ts = [t for t, _ in self.reference]
+            if not self.reference or any(b <= a for a, b in zip(ts, ts[1:])):
+                raise ValueError(f"reference: give (t, z) pairs with strictly increasing t (got {self.reference})")
+            bad = [z for _, z in self.reference if not self.z_min < z < self.z_max]
+            if bad:
+                raise ValueError(f"reference: the set-point {bad[0]} must lie strictly inside [z_min, z_max] = "
+                                 f"[{self.z_min}, {self.z_max}]")
         if not self.z_min <= self.x0[0] <= self.z_max or abs(self.x0[1]) > self.vz_max:
             raise ValueError(f"x0: {list(self.x0)} violates the state constraints")
         if self.thrust_max <= self.g * hi:
@@ -182,6 +193,47 @@ class QuadrotorAltitude(ScenarioTruth):
                                                          "thrust_min"), scale=np.array([zr, zr, vr, vr, tr, tr]))
         self.x_ref = np.array([cfg.z_ref, 0.0])
         self.theta_lo, self.theta_hi = wind_prior(*altitude_prior(cfg.mass_prior, scfg, cfg.mass), scfg)
+        self._schedule = self._reference_schedule(cfg, scfg)
+
+    @staticmethod
+    def _reference_schedule(cfg, scfg):
+        """The set-point schedule: ("table", times, z values) from plant.reference, ("steps", height, dwell) for the
+        wind's identification manoeuvre, or None (the constant z_ref)."""
+        if cfg.reference is not None:
+            return ("table", np.array([t for t, _ in cfg.reference]), np.array([z for _, z in cfg.reference]))
+        steps = identification_steps(scfg)
+        if steps is None:
+            return None
+        hgt = steps[0]
+        if not (cfg.z_min < cfg.z_ref - hgt and cfg.z_ref + hgt < cfg.z_max):
+            raise ValueError(f"scenario.step_height: the set-points z_ref +- {hgt} = [{cfg.z_ref - hgt:.4g}, "
+                             f"{cfg.z_ref + hgt:.4g}] must lie strictly inside [z_min, z_max] = [{cfg.z_min}, "
+                             f"{cfg.z_max}]")
+        return ("steps", *steps)
+
+    # ---------------------------------------------------------------- the set-point (ReferenceSchedule)
+    def reference(self, t: float) -> np.ndarray:
+        """x_ref(t) = (z_ref(t), 0): piecewise constant (plant.reference), the identification steps z_ref +
+        step_height, z_ref - step_height, ... held step_dwell each from t = 0, or the constant z_ref."""
+        sch, z = self._schedule, float(self.cfg.z_ref)
+        if sch is not None and sch[0] == "table":
+            i = int(np.searchsorted(sch[1], t + 1e-9, side="right")) - 1  # the last entry at or before t
+            z = z if i < 0 else float(sch[2][i])
+        elif sch is not None:
+            _, hgt, dwell = sch
+            z += hgt if int(np.floor(t / dwell + 1e-9)) % 2 == 0 else -hgt
+        return np.array([z, 0.0])
+
+    def reference_points(self) -> np.ndarray:
+        """Every set-point the schedule visits (k x 2)."""
+        sch, z = self._schedule, float(self.cfg.z_ref)
+        if sch is None:
+            zs = [z]
+        elif sch[0] == "table":
+            zs = ([z] if sch[1][0] > 0 else []) + [float(v) for v in sch[2]]
+        else:
+            zs = [z + sch[1], z - sch[1]]
+        return np.array([[v, 0.0] for v in zs])
 
     # ---------------------------------------------------------------- what the controller may know
     def problem(self) -> ControlProblem:

@@ -108,6 +108,7 @@ def preflight(rc: RunConfig, pending: dict | None = None) -> list[str]:
     if np.any(th < problem.theta_lo) or np.any(th > problem.theta_hi):
         raise ConfigError(f"invalid config:\n  uncertainty.prior: Theta_0 does not contain the true theta "
                           f"{np.round(th, 6).tolist()}")
+    _check_reference(rc, plant, cls)
     # HT's exact inclusion needs X0's vertices (EHT, FT: per-facet LPs or the product X0's block vertices)
     if getattr(cls, "needs_x0_vertices", False) and problem.model.n > 4:
         raise ConfigError(f"invalid config:\n  controller: {rc.controller.name} needs the vertices of X0, "
@@ -137,6 +138,7 @@ def preflight(rc: RunConfig, pending: dict | None = None) -> list[str]:
                 if "LP failed" in str(e) else ""
             raise ConfigError(f"invalid config:\n  plant: the prestabilising/tube design for {rc.controller.name} "
                               f"is infeasible: {e}{hint}") from None
+        _check_terminal_at_references(rc, plant, problem, d)
         if not d.s_stationary < d.a_f:
             tip = "controller.lam=auto" if rc.controller.lam != "auto" else "a smaller W or prior, or wider bounds"
             when = ("until learning shrinks the set" if rc.controller.adapt else
@@ -151,6 +153,44 @@ def preflight(rc: RunConfig, pending: dict | None = None) -> list[str]:
             raise ConfigError(f"invalid config:\n  plant: nominal_mpc cannot be built for this model "
                               f"({type(e).__name__}: {e}); is (A, B) stabilisable at the nominal theta?") from None
     return warnings
+
+
+def _reference_field(rc: RunConfig) -> str:
+    """The setting that makes the set-point vary: the plant's own schedule or the scenario's manoeuvre."""
+    if getattr(rc.plant, "reference", None) is not None:
+        return "plant.reference"
+    return "scenario.manoeuvre"
+
+
+def _check_reference(rc: RunConfig, plant, cls) -> None:
+    """A varying set-point needs a controller that takes it (`ReferenceTracking.set_reference`)."""
+    if not varying_reference(plant) or callable(getattr(cls, "set_reference", None)):
+        return
+    field = _reference_field(rc)
+    hint = " (or scenario.manoeuvre=hover, the constant z_ref)" if field == "scenario.manoeuvre" else ""
+    raise ConfigError(f"invalid config:\n  {field}: the set-point varies in time, and {rc.controller.name} has no "
+                      f"set_reference (core.contracts.ReferenceTracking) to follow it; use a controller that has "
+                      f"one, e.g. lambda_tube or nominal_mpc, or a constant set-point{hint}")
+
+
+def _check_terminal_at_references(rc: RunConfig, plant, problem: ControlProblem, d) -> None:
+    """The terminal set moves with the set-point, x_ref + a_f X0: at every set-point of the schedule it must satisfy
+    the constraints with the hover input of every vertex of Theta_0, f - F x_ref - G u_ss(th) >= a_f c (the design
+    checks this at problem.x_ref only, core.design.design_tube)."""
+    if not varying_reference(plant):
+        return
+    cons, mod = problem.constraints, problem.model
+    pts = np.asarray(plant.reference_points(), float)
+    for xr in pts:
+        uss = np.array([mod.steady_input(t, xr) for t in problem.theta_vertices])
+        slack = np.min(cons.f[None, :] - (cons.F @ xr)[None, :] - uss @ cons.G.T, axis=0) - d.a_f * d.c
+        if np.any(slack < -1e-9):
+            i = int(np.argmin(slack))
+            field = "plant.reference" if getattr(rc.plant, "reference", None) is not None else \
+                "scenario.step_height"
+            raise ConfigError(f"invalid config:\n  {field}: at the set-point {np.round(xr, 4).tolist()} the "
+                              f"terminal set x_ref + a_f X0 (a_f = {d.a_f:.3g}) leaves the constraint "
+                              f"{cons.names[i]} by {-slack[i]:.3g}; choose set-points further inside the constraints")
 
 
 def _check_tube_states(rc: RunConfig, problem: ControlProblem) -> None:
@@ -232,6 +272,7 @@ class PlantView:
     duration: Callable | None
     audit_sets: Callable | None
     force: Callable | None
+    reference: Callable | None = None  # x_ref(t) of a plant whose set-point varies (`varying_reference`), else None
 
     @classmethod
     def of(cls, plant, model_state_names) -> "PlantView":
@@ -240,7 +281,17 @@ class PlantView:
         return cls(plant, tuple(plant.full_state_names) if proj else tuple(model_state_names), proj,
                    plant.project if proj else (lambda x: x), cap(C.Measured, "measure"),
                    cap(C.EconomicCost, "stage_cost"), cap(C.TerminalCost, "terminal_cost"),
-                   cap(C.VariablePeriod, "duration"), cap(C.SetAudit, "audit_sets"), cap(C.Forced, "force"))
+                   cap(C.VariablePeriod, "duration"), cap(C.SetAudit, "audit_sets"), cap(C.Forced, "force"),
+                   plant.reference if varying_reference(plant) else None)
+
+
+def varying_reference(plant) -> bool:
+    """Whether the plant's set-point moves away from the design point `problem().x_ref` (`ReferenceSchedule`)."""
+    if not isinstance(plant, C.ReferenceSchedule):
+        return False
+    pts = np.asarray(plant.reference_points(), float)
+    return bool(pts.size) and not np.allclose(pts, np.asarray(plant.problem().x_ref, float)[None, :], rtol=0,
+                                               atol=0)
 
 
 @dataclass(frozen=True)
@@ -257,6 +308,7 @@ class ControllerView:
     qp_size: list | None
     design_info: dict | None
     fallback: Callable[[int, Any], Any] | None
+    set_reference: Callable[[Any], None] | None = None
 
     @classmethod
     def of(cls, ctl) -> "ControllerView":
@@ -271,4 +323,5 @@ class ControllerView:
                    ctl.iteration_arrays if isinstance(ctl, C.IterationArrays) else (lambda: None),
                    ctl.iteration_visuals if isinstance(ctl, C.IterationVisuals) else None, size,
                    ctl.design_info if isinstance(ctl, C.OwnDesign) else None,
-                   ctl.fallback if isinstance(ctl, C.Fallback) else None)
+                   ctl.fallback if isinstance(ctl, C.Fallback) else None,
+                   ctl.set_reference if isinstance(ctl, C.ReferenceTracking) else None)

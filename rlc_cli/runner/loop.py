@@ -75,6 +75,7 @@ class _State:
     x_prev: np.ndarray
     t_run: float = 0.0
     gstep: int = -1
+    x_ref: np.ndarray | None = None  # the set-point the controller was last given (a varying reference only)
 
 
 def run_experiment(rc: RunConfig, run_dir: Path, hydra_meta: dict | None = None, quiet: bool = False,
@@ -159,7 +160,8 @@ def _build(rc: RunConfig, rd: RunDir, meta: dict, quiet: bool, trace, resume: bo
     pv = PlantView.of(plant, mod.state_names)
     columns = StepColumns(pv.state_names, tuple(mod.input_names), tuple(mod.param_names), tuple(mod.state_names),
                           tuple(mod.state_names) if pv.projected else None, cv.tube_horizon,
-                          tuple(cv.extra_columns), cv.multi_trial)
+                          tuple(cv.extra_columns), cv.multi_trial,
+                          tuple(mod.state_names) if pv.reference is not None else None)
     run = Run(rc, rd, meta, pv, scenario, problem, cv, design, columns, trace=trace)
     if rc.logging.parquet:
         run.recorders.append(Parquet(rd, run.run_id, columns, {"controller": rc.controller.name,
@@ -214,6 +216,7 @@ def _iteration(run: Run, it: int, st: _State, replay: bool, progress) -> tuple[l
             st.x = pv.plant.initial_state()
             st.x_prev, st.t_run = st.x.copy(), 0.0
         ctl.reset(st.x.copy(), it)
+        st.x_ref = None  # the set-point is handed over again at the iteration's first step
         xs, us, costs = [st.x.copy()], [], []
         t_base = 0.0 if rc.runner.reset == "reset" else it * steps * dt
         for k in range(steps):
@@ -264,6 +267,7 @@ def _step(run: Run, it: int, k: int, trial: int, t: float, st: _State, rng, dt: 
     fail = _nonfinite("nonfinite_state", "the state", (pv.state_names, x), (run.model_state_names, y)) or \
         _nonfinite("nonfinite_parameter", "the true parameter", (problem.model.param_names, th_true))
     dec = None
+    x_ref = _reference(run, st, t)
     if fail is None:
         try:
             dec = run.ctl.ctl.step(k, y)
@@ -283,18 +287,34 @@ def _step(run: Run, it: int, k: int, trial: int, t: float, st: _State, rng, dt: 
     u_app = pv.plant.saturate(u)
     margins = problem.constraints.margins(xc, u)  # the controller's decision is audited, not the actuator's clip
     stage = float("nan") if fail is not None else float(pv.stage_cost(x, u_app, st.x_prev, t)) \
-        if pv.stage_cost is not None else _tracking_cost(problem, xc, u_app, th_true)
+        if pv.stage_cost is not None else _tracking_cost(problem, xc, u_app, th_true, x_ref)
     if fail is None:
         x_next, w = pv.plant.simulate(x, u, t, rng)
         fail = _nonfinite("nonfinite_state", f"the state after step {k}", (pv.state_names, x_next))
     else:
         x_next, w = np.asarray(x, float).copy(), np.full(len(run.columns.w_names), np.nan)
     rec = StepRecord(it, k, t, trial, x, y, u, u_app, w, th_true, info, stage, margins, xc, st.gstep,
-                     pv.force(t) if pv.force is not None else None)  # scenario events: the Recording asks
+                     pv.force(t) if pv.force is not None else None,  # scenario events: the Recording asks
+                     x_ref=x_ref if pv.reference is not None else None)
     rec.x_next_model = pv.project(x_next) if pv.projected else x_next.copy()
     st.x_prev, st.x = x, x_next
     st.t_run += float(pv.duration(u_app)) if pv.duration is not None else dt
     return rec, fail
+
+
+def _reference(run: Run, st: _State, t: float) -> np.ndarray:
+    """The set-point at t; a varying one (`ReferenceSchedule`) is handed to the controller when it changes
+    (`ReferenceTracking.set_reference`; the preflight refuses a controller without it)."""
+    pv = run.plant
+    if pv.reference is None:
+        return run.problem.x_ref
+    x_ref = np.asarray(pv.reference(t), float)
+    if st.x_ref is None or not np.array_equal(x_ref, st.x_ref):
+        if run.ctl.set_reference is None:
+            raise RuntimeError(f"{run.rc.controller.name} cannot follow a varying set-point (no set_reference)")
+        run.ctl.set_reference(x_ref.copy())
+        st.x_ref = x_ref
+    return x_ref
 
 
 def _fall_back(run: Run, k: int, y, error: str):
@@ -319,12 +339,13 @@ def _nonfinite(kind: str, what: str, *named) -> tuple[str, str] | None:
     return None
 
 
-def _tracking_cost(problem: ControlProblem, xc, u_app, th_true) -> float:
-    """(x - x_ref)' Q (x - x_ref) + (u - u_ss(theta*))' R (u - u_ss(theta*)); a control-affine model has no u_ss, its
-    input itself is penalised."""
+def _tracking_cost(problem: ControlProblem, xc, u_app, th_true, x_ref=None) -> float:
+    """(x - x_ref)' Q (x - x_ref) + (u - u_ss(theta*))' R (u - u_ss(theta*)) at the step's set-point (problem.x_ref
+    unless the reference varies); a control-affine model has no u_ss, its input itself is penalised."""
     mod = problem.model
-    uss = mod.steady_input(th_true, problem.x_ref) if hasattr(mod, "steady_input") else np.zeros(mod.m)
-    dx, du = xc - problem.x_ref, u_app - uss
+    x_ref = problem.x_ref if x_ref is None else x_ref
+    uss = mod.steady_input(th_true, x_ref) if hasattr(mod, "steady_input") else np.zeros(mod.m)
+    dx, du = xc - x_ref, u_app - uss
     return float(dx @ problem.Q @ dx + du @ problem.R @ du)
 
 

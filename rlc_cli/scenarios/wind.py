@@ -33,6 +33,13 @@ class WindCfg(Model):
     at: Annotated[float, Field(ge=0)] = 0.0
     accel_prior: PosFloat = 0.5  # parameter mode: |a_w| <= accel_prior per axis [m/s^2]
     gust: Annotated[float, Field(ge=0)] = 0.5  # disturbance mode: |a| <= gust [m/s^2]
+    # parameter mode on the altitude loops: the flight's set-point. `steps` (default) is the identification
+    # manoeuvre, z_ref + step_height, z_ref - step_height, ... each held step_dwell seconds from t = 0 (the
+    # principle that sets both numbers: docs/design-notes.md, "Wind that the altitude loop feels"); `hover` flies
+    # the constant z_ref (the take-off, then hover). An explicit plant.reference replaces either.
+    manoeuvre: Literal["steps", "hover"] = "steps"
+    step_height: PosFloat = 0.2  # [m]
+    step_dwell: PosFloat = 0.4  # [s]
 
 
 HORIZONTAL_DEFAULT = (0.01, 0.005)  # [N] proposed, not the thesis' (docs/design-notes.md: Quadrotor scenarios)
@@ -44,6 +51,14 @@ def wind_vector(cfg, vertical: float = 0.0) -> np.ndarray:
     if cfg.force is not None:
         return np.asarray(cfg.force, float)
     return np.array([*HORIZONTAL_DEFAULT, float(vertical)])
+
+
+def identification_steps(cfg) -> tuple[float, float] | None:
+    """(step_height, step_dwell) of the altitude loops' identification manoeuvre, or None (hover or another
+    scenario)."""
+    if not learns_vertical(cfg) or cfg.manoeuvre != "steps":
+        return None
+    return float(cfg.step_height), float(cfg.step_dwell)
 
 
 def learns_vertical(cfg) -> bool:

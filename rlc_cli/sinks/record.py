@@ -36,6 +36,7 @@ class StepRecord:
     wind: np.ndarray | None = None  # the external force on the truth, if the plant has one
     events: list = field(default_factory=list)  # scenario events in (t - dt, t]
     x_next_model: np.ndarray | None = None  # the next state in the controller's coordinates
+    x_ref: np.ndarray | None = None  # the step's set-point, when it varies (ReferenceSchedule plants)
 
     @property
     def in_set(self) -> bool:
@@ -47,7 +48,8 @@ class StepRecord:
 class StepColumns:
     """The step table's columns for one run. `measured`: the controller's state names when it sees a projection or a
     measurement of the truth (columns y_*); `tube_horizon`: N for tube methods (a fixed-size list column tube_s);
-    `extra`: a controller's own scalars (columns c_*); `trial`: a trial column (SQP-ILC's restoration trials)."""
+    `extra`: a controller's own scalars (columns c_*); `trial`: a trial column (SQP-ILC's restoration trials);
+    `reference`: the model's state names when the set-point varies (columns ref_*, the step's x_ref)."""
 
     state_names: tuple[str, ...]
     input_names: tuple[str, ...]
@@ -57,6 +59,7 @@ class StepColumns:
     tube_horizon: int | None = None
     extra: tuple[str, ...] = ()
     trial: bool = False
+    reference: tuple[str, ...] | None = None
 
     def schema(self) -> pa.Schema:
         import pyarrow as pa
@@ -67,6 +70,7 @@ class StepColumns:
         fields.append(pa.field("t", f, metadata={"unit": "s"}))
         fields += [pa.field(f"x_{s}", f) for s in self.state_names]
         fields += [pa.field(f"y_{s}", f) for s in (self.measured or ())]
+        fields += [pa.field(f"ref_{s}", f) for s in (self.reference or ())]
         fields += [pa.field(f"u_{s}", f) for s in self.input_names]
         fields += [pa.field(f"u_applied_{s}", f) for s in self.input_names]
         fields += [pa.field(f"w_{s}", f) for s in self.w_names]
@@ -93,6 +97,7 @@ class StepColumns:
         row["t"] = r.t
         row.update({f"x_{s}": float(r.x[i]) for i, s in enumerate(self.state_names)})
         row.update({f"y_{s}": float(r.y[i]) for i, s in enumerate(self.measured or ())})
+        row.update({f"ref_{s}": float(r.x_ref[i]) for i, s in enumerate(self.reference or ())})
         row.update({f"u_{s}": float(r.u[i]) for i, s in enumerate(self.input_names)})
         row.update({f"u_applied_{s}": float(r.u_applied[i]) for i, s in enumerate(self.input_names)})
         row.update({f"w_{s}": float(r.w[i]) for i, s in enumerate(self.w_names)})

@@ -136,6 +136,7 @@ class RerunSink:
         b.setdefault("index", []).append(self._now)
         b.setdefault("x", []).append(np.array(x[:len(self.sn)], float))
         b.setdefault("u", []).append(np.array(u[:len(self.un)], float))
+        b.setdefault("ref", []).append([row.get(f"ref_{s}", self.x_ref[i]) for i, s in enumerate(self.sn)])
         b.setdefault("row", []).append([row[key] for _, key in self._row_paths])
         tube = info.get("tube_s")
         ok = tube is not None and bool(np.all(np.isfinite(tube)))
@@ -211,12 +212,13 @@ class RerunSink:
                                                                   (np.int64, np.int64, np.float64)))
         send = _Sender(self.rec, its, steps, times)
         n = len(steps)
-        X, U = np.array(b["x"]), np.array(b["u"])
+        X, U, XR = np.array(b["x"]), np.array(b["u"]), np.array(b["ref"], float)
         for i, s in enumerate(self.sn):
             send(f"/state/{s}", _scalars(X[:, i]))
             if np.isfinite(self.x_bounds[0][i]) and np.isfinite(self.x_bounds[1][i]):
                 send(f"/state/{s}/bounds", _scalars(np.tile([self.x_bounds[0][i], self.x_bounds[1][i]], n), 2))
-            send(f"/state/{s}/reference", _scalars(np.full(n, float(self.x_ref[i]))))
+            # the step's set-point (the row's ref_<state> where it varies, else the constant x_ref)
+            send(f"/state/{s}/reference", _scalars(np.ascontiguousarray(XR[:, i])))
         for i, s in enumerate(self.un):
             send(f"/input/{s}", _scalars(U[:, i]))
             send(f"/input/{s}/bounds", _scalars(np.tile([self.u_bounds[0][i], self.u_bounds[1][i]], n), 2))
