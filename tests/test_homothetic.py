@@ -127,12 +127,47 @@ def test_flexible_tube_cost_and_independent_inclusion(pair):
                         >= -1e-6
 
 
+METHODS = ("lambda_tube", "homothetic_tube", "efficient_homothetic", "flexible_tube")
+SHARED_SEEDS = 3
+
+
+def _mass_drop_jobs(ctl, seeds, root, cache):
+    """Altitude model, disturbances at the vertices of W, 60 steps, the default scenario (mass_drop: the unknown
+    package mass, no release): adaptive over `seeds`, and robust (adapt=false) for seed 0 (the job "robust")."""
+    base = ["plant.disturbance=vertex", "scenario=mass_drop", "runner.steps=60", "logging.rerun=false",
+            "logging.print_summary=false", f"runner.cache_dir={cache}"]
+    jobs = [([f"controller={ctl}", f"seed={s}", *base], root / f"{ctl}-s{s}") for s in seeds]
+    if 0 in seeds:
+        jobs.append(([f"controller={ctl}", "controller.adapt=false", "seed=0", *base], root / f"{ctl}-robust"))
+    return jobs
+
+
+def _fly(jobs):
+    """In this process, one after the other: {"s0": summary, ..., "robust": summary} as run_experiment returns it
+    (summary.json writes the unbounded width_ratio of a learning run as null)."""
+    return {d.name.split("-", 1)[1]: run_experiment(compose_config(over), d, quiet=True) for over, d in jobs}
+
+
+def _fly_pool(jobs):
+    """In two processes (tasks.reproduce.run_all): the summaries from summary.json."""
+    import json
+    from rlc_cli.tasks.reproduce import run_all
+    return {d.name.split("-", 1)[1]: json.loads((d / "summary.json").read_text()) for d in run_all(jobs, 2)}
+
+
+@pytest.fixture(scope="module")
+def mass_drop_runs(tmp_path_factory):
+    """Every method over seeds 0..2 and robust for seed 0, flown once for the module: the three-seed closed-loop
+    test and the four-methods test read the same runs (they used to fly the HT, EHT and FT seeds twice; the
+    default scenario is mass_drop, so their configs were the same). {method: {"s0": summary, ..., "robust": ...}}"""
+    root = tmp_path_factory.mktemp("mass_drop")
+    return {ctl: _fly(_mass_drop_jobs(ctl, range(SHARED_SEEDS), root, root / "cache")) for ctl in METHODS}
+
+
 @pytest.mark.parametrize("ctl", ["homothetic_tube", "efficient_homothetic", "flexible_tube"])
-def test_closed_loop_three_seeds_vertex_disturbances(tmp_path, ctl):
+def test_closed_loop_three_seeds_vertex_disturbances(mass_drop_runs, ctl):
     for seed in range(3):
-        rc = compose_config([f"controller={ctl}", f"seed={seed}", "plant.disturbance=vertex",
-                             "runner.steps=60", "logging.rerun=false", f"runner.cache_dir={tmp_path / 'cache'}"])
-        s = run_experiment(rc, tmp_path / f"s{seed}", quiet=True)
+        s = mass_drop_runs[ctl][f"s{seed}"]
         assert s["violations"] == 0 and s["infeasible"] == 0 and s["consistency_losses"] == 0, s["first_breach"]
         assert s["width_ratio"] > 5
         if ctl == "homothetic_tube":
@@ -173,22 +208,18 @@ def test_vertex_methods_refuse_the_12_state_model_at_once(tmp_path, monkeypatch,
 
 
 @pytest.mark.parametrize("seeds", [3, pytest.param(10, marks=pytest.mark.slow)])
-@pytest.mark.parametrize("ctl", ["lambda_tube", "homothetic_tube", "efficient_homothetic", "flexible_tube"])
-def test_four_methods_ten_seeds_mass_without_release(tmp_path, ctl, seeds):
+@pytest.mark.parametrize("ctl", METHODS)
+def test_four_methods_ten_seeds_mass_without_release(tmp_path, mass_drop_runs, ctl, seeds):
     """Altitude model, disturbances at the vertices of W, mass_drop without release, 10 seeds (make test-slow; 3 in
     the default suite): zero violations, zero infeasible solves, theta_true always in the set; also robust
-    (adapt=false) for one seed."""
-    from rlc_cli.tasks.reproduce import run_all
-    jobs = [([f"controller={ctl}", f"seed={s}", "plant.disturbance=vertex", "scenario=mass_drop", "runner.steps=60",
-              "logging.rerun=false", "logging.print_summary=false", f"runner.cache_dir={tmp_path / 'cache'}"],
-             tmp_path / f"s{s}") for s in range(seeds)]
-    jobs.append(([f"controller={ctl}", "controller.adapt=false", "seed=0", "plant.disturbance=vertex",
-                  "runner.steps=60", "logging.rerun=false", "logging.print_summary=false",
-                  f"runner.cache_dir={tmp_path / 'cache'}"], tmp_path / "robust"))
-    import json
-    for d in run_all(jobs, 2):
-        s = json.loads((d / "summary.json").read_text())
-        assert s["violations"] == 0 and s["infeasible"] == 0 and s["consistency_losses"] == 0, (d, s["first_breach"])
+    (adapt=false) for one seed. Seeds 0..2 and the robust run are the module's shared runs (mass_drop_runs); the
+    slow version flies seeds 3..9 on top of them."""
+    runs = dict(mass_drop_runs[ctl])
+    if seeds > SHARED_SEEDS:
+        runs.update(_fly_pool(_mass_drop_jobs(ctl, range(SHARED_SEEDS, seeds), tmp_path, tmp_path / "cache")))
+    assert sorted(runs) == sorted([f"s{s}" for s in range(seeds)] + ["robust"])
+    for key, s in runs.items():
+        assert s["violations"] == 0 and s["infeasible"] == 0 and s["consistency_losses"] == 0, (key, s["first_breach"])
 
 
 def test_flexible_tube_minmax_cost(tmp_path, monkeypatch):

@@ -1,4 +1,7 @@
 """Ch. 3: RAEMPC vs REMPC on the bilinear brake (Algorithm 2 estimator, lifted economic QP, model switch)."""
+import contextlib
+from functools import cache
+
 import numpy as np
 import pytest
 import rerun as rr
@@ -24,6 +27,14 @@ def _ctl(*over):
     return build_controller(rc, plant, pr, None)[0], plant, rc
 
 
+@cache
+def _brake_plant():
+    """The calibrated brake plant, built once for the estimator's examples (they read only its model; composing the
+    config and building the controller for each of them was most of that test's time)."""
+    plant, _ = build_plant(compose_config(CAL))
+    return plant
+
+
 # ------------------------------------------------------------------------------------------- estimator
 @settings(max_examples=25, deadline=None)
 @given(theta=st.lists(st.floats(-2.5, 4.3), min_size=5, max_size=5), seed=st.integers(0, 2 ** 31 - 1),
@@ -31,7 +42,7 @@ def _ctl(*over):
 def test_decoupled_estimator_radius_bounds_the_error_and_never_grows(theta, seed, law):
     """Lemma 14 / Fig. 3.6: |theta^i - c^i_j| <= z^i_j at every cycle and z^i_j non-increasing, for any true
     periodic parameter in Theta_0 and any noise in the bound (the brake under a random admissible input)."""
-    _, plant, _ = _ctl()
+    plant = _brake_plant()
     est = PeriodicEstimator(plant.model, 5, 0.9, 3.5, 0.99, 1.0, 0.1, "decoupled")
     rng = np.random.default_rng(seed)
     x = np.array([0.0])
@@ -89,18 +100,38 @@ def test_tube_is_the_printed_omega():
 
 
 # ------------------------------------------------------------------------------------------- closed loop
+@pytest.fixture(scope="module")
+def reproduction(tmp_path_factory):
+    """`rlc reproduce raempc --seeds 1 --format markdown -j 2` once, run where a user would run it (runs/ under the
+    working directory): (that directory, the CLI result). Its calibrated (w = 0.05) REMPC and RAEMPC runs of seed 0
+    are also ten_seeds' seed 0."""
+    root = tmp_path_factory.mktemp("reproduce")
+    with contextlib.chdir(root):
+        r = CliRunner().invoke(app, ["reproduce", "raempc", "--seeds", "1", "--format", "markdown", "-j", "2"])
+    return root, r
+
+
 @pytest.fixture(scope="module", params=[3, pytest.param(10, marks=pytest.mark.slow)], ids=lambda n: f"{n}seeds")
-def ten_seeds(tmp_path_factory, request):
+def ten_seeds(tmp_path_factory, request, reproduction):
     """Both controllers over seeds 0..n-1 on the same noise: the paper's ten (make test-slow: the reproduction of
-    its means) and three in the default suite (every per-seed check, and the direction of the result)."""
+    its means) and three in the default suite (every per-seed check, and the direction of the result).
+
+    Seed 0 of both is read from the CLI reproduction (its w = 0.05 jobs are +experiment=raempc_brake with the
+    controller, the seed and plant.fuel_weight=0.05, the experiment's own weight: the same runs as CAL's), the other
+    seeds are flown here: in this process for the default suite's four runs (a process pool's start-up cost more
+    than it saved), in two for the slow suite's eighteen."""
+    assert compose_config(CAL).plant.fuel_weight == 0.05  # CAL's runs are the reproduction's calibrated ones
+    (rep,) = (reproduction[0] / "runs" / "reproduce" / "raempc").iterdir()
+    out = {(ctl, 0): rep / f"w0.05_{ctl}_seed0" for ctl in ("rempc", "raempc")}
     root = tmp_path_factory.mktemp("ch3")
     jobs, keys = [], []
     for ctl in ("rempc", "raempc"):
-        for s in range(request.param):
+        for s in range(1, request.param):
             jobs.append(([*CAL, f"controller={ctl}", f"seed={s}", "logging.rerun=false"], root / f"{ctl}{s}"))
             keys.append((ctl, s))
-    dirs = run_all(jobs, 2)
-    return {k: d for k, d in zip(keys, dirs)}
+    dirs = run_all(jobs, 1 if request.param <= 3 else 2)
+    out.update(zip(keys, dirs))
+    return out
 
 
 def test_ten_seeds_calibrated_reproduce_the_paper(ten_seeds):
@@ -185,13 +216,12 @@ def test_bad_ch3_configs_exit_2_naming_the_field(tmp_path, monkeypatch, args, fi
     assert not (tmp_path / "runs").exists()
 
 
-def test_reproduce_cli_one_seed_markdown(tmp_path, monkeypatch):
-    monkeypatch.chdir(tmp_path)
-    r = CliRunner().invoke(app, ["reproduce", "raempc", "--seeds", "1", "--format", "markdown", "-j", "2"])
+def test_reproduce_cli_one_seed_markdown(reproduction):
+    root, r = reproduction
     assert "| [w=0.05 calibrated] cost ratio RAEMPC / REMPC | 0.56 |" in r.output, r.output
     assert "FAIL (reported)" in r.output  # the printed weight misses the ratio, reported not judged
     assert r.exit_code in (0, 1)
-    runs = list((tmp_path / "runs" / "reproduce" / "raempc").glob("*/w0.05_raempc_seed0/steps/iter-0039.parquet"))
+    runs = list((root / "runs" / "reproduce" / "raempc").glob("*/w0.05_raempc_seed0/steps/iter-0039.parquet"))
     assert len(runs) == 1
 
 
