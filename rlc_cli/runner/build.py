@@ -139,13 +139,7 @@ def preflight(rc: RunConfig, pending: dict | None = None) -> list[str]:
             raise ConfigError(f"invalid config:\n  plant: the prestabilising/tube design for {rc.controller.name} "
                               f"is infeasible: {e}{hint}") from None
         _check_terminal_at_references(rc, plant, problem, d)
-        if not d.s_stationary < d.a_f:
-            tip = "controller.lam=auto" if rc.controller.lam != "auto" else "a smaller W or prior, or wider bounds"
-            when = ("until learning shrinks the set" if rc.controller.adapt else
-                    "at any step near the reference (no learning: fallback inputs throughout)")
-            warnings.append(f"controller.lam: the stationary tube {d.s_stationary:.3g} does not fit the terminal set "
-                            f"(a_f = {d.a_f:.3g}) at the prior: {rc.controller.name} is infeasible {when}; the run "
-                            f"goes on and counts its infeasible QPs (try {tip})")
+        warnings += _stationary_tube_warning(rc, d)
     if rc.controller.name == "nominal_mpc" and not hasattr(rc.controller, "target"):
         try:
             build_controller(rc, plant, problem, None)
@@ -153,6 +147,18 @@ def preflight(rc: RunConfig, pending: dict | None = None) -> list[str]:
             raise ConfigError(f"invalid config:\n  plant: nominal_mpc cannot be built for this model "
                               f"({type(e).__name__}: {e}); is (A, B) stabilisable at the nominal theta?") from None
     return warnings
+
+
+def _stationary_tube_warning(rc: RunConfig, d) -> list[str]:
+    """A tube that cannot be feasible near the reference at the prior: a warning (in a sweep that is a result)."""
+    if d.s_stationary < d.a_f:
+        return []
+    tip = "controller.lam=auto" if rc.controller.lam != "auto" else "a smaller W or prior, or wider bounds"
+    when = ("until learning shrinks the set" if rc.controller.adapt else
+            "at any step near the reference (no learning: fallback inputs throughout)")
+    return [f"controller.lam: the stationary tube {d.s_stationary:.3g} does not fit the terminal set "
+            f"(a_f = {d.a_f:.3g}) at the prior: {rc.controller.name} is infeasible {when}; the run "
+            f"goes on and counts its infeasible QPs (try {tip})"]
 
 
 def _reference_field(rc: RunConfig) -> str:
