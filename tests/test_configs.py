@@ -8,6 +8,7 @@ for its redundant-defaults report.
 
 from __future__ import annotations
 
+import copy
 import tomllib
 from functools import cache
 from pathlib import Path
@@ -86,6 +87,20 @@ def compose(group: str, option: str) -> dict:
 IDS = [f"{g}={o}" for g, o in options()]
 
 
+@pytest.fixture(scope="module")
+def composed():
+    """`compose(group, option)` once per option for the module: test_option_validates and
+    test_pydantic_defaults_validate start from the same composed combination (the Hydra compose, not the validation,
+    was most of their time); each call returns a deep copy, so a test may change what it gets."""
+    done: dict[tuple[str, str], dict] = {}
+
+    def get(group: str, option: str) -> dict:
+        if (group, option) not in done:
+            done[(group, option)] = compose(group, option)
+        return copy.deepcopy(done[(group, option)])
+    return get
+
+
 def test_every_group_has_options():
     found = {g for g, _ in options()}
     assert found == set(GROUPS), set(GROUPS) - found
@@ -93,15 +108,14 @@ def test_every_group_has_options():
 
 
 @pytest.mark.parametrize(("group", "option"), options(), ids=IDS)
-def test_option_validates(group, option):
-    rc = validate(compose(group, option))
+def test_option_validates(composed, group, option):
+    rc = validate(composed(group, option))
     assert getattr(rc, group).name == option, companions(group, option)  # the companions did not replace it
 
 
-def _defaults_only(group: str, option: str) -> tuple[dict, list[str]]:
-    """The composed combination with the option's section reduced to `name`, `_target_` and the fields that have no
-    default (the ones a YAML must give); returns (data, kept required keys)."""
-    data = compose(group, option)
+def _defaults_only(data: dict, group: str) -> tuple[dict, list[str]]:
+    """The composed combination `data` (changed in place) with the option's section reduced to `name`, `_target_`
+    and the fields that have no default (the ones a YAML must give); returns (data, kept required keys)."""
     full = validate(data)  # the model class of the option's section, however config.py builds it
     model = type(getattr(full, group))
     required = {(f.alias or n) for n, f in model.model_fields.items() if f.is_required()}
@@ -121,10 +135,10 @@ def _defaults_params():
 
 
 @pytest.mark.parametrize(("group", "option"), _defaults_params())
-def test_pydantic_defaults_validate(group, option):
+def test_pydantic_defaults_validate(composed, group, option):
     """Everything a YAML leaves out falls back to the pydantic default: those defaults must validate on their own
     (in the option's companion combination; fields without a default are kept from the YAML)."""
-    data, _ = _defaults_only(group, option)
+    data, _ = _defaults_only(composed(group, option), group)
     rc = validate(data)
     assert getattr(rc, group).name == option
 

@@ -1,4 +1,6 @@
 """Ch. 2 through the runner: `rlc run +experiment=sqp_ilc_msd` (100 iterations) and `rlc reproduce sqp_ilc`."""
+import json
+
 import numpy as np
 import pandas as pd
 import pytest
@@ -8,14 +10,13 @@ from typer.testing import CliRunner
 from rlc_cli.tasks.reproduce import _ch2_iterate, iterations_frame, steps_frame
 from rlc_cli.cli import app
 from rlc_cli.compose import compose_config
-from rlc_cli.plants.mass_spring import A_TRUE, B_TRUE, C_OUT, simulate, time_optimal_reference
+from rlc_cli.plants.mass_spring import A_TRUE, B_TRUE, C_OUT, simulate
 from rlc_cli.runner import run_experiment
 
 EXP = ["+experiment=sqp_ilc_msd", "logging.print_summary=false"]
 
 
 def json_status(d) -> str:
-    import json
     return json.loads((d / "meta.json").read_text())["status"]
 
 
@@ -32,7 +33,6 @@ def reproduction(tmp_path_factory):
 
 @pytest.fixture(scope="module")
 def full_run(reproduction):
-    import json
     d, _ = reproduction
     return d, json.loads((d / "summary.json").read_text())
 
@@ -42,7 +42,10 @@ def test_hundred_iterations_reach_the_paper_numbers(full_run):
     it = iterations_frame(d)
     assert len(it) == 100 and it["j"].iloc[-1] == 100
     x = _ch2_iterate(d, 100)
-    T_star = time_optimal_reference().T
+    # T* as the reproduction computed it (time_optimal_reference(), its reproduction.json row), not computed a second
+    # time here; tests/test_sqp_ilc_core.py checks the function itself
+    rows = json.loads((d.parent / "reproduction.json").read_text())["rows"]
+    (T_star,) = [r["measured"] for r in rows if r["quantity"] == "computed time-optimal duration T* [s]"]
     assert T_star == pytest.approx(0.3583, rel=0.01)
     assert 0.349 <= x["T"] <= 0.371
     assert x["theta"] < 0.01
