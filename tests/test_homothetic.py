@@ -222,9 +222,15 @@ def test_four_methods_ten_seeds_mass_without_release(tmp_path, mass_drop_runs, c
         assert s["violations"] == 0 and s["infeasible"] == 0 and s["consistency_losses"] == 0, (key, s["first_breach"])
 
 
-def test_flexible_tube_minmax_cost(tmp_path, monkeypatch):
+@pytest.mark.parametrize("seeds", [1, pytest.param(3, marks=pytest.mark.slow)])
+def test_flexible_tube_minmax_cost(tmp_path, monkeypatch, seeds):
     """FT with the min-max (LP) cost: the LP's epigraph bounds the worst stage cost over every cross-section (checked
-    on the vertices), and the closed loop keeps the constraints; cost=minmax is refused for the other methods."""
+    on the vertices), and the closed loop keeps the constraints; cost=minmax is refused for the other methods.
+
+    The closed loop flies seed 0 in the default suite and seeds 0-2 in make test-slow: keeping the constraints is the
+    recursive feasibility of the tube constraints (the quadratic-cost FT's rows, built here by the cvxpy backend),
+    which holds for any cost and any disturbance sequence in W; one 60-step loop at the vertices of W checks that
+    the LP's plans stay feasible and admissible (the quadratic FT flies three seeds in mass_drop_runs)."""
     from rlc_cli.core.polytope import Polytope
     rc = compose_config(["controller=flexible_tube", "controller.cost=minmax", f"runner.cache_dir={tmp_path / 'c'}"])
     plant, _ = build_plant(rc)
@@ -239,7 +245,7 @@ def test_flexible_tube_minmax_cost(tmp_path, monkeypatch):
     for l in range(ft.N + 1):
         worst = max(float(np.max(np.abs(SQ * (xv - pr.x_ref)))) for xv in Polytope(ft.design.H_x, A[l]).vertices())
         assert worst <= float(t_var.value[l]) + 1e-6
-    for seed in range(3):
+    for seed in range(seeds):
         rc = compose_config(["controller=flexible_tube", "controller.cost=minmax", f"seed={seed}",
                              "plant.disturbance=vertex", "runner.steps=60", "logging.rerun=false",
                              f"runner.cache_dir={tmp_path / 'c'}"])
