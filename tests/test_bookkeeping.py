@@ -32,14 +32,16 @@ def _rlc_cmd():
 
 
 def test_submitit_local_sweep_and_ls(proj):
-    r = invoke("run", "-m", "hydra/launcher=submitit_local", "controller=nominal_mpc,lambda_tube", "seed=0,1",
+    """Two jobs (two controllers, seed 1): submitit's local executor starts one Python process per job (about 5 s
+    CPU of start-up each), and what is checked, jobs run through submitit and listed by `rlc ls` with their
+    controller and seed, does not need more of them."""
+    r = invoke("run", "-m", "hydra/launcher=submitit_local", "controller=nominal_mpc,lambda_tube", "seed=1",
                "runner.steps=15", *QUIET)
     assert r.exit_code == 0, r.output
     out = invoke("ls", "runs", "--plain")
     lines = [ln.split("\t") for ln in out.output.strip().splitlines()]
-    assert len(lines) == 4 and {ln[1] for ln in lines} == {"COMPLETED"}
-    assert sorted((ln[2], ln[4]) for ln in lines) == [("lambda_tube", "0"), ("lambda_tube", "1"),
-                                                      ("nominal_mpc", "0"), ("nominal_mpc", "1")]
+    assert len(lines) == 2 and {ln[1] for ln in lines} == {"COMPLETED"}
+    assert sorted((ln[2], ln[4]) for ln in lines) == [("lambda_tube", "1"), ("nominal_mpc", "1")]
     assert list((proj / "runs" / "multirun").glob("*/*/.submitit"))  # really went through submitit
 
 
@@ -73,20 +75,35 @@ class Boom:
 '''
 
 
-def test_joblib_sweep_with_one_failing_job_keeps_the_others(proj, monkeypatch):
-    _boom_sweep(proj, monkeypatch)
-
-
 def test_a_second_joblib_sweep_in_one_process_runs_in_its_own_setting(proj, monkeypatch):
-    """Loky workers outlive a sweep and were reused by the next one in the same process (a test session) with the
+    """Two joblib sweeps in one process, each checked in full.
+
+    The first, in its own working directory: four jobs (two controllers x two seeds), each a job directory with a
+    COMPLETED meta.json and a recording. The second, in another working directory with a plugin controller on
+    sys.path and RLC_CONFIG_PATH: one of its four jobs fails, the other three are kept, COMPLETED and whole.
+
+    Loky workers outlive a sweep and were reused by the next one in the same process (a test session) with the
     first sweep's sys.path, environment and working directory: the plugin controller of the second sweep did not
-    import ("invalid config", no job ran). `rlc run` now stops the workers when its sweep ends."""
+    import ("invalid config", no job ran). `rlc run` now stops the workers when its sweep ends.
+
+    The four-job sweep had a test of its own in test_cli.py, and the failing-job sweep was flown a second time by a
+    test of its own, in a process with no sweep before it (which a test session under xdist does not guarantee
+    anyway): here the two sweeps check all three things, with two loky pools started instead of four."""
     first = proj / "first"
     first.mkdir()
     monkeypatch.chdir(first)
-    r = invoke("run", "-m", "hydra/launcher=joblib", "hydra.launcher.n_jobs=2", "controller=nominal_mpc",
-               "seed=0,1", "runner.steps=2", "logging.rerun=false", *QUIET)
+    r = invoke("run", "-m", "controller=nominal_mpc,lambda_tube", "seed=0,1", "hydra/launcher=joblib",
+               "hydra.launcher.n_jobs=2", "runner.steps=12", *QUIET)
     assert r.exit_code == 0, r.output
+    jobs = sorted((first / "runs" / "multirun").glob("*/*/*_*"))
+    assert len(jobs) == 4, jobs
+    metas = [json.loads((j / "meta.json").read_text()) for j in jobs]
+    assert {m["status"] for m in metas} == {"COMPLETED"}
+    assert sorted((m["controller"], m["seed"]) for m in metas) == [("lambda_tube", 0), ("lambda_tube", 1),
+                                                                  ("nominal_mpc", 0), ("nominal_mpc", 1)]
+    assert len({m["pid"] for m in metas}) >= 1
+    assert all((j / "recording.rrd").is_file() for j in jobs)
+    assert all(pq.read_table(j / "steps" / "iter-0000.parquet").num_rows == 12 for j in jobs)
     monkeypatch.chdir(proj)
     _boom_sweep(proj, monkeypatch)
 
@@ -134,10 +151,14 @@ def test_a_sweep_jobs_errors_survive_the_process_pool():
 
 
 def test_resume_after_sigkill_matches_an_uninterrupted_run(proj):
-    common = ["runner.iterations=4", "runner.steps=300", "seed=3", *QUIET]
-    full = subprocess.run(_rlc_cmd() + ["run", *common, "hydra.run.dir=runs/full"], cwd=proj,
-                          capture_output=True, text=True, timeout=300)
-    assert full.returncode == 0, full.stderr[-2000:]
+    """A real `rlc run` process killed (SIGKILL) once two of its four iterations are written, resumed, equals the
+    uninterrupted run column by column. 100 steps an iteration: the kill lands with two iterations (about a second)
+    still to fly, and resuming replays and merges what is not a matter of length. The uninterrupted run is the
+    reference only, so it runs in-process (no second interpreter's start-up)."""
+    steps = 100
+    common = ["runner.iterations=4", f"runner.steps={steps}", "seed=3", *QUIET]
+    full = invoke("run", *common, "hydra.run.dir=runs/full")
+    assert full.exit_code == 0, full.output[-2000:]
     p = subprocess.Popen(_rlc_cmd() + ["run", *common, "hydra.run.dir=runs/killed"], cwd=proj,
                          stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
     meta_p = proj / "runs" / "killed" / "meta.json"
@@ -170,7 +191,7 @@ def test_resume_after_sigkill_matches_an_uninterrupted_run(proj):
     assert it_a["cost"] == it_b["cost"]
     store = rr.chunk.RrdReader(str(proj / "runs" / "killed" / "recording.rrd")).stream().collect()
     df = store.reader(index="step", contents="/state/z").to_pandas()
-    assert sorted(df["step"].unique().tolist()) == list(range(1200))
+    assert sorted(df["step"].unique().tolist()) == list(range(4 * steps))
     verify = subprocess.run([str(Path(sys.executable).with_name("rerun")), "rrd", "verify",
                              str(proj / "runs" / "killed" / "recording.rrd")], capture_output=True, text=True)
     assert verify.returncode == 0, verify.stderr[-1000:]
@@ -208,9 +229,19 @@ def _other_ip():
     return next((ip for ip in out if not ip.startswith("127.") and ":" not in ip), None)
 
 
-def test_view_web_binds_loopback_only(proj):
-    assert invoke("run", "runner.steps=10", *QUIET).exit_code == 0
-    run = next((proj / "runs").glob("2*/*"))
+@pytest.fixture(scope="module")
+def recorded_run(tmp_path_factory):
+    """One short run with a recording and no parquet files (all `rlc view` reads), for both viewer tests."""
+    run = tmp_path_factory.mktemp("view") / "run"
+    r = invoke("run", "runner.steps=5", "logging.parquet=false", f"hydra.run.dir={run}",
+               f"runner.cache_dir={run.parent / 'cache'}", *QUIET)
+    assert r.exit_code == 0, r.output
+    assert (run / "recording.rrd").is_file() and not (run / "steps").exists()
+    return run
+
+
+def test_view_web_binds_loopback_only(proj, recorded_run):
+    run = recorded_run
     port, grpc = _free_port(), _free_port()
     env = {**os.environ, "HOME": str(proj)}  # the viewer writes its analytics settings under HOME
     p = subprocess.Popen(_rlc_cmd() + ["view", str(run), "--web", "--port", str(port), "--grpc-port", str(grpc)],
@@ -232,9 +263,8 @@ def test_view_web_binds_loopback_only(proj):
         p.wait(timeout=30)
 
 
-def test_view_without_display_suggests_web(proj, monkeypatch):
-    assert invoke("run", "runner.steps=5", "logging.parquet=false", *QUIET).exit_code == 0
-    run = next((proj / "runs").glob("2*/*"))
+def test_view_without_display_suggests_web(recorded_run, monkeypatch):
+    run = recorded_run
     monkeypatch.delenv("DISPLAY", raising=False)
     monkeypatch.delenv("WAYLAND_DISPLAY", raising=False)
     r = invoke("view", str(run))

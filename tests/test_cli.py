@@ -48,20 +48,6 @@ def test_horizon_iterations_seed_overrides(proj):
     assert s["iterations"] == 3 and s["seed"] == 4 and s["qp_size"][0] == 2 * 2 * 31 + 30 + 31
 
 
-def test_joblib_multirun_four_jobs(proj):
-    r = invoke("run", "-m", "controller=nominal_mpc,lambda_tube", "seed=0,1", "hydra/launcher=joblib",
-               "hydra.launcher.n_jobs=2", *SMALL)
-    assert r.exit_code == 0, r.output
-    jobs = sorted((proj / "runs" / "multirun").glob("*/*/*_*"))
-    assert len(jobs) == 4, jobs
-    metas = [json.loads((j / "meta.json").read_text()) for j in jobs]
-    assert {m["status"] for m in metas} == {"COMPLETED"}
-    assert sorted((m["controller"], m["seed"]) for m in metas) == [("lambda_tube", 0), ("lambda_tube", 1),
-                                                                  ("nominal_mpc", 0), ("nominal_mpc", 1)]
-    assert len({m["pid"] for m in metas}) >= 1
-    assert all((j / "recording.rrd").is_file() for j in jobs)
-
-
 def test_cfg_job_prints_config_and_runs_nothing(proj):
     r = invoke("run", "controller=nominal_mpc", "--cfg", "job")
     assert r.exit_code == 0, r.output
@@ -136,10 +122,9 @@ def test_list_describes_every_option(proj):
 
 def test_completion_through_typer(proj):
     env = {**os.environ, "_RLC_COMPLETE": "complete_bash", "COMP_WORDS": "rlc run controller=", "COMP_CWORD": "2"}
-    out = subprocess.run([sys.executable, "-c", "from rlc_cli.cli import main; main()"], env=env,
-                         capture_output=True, text=True, timeout=60)
-    # Typer's completion entry point names the program from argv[0]; use the installed script when available
+    # Typer's completion entry point names the program from argv[0]: the installed script where there is one (one
+    # process: the interpreter's run was thrown away whenever the script exists)
     rlc = Path(sys.executable).with_name("rlc")
-    if rlc.exists():
-        out = subprocess.run([str(rlc)], env=env, capture_output=True, text=True, timeout=60)
+    cmd = [str(rlc)] if rlc.exists() else [sys.executable, "-c", "from rlc_cli.cli import main; main()"]
+    out = subprocess.run(cmd, env=env, capture_output=True, text=True, timeout=60)
     assert "controller=lambda_tube" in out.stdout and "controller=nominal_mpc" in out.stdout, out.stdout + out.stderr

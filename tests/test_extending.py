@@ -28,13 +28,18 @@ THREE = ["plant=linear", "plant.A0=[[1,0.1],[0,0.95]]", "plant.A=[[[0,0],[0,0.03
          "plant.w_max=[0.005,0.005]", "plant.x_max=[5,2]", "plant.u_max=[2]", "plant.x0=[0.5,0]"]
 
 
-def test_user_plant_on_the_command_line_runs_with_nominal_and_lambda_tube(proj):
+@pytest.mark.parametrize("seeds", [pytest.param(2, id="2seeds"),
+                                   pytest.param(5, id="5seeds", marks=pytest.mark.slow)])
+def test_user_plant_on_the_command_line_runs_with_nominal_and_lambda_tube(proj, seeds):
+    """Every job of the sweep is checked on its own (no violation, no consistency loss; lambda_tube feasible, learning,
+    its design fitted to the command's matrices): make test flies seeds 0 and 1 (4 jobs), make test-slow seeds 0-4
+    (10 jobs, the sample of the issue)."""
     r = CliRunner().invoke(app, ["run", "-m", *ISSUE_PLANT, "controller=nominal_mpc,lambda_tube",
-                                 "seed=0,1,2,3,4", "runner.steps=60", "logging.rerun=false",
-                                 "logging.print_summary=false"])
+                                 "seed=" + ",".join(str(i) for i in range(seeds)), "runner.steps=60",
+                                 "logging.rerun=false", "logging.print_summary=false"])
     assert r.exit_code == 0, r.output
     jobs = sorted((proj / "runs" / "multirun").glob("*/*/*_*"))
-    assert len(jobs) == 10
+    assert len(jobs) == 2 * seeds
     for j in jobs:
         meta = json.loads((j / "meta.json").read_text())
         s = json.loads((j / "summary.json").read_text())
@@ -149,13 +154,13 @@ def test_plugin_package_from_rlc_new_is_listed_and_sweeps_beside_a_builtin(tmp_p
     assert out.returncode == 0, out.stderr
     line = next(ln for ln in out.stdout.splitlines() if "my_pkg/my_tube" in ln)
     assert "RLC_CONFIG_PATH" in line and "my_pkg.my_tube.MyTube" in line
-    out = _rlc(["run", "-m", "controller=my_pkg/my_tube,nominal_mpc", "seed=0,1", "runner.steps=15",
+    # one seed: the plugin's job beside the built-in's in one sweep is the point, not a sample of seeds
+    out = _rlc(["run", "-m", "controller=my_pkg/my_tube,nominal_mpc", "seed=1", "runner.steps=15",
                 "logging.print_summary=false"], tmp_path, env)
     assert out.returncode == 0, out.stderr[-3000:]
     metas = [json.loads(p.read_text()) for p in (tmp_path / "runs" / "multirun").glob("*/*/*/meta.json")]
     assert sorted((m["controller"], m["seed"], m["status"]) for m in metas) == [
-        ("my_tube", 0, "COMPLETED"), ("my_tube", 1, "COMPLETED"), ("nominal_mpc", 0, "COMPLETED"),
-        ("nominal_mpc", 1, "COMPLETED")]
+        ("my_tube", 1, "COMPLETED"), ("nominal_mpc", 1, "COMPLETED")]
     # the scaffolded test passes as written
     t = subprocess.run([sys.executable, "-m", "pytest", "-q", "-p", "no:cacheprovider", str(tmp_path / "my_pkg" /
                                                                                               "tests")],
@@ -235,8 +240,11 @@ def test_control_affine_plant_with_a_plugin_controller(tmp_path):
     assert all(t["in_set"]) and not any(t["violated"])
     assert t["theta_width"][-1] < 0.2 * t["theta_width"][0]  # learned on the control-affine model
     assert abs(t["x_x0"][-1] - 1.5) < 0.1
-    out = _rlc(["run", "plant=control_affine", "scenario=none", "controller=nominal_mpc"], tmp_path, env)
-    assert out.returncode == 2 and "needs an affine-in-theta linear model" in out.stderr
+    # the refusal of a method that needs the affine model is the CLI's own (no plugin involved): in-process
+    r = CliRunner().invoke(app, ["run", "plant=control_affine", "scenario=none", "controller=nominal_mpc",
+                                 f"hydra.run.dir={tmp_path / 'refused'}"])
+    assert r.exit_code == 2 and "needs an affine-in-theta linear model" in r.output, r.output
+    assert not (tmp_path / "refused").exists()
 
 
 def test_hypercube_needs_equal_prior_widths_and_box_runs(proj):

@@ -87,9 +87,13 @@ def test_rrd_reads_back_with_expected_entities(small_run):
 
 
 def test_sigkill_in_iteration_2_keeps_iterations_0_and_1(tmp_path):
+    """A real `rlc run` process killed (SIGKILL) once two iterations are written. 100 steps an iteration (a fraction
+    of a second each): the kill lands with up to six iterations still to fly, and what is checked (the written
+    iterations whole, the run not COMPLETED, the footerless recording readable) does not depend on their length."""
+    steps = 100
     env = {**os.environ, "OMP_NUM_THREADS": "1"}
     cmd = [sys.executable, "-c", "from rlc_cli.cli import main; main()", "run", "runner.iterations=8",
-           "runner.steps=400", "logging.print_summary=false", f"runner.cache_dir={tmp_path / 'cache'}"]
+           f"runner.steps={steps}", "logging.print_summary=false", f"runner.cache_dir={tmp_path / 'cache'}"]
     p = subprocess.Popen(cmd, cwd=tmp_path, env=env, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
     try:
         deadline = time.time() + 120
@@ -117,10 +121,10 @@ def test_sigkill_in_iteration_2_keeps_iterations_0_and_1(tmp_path):
     assert meta["iterations_done"] >= 2
     for i in (0, 1):
         t = pq.read_table(run_dir / "steps" / f"iter-{i:04d}.parquet")
-        assert t.num_rows == 400 and set(t.column("iteration").to_pylist()) == {i}
+        assert t.num_rows == steps and set(t.column("iteration").to_pylist()) == {i}
     assert not (run_dir / "summary.json").exists()
     # the recording without a footer still yields every flushed iteration
     with pytest.warns(Warning, match="no footer"):
         store = rr.chunk.RrdReader(str(run_dir / "recording.rrd")).stream().collect()
     df = store.reader(index="step", contents="/state/z").to_pandas()
-    assert df["/state/z:Scalars:scalars"].notna().sum() >= 800
+    assert df["/state/z:Scalars:scalars"].notna().sum() >= 2 * steps
