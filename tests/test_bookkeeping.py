@@ -32,9 +32,9 @@ def _rlc_cmd():
 
 
 def test_submitit_local_sweep_and_ls(proj):
-    """Two jobs (two controllers, seed 1): submitit's local executor starts one Python process per job (about 5 s
-    CPU of start-up each), and what is checked, jobs run through submitit and listed by `rlc ls` with their
-    controller and seed, does not need more of them."""
+    """Two jobs (two controllers, seed 1): submitit's local executor starts one Python process per job (about 7 s
+    CPU each, start-up and job, measured at load 5), and what is checked, jobs run through submitit and listed by
+    `rlc ls` with their controller and seed, does not need more of them."""
     r = invoke("run", "-m", "hydra/launcher=submitit_local", "controller=nominal_mpc,lambda_tube", "seed=1",
                "runner.steps=15", *QUIET)
     assert r.exit_code == 0, r.output
