@@ -155,19 +155,21 @@ def _fly_pool(jobs):
     return {d.name.split("-", 1)[1]: json.loads((d / "summary.json").read_text()) for d in run_all(jobs, 2)}
 
 
-@pytest.fixture(scope="module")
-def mass_drop_runs(tmp_path_factory):
-    """Every method over seeds 0..2 and robust for seed 0, flown once for the module: the three-seed closed-loop
-    test and the four-methods test read the same runs (they used to fly the HT, EHT and FT seeds twice; the
-    default scenario is mass_drop, so their configs were the same). {method: {"s0": summary, ..., "robust": ...}}"""
+@pytest.fixture(scope="session")
+def shared_mass_drop_runs(tmp_path_factory):
+    """Every method over seeds 0..2 and robust for seed 0, flown once: the three-seed closed-loop test and the
+    four-methods test read the same runs (they used to fly the HT, EHT and FT seeds twice; the default scenario is
+    mass_drop, so their configs were the same). {method: {"s0": summary, ..., "robust": ...}}. Session-scoped and
+    named shared_* only so that tests/conftest.py runs its users as an xdist group of their own, apart from the
+    `pair` tests (together they would make one long group)."""
     root = tmp_path_factory.mktemp("mass_drop")
     return {ctl: _fly(_mass_drop_jobs(ctl, range(SHARED_SEEDS), root, root / "cache")) for ctl in METHODS}
 
 
 @pytest.mark.parametrize("ctl", ["homothetic_tube", "efficient_homothetic", "flexible_tube"])
-def test_closed_loop_three_seeds_vertex_disturbances(mass_drop_runs, ctl):
+def test_closed_loop_three_seeds_vertex_disturbances(shared_mass_drop_runs, ctl):
     for seed in range(3):
-        s = mass_drop_runs[ctl][f"s{seed}"]
+        s = shared_mass_drop_runs[ctl][f"s{seed}"]
         assert s["violations"] == 0 and s["infeasible"] == 0 and s["consistency_losses"] == 0, s["first_breach"]
         assert s["width_ratio"] > 5
         if ctl == "homothetic_tube":
@@ -209,12 +211,12 @@ def test_vertex_methods_refuse_the_12_state_model_at_once(tmp_path, monkeypatch,
 
 @pytest.mark.parametrize("seeds", [3, pytest.param(10, marks=pytest.mark.slow)])
 @pytest.mark.parametrize("ctl", METHODS)
-def test_four_methods_ten_seeds_mass_without_release(tmp_path, mass_drop_runs, ctl, seeds):
+def test_four_methods_ten_seeds_mass_without_release(tmp_path, shared_mass_drop_runs, ctl, seeds):
     """Altitude model, disturbances at the vertices of W, mass_drop without release, 10 seeds (make test-slow; 3 in
     the default suite): zero violations, zero infeasible solves, theta_true always in the set; also robust
-    (adapt=false) for one seed. Seeds 0..2 and the robust run are the module's shared runs (mass_drop_runs); the
-    slow version flies seeds 3..9 on top of them."""
-    runs = dict(mass_drop_runs[ctl])
+    (adapt=false) for one seed. Seeds 0..2 and the robust run are shared_mass_drop_runs; the slow version flies seeds
+    3..9 on top of them."""
+    runs = dict(shared_mass_drop_runs[ctl])
     if seeds > SHARED_SEEDS:
         runs.update(_fly_pool(_mass_drop_jobs(ctl, range(SHARED_SEEDS, seeds), tmp_path, tmp_path / "cache")))
     assert sorted(runs) == sorted([f"s{s}" for s in range(seeds)] + ["robust"])
@@ -230,7 +232,7 @@ def test_flexible_tube_minmax_cost(tmp_path, monkeypatch, seeds):
     The closed loop flies seed 0 in the default suite and seeds 0-2 in make test-slow: keeping the constraints is the
     recursive feasibility of the tube constraints (the quadratic-cost FT's rows, built here by the cvxpy backend),
     which holds for any cost and any disturbance sequence in W; one 60-step loop at the vertices of W checks that
-    the LP's plans stay feasible and admissible (the quadratic FT flies three seeds in mass_drop_runs)."""
+    the LP's plans stay feasible and admissible (the quadratic FT flies three seeds in shared_mass_drop_runs)."""
     from rlc_cli.core.polytope import Polytope
     rc = compose_config(["controller=flexible_tube", "controller.cost=minmax", f"runner.cache_dir={tmp_path / 'c'}"])
     plant, _ = build_plant(rc)
