@@ -141,19 +141,25 @@ def _patch(data: dict, key: str, value) -> dict:
     return data
 
 
-def validate_overrides(overrides: list[str], multirun: bool = False) -> int:
+def validate_overrides(overrides: list[str], multirun: bool = False, refused: dict | None = None) -> int:
     """Compose and validate every job (returns their number); raises typer.Exit(2) with a message naming the
-    field. A sweep's check says which job it is at (it builds every distinct offline design)."""
+    field. A sweep's check says which job it is at (it builds every distinct offline design).
+
+    In a sweep, a job the preflight refuses for a measured reason (`config.Refused`: an infeasible design, X0's
+    vertices in 12 dimensions) is no error: it is named in a warning and added to `refused` ({preflight_key:
+    reason}); its job then records a REFUSED run (runner.task). A sweep whose every job is refused exits 2."""
     import copy
 
     from .compose import compose_data
-    from .config import ConfigError, validate
+    from .config import ConfigError, Refused, preflight_key, validate
     pending: dict = {}  # offline designs computed while validating, cached only once everything is valid
     try:
         jobs = expand_jobs(overrides, multirun)
     except Exception as e:  # noqa: BLE001 - override grammar errors
         _fail(f"bad override: {e}")
     checked: set[str] = set()  # preflight depends on plant, uncertainty, controller, scenario, tube_states only
+    refused_here: dict[str, str] = {} if refused is None else refused
+    n_refused = 0
     total, jn = sum(len(p) for _, p in jobs), 0
     tell = multirun and total > 1
     tty = sys.stderr.isatty()
@@ -178,11 +184,10 @@ def validate_overrides(overrides: list[str], multirun: bool = False) -> int:
                     _patch(data, key_, v)
                 try:
                     rc = validate(data)
-                    key = json.dumps([rc.plant.model_dump(), rc.uncertainty.model_dump(),
-                                      rc.controller.model_dump(), rc.scenario.model_dump(), rc.runner.cache_dir,
-                                      rc.logging.tube_states],
-                                     sort_keys=True, default=str)
-                    if key not in checked:
+                    key = preflight_key(rc)
+                    if key in refused_here:
+                        n_refused += 1
+                    elif key not in checked:
                         from .runner import preflight  # the runner (solvers, designs) only for a valid config
                         for w in preflight(rc, pending):
                             shown = [j for j in job if j.split("=", 1)[0] not in patch] + \
@@ -190,6 +195,15 @@ def validate_overrides(overrides: list[str], multirun: bool = False) -> int:
                             typer.echo(f"rlc: warning: {w}" + (f" (job: {' '.join(shown)})" if multirun else ""),
                                        err=True)
                         checked.add(key)
+                except Refused as e:
+                    if not multirun:
+                        _fail(str(e))
+                    reason = str(e).removeprefix("invalid config:").strip()
+                    refused_here[key] = reason
+                    n_refused += 1
+                    shown = [j for j in job if j.split("=", 1)[0] not in patch] + [f"{k}={v}" for k, v in patch.items()]
+                    typer.echo(("\r\033[2K" if tty else "") + f"rlc: warning: refused, recorded as a REFUSED job: "
+                               f"{reason} (job: {' '.join(shown)})", err=True)
                 except ConfigError as e:
                     shown = [j for j in job if j.split("=", 1)[0] not in patch] + [f"{k}={v}" for k, v in patch.items()]
                     label = f" (job: {' '.join(shown)})" if multirun else ""
@@ -201,8 +215,11 @@ def validate_overrides(overrides: list[str], multirun: bool = False) -> int:
     except OSError as e:  # an unwritable runner.cache_dir: nothing has run yet
         from .runner.rundir import RunDirUnwritable
         _fail(str(RunDirUnwritable(Path(next(iter(pending))).parent, e, what="runner.cache_dir")))
+    if n_refused and n_refused == total:
+        _fail(f"every job of the sweep is refused: {next(iter(refused_here.values()))}")
     if tell:
-        typer.echo(("\r\033[2K" if tty else "") + f"rlc: {total} jobs valid", err=True)
+        typer.echo(("\r\033[2K" if tty else "") + f"rlc: {total} jobs valid" +
+                   (f" ({n_refused} of them refused, recorded as REFUSED)" if n_refused else ""), err=True)
     return total
 
 
@@ -239,7 +256,7 @@ def _fail(msg: str):
 
 
 # ---------------------------------------------------------------------------------------------- option checks
-RUN_STATUSES = ("COMPLETED", "FAILED", "RUNNING", "KILLED", "INTERRUPTED", "DAMAGED")  # what `rlc ls` shows
+RUN_STATUSES = ("COMPLETED", "FAILED", "REFUSED", "RUNNING", "KILLED", "INTERRUPTED", "DAMAGED")  # what `rlc ls` shows
 
 
 def _take_config_path(argv: list[str]) -> tuple[list[str], Path | None]:
@@ -424,7 +441,8 @@ def run(overrides: Annotated[Optional[list[str]], typer.Argument(
         return _run_help(ovr)
     if multirun and not runs and any(a.split("=", 1)[0] in ("--cfg", "-c", "--info", "-i") for a in argv):
         _fail("-m (multirun) cannot be combined with --cfg or --info: show one job's config without -m")
-    total = validate_overrides(ovr, multirun) if runs and not custom_cp else 0
+    refused: dict[str, str] = {}
+    total = validate_overrides(ovr, multirun, refused) if runs and not custom_cp else 0
     lock = claim_output(ovr, multirun) if runs and not custom_cp else None
     if not custom_cp:
         argv = ["--config-path", str(conf_dir()), *argv]
@@ -453,6 +471,11 @@ def run(overrides: Annotated[Optional[list[str]], typer.Argument(
     from .runner.task import FAILED_RUNS, RUN_DIRS, sweep_launch
     n_failed, n_runs = len(FAILED_RUNS), len(RUN_DIRS)
     watch = SweepProgress(sweep_dir, total) if sweep_dir is not None and total > 1 else nullcontext()
+    import os
+
+    from .config import REFUSED_ENV
+    if refused:  # the jobs (and the launcher's workers, started now) record these as REFUSED runs
+        os.environ[REFUSED_ENV] = json.dumps(refused)
     try:
         from .compose import groups_without_schema
         helping = groups_without_schema() if "--hydra-help" in flags else nullcontext()
@@ -463,6 +486,7 @@ def run(overrides: Annotated[Optional[list[str]], typer.Argument(
         raise typer.Exit(code=130) from None
     finally:
         sys.argv = old
+        os.environ.pop(REFUSED_ENV, None)
         if lock is not None:
             lock.release()
     if sweep_dir is not None and sweep_dir.is_dir():
@@ -503,6 +527,12 @@ def _closing_table(sweep_dir: Path) -> None:
                                         f"{cost:.5g}" if isinstance(cost, (int, float)) else "-",
                                         s.get("violations", "-"), s.get("infeasible", "-"))))
     Console(stderr=False).print(t)
+    reasons: dict[tuple, str] = {}
+    for r in runs:
+        if r.status == "REFUSED":
+            reasons.setdefault((r.meta.get("controller"), r.meta.get("scenario")), str(r.meta.get("refused", "")))
+    for (ctl, sc), why in reasons.items():  # a refusal is a result of the comparison: say which and why
+        typer.echo(plain(f"REFUSED: {ctl} on {sc}: {why.splitlines()[0][:300]}", False))
     typer.echo(f"next: rlc compare {sweep_dir}   (rlc ls {sweep_dir} for every column)")
 
 

@@ -26,6 +26,24 @@ class ConfigError(CompactHydraException):
     """An invalid configuration (message names the field and the value)."""
 
 
+class Refused(ConfigError):
+    """A valid configuration that the method cannot fly on this plant, for a measured reason (an infeasible offline
+    design, X0's vertices in 12 dimensions): a single run exits 2 with the reason; a sweep records the job as
+    REFUSED with it and runs the others (a refusal in a comparison matrix is a result, docs/outputs.md)."""
+
+
+def preflight_key(rc) -> str:
+    """What the preflight's checks depend on (plant, uncertainty, controller, scenario, runner.cache_dir,
+    logging.tube_states) as one string: jobs with the same key share one check, and a REFUSED job is found by it."""
+    import json
+    return json.dumps([rc.plant.model_dump(), rc.uncertainty.model_dump(), rc.controller.model_dump(),
+                       rc.scenario.model_dump(), rc.runner.cache_dir, rc.logging.tube_states],
+                      sort_keys=True, default=str)
+
+
+REFUSED_ENV = "RLC_REFUSED"  # {preflight_key: reason} of a sweep's refused jobs, set by `rlc run -m` for its jobs
+
+
 class PluginCfg(BaseModel):
     """A class from any importable package: `_target_: pkg.module.Class` plus the class's own settings, which its
     `Config` (a pydantic model, optional) validates."""

@@ -112,12 +112,17 @@ def compare(root: Path, damaged: list | None = None, where: list[str] | None = N
     their `runs.Damaged` appended to `damaged` (the CLI prints them as warnings). `Duplicates` if a (group, seed)
     has several runs and not `allow_duplicates`; ValueError for an unknown `sort` column."""
     notes, per = [], []
+    refused: dict[tuple, list] = {}  # (controller, plant, scenario) -> [jobs, reason]: a sweep's REFUSED jobs
     damaged = [] if damaged is None else damaged
     group_by = tuple(k for k in group_by if k not in ("plant", "scenario"))
     for r in find_runs(Path(root)):
         r.check()
         if r.status == "COMPLETED" and not r.damage and not any((r.path / layout.STEPS).glob(layout.ITER_GLOB)):
             notes.append(f"skipped {r.path} (no step files)")
+            continue
+        if r.status == "REFUSED" and not r.damage and (not where or matches(r, list(where))):
+            key = (r.meta.get("controller"), r.meta.get("plant"), r.meta.get("scenario"))
+            refused.setdefault(key, [0, str(r.meta.get("refused", "")).splitlines()[0][:300]])[0] += 1
             continue
         if r.status != "COMPLETED":
             damaged.extend(r.damage)
@@ -137,6 +142,8 @@ def compare(root: Path, damaged: list | None = None, where: list[str] | None = N
             continue
         m["group"] = {k: m["controller"] if k == "controller" else _show(lookup(r, k)) for k in group_by}
         per.append(m)
+    notes += [f"refused: {c} on {pl}/{sc} ({n} job{'s' if n > 1 else ''}, no run): {why}"
+              for (c, pl, sc), (n, why) in sorted(refused.items(), key=lambda kv: tuple(map(str, kv[0])))]
     if not per:
         raise FileNotFoundError(f"no completed runs under {root}" + (f" with {' '.join(where)}" if where else ""))
     dups = duplicates(per, group_by) if "seed" not in group_by else {}  # grouped by seed: one seed per group

@@ -12,7 +12,7 @@ from typing import Any, Callable
 import numpy as np
 
 from .. import registry
-from ..config import TUBE_CONTROLLERS, ConfigError, PluginCfg, RunConfig, load_target
+from ..config import TUBE_CONTROLLERS, ConfigError, PluginCfg, Refused, RunConfig, load_target
 from ..core import contracts as C
 from ..core.contracts import BuildContext, ControlProblem
 from ..uncertainty.set_membership import resolve_shape
@@ -111,7 +111,7 @@ def preflight(rc: RunConfig, pending: dict | None = None) -> list[str]:
     _check_reference(rc, plant, cls)
     # HT's exact inclusion needs X0's vertices (EHT, FT: per-facet LPs or the product X0's block vertices)
     if getattr(cls, "needs_x0_vertices", False) and problem.model.n > 4:
-        raise ConfigError(f"invalid config:\n  controller: {rc.controller.name} needs the vertices of X0, "
+        raise Refused(f"invalid config:\n  controller: {rc.controller.name} needs the vertices of X0, "
                           f"enumerated for n <= 4 states only (this model has {problem.model.n}: in 12 dimensions the "
                           f"vertex count explodes, docs/design-notes.md{getattr(plant, 'x0_vertices_hint', '')}); "
                           "use lambda_tube, efficient_homothetic, flexible_tube or robust_tube")
@@ -136,7 +136,7 @@ def preflight(rc: RunConfig, pending: dict | None = None) -> list[str]:
         except (DesignError, RuntimeError, ArithmeticError, np.linalg.LinAlgError) as e:
             hint = " (an LP failed numerically: check the scaling of the constraint bounds)" \
                 if "LP failed" in str(e) else ""
-            raise ConfigError(f"invalid config:\n  plant: the prestabilising/tube design for {rc.controller.name} "
+            raise Refused(f"invalid config:\n  plant: the prestabilising/tube design for {rc.controller.name} "
                               f"is infeasible: {e}{hint}") from None
         _check_terminal_at_references(rc, plant, problem, d)
         warnings += _stationary_tube_warning(rc, d)

@@ -97,6 +97,19 @@ def run_experiment(rc: RunConfig, run_dir: Path, hydra_meta: dict | None = None,
         lock.release()
 
 
+def record_refused(rc: RunConfig, run_dir: Path, hydra_meta: dict | None, reason: str) -> None:
+    """A sweep's job that the preflight refused (`config.Refused`): its run directory holds meta.json with status
+    REFUSED and the reason (`refused`, also `error` for `rlc ls`), and Hydra's .hydra/ config; nothing is flown."""
+    rd = RunDir(run_dir)
+    lock = open_run_dir(rd, overwrite=rc.runner.overwrite, resume=False)
+    try:
+        meta = initial_meta(rc, rd, hydra_meta, False)
+        meta.update(status="REFUSED", refused=reason, error=f"refused: {reason}", end=now(), duration_s=0.0)
+        rd.write_meta(meta)
+    finally:
+        lock.release()
+
+
 def _run(rc: RunConfig, rd: RunDir, hydra_meta: dict | None, quiet: bool, trace, resume: bool) -> dict:
     started = time.time()
     quiet = quiet or (hydra_meta or {}).get("mode") == "MULTIRUN"  # a sweep's job: the sweep shows the progress

@@ -13,7 +13,7 @@ from pathlib import Path
 
 from ..core import layout
 
-DONE = ("COMPLETED", "FAILED", "INTERRUPTED", "KILLED")
+DONE = ("COMPLETED", "FAILED", "REFUSED", "INTERRUPTED", "KILLED")
 
 
 def job_statuses(sweep_dir: Path) -> dict[str, str]:

@@ -10,8 +10,8 @@ import hydra
 from omegaconf import DictConfig, OmegaConf
 
 from ..compose import register_defaults
-from ..config import validate
-from .loop import RunFailed, run_experiment
+from ..config import REFUSED_ENV, preflight_key, validate
+from .loop import RunFailed, record_refused, run_experiment
 from .rundir import RunDir, RunDirError
 
 class SweepJobFailed(RunFailed):
@@ -95,6 +95,17 @@ def sweep_launch(multirun: bool, validated: bool):
             executor.shutdown(wait=finished)
 
 
+def _refused() -> dict:
+    """The sweep's refused jobs ({preflight_key: reason}), handed to its jobs (and launcher workers) by the
+    environment; empty outside a sweep."""
+    import json
+    import os
+    try:
+        return json.loads(os.environ.get(REFUSED_ENV) or "{}")
+    except ValueError:
+        return {}
+
+
 @hydra.main(version_base="1.3", config_path=None, config_name="config")
 def hydra_entry(cfg: DictConfig) -> float:
     from hydra.core.hydra_config import HydraConfig
@@ -107,8 +118,14 @@ def hydra_entry(cfg: DictConfig) -> float:
                                                                if not k.startswith("hydra/")},
              "job_num": hc.job.get("num"), "mode": str(hc.mode).split(".")[-1]}
     RUN_DIRS.append(str(run_dir))
+    reason = _refused().get(preflight_key(rc)) if hc.mode == RunMode.MULTIRUN else None
     try:
         RunDir(run_dir).check_target(forbid_cwd=True)  # Hydra puts an empty or "." hydra.run.dir at the cwd
+        if reason is not None:  # the sweep's pre-check refused this job (cli.validate_overrides): a result
+            record_refused(rc, run_dir, hmeta, reason)
+            if rc.logging.print_summary:
+                print(f"rlc: job {hmeta['job_num']} REFUSED: {reason.splitlines()[0][:160]} ... -> {run_dir}")
+            return float("nan")
         summary = run_experiment(rc, run_dir, hmeta)
     except RunDirError as e:  # a named failure, no traceback: reused, locked, unsafe or unwritable run directory
         print(f"rlc: {e}", file=sys.stderr)
