@@ -54,3 +54,32 @@ def pytest_collection_modifyitems(config, items):
             item.add_marker(pytest.mark.xdist_group(shared[0]))
         elif any(fd.scope in ("module", "class", "package") for fd in defs):
             item.add_marker(pytest.mark.xdist_group(item.module.__name__))
+
+
+# ---------------------------------------------------------------------------------------------- shared runs
+DIRECT_RELEASE_AT, DIRECT_STEPS = 2.0, 40  # the package leaves at step 20 of 40: 20 steps of learning before, 20 after
+
+
+@pytest.fixture(scope="session")
+def shared_direct_mass_drop(tmp_path_factory):
+    """The direct plant (plant=quadrotor) on mass_drop with the package released mid-flight, seed 0: LC, EHT and FT,
+    each flown once for every module that reads them (docs/design-notes.md, "The direct matrix").
+
+    test_direct_matrix checks the release; test_direct_tubes reads the flight before it (until t = at the truth is
+    the no-release mass_drop's, so those 20 steps are the no-release flight of that seed, row for row); test_blueprint
+    reads LC's recording (the only run that records, the layout of a direct-plant recording). Building the
+    controllers is most of the cost (EHT's assembled QP about 5 s, FT's 1.5 s, at load 3-4), so each configuration is
+    built once. Returns .at (the release time, s), .steps and .runs ({controller: run dir})."""
+    from types import SimpleNamespace
+
+    from rlc_cli.runner import run_experiment
+    root = tmp_path_factory.mktemp("direct_mass_drop")
+    runs = {}
+    for c in ("lambda_tube", "efficient_homothetic", "flexible_tube"):
+        runs[c] = root / c
+        rec = "true" if c == "lambda_tube" else "false"
+        run_experiment(compose_config(["plant=quadrotor", "scenario=mass_drop", f"scenario.at={DIRECT_RELEASE_AT}",
+                                       f"controller={c}", "seed=0", f"runner.steps={DIRECT_STEPS}",
+                                       f"runner.cache_dir={root / 'cache'}", f"logging.rerun={rec}",
+                                       "logging.print_summary=false"]), runs[c], quiet=True)
+    return SimpleNamespace(at=DIRECT_RELEASE_AT, steps=DIRECT_STEPS, runs=runs)

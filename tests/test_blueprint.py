@@ -1,6 +1,7 @@
 """The viewer's layout per plant (rlc_cli/sinks/rerun.py `blueprint`, docs/outputs.md): read back from the blueprint
-store of real 3-step recordings, a 3D view that tracks the vehicle, tabs of at most MAX_PANELS panels, and each
-recording's name (controller / scenario / seed) for `rlc view RUN_A RUN_B`."""
+store of real recordings (a 3-step `rlc run`; a direct run shared with other modules), a 3D view that tracks the
+vehicle, tabs of at most MAX_PANELS panels, and each recording's name (controller / scenario / seed) for
+`rlc view RUN_A RUN_B`."""
 
 from __future__ import annotations
 
@@ -80,9 +81,12 @@ def _containers(n: dict) -> list[dict]:
 
 
 @pytest.fixture(scope="module")
-def recordings(tmp_path_factory) -> dict:
+def recordings(tmp_path_factory, shared_direct_mass_drop) -> dict:
+    """The decoupled plant's 3-step recording through `rlc run`; the direct plant's is LC's in tests/conftest.py's
+    shared_direct_mass_drop (lambda_tube, mass_drop, seed 0, 40 steps through run_experiment: the layout depends
+    on the plant and the controller only, and building the direct controller is most of a direct run's cost)."""
     base = tmp_path_factory.mktemp("blueprint")
-    return {"direct": _run(base / "direct", "plant=quadrotor"),
+    return {"direct": shared_direct_mass_drop.runs["lambda_tube"] / "recording.rrd",
             "decoupled": _run(base / "decoupled", "plant=quadrotor_decoupled", "scenario=wind", "seed=3")}
 
 

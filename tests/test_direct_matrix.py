@@ -7,7 +7,8 @@ the jump with its detection delay and the steps theta* spent outside Theta_k. Th
 violations for every tube job, theta* in Theta_k at every step outside the declared breach windows, the jump
 detected within one step and relearned.
 
-The default suite flies one seed of LC, FT and EHT with the release at 2 s of a 4 s flight; `make test-slow` flies
+The default suite flies one seed of LC, FT and EHT with the release at 2 s of a 4 s flight (tests/conftest.py's
+shared_direct_mass_drop, flown once for this module, test_direct_tubes and test_blueprint); `make test-slow` flies
 the full matrix (mass_drop with the release at 7.5 s of the default 15 s, wind; seeds 0-2; nominal, robust, LC,
 FT, EHT) through `rlc run -m` and counts power_loss's refusal: the sweep's pre-check refuses a sweep that holds
 power_loss with exit 2 before any job runs, so the matrix is swept without it and the refusal is asserted apart.
@@ -20,8 +21,6 @@ from typer.testing import CliRunner
 
 from rlc_cli.analysis.compare import compare
 from rlc_cli.cli import app
-from rlc_cli.compose import compose_config
-from rlc_cli.runner import run_experiment
 from rlc_cli.tasks.reproduce import steps_frame
 
 TUBES = ("lambda_tube", "efficient_homothetic", "flexible_tube")
@@ -68,22 +67,14 @@ def ordered(root, scenario) -> dict:
     return o
 
 
-@pytest.fixture(scope="module")
-def release_runs(tmp_path_factory):
-    root = tmp_path_factory.mktemp("release")
-    runs = {}
-    for c in TUBES:
-        runs[c] = root / c
-        run_experiment(compose_config(["plant=quadrotor", "scenario=mass_drop", f"scenario.at={RELEASE_FAST}",
-                                       f"controller={c}", "seed=0", f"runner.steps={STEPS_FAST}",
-                                       f"runner.cache_dir={root / 'cache'}", "logging.rerun=false",
-                                       "logging.print_summary=false"]), runs[c], quiet=True)
-    return runs
-
-
-def test_release_mid_flight_lc_ft_eht(release_runs):
-    for c, d in release_runs.items():
+def test_release_mid_flight_lc_ft_eht(shared_direct_mass_drop):
+    """The runs are tests/conftest.py's shared_direct_mass_drop (LC, EHT, FT; seed 0, the release at 2 s of 4 s),
+    which test_direct_tubes reads before the release."""
+    sh = shared_direct_mass_drop
+    assert (sh.at, sh.steps) == (RELEASE_FAST, STEPS_FAST) and set(sh.runs) == set(TUBES)
+    for c, d in sh.runs.items():
         sm, df = check_run(d, ["inv_mass"], RELEASE_FAST)
+        assert len(df) == STEPS_FAST, c
         after = df[df["t"] >= RELEASE_FAST]
         np.testing.assert_allclose(after["theta_true_inv_mass"], 1 / 0.027, rtol=1e-12)
         assert df["solved"].iloc[1:].all(), c  # only the prior step may be infeasible (stationary tube 1.9 > a_f)

@@ -1,9 +1,12 @@
 """FT and EHT on the 12-state direct quadrotor (plant=quadrotor; docs/design-notes.md, "The direct matrix").
 
 Neither method needs X0's vertices: FT's multipliers are LPs per facet (per block of the product X0), EHT's online
-beta is a support function (per block). The default suite flies one short run per method (mass_drop, seed 0, with
-the LC tube as the baseline of the conservatism ordering) and checks the planned tubes of those controllers
-independently; the full matrix (mass_drop and wind, seeds 0-2, the default 150 steps) is `make test-slow`.
+beta is a support function (per block). The default suite reads the flights of tests/conftest.py's
+shared_direct_mass_drop (LC, EHT, FT on mass_drop, seed 0, the package released at 2 s of 4 s; test_direct_matrix
+checks the release) before the release: until then the truth is the no-release mass_drop's, so those 20 steps are
+the no-release flight (seed 0, the LC tube as the baseline of the conservatism ordering), and it checks the planned
+tubes of those controllers independently; the full matrix (mass_drop and wind, seeds 0-2, the default 150 steps, no
+release) is `make test-slow`.
 """
 import json
 
@@ -19,7 +22,6 @@ from rlc_cli.runner import build_controller, build_plant, control_problem, run_e
 from rlc_cli.tasks.reproduce import steps_frame
 
 METHODS = ("lambda_tube", "efficient_homothetic", "flexible_tube")
-FAST_STEPS = 40
 
 
 def _fly(root, scenario, ctl, seed, steps, cache):
@@ -30,27 +32,44 @@ def _fly(root, scenario, ctl, seed, steps, cache):
     return d
 
 
-@pytest.fixture(scope="module")
-def fast_runs(tmp_path_factory):
-    root = tmp_path_factory.mktemp("direct")
-    return root, {c: _fly(root, "mass_drop", c, 0, FAST_STEPS, root / "cache") for c in METHODS}
+def _check_steps(df, names, d):
+    """No violated step, theta* in Theta_k at every step, every QP solved after the prior step."""
+    assert int(df["violated"].sum()) == 0, d
+    for name in names:  # theta* in Theta_k at every step
+        th = df[f"theta_true_{name}"]
+        assert ((df[f"theta_lo_{name}"] <= th + 1e-12) & (th <= df[f"theta_hi_{name}"] + 1e-12)).all(), (d, name)
+    assert df["solved"].iloc[1:].all(), d  # the prior step may be infeasible (stationary tube 1.9 > a_f = 1)
 
 
 def _check_run(d, names):
     sm = json.loads((d / "summary.json").read_text())
     df = steps_frame(d)
-    assert sm["violations"] == 0 and int(df["violated"].sum()) == 0, d
-    for name in names:  # theta* in Theta_k at every step
-        th = df[f"theta_true_{name}"]
-        assert ((df[f"theta_lo_{name}"] <= th + 1e-12) & (th <= df[f"theta_hi_{name}"] + 1e-12)).all(), (d, name)
-    assert df["solved"].iloc[1:].all(), d  # the prior step may be infeasible (stationary tube 1.9 > a_f = 1)
+    assert sm["violations"] == 0, d
+    _check_steps(df, names, d)
     return sm, df
 
 
-def test_ft_and_eht_fly_mass_drop_without_violations(fast_runs):
-    _, runs = fast_runs
+def _before_release(shared, c):
+    """The steps of shared_direct_mass_drop's run `c` before the release, with the premise that makes them the
+    no-release flight asserted: theta* = 1/m is the 32 g vehicle's at every one of them."""
+    df = steps_frame(shared.runs[c])
+    pre = df[df["t"] < shared.at - 1e-9]
+    assert len(pre) == round(shared.at / 0.1) == 20, (c, len(pre))
+    np.testing.assert_allclose(pre["theta_true_inv_mass"], 1 / 0.032, rtol=1e-12)
+    return pre
+
+
+def test_ft_and_eht_fly_mass_drop_without_violations(shared_direct_mass_drop):
+    """EHT and FT on the no-release mass_drop flight (its first 2 s; learning and the climb take less: measured
+    width 6.5 % of the prior and x_z = 0.79 at step 19 for both, 6.3-6.5 % and 0.80 at step 39 of the 40-step
+    no-release flight): no violation, theta* in Theta_k, every QP solved after the prior step, the set narrowed to
+    a fifth of the prior and the vehicle at the reference. No violation over the whole flight with the release
+    either (summary.json)."""
     for c in ("efficient_homothetic", "flexible_tube"):
-        sm, df = _check_run(runs[c], ["inv_mass"])
+        sm = json.loads((shared_direct_mass_drop.runs[c] / "summary.json").read_text())
+        assert sm["violations"] == 0, c
+        df = _before_release(shared_direct_mass_drop, c)
+        _check_steps(df, ["inv_mass"], c)
         assert df["theta_hi_inv_mass"].iloc[-1] - df["theta_lo_inv_mass"].iloc[-1] < 0.2 * (1 / 0.027 - 1 / 0.037)
         assert abs(df["x_z"].iloc[-1] - 0.8) < 0.1
 
@@ -73,8 +92,18 @@ def _ordered(o, c):
     return t <= t_lc and j <= j_lc * (1 + 1e-5)
 
 
-def test_conservatism_ordering_single_seed(fast_runs):
-    root, _ = fast_runs
+def test_conservatism_ordering_single_seed(shared_direct_mass_drop):
+    """The ordering on the no-release flight (the steps before the release; a run's tube size and cost as
+    rlc_cli/analysis/compare.py's run_metrics computes them from its step table: the mean of tube_s_mean, the sum of
+    stage_cost), and from the parquet logs as `rlc compare` reads them on the whole flight, the release included
+    (as make test-slow's matrix checks it)."""
+    o = {}
+    for c in METHODS:
+        df = _before_release(shared_direct_mass_drop, c)
+        o[c] = (float(np.nanmean(df["tube_s_mean"].to_numpy(float))), float(df["stage_cost"].sum()))
+    for c in ("efficient_homothetic", "flexible_tube"):
+        assert _ordered(o, c), o
+    root = shared_direct_mass_drop.runs["lambda_tube"].parent
     o = _ordering(root, ["mass_drop"])["mass_drop"]
     for c in ("efficient_homothetic", "flexible_tube"):
         assert _ordered(o, c), o
