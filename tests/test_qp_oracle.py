@@ -79,16 +79,22 @@ def test_nominal_mpc_qp_equals_cvxpy(tmp_path):
         np.testing.assert_allclose(dec.u, U.value[0], atol=1e-6)
 
 
-def test_direct_lambda_tube_stage_ordered_multistage_qp_equals_cvxpy_oracle(tmp_path):
+@pytest.mark.parametrize("N", [5, pytest.param(20, marks=pytest.mark.slow)])
+def test_direct_lambda_tube_stage_ordered_multistage_qp_equals_cvxpy_oracle(tmp_path, N):
     """The 12-state LC QP goes to PIQP stage by stage with the multistage KKT (AffineQP order/kkt); its solution,
-    mapped back, is the cvxpy oracle's (wind, a learned set inside the prior)."""
+    mapped back, is the cvxpy oracle's (wind, a learned set inside the prior).
+
+    make test flies horizon 5, make test-slow the default 20 as well: every stage block of the QP (x_hat_l, x_bar_l,
+    v_l, s_l and their rows), the stage order and the KKT solver (chosen by n >= 8), the condensed form (auto's
+    choice at N = 5 too) and the infeasible QP at the prior are the same at N = 5 (measured), and the sparse QP's
+    setup (an assembly per parameter, each O(N)) and the oracle cost about a third (2.8 vs 8 s CPU at load 3)."""
     from rlc_cli.compose import compose_config
-    rc = compose_config(["plant=quadrotor", "scenario=wind", "controller=lambda_tube",
+    rc = compose_config(["plant=quadrotor", "scenario=wind", "controller=lambda_tube", f"controller.horizon={N}",
                          f"runner.cache_dir={tmp_path}"])
     plant, _ = build_plant(rc)
     pr = control_problem(rc, plant)
     ctl, _, _ = build_controller(rc, plant, pr, None)
-    assert ctl.qp.order is not None and ctl.n == 12
+    assert ctl.qp.order is not None and ctl.n == 12 and ctl.N == N
     x = plant.initial_state()
     tb = np.array([31.2, 0.3, 0.15])
     eta = np.array([0.6, 0.1, 0.1])
