@@ -20,7 +20,10 @@ STEPS = 200  # 20 s
 
 @pytest.fixture(scope="module", params=[2, pytest.param(5, marks=pytest.mark.slow)], ids=lambda n: f"{n}seeds")
 def decoupled_runs(tmp_path_factory, request):
-    """Every scenario over seeds 0..n-1: 2 in the default suite, 5 in make test-slow (the same checks)."""
+    """Every scenario over seeds 0..n-1: 2 in the default suite, 5 in make test-slow (the same checks). The default
+    suite's 8 jobs run in this process: a process pool's two workers import the package again (measured about 2.8 s
+    CPU each) for jobs of about 1.4 s, and xdist keeps the cores busy meanwhile; make test-slow's 20 jobs in 2
+    processes."""
     root = tmp_path_factory.mktemp("dec")
     cache = root / "cache"
     jobs, keys = [], []
@@ -29,7 +32,7 @@ def decoupled_runs(tmp_path_factory, request):
             jobs.append(([*DEC, *over, f"seed={s}", f"runner.steps={STEPS}", f"runner.cache_dir={cache}",
                           "logging.rerun=false"], root / f"{name}{s}"))
             keys.append((name, s))
-    dirs = run_all(jobs, 2)
+    dirs = run_all(jobs, 1 if request.param <= 2 else 2)
     return {k: d for k, d in zip(keys, dirs)}, dirs
 
 
@@ -86,12 +89,16 @@ def test_effective_disturbance_stays_in_W(decoupled_runs):
 
 @pytest.mark.parametrize("seeds", [5, pytest.param(20, marks=pytest.mark.slow)])
 def test_noise_on_set_membership_keeps_theta_true_for_20_seeds(tmp_path, seeds):
-    """20 seeds in make test-slow, 5 in the default suite."""
+    """20 seeds in make test-slow, 5 in the default suite (in this process: 5 jobs of 60 steps cost 5.2 s CPU here,
+    7.3 s with the last 4 in a 2-process pool, whose workers import the package again)."""
     jobs = [([*DEC, "scenario=mass_drop", "plant.noise=true", f"seed={s}", "runner.steps=60",
               f"runner.cache_dir={tmp_path / 'cache'}", "logging.rerun=false", "logging.parquet=true"],
              tmp_path / f"n{s}") for s in range(seeds)]
-    run_all(jobs[:1], 1)
-    run_all(jobs[1:], 2)
+    if seeds <= 5:
+        run_all(jobs, 1)
+    else:
+        run_all(jobs[:1], 1)
+        run_all(jobs[1:], 2)
     widths = []
     for _, d in jobs:
         sm = _summary(d)
