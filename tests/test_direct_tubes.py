@@ -124,9 +124,9 @@ def test_direct_matrix_three_seeds(tmp_path):
 
 
 # ---------------------------------------------------------------------------------------------- tube inclusion
-def _controller(tmp_path, scenario, ctl):
+def _controller(tmp_path, scenario, ctl, horizon=None):
     rc = compose_config(["plant=quadrotor", f"scenario={scenario}", f"controller={ctl}",
-                         f"runner.cache_dir={tmp_path}"])
+                         *([f"controller.horizon={horizon}"] if horizon else []), f"runner.cache_dir={tmp_path}"])
     plant, _ = build_plant(rc)
     pr = control_problem(rc, plant)
     return build_controller(rc, plant, pr, tmp_path)[0], pr, plant
@@ -180,9 +180,10 @@ def _inclusion_excess(ctl, pr, lo, hi, sections):
     return worst, worst_c
 
 
-def _sample_steps(tmp_path, scenario, ctl_name, check, steps=12, every=3):
+def _sample_steps(tmp_path, scenario, ctl_name, check, steps=12, every=3, horizon=None):
     """Fly the controller in closed loop (the plant's truth, seed 0) and check the planned tube every few steps."""
-    ctl, pr, plant = _controller(tmp_path, scenario, ctl_name)
+    ctl, pr, plant = _controller(tmp_path, scenario, ctl_name, horizon)
+    assert horizon is None or ctl.N == horizon
     x = plant.initial_state()
     rng = np.random.default_rng(0)
     checked = 0
@@ -223,9 +224,10 @@ def _check_ft(ctl, pr, lo, hi):
     assert worst <= 1e-7 and worst_c <= 1e-7, (worst, worst_c)
 
 
-@pytest.mark.parametrize("scenario", ["mass_drop", pytest.param("wind", marks=pytest.mark.slow)])
+@pytest.mark.parametrize("scenario,horizon", [("mass_drop", 5), pytest.param("mass_drop", None, marks=pytest.mark.slow),
+                                              pytest.param("wind", None, marks=pytest.mark.slow)])
 @pytest.mark.parametrize("ctl,check", [("efficient_homothetic", _check_eht), ("flexible_tube", _check_ft)])
-def test_planned_tubes_contain_every_successor_per_block(tmp_path, scenario, ctl, check):
+def test_planned_tubes_contain_every_successor_per_block(tmp_path, scenario, horizon, ctl, check):
     """The independent inclusion check of tests/test_tube_inclusion.py on 12 states, per block: X0 is the product of
     the blocks (z, vz), (y, vy, roll, p), (x, vx, pitch, q), (yaw, r), A_cl(th) is block diagonal for the mass and
     wind models (asserted at every vertex of Theta_k), W is a box and EHT's cross-sections z + alpha X0, FT's
@@ -233,8 +235,13 @@ def test_planned_tubes_contain_every_successor_per_block(tmp_path, scenario, ctl
     blocks' images and lies in the next cross-section iff every block's does: checking every vertex of each block
     under every vertex of Theta_k and of W's block is exact (bilinear in (x, th), affine in w). The constraints are
     checked on the whole cross-section by the support of the product (the sum of the blocks' maxima). Sampled over
-    the steps of a closed-loop run."""
-    _sample_steps(tmp_path, scenario, ctl, check)
+    the steps of a closed-loop run.
+
+    make test checks mass_drop at horizon 5, make test-slow at the default 20 (and wind): every stage l -> l + 1
+    is written by the same code at any horizon and each is checked, so N = 5 checks the rows of every kind (the
+    first, middle and last stage's) while the setup (an assembly per parameter, each O(N)) and the check cost a
+    third (EHT 1.9 vs 6.2 s CPU, FT 1.4 vs 3.4 s, measured; 11 and 12 of the 12 steps solved at N = 5)."""
+    _sample_steps(tmp_path, scenario, ctl, check, horizon=horizon)
 
 
 @pytest.mark.parametrize("ctl", ["efficient_homothetic", "flexible_tube"])
