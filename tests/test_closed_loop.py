@@ -1,5 +1,6 @@
 """Closed loop on the altitude model, disturbances at the vertices of W (issue acceptance): seeds 0-9 in make
-test-slow, 0-3 in the default suite (the same checks on every seed)."""
+test-slow, 0-1 in the default suite (the same checks on every seed: each assertion is about one seed's run, the
+seeds differ only in the sequence of W's vertices drawn; each run costs about 1 s CPU)."""
 import numpy as np
 import pytest
 
@@ -7,7 +8,7 @@ from rlc_cli.runner import run_experiment
 
 
 
-@pytest.fixture(scope="module", params=[4, pytest.param(10, marks=pytest.mark.slow)], ids=lambda n: f"{n}seeds")
+@pytest.fixture(scope="module", params=[2, pytest.param(10, marks=pytest.mark.slow)], ids=lambda n: f"{n}seeds")
 def results(tmp_path_factory, request):
     from rlc_cli.compose import compose_config
     cache = tmp_path_factory.mktemp("cache")
