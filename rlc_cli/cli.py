@@ -10,6 +10,7 @@ from __future__ import annotations
 import itertools
 import json
 import sys
+from contextlib import contextmanager
 from pathlib import Path
 from typing import Annotated, Optional
 
@@ -141,13 +142,15 @@ def _patch(data: dict, key: str, value) -> dict:
     return data
 
 
-def validate_overrides(overrides: list[str], multirun: bool = False, refused: dict | None = None) -> int:
+def validate_overrides(overrides: list[str], multirun: bool = False, refused: dict | None = None,
+                       composed: dict | None = None) -> int:
     """Compose and validate every job (returns their number); raises typer.Exit(2) with a message naming the
     field. A sweep's check says which job it is at (it builds every distinct offline design).
 
     In a sweep, a job the preflight refuses for a measured reason (`config.Refused`: an infeasible design, X0's
     vertices in 12 dimensions) is no error: it is named in a warning and added to `refused` ({preflight_key:
-    reason}); its job then records a REFUSED run (runner.task). A sweep whose every job is refused exits 2."""
+    reason}); its job then records a REFUSED run (runner.task). A sweep whose every job is refused exits 2.
+    `composed`, if given, receives the validated `runner.overwrite` of the (last) job, which `claim_output` needs."""
     import copy
 
     from .compose import compose_data
@@ -184,6 +187,8 @@ def validate_overrides(overrides: list[str], multirun: bool = False, refused: di
                     _patch(data, key_, v)
                 try:
                     rc = validate(data)
+                    if composed is not None:
+                        composed["overwrite"] = bool(rc.runner.overwrite)
                     key = preflight_key(rc)
                     if key in refused_here:
                         n_refused += 1
@@ -337,12 +342,13 @@ def _override_values(overrides: list[str], key: str) -> list[str] | None:
     return found
 
 
-def claim_output(overrides: list[str], multirun: bool):
+def claim_output(overrides: list[str], multirun: bool, overwrite: bool | None = None):
     """Before Hydra writes anything (.hydra/, the log): a run directory named literally by `hydra.run.dir=` is checked,
     created and locked (the job reuses this process's lock; the caller releases it), and refused if unsafe, a
     file, unwritable, locked by another writer or already holding a run without runner.overwrite=true; a literal
     `hydra.sweep.dir=` of a sweep is refused if it holds runs. An interpolated directory: its literal part must be
-    writable. Exits 2 with the reason (docs/outputs.md)."""
+    writable. Exits 2 with the reason (docs/outputs.md). `overwrite`: the composed runner.overwrite when the
+    caller has validated the job already (else it is composed here when no override names it)."""
     import os
 
     from .runner.rundir import RunDir, RunDirError, open_run_dir, unsafe_reason
@@ -371,7 +377,7 @@ def claim_output(overrides: list[str], multirun: bool):
                   f"{'not a directory' if not anc.is_dir() else 'not writable'}")
         return None
     ow = _override_values(overrides, "runner.overwrite")
-    overwrite = ow is not None and any(v.strip().lower() == "true" for v in ow)
+    composed_overwrite, overwrite = overwrite, ow is not None and any(v.strip().lower() == "true" for v in ow)
     if multirun:
         sweep = Path(value)
         if sweep.exists() and not sweep.is_dir():
@@ -381,7 +387,9 @@ def claim_output(overrides: list[str], multirun: bool):
             _fail(f"{key}: {sweep} already holds {len(held)} run(s) (e.g. {held[0]}): pass runner.overwrite=true "
                   "to replace the jobs' directories, or choose another directory")
         return None
-    if ow is None:  # a runner option may set it: the composed value decides
+    if ow is None and composed_overwrite is not None:  # a runner option may set it: the composed value decides
+        overwrite = composed_overwrite
+    elif ow is None:
         from .compose import compose_data
         with hydra_context():
             overwrite = bool(compose_data(overrides)["runner"].get("overwrite", False))
@@ -442,8 +450,9 @@ def run(overrides: Annotated[Optional[list[str]], typer.Argument(
     if multirun and not runs and any(a.split("=", 1)[0] in ("--cfg", "-c", "--info", "-i") for a in argv):
         _fail("-m (multirun) cannot be combined with --cfg or --info: show one job's config without -m")
     refused: dict[str, str] = {}
-    total = validate_overrides(ovr, multirun, refused) if runs and not custom_cp else 0
-    lock = claim_output(ovr, multirun) if runs and not custom_cp else None
+    composed: dict = {}
+    total = validate_overrides(ovr, multirun, refused, composed) if runs and not custom_cp else 0
+    lock = claim_output(ovr, multirun, composed.get("overwrite")) if runs and not custom_cp else None
     if not custom_cp:
         argv = ["--config-path", str(conf_dir()), *argv]
     from .compose import with_searchpath
@@ -479,7 +488,7 @@ def run(overrides: Annotated[Optional[list[str]], typer.Argument(
     try:
         from .compose import groups_without_schema
         helping = groups_without_schema() if "--hydra-help" in flags else nullcontext()
-        with watch, sweep_launch(multirun, validated=total > 0), helping:
+        with watch, sweep_launch(multirun, validated=total > 0), helping, _mode_from_flags(ovr, custom_cp):
             hydra_entry()
     except KeyboardInterrupt:
         _say_interrupted(RUN_DIRS[n_runs:], sweep_dir)
@@ -493,6 +502,29 @@ def run(overrides: Annotated[Optional[list[str]], typer.Argument(
         _closing_table(sweep_dir)
     if len(FAILED_RUNS) > n_failed:  # runs that ended FAILED at a step (named on stderr, docs/outputs.md)
         raise typer.Exit(code=1)
+
+
+@contextmanager
+def _mode_from_flags(ovr: list[str], custom_cp: bool):
+    """Hydra composes the whole config once more before a run only to read `hydra.mode` (`Hydra.get_mode`, about a
+    third of a short run's start-up). rlc's own conf/ never sets it (tests/test_startup.py checks), so where only
+    rlc's config is composed (no --config-path, RLC_CONF_DIR or plugin config directory, no hydra.mode, hydra/ or
+    hydra.searchpath override), the mode is the command line's -m or not, which is what Hydra then uses."""
+    import os
+
+    from .compose import plugin_dirs
+    own = not custom_cp and not os.environ.get("RLC_CONF_DIR") and not plugin_dirs() and \
+        not any(o.lstrip("+~").startswith(("hydra.mode", "hydra/", "hydra.searchpath")) for o in ovr)
+    if not own:
+        yield
+        return
+    from hydra._internal.hydra import Hydra
+    get_mode = Hydra.__dict__["get_mode"]
+    Hydra.get_mode = lambda self, config_name, overrides: None
+    try:
+        yield
+    finally:
+        Hydra.get_mode = get_mode
 
 
 def _say_interrupted(run_dirs: list[str], sweep_dir: Path | None) -> None:

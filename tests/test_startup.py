@@ -70,3 +70,34 @@ def test_the_guard_sees_a_lazy_import_once_it_runs(tmp_path):
         assert not before
     """, tmp_path)
     assert "scipy.optimize" in got["heavy"]
+
+
+def test_a_single_run_composes_its_config_twice_and_rlc_conf_sets_no_hydra_mode(tmp_path, monkeypatch):
+    """`rlc run` composes once to validate (cli.validate_overrides, whose runner.overwrite claim_output reuses) and
+    Hydra once for the job; Hydra's extra composition that only reads hydra.mode is skipped where rlc's own conf/
+    is composed (cli._mode_from_flags), which is exact only while that conf/ sets no hydra.mode: checked here."""
+    from hydra import compose, initialize_config_dir
+    from hydra._internal.hydra import Hydra
+    from typer.testing import CliRunner
+
+    from rlc_cli.cli import app
+    from rlc_cli.compose import conf_dir, register_defaults
+    register_defaults()
+    with initialize_config_dir(config_dir=str(conf_dir()), version_base="1.3"):
+        for ovr in ([], ["hydra/launcher=joblib"], ["hydra/launcher=submitit_local"]):
+            cfg = compose(config_name="config", overrides=ovr, return_hydra_config=True)
+            assert cfg.hydra.mode is None, ovr
+    calls = []
+    orig = Hydra.compose_config
+    monkeypatch.setattr(Hydra, "compose_config", lambda self, *a, **k: calls.append(k.get("run_mode"))
+                        or orig(self, *a, **k))
+    monkeypatch.chdir(tmp_path)
+    r = CliRunner().invoke(app, ["run", "runner.steps=2", "logging.rerun=false", f"hydra.run.dir={tmp_path / 'a'}"])
+    assert r.exit_code == 0, r.output
+    assert len(calls) == 2, calls
+    assert (tmp_path / "a" / "summary.json").is_file()
+    calls.clear()  # a hydra.mode override: Hydra reads the mode itself (its third composition), and the run is a run
+    r = CliRunner().invoke(app, ["run", "runner.steps=2", "logging.rerun=false", "hydra.mode=RUN",
+                                 f"hydra.run.dir={tmp_path / 'b'}"])
+    assert r.exit_code == 0, r.output
+    assert len(calls) == 3 and (tmp_path / "b" / "summary.json").is_file(), calls
