@@ -171,11 +171,7 @@ def validate_overrides(overrides: list[str], multirun: bool = False, refused: di
             try:
                 base = compose_data(job)
             except Exception as e:  # noqa: BLE001 - Hydra composition errors: typos, unknown options
-                msg = str(e).strip() or type(e).__name__
-                hint = _did_you_mean(msg, job)
-                if hint:  # Hydra's "+key=value" advice: a key the config class does not declare is refused anyway
-                    msg = "\n".join(ln for ln in msg.splitlines() if not ln.startswith("To append to your config"))
-                _fail(f"invalid override: {msg}{hint}")
+                _fail_composition(e, job)
             for patch in patches:
                 jn += 1
                 if tell and (tty or jn == 1):
@@ -195,10 +191,7 @@ def validate_overrides(overrides: list[str], multirun: bool = False, refused: di
                     elif key not in checked:
                         from .runner import preflight  # the runner (solvers, designs) only for a valid config
                         for w in preflight(rc, pending):
-                            shown = [j for j in job if j.split("=", 1)[0] not in patch] + \
-                                [f"{k}={v}" for k, v in patch.items()]
-                            typer.echo(f"rlc: warning: {w}" + (f" (job: {' '.join(shown)})" if multirun else ""),
-                                       err=True)
+                            typer.echo(f"rlc: warning: {w}" + (_job_label(job, patch) if multirun else ""), err=True)
                         checked.add(key)
                 except Refused as e:
                     if not multirun:
@@ -206,13 +199,10 @@ def validate_overrides(overrides: list[str], multirun: bool = False, refused: di
                     reason = str(e).removeprefix("invalid config:").strip()
                     refused_here[key] = reason
                     n_refused += 1
-                    shown = [j for j in job if j.split("=", 1)[0] not in patch] + [f"{k}={v}" for k, v in patch.items()]
                     typer.echo(("\r\033[2K" if tty else "") + f"rlc: warning: refused, recorded as a REFUSED job: "
-                               f"{reason} (job: {' '.join(shown)})", err=True)
+                               f"{reason}{_job_label(job, patch)}", err=True)
                 except ConfigError as e:
-                    shown = [j for j in job if j.split("=", 1)[0] not in patch] + [f"{k}={v}" for k, v in patch.items()]
-                    label = f" (job: {' '.join(shown)})" if multirun else ""
-                    _fail(f"{e}{label}")
+                    _fail(f"{e}{_job_label(job, patch) if multirun else ''}")
     try:
         if pending:
             from .runner import write_pending
@@ -226,6 +216,21 @@ def validate_overrides(overrides: list[str], multirun: bool = False, refused: di
         typer.echo(("\r\033[2K" if tty else "") + f"rlc: {total} jobs valid" +
                    (f" ({n_refused} of them refused, recorded as REFUSED)" if n_refused else ""), err=True)
     return total
+
+
+def _job_label(job: list[str], patch: dict) -> str:
+    """` (job: <its overrides>)` for a sweep's message: the job's overrides with its patched values."""
+    shown = [j for j in job if j.split("=", 1)[0] not in patch] + [f"{k}={v}" for k, v in patch.items()]
+    return f" (job: {' '.join(shown)})"
+
+
+def _fail_composition(e: Exception, job: list[str]):
+    """Exit 2 for a Hydra composition error (a key typo, an unknown option), with a did-you-mean for a typo."""
+    msg = str(e).strip() or type(e).__name__
+    hint = _did_you_mean(msg, job)
+    if hint:  # Hydra's "+key=value" advice: a key the config class does not declare is refused anyway
+        msg = "\n".join(ln for ln in msg.splitlines() if not ln.startswith("To append to your config"))
+    _fail(f"invalid override: {msg}{hint}")
 
 
 def _did_you_mean(msg: str, job: list[str]) -> str:
