@@ -321,8 +321,11 @@ class ControllerView:
         ex = ctl.extra_columns if isinstance(ctl, C.ExtraColumns) else None
         ex = ({str(k): str(v) for k, v in ex.items()} if isinstance(ex, dict) else
               {str(k): f"/controller/{k}" for k in (ex or ())})
-        qp = getattr(ctl, "qp", None)
-        size = (list(ctl.qp_size) if isinstance(ctl, C.QPSized) else list(qp.size) if hasattr(qp, "size") else None)
+        if isinstance(ctl, C.QPSized):  # its own count; `qp` may be a lazily built QP it never solves (LC condensed)
+            size = list(ctl.qp_size)
+        else:
+            qp = getattr(ctl, "qp", None)
+            size = list(qp.size) if hasattr(qp, "size") else None
         multi = bool(getattr(ctl, "multi_trial", False))  # SQP-ILC: several experiments per iteration
         return cls(ctl, ctl.N if isinstance(ctl, C.TubeReporting) else None, ex, multi,
                    ctl.iteration_info if isinstance(ctl, C.IterationReporting) else dict,
