@@ -137,6 +137,8 @@ def test_condensed_lambda_tube_equals_sparse_on_the_altitude_loop(tmp_path, hove
     pr = control_problem(rc, plant)
     ctl, _, _ = build_controller(rc, plant, pr, tmp_path)
     assert ctl.qp_form == "condensed" and ctl.qp_size[0] == ctl.N * (ctl.m_in + 1)
+    from rlc_cli.runner.build import ControllerView
+    assert ControllerView.of(ctl).qp_size == list(ctl.qp_size) and ctl._qp is None  # the runner never builds it
     rng = np.random.default_rng(7)
     lo, hi = pr.theta_lo[0], pr.theta_hi[0]
     verdicts = []
