@@ -10,10 +10,11 @@ detected within one step and relearned.
 The default suite flies one seed of LC, FT and EHT with the release at 2 s of a 4 s flight (tests/conftest.py's
 shared_direct_mass_drop, flown once for this module, test_direct_tubes and test_blueprint); `make test-slow` flies
 the full matrix (mass_drop with the release at 7.5 s of the default 15 s, wind; seeds 0-2; nominal, robust, LC,
-FT, EHT) through `rlc run -m` and counts power_loss's refusal: the sweep's pre-check refuses a sweep that holds
-power_loss with exit 2 before any job runs, so the matrix is swept without it and the refusal is asserted apart.
+FT, EHT) through `rlc run -m`, and power_loss in the same kind of sweep: its tube jobs are recorded as REFUSED runs
+with the measured reason (config.Refused, docs/outputs.md) while the nominal MPC's jobs fly.
 """
 import json
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -108,11 +109,24 @@ def test_direct_matrix_with_release(tmp_path, monkeypatch):
 
 @pytest.mark.slow
 def test_power_loss_refused_in_the_sweep(tmp_path, monkeypatch):
-    """power_loss in the issue's sweep: the pre-check refuses the whole sweep (exit 2, no job run) with the
-    measured reason; the nominal MPC alone flies it (no tube design)."""
+    """power_loss in the issue's sweep: every tube job is a REFUSED run with the measured reason (no contraction rate
+    gives a usable X0), the nominal MPC's jobs fly it (no tube design) with zero violations, the sweep exits 0, and
+    `rlc compare` keeps the refused configurations in its notes."""
     monkeypatch.chdir(tmp_path)
-    r = CliRunner().invoke(app, ["run", "-m", "plant=quadrotor", "scenario=mass_drop,wind,power_loss",
-                                 f"controller={','.join(ALL)}", "seed=0,1,2"])
-    assert r.exit_code == 2, r.output
-    assert "contracts only by 2.93" in r.output and "power_loss does not couple the blocks" in r.output
-    assert not (tmp_path / "runs" / "multirun").exists() or not any((tmp_path / "runs" / "multirun").rglob("*.json"))
+    r = CliRunner().invoke(app, ["run", "-m", "plant=quadrotor", "scenario=power_loss", f"controller={','.join(ALL)}",
+                                 "seed=0,1,2", "logging.rerun=false", "hydra.sweep.dir=sweep"])
+    assert r.exit_code == 0, r.output
+    metas = {(m["controller"], m["seed"]): m for m in
+             (json.loads(p.read_text()) for p in (tmp_path / "sweep").glob("*/meta.json"))}
+    assert set(metas) == {(c, k) for c in ALL for k in range(3)}
+    for (c, _), m in metas.items():
+        if c == "nominal_mpc":
+            assert m["status"] == "COMPLETED"
+            assert json.loads((Path(m["run_dir"]) / "summary.json").read_text())["violations"] == 0
+        else:
+            assert m["status"] == "REFUSED", m
+            assert "contracts only by 2.93" in m["refused"] and "power_loss does not couple the blocks" in m["refused"]
+    table, notes = compare(tmp_path / "sweep")
+    assert list(table["controller"]) == ["nominal_mpc"] and int(table["runs"].iloc[0]) == 3
+    assert sorted(n.split(" on ")[0] for n in notes if n.startswith("refused: ")) == \
+        sorted(f"refused: {c}" for c in ALL if c != "nominal_mpc")
