@@ -2,8 +2,7 @@
 
 The options are the YAML files of conf/<group>/ (the repository's one config directory, `compose.conf_dir()`); each
 is composed through the normal path (`compose_data` + `config.validate`, as `rlc run` does), together with the
-companions a learning option needs (`companions`). tools/yaml_defaults.py reuses `options`, `compose` and `section`
-for its redundant-defaults report.
+companions a learning option needs (`companions`).
 """
 
 from __future__ import annotations
