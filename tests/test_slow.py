@@ -33,7 +33,7 @@ def test_reproduce_raempc_full(tmp_path, monkeypatch):
     monkeypatch.chdir(tmp_path)
     r = CliRunner().invoke(app, ["reproduce", "raempc", "-j", "2", "--format", "csv"])
     assert r.exit_code == 0, r.output
-    t = pd.read_csv(__import__("io").StringIO(r.output))
+    t = pd.read_csv(__import__("io").StringIO(r.stdout))
     printed = t[t["quantity"].str.startswith("[w=0.1 as printed] cost ratio")]
     assert len(printed) == 1 and not printed["passed"].iloc[0] and not printed["required"].iloc[0]
     oracle = t[t["quantity"].str.startswith("[w=0.1 as printed] oracle")]["measured"].iloc[0]
