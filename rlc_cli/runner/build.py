@@ -161,11 +161,11 @@ def _stationary_tube_warning(rc: RunConfig, d) -> list[str]:
             f"goes on and counts its infeasible QPs (try {tip})"]
 
 
-def _reference_field(rc: RunConfig) -> str:
-    """The setting that makes the set-point vary: the plant's own schedule or the scenario's manoeuvre."""
+def _reference_field(rc: RunConfig, scenario_key: str = "manoeuvre") -> str:
+    """The setting that makes the set-point vary: the plant's own schedule, else the scenario's `scenario_key`."""
     if getattr(rc.plant, "reference", None) is not None:
         return "plant.reference"
-    return "scenario.manoeuvre"
+    return f"scenario.{scenario_key}"
 
 
 def _check_reference(rc: RunConfig, plant, cls) -> None:
@@ -192,8 +192,7 @@ def _check_terminal_at_references(rc: RunConfig, plant, problem: ControlProblem,
         slack = np.min(cons.f[None, :] - (cons.F @ xr)[None, :] - uss @ cons.G.T, axis=0) - d.a_f * d.c
         if np.any(slack < -1e-9):
             i = int(np.argmin(slack))
-            field = "plant.reference" if getattr(rc.plant, "reference", None) is not None else \
-                "scenario.step_height"
+            field = _reference_field(rc, "step_height")
             raise ConfigError(f"invalid config:\n  {field}: at the set-point {np.round(xr, 4).tolist()} the "
                               f"terminal set x_ref + a_f X0 (a_f = {d.a_f:.3g}) leaves the constraint "
                               f"{cons.names[i]} by {-slack[i]:.3g}; choose set-points further inside the constraints")
