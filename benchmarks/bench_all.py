@@ -165,6 +165,9 @@ def _logging_rows(res: dict) -> list[dict]:
             rows.append(_row("logging", f"{r['plant']}: step + recorders / step, logging={mode}", s + x, s, "ms CPU",
                              "ratio <= 1.10" if mode == "default" else None,
                              met=bool((s + x) / s <= 1.10) if mode == "default" else None))
+        s = r["step_ms"]["default"]
+        rows.append(_row("logging", f"{r['plant']}: default logging / default without the tube cross-sections",
+                         s + r["recorder_ms"]["default"], s + r["recorder_ms"]["no_sections"], "ms CPU", None))
     return rows
 
 

@@ -19,7 +19,10 @@ from rlc_cli.compose import compose_config
 from rlc_cli.runner import loop, recorders, run_experiment
 
 PLANTS = {"direct": ["plant=quadrotor", "scenario=wind"], "altitude": []}
-MODES = {"off": ["logging.parquet=false", "logging.rerun=false"], "minimal": ["logging=minimal"], "default": []}
+# "no_sections": the default logging without the planned tube cross-sections (logging.tube_states=null), to
+# measure what recording them by default costs (issue 26: the tube figure from every default run)
+MODES = {"off": ["logging.parquet=false", "logging.rerun=false"], "minimal": ["logging=minimal"], "default": [],
+         "no_sections": ["logging.tube_states=null"]}
 
 
 class _Timer:
@@ -76,7 +79,12 @@ def bench(plant: str, steps: int = 60) -> dict:
             "recorder_setup_close_ms": {m: 1e3 * v[2] for m, v in res.items()},
             "ratio_default": (step_ms["default"] + rec_ms["default"]) / step_ms["default"],
             "ratio_minimal": (step_ms["minimal"] + rec_ms["minimal"]) / step_ms["minimal"],
-            "ratio_default_vs_off_run": (step_ms["default"] + rec_ms["default"]) / step_ms["off"]}
+            "ratio_default_vs_off_run": (step_ms["default"] + rec_ms["default"]) / step_ms["off"],
+            # the cross-sections: recorder ms per step with / without them, and their once-per-run set-up (the
+            # plane's projection of X0)
+            "sections_recorder_ms": rec_ms["default"] - rec_ms["no_sections"],
+            "sections_setup_ms": 1e3 * (res["default"][2] - res["no_sections"][2]),
+            "ratio_sections": (step_ms["default"] + rec_ms["default"]) / (step_ms["default"] + rec_ms["no_sections"])}
 
 
 def main(plants=("direct", "altitude"), steps: int = 60, out: Path | None = None, quiet: bool = False) -> dict:
@@ -87,12 +95,14 @@ def main(plants=("direct", "altitude"), steps: int = 60, out: Path | None = None
         out.write_text(json.dumps(res, indent=2))
     if not quiet:
         print("| plant | step ms (off run) | recorders ms/step: minimal | default | minimal overhead | "
-              "default overhead | default vs the off run's step | Rerun set-up + close ms (once) |")
-        print("|---|---|---|---|---|---|---|---|")
+              "default overhead | default vs the off run's step | Rerun set-up + close ms (once) | "
+              "tube cross-sections: ms/step | their overhead |")
+        print("|---|---|---|---|---|---|---|---|---|---|")
         for r in rows:
             print(f"| {r['plant']} | {r['step_ms']['off']:.3f} | {r['recorder_ms']['minimal']:.3f} | "
                   f"{r['recorder_ms']['default']:.3f} | {r['ratio_minimal']:.3f} | {r['ratio_default']:.3f} | "
-                  f"{r['ratio_default_vs_off_run']:.3f} | {r['recorder_setup_close_ms']['default']:.0f} |")
+                  f"{r['ratio_default_vs_off_run']:.3f} | {r['recorder_setup_close_ms']['default']:.0f} | "
+                  f"{r['sections_recorder_ms']:.3f} | {r['ratio_sections']:.3f} |")
     return res
 
 

@@ -487,9 +487,12 @@ def run(overrides: Annotated[Optional[list[str]], typer.Argument(
     watch = SweepProgress(sweep_dir, total) if sweep_dir is not None and total > 1 else nullcontext()
     import os
 
-    from .config import REFUSED_ENV
+    from .config import REFUSED_ENV, SWEEP_ENV
     if refused:  # the jobs (and the launcher's workers, started now) record these as REFUSED runs
         os.environ[REFUSED_ENV] = json.dumps(refused)
+    if multirun and runs:  # one id for the sweep, in every job's meta.json (`rlc ls --where sweep=ID`)
+        import uuid
+        os.environ[SWEEP_ENV] = uuid.uuid4().hex[:8]
     try:
         from .compose import groups_without_schema
         helping = groups_without_schema() if "--hydra-help" in flags else nullcontext()
@@ -501,6 +504,7 @@ def run(overrides: Annotated[Optional[list[str]], typer.Argument(
     finally:
         sys.argv = old
         os.environ.pop(REFUSED_ENV, None)
+        os.environ.pop(SWEEP_ENV, None)
         if lock is not None:
             lock.release()
     if sweep_dir is not None and sweep_dir.is_dir():
@@ -553,17 +557,24 @@ def _closing_table(sweep_dir: Path) -> None:
     runs = sorted(find_runs(sweep_dir), key=lambda r: (len(r.path.name.split("_", 1)[0]), r.path.name))
     typer.echo(plain(f"{len(runs)} jobs in {sweep_dir}", False))  # a line of its own: a long path never wraps
     t = Table()
-    for c, just in (("job", "right"), ("controller", "left"), ("scenario", "left"), ("seed", "right"),
-                    ("status", "left"), ("cost", "right"), ("viol", "right"), ("infeas", "right")):
-        t.add_column(c, justify=just, no_wrap=True)
+    heads = (("job", "right"), ("controller", "left"), ("scenario", "left"), ("seed", "right"), ("status", "left"),
+             ("cost", "right"), ("viol", "right"), ("infeas", "right"))
+    for c, just in heads:  # a number is never cut: in a narrow terminal it folds, in a log the table is wide enough
+        t.add_column(c, justify=just, no_wrap=c in ("status", "controller", "scenario"), overflow="fold")
+    rows = []
     for r in runs:
         s = r.summary or {}
         cost = s.get("total_cost")
-        t.add_row(*(markup(x) for x in (r.path.name.split("_", 1)[0], r.meta.get("controller"),
-                                        r.meta.get("scenario"), r.meta.get("seed"), r.status,
-                                        f"{cost:.5g}" if isinstance(cost, (int, float)) else "-",
-                                        s.get("violations", "-"), s.get("infeasible", "-"))))
-    Console(stderr=False).print(t)
+        rows.append([plain(x, False) for x in (r.path.name.split("_", 1)[0], r.meta.get("controller"),
+                                               r.meta.get("scenario"), r.meta.get("seed"), r.status,
+                                               f"{cost:.5g}" if isinstance(cost, (int, float)) else "-",
+                                               s.get("violations", "-"), s.get("infeasible", "-"))])
+        t.add_row(*(markup(x) for x in rows[-1]))
+    con = Console(stderr=False)
+    need = 1 + sum(3 + max([len(h), *(len(row[i]) for row in rows)]) for i, (h, _) in enumerate(heads))
+    if not con.is_terminal:  # a log file or a pipe: as wide as the table (rich would take 80 columns and cut)
+        con = Console(stderr=False, width=max(need, con.width))
+    con.print(t)
     reasons: dict[tuple, str] = {}
     for r in runs:
         if r.status == "REFUSED":
@@ -658,11 +669,17 @@ def show(run_dir: Annotated[Path, typer.Argument(help="a run directory (runs/<da
             rows = None
         if rows is not None:
             t = Table(title="iterations")
-            cols = ["iteration", "status", "cost", "violations", "infeasible", "consistency_losses", "theta_width",
-                    "tube_mean", "solve_ms_median"]
+            cols = ["iteration", "status", "cost", "violations", "infeasible", "consistency_losses", "tube_mean",
+                    "solve_ms_median"]
             cols = [c for c in cols if c != "status" or any("status" in r for r in rows)]
+            units = (run.summary or {}).get("units") or {}
+            params = [k[len("theta_lo_"):] for k in (rows[0] if rows else {}) if k.startswith("theta_lo_")]
+            for r in rows:  # the final width of Theta_k per parameter, each in its own unit
+                r.update({f"width[{p}]": r[f"theta_hi_{p}"] - r[f"theta_lo_{p}"] for p in params})
+            cols += [f"width[{p}]" for p in params]
             for c in cols:
-                t.add_column(c)
+                p = c[len("width["):-1] if c.startswith("width[") else None
+                t.add_column(markup(c if p is None else f"{c} [{units.get(p, '-')}]"))
             for r in rows:
                 t.add_row(*[markup(f"{r[c]:.5g}" if isinstance(r.get(c), float) else r.get(c)) for c in cols])
             con.print(t)
@@ -772,15 +789,10 @@ def ls(root: Annotated[Path, typer.Argument(help="a runs directory, a sweep or a
     """Runs with their status, plant, controller, scenario, seed, start time, duration and cost (from the files
     only; --wide adds overrides, metrics, notes and the error). A run with a damaged file has status DAMAGED and the
     damage as its error. Folders whose name starts with a dot (e.g. .archive/) are skipped."""
-    from rich.console import Console
-    from rich.table import Table
-
-    from .analysis.runs import find_runs, markup, matches
+    from .analysis.runs import find_runs, matches
     if status is not None and status.upper() not in RUN_STATUSES:
         _fail(f"--status: expected one of {', '.join(RUN_STATUSES)} (got {status!r})")
-    for cond in where or []:
-        if "=" not in cond or not cond.partition("=")[0].strip():
-            _fail(f"--where: expected key=value, e.g. controller=lambda_tube (got {cond!r})")
+    _where_conditions(where)
     if tag is not None:
         _check_tags([tag])
     if not root.exists():
@@ -791,9 +803,9 @@ def ls(root: Annotated[Path, typer.Argument(help="a runs directory, a sweep or a
         r.check()
     runs = [r for r in found if (status is None or r.status.upper() == status.upper())
             and (tag is None or tag in r.tags) and matches(r, list(where or []))]
-    from .analysis.listing import COLUMNS, COMPACT, FOLD, PLAIN, WIDE, cell, fit, record, sort_key
-    if sort is not None and sort not in COLUMNS:
-        _fail(f"--sort: expected one of {', '.join(COLUMNS)} (got {sort!r})")
+    from .analysis.listing import COLUMNS, PLAIN, cell, param_column, record, sort_key
+    if sort is not None and sort not in COLUMNS and param_column(sort) is None:
+        _fail(f"--sort: expected one of {', '.join(COLUMNS)} or narrow[PARAMETER] (got {sort!r})")
     recs = [record(r, root) for r in runs]
     if sort is not None:
         recs.sort(key=lambda rec: sort_key(rec, sort))
@@ -804,11 +816,23 @@ def ls(root: Annotated[Path, typer.Argument(help="a runs directory, a sweep or a
     if as_json:
         typer.echo(json.dumps(recs, indent=1, default=str))  # ensure_ascii: no control character reaches a terminal
         return
-    if plain:
+    if plain:  # a header row, then one tab-separated line per run
+        typer.echo("\t".join(PLAIN))
         for rec in recs:
             typer.echo("\t".join(cell(rec, c) for c in PLAIN))
         return
+    _ls_table(recs, root, wide)
+
+
+def _ls_table(recs: list[dict], root: Path, wide: bool) -> None:
+    """`rlc ls`'s table: the compact columns that fit the terminal (or --wide: every one), run names shortened in
+    the middle, the errors of the compact table below it."""
     from rich import box
+    from rich.console import Console
+    from rich.table import Table
+
+    from .analysis.listing import COMPACT, FOLD, WIDE, cell, fit, param_column, shorten
+    from .analysis.runs import markup
     con = Console()
     cols, const, dropped = fit(recs, WIDE if wide else COMPACT, con.width, wide)
     if wide:  # every column at its full width (up to 300 characters a line), as `ps ww` does
@@ -817,16 +841,23 @@ def ls(root: Annotated[Path, typer.Argument(help="a runs directory, a sweep or a
     title = f"{len(recs)} runs under {root}" + "".join(f", {k} {v}" for k, v in const.items())
     t = Table(title=markup(title), box=box.SIMPLE_HEAD, pad_edge=False, collapse_padding=True,
               caption=f"left out to fit: {', '.join(dropped)} (rlc ls --wide or --json)" if dropped else None)
+    def text(rec, c):
+        return shorten(cell(rec, c), run_w) if c == "run" else cell(rec, c)
+    full_w = {c: max([len(c), *(len(cell(rec, c)) for rec in recs)]) for c in cols}
+    others = sum(2 + (min(full_w[c], 12) if c in FOLD else full_w[c]) for c in cols if c != "run")
+    run_w = full_w.get("run", 3) if wide else max(min(full_w.get("run", 3), con.width - others - 2), 32)
     for c in cols:
-        full = max([len(c), *(len(cell(rec, c)) for rec in recs)])
-        if c in FOLD:  # an error is cut with an ellipsis (rlc show RUN has all of it)
-            t.add_column(c, overflow="ellipsis" if c == "error" else "fold", no_wrap=c == "error",
-                         min_width=min(full, 32 if c == "run" else 12))
+        full = full_w[c]
+        if c == "run":  # one line per run: a long name loses its middle (rlc ls --json has every path)
+            t.add_column(markup(c), no_wrap=True, overflow="ellipsis", min_width=min(full, run_w), max_width=run_w)
+        elif c in FOLD:  # an error is cut with an ellipsis (rlc show RUN has all of it)
+            t.add_column(markup(c), overflow="ellipsis" if c == "error" else "fold", no_wrap=c == "error",
+                         min_width=min(full, 12))
         else:  # never wrapped, never cut: a status is one word on one line
-            t.add_column(c, no_wrap=True, min_width=full, justify="right" if c in (
-                "seed", "duration", "cost", "viol", "infeas", "narrower") else "left")
+            t.add_column(markup(c), no_wrap=True, min_width=full, justify="right" if c in (
+                "seed", "duration", "cost", "viol", "infeas", "narrower") or param_column(c) else "left")
     for rec in recs:
-        t.add_row(*(markup(cell(rec, c)) for c in cols))
+        t.add_row(*(markup(text(rec, c)) for c in cols))
     con.print(t)
     if "error" not in cols:  # the compact table has no error column: the errors below it
         for rec in recs:
@@ -856,7 +887,7 @@ def diff(run_a: Annotated[Path, typer.Argument(help="run directory A")],
     for c in ("metric", "A", "B", "delta"):
         m.add_column(c)
     for k, va, vb, d in metric_deltas(a, b):
-        m.add_row(k, markup(_short(va)), markup(_short(vb)), _short(d) if d is not None else "-")
+        m.add_row(markup(k), markup(_short(va)), markup(_short(vb)), _short(d) if d is not None else "-")
     con.print(m)
     _warn_damage([a, b])
 
@@ -1166,6 +1197,14 @@ def _recording_problem(f: Path) -> str | None:
     return None
 
 
+def _where_conditions(conds: Optional[list[str]], opt: str = "--where") -> list[str]:
+    """The `key=value` conditions of a selecting option; anything else exits 2 naming the option."""
+    for cond in conds or []:
+        if "=" not in cond or not cond.partition("=")[0].strip():
+            _fail(f"{opt}: expected key=value, e.g. controller=lambda_tube (got {cond!r})")
+    return list(conds or [])
+
+
 @app.command()
 def plot(target: Annotated[Path, typer.Argument(help="a run or a sweep directory")],
          kind: Annotated[str, typer.Option(help="trajectory | parameters | tube | cost | solve_time")] = "trajectory",
@@ -1174,8 +1213,16 @@ def plot(target: Annotated[Path, typer.Argument(help="a run or a sweep directory
          states: Annotated[Optional[str], typer.Option(help="comma-separated names to draw: states or inputs "
                                                        "(trajectory), one state or a pair (tube), parameters")] = None,
          iteration: Annotated[Optional[int], typer.Option(help="draw this iteration only (negative: from the end)")]
-         = None) -> None:
-    """A paper-style figure from the run files (matplotlib; kinds, style and options in docs/figures.md)."""
+         = None,
+         where: Annotated[Optional[list[str]], typer.Option(
+             metavar="KEY=VALUE", help="only runs that match (repeatable), as in rlc ls --where, e.g. sweep=ID")]
+         = None,
+         allow_duplicates: Annotated[bool, typer.Option(
+             "--allow-duplicates", help="pool runs of the same configuration and seed (several sweeps in one "
+             "folder) instead of refusing them")] = False) -> None:
+    """A paper-style figure from the run files (matplotlib; kinds, style and options in docs/figures.md). Runs are
+    grouped by the resolved-config keys that differ (as rlc compare groups them); a configuration flown twice with
+    the same seed is refused (exit 2) unless --allow-duplicates."""
     from matplotlib.backend_bases import FigureCanvasBase
 
     from .analysis.figures import KINDS, save
@@ -1185,8 +1232,9 @@ def plot(target: Annotated[Path, typer.Argument(help="a run or a sweep directory
     if kind not in KINDS:
         typer.echo(f"rlc: --kind must be one of {', '.join(KINDS)} (got {kind!r})", err=True)
         raise typer.Exit(code=2)
-    from .analysis.runs import Damaged, plain
-    found = [r for r in find_runs(target) if (r.path / layout.STEPS).is_dir()]
+    from .analysis.runs import Damaged, matches, plain
+    conds = _where_conditions(where)
+    found = [r for r in find_runs(target) if (r.path / layout.STEPS).is_dir() and matches(r, conds)]
     runs = []
     for r in found:  # every file a figure reads, read (and checked) once here; a damaged run is named and left out
         r.check()
@@ -1204,10 +1252,17 @@ def plot(target: Annotated[Path, typer.Argument(help="a run or a sweep directory
         what = "usable run" if found else "run"
         typer.echo(f"rlc: no {what} with parquet files under {plain(target)}", err=True)
         raise typer.Exit(code=1 if found else 2)
-    from .analysis.figures import load, render
+    from .analysis.figures import duplicate_seeds, load, render
     try:
         names = [n.strip() for n in states.split(",") if n.strip()] if states else None
-        fig = render(kind, load(runs), states=names, iteration=iteration)
+        data = load(runs)
+        dups = duplicate_seeds(data)
+        if dups and not allow_duplicates:
+            typer.echo("rlc: runs of the same configuration and seed would be pooled (several sweeps in one "
+                       "folder?):\n  " + "\n  ".join(plain(d) for d in dups) + "\nselect one sweep with --where "
+                       "sweep=ID (rlc ls shows the sweep column), or pass --allow-duplicates to pool them", err=True)
+            raise typer.Exit(code=2)
+        fig = render(kind, data, states=names, iteration=iteration)
     except (ValueError, FileNotFoundError, KeyError) as e:  # e.g. runs without parameters for --kind parameters
         typer.echo(f"rlc: cannot plot {kind}: {plain(e)}", err=True)
         raise typer.Exit(code=2 if str(e).startswith(("--states", "--iteration")) else 1) from None
@@ -1215,15 +1270,41 @@ def plot(target: Annotated[Path, typer.Argument(help="a run or a sweep directory
     typer.echo(f"wrote {path} ({len(runs)} runs)")
 
 
+def _compare_options(roots, fmt, out, where, group_by, oracle, baseline, columns):
+    """`rlc compare`'s options checked (exit 2 naming the option): (group keys, columns or None, format, the
+    format of the -o file)."""
+    if fmt is not None and fmt not in ("terminal", "markdown", "latex", "csv"):
+        _fail(f"--format: expected terminal, markdown, latex or csv (got {fmt!r})")
+    _where_conditions(where)
+    _where_conditions(baseline, "--baseline")
+    keys = tuple(k.strip() for k in group_by.split(",") if k.strip())
+    if not keys:
+        _fail(f"--group-by: expected comma-separated keys, e.g. scenario,controller (got {group_by!r})")
+    for root in [*roots, *(oracle or [])]:
+        if not root.is_dir():
+            _fail(f"{root}: no such directory")
+    if out is not None:
+        _check_output_file("--out", out)
+    cols = [c.strip() for c in columns.split(",") if c.strip()] if columns is not None else None
+    if cols is not None and not cols:
+        _fail(f"--columns: expected comma-separated column names, e.g. method,n,cost (got {columns!r})")
+    file_fmt = fmt or {".tex": "latex", ".md": "markdown", ".csv": "csv"}.get(out.suffix.lower() if out else "",
+                                                                             "terminal")
+    return keys, cols, fmt or "terminal", file_fmt
+
+
 @app.command()
-def compare(root: Annotated[Path, typer.Argument(help="a sweep (runs/multirun/<date>/<time>) or any runs directory")],
+def compare(roots: Annotated[list[Path], typer.Argument(
+                help="sweeps (runs/multirun/<date>/<time>) or any runs directories; the oracle runs are found in "
+                "any of them", show_default=False)],
             fmt: Annotated[Optional[str], typer.Option(
                 "--format", help="terminal | markdown | latex | csv (default: terminal; with -o FILE.tex, .md or "
                 ".csv the file gets that format)", show_default=False)] = None,
             out: Annotated[Optional[Path], typer.Option("-o", "--out", help="also write the table to this file")]
             = None,
             where: Annotated[Optional[list[str]], typer.Option(
-                metavar="KEY=VALUE", help="only runs that match (repeatable), as in rlc ls --where")] = None,
+                metavar="KEY=VALUE", help="only runs that match (repeatable), as in rlc ls --where, e.g. "
+                "sweep=ID")] = None,
             group_by: Annotated[str, typer.Option(
                 help="comma-separated keys, one row per value (within each plant and scenario), e.g. "
                 "controller,controller.horizon")] = "controller",
@@ -1234,40 +1315,44 @@ def compare(root: Annotated[Path, typer.Argument(help="a sweep (runs/multirun/<d
             allow_duplicates: Annotated[bool, typer.Option(
                 "--allow-duplicates", help="pool runs of one group that share a seed (several sweeps in one "
                 "folder) and count them in a dup column, instead of refusing")] = False,
+            oracle: Annotated[Optional[list[Path]], typer.Option(
+                "--oracle", metavar="DIR", help="also look for the oracle runs (controller=nominal_mpc "
+                "controller.oracle=true) of the same problem and seeds here (repeatable)")] = None,
+            baseline: Annotated[Optional[list[str]], typer.Option(
+                metavar="KEY=VALUE", help="add the paired per-seed difference in cost and tube size to the group "
+                "whose runs match this (repeatable conditions), with a 95 % bootstrap interval, e.g. "
+                "controller=lambda_tube")] = None,
+            columns: Annotated[Optional[str], typer.Option(
+                help="comma-separated columns to show (csv names or method, n, tube, step_ms, ratio, viol; "
+                "'paper': the one-column set; 'all')")] = None,
+            transpose: Annotated[bool, typer.Option("--transpose", help="one column per group, one row per "
+                                                    "metric")] = False,
             caption: Annotated[Optional[str], typer.Option(help="LaTeX caption (default: what the columns are)")]
             = None,
             label: Annotated[str, typer.Option(help="LaTeX label")] = "tab:compare") -> None:
-    """The comparison table of a sweep, computed from the parquet files: per plant, scenario and --group-by keys
-    the cost, cost ratio to the perfect-knowledge nominal MPC, violations, infeasible solves, solve ms, QP size,
-    final set width and mean tube size (definitions in docs/metrics.md). Two runs of one group with the same seed
-    are refused (exit 2) unless --allow-duplicates. A "-" cell is explained in a footnote."""
-    from .analysis.compare import Duplicates, compare as build, render
-    formats = ("terminal", "markdown", "latex", "csv")
-    if fmt is not None and fmt not in formats:
-        _fail(f"--format: expected terminal, markdown, latex or csv (got {fmt!r})")
-    for cond in where or []:
-        if "=" not in cond or not cond.partition("=")[0].strip():
-            _fail(f"--where: expected key=value, e.g. controller=lambda_tube (got {cond!r})")
-    keys = tuple(k.strip() for k in group_by.split(",") if k.strip())
-    if not keys:
-        _fail(f"--group-by: expected comma-separated keys, e.g. scenario,controller (got {group_by!r})")
-    if not root.exists():
-        _fail(f"{root}: no such directory")
-    if out is not None:
-        _check_output_file("--out", out)
-    file_fmt = fmt or {".tex": "latex", ".md": "markdown", ".csv": "csv"}.get(out.suffix.lower() if out else "",
-                                                                             "terminal")
-    fmt = fmt or "terminal"
+    """The comparison table of sweeps, computed from the parquet files: per plant, scenario and --group-by keys
+    the cost, cost ratio to the perfect-knowledge nominal MPC of the same problem and seeds, violations, infeasible
+    solves, step ms, QP size, mean tube size and, per parameter in its unit, how much narrower Theta_k ended and
+    whether theta* stayed in it (definitions in docs/metrics.md). Two runs of one group with the same seed are
+    refused (exit 2) unless --allow-duplicates. A "-" cell is explained in a footnote."""
+    from .analysis.compare import Duplicates, compare as build, render, resolve_columns
+    keys, cols, fmt, file_fmt = _compare_options(roots, fmt, out, where, group_by, oracle, baseline, columns)
     from .analysis.runs import plain
     damaged: list = []
     try:
-        table, notes = build(root, damaged, where=list(where or []), group_by=keys,
-                             allow_duplicates=allow_duplicates, sort=sort, descending=desc)
+        table, notes = build(roots, damaged, where=list(where or []), group_by=keys,
+                             allow_duplicates=allow_duplicates, sort=sort, descending=desc, oracle=oracle or (),
+                             baseline=list(baseline or []))
+        if cols is not None:
+            resolve_columns(table, cols)
     except (FileNotFoundError, Duplicates, ValueError) as e:
         for d in damaged:
             typer.echo(f"rlc: warning: {d}", err=True)
         _fail(plain(e))
-    text = render(table, fmt, caption=caption, label=label)
+
+    def show(f: str) -> str:
+        return render(table, f, caption=caption, label=label, columns=cols, transpose=transpose)
+    text = show(fmt)
     typer.echo(text)
     for d in damaged:
         typer.echo(f"rlc: warning: {d}", err=True)
@@ -1275,7 +1360,7 @@ def compare(root: Annotated[Path, typer.Argument(help="a sweep (runs/multirun/<d
         typer.echo(f"note: {plain(n)}", err=True)
     if out is not None:
         try:
-            out.write_text(text if file_fmt == fmt else render(table, file_fmt, caption=caption, label=label))
+            out.write_text(text if file_fmt == fmt else show(file_fmt))
         except OSError as e:
             typer.echo(f"rlc: cannot write {out}: {e.strerror or e}", err=True)
             raise typer.Exit(code=1) from None

@@ -16,7 +16,8 @@ from typing import Annotated, Literal, Optional, Union
 
 import numpy as np
 from hydra.errors import CompactHydraException
-from pydantic import BaseModel, ConfigDict, Discriminator, Field, Tag, ValidationError, model_validator
+from pydantic import (BaseModel, ConfigDict, Discriminator, Field, Tag, ValidationError, field_validator,
+                      model_validator)
 
 from . import registry
 from .core.schema import Model, load_target  # noqa: F401 - load_target: re-exported for plugins and tests
@@ -42,6 +43,7 @@ def preflight_key(rc) -> str:
 
 
 REFUSED_ENV = "RLC_REFUSED"  # {preflight_key: reason} of a sweep's refused jobs, set by `rlc run -m` for its jobs
+SWEEP_ENV = "RLC_SWEEP_ID"  # the id `rlc run -m` gives its sweep, recorded in every job's meta.json (sweep_id)
 
 
 class PluginCfg(BaseModel):
@@ -147,8 +149,19 @@ class LoggingCfg(Model):
     rerun: bool = True
     rerun_horizon: bool = True  # log the predicted tube/trajectory every step
     rerun_tube_every: Annotated[int, Field(ge=1)] = 5  # the tube along the horizon (bar chart) every k-th step
-    tube_states: Optional[tuple[str, str]] = None  # two state names: the tube cross-sections drawn as 2D polygons
+    # the state pair the planned tube cross-sections are recorded in (/tube/sections, `rlc plot --kind tube`):
+    # "auto" the plant's declared pair (core.contracts.TubeStates) or the model's two states on a 2-state model,
+    # [a,b] these two states, null (or [] / none) none recorded (docs/outputs.md)
+    tube_states: Union[Literal["auto"], tuple[str, str], None] = "auto"
     print_summary: bool = True
+
+    @field_validator("tube_states", mode="before")
+    @classmethod
+    def _tube_states_off(cls, v):
+        """`[]` and `none` spell the off switch as `null` does."""
+        if (isinstance(v, (list, tuple)) and len(v) == 0) or (isinstance(v, str) and v.strip().lower() == "none"):
+            return None
+        return v
 
 
 class ExperimentCfg(Model):

@@ -111,7 +111,8 @@ class {cls}:
         self.model = AffineModel(A0=np.array([[1.0, dt], [0.0, 1.0]]), B0=np.zeros((2, 1)), E0=np.zeros(2),
                                  A=np.zeros((1, 2, 2)), B=np.array([[[dt ** 2 / 2], [dt]]]), E=np.zeros((1, 2)),
                                  state_names=("position", "velocity"), input_names=("force",),
-                                 param_names=("gain",), dt=dt)
+                                 param_names=("gain",), dt=dt,
+                                 units={{"position": "m", "velocity": "m/s", "force": "N", "gain": "1/kg"}})
         xm, um = np.asarray(cfg.x_max, float), cfg.u_max
         F = np.vstack([np.eye(2), -np.eye(2), np.zeros((2, 2))])
         G = np.vstack([np.zeros((4, 1)), [[1.0]], [[-1.0]]])

@@ -40,6 +40,8 @@ def test_submitit_local_sweep_and_ls(proj):
     assert r.exit_code == 0, r.output
     out = invoke("ls", "runs", "--plain")
     lines = [ln.split("\t") for ln in out.output.strip().splitlines()]
+    assert lines[0][:3] == ["run", "status", "controller"]  # the header row
+    lines = lines[1:]
     assert len(lines) == 2 and {ln[1] for ln in lines} == {"COMPLETED"}
     assert sorted((ln[2], ln[4]) for ln in lines) == [("lambda_tube", "1"), ("nominal_mpc", "1")]
     assert list((proj / "runs" / "multirun").glob("*/*/.submitit"))  # really went through submitit
@@ -120,9 +122,9 @@ def _boom_sweep(proj, monkeypatch):
     r = invoke("run", "-m", "hydra/launcher=joblib", "hydra.launcher.n_jobs=2", "controller=boom",
                "controller.fail_at=-1,-2,-3,4", "runner.steps=10", "logging.rerun=false", *QUIET)
     assert r.exit_code != 0  # Hydra reports the failed job after the batch
-    lines = [ln.split("\t") for ln in invoke("ls", "runs", "--plain").output.strip().splitlines()]
+    lines = [ln.split("\t") for ln in invoke("ls", "runs", "--plain").output.strip().splitlines()[1:]]
     assert sorted(ln[1] for ln in lines) == ["COMPLETED", "COMPLETED", "COMPLETED", "FAILED"]
-    failed = invoke("ls", "runs", "--status", "failed", "--plain").output.strip().splitlines()
+    failed = invoke("ls", "runs", "--status", "failed", "--plain").output.strip().splitlines()[1:]
     assert len(failed) == 1 and "RuntimeError: boom at step 4" in failed[0]
     for ln in lines:
         if ln[1] == "COMPLETED":
@@ -208,9 +210,9 @@ def test_diff_tag_and_ls_filters(proj):
     out = invoke("diff", str(a.path), str(b.path)).output
     assert "controller.horizon" in out and "seed" in out and "total_cost" in out and "plant.mass" not in out
     assert invoke("tag", str(b.path), "baseline").exit_code == 0
-    tagged = invoke("ls", "runs", "--tag", "baseline", "--plain").output.strip().splitlines()
+    tagged = invoke("ls", "runs", "--tag", "baseline", "--plain").output.strip().splitlines()[1:]
     assert len(tagged) == 1 and "baseline" in tagged[0] and "seed=2" in tagged[0]
-    where = invoke("ls", "runs", "--where", "controller.horizon=15", "--plain").output.strip().splitlines()
+    where = invoke("ls", "runs", "--where", "controller.horizon=15", "--plain").output.strip().splitlines()[1:]
     assert len(where) == 1 and "seed=1" in where[0]
     assert json.loads((b.path / "meta.json").read_text())["tags"] == ["baseline"]
 

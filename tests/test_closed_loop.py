@@ -44,8 +44,8 @@ def test_learning_narrows_the_set_and_the_tube(results):
     for seed in _seeds(results):
         lc, _ = results["lambda_tube", seed]
         rt, _ = results["robust_tube", seed]
-        assert lc["width_ratio"] >= 5.0, (seed, lc["final_interval"])
-        assert rt["width_ratio"] == pytest.approx(1.0)
+        assert lc["learning"]["inv_mass"]["width_ratio"] >= 5.0, (seed, lc["final_interval"])
+        assert rt["learning"]["inv_mass"]["width_ratio"] == pytest.approx(1.0)
         assert lc["tube_mean"] < rt["tube_mean"], seed
         assert lc["total_cost"] <= 1.01 * rt["total_cost"], (seed, lc["total_cost"], rt["total_cost"])
 

@@ -97,11 +97,14 @@ def test_csv_values_are_recomputed_from_the_parquet(sweep):
         assert t.loc[c, "infeasible"] == int((~df["solved"]).sum())
         ms = df["solve_ms"][df["solve_ms"] > 0]
         assert t.loc[c, "solve_ms_median"] == pytest.approx(ms.median(), rel=1e-12)
-        widths = [float(_steps(d)["theta_width"].iloc[-1]) for d in ds]
-        assert t.loc[c, "set_width"] == pytest.approx(np.mean(widths), rel=1e-12)
+        last = [_steps(d).iloc[-1] for d in ds]  # the set of the last step, per parameter in its unit
+        widths = [float(r["theta_hi_inv_mass"] - r["theta_lo_inv_mass"]) for r in last]
+        assert t.loc[c, "width[inv_mass]"] == pytest.approx(np.mean(widths), rel=1e-12)
+        assert t.loc[c, "narrow[inv_mass]"] == pytest.approx(np.mean([(1 / 0.027 - 1 / 0.037) / w for w in widths]),
+                                                             rel=1e-9)
     assert t.loc["nominal_mpc (oracle)", "cost_ratio"] == pytest.approx(1.0)
     assert np.isnan(t.loc["nominal_mpc", "tube_size"]) and t.loc["lambda_tube", "tube_size"] > 0
-    assert t.loc["lambda_tube", "set_width"] < t.loc["robust_tube", "set_width"]  # learning shrinks the set
+    assert t.loc["lambda_tube", "width[inv_mass]"] < t.loc["robust_tube", "width[inv_mass]"]  # learning shrinks the set
     # conservatism (docs/design-notes.md, "The RAMPC family"): the exact homothetic tube is the tightest of the
     # homothetic family, LC the loosest
     assert t.loc["homothetic_tube", "tube_size"] <= t.loc["efficient_homothetic", "tube_size"] + 1e-9
@@ -196,8 +199,11 @@ def test_latex_booktabs_caption_label(sweeps, tmp_path):
               r"\label{tab:compare}", r"nominal\_mpc (oracle)", r"quadrotor\_altitude", r"\end{table}"):
         assert s in tex, (s, tex)
     assert re.search(r"\$\d+ \\times \d+\$", tex) and r"$\pm$" in tex and r"\hline" not in tex
-    body = tex.split(r"\midrule")[1].split(r"\bottomrule")[0].strip().splitlines()
-    assert len(body) == 2 and all(ln.count(" & ") == 12 for ln in body)  # 13 columns, one row per group
+    main, more = tex.split(r"\end{table}")[:2]  # the paper's table, then the other columns
+    body = main.split(r"\midrule")[1].split(r"\bottomrule")[0].strip().splitlines()
+    assert len(body) == 2 and all(ln.count(" & ") == 6 for ln in body)  # 7 columns, one row per group
+    assert r"\begin{tabular}{lrrrrrr}" in main and r"\label{tab:compare-more}" in more
+    assert "QP size" in more and "infeasible" in more and "ms" in main
     r = invoke("compare", sweeps / "a", "--format", "latex", "--caption", "Costs of 50% runs", "--label", "tab:x")
     assert r"\caption{Costs of 50\% runs}" in r.stdout and r"\label{tab:x}" in r.stdout
 
@@ -245,7 +251,9 @@ def test_ls_at_80_columns_never_wraps_a_status(sweeps):
     lines = r.stdout.splitlines()
     assert all(len(ln) <= 80 for ln in lines), r.stdout
     assert sum(ln.count("COMPLETED") for ln in lines) == 8  # one whole word per run, none split over lines
-    assert not any(re.search(r"\bCOMPL(?!ETED)|…", ln) for ln in lines), r.stdout
+    assert not any(re.search(r"\bCOMPL(?!ETED)", ln) for ln in lines), r.stdout
+    runs = [ln.split()[0] for ln in lines if "COMPLETED" in ln]  # a long name loses its middle, on one line
+    assert all(re.fullmatch(r"[ab]/\d+_controller\S*…\S*seed=\d", name) for name in runs), runs
     title = re.sub(r"\s+", " ", " ".join(lines[:3]))  # the title may wrap (a long temporary path)
     assert "plant quadrotor_altitude" in title  # one plant for all: said once, in the title
     assert "left out to fit:" in r.stdout  # and what did not fit is named
@@ -254,7 +262,10 @@ def test_ls_at_80_columns_never_wraps_a_status(sweeps):
     for c in ("run", "status", "controller", "seed", "start", "duration", "overrides", "cost", "viol", "narrower"):
         assert re.search(rf"\b{c}\b", head), (c, head)
     plain = [ln.split("\t") for ln in invoke("ls", sweeps / "a", "--plain").stdout.splitlines()]
-    assert len(plain) == 4 and all(len(row) == 12 and row[1] == "COMPLETED" for row in plain)
+    assert plain[0] == ["run", "status", "controller", "scenario", "seed", "overrides", "cost", "viol", "infeas",
+                        "narrower", "tags", "error", "sweep"]  # a header row names the columns
+    plain = plain[1:]
+    assert len(plain) == 4 and all(len(row) == 13 and row[1] == "COMPLETED" for row in plain)
 
 
 def test_note_round_trip(sweeps, tmp_path):

@@ -17,11 +17,14 @@ import pytest
 import yaml
 from typer.testing import CliRunner
 
+from rlc_cli.analysis.listing import PLAIN
 from rlc_cli import cli
 from rlc_cli.cli import app
 
 ENV = {"COLUMNS": "250"}  # wide enough that Rich wraps no cell
 
+
+ERROR = PLAIN.index("error")  # the --plain column of the error text (sweep comes after it)
 
 def invoke(*args, **kw):
     return CliRunner().invoke(app, [str(a) for a in args], env=ENV, **kw)
@@ -101,12 +104,12 @@ def test_ls_lists_the_damaged_run_and_every_other(folders, kind):
     r = invoke("ls", root, "--plain")
     _no_traceback(r)
     assert r.exit_code == 0, r.output
-    rows = {line.split("\t")[0]: line.split("\t") for line in r.stdout.splitlines()}
+    rows = {line.split("\t")[0]: line.split("\t") for line in r.stdout.splitlines()[1:]}
     assert set(rows) == {"good", "bad"}, r.output
     assert rows["good"][1] == "COMPLETED"
-    assert rows["bad"][1] == "DAMAGED" and rows["bad"][-1].startswith(f"{SHOWN[kind]} is damaged: "), rows["bad"]
+    assert rows["bad"][1] == "DAMAGED" and rows["bad"][ERROR].startswith(f"{SHOWN[kind]} is damaged: "), rows["bad"]
     r = invoke("ls", root, "--status", "DAMAGED", "--plain")
-    assert [line.split("\t")[0] for line in r.stdout.splitlines()] == ["bad"], r.output
+    assert [line.split("\t")[0] for line in r.stdout.splitlines()[1:]] == ["bad"], r.output
     r = invoke("ls", root)  # the table
     _no_traceback(r)
     assert r.exit_code == 0 and "DAMAGED" in r.output and "COMPLETED" in r.output, r.output
@@ -184,7 +187,7 @@ def test_plot_of_one_damaged_run_is_a_named_error(folders, kind, tmp_path):
 def test_ls_and_compare_over_every_damage_at_once(every_damage):
     r = invoke("ls", every_damage, "--plain")
     _no_traceback(r)
-    status = {line.split("\t")[0]: line.split("\t")[1] for line in r.stdout.splitlines()}
+    status = {line.split("\t")[0]: line.split("\t")[1] for line in r.stdout.splitlines()[1:]}
     assert status == {"good": "COMPLETED", **{k: "DAMAGED" for k in DAMAGE}}, r.output
     r = invoke("compare", every_damage, "--format", "csv")
     _no_traceback(r)
@@ -286,9 +289,9 @@ def test_ls_and_diff_print_stored_strings_as_text(hostile, source):
         assert r.exit_code == 0, (args, r.output)
         _clean(r.output)
     r = invoke("ls", hostile.parent, "--plain")
-    row = r.stdout.strip().split("\t")
+    row = r.stdout.strip().splitlines()[-1].split("\t")
     assert row[0] == "run_plant.names=[z,z_dot]" and row[2] == "nominal_mpc" and "[/red]" in row[5], row
-    assert row[-2] == "[bold]t[/bold]" and "[Errno 28]" in row[-1], row
+    assert row[ERROR - 1] == "[bold]t[/bold]" and "[Errno 28]" in row[ERROR], row
     r = invoke("ls", hostile.parent)
     assert "[z,z_dot]" in r.stdout and "[Errno 28]" in r.stdout and "[bold]t[/bold]" in r.stdout, r.stdout
 

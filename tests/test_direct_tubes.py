@@ -246,7 +246,7 @@ def test_planned_tubes_contain_every_successor_per_block(tmp_path, scenario, hor
 
 @pytest.mark.parametrize("ctl", ["efficient_homothetic", "flexible_tube"])
 def test_reduced_assembled_qp_matches_the_cvxpy_oracle_on_wind(tmp_path, ctl):
-    """The assembled QP on the direct wind model writes the inclusion at 2 vertices (the E-only a_wx, a_wy as a
+    """The assembled QP on the direct wind model writes the inclusion at 2 vertices (the E-only wind_ax, wind_ay as a
     per-row spread) and a facet row no parameter moves once (controllers/assembled_tube.py); the cvxpy oracle writes
     all 8 vertices and every row. Same plan and objective at N = 5 on states and sets of a closed-loop run."""
     base = ["plant=quadrotor", "scenario=wind", f"controller={ctl}", "controller.horizon=5",

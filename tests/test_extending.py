@@ -46,7 +46,8 @@ def test_user_plant_on_the_command_line_runs_with_nominal_and_lambda_tube(proj, 
         assert meta["status"] == "COMPLETED" and meta["plant"] == "linear"
         assert s["violations"] == 0 and s["consistency_losses"] == 0, (j.name, s["first_breach"])
         if meta["controller"] == "lambda_tube":
-            assert s["infeasible"] == 0 and s["width_ratio"] > 1.2  # it learned (slowly: small inputs near x_ref)
+            # it learned (slowly: small inputs near x_ref)
+            assert s["infeasible"] == 0 and max(v["width_ratio"] for v in s["learning"].values()) > 1.2
             # the offline design was recomputed from the user's matrices: K, P, X0 fit A(th), B(th) of the command
             d = json.loads((j / "design.json").read_text())
             K, P, H = np.array(d["K"]), np.array(d["P"]), np.array(d["H_x"])

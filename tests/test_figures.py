@@ -20,12 +20,14 @@ from rlc_cli.cli import app
 QUIET = ["logging=minimal", "logging.print_summary=false", "runner.progress=never"]
 TUBE = ["logging.rerun=true", "logging.rerun_tube_every=4"]
 FAMILIES = {
-    "altitude": {"lt0": ["runner.steps=12", "seed=0", *TUBE, "logging.tube_states=[z,z_dot]"],
-                 "lt1": ["runner.steps=12", "seed=1", *TUBE, "logging.tube_states=[z,z_dot]"],
-                 "rt0": ["runner.steps=12", "controller=robust_tube", *TUBE, "logging.tube_states=[z,z_dot]"],
+    # the tube cross-sections as every default run records them (logging.tube_states=auto): the 2-state model's
+    # pair, the direct plant's declared (z, vz); only the linear run names its pair
+    "altitude": {"lt0": ["runner.steps=12", "seed=0", *TUBE],
+                 "lt1": ["runner.steps=12", "seed=1", *TUBE],
+                 "rt0": ["runner.steps=12", "controller=robust_tube", *TUBE],
                  "or0": ["runner.steps=12", "controller=nominal_mpc", "controller.oracle=true"]},
     "linear": {"lt0": ["runner.steps=8", "plant=linear", "scenario=none", *TUBE, "logging.tube_states=[x0,x1]"]},
-    "direct": {"lt0": ["runner.steps=4", "plant=quadrotor", "scenario=wind", "controller.horizon=5"]},
+    "direct": {"lt0": ["runner.steps=6", "plant=quadrotor", "scenario=wind", "controller.horizon=5", *TUBE]},
     "learning": {"ra0": ["+experiment=raempc_brake", "runner.iterations=2"],
                  "ra1": ["+experiment=raempc_brake", "runner.iterations=2", "seed=1"],
                  "or0": ["+experiment=raempc_brake", "controller=rempc", "controller.oracle=true",
@@ -83,10 +85,6 @@ def check(fig, n_methods: int) -> None:
 @pytest.mark.parametrize("kind", sorted(F.KINDS))
 def test_every_kind_for_every_family(family, name, kind, tmp_path):
     _, data = family(name)
-    if kind == "tube" and name == "direct":  # no recorded cross-sections: the error says how
-        with pytest.raises(ValueError, match=r"logging.tube_states"):
-            F.render(kind, data)
-        return
     fig = F.render(kind, data)
     check(fig, METHODS[name])
     suffix = {"trajectory": ".pdf", "tube": ".svg"}.get(kind, ".png")
@@ -230,18 +228,46 @@ def test_sqp_ilc_trajectory_time_is_the_trial_time(tmp_path):
     assert x.min() == 0 and x.max() < 2.0  # one experiment of about a second
 
 
-def test_figures_render_without_a_display_and_name_variants_by_their_overrides():
+def test_figures_render_without_a_display_and_group_by_the_resolved_keys_that_differ():
+    """Variants are named by the resolved config (as rlc compare groups), not by the override text: a scenario
+    typed or taken by default is one configuration; a differing scenario reads `scenario=wind`; controller keys
+    count within a method; ignored keys (seed, logging, hydra, the cache) never make a variant."""
     import matplotlib
 
     from rlc_cli.analysis.figures.data import _variants
     from rlc_cli.analysis.runs import Run
     assert matplotlib.get_backend().lower() == "agg"
 
-    def r(*ov):
-        return Run(path=None, meta={}, summary=None, overrides=list(ov))
-    runs = [r("controller=lambda_tube", "controller.horizon=10", "seed=0", "hydra.run.dir=a", "logging=minimal"),
-            r("controller=lambda_tube", "controller.horizon=10", "seed=1", "hydra.run.dir=b", "logging=minimal"),
-            r("controller=lambda_tube", "controller.horizon=20", "seed=0", "hydra.run.dir=c", "logging=minimal"),
-            r("controller=nominal_mpc", "controller.oracle=true", "controller.horizon=20", "seed=0")]
+    def r(ctl="lambda_tube", horizon=10, seed=0, scenario="mass_drop", at=None, cache="a", oracle=False, *ov):
+        cfg = {"seed": seed, "controller": {"name": ctl, "horizon": horizon, "oracle": oracle},
+               "scenario": {"name": scenario, "at": at}, "plant": {"name": "quadrotor_altitude"},
+               "runner": {"cache_dir": cache, "steps": 20}, "logging": {"rerun": seed == 0}}
+        return Run(path=None, meta={}, summary=None, overrides=list(ov), _config=cfg)
+    runs = [r(seed=0), r(seed=1, cache="b"), r(horizon=20), r("lambda_tube", 10, 2, "mass_drop", None, "a", False,
+                                                              "scenario=mass_drop"),
+            r("nominal_mpc", 20, oracle=True)]
     assert _variants(runs) == [["controller.horizon=10"], ["controller.horizon=10"], ["controller.horizon=20"],
-                               ["controller.horizon=20"]]
+                               ["controller.horizon=10"], []]
+    assert _variants([r(), r(scenario="wind")]) == [["scenario=mass_drop"], ["scenario=wind"]]
+    assert _variants([r(), r(at=15.0)]) == [["scenario.at=None"], ["scenario.at=15"]]
+    assert _variants([r(horizon=h, seed=s) for h in (10, 20) for s in (0, 1)])[::2] == [["controller.horizon=10"],
+                                                                                        ["controller.horizon=20"]]
+
+
+def test_plot_refuses_duplicate_seeds_and_selects_a_sweep(family, tmp_path):
+    """A folder holding one configuration twice with the same seed (a run copied, or two sweeps) is refused by
+    `rlc plot` as by `rlc compare` (exit 2, the runs named); --allow-duplicates pools them; --where selects."""
+    import shutil
+    root, _ = family("altitude")
+    both = tmp_path / "both"
+    shutil.copytree(root, both / "a")
+    shutil.copytree(root / "lt0", both / "b" / "lt0")
+    out = tmp_path / "f.png"
+    r = CliRunner().invoke(app, ["plot", str(both), "-o", str(out)])
+    assert r.exit_code == 2 and "would be pooled" in r.output and "lambda_tube seed 0" in r.output, r.output
+    assert str(both / "b" / "lt0") in " ".join(r.output.split()).replace(" ", "") or "b/lt0" in r.output
+    assert not out.exists()
+    r = CliRunner().invoke(app, ["plot", str(both), "-o", str(out), "--allow-duplicates"])
+    assert r.exit_code == 0 and "(5 runs)" in r.output, r.output
+    r = CliRunner().invoke(app, ["plot", str(both), "-o", str(out), "--where", "controller=robust_tube"])
+    assert r.exit_code == 0 and "(1 runs)" in r.output, r.output

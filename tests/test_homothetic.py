@@ -144,7 +144,7 @@ def _mass_drop_jobs(ctl, seeds, root, cache):
 
 def _fly(jobs):
     """In this process, one after the other: {"s0": summary, ..., "robust": summary} as run_experiment returns it
-    (summary.json writes the unbounded width_ratio of a learning run as null)."""
+    (summary.json writes an unbounded learning.<p>.width_ratio as null)."""
     return {d.name.split("-", 1)[1]: run_experiment(compose_config(over), d, quiet=True) for over, d in jobs}
 
 
@@ -171,7 +171,7 @@ def test_closed_loop_three_seeds_vertex_disturbances(shared_mass_drop_runs, ctl)
     for seed in range(3):
         s = shared_mass_drop_runs[ctl][f"s{seed}"]
         assert s["violations"] == 0 and s["infeasible"] == 0 and s["consistency_losses"] == 0, s["first_breach"]
-        assert s["width_ratio"] > 5
+        assert s["learning"]["inv_mass"]["width_ratio"] > 5
         if ctl == "homothetic_tube":
             # the assembled backend's reduced vertex form (c'): 2^p n_H tube rows per stage (the cvxpy oracle has
             # n_V times as many, 9192 rows; tests/test_assembled_ht.py)

@@ -92,7 +92,7 @@ def test_rlc_run_names_the_failure_and_exits_1(cache, tmp_path, monkeypatch):
     assert "run failed" in r.stdout and "constraint violations" in r.stdout  # the summary says so
     assert json.loads((d / "meta.json").read_text())["status"] == "FAILED"
     r = CliRunner().invoke(app, ["ls", str(tmp_path), "--plain"])
-    assert r.exit_code == 0 and r.stdout.split("\t")[1] == "FAILED", r.output
+    assert r.exit_code == 0 and r.stdout.splitlines()[1].split("\t")[1] == "FAILED", r.output
     r = CliRunner().invoke(app, ["show", str(d)], env={"COLUMNS": "250"})
     assert r.exit_code == 0 and "nonfinite_state" in r.stdout, r.output
 

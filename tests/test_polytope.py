@@ -112,3 +112,45 @@ def test_containment_and_emptiness():
     assert big.contains([1.5, -1.9]) and not big.contains([2.1, 0])
     assert Polytope(np.array([[1.0], [-1.0]]), np.array([-1.0, -1.0])).is_empty()
     assert not big.is_empty()
+
+
+@settings(max_examples=25, deadline=None)
+@given(st.integers(3, 5), st.integers(0, 10_000), st.booleans())
+def test_projection_2d_is_the_hull_of_the_projected_vertices(dim, seed, dense):
+    """core.polytope.projection_2d (the tube figure's plane of a 12-state X0) equals the convex hull of the projected
+    vertices, for a random full-dimensional polytope given by its facets (dense: no block structure, the LP
+    growth) and for a product of blocks (the exact per-block hull, no LP)."""
+    from scipy.spatial import ConvexHull
+
+    from rlc_cli.core.polytope import product_blocks, projection_2d
+    rng = np.random.default_rng(seed)
+    if dense:
+        V = rng.normal(size=(4 * dim, dim))
+        hull = ConvexHull(V)
+        P = Polytope(hull.equations[:, :-1], -hull.equations[:, -1])
+        # no product: every row couples every column (with >= 128 rows a wrapped int8 count once split it)
+        blocks = product_blocks(P)
+        assert blocks is None if dim > 4 else len(blocks) == 1
+        D = rng.normal(size=(6, dim))
+        np.testing.assert_allclose(P.support_rows(D), (D @ V.T).max(axis=1), rtol=1e-7, atol=1e-9)
+        i, j = sorted(rng.choice(dim, 2, replace=False))
+    else:  # a (2-D block) x (box): the pair across blocks is the box of the two ranges, within a block the hull
+        Vb = rng.normal(size=(8, 2))
+        hb = ConvexHull(Vb)
+        H = np.zeros((len(hb.equations) + 2 * (dim - 2), dim))
+        H[:len(hb.equations), :2] = hb.equations[:, :-1]
+        h = list(-hb.equations[:, -1] + 1.0)  # shifted so the origin is inside
+        for k in range(dim - 2):
+            H[len(hb.equations) + 2 * k, 2 + k], H[len(hb.equations) + 2 * k + 1, 2 + k] = 1.0, -1.0
+            h += [1.0 + k, 0.5 + k]
+        P = Polytope(H, np.array(h))
+        V = P.vertices()
+        i, j = (0, 1) if seed % 2 else (1, 2)
+    got = projection_2d(P, (i, j))
+    want = V[:, [i, j]][ConvexHull(V[:, [i, j]]).vertices]
+    assert len(got) == len(want)
+    for w in want:  # every vertex of the projection found, up to the LP tolerance
+        assert np.min(np.linalg.norm(got - w, axis=1)) < 1e-6 * (1 + np.abs(w).max())
+    c = got.mean(axis=0)  # counter-clockwise
+    ang = np.unwrap(np.arctan2(got[:, 1] - c[1], got[:, 0] - c[0]))
+    assert np.all(np.diff(ang) > 0)

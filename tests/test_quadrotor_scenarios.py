@@ -46,7 +46,7 @@ def test_decoupled_four_scenarios_every_seed_no_violations_breach_detected(decou
     for (name, s), d in runs.items():
         sm = _summary(d)
         assert sm["violations"] == 0, (name, s)
-        if name == "wind":  # the onset is a jump of the learned a_wz (0 -> -0.3125): inside Theta_k, never lost
+        if name == "wind":  # the onset is a jump of the learned wind_az (0 -> -0.3125): inside Theta_k, never lost
             assert all(b["lost_steps"] == 0 for b in sm["breaches"]) and sm["consistency_losses"] == 0, (name, s)
             continue
         (b,) = sm["breaches"]
@@ -106,15 +106,16 @@ def test_noise_on_set_membership_keeps_theta_true_for_20_seeds(tmp_path, seeds):
         df = steps_frame(d)
         assert (df["y_z"] != df["x_z"]).all()  # the controller saw noisy measurements
         assert np.abs(df["y_z"] - df["x_z"]).max() <= 0.01 + 1e-12
-        widths.append(sm["final_width"])
+        widths.append(sm["learning"]["inv_mass"]["final_width"])
     assert max(widths) < 0.5 * (1 / 0.027 - 1 / 0.037)  # and still learns
 
 
 @pytest.mark.parametrize("seeds", [1, pytest.param(5, marks=pytest.mark.slow)])
 def test_direct_architecture_flies_wind_with_the_lambda_tube(tmp_path, seeds):
-    """Direct (12 states, 4 rotor thrusts) under wind, theta = (1/m, a_wx, a_wy) learned: lambda_tube with the block
-    design (product X0, controller.design=auto -> block). At the prior the stationary tube (1.9) exceeds a_f = 1, so
-    the first QP is infeasible (the shifted-plan fallback flies that step); after one set update every QP solves."""
+    """Direct (12 states, 4 rotor thrusts) under wind, theta = (1/m, wind_ax, wind_ay) learned: lambda_tube with the
+    block design (product X0, controller.design=auto -> block). At the prior the stationary tube (1.9) exceeds
+    a_f = 1, so the first QP is infeasible (the shifted-plan fallback flies that step); after one set update every
+    QP solves."""
     cache = tmp_path / "cache"
     jobs = [(["plant=quadrotor", "controller=lambda_tube", "scenario=wind", f"seed={s}", "runner.steps=150",
               f"runner.cache_dir={cache}", f"logging.rerun={'true' if s == 0 else 'false'}",
@@ -135,7 +136,7 @@ def test_direct_architecture_flies_wind_with_the_lambda_tube(tmp_path, seeds):
         for name in ("inv_mass", "wind_ax", "wind_ay"):  # theta* in Theta_k at every step
             th = df[f"theta_true_{name}"]
             assert ((df[f"theta_lo_{name}"] <= th + 1e-12) & (th <= df[f"theta_hi_{name}"] + 1e-12)).all()
-        assert sm["width_ratio"] > 5  # and it learns (1/m: prior width 10)
+        assert sm["learning"]["inv_mass"]["width_ratio"] > 5  # and it learns (1/m: prior width 10)
         assert np.abs(df[["x_roll", "x_pitch"]]).max().max() < 0.3
         assert abs(df["x_z"].iloc[-1] - 0.8) < 0.05 and np.abs(df[["x_x", "x_y"]].iloc[-1]).max() < 0.1
         np.testing.assert_allclose(df["theta_true_wind_ax"], 0.01 / 0.032, rtol=1e-12)

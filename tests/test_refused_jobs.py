@@ -39,7 +39,7 @@ def test_a_refused_job_is_recorded_and_the_others_fly(tmp_path):
     # the closing table names it
     assert "REFUSED: homothetic_tube on mass_drop: controller: homothetic_tube needs the vertices" in text
     ls = CliRunner().invoke(app, ["ls", str(out), "--plain", "--status", "REFUSED"])
-    assert ls.exit_code == 0 and [ln.split("\t")[1] for ln in ls.output.strip().splitlines()] == ["REFUSED"]
+    assert ls.exit_code == 0 and [ln.split("\t")[1] for ln in ls.output.strip().splitlines()[1:]] == ["REFUSED"]
     assert "needs the vertices of X0" in ls.output
     cmp_ = CliRunner().invoke(app, ["compare", str(out), "--format", "csv"])
     assert cmp_.exit_code == 0, cmp_.output

@@ -20,7 +20,7 @@ def test_fifty_seeds_three_iterations(tmp_path, law):
             assert res[ctl]["consistency_losses"] == 0
         assert res["lambda_tube"]["tube_mean"] < res["robust_tube"]["tube_mean"]
         assert res["lambda_tube"]["total_cost"] <= 1.01 * res["robust_tube"]["total_cost"]
-        assert res["lambda_tube"]["width_ratio"] >= 5
+        assert res["lambda_tube"]["learning"]["inv_mass"]["width_ratio"] >= 5
 
 
 def test_reproduce_raempc_full(tmp_path, monkeypatch):

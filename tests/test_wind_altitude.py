@@ -1,5 +1,5 @@
 """The wind that the altitude loop feels (issue 17, docs/design-notes.md "Wind that the altitude loop feels"): in
-mode=parameter the altitude plants learn theta = (eps_bar/m, a_wz) with E_2 = ZOH of e_vz, the default wind has a
+mode=parameter the altitude plants learn theta = (eps_bar/m, wind_az) with E_2 = ZOH of e_vz, the default wind has a
 -0.01 N downdraft, and every tube controller still validates and flies with it."""
 import json
 
@@ -29,7 +29,7 @@ def test_the_altitude_loops_carry_the_vertical_wind_as_a_second_parameter(plant)
     assert mod.param_names == ("inv_mass", "wind_az") and mod.p == 2
     dt = p.dt
     np.testing.assert_allclose(mod.E[1], [dt ** 2 / 2, dt], rtol=1e-12)  # exact ZOH of e_vz
-    np.testing.assert_allclose(mod.B[1], 0.0)  # a_wz does not scale the thrust
+    np.testing.assert_allclose(mod.B[1], 0.0)  # wind_az does not scale the thrust
     np.testing.assert_allclose(p.theta_true(0.0), [1 / 0.032, A_WZ], rtol=1e-12)
     np.testing.assert_allclose(pr.theta_lo, [1 / 0.037, -0.5])
     np.testing.assert_allclose(pr.theta_hi, [1 / 0.027, 0.5])
@@ -80,7 +80,7 @@ def test_shape_auto_is_the_box_and_the_hypercube_is_refused(tmp_path):
 
 def test_a_persistently_exciting_thrust_learns_the_downdraft_5x():
     """At hover only T th_1 + th_2 is identifiable (mass and downdraft look alike). A thrust that varies by +-0.1 N
-    (300 transitions, square wave of period 2 s) separates them: a_wz ends >= 5x narrower, theta* always inside."""
+    (300 transitions, square wave of period 2 s) separates them: wind_az ends >= 5x narrower, theta* always inside."""
     p = _plant()
     pr = p.problem()
     sm = SetMembership(pr.model, pr.W.H, pr.W.h, pr.theta_lo, pr.theta_hi, shape="box")
@@ -111,7 +111,7 @@ def _run(tmp_path, cache, name, *ovr):
 
 def test_the_headline_flexible_tube_learns_the_downdraft_5x(tmp_path, cache):
     """`rlc run scenario=wind controller=flexible_tube` as it is (150 steps, seed 0, the identification steps
-    z_ref +- 0.2 m every 0.4 s): Theta_k(a_wz) contains a_wz* at every step and ends >= 5x narrower than its prior
+    z_ref +- 0.2 m every 0.4 s): Theta_k(wind_az) contains wind_az* at every step and ends >= 5x narrower than its prior
     (measured 7.99x: [-0.3632, -0.2380]; theta_1 27.0x), 0 violations, 0 infeasible QPs; the wind estimate is in
     the summary and the steps, the reference in the steps."""
     s, df, out = _run(tmp_path, cache, "ft", "controller=flexible_tube")
@@ -122,7 +122,7 @@ def test_the_headline_flexible_tube_learns_the_downdraft_5x(tmp_path, cache):
         assert np.all(np.diff(df[f"theta_hi_{name}"] - df[f"theta_lo_{name}"]) <= 1e-12)  # nested
     assert s["violations"] == 0 and s["infeasible"] == 0 and df["in_set"].all()
     assert s["theta_true"]["wind_az"] == pytest.approx(A_WZ)
-    lo, hi = s["final_interval"]["wind_az"]
+    lo, hi = lo_w, hi_w = s["final_interval"]["wind_az"]
     assert lo <= A_WZ <= hi and 1.0 / (hi - lo) >= 5.0, (lo, hi)  # the prior's width is 1
     assert 1.0 / (hi - lo) == pytest.approx(7.99, abs=0.05)  # the measured narrowing (docs/design-notes.md)
     lo, hi = s["final_interval"]["inv_mass"]
@@ -131,11 +131,37 @@ def test_the_headline_flexible_tube_learns_the_downdraft_5x(tmp_path, cache):
     assert json.loads((out / "summary.json").read_text())["final_interval"]["wind_az"] == \
         s["final_interval"]["wind_az"]
     np.testing.assert_allclose(df["ref_z"][:10], [1.0] * 4 + [0.6] * 4 + [1.0] * 2, rtol=1e-12)  # z_ref +- 0.2
+    # the learning per parameter, each in its unit (issue 26): the old scalar mixed 1/kg with m/s^2 and always
+    # reported the mass
+    lr = json.loads((out / "summary.json").read_text())["learning"]
+    assert (lr["wind_az"]["unit"], lr["inv_mass"]["unit"]) == ("m/s^2", "1/kg")
+    assert lr["wind_az"]["width_ratio"] == pytest.approx(7.985, abs=0.01)
+    assert lr["inv_mass"]["width_ratio"] == pytest.approx(27.03, abs=0.05)
+    assert lr["wind_az"]["prior"] == [-0.5, 0.5] and lr["wind_az"]["final"] == [lo_w, hi_w]
+    assert all(v["theta_true_inside"] and v["outside_steps"] == 0 for v in lr.values())
+    from rlc_cli.analysis.compare import compare
+    t, _ = compare(out, [])
+    assert t["narrow[wind_az]"].iloc[0] == pytest.approx(lr["wind_az"]["width_ratio"], rel=1e-12)
+    assert t["narrow[inv_mass]"].iloc[0] == pytest.approx(lr["inv_mass"]["width_ratio"], rel=1e-12)
+    assert t["width[wind_az]"].iloc[0] == pytest.approx(hi_w - lo_w) and t["inside[wind_az]"].iloc[0] == "1/1"
+    assert t.attrs["units"]["wind_az"] == "m/s^2"
+    # the figures draw the set-point that was flown (the ref_z steps), not the problem's constant 0.8 m
+    from rlc_cli.analysis import figures as F
+    from rlc_cli.analysis.runs import find_runs
+    data = F.load(find_runs(out))
+    fig = F.render("trajectory", data)
+    ax = next(a for a in fig.axes if a.get_ylabel() == "z [m]")
+    (ref,) = [ln for ln in ax.get_lines() if ln.get_gid() == "reference"]
+    np.testing.assert_allclose(ref.get_ydata(), df["ref_z"], rtol=0, atol=0)
+    np.testing.assert_allclose(ref.get_xdata(), df["t"], rtol=0, atol=1e-12)
+    assert not [ln for ln in ax.get_lines() if np.allclose(ln.get_ydata(), 0.8)]  # no constant 0.8 m line
+    labels = [a.get_ylabel() for a in F.render("parameters", data).axes if a.get_ylabel()]
+    assert labels[:2] == ["θ inv_mass [1/kg]", "θ wind_az [m/s²]"] and not [x for x in labels if "[-]" in x], labels
 
 
 def test_the_hover_flight_learns_the_sum_only_and_the_robust_tube_pays_more(tmp_path, cache):
     """`scenario.manoeuvre=hover` (30 of its 150 steps): the take-off, then hover; at hover only T th_1 + th_2 is
-    identifiable, so a_wz hardly narrows (150 steps: 1.29x), and the robust tube (no learning) pays more cost with a
+    identifiable, so wind_az hardly narrows (150 steps: 1.29x), and the robust tube (no learning) pays more cost with a
     larger tube. No reference columns: the set-point is constant."""
     s, df, _ = _run(tmp_path, cache, "hover", "controller=flexible_tube", "scenario.manoeuvre=hover",
                     "runner.steps=30")
@@ -166,7 +192,7 @@ def test_the_hover_option_keeps_the_flight_of_before(tmp_path):
     assert not bad, bad
     head = json.loads((DATA / "decoupled_wind_hover.summary.json").read_text())
     mine = headline(json.loads(json.dumps(s, default=str)))
-    assert not [k for k in head if not same(mine[k], head[k])]
+    assert not [k for k in head if not same(mine[k], head[k])]  # every recorded number (the file predates units)
 
 
 TUBES = ["homothetic_tube", "lambda_tube", "flexible_tube", "efficient_homothetic", "robust_tube"]

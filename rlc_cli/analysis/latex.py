@@ -14,7 +14,7 @@ from .runs import plain
 _SPECIAL = {"\\": r"\textbackslash{}", "&": r"\&", "%": r"\%", "$": r"\$", "#": r"\#", "_": r"\_", "{": r"\{",
             "}": r"\}", "~": r"\textasciitilde{}", "^": r"\textasciicircum{}"}
 _MATH = {"±": r"$\pm$", "≤": r"$\leq$", "≥": r"$\geq$", "×": r"$\times$", "θ": r"$\theta$", "ρ": r"$\rho$",
-         "Δ": r"$\Delta$", "ξ": r"$\xi$", "<": r"$<$", ">": r"$>$", "|": r"$|$"}
+         "Δ": r"$\Delta$", "Θ": r"$\Theta$", "∈": r"$\in$", "ξ": r"$\xi$", "<": r"$<$", ">": r"$>$", "|": r"$|$"}
 _ASCII = (("<=", "≤"), (">=", "≥"), ("+-", "±"))  # the ASCII spellings in the reproduction tables
 _PRODUCT = re.compile(r"^(\d+) x (\d+)$")
 
@@ -31,11 +31,14 @@ def escape(cell) -> str:
 
 
 def table(heads: list[str], rows: list[list], align: str, caption: str, label: str,
-          notes: list[str] = ()) -> str:
-    """The table as LaTeX source; `align` is the tabular column spec (one letter per column, e.g. "lllrr")."""
+          notes: list[str] = (), colsep_pt: float | None = None) -> str:
+    """The table as LaTeX source; `align` is the tabular column spec (one letter per column, e.g. "lllrr");
+    `colsep_pt` sets \\tabcolsep inside the table (LaTeX's default is 6 pt)."""
     if len(align) != len(heads):
         raise ValueError(f"align {align!r} has {len(align)} columns, the table {len(heads)}")
-    out = [r"\begin{table}[htbp]", r"\centering", rf"\caption{{{escape(caption)}}}",
+    out = [r"\begin{table}[htbp]", r"\centering",
+           *([rf"\setlength{{\tabcolsep}}{{{colsep_pt:g}pt}}"] if colsep_pt is not None else []),
+           rf"\caption{{{escape(caption)}}}",
            rf"\label{{{plain(label, keep_newlines=False)}}}", rf"\begin{{tabular}}{{{align}}}", r"\toprule",
            " & ".join(escape(h) for h in heads) + r" \\", r"\midrule"]
     out += [" & ".join(escape(c) for c in r) + r" \\" for r in rows]

@@ -15,12 +15,14 @@ from .runs import Run, plain
 # column -> the record field it shows
 COLUMNS = {"run": "run", "status": "status", "plant": "plant", "controller": "controller", "scenario": "scenario",
            "seed": "seed", "start": "start", "duration": "duration_s", "overrides": "overrides", "cost": "cost",
-           "viol": "violations", "infeas": "infeasible", "narrower": "width_ratio", "tags": "tags",
-           "notes": "notes", "error": "error"}
-COMPACT = ("run", "status", "plant", "controller", "scenario", "seed", "start", "duration", "cost", "tags")
-WIDE = tuple(COLUMNS)
+           "viol": "violations", "infeas": "infeasible", "narrower": "narrower", "tags": "tags",
+           "notes": "notes", "error": "error", "sweep": "sweep"}
+COMPACT = ("run", "status", "plant", "controller", "scenario", "sweep", "seed", "start", "duration", "cost", "tags")
+WIDE = ("run", "status", "plant", "controller", "scenario", "sweep", "seed", "start", "duration", "overrides", "cost",
+        "viol", "infeas", "narrower", "tags", "notes", "error")  # --wide: narrower as one column per parameter
 PLAIN = ("run", "status", "controller", "scenario", "seed", "overrides", "cost", "viol", "infeas", "narrower",
-         "tags", "error")  # the tab-separated `--plain` lines (unchanged order: scripts split on it)
+         "tags", "error", "sweep")  # the tab-separated `--plain` lines, after a header row of these names (the
+#                                    order of issue 19's columns is kept: scripts split on it; sweep came last)
 
 
 def _time(s) -> datetime | None:
@@ -53,13 +55,51 @@ def record(run: Run, root: Path) -> dict:
             "scenario": m.get("scenario", s.get("scenario")), "seed": m.get("seed", s.get("seed")),
             "start": m.get("start"), "end": m.get("end"), "duration_s": duration(m), "overrides": run.overrides,
             "cost": s.get("total_cost"), "violations": s.get("violations"), "infeasible": s.get("infeasible"),
-            "width_ratio": s.get("width_ratio"), "tags": run.tags,
+            "narrower": narrower(s), "tags": run.tags, "sweep": m.get("sweep_id"), "sweep_dir": m.get("sweep_dir"),
             "notes": [n for n in notes if isinstance(n, dict)], "error": run.error_line()}
+
+
+def narrower(summary: dict) -> dict:
+    """{parameter: prior width / final width of Theta_k along it} (summary.json `learning`: each parameter in its
+    own unit; a run made before it had one number over all parameters, kept for its one parameter only)."""
+    learned = summary.get("learning")
+    if isinstance(learned, dict):
+        return {str(p): v.get("width_ratio") for p, v in learned.items() if isinstance(v, dict)}
+    final = summary.get("final_interval")
+    if isinstance(final, dict) and len(final) == 1 and "width_ratio" in summary:
+        return {str(p): summary["width_ratio"] for p in final}
+    return {}
+
+
+def param_column(column: str) -> str | None:
+    """The parameter of a `narrow[p]` column (`ls --wide`, `--sort narrow[p]`); None for another column."""
+    if column.startswith("narrow[") and column.endswith("]"):
+        return column[len("narrow["):-1]
+    return None
+
+
+def param_columns(recs: list[dict]) -> list[str]:
+    """`narrow[p]` for every parameter of the runs, in order of appearance."""
+    return [f"narrow[{p}]" for p in dict.fromkeys(p for r in recs for p in r["narrower"])]
+
+
+def value(rec: dict, column: str):
+    p = param_column(column)
+    return rec["narrower"].get(p) if p is not None else rec[COLUMNS[column]]
+
+
+def shorten(text: str, width: int) -> str:
+    """`text` cut to `width` characters with an ellipsis in the middle (a run's date folder and its job name
+    both stay readable)."""
+    if len(text) <= width or width < 5:
+        return text
+    head = (width - 1) // 2
+    return text[:head] + "…" + text[len(text) - (width - 1 - head):]
 
 
 def sort_key(rec: dict, column: str):
     """A key that orders any column's values, missing values last (ascending)."""
-    v = rec[COLUMNS[column]]
+    v = value(rec, column)
     if column == "start":
         v = _time(v)
         v = v.timestamp() if v else None
@@ -89,7 +129,7 @@ def _short(v) -> str:
 
 def cell(rec: dict, column: str) -> str:
     """The column's text for the table and `--plain` (control characters removed: analysis.runs.plain)."""
-    v = rec[COLUMNS[column]]
+    v = value(rec, column)
     if column == "start":
         t = _time(v)
         txt = t.strftime("%m-%d %H:%M") if t else _short(v)
@@ -101,12 +141,16 @@ def cell(rec: dict, column: str) -> str:
         txt = ",".join(v)
     elif column == "notes":
         txt = " | ".join(str(n.get("text", "")) for n in v)
+    elif column == "narrower":
+        txt = ",".join(f"{p}:{_short(r)}" for p, r in v.items()) or "-"
+    elif param_column(column) is not None and isinstance(v, (int, float)):
+        txt = f"{v:.3g}x"
     else:
         txt = _short(v)
     return plain(txt, keep_newlines=False)
 
 
-DROP_FIRST = ("scenario", "plant", "duration", "start", "tags", "viol", "infeas", "narrower", "seed", "cost",
+DROP_FIRST = ("scenario", "plant", "duration", "start", "sweep", "tags", "viol", "infeas", "narrower", "seed", "cost",
               "notes", "overrides", "controller")  # what a narrow terminal leaves out first (the run and status stay)
 FOLD = ("run", "overrides", "notes", "error")  # columns that may wrap (or, error, be cut with an ellipsis)
 
@@ -116,11 +160,14 @@ def fit(recs: list[dict], columns: tuple[str, ...], width: int, wide: bool = Fal
     value for every run (shown in the title instead; plant and scenario only), columns left out to fit). Empty
     tags/notes/error columns are left out. Unless `wide`, columns are dropped (`DROP_FIRST`) until every column
     that never wraps has its full width and the run column at least 32 characters (or its full width)."""
-    cols = [c for c in columns if c not in ("tags", "notes", "error") or any(cell(r, c) not in ("", "-")
+    if wide and "narrower" in columns:  # one column per parameter, each ratio in its own unit
+        i = columns.index("narrower")
+        columns = (*columns[:i], *param_columns(recs), *columns[i + 1:])
+    cols = [c for c in columns if c not in ("tags", "notes", "error", "sweep") or any(cell(r, c) not in ("", "-")
                                                                                for r in recs)]
     const = {}
     if len(recs) > 1:
-        for c in ("plant", "scenario"):
+        for c in ("plant", "scenario", "sweep"):
             vals = {cell(r, c) for r in recs}
             if c in cols and len(vals) == 1:
                 const[c] = vals.pop()

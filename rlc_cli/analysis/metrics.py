@@ -97,13 +97,34 @@ def breaches(rows: list[dict], param_names, changes=None) -> list[dict]:
     return out
 
 
-def run_summary(rows, iters, param_names, problem, design, qp_size, rc, changes=None) -> dict:
+def _ratio(prior_w: float, width: float):
+    """prior width / final width; inf for a point set learned from a set, None for a point prior (JSON: null)."""
+    return (prior_w / width) if width > 0 else (float("inf") if prior_w > 0 else None)
+
+
+def learning(rows: list[dict], param_names, problem, units: dict) -> dict:
+    """Per parameter, in its own unit (never a width over parameters of different units): the prior and final
+    interval of Theta_k, their widths and ratio (prior / final: how many times narrower), and whether theta* stayed
+    inside [theta_lo, theta_hi] at every step (`outside_steps`: the steps it did not, 1e-9 tolerance as `in_set`)."""
+    out = {}
+    last = rows[-1]
+    for i, p in enumerate(param_names):
+        lo0, hi0 = float(problem.theta_lo[i]), float(problem.theta_hi[i])
+        lo, hi = float(last[f"theta_lo_{p}"]), float(last[f"theta_hi_{p}"])
+        th, tlo, thi = (_col(rows, f"{k}_{p}").astype(float) for k in ("theta_true", "theta_lo", "theta_hi"))
+        outside = int(np.sum(~((th >= tlo - 1e-9) & (th <= thi + 1e-9))))
+        out[p] = {"unit": units.get(p, "-"), "prior": [lo0, hi0], "final": [lo, hi], "prior_width": hi0 - lo0,
+                  "final_width": hi - lo, "width_ratio": _ratio(hi0 - lo0, hi - lo),
+                  "theta_true_inside": outside == 0, "outside_steps": outside}
+    return out
+
+
+def run_summary(rows, iters, param_names, problem, design, qp_size, rc, changes=None, units=None) -> dict:
     ms = _solves(rows)
     tube = _col(rows, "tube_s_mean").astype(float)
-    prior_w = float(np.max(problem.theta_hi - problem.theta_lo)) if len(param_names) else 0.0
     last = rows[-1]
     final = {p: [float(last[f"theta_lo_{p}"]), float(last[f"theta_hi_{p}"])] for p in param_names}
-    width = float(last["theta_width"])
+    units = dict(units or {})
     s = {"controller": rc.controller.name, "plant": rc.plant.name, "scenario": rc.scenario.name, "seed": rc.seed,
          "iterations": len(iters), "steps": len(rows), "total_cost": float(sum(i["cost"] for i in iters)),
          "cost_per_iteration": [i["cost"] for i in iters],
@@ -117,8 +138,7 @@ def run_summary(rows, iters, param_names, problem, design, qp_size, rc, changes=
                             for i, p in enumerate(param_names)},
          "final_interval": final, "final_theta_hat": {p: float(last[f"theta_hat_{p}"]) for p in param_names},
          "theta_true": {p: float(last[f"theta_true_{p}"]) for p in param_names},
-         "prior_width": prior_w, "final_width": width,
-         "width_ratio": (prior_w / width) if width > 0 else (float("inf") if prior_w > 0 else None),
+         "units": units, "learning": learning(rows, param_names, problem, units),
          "tube_mean": float(np.nanmean(tube)) if np.any(np.isfinite(tube)) else None,
          "solve_ms_median": float(np.median(ms)), "solve_ms_p95": float(np.percentile(ms, 95)),
          "qp_size": qp_size}
@@ -173,11 +193,17 @@ def print_summary(run_dir, s: dict) -> None:
     add("infeasible QPs", str(s["infeasible"]))
     if s.get("sme_infeasible"):
         add("falsified set updates", str(s["sme_infeasible"]))
+    learned = s.get("learning") or {}  # per parameter, in its unit (older runs: recomputed from the intervals)
     for p, (lo, hi) in s["final_interval"].items():
         plo, phi = s["prior_interval"][p]
         ratio = ((phi - plo) / (hi - lo) if hi > lo else float("inf")) if None not in (lo, hi, plo, phi) else None
-        add(f"Theta_k ({p})", f"[{_g(lo)}, {_g(hi)}]  (prior [{_g(plo)}, {_g(phi)}], "
-                              f"{_g(ratio, '.3g')}x narrower; true {_g(s['theta_true'][p])})")
+        rec = learned.get(p) or {}
+        ratio = rec.get("width_ratio", ratio)
+        unit = f" [{rec['unit']}]" if rec.get("unit") else ""
+        inside = {True: "", False: f"; outside Theta_k at {rec.get('outside_steps')} step(s)"}.get(
+            rec.get("theta_true_inside"), "")
+        add(f"Theta_k ({p}){unit}", f"[{_g(lo)}, {_g(hi)}]  (prior [{_g(plo)}, {_g(phi)}], "
+                                    f"{_g(ratio, '.3g')}x narrower; true {_g(s['theta_true'][p])}{inside})")
     if s.get("tube_mean") is not None:
         add("mean tube size", f"{s['tube_mean']:.4g}")
     add("solve time", f"median {_g(s['solve_ms_median'], '.3f')} ms, p95 {_g(s['solve_ms_p95'], '.3f')} ms")

@@ -304,10 +304,29 @@ def _same(got, val: str) -> bool:
     return type(typed) is type(got) and typed == got
 
 
+def same_sweep(run: Run, val: str) -> bool:
+    """`sweep=VAL` names the run's sweep: its id (meta.json sweep_id, the `sweep` column of `rlc ls`), its directory
+    or that directory's name (e.g. 10-00-00-123456)."""
+    sid, sdir = run.meta.get("sweep_id"), run.meta.get("sweep_dir")
+    if sid is None or not val:
+        return False
+    if val == str(sid) or (isinstance(sdir, str) and val == Path(sdir).name):
+        return True
+    try:
+        return isinstance(sdir, str) and Path(val).resolve() == Path(sdir)
+    except (OSError, RuntimeError):
+        return False
+
+
 def matches(run: Run, where: list[str]) -> bool:
-    """Every `key=value` of `where` holds for the run (lookup; or the run was started with that override)."""
+    """Every `key=value` of `where` holds for the run (lookup; `sweep=` as `same_sweep`; or the run was started with
+    that override)."""
     for cond in where:
         key, _, val = cond.partition("=")
+        if key == "sweep":
+            if not same_sweep(run, val):
+                return False
+            continue
         got = lookup(run, key)
         if got is None or not _same(got, val):
             sel = [o for o in run.overrides if o == cond]
@@ -323,15 +342,28 @@ def config_diff(a: Run, b: Run) -> list[tuple[str, object, object]]:
             if fa.get(k, "<absent>") != fb.get(k, "<absent>") and k != "out_dir"]
 
 
-METRICS = ("total_cost", "violations", "consistency_losses", "infeasible", "width_ratio", "final_width", "tube_mean",
-           "solve_ms_median", "solve_ms_p95")
+METRICS = ("total_cost", "violations", "consistency_losses", "infeasible", "tube_mean", "solve_ms_median",
+           "solve_ms_p95")
+
+
+def _learned(summary: dict) -> dict:
+    v = summary.get("learning")
+    return {str(p): x for p, x in v.items() if isinstance(x, dict)} if isinstance(v, dict) else {}
 
 
 def metric_deltas(a: Run, b: Run) -> list[tuple[str, object, object, object]]:
+    """(metric, A, B, B - A) for the headline metrics, then per parameter p of either run (summary.json
+    `learning`, each in p's own unit): `narrower[p]` (prior / final width) and `final width[p] [unit]`."""
     sa, sb = a.summary or {}, b.summary or {}
+    rows = [(k, sa.get(k), sb.get(k)) for k in METRICS]
+    la, lb = _learned(sa), _learned(sb)
+    for p in dict.fromkeys([*la, *lb]):
+        pa, pb = la.get(p, {}), lb.get(p, {})
+        unit = pa.get("unit") or pb.get("unit") or "-"
+        rows += [(f"narrower[{p}]", pa.get("width_ratio"), pb.get("width_ratio")),
+                 (f"final width[{p}] [{unit}]", pa.get("final_width"), pb.get("final_width"))]
     out = []
-    for k in METRICS:
-        va, vb = sa.get(k), sb.get(k)
-        delta = (vb - va) if isinstance(va, (int, float)) and isinstance(vb, (int, float)) else None
-        out.append((k, va, vb, delta))
+    for k, va, vb in rows:
+        num = all(isinstance(v, (int, float)) and not isinstance(v, bool) for v in (va, vb))
+        out.append((k, va, vb, (vb - va) if num else None))
     return out

@@ -13,7 +13,7 @@ The method adds its own variables and rows (`_assemble_tube`). The QP's reported
 the squares, so it equals the cvxpy problem's value.
 
 Where X0's vertices are not enumerated (the 12-state direct plant's product X0, docs/design-notes.md, "The direct
-matrix"), a parameter that enters E only (A_r = B_r = 0: the wind accelerations a_wx, a_wy) leaves the inclusion
+matrix"), a parameter that enters E only (A_r = B_r = 0: the wind accelerations wind_ax, wind_ay) leaves the inclusion
 rows' coefficients of the decision variables alone, so its maximum over Theta_k is a constant per row:
 
     max_{th_r in [lo_r, hi_r]} M E_r th_r = M E_r c_r + |M E_r| r_r,   c_r, r_r the centre and half-width,

@@ -275,6 +275,14 @@ class DesignBlocks(Protocol):
 
 
 @runtime_checkable
+class TubeStates(Protocol):
+    """The pair of model states the planned tube cross-sections are recorded in by default (`logging.tube_states=
+    auto`) on a model of more than two states, e.g. ("z", "vz") on the 12-state quadrotor; a class attribute."""
+
+    tube_states: ClassVar[tuple[str, str]]
+
+
+@runtime_checkable
 class PlantClass(Protocol):
     """A plant class: its name, its pydantic config and how it is built from it and the scenario."""
 
@@ -283,6 +291,18 @@ class PlantClass(Protocol):
 
     @classmethod
     def build(cls, cfg: Any, scenario: Any, run: Any) -> Plant: ...
+
+
+@runtime_checkable
+class NamedModel(Protocol):
+    """What every `problem.model` declares for the runner and the sinks: the names of its states, inputs and
+    parameters (the step table's columns) and a unit per name (`units`: {name: SI unit}, e.g. "m", "m/s^2",
+    "1/kg"; a name without one is dimensionless, "-": core.models.unit). Checked once when the problem is built."""
+
+    state_names: tuple[str, ...]
+    input_names: tuple[str, ...]
+    param_names: tuple[str, ...]
+    units: dict
 
 
 # ------------------------------------------------------------------------------------- models of specific methods

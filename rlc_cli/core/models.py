@@ -20,6 +20,20 @@ from dataclasses import dataclass, field
 import numpy as np
 
 
+DIMENSIONLESS = "-"  # the unit of a dimensionless quantity, and of a name a model declares no unit for
+
+
+def unit(model, name: str) -> str:
+    """The SI unit the model declares for a state, input or parameter name (`units`), "-" where it declares none
+    (a dimensionless quantity: an efficiency, the generic linear examples)."""
+    return str(model.units.get(name, DIMENSIONLESS))
+
+
+def units_of(model) -> dict[str, str]:
+    """{name: unit} for every state, input and parameter of the model (what a run stores in summary.json)."""
+    return {n: unit(model, n) for n in (*model.state_names, *model.input_names, *model.param_names)}
+
+
 @dataclass(frozen=True)
 class Constraints:
     """(x, u) in Z = {F x + G u <= f}; `scale` (per row, e.g. the range of the constrained quantity) normalises
@@ -51,6 +65,7 @@ class AffineModel:
     param_names: tuple[str, ...] = ()
     dt: float = 1.0
     meta: dict = field(default_factory=dict)
+    units: dict = field(default_factory=dict)  # name -> SI unit ("m", "m/s^2", "1/kg"); see `unit`
 
     @property
     def n(self) -> int:
@@ -142,6 +157,7 @@ class ControlAffineModel:
     param_names: tuple[str, ...] = ()
     dt: float = 1.0
     meta: dict = field(default_factory=dict)
+    units: dict = field(default_factory=dict)  # name -> SI unit; see `unit`
 
     def regressor(self, x, u) -> np.ndarray:
         return np.asarray(self.G(np.asarray(x, float), np.asarray(u, float)), float).reshape(self.n, self.p)

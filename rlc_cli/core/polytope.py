@@ -108,7 +108,7 @@ class Polytope:
             return None
         from scipy.sparse import csr_matrix
         from scipy.sparse.csgraph import connected_components
-        u = used.astype(np.int8)
+        u = used.astype(np.int64)  # counts of shared rows: int8 wrapped at 128 rows and split a dense P into blocks
         n_c, label = connected_components(csr_matrix((u.T @ u) > 0), directed=False)
         out = []
         for b in range(n_c):
@@ -316,3 +316,59 @@ def product_support(blocks, D) -> np.ndarray:
     (exact; no LP)."""
     D = np.atleast_2d(np.asarray(D, float))
     return sum((D[:, S] @ V.T).max(axis=1) for S, _, V in blocks)
+
+
+def projection_2d(P: Polytope, idx, tol: float = 1e-9) -> np.ndarray:
+    """The projection of a bounded P on the coordinates idx = (i, j), exactly, as its polygon's vertices in
+    counter-clockwise order (k, 2).
+
+    A product of small blocks (`product_blocks`): the hull of a block's vertices when i and j lie in one block, else
+    the box of the two blocks' ranges (the projection of a product is the product of the projections); no LP.
+    Otherwise the polygon is grown from support points (one LP each, `_lp_max`): start from the extreme points along
+    +-e_i, +-e_j, and for every edge of the current polygon ask for the support along its outward normal; a point
+    beyond the edge is a vertex and splits the edge, an edge with no point beyond it is an edge of the projection.
+    That ends after at most (vertices + edges) LPs of the projection, each exact up to the LP tolerance."""
+    from scipy.spatial import ConvexHull
+    i, j = (int(k) for k in idx)
+    blocks = product_blocks(P)
+    if blocks is not None:
+        where = {int(c): (S, V) for S, _, V in blocks for c in S}
+        (Si, Vi), (Sj, Vj) = where[i], where[j]
+        if Si is Sj:
+            cols = [int(np.flatnonzero(Si == i)[0]), int(np.flatnonzero(Si == j)[0])]
+            pts = Vi[:, cols]
+        else:
+            a = Vi[:, int(np.flatnonzero(Si == i)[0])]
+            b = Vj[:, int(np.flatnonzero(Sj == j)[0])]
+            pts = np.array([[a.min(), b.min()], [a.max(), b.min()], [a.max(), b.max()], [a.min(), b.max()]])
+        return _ccw(pts[ConvexHull(pts).vertices])
+
+    def point(d2) -> np.ndarray:
+        d = np.zeros(P.dim)
+        d[[i, j]] = d2
+        val, x = _lp_max(d, P.H, P.h)
+        if not np.isfinite(val):
+            raise ValueError("projection_2d: the polytope is empty or unbounded")
+        return x[[i, j]]
+    poly = [point(d) for d in ((1.0, 0.0), (0.0, 1.0), (-1.0, 0.0), (0.0, -1.0))]
+    scale = max(1.0, float(np.ptp(np.array(poly), axis=0).max()))
+    k = 0
+    while k < len(poly):
+        p, q = poly[k], poly[(k + 1) % len(poly)]
+        e = q - p
+        if np.linalg.norm(e) <= tol * scale:  # a repeated extreme point: drop it
+            poly.pop((k + 1) % len(poly))
+            continue
+        nrm = np.array([e[1], -e[0]]) / np.linalg.norm(e)  # outward for a counter-clockwise polygon
+        r = point(nrm)
+        if nrm @ r > nrm @ p + tol * scale:
+            poly.insert(k + 1, r)
+        else:
+            k += 1
+    pts = np.array(poly)
+    return _ccw(pts[ConvexHull(pts).vertices])
+
+
+def _ccw(V: np.ndarray) -> np.ndarray:
+    c = V.mean(axis=0)
+    return V[np.argsort(np.arctan2(V[:, 1] - c[1], V[:, 0] - c[0]))]

@@ -18,6 +18,8 @@ class UserPlantCfg(Model):
     theta_true: list[float]
     prior_lower: Optional[list[float]] = None
     prior_upper: Optional[list[float]] = None
+    # the SI unit per state, input or parameter name ({"x0": "m", "theta0": "1/kg"}); a name without one is "-"
+    units: Optional[dict[str, str]] = None
 
     def n_params(self, scenario=None) -> int:
         return len(self.theta_true)

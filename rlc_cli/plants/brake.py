@@ -114,6 +114,7 @@ class BrakePlant:
         self.n_c = len(self.schedule)
         self.model = ControlAffineModel(F=self.dyn.F, G=self.dyn.G, n=1, m=2, p=1, state_names=("v",),
                                         input_names=("brake", "engine"), param_names=("theta",), dt=cfg.dt,
+                                        units={"v": "m/s", "brake": "N", "engine": "N"},
                                         meta={"bilinear": (cfg.decay, cfg.brake_gain, cfg.engine_gain,
                                                            cfg.theta_gain), "n_c": self.n_c})
         self.state_names, self.input_names = self.model.state_names, self.model.input_names

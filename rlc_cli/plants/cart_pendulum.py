@@ -136,6 +136,7 @@ class CartPendulumModel(ControlAffineModel):
                base: float = 0.9) -> CartPendulumModel:
         return cls(F=F, G=G, n=4, m=1, p=1, state_names=STATE_NAMES, input_names=("u",), param_names=("theta",),
                    dt=DT, meta={"state_dependent_theta": True},
+                   units={"phi": "rad", "phi_dot": "rad/s", "p": "m", "p_dot": "m/s", "u": "N"},
                    L_theta=theta_lipschitz(p_dot_max, a=a, b=b, eps=eps, base=base))
 
     @staticmethod

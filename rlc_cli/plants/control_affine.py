@@ -89,7 +89,7 @@ class ControlAffinePlant(ConstantThetaPlant):
                                         state_names=tuple(cfg.state_names or [f"x{i}" for i in range(n)]),
                                         input_names=tuple(cfg.input_names or [f"u{j}" for j in range(m)]),
                                         param_names=tuple(cfg.param_names or [f"theta{i}" for i in range(p)]),
-                                        dt=cfg.dt)
+                                        dt=cfg.dt, units=dict(cfg.units or {}))
         self.state_names, self.input_names = self.model.state_names, self.model.input_names
         self.theta = np.asarray(cfg.theta_true, float)
         self.x_lo, self.x_hi = (np.asarray(v, float) for v in cfg.x_bounds())

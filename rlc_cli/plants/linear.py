@@ -218,7 +218,8 @@ class LinearPlant(ConstantThetaPlant):
         self.param_names = tuple(cfg.param_names or [f"theta{i}" for i in range(p)])
         self.dt = float(cfg.dt)
         self.model = AffineModel(A0=A0, B0=B0, E0=E0, A=A, B=B, E=E, state_names=self.state_names,
-                                 input_names=self.input_names, param_names=self.param_names, dt=self.dt)
+                                 input_names=self.input_names, param_names=self.param_names, dt=self.dt,
+                                 units=dict(cfg.units or {}))
         self.W = cfg.W_polytope(n)
         self.w_lo, self.w_hi = self.W.bounding_box()
         self.constraints = linear_constraints(cfg, n, m)

@@ -24,7 +24,7 @@ from pydantic import Field, model_validator
 
 from ..core.schema import (Model, PosFloat)
 
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 import numpy as np
 
@@ -393,6 +393,9 @@ class SampledModel:
     param_names: tuple = ()
     meta: dict | None = None
     x_bar: np.ndarray | None = None
+    # tau is the free sample period (sec. 2.5: the input [u, tau])
+    units: dict = field(default_factory=lambda: {"p1": "m", "v1": "m/s", "p2": "m", "v2": "m/s", "u": "N",
+                                                 "tau": "s", "y": "m"})
 
     def output_jacobians(self, u, tau, z0=None):
         """(dy/du, dy/dtau, z) of the outputs y_1..y_n along the states of (A, B) (module `output_jacobians`)."""

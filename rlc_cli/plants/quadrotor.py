@@ -38,6 +38,12 @@ from ..core.models import AffineModel, euler_affine, zoh_affine
 
 STATE_NAMES = ("x", "y", "z", "vx", "vy", "vz", "roll", "pitch", "yaw", "p", "q", "r")
 INPUT_NAMES = ("f1", "f2", "f3", "f4")
+# the SI unit of every state, input and parameter name of the quadrotor models (direct and altitude): the rotor
+# efficiencies eps, eps_1..eps_4 are dimensionless and take the default "-" (core.models.unit)
+UNITS = {"x": "m", "y": "m", "z": "m", "vx": "m/s", "vy": "m/s", "vz": "m/s", "z_dot": "m/s", "roll": "rad",
+         "pitch": "rad", "yaw": "rad", "p": "rad/s", "q": "rad/s", "r": "rad/s", "thrust": "N", "f1": "N", "f2": "N",
+         "f3": "N", "f4": "N", "inv_mass": "1/kg", "eps_over_mass": "1/kg", "wind_ax": "m/s^2", "wind_ay": "m/s^2",
+         "wind_az": "m/s^2"}
 DIRECT_KINDS = ("mass", "wind", "rotor_failure", "power_loss")
 
 # state indices
@@ -315,7 +321,7 @@ def direct_model_ct(p: CrazyflieParams = DEFAULT_PARAMS, kind: str = "mass", rot
     known gravity term ec0 = -g e_vz (no constant state). Ac is the hover Ac of `hover_jacobians` for every kind.
 
     kind "mass":          th = (1/m,);            Bc_1 = e_vz 1^T; Bc0 = rate rows J^{-1} M.
-    kind "wind":          th = (1/m, a_wx, a_wy); Bc_1 = e_vz 1^T; ec_2 = e_vx, ec_3 = e_vy; Bc0 = J^{-1} M rows.
+    kind "wind":          th = (1/m, wind_ax, wind_ay); Bc_1 = e_vz 1^T; ec_2 = e_vx, ec_3 = e_vy; Bc0 = J^{-1} M rows.
     kind "rotor_failure": th = (eps_r,), mass known (m_known, default p.m), rotor r in 1..4;
                           Bc0 = the other rotors' columns (e_vz/m and J^{-1} M_i), Bc_1 = rotor r's column.
     kind "power_loss":    th = (eps/m, eps);      Bc_1 = e_vz 1^T, Bc_2 = rate rows J^{-1} M (torques scaled by eps).
@@ -383,7 +389,7 @@ def direct_model(p: CrazyflieParams = DEFAULT_PARAMS, kind: str = "mass", Ts: fl
             "m_known": (p.m if m_known is None else float(m_known)) if kind == "rotor_failure" else None,
             "linearisation": "hover, angles 0, vx_dot = g pitch, vy_dot = -g roll"}
     return AffineModel(A0=A0, B0=B0, E0=E0, A=np.zeros((n_p, 12, 12)), B=B, E=E, state_names=STATE_NAMES,
-                       input_names=INPUT_NAMES, param_names=names, dt=float(Ts), meta=meta)
+                       input_names=INPUT_NAMES, param_names=names, dt=float(Ts), meta=meta, units=UNITS)
 
 
 def direct_theta(kind: str, m: float, eps=None, a_ext=None, rotor=None) -> np.ndarray:

@@ -19,9 +19,9 @@ and thrust saturation to [0, T_max].
 Scenarios (thesis secs. 3.2-3.5, decoupled reading): the parameter is the collective efficiency over the mass,
 th = eps_bar / m with eps_bar the mean rotor efficiency (= 1/m without failures). mass_drop and wind keep the mass
 prior th in [1/m_max, 1/m_min]; rotor_failure widens it to eps_bar in [(3 + eps_min)/4, 1], power_loss to
-eps in [eps_min, 1]. The wind in mode=parameter adds its vertical acceleration a_wz = F_z/m as a second unknown
-parameter, th = (eps_bar/m, a_wz), z_ddot = th_1 T - g + th_2 + a, i.e. E_2 = ZOH of e_vz = (Ts^2/2, Ts), with the
-prior |a_wz| <= accel_prior; its default force has a downdraft of -0.01 N (a_wz = -0.3125 m/s^2 on 32 g; the numbers
+eps in [eps_min, 1]. The wind in mode=parameter adds its vertical acceleration wind_az = F_z/m as a second unknown
+parameter, th = (eps_bar/m, wind_az), z_ddot = th_1 T - g + th_2 + a, i.e. E_2 = ZOH of e_vz = (Ts^2/2, Ts), with the
+prior |wind_az| <= accel_prior; its default force has a downdraft of -0.01 N (wind_az = -0.3125 m/s^2 on 32 g; numbers
 and the thrust margin in docs/design-notes.md, "Wind that the altitude loop feels"); the horizontal part has no
 effect on the altitude loop (the x/y LQR's business on the decoupled plant). `wind.mode=disturbance` adds its gust
 bound to W and draws it in the truth; a vertical force given there is a known-to-the-truth acceleration F_z/m.
@@ -42,6 +42,7 @@ from ..core.models import AffineModel, Constraints, euler_affine, zoh_affine
 from ..core.polytope import Polytope
 from ..scenarios.wind import VERTICAL_DEFAULT, identification_steps, learns_vertical, wind_vector
 from .base import ScenarioTruth
+from .quadrotor import UNITS
 
 
 def _mat(v) -> np.ndarray:
@@ -62,7 +63,7 @@ def altitude_prior(mass_prior, scenario_cfg, mass=None) -> tuple[np.ndarray, np.
 
 
 def wind_prior(theta_lo, theta_hi, scenario_cfg) -> tuple[np.ndarray, np.ndarray]:
-    """Theta_0 with the wind's a_wz appended (|a_wz| <= accel_prior) when the altitude loop learns it."""
+    """Theta_0 with the wind's wind_az appended (|wind_az| <= accel_prior) when the altitude loop learns it."""
     if not learns_vertical(scenario_cfg):
         return theta_lo, theta_hi
     a = float(scenario_cfg.accel_prior)
@@ -167,7 +168,7 @@ class QuadrotorAltitude(ScenarioTruth):
         Bc = np.array([[[0.0], [1.0]]])
         ec0 = np.array([0.0, -g])
         ec = np.zeros((1, 2))
-        if self.learns_wind:  # th_2 = a_wz enters v_z like gravity: E_2 = ZOH of e_vz
+        if self.learns_wind:  # th_2 = wind_az enters v_z like gravity: E_2 = ZOH of e_vz
             Bc = np.concatenate([Bc, np.zeros((1, 2, 1))])
             ec = np.array([[0.0, 0.0], [0.0, 1.0]])
         disc = zoh_affine if cfg.discretization == "zoh" else euler_affine
@@ -179,7 +180,7 @@ class QuadrotorAltitude(ScenarioTruth):
             self.param_names = (*self.param_names, "wind_az")
         self.model = AffineModel(A0=A0, B0=B0, E0=E0, A=np.zeros((len(self.param_names), 2, 2)), B=B, E=E,
                                  state_names=self.state_names, input_names=self.input_names,
-                                 param_names=self.param_names, dt=self.dt)
+                                 param_names=self.param_names, dt=self.dt, units=UNITS)
         self.a_true = float(cfg.a_max) + gust_bound(scfg)  # the truth's disturbance acceleration bound
         a = self.a_true + float(getattr(cfg, "w_margin", 0.0))  # W may add a model-error margin (decoupled)
         self.w_true = np.array([self.a_true * self.dt ** 2 / 2, self.a_true * self.dt])

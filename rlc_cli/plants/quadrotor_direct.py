@@ -5,7 +5,7 @@ rotor thrusts (saturated to [0, f_max]), with the scenario's mass, efficiencies 
 acceleration |a_i| <= a_max on every axis (the `disturbance` law) and optional first-order motor lag.
 
 Controller's model: the hover linearisation, exact ZOH at `dt`, absolute rotor thrusts, gravity in E0, and the
-scenario's parameterisation (thesis ch. 3): mass th = 1/m; wind (mode=parameter) th = (1/m, a_wx, a_wy); rotor_failure
+scenario's parameterisation (thesis ch. 3): mass th = 1/m; wind (mode=parameter) (1/m, wind_ax, wind_ay); rotor_failure
 th = eps_r (mass known); power_loss th = (eps/m, eps). W is the box of the ZOH effect of the disturbance acceleration
 plus `w_margin` (linearisation error) on the translational rows and, on the rotational rows, the per-step effect of
 per-second bounds (the nonlinear kinematics and gyroscopic terms the linear model leaves out): `rotational_w`.
@@ -102,6 +102,9 @@ class QuadrotorDirect(ScenarioTruth):
     name = "quadrotor"
     Config = QuadrotorCfg
     vehicle = "quadrotor"
+    # the plane the planned tube cross-sections are recorded in by default (core.contracts.TubeStates): the altitude
+    # block (z, vz) of the block design (design_blocks), the loop the wind and mass scenarios excite
+    tube_states = ("z", "vz")
 
     @classmethod
     def build(cls, cfg, scenario, run):
@@ -114,9 +117,10 @@ class QuadrotorDirect(ScenarioTruth):
         self.kind = getattr(scenario, "kind", "mass") if scenario is not None else "mass"
         scfg = getattr(scenario, "cfg", None)
         if self.kind == "wind" and scfg.force is not None and scfg.force[2] != 0.0:
-            raise ValueError(f"scenario.force: the direct model learns theta = (1/m, a_wx, a_wy) only; a vertical "
-                             f"force ({scfg.force[2]} N) would act outside W (fly it on plant=quadrotor_altitude or "
-                             "quadrotor_decoupled, which learn a_wz, or use scenario.mode=disturbance)")
+            raise ValueError(f"scenario.force: the direct model learns theta = (1/m, wind_ax, wind_ay) only; a "
+                             f"vertical force ({scfg.force[2]} N) would act outside W (fly it on "
+                             "plant=quadrotor_altitude or quadrotor_decoupled, which learn wind_az, or use "
+                             "scenario.mode=disturbance)")
         self.rotor = getattr(scfg, "rotor", None) if self.kind == "rotor_failure" else None
         m_nominal = cfg.mass if self.kind in ("rotor_failure", "power_loss") else 0.5 * sum(cfg.mass_prior)
         self.model = qd.direct_model(qd.CrazyflieParams(m=m_nominal, g=cfg.g, f_max=cfg.rotor_thrust_max),

@@ -14,7 +14,7 @@ import numpy as np
 from .. import registry
 from ..config import TUBE_CONTROLLERS, ConfigError, PluginCfg, Refused, RunConfig, load_target
 from ..core import contracts as C
-from ..core.contracts import BuildContext, ControlProblem
+from ..core.contracts import BuildContext, ControlProblem, NamedModel
 from ..uncertainty.set_membership import resolve_shape
 from .design import block_spec, tube_design, weights
 
@@ -33,6 +33,10 @@ def build_plant(rc: RunConfig):
 
 def control_problem(rc: RunConfig, plant) -> ControlProblem:
     pr = plant.problem()
+    if not isinstance(pr.model, NamedModel):  # the names and units the step table and the summary are written in
+        missing = [a for a in NamedModel.__annotations__ if a not in dir(pr.model)]
+        raise TypeError(f"plant {rc.plant.name!r}: its problem().model ({type(pr.model).__name__}) does not declare "
+                        f"{', '.join(missing)} (core.contracts.NamedModel)")
     prior = getattr(rc.uncertainty, "prior", None)
     box = prior.box() if prior is not None else None
     if box is not None:
@@ -199,9 +203,10 @@ def _check_terminal_at_references(rc: RunConfig, plant, problem: ControlProblem,
 
 
 def _check_tube_states(rc: RunConfig, problem: ControlProblem) -> None:
-    """`logging.tube_states` names two different states of the model (the recorder projects X0 on them)."""
+    """An explicit `logging.tube_states` names two different states of the model (the recorder projects X0 on them);
+    `auto` is resolved by the recorder (runner.recorders.tube_pair)."""
     names = rc.logging.tube_states
-    if names is None:
+    if names is None or names == "auto":
         return
     states = tuple(problem.model.state_names)
     unknown = [nm for nm in names if nm not in states]
@@ -278,6 +283,7 @@ class PlantView:
     audit_sets: Callable | None
     force: Callable | None
     reference: Callable | None = None  # x_ref(t) of a plant whose set-point varies (`varying_reference`), else None
+    tube_states: tuple[str, str] | None = None  # the plant's declared default pair (`TubeStates`), else None
 
     @classmethod
     def of(cls, plant, model_state_names) -> "PlantView":
@@ -287,7 +293,8 @@ class PlantView:
                    plant.project if proj else (lambda x: x), cap(C.Measured, "measure"),
                    cap(C.EconomicCost, "stage_cost"), cap(C.TerminalCost, "terminal_cost"),
                    cap(C.VariablePeriod, "duration"), cap(C.SetAudit, "audit_sets"), cap(C.Forced, "force"),
-                   plant.reference if varying_reference(plant) else None)
+                   plant.reference if varying_reference(plant) else None,
+                   tuple(plant.tube_states) if isinstance(plant, C.TubeStates) else None)
 
 
 def varying_reference(plant) -> bool:

@@ -17,6 +17,7 @@ import numpy as np
 
 from ..config import RunConfig
 from ..core.contracts import ControlProblem, IterationTrace
+from ..core.models import units_of
 from ..sinks.record import StepColumns, StepRecord
 from .build import ControllerView, PlantView, build_controller, build_plant, control_problem
 from .recorders import Parquet, Recorder, Recording
@@ -207,7 +208,8 @@ def _loop(run: Run, done: int, quiet: bool) -> dict:
         if progress:
             progress.stop()
     summary = run_summary(all_rows, iters, run.problem.model.param_names, run.problem, run.design, run.ctl.qp_size,
-                          rc, changes=run.scenario.changes())
+                          rc, changes=run.scenario.changes(),
+                          units=units_of(run.problem.model))
     if failure is not None:
         summary.update(status="FAILED", failure=failure)
     run.rd.write_json(RunDir.SUMMARY, summary)

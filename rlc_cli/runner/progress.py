@@ -41,9 +41,30 @@ def progress_line(statuses: dict[str, str], total: int, elapsed: float, what: st
             f"{_clock(elapsed)} elapsed{eta}")
 
 
+class _ClearsProgress:
+    """sys.stdout / sys.stderr while a sweep's progress line is shown in a terminal: every write first erases that
+    line, so a job's output (Hydra's `#0 : ...` lines, `rlc: job 0 completed ...`) starts at column 0 instead of
+    running on after the progress text; the line is drawn again below it. Everything else is the wrapped stream's."""
+
+    def __init__(self, inner, progress: SweepProgress):
+        self._inner, self._progress = inner, progress
+
+    def write(self, s: str) -> int:
+        with self._progress.lock:
+            self._progress.erase()
+            n = self._inner.write(s)
+            if s.endswith("\n"):
+                self._inner.flush()
+                self._progress.redraw()
+            return n
+
+    def __getattr__(self, name):  # flush, isatty, fileno, encoding, ...: the terminal's own
+        return getattr(self._inner, name)
+
+
 class SweepProgress:
     """A background thread printing `progress_line` to stderr whenever it changes (in a terminal: one line
-    rewritten in place)."""
+    rewritten in place, erased around every other output of the sweep process: `_ClearsProgress`)."""
 
     def __init__(self, sweep_dir: Path, total: int, every: float = 1.0, stream=None, what: str = "sweep"):
         self.sweep_dir, self.total, self.every, self.what = Path(sweep_dir), total, every, what
@@ -52,26 +73,51 @@ class SweepProgress:
         self._stop = threading.Event()
         self._thread = threading.Thread(target=self._run, name="rlc-sweep-progress", daemon=True)
         self._last = None
+        self._line = ""  # the progress text now on the terminal ("" when none is)
+        self._drawn = ""  # the last progress text drawn (drawn again after another output erased it)
+        self._saved = None
+        self.lock = threading.RLock()
         self.started = time.time()
 
     def __enter__(self):
+        if self.tty:  # the sweep's own output goes around the progress line
+            self._saved = (sys.stdout, sys.stderr)
+            sys.stdout, sys.stderr = _ClearsProgress(sys.stdout, self), _ClearsProgress(sys.stderr, self)
         self._thread.start()
         return self
 
     def __exit__(self, *exc):
         self._stop.set()
         self._thread.join(timeout=5)
+        if self._saved is not None:
+            sys.stdout, sys.stderr = self._saved
+            self._saved = None
         self._show(final=True)
+
+    def erase(self) -> None:
+        if self._line:
+            self.stream.write("\r\033[2K")
+            self.stream.flush()
+            self._line = ""
+
+    def redraw(self) -> None:
+        if self._drawn and not self._line:
+            self.stream.write(self._drawn)
+            self.stream.flush()
+            self._line = self._drawn
 
     def _show(self, final: bool = False) -> None:
         st = job_statuses(self.sweep_dir)
         counts = (len(st), sorted(st.values()))
         line = progress_line(st, self.total, time.time() - self.started, self.what)
-        if self.tty:  # one line rewritten in place every tick
-            self.stream.write("\r\033[2K" + line + ("\n" if final else ""))
-        elif counts != self._last:  # a log file: a line when a job starts or ends
-            self.stream.write(line + "\n")
-        self.stream.flush()
+        with self.lock:
+            if self.tty:  # one line rewritten in place every tick
+                self.stream.write("\r\033[2K" + line + ("\n" if final else ""))
+                self._line = "" if final else line
+                self._drawn = self._line
+            elif counts != self._last:  # a log file: a line when a job starts or ends
+                self.stream.write(line + "\n")
+            self.stream.flush()
         self._last = counts
 
     def _run(self) -> None:

@@ -73,7 +73,9 @@ class Recording(Recorder):
             extra_paths=run.ctl.extra_columns, rotors=getattr(plant, "rotors", None),
             full_state_names=pv.state_names if pv.projected else None,
             pred_axes={ax: sn.index(nm) for ax, nm in enumerate(("x", "y", "z")) if nm in sn} or None,
-            tube_support=_tube_support(run.design, sn), tube_plane=_tube_plane(rc, run.design, sn),
+            tube_support=_tube_support(run.design, sn),
+            tube_plane=_tube_plane(tube_pair(rc.logging.tube_states, pv.tube_states, sn)
+                                   if run.ctl.tube_horizon is not None else None, run.design, sn),
             scene=getattr(plant, "scene", None), name=recording_name(rc.controller.name, rc.scenario.name, rc.seed))
         self.scenario, self.dt = run.scenario, float(problem.model.dt)  # its events are logged here, not per step
         self._start(run, sn, lo, hi)
@@ -172,17 +174,33 @@ def _recording_error(e: Exception, path) -> OSError:
                    str(path))
 
 
-def _tube_plane(rc, design, state_names):
-    """`logging.tube_states`: (indices of the two states, the X0 vertices projected on them) for drawing the planned
-    cross-sections x_l + s_l X0 as polygons; None without the option or without X0 vertices."""
-    names = rc.logging.tube_states
-    if not names or design is None or design.vertices is None or len(design.vertices) == 0:
+def tube_pair(setting, declared, state_names) -> tuple[str, str] | None:
+    """`logging.tube_states` resolved to the pair of states the cross-sections are recorded in: an explicit pair as
+    given; `auto` the plant's declared pair (`declared`, core.contracts.TubeStates), else both states of a 2-state
+    model, else none; None (the off switch: null, [] or none) none."""
+    if setting is None:
         return None
-    from scipy.spatial import ConvexHull
-    idx = [state_names.index(nm) for nm in names]
-    P = np.asarray(design.vertices, float)[:, idx]
-    hull = ConvexHull(P)
-    return idx, P[hull.vertices]
+    if setting != "auto":
+        return (str(setting[0]), str(setting[1]))
+    if declared is not None:
+        return (str(declared[0]), str(declared[1]))
+    return (str(state_names[0]), str(state_names[1])) if len(state_names) == 2 else None
+
+
+def _tube_plane(pair, design, state_names):
+    """(indices of the pair, X0 projected on it, counter-clockwise) for drawing the planned cross-sections
+    x_l + s_l X0 as polygons; None without a pair or without a tube design. The projection is exact: the hull of
+    X0's projected vertices where they are enumerated (n <= 4), else core.polytope.projection_2d of
+    X0 = {H_x x <= 1} (the 12-state block X0: the hull of one block's vertices, no LP), once per run."""
+    if pair is None or design is None:
+        return None
+    idx = [state_names.index(nm) for nm in pair]
+    if design.vertices is not None and len(design.vertices):
+        from scipy.spatial import ConvexHull
+        P = np.asarray(design.vertices, float)[:, idx]
+        return idx, P[ConvexHull(P).vertices]
+    from ..core.polytope import Polytope, projection_2d
+    return idx, projection_2d(Polytope(design.H_x, np.ones(design.H_x.shape[0])), idx)
 
 
 def _tube_support(design, state_names) -> dict:

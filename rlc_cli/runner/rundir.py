@@ -422,7 +422,7 @@ def initial_meta(rc, run_dir: RunDir, hydra_meta: dict | None, resume: bool) -> 
             "scenario": rc.scenario.name, "uncertainty": rc.uncertainty.name,
             "iterations_planned": rc.runner.iterations, "iterations_done": 0,
             "experiment": rc.experiment.model_dump() if rc.experiment else None, **(hydra_meta or {})}
-    for k in ("overrides", "choices", "job_num", "mode", "tags", "experiment"):
+    for k in ("overrides", "choices", "job_num", "mode", "tags", "experiment", "sweep_id", "sweep_dir"):
         if k in prev and k not in (hydra_meta or {}):
             meta[k] = prev[k]
     if resume:

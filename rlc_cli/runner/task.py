@@ -10,7 +10,7 @@ import hydra
 from omegaconf import DictConfig, OmegaConf
 
 from ..compose import register_defaults
-from ..config import REFUSED_ENV, preflight_key, validate
+from ..config import REFUSED_ENV, SWEEP_ENV, preflight_key, validate
 from .loop import RunFailed, record_refused, run_experiment
 from .rundir import RunDir, RunDirError
 
@@ -106,6 +106,16 @@ def _refused() -> dict:
         return {}
 
 
+def sweep_identity(sweep_dir: Path) -> dict:
+    """{sweep_id, sweep_dir} of a sweep's job: the id `rlc run -m` gave the sweep (SWEEP_ENV), else (a sweep launched
+    another way) one derived from the sweep directory, the same in every job of it."""
+    import hashlib
+    import os
+    where = str(sweep_dir.resolve())
+    sid = os.environ.get(SWEEP_ENV) or hashlib.sha1(where.encode()).hexdigest()[:8]
+    return {"sweep_id": sid, "sweep_dir": where}
+
+
 @hydra.main(version_base="1.3", config_path=None, config_name="config")
 def hydra_entry(cfg: DictConfig) -> float:
     from hydra.core.hydra_config import HydraConfig
@@ -117,6 +127,8 @@ def hydra_entry(cfg: DictConfig) -> float:
     hmeta = {"overrides": list(hc.overrides.task), "choices": {k: v for k, v in hc.runtime.choices.items()
                                                                if not k.startswith("hydra/")},
              "job_num": hc.job.get("num"), "mode": str(hc.mode).split(".")[-1]}
+    if hc.mode == RunMode.MULTIRUN:
+        hmeta.update(sweep_identity(Path(hc.sweep.dir)))
     RUN_DIRS.append(str(run_dir))
     reason = _refused().get(preflight_key(rc)) if hc.mode == RunMode.MULTIRUN else None
     try:

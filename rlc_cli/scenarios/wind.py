@@ -5,9 +5,9 @@ The wind is a constant force `force` [N] in the world frame, acting from `at` se
 0.01 N, a ~ 0.3 m/s^2 on 32 g) plus the plant's vertical default, a downdraft of VERTICAL_DEFAULT = -0.01 N on the
 altitude loops in mode=parameter (docs/design-notes.md, "Wind that the altitude loop feels") and 0 elsewhere.
 
-`mode=parameter`: the direct controller's model carries theta = (1/m, a_wx, a_wy) (E_1 = e_vx, E_2 = e_vy) with the
+`mode=parameter`: the direct controller's model has theta = (1/m, wind_ax, wind_ay) (E_1 = e_vx, E_2 = e_vy) with the
 prior |a_w| <= `accel_prior` per axis; the altitude loops (quadrotor_altitude, quadrotor_decoupled) carry
-theta = (eps_bar/m, a_wz) with E_2 = e_vz (the horizontal force is the x/y LQR's disturbance).
+theta = (eps_bar/m, wind_az) with E_2 = e_vz (the horizontal force is the x/y LQR's disturbance).
 `mode=disturbance`: theta = 1/m and the bound `gust` [m/s^2] is added to W on every axis the controller models (ZOH
 effect |w_p| <= a Ts^2/2, |w_v| <= a Ts); the truth then also gusts uniformly within it.
 """
@@ -62,7 +62,7 @@ def identification_steps(cfg) -> tuple[float, float] | None:
 
 
 def learns_vertical(cfg) -> bool:
-    """Whether the altitude loops carry a_wz in theta: a wind scenario in mode=parameter."""
+    """Whether the altitude loops carry wind_az in theta: a wind scenario in mode=parameter."""
     return getattr(cfg, "name", None) == "wind" and cfg.mode == "parameter"
 
 

@@ -60,6 +60,8 @@ class RerunSink:
         self.tube_support = dict(tube_support or {})
         self._path: list = []
         self.tube_plane = tube_plane  # (state indices (2,), X0's projected hull vertices) or None
+        if tube_plane is not None:
+            self._log_plane(*tube_plane)
         # plant.scene(x_full, u) -> {path under /world: ("strips", [(k, 3) arrays]) | ("points", (k, 3)) |
         # ("boxes", (centers (k, 3), half sizes (k, 3))) | ("arrows", (origins (k, 3), vectors (k, 3)))}: any plant's
         # own 3D picture (the cart-pendulum), logged per step
@@ -111,6 +113,13 @@ class RerunSink:
         self.u_bounds = (np.asarray(u_bounds[0], float), np.asarray(u_bounds[1], float))
         rec.send_blueprint(self._blueprint())
 
+
+    def _log_plane(self, idx, hull) -> None:
+        """What the cross-sections are drawn in, for readers of the file (`rlc plot --kind tube`): the state pair
+        and X0's projected polygon, static."""
+        hull = np.asarray(hull, float)
+        self.rec.log("/tube/plane", rr.AnyValues(states=[self.sn[i] for i in idx]),
+                     rr.LineStrips2D([np.vstack([hull, hull[:1]])]), static=True)
     def _blueprint(self):
         return blueprint(self.sn, self.un, self.pn, full_state_names=self.full_sn, extra_paths=self.extra_paths,
                          vehicle="/world/quadrotor" if self.pose is not None else None,
@@ -144,9 +153,9 @@ class RerunSink:
         # the row's tube_s_mean is the mean of this tube (sinks.record.StepColumns.row), NaN where it is not finite
         b.setdefault("tube_mean", []).append(row["tube_s_mean"] if "tube_s_mean" in row
                                              else float(np.mean(b["tube"][-1])) if ok else float("nan"))
-        if self.tube_plane is not None:
+        if self.tube_plane is not None:  # polygons only for the steps that are sent (every tube_every-th)
             xp = info.get("x_pred")
-            good = ok and xp is not None and np.all(np.isfinite(xp))
+            good = ok and self._now[1] % self.tube_every == 0 and xp is not None and np.all(np.isfinite(xp))
             if good:
                 idx, hull = self.tube_plane
                 polys = [np.vstack([c + s_ * hull, c + s_ * hull[:1]])

@@ -106,7 +106,7 @@ def run_bench(steps: int = 600, warmup: int = 20, horizon: int = 20, seed: int =
 
 def run_direct_bench(steps: int = 300, warmup: int = 10, horizon: int = 20, seed: int = 0,
                      out_dir: Path | None = None, quiet: bool = False) -> dict:
-    """The direct architecture's LC step (12 states, 4 rotor thrusts, wind: theta = (1/m, a_wx, a_wy), block design,
+    """The direct architecture's LC step (12 states, 4 rotor thrusts, wind: th = (1/m, wind_ax, wind_ay), block design,
     SME + LMS + QP) against the hand-assembled PIQP nominal MPC of the same model and horizon, in lock-step.
     Episodes of 60 steps start hovering at spread positions (the set restarts at the prior: its first step is the
     infeasible QP at the prior, counted like any other). Target ratio <= 2 (issue 3; the compass goal is 1.5)."""

@@ -174,7 +174,7 @@ def _box_lp(lo, hi, G, g) -> tuple[np.ndarray, np.ndarray]:
 
 def _separable(G, g, lo, hi, rel: float = 1e-12):
     """Closed form of `box_intersect` when every row of G involves one parameter (e.g. the direct quadrotor's wind
-    model: 1/m on the z rows, a_wx on x, a_wy on y): the bounding box is then the product of p interval
+    model: 1/m on the z rows, wind_ax on x, wind_ay on y): the bounding box is then the product of p interval
     intersections, exactly. Entries below rel x the row's largest are moved to the right-hand side at their worst
     case over the box (sound). None if some row couples parameters."""
     A = np.abs(G)

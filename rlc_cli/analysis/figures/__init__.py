@@ -15,7 +15,7 @@ from __future__ import annotations
 from pathlib import Path
 
 from . import style  # noqa: F401 - selects the Agg backend before pyplot is used
-from .data import RunData, load, run_time, select  # noqa: F401
+from .data import RunData, duplicate_seeds, load, run_time, select  # noqa: F401
 from .summary import cost, solve_time
 from .timeseries import parameters, trajectory
 from .tube import tube

@@ -39,6 +39,7 @@ class RunData:
     design: dict | None = None
     bounds: dict = field(default_factory=dict)  # name -> (lo, hi), states and inputs of the controller's model
     reference: dict = field(default_factory=dict)  # state name -> constant reference
+    units: dict = field(default_factory=dict)  # name -> SI unit, summary.json "units" ({} for runs made before it)
     label: str = ""  # method and its variant (the overrides that differ between the runs); set by `load`
     variant: int = 0  # index of the variant within its method (its line style)
     cache: dict = field(default_factory=dict, repr=False)  # what a figure read from other files (the recording)
@@ -111,11 +112,73 @@ def _problem(cfg: dict, cache: dict) -> tuple[dict, dict]:
     return out
 
 
+def _units(summary: dict | None) -> dict:
+    """The run's {name: unit} (summary.json "units": every state, input and parameter of the controller's model);
+    {} where the run has none (made before the plants declared them: style.unit then falls back to its table)."""
+    u = (summary or {}).get("units")
+    return {str(k): str(v) for k, v in u.items()} if isinstance(u, dict) else {}
+
+
+_GROUPS = ("plant", "scenario", "controller")  # a differing name stands for its whole group: `scenario=wind`
+MAX_VARIANT_KEYS = 3  # a label names at most this many keys, then "..."
+
+
+def _kept(key: str) -> bool:
+    return key != "out_dir" and key not in IGNORED_KEYS and key.split(".")[0] not in IGNORED_GROUPS
+
+
+def _differ(flats: list[dict], keys) -> list[str]:
+    return [k for k in keys if len({repr(f.get(k)) for f in flats}) > 1]
+
+
 def _variants(runs: list[Run]) -> list[list[str]]:
-    """Per run, the overrides (not ignored) that not every run shares."""
-    own = [[o for o in r.overrides if not _ignored(o)] for r in runs]
-    common = set.intersection(*(set(o) for o in own)) if own else set()
-    return [[o for o in ov if o not in common] for ov in own]
+    """Per run, the resolved-config keys (not ignored) that tell it apart, as `key=value` (what `rlc compare`
+    groups by, not the override text: `scenario=mass_drop` typed or taken by default is one configuration). A
+    plant, scenario or controller whose name differs reads `scenario=wind`; otherwise its differing keys are
+    named. Controller keys count within a method only (another method differs in them anyway)."""
+    if not runs:
+        return []
+    flats = [{k: v for k, v in flatten(r.config()).items() if _kept(k)} for r in runs]
+    methods = [method_of(r.config(), r.meta) for r in runs]
+    keys = sorted(set().union(*flats))
+    shown: dict[str, list[str]] = {}  # method -> keys
+
+    def pick(fl: list[dict], groups) -> list[str]:
+        out = []
+        for g in groups:
+            mine = [k for k in keys if k.split(".")[0] == g]
+            if f"{g}.name" in mine and _differ(fl, [f"{g}.name"]):
+                out.append(f"{g}.name")
+            else:
+                out += _differ(fl, mine)
+        return out + _differ(fl, [k for k in keys if k.split(".")[0] not in _GROUPS])
+    common = pick(flats, ("plant", "scenario"))
+    for m in dict.fromkeys(methods):
+        own = [f for f, mm in zip(flats, methods) if mm == m]
+        shown[m] = common + pick(own, ("controller",))
+    out = []
+    for f, m in zip(flats, methods):
+        cells = [f"{k.removesuffix('.name')}={_short(f.get(k))}" for k in shown[m]]
+        out.append(cells[:MAX_VARIANT_KEYS] + (["..."] if len(cells) > MAX_VARIANT_KEYS else []))
+    return out
+
+
+def _short(v) -> str:
+    if isinstance(v, float):
+        return f"{v:g}"
+    if isinstance(v, (list, tuple)):
+        return "[" + ",".join(_short(x) for x in v) + "]"
+    return str(v)
+
+
+def duplicate_seeds(data: list["RunData"]) -> list[str]:
+    """`label seed S: path, path` for every (configuration, seed) that several runs hold: a figure would pool them
+    (count that seed twice), as `rlc compare` refuses to (compare.Duplicates)."""
+    seen: dict[tuple, list[Path]] = {}
+    for d in data:
+        seen.setdefault((d.label, str(d.seed)), []).append(d.path)
+    return [f"{lab} seed {seed}: " + ", ".join(str(p) for p in paths)
+            for (lab, seed), paths in seen.items() if len(paths) > 1]
 
 
 def load(runs: list[Run]) -> list[RunData]:
@@ -136,7 +199,7 @@ def load(runs: list[Run]) -> list[RunData]:
         d = RunData(path=r.path, method=method_of(cfg, r.meta), seed=r.meta.get("seed"),
                     plant=str(r.meta.get("plant") or (cfg.get("plant") or {}).get("name")),
                     steps=r.steps().to_pandas(), iterations=it, config=cfg, design=design, bounds=bounds,
-                    reference=ref)
+                    reference=ref, units=_units(r.summary))
         d.label = d.method + (f" [{', '.join(var)}]" if var else "")
         out.append(d)
     plants = {d.plant for d in out}
@@ -152,6 +215,18 @@ def load(runs: list[Run]) -> list[RunData]:
             labels.append(d.label)
         d.variant = labels.index(d.label)
     return out
+
+
+def reference_of(d: RunData, rows: pd.DataFrame, name: str) -> tuple[np.ndarray | None, bool]:
+    """(the set-point of state `name` over `rows`, whether it varies): the logged `ref_<name>` column where the run
+    flew a time-varying set-point (docs/outputs.md: the wind's identification steps, `plant.reference`), else the
+    problem's constant x_ref, else (no reference: a periodic one, the start as the target) None."""
+    col = f"ref_{name}"
+    if col in rows.columns:
+        return rows[col].to_numpy(float), True
+    if name in d.reference:
+        return np.full(len(rows), d.reference[name]), False
+    return None, False
 
 
 def one_plant(data: list[RunData], kind: str) -> None:

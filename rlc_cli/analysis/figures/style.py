@@ -1,6 +1,6 @@
 """One style for every figure of `rlc plot`: the rc settings, a fixed colour per method (the same in every figure and
-every sweep), line styles for a method's variants, the units of the plants' names, and the two figure legends
-(methods on top, the key of the black/grey lines on the right, both outside the axes)."""
+every sweep), line styles for a method's variants, the axis units (the run's own, summary.json), and the two figure
+legends (methods on top, the key of the black/grey lines on the right, both outside the axes)."""
 
 from __future__ import annotations
 
@@ -30,28 +30,41 @@ KEY = {"constraint": dict(color="#c0392b", lw=0.9, ls="--"), "reference": dict(c
        "truth": dict(color="black", lw=1.1, ls=(0, (1, 1))),
        "reference point": dict(color="#555555", marker="x", ms=6, ls="")}
 
+# the units of the plants' names for runs made before summary.json stored the model's own ("units", declared by
+# each plant's model: core.models.units_of); only those old runs are labelled from this table
 _QUAD = {"x": "m", "y": "m", "z": "m", "vx": "m/s", "vy": "m/s", "vz": "m/s", "z_dot": "m/s", "roll": "rad",
          "pitch": "rad", "yaw": "rad", "p": "rad/s", "q": "rad/s", "r": "rad/s", "thrust": "N", "f1": "N", "f2": "N",
-         "f3": "N", "f4": "N", "inv_mass": "1/kg", "eps_over_mass": "1/kg", "wind_ax": "m/s²", "wind_ay": "m/s²"}
-UNITS = {"quadrotor": _QUAD, "quadrotor_altitude": _QUAD, "quadrotor_decoupled": _QUAD,
-         # cart_pendulum: sec. 4.5 of the dissertation (force u, the drag theta is a coefficient)
-         "cart_pendulum": {"phi": "rad", "phi_dot": "rad/s", "p": "m", "p_dot": "m/s", "u": "N"},
-         # brake: x the wheel's velocity, u1 the brake's normal force, u2 the engine force (sec. 3.6)
-         "brake": {"v": "m/s", "brake": "N", "engine": "N"},
-         "mass_spring_damper": {"p1": "m", "p2": "m", "v1": "m/s", "v2": "m/s", "u": "N", "tau": "s", "y": "m"}}
+         "f3": "N", "f4": "N", "inv_mass": "1/kg", "eps_over_mass": "1/kg", "wind_ax": "m/s^2", "wind_ay": "m/s^2",
+         "wind_az": "m/s^2"}
+OLD_RUN_UNITS = {"quadrotor": _QUAD, "quadrotor_altitude": _QUAD, "quadrotor_decoupled": _QUAD,
+                 # cart_pendulum: sec. 4.5 of the dissertation (force u, the drag theta is a coefficient)
+                 "cart_pendulum": {"phi": "rad", "phi_dot": "rad/s", "p": "m", "p_dot": "m/s", "u": "N"},
+                 # brake: x the wheel's velocity, u1 the brake's normal force, u2 the engine force (sec. 3.6)
+                 "brake": {"v": "m/s", "brake": "N", "engine": "N"},
+                 "mass_spring_damper": {"p1": "m", "p2": "m", "v1": "m/s", "v2": "m/s", "u": "N", "tau": "s",
+                                        "y": "m"}}
 DIMENSIONLESS = "-"  # the linear and control-affine examples, efficiencies, cost
+_POWERS = {"^2": "²", "^3": "³", "^-1": "⁻¹", "^-2": "⁻²"}
 
 
-def unit(plant: str, name: str) -> str:
-    if name.startswith("eps_") and name != "eps_over_mass" or name == "eps":
-        return DIMENSIONLESS
-    return UNITS.get(plant, {}).get(name, DIMENSIONLESS)
+def unit(plant: str, name: str, units: dict | None = None) -> str:
+    """The unit of a state, input or parameter name as printed on an axis: the run's own (`units`, from its
+    summary.json) where it has them, else (runs made before they were stored) the table above; "m/s^2" as m/s²."""
+    if units:
+        u = str(units.get(name, DIMENSIONLESS))
+    elif name.startswith("eps_") and name != "eps_over_mass" or name == "eps":
+        u = DIMENSIONLESS
+    else:
+        u = OLD_RUN_UNITS.get(plant, {}).get(name, DIMENSIONLESS)
+    for power, sup in _POWERS.items():
+        u = u.replace(power, sup)
+    return u
 
 
-def axis_label(plant: str, name: str, what: str | None = None) -> str:
-    """`z [m]`, `theta inv_mass [1/kg]`: every axis carries its unit in brackets."""
+def axis_label(plant: str, name: str, what: str | None = None, units: dict | None = None) -> str:
+    """`z [m]`, `theta inv_mass [1/kg]`: every axis carries its unit in brackets (`unit`)."""
     text = name if what is None else f"{what} {name}"
-    return f"{text} [{unit(plant, name)}]"
+    return f"{text} [{unit(plant, name, units)}]"
 
 
 def method_color(method: str) -> str:

@@ -12,7 +12,7 @@ from matplotlib.gridspec import GridSpec
 from matplotlib.patches import Rectangle
 
 from . import style
-from .data import RunData, aggregate, groups, legend_label, one_plant, select
+from .data import RunData, aggregate, groups, legend_label, one_plant, reference_of, select
 
 
 def _layout(n_states: int, n_inputs: int) -> tuple[int, int, int, int]:
@@ -67,6 +67,25 @@ def limits(ax, values: np.ndarray, lines: list[tuple[str, float]], used: dict, n
     ax.set_ylim(lo - pad, hi + pad)
 
 
+def reference_steps(ax, refs: list[tuple[RunData, np.ndarray, np.ndarray]], used: dict) -> np.ndarray:
+    """The flown set-point as a step line over time, one per distinct (t, x_ref) series of the groups (`refs`: the
+    group's first run, its time, its set-point), in the key's reference style, in the method's colour where the
+    groups flew different ones; the values drawn (for the limits). Gid "reference" (the tests read it back)."""
+    distinct: list[tuple[RunData, np.ndarray, np.ndarray]] = []
+    for d, t, y in refs:
+        if not any(len(t) == len(t2) and np.allclose(t, t2) and np.allclose(y, y2, equal_nan=True)
+                   for _, t2, y2 in distinct):
+            distinct.append((d, t, y))
+    for d, t, y in distinct:
+        kw = dict(style.KEY["reference"])
+        if len(distinct) > 1:
+            kw["color"] = style.method_color(d.method)
+        ax.plot(t, y, drawstyle="steps-post", gid="reference", **kw)
+    if distinct:
+        used["reference"] = "reference"
+    return np.concatenate([y for _, _, y in distinct]) if distinct else np.zeros(0)
+
+
 def trajectory(data: list[RunData], states: list[str] | None = None, iteration: int | None = None):
     """States (then inputs) over time; `states` picks names (states or inputs) from the step table."""
     one_plant(data, "trajectory")
@@ -103,10 +122,20 @@ def trajectory(data: list[RunData], states: list[str] | None = None, iteration: 
             note = select(d0.steps, d0.dt, iteration)[2]
             lo, hi = d0.bounds.get(name, (np.nan, np.nan))
             extra = [("constraint", lo), ("constraint", hi)]
-            if not col.startswith("u_") and name in d0.reference:
-                extra.append(("reference", d0.reference[name]))
+            if not col.startswith("u_"):
+                refs, varies = [], False
+                for members in groups(data).values():  # what each group flew: ref_<name>, else the constant
+                    rows_, t, _ = select(members[0].steps, members[0].dt, iteration)
+                    y, v = reference_of(members[0], rows_, name)
+                    if y is not None:
+                        refs.append((members[0], t, y))
+                        varies |= v
+                if varies:
+                    drawn.append(reference_steps(ax, refs, used))
+                elif name in d0.reference:
+                    extra.append(("reference", d0.reference[name]))
             limits(ax, np.concatenate(drawn), extra, used, keynames)
-            ax.set_ylabel(style.axis_label(d0.plant, name))
+            ax.set_ylabel(style.axis_label(d0.plant, name, units=d0.units))
             if bottom:
                 ax.set_xlabel("time [s]" + (f" ({note})" if note else ""))
         style.method_legend(fig, handles)
@@ -171,7 +200,7 @@ def parameters(data: list[RunData], states: list[str] | None = None, iteration: 
                     handles.setdefault(line.get_label(), line)
             truth_run = next(d for d in data if p in d.params)
             _truth(ax, truth_run, p, iteration)
-            ax.set_ylabel(style.axis_label(truth_run.plant, p, "θ"))
+            ax.set_ylabel(style.axis_label(truth_run.plant, p, "θ", truth_run.units))
             note = select(truth_run.steps, truth_run.dt, iteration)[2]
             ax.set_xlabel("time [s]" + (f" ({note})" if note else ""))
         axes[0].set_title("band: Θ_k (mean bounds over seeds), line: θ̂_k", loc="left")
@@ -204,6 +233,6 @@ def _boxes(ax, data: list[RunData], params: list[str], iteration, times: int) ->
     ax.plot(rows[f"theta_true_{a}"], rows[f"theta_true_{b}"], marker="*", ms=6, **style.KEY["truth"])
     ax.autoscale_view()
     ax.margins(0.05)
-    ax.set_xlabel(style.axis_label(plant, a, "θ"))
-    ax.set_ylabel(style.axis_label(plant, b, "θ"))
+    ax.set_xlabel(style.axis_label(plant, a, "θ", data[0].units))
+    ax.set_ylabel(style.axis_label(plant, b, "θ", data[0].units))
     ax.set_title("Θ_k at t = " + ", ".join(f"{s:g}" for s in stamps) + " s (darker: later)", loc="left")

@@ -3,9 +3,10 @@ for one state over time or for one state pair in the plane; one panel per method
 
 Where the data come from (docs/outputs.md):
   - the homothetic / lambda tube controllers: the planned cross-sections x_bar_{l|k} + s_{l|k} X0, projected on
-    the pair `logging.tube_states=[a,b]`, are in the Rerun recording (`/tube/sections`, every
-    `logging.rerun_tube_every`-th step); the step files hold only the sizes s_{l|k} (`tube_s`). The nominal centres
-    x_bar_{l|k} are recovered as the polygon's vertex mean minus s_{l|k} times the mean of the projected X0 hull.
+    the pair of `logging.tube_states` (by default the plant's declared pair or a 2-state model's states), are in
+    the Rerun recording (`/tube/sections`, every `logging.rerun_tube_every`-th step; the pair and X0's projected
+    polygon in the static `/tube/plane`); the step files hold only the sizes s_{l|k} (`tube_s`). The nominal centres
+    x_bar_{l|k} are recovered as the polygon's vertex mean minus s_{l|k} times the mean of the projected X0.
   - raempc / rempc: the nominal state and its tube are step columns (`c_x_nominal`, `c_tube_lo`, `c_tube_hi`).
 """
 
@@ -16,47 +17,65 @@ import numpy as np
 
 from ...core import layout
 from . import style
-from .data import RunData, groups, pick_iteration
-from .timeseries import limits
+from .data import RunData, groups, pick_iteration, reference_of
+from .timeseries import limits, reference_steps
 
-RECORD_HINT = ("record the planned cross-sections with `rlc run ... logging.rerun=true logging.tube_states=[a,b]` "
-               "(two state names of the controller's model, e.g. [z,z_dot])")
-
-
-def _model_state_names(d: RunData) -> list[str]:
-    return d.model_states
+RECORD_HINT = ("the default logging records them (logging.rerun=true with logging.tube_states=auto: the plant's "
+               "declared pair, or both states of a 2-state model); fly the run again without logging=minimal or "
+               "logging.tube_states=null, or name the pair: logging.tube_states=[a,b] (two state names of the "
+               "controller's model, e.g. [z,z_dot])")
 
 
 def plane_hull(d: RunData, pair: list[str]) -> np.ndarray:
-    """The X0 vertices (design.json) projected on the pair, their convex hull in order (as the recorder draws it)."""
+    """A recording without `/tube/plane` (made before it was written): the X0 vertices of design.json projected on
+    the pair, their convex hull in order (as the recorder drew it)."""
     from scipy.spatial import ConvexHull
-    names = _model_state_names(d)
+    names = d.model_states
     P = np.asarray(d.design["vertices"], float)[:, [names.index(n) for n in pair]]
     return P[ConvexHull(P).vertices]
 
 
+def _plane(df, d: RunData) -> tuple[list[str], np.ndarray] | None:
+    """(the pair, X0's projected polygon) the sections were drawn in: the recording's static `/tube/plane`, else
+    (older recordings) `logging.tube_states` of the config and the design's vertices; None if neither is there."""
+    states, strips = df.get("/tube/plane:states"), df.get("/tube/plane:LineStrips2D:strips")
+    if states is not None and strips is not None:
+        s = next((v for v in states if v is not None and len(v)), None)
+        h = next((v for v in strips if v is not None and len(v)), None)
+        if s is not None and h is not None:
+            hull = np.asarray([np.asarray(p, float) for p in h[0]])
+            return [str(x) for x in s], hull[:-1]  # the recorded strip is closed
+    pair = (d.config.get("logging") or {}).get("tube_states")
+    if isinstance(pair, (list, tuple)) and len(pair) == 2 and d.design and len(d.design.get("vertices") or []):
+        return list(pair), plane_hull(d, list(pair))
+    return None
+
+
 def read_sections(d: RunData) -> list[dict]:
-    """The recorded plans: per logged step {row, t, polys (N+1, V+1, 2), centres (N+1, 2), s (N+1,)}; cached."""
+    """The recorded plans: per logged step {row, t, polys (N+1, V+1, 2), centres (N+1, 2), s (N+1,)}; the pair they
+    are drawn in as d.cache["tube_pair"]; cached."""
     if "sections" in d.cache:
         return d.cache["sections"]
     rec = d.path / layout.RECORDING
-    pair = (d.config.get("logging") or {}).get("tube_states")
     out: list[dict] = []
-    if rec.is_file() and pair and d.design and d.design.get("vertices") and "tube_s" in d.steps.columns:
+    if rec.is_file() and "tube_s" in d.steps.columns:
         import rerun as rr
         store = rr.chunk.RrdReader(str(rec)).stream().collect()
-        df = store.reader(index="step", contents="/tube/sections").to_pandas()
-        col = next((c for c in df.columns if c.endswith(":strips")), None)
-        hull_mean = plane_hull(d, list(pair)).mean(axis=0)
-        tube = d.steps["tube_s"]
-        for gstep, strips in zip(df["step"], df[col] if col else []):
-            if strips is None or len(strips) == 0 or gstep >= len(d.steps):
-                continue
-            polys = [np.asarray([np.asarray(v, float) for v in s]) for s in strips]
-            s = np.asarray(tube.iloc[int(gstep)], float)
-            centres = np.array([p[:-1].mean(axis=0) for p in polys]) - s[:len(polys), None] * hull_mean
-            out.append({"row": int(gstep), "t": float(d.steps["t"].iloc[int(gstep)]), "polys": polys,
-                        "centres": centres, "s": s})
+        df = store.reader(index="step", contents=["/tube/sections", "/tube/plane"]).to_pandas()
+        col = "/tube/sections:LineStrips2D:strips"
+        plane = _plane(df, d) if col in df.columns else None
+        if plane is not None:
+            d.cache["tube_pair"] = plane[0]
+            hull_mean = plane[1].mean(axis=0)
+            tube = d.steps["tube_s"]
+            for gstep, strips in zip(df["step"], df[col]):
+                if strips is None or len(strips) == 0 or gstep >= len(d.steps):
+                    continue
+                polys = [np.asarray([np.asarray(v, float) for v in s]) for s in strips]
+                s = np.asarray(tube.iloc[int(gstep)], float)
+                centres = np.array([p[:-1].mean(axis=0) for p in polys]) - s[:len(polys), None] * hull_mean
+                out.append({"row": int(gstep), "t": float(d.steps["t"].iloc[int(gstep)]), "polys": polys,
+                            "centres": centres, "s": s})
     d.cache["sections"] = out
     return out
 
@@ -70,11 +89,12 @@ def _source(d: RunData) -> str | None:
 
 
 def _tube_states(d: RunData, src: str) -> list[str]:
-    """The states the run's tube is recorded in: the model's (one) state for raempc's columns, the pair
-    `logging.tube_states` for the recorded cross-sections."""
+    """The states the run's tube is recorded in: the model's (one) state for raempc's columns, the recorded pair
+    of the cross-sections (`read_sections`)."""
     if src == "columns":
         return d.model_states[:1]
-    return list((d.config.get("logging") or {}).get("tube_states"))
+    read_sections(d)
+    return list(d.cache["tube_pair"])
 
 
 def _stamps(secs: list[dict]) -> str:
@@ -158,7 +178,7 @@ def _columns_over_time(ax, d: RunData, name: str, used: dict):
            {"constraint": "constraint"})
     used.pop("nominal")
     ax.set_xlabel("time [s]")
-    ax.set_ylabel(style.axis_label(d.plant, name))
+    ax.set_ylabel(style.axis_label(d.plant, name, units=d.units))
     return line
 
 
@@ -180,11 +200,14 @@ def _sections_over_time(ax, d: RunData, secs: list[dict], i: int, name: str, use
     (line,) = ax.plot(t, x, color=color, lw=1.3, marker=".", ms=3, label=d.label)
     b = d.bounds.get(name, (np.nan, np.nan))
     extra = [("constraint", b[0]), ("constraint", b[1])]
-    if name in d.reference:
+    ref, varies = reference_of(d, d.steps.iloc[first:last], name)
+    if varies:  # the set-point flown (ref_<name>) as a step line
+        vals.append(reference_steps(ax, [(d, t, ref)], used))
+    elif ref is not None:
         extra.append(("reference", d.reference[name]))
     limits(ax, np.concatenate([*vals, x]), extra, used, {"constraint": "constraint", "reference": "reference"})
     ax.set_xlabel("time [s]")
-    ax.set_ylabel(style.axis_label(d.plant, name))
+    ax.set_ylabel(style.axis_label(d.plant, name, units=d.units))
     ax.text(0.99, 0.02, f"plans at t = {_stamps(secs)} s: nominal (dashed), cross-sections",
             transform=ax.transAxes, ha="right", va="bottom", fontsize=6.5, color="#444444")
     return line
@@ -218,11 +241,13 @@ def _sections_in_plane(ax, d: RunData, secs: list[dict], idx: list[int], names: 
                 lo, hi = min(lo, bnd), max(hi, bnd)
         pad = 0.06 * (hi - lo + 1e-9)
         setter(lo - pad, hi + pad)
-    if all(n in d.reference for n in names):
-        ax.plot(*([d.reference[n]] for n in names), **style.KEY["reference point"])
-        used["reference point"] = "reference"
-    ax.set_xlabel(style.axis_label(d.plant, names[0]))
-    ax.set_ylabel(style.axis_label(d.plant, names[1]))
+    refs = [reference_of(d, rows, n) for n in names]
+    if all(r is not None for r, _ in refs):  # every set-point of the iteration (the steps flown), else x_ref
+        pts = np.unique(np.column_stack([r for r, _ in refs]), axis=0)
+        ax.plot(pts[:, 0], pts[:, 1], gid="reference", **style.KEY["reference point"])
+        used["reference point"] = "reference" if len(pts) == 1 else "set-points flown"
+    ax.set_xlabel(style.axis_label(d.plant, names[0], units=d.units))
+    ax.set_ylabel(style.axis_label(d.plant, names[1], units=d.units))
     ax.text(0.99, 0.02, f"plan at t = {_stamps(secs)} s: nominal (dashed), cross-sections", transform=ax.transAxes,
             ha="right", va="bottom", fontsize=6.5, color="#444444")
     return line
