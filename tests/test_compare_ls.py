@@ -259,8 +259,9 @@ def test_ls_at_80_columns_never_wraps_a_status(sweeps):
     assert "left out to fit:" in r.stdout  # and what did not fit is named
     wide = invoke("ls", sweeps / "a", "--wide")
     head = next(ln for ln in wide.stdout.splitlines() if " status " in ln)
-    for c in ("run", "status", "controller", "seed", "start", "duration", "overrides", "cost", "viol", "narrower"):
+    for c in ("run", "status", "controller", "seed", "start", "duration", "overrides", "cost", "viol"):
         assert re.search(rf"\b{c}\b", head), (c, head)
+    assert "narrow[inv_mass]" in head  # the learning per parameter, named by the parameter
     plain = [ln.split("\t") for ln in invoke("ls", sweeps / "a", "--plain").stdout.splitlines()]
     assert plain[0] == ["run", "status", "controller", "scenario", "seed", "overrides", "cost", "viol", "infeas",
                         "narrower", "tags", "error", "sweep"]  # a header row names the columns

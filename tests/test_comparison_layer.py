@@ -171,15 +171,16 @@ def test_the_default_latex_table_fits_one_column(date):
     table ran 340 pt past an A4 text width); the rest goes to a second table. No `± 0` for one seed."""
     r = invoke("compare", date / "t1", date / "t3", "--format", "latex")
     main = r.stdout.split(r"\end{table}")[0]
-    lines = main.split(r"\toprule")[1].split(r"\bottomrule")[0].replace(r"\midrule", "").strip().splitlines()
-    cells = [[c.strip() for c in ln.rstrip("\\ ").split(" & ")] for ln in lines]
+    lines = main.split(r"\toprule")[1].split(r"\bottomrule")[0].replace(r"\midrule", "").splitlines()
+    cells = [[c.strip() for c in ln.rstrip("\\ ").split(" & ")] for ln in lines if ln.strip()]
     assert len(cells[0]) == 7 and cells[0] == ["method", "n", "viol.", "tube", "cost", "ratio", "ms"]
     colsep = float(re.search(r"\\setlength\{\\tabcolsep\}\{([\d.]+)pt\}", main)[1])
     width = sum(max(_cm_width_pt(row[i]) for row in cells) for i in range(7)) + 2 * colsep * 7
     assert width <= 345, width
     assert r"\label{tab:compare-more}" in r.stdout
     one = invoke("compare", date / "t1", "--where", "seed=0", "--format", "latex").stdout
-    assert r"$\pm$" not in one.split(r"\end{table}")[0]  # a single seed: the cost alone (n = 1)
+    body = one.split(r"\toprule")[1].split(r"\bottomrule")[0]
+    assert r"$\pm$" not in body and "n = 1: one run, no spread" in one  # a single seed: the cost alone (n = 1)
     assert "$\\pm$ 0 " not in r.stdout
 
 
