@@ -167,7 +167,8 @@ def _logging_rows(res: dict) -> list[dict]:
                              met=bool((s + x) / s <= 1.10) if mode == "default" else None))
         s = r["step_ms"]["default"]
         rows.append(_row("logging", f"{r['plant']}: default logging / default without the tube cross-sections",
-                         s + r["recorder_ms"]["default"], s + r["recorder_ms"]["no_sections"], "ms CPU", None))
+                         s + r["recorder_ms"]["no_sections"] + r["sections_recorder_ms"],
+                         s + r["recorder_ms"]["no_sections"], "ms CPU", None))
     return rows
 
 

@@ -24,6 +24,8 @@ PLANTS = {"direct": ["plant=quadrotor", "scenario=wind"], "altitude": []}
 MODES = {"off": ["logging.parquet=false", "logging.rerun=false"], "minimal": ["logging=minimal"], "default": [],
          "no_sections": ["logging.tube_states=null"]}
 
+SECTION_REPEATS = 3
+
 
 class _Timer:
     """CPU seconds spent inside the wrapped functions (for this benchmark only)."""
@@ -54,7 +56,7 @@ class _Timer:
             setattr(owner, name, f)
 
 
-def _run(plant: str, mode: str, steps: int, tmp: Path) -> tuple[float, float, float]:
+def _run(plant: str, mode: str, steps: int, tmp: Path, rep: int = 0) -> tuple[float, float, float]:
     """(step CPU per step, recorder CPU per step, recorder set-up + close CPU) of one run."""
     rc = compose_config([*PLANTS[plant], *MODES[mode], f"runner.steps={steps}", f"runner.cache_dir={tmp}/cache",
                          "logging.print_summary=false", "runner.progress=never"])
@@ -62,7 +64,7 @@ def _run(plant: str, mode: str, steps: int, tmp: Path) -> tuple[float, float, fl
     per_step = [(c, n) for c in cls for n in ("step", "iteration") if n in vars(c)]
     once = [(c, n) for c in cls for n in ("__init__", "finish", "close") if n in vars(c)]
     with _Timer([(loop, "_step")]) as st, _Timer(per_step) as rt, _Timer(once) as ot:
-        run_experiment(rc, tmp / f"{plant}-{mode}", quiet=True)
+        run_experiment(rc, tmp / f"{plant}-{mode}-{rep}", quiet=True)
     return st.s / steps, rt.s / steps, ot.s
 
 
@@ -73,6 +75,12 @@ def bench(plant: str, steps: int = 60) -> dict:
                                        "logging.print_summary=false", "runner.progress=never"]),
                        tmp / "warm", quiet=True)  # the offline design goes into the cache; imports warm
         res = {m: _run(plant, m, steps, tmp) for m in MODES}
+        # the cross-sections' cost is a difference of two noisy runs: default and no_sections alternate
+        # SECTION_REPEATS times and each keeps its least CPU (the other columns are the single pass above)
+        sec = {m: res[m] for m in ("default", "no_sections")}
+        for rep in range(1, SECTION_REPEATS):
+            for m in sec:
+                sec[m] = tuple(min(a, b) for a, b in zip(sec[m], _run(plant, m, steps, tmp, rep)))
     step_ms = {m: 1e3 * v[0] for m, v in res.items()}
     rec_ms = {m: 1e3 * v[1] for m, v in res.items()}
     return {"plant": plant, "steps": steps, "step_ms": step_ms, "recorder_ms": rec_ms,
@@ -82,9 +90,9 @@ def bench(plant: str, steps: int = 60) -> dict:
             "ratio_default_vs_off_run": (step_ms["default"] + rec_ms["default"]) / step_ms["off"],
             # the cross-sections: recorder ms per step with / without them, and their once-per-run set-up (the
             # plane's projection of X0)
-            "sections_recorder_ms": rec_ms["default"] - rec_ms["no_sections"],
-            "sections_setup_ms": 1e3 * (res["default"][2] - res["no_sections"][2]),
-            "ratio_sections": (step_ms["default"] + rec_ms["default"]) / (step_ms["default"] + rec_ms["no_sections"])}
+            "sections_recorder_ms": 1e3 * (sec["default"][1] - sec["no_sections"][1]),
+            "sections_setup_ms": 1e3 * (sec["default"][2] - sec["no_sections"][2]),
+            "ratio_sections": (sec["default"][0] + sec["default"][1]) / (sec["default"][0] + sec["no_sections"][1])}
 
 
 def main(plants=("direct", "altitude"), steps: int = 60, out: Path | None = None, quiet: bool = False) -> dict:

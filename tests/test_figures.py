@@ -136,6 +136,14 @@ def test_tube_nominal_centres_and_sections_are_the_recorded_plan(family):
     for s in secs:  # s_0 = 0: the plan starts at the measured state
         np.testing.assert_allclose(s["centres"][0], d.steps[["x_z", "x_z_dot"]].iloc[s["row"]], atol=1e-5)
         assert len(s["polys"]) == len(s["s"]) == 21
+    # each polygon is X0 projected on (z, z_dot) (from the design's vertices, not the recording) scaled by the step
+    # file's s_{l|k}: its extent along each state is s_{l|k} times X0's
+    from rlc_cli.analysis.figures.tube import plane_hull
+    hull = plane_hull(d, ["z", "z_dot"])
+    ext = hull.max(axis=0) - hull.min(axis=0)
+    for s in secs:
+        got = np.array([p.max(axis=0) - p.min(axis=0) for p in s["polys"]])
+        np.testing.assert_allclose(got, s["s"][:, None] * ext[None], rtol=1e-6, atol=1e-9)
     fig = F.render("tube", data)
     polys = [p for p in fig.axes[0].patches if isinstance(p, Polygon)]
     assert len(polys) == 2 * 20  # one plan's cross-sections l = 1..N, a fill and an edge each

@@ -156,11 +156,12 @@ class RerunSink:
         if self.tube_plane is not None:  # polygons only for the steps that are sent (every tube_every-th)
             xp = info.get("x_pred")
             good = ok and self._now[1] % self.tube_every == 0 and xp is not None and np.all(np.isfinite(xp))
-            if good:
-                idx, hull = self.tube_plane
-                polys = [np.vstack([c + s_ * hull, c + s_ * hull[:1]])
-                         for c, s_ in zip(np.asarray(xp, float)[:, idx], np.asarray(tube, float))]
-            b.setdefault("sections", []).append(polys if good else None)
+            if good:  # the centres in the plane and the scalings; the polygons are built at the flush, batched
+                c, s_ = np.asarray(xp, float)[:, self.tube_plane[0]], np.asarray(tube, float)
+                n = min(len(c), len(s_))
+                b.setdefault("sections", []).append((c[:n], s_[:n]))
+            else:
+                b.setdefault("sections", []).append(None)
         xf = x if x_full is None else x_full
         if self.scene is not None:
             b.setdefault("scene", []).append(self.scene(xf, u))
@@ -259,12 +260,27 @@ class RerunSink:
         column = _bar_chart_column([tube[k] for k in np.flatnonzero(bars)]) if bars.any() else None
         if column is not None:
             send("/tube/size", [column], bars)
-        for k in np.flatnonzero(bars if column is None or self.tube_plane is not None else []):
+        for k in np.flatnonzero(bars if column is None else []):
             self._at(int(its[k]), int(steps[k]), float(times[k]))
-            if column is None:
-                self.rec.log("/tube/size", rr.BarChart(tube[k]))
-            if self.tube_plane is not None and b["sections"][k] is not None:
-                self.rec.log("/tube/sections", rr.LineStrips2D(b["sections"][k], colors=[[255, 127, 14]]))
+            self.rec.log("/tube/size", rr.BarChart(tube[k]))
+        if self.tube_plane is not None:
+            self._send_sections(b["sections"], bars, send)
+
+    def _send_sections(self, sections: list, bars: np.ndarray, send) -> None:
+        """The planned cross-sections x̄_{l|k} + s_{l|k} P X0 (P X0: X0's projected polygon, closed) of the sent
+        steps, as one partitioned column: per step one strip per horizon step l."""
+        has = bars & np.array([sec is not None for sec in sections], dtype=bool)
+        if not has.any():
+            return
+        hull = np.asarray(self.tube_plane[1], float)
+        ring = np.vstack([hull, hull[:1]])
+        strips, lengths = [], []
+        for k in np.flatnonzero(has):
+            c, s_ = sections[k]
+            strips.extend(c[:, None, :] + s_[:, None, None] * ring[None])
+            lengths.append(len(c))
+        colors = np.tile(np.array([255, 127, 14], np.uint8), (len(strips), 1))
+        send("/tube/sections", rr.LineStrips2D.columns(strips=strips, colors=colors).partition(lengths), has)
 
     def _send_world(self, b: dict, send, steps) -> None:
         """The 3D view's columns: pose, rotors, wind, the flown path and planned tube boxes (every `tube_every`-th
