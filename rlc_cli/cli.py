@@ -1206,7 +1206,9 @@ def _where_conditions(conds: Optional[list[str]], opt: str = "--where") -> list[
 
 
 @app.command()
-def plot(target: Annotated[Path, typer.Argument(help="a run or a sweep directory")],
+def plot(targets: Annotated[list[Path], typer.Argument(
+             help="runs or sweep directories (several: their runs drawn together, as rlc compare reads them)",
+             show_default=False)],
          kind: Annotated[str, typer.Option(help="trajectory | parameters | tube | cost | solve_time")] = "trajectory",
          out: Annotated[Path, typer.Option("-o", "--out", help="the figure file: .pdf, .svg or .png (the format "
                                            "follows the suffix)")] = Path("fig.png"),
@@ -1234,7 +1236,12 @@ def plot(target: Annotated[Path, typer.Argument(help="a run or a sweep directory
         raise typer.Exit(code=2)
     from .analysis.runs import Damaged, matches, plain
     conds = _where_conditions(where)
-    found = [r for r in find_runs(target) if (r.path / layout.STEPS).is_dir() and matches(r, conds)]
+    for target in targets:
+        if not target.exists():
+            _fail(f"{target}: no such run or directory")
+    seen: set = set()
+    found = [r for t in targets for r in find_runs(t) if (r.path / layout.STEPS).is_dir() and matches(r, conds)
+             and not (r.path.resolve() in seen or seen.add(r.path.resolve()))]  # a run under two targets: once
     runs = []
     for r in found:  # every file a figure reads, read (and checked) once here; a damaged run is named and left out
         r.check()
@@ -1250,7 +1257,7 @@ def plot(target: Annotated[Path, typer.Argument(help="a run or a sweep directory
     _warn_damage(found)
     if not runs:
         what = "usable run" if found else "run"
-        typer.echo(f"rlc: no {what} with parquet files under {plain(target)}", err=True)
+        typer.echo(f"rlc: no {what} with parquet files under {', '.join(plain(t) for t in targets)}", err=True)
         raise typer.Exit(code=1 if found else 2)
     from .analysis.figures import duplicate_seeds, load, render
     try:

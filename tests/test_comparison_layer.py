@@ -243,3 +243,16 @@ def test_round_off_differences_are_a_tie_not_a_finding():
     assert rows[1]["d_cost_lo"] > 0 and rows[1]["d_cost_tie"] and not rows[1]["d_cost_sig"]
     assert rows[1]["d_tube_sig"] and not rows[1]["d_tube_tie"]  # the tube differs for real
     assert rows[2]["d_cost_sig"] and not rows[2]["d_cost_tie"] and rows[2]["pairs"] == 5
+
+
+def test_plot_draws_several_folders_together(date, tmp_path):
+    """`rlc plot A B` reads its runs from every folder, as compare does (a run reached twice is drawn once); a
+    folder that does not exist exits 2 naming it."""
+    out = tmp_path / "f.png"
+    r = invoke("plot", date / "t1", date / "t3", "-o", out)
+    assert r.exit_code == 0, r.output
+    assert out.is_file() and "(9 runs)" in r.stdout
+    r = invoke("plot", date / "t1", date / "t1", "-o", out)
+    assert r.exit_code == 0 and "(6 runs)" in r.stdout, r.output
+    r = invoke("plot", date / "t1", date / "nowhere", "-o", out)
+    assert r.exit_code == 2 and "nowhere: no such run or directory" in r.output

@@ -20,17 +20,18 @@ EXP = "+experiment=tube_comparison"
 LOW, HIGH = 0.30, 1.28
 
 
-def _rc(tmp_path, *overrides):
-    return compose_config([EXP, f"runner.cache_dir={tmp_path / 'cache'}", "logging.rerun=false",
+def _rc(tmp_path, *overrides, exp=EXP):
+    return compose_config([exp, f"runner.cache_dir={tmp_path / 'cache'}", "logging.rerun=false",
                            "logging.print_summary=false", *overrides])
 
 
-def _fly(tmp_path, controller, seed, steps=None, extra=()):
+def _fly(tmp_path, controller, seed, steps=None, extra=(), exp=EXP):
+    """(summary, step file) of one flight of the experiment `exp` (also used by test_tube_comparison_speed)."""
     ov = [f"controller={controller}", f"seed={seed}", *extra]
     if steps is not None:
         ov.append(f"runner.steps={steps}")
     run_dir = tmp_path / f"{controller}-{'-'.join(extra) or 'plain'}-{seed}"
-    res = run_experiment(_rc(tmp_path, *ov), run_dir, quiet=True)
+    res = run_experiment(_rc(tmp_path, *ov, exp=exp), run_dir, quiet=True)
     return res, pd.read_parquet(run_dir / "steps" / "iter-0000.parquet")
 
 

@@ -3,7 +3,10 @@
 # tube comparison"): the shelf shuttle of tube_comparison (0.30 <-> 1.28 m) under a vertical speed limit of 0.6 m/s,
 # well below the 1.41 m/s the unconstrained plan flies there, so every plan rides its tightened speed bound
 # |z_dot| <= 0.6 (1 - s) from its second step on, for most of every transit, and the closed loop's speed is set by
-# the tube one step ahead. The prediction was committed before the first closed-loop run of this flight.
+# the tube one step ahead. The prediction was committed before the first closed-loop run of this flight. Measured
+# (docs/design-notes.md, "The speed-limit tube comparison"): no tube method has a first plan at the prior (steps 0-5
+# on the fallback, which breaks the limit); after 0.6 s the learning tubes ride the bound with no violation and cost
+# FT = HT = EHT < LC (0.43 %); the robust tube is infeasible at every transit. No setting was changed.
 defaults:
   - override /plant: quadrotor_altitude
   - override /controller: lambda_tube
