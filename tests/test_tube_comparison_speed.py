@@ -57,12 +57,14 @@ def test_the_flight_validates_and_its_first_climb_has_no_plan_at_the_prior(tmp_p
     assert not _first_plan_exists(tmp_path, "robust_tube", 0.30, 0.50)
 
 
-def test_after_the_infeasible_start_the_learning_tubes_ride_the_speed_limit(tmp_path):
-    """The first 2 s (seed 0), LC and FT: steps 0-5 on the fallback, with speed-limit violations at 0.1-0.5 s;
-    from 0.6 s on (Theta_k 43x narrower) every step solved, no violation, and the flown speed within the limit plus
-    one step of disturbance while the plan rides the tightened bound."""
+def test_after_the_infeasible_start_the_learning_tubes_ride_the_speed_limit(tmp_path, capfd):
+    """The first 2 s (seed 0), LC and FT: steps 0-5 on the fallback, with speed-limit violations at 0.1-0.5 s, and
+    the runner says so; from 0.6 s on (Theta_k 43x narrower) every step solved, no violation, and the flown speed
+    within the limit plus one step of disturbance while the plan rides the tightened bound."""
     for c in ("lambda_tube", "flexible_tube"):
+        capfd.readouterr()
         _, s = _fly(tmp_path, c, 0, steps=20)
+        assert f"rlc: warning: {c} had no feasible plan for the first 6 step(s)" in capfd.readouterr().err
         assert (~s.solved).to_numpy().nonzero()[0].tolist() == [0, 1, 2, 3, 4, 5], c
         assert s.violated.to_numpy().nonzero()[0].tolist() == [1, 2, 3, 4, 5], c
         late = s[s.t >= 0.6 - 1e-9]

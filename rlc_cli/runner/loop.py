@@ -213,11 +213,27 @@ def _loop(run: Run, done: int, quiet: bool) -> dict:
     if failure is not None:
         summary.update(status="FAILED", failure=failure)
     run.rd.write_json(RunDir.SUMMARY, summary)
+    _warn_infeasible_start(run, all_rows)
     for r in run.recorders:
         r.finish(run, summary, all_rows[-1], state.gstep)
     if failure is not None:
         raise RunFailed(failure, summary)
     return summary
+
+
+def infeasible_start(rows: list[dict]) -> int:
+    """The number of leading steps of the first iteration whose QP was not solved (the run began on the
+    controller's fallback: a tube MPC's guarantee assumes a feasible first plan; docs/metrics.md)."""
+    first = [r for r in rows if r["iteration"] == (rows[0]["iteration"] if rows else 0)]
+    return next((i for i, r in enumerate(first) if r["solved"]), len(first))
+
+
+def _warn_infeasible_start(run: Run, rows: list[dict]) -> None:
+    n = infeasible_start(rows)
+    if n:
+        print(f"rlc: warning: {run.rc.controller.name} had no feasible plan for the first {n} step(s) of the run "
+              f"(fallback input from the start; the tube guarantee assumes a feasible first plan): start nearer the "
+              "first set-point (plant.x0) or give it a reachable one", file=sys.stderr, flush=True)
 
 
 def _iteration(run: Run, it: int, st: _State, replay: bool, progress) -> tuple[list[dict], dict, dict | None]:
