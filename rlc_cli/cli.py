@@ -1274,7 +1274,7 @@ def plot(targets: Annotated[list[Path], typer.Argument(
         typer.echo(f"rlc: cannot plot {kind}: {plain(e)}", err=True)
         raise typer.Exit(code=2 if str(e).startswith(("--states", "--iteration")) else 1) from None
     path = save(fig, out)
-    typer.echo(f"wrote {path} ({len(runs)} runs)")
+    typer.echo(f"wrote {path} ({len(runs)} run{'' if len(runs) == 1 else 's'})")
 
 
 def _compare_options(roots, fmt, out, where, group_by, oracle, baseline, columns):

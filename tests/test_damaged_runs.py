@@ -169,7 +169,7 @@ def test_plot_leaves_every_damaged_run_out(every_damage, fig, tmp_path):
     out = tmp_path / f"{fig}.png"
     r = invoke("plot", every_damage, "--kind", fig, "-o", out)
     _no_traceback(r)
-    assert r.exit_code == 0 and "(1 runs)" in r.stdout and out.stat().st_size > 0, r.output
+    assert r.exit_code == 0 and "(1 run)" in r.stdout and out.stat().st_size > 0, r.output
     for kind in DAMAGE:
         assert f"rlc: warning: {every_damage / kind}: {SHOWN[kind]} is damaged: " in r.stderr, (kind, r.stderr)
 

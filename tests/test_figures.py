@@ -278,4 +278,4 @@ def test_plot_refuses_duplicate_seeds_and_selects_a_sweep(family, tmp_path):
     r = CliRunner().invoke(app, ["plot", str(both), "-o", str(out), "--allow-duplicates"])
     assert r.exit_code == 0 and "(5 runs)" in r.output, r.output
     r = CliRunner().invoke(app, ["plot", str(both), "-o", str(out), "--where", "controller=robust_tube"])
-    assert r.exit_code == 0 and "(1 runs)" in r.output, r.output
+    assert r.exit_code == 0 and "(1 run)" in r.output, r.output
