@@ -1,13 +1,16 @@
-"""`+experiment=tube_comparison_speed` (issue 26 item 7, second principle; docs/design-notes.md, "The speed-limit
-tube comparison").
+"""`+experiment=tube_comparison_speed` and `+experiment=tube_comparison_dwell` (issue 26 item 7, second and third
+flights; docs/design-notes.md, "The speed-limit tube comparison" and "The speed-limit flight from hover").
 
 The principle (committed before the first closed-loop run): the shelf shuttle 0.30 <-> 1.28 m every 3 s under a
 0.6 m/s vertical speed limit, below the 1.41 m/s the unconstrained plan flies, so that the plans ride their
 tightened speed bounds. Measured (5 seeds x 6 methods): every tube method's first plan is infeasible at the prior
 Theta_0 (the first 6 steps are flown by the fallback, with 5 speed-limit violations); after that the learning tubes
 are feasible at every step with no violation and cost FT = HT = EHT < LC (by 0.174, 0.43 %); the robust tube is
-infeasible at every transit (100 of the 144 later steps) and its fallback breaks the limit 4 times a transit. These
-tests pin what was measured.
+infeasible at every transit (100 of the 144 later steps) and its fallback breaks the limit 4 times a transit.
+
+The third flight starts at rest on the low shelf's set-point and hovers 3 s before the first climb. Measured: every
+learning tube has a plan at every step and breaks nothing, the costs order FT = HT = EHT < LC (by 0.171, 0.54 %),
+the robust tube has no plan at any transit. These tests pin what was measured.
 """
 from pathlib import Path
 
@@ -97,6 +100,53 @@ def test_the_sweep_orders_the_learning_costs_and_the_robust_tube_falls_back(tmp_
             assert late.solved.all() and not late.violated.any(), (c, seed)
         late = steps["robust_tube"][steps["robust_tube"].t >= 0.6 - 1e-9]
         assert (~late.solved).sum() == 100, seed
+        tube = {c: res[c]["tube_mean"] for c in (*LEARNING, "robust_tube")}
+        assert tube["flexible_tube"] < tube["homothetic_tube"] < tube["lambda_tube"] < tube["robust_tube"]
+        assert tube["efficient_homothetic"] == pytest.approx(tube["homothetic_tube"], rel=1e-4)
+
+
+DWELL = "+experiment=tube_comparison_dwell"
+
+
+def test_from_hover_every_learning_tube_plans_the_first_climb(tmp_path, capfd):
+    """The hover and the first 1.5 s of the first climb (45 steps, seed 0): every learning tube has a plan at every
+    step and breaks nothing (no warning of an infeasible start), Theta_k is 0.014 1/kg wide at the climb (730x
+    narrower than the prior); HT and FT fly the same climb (cost 7.9290 to 1e-6), LC's slower plan costs 0.036 more;
+    the robust tube has no plan from the switch on (15 steps)."""
+    res, steps = {}, {}
+    for c in ("lambda_tube", "homothetic_tube", "flexible_tube", "robust_tube"):
+        res[c], steps[c] = tube_comparison._fly(tmp_path, c, 0, steps=45, exp=DWELL)
+    assert "no feasible plan" not in capfd.readouterr().err
+    for c in ("lambda_tube", "homothetic_tube", "flexible_tube"):
+        assert res[c]["violations"] == 0 and res[c]["infeasible"] == 0, c
+        assert steps[c].theta_width.iloc[30] == pytest.approx(0.013725, abs=1e-5), c
+    assert res["homothetic_tube"]["total_cost"] == pytest.approx(7.92899, abs=1e-4)
+    assert res["flexible_tube"]["total_cost"] == pytest.approx(res["homothetic_tube"]["total_cost"], rel=1e-6)
+    assert res["lambda_tube"]["total_cost"] - res["homothetic_tube"]["total_cost"] == pytest.approx(0.0356, abs=2e-3)
+    robust = steps["robust_tube"]
+    assert (~robust.solved).to_numpy().nonzero()[0].tolist() == list(range(30, 45))
+
+
+@pytest.mark.slow
+def test_from_hover_the_sweep_orders_the_costs(tmp_path):
+    """The third flight's sweep on seeds 0-2 (the measured table has 0-4), as measured: no learning tube without a
+    plan or with a violation; FT, HT and EHT tie (1e-6 relative), LC costs 0.171 more (0.54 %); the robust tube has
+    no plan for 100 steps a run; the oracle is the cheapest; the tube sizes order FT < HT = EHT < LC < robust."""
+    measured_lc = {0: 31.7679, 1: 31.4272}
+    for seed in (0, 1, 2):
+        res = {c: tube_comparison._fly(tmp_path, c, seed, exp=DWELL)[0] for c in (*LEARNING, "robust_tube")}
+        res["oracle"] = tube_comparison._fly(tmp_path, "nominal_mpc", seed, extra=("controller.oracle=true",),
+                                             exp=DWELL)[0]
+        cost = {c: r["total_cost"] for c, r in res.items()}
+        if seed in measured_lc:
+            assert cost["lambda_tube"] == pytest.approx(measured_lc[seed], abs=2e-3)
+        for c in LEARNING:
+            assert res[c]["violations"] == 0 and res[c]["infeasible"] == 0, (c, seed)
+        for c in ("homothetic_tube", "efficient_homothetic"):
+            assert cost[c] == pytest.approx(cost["flexible_tube"], rel=1e-6), (c, seed)
+        assert 0.16 < cost["lambda_tube"] - cost["homothetic_tube"] < 0.18, seed
+        assert res["robust_tube"]["infeasible"] == 100 and cost["robust_tube"] > 3 * cost["oracle"]
+        assert cost["oracle"] < cost["flexible_tube"]
         tube = {c: res[c]["tube_mean"] for c in (*LEARNING, "robust_tube")}
         assert tube["flexible_tube"] < tube["homothetic_tube"] < tube["lambda_tube"] < tube["robust_tube"]
         assert tube["efficient_homothetic"] == pytest.approx(tube["homothetic_tube"], rel=1e-4)

@@ -3,7 +3,9 @@
 # speed-limit flight from hover"): tube_comparison_speed's 0.6 m/s limit and 0.30 <-> 1.28 m shuttle, but the
 # vehicle starts at rest on the low shelf's set-point (a plan exists for every method: x0 = x_ref is in every
 # terminal set) and the first climb comes after a 3 s hover, in which Theta_k narrows. The prediction was committed
-# before the first closed-loop run of this flight.
+# before the first closed-loop run of this flight. Measured (5 seeds x 6 methods): every learning tube plans every
+# step with no violation; costs FT = HT = EHT < LC (0.54 %, paired interval excludes 0); the robust tube has no plan
+# at any transit. No setting was changed.
 defaults:
   - override /plant: quadrotor_altitude
   - override /controller: lambda_tube
