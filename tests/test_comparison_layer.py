@@ -256,3 +256,25 @@ def test_plot_draws_several_folders_together(date, tmp_path):
     assert r.exit_code == 0 and "(6 runs)" in r.stdout, r.output
     r = invoke("plot", date / "t1", date / "nowhere", "-o", out)
     assert r.exit_code == 2 and "nowhere: no such run or directory" in r.output
+
+
+def test_the_cost_ratio_is_per_scenario(tmp_path):
+    """Oracle runs in two scenarios (issue 31: a ratio that pooled every scenario's oracle into one denominator went
+    unnoticed): each scenario's row divides by the oracle runs of that scenario and those seeds only."""
+    root = tmp_path / "two"
+    for name, ovr in (("m", ["controller=lambda_tube"]), ("o", ["controller=nominal_mpc", "controller.oracle=true"])):
+        r = invoke("run", "-m", "scenario=mass_drop,wind", *ovr, "seed=0,1", f"hydra.sweep.dir={root / name}",
+                   f"runner.cache_dir={tmp_path / 'cache'}", *SMALL)
+        assert r.exit_code == 0, r.output
+    r = invoke("compare", root, "--format", "csv")
+    assert r.exit_code == 0, r.output
+    t = pd.read_csv(io.StringIO(r.stdout)).set_index(["scenario", "controller"])
+    costs = {}
+    for job in _jobs(root / "m") + _jobs(root / "o"):
+        scen = json.loads((job / "summary.json").read_text())["scenario"]
+        costs.setdefault((scen, "oracle" if job.parent.name == "o" else "lambda_tube"), []).append(_cost(job))
+    ratios = {s: np.mean(costs[(s, "lambda_tube")]) / np.mean(costs[(s, "oracle")]) for s in ("mass_drop", "wind")}
+    assert abs(ratios["mass_drop"] - ratios["wind"]) > 1e-3  # the two scenarios' ratios differ: a pooled one is wrong
+    for s, want in ratios.items():
+        assert t.loc[(s, "lambda_tube"), "cost_ratio"] == pytest.approx(want, rel=1e-12), s
+        assert t.loc[(s, "nominal_mpc (oracle)"), "cost_ratio"] == pytest.approx(1.0, rel=1e-12)
