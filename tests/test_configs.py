@@ -16,7 +16,7 @@ import pytest
 from omegaconf import OmegaConf
 
 from rlc_cli.compose import compose_data, conf_dir, hydra_context
-from rlc_cli.config import validate
+from rlc_cli.config import ConfigError, validate
 
 ROOT = Path(__file__).resolve().parents[1]
 GROUPS = ("plant", "uncertainty", "controller", "scenario", "runner", "logging", "experiment")
@@ -35,9 +35,11 @@ KNOWN_BAD_DEFAULTS: dict = {}  # none since the redesign: each method's Config h
 # Found by test_pydantic_defaults_validate (not in the known list above): the user-model plants have no model by
 # default; their schema makes the model optional although validation needs it. Either keep it that way (and this
 # mark) or declare those fields required (then the test keeps them from the YAML and passes).
+# Each maps to the refusal its defaults must give (a regex of the ConfigError's message): the test asserts exactly
+# that refusal, so it fails if the validator is deleted (the defaults then validate) or raises something else.
 USER_MODEL_DEFAULTS = {
-    ("plant", "linear"): "defaults A=B=E=[] (no theta dependence): 'at least one of A, B, E must depend on theta'",
-    ("plant", "control_affine"): "default prior_lower/prior_upper=None: 'the control_affine plant has no prior'",
+    ("plant", "linear"): r"plant\.A: at least one of A, B, E must depend on theta",
+    ("plant", "control_affine"): r"uncertainty\.prior: the control_affine plant has no prior",
 }
 
 
@@ -127,17 +129,23 @@ def _defaults_only(data: dict, group: str) -> tuple[dict, list[str]]:
 def _defaults_params():
     out = []
     for g, o in options():
-        reason = KNOWN_BAD_DEFAULTS.get((g, o)) or USER_MODEL_DEFAULTS.get((g, o))
-        marks = [pytest.mark.xfail(reason=reason, strict=False)] if reason else []
-        out.append(pytest.param(g, o, marks=marks, id=f"{g}={o}"))
+        reason = KNOWN_BAD_DEFAULTS.get((g, o))
+        marks = [pytest.mark.xfail(reason=reason, strict=True, raises=ConfigError)] if reason else []
+        out.append(pytest.param(g, o, USER_MODEL_DEFAULTS.get((g, o)), marks=marks, id=f"{g}={o}"))
     return out
 
 
-@pytest.mark.parametrize(("group", "option"), _defaults_params())
-def test_pydantic_defaults_validate(composed, group, option):
+@pytest.mark.parametrize(("group", "option", "refusal"), _defaults_params())
+def test_pydantic_defaults_validate(composed, group, option, refusal):
     """Everything a YAML leaves out falls back to the pydantic default: those defaults must validate on their own
-    (in the option's companion combination; fields without a default are kept from the YAML)."""
+    (in the option's companion combination; fields without a default are kept from the YAML). The user-model
+    plants' defaults (`USER_MODEL_DEFAULTS`) must instead be refused with their own message: this was an
+    xfail(strict=False) that passed whether the validator worked, was deleted or raised something unrelated."""
     data, _ = _defaults_only(composed(group, option), group)
+    if refusal is not None:
+        with pytest.raises(ConfigError, match=refusal):
+            validate(data)
+        return
     rc = validate(data)
     assert getattr(rc, group).name == option
 
