@@ -43,8 +43,18 @@ def test_tightening_contraction_wbar(constants, which, c_expect, lam_expect, wba
     verts = THETA_VERTS if which == "decoupled_mass" else [16.22, 1 / 0.027]
     Acl = [mod.A_of([t]) + mod.B_of([t]) @ K for t in verts]
     assert D.contraction(H, Acl) == pytest.approx(lam_expect, abs=5e-5)
-    assert D.w_tilde(H, W_CODE).max() == pytest.approx(wbar_expect, abs=5e-5)
-    assert D.w_tilde(H, W_CODE).max() == pytest.approx(d["w_bar"], abs=5e-5)
+    # w_bar: the design's own (design_tube with the code's K, P, X0), against the code's constant and against the
+    # definition max_i max_{w in W} [H_x]_i w in closed form for the centred box W (sum_j |H_ij| r_j), not against
+    # `w_tilde` (which the design calls): a w_bar scaled in design_tube fails here
+    r = np.array([1.920e-3, 3.840e-2])
+    assert float(np.max(np.abs(H) @ r)) == pytest.approx(wbar_expect, abs=5e-5)
+    cons = Constraints(F, G, np.ones(F.shape[0]))
+    des = D.design_tube(mod, cons, np.array(verts)[:, None], W_CODE, np.diag(d["Q_diag"]), np.array(d["R"]),
+                        np.zeros(2), [d["theta_bar0"]], lam_expect, float(d["eta0"]), K=K, P=np.array(d["P"]),
+                        H_x=H)
+    assert des.w_bar == pytest.approx(float(np.max(np.abs(H) @ r)), rel=1e-9)
+    assert des.w_bar == pytest.approx(wbar_expect, abs=5e-5)
+    assert des.w_bar == pytest.approx(d["w_bar"], abs=5e-5)
 
 
 @pytest.mark.parametrize("which", ["decoupled_mass", "decoupled_all_rotors"])
