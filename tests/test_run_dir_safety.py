@@ -18,7 +18,7 @@ from typer.testing import CliRunner
 from rlc_cli.cli import app
 from rlc_cli.compose import compose_config
 from rlc_cli.runner import run_experiment
-from rlc_cli.runner.rundir import RunDir, RunDirReused, RunDirUnwritable
+from rlc_cli.runner.rundir import RunDir, RunDirError, RunDirReused, RunDirUnwritable
 
 FAST = ["controller=nominal_mpc", "runner.steps=3", "logging=minimal", "logging.print_summary=false",
         "runner.cache_dir=null"]
@@ -384,3 +384,197 @@ def test_recording_that_cannot_be_written_is_a_named_failure(tmp_path, file_size
     assert meta["status"] == "FAILED" and "Rerun recording" in meta["error"]
     assert pq.read_table(d / "steps" / "iter-0000.parquet").num_rows == 150
     assert not _temp_files(d) and not (d / RunDir.LOCK).exists()
+
+
+# ------------------------------------------------------------------------------------------------------------------
+# issue 27, items 1-2: a run directory is created by rlc or refused; rm and archive change only idle runs
+# (docs/outputs.md: "A run directory is created by rlc or refused", "rm and archive change only idle runs")
+
+def _fake_run(d: Path, status: str = "COMPLETED") -> Path:
+    """A run directory as rlc leaves it (meta.json, a step file, Hydra's files), without running anything."""
+    (d / "steps").mkdir(parents=True)
+    (d / ".hydra").mkdir()
+    (d / "meta.json").write_text(json.dumps({"run_id": "0123456789abcdef", "status": status, "start": "2026",
+                                             "end": None, "pid": 1, "host": socket.gethostname()}))
+    (d / "summary.json").write_text("{}")
+    (d / "steps" / "iter-0000.parquet").write_bytes(b"PAR1")
+    (d / ".hydra" / "config.yaml").write_text("{}")
+    (d / "rlc.log").write_text("")
+    return d
+
+
+def _interrupted_run(d: Path) -> Path:
+    """A real run of 2 iterations whose second never finished (rlc resume would run it)."""
+    r = invoke("run", *FAST, "runner.iterations=2", f"hydra.run.dir={d}")
+    assert r.exit_code == 0, r.output
+    meta = _meta(d)
+    meta.update(status="INTERRUPTED", iterations_done=1)
+    (d / "meta.json").write_text(json.dumps(meta))
+    for p in (d / "summary.json", d / "steps" / "iter-0001.parquet"):
+        p.unlink()
+    return d
+
+
+def test_rm_refuses_the_current_directory_and_its_parents(proj):
+    """`rlc rm . --yes` in a directory holding a meta.json deleted every file in it (a thesis), then a traceback."""
+    d = _fake_run(proj / "work")
+    (d / "thesis.tex").write_text("three years")
+    os.chdir(d)
+    before = _tree(proj)
+    for target in (".", str(d), "..", str(proj.parent)):
+        r = invoke("rm", target, "--yes")
+        assert r.exit_code == 2 and r.output.startswith("rlc: refusing to delete"), (target, r.output)
+        assert "Traceback" not in r.output
+    assert _tree(proj) == before and (d / "thesis.tex").read_text() == "three years"
+
+
+def test_rm_deletes_only_what_rlc_wrote_and_names_the_rest(proj):
+    d = _fake_run(proj / "runs" / "a")
+    victim = proj / "victim.txt"
+    victim.write_text("mine")
+    (d / "thesis.tex").write_text("mine")
+    (d / "steps" / "notes.txt").write_text("mine")
+    (d / ".hydra" / "extra.yaml").write_text("mine")
+    (d / "summary.json").unlink()
+    (d / "summary.json").symlink_to(victim)  # an rlc name that is a link: not rlc's file
+    r = invoke("rm", str(d), "--yes")
+    assert r.exit_code == 0 and "Traceback" not in r.output, r.output
+    assert "kept the directory" in r.output
+    for kept in ("thesis.tex", "steps/notes.txt", ".hydra/extra.yaml", "summary.json"):
+        assert kept in r.output, (kept, r.output)
+    assert "(.hydra/extra.yaml, steps/notes.txt, thesis.tex, summary.json)" in r.output  # each named once
+    assert _tree(d) == [".hydra", ".hydra/extra.yaml", "steps", "steps/notes.txt", "summary.json", "thesis.tex"]
+    assert victim.read_text() == "mine"
+    # a run with nothing foreign: gone, directory and all
+    e = _fake_run(proj / "runs" / "b")
+    (e / ".meta.json.1.abcdef01.tmp").write_text("")  # a killed writer's temp file is rlc's too
+    r = invoke("rm", str(e), str(e), "--yes")  # named twice: deleted once
+    assert r.exit_code == 0 and r.output.count("deleted") == 1 and not e.exists(), r.output
+
+
+_HOLD_LOCK = """
+import fcntl, os, sys
+fd = os.open(sys.argv[1], os.O_RDWR | os.O_CREAT)
+fcntl.flock(fd, fcntl.LOCK_EX)
+os.write(fd, f"{os.getpid()}@elsewhere".encode())
+print("locked", flush=True)
+sys.stdin.read()
+"""
+
+
+def test_rm_and_archive_refuse_a_live_run(proj):
+    """archive moved a live run from under its writer; rm deleted it: both take the lock without waiting."""
+    d = _fake_run(proj / "runs" / "day" / "a", status="RUNNING")
+    holder = subprocess.Popen([sys.executable, "-c", _HOLD_LOCK, str(d / RunDir.LOCK)], stdin=subprocess.PIPE,
+                              stdout=subprocess.PIPE, text=True)
+    try:
+        assert holder.stdout.readline().strip() == "locked"
+        before = _tree(proj)
+        for args in (["archive", str(d), "--root", str(proj / "runs")], ["rm", str(d), "--yes"]):
+            r = invoke(*args)
+            assert r.exit_code == 2 and "in use by another writer" in r.output, (args, r.output)
+            assert f"pid {holder.pid}@elsewhere" in r.output and "Traceback" not in r.output
+            assert _tree(proj) == before
+    finally:
+        holder.communicate("")
+    r = invoke("archive", str(d), "--root", str(proj / "runs"))  # the writer is gone: archived, lock file removed
+    assert r.exit_code == 0, r.output
+    moved = proj / "runs" / ".archive" / "day" / "a"
+    assert (moved / "meta.json").is_file() and not (moved / RunDir.LOCK).exists() and not d.exists()
+
+
+def test_archive_names_every_refusal(proj):
+    root = proj / "runs"
+    a, b = _fake_run(root / "a"), _fake_run(root / "b")
+    r = invoke("archive", str(a), str(a), "--root", str(root))  # named twice: a traceback before
+    assert r.exit_code == 0 and r.output.count("archived") == 1 and (root / ".archive" / "a" / "meta.json").is_file()
+    for args, said in ((["archive", ".", "--root", "."], "refusing to archive ."),
+                       (["archive", str(root), "--root", str(root)], "is not a run directory"),
+                       (["archive", str(b), "--root", str(b)], "is --root itself")):
+        r = invoke(*args)
+        assert r.exit_code == 2 and said in r.output and "Traceback" not in r.output, (args, r.output)
+    (proj / "meta.json").write_text("{}")  # `archive .` where . looks like a run
+    r = invoke("archive", ".", "--root", str(proj.parent))
+    assert r.exit_code == 2 and "refusing to archive ." in r.output, r.output
+    undo = _read_only_dir(root / ".archive" / "ro")
+    try:
+        (root / "ro").mkdir()
+        c = _fake_run(root / "ro" / "c")
+        r = invoke("archive", str(c), "--root", str(root))
+        assert r.exit_code == 1 and r.output.startswith("rlc: cannot archive") and "Traceback" not in r.output, \
+            r.output
+        assert (c / "meta.json").is_file() and not (c / RunDir.LOCK).exists()
+    finally:
+        undo()
+
+
+@pytest.mark.parametrize("where", ["USER_FILES", "RUNS_ROOT", "ABOVE_CWD"])
+def test_run_dir_must_be_new_empty_or_a_run(proj, where):
+    """hydra.run.dir=<a directory with user files>, =runs (a directory of runs) and =runs/../.. were accepted."""
+    (proj / "user").mkdir()
+    (proj / "user" / "notes.txt").write_text("mine")
+    _fake_run(proj / "runs" / "a")
+    (proj / "sub" / "runs").mkdir(parents=True)
+    value = {"USER_FILES": str(proj / "user"), "RUNS_ROOT": str(proj / "runs"), "ABOVE_CWD": "runs/../.."}[where]
+    os.chdir(proj / "sub")
+    before = _tree(proj)
+    r = invoke("run", *FAST, f"hydra.run.dir={value}")
+    assert r.exit_code == 2 and r.output.startswith("rlc: ") and "Traceback" not in r.output, r.output
+    assert ("holds files rlc did not write" if where != "ABOVE_CWD" else "a parent of the current directory") \
+        in r.output
+    assert _tree(proj) == before  # not even .hydra/ or a lock file
+
+
+def test_a_job_dir_with_user_files_is_refused(tmp_path):
+    """A sweep's job (or an interpolated run dir) is judged by the job itself: after Hydra's own files, nothing else."""
+    d = tmp_path / "job"
+    (d / ".hydra").mkdir(parents=True)
+    (d / ".hydra" / "config.yaml").write_text("{}")
+    (d / "data.csv").write_text("mine")
+    with pytest.raises(RunDirError, match="holds files rlc did not write \\(data.csv\\)"):
+        run_experiment(compose_config(FAST), d, quiet=True)
+    assert _tree(d) == [".hydra", ".hydra/config.yaml", "data.csv"]
+
+
+def test_a_lock_file_that_is_a_link_is_never_written(proj):
+    """With .rlc.lock a symlink to a user file, a refused `rlc run` and `rlc resume` wrote pid@host into the file."""
+    d = _interrupted_run(proj / "runs" / "a")
+    victim = proj / "victim.txt"
+    victim.write_text("mine")
+    (d / RunDir.LOCK).symlink_to(victim)
+    for args in (["run", *FAST, f"hydra.run.dir={d}"], ["run", *FAST, "runner.overwrite=true", f"hydra.run.dir={d}"],
+                 ["resume", str(d)], ["rm", str(d), "--yes"], ["archive", str(d), "--root", str(proj / "runs")]):
+        r = invoke(*args)
+        assert r.exit_code == 2 and ".rlc.lock is not a regular file" in r.output, (args, r.output)
+        assert "Traceback" not in r.output
+        assert victim.read_text() == "mine" and (d / RunDir.LOCK).is_symlink()
+    assert _meta(d)["status"] == "INTERRUPTED"
+
+
+def test_a_run_file_or_folder_that_is_a_link_is_refused(proj):
+    """rlc never writes through a link in a run directory: a linked steps/ (or the run dir itself) is refused."""
+    d = _interrupted_run(proj / "runs" / "a")
+    elsewhere = proj / "elsewhere"
+    (d / "steps").rename(elsewhere)
+    (d / "steps").symlink_to(elsewhere)
+    r = invoke("resume", str(d))
+    assert r.exit_code == 2 and "steps is not a regular file or directory" in r.output, r.output
+    assert _tree(elsewhere) == ["iter-0000.parquet"]
+    (proj / "link").symlink_to(proj / "empty", target_is_directory=True)
+    (proj / "empty").mkdir()
+    r = invoke("run", *FAST, f"hydra.run.dir={proj / 'link'}")
+    assert r.exit_code == 2 and "a symbolic link" in r.output, r.output
+    assert _tree(proj / "empty") == []
+
+
+def test_write_json_never_follows_a_link(tmp_path, monkeypatch):
+    """The temporary file of an atomic write is created new (O_EXCL | O_NOFOLLOW): a link planted in its place is
+    not written through."""
+    from rlc_cli.runner import rundir
+    victim = tmp_path / "victim.txt"
+    victim.write_text("mine")
+    monkeypatch.setattr(rundir.uuid, "uuid4", lambda: type("U", (), {"hex": "abcdef0123"})())
+    (tmp_path / f".meta.json.{os.getpid()}.abcdef01.tmp").symlink_to(victim)
+    with pytest.raises(OSError):
+        rundir.write_json(tmp_path / "meta.json", {"a": 1})
+    assert victim.read_text() == "mine"

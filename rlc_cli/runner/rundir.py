@@ -5,8 +5,8 @@ from __future__ import annotations
 import errno
 import json
 import os
-import shutil
 import socket
+import stat
 import subprocess
 import sys
 import uuid
@@ -100,9 +100,8 @@ class RunDir:
     STEPS = layout.STEPS
     ITERATIONS = layout.ITERATIONS
     SETS = layout.SETS
-    LOCK = ".rlc.lock"  # "pid@host" of the writer; held with flock for the run's lifetime (docs/outputs.md)
-    # what makes a directory hold a run: any of these present (Hydra's .hydra/ and rlc.log are not run files)
-    RUN_FILES = (META, SUMMARY, DESIGN, RECORDING, RECORDING_BEFORE_RESUME, STEPS, ITERATIONS, SETS)
+    LOCK = layout.LOCK  # "pid@host" of the writer; held with flock for the run's lifetime (docs/outputs.md)
+    RUN_FILES = layout.RUN_FILES  # what makes a directory hold a run (Hydra's .hydra/ and rlc.log do not)
 
     def __init__(self, path):
         self.path = Path(path)
@@ -117,24 +116,19 @@ class RunDir:
 
     def clear(self) -> None:
         """Remove an earlier run's files and leftover temp files (runner.overwrite=true); .hydra/ and the lock are
-        left (Hydra rewrites the first, the writer holds the second)."""
-        for n in self.RUN_FILES:
-            p = self.path / n
-            if p.is_dir() and not p.is_symlink():
-                shutil.rmtree(p)
-            elif os.path.lexists(p):
-                p.unlink()
-        for p in self.path.glob(".*.tmp"):
-            p.unlink()
+        left (Hydra rewrites the first, the writer holds the second). Only rlc's files go (`Survey`)."""
+        remove_own(self, [n for n in os.listdir(self.path) if n in self.RUN_FILES or layout.is_temp(n)])
 
     def check_target(self, forbid_cwd: bool = False) -> None:
-        """Refuse a run directory that is empty, ".", the home or root directory (or the current directory when
-        `forbid_cwd`: the job's output dir is the current directory only when hydra.run.dir was empty or "."), or
-        an existing non-directory."""
+        """Refuse a run directory that is empty, ".", the home or root directory, a parent of the current or the
+        home directory (or the current directory when `forbid_cwd`: the job's output dir is the current directory
+        only when hydra.run.dir was empty or "."), a symbolic link or an existing non-directory."""
         raw = str(self.path)
         reason = unsafe_reason(raw, forbid_cwd)
         if reason:
             raise RunDirError(f"unsafe run directory {raw!r}: {reason}")
+        if self.path.is_symlink():
+            raise RunDirError(f"unsafe run directory {raw!r}: a symbolic link (name the directory it points to)")
         if os.path.lexists(self.path) and not self.path.is_dir():
             raise RunDirUnwritable(self.path, "it is an existing file, not a directory")
 
@@ -164,7 +158,7 @@ class RunDir:
         return done
 
     def read_meta(self) -> dict:
-        return json.loads(self.meta.read_text()) if self.meta.is_file() else {}
+        return json.loads(read_text(self.meta)) if os.path.lexists(self.meta) else {}
 
     def write_json(self, name: str, data: dict) -> None:
         write_json(self.path / name, data)
@@ -177,14 +171,89 @@ def unsafe_reason(raw: str, forbid_cwd: bool = False) -> str | None:
     """Why `raw` must not be a run directory, or None."""
     if raw.strip() in ("", "."):
         return "empty or '.' (the run would be written into the current directory; an unset variable?)"
-    p = Path(raw).resolve()
-    if p == Path.home().resolve():
+    p, home, cwd = Path(raw).resolve(), Path.home().resolve(), Path.cwd().resolve()
+    if p == home:
         return "the home directory"
     if p == Path(p.anchor):
         return "the filesystem root"
-    if forbid_cwd and p == Path.cwd().resolve():
+    if forbid_cwd and p == cwd:
         return "the current directory"
+    if p in cwd.parents:
+        return "a parent of the current directory"
+    if p in home.parents:
+        return "a parent of the home directory"
     return None
+
+
+class Survey:
+    """A run directory's entries, judged by name and type against the layout rlc writes (core/layout.py): `files`
+    and `dirs` are rlc's (regular files and real directories of its names), `foreign` are entries of other names,
+    `links` entries of rlc's names that are symbolic links or of the wrong type (rlc never writes through them).
+    Paths in `foreign` and `links` are relative to the run directory."""
+
+    def __init__(self, path: Path, top: list[str] | None = None):
+        self.files: list[Path] = []
+        self.dirs: list[Path] = []
+        self.foreign: list[str] = []
+        self.links: list[str] = []
+        for name in sorted(os.listdir(path) if top is None else top):
+            self._entry(path, name, layout.own_name(name), name in layout.DIRS)
+
+    def _entry(self, path: Path, name: str, own: bool, is_dir: bool, folder: str = "") -> None:
+        p, rel = path / folder / name, f"{folder}/{name}" if folder else name
+        try:
+            st = os.lstat(p)
+        except FileNotFoundError:  # gone meanwhile
+            return
+        if not own:
+            self.foreign.append(rel + ("/" if stat.S_ISDIR(st.st_mode) else ""))
+        elif is_dir and stat.S_ISDIR(st.st_mode):
+            for child in sorted(_listdir(p)):
+                self._entry(path, child, layout.own_child(name, child), False, name)
+            self.dirs.append(p)
+        elif not is_dir and stat.S_ISREG(st.st_mode):
+            self.files.append(p)
+        else:
+            self.links.append(rel)
+
+
+def _listdir(p: Path) -> list[str]:
+    try:
+        return os.listdir(p)
+    except FileNotFoundError:  # removed meanwhile (runner.overwrite of another writer)
+        return []
+
+
+def remove_own(rd: RunDir, top: list[str]) -> list[str]:
+    """Delete rlc's files among the entries `top` of `rd` (and its directories, once empty), never following a
+    link; what is left is returned (relative paths: foreign entries, links, directories that are not empty)."""
+    sv = Survey(rd.path, top)
+    for f in sv.files:
+        f.unlink(missing_ok=True)
+    kept = []
+    for d in sv.dirs:
+        try:
+            d.rmdir()
+        except OSError as e:
+            if e.errno not in (errno.ENOTEMPTY, errno.EEXIST):
+                raise
+            kept.append(d.name + "/")
+    named = [*sv.foreign, *sv.links]
+    return named + [k for k in kept if not any(n.startswith(k) for n in named)]  # a folder kept for what it holds
+
+
+def _judge(rd: RunDir, present: list[str]) -> None:
+    """Refuse a directory rlc would write into through a link, or that holds no run but files rlc did not write
+    (docs/outputs.md: "A run directory is created by rlc or refused"). Before the lock is taken."""
+    sv = Survey(rd.path)
+    if sv.links:
+        raise RunDirError(f"unsafe run directory {rd.path}: {', '.join(sv.links[:5])} "
+                          f"{'is' if len(sv.links) == 1 else 'are'} not a regular file or directory (a symbolic "
+                          "link?); rlc writes only its own files there")
+    if sv.foreign and not present:
+        more = f" and {len(sv.foreign) - 5} more" if len(sv.foreign) > 5 else ""
+        raise RunDirError(f"unsafe run directory {rd.path}: it holds files rlc did not write "
+                          f"({', '.join(sv.foreign[:5])}{more}); name a new or empty directory")
 
 
 _HELD: dict[str, "RunLock"] = {}  # run directories this process holds (`rlc run` locks before Hydra, the job reuses)
@@ -213,7 +282,7 @@ class RunLock:
             return _HELD[key]
         for _ in range(20):  # a holder that finished may unlink the file between our open and flock: retry
             try:
-                fd = os.open(path, os.O_RDWR | os.O_CREAT | os.O_CLOEXEC, 0o644)
+                fd = os.open(path, os.O_RDWR | os.O_CREAT | os.O_CLOEXEC | os.O_NOFOLLOW, 0o644)
             except OSError as e:
                 raise RunDirUnwritable(rd.path, e) from None
             try:
@@ -230,8 +299,8 @@ class RunLock:
                     raise RunDirLocked(f"run directory {rd.path} is in use by another writer ({holder}, lock file "
                                        f"{path})") from None
             try:
-                st, now_st = os.fstat(fd), os.stat(path)
-                same = (st.st_ino, st.st_dev) == (now_st.st_ino, now_st.st_dev)
+                st, now_st = os.fstat(fd), os.lstat(path)
+                same = (st.st_ino, st.st_dev) == (now_st.st_ino, now_st.st_dev) and stat.S_ISREG(st.st_mode)
             except FileNotFoundError:
                 same = False
             if not same:
@@ -247,18 +316,34 @@ class RunLock:
             return lock
         raise RunDirLocked(f"run directory {rd.path}: its lock file {path} keeps being replaced by another writer")
 
+    def moved(self, run_dir: Path) -> None:
+        """The run directory was renamed while locked (`rlc archive`): its lock file is now in `run_dir`."""
+        self.path = Path(run_dir) / layout.LOCK
+
     def release(self) -> None:
         self.depth -= 1
         if self.depth > 0:
             return
         _HELD.pop(self.key, None)
         try:
-            st, now_st = os.fstat(self.fd), os.stat(self.path)
+            st, now_st = os.fstat(self.fd), os.lstat(self.path)
             if (st.st_ino, st.st_dev) == (now_st.st_ino, now_st.st_dev):
                 self.path.unlink()  # still ours (unlinked while locked: a waiting writer re-opens and retries)
         except OSError:
             pass
         os.close(self.fd)  # releases the flock
+
+
+def idle_lock(rd: RunDir) -> RunLock:
+    """The lock of a run that `rlc rm` or `rlc archive` deletes or moves, taken without waiting: RunDirLocked while a
+    writer holds it (a live run), RunDirError when its lock file is not a regular file (docs/outputs.md)."""
+    try:
+        st = os.lstat(rd.lock)
+    except FileNotFoundError:
+        st = None
+    if st is not None and not stat.S_ISREG(st.st_mode):
+        raise RunDirError(f"{rd.lock} is not a regular file (a symbolic link?): not rlc's lock, the run is left alone")
+    return RunLock.acquire(rd)
 
 
 def open_run_dir(rd: RunDir, overwrite: bool = False, resume: bool = False, forbid_cwd: bool = False) -> RunLock:
@@ -279,12 +364,13 @@ def open_run_dir(rd: RunDir, overwrite: bool = False, resume: bool = False, forb
             except OSError:
                 pass
         raise RunDirUnwritable(rd.path, e) from None
+    _judge(rd, rd.run_files())  # before the lock: a refused directory gets no lock file either
     lock = RunLock.acquire(rd)
     try:
         present = rd.run_files()
         if present and not resume and not overwrite:
             try:
-                status = json.loads(rd.meta.read_text()).get("status", "unknown")
+                status = json.loads(read_text(rd.meta)).get("status", "unknown")
             except (OSError, ValueError, AttributeError):
                 status = "no readable meta.json"
             raise RunDirReused(f"run directory {rd.path} already holds a run (status {status}; "
@@ -344,13 +430,21 @@ def json_default(o):
     return str(o)
 
 
+def read_text(path: Path) -> str:
+    """A run directory's file, never through a symbolic link (ELOOP: an OSError, as a missing file)."""
+    fd = os.open(path, os.O_RDONLY | os.O_NOFOLLOW | os.O_CLOEXEC)
+    with open(fd, encoding="utf-8") as fh:
+        return fh.read()
+
+
 def write_json(path: Path, data: dict) -> None:
     """`data` as JSON at `path`, atomically (a unique temp file per writer, fsync, rename)."""
     path = Path(path)
     text = json.dumps(_finite(json.loads(json.dumps(data, default=json_default))), indent=2, allow_nan=False)
     tmp = path.with_name(f".{path.name}.{os.getpid()}.{uuid.uuid4().hex[:8]}.tmp")
     try:
-        with open(tmp, "w") as fh:
+        fd = os.open(tmp, os.O_WRONLY | os.O_CREAT | os.O_EXCL | os.O_NOFOLLOW | os.O_CLOEXEC, 0o644)
+        with open(fd, "w") as fh:  # a new file, never one a link points to (docs/outputs.md)
             fh.write(text)
             fh.flush()
             os.fsync(fh.fileno())
@@ -366,7 +460,7 @@ def write_json(path: Path, data: dict) -> None:
 def write_meta(path: Path, meta: dict) -> None:
     """meta.json, atomically; tags added meanwhile by `rlc tag` (another process) are kept."""
     try:
-        on_disk = json.loads(Path(path).read_text()).get("tags", [])
+        on_disk = json.loads(read_text(Path(path))).get("tags", [])
     except (OSError, ValueError):
         on_disk = []
     meta["tags"] = sorted(set(meta.get("tags", [])) | set(on_disk))
