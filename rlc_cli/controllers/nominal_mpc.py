@@ -33,27 +33,36 @@ class NominalMPC:
     Config = NominalMPCCfg
     needs_affine_model = True  # x+ = A(th) x + B(th) u + E(th): refused on control-affine plants
 
-    @classmethod
-    def build(cls, problem: ControlProblem, cfg: NominalMPCCfg, ctx: BuildContext):
+    @staticmethod
+    def model_theta(problem: ControlProblem, cfg: NominalMPCCfg, ctx: BuildContext) -> np.ndarray:
         """theta: the truth at t = 0 for the oracle reference, else the configured theta, else the prior's centre."""
         if cfg.oracle:
-            theta = ctx.truth(0.0)
-        elif cfg.theta is not None:
-            theta = np.asarray(cfg.theta, float)
-        else:
-            theta = 0.5 * (problem.theta_lo + problem.theta_hi)
-        return cls(problem, cfg, theta, ctx.Q, ctx.R)
+            return np.asarray(ctx.truth(0.0), float)
+        if cfg.theta is not None:
+            return np.asarray(cfg.theta, float)
+        return 0.5 * (problem.theta_lo + problem.theta_hi)
+
+    @staticmethod
+    def terminal_gain(problem: ControlProblem, theta, Q: np.ndarray, R: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """(P_f, K): the DARE's solution at theta and its LQR gain u = K x. The part of the build that can fail on a
+        model ((A, B) not stabilisable); the preflight calls it alone, without assembling the QP."""
+        from scipy.linalg import solve_discrete_are
+        mod = problem.model
+        A, B = mod.A_of(theta), mod.B_of(theta)
+        Pf = solve_discrete_are(A, B, Q, R)
+        return Pf, -np.linalg.solve(R + B.T @ Pf @ B, B.T @ Pf @ A)
+
+    @classmethod
+    def build(cls, problem: ControlProblem, cfg: NominalMPCCfg, ctx: BuildContext):
+        return cls(problem, cfg, cls.model_theta(problem, cfg, ctx), ctx.Q, ctx.R)
 
     def __init__(self, problem: ControlProblem, cfg: NominalMPCCfg, theta, Q: np.ndarray, R: np.ndarray):
-        from scipy.linalg import solve_discrete_are
         self.problem, self.cfg = problem, cfg
         mod = problem.model
         self.theta = np.asarray(theta, float)
         self.n, self.m_in, self.N = mod.n, mod.m, int(cfg.horizon)
         self.Q, self.R = Q, R
-        A, B = mod.A_of(self.theta), mod.B_of(self.theta)
-        self.Pf = solve_discrete_are(A, B, self.Q, self.R)
-        self.K = -np.linalg.solve(self.R + B.T @ self.Pf @ B, B.T @ self.Pf @ A)
+        self.Pf, self.K = self.terminal_gain(problem, self.theta, Q, R)
         self.n_var = self.n * (self.N + 1) + self.m_in * self.N
         self.n_params = 2 * self.n + self.m_in  # x_k, x_ref, u_ss
         self.qp = AffineQP(self._assemble, self.n_params, eps=cfg.solver.eps, max_iter=cfg.solver.max_iter)
@@ -72,7 +81,6 @@ class NominalMPC:
         return self.n * (self.N + 1) + l * self.m_in
 
     def _assemble(self, prm) -> QPData:
-        import scipy.sparse as sp
         n, m, N = self.n, self.m_in, self.N
         mod, cons = self.problem.model, self.problem.constraints
         xk, xr, uss = prm[:n], prm[n:2 * n], prm[2 * n:]
@@ -99,21 +107,22 @@ class NominalMPC:
             Aeq[r:r + n, self.x(l):self.x(l) + n] = -A
             Aeq[r:r + n, self.u(l):self.u(l) + m] = -B
             beq[r:r + n] = E
-        rows_G, rows_h = [], []
+        # F x_l + G u_l <= f per stage: at l = 0 only the rows with an input (x_0 is given), at l = N only those
+        # without (no u_N); one dense block per stage, stored by its nonzeros
         has_u = np.any(cons.G != 0, axis=1)
-        for l in range(N + 1):
-            sel = has_u if l == 0 else (~has_u if l == N else np.ones_like(has_u))
-            for r in np.flatnonzero(sel):
-                row = SparseBuilder((1, nv))
-                if l > 0:
-                    row[0, self.x(l):self.x(l) + n] = cons.F[r]
-                if l < N:
-                    row[0, self.u(l):self.u(l) + m] = cons.G[r]
-                h = cons.f[r] - (cons.F[r] @ xk if l == 0 else 0.0)
-                rows_G.append(row.tocsc())
-                rows_h.append(h)
-        G = sp.vstack(rows_G).tocsc()
-        return QPData(P=Pm.tocsc(), q=q, A=Aeq.tocsc(), b=beq, G=G, h_u=np.array(rows_h, float),
+        sels = [has_u if l == 0 else (~has_u if l == N else np.ones_like(has_u)) for l in range(N + 1)]
+        Gm = SparseBuilder((int(sum(int(s_.sum()) for s_ in sels)), nv))
+        rows_h, r0 = [], 0
+        for l, sel in enumerate(sels):
+            block = np.zeros((int(sel.sum()), nv))
+            if l > 0:
+                block[:, self.x(l):self.x(l) + n] = cons.F[sel]
+            if l < N:
+                block[:, self.u(l):self.u(l) + m] = cons.G[sel]
+            Gm.rows(r0, block)
+            r0 += block.shape[0]
+            rows_h.append(cons.f[sel] - (cons.F[sel] @ xk if l == 0 else 0.0))
+        return QPData(P=Pm.tocsc(), q=q, A=Aeq.tocsc(), b=beq, G=Gm.tocsc(), h_u=np.concatenate(rows_h),
                       x_l=np.full(nv, -np.inf), x_u=np.full(nv, np.inf))
 
     def reset(self, x0, iteration: int) -> None:

@@ -73,15 +73,23 @@ class SparseBuilder:
             return np.arange(*key.indices(n))
         return np.array([int(key)])
 
+    def rows(self, r0: int, block) -> None:
+        """`M[r0:r0 + k, :] = block` for a dense (k, shape[1]) block, storing only its nonzeros (one call for many
+        sparse rows, instead of one builder per row)."""
+        block = np.asarray(block, float)
+        r, c = np.nonzero(block)
+        self._r.append(r + r0)
+        self._c.append(c)
+        self._v.append(block[r, c])
+
     def __setitem__(self, key, value) -> None:
         rows, cols = self._range(key[0], self.shape[0]), self._range(key[1], self.shape[1])
-        val = np.broadcast_to(np.asarray(value, float).reshape(
-            (rows.size, cols.size) if np.size(value) == rows.size * cols.size else np.shape(value)),
-            (rows.size, cols.size))
-        R, C = np.meshgrid(rows, cols, indexing="ij")
-        self._r.append(R.ravel())
-        self._c.append(C.ravel())
-        self._v.append(val.ravel())
+        nr, nc = rows.size, cols.size
+        val = np.asarray(value, float)
+        val = val.ravel() if val.size == nr * nc else np.broadcast_to(val, (nr, nc)).ravel()
+        self._r.append(np.repeat(rows, nc))  # row-major, as the block's values
+        self._c.append(np.tile(cols, nr))
+        self._v.append(val)
 
     def tocsc(self) -> sp.csc_matrix:
         import scipy.sparse as sp

@@ -145,8 +145,10 @@ def preflight(rc: RunConfig, pending: dict | None = None) -> list[str]:
         _check_terminal_at_references(rc, plant, problem, d)
         warnings += _stationary_tube_warning(rc, d)
     if rc.controller.name == "nominal_mpc" and not hasattr(rc.controller, "target"):
+        Q, R = weights(rc, problem)  # the DARE the build solves, not the build: the job assembles the QP once
+        ctx = BuildContext(run=rc, Q=Q, R=R, truth=plant.theta_true)
         try:
-            build_controller(rc, plant, problem, None)
+            cls.terminal_gain(problem, cls.model_theta(problem, rc.controller, ctx), Q, R)
         except (np.linalg.LinAlgError, ValueError) as e:
             raise ConfigError(f"invalid config:\n  plant: nominal_mpc cannot be built for this model "
                               f"({type(e).__name__}: {e}); is (A, B) stabilisable at the nominal theta?") from None
