@@ -578,3 +578,11 @@ def test_write_json_never_follows_a_link(tmp_path, monkeypatch):
     with pytest.raises(OSError):
         rundir.write_json(tmp_path / "meta.json", {"a": 1})
     assert victim.read_text() == "mine"
+
+
+def test_a_sweep_dir_above_the_cwd_is_refused(proj):
+    (proj / "sub").mkdir()
+    os.chdir(proj / "sub")
+    r = invoke("run", "-m", *FAST, "seed=0,1", "hydra.sweep.dir=..")
+    assert r.exit_code == 2 and "a parent of the current directory" in r.output, r.output
+    assert _tree(proj) == ["sub"]
