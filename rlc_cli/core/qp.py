@@ -142,20 +142,23 @@ class AffineQP:
             pattern.sort_indices()
             pattern.data[:] = 1.0
             keys = _keys(pattern)
-            cols = []
-            for M in mats:
+            def on_pattern(M):
                 M = M.tocsc()
                 M.sort_indices()
                 d = np.zeros(keys.size)
-                pos = np.searchsorted(keys, _keys(M))
-                np.add.at(d, pos, M.data)
-                cols.append(d)
-            d0 = cols[0]
-            Dm = np.column_stack([c - d0 for c in cols[1:]]) if n_params else np.zeros((keys.size, 0))
+                np.add.at(d, np.searchsorted(keys, _keys(M)), M.data)
+                return d
+            d0 = on_pattern(mats[0])
+            deps, dcols = [], []  # the parameters this matrix depends on, and its columns of the map for them
+            for i, M in enumerate(mats[1:]):
+                c = on_pattern(M) - d0
+                if c.any():
+                    deps.append(i)
+                    dcols.append(c)
             holder = pattern.copy()
-            deps = np.flatnonzero(np.any(Dm != 0, axis=0))  # parameters this matrix depends on
-            self._deps[name] = deps
-            self._mat[name] = (holder, d0, np.ascontiguousarray(Dm[:, deps]))  # only those columns are multiplied
+            self._deps[name] = np.asarray(deps, dtype=np.int64)
+            Dm = np.column_stack(dcols) if dcols else np.zeros((keys.size, 0))
+            self._mat[name] = (holder, d0, np.ascontiguousarray(Dm))  # only those columns are multiplied
         self._vec = {}
         for name in _VECS:
             v0 = np.asarray(getattr(base, name), float)
