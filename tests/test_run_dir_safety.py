@@ -586,3 +586,13 @@ def test_a_sweep_dir_above_the_cwd_is_refused(proj):
     r = invoke("run", "-m", *FAST, "seed=0,1", "hydra.sweep.dir=..")
     assert r.exit_code == 2 and "a parent of the current directory" in r.output, r.output
     assert _tree(proj) == ["sub"]
+
+
+@pytest.mark.parametrize("hydra_override, hydra_file", [("hydra.job.name=x", "x.log"),
+                                                        ("hydra.output_subdir=cfg", "cfg/config.yaml")])
+def test_what_hydra_writes_before_the_job_is_hydras(proj, hydra_override, hydra_file):
+    """The job judges its directory after Hydra wrote its output subdir and job log into it: their names follow
+    Hydra's config (hydra.output_subdir, hydra.job.name), not only rlc's defaults."""
+    r = invoke("run", *FAST, hydra_override, "hydra.run.dir=runs/a")
+    assert r.exit_code == 0, r.output
+    assert _meta(proj / "runs" / "a")["status"] == "COMPLETED" and (proj / "runs" / "a" / hydra_file).is_file()

@@ -191,13 +191,14 @@ class Survey:
     `links` entries of rlc's names that are symbolic links or of the wrong type (rlc never writes through them).
     Paths in `foreign` and `links` are relative to the run directory."""
 
-    def __init__(self, path: Path, top: list[str] | None = None):
+    def __init__(self, path: Path, top: list[str] | None = None, hydra: tuple = (layout.HYDRA, layout.LOG)):
         self.files: list[Path] = []
         self.dirs: list[Path] = []
         self.foreign: list[str] = []
         self.links: list[str] = []
+        self.hydra_dir = hydra[0]  # Hydra's output subdir and job log (`hydra_names`), rlc's too
         for name in sorted(os.listdir(path) if top is None else top):
-            self._entry(path, name, layout.own_name(name), name in layout.DIRS)
+            self._entry(path, name, layout.own_name(name) or name in hydra, name in (*layout.DIRS, self.hydra_dir))
 
     def _entry(self, path: Path, name: str, own: bool, is_dir: bool, folder: str = "") -> None:
         p, rel = path / folder / name, f"{folder}/{name}" if folder else name
@@ -209,7 +210,8 @@ class Survey:
             self.foreign.append(rel + ("/" if stat.S_ISDIR(st.st_mode) else ""))
         elif is_dir and stat.S_ISDIR(st.st_mode):
             for child in sorted(_listdir(p)):
-                self._entry(path, child, layout.own_child(name, child), False, name)
+                self._entry(path, child, layout.own_child(layout.HYDRA if name == self.hydra_dir else name, child),
+                            False, name)
             self.dirs.append(p)
         elif not is_dir and stat.S_ISREG(st.st_mode):
             self.files.append(p)
@@ -242,10 +244,21 @@ def remove_own(rd: RunDir, top: list[str]) -> list[str]:
     return named + [k for k in kept if not any(n.startswith(k) for n in named)]  # a folder kept for what it holds
 
 
+def hydra_names() -> tuple[str | None, str]:
+    """(output subdir, job log) that Hydra writes into the output dir of the job this process runs before the job
+    starts (`hydra.output_subdir`, `<hydra.job.name>.log`: .hydra and rlc.log with rlc's conf/); rlc's names
+    outside a Hydra job."""
+    from hydra.core.hydra_config import HydraConfig
+    if not HydraConfig.initialized():
+        return layout.HYDRA, layout.LOG
+    hc = HydraConfig.get()
+    return hc.output_subdir, f"{hc.job.name}.log"
+
+
 def _judge(rd: RunDir, present: list[str]) -> None:
     """Refuse a directory rlc would write into through a link, or that holds no run but files rlc did not write
     (docs/outputs.md: "A run directory is created by rlc or refused"). Before the lock is taken."""
-    sv = Survey(rd.path)
+    sv = Survey(rd.path, hydra=hydra_names())
     if sv.links:
         raise RunDirError(f"unsafe run directory {rd.path}: {', '.join(sv.links[:5])} "
                           f"{'is' if len(sv.links) == 1 else 'are'} not a regular file or directory (a symbolic "
