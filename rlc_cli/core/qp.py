@@ -106,6 +106,15 @@ def _keys(M: sp.csc_matrix) -> np.ndarray:
     return cols.astype(np.int64) * M.shape[0] + M.indices.astype(np.int64)
 
 
+def _on_pattern(M: sp.csc_matrix, keys: np.ndarray) -> np.ndarray:
+    """M's values on the union sparsity pattern `keys` (`_keys` of the pattern), zeros where M has no entry."""
+    M = M.tocsc()
+    M.sort_indices()
+    d = np.zeros(keys.size)
+    np.add.at(d, np.searchsorted(keys, _keys(M)), M.data)
+    return d
+
+
 def _permuted(data: QPData, order: np.ndarray) -> QPData:
     """The same QP with the variables reordered: new variable i is old variable order[i]."""
     import scipy.sparse as sp
@@ -142,16 +151,10 @@ class AffineQP:
             pattern.sort_indices()
             pattern.data[:] = 1.0
             keys = _keys(pattern)
-            def on_pattern(M):
-                M = M.tocsc()
-                M.sort_indices()
-                d = np.zeros(keys.size)
-                np.add.at(d, np.searchsorted(keys, _keys(M)), M.data)
-                return d
-            d0 = on_pattern(mats[0])
+            d0 = _on_pattern(mats[0], keys)
             deps, dcols = [], []  # the parameters this matrix depends on, and its columns of the map for them
             for i, M in enumerate(mats[1:]):
-                c = on_pattern(M) - d0
+                c = _on_pattern(M, keys) - d0
                 if c.any():
                     deps.append(i)
                     dcols.append(c)
