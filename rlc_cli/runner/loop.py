@@ -166,9 +166,12 @@ def _build(rc: RunConfig, rd: RunDir, meta: dict, quiet: bool, trace, resume: bo
                                                 if rc.runner.cache_dir else None)
     build_s = round(time.perf_counter() - t0, 4)
     cv = ControllerView.of(ctl)
-    if design is not None:
+    # a resume keeps the design.json of the iterations on disk (their replay checks the design); rewriting it would
+    # record the resume's cache hit and build time, and a resume refused by the replay would change the run
+    kept = resume and (rd.path / RunDir.DESIGN).is_file()
+    if design is not None and not kept:
         rd.write_json(RunDir.DESIGN, {**design.to_json(), **design_info, "build_s": build_s})
-    elif cv.design_info:  # a controller's own offline design (e.g. the ch. 4 LMI)
+    elif cv.design_info and not kept:  # a controller's own offline design (e.g. the ch. 4 LMI)
         rd.write_json(RunDir.DESIGN, {**cv.design_info, "build_s": build_s})
     mod = problem.model
     pv = PlantView.of(plant, mod.state_names)
