@@ -155,17 +155,21 @@ def box_and_rows(draw):
     lo = np.array([draw(st.integers(-4, 2)) for _ in range(p)], float)
     hi = lo + np.array([draw(st.integers(1, 5)) for _ in range(p)], float)
     G = np.array([[draw(ints) for _ in range(p)] for _ in range(m)], float) / 3.0
+    if draw(st.booleans()):  # rows in one parameter each (the separable closed form's case)
+        keep = np.array([draw(st.integers(0, p - 1)) for _ in range(m)])
+        G = np.where(np.arange(p)[None, :] == keep[:, None], G, 0.0)
     inside = lo + np.array([draw(st.floats(0.0, 1.0)) for _ in range(p)]) * (hi - lo)
     slack = np.array([draw(st.floats(-2.0, 3.0)) for _ in range(m)])
     return lo, hi, G, G @ inside + slack
 
 
-@settings(max_examples=300, deadline=None, derandomize=True)
+@settings(max_examples=200, deadline=None, derandomize=True)
 @given(box_and_rows())
 def test_box_intersect_is_the_bounding_box_of_the_intersection(case):
     """`box_intersect` (closed forms, dual simplex, and the HiGHS path) equals the bounding box of the box
-    intersected with every row, by 2p LPs written here; empty exactly when the LPs are infeasible. Catches a
-    dropped or negated row, a closed form that swaps lo and hi, a simplex stopping one pivot early."""
+    intersected with every row, by 2p LPs written here; empty exactly when the LPs are infeasible; half the cases
+    have rows in one parameter each (the separable closed form). Catches a dropped or negated row, a closed form
+    that swaps lo and hi or skips a parameter, a simplex stopping one pivot early."""
     lo, hi, G, g = case
     truth = lp_box(lo, hi, G, g)
     for method in ("auto", "lp"):
