@@ -897,7 +897,7 @@ def tag(run_dir: Annotated[Path, typer.Argument(help="run directory")],
         tags: Annotated[list[str], typer.Argument(help="one or more tags")],
         remove: Annotated[bool, typer.Option("--remove", help="remove the tags instead")] = False) -> None:
     """Add (or remove) tags in a run's meta.json (written atomically)."""
-    from .runner import _write_json
+    from .runner import write_json
     if not remove:
         _check_tags(tags)
     from .analysis.runs import Damaged, read_json
@@ -912,7 +912,7 @@ def tag(run_dir: Annotated[Path, typer.Argument(help="run directory")],
         raise typer.Exit(code=1) from None
     cur = {str(t) for t in (meta["tags"] if isinstance(meta.get("tags"), list) else [])}
     meta["tags"] = sorted(cur - set(tags)) if remove else sorted(cur | set(tags))
-    _write_json(meta_p, meta)
+    write_json(meta_p, meta)
     typer.echo(f"{run_dir}: tags {', '.join(meta['tags']) or '(none)'}")
 
 
@@ -938,7 +938,7 @@ def note(run_dir: Annotated[Path, typer.Argument(help="run directory")],
     from datetime import datetime, timezone
 
     from .analysis.runs import plain
-    from .runner import _write_json
+    from .runner import write_json
     if not text.strip():
         _fail("note: the text must not be empty or blank")
     bad = next((c for c in text if unicodedata.category(c) in ("Cc", "Cf", "Zl", "Zp")), None)
@@ -948,7 +948,7 @@ def note(run_dir: Annotated[Path, typer.Argument(help="run directory")],
     notes = meta["notes"] if isinstance(meta.get("notes"), list) else []
     notes.append({"time": datetime.now(timezone.utc).isoformat(timespec="seconds"), "text": text})
     meta["notes"] = notes
-    _write_json(run_dir / layout.META, meta)
+    write_json(run_dir / layout.META, meta)
     typer.echo(f"{plain(run_dir)}: {len(notes)} note(s)")
 
 

@@ -198,11 +198,11 @@ def test_block_design_is_block_diagonal_admissible_and_contractive():
     every vertex of Theta_0 (the LP check of design_tube, and sampled points of X0 mapped by A_cl(theta))."""
     from rlc_cli.core.design import block_design, design_tube
     from rlc_cli.core.polytope import Polytope
-    from rlc_cli.runner import _weights, build_plant, control_problem
+    from rlc_cli.runner import build_plant, control_problem, weights
     rc = compose_config(["plant=quadrotor", "scenario=wind", "controller=lambda_tube"])
     plant, _ = build_plant(rc)
     pr = control_problem(rc, plant)
-    Q, R = _weights(rc, pr)
+    Q, R = weights(rc, pr)
     blocks, T, shares = plant.design_blocks()
     th = 0.5 * (pr.theta_lo + pr.theta_hi)
     K, P, H = block_design(pr.model, pr.constraints, pr.theta_vertices, pr.x_ref, th, blocks, T, Q, R, 0.8, 0.7,

@@ -122,7 +122,7 @@ class Run:
         st = str(self.meta.get("status", "?"))
         if st == "RUNNING" and self.meta.get("host") == socket.gethostname():
             pid = self.meta.get("pid")
-            if isinstance(pid, int) and not _alive(pid):
+            if isinstance(pid, int) and not alive(pid):
                 return "KILLED"
         return st
 
@@ -216,7 +216,9 @@ class Run:
         return lines[-1][:200] if lines else ""
 
 
-def _alive(pid: int) -> bool:
+def alive(pid: int) -> bool:
+    """Whether process `pid` runs on this machine (a zombie does not): the liveness test of `rlc ls` (KILLED) and of
+    the run lock (runner/rundir.py)."""
     try:
         os.kill(pid, 0)
     except ProcessLookupError:

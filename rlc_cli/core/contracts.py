@@ -73,7 +73,11 @@ class Controller(Protocol):
 
     def step(self, k: int, x: np.ndarray) -> Decision: ...
 
-    def end_iteration(self, trace: IterationTrace) -> None: ...
+    def end_iteration(self, trace: IterationTrace) -> bool | None:
+        """The iteration's trial has ended (its flown trace). A true return asks the runner for another trial of the
+        same iteration (only for a controller that declares `multi_trial`, with runner.reset=reset); None or False
+        ends the iteration."""
+        ...
 
 
 @dataclass(frozen=True)

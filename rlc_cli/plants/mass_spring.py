@@ -320,62 +320,6 @@ def fine_grid_min_duration(A=A_TRUE, B=B_TRUE, C=C_OUT, N: int = 200, u_max: flo
     return hi
 
 
-def min_tau_squared_reference(x0, A=A_TRUE, B=B_TRUE, C=C_OUT, u_max: float = U_MAX, tau_max: float = TAU_MAX,
-                              waypoints=WAYPOINTS, band: float = BAND, maxiter: int = 500):
-    """Local minimiser of the ILC's actual cost tau'tau over the 80-sample [u; tau] on (A, B, C) (a
-    pilot gave 0.3596 s on the true plant), by SLSQP from x0. Returns (x, T, tau'tau)."""
-    from scipy.optimize import minimize
-    x0 = np.asarray(x0, float)
-    n = x0.size // 2
-    idx = [k - 1 for k, _ in waypoints]
-    tg = np.array([t for _, t in waypoints], float)
-
-    def outs(x):
-        Ju, Jt, z = output_jacobians(A, B, C, x[:n], x[n:])
-        y = z[1:] @ _vec(C)
-        return y[idx], np.hstack([Ju[idx], Jt[idx]])
-
-    def cf(x):
-        y, _ = outs(x)
-        return np.concatenate([band - (y - tg), band + (y - tg)])
-
-    def cj(x):
-        _, G = outs(x)
-        return np.vstack([-G, G])
-
-    res = minimize(lambda x: x[n:] @ x[n:], x0, jac=lambda x: np.concatenate([np.zeros(n), 2 * x[n:]]),
-                   method="SLSQP", bounds=[(-u_max, u_max)] * n + [(0.0, tau_max)] * n,
-                   constraints=[{"type": "ineq", "fun": cf, "jac": cj}], options={"maxiter": maxiter, "ftol": 1e-14})
-    x = res.x
-    return x, float(x[n:].sum()), float(x[n:] @ x[n:])
-
-
-def min_tau_squared_multistart(ref: TimeOptimal, waypoints=WAYPOINTS, **kw):
-    """`min_tau_squared_reference` started from the bang-bang `ref` with the first switch moved to every sample
-    before the waypoint sample (the local minima differ by where the switch sits in the sample grid); the start
-    with the least tau'tau wins. Returns (x, T, tau'tau)."""
-    n = ref.x.size // 2
-    k1 = waypoints[0][0]
-    u = ref.x[:n]
-    sw = np.flatnonzero(np.diff(np.sign(u)) != 0)
-    if sw.size == 0:
-        return min_tau_squared_reference(ref.x, waypoints=waypoints, **kw)
-    if sw[0] >= k1 - 1:  # the first switch is not before the waypoint: no sample to move it over
-        return min_tau_squared_reference(ref.x, waypoints=waypoints, **kw)
-    best = None
-    for s in range(1, k1):
-        # samples 0..s-1 keep the first sign, s..k1-1 the second; durations spread evenly over each piece
-        t1 = ref.segments[0][1]
-        x0 = ref.x.copy()
-        x0[:s], x0[s:k1] = u[0], u[sw[0] + 1]
-        x0[n:n + s] = t1 / s
-        x0[n + s:n + k1] = max(ref.t_waypoint - t1, 1e-6) / (k1 - s)
-        cand = min_tau_squared_reference(x0, waypoints=waypoints, **kw)
-        if best is None or cand[2] < best[2]:
-            best = cand
-    return best
-
-
 # --------------------------------------------------------------------------- the plant for the runner
 @dataclass(frozen=True)
 class SampledModel:

@@ -14,9 +14,6 @@ from .loop import MAX_TRIALS, run_experiment
 from .rundir import RunDir, write_json, write_meta
 from .task import dir_suffix, hydra_entry
 
-_weights = weights  # the name the tests of the quadrotor scenarios use
-_write_json = write_json
-
 __all__ = ["DESIGN_VERSION", "MAX_TRIALS", "RunDir", "auto_lambda", "block_spec", "build_controller", "build_plant",
            "build_scenario", "control_problem", "dir_suffix", "hydra_entry", "preflight", "run_experiment",
            "set_shape", "tube_design", "weights", "write_json", "write_meta", "write_pending"]

@@ -420,8 +420,8 @@ def _live_other(holder: str) -> bool:
         return False
     if host != socket.gethostname():
         return True  # another host's process cannot be checked: assume it is live
-    from ..analysis.runs import _alive  # the liveness test of `rlc ls` (KILLED)
-    return pid != os.getpid() and _alive(pid)
+    from ..analysis.runs import alive  # the liveness test of `rlc ls` (KILLED)
+    return pid != os.getpid() and alive(pid)
 
 
 def _finite(o):

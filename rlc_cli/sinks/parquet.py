@@ -21,15 +21,6 @@ from ..core import layout
 SCHEMA_VERSION = "1"
 
 
-def step_schema(state_names, input_names, param_names, horizon: int | None, extra=(),
-                trial: bool = False, measured=None, w_names=None) -> pa.Schema:
-    """The step table (see `sinks.record.StepColumns`, the one definition of its columns)."""
-    from .record import StepColumns
-    return StepColumns(tuple(state_names), tuple(input_names), tuple(param_names),
-                       tuple(w_names if w_names is not None else state_names), tuple(measured) if measured else None,
-                       horizon, tuple(extra), trial).schema()
-
-
 def _atomic_write(table: pa.Table, path: Path) -> None:
     """`table` at `path` via a temp file unique to this writer (pid and a random part), removed if the write fails
     (a full disk leaves no partial file behind)."""

@@ -3,7 +3,7 @@ schema and each row, so the two cannot drift (docs/outputs.md lists the columns)
 
 from __future__ import annotations
 
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from typing import TYPE_CHECKING
 
 import numpy as np
@@ -34,7 +34,6 @@ class StepRecord:
     x_model: np.ndarray  # the truth in the controller's coordinates (x itself unless the plant projects)
     gstep: int = 0  # the step counted over the whole run (the recording's timeline)
     wind: np.ndarray | None = None  # the external force on the truth, if the plant has one
-    events: list = field(default_factory=list)  # scenario events in (t - dt, t]
     x_next_model: np.ndarray | None = None  # the next state in the controller's coordinates
     x_ref: np.ndarray | None = None  # the step's set-point, when it varies (ReferenceSchedule plants)
 
