@@ -14,6 +14,7 @@ calling the function under test (SciPy and CVXPY test against independent refere
 from __future__ import annotations
 
 import copy
+import dataclasses
 
 import numpy as np
 import pytest
@@ -144,6 +145,77 @@ def test_lc_controller_tube_inputs_equal_their_lp_definitions(lc, frac, pos):
     alone = copy.copy(ctl)
     alone.cfg, alone._rho_cache = ctl.cfg.model_copy(update={"rho_mode": "kohler"}), None
     np.testing.assert_allclose(alone.rho_t(tb, eta), np.full(len(H_x), kohler), rtol=1e-7)
+
+
+@pytest.mark.parametrize("seed", range(2))
+def test_lc_qp_equals_the_cvxpy_oracle_fed_with_the_lp_constants(lc, seed):
+    """The LC QP the controller solves equals its cvxpy formulation (`cvxpy_oracle`, written apart from the QP
+    assembly) when the oracle gets w, rho, c and a_f from this test's LPs instead of from the controller (in
+    test_qp_oracle.py the oracle reads them from the controller under test, so a wrong constant there is a wrong
+    constant in both): the same plan (v, x_bar) and optimum, and the QP's tube sizes s feasible for the fed oracle.
+    Catches the QP's tube rows without the contraction rho (its s then breaks the oracle's rows); constraints that
+    are not active at these interior optima are the next test's (the terminal scaling a_f binds in neither, and is
+    checked against its LP definition above)."""
+    import cvxpy as cp
+    ctl, pr, des = lc
+    t = tube_truth(pr, des.K, des.H_x, pr.theta_vertices)
+    rng = np.random.default_rng(seed)
+    x = np.array([rng.uniform(0.6, 1.0), rng.uniform(-0.3, 0.3)])
+    lo, hi = pr.theta_lo, pr.theta_hi
+    eta = rng.uniform(0.2, 1.0) * (hi - lo)
+    tb = lo + eta / 2 + rng.uniform() * ((hi - lo) - eta)
+    th_hat = tb + rng.uniform(-0.5, 0.5) * eta
+    res = ctl.qp.solve(ctl.params_for(x, th_hat, tb, eta))
+    mod, K, H_x = pr.model, des.K, des.H_x
+    Acl = mat_of(mod.A0, mod.A, tb) + mat_of(mod.B0, mod.B, tb) @ K
+    rho = min(float(t["lam_rows"].max()),
+              max(lp_max(Hi @ Acl, H_x, np.ones(len(H_x))) for Hi in H_x) + float(np.max(eta)) * t["L_B"])
+    fed = copy.copy(ctl)
+    fed.w = np.full(len(H_x), t["w_bar"])
+    fed.design = dataclasses.replace(des, c=t["c"], a_f=t["a_f"])
+    fed.rho_t = lambda *_: np.full(len(H_x), rho)
+    prob, var = fed.cvxpy_oracle(x, th_hat, tb, eta)
+    prob.solve(solver=cp.CLARABEL, tol_gap_abs=1e-10, tol_gap_rel=1e-10, tol_feas=1e-10)
+    assert prob.status == "optimal" and res.solved, (prob.status, res.status)
+    np.testing.assert_allclose(res.z[ctl.i_v:ctl.i_s], var["v"].value.reshape(-1), atol=1e-6)
+    np.testing.assert_allclose(res.z[ctl.i_xb:ctl.i_v].reshape(-1, len(x)), var["xb"].value, atol=1e-6)
+    # the tube sizes s have no cost (any feasible s is optimal): the QP's must be feasible in the fed oracle
+    var["xh"].value, var["xb"].value = res.z[:ctl.i_xb].reshape(-1, len(x)), res.z[ctl.i_xb:ctl.i_v].reshape(-1, len(x))
+    var["v"].value, var["s"].value = res.z[ctl.i_v:ctl.i_s].reshape(-1, 1), res.z[ctl.i_s:]
+    assert max(float(np.max(np.atleast_1d(c.violation()))) for c in prob.constraints) < 1e-6
+    assert prob.objective.value == pytest.approx(prob.value, abs=1e-6, rel=1e-6)
+
+
+@pytest.mark.parametrize("height", [0.3, 1.3])
+def test_lc_qp_feasibility_boundary_is_the_lp_fed_oracles(lc, height):
+    """Where the tube constraints bind: the largest climb rate v* at which the controller's QP still has a plan
+    (bisection, prior set) is the cvxpy oracle's, fed with this test's LP constants: the oracle has a plan at
+    0.995 v* and none at 1.005 v*. Catches the assembled QP's disturbance bound halved (the interior optimum of the
+    test above does not see it), a tightening c scaled down, a tube growth without w."""
+    import cvxpy as cp
+    ctl, pr, des = lc
+    t = tube_truth(pr, des.K, des.H_x, pr.theta_vertices)
+    lo, hi = pr.theta_lo, pr.theta_hi
+    eta, tb = hi - lo, 0.5 * (lo + hi)
+
+    def plans(v):
+        return ctl.qp.solve(ctl.params_for(np.array([height, v]), tb, tb, eta)).solved
+    a, b = 0.0, 20.0
+    assert plans(a) and not plans(b)
+    for _ in range(40):
+        m = 0.5 * (a + b)
+        a, b = (m, b) if plans(m) else (a, m)
+    fed = copy.copy(ctl)
+    fed.w = np.full(len(des.H_x), t["w_bar"])
+    fed.design = dataclasses.replace(des, c=t["c"], a_f=t["a_f"])
+    fed.rho_t = lambda *_: np.full(len(des.H_x), float(t["lam_rows"].max()))  # rho(th_bar) = lam on this plant
+    assert ctl.rho_t(tb, eta) == pytest.approx(float(t["lam_rows"].max()), rel=1e-9)
+    status = []
+    for v in (0.995 * a, 1.005 * a):
+        prob, _ = fed.cvxpy_oracle(np.array([height, v]), tb, tb, eta)
+        prob.solve(solver=cp.CLARABEL)
+        status.append(prob.status)
+    assert status == ["optimal", "infeasible"], (a, status)
 
 
 # ------------------------------------------------------------------------------------------- set membership
