@@ -30,3 +30,43 @@ def test_an_unstabilisable_model_is_still_refused_before_the_run(tmp_path):
     assert r.exit_code == 2, r.output
     assert "nominal_mpc cannot be built for this model" in r.output and "stabilisable" in r.output
     assert not (tmp_path / "run").exists()
+
+
+WRITES: list[int] = []  # per assembly of _toy: the entries its builders recorded
+
+
+def _toy(prm):
+    """A 2-variable QP whose G depends on prm[0] and whose q, h depend on prm[1] and prm[2]."""
+    import numpy as np
+
+    from rlc_cli.core.qp import QPData, SparseBuilder
+    P, G = SparseBuilder((2, 2)), SparseBuilder((2, 2))
+    P[0:2, 0:2] = np.eye(2)
+    G[0:2, 0:2] = np.array([[1.0 + prm[0], 0.0], [0.0, 1.0]])
+    WRITES.append(len(P._r) + len(G._r))
+    return QPData(P=P.tocsc(), q=np.array([prm[1], -1.0]), A=SparseBuilder((0, 2)).tocsc(), b=np.zeros(0),
+                  G=G.tocsc(), h_u=np.array([1.0 + prm[2], 2.0]), x_l=np.full(2, -np.inf), x_u=np.full(2, np.inf))
+
+
+def test_declared_matrix_parameters_give_the_same_qp_and_a_wrong_declaration_is_refused():
+    """AffineQP's `matrix_params`: the assemblies for the other parameters skip the sparse writes (the build's cost),
+    the QP is the same as without the declaration at any point, and a declaration that leaves out a parameter the
+    matrices depend on is refused by the random-point check (never used)."""
+    import numpy as np
+    import pytest
+
+    from rlc_cli.core.qp import AffineQP
+    full = AffineQP(_toy, 3)
+    assert WRITES == [2] * 5  # the base, the three unit vectors, the check
+    WRITES.clear()
+    declared = AffineQP(_toy, 3, matrix_params=(0,))
+    assert WRITES == [2, 2, 0, 0, 2]  # the unit vectors of prm[1], prm[2]: vectors only, no sparse writes
+    prm = np.array([0.3, -0.7, 0.2])
+    a, b = full.data(prm), declared.data(prm)
+    for name in ("P", "A", "G"):
+        np.testing.assert_array_equal(getattr(a, name).toarray(), getattr(b, name).toarray())
+    for name in ("q", "b", "h_u"):
+        np.testing.assert_array_equal(getattr(a, name), getattr(b, name))
+    assert full.solve(prm).z == pytest.approx(declared.solve(prm).z, abs=1e-9)
+    with pytest.raises(ValueError, match="outside the declared matrix_params"):
+        AffineQP(_toy, 3, matrix_params=(1, 2))

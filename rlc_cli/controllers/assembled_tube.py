@@ -69,9 +69,12 @@ class AssembledTube:
         # eps / 100: the solution then lies within the cvxpy oracle's own accuracy of the optimum (at the configured
         # eps the two backends' plans differed by ~2e-9 relative, the golden runs' round-off tolerance is 1e-9)
         big = self.n >= 8  # the 12-state plant: the method's variable order and KKT solver (`_kkt`)
+        # the matrices depend on th_hat, the vertices of Theta_k and the method's extra parameters only; x_k, u_ss,
+        # the E-only half-widths and x_ref enter the vectors (AffineQP checks the declaration at a random point)
+        mats = [*range(self.o_x), *range(self.o_extra, self.o_eh)]
         self._aqp = AffineQP(self._assemble_all, self.n_params, eps=self.cfg.solver.eps * 1e-2,
                              max_iter=self.cfg.solver.max_iter, order=self._stage_order() if big else None,
-                             kkt=self._kkt() if big else None)
+                             kkt=self._kkt() if big else None, matrix_params=mats)
         # Theta_k moves G every step: keep PIQP's equilibration of the first setup instead of redoing it per update
         # (about 20 % of the solve here; the plans move by ~1e-11)
         self._aqp.solver.settings.preconditioner_reuse_on_update = True

@@ -65,7 +65,9 @@ class NominalMPC:
         self.Pf, self.K = self.terminal_gain(problem, self.theta, Q, R)
         self.n_var = self.n * (self.N + 1) + self.m_in * self.N
         self.n_params = 2 * self.n + self.m_in  # x_k, x_ref, u_ss
-        self.qp = AffineQP(self._assemble, self.n_params, eps=cfg.solver.eps, max_iter=cfg.solver.max_iter)
+        # the matrices are those of the nominal model: x_k, x_ref and u_ss enter the vectors only
+        self.qp = AffineQP(self._assemble, self.n_params, eps=cfg.solver.eps, max_iter=cfg.solver.max_iter,
+                           matrix_params=())
         self.x_ref = np.asarray(problem.x_ref, float).copy()
         self.uss = mod.steady_input(self.theta, self.x_ref)
 

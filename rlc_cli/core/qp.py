@@ -56,6 +56,9 @@ class QPResult:
     objective: float
 
 
+_VECTORS_ONLY = [False]  # set by AffineQP while it evaluates an assembly for its vectors only
+
+
 class SparseBuilder:
     """Triplet (COO) assembly with the slicing syntax of lil_matrix, for `assemble` functions: `M[r0:r1, c0:c1] =
     block` (or a scalar, or `M[r, c] = v`). Every entry must be written at most once. Much faster than lil_matrix,
@@ -76,6 +79,8 @@ class SparseBuilder:
     def rows(self, r0: int, block) -> None:
         """`M[r0:r0 + k, :] = block` for a dense (k, shape[1]) block, storing only its nonzeros (one call for many
         sparse rows, instead of one builder per row)."""
+        if _VECTORS_ONLY[0]:
+            return
         block = np.asarray(block, float)
         r, c = np.nonzero(block)
         self._r.append(r + r0)
@@ -83,6 +88,8 @@ class SparseBuilder:
         self._v.append(block[r, c])
 
     def __setitem__(self, key, value) -> None:
+        if _VECTORS_ONLY[0]:
+            return
         rows, cols = self._range(key[0], self.shape[0]), self._range(key[1], self.shape[1])
         nr, nc = rows.size, cols.size
         val = np.asarray(value, float)
@@ -93,7 +100,7 @@ class SparseBuilder:
 
     def tocsc(self) -> sp.csc_matrix:
         import scipy.sparse as sp
-        if not self._r:
+        if not self._r or _VECTORS_ONLY[0]:
             return sp.csc_matrix(self.shape)
         return sp.coo_matrix((np.concatenate(self._v), (np.concatenate(self._r), np.concatenate(self._c))),
                              shape=self.shape).tocsc()
@@ -115,6 +122,17 @@ def _on_pattern(M: sp.csc_matrix, keys: np.ndarray) -> np.ndarray:
     return d
 
 
+def _vectors_only(assemble: Callable[[np.ndarray], QPData], prm: np.ndarray, base: QPData) -> QPData:
+    """The assembly at `prm` for its vectors (q, b, h_u), its matrices taken from `base`: the SparseBuilder writes
+    are skipped while it runs (they are most of an assembly's cost)."""
+    _VECTORS_ONLY[0] = True
+    try:
+        d = assemble(prm)
+    finally:
+        _VECTORS_ONLY[0] = False
+    return QPData(P=base.P, q=d.q, A=base.A, b=d.b, G=base.G, h_u=d.h_u, x_l=d.x_l, x_u=d.x_u)
+
+
 def _permuted(data: QPData, order: np.ndarray) -> QPData:
     """The same QP with the variables reordered: new variable i is old variable order[i]."""
     import scipy.sparse as sp
@@ -130,7 +148,8 @@ class AffineQP:
     docs/design-notes.md, "Benchmarks"); solutions and `data()` come back in the assembly's order."""
 
     def __init__(self, assemble: Callable[[np.ndarray], QPData], n_params: int, eps: float = 1e-8,
-                 max_iter: int = 200, check_seed: int = 0, order=None, kkt: str | None = None):
+                 max_iter: int = 200, check_seed: int = 0, order=None, kkt: str | None = None,
+                 matrix_params=None):
         import piqp
         self.n_params = n_params
         self.order = None if order is None else np.asarray(order, int)
@@ -140,7 +159,12 @@ class AffineQP:
             raw = assemble
             assemble = lambda prm: _permuted(raw(prm), self.order)  # noqa: E731
         base = assemble(np.zeros(n_params))
-        evals = [assemble(np.eye(n_params)[i]) for i in range(n_params)]
+        # matrix_params: the parameters the assembly declares its matrices depend on; for the others it is run for
+        # its vectors only (SparseBuilder writes nothing, `_vectors_only`) and the matrices are the base's. The
+        # check at a random point below runs the whole assembly, so a wrong declaration is refused, not used.
+        mp = set(range(n_params)) if matrix_params is None else {int(i) for i in matrix_params}
+        evals = [assemble(np.eye(n_params)[i]) if i in mp else _vectors_only(assemble, np.eye(n_params)[i], base)
+                 for i in range(n_params)]
         self.n_var, self.n_eq, self.n_ineq = base.P.shape[0], base.A.shape[0], base.G.shape[0]
         self.x_l, self.x_u = base.x_l.astype(float), base.x_u.astype(float)
         self._mat = {}
@@ -175,8 +199,9 @@ class AffineQP:
         for name in _MATS:
             M = self._matrix(name, pr)
             R = self._prep(name, getattr(ref, name))
-            if abs(M - R).max() > 1e-9 * max(1.0, abs(R).max()):
-                raise ValueError(f"QP matrix {name} is not affine in the parameters")
+            if min(M.shape) > 0 and abs(M - R).max() > 1e-9 * max(1.0, abs(R).max()):  # (a QP may have no A rows)
+                raise ValueError(f"QP matrix {name} is not affine in the parameters (or depends on a parameter "
+                                 "outside the declared matrix_params)")
         for name in _VECS:
             if np.max(np.abs(self._vector(name, pr) - getattr(ref, name)), initial=0.0) > 1e-9 * max(
                     1.0, np.max(np.abs(getattr(ref, name)), initial=0.0)):
