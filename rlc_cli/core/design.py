@@ -487,3 +487,50 @@ def constraint_multipliers(V, FK) -> np.ndarray:
             raise DesignError(f"flexible tube: constraint row {r} is not bounded on X0 ({res.message})")
         out[r] = res.x
     return out
+
+
+# ---------------------------------------------------------------------------------------------- stored designs
+def design_faults(d: TubeDesign, F, G, W: Polytope, tol: float = 1e-6) -> list[str]:
+    """What is wrong with a design read back from a file (empty: nothing), by the invariants `design_tube`
+    establishes: finite arrays of consistent shapes, P symmetric positive definite, lambda = max lam_rows in (0, 1),
+    the tightening c non-negative and equal to max_{X0} (F + G K)_r x, w_tilde = max_W H_x w with w_bar its maximum,
+    L_B = max L_B_rows, 0 < a_f <= 1. c and w_tilde are recomputed from H_x, K and the problem's F, G, W (LPs
+    over X0 and W), so a file whose tightening was edited is refused even with a valid checksum."""
+    faults = []
+    try:
+        K, P, H_x, verts = (np.asarray(a, float) for a in (d.K, d.P, d.H_x, d.vertices))
+        F, G = np.asarray(F, float), np.asarray(G, float)
+        n = H_x.shape[1] if H_x.ndim == 2 else -1
+        shapes = {"K": (K.ndim == 2 and K.shape == (G.shape[1], n)), "P": P.shape == (n, n),
+                  "H_x": H_x.ndim == 2 and H_x.shape[0] > 0 and n == F.shape[1],
+                  "vertices": verts.ndim == 2 and verts.shape[1] == n,
+                  "c": np.shape(d.c) == (F.shape[0],)}
+        shapes.update({k: np.shape(getattr(d, k)) == (H_x.shape[0],) for k in ("lam_rows", "w_tilde", "L_B_rows")})
+    except (TypeError, ValueError, IndexError, AttributeError) as e:
+        return [f"malformed arrays ({e})"]
+    if bad := [k for k, ok in shapes.items() if not ok]:
+        return [f"wrong shape of {', '.join(bad)}"]
+    arrays = {k: np.asarray(getattr(d, k), float) for k in ("K", "P", "H_x", "vertices", "c", "lam_rows", "w_tilde",
+                                                             "L_B_rows")}
+    scalars = {k: getattr(d, k) for k in ("lam", "w_bar", "L_B", "a_f", "lyapunov_max_eig")}
+    if bad := [k for k, v in arrays.items() if not np.all(np.isfinite(v))] + \
+            [k for k, v in scalars.items() if not (isinstance(v, (int, float)) and np.isfinite(v))]:
+        return [f"not finite: {', '.join(bad)}"]
+    close = lambda a, b: bool(np.all(np.abs(np.asarray(a) - np.asarray(b)) <= tol * np.maximum(1.0, np.abs(b))))  # noqa: E731
+    if not close(P, P.T) or float(np.linalg.eigvalsh(0.5 * (P + P.T)).min()) <= 0:
+        faults.append("P is not symmetric positive definite")
+    if not (0 < d.lam < 1) or not close(d.lam, arrays["lam_rows"].max()):
+        faults.append(f"lambda {d.lam} is not in (0, 1) or not the largest row contraction")
+    if not (0 < d.a_f <= 1):
+        faults.append(f"a_f {d.a_f} is not in (0, 1]")
+    if not close(d.L_B, arrays["L_B_rows"].max()):
+        faults.append("L_B is not the largest of L_B_rows")
+    if verts.shape[0] and float((H_x @ verts.T).max()) > 1 + tol:
+        faults.append("a vertex of X0 lies outside X0")
+    c = tightening(H_x, F + G @ K)
+    if np.any(arrays["c"] < 0) or not close(arrays["c"], c):
+        faults.append("the tightening c is not max over X0 of (F + G K) x")
+    wt = w_tilde(H_x, W)
+    if not close(arrays["w_tilde"], wt) or not close(d.w_bar, arrays["w_tilde"].max()):
+        faults.append("w_tilde / w_bar are not the support of W in the directions of H_x")
+    return faults
