@@ -121,15 +121,23 @@ class FlexibleTube(AssembledTube, HomotheticTube):
         xk = prm[self.o_x:self.o_x + self.n]
         t0 = prm[self.o_vert:self.o_vert + self.p]  # any vertex: the unmoved rows do not see the ab parameters
         Hn = self.H0[np.ix_(nm, nm)]
-        VB = (Vm @ mod.B_of(t0))[nm]
         ce = (Vm @ mod.E_of(t0) + d.w_tilde + self.e_spread(Vm, prm))[nm]
-        C, c = [np.zeros((nm.size, m * N))], [(Vm @ xk + np.abs(Vm) @ nb)[nm]]
-        for l in range(N):
-            Cn = Hn @ C[-1]
-            Cn[:, l * m:(l + 1) * m] += VB
-            C.append(Cn)
+        c = [(Vm @ xk + np.abs(Vm) @ nb)[nm]]
+        for _ in range(N):
             c.append(Hn @ c[-1] + ce)
-        return C, c
+        key = t0.tobytes()  # C depends on B(t0) only: built once per vertex value (the build assembles ~40 times)
+        cache = self.__dict__.setdefault("_unmoved_C", {})
+        if key not in cache:
+            VB = (Vm @ mod.B_of(t0))[nm]
+            C = [np.zeros((nm.size, m * N))]
+            for l in range(N):
+                Cn = Hn @ C[-1]
+                Cn[:, l * m:(l + 1) * m] += VB
+                C.append(Cn)
+            if len(cache) >= 8:  # a few vertex values recur during the build; a step sees one
+                cache.clear()
+            cache[key] = C
+        return cache[key], c
 
     def _assemble_condensed(self, prm, verts, xk, Gm, h) -> None:
         """`_assemble_tube` with the unmoved facets' alphas eliminated (`_unmoved_alphas`); variables alpha_l[mv]."""
