@@ -31,10 +31,13 @@ def constants():
 
 # ---------------------------------------------------------------------------------------------- shared designs
 # The offline tube designs the suite builds are committed as tests/data/designs/<hash>.json, keyed by the runner's
-# cache key (design.DESIGN_VERSION, the plant's matrices, W, Theta_0, the weights, the method's design settings).
-# RLC_DESIGN_STORE (runner/design.py) makes every process of the session (this one, xdist workers, the CLI
-# subprocesses and process pools the tests start) read a design from there instead of computing it; a changed key
-# misses and is computed as without the store, so a stale file is never used.
+# cache key: the design's inputs (the plant's matrices, W, Theta_0, the bounds, the weights, the method's design
+# settings) and the hash of the design code's source (runner/design.py DESIGN_SOURCES). RLC_DESIGN_STORE
+# (runner/design.py) makes every process of the session (this one, xdist workers, the CLI subprocesses and process
+# pools the tests start) read a design from there instead of computing it, after verifying it (checksum, key,
+# invariants). Any edit of the design code or a changed input misses, and the design is computed as without the
+# store, so the suite never checks a design the code would not make today; test_design_cache then fails until the
+# store is regenerated (`python tools/design_store.py rekey`), and `make test-slow` recomputes every stored design.
 # `RLC_DESIGN_STORE_RECORD=1 make test` adds the designs of keys not yet stored.
 os.environ.setdefault("RLC_DESIGN_STORE", str(ROOT / "tests" / "data" / "designs"))
 

@@ -265,3 +265,21 @@ def test_an_unreadable_store_entry_is_a_miss(default_design, tmp_path, monkeypat
     capsys.readouterr()
     design.tube_design(rc, problem, path.parent, plant=plant)
     assert len(calls) == 1 and "not a regular file" in capsys.readouterr().err
+
+
+def test_rekey_recomputes_an_entry_from_its_inputs_and_files_it_under_its_key(tmp_path, capsys):
+    """tools/design_store.py rekey (how the store is regenerated after an edit of the design code): an entry filed
+    under a stale name is recomputed from its inputs, compared and written under today's key; `check` then passes.
+    One of the cheap stored designs (a 2-state one, well under a second)."""
+    import importlib.util
+    spec = importlib.util.spec_from_file_location("design_store", ROOT / "tools" / "design_store.py")
+    tool = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(tool)
+    entries = sorted(STORE.glob("*.json"), key=lambda p: p.stat().st_size)
+    src = next(p for p in entries if json.loads(p.read_text())["inputs"]["lam"] != "auto")
+    (tmp_path / "0000000000000000.json").write_text(src.read_text())
+    assert tool.main(["rekey", str(tmp_path)]) == 0
+    assert [p.name for p in tmp_path.iterdir()] == [src.name]
+    assert json.loads((tmp_path / src.name).read_text())["design"] == json.loads(src.read_text())["design"]
+    assert tool.main(["check", str(tmp_path)]) == 0
+    assert "every entry recomputed equal" in capsys.readouterr().out
