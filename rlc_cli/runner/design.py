@@ -99,9 +99,9 @@ def design_key(inputs: dict) -> str:
     return design_hash({"v": DESIGN_VERSION, "code": design_code_hash(), "inputs": inputs})
 
 
-def compute_design(inputs: dict, name: str = "the tube controller", hint: str | None = None) -> TubeDesign:
+def compute_design(inputs: dict, hint: str | None = None) -> TubeDesign:
     """The offline design of `inputs` (design_inputs): the SDP/block gain, X0 and the constants; with lam 'auto'
-    the best of AUTO_LAMBDAS (BLOCK_LAMBDAS for a block design)."""
+    the best of AUTO_LAMBDAS (BLOCK_LAMBDAS for a block design); `hint` ends a block design's coupling error."""
     from ..core.design import DesignError
     from ..core.polytope import box_vertices
     a = {k: _arr(inputs[k]) for k in ("A0", "A", "B0", "B", "E0", "E", "F", "G", "f", "W_H", "W_h", "x_ref",
@@ -170,7 +170,7 @@ def tube_design(rc: RunConfig, problem: ControlProblem, cache_dir: Path | None,
     started = time.monotonic()  # a long phase of its own (seconds to a minute): say so, then how long it took
     print(f"rlc: computing the offline tube design for {c.name} (lambda {c.lam}; not cached, it is kept "
           f"for the next run{f' in {cache_dir}' if cache_dir is not None else ''})", file=sys.stderr, flush=True)
-    d = compute_design(inputs, c.name, getattr(plant, "block_coupling_hint", None))
+    d = compute_design(inputs, getattr(plant, "block_coupling_hint", None))
     print(f"rlc: offline design done in {time.monotonic() - started:.1f} s", file=sys.stderr, flush=True)
     _MEMO[key] = json.loads(json.dumps(d.to_json(), default=json_default))
     _keep(key, inputs, _MEMO[key], path, pending, fresh=True)
