@@ -41,7 +41,8 @@ def main(controllers=CONTROLLERS, repeat: int = 3) -> list[dict]:
     print("| controller | build, CPU s (min of %d) | goal |" % repeat)
     print("|---|---|---|")
     for r in rows:
-        goal = "-" if r["controller"] == "nominal_mpc" else f"<= {GOAL_S} ({'met' if r['build_s'] <= GOAL_S else 'not met'})"
+        met = "met" if r["build_s"] <= GOAL_S else "not met"
+        goal = "-" if r["controller"] == "nominal_mpc" else f"<= {GOAL_S} ({met})"
         print(f"| {r['controller']} | {r['build_s']:.3f} | {goal} |")
     return rows
 
