@@ -18,7 +18,8 @@ import numpy as np
 
 # the named failures of a step (runner.loop._step; docs/outputs.md, "Failed steps"): the step's solver_status, the
 # iteration's status in iterations.parquet and summary["failure"]["kind"]
-STEP_FAILURES = ("nonfinite_state", "nonfinite_input", "nonfinite_parameter", "controller_error")
+STEP_FAILURES = ("nonfinite_state", "nonfinite_input", "nonfinite_parameter", "controller_error", "plant_error",
+                 "scenario_error", "recorder_error")
 
 
 def _col(rows, key) -> np.ndarray:

@@ -20,7 +20,7 @@ from ..core.contracts import ControlProblem, IterationTrace
 from ..core.models import units_of
 from ..sinks.record import StepColumns, StepRecord
 from .build import ControllerView, PlantView, build_controller, build_plant, control_problem
-from .recorders import Parquet, Recorder, Recording
+from .recorders import Fault, Parquet, Recorder, Recording
 from .rundir import RunDir, RunDirUnwritable, initial_meta, now, open_run_dir, output_error_root
 
 MAX_TRIALS = 1000  # experiments one iteration may ask for (SQP-ILC restoration line search: <= 51)
@@ -210,18 +210,74 @@ def _loop(run: Run, done: int, quiet: bool) -> dict:
     finally:
         if progress:
             progress.stop()
+    try:
+        changes = _call("scenario_error", f"{rc.scenario.name}.changes", run.scenario.changes)
+    except Fault as f:
+        changes, failure = [], failure or _failure(all_rows[-1], f.kind, f.message, mark=False)
+        run.meta["failure"] = failure
     summary = run_summary(all_rows, iters, run.problem.model.param_names, run.problem, run.design, run.ctl.qp_size,
-                          rc, changes=run.scenario.changes(),
-                          units=units_of(run.problem.model))
+                          rc, changes=changes, units=units_of(run.problem.model))
     if failure is not None:
         summary.update(status="FAILED", failure=failure)
     run.rd.write_json(RunDir.SUMMARY, summary)
     _warn_infeasible_start(run, all_rows)
-    for r in run.recorders:
-        r.finish(run, summary, all_rows[-1], state.gstep)
+    for r in list(run.recorders):
+        fault = _recorder_call(run, r, "finish", run, summary, all_rows[-1], state.gstep)
+        if fault is not None and failure is None:  # after the last step: summary.json says so, the rows stay
+            failure = run.meta["failure"] = _failure(all_rows[-1], *fault, mark=False)
+            summary.update(status="FAILED", failure=failure)
+            run.rd.write_json(RunDir.SUMMARY, summary)
     if failure is not None:
         raise RunFailed(failure, summary)
     return summary
+
+
+def _call(kind: str, who: str, fn, *args):
+    """`fn(*args)`; an exception of it is the named failure `kind` (`Fault`: `<who> raised <Type>: <message>`)."""
+    try:
+        return fn(*args)
+    except Exception as e:  # noqa: BLE001 - whatever the plant, scenario or controller raises: a failed step
+        raise Fault(kind, f"{who} raised {type(e).__name__}: {e}") from None
+
+
+def _vector(value, n: int, who: str, what: str) -> np.ndarray:
+    """What a plant returned, as the float vector of length `n` the loop needs, else `Fault` (plant_error)."""
+    try:
+        v = np.asarray(value, float)
+    except (TypeError, ValueError):
+        raise Fault("plant_error", f"{who} returned {what} that is not numeric ({type(value).__name__})") from None
+    if v.shape != (n,):
+        raise Fault("plant_error", f"{who} returned {what} of shape {v.shape}, expected ({n},)")
+    return v
+
+
+def _failure(row: dict, kind: str, message: str, mark: bool = True) -> dict:
+    """The failure object of `row`'s step; `mark`: the row becomes the failed step's (no solution, nothing
+    certified)."""
+    if mark:
+        row.update(solver_status=kind, solved=False, violated=True)
+    return {"kind": kind, "iteration": int(row["iteration"]), "step": int(row["step"]),
+            "trial": int(row.get("trial", 0) or 0), "t": float(row["t"]), "message": message}
+
+
+def _recorder_call(run: Run, r: Recorder, method: str, *args) -> tuple[str, str] | None:
+    """`r.method(*args)`; a recorder's exception is (`recorder_error`, message) and the recorder is dropped (not
+    called again); a `Fault` it relays (the scenario's events) is returned as it is. Output that cannot be written
+    (OSError) is no recorder bug: it ends the run as such (docs/outputs.md)."""
+    try:
+        getattr(r, method)(*args)
+    except OSError:
+        raise
+    except Fault as f:
+        return f.kind, f.message
+    except Exception as e:  # noqa: BLE001 - a recorder's bug ends the run as a named failed step
+        run.recorders.remove(r)
+        try:
+            r.close()
+        except Exception:  # noqa: BLE001 - it failed already; its own error is the one reported
+            pass
+        return "recorder_error", f"{type(r).__name__}.{method} raised {type(e).__name__}: {e}"
+    return None
 
 
 def infeasible_start(rows: list[dict]) -> int:
@@ -257,12 +313,11 @@ def _iteration(run: Run, it: int, st: _State, replay: bool, progress) -> tuple[l
             t = st.t_run if pv.duration is not None else t_base + k * dt
             rec, fail = _step(run, it, k, trial, t, st, rng, dt)
             row = run.columns.row(run.run_id, rec)
+            for r in ([] if replay else list(run.recorders)):
+                fault = _recorder_call(run, r, "step", rec, row)
+                fail = fail or fault
             if fail is not None:  # the failed step: no solution, and no constraint satisfaction to certify
-                row.update(solver_status=fail[0], solved=False, violated=True)
-                failure = {"kind": fail[0], "iteration": it, "step": k, "trial": trial, "t": float(t),
-                           "message": fail[1]}
-            for r in ([] if replay else run.recorders):
-                r.step(rec, row)
+                failure = _failure(row, *fail)
             rows.append(row)
             if run.trace is not None:
                 run.trace.append(row)
@@ -277,29 +332,50 @@ def _iteration(run: Run, it: int, st: _State, replay: bool, progress) -> tuple[l
                 break
         if failure is not None:
             break
-        if not ctl.end_iteration(IterationTrace(it, np.array(xs), np.array(us), np.array(costs))):
+        try:
+            again = _call("controller_error", f"{rc.controller.name}.end_iteration", ctl.end_iteration,
+                          IterationTrace(it, np.array(xs), np.array(us), np.array(costs)))
+        except Fault as f:
+            failure = _failure(rows[-1], f.kind, f.message)
+            break
+        if not again:
             break
         if not run.ctl.multi_trial or rc.runner.reset != "reset":
             raise RuntimeError(f"{rc.controller.name} asked for another trial in iteration {it}, which needs "
                                "runner.reset=reset and a controller declaring multi_trial")
     else:
         raise RuntimeError(f"{rc.controller.name}: more than {MAX_TRIALS} trials in iteration {it}")
-    return rows, _end_iteration(run, it, rows, st.x, replay, failure), failure
+    isum, failure = _end_iteration(run, it, rows, st.x, replay, failure)
+    return rows, isum, failure
 
 
 def _step(run: Run, it: int, k: int, trial: int, t: float, st: _State, rng, dt: float
           ) -> tuple[StepRecord, tuple[str, str] | None]:
     """Measure, decide, simulate; the record of the step (the state advances in `st`) and its failure, if any:
-    (kind, message) for a non-finite state (at the start of the step or after it), parameter or input, or a
-    controller exception (docs/outputs.md, "Failed steps"). After a failure nothing more is simulated."""
-    pv, problem = run.plant, run.problem
+    (kind, message) for a non-finite state (at the start of the step or after it), parameter or input, a
+    controller exception, or a plant that raised or returned the wrong shape (docs/outputs.md, "Failed steps").
+    After a failure nothing more is simulated."""
+    pv, problem, plant = run.plant, run.problem, run.rc.plant.name
+    mod = problem.model
+    n_model, n_u = len(run.model_state_names), len(mod.input_names)
     st.gstep += 1
     x = st.x
-    th_true = pv.plant.theta_true(t)
-    xc = pv.project(x)  # the truth in the controller's coordinates
-    y = pv.measure(x, rng) if pv.measure is not None else xc
-    fail = _nonfinite("nonfinite_state", "the state", (pv.state_names, x), (run.model_state_names, y)) or \
-        _nonfinite("nonfinite_parameter", "the true parameter", (problem.model.param_names, th_true))
+    fail = None
+    try:
+        th_true = _call("plant_error", f"{plant}.theta_true", pv.plant.theta_true, t)
+        if np.asarray(th_true, float).size != len(mod.param_names):
+            _vector(th_true, len(mod.param_names), f"{plant}.theta_true", "a parameter")
+        xc = _vector(_call("plant_error", f"{plant}.project", pv.project, x), n_model, f"{plant}.project",
+                     "a state") if pv.projected else x  # the truth in the controller's coordinates
+        y = _vector(_call("plant_error", f"{plant}.measure", pv.measure, x, rng), n_model, f"{plant}.measure",
+                    "a measurement") if pv.measure is not None else xc
+    except Fault as f:
+        fail = (f.kind, f.message)
+        th_true = np.full(len(mod.param_names), np.nan)
+        xc = y = np.full(n_model, np.nan)
+    fail = fail or \
+        _nonfinite("nonfinite_state", "the state", (pv.state_names, x), (run.model_state_names, y)) or \
+        _nonfinite("nonfinite_parameter", "the true parameter", (mod.param_names, th_true))
     dec = None
     x_ref = _reference(run, st, t)
     if fail is None:
@@ -309,31 +385,66 @@ def _step(run: Run, it: int, k: int, trial: int, t: float, st: _State, rng, dt: 
             fail = ("controller_error", f"{run.rc.controller.name}.step raised {type(e).__name__}: {e}")
             dec = _fall_back(run, k, y, fail[1]) if run.ctl.fallback is not None else None
             fail = None if dec is not None else fail
-    u = np.asarray(dec.u, float) if dec is not None else np.full(len(problem.model.input_names), np.nan)
+    u = np.asarray(dec.u, float) if dec is not None else np.full(n_u, np.nan)
     info = {"solved": True, "status": "ok", "solve_ms": 0.0, "iterations": 0, "objective": float("nan"),
             "theta_hat": 0.5 * (problem.theta_lo + problem.theta_hi), "theta_lo": problem.theta_lo,
             "theta_hi": problem.theta_hi, **(dec.info if dec is not None else {})}
     if fail is None:
-        names = problem.model.param_names
-        fail = _nonfinite("nonfinite_input", "the input", (problem.model.input_names, u)) or \
+        names = mod.param_names
+        fail = _nonfinite("nonfinite_input", "the input", (mod.input_names, u)) or \
             _nonfinite("nonfinite_parameter", "the controller's parameter set",
                        *((names, np.asarray(info[key], float)) for key in ("theta_hat", "theta_lo", "theta_hi")))
-    u_app = pv.plant.saturate(u)
     margins = problem.constraints.margins(xc, u)  # the controller's decision is audited, not the actuator's clip
-    stage = float("nan") if fail is not None else float(pv.stage_cost(x, u_app, st.x_prev, t)) \
-        if pv.stage_cost is not None else _tracking_cost(problem, xc, u_app, th_true, x_ref)
-    if fail is None:
-        x_next, w = pv.plant.simulate(x, u, t, rng)
-        fail = _nonfinite("nonfinite_state", f"the state after step {k}", (pv.state_names, x_next))
-    else:
+    u_app, stage, x_next, w, force, x_next_model = np.full(n_u, np.nan), float("nan"), None, None, None, None
+    try:
+        u_app = _vector(_call("plant_error", f"{plant}.saturate", pv.plant.saturate, u), n_u, f"{plant}.saturate",
+                        "an input")
+        if fail is None:
+            stage = _stage_cost(run, x, u_app, st.x_prev, t, xc, th_true, x_ref)
+            x_next, w = _simulated(_call("plant_error", f"{plant}.simulate", pv.plant.simulate, x, u, t, rng),
+                                   len(pv.state_names), len(run.columns.w_names), f"{plant}.simulate")
+            fail = _nonfinite("nonfinite_state", f"the state after step {k}", (pv.state_names, x_next))
+            if pv.projected:
+                x_next_model = _vector(_call("plant_error", f"{plant}.project", pv.project, x_next), n_model,
+                                       f"{plant}.project", "a state")
+        force = _call("plant_error", f"{plant}.force", pv.force, t) if pv.force is not None else None
+    except Fault as f:
+        fail = fail or (f.kind, f.message)
+        stage, x_next, x_next_model = float("nan"), None, None
+    if x_next is None:
         x_next, w = np.asarray(x, float).copy(), np.full(len(run.columns.w_names), np.nan)
     rec = StepRecord(it, k, t, trial, x, y, u, u_app, w, th_true, info, stage, margins, xc, st.gstep,
-                     pv.force(t) if pv.force is not None else None,  # scenario events: the Recording asks
+                     force,  # scenario events: the Recording asks
                      x_ref=x_ref if pv.reference is not None else None)
-    rec.x_next_model = pv.project(x_next) if pv.projected else x_next.copy()
+    if x_next_model is None:
+        x_next_model = np.full(n_model, np.nan) if pv.projected else x_next.copy()
+    rec.x_next_model = x_next_model
     st.x_prev, st.x = x, x_next
-    st.t_run += float(pv.duration(u_app)) if pv.duration is not None else dt
+    st.t_run += float(pv.duration(u_app)) if pv.duration is not None and fail is None else dt
     return rec, fail
+
+
+def _stage_cost(run: Run, x, u_app, x_prev, t, xc, th_true, x_ref) -> float:
+    """The step's stage cost: the plant's own (`EconomicCost`, guarded: plant_error), else the tracking cost."""
+    pv = run.plant
+    if pv.stage_cost is None:
+        return _tracking_cost(run.problem, xc, u_app, th_true, x_ref)
+    who = f"{run.rc.plant.name}.stage_cost"
+    value = _call("plant_error", who, pv.stage_cost, x, u_app, x_prev, t)
+    try:
+        return float(value)
+    except (TypeError, ValueError):
+        raise Fault("plant_error", f"{who} returned {type(value).__name__}, not a number") from None
+
+
+def _simulated(result, n: int, n_w: int, who: str) -> tuple[np.ndarray, np.ndarray]:
+    """What `simulate` returned, checked: a pair (x_next of the truth's n states, w of n_w entries)."""
+    try:
+        x_next, w = result
+    except (TypeError, ValueError):
+        raise Fault("plant_error", f"{who} returned {type(result).__name__}, not a (state, disturbance) "
+                                   "pair") from None
+    return _vector(x_next, n, who, "a state"), _vector(w, n_w, who, "a disturbance")
 
 
 def _reference(run: Run, st: _State, t: float) -> np.ndarray:
@@ -383,42 +494,56 @@ def _tracking_cost(problem: ControlProblem, xc, u_app, th_true, x_ref=None) -> f
     return float(dx @ problem.Q @ dx + du @ problem.R @ du)
 
 
-def _end_iteration(run: Run, it: int, rows: list[dict], x_end, replay: bool, failure: dict | None = None) -> dict:
-    """The iteration's summary row; written by every recorder, or checked against the files when replayed. A failed
-    iteration's row has `status` = the failure kind; its end-of-iteration values (terminal cost, the controller's
-    iteration info and arrays) are not computed from a non-finite state."""
+def _end_iteration(run: Run, it: int, rows: list[dict], x_end, replay: bool, failure: dict | None = None
+                   ) -> tuple[dict, dict | None]:
+    """The iteration's summary row, written by every recorder (or checked against the files when replayed), and the
+    iteration's failure. A failed iteration's row has `status` = the failure kind; its end-of-iteration values
+    (terminal cost, the controller's iteration info and arrays) are not computed from a non-finite state. A plant,
+    controller or recorder that fails here fails the iteration's last step."""
     from ..analysis.metrics import iteration_summary
-    pv, cv = run.plant, run.ctl
-    isum = iteration_summary(rows, run.problem.model.param_names)
+    pv, cv, names = run.plant, run.ctl, run.problem.model.param_names
+    isum = iteration_summary(rows, names)
     arrays, visuals = None, None
+
+    def fail_last(kind: str, message: str) -> dict:
+        f = _failure(rows[-1], kind, message)
+        isum.clear()
+        isum.update(iteration_summary(rows, names), status=kind)
+        return f
     if failure is not None:
         isum["status"] = failure["kind"]
     else:
-        arrays, visuals = _iteration_values(run, isum, rows, x_end), cv.iteration_visuals
+        try:
+            arrays, visuals = _iteration_values(run, isum, rows, x_end), cv.iteration_visuals
+        except Fault as f:
+            failure, arrays = fail_last(f.kind, f.message), None
     if replay:
         _check_replay(run.rd, it, rows, pv.state_names, run.problem.model.input_names)
         for r in run.recorders:
             r.replayed(isum)
-    else:
-        for r in run.recorders:
-            r.iteration(it, isum, arrays, visuals)
-    return isum
+        return isum, failure
+    # the parquet files last: a failure of another recorder is then in the step file and iterations.parquet
+    for r in sorted(run.recorders, key=lambda r: isinstance(r, Parquet)):
+        fault = _recorder_call(run, r, "iteration", it, isum, arrays, visuals if failure is None else None)
+        if fault is not None and failure is None:
+            failure = fail_last(*fault)
+    return isum, failure
 
 
 def _iteration_values(run: Run, isum: dict, rows: list[dict], x_end) -> dict | None:
     """The end-of-iteration values of a finished iteration, added to `isum`; the controller's arrays, if any."""
-    pv, cv = run.plant, run.ctl
+    pv, cv, plant, ctl = run.plant, run.ctl, run.rc.plant.name, run.rc.controller.name
     if pv.terminal_cost is not None:  # V_f(x_{n_t - 1}) of an economic batch cost (4.5)
-        isum["terminal_cost"] = float(pv.terminal_cost(x_end))
+        isum["terminal_cost"] = float(_call("plant_error", f"{plant}.terminal_cost", pv.terminal_cost, x_end))
         isum["cost"] += isum["terminal_cost"]
         isum.update({f"x_final_{s}": float(x_end[i]) for i, s in enumerate(pv.state_names)})
     if cv.multi_trial:
         isum["trials"] = int(rows[-1]["trial"]) + 1
-    for key, val in cv.iteration_info().items():
+    for key, val in _call("controller_error", f"{ctl}.iteration_info", cv.iteration_info).items():
         isum[key if key not in isum else f"ctl_{key}"] = val
-    arrays = cv.iteration_arrays()  # e.g. learned sets
-    if arrays and pv.audit_sets is not None:
-        isum["set_audit_margin"] = pv.audit_sets(arrays)  # the truth checked against them (plant side)
+    arrays = _call("controller_error", f"{ctl}.iteration_arrays", cv.iteration_arrays)  # e.g. learned sets
+    if arrays and pv.audit_sets is not None:  # the truth checked against them (plant side)
+        isum["set_audit_margin"] = _call("plant_error", f"{plant}.audit_sets", pv.audit_sets, arrays)
     return arrays
 
 

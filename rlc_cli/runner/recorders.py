@@ -13,6 +13,15 @@ from ..sinks.record import StepColumns, StepRecord
 from .rundir import RunDir
 
 
+class Fault(Exception):
+    """A named failure of something the loop calls (runner.loop: the plant, the controller, the scenario, a
+    recorder): `kind` is one of analysis.metrics.STEP_FAILURES, `message` says who raised what."""
+
+    def __init__(self, kind: str, message: str):
+        self.kind, self.message = kind, message
+        super().__init__(f"{kind}: {message}")
+
+
 class Recorder:
     """Does nothing; recorders override what they record."""
 
@@ -78,6 +87,7 @@ class Recording(Recorder):
                                    if run.ctl.tube_horizon is not None else None, run.design, sn),
             scene=getattr(plant, "scene", None), name=recording_name(rc.controller.name, rc.scenario.name, rc.seed))
         self.scenario, self.dt = run.scenario, float(problem.model.dt)  # its events are logged here, not per step
+        self.scenario_name = rc.scenario.name
         self._start(run, sn, lo, hi)
 
     def _start(self, run, sn, lo, hi):
@@ -111,8 +121,12 @@ class Recording(Recorder):
                     if rec.info.get("sme_reinflated") else "set kept")
             s.event(f"breach: set-membership update infeasible at iteration {it} step {k}, the data falsify Theta_k "
                     f"({what})", "ERROR")
-        for ev in self.scenario.events(rec.t - self.dt, rec.t):  # the scenario's events in (t - dt, t]
-            s.event(ev, "WARN")
+        try:
+            events = list(self.scenario.events(rec.t - self.dt, rec.t))  # the scenario's events in (t - dt, t]
+        except Exception as e:  # noqa: BLE001 - the scenario's failure, not the recording's: the step fails
+            raise Fault("scenario_error", f"{self.scenario_name}.events raised {type(e).__name__}: {e}") from None
+        for ev in events:
+            s.event(str(ev), "WARN")
 
     def iteration(self, it, isum, arrays, visuals):
         with self._writing():
