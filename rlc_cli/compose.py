@@ -193,3 +193,76 @@ def groups_without_schema():
         yield
     finally:
         Hydra.format_config_groups = original
+
+
+# ---------------------------------------------------------------------------------------------- what is installed
+def leaves(node, prefix: str = ""):
+    """(dotted key, value) for every scalar of a nested config; a list's items under the list's own key."""
+    if isinstance(node, dict):
+        for k, v in node.items():
+            yield from leaves(v, f"{prefix}{k}.")
+    elif isinstance(node, (list, tuple)):
+        for v in node:
+            yield from leaves(v, prefix)
+    else:
+        yield prefix[:-1], node
+
+
+def looks_importable(value) -> bool:
+    """A string that `core.schema.load_target` would try to import (`pkg.module.Name` or `pkg.module:Name`)."""
+    if not isinstance(value, str) or not value or any(c.isspace() for c in value):
+        return False
+    mod, _, attr = value.replace(":", ".").rpartition(".")
+    return bool(mod) and bool(attr)
+
+
+def _package(base: Path, f: Path, text: str) -> str:
+    """The dotted package a config file's keys land in: its group path, or its `# @package` header."""
+    rel = f.relative_to(base).with_suffix("")
+    group = ".".join(rel.parts[:-1])
+    for line in text.splitlines()[:5]:
+        if line.startswith("# @package"):
+            pkg = line.split("@package", 1)[1].strip()
+            return "" if pkg == "_global_" else pkg.replace("_group_", group)
+    return group
+
+
+def installed_names() -> tuple[dict[str, set[str]], set[str]]:
+    """What this installation itself names, from its files alone: ({dotted key: every string its config files
+    (conf/ and the plugin directories) or its registry's defaults give that key}, {every `_target_` they name and
+    every built-in class's dotted path}). `rlc resume` lets a received run name code to import or a directory
+    outside the run only from these (cli._untrusted_config, docs/outputs.md)."""
+    import yaml
+
+    from . import registry
+    from .config import LoggingCfg, RunnerCfg
+    values: dict[str, set[str]] = {}
+
+    def add(prefix: str, node) -> None:
+        for k, v in leaves(node, prefix):
+            if isinstance(v, str):
+                values.setdefault(k, set()).add(v)
+    for base in [conf_dir(), *(d for _, d in plugin_dirs())]:
+        for f in sorted(base.rglob("*.yaml")):
+            try:
+                text = f.read_text()
+                data = yaml.safe_load(text)
+            except (OSError, ValueError, yaml.YAMLError):
+                continue
+            if isinstance(data, dict):
+                data.pop("defaults", None)
+                pkg = _package(base, f, text)
+                add(f"{pkg}." if pkg else "", data)
+    targets = {v for k, vs in values.items() if k == "_target_" or k.endswith("._target_") for v in vs}
+    for group in registry.GROUPS:
+        for e in registry.builtins(group).values():
+            add(f"{group}.", default_node(e.config))
+            targets.add(f"{e.cls.__module__}.{e.cls.__qualname__}")
+    for group, model in (("runner", RunnerCfg), ("logging", LoggingCfg)):
+        add(f"{group}.", default_node(model))
+    return values, targets
+
+
+def installed_searchpath() -> set[str]:
+    """The `hydra.searchpath` entries this installation adds itself (its plugin directories)."""
+    return {f"file://{d}" for _, d in plugin_dirs()}
