@@ -20,7 +20,7 @@ from pydantic import (BaseModel, ConfigDict, Discriminator, Field, Tag, Validati
                       model_validator)
 
 from . import registry
-from .core.schema import Model, load_target  # noqa: F401 - load_target: re-exported for plugins and tests
+from .core.schema import Model, load_target, plural, weight_size  # noqa: F401 - load_target: re-exported
 
 
 class ConfigError(CompactHydraException):
@@ -191,6 +191,7 @@ class RunConfig(Model):
             except ValueError as e:
                 raise ValueError(f"plant.{e}") from None
             return self._cross_controller(None)
+        self._cross_physical()
         learning = self._cross_learning()
         if learning is not None:
             return learning
@@ -238,6 +239,16 @@ class RunConfig(Model):
             raise ValueError(f"scenario.at: mass_drop releases a package; the {self.plant.name} plant has no mass "
                              "(use scenario=none)")
         return self._cross_controller(p)
+
+    def _cross_physical(self):
+        """The conditions between sections that the physics sets: the vehicle's mass after the package release is
+        positive (a package at least as heavy as the vehicle gave a negative mass)."""
+        sc, pl = self.scenario, self.plant
+        if sc.name == "mass_drop" and sc.at is not None and pl.name in QUADROTOR_PLANTS and \
+                not sc.package_mass < pl.mass:
+            raise ValueError(f"scenario.package_mass: the package ({sc.package_mass} kg) must be lighter than the "
+                             f"vehicle it is released from, plant.mass = {pl.mass} kg (the mass after the release "
+                             f"would be {pl.mass - sc.package_mass:.4g} kg)")
 
     def _cross_learning(self):
         """The learning chapters' plants, uncertainty models and controllers belong together."""
@@ -302,6 +313,13 @@ class RunConfig(Model):
             return self
         if c.name == "nominal_mpc" and c.theta is not None and p is not None and len(c.theta) != p:
             raise ValueError(f"controller.theta: must have one entry per parameter ({p})")
+        sizes = getattr(self.plant, "sizes", None)
+        if sizes is not None:  # a built-in plant: the weights of an MPC controller match its states and inputs
+            n, m = sizes()
+            weight_size("controller.Q", getattr(c, "Q", None), n,
+                        f"plant={self.plant.name} has {plural(n, 'state')}")
+            weight_size("controller.R", getattr(c, "R", None), m,
+                        f"plant={self.plant.name} has {plural(m, 'input')}")
         return self
 
 

@@ -17,10 +17,11 @@ Matrix = list[list[float]]
 
 
 def _strict_numbers(schema) -> None:
-    """Mark every int and float of a core schema strict (in place): a bool, a numeric string or, for an int, a
-    float is refused instead of coerced (`controller.horizon=true` would otherwise run N = 1)."""
+    """Mark every int, float and bool of a core schema strict (in place): a bool, a numeric string or, for an int,
+    a float is refused instead of coerced (`controller.horizon=true` would otherwise run N = 1), and a bool field
+    takes only a real boolean (Hydra's `true`/`false`, YAML's), not `1`, `yes` or the string `'true'`."""
     if isinstance(schema, dict):
-        if schema.get("type") in ("int", "float"):
+        if schema.get("type") in ("int", "float", "bool"):
             schema["strict"] = True
         for v in schema.values():
             _strict_numbers(v)
@@ -32,8 +33,8 @@ def _strict_numbers(schema) -> None:
 class Model(BaseModel):
     """Every built-in config: unknown keys are errors, values are frozen after validation, numbers are finite
     (inf and nan are refused: a field where inf means something must say so and take it as a string or None)
-    and of their declared type (strict ints and floats: no bool, no numeric string, no float for an int). A
-    subclass inherits all of it."""
+    and of their declared type (strict ints, floats and bools: no bool for a number, no numeric string, no float
+    for an int, no 1/"yes"/"true" for a bool). A subclass inherits all of it."""
 
     model_config = ConfigDict(extra="forbid", frozen=True, allow_inf_nan=False)
 
@@ -67,6 +68,21 @@ def positive_definite(name: str, v: Optional[list]) -> Optional[list]:
     if not np.allclose(M, M.T) or np.linalg.eigvalsh(0.5 * (M + M.T)).min() <= 0:
         raise ValueError(f"{name} must be symmetric positive definite")
     return v
+
+
+def weight_size(name: str, v: Optional[list], size: int, what: str) -> None:
+    """Q or R (a diagonal list or a square matrix, `positive_definite` checked it) is `size` x `size`: one row per
+    state or input of the plant (`what` says whose, e.g. "the quadrotor_altitude plant has 2 states")."""
+    if v is None:
+        return
+    got = (len(v), len(v)) if np.ndim(v) == 1 else shape_of(v)
+    if got != (size, size):
+        raise ValueError(f"{name}: expected {size} x {size} (or a diagonal of {size}): {what}; got "
+                         f"{'a diagonal of ' + str(len(v)) if np.ndim(v) == 1 else f'shape {got}'}")
+
+
+def plural(k: int, word: str) -> str:
+    return f"{k} {word}" + ("" if k == 1 else "s")
 
 
 class CostWeights(Model):

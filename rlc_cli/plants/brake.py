@@ -82,6 +82,10 @@ class BrakeCfg(Model):
     def default_prior(self, scenario=None):
         return np.array([self.prior_centre - self.prior_radius]), np.array([self.prior_centre + self.prior_radius])
 
+    def sizes(self) -> tuple[int, int]:
+        """(states, inputs): the speed v; brake and engine."""
+        return 1, 2
+
     @model_validator(mode="after")
     def _check(self):
         if not self.theta:
@@ -90,6 +94,10 @@ class BrakeCfg(Model):
             raise ValueError(f"x_ref: a constant or one value per phase ({len(self.theta)}), got {len(self.x_ref)}")
         if not self.x_min < self.x0 < self.x_max:
             raise ValueError(f"x0: {self.x0} must lie inside [x_min, x_max] = [{self.x_min}, {self.x_max}]")
+        far = [r for r in np.atleast_1d(np.asarray(self.x_ref, float)).tolist() if not self.x_min < r < self.x_max]
+        if far:
+            raise ValueError(f"x_ref: the set-point {far[0]} must lie strictly inside [x_min, x_max] = "
+                             f"[{self.x_min}, {self.x_max}]")
         if self.brake_gain * self.brake_max > 2 * (1 - self.decay):
             raise ValueError("brake_gain: b u1_max must be <= 2 (1 - decay) for the error dynamics to contract")
         far = [t for t in self.theta if abs(t - self.prior_centre) > self.prior_radius]

@@ -193,6 +193,10 @@ class CartPendulumCfg(Model):
     def default_prior(self, scenario=None):
         return np.array([self.prior_centre - self.prior_radius]), np.array([self.prior_centre + self.prior_radius])
 
+    def sizes(self) -> tuple[int, int]:
+        """(states, inputs): (phi, phi_dot, p, p_dot); the force."""
+        return 4, 1
+
     @model_validator(mode="after")
     def _check(self):
         if len(self.x0) != 4:

@@ -43,6 +43,10 @@ class ControlAffineCfg(UserPlantCfg):
     param_names: Optional[list[str]] = None
     disturbance: Literal["uniform", "vertex", "none"] = "uniform"
 
+    def sizes(self) -> tuple[int, int]:
+        """(states, inputs): the entries of x_max, of u_max."""
+        return len(self.x_max), len(self.u_max)
+
     def x_bounds(self):
         hi = np.asarray(self.x_max, float)
         return (np.asarray(self.x_min, float) if self.x_min is not None else -hi), hi

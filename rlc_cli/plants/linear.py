@@ -92,6 +92,10 @@ class LinearCfg(UserPlantCfg):
     disturbance: Literal["uniform", "vertex", "none"] = "uniform"
     cost: Optional[CostWeights] = None
 
+    def sizes(self) -> tuple[int, int]:
+        """(states, inputs): the rows of A0, the columns of B0."""
+        return shape_of(self.A0)[0], shape_of(self.B0)[1]
+
     def x_bounds(self):
         n = shape_of(self.A0)[0]
         hi = np.asarray(self.x_max, float) if self.x_max is not None else np.full(n, np.inf)

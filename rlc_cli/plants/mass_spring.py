@@ -379,6 +379,10 @@ class MassSpringCfg(Model):
     def default_prior(self, scenario=None):
         return np.zeros(0), np.zeros(0)
 
+    def sizes(self) -> tuple[int, int]:
+        """(states, inputs): the two masses' positions and velocities; (u, tau)."""
+        return 4, 2
+
     @model_validator(mode="after")
     def _check(self):
         ks = [k for k, _ in self.waypoints]

@@ -33,7 +33,7 @@ from typing import Annotated, Literal, Optional
 
 from pydantic import Field, model_validator
 
-from ..core.schema import (CostWeights, Model, PosFloat)
+from ..core.schema import (CostWeights, Model, PosFloat, plural, weight_size)
 
 import numpy as np
 
@@ -126,7 +126,14 @@ class QuadrotorAltitudeCfg(Model):
             raise ValueError(f"x0: {list(self.x0)} violates the state constraints")
         if self.thrust_max <= self.g * hi:
             raise ValueError(f"thrust_max: {self.thrust_max} N cannot hover the heaviest prior mass {hi} kg")
+        n, m = self.sizes()
+        weight_size("cost.Q", self.cost.Q, n, f"the {self.name} plant has {plural(n, 'state')} (z, z_dot)")
+        weight_size("cost.R", self.cost.R, m, f"the {self.name} plant has {plural(m, 'input')} (the thrust)")
         return self
+
+    def sizes(self) -> tuple[int, int]:
+        """(states, inputs) of the controller's model: (z, z_dot) and the collective thrust."""
+        return 2, 1
 
 
     def n_params(self, scenario=None) -> int:

@@ -20,7 +20,7 @@ from typing import Annotated, Literal, Optional
 
 from pydantic import Field, model_validator
 
-from ..core.schema import (CostWeights, Model, PosFloat)
+from ..core.schema import (CostWeights, Model, PosFloat, plural, weight_size)
 
 import numpy as np
 
@@ -88,7 +88,17 @@ class QuadrotorCfg(Model):
         x, y, z = self.position0
         if max(abs(x), abs(y)) > self.xy_max or not self.z_min <= z <= self.z_max:
             raise ValueError(f"position0: {list(self.position0)} violates the position constraints")
+        if abs(self.yaw0) > self.angle_max:
+            raise ValueError(f"yaw0: {self.yaw0} rad violates the angle constraint |yaw| <= angle_max = "
+                             f"{self.angle_max}")
+        n, m = self.sizes()
+        weight_size("cost.Q", self.cost.Q, n, f"the quadrotor plant has {plural(n, 'state')}")
+        weight_size("cost.R", self.cost.R, m, f"the quadrotor plant has {plural(m, 'input')} (the rotor thrusts)")
         return self
+
+    def sizes(self) -> tuple[int, int]:
+        """(states, inputs) of the direct model: 12 rigid-body states, 4 rotor thrusts."""
+        return 12, 4
 
 
 def _direct_kind(scenario) -> str:
