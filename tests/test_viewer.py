@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import os
 import socket
 import subprocess
 import time
@@ -13,6 +14,12 @@ from typer.testing import CliRunner
 
 from rlc_cli.cli import app
 from rlc_cli.sinks.rrd import rerun_binary, web_viewer_url
+
+
+# Debian's chromium (apt-get install chromium; .ci/run installs it), driven by Playwright without a browser download
+CHROMIUM = os.environ.get("RLC_CHROMIUM", "/usr/bin/chromium")
+# no background connections: this project's machines have a closed network, and refused connections slow the start
+QUIET = ["--no-first-run", "--disable-background-networking", "--disable-component-update", "--disable-sync"]
 
 
 def _free_port() -> int:
@@ -76,23 +83,88 @@ def test_served_viewer_answers_at_the_printed_address(served):
         pass  # the recording's gRPC proxy the address names is listening
 
 
-def test_browser_leaves_the_welcome_page(served, tmp_path):
-    """Headless Chromium with software WebGL: load the address, wait for the data, screenshot, and check the viewer
-    shows the recording's entities rather than its welcome page. Skipped where no browser can run (this project's
-    CI image has no Chromium: `pip install playwright && playwright install chromium` enables it)."""
+def _colours(png: bytes) -> dict:
+    """Pixel counts of the recording's own colours in a screenshot: the planned tube and flown path (orange,
+    [255, 127, 14]) and the constraint bounds of the time-series views (red)."""
+    import io
+
+    import numpy as np
+    from PIL import Image
+    a = np.asarray(Image.open(io.BytesIO(png)).convert("RGB")).astype(int)[40:]  # not the top bar (its
+    # orange "Software rasterizer" note is on every page)
+    orange = (np.abs(a[..., 0] - 255) < 40) & (np.abs(a[..., 1] - 127) < 40) & (a[..., 2] < 80)
+    red = (a[..., 0] > 200) & (a[..., 1] < 80) & (a[..., 2] < 80)
+    return {"orange": int(orange.sum()), "red": int(red.sum())}
+
+
+def _browser(pw):
+    """Debian's Chromium through Playwright (no download), software WebGL; a skip where none can start, a failure
+    where RLC_REQUIRE_BROWSER=1 (.ci/run installs the browser and sets it, so CI never skips this silently)."""
+    try:
+        return pw.chromium.launch(executable_path=CHROMIUM if Path(CHROMIUM).is_file() else None,
+                                  args=["--use-gl=swiftshader", "--enable-unsafe-swiftshader", *QUIET])
+    except Exception as e:  # noqa: BLE001 - no browser binary
+        if os.environ.get("RLC_REQUIRE_BROWSER") == "1":
+            raise
+        pytest.skip(f"no Chromium to launch: {str(e).splitlines()[0]}")
+
+
+def _shots_until(page, enough, timeout_s: float) -> dict:
+    """Screenshots of the page until `enough(colours)` or the deadline (software rendering: a screenshot takes
+    seconds); the last colours."""
+    deadline = time.monotonic() + timeout_s
+    while True:
+        c = _colours(page.screenshot(timeout=90_000))  # software rendering under load: a slow screenshot
+        if enough(c) or time.monotonic() > deadline:
+            return c
+        page.wait_for_timeout(1000)
+
+
+def test_browser_shows_the_recording(served, tmp_path):
+    """Headless Chromium with software WebGL: the printed address loads the viewer on the recording, and the
+    recording's own pixels appear (the orange tube and path in the 3D view, the red bounds in the state plots),
+    within 120 s (measured here: about 30 s under load). The page's DOM text is empty (egui draws on a canvas), so
+    the check is on the pixels. The screenshot is kept in the test's folder."""
     sync_api = pytest.importorskip("playwright.sync_api", reason="playwright is not installed")
     url, _ = served
     with sync_api.sync_playwright() as pw:
-        try:
-            browser = pw.chromium.launch(args=["--use-gl=swiftshader", "--enable-unsafe-swiftshader"])
-        except Exception as e:  # noqa: BLE001 - no browser binary downloaded
-            pytest.skip(f"no Chromium to launch: {str(e).splitlines()[0]}")
+        browser = _browser(pw)
         page = browser.new_page(viewport={"width": 1600, "height": 1000})
         page.goto(url)
-        page.wait_for_timeout(15000)
-        shot = tmp_path / "viewer.png"
-        page.screenshot(path=str(shot))
-        text = page.evaluate("document.body.innerText")
+        seen = _shots_until(page, lambda c: c["orange"] > 500 and c["red"] > 0, 120)
+        page.screenshot(path=str(tmp_path / "viewer.png"), timeout=90_000)
         browser.close()
-    assert shot.stat().st_size > 10_000
-    assert "Welcome to Rerun" not in text
+    assert seen["orange"] > 500 and seen["red"] > 0, seen
+
+
+def test_browser_without_a_recording_shows_none_of_its_pixels(tmp_path):
+    """The control for the check above: the same viewer served with no recording (its welcome page) has none of
+    the recording's orange, so the pixel check can fail."""
+    sync_api = pytest.importorskip("playwright.sync_api", reason="playwright is not installed")
+    exe = rerun_binary()
+    if exe is None:
+        pytest.skip("the rerun binary (rerun-sdk) is not installed")
+    port, grpc = _free_port(), _free_port()
+    p = subprocess.Popen([exe, "--web-viewer", "--bind", "127.0.0.1", "--web-viewer-port", str(port), "--port",
+                          str(grpc)], stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    try:
+        url = f"http://127.0.0.1:{port}/"
+        for _ in range(100):
+            try:
+                with urllib.request.urlopen(url, timeout=2) as resp:
+                    if resp.status == 200:
+                        break
+            except OSError:
+                time.sleep(0.1)
+        with sync_api.sync_playwright() as pw:
+            browser = _browser(pw)
+            page = browser.new_page(viewport={"width": 1600, "height": 1000})
+            page.goto(url)
+            page.wait_for_timeout(5000)
+            seen = _shots_until(page, lambda c: False, 10)
+            page.screenshot(path=str(tmp_path / "welcome.png"), timeout=90_000)
+            browser.close()
+    finally:
+        p.terminate()
+        p.wait(timeout=10)
+    assert seen["orange"] < 50, seen
