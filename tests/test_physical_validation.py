@@ -43,6 +43,7 @@ def refused(tmp_path, monkeypatch, *overrides) -> str:
     (("+experiment=raempc_brake", "plant.x_ref=20"), ("plant.x_ref", "x_min", "x_max")),
     (("+experiment=raempc_brake", "plant.x_ref=[1,2,30,4,5]"), ("plant.x_ref", "x_min", "x_max")),
     (("plant=quadrotor", "plant.yaw0=3"), ("plant.yaw0", "angle_max")),
+    (("plant=linear", "scenario=none", "plant.F=[[1,0]]", "plant.x0=[2,0]"), ("plant.x0", "row 0 of F")),
 ])
 def test_physically_impossible_values_exit_2_naming_the_fields(tmp_path, monkeypatch, overrides, fields):
     out = refused(tmp_path, monkeypatch, *overrides)

@@ -201,6 +201,12 @@ class LinearCfg(UserPlantCfg):
         x0 = np.asarray(self.x0, float) if self.x0 is not None else x_ref
         if np.any(x0 > hi) or np.any(x0 < lo):
             raise ValueError(f"x0: {x0.tolist()} violates the state bounds")
+        if self.F is not None:  # the state-only rows of F x + G u <= 1 hold at x0 too
+            G = np.asarray(self.G, float) if self.G is not None else np.zeros((shape_of(self.F)[0], m))
+            bad = [r for r, row in enumerate(np.asarray(self.F, float)) if np.all(G[r] == 0) and row @ x0 > 1 + 1e-12]
+            if bad:
+                raise ValueError(f"x0: {x0.tolist()} violates row {bad[0]} of F x <= 1 (F[{bad[0]}] = "
+                                 f"{np.asarray(self.F, float)[bad[0]].tolist()})")
         if np.any(x_ref >= hi) or np.any(x_ref <= lo):
             raise ValueError(f"x_ref: {x_ref.tolist()} must lie strictly inside the state bounds")
         if self.cost is not None:
