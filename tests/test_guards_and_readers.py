@@ -5,8 +5,20 @@ signals").
 - A plant that raises, or returns a state or disturbance of the wrong shape, a scenario that raises, and a recorder
   that raises are each a named failed step (`plant_error`, `scenario_error`, `recorder_error`) with summary.json,
   meta.json FAILED, `rlc run` exit 1 and no traceback, exactly like a controller's exception (`controller_error`).
+- A meta.json or summary.json nested past the readers' depth bound, larger than their size bound, a FIFO, a
+  directory or a symbolic link in place of a run's file is DAMAGED: `rlc ls` lists the run (and every other one),
+  `compare` and `plot` go on with the other runs and never wait on a FIFO.
+- SIGTERM ends a run INTERRUPTED with the resume hint, and `rlc resume` finishes it.
 """
 import json
+import os
+import shutil
+import signal
+import subprocess
+import sys
+import threading
+import time
+from pathlib import Path
 
 import numpy as np
 import pyarrow.parquet as pq
@@ -161,3 +173,164 @@ def test_the_parquet_recorder_failing_still_leaves_summary_json(cache, tmp_path,
     assert meta["status"] == "FAILED" and summary["failure"]["kind"] == "recorder_error"
     assert summary["failure"]["iteration"] == 1
 
+
+# ---------------------------------------------------------------------------------------------- item 7: readers
+
+@pytest.fixture(scope="module")
+def source(tmp_path_factory, cache):
+    root = tmp_path_factory.mktemp("src")
+    d = root / "run"
+    r = invoke("run", *_overrides(cache), f"hydra.run.dir={d}")
+    assert r.exit_code == 0, r.output
+    return d
+
+
+def _pair(source, tmp_path):
+    """A folder with the intact run (`good`) and a copy (`bad`) to damage."""
+    shutil.copytree(source, tmp_path / "good")
+    shutil.copytree(source, tmp_path / "bad")
+    return tmp_path, tmp_path / "bad"
+
+
+def _ls(root):
+    r = invoke("ls", root, "--plain")
+    _no_traceback(r)
+    assert r.exit_code == 0, r.output
+    rows = [line.split("\t") for line in r.stdout.splitlines()[1:]]
+    return {row[0]: row for row in rows}, r
+
+
+def _nested(depth: int) -> str:
+    return '{"run_id": "x", "status": "COMPLETED", "deep": ' + "[" * depth + "]" * depth + "}"
+
+
+@pytest.mark.parametrize("name", ["meta.json", "summary.json"])
+@pytest.mark.parametrize("depth", [200, 100_000])
+def test_a_deeply_nested_json_is_damaged_and_ls_lists_every_run(source, tmp_path, name, depth):
+    root, bad = _pair(source, tmp_path)
+    (bad / name).write_text(_nested(depth))
+    rows, r = _ls(root)
+    assert rows["good"][1] == "COMPLETED" and rows["bad"][1] == "DAMAGED", r.output
+    assert f"{name} is damaged: nested deeper than" in r.stdout, r.stdout
+
+
+def test_a_json_past_the_size_bound_is_damaged(source, tmp_path):
+    root, bad = _pair(source, tmp_path)
+    with open(bad / "meta.json", "r+b") as fh:  # sparse: no disk used
+        fh.truncate(200 * 2**20)
+    rows, r = _ls(root)
+    assert rows["bad"][1] == "DAMAGED" and "meta.json is damaged: larger than" in r.stdout, r.output
+
+
+def _mkfifo(p: Path):
+    p.unlink() if p.is_file() else shutil.rmtree(p, ignore_errors=True)
+    os.mkfifo(p)
+
+
+def _within(seconds, fn, fifos):
+    """fn() in a thread; if it is still running after `seconds` it waits on a FIFO: open each for writing (which
+    lets the reader return) and fail."""
+    out = {}
+    th = threading.Thread(target=lambda: out.setdefault("r", fn()), daemon=True)
+    th.start()
+    th.join(seconds)
+    if th.is_alive():
+        for f in fifos:
+            try:
+                os.close(os.open(f, os.O_WRONLY | os.O_NONBLOCK))
+            except OSError:
+                pass
+        th.join(30)
+        pytest.fail(f"hung on a FIFO ({', '.join(map(str, fifos))})")
+    return out["r"]
+
+
+@pytest.mark.parametrize("name", ["meta.json", "summary.json", "steps/iter-0001.parquet", "iterations.parquet",
+                                  ".hydra/config.yaml", ".hydra/overrides.yaml"])
+def test_a_fifo_in_place_of_a_run_file_is_damaged_and_nothing_waits(source, tmp_path, name):
+    root, bad = _pair(source, tmp_path)
+    _mkfifo(bad / name)
+    rows, r = _within(60, lambda: _ls(root), [bad / name])
+    assert rows["good"][1] == "COMPLETED" and rows["bad"][1] == "DAMAGED", r.output
+    assert f"{name} is damaged: not a regular file" in r.stdout, r.stdout
+    r = _within(60, lambda: invoke("compare", root, "--format", "csv"), [bad / name])
+    _no_traceback(r)
+    assert r.exit_code == 0 and r.stdout.strip().splitlines()[1].split(",")[3] == "1", r.output
+    assert f"{bad}: {name} is damaged: not a regular file" in r.stderr, r.stderr
+    out = tmp_path / "cost.png"
+    r = _within(60, lambda: invoke("plot", root, "--kind", "cost", "-o", out), [bad / name])
+    _no_traceback(r)
+    assert r.exit_code == 0 and "(1 run)" in r.stdout and out.stat().st_size > 0, r.output
+    r = _within(60, lambda: invoke("resume", bad), [bad / name])
+    _no_traceback(r)
+    assert r.exit_code == 1 and "is damaged: not a regular file" in r.stderr, r.output
+
+
+@pytest.mark.parametrize("make", ["directory", "fifo", "symlink", "dangling"])
+def test_a_meta_json_that_is_no_regular_file_keeps_the_run_in_ls(source, tmp_path, make):
+    root, bad = _pair(source, tmp_path)
+    meta = bad / "meta.json"
+    outside = tmp_path / "outside.json"
+    outside.write_text((source / "meta.json").read_text())
+    meta.unlink()
+    if make == "directory":
+        meta.mkdir()
+    elif make == "fifo":
+        os.mkfifo(meta)
+    else:
+        meta.symlink_to(outside if make == "symlink" else tmp_path / "nowhere")
+    rows, r = _within(60, lambda: _ls(root), [meta])
+    assert rows["good"][1] == "COMPLETED" and rows.get("bad", [None, None])[1] == "DAMAGED", r.output
+    assert "meta.json is damaged: not a regular file" in r.stdout, r.stdout
+    r = _within(60, lambda: invoke("show", bad), [meta])
+    _no_traceback(r)
+    assert r.exit_code == 1 and "meta.json is damaged: not a regular file" in r.output, r.output
+
+
+def test_a_directory_as_a_step_file_is_damaged(source, tmp_path):
+    root, bad = _pair(source, tmp_path)
+    f = bad / "steps" / "iter-0000.parquet"
+    f.unlink()
+    f.mkdir()
+    rows, r = _ls(root)
+    assert rows["bad"][1] == "DAMAGED" and "steps/iter-0000.parquet is damaged: not a regular file" in r.stdout, \
+        r.stdout
+
+
+# ----------------------------------------------------------------------------------------------- signals
+
+def _rlc_cmd():
+    rlc = Path(sys.executable).with_name("rlc")
+    return [str(rlc)] if rlc.exists() else [sys.executable, "-c", "from rlc_cli.cli import main; main()"]
+
+
+def _wait_meta(meta_p: Path, p, done: int, timeout: float = 120):
+    deadline = time.time() + timeout
+    while time.time() < deadline:
+        try:
+            if json.loads(meta_p.read_text()).get("iterations_done", 0) >= done:
+                return
+        except (OSError, ValueError):
+            pass
+        assert p.poll() is None, "finished before the signal"
+        time.sleep(0.005)
+    pytest.fail("no iteration written in time")
+
+
+def test_sigterm_interrupts_the_run_with_the_resume_hint(proj):
+    common = [o for o in _overrides(None, 4, "runner.steps=60") if not o.startswith("runner.cache_dir")]
+    d = proj / "runs" / "term"
+    p = subprocess.Popen(_rlc_cmd() + ["run", *common, f"hydra.run.dir={d}"], cwd=proj, stdout=subprocess.PIPE,
+                         stderr=subprocess.PIPE, text=True)
+    _wait_meta(d / "meta.json", p, 1)
+    p.send_signal(signal.SIGTERM)
+    out, err = p.communicate(timeout=60)
+    assert "Traceback" not in err, err
+    meta = json.loads((d / "meta.json").read_text())
+    assert meta["status"] == "INTERRUPTED" and meta["end"] is not None, meta
+    assert f"continue with: rlc resume {d}" in err, err
+    assert p.returncode != 0
+    assert not (d / ".rlc.lock").exists()
+    r = invoke("resume", d)
+    assert r.exit_code == 0, r.output
+    assert json.loads((d / "meta.json").read_text())["status"] == "COMPLETED"

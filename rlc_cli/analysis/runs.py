@@ -14,6 +14,7 @@ import json
 import os
 import re
 import socket
+import stat
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -55,14 +56,103 @@ def _reason(e: BaseException) -> str:
     return f"{type(e).__name__}: {e}".strip()
 
 
-def read_json(run: Path, name: str) -> dict | None:
-    """`run/name` as a dict; None if absent; `Damaged` if unreadable, not JSON or not an object."""
+MAX_TEXT_BYTES = 64 * 2**20  # the largest meta.json, summary.json or .hydra/*.yaml a reader takes
+MAX_DEPTH = 64  # the deepest nesting of objects and lists a reader takes (a run writes fewer than 10 levels)
+
+
+def _kind(mode: int) -> str:
+    for test, what in ((stat.S_ISDIR, "a directory"), (stat.S_ISLNK, "a symbolic link"), (stat.S_ISFIFO, "a FIFO"),
+                       (stat.S_ISSOCK, "a socket"), (stat.S_ISCHR, "a character device"),
+                       (stat.S_ISBLK, "a block device")):
+        if test(mode):
+            return what
+    return "not a file"
+
+
+def exists(run: Path, name: str) -> bool:
+    """Whether `run/name` is there in any form (a dangling link, a FIFO or a directory too: a reader reports such an
+    entry as damaged, never as absent)."""
+    return os.path.lexists(Path(run) / name)
+
+
+def open_regular(run: Path, name: str):
+    """`run/name` opened for reading (a binary file object) if it is a regular file; None if absent; `Damaged` if it
+    is anything else (a symbolic link, a FIFO, a directory, a device: never followed, never waited on)."""
     p = Path(run) / name
-    if not p.is_file():
+    try:
+        fd = os.open(p, os.O_RDONLY | os.O_NONBLOCK | os.O_NOFOLLOW | getattr(os, "O_NOCTTY", 0))
+    except FileNotFoundError:
+        if os.path.lexists(p):  # a dangling link
+            raise Damaged(run, name, "not a regular file (a symbolic link)") from None
+        return None
+    except OSError as e:
+        try:
+            mode = os.lstat(p).st_mode
+        except OSError:
+            raise Damaged(run, name, _reason(e)) from None
+        if not stat.S_ISREG(mode):  # O_NOFOLLOW on a link (ELOOP), a directory (EISDIR), ...
+            raise Damaged(run, name, f"not a regular file ({_kind(mode)})") from None
+        raise Damaged(run, name, _reason(e)) from None
+    mode = os.fstat(fd).st_mode
+    if not stat.S_ISREG(mode):
+        os.close(fd)
+        raise Damaged(run, name, f"not a regular file ({_kind(mode)})")
+    os.set_blocking(fd, True)
+    return os.fdopen(fd, "rb")
+
+
+def _read_text(run: Path, name: str) -> str | None:
+    """A regular file's text of at most MAX_TEXT_BYTES; None if absent; `Damaged` otherwise."""
+    fh = open_regular(run, name)
+    if fh is None:
+        return None
+    with fh:
+        if os.fstat(fh.fileno()).st_size > MAX_TEXT_BYTES:
+            raise Damaged(run, name, f"larger than {MAX_TEXT_BYTES // 2**20} MiB")
+        try:
+            data = fh.read(MAX_TEXT_BYTES + 1)
+        except OSError as e:
+            raise Damaged(run, name, _reason(e)) from None
+    if len(data) > MAX_TEXT_BYTES:
+        raise Damaged(run, name, f"larger than {MAX_TEXT_BYTES // 2**20} MiB")
+    try:
+        return data.decode()
+    except UnicodeDecodeError as e:
+        raise Damaged(run, name, _reason(e)) from None
+
+
+def depth(value) -> int:
+    """How deeply `value` nests dicts and lists (0 for a scalar), without recursion."""
+    deepest, todo = 0, [(value, 1)]
+    while todo:
+        v, d = todo.pop()
+        if isinstance(v, dict):
+            v = list(v.values())
+        if isinstance(v, (list, tuple)):
+            deepest = max(deepest, d)
+            todo.extend((x, d + 1) for x in v if isinstance(x, (dict, list, tuple)))
+    return deepest
+
+
+def _bounded(run: Path, name: str, parse, text: str):
+    try:
+        data = parse(text)
+    except RecursionError:
+        raise Damaged(run, name, f"nested deeper than {MAX_DEPTH} levels") from None
+    if depth(data) > MAX_DEPTH:
+        raise Damaged(run, name, f"nested deeper than {MAX_DEPTH} levels")
+    return data
+
+
+def read_json(run: Path, name: str) -> dict | None:
+    """`run/name` as a dict; None if absent; `Damaged` if it is no regular file, is larger than MAX_TEXT_BYTES,
+    unreadable, not JSON, nested deeper than MAX_DEPTH or not an object."""
+    text = _read_text(run, name)
+    if text is None:
         return None
     try:
-        data = json.loads(p.read_text())
-    except (OSError, ValueError) as e:  # UnicodeDecodeError and JSONDecodeError are ValueErrors
+        data = _bounded(run, name, json.loads, text)
+    except ValueError as e:  # JSONDecodeError is a ValueError
         raise Damaged(run, name, _reason(e)) from None
     if not isinstance(data, dict):
         raise Damaged(run, name, f"expected a JSON object, got {type(data).__name__}")
@@ -70,13 +160,13 @@ def read_json(run: Path, name: str) -> dict | None:
 
 
 def read_yaml(run: Path, name: str, kind: type):
-    """`run/name` (YAML) as `kind` (dict or list); None if absent; `Damaged` if unreadable or of another type."""
-    p = Path(run) / name
-    if not p.is_file():
+    """`run/name` (YAML) as `kind` (dict or list); None if absent; `Damaged` as `read_json`, or of another type."""
+    text = _read_text(run, name)
+    if text is None:
         return None
     try:
-        data = yaml.load(p.read_text(), Loader=_SAFE)  # the safe loader (its C version where built)
-    except (OSError, ValueError, yaml.YAMLError) as e:
+        data = _bounded(run, name, lambda t: yaml.load(t, Loader=_SAFE), text)  # the safe loader (C where built)
+    except (ValueError, yaml.YAMLError) as e:
         raise Damaged(run, name, _reason(e)) from None
     if data is None:
         return kind()
@@ -86,12 +176,26 @@ def read_yaml(run: Path, name: str, kind: type):
 
 
 def read_table(run: Path, name: str):
-    """A parquet file of a run as a pyarrow Table; `Damaged` if it cannot be read (e.g. truncated: no footer)."""
+    """A parquet file of a run as a pyarrow Table; `Damaged` if it is no regular file, is absent or cannot be read
+    (e.g. truncated: no footer)."""
+    return _parquet(run, name, "read_table")
+
+
+def read_parquet_metadata(run: Path, name: str):
+    """A parquet file's footer (pyarrow FileMetaData); `Damaged` as `read_table`."""
+    return _parquet(run, name, "read_metadata")
+
+
+def _parquet(run: Path, name: str, how: str):
     import pyarrow.parquet as pq
-    try:
-        return pq.read_table(Path(run) / name)
-    except Exception as e:  # noqa: BLE001 - pyarrow raises ArrowInvalid, OSError, ... for a damaged file
-        raise Damaged(run, name, _reason(e)) from None
+    fh = open_regular(run, name)
+    if fh is None:
+        raise Damaged(run, name, "missing")
+    with fh:
+        try:
+            return getattr(pq, how)(fh)
+        except Exception as e:  # noqa: BLE001 - pyarrow raises ArrowInvalid, OSError, ... for a damaged file
+            raise Damaged(run, name, _reason(e)) from None
 
 
 _SAFE = getattr(yaml, "CSafeLoader", yaml.SafeLoader)
@@ -171,7 +275,7 @@ class Run:
 
     def iterations(self):
         """iterations.parquet (pyarrow Table); `Damaged` (also noted) if unreadable or absent."""
-        if not (self.path / layout.ITERATIONS).is_file():
+        if not exists(self.path, layout.ITERATIONS):
             d = Damaged(self.path, layout.ITERATIONS, "missing")
             self._note(d)
             raise d
@@ -184,16 +288,15 @@ class Run:
     def check(self) -> list[Damaged]:
         """Check every file the commands read (JSON/YAML parsed, parquet footers read, no step file missing below
         the last one or below meta's iterations_done); the damage found, also noted on the run."""
-        import pyarrow.parquet as pq
         self.config()
         files = [f"steps/{f.name}" for f in step_files(self.path)]
-        if (self.path / layout.ITERATIONS).is_file():
+        if exists(self.path, layout.ITERATIONS):
             files.append(layout.ITERATIONS)
         for name in files:
             try:
-                pq.read_metadata(self.path / name)
-            except Exception as e:  # noqa: BLE001 - a truncated or foreign file
-                self._note(Damaged(self.path, name, _reason(e)))
+                read_parquet_metadata(self.path, name)
+            except Damaged as d:  # a truncated or foreign file, a FIFO, a directory, a link
+                self._note(d)
         idx = sorted(int(f.stem.split("-")[1]) for f in step_files(self.path) if f.stem.split("-")[1].isdigit())
         done = self.meta.get("iterations_done")
         logs_parquet = (self.config().get("logging") or {}).get("parquet", True) is not False
@@ -236,7 +339,7 @@ def load_run(path: Path) -> Run:
     """The run at `path` (FileNotFoundError if it has no meta.json). Damaged files do not raise: they are noted in
     `Run.damage` (a damaged meta.json leaves `meta` empty), and the run's status reads DAMAGED."""
     path = Path(path)
-    if not (path / layout.META).is_file():
+    if not exists(path, layout.META):  # a meta.json that is no regular file is a damaged run, not no run
         raise FileNotFoundError(f"{plain(path)} is not a run directory (no meta.json)")
     damage: list[Damaged] = []
 
@@ -265,16 +368,36 @@ def load_run(path: Path) -> Run:
 def find_runs(root: Path) -> list[Run]:
     """Every run below `root` (or `root` itself), oldest first; damaged runs included (status DAMAGED)."""
     root = Path(root)
-    metas = [root / layout.META] if (root / layout.META).is_file() else sorted(root.rglob(layout.META))
+    metas = [root / layout.META] if exists(root, layout.META) else _metas(root)
     runs = []
-    for m in metas:
-        if any(part.startswith(".") for part in m.relative_to(root).parts[:-1]) or not m.is_file():
+    for m in metas:  # a meta.json that is a directory, FIFO or link is listed too (DAMAGED), never skipped
+        if not os.path.lexists(m):
             continue
         try:
             runs.append(load_run(m.parent))
         except OSError:  # vanished meanwhile
             continue
     return sorted(runs, key=lambda r: (str(r.meta.get("start") or ""), str(r.path)))
+
+
+def _metas(root: Path) -> list[Path]:
+    """Every `meta.json` entry below `root`, whatever it is (a dangling link too), outside dot-directories; linked
+    directories are followed, each directory once (a link cycle ends)."""
+    seen, out = set(), []
+    for where, dirs, files in os.walk(root, followlinks=True):
+        try:
+            st = os.stat(where)
+        except OSError:
+            dirs[:] = []
+            continue
+        if (st.st_dev, st.st_ino) in seen:
+            dirs[:] = []
+            continue
+        seen.add((st.st_dev, st.st_ino))
+        if layout.META in dirs or layout.META in files:
+            out.append(Path(where) / layout.META)
+        dirs[:] = [d for d in dirs if not d.startswith(".")]
+    return sorted(out)
 
 
 def flatten(d, prefix: str = "") -> dict:

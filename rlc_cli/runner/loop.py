@@ -7,9 +7,12 @@ Hydra). Every optional capability of the plant and the controller was resolved w
 
 from __future__ import annotations
 
+import signal
 import sys
+import threading
 import time
 import traceback
+from contextlib import contextmanager
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -93,9 +96,34 @@ def run_experiment(rc: RunConfig, run_dir: Path, hydra_meta: dict | None = None,
     rd = RunDir(run_dir)
     lock = open_run_dir(rd, overwrite=rc.runner.overwrite, resume=resume)
     try:
-        return _run(rc, rd, hydra_meta, quiet, trace, resume)
+        with sigterm_as_interrupt():
+            return _run(rc, rd, hydra_meta, quiet, trace, resume)
     finally:
         lock.release()
+
+
+class Terminated(KeyboardInterrupt):
+    """SIGTERM during a run: handled as Ctrl-C (meta.json INTERRUPTED, the resume hint; docs/outputs.md)."""
+
+
+@contextmanager
+def sigterm_as_interrupt():
+    """While a run is live, SIGTERM (a scheduler's or `kill`'s stop) raises `Terminated`, a KeyboardInterrupt, so
+    the run ends INTERRUPTED with its finished iterations kept, as after Ctrl-C, instead of dying RUNNING. The first
+    SIGTERM restores the previous handler (a second one then acts as it did before). Only in the main thread (the
+    only one signal handlers run in); elsewhere nothing changes."""
+    if threading.current_thread() is not threading.main_thread():
+        yield
+        return
+
+    def on_term(signum, frame):
+        signal.signal(signal.SIGTERM, previous)
+        raise Terminated(f"signal {signum} (SIGTERM)")
+    previous = signal.signal(signal.SIGTERM, on_term)
+    try:
+        yield
+    finally:
+        signal.signal(signal.SIGTERM, previous)
 
 
 def record_refused(rc: RunConfig, run_dir: Path, hydra_meta: dict | None, reason: str) -> None:

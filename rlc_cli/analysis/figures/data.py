@@ -14,7 +14,7 @@ import numpy as np
 import pandas as pd
 
 from ...core import layout
-from ..runs import Run, flatten, step_files
+from ..runs import Damaged, Run, flatten, read_json, step_files
 
 # overrides that never distinguish two methods in a legend (the seed is pooled, the controller and its oracle flag
 # are the method; the rest is bookkeeping)
@@ -193,8 +193,10 @@ def load(runs: list[Run]) -> list[RunData]:
             it = r.iterations().to_pandas()
         except Exception:  # noqa: BLE001 - runs.Damaged: the cost figure then says so
             it = None
-        design_p = r.path / layout.DESIGN
-        design = json.loads(design_p.read_text()) if design_p.is_file() else None
+        try:  # bounded, regular files only (runs.read_json); a damaged design.json draws no design
+            design = read_json(r.path, layout.DESIGN)
+        except Damaged:
+            design = None
         bounds, ref = _problem(cfg, cache)
         d = RunData(path=r.path, method=method_of(cfg, r.meta), seed=r.meta.get("seed"),
                     plant=str(r.meta.get("plant") or (cfg.get("plant") or {}).get("name")),
