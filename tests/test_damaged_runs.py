@@ -372,8 +372,13 @@ def test_resume_refuses_a_foreign_cache_dir(received, tmp_path):
 
 
 def test_resume_of_an_unchanged_received_config_runs(received):
+    """The received run is unchanged, but it was made with a runner.cache_dir outside its directory (its maker's
+    tmp folder): resume writes there only with --trust-config (issue 27 item 3); with it, the run finishes and
+    imports nothing."""
     d, marker = received
-    r = invoke("resume", d)
+    refused = invoke("resume", d)
+    assert refused.exit_code == 2 and "runner.cache_dir" in refused.output, refused.output
+    r = invoke("resume", d, "--trust-config")
     assert r.exit_code == 0, r.output
     assert json.loads((d / "meta.json").read_text())["status"] == "COMPLETED"
     assert sorted(p.name for p in (d / "steps").iterdir()) == ["iter-0000.parquet", "iter-0001.parquet"]
