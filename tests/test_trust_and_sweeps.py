@@ -175,3 +175,119 @@ def test_trust_config_resumes_what_the_installation_does_not_name(received):
     r = invoke("resume", d, "--trust-config")
     assert r.exit_code == 0, r.output
     assert json.loads((d / "meta.json").read_text())["status"] == "COMPLETED"
+
+
+# ------------------------------------------------------------------------------------- a sweep is checked whole
+@pytest.fixture
+def launches(monkeypatch, tmp_path):
+    """Hydra's entry replaced by a recorder (nothing flies: a sweep the check passes records a launch), and the
+    progress watcher's total recorded; the working directory is a fresh folder."""
+    import rlc_cli.runner
+    import rlc_cli.runner.progress
+    monkeypatch.chdir(tmp_path)
+    seen: dict = {"launched": 0, "totals": []}
+
+    def entry():
+        seen["launched"] += 1
+
+    class Watch:
+        def __init__(self, sweep_dir, total, *a, **k):
+            seen["totals"].append(total)
+
+        def __enter__(self):
+            return self
+
+        def __exit__(self, *exc):
+            return False
+    monkeypatch.setattr(rlc_cli.runner, "hydra_entry", entry)
+    monkeypatch.setattr(rlc_cli.runner.progress, "SweepProgress", Watch)
+    return seen
+
+
+def _sweep(tmp_path, *args):
+    sweep = tmp_path / "sweep"
+    r = invoke("run", "-m", *SMALL, "runner.cache_dir=null", f"hydra.sweep.dir={sweep}", *args)
+    _no_traceback(r)
+    return r, sweep
+
+
+def test_every_value_of_a_large_sweep_is_checked_before_any_job(launches, tmp_path):
+    """The finding: only the first 4096 combinations were checked, so horizon=0 (after 4096 seeds of horizon=5)
+    flew jobs unchecked."""
+    r, sweep = _sweep(tmp_path, "controller.horizon=5,0", "seed=range(0,4096)")
+    assert r.exit_code == 2, r.output
+    assert "controller.horizon: Input should be greater than or equal to 1 (got 0)" in r.output, r.output
+    assert launches["launched"] == 0 and not sweep.exists()
+
+
+def test_the_progress_total_is_the_products_size(launches, tmp_path):
+    r, _ = _sweep(tmp_path, "controller.horizon=5,6", "seed=range(0,4100)")
+    assert r.exit_code == 0, r.output
+    assert "rlc: checking 8200 jobs before any runs" in r.output and "rlc: 8200 jobs valid" in r.output, r.output
+    assert launches["launched"] == 1 and launches["totals"] == [8200]
+
+
+@pytest.mark.parametrize("subdir,why", [("same", "jobs 0 and 1 would share the directory 'same'"),
+                                        (".", "job 0 (") , ("../../x", "would write '../../x', which is not a "
+                                                            "directory inside the sweep directory"),
+                                        ("/tmp/elsewhere", "which is not a directory inside"),
+                                        ("s${seed}", "jobs 0 and 1 would share the directory 's0'")])
+def test_job_directories_must_be_distinct_and_inside_the_sweep(launches, tmp_path, subdir, why):
+    r, sweep = _sweep(tmp_path, "seed=0,1", "controller.horizon=5,6", f"hydra.sweep.subdir={subdir}")
+    assert r.exit_code == 2, r.output
+    assert "hydra.sweep.subdir: " in r.output and why in r.output, r.output
+    assert launches["launched"] == 0 and not sweep.exists()
+
+
+def test_distinct_job_directories_pass(launches, tmp_path):
+    for subdir in ("s${hydra.job.num}", "s${seed}_${controller.horizon}", "a/${hydra.job.override_dirname}"):
+        r, _ = _sweep(tmp_path, "seed=0,1", "controller.horizon=5,6", f"hydra.sweep.subdir={subdir}")
+        assert r.exit_code == 0, (subdir, r.output)
+    assert launches["launched"] == 3
+
+
+def test_launcher_n_jobs_is_checked_before_anything_is_written(launches, tmp_path):
+    r, sweep = _sweep(tmp_path, "seed=0,1", "hydra/launcher=joblib", "hydra.launcher.n_jobs=0")
+    assert r.exit_code == 2 and "hydra.launcher.n_jobs: must be an integer >= 1" in r.output, r.output
+    assert launches["launched"] == 0 and not sweep.exists()
+    r, _ = _sweep(tmp_path, "seed=0,1", "hydra/launcher=joblib", "hydra.launcher.n_jobs=-1")  # joblib: all CPUs
+    assert r.exit_code == 0, r.output
+    assert launches["launched"] == 1
+
+
+def test_after_ctrl_c_no_further_job_is_launched(tmp_path, monkeypatch):
+    """A SIGINT that something inside the job catches (a solver's own handler, a broad except) used to let the
+    launcher start the next job; the sweep's stop mark makes the launcher start none."""
+    import os
+    import signal
+
+    from rlc_cli.runner import task
+    monkeypatch.chdir(tmp_path)
+    calls = []
+
+    def swallowing(rc, run_dir, hmeta):
+        calls.append(run_dir)
+        try:
+            os.kill(os.getpid(), signal.SIGINT)
+            for _ in range(1000):  # the handler runs between bytecodes
+                pass
+        except KeyboardInterrupt:
+            pass
+        return {"total_cost": 0.0, "status": "COMPLETED"}
+    monkeypatch.setattr(task, "run_experiment", swallowing)
+    r, sweep = _sweep(tmp_path, "seed=0,1,2")
+    assert len(calls) == 1, calls
+    assert r.exit_code == 130, r.output
+    assert sorted(p.name for p in sweep.iterdir() if p.is_dir()) == [Path(calls[0]).name]
+
+
+def test_a_queued_joblib_job_starts_nothing_after_the_stop(tmp_path, monkeypatch):
+    from rlc_cli.runner import task
+    ran = []
+    monkeypatch.setattr(task, "_EXECUTE_JOB", lambda *a, **k: ran.append(a))
+    stop = tmp_path / "interrupted"
+    monkeypatch.setenv(task.STOP_ENV, str(stop))
+    task.guarded_execute_job(0)
+    assert ran == [(0,)]
+    task.request_stop()
+    assert stop.exists() and task.guarded_execute_job(1) is not None and ran == [(0,)]

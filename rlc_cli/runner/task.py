@@ -64,6 +64,96 @@ if not OmegaConf.has_resolver("rlc_config_groups"):
     OmegaConf.register_new_resolver("rlc_config_groups", config_groups)
 
 
+STOP_ENV = "RLC_SWEEP_STOP"  # a file that exists once the sweep was interrupted: no job starts after it (workers too)
+_EXECUTE_JOB = None  # the joblib launcher's own execute_job while sweep_launch has put guarded_execute_job in its place
+
+
+def stop_requested() -> bool:
+    import os
+    stop = os.environ.get(STOP_ENV)
+    return bool(stop) and os.path.exists(stop)
+
+
+def request_stop() -> None:
+    """Mark this sweep interrupted (the main process on SIGINT, a worker whose job was interrupted)."""
+    import os
+    stop = os.environ.get(STOP_ENV)
+    if stop:
+        try:
+            with open(stop, "a"):
+                pass
+        except OSError:
+            pass
+
+
+def guarded_execute_job(*args, **kwargs):
+    """The joblib launcher's job (it runs in a worker process): after the sweep is interrupted, a job that had been
+    queued starts nothing, not even its directory; a job interrupted here marks the sweep interrupted, so that this
+    worker's next queued job does not start either."""
+    from hydra.core.utils import JobReturn, JobStatus
+    from hydra_plugins.hydra_joblib_launcher import _core
+    if stop_requested():
+        return JobReturn(status=JobStatus.UNKNOWN)
+    try:
+        return (_EXECUTE_JOB or _core.execute_job)(*args, **kwargs)
+    except KeyboardInterrupt:
+        request_stop()
+        raise
+
+
+@contextmanager
+def _stop_on_interrupt():
+    """For the sweep's duration: STOP_ENV names a fresh file that SIGINT creates (before Python's KeyboardInterrupt)
+    and that every job checks before it starts; the joblib launcher runs its jobs through guarded_execute_job."""
+    import os
+    import shutil
+    import signal
+    import tempfile
+    global _EXECUTE_JOB
+    tmp = tempfile.mkdtemp(prefix="rlc-sweep-")
+    old_env, os.environ[STOP_ENV] = os.environ.get(STOP_ENV), os.path.join(tmp, "interrupted")
+    previous = signal.getsignal(signal.SIGINT)
+
+    def on_sigint(signum, frame):
+        request_stop()
+        if callable(previous):
+            previous(signum, frame)
+        elif previous != signal.SIG_IGN:
+            raise KeyboardInterrupt
+    try:
+        signal.signal(signal.SIGINT, on_sigint)
+        installed = True
+    except ValueError:  # not the main thread: the jobs' own KeyboardInterrupt still marks the sweep
+        installed = False
+    try:
+        from hydra_plugins.hydra_joblib_launcher import _core
+    except ImportError:
+        _core = None
+    if _core is not None and _EXECUTE_JOB is None:
+        _EXECUTE_JOB, _core.execute_job = _core.execute_job, guarded_execute_job
+    from hydra._internal.core_plugins import basic_launcher  # hydra-core pinned <1.4
+    run_job = basic_launcher.run_job
+
+    def guarded_run_job(*args, **kwargs):  # the basic launcher's next job, in this process
+        if stop_requested():  # an interrupt that something caught on its way out: launch nothing more
+            raise KeyboardInterrupt
+        return run_job(*args, **kwargs)
+    basic_launcher.run_job = guarded_run_job
+    try:
+        yield
+    finally:
+        basic_launcher.run_job = run_job
+        if _core is not None and _core.execute_job is guarded_execute_job:
+            _core.execute_job, _EXECUTE_JOB = _EXECUTE_JOB, None
+        if installed:
+            signal.signal(signal.SIGINT, previous)
+        if old_env is None:
+            os.environ.pop(STOP_ENV, None)
+        else:
+            os.environ[STOP_ENV] = old_env
+        shutil.rmtree(tmp, ignore_errors=True)
+
+
 @contextmanager
 def sweep_launch(multirun: bool, validated: bool):
     """Around Hydra's launch of an `rlc run` sweep (docs/performance.md):
@@ -75,7 +165,9 @@ def sweep_launch(multirun: bool, validated: bool):
     - at the end, the joblib (loky) workers the sweep used are stopped: a reused worker keeps the working
       directory, environment and sys.path of the sweep that started it (RLC_CONFIG_PATH, PYTHONPATH, a relative
       runner.cache_dir), so a later sweep in the same process (a test session, a notebook) would run its jobs in
-      the earlier sweep's setting."""
+      the earlier sweep's setting;
+    - after SIGINT no job that had not started is launched: the basic launcher's and the joblib workers' next job
+      checks the sweep's stop file first (`_stop_on_interrupt`)."""
     if not multirun:
         yield
         return
@@ -85,7 +177,8 @@ def sweep_launch(multirun: bool, validated: bool):
         Sweeper.validate_batch_is_legal = lambda self, batch: None
     finished = False
     try:
-        yield
+        with _stop_on_interrupt():
+            yield
         finished = True
     finally:
         Sweeper.validate_batch_is_legal = check
