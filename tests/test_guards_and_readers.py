@@ -334,3 +334,148 @@ def test_sigterm_interrupts_the_run_with_the_resume_hint(proj):
     r = invoke("resume", d)
     assert r.exit_code == 0, r.output
     assert json.loads((d / "meta.json").read_text())["status"] == "COMPLETED"
+
+
+# ------------------------------------------------------------------------------------------ item 8: the soak test
+
+# A fresh single-threaded process that forks each run or resume on request (a fork of the test process itself can
+# deadlock in the child on a lock that another thread, e.g. pytest-xdist's, held at the fork). Protocol: a line
+# "<run dir>\t<0|1: resume>" in; "<pid>" out when the child started, "<exit status>" out when it ended.
+ZYGOTE = r"""
+import os, sys, json
+from rlc_cli.compose import compose_config
+from rlc_cli.runner import run_experiment
+rc = compose_config(json.loads(sys.argv[1]))
+for line in sys.stdin:
+    d, resume = line.rstrip("\n").split("\t")
+    pid = os.fork()
+    if pid == 0:
+        code = 0
+        try:
+            run_experiment(rc, d, quiet=True, resume=resume == "1")
+        except KeyboardInterrupt:
+            code = 130
+        except BaseException:
+            import traceback
+            traceback.print_exc()
+            code = 1
+        os._exit(code)
+    print(pid, flush=True)
+    _, status = os.waitpid(pid, 0)
+    print(os.waitstatus_to_exitcode(status), flush=True)
+"""
+
+
+class _Zygote:
+    def __init__(self, overrides):
+        self.p = subprocess.Popen([sys.executable, "-c", ZYGOTE, json.dumps(overrides)], stdin=subprocess.PIPE,
+                                  stdout=subprocess.PIPE, text=True, env={**os.environ, "OMP_NUM_THREADS": "1"})
+
+    def _line(self, timeout: float) -> str | None:
+        import select
+        ready, _, _ = select.select([self.p.stdout], [], [], timeout)
+        return self.p.stdout.readline().strip() if ready else None
+
+    def attempt(self, d: Path, delay: float, sig: int) -> tuple[bool, int, int]:
+        """One run or resume of `d` (a fresh one if `d` holds no meta.json yet), sent `sig` after `delay` s unless
+        it ended first; (whether the signal reached a live run, its exit status, its pid). A child that a handled
+        signal does not end within 30 s is SIGKILLed (and counts as killed)."""
+        self.p.stdin.write(f"{d}\t{int((d / 'meta.json').exists())}\n")
+        self.p.stdin.flush()
+        pid = int(self._line(120))
+        code = self._line(delay)
+        if code is not None:
+            return False, int(code), pid
+        try:
+            os.kill(pid, sig)
+        except ProcessLookupError:
+            pass
+        code = self._line(30)
+        if code is None:
+            os.kill(pid, signal.SIGKILL)
+            code = self._line(30)
+        code = int(code)
+        return code != 0, code, pid
+
+    def close(self):
+        self.p.stdin.close()
+        self.p.wait(timeout=60)
+
+
+def _identical(a: Path, b: Path):
+    fa, fb = sorted((a / "steps").glob("iter-*.parquet")), sorted((b / "steps").glob("iter-*.parquet"))
+    assert [f.name for f in fa] == [f.name for f in fb], (fa, fb)
+    for x, y in zip(fa, fb):
+        ta, tb = pq.read_table(x), pq.read_table(y)
+        assert ta.schema.equals(tb.schema, check_metadata=False)
+        for col in ta.column_names:
+            if col not in ("run_id", "solve_ms"):  # the run's own id; wall-clock timings (repr: exact, NaN too)
+                assert repr(ta.column(col).to_pylist()) == repr(tb.column(col).to_pylist()), (y, col)
+    ia, ib = pq.read_table(a / "iterations.parquet"), pq.read_table(b / "iterations.parquet")
+    for col in ia.column_names:
+        if "_ms_" not in col:
+            assert repr(ia.column(col).to_pylist()) == repr(ib.column(col).to_pylist()), (b, col)
+    sa, sb = (json.loads((p / "summary.json").read_text()) for p in (a, b))
+    drop = lambda s: {k: v for k, v in s.items() if "ms" not in k}  # noqa: E731
+    assert repr(drop(sa)) == repr(drop(sb))
+
+
+def _soak(tmp_path, cache, seed: int, kills: int, runs: int, budget_s: float):
+    """Random SIGKILL/SIGTERM/SIGINT moments over `runs` runs and their resumes until `kills` signals reached a
+    live run (or the time budget ends); then each run is resumed to the end and compared with the uninterrupted
+    one, bit for bit (timings aside)."""
+    rng = np.random.default_rng(seed)
+    overrides = _overrides(cache, 6, "runner.steps=40")
+    rc = compose_config(overrides)
+    ref = tmp_path / "ref"
+    run_experiment(rc, tmp_path / "warm", quiet=True)  # the design cached, the imports warm
+    t0 = time.monotonic()
+    run_experiment(rc, ref, quiet=True)
+    full_s = max(time.monotonic() - t0, 0.02)
+    dirs = [tmp_path / f"soak{i}" for i in range(runs)]
+    start = time.monotonic()
+    signals = [signal.SIGKILL, signal.SIGTERM, signal.SIGINT]
+    zygote = _Zygote(overrides)
+    try:
+        hits, tally, completed = _kill_loop(zygote, rng, ref, dirs, full_s, kills, budget_s, signals, start)
+    finally:
+        zygote.close()
+    assert hits >= kills, f"only {hits} kills landed in {budget_s} s ({tally})"
+    for d in dirs:  # every run resumable to the uninterrupted one
+        if not (d / "meta.json").exists() or json.loads((d / "meta.json").read_text())["status"] != "COMPLETED":
+            run_experiment(rc, d, quiet=True, resume=(d / "meta.json").exists())
+        assert json.loads((d / "meta.json").read_text())["status"] == "COMPLETED"
+        assert not (d / ".rlc.lock").exists() and not list(d.rglob(".*.tmp"))
+        _identical(ref, d)
+    return tally
+
+
+def _kill_loop(zygote, rng, ref, dirs, full_s, kills, budget_s, signals, start):
+    hits, tally, completed, runs = 0, {}, 0, len(dirs)
+    while hits < kills and time.monotonic() - start < budget_s:
+        d = dirs[int(rng.integers(runs))]
+        if (d / "meta.json").exists() and json.loads((d / "meta.json").read_text())["status"] == "COMPLETED":
+            _identical(ref, d)  # finished through its kills: as the uninterrupted run; then it starts again
+            shutil.rmtree(d)
+            completed += 1
+        sig = signals[int(rng.integers(3))]
+        hit, code, pid = zygote.attempt(d, float(rng.uniform(0.0, 1.3 * full_s)), sig)
+        assert code in (0, 130, -signal.SIGKILL, -signal.SIGTERM, -signal.SIGINT), (d, sig, code)
+        if hit:
+            hits += 1
+            tally[sig.name] = tally.get(sig.name, 0) + 1
+            meta = json.loads((d / "meta.json").read_text()) if (d / "meta.json").exists() else {}
+            if sig != signal.SIGKILL and code == 130 and meta.get("pid") == pid:  # handled: the run says so
+                assert meta["status"] == "INTERRUPTED" and meta["end"], (d, sig, meta["status"])
+    return hits, tally, completed
+
+
+def test_soak_random_kills_over_runs_and_resumes_end_bit_identical(tmp_path, cache):
+    tally = _soak(tmp_path, cache, seed=27, kills=20, runs=3, budget_s=60)
+    assert len(tally) >= 2, tally  # the seed draws more than one kind of signal
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("seed", range(3))
+def test_soak_long(tmp_path, cache, seed):
+    _soak(tmp_path, cache, seed=seed, kills=200, runs=6, budget_s=600)

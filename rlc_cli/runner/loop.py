@@ -7,7 +7,9 @@ Hydra). Every optional capability of the plant and the controller was resolved w
 
 from __future__ import annotations
 
+import os
 import signal
+import stat
 import sys
 import threading
 import time
@@ -19,6 +21,7 @@ from pathlib import Path
 import numpy as np
 
 from ..config import RunConfig
+from ..core import layout
 from ..core.contracts import ControlProblem, IterationTrace
 from ..core.models import units_of
 from ..sinks.record import StepColumns, StepRecord
@@ -97,9 +100,30 @@ def run_experiment(rc: RunConfig, run_dir: Path, hydra_meta: dict | None = None,
     lock = open_run_dir(rd, overwrite=rc.runner.overwrite, resume=resume)
     try:
         with sigterm_as_interrupt():
+            remove_stale_temporaries(rd)
             return _run(rc, rd, hydra_meta, quiet, trace, resume)
     finally:
         lock.release()
+
+
+def remove_stale_temporaries(rd: RunDir) -> None:
+    """The `.<name>.<pid>.<hex>.tmp` files of atomic writes that a killed writer left (SIGKILL cannot remove them):
+    with the lock held no other writer lives, so every such regular file in the run directory, steps/ and sets/ is
+    stale. Never through a link."""
+    for folder in (rd.path, rd.path / layout.STEPS, rd.path / layout.SETS):
+        try:
+            if not stat.S_ISDIR(os.lstat(folder).st_mode):
+                continue
+            names = os.listdir(folder)
+        except OSError:
+            continue
+        for name in names:
+            p = folder / name
+            try:
+                if name.startswith(".") and name.endswith(".tmp") and stat.S_ISREG(os.lstat(p).st_mode):
+                    p.unlink()
+            except OSError:
+                pass
 
 
 class Terminated(KeyboardInterrupt):
@@ -147,6 +171,10 @@ def _run(rc: RunConfig, rd: RunDir, hydra_meta: dict | None, quiet: bool, trace,
         rd.write_meta(meta)
     except OSError as e:
         raise RunDirUnwritable(rd.path, e) from None  # nothing ran: exit 2
+    except KeyboardInterrupt:  # Ctrl-C (or SIGTERM) while the first meta.json was written: it may be on disk
+        meta.update(status="INTERRUPTED", end=now(), duration_s=round(time.time() - started, 3))
+        _final_meta(rd, meta)
+        raise
     run = None
     try:
         run = _build(rc, rd, meta, quiet, trace, resume)
