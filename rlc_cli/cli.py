@@ -232,12 +232,33 @@ def validate_overrides(overrides: list[str], multirun: bool = False, refused: di
 SLURM_COUNTS = ("nodes", "tasks_per_node", "cpus_per_task", "array_parallelism", "timeout_min")
 
 
+def _check_launcher(cfg) -> None:
+    """The launcher's settings of a composed sweep config: joblib's n_jobs leaves a worker, SLURM's counts >= 1
+    (exit 2 naming the setting)."""
+    import os
+
+    from omegaconf import OmegaConf
+    try:
+        launcher = OmegaConf.to_container(cfg.hydra.launcher, resolve=True) if "launcher" in cfg.hydra else {}
+    except Exception:  # noqa: BLE001 - a setting only a running sweep resolves: the others as written
+        launcher = OmegaConf.to_container(cfg.hydra.launcher, resolve=False)
+    n = launcher.get("n_jobs", 1) if isinstance(launcher, dict) else 1
+    if n is not None and (isinstance(n, bool) or not isinstance(n, int) or n == 0 or
+                          (n < 0 and (os.cpu_count() or 1) + 1 + n < 1)):
+        _fail(f"hydra.launcher.n_jobs: must be an integer >= 1 (or joblib's -k: all CPUs but k-1, leaving at least "
+              f"one worker), got {n!r}")
+    if "submitit" in str(launcher.get("_target_", "")):
+        for k in SLURM_COUNTS:
+            v = launcher.get(k)
+            if v is not None and (isinstance(v, bool) or not isinstance(v, int) or v < 1):
+                _fail(f"hydra.launcher.{k}: must be an integer >= 1, got {v!r}")
+
+
 def check_sweep_layout(overrides: list[str], total: int) -> None:
     """Before a sweep writes anything (needs a `hydra_context()`): the launcher's settings (joblib's n_jobs leaves
     a worker, SLURM's counts >= 1), and every job's directory (`hydra.sweep.subdir` resolved for each job of the
     product, as Hydra's basic sweeper numbers and names them) distinct and strictly inside the sweep directory.
     Exits 2 naming the setting, or two jobs that collide, or the job that escapes (docs/outputs.md)."""
-    import os
     import posixpath
 
     from hydra import compose
@@ -260,20 +281,7 @@ def check_sweep_layout(overrides: list[str], total: int) -> None:
         cfg = compose(config_name="config", overrides=with_searchpath(first), return_hydra_config=True)
     except Exception:  # noqa: BLE001 - composition errors are named by the job checks that follow
         return
-    try:
-        launcher = OmegaConf.to_container(cfg.hydra.launcher, resolve=True) if "launcher" in cfg.hydra else {}
-    except Exception:  # noqa: BLE001 - a setting only a running sweep resolves: the others as written
-        launcher = OmegaConf.to_container(cfg.hydra.launcher, resolve=False)
-    n = launcher.get("n_jobs", 1) if isinstance(launcher, dict) else 1
-    if n is not None and (isinstance(n, bool) or not isinstance(n, int) or n == 0 or
-                          (n < 0 and (os.cpu_count() or 1) + 1 + n < 1)):
-        _fail(f"hydra.launcher.n_jobs: must be an integer >= 1 (or joblib's -k: all CPUs but k-1, leaving at least "
-              f"one worker), got {n!r}")
-    if "submitit" in str(launcher.get("_target_", "")):
-        for k in SLURM_COUNTS:
-            v = launcher.get(k)
-            if v is not None and (isinstance(v, bool) or not isinstance(v, int) or v < 1):
-                _fail(f"hydra.launcher.{k}: must be an integer >= 1, got {v!r}")
+    _check_launcher(cfg)
     hyd = OmegaConf.to_container(cfg.hydra, resolve=False)
     node = OmegaConf.create({"hydra": {"job": {**hyd["job"], "num": 0, "id": 0}, "sweep": hyd["sweep"]}})
     try:  # a subdir of hydra.job's keys (the default) resolves in this small node
