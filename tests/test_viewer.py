@@ -97,6 +97,12 @@ def _colours(png: bytes) -> dict:
     return {"orange": int(orange.sum()), "red": int(red.sum())}
 
 
+def _shows_the_recording(c: dict) -> bool:
+    """The recording's pixels are on screen (measured: about 1100 orange and 30 red with the data; the welcome
+    page, with its orange notice icons, 130-180 orange and no red)."""
+    return c["orange"] > 600 and c["red"] > 10
+
+
 def _browser(pw):
     """Debian's Chromium through Playwright (no download), software WebGL; a skip where none can start, a failure
     where RLC_REQUIRE_BROWSER=1 (.ci/run installs the browser and sets it, so CI never skips this silently)."""
@@ -122,7 +128,8 @@ def _shots_until(page, enough, timeout_s: float) -> dict:
 
 def test_browser_shows_the_recording(served, tmp_path):
     """Headless Chromium with software WebGL: the printed address loads the viewer on the recording, and the
-    recording's own pixels appear (the orange tube and path in the 3D view, the red bounds in the state plots),
+    recording's own pixels appear (the orange tube and path in the 3D view, the red bounds in the state plots:
+    `_shows_the_recording`),
     within 120 s (measured here: about 30 s under load). The page's DOM text is empty (egui draws on a canvas), so
     the check is on the pixels. The screenshot is kept in the test's folder."""
     sync_api = pytest.importorskip("playwright.sync_api", reason="playwright is not installed")
@@ -131,15 +138,15 @@ def test_browser_shows_the_recording(served, tmp_path):
         browser = _browser(pw)
         page = browser.new_page(viewport={"width": 1600, "height": 1000})
         page.goto(url)
-        seen = _shots_until(page, lambda c: c["orange"] > 500 and c["red"] > 0, 120)
+        seen = _shots_until(page, _shows_the_recording, 120)
         page.screenshot(path=str(tmp_path / "viewer.png"), timeout=90_000)
         browser.close()
-    assert seen["orange"] > 500 and seen["red"] > 0, seen
+    assert _shows_the_recording(seen), seen
 
 
 def test_browser_without_a_recording_shows_none_of_its_pixels(tmp_path):
-    """The control for the check above: the same viewer served with no recording (its welcome page) has none of
-    the recording's orange, so the pixel check can fail."""
+    """The control for the check above: the same viewer served with no recording (its welcome page) does not pass
+    `_shows_the_recording`, so that check can fail."""
     sync_api = pytest.importorskip("playwright.sync_api", reason="playwright is not installed")
     exe = rerun_binary()
     if exe is None:
@@ -160,11 +167,11 @@ def test_browser_without_a_recording_shows_none_of_its_pixels(tmp_path):
             browser = _browser(pw)
             page = browser.new_page(viewport={"width": 1600, "height": 1000})
             page.goto(url)
-            page.wait_for_timeout(5000)
-            seen = _shots_until(page, lambda c: False, 10)
+            page.wait_for_timeout(5000)  # the welcome page is drawn within seconds; one screenshot of it
+            seen = _shots_until(page, lambda c: False, 0)
             page.screenshot(path=str(tmp_path / "welcome.png"), timeout=90_000)
             browser.close()
     finally:
         p.terminate()
         p.wait(timeout=10)
-    assert seen["orange"] < 50, seen
+    assert not _shows_the_recording(seen), seen
