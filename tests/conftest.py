@@ -49,9 +49,6 @@ def pytest_collection_modifyitems(config, items):
 
     A session-scoped fixture named `shared_*` (runs that tests in several modules read) groups every test that uses
     it under the fixture's name instead, so that one worker builds it once for all of them."""
-    # the longest group (the browser tests: a real Chromium rendering the viewer, about a minute) is handed out
-    # first, so it runs beside the rest instead of after it (a stable sort keeps every other order)
-    items.sort(key=lambda it: 0 if it.module.__name__.endswith("test_viewer") else 1)
     for item in items:
         info = getattr(item, "_fixtureinfo", None)
         defs = [fd for fds in (info.name2fixturedefs.values() if info else ()) for fd in fds]
