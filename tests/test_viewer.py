@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import contextlib
 import os
 import socket
 import subprocess
@@ -49,14 +50,16 @@ def test_bad_renderer_is_a_named_error(recording):
     assert r.exit_code == 2 and "--renderer" in r.output
 
 
-@pytest.fixture
-def served(recording):
+@contextlib.contextmanager
+def _viewer(rrd: Path | None):
+    """The rerun web viewer serving `rrd` (None: no recording, its welcome page) on free ports, answering at the
+    address `rlc view --web` prints; (url, grpc port)."""
     exe = rerun_binary()
     if exe is None:
         pytest.skip("the rerun binary (rerun-sdk) is not installed")
     port, grpc = _free_port(), _free_port()
     p = subprocess.Popen([exe, "--web-viewer", "--bind", "127.0.0.1", "--web-viewer-port", str(port), "--port",
-                          str(grpc), str(recording / "recording.rrd")], stdout=subprocess.DEVNULL,
+                          str(grpc), *([str(rrd)] if rrd is not None else [])], stdout=subprocess.DEVNULL,
                          stderr=subprocess.DEVNULL)
     try:
         url = web_viewer_url(port, grpc, "webgl")
@@ -72,6 +75,12 @@ def served(recording):
     finally:
         p.terminate()
         p.wait(timeout=10)
+
+
+@pytest.fixture
+def served(recording):
+    with _viewer(recording / "recording.rrd") as served:
+        yield served
 
 
 def test_served_viewer_answers_at_the_printed_address(served):
@@ -148,30 +157,12 @@ def test_browser_without_a_recording_shows_none_of_its_pixels(tmp_path):
     """The control for the check above: the same viewer served with no recording (its welcome page) does not pass
     `_shows_the_recording`, so that check can fail."""
     sync_api = pytest.importorskip("playwright.sync_api", reason="playwright is not installed")
-    exe = rerun_binary()
-    if exe is None:
-        pytest.skip("the rerun binary (rerun-sdk) is not installed")
-    port, grpc = _free_port(), _free_port()
-    p = subprocess.Popen([exe, "--web-viewer", "--bind", "127.0.0.1", "--web-viewer-port", str(port), "--port",
-                          str(grpc)], stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
-    try:
-        url = f"http://127.0.0.1:{port}/"
-        for _ in range(100):
-            try:
-                with urllib.request.urlopen(url, timeout=2) as resp:
-                    if resp.status == 200:
-                        break
-            except OSError:
-                time.sleep(0.1)
-        with sync_api.sync_playwright() as pw:
-            browser = _browser(pw)
-            page = browser.new_page(viewport={"width": 1600, "height": 1000})
-            page.goto(url)
-            page.wait_for_timeout(5000)  # the welcome page is drawn within seconds; one screenshot of it
-            seen = _shots_until(page, lambda c: False, 0)
-            page.screenshot(path=str(tmp_path / "welcome.png"), timeout=90_000)
-            browser.close()
-    finally:
-        p.terminate()
-        p.wait(timeout=10)
+    with _viewer(None) as (url, _), sync_api.sync_playwright() as pw:
+        browser = _browser(pw)
+        page = browser.new_page(viewport={"width": 1600, "height": 1000})
+        page.goto(url)
+        page.wait_for_timeout(5000)  # the welcome page is drawn within seconds; one screenshot of it
+        seen = _shots_until(page, lambda c: False, 0)
+        page.screenshot(path=str(tmp_path / "welcome.png"), timeout=90_000)
+        browser.close()
     assert not _shows_the_recording(seen), seen
