@@ -46,8 +46,11 @@ def _step_rows(res: dict, plant: str) -> list[dict]:
     rows = []
     for c in res["cases"]:
         cpu, N = c["cpu_ms"], c["horizon"]
-        rows.append(_row("LC step", f"{plant}: LC step ({c['lc_qp_form']}, median CPU) / condensed DAQP nominal, "
-                         f"N = {N}", cpu["lc"]["median"], cpu["daqp_nominal"]["median"], "ms CPU",
+        own = c["daqp_own_ms"]["median"]
+        rows.append(_row("LC step", f"{plant}: LC step ({c['lc_qp_form']}, median CPU) / condensed DAQP nominal "
+                         f"(persistent workspace; DAQP's own solve {1e3 * own:.1f} us = "
+                         f"{100 * c['daqp_own_share']:.0f} % of its step), N = {N}",
+                         cpu["lc"]["median"], cpu["daqp_nominal"]["median"], "ms CPU",
                          f"ratio <= {c['goal_ratio_le']}" if c["goal_ratio_le"] else None, met=c["met"]))
         rows.append(_row("LC step", f"{plant}: LC step (median CPU) / PIQP nominal, N = {N}", cpu["lc"]["median"],
                          cpu["piqp_nominal"]["median"], "ms CPU"))

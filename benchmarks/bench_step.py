@@ -9,9 +9,13 @@ states eliminated, x_l = a_l + Gam_l U (`core.condensed.affine_chain`), so over 
 
     min 1/2 U' H U + f(x_k)' U   s.t.  A U <= b(x_k)
 
-H and A are constant (the parameter is fixed), f and b are affine in x_k (maps precomputed), so one `daqp.Model` is
-set up once and each step only updates f and b (DAQP keeps its factorisation and warm-starts from the last active
-set). Its input is checked against the PIQP nominal's at every step (`max_du`).
+H and A are constant (the parameter is fixed) and f, b are affine in x_k. The shift U = Y + c(x_k), c = -H^-1 f,
+removes the linear term exactly: min 1/2 Y' H Y s.t. A Y <= d(x_k) = b - A c, with c and d affine in x_k (maps
+precomputed). One `daqp.Model` is set up once without a linear term, so each step passes DAQP one vector, d, whose
+update is a copy (with f the update recomputes the LDP right-hand side, O(rows x n_U)); DAQP keeps its factorisation
+and warm-starts from the last active set. The step is this: d = d_0 - D x_k, update, solve, u = Y_0 + c_u(x_k).
+DAQP's own solve time (its `solve_time`) is recorded per step, so the bench reports the solver's share of the
+baseline. Its input is checked against the PIQP nominal's at every step (`max_du`).
 
 Protocol (as rlc_cli/tasks/bench.py): episodes from spread initial states; at every step each controller decides for
 the same measured state (the order rotates); the plant is driven by the LC input; CPU (process_time) and wall
@@ -28,8 +32,9 @@ from pathlib import Path
 import numpy as np
 
 from rlc_cli.core.condensed import affine_chain
+from rlc_cli.core.contracts import Decision
 
-GOAL = {20: 3.0, 80: 5.0}  # LC median CPU / condensed DAQP nominal (issue 20)
+GOAL = {20: 3.0, 80: 3.0}  # LC median CPU / condensed DAQP nominal (issue 28's table; issue 20 had 5 at N = 80)
 
 
 class CondensedNominal:
@@ -66,9 +71,17 @@ class CondensedNominal:
                 b0.append(cons.f[r] - cons.F[r] @ c[l])
         self.A, self.b_x, self.b_0 = np.array(rows), np.array(bx), np.array(b0)
         self.uss = nm.uss
+        # the shift (module docstring): c = c_0 + C x_k, d = d_0 - D x_k; only c's first input block is read back
+        f0 = self.f_c + self.f_ref @ self.x_ref + self.f_u @ np.tile(self.uss, N)
+        c0, C = -np.linalg.solve(self.H, f0), -np.linalg.solve(self.H, self.f_x)
+        self.d_0, self.D = self.b_0 - self.A @ c0, self.b_x + self.A @ C
+        # one matvec per step gives both: z = z_0 - Z x_k = (d, -c_u)
+        self._rows = self.A.shape[0]
+        self._z0 = np.concatenate([self.d_0, -c0[:m]])
+        self._Z = np.ascontiguousarray(np.vstack([self.D, C[:m]]))
         self.model = daqp.Model()
-        f, bu = self._data(pr.x_ref)
-        self.model.setup(self.H, f, self.A, bu, np.full(bu.size, -1e30), np.zeros(bu.size, dtype=np.int32))
+        d = self.d_0 - self.D @ pr.x_ref
+        self.model.setup(self.H, None, self.A, d, np.full(d.size, -1e30), np.zeros(d.size, dtype=np.int32))
         self.K = nm.K
         self.u_bounds = pr.u_bounds
 
@@ -77,6 +90,7 @@ class CondensedNominal:
         return self.A.shape[1], self.A.shape[0]
 
     def _data(self, x):
+        """The unshifted (f, b) at x_k: the QP the shifted one equals (tests and checks, not the step)."""
         f = self.f_x @ x + self.f_c + self.f_ref @ self.x_ref + self.f_u @ np.tile(self.uss, self.N)
         return f, self.b_0 - self.b_x @ x
 
@@ -84,16 +98,16 @@ class CondensedNominal:
         return None
 
     def step(self, k: int, x):
-        from rlc_cli.core.contracts import Decision
         t0 = time.perf_counter()
-        f, bu = self._data(np.asarray(x, float))
-        self.model.update(f=f, bupper=bu)
-        U, _, flag, info = self.model.solve()
-        ms = (time.perf_counter() - t0) * 1e3
+        z = self._z0 - self._Z @ np.asarray(x, float)
+        self.model.update(bupper=z[:self._rows])  # DAQP keeps a reference to this view (z stays alive)
+        Y, _, flag, info = self.model.solve()
         solved = flag in (1, 2)
-        u = np.asarray(U[:self.m_in], float) if solved else \
+        u = Y[:self.m_in] - z[self._rows:] if solved else \
             np.clip(self.K @ (x - self.x_ref) + self.uss, *self.u_bounds)
-        return Decision(u=u, info={"solved": solved, "solve_ms": ms, "iterations": int(info["iterations"])})
+        ms = (time.perf_counter() - t0) * 1e3
+        return Decision(u=u, info={"solved": solved, "solve_ms": ms, "daqp_solve_ms": 1e3 * info["solve_time"],
+                                   "iterations": int(info["iterations"])})
 
 
 def _stats(a) -> dict:
@@ -136,6 +150,7 @@ def lockstep(lc, nominals: dict, plant, initial, steps: int, warmup: int, episod
     cpu = {k: [] for k in names}
     wall = {k: [] for k in names}
     solved = dict.fromkeys(names, 0)
+    own = []  # DAQP's own solve time inside the condensed nominal's step (its `solve_time`), ms
     max_du = 0.0
     rng = np.random.default_rng(seed)
     x = None
@@ -152,11 +167,13 @@ def lockstep(lc, nominals: dict, plant, initial, steps: int, warmup: int, episod
                 cpu[name].append((c1 - c0) * 1e3)
                 wall[name].append((w1 - w0) * 1e3)
                 solved[name] += bool(dec[name].info["solved"])
+        if k >= warmup:
+            own.append(dec["daqp_nominal"].info["daqp_solve_ms"])
         if k >= warmup and dec["daqp_nominal"].info["solved"] and dec["piqp_nominal"].info["solved"]:
             max_du = max(max_du, float(np.max(np.abs(dec["daqp_nominal"].u - dec["piqp_nominal"].u))))
         x, _ = plant.simulate(x, dec["lc"].u, (k % episode) * plant.dt, rng)
     return {"cpu_ms": {k: _stats(v) for k, v in cpu.items()}, "wall_ms": {k: _stats(v) for k, v in wall.items()},
-            "solved": solved, "max_du_daqp_vs_piqp": max_du}
+            "solved": solved, "max_du_daqp_vs_piqp": max_du, "daqp_own_ms": _stats(own)}
 
 
 def run(plant_kind: str = "direct", horizons=(20, 80), steps: int | None = None, warmup: int = 10, seed: int = 0,
@@ -174,14 +191,17 @@ def run(plant_kind: str = "direct", horizons=(20, 80), steps: int | None = None,
                 "daqp_nominal": list(noms["daqp_nominal"].qp_size), "piqp_nominal": list(noms["piqp_nominal"].qp.size)},
                 **res,
                 "ratio_cpu": {k: c["lc"]["median"] / c[k]["median"] for k in noms},
-                "ratio_wall": {k: w["lc"]["median"] / w[k]["median"] for k in noms}}
+                "ratio_wall": {k: w["lc"]["median"] / w[k]["median"] for k in noms},
+                # the baseline's floor: DAQP's own solve against the whole nominal step (wall medians, one clock)
+                "daqp_own_share": res["daqp_own_ms"]["median"] / w["daqp_nominal"]["median"]}
         goal = GOAL.get(N)
         case["goal_ratio_le"] = goal
         case["met"] = None if goal is None else bool(case["ratio_cpu"]["daqp_nominal"] <= goal)
         out["cases"].append(case)
         if not quiet:
             print(f"{plant_kind} N={N} (LC form {lc.qp_form}): CPU median ms  LC {c['lc']['median']:.3f}  "
-                  f"DAQP nominal {c['daqp_nominal']['median']:.3f}  PIQP nominal {c['piqp_nominal']['median']:.3f}"
+                  f"DAQP nominal {c['daqp_nominal']['median']:.3f} (DAQP's solve "
+                  f"{100 * case['daqp_own_share']:.0f} %)  PIQP nominal {c['piqp_nominal']['median']:.3f}"
                   f"  | LC/DAQP {case['ratio_cpu']['daqp_nominal']:.2f} (goal {goal})  LC/PIQP "
                   f"{case['ratio_cpu']['piqp_nominal']:.2f}  | p95 LC {c['lc']['p95']:.3f}  | max|du| DAQP-PIQP "
                   f"{res['max_du_daqp_vs_piqp']:.1e}  solved {res['solved']}", flush=True)
