@@ -1603,6 +1603,46 @@ def compare(roots: Annotated[list[Path], typer.Argument(
 
 
 @app.command()
+def report(roots: Annotated[list[Path], typer.Argument(
+               help="sweeps or runs directories (several: one page over all of them, as rlc compare reads them)",
+               show_default=False)],
+           out: Annotated[Path, typer.Option("-o", "--out", help="the page to write (.html)")] = Path("report.html"),
+           where: Annotated[Optional[list[str]], typer.Option(
+               metavar="KEY=VALUE", help="only runs that match (repeatable), as in rlc ls --where")] = None,
+           group_by: Annotated[str, typer.Option(help="the comparison table's groups, as in rlc compare")]
+           = "controller",
+           oracle: Annotated[Optional[list[Path]], typer.Option(
+               "--oracle", metavar="DIR", help="also look for the oracle runs here (repeatable), as in rlc "
+               "compare")] = None,
+           baseline: Annotated[Optional[list[str]], typer.Option(
+               metavar="KEY=VALUE", help="the paired statistics against this group, as in rlc compare")] = None,
+           allow_duplicates: Annotated[bool, typer.Option(
+               "--allow-duplicates", help="pool runs of one configuration that share a seed, as in rlc compare")]
+           = False) -> None:
+    """One self-contained HTML page for a sweep, to open offline or send: the comparison table of rlc compare, the
+    figures of rlc plot as SVG, and every run with its status, seed, duration, what differs and how to view it."""
+    from .analysis import report as rep
+    from .analysis.runs import plain
+    keys, _, _, _ = _compare_options(roots, None, None, where, group_by, oracle, baseline, None)
+    _check_output_file("--out", out, (".html", ".htm"), mkdir=True)
+    import shlex
+    command = "rlc report " + " ".join(shlex.quote(a) for a in sys.argv[2:]) if sys.argv[1:2] == ["report"] else ""
+    try:
+        page = rep.render(rep.collect(roots, where=list(where or []), group_by=keys, oracle=oracle or (),
+                                      baseline=list(baseline or []), allow_duplicates=allow_duplicates,
+                                      command=command))
+    except FileNotFoundError as e:
+        _fail(plain(e))
+    try:
+        out.parent.mkdir(parents=True, exist_ok=True)
+        out.write_text(page, encoding="utf-8")
+    except OSError as e:
+        typer.echo(f"rlc: cannot write {plain(out)}: {e.strerror or e}", err=True)
+        raise typer.Exit(code=1) from None
+    typer.echo(f"wrote {plain(out)} ({len(page) // 1024} KiB)")
+
+
+@app.command()
 def reproduce(name: Annotated[str, typer.Argument(help="a registered reproduction (rlc reproduce --list)")] = "",
               seeds: Annotated[Optional[int], typer.Option(help="seeds per configuration (default: the paper's)")]
               = None,

@@ -242,7 +242,7 @@ def test_figures_render_without_a_display_and_group_by_the_resolved_keys_that_di
     count within a method; ignored keys (seed, logging, hydra, the cache) never make a variant."""
     import matplotlib
 
-    from rlc_cli.analysis.figures.data import _variants
+    from rlc_cli.analysis.figures.data import variants
     from rlc_cli.analysis.runs import Run
     assert matplotlib.get_backend().lower() == "agg"
 
@@ -254,11 +254,11 @@ def test_figures_render_without_a_display_and_group_by_the_resolved_keys_that_di
     runs = [r(seed=0), r(seed=1, cache="b"), r(horizon=20), r("lambda_tube", 10, 2, "mass_drop", None, "a", False,
                                                               "scenario=mass_drop"),
             r("nominal_mpc", 20, oracle=True)]
-    assert _variants(runs) == [["controller.horizon=10"], ["controller.horizon=10"], ["controller.horizon=20"],
+    assert variants(runs) == [["controller.horizon=10"], ["controller.horizon=10"], ["controller.horizon=20"],
                                ["controller.horizon=10"], []]
-    assert _variants([r(), r(scenario="wind")]) == [["scenario=mass_drop"], ["scenario=wind"]]
-    assert _variants([r(), r(at=15.0)]) == [["scenario.at=None"], ["scenario.at=15"]]
-    assert _variants([r(horizon=h, seed=s) for h in (10, 20) for s in (0, 1)])[::2] == [["controller.horizon=10"],
+    assert variants([r(), r(scenario="wind")]) == [["scenario=mass_drop"], ["scenario=wind"]]
+    assert variants([r(), r(at=15.0)]) == [["scenario.at=None"], ["scenario.at=15"]]
+    assert variants([r(horizon=h, seed=s) for h in (10, 20) for s in (0, 1)])[::2] == [["controller.horizon=10"],
                                                                                         ["controller.horizon=20"]]
 
 

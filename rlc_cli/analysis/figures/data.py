@@ -131,11 +131,12 @@ def _differ(flats: list[dict], keys) -> list[str]:
     return [k for k in keys if len({repr(f.get(k)) for f in flats}) > 1]
 
 
-def _variants(runs: list[Run]) -> list[list[str]]:
+def variants(runs: list[Run], limit: int | None = MAX_VARIANT_KEYS) -> list[list[str]]:
     """Per run, the resolved-config keys (not ignored) that tell it apart, as `key=value` (what `rlc compare`
     groups by, not the override text: `scenario=mass_drop` typed or taken by default is one configuration). A
     plant, scenario or controller whose name differs reads `scenario=wind`; otherwise its differing keys are
-    named. Controller keys count within a method only (another method differs in them anyway)."""
+    named. Controller keys count within a method only (another method differs in them anyway). At most `limit`
+    keys per run, then "..." (None: all)."""
     if not runs:
         return []
     flats = [{k: v for k, v in flatten(r.config()).items() if _kept(k)} for r in runs]
@@ -159,7 +160,7 @@ def _variants(runs: list[Run]) -> list[list[str]]:
     out = []
     for f, m in zip(flats, methods):
         cells = [f"{k.removesuffix('.name')}={_short(f.get(k))}" for k in shown[m]]
-        out.append(cells[:MAX_VARIANT_KEYS] + (["..."] if len(cells) > MAX_VARIANT_KEYS else []))
+        out.append(cells if limit is None or len(cells) <= limit else [*cells[:limit], "..."])
     return out
 
 
@@ -187,7 +188,7 @@ def load(runs: list[Run]) -> list[RunData]:
     runs = [r for r in runs if step_files(r.path)]
     cache: dict = {}
     out = []
-    for r, var in zip(runs, _variants(runs)):
+    for r, var in zip(runs, variants(runs)):
         cfg = r.config()
         try:
             it = r.iterations().to_pandas()
