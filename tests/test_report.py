@@ -210,3 +210,30 @@ def test_browser_renders_the_table_the_runs_and_the_figures(page, folders, tmp_p
         view.screenshot(path=str(tmp_path / "report.png"), full_page=True)
         browser.close()
     assert np.asarray(sizes).min() > 0
+
+
+def test_the_stationary_tube_hint_says_what_happened():
+    """The summary's row for a stationary tube above a_f at the prior counts the infeasible QPs of the run, and with
+    none says the plans fitted (issue 30: it said "cannot be feasible" for runs with 0 or 1 infeasible QP)."""
+    from rlc_cli.analysis.metrics import stationary_hint
+    assert stationary_hint({"infeasible": 1, "steps": 150, "iterations": 1}) == (
+        "[red]hint[/red]", "1 of 150 QPs infeasible (fallback inputs); the stationary tube exceeds the terminal set "
+        "at the prior, so near the reference a grown tube no longer fits (try another controller.lam)")
+    assert stationary_hint({"infeasible": 3, "steps": 20, "iterations": 4})[1].startswith("3 of 80 QPs")
+    label, text = stationary_hint({"infeasible": 0, "steps": 150, "iterations": 1})
+    assert label == "note" and "every QP of this run was feasible" in text
+
+
+def test_show_reads_a_design_whose_invariance_was_not_checked(folders, capsys, monkeypatch):
+    """A 12-state design has no X0 vertices: terminal_invariant_at_prior and eta are null in summary.json, which
+    `rlc show` printed with a TypeError (reported as a damaged summary.json)."""
+    from rlc_cli.analysis.metrics import print_summary
+    path = next((folders / "methods").glob("0_*"))
+    s = json.loads((path / "summary.json").read_text())
+    s["design"].update(terminal_invariant_at_prior=None, eta_terminal_invariant=None, s_stationary_at_prior=1.9,
+                       a_f=1.0)
+    s["infeasible"] = 0
+    monkeypatch.setenv("COLUMNS", "300")  # one line per row (rich wraps cells at the terminal's width)
+    print_summary(path, s)
+    out = " ".join(capsys.readouterr().out.split())
+    assert "not checked (no X0 vertices)" in out and "every QP of this run was feasible" in out

@@ -213,15 +213,15 @@ def print_summary(run_dir, s: dict) -> None:
     d = s.get("design")
     if d:
         eta_inv = d["eta_terminal_invariant"]
-        inv = {True: "yes", None: "not checked (no X0 vertices)"}.get(
-            d["terminal_invariant_at_prior"], "no (not even for a point set)" if eta_inv is not None and eta_inv < 0
-            else f"no (invariant once eta <= {eta_inv:.4g})")
+        inv = d["terminal_invariant_at_prior"]  # None (not checked) read back from JSON: eta_inv is None too
+        inv = ("yes" if inv is True else "not checked (no X0 vertices)" if inv is None
+               else "no (eta unknown)" if eta_inv is None or not np.isfinite(eta_inv)
+               else "no (not even for a point set)" if eta_inv < 0 else f"no (invariant once eta <= {eta_inv:.4g})")
         add("tube design", f"X0 {d['n_facets_X0']} facets, lambda {d['lambda']:.3g}, w_bar {d['w_bar']:.4g}, "
                                  f"stationary tube {d['s_stationary_at_prior']:.3g} (a_f {d['a_f']:.3g}), "
                                  f"terminal set invariant at the prior: {inv}")
         if d["s_stationary_at_prior"] is not None and d["s_stationary_at_prior"] >= d["a_f"]:
-            t.add_row("[red]hint[/red]", "the stationary tube exceeds the terminal set: the tube MPC cannot be "
-                                          "feasible near the reference (try another controller.lam)")
+            t.add_row(*stationary_hint(s))
     for b in s.get("breaches") or []:
         det = ("not detected" if b["detected_t"] is None else
                f"detected after {b['detection_delay_steps']} step(s)")
@@ -237,3 +237,15 @@ def print_summary(run_dir, s: dict) -> None:
         b = s["first_breach"]
         add("first breach", f"{b['kind']} at iteration {b['iteration']} step {b['step']} (t={_g(b['t'], '.2f')} s)")
     con.print(t)
+
+
+def stationary_hint(s: dict) -> tuple[str, str]:
+    """The summary's row for a stationary tube above the terminal scaling at the prior, saying what happened: the
+    QPs that were infeasible (each a fallback input) or that none was (the planned tubes fitted after all)."""
+    n, steps = s.get("infeasible") or 0, (s.get("steps") or 0) * (s.get("iterations") or 1)
+    if not n:
+        return ("note", "the stationary tube exceeds the terminal set at the prior, yet every QP of this run was "
+                        "feasible: the planned tubes stayed small enough")
+    return ("[red]hint[/red]", f"{n} of {steps} QPs infeasible (fallback inputs); the stationary tube exceeds the "
+                               "terminal set at the prior, so near the reference a grown tube no longer fits "
+                               "(try another controller.lam)")

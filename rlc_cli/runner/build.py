@@ -79,7 +79,7 @@ def preflight(rc: RunConfig, pending: dict | None = None) -> list[str]:
     """Checks that need the built plant (run by `rlc run` before Hydra creates any directory): the parameter
     dimensions, theta*(0) in Theta_0 (plugin plants too), and for tube controllers the offline design (SDP, X0),
     which is then cached for the run. Raises ConfigError naming the part that fails; returns warnings (a tube that
-    cannot be feasible near the reference at the prior: in a comparison sweep that is a result, not an error)."""
+    may be infeasible near the reference at the prior: in a comparison sweep that is a result, not an error)."""
     warnings: list[str] = []
     from ..core.design import DesignError
     try:
@@ -156,15 +156,17 @@ def preflight(rc: RunConfig, pending: dict | None = None) -> list[str]:
 
 
 def _stationary_tube_warning(rc: RunConfig, d) -> list[str]:
-    """A tube that cannot be feasible near the reference at the prior: a warning (in a sweep that is a result)."""
+    """A tube that may not be feasible near the reference at the prior (its stationary size exceeds the terminal
+    scaling a_f): a warning, not a refusal (in a sweep that is a result; the summary counts what happened)."""
     if d.s_stationary < d.a_f:
         return []
     tip = "controller.lam=auto" if rc.controller.lam != "auto" else "a smaller W or prior, or wider bounds"
     when = ("until learning shrinks the set" if rc.controller.adapt else
             "at any step near the reference (no learning: fallback inputs throughout)")
     return [f"controller.lam: the stationary tube {d.s_stationary:.3g} does not fit the terminal set "
-            f"(a_f = {d.a_f:.3g}) at the prior: {rc.controller.name} is infeasible {when}; the run "
-            f"goes on and counts its infeasible QPs (try {tip})"]
+            f"(a_f = {d.a_f:.3g}) at the prior: {rc.controller.name} may be infeasible {when} (a plan whose tube has "
+            f"grown to that size has no terminal step; a shorter-grown one may still fit); the run goes on, counts "
+            f"its infeasible QPs and says how many there were (try {tip})"]
 
 
 def _reference_field(rc: RunConfig, scenario_key: str = "manoeuvre") -> str:

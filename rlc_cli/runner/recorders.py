@@ -101,8 +101,8 @@ class Recording(Recorder):
         s.event(f"run {run.run_id}: {rc.controller.name} on {rc.plant.name}, scenario {rc.scenario.name}")
         if d is not None and d.s_stationary >= d.a_f:
             s.event(f"stationary tube {d.s_stationary:.3f} >= terminal scaling a_f {d.a_f:.3f} at the prior: the tube "
-                    "MPC is infeasible near the reference until learning shrinks the set (fallback inputs meanwhile, "
-                    "counted as infeasible)", "ERROR")
+                    "MPC may be infeasible near the reference until learning shrinks the set (fallback inputs then, "
+                    "each counted as an infeasible QP)", "WARN")
         if d is not None and np.isfinite(d.terminal_lhs) and not d.terminal_invariant:
             s.event(f"terminal set not invariant at the prior (bound {d.terminal_lhs:.3f} > a_f {d.a_f:.3f}); "
                     f"invariant once eta <= {d.eta_invariant:.4g}", "WARN")
