@@ -607,9 +607,9 @@ def run(overrides: Annotated[Optional[list[str]], typer.Argument(
         helping = groups_without_schema() if "--hydra-help" in flags else nullcontext()
         with watch, sweep_launch(multirun, validated=total > 0), helping, _mode_from_flags(ovr, custom_cp):
             hydra_entry()
-    except KeyboardInterrupt:
+    except KeyboardInterrupt as e:
         _say_interrupted(RUN_DIRS[n_runs:], sweep_dir)
-        raise typer.Exit(code=130) from None
+        raise typer.Exit(code=_interrupt_code(e)) from None
     finally:
         sys.argv = old
         os.environ.pop(REFUSED_ENV, None)
@@ -643,6 +643,15 @@ def _mode_from_flags(ovr: list[str], custom_cp: bool):
         yield
     finally:
         Hydra.get_mode = get_mode
+
+
+def _interrupt_code(e: KeyboardInterrupt) -> int:
+    """The exit status after an interrupt the run handled: 128 + the signal, as a shell reports a process that the
+    signal ended (130 for Ctrl-C's SIGINT, 143 for SIGTERM; docs/outputs.md, "Guards, readers and signals")."""
+    import signal
+
+    from .runner.loop import Terminated
+    return 128 + (signal.SIGTERM if isinstance(e, Terminated) else signal.SIGINT)
 
 
 def _say_interrupted(run_dirs: list[str], sweep_dir: Path | None) -> None:
@@ -1235,6 +1244,9 @@ def resume(run_dir: Annotated[Path, typer.Argument(help="an interrupted run dire
         print_summary(run_dir, e.summary)
         typer.echo(f"rlc: run FAILED: {e}", err=True)
         raise typer.Exit(code=1) from None
+    except KeyboardInterrupt as e:  # Ctrl-C or SIGTERM: meta.json says INTERRUPTED, as after `rlc run`
+        _say_interrupted([str(run_dir)], None)
+        raise typer.Exit(code=_interrupt_code(e)) from None
     except Exception as e:  # noqa: BLE001 - e.g. a trusted plugin that fails: meta.json keeps the traceback
         from .analysis.runs import plain
         typer.echo(f"rlc: resume FAILED: {plain(f'{type(e).__name__}: {e}', False)[:500]} (the traceback is in "

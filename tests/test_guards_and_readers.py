@@ -318,7 +318,7 @@ def _wait_meta(meta_p: Path, p, done: int, timeout: float = 120):
 
 
 def test_sigterm_interrupts_the_run_with_the_resume_hint(proj):
-    common = [o for o in _overrides(None, 4, "runner.steps=60") if not o.startswith("runner.cache_dir")]
+    common = [o for o in _overrides(None, 6, "runner.steps=60") if not o.startswith("runner.cache_dir")]
     d = proj / "runs" / "term"
     p = subprocess.Popen(_rlc_cmd() + ["run", *common, f"hydra.run.dir={d}"], cwd=proj, stdout=subprocess.PIPE,
                          stderr=subprocess.PIPE, text=True)
@@ -329,8 +329,18 @@ def test_sigterm_interrupts_the_run_with_the_resume_hint(proj):
     meta = json.loads((d / "meta.json").read_text())
     assert meta["status"] == "INTERRUPTED" and meta["end"] is not None, meta
     assert f"continue with: rlc resume {d}" in err, err
-    assert p.returncode != 0
+    assert p.returncode == 128 + signal.SIGTERM, (p.returncode, err)  # 143, as a shell reports a SIGTERM
     assert not (d / ".rlc.lock").exists()
+    done = json.loads((d / "meta.json").read_text())["iterations_done"]
+    if done < 4:  # a resume stopped by SIGTERM says so the same way (it was "Aborted!", exit 1)
+        p = subprocess.Popen(_rlc_cmd() + ["resume", str(d)], cwd=proj, stdout=subprocess.PIPE,
+                             stderr=subprocess.PIPE, text=True)
+        _wait_meta(d / "meta.json", p, done + 1)
+        p.send_signal(signal.SIGTERM)
+        out, err = p.communicate(timeout=60)
+        assert p.returncode == 143 and "Traceback" not in err, (p.returncode, err)
+        assert f"continue with: rlc resume {d}" in err, err
+        assert json.loads((d / "meta.json").read_text())["status"] == "INTERRUPTED"
     r = invoke("resume", d)
     assert r.exit_code == 0, r.output
     assert json.loads((d / "meta.json").read_text())["status"] == "COMPLETED"
