@@ -6,7 +6,7 @@ STAMP  := $(VENV)/.rlc-installed
 export OMP_NUM_THREADS ?= 1
 export OPENBLAS_NUM_THREADS ?= 1
 
-.PHONY: install run test test-quick test-slow bench lint clean
+.PHONY: install run test test-quick test-slow bench lint clean mutate
 
 $(BIN)/python:
 	$(PYTHON) -m venv $(VENV)
@@ -46,6 +46,15 @@ test-slow: install      ## long reproduction runs
 bench: install          ## every figure in one table, ratios against a baseline measured in the same run
 	$(BIN)/python benchmarks/bench_all.py    # -> benchmarks/results/bench.{json,md}; parts: --only NAME...
 	$(BIN)/python benchmarks/readme_table.py # the README's performance table is that bench.md
+
+# mutation testing (docs/mutation.md), outside `make test`: MODULES=rlc_cli/core/polytope.py (paths, or folders ending
+# in /) runs a subset, MUTATE_CHILDREN mutants at a time, at the lowest priority; resumes where the last run stopped
+# (tools/mutate.py --rerun: all again); the table of docs/mutation.md is rewritten from mutants/ at the end
+MODULES ?=
+MUTATE_CHILDREN ?= 1
+mutate: install
+	nice -n 19 $(BIN)/python tools/mutate.py --max-children $(MUTATE_CHILDREN) $(MODULES)
+	$(BIN)/python tools/mutation_report.py
 
 lint: install           ## style, and the architecture's import contracts (pyproject.toml)
 	$(BIN)/python -m ruff check rlc_cli tests benchmarks
