@@ -142,6 +142,33 @@ def test_rlc_run_with_a_raising_plant_exits_1_without_a_traceback(cache, tmp_pat
     assert (d / "summary.json").is_file() and _files(d)[0]["status"] == "FAILED"
 
 
+@pytest.mark.parametrize("who, method, it, kind, reset", [
+    ("plant", "initial_state", 0, "plant_error", "continuous"),  # the run's first call of the plant
+    ("plant", "initial_state", 1, "plant_error", "reset"),  # every iteration starts from it under runner.reset=reset
+    ("controller", "reset", 0, "controller_error", "continuous"),
+    ("controller", "reset", 1, "controller_error", "continuous"),
+])
+def test_a_plant_initial_state_or_a_controller_reset_that_raises_is_a_named_failure(cache, tmp_path, monkeypatch,
+                                                                                    who, method, it, kind, reset):
+    """A plant raising in `initial_state` and a controller raising in `reset` were tracebacks with no summary.json:
+    now the iteration's step 0 is the failed step (nothing of it simulated), summary.json and meta.json say FAILED,
+    `rlc run` exits 1 without a traceback."""
+    from rlc_cli.controllers.nominal_mpc import NominalMPC
+    cls = QuadrotorAltitude if who == "plant" else NominalMPC
+    owner = "quadrotor_altitude" if who == "plant" else "nominal_mpc"
+    _patch_at(monkeypatch, cls, method, it, _raise(ArithmeticError("no start")))
+    d = tmp_path / "run"
+    r = invoke("run", *_overrides(cache, 2, f"runner.reset={reset}"), f"hydra.run.dir={d}")
+    _no_traceback(r)
+    assert r.exit_code == 1, r.output
+    said = f"{owner}.{method} raised ArithmeticError: no start"
+    assert f"rlc: run FAILED: {kind} at iteration {it} step 0: {said}" in r.stderr, r.stderr
+    meta, summary = _failed_at(d, kind, it, 0, said)
+    assert meta["iterations_done"] == it and meta["error"].startswith(f"RunFailed: {kind} at iteration {it} step 0")
+    last = pq.read_table(d / "steps" / f"iter-{it:04d}.parquet").to_pydict()
+    assert np.isnan(last["u_thrust"][0]) and np.isnan(last["stage_cost"][0])  # nothing of the step was decided
+
+
 def test_a_scenario_that_raises_is_a_named_failed_step(cache, tmp_path, monkeypatch):
     from rlc_cli.scenarios.base import Scenario
     _patch_at(monkeypatch, Scenario, "events", 1, _raise(ZeroDivisionError("division by zero")))

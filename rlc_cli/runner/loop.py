@@ -248,7 +248,8 @@ def _loop(run: Run, done: int, quiet: bool) -> dict:
     """Every iteration; iterations below `done` are on disk already (resume): replayed, checked, not logged."""
     from ..analysis.metrics import run_summary
     rc, pv = run.rc, run.plant
-    state = _State(pv.plant.initial_state(), pv.plant.initial_state())
+    nan = np.full(len(pv.state_names), np.nan)  # iteration 0 starts from the plant's initial state (`_start`)
+    state = _State(nan, nan.copy())
     iters, all_rows = [], []
     progress = _progress(rc, quiet)
     failure = None
@@ -358,16 +359,13 @@ def _iteration(run: Run, it: int, st: _State, replay: bool, progress) -> tuple[l
     steps, dt, rng, rows = rc.runner.steps, run.problem.model.dt, np.random.default_rng([rc.seed, it]), []
     failure = None
     for trial in range(MAX_TRIALS):
-        if it == 0 or rc.runner.reset == "reset":
-            st.x = pv.plant.initial_state()
-            st.x_prev, st.t_run = st.x.copy(), 0.0
-        ctl.reset(st.x.copy(), it)
+        start_failure = _start(run, it, st)
         st.x_ref = None  # the set-point is handed over again at the iteration's first step
         xs, us, costs = [st.x.copy()], [], []
         t_base = 0.0 if rc.runner.reset == "reset" else it * steps * dt
         for k in range(steps):
             t = st.t_run if pv.duration is not None else t_base + k * dt
-            rec, fail = _step(run, it, k, trial, t, st, rng, dt)
+            rec, fail = _step(run, it, k, trial, t, st, rng, dt, start_failure)
             row = run.columns.row(run.run_id, rec)
             for r in ([] if replay else list(run.recorders)):
                 fault = _recorder_call(run, r, "step", rec, row)
@@ -405,18 +403,39 @@ def _iteration(run: Run, it: int, st: _State, replay: bool, progress) -> tuple[l
     return rows, isum, failure
 
 
-def _step(run: Run, it: int, k: int, trial: int, t: float, st: _State, rng, dt: float
-          ) -> tuple[StepRecord, tuple[str, str] | None]:
+def _start(run: Run, it: int, st: _State) -> tuple[str, str] | None:
+    """A trial's start: the plant's initial state (at iteration 0, and at every trial under runner.reset=reset),
+    then the controller's `reset`. (kind, message) if either raised or the state has the wrong shape: the trial's
+    step 0 is then the failed step, from a NaN state (docs/outputs.md, "Guards, readers and signals")."""
+    rc, pv = run.rc, run.plant
+    if it == 0 or rc.runner.reset == "reset":
+        st.x_prev, st.t_run = np.full(len(pv.state_names), np.nan), 0.0
+        who = f"{rc.plant.name}.initial_state"
+        try:
+            st.x = _vector(_call("plant_error", who, pv.plant.initial_state), len(pv.state_names), who, "a state")
+        except Fault as f:
+            st.x = st.x_prev.copy()
+            return f.kind, f.message
+        st.x_prev = st.x.copy()
+    try:
+        _call("controller_error", f"{rc.controller.name}.reset", run.ctl.ctl.reset, st.x.copy(), it)
+    except Fault as f:
+        return f.kind, f.message
+    return None
+
+
+def _step(run: Run, it: int, k: int, trial: int, t: float, st: _State, rng, dt: float,
+          start_failure: tuple[str, str] | None = None) -> tuple[StepRecord, tuple[str, str] | None]:
     """Measure, decide, simulate; the record of the step (the state advances in `st`) and its failure, if any:
     (kind, message) for a non-finite state (at the start of the step or after it), parameter or input, a
-    controller exception, or a plant that raised or returned the wrong shape (docs/outputs.md, "Failed steps").
-    After a failure nothing more is simulated."""
+    controller exception, or a plant that raised or returned the wrong shape (docs/outputs.md, "Failed steps"), or
+    `start_failure`, the trial's start that failed (`_start`). After a failure nothing more is simulated."""
     pv, problem, plant = run.plant, run.problem, run.rc.plant.name
     mod = problem.model
     n_model, n_u = len(run.model_state_names), len(mod.input_names)
     st.gstep += 1
     x = st.x
-    fail = None
+    fail = start_failure
     try:
         th_true = _call("plant_error", f"{plant}.theta_true", pv.plant.theta_true, t)
         if np.asarray(th_true, float).size != len(mod.param_names):
@@ -426,7 +445,7 @@ def _step(run: Run, it: int, k: int, trial: int, t: float, st: _State, rng, dt: 
         y = _vector(_call("plant_error", f"{plant}.measure", pv.measure, x, rng), n_model, f"{plant}.measure",
                     "a measurement") if pv.measure is not None else xc
     except Fault as f:
-        fail = (f.kind, f.message)
+        fail = fail or (f.kind, f.message)
         th_true = np.full(len(mod.param_names), np.nan)
         xc = y = np.full(n_model, np.nan)
     fail = fail or \
