@@ -6,7 +6,8 @@ and 80: benchmarks/bench_step.py), FT and EHT on the 12-state direct plant again
 benchmarks/bench_direct_tubes.py), the tube methods and the N / n_theta sweeps (tasks/bench.py), the EHT/FT/HT
 assembled backends against their cvxpy oracles and the cost growth table (bench_methods.py --backends, --growth),
 the learning chapters (bench_learning.py), the sweep throughput (bench_sweep.py), the set-membership update
-(bench_sme.py), the logging overhead (bench_logging.py) and the CLI's start-up (bench_startup.py). Writes
+(bench_sme.py), the compiled kernels against the numpy reference (bench_kernels.py), the logging overhead
+(bench_logging.py) and the CLI's start-up (bench_startup.py). Writes
 benchmarks/results/bench.json and bench.md (docs/performance.md explains the figures).
 A part that fails is reported as a row with its error; the others still run."""
 from __future__ import annotations
@@ -23,6 +24,7 @@ from pathlib import Path
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 
 import bench_direct_tubes  # noqa: E402
+import bench_kernels  # noqa: E402
 import bench_logging  # noqa: E402
 import bench_methods  # noqa: E402
 import bench_sme  # noqa: E402
@@ -154,10 +156,23 @@ def _sweep_rows(res: dict) -> list[dict]:
 
 
 def _sme_rows(res: dict) -> list[dict]:
-    return [_row("set membership", f"update, n = {r['n']}, p = {r['p']} ({r['shape']}): dual simplex / HiGHS LP",
+    return [_row("set membership", f"update, n = {r['n']}, p = {r['p']} ({r['shape']}): numpy dual simplex / HiGHS LP",
                  r["auto_ms"], r["lp_ms"], "ms CPU", f"<= {res['goal_ms']} ms",
                  met=bool(r["auto_ms"] <= res["goal_ms"]))
             for r in res["rows"]]
+
+
+def _kernels_rows(res: dict) -> list[dict]:
+    """bench_kernels.main: the compiled set-membership update and LMS step / the numpy reference, same calls."""
+    rows = []
+    for r in res["rows"]:
+        rows.append(_row("kernels", f"{r['case']} ({r['shape']}): set-membership update, compiled / numpy "
+                         f"reference (max diff {r['sm_max_difference']:.0e})", r["sm_kernel_us"], r["sm_numpy_us"],
+                         "us CPU", f"<= {res['goal_sm_us']:g} us", met=bool(r["sm_kernel_us"] <= res["goal_sm_us"])))
+        rows.append(_row("kernels", f"{r['case']}: LMS step, compiled / numpy reference (max diff "
+                         f"{r['lms_max_difference']:.0e})", r["lms_kernel_us"], r["lms_numpy_us"], "us CPU",
+                         f"<= {res['goal_lms_us']:g} us", met=bool(r["lms_kernel_us"] <= res["goal_lms_us"])))
+    return rows
 
 
 def _logging_rows(res: dict) -> list[dict]:
@@ -183,6 +198,7 @@ PARTS = {
     "direct_tubes": (lambda q: bench_direct_tubes.run(quick=q), _direct_tubes_rows),
     "startup": (lambda q: bench_startup.run(repeat=3 if q else 5, quiet=True), _startup_rows),
     "sme": (lambda q: bench_sme.main(steps=100 if q else 200, quiet=True), _sme_rows),
+    "kernels": (lambda q: bench_kernels.main(count=500 if q else 2000, quiet=True), _kernels_rows),
     "logging": (lambda q: bench_logging.main(steps=60 if q else 150, quiet=True), _logging_rows),
     "methods": (lambda q: tb.run_methods_bench(steps=30 if q else 60, quiet=True, out_dir=RESULTS / "runs"),
                 _methods_rows),

@@ -1,5 +1,6 @@
 """Set-membership update (LP 2.12 on a box/hypercube) per transition, p = 1..4: the exact dual simplex path
-(`method="auto"`) against the earlier HiGHS LP path (`method="lp"`) on the same transitions, in the same run.
+(`method="auto"`) against the earlier HiGHS LP path (`method="lp"`) on the same transitions, in the same run, both
+in numpy (`kernel=False`; the compiled kernel against this numpy path is bench_kernels.py).
 
 A linear plant x+ = (A0 + sum_i th_i A_i) x + (B0 + sum_i th_i B_i) u + w (n = 2 and n = 4 states, |w| <= w_max),
 excited by random inputs, theta* inside the prior; both estimators see the same (x, u, x+) and are timed in
@@ -42,7 +43,7 @@ def run(n: int, p: int, steps: int, shape: str, seed: int = 0) -> dict:
     h_w = np.concatenate([w_max, w_max])
     lo0, hi0 = np.full(p, 0.2), np.full(p, 1.4)
     theta = rng.uniform(0.4, 1.2, size=p)
-    est = {m: SetMembership(mod, H_w, h_w, lo0, hi0, shape=shape, method=m) for m in ("auto", "lp")}
+    est = {m: SetMembership(mod, H_w, h_w, lo0, hi0, shape=shape, method=m, kernel=False) for m in ("auto", "lp")}
     cpu = {"auto": [], "lp": []}
     diff = 0.0
     x = np.zeros(n)

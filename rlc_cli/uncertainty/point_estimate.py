@@ -14,6 +14,7 @@ import warnings
 import numpy as np
 
 from ..core.models import AffineModel
+from . import _kernels
 
 
 def lms_gain_bound(model: AffineModel, x_vertices: np.ndarray, u_vertices: np.ndarray) -> float:
@@ -50,7 +51,7 @@ def lms_bound_violation(mu: float, sup_D2: float) -> str | None:
 
 class LMSEstimator:
     def __init__(self, model: AffineModel, theta0, mu: float, sup_D2: float, policy: str = "enforce",
-                 enabled: bool = True):
+                 enabled: bool = True, kernel: bool | None = None):
         self.bound = 1.0 / sup_D2 if sup_D2 > 0 else np.inf
         msg = lms_bound_violation(mu, sup_D2)
         if msg is not None:
@@ -60,12 +61,17 @@ class LMSEstimator:
         self.model, self.mu, self.enabled = model, mu, enabled
         self.theta0 = np.asarray(theta0, float)
         self.theta_hat = self.theta0.copy()
+        # the compiled step (docs/kernels.md), chosen once: `kernel` None follows _kernels.ENABLED, False keeps
+        # `lms_step` (the reference); models other than AffineModel's own always run the reference
+        self._kernel = _kernels.lms_kernel(model, kernel) if enabled else None
 
     def reset(self) -> None:
         self.theta_hat = self.theta0.copy()
 
     def update(self, x_prev, u_prev, x, lo, hi) -> np.ndarray:
-        if self.enabled:
+        if self._kernel is not None:
+            self.theta_hat = self._kernel.step(self.theta_hat, self.mu, x_prev, u_prev, x, lo, hi)
+        elif self.enabled:
             self.theta_hat = lms_step(self.model, self.theta_hat, self.mu, x_prev, u_prev, x, lo, hi)
         else:
             self.theta_hat = np.clip(self.theta_hat, lo, hi)

@@ -39,6 +39,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from ..core.models import AffineModel
+from . import _kernels
 
 
 def nonfalsified(model: AffineModel, H_w, h_w, x_prev, u_prev, x) -> tuple[np.ndarray, np.ndarray]:
@@ -256,7 +257,7 @@ class SetMembership:
 
     def __init__(self, model: AffineModel, H_w, h_w, prior_lo, prior_hi, shape: str = "hypercube",
                  enabled: bool = True, noise=None, on_breach: str = "reinflate", window: int = 1,
-                 method: str = "auto"):
+                 method: str = "auto", kernel: bool | None = None):
         if shape not in ("hypercube", "box"):
             raise ValueError(f"unknown set shape {shape!r}")
         if on_breach not in ("reinflate", "keep"):
@@ -272,6 +273,12 @@ class SetMembership:
         self.breaches = 0
         self.last_reinflated = False
         self.state = self.prior()
+        # the compiled update (docs/kernels.md) for method "auto", chosen once: `kernel` None follows
+        # _kernels.ENABLED, False keeps the numpy reference (`_update_reference`), True insists on the kernel
+        self._kernel = None if method != "auto" or not enabled else _kernels.set_membership_kernel(
+            model, self.H_w, self.h_eff, self.prior_lo.size, shape == "hypercube", kernel)
+        self._affine = _kernels.affine_arrays(model) is not None
+        self._update = self._update_reference if self._kernel is None else self._update_kernel
 
     def noise_inflation(self) -> np.ndarray:
         """|H_w| n_bar + max over the vertices of Theta_0 of |H_w A(th)| n_bar (zero without noise)."""
@@ -304,19 +311,44 @@ class SetMembership:
         """One measured transition. Returns False if the data falsified the whole set (set kept)."""
         if not self.enabled:
             return True
+        return self._update(x_prev, u_prev, x)
+
+    def _update_kernel(self, x_prev, u_prev, x) -> bool:
+        """`_update_reference` by the compiled kernel (same results to round-off; tests/test_kernels.py); the
+        rare paths (a breach, a dual simplex that did not converge) run the reference's code."""
+        st = self.state
+        if self._affine:
+            G, g, status, lo, hi, tb, eta = self._kernel.update(x_prev, u_prev, x, st.lo, st.hi, st.theta_bar,
+                                                                st.eta)
+        else:
+            G, g = nonfalsified(self.model, self.H_w, self.h_eff, x_prev, u_prev, x)
+            status, lo, hi, tb, eta = self._kernel.update_rows(G, g, st.lo, st.hi, st.theta_bar, st.eta)
+        self._recent = [(G, g), *self._recent[:self.window - 1]]  # newest first
+        self.last_reinflated = False
+        st.updates += 1
+        if status == _kernels.compiled.UPDATED:
+            st.lo, st.hi, st.theta_bar, st.eta = lo, hi, tb, eta
+            return True
+        if status == _kernels.compiled.BREACH:
+            return self._breach(st)
+        return self._settle(st, *_box_lp(st.lo, st.hi, G, g))  # no convergence: box_intersect's own fallback
+
+    def _update_reference(self, x_prev, u_prev, x) -> bool:
+        """The numpy reference of the update (the definition the kernel is tested against, and its fallback)."""
         G, g = nonfalsified(self.model, self.H_w, self.h_eff, x_prev, u_prev, x)
         self._recent = [(G, g), *self._recent[:self.window - 1]]  # newest first
         self.last_reinflated = False
         st = self.state
         lo, hi = box_intersect(st.lo, st.hi, G, g, self.method)
         st.updates += 1
+        return self._settle(st, lo, hi)
+
+    def _settle(self, st: SetState, lo, hi) -> bool:
+        """The new set from the box [lo, hi] of Theta_{k-1} ∩ Delta_k: a breach if it is empty beyond round-off,
+        else the hypercube or box rule."""
         tol = 1e-9 * max(1.0, float(np.max(np.abs(st.hi))))  # an exactly pinned theta may cross by round-off
         if np.any(lo > hi + tol):
-            st.infeasible += 1
-            self.breaches += 1
-            if self.on_breach == "reinflate":
-                self._reinflate(st)
-            return False
+            return self._breach(st)
         crossed = lo > hi  # within round-off: collapse to a point inside the previous set (stays nested)
         mid = np.clip(0.5 * (lo + hi), st.lo, st.hi)
         lo, hi = np.where(crossed, mid, lo), np.where(crossed, mid, hi)
@@ -328,6 +360,14 @@ class SetMembership:
             st.lo, st.hi = lo, hi
             st.theta_bar, st.eta = 0.5 * (lo + hi), float(np.max(hi - lo))
         return True
+
+    def _breach(self, st: SetState) -> bool:
+        """The data falsify the whole set: counted, then reinflated or kept (`on_breach`)."""
+        st.infeasible += 1
+        self.breaches += 1
+        if self.on_breach == "reinflate":
+            self._reinflate(st)
+        return False
 
     def _reinflate(self, st: SetState) -> None:
         """Theta_0 ∩ the newest transitions' non-falsified sets (newest first, stop before it empties)."""
