@@ -163,6 +163,7 @@ def validate_overrides(overrides: list[str], multirun: bool = False, refused: di
 
     from .compose import compose_data
     from .config import ConfigError, Refused, preflight_key, validate
+    _refuse_job_chdir(overrides)
     pending: dict = {}  # offline designs computed while validating, cached only once everything is valid
     try:
         jobs, total = expand_jobs(overrides, multirun)
@@ -227,6 +228,30 @@ def validate_overrides(overrides: list[str], multirun: bool = False, refused: di
         typer.echo(("\r\033[2K" if tty else "") + f"rlc: {total} jobs valid" + (f" ({cover[2:]})" if cover else "") +
                    (f" ({n_refused} of them refused, recorded as REFUSED)" if n_refused else ""), err=True)
     return total
+
+
+def _omegaconf_true(value) -> bool:
+    """`value` as OmegaConf reads a boolean: true/yes/y/on (any case) or a non-zero integer."""
+    if isinstance(value, bool) or value is None:
+        return bool(value)
+    v = str(value).strip().strip("'\"").lower()
+    return v in ("true", "yes", "y", "on") or (v.lstrip("+-").isdigit() and int(v) != 0)
+
+
+def _refuse_job_chdir(overrides: list[str]) -> None:
+    """`hydra.job.chdir=true` (an override, a sweep value, or the primary config.yaml) is refused before anything is
+    written: Hydra would make each run directory the job's working directory, where every relative path of the
+    config (runner.cache_dir, a plugin's file) means another place, and would write .hydra/ there before the job
+    could refuse it (docs/outputs.md, "A run directory is created by rlc or refused"). Exit 2."""
+    values = _override_values(overrides, "hydra.job.chdir")
+    if values is None:
+        import yaml
+        hydra_cfg = (yaml.safe_load((conf_dir() / "config.yaml").read_text()) or {}).get("hydra") or {}
+        values = [(hydra_cfg.get("job") or {}).get("chdir")]
+    if any(_omegaconf_true(v) for v in values):
+        _fail("hydra.job.chdir=true: rlc runs every job in the directory it was started from and writes the run "
+              "into hydra.run.dir (or the sweep's job directory) without changing into it; leave hydra.job.chdir "
+              "false (the config's out_dir names the run directory)")
 
 
 SLURM_COUNTS = ("nodes", "tasks_per_node", "cpus_per_task", "array_parallelism", "timeout_min")

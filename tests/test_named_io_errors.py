@@ -1,0 +1,113 @@
+"""Named I/O errors, a refused hydra.job.chdir, a resume that keeps its plan, rm inside --root (issue 27: "Named I/O
+errors everywhere", "Signals and flags", principle 2; docs/outputs.md, "Output that cannot be written", "rm and
+archive change only idle runs", "Resuming a run directory you received").
+
+Every failure here is one line `rlc: cannot ...` (or `rlc: refusing ...`) naming the path and the reason, with exit
+code 1 or 2 and no traceback, and nothing is left half-written.
+
+The tests run as root in CI, where a chmod-ed directory is still writable: a read-only directory is then a read-only
+bind mount of it (`_read_only`), and where even that is not possible the same failure is made another way (a path
+whose parent is a regular file, a file size limit of 0 bytes) instead of being skipped.
+"""
+import contextlib
+import os
+import resource
+import signal
+import subprocess
+from pathlib import Path
+
+import pytest
+from typer.testing import CliRunner
+
+from rlc_cli.cli import app
+
+FAST = ["controller=nominal_mpc", "runner.steps=3", "logging=minimal", "logging.print_summary=false",
+        "runner.cache_dir=null"]
+
+
+def invoke(*args, env=None):
+    return CliRunner().invoke(app, [str(a) for a in args], env={"COLUMNS": "250", **(env or {})})
+
+
+def _named(r, code: int, *said: str):
+    """`r` failed with `code`, printing one `rlc: ` line that holds every `said`, and no traceback."""
+    assert r.exit_code == code, r.output
+    assert "Traceback" not in r.output and (r.exception is None or isinstance(r.exception, SystemExit)), r.output
+    line = next((ln for ln in r.output.splitlines() if ln.startswith("rlc: cannot") or ln.startswith("rlc: refus")),
+                None)
+    assert line is not None, r.output
+    for s in said:
+        assert s in r.output, (s, r.output)
+
+
+def _tree(root: Path) -> list[str]:
+    return sorted(str(p.relative_to(root)) for p in root.rglob("*"))
+
+
+@contextlib.contextmanager
+def _read_only(path: Path):
+    """`path` (an existing directory) read-only for this process while the block runs: chmod for a user; for root
+    (whom chmod does not stop) a read-only bind mount of it. Skips where neither is possible."""
+    if os.geteuid() != 0:
+        os.chmod(path, 0o555)
+        try:
+            yield
+        finally:
+            os.chmod(path, 0o755)
+        return
+    bound = subprocess.run(["mount", "--bind", str(path), str(path)], capture_output=True).returncode == 0
+    if not bound or subprocess.run(["mount", "-o", "remount,ro,bind", str(path), str(path)],
+                                   capture_output=True).returncode != 0:
+        if bound:
+            subprocess.run(["umount", str(path)], check=True)
+        pytest.skip("root without mount: no read-only directory (the file-size-limit case tests the same failure)")
+    try:
+        yield
+    finally:
+        subprocess.run(["umount", str(path)], check=True)
+
+
+@contextlib.contextmanager
+def _no_file_may_grow():
+    """Every write of a byte to a file fails (EFBIG, "File too large"), as for root on a full or read-only disk:
+    RLIMIT_FSIZE of 0 with SIGXFSZ ignored (any user, no mount needed)."""
+    old_limit, old_sig = resource.getrlimit(resource.RLIMIT_FSIZE), signal.signal(signal.SIGXFSZ, signal.SIG_IGN)
+    resource.setrlimit(resource.RLIMIT_FSIZE, (0, old_limit[1]))
+    try:
+        yield
+    finally:
+        resource.setrlimit(resource.RLIMIT_FSIZE, old_limit)
+        signal.signal(signal.SIGXFSZ, old_sig)
+
+
+@pytest.fixture(scope="module")
+def finished(tmp_path_factory):
+    """One finished run of 2 iterations (copied by each test that changes it)."""
+    d = tmp_path_factory.mktemp("finished") / "run"
+    r = invoke("run", *FAST, "runner.iterations=2", f"hydra.run.dir={d}")
+    assert r.exit_code == 0, r.output
+    return d
+
+
+def _copy(src: Path, dst: Path) -> Path:
+    import shutil
+    shutil.copytree(src, dst)
+    return dst
+
+
+# ---------------------------------------------------------------------------------------------- hydra.job.chdir
+
+@pytest.mark.parametrize("value", ["true", "True", "yes"])
+def test_hydra_job_chdir_is_refused_before_anything_is_written(proj, value):
+    """hydra.job.chdir=true was refused only by the job (the run dir was the cwd), after Hydra wrote .hydra/."""
+    before = _tree(proj)
+    r = invoke("run", *FAST, f"hydra.job.chdir={value}", f"hydra.run.dir={proj / 'runs' / 'a'}")
+    assert r.exit_code == 2 and r.output.startswith("rlc: hydra.job.chdir") and "Traceback" not in r.output, \
+        r.output
+    assert _tree(proj) == before  # the run dir does not exist: no .hydra/, no rlc.log
+    r = invoke("run", *FAST, f"hydra.job.chdir={value}")  # the default (interpolated) run directory
+    assert r.exit_code == 2 and r.output.startswith("rlc: hydra.job.chdir"), r.output
+    assert _tree(proj) == before
+    r = invoke("run", "-m", *FAST, "seed=0,1", f"hydra.job.chdir={value}", f"hydra.sweep.dir={proj / 'sw'}")
+    assert r.exit_code == 2 and "rlc: hydra.job.chdir" in r.output, r.output
+    assert _tree(proj) == before
