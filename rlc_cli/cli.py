@@ -1095,10 +1095,11 @@ def note(run_dir: Annotated[Path, typer.Argument(help="run directory")],
     typer.echo(f"{plain(run_dir)}: {len(notes)} note(s)")
 
 
-def _runs_to_change(runs: list[Path], verb: str) -> list[Path]:
+def _runs_to_change(runs: list[Path], verb: str, root: Path | None = None) -> list[Path]:
     """The distinct run directories `rlc rm` or `rlc archive` names, each a real directory (no link) holding a
-    meta.json and none of ".", the current directory, its parents, the home or root directory (docs/outputs.md, "rm
-    and archive change only idle runs"); exit 2 naming the first that is not."""
+    meta.json and none of ".", the current directory, its parents, the home or root directory, and, given `root`,
+    each strictly inside it (docs/outputs.md, "rm and archive change only idle runs"); exit 2 naming the first that
+    is not."""
     from .analysis.runs import plain
     from .runner.rundir import unsafe_reason
     cwd, distinct = Path.cwd().resolve(), {}
@@ -1108,6 +1109,11 @@ def _runs_to_change(runs: list[Path], verb: str) -> list[Path]:
             _fail(f"refusing to {verb} {plain(r)}: it is the current directory or one of its parents")
         if unsafe_reason(str(p)):
             _fail(f"refusing to {verb} {plain(r)}: it is {unsafe_reason(str(p))}")
+        if root is not None and p == root.resolve():
+            _fail(f"refusing to {verb} {plain(r)}: it is --root itself (name the runs in it)")
+        if root is not None and root.resolve() not in p.parents:
+            _fail(f"refusing to {verb} {plain(r)}: it is not inside --root {plain(root)} (pass --root DIR, the runs "
+                  "directory it lies in)")
         if r.is_symlink() or not r.is_dir():
             _fail(f"{plain(r)} is not a run directory")
         _run_meta(r)
@@ -1171,13 +1177,16 @@ def archive(runs: Annotated[list[Path], typer.Argument(help="run directories")],
 @app.command()
 def rm(runs: Annotated[list[Path], typer.Argument(help="run directories")],
        yes: Annotated[bool, typer.Option("--yes", help="really delete (without it rm only lists what it would "
-                                         "delete and exits 2)")] = False) -> None:
-    """Delete runs: the files rlc wrote in each run directory, then the directory (each must hold a meta.json: a
-    directory that is not a run is refused, and so is a live run). Files rlc did not write are kept and named."""
+                                         "delete and exits 2)")] = False,
+       root: Annotated[Path, typer.Option(help="the runs directory the runs lie in (as for rlc archive); a run "
+                                          "outside it is refused")] = Path("runs")) -> None:
+    """Delete runs: the files rlc wrote in each run directory, then the directory (each must hold a meta.json and
+    lie inside --root: a directory that is not a run is refused, and so is a live run). Files rlc did not write are
+    kept and named."""
     from contextlib import ExitStack
 
     from .analysis.runs import plain
-    targets = _runs_to_change(runs, "delete")
+    targets = _runs_to_change(runs, "delete", root)
     for r in targets:
         if any(p != r / layout.META for p in r.glob(f"*/**/{layout.META}")):
             _fail(f"{plain(r)} holds other runs below it; remove those one by one")

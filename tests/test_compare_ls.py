@@ -310,13 +310,16 @@ def test_rm_refuses_a_non_run_dir_and_without_yes(sweeps, tmp_path):
     other = tmp_path / "notarun"
     other.mkdir()
     (other / "data.txt").write_text("keep me")
-    r = invoke("rm", other, "--yes")
+    root = ["--root", tmp_path]  # the runs lie in tmp_path, not in runs/ of the current directory
+    r = invoke("rm", other, "--yes", *root)
     assert r.exit_code == 2 and "is not a run directory (no meta.json)" in r.output and (other / "data.txt").exists()
-    r = invoke("rm", run)
+    r = invoke("rm", run, *root)
     assert r.exit_code == 2 and "--yes" in r.output and (run / "meta.json").is_file()
-    r = invoke("rm", run, other, "--yes")  # one bad directory: nothing is deleted
+    r = invoke("rm", run, other, "--yes", *root)  # one bad directory: nothing is deleted
     assert r.exit_code == 2 and run.is_dir()
-    r = invoke("rm", run, "--yes")
+    r = invoke("rm", run, "--yes")  # outside the default --root (runs/): refused
+    assert r.exit_code == 2 and "is not inside --root runs" in r.output and run.is_dir()
+    r = invoke("rm", run, "--yes", *root)
     assert r.exit_code == 0 and not run.exists() and other.exists()
 
 

@@ -10,6 +10,7 @@ bind mount of it (`_read_only`), and where even that is not possible the same fa
 whose parent is a regular file, a file size limit of 0 bytes) instead of being skipped.
 """
 import contextlib
+import json
 import os
 import resource
 import signal
@@ -111,3 +112,34 @@ def test_hydra_job_chdir_is_refused_before_anything_is_written(proj, value):
     r = invoke("run", "-m", *FAST, "seed=0,1", f"hydra.job.chdir={value}", f"hydra.sweep.dir={proj / 'sw'}")
     assert r.exit_code == 2 and "rlc: hydra.job.chdir" in r.output, r.output
     assert _tree(proj) == before
+
+
+# ---------------------------------------------------------------------------------------------- rm --root
+
+def _fake_run(d: Path) -> Path:
+    (d / "steps").mkdir(parents=True)
+    (d / "meta.json").write_text(json.dumps({"run_id": "0123456789abcdef", "status": "COMPLETED"}))
+    (d / "steps" / "iter-0000.parquet").write_bytes(b"PAR1")
+    return d
+
+
+def test_rm_deletes_only_inside_root(proj):
+    """`rlc rm` had no --root: any directory holding a meta.json anywhere was deleted. It now takes only runs inside
+    --root (default runs/), like archive."""
+    inside, outside = _fake_run(proj / "runs" / "day" / "a"), _fake_run(proj / "elsewhere" / "b")
+    before = _tree(proj)
+    for args in ([outside], [inside, outside], [outside, "--root", proj / "runs"]):
+        r = invoke("rm", *args, "--yes")
+        _named(r, 2, f"rlc: refusing to delete {outside}: it is not inside --root")
+        assert _tree(proj) == before
+    r = invoke("rm", proj / "runs", "--yes", "--root", proj / "runs")
+    _named(r, 2, "is --root itself")
+    r = invoke("rm", inside, "--yes")  # the default --root: runs/ of the current directory
+    assert r.exit_code == 0 and not inside.exists(), r.output
+    r = invoke("rm", outside, "--yes", "--root", proj / "elsewhere")
+    assert r.exit_code == 0 and not outside.exists(), r.output
+    link = proj / "runs" / "link"
+    target = _fake_run(proj / "elsewhere" / "c")
+    link.symlink_to(target)  # a link inside --root to a run outside it: the link itself is no run directory
+    r = invoke("rm", link, "--yes")
+    assert r.exit_code == 2 and target.is_dir() and "Traceback" not in r.output, r.output
