@@ -114,6 +114,84 @@ def test_hydra_job_chdir_is_refused_before_anything_is_written(proj, value):
     assert _tree(proj) == before
 
 
+# ------------------------------------------------------------------------------------ resume keeps its plan
+
+def _interrupted(finished: Path, d: Path, done: int = 1) -> Path:
+    """A copy of `finished` (2 iterations) whose iterations from `done` never finished."""
+    _copy(finished, d)
+    meta = json.loads((d / "meta.json").read_text())
+    meta.update(status="INTERRUPTED", iterations_done=done)
+    (d / "meta.json").write_text(json.dumps(meta))
+    (d / "summary.json").unlink()
+    for it in range(done, 2):
+        (d / "steps" / f"iter-{it:04d}.parquet").unlink()
+    return d
+
+
+def _edit_config(d: Path, key: str, value: int) -> None:
+    import yaml
+    p = d / ".hydra" / "config.yaml"
+    cfg = yaml.safe_load(p.read_text())
+    section, name = key.split(".")
+    cfg[section][name] = value
+    p.write_text(yaml.safe_dump(cfg))
+
+
+def _files(d: Path) -> dict:
+    return {str(p.relative_to(d)): p.read_bytes() for p in sorted(d.rglob("*")) if p.is_file()}
+
+
+@pytest.mark.parametrize("key, value, said", [
+    ("runner.iterations", 1, "runner.iterations is 1 in .hydra/config.yaml, but the run was started with 2"),
+    ("runner.iterations", 4, "runner.iterations is 4 in .hydra/config.yaml, but the run was started with 2"),
+    ("runner.steps", 2, "runner.steps is 2 in .hydra/config.yaml, but the run was started with 3"),
+])
+def test_resume_refuses_a_changed_iteration_or_step_count(finished, tmp_path, key, value, said):
+    """A resume after runner.iterations was edited from 2 to 1 in the stored config ended COMPLETED "1/1" with the
+    old plan's second step file still in steps/; a changed runner.steps failed only while replaying (meta.json
+    FAILED). Now: refused before anything is written, exit 2."""
+    # runner.iterations: both iterations on disk, only the summary missing (killed at the very end)
+    d = _interrupted(finished, tmp_path / "run", done=1 if key == "runner.steps" else 2)
+    _edit_config(d, key, value)
+    before = _files(d)
+    r = invoke("resume", d)
+    _named(r, 2, f"rlc: cannot resume {d}: {said}")
+    assert _files(d) == before  # nothing written: no meta.json change, no lock file left
+
+
+def test_resume_refuses_more_iterations_on_disk_than_planned(finished, tmp_path):
+    """meta.json and config.yaml edited alike (2 -> 1) while two step files are on disk: refused too."""
+    d = _interrupted(finished, tmp_path / "run", done=2)
+    _edit_config(d, "runner.iterations", 1)
+    meta = json.loads((d / "meta.json").read_text())
+    meta["iterations_planned"] = 1
+    (d / "meta.json").write_text(json.dumps(meta))
+    before = _files(d)
+    r = invoke("resume", d)
+    _named(r, 2, f"rlc: cannot resume {d}: steps/ holds 2 finished iteration(s), more than the 1 runner.iterations")
+    assert _files(d) == before
+
+
+def test_a_run_from_before_steps_planned_takes_the_steps_of_its_first_iteration(finished, tmp_path):
+    d = _interrupted(finished, tmp_path / "run")
+    meta = json.loads((d / "meta.json").read_text())
+    del meta["steps_planned"]
+    (d / "meta.json").write_text(json.dumps(meta))
+    _edit_config(d, "runner.steps", 4)
+    before = _files(d)
+    r = invoke("resume", d)
+    _named(r, 2, f"rlc: cannot resume {d}: runner.steps is 4 in .hydra/config.yaml, but the run was started with 3")
+    assert _files(d) == before
+
+
+def test_an_unchanged_resume_still_finishes(finished, tmp_path):
+    d = _interrupted(finished, tmp_path / "run")
+    r = invoke("resume", d)
+    assert r.exit_code == 0, r.output
+    meta = json.loads((d / "meta.json").read_text())
+    assert meta["status"] == "COMPLETED" and meta["iterations_done"] == 2 == meta["iterations_planned"]
+
+
 # ---------------------------------------------------------------------------------------------- rm --root
 
 def _fake_run(d: Path) -> Path:

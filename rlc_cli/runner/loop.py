@@ -27,7 +27,8 @@ from ..core.models import units_of
 from ..sinks.record import StepColumns, StepRecord
 from .build import ControllerView, PlantView, build_controller, build_plant, control_problem
 from .recorders import Fault, Parquet, Recorder, Recording
-from .rundir import RunDir, RunDirUnwritable, initial_meta, now, open_run_dir, output_error_root
+from .rundir import (RunDir, RunDirUnwritable, check_resume_plan, initial_meta, now, open_run_dir,
+                     output_error_root)
 
 MAX_TRIALS = 1000  # experiments one iteration may ask for (SQP-ILC restoration line search: <= 51)
 
@@ -94,11 +95,14 @@ def run_experiment(rc: RunConfig, run_dir: Path, hydra_meta: dict | None = None,
     the remaining ones are run and logged, the recording is continued and merged, meta.json says COMPLETED.
 
     The directory is refused (`RunDirError`, nothing written) if it already holds a run (unless
-    `runner.overwrite` or `resume`) or another writer holds its lock; output that cannot be written ends the run
-    FAILED with `RunDirUnwritable` (docs/outputs.md)."""
+    `runner.overwrite` or `resume`) or another writer holds its lock, and a resume whose config changed the run's
+    iteration or step count is refused the same way (`check_resume_plan`); output that cannot be written ends the
+    run FAILED with `RunDirUnwritable` (docs/outputs.md)."""
     rd = RunDir(run_dir)
     lock = open_run_dir(rd, overwrite=rc.runner.overwrite, resume=resume)
     try:
+        if resume:
+            check_resume_plan(rc, rd)
         with sigterm_as_interrupt():
             remove_stale_temporaries(rd)
             return _run(rc, rd, hydra_meta, quiet, trace, resume)

@@ -527,7 +527,7 @@ def initial_meta(rc, run_dir: RunDir, hydra_meta: dict | None, resume: bool) -> 
             "argv": prev.get("argv", sys.argv),
             "git": prov["git"], "packages": prov["packages"], "plant": rc.plant.name, "controller": rc.controller.name,
             "scenario": rc.scenario.name, "uncertainty": rc.uncertainty.name,
-            "iterations_planned": rc.runner.iterations, "iterations_done": 0,
+            "iterations_planned": rc.runner.iterations, "steps_planned": rc.runner.steps, "iterations_done": 0,
             "experiment": rc.experiment.model_dump() if rc.experiment else None, **(hydra_meta or {})}
     for k in ("overrides", "choices", "job_num", "mode", "tags", "experiment", "sweep_id", "sweep_dir"):
         if k in prev and k not in (hydra_meta or {}):
@@ -536,3 +536,46 @@ def initial_meta(rc, run_dir: RunDir, hydra_meta: dict | None, resume: bool) -> 
         meta["resumed"] = [*prev.get("resumed", []), {"at": now(), "previous_status": prev.get("status"),
                                                       "pid": os.getpid()}]
     return meta
+
+
+def check_resume_plan(rc, rd: RunDir) -> None:
+    """A resume finishes the plan the run started with (docs/outputs.md, "Resuming a run directory you received"):
+    `runner.iterations` and `runner.steps` of the config it resumes with must equal what meta.json recorded when the
+    run started (`iterations_planned`, `steps_planned`; a run from before `steps_planned`: the steps of its first
+    finished iteration), and steps/ may not hold more finished iterations than planned. Else `RunDirError` (exit 2),
+    before anything is written: a shortened plan would end COMPLETED beside the old plan's step files, a changed
+    step count would fail only while replaying."""
+    try:
+        meta = json.loads(read_text(rd.meta))
+    except (OSError, ValueError):
+        meta = {}
+    meta = meta if isinstance(meta, dict) else {}
+    steps = meta.get("steps_planned")
+    if steps is None and _is_count(meta.get("iterations_done")) and meta["iterations_done"] >= 1:
+        steps = _steps_of(rd.step_file(0))
+    for key, now_, then in (("runner.iterations", rc.runner.iterations, meta.get("iterations_planned")),
+                            ("runner.steps", rc.runner.steps, steps)):
+        if _is_count(then) and then != now_:
+            raise RunDirError(f"cannot resume {rd.path}: {key} is {now_} in .hydra/config.yaml, but the run was "
+                              f"started with {then} (meta.json); a resume finishes the run's own plan: set {key} "
+                              f"back to {then} there, or start a new run")
+    done = rd.finished_iterations()
+    if done > rc.runner.iterations:
+        raise RunDirError(f"cannot resume {rd.path}: steps/ holds {done} finished iteration(s), more than the "
+                          f"{rc.runner.iterations} runner.iterations of .hydra/config.yaml; a resume finishes the "
+                          "run's own plan: restore it, or start a new run")
+
+
+def _is_count(v) -> bool:
+    return isinstance(v, int) and not isinstance(v, bool) and v >= 0
+
+
+def _steps_of(step_file: Path) -> int | None:
+    """The steps per trial of a finished iteration's step file (its largest `step` + 1), None if unreadable."""
+    try:
+        import pyarrow.compute as pc
+        import pyarrow.parquet as pq
+        top = pc.max(pq.read_table(step_file, columns=["step"]).column("step")).as_py()
+    except (OSError, ValueError, KeyError, ImportError):
+        return None
+    return int(top) + 1 if isinstance(top, int) else None
