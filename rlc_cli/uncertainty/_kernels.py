@@ -9,6 +9,7 @@ per process). The estimators ask here at construction (`set_membership_kernel`, 
 get, so a step never probes."""
 from __future__ import annotations
 
+import importlib.util
 import os
 import sys
 
@@ -19,12 +20,14 @@ from ..core.models import AffineModel
 FORCED_OFF = os.environ.get("RLC_NO_KERNELS", "").strip() not in ("", "0")
 if FORCED_OFF:
     compiled, WHY = None, "RLC_NO_KERNELS is set"
+elif importlib.util.find_spec(f"{__package__}._kernels_c") is None:  # no C compiler at install, or not installed
+    compiled, WHY = None, "not built; make install builds them where a C compiler is"
 else:
     try:
         from . import _kernels_c as compiled
         WHY = ""
-    except ImportError as e:  # not built here (no C compiler at install, or a source tree never installed)
-        compiled, WHY = None, f"not built ({e})"
+    except ImportError as e:  # built but unusable here (another Python, a broken build)
+        compiled, WHY = None, f"the built extension does not import: {e}"
 ENABLED = compiled is not None
 _noticed = False
 
