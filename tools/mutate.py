@@ -4,14 +4,16 @@
 
 MODULE is a path under rlc_cli/ (a file, or a folder ending in /) out of the configured set (setup.cfg [mutmut]
 only_mutate); none: all of them. mutmut 3 reruns every mutant it is given by name; this script gives it the
-modules' names and keeps only the mutants without a result, so an interrupted `make mutate` goes on where it stopped
-(`--rerun`: every mutant of the modules again, e.g. after adding a test). Each mutant runs only the tests that called
-its function in mutmut's stats run (docs/mutation.md, "How it runs").
+modules' names and keeps only the mutants without a result (or with no test), so an interrupted `make mutate`
+goes on where it stopped (`--rerun`: every mutant of the modules again, e.g. after adding a test). Each mutant runs
+only the tests that called its function in mutmut's stats run (docs/mutation.md, "How it runs").
 """
 
 from __future__ import annotations
 
 import argparse
+import hashlib
+import json
 import sys
 from configparser import ConfigParser
 from fnmatch import fnmatch
@@ -39,15 +41,34 @@ def mutant_globs(modules: list[str]) -> list[str]:
     return out
 
 
+def drop_stale_copies() -> None:
+    """mutmut regenerates a module's mutants only when the source is newer than its copy in mutants/ (mtime); a
+    source edited while the copies were being written kept an old copy. Here each module's sha256 is recorded
+    (mutants/rlc-sources.json) and a copy whose source changed since is deleted: mutmut writes it anew, and keeps the
+    results of the functions whose hash did not change."""
+    book = ROOT / "mutants" / "rlc-sources.json"
+    old = json.loads(book.read_text()) if book.exists() else {}
+    new = {}
+    for path in sorted((ROOT / "rlc_cli").rglob("*.py")):
+        rel = str(path.relative_to(ROOT))
+        if any(fnmatch(rel, p) for p in configured()):
+            new[rel] = hashlib.sha256(path.read_bytes()).hexdigest()
+            if old.get(rel) != new[rel]:
+                (ROOT / "mutants" / rel).unlink(missing_ok=True)
+    book.parent.mkdir(exist_ok=True)
+    book.write_text(json.dumps(new, indent=1))
+
+
 def resume_only(rerun: bool) -> None:
-    """Keep, of the mutants matched by name, those without a result (unless rerun)."""
+    """Keep, of the mutants matched by name, those without a result or with no tests (a test added since may call
+    the function; an unchanged one costs nothing), unless rerun."""
     import mutmut.__main__ as mm
     collect = mm.collect_source_file_mutation_data
 
     def unchecked(*, mutant_names):
         mutants, by_path = collect(mutant_names=mutant_names)
         if not rerun:
-            mutants = [(m, key, result) for m, key, result in mutants if result is None]
+            mutants = [(m, key, result) for m, key, result in mutants if result in (None, 33)]  # 33: no tests
         print(f"    {len(mutants)} mutants to run")
         return mutants, by_path
     mm.collect_source_file_mutation_data = unchecked
@@ -63,6 +84,7 @@ def main(argv: list[str]) -> int:
     globs = mutant_globs(modules)
     import os
     os.chdir(ROOT)
+    drop_stale_copies()
     import mutmut.__main__ as mm
     resume_only(a.rerun)
     try:

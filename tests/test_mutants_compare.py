@@ -1,0 +1,295 @@
+"""analysis/compare.py on run directories written out here (meta.json, summary.json, .hydra/config.yaml and one step
+table each; docs/outputs.md's layout): every number of the table worked by hand from the definitions of
+docs/metrics.md (the mutants the rest of the suite let live: docs/mutation.md). No run is flown."""
+
+import json
+
+import numpy as np
+import pyarrow as pa
+import pyarrow.parquet as pq
+import pytest
+import yaml
+from rlc_cli.analysis import compare as cmp
+
+
+def write_run(root, name, *, controller="lambda_tube", seed=0, cost=(1.0, 2.0), oracle=False, plant="p",
+              scenario="s", status="COMPLETED", solve_ms=(0.0, 2.0), tube=(1.0, 3.0), lo=(0.0, 0.5), hi=(4.0, 1.5),
+              true=(1.0, 1.0), violated=(False, True), solved=(True, False), start="2026-01-01T00:00:00",
+              horizon=20, prior=(0.0, 4.0), qp=(10, 20), units=None):
+    d = root / name
+    (d / "steps").mkdir(parents=True)
+    (d / ".hydra").mkdir()
+    meta = {"run_id": name, "status": status, "controller": controller, "plant": plant, "scenario": scenario,
+            "seed": seed, "start": start, "iterations_done": 1}
+    (d / "meta.json").write_text(json.dumps(meta))
+    summ = {"controller": controller, "plant": plant, "scenario": scenario, "seed": seed, "iterations": 1,
+            "steps": len(cost), "total_cost": float(sum(cost)), "violations": int(sum(violated)),
+            "qp_size": list(qp) if qp else None, "units": units or {"a": "kg"},
+            "learning": {"a": {"prior": list(prior)}}}
+    (d / "summary.json").write_text(json.dumps(summ))
+    cfg = {"controller": {"name": controller, "oracle": oracle, "horizon": horizon},
+           "plant": {"name": plant, "mass": 1.0}, "scenario": {"name": scenario}, "seed": seed,
+           "runner": {"steps": len(cost), "iterations": 1, "reset": True}}
+    (d / ".hydra" / "config.yaml").write_text(yaml.safe_dump(cfg))
+    t = pa.table({"iteration": [0] * len(cost), "step": list(range(len(cost))), "stage_cost": list(cost),
+                  "violated": list(violated), "solved": list(solved), "solve_ms": list(solve_ms),
+                  "tube_s_mean": list(tube), "theta_lo_a": list(lo), "theta_hi_a": list(hi),
+                  "theta_true_a": list(true)})
+    pq.write_table(t, d / "steps" / "iter-0000.parquet")
+    return d
+
+
+def test_one_group_and_its_oracle(tmp_path):
+    for s in (0, 1):
+        write_run(tmp_path, f"lc{s}", seed=s, cost=(1.0, 2.0 + s), solve_ms=(0.0, 2.0 + 2 * s),
+                  tube=(1.0, 3.0 + s), true=(1.0, 1.0 + s))
+        write_run(tmp_path, f"or{s}", controller="nominal_mpc", oracle=True, seed=s, cost=(0.5, 1.0 + s),
+                  tube=(np.nan, np.nan), qp=None)
+    table, notes = cmp.compare(tmp_path)
+    assert notes == [] and list(table["controller"]) == ["lambda_tube", cmp.ORACLE]
+    lc = table.iloc[0].to_dict()
+    # costs 3 and 4 (mean 3.5, population std 0.5); oracle costs 1.5 and 2.5 (mean 2): ratio 1.75
+    assert (lc["plant"], lc["scenario"], lc["runs"], lc["cost"], lc["cost_std"]) == ("p", "s", 2, 3.5, 0.5)
+    assert lc["cost_ratio"] == pytest.approx(1.75) and (lc["violations"], lc["infeasible"]) == (2, 2)
+    # solve_ms > 0: 2 and 4: median 3, p95 2 + 0.95 * 2 = 3.9; tube means 2 and 2.5 -> 2.25
+    assert (lc["solve_ms_median"], lc["solve_ms_p95"], lc["tube_size"]) == (3.0, pytest.approx(3.9), 2.25)
+    # final width 1 of the prior 4: narrow 4; theta* = 2 > 1.5 in seed 1: inside 1 of 2
+    assert (lc["qp_size"], lc["narrow[a]"], lc["width[a]"], lc["inside[a]"]) == ("10 x 20", 4.0, 1.0, "1/2")
+    orc = table.iloc[1].to_dict()
+    assert orc["cost_ratio"] == pytest.approx(1.0) and orc["qp_size"] == "-" and np.isnan(orc["tube_size"])
+    assert list(table.columns) == ["plant", "scenario", "controller", "runs", "cost", "cost_std", "cost_ratio",
+                                   "violations", "infeasible", "solve_ms_median", "solve_ms_p95", "qp_size",
+                                   "tube_size", "narrow[a]", "width[a]", "inside[a]"]
+    assert table.attrs["units"] == {"a": "kg"}
+
+
+def test_ratio_needs_the_oracle_of_every_seed_and_problem(tmp_path):
+    write_run(tmp_path, "lc0", seed=0)
+    write_run(tmp_path, "lc1", seed=1)
+    write_run(tmp_path, "or0", controller="nominal_mpc", oracle=True, seed=0)
+    write_run(tmp_path / "elsewhere", "or1", controller="nominal_mpc", oracle=True, seed=1, cost=(1.0, 1.0))
+    write_run(tmp_path / "longer", "or1", controller="nominal_mpc", oracle=True, seed=1, cost=(1.0, 1.0, 1.0),
+              solve_ms=(1, 1, 1), tube=(1, 1, 1), lo=(0, 0, 0), hi=(1, 1, 1), true=(0, 0, 0),
+              violated=(False,) * 3, solved=(True,) * 3)
+    table, _ = cmp.compare(tmp_path / "lc0")
+    assert np.isnan(table.iloc[0]["cost_ratio"])  # no oracle below the folder
+    table, _ = cmp.compare([tmp_path / "lc0", tmp_path / "lc1"], oracle=[tmp_path / "or0", tmp_path / "elsewhere"])
+    assert table.iloc[0]["cost_ratio"] == pytest.approx(3.0 / 2.5)  # oracle costs 3 (seed 0) and 2 (seed 1)
+    table, _ = cmp.compare([tmp_path / "lc0", tmp_path / "lc1"], oracle=[tmp_path / "or0", tmp_path / "longer"])
+    assert np.isnan(table.iloc[0]["cost_ratio"])  # seed 1's oracle flew another problem (3 steps)
+
+
+def test_newest_oracle_of_a_seed_is_used_with_a_note(tmp_path):
+    write_run(tmp_path, "lc0")
+    write_run(tmp_path, "or_old", controller="nominal_mpc", oracle=True, cost=(1.0, 1.0), start="2026-01-01")
+    write_run(tmp_path, "or_new", controller="nominal_mpc", oracle=True, cost=(2.0, 4.0), start="2026-01-02")
+    table, notes = cmp.compare(tmp_path, where=["controller=lambda_tube"])
+    assert len(table) == 1 and table.iloc[0]["cost_ratio"] == pytest.approx(0.5)
+    assert notes == [f"oracle of seed 0: 2 runs of the same problem, the newest is used ({tmp_path / 'or_new'})"]
+
+
+def test_scenarios_are_separate_rows_and_sorting(tmp_path):
+    write_run(tmp_path, "a", scenario="wind", cost=(5.0, 5.0))
+    write_run(tmp_path, "b", scenario="calm", cost=(1.0, 1.0))
+    write_run(tmp_path, "c", scenario="calm", controller="robust_tube", cost=(3.0, 1.0), horizon=30)
+    table, _ = cmp.compare(tmp_path)
+    assert [tuple(r) for r in table[["scenario", "controller", "cost"]].itertuples(index=False)] == [
+        ("calm", "lambda_tube", 2.0), ("calm", "robust_tube", 4.0), ("wind", "lambda_tube", 10.0)]
+    table, _ = cmp.compare(tmp_path, sort="cost", descending=True)
+    assert list(table["cost"]) == [10.0, 4.0, 2.0] and list(table.index) == [0, 1, 2]
+    table, _ = cmp.compare(tmp_path, sort="cost")
+    assert list(table["cost"]) == [2.0, 4.0, 10.0]
+    with pytest.raises(ValueError, match=r"--sort: expected one of plant, scenario, controller, runs, .* \(got 'x'\)"):
+        cmp.compare(tmp_path, sort="x")
+    table, _ = cmp.compare(tmp_path, group_by=("controller.horizon", "plant"))
+    assert list(table.columns[:3]) == ["plant", "scenario", "controller.horizon"]
+    assert list(table["controller.horizon"]) == ["20", "30", "20"] and list(table["runs"]) == [1, 1, 1]
+
+
+def test_duplicate_seeds_are_refused_or_counted(tmp_path):
+    write_run(tmp_path, "a", cost=(1.0, 1.0))
+    write_run(tmp_path, "b", cost=(3.0, 3.0), horizon=30)
+    with pytest.raises(cmp.Duplicates) as e:
+        cmp.compare(tmp_path)
+    assert str(e.value).startswith("runs of the same group and seed would be pooled (several sweeps in one folder?):\n"
+                                   f"  plant=p scenario=s controller=lambda_tube seed=0: 2 runs (differ in "
+                                   f"controller.horizon): {tmp_path / 'a'}, {tmp_path / 'b'}\nselect one sweep")
+    table, notes = cmp.compare(tmp_path, allow_duplicates=True)
+    assert (table.iloc[0]["runs"], table.iloc[0]["dup"], table.iloc[0]["cost"]) == (2, 1, 4.0)
+    assert notes == [f"duplicate plant=p scenario=s controller=lambda_tube seed=0: 2 runs (differ in "
+                     f"controller.horizon): {tmp_path / 'a'}, {tmp_path / 'b'}"]
+    table, _ = cmp.compare(tmp_path, group_by=("controller", "seed"))  # one seed per group: no duplicate
+    assert "dup" not in table.columns and list(table["runs"]) == [2]
+    assert cmp.describe_duplicates({("p", "s", "x", 0): [str(tmp_path / "a"), str(tmp_path / "a")]},
+                                   ("controller",))[0].endswith("(identical configs (copies or reruns)): "
+                                                                f"{tmp_path / 'a'}, {tmp_path / 'a'}")
+
+
+def test_skipped_runs_are_noted(tmp_path):
+    write_run(tmp_path, "good")
+    write_run(tmp_path, "failed", status="FAILED", seed=1)
+    empty = write_run(tmp_path, "empty", seed=2)
+    (empty / "steps" / "iter-0000.parquet").unlink()
+    meta = json.loads((empty / "meta.json").read_text())
+    (empty / "meta.json").write_text(json.dumps({**meta, "iterations_done": 0}))
+    bad = write_run(tmp_path, "bad", seed=3)
+    pq.write_table(pa.table({"x": [1]}), bad / "steps" / "iter-0000.parquet")
+    write_run(tmp_path, "refused", status="REFUSED", seed=4, controller="robust_tube")
+    write_run(tmp_path, "refused2", status="REFUSED", seed=5, controller="robust_tube")
+    for r in ("refused", "refused2"):
+        m = json.loads((tmp_path / r / "meta.json").read_text())
+        (tmp_path / r / "meta.json").write_text(json.dumps({**m, "refused": "no tube\nmore"}))
+    damaged = []
+    table, notes = cmp.compare(tmp_path, damaged=damaged)
+    assert list(table["runs"]) == [1] and len(damaged) == 1 and "KeyError" in damaged[0].reason
+    assert sorted(notes) == sorted([f"skipped {tmp_path / 'failed'} (FAILED)",
+                                    f"skipped {tmp_path / 'empty'} (no step files)",
+                                    f"skipped {tmp_path / 'bad'} (DAMAGED)",
+                                    "refused: robust_tube on p/s (2 jobs, no run): no tube"])
+    with pytest.raises(FileNotFoundError, match=r"no completed runs under .* with controller=x$"):
+        cmp.compare(tmp_path, where=["controller=x"])
+
+
+def test_paired_differences_to_a_baseline(tmp_path):
+    for s, (c_lc, c_rt) in enumerate(((2.0, 3.0), (4.0, 4.0), (6.0, 9.0))):
+        write_run(tmp_path, f"lc{s}", seed=s, cost=(c_lc, 0.0), tube=(1.0, 1.0))
+        write_run(tmp_path, f"rt{s}", seed=s, controller="robust_tube", cost=(c_rt, 0.0), tube=(2.0, 2.0))
+    table, _ = cmp.compare(tmp_path, baseline=["controller=lambda_tube"])
+    lc, rt = (table.iloc[i].to_dict() for i in range(2))
+    assert table.attrs["baseline"] == "controller=lambda_tube" and list(table.columns[-11:]) == list(cmp.PAIRED)
+    assert (lc["d_cost"], lc["d_cost_lo"], lc["d_cost_hi"], lc["d_cost_tie"], lc["d_cost_sig"]) == (
+        0.0, 0.0, 0.0, True, False)
+    assert (rt["pairs"], rt["d_cost"], rt["d_tube"], rt["d_tube_lo"], rt["d_tube_hi"]) == (3, 4 / 3, 1.0, 1.0, 1.0)
+    assert rt["d_tube_sig"] and not rt["d_tube_tie"] and not rt["d_cost_tie"]
+    assert 0.0 <= rt["d_cost_lo"] < 4 / 3 < rt["d_cost_hi"] <= 3.0
+    with pytest.raises(ValueError, match=r"^--baseline controller=x: no group whose runs all match it$"):
+        cmp.compare(tmp_path, baseline=["controller=x"])
+
+
+def test_paired_bootstrap_limits():
+    nan3 = cmp.paired(np.array([]))
+    assert all(np.isnan(nan3))
+    assert cmp.paired(np.array([2.0, 2.0])) == (2.0, 2.0, 2.0)
+    m, lo, hi = cmp.paired(np.array([1.0, 3.0]))
+    assert m == 2.0 and np.isnan(lo) and np.isnan(hi)
+    m, lo, hi = cmp.paired(np.array([1.0, 2.0, 3.0, 10.0]))
+    assert m == 4.0 and 1.0 <= lo < 4.0 < hi <= 10.0
+    d = np.random.default_rng(1).normal(1.0, 1.0, 30)
+    m, lo, hi = cmp.paired(d)
+    se = d.std(ddof=1) / np.sqrt(d.size)  # the bootstrap interval is close to the normal one, mean +- 1.96 se
+    assert lo == pytest.approx(m - 1.96 * se, abs=0.4 * se) and hi == pytest.approx(m + 1.96 * se, abs=0.4 * se)
+    assert cmp.paired(d, seed=0) == cmp.paired(d) != cmp.paired(d, seed=5)
+    _, lo90, hi90 = cmp.paired(d, confidence=0.9)
+    assert lo < lo90 < hi90 < hi
+
+
+def two_methods(tmp_path):
+    """lambda_tube (2 seeds, costs 3 and 4, oracle for both: ratio 1.75) and robust_tube (1 seed, no tube, no oracle,
+    no learning), on one plant and scenario."""
+    for s in (0, 1):
+        write_run(tmp_path, f"lc{s}", seed=s, cost=(1.0, 2.0 + s), solve_ms=(0.0, 2.0 + 2 * s), tube=(1.0, 3.0 + s),
+                  true=(1.0, 1.0 + s))
+        write_run(tmp_path, f"or{s}", controller="nominal_mpc", oracle=True, seed=s, cost=(0.5, 1.0 + s))
+    write_run(tmp_path, "rt", controller="robust_tube", seed=5, cost=(1.0, 0.25), tube=(np.nan, np.nan),
+              solve_ms=(0, 0), qp=None)
+    table, _ = cmp.compare(tmp_path)
+    t = table[table["controller"] != cmp.ORACLE].reset_index(drop=True)
+    t.attrs = dict(table.attrs)
+    t.loc[1, ["narrow[a]", "width[a]", "inside[a]"]] = [np.nan, np.nan, "-"]  # a method that learns nothing
+    return t
+
+
+UNDEF = ("-: not defined for this method or these runs, e.g. cost / oracle of robust_tube: no oracle run "
+         "(controller=nominal_mpc controller.oracle=true) of the same problem (plant, scenario, steps) and seeds in "
+         "these folders (or --oracle DIR); tube size of robust_tube: the method plans no tube; step ms of "
+         "robust_tube: no step solved an optimisation problem")
+
+
+def test_markdown_table_cell_for_cell(tmp_path):
+    t = two_methods(tmp_path)
+    md = cmp.render(t, "markdown", columns=["method", "n", "cost", "ratio", "tube", "step_ms", "qp_size", "viol",
+                                            "infeasible", "narrow[a]", "width[a]", "inside[a]"])
+    lines = md.splitlines()
+    assert lines[:4] == [
+        "| method | n | cost | cost / oracle | tube size | step ms | QP size | violations | infeasible | a narrower | "
+        "a width [kg] | θ* in Θ (a) |",
+        "|---|---|---|---|---|---|---|---|---|---|---|---|",
+        "| lambda_tube | 2 | 3.5 ± 0.5 | 1.75 | 2.25 | 3 | 10 x 20 | 2 | 2 | 4 | 1 | 1/2 |",
+        "| robust_tube | 1 | 1.25 | - | - | - | - | 1 | 1 | - | - | - |"]
+    assert lines[4:] == ["", lines[5], "cost: mean ± std over seeds; n = 1: one run, no spread"]
+    assert lines[5].startswith(UNDEF.split("; tube size")[0] + "; tube size of robust_tube: the method plans no tube")
+    for part in ("step ms of robust_tube: no step solved an optimisation problem",
+                 "QP size of robust_tube: the method reports no QP size",
+                 "a narrower of robust_tube: the method learns no parameter set, or not this parameter",
+                 "a width [kg] of robust_tube: the runs do not learn this parameter",
+                 "θ* in Θ (a) of robust_tube: the runs do not learn this parameter"):
+        assert "; " + part in lines[5], part
+
+
+def test_column_selection_and_csv(tmp_path):
+    t = two_methods(tmp_path)
+    assert cmp.resolve_columns(t, ["paper"]) == list(cmp.PAPER)
+    assert cmp.resolve_columns(t, ["screen"]) == [*cmp.PAPER, "infeasible", "narrow[a]", "inside[a]"]
+    assert cmp.resolve_columns(t, ["all", "n"]) == [c for c in t.columns if c != "cost_std"]
+    assert cmp.resolve_columns(t, ["tube", "method", "tube"]) == ["tube_size", "controller"]
+    with pytest.raises(ValueError, match=r"^--columns: 'cost_std' is not a column of this table \(expected some of "
+                                         r"plant, scenario, controller, runs, .*, method, n, tube, step_ms, ratio, "
+                                         r"viol, all, paper\)$"):
+        cmp.resolve_columns(t, ["cost_std"])
+    assert cmp.render(t, "csv", columns=["method", "cost"]).splitlines() == [
+        "controller,cost,cost_std", "lambda_tube,3.5,0.5", "robust_tube,1.25,0.0"]
+    assert cmp.render(t, "csv").splitlines()[0] == ",".join(t.columns)
+    t2 = t.assign(plant=["p", "q"])
+    assert cmp._groups(t2) == ["plant"] and cmp._groups(t) == []
+
+
+def test_terminal_table_and_footnotes(tmp_path):
+    t = two_methods(tmp_path)
+    out = cmp.render(t)
+    assert out.splitlines()[0].strip() == "rlc compare: plant p, scenario s"
+    assert "│ lambda_tube │ 2 │ 2          │ 2.25      │ 3.5 ± 0.5 │ 1.75          │ 3       │ 2          │ 4" in out
+    assert "cost: mean ± std over seeds; n = 1: one run, no spread" in out
+    assert cmp.render(t, footnote=False).count("not defined") == 0 and "not defined" in out
+    lone = t.iloc[:1].copy()
+    lone.attrs = dict(t.attrs)
+    assert cmp.footnotes(lone) == []
+    notes = cmp.footnotes(t, ["controller", "cost"])
+    assert notes == ["cost: mean ± std over seeds; n = 1: one run, no spread"]
+
+
+def test_cells_of_the_paired_columns():
+    row = {"runs": 3, "cost": 1.0, "cost_std": 0.123456, "pairs": 2, "d_cost": 0.5, "d_cost_lo": np.nan,
+           "d_cost_hi": np.nan, "d_cost_tie": False, "d_cost_sig": False}
+    assert cmp._cell(row, "cost") == "1 ± 0.12"
+    assert cmp._cell(row, "d_cost") == "0.5 (n = 2)"
+    row.update(d_cost=0.123456, d_cost_lo=0.0456789, d_cost_hi=0.2, d_cost_sig=True)
+    assert cmp._cell(row, "d_cost") == "0.123 [0.0457, 0.2] *"
+    row.update(d_cost_sig=False)
+    assert cmp._cell(row, "d_cost") == "0.123 [0.0457, 0.2]"
+    row.update(d_cost_tie=True)
+    assert cmp._cell(row, "d_cost") == "0.12 (tie)"
+    row.update(d_cost=0.0)
+    assert cmp._cell(row, "d_cost") == "0 [0.0457, 0.2]"
+    row.update(d_cost=np.nan)
+    assert cmp._cell(row, "d_cost") == "-"
+    row.update(cost=np.inf)
+    assert cmp._cell(row, "cost") == "-"
+    assert cmp._cell({"solve_ms_p95": 1.23456}, "solve_ms_p95") == "1.23"
+    assert cmp._cell({"narrow[a]": 1.23456}, "narrow[a]") == "1.23"
+    assert cmp._cell({"tube_size": 1.23456}, "tube_size") == "1.235"
+    assert cmp._fmt(np.float32(2.5)) == "2.5" and cmp._fmt(7) == "7" and cmp._fmt(np.nan) == "-"
+
+
+def test_headings():
+    import pandas as pd
+    t = pd.DataFrame({"narrow[wind_az]": [1.0]})
+    t.attrs = {"units": {"wind_az": "m/s^2"}, "baseline": "controller=lc"}
+    assert cmp.head("narrow[wind_az]", t) == "wind_az narrower"
+    assert cmp.head("width[wind_az]", t) == "wind_az width [m/s^2]"
+    assert cmp.head("inside[wind_az]", t) == "θ* in Θ (wind_az)"
+    assert cmp.head("width[b]", t) == "b width [-]"
+    assert cmp.head("d_cost", t) == "Δ cost vs controller=lc" and cmp.head("d_tube", t) == "Δ tube vs controller=lc"
+    assert cmp.head("d_tube", pd.DataFrame()) == "Δ tube vs baseline"
+    assert cmp.head("solve_ms_p95", t) == "step ms (p95)" and cmp.head("other[x]", t) == "other[x]"
+    assert cmp._param("narrow[a[1]]") == ("narrow", "a[1]") and cmp._param("narrow") is None
+    assert cmp._param("x]") is None
