@@ -457,6 +457,22 @@ def _check_output_file(opt: str, out: Path, suffixes: tuple[str, ...] | None = N
         _fail(f"{opt}: cannot write {out}: {anc} is {'not a directory' if not anc.is_dir() else 'not writable'}")
 
 
+def _check_output_dir(opt: str, d: Path) -> None:
+    """A folder option that rlc creates (with its parents) and writes into: an existing one must be a writable
+    directory, a missing one must lie below one; else `rlc: cannot write OPT DIR: <why>`, exit 2, before anything
+    runs."""
+    import os
+
+    from .analysis.runs import plain
+    anc = d
+    while not os.path.lexists(anc) and anc != anc.parent:
+        anc = anc.parent
+    if not anc.is_dir():
+        _fail(f"cannot write {opt} {plain(d)}: {plain(anc)} is not a directory")
+    if not os.access(anc, os.W_OK | os.X_OK):
+        _fail(f"cannot write {opt} {plain(d)}: {plain(anc)} is not writable")
+
+
 def _check_tags(tags: list[str]) -> None:
     """A tag is one printable word-ish string: not blank, no control character (newline, tab, escape: they break
     `rlc ls --plain`), no comma (`rlc ls` joins tags with commas)."""
@@ -736,13 +752,15 @@ def list_options(plain: Annotated[bool, typer.Option("--plain", help="tab-separa
     from rich.markup import escape
     from rich.table import Table
 
+    from .analysis.runs import Damaged, read_yaml
+    from .analysis.runs import plain as text
     from .compose import plugin_dirs
     root = conf_dir()
     defaults = {}
     for entry in yaml.safe_load((root / "config.yaml").read_text()).get("defaults", []):
         if isinstance(entry, dict):
             defaults.update(entry)
-    rows = []
+    rows, unreadable = [], []
     for source, base in [("built-in", root), *[(s, d) for s, d in plugin_dirs()]]:
         for f in sorted(base.rglob("*.yaml")):
             rel = f.relative_to(base).with_suffix("")
@@ -750,10 +768,11 @@ def list_options(plain: Annotated[bool, typer.Option("--plain", help="tab-separa
                 continue
             split = 2 if rel.parts[0] == "hydra" and len(rel.parts) > 2 else 1  # hydra/launcher/NAME
             group, option = "/".join(rel.parts[:split]), "/".join(rel.parts[split:])
-            try:
-                data = yaml.safe_load(f.read_text()) or {}
-            except yaml.YAMLError:
-                data = {"description": "(unreadable yaml)"}
+            try:  # a regular file of bounded size, UTF-8, YAML (never a FIFO waited on, never a traceback)
+                data = read_yaml(base, str(f.relative_to(base)), dict) or {}
+            except Damaged as e:
+                data = {"description": f"(unreadable: {e.reason})"}
+                unreadable.append(f"rlc: cannot read {text(f)}: {e.reason}")
             desc = data.get("description", "") if isinstance(data, dict) else ""
             if isinstance(data, dict) and not desc and isinstance(data.get("experiment"), dict):
                 desc = data["experiment"].get("description", "")
@@ -767,13 +786,22 @@ def list_options(plain: Annotated[bool, typer.Option("--plain", help="tab-separa
     if plain:
         for r in rows:
             typer.echo("\t".join(r))
-        return
+        return _report_unreadable(unreadable)
     t = Table(title="rlc config groups (choose with group=option)")
     for c in ("group", "option", "description", "source"):
         t.add_column(c)
     for r in rows:
         t.add_row(*(escape(c) for c in r))
     Console(width=max(160, Console().width)).print(t)
+    _report_unreadable(unreadable)
+
+
+def _report_unreadable(lines: list[str]) -> None:
+    """`rlc list`: each config file it could not read, on stderr, then exit 1 (the readable ones are listed)."""
+    for line in lines:
+        typer.echo(line, err=True)
+    if lines:
+        raise typer.Exit(code=1)
 
 
 @app.command()
@@ -843,12 +871,15 @@ def new(kind: Annotated[str, typer.Argument(help="controller or plant")],
         dir: Annotated[Path, typer.Option("--dir", help="the package directory to write into")] = Path("my_rlc"),
         force: Annotated[bool, typer.Option(help="overwrite existing files")] = False) -> None:
     """Scaffold a controller or plant in your package: the class, its yaml and a closed-loop test."""
+    from .analysis.runs import plain
     from .scaffold import project_dir, scaffold
     try:
         written = scaffold(kind, name, dir, force=force)
     except (ValueError, FileExistsError) as e:
         typer.echo(f"rlc: {e}", err=True)
         raise typer.Exit(code=2) from None
+    except OSError as e:  # nothing is left behind (scaffold removes what it had written)
+        _fail(f"cannot write {plain(e.filename or dir)}: {e.strerror or e}")
     pkg = dir.resolve()
     for p in written:
         typer.echo(f"wrote {p}")
@@ -1040,7 +1071,6 @@ def tag(run_dir: Annotated[Path, typer.Argument(help="run directory")],
         tags: Annotated[list[str], typer.Argument(help="one or more tags")],
         remove: Annotated[bool, typer.Option("--remove", help="remove the tags instead")] = False) -> None:
     """Add (or remove) tags in a run's meta.json (written atomically)."""
-    from .runner import write_json
     if not remove:
         _check_tags(tags)
     from .analysis.runs import Damaged, read_json
@@ -1055,8 +1085,21 @@ def tag(run_dir: Annotated[Path, typer.Argument(help="run directory")],
         raise typer.Exit(code=1) from None
     cur = {str(t) for t in (meta["tags"] if isinstance(meta.get("tags"), list) else [])}
     meta["tags"] = sorted(cur - set(tags)) if remove else sorted(cur | set(tags))
-    write_json(meta_p, meta)
+    _rewrite_meta(run_dir, meta)
     typer.echo(f"{run_dir}: tags {', '.join(meta['tags']) or '(none)'}")
+
+
+def _rewrite_meta(run_dir: Path, meta: dict) -> None:
+    """meta.json of a run that `rlc tag` or `rlc note` changed, written atomically. A run directory that cannot be
+    written (read-only, full) is `rlc: cannot write RUN/meta.json: <reason>`, exit 1, and meta.json stays as it was
+    (docs/outputs.md, "Output that cannot be written")."""
+    from .analysis.runs import plain
+    from .runner import write_json
+    try:
+        write_json(run_dir / layout.META, meta)
+    except OSError as e:
+        typer.echo(f"rlc: cannot write {plain(run_dir / layout.META)}: {e.strerror or e}", err=True)
+        raise typer.Exit(code=1) from None
 
 
 def _run_meta(run_dir: Path) -> dict:
@@ -1081,7 +1124,6 @@ def note(run_dir: Annotated[Path, typer.Argument(help="run directory")],
     from datetime import datetime, timezone
 
     from .analysis.runs import plain
-    from .runner import write_json
     if not text.strip():
         _fail("note: the text must not be empty or blank")
     bad = next((c for c in text if unicodedata.category(c) in ("Cc", "Cf", "Zl", "Zp")), None)
@@ -1091,7 +1133,7 @@ def note(run_dir: Annotated[Path, typer.Argument(help="run directory")],
     notes = meta["notes"] if isinstance(meta.get("notes"), list) else []
     notes.append({"time": datetime.now(timezone.utc).isoformat(timespec="seconds"), "text": text})
     meta["notes"] = notes
-    write_json(run_dir / layout.META, meta)
+    _rewrite_meta(run_dir, meta)
     typer.echo(f"{plain(run_dir)}: {len(notes)} note(s)")
 
 
@@ -1716,7 +1758,15 @@ def reproduce(name: Annotated[str, typer.Argument(help="a registered reproductio
         _fail(f"--format: expected terminal, markdown, csv or latex (got {fmt!r})")
     if seeds is not None and seeds < 1:
         _fail("--seeds: must be >= 1")
-    rows, root = run_reproduction(name, out, seeds, max(1, jobs))
+    _check_output_dir("--runs-dir", out)
+    from .runner.rundir import RunDirError
+    try:
+        rows, root = run_reproduction(name, out, seeds, max(1, jobs))
+    except (OSError, RunDirError) as e:  # a full or read-only disk while the runs are written
+        from .analysis.runs import plain
+        what = f"{e.strerror} ({e.filename})" if isinstance(e, OSError) and e.strerror else str(e)
+        typer.echo(f"rlc: cannot write --runs-dir {plain(out)}: {plain(what)}", err=True)
+        raise typer.Exit(code=1) from None
     ok = all_required_pass(rows)
     typer.echo(render(rows, fmt, title=f"rlc reproduce {name}", caption=caption, label=label,
                       notes=REGISTRY[name].notes if fmt == "latex" else ()))

@@ -236,9 +236,45 @@ def scaffold(kind: str, name: str, pkg_dir: Path, force: bool = False) -> list[P
     optional = {pkg_dir / "__init__.py": INIT.format(pkg=pkg)}
     if (project := project_dir(pkg_dir)) is not None:
         optional[project / "pyproject.toml"] = PYPROJECT.format(pkg=pkg)
-    written = []
-    for path, text in {**files, **{p: t for p, t in optional.items() if not p.exists()}}.items():
-        path.parent.mkdir(parents=True, exist_ok=True)
-        path.write_text(text)
-        written.append(path)
+    written, created, made = [], [], []
+    try:
+        for path, text in {**files, **{p: t for p, t in optional.items() if not p.exists()}}.items():
+            made += _make_dirs(path.parent)
+            new = not path.exists()
+            path.write_text(text)
+            written.append(path)
+            created += [path] if new else []
+    except OSError:  # a read-only or missing directory, a name too long: leave nothing half-written behind
+        for path in created:
+            path.unlink(missing_ok=True)
+        for d in reversed(made):
+            try:
+                d.rmdir()
+            except OSError:
+                pass
+        raise
     return written
+
+
+def _make_dirs(d: Path) -> list[Path]:
+    """Create `d` and its missing parents; returns those it created, outermost first. If one cannot be created, the
+    ones created before it are removed again and the OSError (naming the one that failed) propagates."""
+    missing = []
+    p = d
+    while not p.exists() and p != p.parent:
+        missing.append(p)
+        p = p.parent
+    missing.reverse()
+    made = []
+    try:
+        for m in missing:
+            m.mkdir()
+            made.append(m)
+    except OSError:
+        for m in reversed(made):
+            try:
+                m.rmdir()
+            except OSError:
+                pass
+        raise
+    return made

@@ -96,6 +96,100 @@ def _copy(src: Path, dst: Path) -> Path:
     return dst
 
 
+# ------------------------------------------------------------------------------------------ named I/O errors
+
+@pytest.mark.parametrize("how", ["read_only", "file_size_limit"])
+@pytest.mark.parametrize("command", ["tag", "note"])
+def test_tag_or_note_on_a_run_that_cannot_be_written_is_named(finished, tmp_path, how, command):
+    """`rlc tag` on a read-only run directory was an OSError traceback."""
+    d = _copy(finished, tmp_path / "run")
+    before = (d / "meta.json").read_bytes()
+    args = ["tag", d, "thesis"] if command == "tag" else ["note", d, "seen it"]
+    with _read_only(d) if how == "read_only" else _no_file_may_grow():
+        r = invoke(*args)
+    _named(r, 1, f"rlc: cannot write {d / 'meta.json'}: ",
+           "Read-only file system" if how == "read_only" else "File too large")
+    assert (d / "meta.json").read_bytes() == before and not list(d.glob(".*.tmp"))
+
+
+@pytest.mark.parametrize("where", ["FILE", "BELOW_FILE"])
+def test_reproduce_into_a_regular_file_is_refused_before_it_runs(proj, where):
+    """`rlc reproduce NAME --runs-dir <a regular file>` ran nothing and ended in a NotADirectoryError traceback."""
+    (proj / "afile").write_text("mine")
+    target = proj / "afile" if where == "FILE" else proj / "afile" / "runs"
+    before = _tree(proj)
+    r = invoke("reproduce", "raeilc", "--seeds", "1", "--runs-dir", target)
+    _named(r, 2, f"rlc: cannot write --runs-dir {target}: ", "not a directory")
+    assert _tree(proj) == before and (proj / "afile").read_text() == "mine"
+
+
+def test_new_into_an_unwritable_dir_or_with_a_too_long_name_is_named(proj):
+    """`rlc new ... --dir` below a regular file, into a read-only directory, or with a 300-character name: each was
+    a traceback (NotADirectoryError, PermissionError, 'File name too long') after some files were written."""
+    (proj / "afile").write_text("mine")
+    before = _tree(proj)
+    r = invoke("new", "controller", "my_tube", "--dir", proj / "afile" / "pkg")
+    _named(r, 2, f"rlc: cannot write {proj / 'afile' / 'pkg'}", "Not a directory")
+    long = "a" * 300
+    r = invoke("new", "controller", long, "--dir", proj / "pkg")
+    _named(r, 2, f"rlc: cannot write {proj / 'pkg' / long}.py: File name too long")
+    assert _tree(proj) == before  # nothing written: not even the package directory
+    (proj / "ro").mkdir()
+    with _read_only(proj / "ro"):
+        r = invoke("new", "plant", "pendulum", "--dir", proj / "ro" / "pkg")
+    _named(r, 2, f"rlc: cannot write {proj / 'ro' / 'pkg'}", "Read-only file system")
+    assert _tree(proj / "ro") == []
+
+
+def test_list_names_an_undecodable_yaml_of_a_plugin_directory(tmp_path):
+    """`rlc list` with a binary file `*.yaml` under RLC_CONFIG_PATH was a UnicodeDecodeError traceback: every other
+    option is still listed, the file is named, exit 1."""
+    conf = tmp_path / "conf"
+    (conf / "controller").mkdir(parents=True)
+    (conf / "controller" / "mine.yaml").write_text("description: my controller\n")
+    (conf / "controller" / "broken.yaml").write_bytes(b"\xd5\xff\x00\x81binary")
+    r = invoke("list", "--plain", env={"RLC_CONFIG_PATH": str(conf)})
+    _named(r, 1, f"rlc: cannot read {conf / 'controller' / 'broken.yaml'}: ", "UnicodeDecodeError")
+    assert "controller\tmine\tmy controller" in r.stdout and "controller\tlambda_tube" in r.stdout, r.stdout
+    assert "controller\tbroken\t(unreadable:" in r.stdout
+
+
+LAMBDA = ["controller=lambda_tube", "runner.steps=3", "runner.iterations=1", "logging=minimal",
+          "logging.print_summary=false"]
+
+
+def test_a_design_store_or_cache_that_cannot_be_written_is_never_a_traceback(proj, monkeypatch):
+    """A design store that cannot be written (a path below a regular file; read-only) with RLC_DESIGN_STORE_RECORD=1:
+    the run completes with a warning naming it. A default runs/.cache that cannot be written: `rlc: cannot write
+    runner.cache_dir ...` before anything runs (exit 2, no run directory)."""
+    from rlc_cli.runner import design
+    monkeypatch.setattr(design, "_MEMO", {})  # this process's designs: each run below computes its own
+    (proj / "afile").write_text("mine")
+    monkeypatch.setenv("RLC_DESIGN_STORE_RECORD", "1")
+    monkeypatch.setenv("RLC_DESIGN_STORE", str(proj / "afile" / "store"))
+    (proj / "runs" / ".cache").mkdir(parents=True)
+    r = invoke("run", *LAMBDA, f"hydra.run.dir={proj / 'a'}")
+    assert r.exit_code == 0 and "Traceback" not in r.output, r.output
+    assert f"cannot keep the offline design in the design store {proj / 'afile' / 'store'}" in r.output, r.output
+    assert json.loads((proj / "a" / "meta.json").read_text())["status"] == "COMPLETED"
+    store = proj / "store"
+    store.mkdir()
+    monkeypatch.setenv("RLC_DESIGN_STORE", str(store))
+    import shutil
+    shutil.rmtree(proj / "runs" / ".cache")
+    (proj / "runs" / ".cache").mkdir()
+    with _read_only(store), _read_only(proj / "runs" / ".cache"):
+        design._MEMO.clear()
+        r = invoke("run", *LAMBDA, f"hydra.run.dir={proj / 'b'}")
+        _named(r, 2, "rlc: cannot write runner.cache_dir runs/.cache: Read-only file system")
+        assert f"cannot keep the offline design in the design store {store} (Read-only file system)" in r.output
+        assert not (proj / "b").exists()
+        design._MEMO.clear()
+        r = invoke("run", *LAMBDA, "runner.cache_dir=null", f"hydra.run.dir={proj / 'c'}")
+        assert r.exit_code == 0 and "Traceback" not in r.output, r.output
+    assert json.loads((proj / "c" / "meta.json").read_text())["status"] == "COMPLETED"
+
+
 # ---------------------------------------------------------------------------------------------- hydra.job.chdir
 
 @pytest.mark.parametrize("value", ["true", "True", "yes"])
