@@ -97,6 +97,8 @@ def test_three_parameter_plant_runs_with_lambda_tube_through_the_lp_path(tmp_pat
         calls["lp"] += 1
         return real(*a, **k)
     monkeypatch.setattr(smod, "_box_dual_simplex", counting)
+    # the numpy reference, whose dual simplex is counted (the compiled kernel runs the same path: test_kernels.py)
+    monkeypatch.setattr(smod._kernels, "set_membership_kernel", lambda *a, **k: None)
     rc = compose_config(THREE + ["controller=lambda_tube", "uncertainty.shape=box", "runner.steps=80",
                                  "logging.rerun=false",
                                  "logging.parquet=false", f"runner.cache_dir={tmp_path}"])
