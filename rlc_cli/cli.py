@@ -16,12 +16,45 @@ from pathlib import Path
 from typing import Annotated, Optional
 
 import typer
+from typer.core import TyperGroup
 
 from .compose import conf_dir, hydra_context
 from .core import layout
 from .sinks.rrd import rerun_binary
 
-app = typer.Typer(no_args_is_help=True, add_completion=True,
+def reflow(doc: str | None) -> str | None:
+    """A docstring as help text: each paragraph on one line (rich wraps it to the terminal), paragraphs apart by a
+    blank line; a paragraph that starts with click's no-rewrap mark `\\b` is kept as written."""
+    if not doc:
+        return doc
+    import inspect
+    paragraphs = inspect.cleandoc(doc).split("\n\n")
+    return "\n\n".join(p if p.startswith("\b") else " ".join(p.split()) for p in paragraphs)
+
+
+def first_sentence(doc: str | None) -> str:
+    """The first sentence of a docstring's first paragraph, on one line: up to the first ".", "!" or "?" that a
+    space and then a capital, a backquote, a quote or a parenthesis follow (so "e.g. .archive/" goes on)."""
+    import re
+    first = " ".join((reflow(doc) or "").split("\n\n")[0].split())
+    return re.split(r"(?<=[.!?])\s+(?=[A-Z`\"(])", first, maxsplit=1)[0]
+
+
+class CommandGroup(TyperGroup):
+    """rlc's command group: help that reads as whole sentences at any width (issue 30). Typer's rich help keeps a
+    docstring's single line breaks in the commands list and in every paragraph after the first, so a docstring
+    wrapped at 120 columns printed half-empty lines in mid-sentence; here each paragraph is one line, which rich
+    wraps to the terminal, and the commands list shows each command's first sentence."""
+
+    def __init__(self, *args, **kwargs):
+        super().__init__(*args, **kwargs)
+        self.help = reflow(self.help)
+        for cmd in self.commands.values():
+            cmd.help = reflow(cmd.help)
+            cmd.short_help = cmd.short_help or first_sentence(cmd.help)
+
+
+app = typer.Typer(no_args_is_help=True, add_completion=True, cls=CommandGroup,
                   help="rlc: a laboratory for robust, adaptive and learning control.\n\n"
                        "`rlc run --help` shows Hydra's help with the config groups; `rlc list` describes every "
                        "option.")
