@@ -292,3 +292,57 @@ def test_runs_that_cannot_be_overlaid_open_separately(recordings, tmp_path, monk
     bad.write_bytes(b"RRF2" + b"\x00" * 16)
     good = str(recordings["decoupled"])
     assert _overlay([good, str(bad)]) == [good, str(bad)]
+
+
+def _hidden_and_timeline(path: Path) -> tuple[dict[str, set[str]], str]:
+    """The last blueprint's per-view hidden entities ({view id: {entity}}) and the time panel's timeline."""
+    reader = rc.RrdReader(str(path))
+    hidden: dict[str, set[str]] = {}
+    timeline = None
+    for entry in reader.blueprints():
+        hidden, timeline = {}, None  # the last layout sent is the one shown
+        for ch in reader.store(store=entry).stream():
+            ep, rb = ch.entity_path, ch.to_record_batch()
+            if "/ViewContents/overrides/" in ep and "EntityBehavior:visible" in rb.schema.names:
+                view, ent = ep.split("/ViewContents/overrides/")
+                if rb.column("EntityBehavior:visible").to_pylist()[-1] == [False]:
+                    hidden.setdefault(view, set()).add("/" + ent.removesuffix("/visualizers"))
+            elif ep == "/time_panel" and "TimePanelBlueprint:timeline" in rb.schema.names:
+                timeline = rb.column("TimePanelBlueprint:timeline").to_pylist()[-1][0]
+    return hidden, timeline
+
+
+def test_direct_scene_opens_readable_in_seconds(recordings):
+    """Issue 30: the 12-state scene opens with the axes fitted to the data (every state's and input's constraint
+    bounds hidden, toggled in the blueprint panel), the tube along the horizon hidden in the 3D view (its next-step
+    box shown), and the time panel on sim_time (seconds)."""
+    hidden, timeline = _hidden_and_timeline(recordings["direct"])
+    assert timeline == "sim_time"
+    flat = set().union(*hidden.values())
+    names = ["x", "y", "z", "vx", "vy", "vz", "roll", "pitch", "yaw", "p", "q", "r"]
+    assert {f"/state/{s}/bounds" for s in names} | {f"/input/f{i}/bounds" for i in range(1, 5)} | \
+        {"/world/tube"} == flat
+    assert all(len(v) == 1 for v in hidden.values())  # each in its own view only
+
+
+def test_direct_tube_plan_and_next_box_are_drawn_at_the_same_steps(recordings):
+    """The 3D tube, its next-step box and the plan they belong to are logged at the same steps (they pointed in
+    different directions when the plan was logged every step and the tube every 5th)."""
+    import rerun as rr
+    store = rr.chunk.RrdReader(str(recordings["direct"])).stream().collect()
+
+    def steps(path, col):
+        df = store.reader(index="step", contents=path).to_pandas()
+        return df.dropna(subset=[col]).sort_values("step")
+    tube = steps("/world/tube", "/world/tube:Boxes3D:centers")
+    nxt = steps("/world/tube_next", "/world/tube_next:Boxes3D:centers")
+    plan = steps("/world/prediction", "/world/prediction:LineStrips3D:strips")
+    assert len(tube) >= 5 and list(tube["step"]) == list(nxt["step"]) == list(plan["step"])
+    assert all(s % 5 == 0 for s in tube["step"])
+    for (_, t), (_, n), (_, p) in zip(tube.iterrows(), nxt.iterrows(), plan.iterrows()):
+        centres = np.array([np.asarray(c, float) for c in t["/world/tube:Boxes3D:centers"]])
+        halves = np.array([np.asarray(h, float) for h in t["/world/tube:Boxes3D:half_sizes"]])
+        np.testing.assert_allclose(np.asarray(n["/world/tube_next:Boxes3D:centers"][0], float), centres[1])
+        np.testing.assert_allclose(np.asarray(n["/world/tube_next:Boxes3D:half_sizes"][0], float), halves[1])
+        strip = np.asarray([np.asarray(q, float) for q in p["/world/prediction:LineStrips3D:strips"][0]])
+        np.testing.assert_allclose(strip, centres)  # the plan drawn is the one whose tube is drawn (its centres)

@@ -93,8 +93,9 @@ def test_served_viewer_answers_at_the_printed_address(served):
 
 
 def _colours(png: bytes) -> dict:
-    """Pixel counts of the recording's own colours in a screenshot: the planned tube and flown path (orange,
-    [255, 127, 14]) and the constraint bounds of the time-series views (red)."""
+    """Pixel counts of the recording's own colours in a screenshot: the plan and the next step's tube box in the 3D
+    view (orange, [255, 127, 14]), the state and input traces of the time-series views (blue, [31, 119, 180]) and
+    red (the limit lines, the rotor arrows; the constraint bounds open hidden since issue 30)."""
     import io
 
     import numpy as np
@@ -103,13 +104,14 @@ def _colours(png: bytes) -> dict:
     # orange "Software rasterizer" note is on every page)
     orange = (np.abs(a[..., 0] - 255) < 40) & (np.abs(a[..., 1] - 127) < 40) & (a[..., 2] < 80)
     red = (a[..., 0] > 200) & (a[..., 1] < 80) & (a[..., 2] < 80)
-    return {"orange": int(orange.sum()), "red": int(red.sum())}
+    blue = (np.abs(a[..., 0] - 31) < 30) & (np.abs(a[..., 1] - 119) < 30) & (np.abs(a[..., 2] - 180) < 30)
+    return {"orange": int(orange.sum()), "red": int(red.sum()), "blue": int(blue.sum())}
 
 
 def _shows_the_recording(c: dict) -> bool:
-    """The recording's pixels are on screen (measured: about 1100 orange and 30 red with the data; the welcome
-    page, with its orange notice icons, 130-180 orange and no red)."""
-    return c["orange"] > 600 and c["red"] > 10
+    """The recording's pixels are on screen (measured on the 3-step altitude run: about 1175 orange and 570 blue
+    with the data; the welcome page 0 of either, 130-180 orange in an SDK version that drew notice icons)."""
+    return c["orange"] > 600 and c["blue"] > 200
 
 
 def _browser(pw):
@@ -137,7 +139,7 @@ def _shots_until(page, enough, timeout_s: float) -> dict:
 
 def test_browser_shows_the_recording(served, tmp_path):
     """Headless Chromium with software WebGL: the printed address loads the viewer on the recording, and the
-    recording's own pixels appear (the orange tube and path in the 3D view, the red bounds in the state plots:
+    recording's own pixels appear (the orange plan and tube box in the 3D view, the blue traces in the state plots:
     `_shows_the_recording`),
     within 120 s (measured here: about 30 s under load). The page's DOM text is empty (egui draws on a canvas), so
     the check is on the pixels. The screenshot is kept in the test's folder."""

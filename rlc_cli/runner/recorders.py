@@ -85,7 +85,8 @@ class Recording(Recorder):
             tube_support=_tube_support(run.design, sn),
             tube_plane=_tube_plane(tube_pair(rc.logging.tube_states, pv.tube_states, sn)
                                    if run.ctl.tube_horizon is not None else None, run.design, sn),
-            scene=getattr(plant, "scene", None), name=recording_name(rc.controller.name, rc.scenario.name, rc.seed))
+            scene=getattr(plant, "scene", None), name=recording_name(rc.controller.name, rc.scenario.name, rc.seed),
+            timeline="sim_time" if rc.runner.iterations == 1 else "step")  # seconds; sim_time restarts per iteration
         self.scenario, self.dt = run.scenario, float(problem.model.dt)  # its events are logged here, not per step
         self.scenario_name = rc.scenario.name
         self._start(run, sn, lo, hi)

@@ -10,7 +10,9 @@ Entity paths (docs/outputs.md):
                                (BarChart, every `logging.rerun_tube_every`-th step)
     /solver/solve_ms, /solver/iterations
     /world/quadrotor           3D pose (Transform3D + body box + thrust arrow), /world/reference, /world/limits,
-                               /world/prediction (the planned tube centre along the horizon)
+                               /world/prediction (the planned tube centre along the horizon), /world/tube (its
+                               boxes along the horizon, hidden when the viewer opens) and /world/tube_next (the
+                               box of the next step), the three at the same steps (every `rerun_tube_every`-th)
     /log                       TextLog: run start/end, infeasible solves, set inconsistency, scenario events
 
 Steps are buffered and sent as columns (`rr.send_columns`) at the end of every iteration, then flushed: a killed run
@@ -37,7 +39,7 @@ class RerunSink:
                  x_ref, properties: dict, log_horizon: bool = True, deterministic: bool = False, pose=None,
                  tube_every: int = 5, extra_paths: dict | None = None, rotors=None, full_state_names=None,
                  pred_axes: dict | None = None, tube_support: dict | None = None, tube_plane=None, scene=None,
-                 name: str | None = None):
+                 name: str | None = None, timeline: str = "step"):
         self.rec = rr.RecordingStream(application_id="rlc", recording_id=run_id, send_properties=not deterministic)
         if deterministic:
             self.rec.set_log_time_enabled(False)
@@ -65,7 +67,7 @@ class RerunSink:
         # plant.scene(x_full, u) -> {path under /world: ("strips", [(k, 3) arrays]) | ("points", (k, 3)) |
         # ("boxes", (centers (k, 3), half sizes (k, 3))) | ("arrows", (origins (k, 3), vectors (k, 3)))}: any plant's
         # own 3D picture (the cart-pendulum), logged per step
-        self.scene = scene
+        self.scene, self.timeline = scene, timeline  # timeline: the time panel's when the viewer opens
         self._iter_series: set[str] = set()
         self._vis_roots: list[str] = []  # 2D views of a controller's per-iteration geometry (added when it arrives)
         self.x_ref = np.asarray(x_ref, float)
@@ -86,6 +88,7 @@ class RerunSink:
             rec.log("/world/prediction", rr.LineStrips3D.from_fields(colors=[[255, 127, 14]]), static=True)
             rec.log("/world/path", rr.LineStrips3D.from_fields(colors=[[31, 119, 180]]), static=True)
             rec.log("/world/tube", rr.Boxes3D.from_fields(colors=[[255, 127, 14, 60]]), static=True)
+            rec.log("/world/tube_next", rr.Boxes3D.from_fields(colors=[[255, 127, 14]]), static=True)
             rec.log("/world/wind", rr.Arrows3D.from_fields(colors=[[140, 140, 255]], labels=["wind"]), static=True)
             if rotors is not None:
                 rec.log("/world/rotors", rr.Arrows3D.from_fields(colors=[[214, 39, 40]] * 4,
@@ -124,7 +127,7 @@ class RerunSink:
         return blueprint(self.sn, self.un, self.pn, full_state_names=self.full_sn, extra_paths=self.extra_paths,
                          vehicle="/world/quadrotor" if self.pose is not None else None,
                          scene=self.pose is not None or self.scene is not None, vis_roots=self._vis_roots,
-                         tube_sections=self.tube_plane is not None)
+                         tube_sections=self.tube_plane is not None, timeline=self.timeline)
 
     def set_time(self, iteration: int, global_step: int, t: float) -> None:
         """The current step; put on the stream only when something is logged directly (`_at`)."""
@@ -283,8 +286,9 @@ class RerunSink:
         send("/tube/sections", rr.LineStrips2D.columns(strips=strips, colors=colors).partition(lengths), has)
 
     def _send_world(self, b: dict, send, steps) -> None:
-        """The 3D view's columns: pose, rotors, wind, the flown path and planned tube boxes (every `tube_every`-th
-        step), thrust and the planned tube centres."""
+        """The 3D view's columns: pose, rotors, wind and thrust every step; the flown path, the planned tube boxes
+        and the plan they belong to (the tube's centres) at the same steps, every `tube_every`-th, so that between
+        two of them the viewer shows the tube and the plan of one step."""
         n = len(steps)
         send("/world/quadrotor", rr.Transform3D.columns(translation=np.asarray(b["pose"], float),
                                                         quaternion=np.asarray(b["quat"], float)))
@@ -306,11 +310,15 @@ class RerunSink:
                 send("/world/tube", rr.Boxes3D.columns(centers=np.concatenate([c for c, _ in bx]),
                                                        half_sizes=np.concatenate([h for _, h in bx]))
                      .partition([len(c) for c, _ in bx]), has)
+                nxt = [(c[min(1, len(c) - 1)], h[min(1, len(h) - 1)]) for c, h in bx]  # X_{1|k}: the next step's
+                send("/world/tube_next", rr.Boxes3D.columns(centers=np.array([c for c, _ in nxt]),
+                                                            half_sizes=np.array([h for _, h in nxt])), has)
         send("/world/quadrotor/thrust", rr.Arrows3D.columns(vectors=np.asarray(b["thrust"], float),
                                                             origins=np.zeros((n, 3))))
-        pm = np.array([p is not None for p in b["pred"]], dtype=bool)
+        # the plan at the steps of its tube (every tube_every-th): between them the viewer holds both from the same step
+        pm = every & np.array([p is not None for p in b["pred"]], dtype=bool)
         if pm.any():
-            strips = [np.asarray(p, float) for p in b["pred"] if p is not None]
+            strips = [np.asarray(b["pred"][k], float) for k in np.flatnonzero(pm)]
             if len({s.shape for s in strips}) == 1:
                 strips = np.stack(strips)  # one conversion of all strips (the SDK's array path), not one each
             send("/world/prediction", rr.LineStrips3D.columns(strips=strips).partition([1] * len(strips)), pm)
@@ -478,6 +486,9 @@ def _scene_archetype(kind: str, data):
 # At most this many time-series panels share a tab: in the right 3/5 of a 1600 x 1000 viewer each is then at least
 # ~200 px tall (4 as a 2 x 2 grid), instead of one column of every series.
 MAX_PANELS = 4
+# the children of a state's or input's series hidden when the viewer opens (the eye in the blueprint panel shows
+# them): the constraint lines, which on the 12-state plant are metres away from a trace that moves centimetres
+HIDDEN = ("bounds",)
 # named groups of the 12-state vehicle's states (plants/quadrotor.py STATE_NAMES); only used where a plant has more
 # states than fit one tab, so a small plant's `p` (the cart position) is never taken for the roll rate
 STATE_GROUPS = (("position", ("x", "y", "z")), ("velocity", ("vx", "vy", "vz")),
@@ -498,12 +509,17 @@ def _chunks(items: list, title: str) -> list[tuple[str, list]]:
     return [(f"{title} {a}" if a == b else f"{title} {a}-{b}", items[a - 1:b]) for a, b in spans]
 
 
-def _view(kind: str, origin: str, name: str, prefixes=None, **kw):
+def _view(kind: str, origin: str, name: str, prefixes=None, hidden=(), **kw):
     """One view of `origin`'s subtree; with `prefixes` (runs overlaid: `overlay`) the view is rooted at `/` and
-    holds that subtree of every run (`/run0/state/z`, `/run1/state/z`, ...)."""
+    holds that subtree of every run (`/run0/state/z`, `/run1/state/z`, ...). `hidden`: children of `origin` in the
+    view but not shown when it opens (toggled on in the blueprint panel), e.g. a series' constraint `bounds`, so
+    that the axes fit the data."""
     import rerun.blueprint as rrb
     cls = {"ts": rrb.TimeSeriesView, "bar": rrb.BarChartView, "2d": rrb.Spatial2DView, "3d": rrb.Spatial3DView,
            "log": rrb.TextLogView}[kind]
+    if hidden:
+        kw["overrides"] = {f"{p}{origin}/{h}": rrb.EntityBehavior(visible=False) for p in (prefixes or [""])
+                           for h in hidden}
     if not prefixes:
         return cls(origin=origin, name=name, **kw)
     return cls(origin="/", contents=[f"{p}{origin}/**" for p in prefixes], name=name, **kw)
@@ -512,7 +528,7 @@ def _view(kind: str, origin: str, name: str, prefixes=None, **kw):
 def _state_tabs(names: list, root: str, suffix: str = "", prefixes=None) -> list[tuple[str, list]]:
     """Tabs of one panel per state under `root`: one `states` tab when they fit, else the named groups (position,
     velocity, attitude, rates) and the rest in tabs of at most MAX_PANELS."""
-    view = lambda s: _view("ts", f"{root}/{s}", s, prefixes)  # noqa: E731
+    view = lambda s: _view("ts", f"{root}/{s}", s, prefixes, hidden=HIDDEN)  # noqa: E731
     if len(names) <= MAX_PANELS:
         return _chunks([view(s) for s in names], "states" + suffix)
     tabs, used = [], set()
@@ -533,7 +549,7 @@ def _tab(title: str, views: list):
 
 def blueprint(state_names, input_names, param_names, *, full_state_names=None, extra_paths: dict | None = None,
               vehicle: str | None = None, scene: bool = False, vis_roots=(), tube_sections: bool = False,
-              prefixes=None):
+              prefixes=None, timeline: str = "step"):
     """The viewer's layout of one run: a 3D view on the left that follows `vehicle` (the entity of its Transform3D;
     the eye controls' tracking entity) above the event log, and on the right tabs of at most MAX_PANELS panels:
     the controller's states (grouped as position, velocity, attitude, rates where there are many), the truth's full
@@ -541,14 +557,15 @@ def blueprint(state_names, input_names, param_names, *, full_state_names=None, e
     and the interval per parameter), the tube, a controller's own series and geometry, and the solver. Without a
     3D scene the tabs take the full width above the log. `prefixes`: the entity roots of several runs in one
     recording (`overlay`), every panel showing that series of each run; the 3D view follows the first run's
-    vehicle."""
+    vehicle. Each series opens with its constraint bounds hidden (`HIDDEN`: the axes fit the data); the time panel
+    opens on `timeline` (the runner passes sim_time, in seconds, for a one-iteration run)."""
     import rerun.blueprint as rrb
     pre = list(prefixes) if prefixes else None
     extra_paths = dict(extra_paths or {})
     tabs = _state_tabs(list(state_names), "/state", prefixes=pre)
     if full_state_names:
         tabs += _state_tabs(list(full_state_names), "/truth", " (truth)", prefixes=pre)
-    tabs += _chunks([_view("ts", f"/input/{s}", s, pre) for s in input_names], "inputs")
+    tabs += _chunks([_view("ts", f"/input/{s}", s, pre, hidden=HIDDEN) for s in input_names], "inputs")
     tabs += _chunks([_view("ts", f"/parameter/{p}", f"Theta_k: {p}", pre) for p in param_names], "Theta_k")
     if not extra_paths:
         tube = [_view("bar", "/tube/size", "tube s_l over the horizon", pre[:1] if pre else None),
@@ -567,11 +584,14 @@ def blueprint(state_names, input_names, param_names, *, full_state_names=None, e
     if scene:
         track = None if vehicle is None else (pre[0] if pre else "") + vehicle
         eye = rrb.EyeControls3D(tracking_entity=track) if track is not None else None
-        view3d = _view("3d", "/world", "3D (follows the vehicle)" if vehicle else "3D", pre, eye_controls=eye)
+        # the tube along the whole horizon opens hidden (its outer boxes, metres wide at the prior on the 12-state
+        # plant, would fill the view); the next step's box X_{1|k} and the plan are shown
+        view3d = _view("3d", "/world", "3D (follows the vehicle)" if vehicle else "3D", pre, eye_controls=eye,
+                       hidden=("tube",) if vehicle else ())
         root = rrb.Horizontal(rrb.Vertical(view3d, log, row_shares=[3, 1]), right, column_shares=[2, 3])
     else:
         root = rrb.Vertical(right, log, row_shares=[4, 1])
-    return rrb.Blueprint(root, rrb.TimePanel(timeline="step"), collapse_panels=True)
+    return rrb.Blueprint(root, rrb.TimePanel(timeline=timeline), collapse_panels=True)
 
 
 # one colour per overlaid run (matplotlib's tab10)
