@@ -293,3 +293,237 @@ def test_headings():
     assert cmp.head("solve_ms_p95", t) == "step ms (p95)" and cmp.head("other[x]", t) == "other[x]"
     assert cmp._param("narrow[a[1]]") == ("narrow", "a[1]") and cmp._param("narrow") is None
     assert cmp._param("x]") is None
+
+
+LATEX_SMALL = [
+    '\\begin{table}[htbp]',
+    '\\centering',
+    '\\caption{C}',
+    '\\label{tab:x}',
+    '\\begin{tabular}{lrrlr}',
+    '\\toprule',
+    'method & n & cost & QP size & a narrower \\\\',
+    '\\midrule',
+    'lambda\\_tube & 2 & 3.5 $\\pm$ 0.5 & $10 \\times 20$ & 4 \\\\',
+    'robust\\_tube & 1 & 1.25 & - & - \\\\',
+    '\\bottomrule',
+    '\\end{tabular}',
+    '\\par\\smallskip',
+    ('{\\footnotesize -: not defined for this method or these runs, e.g. QP size of robust\\_tube: the metho'
+     'd reports no QP size; a narrower of robust\\_tube: the method learns no parameter set, or not this pa'
+     'rameter \\\\ cost: mean $\\pm$ std over seeds; n = 1: one run, no spread}'),
+    '\\end{table}',
+]
+LATEX_TRANSPOSED = [
+    '\\begin{table}[htbp]',
+    '\\centering',
+    '\\caption{C}',
+    '\\label{tab:x}',
+    '\\begin{tabular}{lrr}',
+    '\\toprule',
+    ' & lambda\\_tube & robust\\_tube \\\\',
+    '\\midrule',
+    'n & 2 & 1 \\\\',
+    'cost & 3.5 $\\pm$ 0.5 & 1.25 \\\\',
+    '\\bottomrule',
+    '\\end{tabular}',
+    '\\end{table}',
+]
+LATEX_PAPER = [
+    '\\begin{table}[htbp]',
+    '\\centering',
+    '\\setlength{\\tabcolsep}{4pt}',
+    ('\\caption{Comparison of 3 runs (plant p, scenario s): n: seeds per method; viol.: constraint violatio'
+     'ns (steps, summed); tube: mean tube size; cost: mean $\\pm$ std over seeds; ratio: cost / the perfect'
+     "-knowledge nominal MPC's over the same seeds; ms: median step time (docs/metrics.md).}"),
+    '\\label{tab:compare}',
+    '\\begin{tabular}{lrrrrrr}',
+    '\\toprule',
+    'method & n & viol. & tube & cost & ratio & ms \\\\',
+    '\\midrule',
+    'lambda\\_tube & 2 & 2 & 2.25 & 3.5 $\\pm$ 0.5 & 1.75 & 3 \\\\',
+    'robust\\_tube & 1 & 1 & - & 1.25 & - & - \\\\',
+    '\\bottomrule',
+    '\\end{tabular}',
+    '\\par\\smallskip',
+    ('{\\footnotesize -: not defined for this method or these runs, e.g. tube size of robust\\_tube: the met'
+     'hod plans no tube; cost / oracle of robust\\_tube: no oracle run (controller=nominal\\_mpc controller.'
+     'oracle=true) of the same problem (plant, scenario, steps) and seeds in these folders (or --oracle DI'
+     'R); step ms of robust\\_tube: no step solved an optimisation problem \\\\ cost: mean $\\pm$ std over see'
+     'ds; n = 1: one run, no spread}'),
+    '\\end{table}',
+    '',
+    '\\begin{table}[htbp]',
+    '\\centering',
+    '\\caption{Comparison (continued): the other columns (docs/metrics.md).}',
+    '\\label{tab:compare-more}',
+    '\\begin{tabular}{lrr}',
+    '\\toprule',
+    ' & lambda\\_tube & robust\\_tube \\\\',
+    '\\midrule',
+    'infeasible & 2 & 1 \\\\',
+    'step ms (p95) & 3.9 & - \\\\',
+    'QP size & $10 \\times 20$ & - \\\\',
+    'a narrower & 4 & - \\\\',
+    'a width [kg] & 1 & - \\\\',
+    '$\\theta$* in $\\Theta$ (a) & 1/2 & - \\\\',
+    '\\bottomrule',
+    '\\end{tabular}',
+    '\\par\\smallskip',
+    ('{\\footnotesize -: not defined for this method or these runs, e.g. step ms (p95) of robust\\_tube: no '
+     'step solved an optimisation problem; QP size of robust\\_tube: the method reports no QP size; a narro'
+     'wer of robust\\_tube: the method learns no parameter set, or not this parameter; a width [kg] of robu'
+     'st\\_tube: the runs do not learn this parameter; $\\theta$* in $\\Theta$ (a) of robust\\_tube: the runs '
+     'do not learn this parameter}'),
+    '\\end{table}',
+]
+
+
+def test_latex_tables_line_for_line(tmp_path):
+    """The cells are those of the markdown test, escaped (docs/metrics.md); the default is the paper's columns with
+    short headings and a 4 pt column gap, then the rest transposed (6 columns > 2 rows) under the -more label."""
+    t = two_methods(tmp_path)
+    cols = ["method", "n", "cost", "qp_size", "narrow[a]"]
+    assert cmp.render(t, "latex", columns=cols, caption="C", label="tab:x").split("\n") == LATEX_SMALL
+    assert cmp.render(t, "latex", columns=["method", "n", "cost"], caption="C", label="tab:x", transpose=True,
+                      footnote=False).split("\n") == LATEX_TRANSPOSED
+    assert cmp.render(t, "latex").split("\n") == LATEX_PAPER
+
+
+def _paired_row(base_costs, costs, seeds=None, base_seeds=None):
+    """_add_paired on one row (1) against its baseline row (0): per-seed costs, tube 1 everywhere."""
+    seeds = list(range(len(costs))) if seeds is None else seeds
+    base_seeds = list(range(len(base_costs))) if base_seeds is None else base_seeds
+    members = {0: [{"seed": s, "cost": c, "tube_size": 1.0} for s, c in zip(base_seeds, base_costs)],
+               1: [{"seed": s, "cost": c, "tube_size": 1.0} for s, c in zip(seeds, costs)], 2: []}
+    rows = [{}, {}, {}]
+    cmp._add_paired(rows, members, {0: 0, 1: 0})  # row 2: no baseline in its plant and scenario
+    assert rows[2]["pairs"] == 0 and all(np.isnan(rows[2][k]) for k in ("d_cost", "d_cost_lo", "d_cost_hi"))
+    assert not rows[2]["d_cost_tie"] and not rows[2]["d_cost_sig"]
+    return rows[1]
+
+
+def test_paired_significance_and_ties():
+    sig = lambda r: (r["d_cost_tie"], r["d_cost_sig"])  # noqa: E731
+    assert sig(_paired_row([1.0] * 3, [1.5] * 3)) == (False, True)  # identical differences 0.5: [0.5, 0.5]
+    assert sig(_paired_row([1.0] * 3, [0.5] * 3)) == (False, True)  # [-0.5, -0.5]
+    assert sig(_paired_row([1.0] * 3, [1.0 + 1e-9] * 3)) == (True, False)  # within 1e-6 of the baseline: a tie
+    r = _paired_row([1.0] * 3, [1.0, 1.0, 1.5])  # BCa interval [0, 0.5] (the all-baseline resample): touches 0
+    assert (r["d_cost_lo"], r["d_cost_hi"], sig(r)) == (0.0, 0.5, (False, False))
+    r = _paired_row([1.0] * 3, [1.0, 1.0, 0.5])  # [-0.5, 0]
+    assert (r["d_cost_lo"], r["d_cost_hi"], sig(r)) == (-0.5, 0.0, (False, False))
+    thr = cmp.TIE_RTOL * 1e-12  # a baseline of 0: the tolerance of a cost of 1e-12
+    assert _paired_row([0.0] * 3, [thr] * 3)["d_cost_tie"] and not _paired_row([0.0] * 3, [1e-10] * 3)["d_cost_tie"]
+    assert _paired_row([4.0] * 3, [4.0 + 2e-6] * 3)["d_cost_tie"]  # 2e-6 <= 1e-6 * 4
+
+
+def test_paired_over_the_shared_seeds_in_seed_order():
+    from scipy.stats import bootstrap
+    r = _paired_row([1.0, 2.0, 3.0, 9.0], [2.0, 2.5, 5.0], seeds=[10, 2, 3], base_seeds=[2, 3, 10, 11])
+    d = np.array([2.0 - 3.0, 2.5 - 1.0, 5.0 - 2.0])  # the shared seeds sorted as text: "10", "2", "3"
+    ci = bootstrap((d,), np.mean, confidence_level=0.95, n_resamples=9999, method="BCa", vectorized=True,
+                   random_state=np.random.default_rng(0)).confidence_interval
+    assert r["pairs"] == 3 and r["d_cost"] == pytest.approx(d.mean())
+    assert (r["d_cost_lo"], r["d_cost_hi"]) == (pytest.approx(ci.low), pytest.approx(ci.high))
+
+
+def test_baseline_of_several_groups_is_the_one_sharing_the_other_keys(tmp_path):
+    for h in (20, 30):
+        for s in range(2):
+            write_run(tmp_path, f"lc{h}_{s}", seed=s, horizon=h, cost=(1.0, float(h)))
+            write_run(tmp_path, f"rt{h}_{s}", seed=s, horizon=h, controller="robust_tube", cost=(1.0, h + 1.0 + s))
+    table, _ = cmp.compare(tmp_path, group_by=("controller", "controller.horizon"),
+                           baseline=["controller=lambda_tube"])
+    got = {(r["controller"], r["controller.horizon"]): r["d_cost"] for _, r in table.iterrows()}
+    assert got == {("lambda_tube", "20"): 0.0, ("lambda_tube", "30"): 0.0, ("robust_tube", "20"): 1.5,
+                   ("robust_tube", "30"): 1.5}
+    msg = ("--baseline controller=lambda_tube: 2 groups of p/s match it; add a condition (e.g. "
+           "controller.horizon=20)")
+    table, _ = cmp.compare(tmp_path, group_by=("controller", "controller.horizon"),
+                           baseline=["controller=lambda_tube", "controller.horizon=30"])
+    assert sorted(table["d_cost"]) == [-10.0, -8.5, 0.0, 1.5]
+    with pytest.raises(ValueError, match=r"^--baseline a=1 b=2: no group whose runs all match it$"):
+        cmp.compare(tmp_path, baseline=["a=1", "b=2"], group_by=("controller", "controller.horizon"))
+    write_run(tmp_path, "rt40", horizon=40, controller="robust_tube")  # shares no horizon with a baseline
+    with pytest.raises(ValueError) as e:
+        cmp.compare(tmp_path, group_by=("controller", "controller.horizon"), baseline=["controller=lambda_tube"])
+    assert str(e.value) == msg
+
+
+def test_baseline_footnote_and_group_names(tmp_path):
+    write_run(tmp_path, "lc", cost=(1.0, 1.0))
+    write_run(tmp_path, "rt", controller="robust_tube", cost=(1.0, 2.0), tube=(np.nan, np.nan))
+    table, _ = cmp.compare(tmp_path, baseline=["controller=lambda_tube"], group_by=("controller", "runner.x"))
+    notes = cmp.footnotes(table)
+    assert notes[0].startswith("-: not defined for this method or these runs, e.g. runner.x of lambda_tube -: "
+                               "no value; ") and "; Δ tube vs controller=lambda_tube of robust_tube -: " in notes[0]
+    assert notes[1:] == ["cost: mean ± std over seeds; n = 1: one run, no spread",
+                         "Δ: mean over the shared seeds of the paired difference to controller=lambda_tube [95% "
+                         "bootstrap interval over seeds]; *: the interval excludes 0; tie: every per-seed "
+                         "difference within 1e-06 of the baseline (solver round-off) (docs/metrics.md)"]
+    table, _ = cmp.compare(tmp_path, group_by=(), allow_duplicates=True)
+    assert cmp.footnotes(table, ["tube_size"]) == ["-: not defined for this method or these runs, e.g. tube size "
+                                                   "of s: the method plans no tube"]
+
+
+def test_dup_footnote_and_duplicate_listing(tmp_path):
+    for name, seed, h in (("a", 10, 20), ("b", 10, 30), ("c", 2, 20), ("d", 2, 30)):
+        write_run(tmp_path, name, seed=seed, horizon=h, cost=(1.0, 1.0))
+    table, notes = cmp.compare(tmp_path, allow_duplicates=True)
+    assert notes == [f"duplicate plant=p scenario=s controller=lambda_tube seed={s}: 2 runs (differ in "
+                     f"controller.horizon): {tmp_path / a}, {tmp_path / b}" for s, a, b in ((10, "a", "b"),
+                                                                                           (2, "c", "d"))]
+    dup = "dup: runs of the group that repeat a seed of another run of the group (pooled by --allow-duplicates; " \
+          "listed in the notes)"
+    assert cmp.footnotes(table, ["controller", "dup"]) == [dup] and table.iloc[0]["dup"] == 2
+    one = table.assign(dup=[1])
+    assert cmp.footnotes(one, ["controller", "dup"]) == [dup]
+    assert cmp.footnotes(table.assign(dup=[0]), ["controller", "dup"]) == []
+    assert cmp.footnotes(table, ["controller"]) == []
+
+
+def test_differing_keys_leave_out_the_output_dir_and_hydra(tmp_path):
+    a, b = write_run(tmp_path, "a"), write_run(tmp_path, "b", horizon=30)
+    for d, v in ((a, 1), (b, 2)):
+        cfg = yaml.safe_load((d / ".hydra" / "config.yaml").read_text())
+        cfg.update(out_dir=str(d), hydra={"run": {"dir": str(d)}}, k1=v, k2=v, k3=v, k4=v, k5=v, k6=v)
+        (d / ".hydra" / "config.yaml").write_text(yaml.safe_dump(cfg))
+    assert cmp.differing([str(a), str(b)]) == ["controller.horizon", "k1", "k2", "k3", "k4", "k5", "k6"]
+    (line,) = cmp.describe_duplicates({("p", "s", "x", 0): [str(a), str(b)]}, ("controller",))
+    assert line == (f"plant=p scenario=s controller=x seed=0: 2 runs (differ in controller.horizon, k1, k2, k3, k4, "
+                    f"k5): {a}, {b}")
+
+
+def test_percentile_interval_where_bca_is_undefined(monkeypatch):
+    """BCa undefined (its interval not finite): the percentile interval of the same resamples (docs/metrics.md)."""
+    import scipy.stats
+    real = scipy.stats.bootstrap
+    calls = []
+
+    def fake(data, statistic, **kw):
+        calls.append(kw["method"])
+        if kw["method"] == "BCa":
+            from types import SimpleNamespace
+            return SimpleNamespace(confidence_interval=SimpleNamespace(low=np.nan, high=1.0))
+        return real(data, statistic, **kw)
+    monkeypatch.setattr(scipy.stats, "bootstrap", fake)
+    d = np.array([0.0, 1.0, 3.0, 4.0])
+    m, lo, hi = cmp.paired(d, confidence=0.9, seed=3)
+    ci = real((d,), np.mean, confidence_level=0.9, n_resamples=9999, method="percentile", vectorized=True,
+              random_state=np.random.default_rng(3)).confidence_interval
+    assert calls == ["BCa", "percentile"] and (m, lo, hi) == (2.0, ci.low, ci.high)
+
+
+def test_single_pair_and_table_helpers(tmp_path):
+    import pandas as pd
+    assert cmp.paired(np.array([2.0])) == (2.0, 2.0, 2.0)
+    assert cmp.head("width[b]", pd.DataFrame({"width[b]": [1.0]})) == "b width [-]"
+    assert cmp._fmt(1.23456) == "1.235"
+    for name, seed in (("a", 0), ("b", 0), ("c", 1)):
+        write_run(tmp_path, name, seed=seed, horizon=20 + len(name) * (name == "b"))
+    table, _ = cmp.compare(tmp_path, allow_duplicates=True)
+    assert cmp.resolve_columns(table, ["paper"]) == ["controller", "runs", "dup", "violations", "tube_size", "cost",
+                                                     "cost_ratio", "solve_ms_median"]
+    assert cmp.resolve_columns(table, ["infeasible", "all"])[:2] == ["infeasible", "plant"]
+    assert cmp.resolve_columns(table, ["infeasible", "paper"])[:2] == ["infeasible", "controller"]
+    assert cmp.resolve_columns(table, ["infeasible", "screen"])[:2] == ["infeasible", "controller"]

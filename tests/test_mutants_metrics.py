@@ -1,6 +1,7 @@
 """analysis/metrics.py on step rows written out here, every expected number worked by hand from docs/metrics.md's
 definitions (the mutants the rest of the suite let live: docs/mutation.md)."""
 
+import warnings
 from types import SimpleNamespace
 
 import numpy as np
@@ -38,9 +39,13 @@ def test_iteration_summary_counts_and_statistics():
 
 def test_no_solve_and_no_tube_give_zero_times_and_nan_tube():
     rows = [_row(k, solve_ms=0.0, tube_s_mean=np.nan) for k in range(3)]
-    s = metrics.iteration_summary(rows, [])
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")  # no "mean of empty slice" on a run without a tube
+        s = metrics.iteration_summary(rows, [])
     assert (s["solve_ms_median"], s["solve_ms_p95"]) == (0.0, 0.0)
     assert np.isnan(s["tube_mean"])
+    fast = metrics.iteration_summary([_row(0, solve_ms=0.25), _row(1, solve_ms=0.0), _row(2, solve_ms=0.75)], [])
+    assert (fast["solve_ms_median"], fast["solve_ms_p95"]) == (0.5, pytest.approx(0.725))
 
 
 def test_first_breach_names_every_kind_of_the_first_bad_step():
@@ -57,29 +62,33 @@ def test_first_breach_names_every_kind_of_the_first_bad_step():
 
 
 def jump_rows():
-    """theta* 1 -> 2 between t = 0.2 and 0.3 (declared at 0.3): falsified at step 4, in the set again from step 5;
-    widths 0.5 before; after detection 3, 1.2, 1.0, 0.8 (twice the width before: 1.0)."""
-    th = [1, 1, 1, 2, 2, 2, 2, 2]
-    width = [0.5, 0.5, 0.5, 0.5, 3.0, 1.2, 1.0, 0.8]
+    """theta* 1.5 -> 2 between t = 0.2 and 0.3 (declared at 0.3; the change 1 -> 1.5 at step 2 is not declared: no
+    jump): falsified at step 4 (and at step 1, before the jump: not its detection), in the set again from step 5;
+    width 0.4 just before; after detection 3, 1.2, 1.0, 0.8 (twice the width before: 0.8, at step 7)."""
+    th = [1, 1, 1.5, 2, 2, 2, 2, 2]
+    width = [0.5, 0.3, 0.4, 0.5, 3.0, 1.2, 1.0, 0.8]
     ins = [True, True, True, False, False, True, True, True]
-    infeas = [False, False, False, False, True, False, False, False]
+    infeas = [False, True, False, False, True, False, False, False]
     return [_row(k, theta_true_a=float(th[k]), theta_width=width[k], in_set=ins[k], sme_infeasible=infeas[k])
             for k in range(8)]
 
 
 def test_breach_detection_loss_and_relearning_steps():
     (b,) = metrics.breaches(jump_rows(), ["a"], changes=[0.3])
-    assert b == {"step": 3, "t": pytest.approx(0.3), "theta_before": [1.0], "theta_after": [2.0],
+    assert b == {"step": 3, "t": pytest.approx(0.3), "theta_before": [1.5], "theta_after": [2.0],
                  "detected_t": pytest.approx(0.4), "detection_delay_steps": 1,
                  "consistent_again_t": pytest.approx(0.5), "lost_steps": 2,
-                 "relearned_t": pytest.approx(0.6), "recovery_s": pytest.approx(0.3)}
+                 "relearned_t": pytest.approx(0.7), "recovery_s": pytest.approx(0.4)}
+    (b,) = metrics.breaches(jump_rows(), ["a"], changes=[0.1 * 3 + 1e-9])  # at t_k + 1e-9: still this step
+    assert b["step"] == 3
 
 
 def test_a_jump_counts_only_at_a_declared_change_inside_the_step():
     rows = jump_rows()
-    assert metrics.breaches(rows, ["a"], changes=[0.2]) == []  # at t_{k-1}: before the step
-    assert metrics.breaches(rows, ["a"], changes=[0.35]) == []  # after t_k
-    assert len(metrics.breaches(rows, ["a"], changes=[0.25])) == 1
+    step = lambda changes: [b["step"] for b in metrics.breaches(rows, ["a"], changes=changes)]  # noqa: E731
+    assert step([0.2]) == [2]  # at t_2: the step into t_2 (the 1 -> 1.5 change), not the next one
+    assert step([0.35]) == []  # after t_3: no change of theta* in that step
+    assert step([0.25]) == [3] and step([0.15, 0.25]) == [2, 3]
     assert metrics.breaches(rows, ["a"], changes=None) == []
     assert metrics.breaches(rows, [], changes=[0.3]) == []
     two = [_row(0), _row(1, theta_true_a=0.7, sme_infeasible=True)]
@@ -89,6 +98,10 @@ def test_a_jump_counts_only_at_a_declared_change_inside_the_step():
     assert metrics.breaches(other, ["a"], changes=[0.1]) == []
     tiny = [_row(0), _row(1, theta_true_a=0.5 * (1 + 1e-13))]  # within rtol 1e-12: no jump
     assert metrics.breaches(tiny, ["a"], changes=[0.1]) == []
+    small = [_row(0), _row(1, theta_true_a=0.5 * (1 + 1e-8))]  # beyond rtol 1e-12: a jump
+    assert len(metrics.breaches(small, ["a"], changes=[0.1])) == 1
+    from_zero = [_row(0, theta_true_a=0.0), _row(1, theta_true_a=5e-9)]  # no absolute tolerance
+    assert len(metrics.breaches(from_zero, ["a"], changes=[0.1])) == 1
 
 
 def test_undetected_and_never_consistent_jump():
@@ -116,7 +129,15 @@ def test_learning_per_parameter_with_the_in_set_tolerance():
                         "final_width": 1.0, "width_ratio": 4.0, "theta_true_inside": False, "outside_steps": 1}
     assert out["b"]["unit"] == "-" and out["b"]["width_ratio"] is None and out["b"]["theta_true_inside"]
     assert metrics._ratio(2.0, 0.0) == float("inf") and metrics._ratio(0.0, 0.0) is None
-    assert metrics._ratio(3.0, 1.5) == 2.0
+    assert metrics._ratio(3.0, 1.5) == 2.0 and metrics._ratio(0.5, 0.0) == float("inf")
+
+
+def test_in_set_tolerance_is_1e9_inclusive_on_both_sides():
+    problem = SimpleNamespace(theta_lo=np.array([1.0]), theta_hi=np.array([5.0]))
+    true = [1.0 - 1e-9, 2.0 + 1e-9, 1.0 - 3e-9, 2.0 + 3e-9, 1.5]
+    rows = [_row(k, theta_lo_a=1.0, theta_hi_a=2.0, theta_true_a=v) for k, v in enumerate(true)]
+    out = metrics.learning(rows, ["a"], problem, {})["a"]
+    assert (out["outside_steps"], out["prior_width"], out["final_width"], out["width_ratio"]) == (2, 4.0, 1.0, 4.0)
 
 
 def _design():
@@ -162,11 +183,15 @@ def test_run_summary_trials_no_tube_and_no_terminal_check():
     assert s["trials"] == 4 and s["tube_mean"] is None and s["units"] == {}
     assert s["design"]["terminal_invariant_at_prior"] is None
     assert "design" not in metrics.run_summary(rows, iters, ["a"], problem, None, None, _rc())
+    iters[-1]["trials"] = 2
+    s = metrics.run_summary(rows[:1], iters, ["a"], problem, None, None, _rc())  # one step
+    assert s["trials"] == 5 and "trials" not in s["final_iteration"] and s["steps"] == 1
 
 
 def test_g_formats_numbers_and_dashes_the_rest():
     assert metrics._g(1.234567) == "1.2346" and metrics._g(3, ".2f") == "3.00"
-    assert metrics._g(None) == "-" and metrics._g(True) == "-" and metrics._g("1") == "-"
+    assert metrics._g(1.5e-7) == "1.5e-07" and metrics._g(None) == "-"
+    assert metrics._g(True) == "-" and metrics._g("1") == "-"
 
 
 def _summary(**kw):
@@ -192,6 +217,7 @@ def _printed(capsys, monkeypatch, s, run_dir="RUN") -> dict:
     lines = capsys.readouterr().out.splitlines()
     assert lines[0] == f"run directory: {run_dir}"  # never wrapped
     assert lines[1].strip() == f"rlc run: {s['controller']} on {s['plant']} ({s['scenario']}, seed {s['seed']})"
+    assert not any("┃" in ln for ln in lines)  # no header row
     cells = [[c.strip() for c in ln.split("│")[1:-1]] for ln in lines if ln.startswith("│")]
     assert all(len(c) == 2 for c in cells) and len({k for k, _ in cells}) == len(cells)
     return dict(cells)

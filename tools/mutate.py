@@ -1,12 +1,13 @@
 """`make mutate`: mutmut over the modules docs/mutation.md lists (or the ones named), resuming where a run stopped.
 
-    python tools/mutate.py [--max-children N] [--rerun] [MODULE ...]
+    python tools/mutate.py [--max-children N] [--rerun | --survivors] [MODULE ...]
 
 MODULE is a path under rlc_cli/ (a file, or a folder ending in /) out of the configured set (setup.cfg [mutmut]
 only_mutate); none: all of them. mutmut 3 reruns every mutant it is given by name; this script gives it the
 modules' names and keeps only the mutants without a result (or with no test), so an interrupted `make mutate`
-goes on where it stopped (`--rerun`: every mutant of the modules again, e.g. after adding a test). Each mutant runs
-only the tests that called its function in mutmut's stats run (docs/mutation.md, "How it runs").
+goes on where it stopped (`--survivors`: those and the survivors again, after adding a test; `--rerun`: every
+mutant of the modules again). Each mutant runs only the tests that called its function in mutmut's stats run
+(docs/mutation.md, "How it runs").
 """
 
 from __future__ import annotations
@@ -59,16 +60,17 @@ def drop_stale_copies() -> None:
     book.write_text(json.dumps(new, indent=1))
 
 
-def resume_only(rerun: bool) -> None:
+def resume_only(rerun: bool, survivors: bool) -> None:
     """Keep, of the mutants matched by name, those without a result or with no tests (a test added since may call
-    the function; an unchanged one costs nothing), unless rerun."""
+    the function; an unchanged one costs nothing) and, with `survivors`, the survivors; all with `rerun`."""
     import mutmut.__main__ as mm
     collect = mm.collect_source_file_mutation_data
 
     def unchecked(*, mutant_names):
         mutants, by_path = collect(mutant_names=mutant_names)
         if not rerun:
-            mutants = [(m, key, result) for m, key, result in mutants if result in (None, 33)]  # 33: no tests
+            again = (None, 33, 0) if survivors else (None, 33)  # 33: no tests, 0: survived
+            mutants = [(m, key, result) for m, key, result in mutants if result in again]
         print(f"    {len(mutants)} mutants to run")
         return mutants, by_path
     mm.collect_source_file_mutation_data = unchecked
@@ -79,6 +81,7 @@ def main(argv: list[str]) -> int:
     ap.add_argument("modules", nargs="*")
     ap.add_argument("--max-children", type=int, default=1)
     ap.add_argument("--rerun", action="store_true")
+    ap.add_argument("--survivors", action="store_true")
     a = ap.parse_args(argv)
     modules = a.modules or [p.removesuffix("*") for p in configured()]
     globs = mutant_globs(modules)
@@ -86,7 +89,7 @@ def main(argv: list[str]) -> int:
     os.chdir(ROOT)
     drop_stale_copies()
     import mutmut.__main__ as mm
-    resume_only(a.rerun)
+    resume_only(a.rerun, a.survivors)
     try:
         mm.cli(["run", "--max-children", str(a.max_children), *globs], standalone_mode=False)
     except SystemExit as e:

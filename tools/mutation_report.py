@@ -1,6 +1,7 @@
 """The per-module table of docs/mutation.md from mutmut's results (mutants/*.meta), and the equivalent mutants.
 
     python tools/mutation_report.py [--survivors] [--check]
+    python tools/mutation_report.py --mark MUTANT "why it is equivalent"
 
 Per module of setup.cfg [mutmut] only_mutate: mutants, killed, survived, timeout, no tests (no killing test calls
 the function), equivalent (marked in tools/mutation_equivalents.toml), not run, and the score = killed /
@@ -8,7 +9,8 @@ non-equivalent mutants (a timeout is not counted as killed). A module with mutan
 a score. An equivalence mark names the mutant and the sha256 of its diff: a mark whose mutant changed (the code
 moved on) is stale, counted as not marked and listed. The table and the list of equivalents replace what stands
 between the markers of docs/mutation.md; the rest of that page is prose. `--survivors` prints every surviving
-unmarked mutant's diff; `--check` exits 1 if a fully run module scores below 90 % (docs/mutation.md).
+unmarked mutant's diff; `--check` exits 1 if a fully run module scores below 90 % (docs/mutation.md); `--mark`
+records a mutant as equivalent (its name, its diff's sha256 and the reason) in tools/mutation_equivalents.toml.
 """
 
 from __future__ import annotations
@@ -58,6 +60,15 @@ def diff_sha(diff: str) -> str:
 
 def equivalents() -> dict[str, dict]:
     return tomllib.loads(EQUIVALENTS.read_text()) if EQUIVALENTS.exists() else {}
+
+
+def mark(name: str, reason: str) -> None:
+    path = next(p for p in modules() if name in results(p))
+    sha = diff_sha(diff_of(name, path))
+    q = lambda v: json.dumps(v, ensure_ascii=False)  # noqa: E731 - a TOML basic string is a JSON string
+    entry = f'\n[{q(name)}]\ndiff = "{sha}"\nreason = {q(reason)}\n'
+    with EQUIVALENTS.open("a") as f:
+        f.write(entry)
 
 
 def tally(path: Path, marks: dict[str, dict], stale: list[str]) -> dict:
@@ -124,8 +135,12 @@ def main(argv: list[str]) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--survivors", action="store_true", help="print the diff of every unmarked survivor")
     ap.add_argument("--check", action="store_true", help=f"exit 1 below {GOAL:.0%} in a fully run module")
+    ap.add_argument("--mark", nargs=2, metavar=("MUTANT", "REASON"), help="record an equivalent mutant")
     a = ap.parse_args(argv)
     os.chdir(ROOT)  # mutmut's helpers read mutants/ and setup.cfg from the working directory
+    if a.mark:
+        mark(*a.mark)
+        return 0
     marks, stale = equivalents(), []
     rows = [tally(p, marks, stale) for p in modules()]
     text = replace(replace(DOC.read_text(), "table", table(rows)), "equivalents", equivalents_list(marks, stale))
