@@ -345,4 +345,5 @@ def test_direct_tube_plan_and_next_box_are_drawn_at_the_same_steps(recordings):
         np.testing.assert_allclose(np.asarray(n["/world/tube_next:Boxes3D:centers"][0], float), centres[1])
         np.testing.assert_allclose(np.asarray(n["/world/tube_next:Boxes3D:half_sizes"][0], float), halves[1])
         strip = np.asarray([np.asarray(q, float) for q in p["/world/prediction:LineStrips3D:strips"][0]])
-        np.testing.assert_allclose(strip, centres)  # the plan drawn is the one whose tube is drawn (its centres)
+        assert strip.shape == centres.shape  # the plan drawn lies in the tube drawn at its step, box by box
+        assert np.all(np.abs(strip - centres) <= halves + 1e-12)

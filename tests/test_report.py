@@ -118,13 +118,18 @@ def test_the_table_is_rlc_compares(folders, page):
     r = _invoke("compare", folders, "--format", "markdown")
     assert r.exit_code == 0, r.output
     lines = [ln for ln in r.stdout.splitlines() if ln.startswith("| ")]
+    heads = [c.strip() for c in lines[0].strip("|").split(" | ")]
     want = [[c.strip().replace("\\|", "|") for c in ln.strip("|").split(" | ")] for ln in lines[1:]]
+    shared = [i for i, h in enumerate(heads) if h in ("plant", "scenario")]  # the same in every row: named above
+    assert [{row[i] for row in want} for i in shared] == [{"quadrotor_altitude"}, {"mass_drop"}]
+    want = [[c for i, c in enumerate(row) if i not in shared] for row in want]
     got = _parse(page[1]).tables["compare-table"]
     assert len(want) == 4  # lambda_tube, nominal_mpc, the oracle (altitude) and the homothetic tube that flew
     assert got == want
-    methods = {row[2] for row in got}
+    methods = {row[0] for row in got}
     assert methods == {"lambda_tube", "nominal_mpc", "nominal_mpc (oracle)", "homothetic_tube"}
     assert "refused: homothetic_tube on quadrotor" in page[1]  # compare's note on the refused job
+    assert "every row: plant quadrotor_altitude, scenario mass_drop." in " ".join(page[1].split())
 
 
 def test_every_run_is_a_row_with_its_stored_status_and_reason(folders, page):

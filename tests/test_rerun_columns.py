@@ -37,11 +37,13 @@ def test_planned_boxes_match_the_per_step_formula(tmp_path):
     xp, trans = rng.normal(size=(L, 3)), rng.normal(size=3)
     tube = rng.uniform(0.1, 1.0, size=L + 1)
     tube[2] = np.nan  # a non-finite entry keeps the default half size there
-    c, h = sink._planned_boxes(trans, xp, tube)
+    plan, c, h = sink._planned_boxes(trans, xp, tube)
     for l in range(L):
         cc, hh = trans + np.array([0.05 * (l + 1), 0.0, 0.0]), np.full(3, 0.004)
         for ax, i in sink.pred_axes.items():
             cc[ax] = xp[l, i]
+        np.testing.assert_allclose(plan[l], cc, rtol=1e-14, atol=1e-15)  # the plan itself, no tube offset
+        for ax, i in sink.pred_axes.items():
             if i in sink.tube_support and np.isfinite(tube[l]):
                 lo, hi = sink.tube_support[i]
                 cc[ax] += 0.5 * tube[l] * (hi - lo)

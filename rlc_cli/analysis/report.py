@@ -94,17 +94,20 @@ def _run_rows(runs: list[Run], roots: list[Path]) -> list[dict]:
 
 
 def _table(roots: list[Path], where: list[str], options: dict) -> dict:
-    """The comparison table as headings and cells (the cells of `rlc compare --format markdown`), its footnotes,
-    notes and damaged runs; or the reason there is none."""
+    """The comparison table as headings and cells (the cells of `rlc compare --format markdown`; a plant or
+    scenario shared by every row is named above the table instead of a column), its footnotes, notes and damaged
+    runs; or the reason there is none."""
     damaged: list = []
     try:
         table, notes = cmp.compare(roots, damaged, where=where, **options)
     except (FileNotFoundError, cmp.Duplicates, ValueError) as e:
         return {"error": plain(e), "damaged": [plain(d) for d in damaged]}
-    cols = cmp.display_columns(table)
+    const = [c for c in ("plant", "scenario") if len(table) and table[c].nunique() == 1]  # said above the table
+    cols = [c for c in cmp.display_columns(table) if c not in const]
     heads, lines, _ = cmp._grid(table, cols, False)
     right = [cmp._align(c) == "r" for c in cols]
     return {"error": "", "heads": heads, "rows": lines, "right": right, "footnotes": cmp.footnotes(table, cols),
+            "shared": [f"{c} {plain(table[c].iloc[0])}" for c in const],
             "notes": [plain(n) for n in notes], "damaged": [plain(d) for d in damaged],
             "csv": table.to_csv(index=False)}
 

@@ -189,14 +189,15 @@ class RerunSink:
             ok = xp is not None and np.all(np.isfinite(xp))
             pts, boxes = None, None
             if ok:
-                pts, halves = self._planned_boxes(trans, np.asarray(xp, float), info.get("tube_s"))
-                boxes = (pts, halves) if self.tube_support else None
+                pts, centres, halves = self._planned_boxes(trans, np.asarray(xp, float), info.get("tube_s"))
+                boxes = (centres, halves) if self.tube_support else None
             b.setdefault("pred", []).append(pts)
             b.setdefault("boxes", []).append(boxes)
 
-    def _planned_boxes(self, trans, xp, tube) -> tuple[np.ndarray, np.ndarray]:
-        """Centres and half sizes of the planned tube X_l = x_bar_l + s_l X0 in the 3D view, l along the horizon:
-        the modelled axes from the plan, the others drawn ahead of the vehicle (0.05 m per step)."""
+    def _planned_boxes(self, trans, xp, tube) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """The plan x_bar_l and the centres and half sizes of its tube X_l = x_bar_l + s_l X0 in the 3D view, l along
+        the horizon: the modelled axes from the plan, the others drawn ahead of the vehicle (0.05 m per step). A box's
+        centre leaves the plan where X0 is not symmetric along that axis."""
         L = xp.shape[0]
         centers = np.empty((L, 3))
         centers[:] = trans
@@ -207,6 +208,8 @@ class RerunSink:
         every = fin is not None and bool(fin.all())
         for ax, i in self.pred_axes.items():
             centers[:, ax] = xp[:, i]
+        plan = centers.copy()
+        for ax, i in self.pred_axes.items():
             if fin is not None and i in self.tube_support:
                 lo, hi = self.tube_support[i]  # X_l = x_bar_l + s_l X0: [x - s lo, x + s hi]
                 if every:
@@ -215,7 +218,7 @@ class RerunSink:
                 else:
                     centers[fin, ax] += 0.5 * s[fin] * (hi - lo)
                     halves[fin, ax] = np.maximum(0.5 * s[fin] * (hi + lo), 1e-4)
-        return centers, halves
+        return plan, centers, halves
 
     def _flush_buffer(self) -> None:
         b, self._buf = self._buf, {}
