@@ -15,7 +15,7 @@ from rlc_cli.analysis import compare as cmp
 def write_run(root, name, *, controller="lambda_tube", seed=0, cost=(1.0, 2.0), oracle=False, plant="p",
               scenario="s", status="COMPLETED", solve_ms=(0.0, 2.0), tube=(1.0, 3.0), lo=(0.0, 0.5), hi=(4.0, 1.5),
               true=(1.0, 1.0), violated=(False, True), solved=(True, False), start="2026-01-01T00:00:00",
-              horizon=20, prior=(0.0, 4.0), qp=(10, 20), units=None):
+              horizon=20, prior=(0.0, 4.0), qp=(10, 20), units=None, learn=True):
     d = root / name
     (d / "steps").mkdir(parents=True)
     (d / ".hydra").mkdir()
@@ -31,10 +31,11 @@ def write_run(root, name, *, controller="lambda_tube", seed=0, cost=(1.0, 2.0), 
            "plant": {"name": plant, "mass": 1.0}, "scenario": {"name": scenario}, "seed": seed,
            "runner": {"steps": len(cost), "iterations": 1, "reset": True}}
     (d / ".hydra" / "config.yaml").write_text(yaml.safe_dump(cfg))
-    t = pa.table({"iteration": [0] * len(cost), "step": list(range(len(cost))), "stage_cost": list(cost),
-                  "violated": list(violated), "solved": list(solved), "solve_ms": list(solve_ms),
-                  "tube_s_mean": list(tube), "theta_lo_a": list(lo), "theta_hi_a": list(hi),
-                  "theta_true_a": list(true)})
+    cols = {"iteration": [0] * len(cost), "step": list(range(len(cost))), "stage_cost": list(cost),
+            "violated": list(violated), "solved": list(solved), "solve_ms": list(solve_ms), "tube_s_mean": list(tube)}
+    if learn:
+        cols.update(theta_lo_a=list(lo), theta_hi_a=list(hi), theta_true_a=list(true))
+    t = pa.table(cols)
     pq.write_table(t, d / "steps" / "iter-0000.parquet")
     return d
 
@@ -527,3 +528,120 @@ def test_single_pair_and_table_helpers(tmp_path):
     assert cmp.resolve_columns(table, ["infeasible", "all"])[:2] == ["infeasible", "plant"]
     assert cmp.resolve_columns(table, ["infeasible", "paper"])[:2] == ["infeasible", "controller"]
     assert cmp.resolve_columns(table, ["infeasible", "screen"])[:2] == ["infeasible", "controller"]
+
+
+
+def _meta(d, **kw):
+    (d / "meta.json").write_text(json.dumps({**json.loads((d / "meta.json").read_text()), **kw}))
+
+
+def _summary(d, **kw):
+    s = json.loads((d / "summary.json").read_text())
+    s.update(kw)
+    (d / "summary.json").write_text(json.dumps({k: v for k, v in s.items() if v is not None}))
+
+
+def test_run_metrics_from_the_step_table(tmp_path):
+    from rlc_cli.analysis.runs import load_run
+    three = dict(cost=(1.0, 1.0, 1.0), solve_ms=(0.5, 0.0, 3.0), tube=(1.0, 1.0, 4.0), lo=(0.0, 0.5, 1.0),
+                 hi=(4.0, 3.0, 1.5), true=(1.0, 1.0, 1.0 - 1e-9), violated=(False,) * 3, solved=(True, True, False))
+    d = write_run(tmp_path, "a", prior=(1.0, 5.0), **three)
+    m = cmp.run_metrics(load_run(d))
+    assert (m["infeasible"], list(m["solve_ms"]), m["tube_size"]) == (1, [0.5, 3.0], 2.0)
+    assert m["learning"] == {"a": (8.0, 0.5, True)} and m["start"] == "2026-01-01T00:00:00"
+    b = write_run(tmp_path, "b", **{**three, "true": (1.0, 1.0, 1.5 + 1e-9)}, prior=(0.0, 0.5))
+    _summary(b, learning=None, prior_interval={"a": [0.0, 0.5]})  # an older run: the prior from prior_interval
+    assert cmp.run_metrics(load_run(b))["learning"] == {"a": (1.0, 0.5, True)}
+    for prior in ([0.0, None], [0.0, 1.0, 2.0]):  # no usable prior: no ratio
+        _summary(b, learning={"a": {"prior": prior}})
+        assert np.isnan(cmp.run_metrics(load_run(b))["learning"]["a"][0])
+    c = write_run(tmp_path, "c", **{**three, "lo": (0, 0, 1.0), "hi": (4, 4, 1.0), "true": (0, 0, 1.0 - 2e-9)},
+                  prior=(0.0, 0.5))
+    assert cmp.run_metrics(load_run(c))["learning"]["a"][0] == np.inf and not cmp.run_metrics(load_run(c))[
+        "learning"]["a"][2]
+    _summary(c, learning={"a": {"prior": [1.0, 1.0]}})
+    assert np.isnan(cmp.run_metrics(load_run(c))["learning"]["a"][0])
+    e = write_run(tmp_path, "e", **{**three, "true": (1.0, 1.0, 1.5 + 2e-9)})
+    assert cmp.run_metrics(load_run(e))["learning"]["a"][2] is False
+    f = write_run(tmp_path, "f", **{**three, "true": (1.0, 1.0, 1.0 - 0.5e-9)})
+    assert cmp.run_metrics(load_run(f))["learning"]["a"][2] is True
+
+
+def test_labels_from_config_or_meta(tmp_path):
+    from rlc_cli.analysis.runs import load_run
+    d = write_run(tmp_path, "a", controller="nominal_mpc")
+    assert cmp._label(load_run(d)) == "nominal_mpc"
+    (d / ".hydra" / "config.yaml").write_text(yaml.safe_dump({"controller": {"oracle": True}}))
+    assert cmp._label(load_run(d)) == cmp.ORACLE  # the name from meta.json
+    (d / ".hydra" / "config.yaml").write_text(yaml.safe_dump({"controller": {"name": "lambda_tube", "oracle": True}}))
+    assert cmp._label(load_run(d)) == "lambda_tube"
+    (d / ".hydra" / "config.yaml").write_text(yaml.safe_dump({"plant": {}}))
+    _meta(d, controller=None)
+    m = json.loads((d / "meta.json").read_text())
+    del m["controller"]
+    (d / "meta.json").write_text(json.dumps(m))
+    assert cmp._label(load_run(d)) == "?"
+
+
+def test_compare_details_warning_free(tmp_path):
+    import warnings
+    write_run(tmp_path, "lc", cost=(1.0, 1.0), units={"b": "m"})
+    write_run(tmp_path, "rt", controller="robust_tube", cost=(2.0, 2.0), solve_ms=(0, 0), learn=False,
+              units={"b": "m"})
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")  # no mean or median of an empty list
+        table, _ = cmp.compare([tmp_path, tmp_path], group_by=("plant", "controller"))  # a folder twice: once
+    assert list(table.columns[:3]) == ["plant", "scenario", "controller"] and list(table["runs"]) == [1, 1]
+    rt = table.iloc[1]
+    assert np.isnan(rt["narrow[a]"]) and np.isnan(rt["width[a]"]) and rt["inside[a]"] == "-"
+    assert np.isnan(rt["solve_ms_median"]) and np.isnan(rt["solve_ms_p95"]) and table.attrs["units"] == {"a": "-"}
+    with pytest.raises(FileNotFoundError) as e:
+        cmp.compare([tmp_path / "none1", tmp_path / "none2"])
+    assert str(e.value) == f"no completed runs under {tmp_path / 'none1'}, {tmp_path / 'none2'}"
+
+
+def test_refused_jobs_are_one_note_per_method(tmp_path):
+    """A REFUSED job's reason is the first line of meta.json's `refused`, at most 300 characters; a meta.json
+    without one gives an empty reason (it raised IndexError before)."""
+    write_run(tmp_path, "ok")
+    for name, c, why in (("r1", "robust_tube", None), ("r2", "flexible_tube", "x" * 400 + "\nsecond line"),
+                         ("r3", "robust_tube", "")):
+        d = write_run(tmp_path, name, controller=c, status="REFUSED")
+        if why is not None:
+            _meta(d, refused=why)
+    _, notes = cmp.compare(tmp_path)
+    assert notes == [f"refused: flexible_tube on p/s (1 job, no run): {'x' * 300}",
+                     "refused: robust_tube on p/s (2 jobs, no run): "]
+
+
+def test_oracle_choice_and_damaged_oracles(tmp_path):
+    write_run(tmp_path / "runs", "lc", cost=(1.0, 3.0))
+    o = tmp_path / "oracles"
+    write_run(o, "o1", controller="nominal_mpc", oracle=True, cost=(1.0, 1.0), start="2026-01-01")
+    write_run(o, "o2", controller="nominal_mpc", oracle=True, cost=(1.0, 3.0), start="2026-01-03")
+    write_run(o, "o3", controller="nominal_mpc", oracle=True, cost=(4.0, 4.0), start="2026-01-02")
+    nostart = write_run(o, "o4", controller="nominal_mpc", oracle=True, cost=(8.0, 8.0))
+    m = json.loads((nostart / "meta.json").read_text())
+    del m["start"]
+    (nostart / "meta.json").write_text(json.dumps(m))
+    bad = write_run(o, "o5", controller="nominal_mpc", oracle=True, seed=1)
+    pq.write_table(pa.table({"x": [1]}), bad / "steps" / "iter-0000.parquet")
+    write_run(o, "o6", controller="nominal_mpc", oracle=True, status="FAILED", cost=(0.1, 0.1))
+    damaged = []
+    table, notes = cmp.compare(tmp_path / "runs", oracle=[o], damaged=damaged)
+    assert table.iloc[0]["cost_ratio"] == pytest.approx(1.0)  # o2, the newest of 4 (a run without start: oldest)
+    assert notes[-1] == f"oracle of seed 0: 4 runs of the same problem, the newest is used ({o / 'o2'})"
+    assert [d.name for d in damaged] == ["steps/"] and "KeyError" in damaged[0].reason
+
+
+def test_refusal_text_of_several_duplicates(tmp_path):
+    for name, seed, h in (("a", 10, 20), ("b", 10, 30), ("c", 2, 20), ("d", 2, 30)):
+        write_run(tmp_path, name, seed=seed, horizon=h)
+    with pytest.raises(cmp.Duplicates) as e:
+        cmp.compare(tmp_path)
+    line = "plant=p scenario=s controller=lambda_tube seed={}: 2 runs (differ in controller.horizon): {}, {}"
+    assert str(e.value) == (
+        "runs of the same group and seed would be pooled (several sweeps in one folder?):\n  "
+        + line.format(10, tmp_path / "a", tmp_path / "b") + "\n  " + line.format(2, tmp_path / "c", tmp_path / "d")
+        + "\nselect one sweep with --where sweep=ID (rlc ls shows the sweep column), split the groups with "
+        "--group-by, or pass --allow-duplicates to pool them (marked in the dup column)")

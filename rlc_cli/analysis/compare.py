@@ -343,7 +343,8 @@ def compare(root, damaged: list | None = None, where: list[str] | None = None,
         r.check()
         if r.status == "REFUSED" and not r.damage and (not where or matches(r, list(where))):
             key = (r.meta.get("controller"), r.meta.get("plant"), r.meta.get("scenario"))
-            refused.setdefault(key, [0, str(r.meta.get("refused", "")).splitlines()[0][:300]])[0] += 1
+            why = str(r.meta.get("refused") or "").splitlines() or [""]  # a meta.json without a reason
+            refused.setdefault(key, [0, why[0][:300]])[0] += 1
             continue
         if not _usable(r, notes, damaged) or (where and not matches(r, list(where))):
             continue
