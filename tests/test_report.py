@@ -242,3 +242,16 @@ def test_show_reads_a_design_whose_invariance_was_not_checked(folders, capsys, m
     print_summary(path, s)
     out = " ".join(capsys.readouterr().out.split())
     assert "not checked (no X0 vertices)" in out and "every QP of this run was feasible" in out
+
+
+def test_a_figure_that_fails_is_named_and_the_page_kept(folders, monkeypatch):
+    """A figure kind that raises while drawing (here: cost, RuntimeError) is named with its error; the other figures
+    and the tables are still on the page."""
+    from rlc_cli.analysis import figures, report
+
+    def boom(data, states=None, iteration=None):
+        raise RuntimeError("no <cost> today")
+    monkeypatch.setitem(figures.KINDS, "cost", boom)
+    html = report.render(report.collect([folders / "methods"]))
+    assert "not drawn: RuntimeError: no &lt;cost&gt; today" in html
+    assert html.count("<svg") == 4 and len(_parse(html).tables["runs-table"]) == 4

@@ -153,8 +153,10 @@ def _figures(runs: list[Run], allow_duplicates: bool) -> list[dict]:
                 continue
             try:
                 figs.append({"kind": kind, "svg": _svg(render(kind, data)), "reason": ""})
-            except (ValueError, KeyError, FileNotFoundError) as e:
-                figs.append({"kind": kind, "svg": None, "reason": plain(e, keep_newlines=False)})
+            except Exception as e:  # noqa: BLE001 - a figure that cannot be drawn is named on the page, which is kept
+                figs.append({"kind": kind, "svg": None,
+                             "reason": plain(f"{e}" if isinstance(e, (ValueError, KeyError, FileNotFoundError))
+                                             else f"{type(e).__name__}: {e}", keep_newlines=False)})
         out.append({"plant": plain(plant), "runs": len(mine), "figures": figs})
     return out
 
