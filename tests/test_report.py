@@ -255,3 +255,13 @@ def test_a_figure_that_fails_is_named_and_the_page_kept(folders, monkeypatch):
     html = report.render(report.collect([folders / "methods"]))
     assert "not drawn: RuntimeError: no &lt;cost&gt; today" in html
     assert html.count("<svg") == 4 and len(_parse(html).tables["runs-table"]) == 4
+
+
+def test_a_refused_run_without_a_reason_reads_refused():
+    """meta.json's `refused` absent, empty or blank (a hand-edited or older run): the row says `refused`, no
+    IndexError; a reason of several lines shows its first."""
+    from rlc_cli.analysis.report import _reason
+    from rlc_cli.analysis.runs import Run
+    for value, said in ((None, "refused"), ("", "refused"), ("  \n ", "refused"), ("why\nmore", "why")):
+        meta = {"status": "REFUSED", **({} if value is None else {"refused": value})}
+        assert _reason(Run(path=Path("r"), meta=meta, summary=None)) == said

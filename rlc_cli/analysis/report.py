@@ -49,7 +49,7 @@ def _runs(roots: list[Path], where: list[str]) -> list[Run]:
 def _reason(r: Run) -> str:
     """Why a run did not complete: the refusal, the error's last line, or the damaged file."""
     if r.status == "REFUSED":
-        return str(r.meta.get("refused", "")).strip().splitlines()[0][:300] if r.meta.get("refused") else "refused"
+        return (str(r.meta.get("refused") or "").strip().splitlines() or ["refused"])[0][:300]
     if r.status == "COMPLETED":
         return ""
     return r.error_line() or {"INTERRUPTED": "interrupted (rlc resume continues it)",
