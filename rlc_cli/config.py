@@ -20,7 +20,7 @@ from pydantic import (BaseModel, ConfigDict, Discriminator, Field, Tag, Validati
                       model_validator)
 
 from . import registry
-from .core.schema import Model, load_target, plural, weight_size  # noqa: F401 - load_target: re-exported
+from .core.schema import MPCBase, Model, load_target, plural, weight_size  # noqa: F401 - load_target: re-exported
 
 
 class ConfigError(CompactHydraException):
@@ -67,7 +67,7 @@ def load_settings(cfg: "PluginCfg"):
     cls = load_target(cfg.target)
     data = {k: v for k, v in (cfg.model_extra or {}).items()}
     data.update(name=cfg.name, description=cfg.description)
-    model = getattr(cls, "Config", None)
+    model = getattr(cls, "Config", None)  # allow: the plugin's optional settings model (docs/extending.md 3.2)
     if isinstance(model, type) and issubclass(model, BaseModel):
         if model.model_config.get("extra") == "forbid":  # name/description are rlc's, pass them only if declared
             for k in ("name", "description"):
@@ -101,10 +101,10 @@ def _nonfinite(value):
 
 def _tag(builtin: set[str]):
     def pick(v):
-        d = v if isinstance(v, dict) else getattr(v, "__dict__", {})
-        if isinstance(v, PluginCfg) or (isinstance(d, dict) and "_target_" in d):
+        d = v if isinstance(v, dict) else dict(vars(v)) if isinstance(v, BaseModel) else {}
+        if isinstance(v, PluginCfg) or "_target_" in d:
             return "plugin"
-        name = d.get("name") if isinstance(d, dict) else getattr(v, "name", None)
+        name = d.get("name")
         return name if isinstance(name, str) and name in builtin else "unknown"  # a list or a dict: unknown
     return pick
 
@@ -124,11 +124,12 @@ Plant = _union("plant", plugin=True)
 Controller = _union("controller", plugin=True)
 Uncertainty = _union("uncertainty", plugin=False)
 Scenario = _union("scenario", plugin=False)
-TUBE_CONTROLLERS = registry.names("controller", offline_design="tube")
-QUADROTOR_PLANTS = registry.names("plant", vehicle="quadrotor")
-QUADROTOR_SCENARIOS = {n for n, e in registry.builtins("scenario").items() if getattr(e.cls, "needs_vehicle", None)}
-LEARNING_PAIRS = {n: tuple(e.cls.pairs_with) for n, e in registry.builtins("controller").items()
-                  if getattr(e.cls, "pairs_with", None)}  # controller -> (plant, uncertainty)
+# what the classes declare (their specs, core.contracts; Scenario.needs_vehicle), read once
+TUBE_CONTROLLERS = registry.names("controller", lambda e: e.spec.offline_design == "tube")
+QUADROTOR_PLANTS = registry.names("plant", lambda e: e.spec.vehicle == "quadrotor")
+QUADROTOR_SCENARIOS = registry.names("scenario", lambda e: e.cls.needs_vehicle is not None)
+LEARNING_PAIRS = {n: tuple(e.spec.pairs_with) for n, e in registry.builtins("controller").items()
+                  if e.spec.pairs_with}  # controller -> (plant, uncertainty)
 
 
 class RunnerCfg(Model):
@@ -313,13 +314,10 @@ class RunConfig(Model):
             return self
         if c.name == "nominal_mpc" and c.theta is not None and p is not None and len(c.theta) != p:
             raise ValueError(f"controller.theta: must have one entry per parameter ({p})")
-        sizes = getattr(self.plant, "sizes", None)
-        if sizes is not None:  # a built-in plant: the weights of an MPC controller match its states and inputs
-            n, m = sizes()
-            weight_size("controller.Q", getattr(c, "Q", None), n,
-                        f"plant={self.plant.name} has {plural(n, 'state')}")
-            weight_size("controller.R", getattr(c, "R", None), m,
-                        f"plant={self.plant.name} has {plural(m, 'input')}")
+        if isinstance(c, MPCBase) and not isinstance(self.plant, PluginCfg):  # an MPC controller on a built-in
+            n, m = self.plant.sizes()  # plant (core.contracts.PlantConfig): its weights match the states and inputs
+            weight_size("controller.Q", c.Q, n, f"plant={self.plant.name} has {plural(n, 'state')}")
+            weight_size("controller.R", c.R, m, f"plant={self.plant.name} has {plural(m, 'input')}")
         return self
 
 

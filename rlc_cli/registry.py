@@ -2,7 +2,8 @@
 
 A built-in is a class in a module of `rlc_cli.plants`, `rlc_cli.controllers`, `rlc_cli.uncertainty` or
 `rlc_cli.scenarios` that declares a string `name` and a pydantic `Config` (the same two attributes a plugin class
-named by `_target_` declares). Adding one is its module and its YAML in conf/<group>/ (docs/extending.md): the config
+named by `_target_` declares), and a plant or controller its spec (`core.contracts.PlantSpec`/`ControllerSpec`,
+read here once). Adding one is its module and its YAML in conf/<group>/ (docs/extending.md): the config
 unions of `rlc_cli.config`, the runner's builders and the tube-method sets are all derived from this registry.
 """
 
@@ -12,8 +13,11 @@ import importlib
 import pkgutil
 from dataclasses import dataclass
 from functools import cache
+from typing import Callable
 
 from pydantic import BaseModel
+
+from .core.contracts import ControllerSpec, PlantConfig, PlantSpec, controller_spec, missing_methods, plant_spec
 
 GROUPS = {"plant": "rlc_cli.plants", "controller": "rlc_cli.controllers", "uncertainty": "rlc_cli.uncertainty",
           "scenario": "rlc_cli.scenarios"}
@@ -25,12 +29,33 @@ class Entry:
     name: str
     cls: type
     config: type[BaseModel]
+    spec: PlantSpec | ControllerSpec | None = None  # what the class declares (plants, controllers; core.contracts)
 
 
 def _declares(obj, module: str) -> bool:
-    return (isinstance(obj, type) and obj.__module__ == module and isinstance(getattr(obj, "name", None), str)
-            and isinstance(getattr(obj, "Config", None), type) and issubclass(obj.Config, BaseModel)
-            and "Config" in vars(obj))
+    """A class of `module` that declares its own pydantic `Config` (in its body) and a string `name`."""
+    if not (isinstance(obj, type) and obj.__module__ == module and "Config" in vars(obj)):
+        return False
+    if not (isinstance(obj.Config, type) and issubclass(obj.Config, BaseModel)):
+        return False
+    if not isinstance(vars(obj).get("name"), str):
+        raise RuntimeError(f"{obj.__qualname__} ({module}) declares a Config but no string name beside it")
+    return True
+
+
+def _entry(group: str, cls: type) -> Entry:
+    """The registry's entry of a built-in class, with its spec; a plant whose Config does not answer what the run
+    config asks of it before the plant is built (`core.contracts.PlantConfig`) is named here."""
+    spec = None
+    if group == "plant":
+        spec = plant_spec(cls)
+        missing = missing_methods(cls.Config, PlantConfig)
+        if missing:
+            raise RuntimeError(f"plant {cls.name!r}: its Config {cls.Config.__name__} has no {', '.join(missing)} "
+                               "(core.contracts.PlantConfig)")
+    elif group == "controller":
+        spec = controller_spec(cls)
+    return Entry(group, cls.name, cls, cls.Config, spec)
 
 
 @cache
@@ -44,7 +69,7 @@ def builtins(group: str) -> dict[str, Entry]:
             if _declares(obj, mod.__name__):
                 if obj.name in out:
                     raise RuntimeError(f"two built-in {group}s are named {obj.name!r}: {out[obj.name].cls} and {obj}")
-                out[obj.name] = Entry(group, obj.name, obj, obj.Config)
+                out[obj.name] = _entry(group, obj)
     return out
 
 
@@ -52,10 +77,9 @@ def entry(group: str, name: str) -> Entry:
     return builtins(group)[name]
 
 
-def names(group: str, **where) -> set[str]:
-    """Names of a group's built-ins whose class attributes match `where` (e.g. offline_design="tube")."""
-    return {n for n, e in builtins(group).items()
-            if all(getattr(e.cls, k, None) == v for k, v in where.items())}
+def names(group: str, where: Callable[[Entry], bool]) -> set[str]:
+    """Names of a group's built-ins whose entry satisfies `where` (e.g. `lambda e: e.spec.offline_design == "tube"`)."""
+    return {n for n, e in builtins(group).items() if where(e)}
 
 
 def all_names() -> set[str]:

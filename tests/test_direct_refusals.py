@@ -41,7 +41,7 @@ def test_ht_is_refused_with_the_measured_vertex_count(tmp_path, monkeypatch):
     assert "efficient_homothetic" in r.output and "flexible_tube" in r.output
     assert not (tmp_path / "runs").exists()
     from rlc_cli import registry
-    assert all(not getattr(registry.entry("controller", c).cls, "needs_x0_vertices", False)
+    assert all(not registry.entry("controller", c).spec.needs_x0_vertices
                for c in ("efficient_homothetic", "flexible_tube"))
 
 

@@ -24,6 +24,7 @@ beta = lambda_i constant), which is the LC tube with row-wise constants.
 
 from __future__ import annotations
 
+from dataclasses import replace
 from typing import Literal
 
 import numpy as np
@@ -47,7 +48,8 @@ class EfficientHomotheticCfg(TubeCfg):
 class EfficientHomothetic(AssembledTube, HomotheticTube):
     name = "efficient_homothetic"
     Config = EfficientHomotheticCfg
-    needs_x0_vertices = False  # beta by the support of X0 (its vertices, or its blocks' for a product X0)
+    spec = replace(HomotheticTube.spec, needs_x0_vertices=False)  # beta by the support of X0 (its vertices, or its
+    # blocks' for a product X0)
 
     def __init__(self, problem, cfg, design, ctx):
         self.reading = cfg.reading

@@ -21,6 +21,7 @@ QP kept as the test oracle; the min-max cost is built in cvxpy.
 
 from __future__ import annotations
 
+from dataclasses import replace
 from typing import Literal
 
 import numpy as np
@@ -53,7 +54,8 @@ class FlexibleTubeCfg(TubeCfg):
 class FlexibleTube(AssembledTube, HomotheticTube):
     name = "flexible_tube"
     Config = FlexibleTubeCfg
-    needs_x0_vertices = False  # multipliers by LP per facet (per block for a product X0), no vertices
+    spec = replace(HomotheticTube.spec, needs_x0_vertices=False)  # multipliers by LP per facet (per block for a
+    # product X0), no vertices
 
     def __init__(self, problem, cfg, design, ctx):
         mod, K = problem.model, design.K

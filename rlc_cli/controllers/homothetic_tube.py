@@ -36,6 +36,7 @@ beta^i is a parameter of the QP, computed per Theta_k. `backend=cvxpy` keeps the
 
 from __future__ import annotations
 
+from dataclasses import replace
 from typing import Literal
 
 import numpy as np
@@ -69,7 +70,7 @@ class HomotheticTube(LambdaTube):
     registered method is `HomotheticTubeRAMPC` below, which adds the assembled backend."""
 
     name = "homothetic_tube"
-    needs_x0_vertices = True  # HT, EHT, FT are built on the enumerated vertices of X0 (n <= 4)
+    spec = replace(LambdaTube.spec, needs_x0_vertices=True)  # HT is built on the enumerated vertices of X0 (n <= 4)
 
     def __init__(self, problem, cfg, design, ctx):
         super().__init__(problem, cfg, design, ctx)

@@ -48,7 +48,7 @@ from ..core.qp import AffineQP, QPData, QPResult, SparseBuilder
 from ..uncertainty.point_estimate import LMSEstimator, lms_gain_bound
 from ..uncertainty.set_membership import SetMembership, resolve_shape
 from ..core.polytope import box_vertices
-from ..core.contracts import BuildContext, ControlProblem, Decision, IterationTrace
+from ..core.contracts import BuildContext, ControlProblem, ControllerSpec, Decision, IterationTrace
 
 
 class TubeCfg(MPCBase):
@@ -104,8 +104,9 @@ class LambdaTube:
     name = "lambda_tube"
     DENSE_RESIDUAL = 200_000  # condensed form: up to this many entries in the row family, A y - b as one product
     Config = LambdaTubeCfg
-    offline_design = "tube"  # the runner computes K, P, X0 (core.design) before building it
-    needs_affine_model = True
+    # offline_design: the runner computes K, P, X0 (core.design) before building it
+    spec = ControllerSpec(offers={"tube_rows", "qp_size", "fallback", "set_reference"}, offline_design="tube",
+                          needs_affine_model=True)
 
     @classmethod
     def build(cls, problem: ControlProblem, cfg: TubeCfg, ctx: BuildContext):

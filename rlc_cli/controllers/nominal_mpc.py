@@ -19,7 +19,7 @@ from ..core.schema import (MPCBase)
 import numpy as np
 
 from ..core.qp import AffineQP, QPData, SparseBuilder
-from ..core.contracts import BuildContext, ControlProblem, Decision, IterationTrace
+from ..core.contracts import BuildContext, ControlProblem, ControllerSpec, Decision, IterationTrace
 
 
 class NominalMPCCfg(MPCBase):
@@ -31,7 +31,8 @@ class NominalMPCCfg(MPCBase):
 class NominalMPC:
     name = "nominal_mpc"
     Config = NominalMPCCfg
-    needs_affine_model = True  # x+ = A(th) x + B(th) u + E(th): refused on control-affine plants
+    # needs_affine_model: x+ = A(th) x + B(th) u + E(th), refused on control-affine plants
+    spec = ControllerSpec(offers={"set_reference", "qp_size"}, needs_affine_model=True)
 
     @staticmethod
     def model_theta(problem: ControlProblem, cfg: NominalMPCCfg, ctx: BuildContext) -> np.ndarray:
@@ -70,6 +71,11 @@ class NominalMPC:
                            matrix_params=())
         self.x_ref = np.asarray(problem.x_ref, float).copy()
         self.uss = mod.steady_input(self.theta, self.x_ref)
+
+    @property
+    def qp_size(self) -> tuple[int, int]:
+        """Contract `QPSized`: (variables, rows) of the QP solved every step."""
+        return self.qp.size
 
     def set_reference(self, x_ref) -> None:
         """Contract `ReferenceTracking`: x_ref and u_ss(th, x_ref) are parameters of the QP, nothing is rebuilt."""

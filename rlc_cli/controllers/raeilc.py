@@ -43,7 +43,7 @@ import numpy as np
 
 from ..core import incremental
 from ..uncertainty.partitioned import PartitionedSet, approximation_error
-from ..core.contracts import ControlProblem, Decision, IterationTrace, ReducedControlAffine
+from ..core.contracts import ControlProblem, ControllerSpec, Decision, IterationTrace, ReducedControlAffine
 from .shrinking_tube_nlp import NLPConstants, ShrinkingTubeNLP
 
 
@@ -148,6 +148,8 @@ class RAEILC:
 
     name = "raeilc"
     Config = RAEILCCfg
+    spec = ControllerSpec(offers={"extra_columns", "iteration_info", "iteration_arrays", "iteration_visuals",
+                                  "design_info"})
     extra_columns = {"rho_tot": "/tube/rho_tot", "attempts": "/solver/attempts", "q_prefix": "/tube/q_prefix",
                      "tube_ratio": "/tube/ratio", "s1": "/tube/s1"}
 

@@ -42,7 +42,7 @@ from ..core.schema import (Model, SolverCfg)
 import numpy as np
 
 from ..uncertainty.periodic import PeriodicEstimator
-from ..core.contracts import ControlProblem, Decision, IterationTrace
+from ..core.contracts import ControlProblem, ControllerSpec, Decision, IterationTrace
 from ..core.cvx import solve_piqp
 
 
@@ -74,7 +74,8 @@ class RAEMPCCfg(Model):
 class RAEMPC:
     name = "raempc"
     Config = RAEMPCCfg
-    pairs_with = ("brake", "periodic")  # the plant and uncertainty model it is written for
+    spec = ControllerSpec(offers={"iteration_info", "extra_columns", "qp_size"},
+                          pairs_with=("brake", "periodic"))  # the plant and uncertainty model it is written for
 
     @classmethod
     def build(cls, problem: ControlProblem, cfg, ctx) -> RAEMPC:

@@ -49,7 +49,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from ..core.contracts import Decision, IterationTrace, SampledLTI
+from ..core.contracts import ControllerSpec, Decision, IterationTrace, SampledLTI
 
 KINDS = ("initial", "accepted", "rejected_filter", "rejected_ratio", "restoration", "converged")
 
@@ -604,8 +604,9 @@ class SQPILC:
 
     name = "sqp_ilc"
     Config = SQPILCCfg
-    pairs_with = ("mass_spring_damper", "none")
-    multi_trial = True  # Step 0 and the restoration line search run several experiments in one iteration
+    # multi_trial: Step 0 and the restoration line search run several experiments in one iteration
+    spec = ControllerSpec(offers={"extra_columns", "iteration_info", "iteration_visuals"}, multi_trial=True,
+                          pairs_with=("mass_spring_damper", "none"))
     extra_columns = {"y": "/output/y", "delta": "/trust_region/delta", "filter_size": "/trust_region/filter_size"}
 
     @classmethod

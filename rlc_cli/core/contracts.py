@@ -1,10 +1,11 @@
 """The contracts between the runner, the plants and the controllers, in one place (docs/extending.md).
 
 * A plant is a `Plant` (required methods) plus any of the small capability protocols below (`Projected`,
-  `Measured`, `EconomicCost`, ...). The runner checks them once when it builds a run (`runner.build`), never in the
-  step loop.
+  `Measured`, `EconomicCost`, ...) that its class declares in its `spec = PlantSpec(offers=...)`.
 * A controller is a `Controller`; the runner calls `reset`, `step` and `end_iteration` only, and reads the optional
-  capabilities (`TubeReporting`, `IterationReporting`, ...) once at build time.
+  capabilities (`TubeReporting`, `IterationReporting`, ...) that its `spec = ControllerSpec(offers=...)` declares.
+* The runner reads the specs, never probes a class; it checks each built plant and controller against `Plant` /
+  `Controller` and its spec once, when it builds a run (`spec_errors`, `runner.build.check_declared`).
 * Controllers never see the plant: they get a `ControlProblem` (what the plant lets them know, its model included:
   `problem.model` carries the dynamics, projections and Jacobians a method needs) and a `BuildContext`.
 """
@@ -12,7 +13,7 @@
 from __future__ import annotations
 
 from dataclasses import dataclass, field
-from typing import Any, Callable, ClassVar, Protocol, runtime_checkable
+from typing import Any, Callable, ClassVar, Literal, Protocol, runtime_checkable
 
 import numpy as np
 
@@ -75,8 +76,8 @@ class Controller(Protocol):
 
     def end_iteration(self, trace: IterationTrace) -> bool | None:
         """The iteration's trial has ended (its flown trace). A true return asks the runner for another trial of the
-        same iteration (only for a controller that declares `multi_trial`, with runner.reset=reset); None or False
-        ends the iteration."""
+        same iteration (only for a controller whose spec declares `multi_trial=True`, with runner.reset=reset); None or
+        False ends the iteration."""
         ...
 
 
@@ -86,7 +87,7 @@ class BuildContext:
 
     run: the validated run config (read-only: the uncertainty, runner and plant sections);
     Q, R: the weights the controller optimises (its own `Q`/`R` if set, else the plant's);
-    design: the offline tube design (`core.design.TubeDesign`) for classes that declare `offline_design = "tube"`;
+    design: the offline tube design (`core.design.TubeDesign`) for classes whose spec declares `offline_design="tube"`;
     truth: theta*(t), handed over for oracle reference runs only (a perfect-knowledge comparator), else None.
     """
 
@@ -348,3 +349,180 @@ class SampledLTI(Protocol):
     x_bar: np.ndarray | None
 
     def output_jacobians(self, u, tau, z0=None) -> tuple[np.ndarray, np.ndarray, np.ndarray]: ...
+
+
+# ------------------------------------------------------------------------------------- capabilities without a protocol
+@runtime_checkable
+class Rotors(Protocol):
+    """The vehicle's rotors drawn in 3D: rotors(x_full, u) -> (positions (4, 3), thrust vectors (4, 3))."""
+
+    def rotors(self, x: np.ndarray, u: np.ndarray): ...
+
+
+@runtime_checkable
+class Scene(Protocol):
+    """A plant drawn in 3D by its own parts: scene(x, u) -> {entity path: drawing} (e.g. the cart and the pole)."""
+
+    def scene(self, x: np.ndarray, u: np.ndarray) -> dict: ...
+
+
+@runtime_checkable
+class CouplingHint(Protocol):
+    """A line the block tube design adds to its failure when the blocks' coupling breaks it."""
+
+    def block_coupling_hint(self) -> str: ...
+
+
+@runtime_checkable
+class SteadyInput(Protocol):
+    """`problem.model`'s steady input u_ss(theta, x_ref) (`core.models.AffineModel`): the tracking cost penalises
+    u - u_ss; a model without it (control-affine) has u_ss = 0."""
+
+    def steady_input(self, th, x_ref) -> np.ndarray: ...
+
+
+@runtime_checkable
+class PlantConfig(Protocol):
+    """What a built-in plant's pydantic `Config` answers before the plant is built (the run config's checks, config.py):
+    the parameter count, theta*(0) and the plant's own prior (None without one) under a scenario, and (n, m)."""
+
+    def n_params(self, scenario=None) -> int: ...
+
+    def theta_true0(self, scenario=None) -> np.ndarray: ...
+
+    def default_prior(self, scenario=None) -> tuple[np.ndarray, np.ndarray] | None: ...
+
+    def sizes(self) -> tuple[int, int]: ...
+
+
+@runtime_checkable
+class Builds(Protocol):
+    """A plugin controller class with its own `build` (ControllerClass.build); without one it is built as
+    `cls(problem, settings)` (docs/extending.md 3.3)."""
+
+    @classmethod
+    def build(cls, problem: ControlProblem, cfg: Any, ctx: BuildContext) -> Controller: ...
+
+
+# -------------------------------------------------------------------------------------------------- specs
+# A capability's name (the member whose presence marks it) -> its protocol. A spec's `offers` names them; the build
+# checks the built object against its spec both ways (`spec_errors`).
+PLANT_CAPABILITIES: dict[str, type] = {
+    "project": Projected, "measure": Measured, "stage_cost": EconomicCost, "terminal_cost": TerminalCost,
+    "duration": VariablePeriod, "audit_sets": SetAudit, "pose": Posed, "rotors": Rotors, "scene": Scene,
+    "force": Forced, "truth_visuals": TruthVisuals, "reference": ReferenceSchedule, "design_blocks": DesignBlocks,
+    "block_coupling_hint": CouplingHint, "tube_states": TubeStates}
+CONTROLLER_CAPABILITIES: dict[str, type] = {
+    "tube_rows": TubeReporting, "extra_columns": ExtraColumns, "iteration_info": IterationReporting,
+    "iteration_arrays": IterationArrays, "iteration_visuals": IterationVisuals, "qp_size": QPSized,
+    "fallback": Fallback, "set_reference": ReferenceTracking, "design_info": OwnDesign}
+
+
+def _known(spec, capabilities: dict[str, type]) -> None:
+    object.__setattr__(spec, "offers", frozenset(spec.offers))
+    unknown = sorted(spec.offers - set(capabilities))
+    if unknown:
+        raise TypeError(f"{type(spec).__name__}: unknown capabilities {unknown} (known: {', '.join(capabilities)})")
+
+
+@dataclass(frozen=True)
+class PlantSpec:
+    """What a plant class declares beside it, as the class attribute `spec = PlantSpec(...)` (as Gymnasium's
+    `EnvSpec`; docs/extending.md 4.3). The runner reads it, never probes the class; a class without one offers no
+    optional capability.
+
+    offers: the optional capabilities it implements (keys of PLANT_CAPABILITIES, e.g. {"pose", "measure"});
+    vehicle: "quadrotor" lets the scenarios that change a quadrotor apply (`Scenario.needs_vehicle`);
+    x0_vertices_hint: appended to the refusal of a controller that enumerates X0's vertices (n > 4 states).
+    """
+
+    offers: frozenset[str] = frozenset()
+    vehicle: str | None = None
+    x0_vertices_hint: str = ""
+
+    def __post_init__(self):
+        _known(self, PLANT_CAPABILITIES)
+
+
+@dataclass(frozen=True)
+class ControllerSpec:
+    """What a controller class declares beside it, as the class attribute `spec = ControllerSpec(...)`
+    (docs/extending.md 0 and 4.2); a class without one offers no optional capability and needs nothing.
+
+    offers: the optional capabilities it implements (keys of CONTROLLER_CAPABILITIES, e.g. {"set_reference"});
+    offline_design: "tube": the runner computes (and caches) the tube design K, P, X0 and hands it over as
+        `BuildContext.design`;
+    needs_affine_model: refused on a plant whose model is not affine in theta (a control-affine plant);
+    needs_x0_vertices: refused for n > 4 states (X0's vertices are enumerated);
+    multi_trial: its `end_iteration` may ask for another trial of the same iteration (runner.reset=reset);
+    pairs_with: (plant, uncertainty) the method is written for, checked with the run config.
+    """
+
+    offers: frozenset[str] = frozenset()
+    offline_design: Literal["tube"] | None = None
+    needs_affine_model: bool = False
+    needs_x0_vertices: bool = False
+    multi_trial: bool = False
+    pairs_with: tuple[str, str] | None = None
+
+    def __post_init__(self):
+        _known(self, CONTROLLER_CAPABILITIES)
+
+
+def _spec(cls: type, kind: type):
+    """The `spec` the class or its nearest base declares (the one place a spec is looked up), else kind()."""
+    spec = next((vars(base)["spec"] for base in cls.__mro__ if "spec" in vars(base)), None)
+    if spec is None:
+        return kind()
+    if not isinstance(spec, kind):
+        raise TypeError(f"{cls.__name__}.spec is a {type(spec).__name__}, not a {kind.__name__} (core.contracts)")
+    return spec
+
+
+def plant_spec(cls: type) -> PlantSpec:
+    """The `PlantSpec` a plant class declares (or inherits), else PlantSpec() (no optional capability)."""
+    return _spec(cls, PlantSpec)
+
+
+def controller_spec(cls: type) -> ControllerSpec:
+    """The `ControllerSpec` a controller class declares (or inherits), else ControllerSpec()."""
+    return _spec(cls, ControllerSpec)
+
+
+def _methods(proto: type) -> dict[str, Callable]:
+    return {k: v.__func__ if isinstance(v, classmethod) else v for k, v in vars(proto).items()
+            if not k.startswith("_") and (callable(v) or isinstance(v, classmethod))}
+
+
+def _signature(name: str, fn: Callable) -> str:
+    import inspect
+    params = [p for p in inspect.signature(fn).parameters if p not in ("self", "cls")]
+    return f"{name}({', '.join(params)})"
+
+
+def missing_methods(obj, proto: type) -> list[str]:
+    """The methods of `proto` that `obj` (a class or an object) has not, as `name(arguments)`."""
+    return [_signature(n, f) for n, f in _methods(proto).items() if n not in dir(obj) or not callable(getattr(obj, n))]
+
+
+def spec_errors(obj, spec: PlantSpec | ControllerSpec) -> list[str]:
+    """What a plant or controller (a class, or the built object) lacks against its protocol and its spec, one line
+    each: a required method it has not (`Plant`, `Controller`); a declared capability whose members it has not (on
+    a class only its methods are checked: data members are set when it is built); a capability it has that its spec
+    does not declare (it would be silently ignored). An empty list: nothing is wrong."""
+    required, capabilities = ((Plant, PLANT_CAPABILITIES) if isinstance(spec, PlantSpec) else
+                              (Controller, CONTROLLER_CAPABILITIES))
+    is_cls = isinstance(obj, type)
+    who, have = (obj if is_cls else type(obj)).__name__, set(dir(obj))
+    errs = [f"{who} has no {m} (core.contracts.{required.__name__})" for m in missing_methods(obj, required)]
+    for name, proto in capabilities.items():
+        if name in spec.offers:
+            members = list(_methods(proto)) + ([] if is_cls else list(proto.__annotations__))
+            missing = [m for m in members if m not in have]
+            if missing:
+                errs.append(f"{who} declares {name!r} in its spec but has no {', '.join(missing)} "
+                            f"(core.contracts.{proto.__name__})")
+        elif name in have:
+            errs.append(f"{who} has {name} (core.contracts.{proto.__name__}) that its spec does not declare: add "
+                        f"{name!r} to `spec = {type(spec).__name__}(offers={{...}})` (docs/extending.md)")
+    return errs

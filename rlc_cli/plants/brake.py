@@ -31,7 +31,7 @@ from ..core.schema import (Model, PosFloat)
 
 import numpy as np
 
-from ..core.contracts import ControlProblem
+from ..core.contracts import ControlProblem, PlantSpec
 from ..core.models import Constraints, ControlAffineModel
 from ..core.polytope import Polytope
 
@@ -110,6 +110,7 @@ class BrakeCfg(Model):
 class BrakePlant:
     name = "brake"
     Config = BrakeCfg
+    spec = PlantSpec(offers={"stage_cost"})
 
     @classmethod
     def build(cls, cfg, scenario, run):

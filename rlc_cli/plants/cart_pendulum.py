@@ -34,7 +34,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from ..core.contracts import ControlProblem
+from ..core.contracts import ControlProblem, PlantSpec
 from ..core.models import Constraints, ControlAffineModel
 from ..core.polytope import Polytope
 
@@ -217,6 +217,7 @@ class CartPendulum:
 
     name = "cart_pendulum"
     Config = CartPendulumCfg
+    spec = PlantSpec(offers={"stage_cost", "terminal_cost", "audit_sets", "scene", "truth_visuals"})
     state_names = STATE_NAMES
     input_names = ("u",)
 

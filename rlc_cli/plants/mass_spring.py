@@ -22,6 +22,7 @@ from typing import Annotated, Literal
 
 from pydantic import Field, model_validator
 
+from ..core.contracts import PlantSpec
 from ..core.schema import (Model, PosFloat)
 
 from dataclasses import dataclass, field
@@ -400,6 +401,7 @@ class MassSpringDamper:
 
     name = "mass_spring_damper"
     Config = MassSpringCfg
+    spec = PlantSpec(offers={"stage_cost", "duration"})
     state_names = ("p1", "v1", "p2", "v2")  # positions and velocities of mass 1 and mass 2 (force on mass 2)
     input_names = ("u", "tau")
 

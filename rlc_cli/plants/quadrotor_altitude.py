@@ -37,7 +37,7 @@ from ..core.schema import (CostWeights, Model, PosFloat, plural, weight_size)
 
 import numpy as np
 
-from ..core.contracts import ControlProblem
+from ..core.contracts import ControlProblem, PlantSpec
 from ..core.models import AffineModel, Constraints, euler_affine, zoh_affine
 from ..core.polytope import Polytope
 from ..scenarios.wind import VERTICAL_DEFAULT, identification_steps, learns_vertical, wind_vector
@@ -153,7 +153,7 @@ class QuadrotorAltitudeCfg(Model):
 class QuadrotorAltitude(ScenarioTruth):
     name = "quadrotor_altitude"
     Config = QuadrotorAltitudeCfg
-    vehicle = "quadrotor"  # the quadrotor scenarios (mass, wind, rotors) apply
+    spec = PlantSpec(offers={"pose", "force", "reference"}, vehicle="quadrotor")  # the quadrotor scenarios apply
     state_names = ("z", "z_dot")
     input_names = ("thrust",)
     param_names = ("inv_mass",)

@@ -22,6 +22,7 @@ from typing import Annotated, Literal
 
 from pydantic import Field, model_validator
 
+from ..core.contracts import PlantSpec
 from ..core.schema import (PosFloat)
 
 import numpy as np
@@ -59,6 +60,7 @@ class QuadrotorDecoupledCfg(QuadrotorAltitudeCfg):
 class QuadrotorDecoupled(QuadrotorAltitude):
     name = "quadrotor_decoupled"
     Config = QuadrotorDecoupledCfg
+    spec = PlantSpec(offers=QuadrotorAltitude.spec.offers | {"project", "measure", "rotors"}, vehicle="quadrotor")
     full_state_names = qd.STATE_NAMES
 
     def __init__(self, cfg, scenario=None):

@@ -24,7 +24,7 @@ from ..core.schema import (CostWeights, Model, PosFloat, plural, weight_size)
 
 import numpy as np
 
-from ..core.contracts import ControlProblem
+from ..core.contracts import ControlProblem, PlantSpec
 from ..core.models import Constraints
 from ..core.polytope import Polytope
 from .base import ScenarioTruth
@@ -108,10 +108,18 @@ def _direct_kind(scenario) -> str:
     return name if name in ("rotor_failure", "power_loss") else "mass"
 
 
+# appended to the preflight's refusal of the methods built on X0's vertices (HT, EHT, FT; runner.build.preflight):
+# measured on the block X0 of the wind and mass models (docs/design-notes.md, "HT on the direct plant")
+X0_VERTICES_HINT = ("; measured: the block X0 (20, 52, 52 and 12 facets, n_H = 136) has 20 x 252 x 252 x 12 = "
+                    "15,240,960 vertices, so HT's inclusion needs n_H n_V 2^p N = 3.3e11 rows at N = 20 for the "
+                    "wind (p = 3) and 8.3e10 for the mass (p = 1)")
+
+
 class QuadrotorDirect(ScenarioTruth):
     name = "quadrotor"
     Config = QuadrotorCfg
-    vehicle = "quadrotor"
+    spec = PlantSpec(offers={"measure", "pose", "rotors", "force", "design_blocks", "tube_states",
+                             "block_coupling_hint"}, vehicle="quadrotor", x0_vertices_hint=X0_VERTICES_HINT)
     # the plane the planned tube cross-sections are recorded in by default (core.contracts.TubeStates): the altitude
     # block (z, vz) of the block design (design_blocks), the loop the wind and mass scenarios excite
     tube_states = ("z", "vz")
@@ -185,12 +193,6 @@ class QuadrotorDirect(ScenarioTruth):
                 "rotor's efficiency mixes its thrust into the torques; a joint 12-D "
                 "ellipsoidal tube does not fly it either: at 20/50/100 Hz its stationary tube is 3-10 times too large "
                 "for the rate rows, even after learning); plant=quadrotor_decoupled flies this scenario")
-
-    # appended to the preflight's refusal of the methods built on X0's vertices (HT, EHT, FT; runner.build.preflight):
-    # measured on the block X0 of the wind and mass models (docs/design-notes.md, "HT on the direct plant")
-    x0_vertices_hint = ("; measured: the block X0 (20, 52, 52 and 12 facets, n_H = 136) has 20 x 252 x 252 x 12 = "
-                        "15,240,960 vertices, so HT's inclusion needs n_H n_V 2^p N = 3.3e11 rows at N = 20 for the "
-                        "wind (p = 3) and 8.3e10 for the mass (p = 1)")
 
     def design_blocks(self):
         """The hover model's decoupled blocks for `core.design.block_design`: virtual inputs v = T f with

@@ -1,7 +1,8 @@
 """Building a run: the scenario, the plant, what the controller may know (`ControlProblem`), the controller, and
 the checks that need the built plant (`preflight`, run before any directory exists). Every class comes from the
-registry; the plant's and the controller's optional capabilities are read here, once (`PlantView`,
-`ControllerView`), never probed in the step loop."""
+registry; the plant's and the controller's optional capabilities are what their classes declare (`spec`,
+core.contracts.PlantSpec / ControllerSpec), checked against the built objects here, once, and read from the spec
+(`PlantView`, `ControllerView`), never probed."""
 
 from __future__ import annotations
 
@@ -15,7 +16,7 @@ from .. import registry
 from ..config import TUBE_CONTROLLERS, ConfigError, PluginCfg, Refused, RunConfig, load_target
 from ..core import contracts as C
 from ..core.contracts import BuildContext, ControlProblem, NamedModel
-from ..uncertainty.set_membership import resolve_shape
+from ..uncertainty.set_membership import SetMembershipCfg, resolve_shape
 from .design import block_spec, tube_design, weights
 
 
@@ -24,11 +25,23 @@ def build_scenario(rc: RunConfig):
 
 
 def build_plant(rc: RunConfig):
-    """(plant, scenario): a built-in plant from its class's `build`, a plugin plant as `cls(settings, scenario)`."""
+    """(plant, scenario): a built-in plant from its class's `build`, a plugin plant as `cls(settings, scenario)`;
+    checked against `Plant` and its class's spec (`check_declared`)."""
     scenario = build_scenario(rc)
     if isinstance(rc.plant, PluginCfg):
-        return load_target(rc.plant.target)(rc.plant.settings(), scenario), scenario
-    return registry.entry("plant", rc.plant.name).cls.build(rc.plant, scenario, rc), scenario
+        plant = load_target(rc.plant.target)(rc.plant.settings(), scenario)
+    else:
+        plant = registry.entry("plant", rc.plant.name).cls.build(rc.plant, scenario, rc)
+    check_declared("plant", plant, C.plant_spec(type(plant)))
+    return plant, scenario
+
+
+def check_declared(section: str, obj, spec) -> None:
+    """A plant or controller (class or built object) that lacks a required method, lacks what its spec declares or
+    has a capability its spec does not declare is refused, naming each (core.contracts.spec_errors; exit 2)."""
+    errs = C.spec_errors(obj, spec)
+    if errs:
+        raise ConfigError("invalid config:\n" + "\n".join(f"  {section}: {e}" for e in errs))
 
 
 def control_problem(rc: RunConfig, plant) -> ControlProblem:
@@ -37,7 +50,7 @@ def control_problem(rc: RunConfig, plant) -> ControlProblem:
         missing = [a for a in NamedModel.__annotations__ if a not in dir(pr.model)]
         raise TypeError(f"plant {rc.plant.name!r}: its problem().model ({type(pr.model).__name__}) does not declare "
                         f"{', '.join(missing)} (core.contracts.NamedModel)")
-    prior = getattr(rc.uncertainty, "prior", None)
+    prior = rc.uncertainty.prior if isinstance(rc.uncertainty, SetMembershipCfg) else None
     box = prior.box() if prior is not None else None
     if box is not None:
         pr = ControlProblem(**{**pr.__dict__, "theta_lo": np.asarray(box[0], float),
@@ -55,20 +68,24 @@ def controller_class(rc: RunConfig):
 
 
 def build_controller(rc: RunConfig, plant, problem: ControlProblem, cache_dir: Path | None):
-    """(controller, tube design or None, design info). A class declaring `offline_design = "tube"` gets the cached
-    offline design in its `BuildContext`; a plugin class is built as `cls(problem, settings)` unless it declares a
-    `build` classmethod."""
+    """(controller, tube design or None, design info). A class whose spec declares `offline_design="tube"` gets the
+    cached offline design in its `BuildContext`; a plugin class is built as `cls(problem, settings)` unless it has a
+    `build` classmethod (core.contracts.Builds). The built controller is checked against its class's spec."""
     c, cls = rc.controller, controller_class(rc)
-    if isinstance(c, PluginCfg) and not hasattr(cls, "build"):
-        return cls(problem, c.settings()), None, {}
-    cfg = c.settings() if isinstance(c, PluginCfg) else c
-    Q, R = weights(rc, problem)
-    design, info = None, {}
-    if getattr(cls, "offline_design", None) == "tube":
-        design, key, cached = tube_design(rc, problem, cache_dir, plant=plant)
-        info = {"hash": key, "cached": cached}
-    ctx = BuildContext(run=rc, Q=Q, R=R, design=design, truth=plant.theta_true)
-    return cls.build(problem, cfg, ctx), design, info
+    check_declared("controller", cls, C.controller_spec(cls))
+    if isinstance(c, PluginCfg) and not isinstance(cls, C.Builds):
+        ctl, design, info = cls(problem, c.settings()), None, {}
+    else:
+        cfg = c.settings() if isinstance(c, PluginCfg) else c
+        Q, R = weights(rc, problem)
+        design, info = None, {}
+        if C.controller_spec(cls).offline_design == "tube":
+            design, key, cached = tube_design(rc, problem, cache_dir, plant=plant)
+            info = {"hash": key, "cached": cached}
+        ctx = BuildContext(run=rc, Q=Q, R=R, design=design, truth=plant.theta_true)
+        ctl = cls.build(problem, cfg, ctx)
+    check_declared("controller", ctl, C.controller_spec(type(ctl)))
+    return ctl, design, info
 
 
 def set_shape(rc: RunConfig, problem: ControlProblem) -> str:
@@ -98,7 +115,9 @@ def preflight(rc: RunConfig, pending: dict | None = None) -> list[str]:
                           f"{rc.plant.name}")
     from ..core.models import AffineModel
     cls = controller_class(rc)
-    if not isinstance(problem.model, AffineModel) and getattr(cls, "needs_affine_model", False):
+    spec = C.controller_spec(cls)
+    check_declared("controller", cls, spec)
+    if not isinstance(problem.model, AffineModel) and spec.needs_affine_model:
         raise ConfigError(f"invalid config:\n  controller: {rc.controller.name} needs an affine-in-theta linear model; "
                           f"the {rc.plant.name} plant gives x+ = x + F(x,u) + G(x,u) theta (use a controller for "
                           "control-affine models, e.g. a plugin)")
@@ -112,15 +131,15 @@ def preflight(rc: RunConfig, pending: dict | None = None) -> list[str]:
     if np.any(th < problem.theta_lo) or np.any(th > problem.theta_hi):
         raise ConfigError(f"invalid config:\n  uncertainty.prior: Theta_0 does not contain the true theta "
                           f"{np.round(th, 6).tolist()}")
-    _check_reference(rc, plant, cls)
+    _check_reference(rc, plant, spec)
     # HT's exact inclusion needs X0's vertices (EHT, FT: per-facet LPs or the product X0's block vertices)
-    if getattr(cls, "needs_x0_vertices", False) and problem.model.n > 4:
+    if spec.needs_x0_vertices and problem.model.n > 4:
         raise Refused(f"invalid config:\n  controller: {rc.controller.name} needs the vertices of X0, "
                           f"enumerated for n <= 4 states only (this model has {problem.model.n}: in 12 dimensions the "
-                          f"vertex count explodes, docs/design-notes.md{getattr(plant, 'x0_vertices_hint', '')}); "
+                          f"vertex count explodes, docs/design-notes.md{C.plant_spec(type(plant)).x0_vertices_hint}); "
                           "use lambda_tube, efficient_homothetic, flexible_tube or robust_tube")
     if rc.controller.name in TUBE_CONTROLLERS and rc.plant.name == "quadrotor" and rc.controller.lam == "auto" \
-            and getattr(rc.controller, "design", "sdp") == "sdp":
+            and rc.controller.design == "sdp":
         raise ConfigError(
             "invalid config:\n  controller.lam: the SDP tube designs on the 12-state direct model are intractable "
             "(measured: lambda = 0.9 gives a 70-facet X0 but w_bar = 0.36 and a stationary tube of 37 >> a_f = 0.83; "
@@ -132,7 +151,7 @@ def preflight(rc: RunConfig, pending: dict | None = None) -> list[str]:
             block_spec(rc, plant)
         except ValueError as e:
             raise ConfigError(f"invalid config:\n  {e}") from None
-    if rc.controller.name in TUBE_CONTROLLERS and not hasattr(rc.controller, "target"):
+    if rc.controller.name in TUBE_CONTROLLERS and not isinstance(rc.controller, PluginCfg):
         warnings += _check_lms_gain(rc, problem)
         cache = Path(rc.runner.cache_dir) if rc.runner.cache_dir else None
         try:
@@ -144,7 +163,7 @@ def preflight(rc: RunConfig, pending: dict | None = None) -> list[str]:
                               f"is infeasible: {e}{hint}") from None
         _check_terminal_at_references(rc, plant, problem, d)
         warnings += _stationary_tube_warning(rc, d)
-    if rc.controller.name == "nominal_mpc" and not hasattr(rc.controller, "target"):
+    if rc.controller.name == "nominal_mpc" and not isinstance(rc.controller, PluginCfg):
         Q, R = weights(rc, problem)  # the DARE the build solves, not the build: the job assembles the QP once
         ctx = BuildContext(run=rc, Q=Q, R=R, truth=plant.theta_true)
         try:
@@ -171,14 +190,14 @@ def _stationary_tube_warning(rc: RunConfig, d) -> list[str]:
 
 def _reference_field(rc: RunConfig, scenario_key: str = "manoeuvre") -> str:
     """The setting that makes the set-point vary: the plant's own schedule, else the scenario's `scenario_key`."""
-    if getattr(rc.plant, "reference", None) is not None:
+    if getattr(rc.plant, "reference", None) is not None:  # allow: a pydantic field (the altitude plants' schedule)
         return "plant.reference"
     return f"scenario.{scenario_key}"
 
 
-def _check_reference(rc: RunConfig, plant, cls) -> None:
+def _check_reference(rc: RunConfig, plant, spec: C.ControllerSpec) -> None:
     """A varying set-point needs a controller that takes it (`ReferenceTracking.set_reference`)."""
-    if not varying_reference(plant) or callable(getattr(cls, "set_reference", None)):
+    if not varying_reference(plant) or "set_reference" in spec.offers:
         return
     field = _reference_field(rc)
     hint = " (or scenario.manoeuvre=hover, the constant z_ref)" if field == "scenario.manoeuvre" else ""
@@ -229,8 +248,12 @@ def _arrays(obj, name: str, depth: int = 0):
     elif isinstance(obj, (tuple, list)) and depth < 3:
         for i, v in enumerate(obj):
             yield from _arrays(v, f"{name}[{i}]", depth + 1)
-    elif depth < 2 and hasattr(obj, "__dict__") and not isinstance(obj, type):
-        for k, v in vars(obj).items():
+    elif depth < 2 and not isinstance(obj, type):
+        try:
+            fields = vars(obj)
+        except TypeError:  # no __dict__: no fields to look into
+            return
+        for k, v in fields.items():
             yield from _arrays(v, f"{name}.{k}", depth + 1)
 
 
@@ -248,7 +271,7 @@ def _check_lms_gain(rc: RunConfig, problem: ControlProblem) -> list[str]:
     """The tube controllers' LMS point estimate: its gain keeps the Lemma-4 bound 1/mu > sup ||D||^2 over the state
     and input box (point_estimate.py). A given `uncertainty.lms.mu` that breaks it is refused (policy=warn: a
     warning); the default 0.9 / sup ||D||^2 needs a finite, positive sup."""
-    lms = getattr(rc.uncertainty, "lms", None)
+    lms = rc.uncertainty.lms if isinstance(rc.uncertainty, SetMembershipCfg) else None
     if lms is None:
         return []
     from ..core.polytope import box_vertices
@@ -274,7 +297,8 @@ def _check_lms_gain(rc: RunConfig, problem: ControlProblem) -> list[str]:
 
 @dataclass(frozen=True)
 class PlantView:
-    """A plant's optional capabilities (core.contracts), resolved once: the loop calls these, never `hasattr`."""
+    """A plant's optional capabilities as its spec declares them (core.contracts.PlantSpec, checked against the plant
+    when it was built), resolved once: the loop and the recorders call these, never probe the plant."""
 
     plant: Any
     state_names: tuple[str, ...]  # the truth's states (more than the model's when projected)
@@ -288,22 +312,37 @@ class PlantView:
     force: Callable | None
     reference: Callable | None = None  # x_ref(t) of a plant whose set-point varies (`varying_reference`), else None
     tube_states: tuple[str, str] | None = None  # the plant's declared default pair (`TubeStates`), else None
+    pose: Callable | None = None  # the recording's 3D view (`Posed`, `Rotors`, `Scene`, `TruthVisuals`)
+    rotors: Callable | None = None
+    scene: Callable | None = None
+    truth_visuals: Callable | None = None
+    steady_input: Callable | None = None  # u_ss(theta, x_ref) of the model (`SteadyInput`), else None: u_ss = 0
 
     @classmethod
-    def of(cls, plant, model_state_names) -> "PlantView":
-        proj = isinstance(plant, C.Projected)
-        cap = lambda proto, attr: getattr(plant, attr) if isinstance(plant, proto) else None  # noqa: E731
-        return cls(plant, tuple(plant.full_state_names) if proj else tuple(model_state_names), proj,
-                   plant.project if proj else (lambda x: x), cap(C.Measured, "measure"),
-                   cap(C.EconomicCost, "stage_cost"), cap(C.TerminalCost, "terminal_cost"),
-                   cap(C.VariablePeriod, "duration"), cap(C.SetAudit, "audit_sets"), cap(C.Forced, "force"),
+    def of(cls, plant, model) -> "PlantView":
+        offers = C.plant_spec(type(plant)).offers
+        proj = "project" in offers
+        return cls(plant, tuple(plant.full_state_names) if proj else tuple(model.state_names), proj,
+                   plant.project if proj else (lambda x: x),
+                   plant.measure if "measure" in offers else None,
+                   plant.stage_cost if "stage_cost" in offers else None,
+                   plant.terminal_cost if "terminal_cost" in offers else None,
+                   plant.duration if "duration" in offers else None,
+                   plant.audit_sets if "audit_sets" in offers else None,
+                   plant.force if "force" in offers else None,
                    plant.reference if varying_reference(plant) else None,
-                   tuple(plant.tube_states) if isinstance(plant, C.TubeStates) else None)
+                   tuple(plant.tube_states) if "tube_states" in offers else None,
+                   plant.pose if "pose" in offers else None,
+                   plant.rotors if "rotors" in offers else None,
+                   plant.scene if "scene" in offers else None,
+                   plant.truth_visuals if "truth_visuals" in offers else None,
+                   model.steady_input if isinstance(model, C.SteadyInput) else None)
 
 
 def varying_reference(plant) -> bool:
-    """Whether the plant's set-point moves away from the design point `problem().x_ref` (`ReferenceSchedule`)."""
-    if not isinstance(plant, C.ReferenceSchedule):
+    """Whether the plant's set-point moves away from the design point `problem().x_ref` (its spec offers
+    `reference`, core.contracts.ReferenceSchedule)."""
+    if "reference" not in C.plant_spec(type(plant)).offers:
         return False
     pts = np.asarray(plant.reference_points(), float)
     return bool(pts.size) and not np.allclose(pts, np.asarray(plant.problem().x_ref, float)[None, :], rtol=0,
@@ -312,7 +351,7 @@ def varying_reference(plant) -> bool:
 
 @dataclass(frozen=True)
 class ControllerView:
-    """A controller's optional capabilities (core.contracts), resolved once."""
+    """A controller's optional capabilities as its spec declares them (core.contracts.ControllerSpec), resolved once."""
 
     ctl: Any
     tube_horizon: int | None
@@ -328,19 +367,16 @@ class ControllerView:
 
     @classmethod
     def of(cls, ctl) -> "ControllerView":
-        ex = ctl.extra_columns if isinstance(ctl, C.ExtraColumns) else None
+        spec = C.controller_spec(type(ctl))
+        has = spec.offers.__contains__
+        ex = ctl.extra_columns if has("extra_columns") else None
         ex = ({str(k): str(v) for k, v in ex.items()} if isinstance(ex, dict) else
               {str(k): f"/controller/{k}" for k in (ex or ())})
-        if isinstance(ctl, C.QPSized):  # its own count; `qp` may be a lazily built QP it never solves (LC condensed)
-            size = list(ctl.qp_size)
-        else:
-            qp = getattr(ctl, "qp", None)
-            size = list(qp.size) if hasattr(qp, "size") else None
-        multi = bool(getattr(ctl, "multi_trial", False))  # SQP-ILC: several experiments per iteration
-        return cls(ctl, ctl.N if isinstance(ctl, C.TubeReporting) else None, ex, multi,
-                   ctl.iteration_info if isinstance(ctl, C.IterationReporting) else dict,
-                   ctl.iteration_arrays if isinstance(ctl, C.IterationArrays) else (lambda: None),
-                   ctl.iteration_visuals if isinstance(ctl, C.IterationVisuals) else None, size,
-                   ctl.design_info if isinstance(ctl, C.OwnDesign) else None,
-                   ctl.fallback if isinstance(ctl, C.Fallback) else None,
-                   ctl.set_reference if isinstance(ctl, C.ReferenceTracking) else None)
+        return cls(ctl, ctl.N if has("tube_rows") else None, ex, spec.multi_trial,
+                   ctl.iteration_info if has("iteration_info") else dict,
+                   ctl.iteration_arrays if has("iteration_arrays") else (lambda: None),
+                   ctl.iteration_visuals if has("iteration_visuals") else None,
+                   list(ctl.qp_size) if has("qp_size") else None,
+                   ctl.design_info if has("design_info") else None,
+                   ctl.fallback if has("fallback") else None,
+                   ctl.set_reference if has("set_reference") else None)

@@ -12,7 +12,7 @@ from pathlib import Path
 
 import numpy as np
 
-from ..core.contracts import ControlProblem
+from ..core.contracts import ControlProblem, plant_spec
 from ..core.design import TubeDesign, block_design, design_hash, design_tube
 from ..core.models import AffineModel, Constraints
 from ..core.polytope import Polytope
@@ -56,8 +56,8 @@ def design_code_hash() -> str:
 def weights(rc: RunConfig, problem: ControlProblem):
     c = rc.controller
     to = lambda v: np.diag(v) if np.ndim(v) == 1 else np.asarray(v, float)  # noqa: E731
-    Q = to(c.Q) if getattr(c, "Q", None) is not None else problem.Q
-    R = to(c.R) if getattr(c, "R", None) is not None else problem.R
+    Q = to(c.Q) if getattr(c, "Q", None) is not None else problem.Q  # allow: a pydantic field of the MPC configs
+    R = to(c.R) if getattr(c, "R", None) is not None else problem.R  # allow: a pydantic field of the MPC configs
     return Q, R
 
 
@@ -170,7 +170,8 @@ def tube_design(rc: RunConfig, problem: ControlProblem, cache_dir: Path | None,
     started = time.monotonic()  # a long phase of its own (seconds to a minute): say so, then how long it took
     print(f"rlc: computing the offline tube design for {c.name} (lambda {c.lam}; not cached, it is kept "
           f"for the next run{f' in {cache_dir}' if cache_dir is not None else ''})", file=sys.stderr, flush=True)
-    d = compute_design(inputs, getattr(plant, "block_coupling_hint", None))
+    hint = plant.block_coupling_hint if "block_coupling_hint" in plant_spec(type(plant)).offers else None
+    d = compute_design(inputs, hint)
     print(f"rlc: offline design done in {time.monotonic() - started:.1f} s", file=sys.stderr, flush=True)
     _MEMO[key] = json.loads(json.dumps(d.to_json(), default=json_default))
     _keep(key, inputs, _MEMO[key], path, pending, fresh=True)
@@ -296,10 +297,10 @@ BLOCK_LAMBDAS = (0.8, 0.9)  # the block design's candidates (below 0.8 the 4-sta
 
 def block_spec(rc: RunConfig, plant):
     """(blocks, T, shares) for `core.design.block_design` when the controller's design is block (or auto and the
-    plant declares `design_blocks`), else None."""
+    plant's spec offers `design_blocks`), else None."""
     c = rc.controller
-    mode = getattr(c, "design", "sdp")
-    if mode == "sdp" or not hasattr(plant, "design_blocks"):
+    mode = getattr(c, "design", "sdp")  # allow: a pydantic field of the tube configs (sdp for a plugin without it)
+    if mode == "sdp" or "design_blocks" not in plant_spec(type(plant)).offers:
         if mode == "block":
             raise ValueError(f"controller.design: block needs a plant that declares its decoupled blocks "
                              f"({rc.plant.name} does not)")

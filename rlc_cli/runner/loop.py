@@ -234,7 +234,7 @@ def _build(rc: RunConfig, rd: RunDir, meta: dict, quiet: bool, trace, resume: bo
     elif cv.design_info and not kept:  # a controller's own offline design (e.g. the ch. 4 LMI)
         rd.write_json(RunDir.DESIGN, {**cv.design_info, "build_s": build_s})
     mod = problem.model
-    pv = PlantView.of(plant, mod.state_names)
+    pv = PlantView.of(plant, mod)
     columns = StepColumns(pv.state_names, tuple(mod.input_names), tuple(mod.param_names), tuple(mod.state_names),
                           tuple(mod.state_names) if pv.projected else None, cv.tube_horizon,
                           tuple(cv.extra_columns), cv.multi_trial,
@@ -507,7 +507,7 @@ def _stage_cost(run: Run, x, u_app, x_prev, t, xc, th_true, x_ref) -> float:
     """The step's stage cost: the plant's own (`EconomicCost`, guarded: plant_error), else the tracking cost."""
     pv = run.plant
     if pv.stage_cost is None:
-        return _tracking_cost(run.problem, xc, u_app, th_true, x_ref)
+        return _tracking_cost(run.problem, pv.steady_input, xc, u_app, th_true, x_ref)
     who = f"{run.rc.plant.name}.stage_cost"
     value = _call("plant_error", who, pv.stage_cost, x, u_app, x_prev, t)
     try:
@@ -563,12 +563,13 @@ def _nonfinite(kind: str, what: str, *named) -> tuple[str, str] | None:
     return None
 
 
-def _tracking_cost(problem: ControlProblem, xc, u_app, th_true, x_ref=None) -> float:
+def _tracking_cost(problem: ControlProblem, steady_input, xc, u_app, th_true, x_ref=None) -> float:
     """(x - x_ref)' Q (x - x_ref) + (u - u_ss(theta*))' R (u - u_ss(theta*)) at the step's set-point (problem.x_ref
-    unless the reference varies); a control-affine model has no u_ss, its input itself is penalised."""
+    unless the reference varies); a model without `steady_input` (PlantView.steady_input None: control-affine) has
+    no u_ss, its input itself is penalised."""
     mod = problem.model
     x_ref = problem.x_ref if x_ref is None else x_ref
-    uss = mod.steady_input(th_true, x_ref) if hasattr(mod, "steady_input") else np.zeros(mod.m)
+    uss = steady_input(th_true, x_ref) if steady_input is not None else np.zeros(mod.m)
     dx, du = xc - x_ref, u_app - uss
     return float(dx @ problem.Q @ dx + du @ problem.R @ du)
 

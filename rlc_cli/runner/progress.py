@@ -69,7 +69,7 @@ class SweepProgress:
     def __init__(self, sweep_dir: Path, total: int, every: float = 1.0, stream=None, what: str = "sweep"):
         self.sweep_dir, self.total, self.every, self.what = Path(sweep_dir), total, every, what
         self.stream = stream or sys.stderr
-        self.tty = hasattr(self.stream, "isatty") and self.stream.isatty()
+        self.tty = hasattr(self.stream, "isatty") and self.stream.isatty()  # allow: a text stream's own (io)
         self._stop = threading.Event()
         self._thread = threading.Thread(target=self._run, name="rlc-sweep-progress", daemon=True)
         self._last = None

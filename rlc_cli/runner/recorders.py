@@ -73,19 +73,19 @@ class Recording(Recorder):
                 merge_recordings([self.prev, rd.recording], self.prev)
             else:
                 os.replace(rd.recording, self.prev)  # continued below in a new segment; merged at the end
-        sn, plant = run.model_state_names, pv.plant
+        sn = run.model_state_names
         lo, hi = problem.x_bounds
         self.sink = RerunSink(
             rd.recording, run.run_id, sn, problem.model.input_names, problem.model.param_names, (lo, hi),
             problem.u_bounds, problem.x_ref, run.properties, log_horizon=rc.logging.rerun_horizon,
-            pose=getattr(plant, "pose", None), tube_every=rc.logging.rerun_tube_every,
-            extra_paths=run.ctl.extra_columns, rotors=getattr(plant, "rotors", None),
+            pose=pv.pose, tube_every=rc.logging.rerun_tube_every,
+            extra_paths=run.ctl.extra_columns, rotors=pv.rotors,
             full_state_names=pv.state_names if pv.projected else None,
             pred_axes={ax: sn.index(nm) for ax, nm in enumerate(("x", "y", "z")) if nm in sn} or None,
             tube_support=_tube_support(run.design, sn),
             tube_plane=_tube_plane(tube_pair(rc.logging.tube_states, pv.tube_states, sn)
                                    if run.ctl.tube_horizon is not None else None, run.design, sn),
-            scene=getattr(plant, "scene", None), name=recording_name(rc.controller.name, rc.scenario.name, rc.seed),
+            scene=pv.scene, name=recording_name(rc.controller.name, rc.scenario.name, rc.seed),
             timeline="sim_time" if rc.runner.iterations == 1 else "step")  # seconds; sim_time restarts per iteration
         self.scenario, self.dt = run.scenario, float(problem.model.dt)  # its events are logged here, not per step
         self.scenario_name = rc.scenario.name
@@ -93,12 +93,12 @@ class Recording(Recorder):
 
     def _start(self, run, sn, lo, hi):
         s, rc, d = self.sink, run.rc, run.design
-        if hasattr(run.plant.plant, "pose"):
+        if run.plant.pose is not None:
             iz = sn.index("z") if "z" in sn else 0  # the altitude: the reference point and the limit lines
             s.static_world(float(run.problem.x_ref[iz]), float(lo[iz]), float(hi[iz]))
         s.set_time(0, 0, 0.0)
-        if hasattr(run.plant.plant, "truth_visuals"):
-            s.visuals(run.plant.plant.truth_visuals())
+        if run.plant.truth_visuals is not None:
+            s.visuals(run.plant.truth_visuals())
         s.event(f"run {run.run_id}: {rc.controller.name} on {rc.plant.name}, scenario {rc.scenario.name}")
         if d is not None and d.s_stationary >= d.a_f:
             s.event(f"stationary tube {d.s_stationary:.3f} >= terminal scaling a_f {d.a_f:.3f} at the prior: the tube "

@@ -183,7 +183,7 @@ def sweep_launch(multirun: bool, validated: bool):
     finally:
         Sweeper.validate_batch_is_legal = check
         loky = sys.modules.get("joblib.externals.loky.reusable_executor")
-        executor = getattr(loky, "_executor", None)
+        executor = getattr(loky, "_executor", None)  # allow: joblib's loky executor, if one was started
         if executor is not None:  # after Ctrl-C or an error: not waiting on workers that may still be ending jobs
             executor.shutdown(wait=finished)
 

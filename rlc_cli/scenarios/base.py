@@ -36,6 +36,7 @@ class EfficiencyDropCfg(Model):
 class Scenario:
     name = "base"
     kind = "mass"  # the parameterisation of the controller's model: mass | wind | rotor_failure | power_loss
+    needs_vehicle: str | None = None  # the vehicle it changes (a plant whose PlantSpec.vehicle is this), else None
 
     def __init__(self, cfg=None):
         self.cfg = cfg

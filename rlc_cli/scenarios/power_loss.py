@@ -25,7 +25,7 @@ class PowerLossCfg(EfficiencyDropCfg):
 class PowerLoss(Scenario):
     name = "power_loss"
     Config = PowerLossCfg
-    needs_vehicle = "quadrotor"  # changes rotors/wind: a plant with vehicle = "quadrotor"
+    needs_vehicle = "quadrotor"  # changes rotors/wind: a plant whose PlantSpec says vehicle="quadrotor"
     kind = "power_loss"
 
     def efficiencies(self, t: float) -> np.ndarray:

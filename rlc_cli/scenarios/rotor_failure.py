@@ -27,7 +27,7 @@ class RotorFailureCfg(EfficiencyDropCfg):
 class RotorFailure(Scenario):
     name = "rotor_failure"
     Config = RotorFailureCfg
-    needs_vehicle = "quadrotor"  # changes rotors/wind: a plant with vehicle = "quadrotor"
+    needs_vehicle = "quadrotor"  # changes rotors/wind: a plant whose PlantSpec says vehicle="quadrotor"
     kind = "rotor_failure"
 
     def efficiencies(self, t: float) -> np.ndarray:

@@ -69,7 +69,7 @@ def learns_vertical(cfg) -> bool:
 class Wind(Scenario):
     name = "wind"
     Config = WindCfg
-    needs_vehicle = "quadrotor"  # changes rotors/wind: a plant with vehicle = "quadrotor"
+    needs_vehicle = "quadrotor"  # changes rotors/wind: a plant whose PlantSpec says vehicle="quadrotor"
 
     @property
     def kind(self) -> str:
