@@ -169,32 +169,6 @@ def register_defaults() -> None:
         cs.store(group=f"{SCHEMA_GROUP}/{group}", name="base", node=default_node(model))
 
 
-@contextmanager
-def groups_without_schema():
-    """Hydra's help lists config groups by building a config repository per group, each a deep copy of the
-    ConfigStore; with rlc's schema/ defaults nodes in it that is 4.5 s CPU for `rlc run --hydra-help` (1.3 s
-    without). The listing leaves the schema/ nodes out for the duration (they are not options anyone picks); the
-    composition before it has used them. Hydra's `Hydra.format_config_groups` is internal API (hydra-core pinned
-    <1.4); the help text is unchanged (tests/test_compare_ls.py)."""
-    from hydra._internal.hydra import Hydra
-    from hydra.core.config_store import ConfigStore
-    original = Hydra.format_config_groups
-
-    def listing(self, predicate, compact=True):
-        repo = ConfigStore.instance().repo
-        saved = repo.pop(SCHEMA_GROUP, None)
-        try:
-            return original(self, predicate, compact)
-        finally:
-            if saved is not None:
-                repo[SCHEMA_GROUP] = saved
-    Hydra.format_config_groups = listing
-    try:
-        yield
-    finally:
-        Hydra.format_config_groups = original
-
-
 # ---------------------------------------------------------------------------------------------- what is installed
 def leaves(node, prefix: str = ""):
     """(dotted key, value) for every scalar of a nested config; a list's items under the list's own key."""
@@ -231,7 +205,7 @@ def installed_names() -> tuple[dict[str, set[str]], set[str]]:
     """What this installation itself names, from its files alone: ({dotted key: every string its config files
     (conf/ and the plugin directories) or its registry's defaults give that key}, {every `_target_` they name and
     every built-in class's dotted path}). `rlc resume` lets a received run name code to import or a directory
-    outside the run only from these (cli._untrusted_config, docs/outputs.md)."""
+    outside the run only from these (cli/resume.py's _untrusted_config, docs/outputs.md)."""
     import yaml
 
     from . import registry

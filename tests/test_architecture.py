@@ -78,3 +78,10 @@ def test_no_function_over_80_lines_and_a_small_config_module():
     long = [(str(p.relative_to(ROOT)), name, n) for p in PKG.rglob("*.py") for name, n in _functions(p) if n > 80]
     assert long == []
     assert len((PKG / "config.py").read_text().splitlines()) < 400
+
+
+def test_the_command_line_is_a_module_per_command_group():
+    """rlc_cli/cli/: the Typer app, one module per command group and their shared checks, none over 400 lines."""
+    sizes = {p.name: len(p.read_text().splitlines()) for p in (PKG / "cli").glob("*.py")}
+    assert not (PKG / "cli.py").exists() and {"app.py", "common.py", "run.py"} <= set(sizes)
+    assert max(sizes.values()) <= 400, sizes

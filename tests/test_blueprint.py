@@ -261,7 +261,7 @@ def test_view_of_two_runs_overlays_them_on_one_timeline(recordings, monkeypatch,
 def test_runs_with_the_same_name_get_their_folder(recordings, tmp_path, monkeypatch):
     import tempfile
 
-    from rlc_cli.cli import _overlay
+    from rlc_cli.cli.view import _overlay
     monkeypatch.setattr(tempfile, "tempdir", str(tmp_path))
     a = recordings["decoupled"]
     copy = tmp_path / "again" / "recording.rrd"
@@ -282,10 +282,10 @@ def test_view_of_two_runs_without_a_display_writes_nothing(recordings, monkeypat
 
 
 def test_runs_that_cannot_be_overlaid_open_separately(recordings, tmp_path, monkeypatch):
-    """A recording whose header is fine but whose contents are not (cli._recording_problem checks the header only)."""
+    """A recording whose header is fine but whose contents are not (rlc_cli/cli/view.py checks the header only)."""
     import tempfile
 
-    from rlc_cli.cli import _overlay
+    from rlc_cli.cli.view import _overlay
     monkeypatch.setattr(tempfile, "tempdir", str(tmp_path))
     bad = tmp_path / "bad" / "recording.rrd"
     bad.parent.mkdir()

@@ -71,7 +71,7 @@ def test_help_lists_config_groups(proj):
 
 @pytest.mark.slow
 def test_run_help_is_hydras_own_help_text(capsys):
-    """rlc renders `rlc run --help` itself (cli._run_help: Hydra's app help costs 7 s CPU formatting group lists
+    """rlc renders `rlc run --help` itself (cli.run._run_help: Hydra's app help costs 7 s CPU formatting group lists
     that rlc's template replaces); the text is Hydra's, byte for byte."""
     from rlc_cli.compose import conf_dir
     from rlc_cli.runner import hydra_entry

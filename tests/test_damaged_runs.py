@@ -18,8 +18,8 @@ import yaml
 from typer.testing import CliRunner
 
 from rlc_cli.analysis.listing import PLAIN
-from rlc_cli import cli
 from rlc_cli.cli import app
+from rlc_cli.cli import view as view_command
 
 ENV = {"COLUMNS": "250"}  # wide enough that Rich wraps no cell
 
@@ -219,7 +219,7 @@ def _recording(d: Path, data: bytes) -> Path:
 def viewer(monkeypatch):
     """`rlc view` with the viewer replaced: the command line it would exec, recorded."""
     calls = []
-    monkeypatch.setattr(cli, "rerun_binary", lambda: "/bin/true")
+    monkeypatch.setattr(view_command, "rerun_binary", lambda: "/bin/true")  # where rlc view looks it up
     monkeypatch.setattr(os, "execv", lambda exe, cmd: calls.append(cmd))
     monkeypatch.setenv("DISPLAY", ":0")
     return calls

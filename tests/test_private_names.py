@@ -1,7 +1,7 @@
 """No module uses another package's private name (issue 29 item 4): a name that starts with one underscore is
-private to its subpackage of rlc_cli (rlc_cli.runner, rlc_cli.analysis, ...; the top-level modules such as cli.py
-are each their own package). Checked over the whole package by reading its source (ast), both as `from X import _y`
-and as `mod._y` on an imported rlc_cli module."""
+private to its subpackage of rlc_cli (rlc_cli.runner, rlc_cli.analysis, rlc_cli.cli, ...; the top-level modules
+such as compose.py are each their own package). Checked over the whole package by reading its source (ast), both
+as `from X import _y` and as `mod._y` on an imported rlc_cli module."""
 import ast
 from pathlib import Path
 
@@ -11,7 +11,7 @@ ROOT = Path(rlc_cli.__file__).parent
 
 
 def _package(module: str) -> str:
-    """rlc_cli.runner.rundir -> rlc_cli.runner; rlc_cli.cli -> rlc_cli.cli (a top-level module is its own)."""
+    """rlc_cli.runner.rundir -> rlc_cli.runner; rlc_cli.compose -> rlc_cli.compose (a top-level module is its own)."""
     parts = module.split(".")
     if len(parts) >= 2 and (ROOT / parts[1]).is_dir():
         return ".".join(parts[:2])
@@ -77,5 +77,8 @@ def test_the_check_sees_both_forms():
     assert violations(runner, "from ..analysis import runs\nruns._alive(1)\n") == [
         "rlc_cli.runner.x:2 reads rlc_cli.analysis.runs._alive"]
     assert violations(runner, "from .rundir import _finite\nfrom . import rundir\nrundir._finite(1)\n") == []
-    assert violations(ROOT / "cli.py", "from .runner import _write_json\n") == [
-        "rlc_cli.cli:1 imports rlc_cli.runner._write_json"]
+    assert violations(ROOT / "cli" / "run.py", "from ..runner import _write_json\n") == [
+        "rlc_cli.cli.run:1 imports rlc_cli.runner._write_json"]
+    assert violations(ROOT / "cli" / "resume.py", "from .run import _interrupt_code\n") == []  # one package
+    assert violations(ROOT / "compose.py", "from .config import _private\n") == [
+        "rlc_cli.compose:1 imports rlc_cli.config._private"]

@@ -75,7 +75,7 @@ def test_the_guard_sees_a_lazy_import_once_it_runs(tmp_path):
 def test_a_single_run_composes_its_config_twice_and_rlc_conf_sets_no_hydra_mode(tmp_path, monkeypatch):
     """`rlc run` composes once to validate (cli.validate_overrides, whose runner.overwrite claim_output reuses) and
     Hydra once for the job; Hydra's extra composition that only reads hydra.mode is skipped where rlc's own conf/
-    is composed (cli._mode_from_flags), which is exact only while that conf/ sets no hydra.mode: checked here."""
+    is composed (cli.run._mode_from_flags), which is exact only while that conf/ sets no hydra.mode: checked here."""
     from hydra import compose, initialize_config_dir
     from hydra._internal.hydra import Hydra
     from typer.testing import CliRunner

@@ -20,7 +20,7 @@ import pytest
 import yaml
 from typer.testing import CliRunner
 
-from rlc_cli import cli
+from rlc_cli.cli import resume
 from rlc_cli.cli import app
 
 ENV = {"COLUMNS": "250"}
@@ -158,7 +158,7 @@ def test_control_affine_import_paths_are_checked(received):
     _edit(d, "config.yaml", lambda c: c.update(plant={**plant, "G": "evil_target:F"}))
     _edit(d, "overrides.yaml", lambda o: ["plant=control_affine"])
     _refused(d, marker, "plant.G = 'evil_target:F'")
-    assert cli._untrusted_config(d, {"plant": plant}, ["plant=control_affine"]) == []  # the installed F and G pass
+    assert resume._untrusted_config(d, {"plant": plant}, ["plant=control_affine"]) == []  # the installed F and G pass
 
 
 def test_an_unchanged_received_run_resumes(received):

@@ -1,6 +1,6 @@
 """Run bookkeeping from the files alone: find runs, their status, overrides, config and headline metrics.
 
-Used by `rlc ls`, `show`, `diff`, `compare`, `plot`, `resume` (cli.py). A run is a directory with a `meta.json`.
+Used by `rlc ls`, `show`, `diff`, `compare`, `plot`, `resume` (cli/). A run is a directory with a `meta.json`.
 
 Every file of a run is read here and nowhere else (docs/outputs.md, "Damaged run directories"): a file that cannot
 be parsed (truncated, not JSON, not a dict, a parquet file without its footer) never raises out of this module as a
