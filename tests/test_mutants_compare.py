@@ -98,6 +98,7 @@ def test_scenarios_are_separate_rows_and_sorting(tmp_path):
         ("calm", "lambda_tube", 2.0), ("calm", "robust_tube", 4.0), ("wind", "lambda_tube", 10.0)]
     table, _ = cmp.compare(tmp_path, sort="cost", descending=True)
     assert list(table["cost"]) == [10.0, 4.0, 2.0] and list(table.index) == [0, 1, 2]
+    assert "index" not in table.columns
     table, _ = cmp.compare(tmp_path, sort="cost")
     assert list(table["cost"]) == [2.0, 4.0, 10.0]
     with pytest.raises(ValueError, match=r"--sort: expected one of plant, scenario, controller, runs, .* \(got 'x'\)"):
@@ -443,6 +444,7 @@ def test_baseline_of_several_groups_is_the_one_sharing_the_other_keys(tmp_path):
     table, _ = cmp.compare(tmp_path, group_by=("controller", "controller.horizon"),
                            baseline=["controller=lambda_tube", "controller.horizon=30"])
     assert sorted(table["d_cost"]) == [-10.0, -8.5, 0.0, 1.5]
+    assert table.attrs["baseline"] == "controller=lambda_tube controller.horizon=30"
     with pytest.raises(ValueError, match=r"^--baseline a=1 b=2: no group whose runs all match it$"):
         cmp.compare(tmp_path, baseline=["a=1", "b=2"], group_by=("controller", "controller.horizon"))
     write_run(tmp_path, "rt40", horizon=40, controller="robust_tube")  # shares no horizon with a baseline
@@ -468,12 +470,12 @@ def test_baseline_footnote_and_group_names(tmp_path):
 
 
 def test_dup_footnote_and_duplicate_listing(tmp_path):
-    for name, seed, h in (("a", 10, 20), ("b", 10, 30), ("c", 2, 20), ("d", 2, 30)):
+    for name, seed, h in (("a", 2, 20), ("b", 2, 30), ("c", 10, 20), ("d", 10, 30)):
         write_run(tmp_path, name, seed=seed, horizon=h, cost=(1.0, 1.0))
     table, notes = cmp.compare(tmp_path, allow_duplicates=True)
-    assert notes == [f"duplicate plant=p scenario=s controller=lambda_tube seed={s}: 2 runs (differ in "
-                     f"controller.horizon): {tmp_path / a}, {tmp_path / b}" for s, a, b in ((10, "a", "b"),
-                                                                                           (2, "c", "d"))]
+    assert notes == [f"duplicate plant=p scenario=s controller=lambda_tube seed={s}: 2 runs (differ in "  # as text
+                     f"controller.horizon): {tmp_path / a}, {tmp_path / b}" for s, a, b in ((10, "c", "d"),
+                                                                                           (2, "a", "b"))]
     dup = "dup: runs of the group that repeat a seed of another run of the group (pooled by --allow-duplicates; " \
           "listed in the notes)"
     assert cmp.footnotes(table, ["controller", "dup"]) == [dup] and table.iloc[0]["dup"] == 2
@@ -508,11 +510,11 @@ def test_percentile_interval_where_bca_is_undefined(monkeypatch):
             return SimpleNamespace(confidence_interval=SimpleNamespace(low=np.nan, high=1.0))
         return real(data, statistic, **kw)
     monkeypatch.setattr(scipy.stats, "bootstrap", fake)
-    d = np.array([0.0, 1.0, 3.0, 4.0])
+    d = np.random.default_rng(7).normal(2.0, 1.0, 25)  # many distinct resample means: the seed shows
     m, lo, hi = cmp.paired(d, confidence=0.9, seed=3)
     ci = real((d,), np.mean, confidence_level=0.9, n_resamples=9999, method="percentile", vectorized=True,
               random_state=np.random.default_rng(3)).confidence_interval
-    assert calls == ["BCa", "percentile"] and (m, lo, hi) == (2.0, ci.low, ci.high)
+    assert calls == ["BCa", "percentile"] and (m, lo, hi) == (d.mean(), ci.low, ci.high)
 
 
 def test_single_pair_and_table_helpers(tmp_path):
@@ -592,12 +594,16 @@ def test_compare_details_warning_free(tmp_path):
         warnings.simplefilter("error")  # no mean or median of an empty list
         table, _ = cmp.compare([tmp_path, tmp_path], group_by=("plant", "controller"))  # a folder twice: once
     assert list(table.columns[:3]) == ["plant", "scenario", "controller"] and list(table["runs"]) == [1, 1]
+    assert list(table["controller"]) == ["lambda_tube", "robust_tube"]
+    assert cmp.group_columns(("scenario", "plant", "controller")) == ["plant", "scenario", "controller"]
     rt = table.iloc[1]
     assert np.isnan(rt["narrow[a]"]) and np.isnan(rt["width[a]"]) and rt["inside[a]"] == "-"
     assert np.isnan(rt["solve_ms_median"]) and np.isnan(rt["solve_ms_p95"]) and table.attrs["units"] == {"a": "-"}
     with pytest.raises(FileNotFoundError) as e:
         cmp.compare([tmp_path / "none1", tmp_path / "none2"])
     assert str(e.value) == f"no completed runs under {tmp_path / 'none1'}, {tmp_path / 'none2'}"
+    with pytest.raises(FileNotFoundError, match=r" with controller=x seed=0$"):
+        cmp.compare(tmp_path, where=["controller=x", "seed=0"])
 
 
 def test_refused_jobs_are_one_note_per_method(tmp_path):
@@ -605,12 +611,12 @@ def test_refused_jobs_are_one_note_per_method(tmp_path):
     without one gives an empty reason (it raised IndexError before)."""
     write_run(tmp_path, "ok")
     for name, c, why in (("r1", "robust_tube", None), ("r2", "flexible_tube", "x" * 400 + "\nsecond line"),
-                         ("r3", "robust_tube", "")):
+                         ("r3", "robust_tube", ""), ("r4", "flexible_tube", "x"), ("r5", "flexible_tube", "x")):
         d = write_run(tmp_path, name, controller=c, status="REFUSED")
         if why is not None:
             _meta(d, refused=why)
     _, notes = cmp.compare(tmp_path)
-    assert notes == [f"refused: flexible_tube on p/s (1 job, no run): {'x' * 300}",
+    assert notes == [f"refused: flexible_tube on p/s (3 jobs, no run): {'x' * 300}",
                      "refused: robust_tube on p/s (2 jobs, no run): "]
 
 
@@ -645,3 +651,49 @@ def test_refusal_text_of_several_duplicates(tmp_path):
         + line.format(10, tmp_path / "a", tmp_path / "b") + "\n  " + line.format(2, tmp_path / "c", tmp_path / "d")
         + "\nselect one sweep with --where sweep=ID (rlc ls shows the sweep column), split the groups with "
         "--group-by, or pass --allow-duplicates to pool them (marked in the dup column)")
+
+
+
+def test_cells_alignment_and_captions(tmp_path):
+    row = {"pairs": 4, "d_tube": 0.123456, "d_tube_lo": np.nan, "d_tube_hi": 1.0, "d_tube_tie": False,
+           "d_tube_sig": False}
+    assert cmp._cell(row, "d_tube") == "0.123 (n = 4)"
+    row.update(d_tube_lo=0.0456789, d_tube_hi=0.23456)
+    assert cmp._cell(row, "d_tube") == "0.123 [0.0457, 0.235]"
+    assert cmp._cell({"controller": "a\nb"}, "controller") == "a b"
+    assert [cmp._align(c) for c in ("plant", "scenario", "controller", "qp_size", "controller.horizon", "d_cost",
+                                    "cost", "narrow[a]")] == ["l", "l", "l", "l", "l", "r", "r", "r"]
+    t = two_methods(tmp_path)
+    for c in ("d_tube", "d_cost"):
+        paired_cols = {c: [1.0, 1.0], f"{c}_lo": [0.0, 0.0], f"{c}_hi": [2.0, 2.0], f"{c}_sig": [False, False],
+                       f"{c}_tie": [False, False], "pairs": [2, 2]}
+        notes = cmp.footnotes(t.assign(**paired_cols), ["controller", c])
+        assert notes[-1].startswith("Δ: mean over the shared seeds"), c
+    long = ("n seeds per method, constraint violations (steps, summed), mean tube size, mean cost ± std over seeds, "
+            "cost relative to the perfect-knowledge nominal MPC, median step time in ms (docs/metrics.md).").replace(
+                "±", r"$\pm$")  # latex.escape
+    cap = lambda tex: next(ln for ln in tex.split("\n") if ln.startswith("\\caption"))  # noqa: E731
+    assert cap(cmp.render(t, "latex", columns=["plant", "method", "n"])) == \
+        "\\caption{Comparison of 3 runs (scenario s): " + long + "}"
+    assert cap(cmp.render(t, "latex", columns=["plant", "scenario", "method"])) == \
+        "\\caption{Comparison of 3 runs: " + long + "}"
+    one = t.iloc[:1].copy()
+    one.attrs = dict(t.attrs)
+    assert cap(cmp.render(one, "latex", columns=["method"])) == \
+        "\\caption{Comparison of 2 runs (plant p, scenario s): " + long + "}"
+    two = t.assign(plant=["p", "q"])
+    assert cap(cmp.render(two, "latex", columns=["method"])) == \
+        "\\caption{Comparison of 3 runs (scenario s): " + long + "}"
+    heads, body, align = cmp._grid(t.assign(h=["20", "30"]), ["controller", "h", "runs"], True)
+    assert (heads, body, align) == (["", "lambda_tube 20", "robust_tube 30"], [["n", "2", "1"]], "lrr")
+
+
+def test_a_run_whose_step_files_do_not_concatenate_is_skipped(tmp_path):
+    write_run(tmp_path, "good")
+    bad = write_run(tmp_path, "bad", seed=1)
+    pq.write_table(pa.table({"other": ["x"]}), bad / "steps" / "iter-0001.parquet")
+    _meta(bad, iterations_done=2)
+    damaged = []
+    table, notes = cmp.compare(tmp_path, damaged=damaged)
+    assert list(table["runs"]) == [1] and notes == [f"skipped {bad} (DAMAGED)"]
+    assert len(damaged) == 1 and damaged[0].name == "steps/"
