@@ -61,7 +61,8 @@ def test_box_support_rows_closed_form():
     D = np.array([[1.0, -2.0], [0.0, 3.0]])
     np.testing.assert_allclose(pt.box_support_rows(D, [0.5, 2.0]), [4.5, 6.0])
     np.testing.assert_allclose(pt.box_support_rows(D, [0.5, 2.0], center=[1.0, 1.0]), [3.5, 9.0])
-    np.testing.assert_allclose(pt.box_support_rows([1.0, -2.0], [[0.5], [2.0]]), [4.5])
+    one = pt.box_support_rows([1.0, -2.0], [[0.5], [2.0]])  # a row and a column of half-widths
+    assert one.shape == (1,) and one[0] == 4.5
 
 
 def test_normalized_scales_rows_to_one():
@@ -152,3 +153,10 @@ def test_qhull_vertices_and_blocks_refuse_what_they_cannot_do():
     assert pt.product_blocks(simplex5) is None
     assert pt.product_blocks(Polytope(np.array([[1.0], [2.0]]), np.ones(2))) is None  # no lower bound
     assert len(pt.product_blocks(Polytope.box(-np.ones(5), np.ones(5)))) == 5
+
+
+def test_free_variables_boundaries_and_unused_columns():
+    assert Polytope.box([-2.0, -2.0], [-1.0, -1.0]).is_empty() is False  # no x >= 0 bound on the LP
+    B = Polytope.box([0.0, 0.0], [1.0, 1.0])
+    assert B.contains([1.0 + 1e-9, 0.0])  # on the tolerance: inside
+    assert pt.product_blocks(Polytope(np.array([[1.0, 0.0], [-1.0, 0.0]]), np.ones(2))) is None  # x1 unused

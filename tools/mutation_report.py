@@ -63,7 +63,9 @@ def equivalents() -> dict[str, dict]:
 
 
 def mark(name: str, reason: str) -> None:
-    path = next(p for p in modules() if name in results(p))
+    path = Path(name.rsplit(".", 1)[0].replace(".", "/") + ".py")  # rlc_cli.core.polytope.x_f__mutmut_1
+    if name not in results(path):
+        raise SystemExit(f"{name}: no such mutant in mutants/{path}.meta")
     sha = diff_sha(diff_of(name, path))
     q = lambda v: json.dumps(v, ensure_ascii=False)  # noqa: E731 - a TOML basic string is a JSON string
     entry = f'\n[{q(name)}]\ndiff = "{sha}"\nreason = {q(reason)}\n'
