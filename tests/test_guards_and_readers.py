@@ -101,6 +101,30 @@ def test_a_plant_whose_simulate_raises_is_a_named_failed_step(cache, tmp_path, m
     assert meta["iterations_done"] == 1
 
 
+@pytest.mark.parametrize("cls_name, method, replace, kind, said", [
+    ("plant", "reference", _raise(RuntimeError("schedule lost")), "plant_error",
+     "quadrotor_altitude.reference raised RuntimeError: schedule lost"),
+    ("plant", "reference", lambda orig, self, t: orig(self, t)[:1], "plant_error",
+     "quadrotor_altitude.reference returned a set-point of shape (1,), expected (2,)"),
+    ("controller", "set_reference", _raise(ValueError("no such set-point")), "controller_error",
+     "nominal_mpc.set_reference raised ValueError: no such set-point"),
+])
+def test_a_reference_schedule_or_set_reference_that_fails_is_a_named_failed_step(cache, tmp_path, monkeypatch,
+                                                                                   cls_name, method, replace, kind,
+                                                                                   said):
+    """A varying set-point (plant.reference: 0.5 m until 0.1 s, then 0.7 m) that raises or has the wrong size, or a
+    controller whose set_reference raises when it changes at step 1, is a named failed step (issue 27 principle
+    6), not a traceback."""
+    from rlc_cli.controllers.nominal_mpc import NominalMPC
+    cls = QuadrotorAltitude if cls_name == "plant" else NominalMPC
+    _patch_at(monkeypatch, cls, method, 1, replace)
+    d = tmp_path / "run"
+    with pytest.raises(RunFailed, match=rf"{kind} at iteration 0 step 1"):
+        run_experiment(compose_config(_overrides(cache, 1, "scenario=none", "plant.reference=[[0.0,0.5],[0.1,0.7]]")),
+                       d, quiet=True)
+    _failed_at(d, kind, 0, 1, said)
+
+
 @pytest.mark.parametrize("bad, said", [
     (lambda x, w: (x[:1], w), "simulate returned a state of shape (1,), expected (2,)"),
     (lambda x, w: (np.append(x, 0.0), w), "simulate returned a state of shape (3,), expected (2,)"),

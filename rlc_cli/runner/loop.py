@@ -456,7 +456,11 @@ def _step(run: Run, it: int, k: int, trial: int, t: float, st: _State, rng, dt: 
         _nonfinite("nonfinite_state", "the state", (pv.state_names, x), (run.model_state_names, y)) or \
         _nonfinite("nonfinite_parameter", "the true parameter", (mod.param_names, th_true))
     dec = None
-    x_ref = _reference(run, st, t)
+    try:
+        x_ref = _reference(run, st, t)
+    except Fault as f:  # the plant's schedule or the controller's set_reference raised: a named failed step
+        fail = fail or (f.kind, f.message)
+        x_ref = np.full(np.shape(run.problem.x_ref), np.nan)
     if fail is None:
         try:
             dec = run.ctl.ctl.step(k, y)
@@ -528,15 +532,17 @@ def _simulated(result, n: int, n_w: int, who: str) -> tuple[np.ndarray, np.ndarr
 
 def _reference(run: Run, st: _State, t: float) -> np.ndarray:
     """The set-point at t; a varying one (`ReferenceSchedule`) is handed to the controller when it changes
-    (`ReferenceTracking.set_reference`; the preflight refuses a controller without it)."""
+    (`ReferenceTracking.set_reference`; the preflight refuses a controller without it). Either call raising, or a
+    schedule returning no vector of the model's size, is `Fault` (plant_error, controller_error)."""
     pv = run.plant
     if pv.reference is None:
         return run.problem.x_ref
-    x_ref = np.asarray(pv.reference(t), float)
+    who = f"{run.rc.plant.name}.reference"
+    x_ref = _vector(_call("plant_error", who, pv.reference, t), np.size(run.problem.x_ref), who, "a set-point")
     if st.x_ref is None or not np.array_equal(x_ref, st.x_ref):
         if run.ctl.set_reference is None:
             raise RuntimeError(f"{run.rc.controller.name} cannot follow a varying set-point (no set_reference)")
-        run.ctl.set_reference(x_ref.copy())
+        _call("controller_error", f"{run.rc.controller.name}.set_reference", run.ctl.set_reference, x_ref.copy())
         st.x_ref = x_ref
     return x_ref
 
