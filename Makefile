@@ -25,6 +25,7 @@ run: install            ## the default experiment
 	@echo "  $(BIN)/rlc ls runs                       every run, its status and headline numbers"
 	@echo "  $(BIN)/rlc plot RUN_DIR -o fig.pdf       a figure (--kind tube | parameters | trajectory ...)"
 	@echo "  $(BIN)/rlc view RUN_DIR --web            the Rerun recording in a browser"
+	@echo "  $(BIN)/rlc report runs -o report.html    one page: the comparison, the figures, every run"
 	@echo "  $(BIN)/rlc run -m controller=lambda_tube,robust_tube,nominal_mpc seed=0,1   a sweep, then rlc compare"
 
 # one xdist worker more than the cores this process may use: some tests wait (subprocess start-up, signals, the web
