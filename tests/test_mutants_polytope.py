@@ -160,3 +160,11 @@ def test_free_variables_boundaries_and_unused_columns():
     B = Polytope.box([0.0, 0.0], [1.0, 1.0])
     assert B.contains([1.0 + 1e-9, 0.0])  # on the tolerance: inside
     assert pt.product_blocks(Polytope(np.array([[1.0, 0.0], [-1.0, 0.0]]), np.ones(2))) is None  # x1 unused
+
+
+def test_arrays_are_float_and_flat():
+    P = Polytope([[1, 0]], [[1]])
+    assert P.H.dtype == float and P.h.dtype == float and P.h.shape == (1,)
+    with pytest.raises(ValueError, match=r"^H has 2 rows but h has 3 entries$"):
+        Polytope(np.ones((2, 3)), np.ones(3))
+    assert pt.box_vertices([[0.0], [1.0]], [[2.0], [3.0]]).shape == (4, 2)
