@@ -103,6 +103,8 @@ def tally(path: Path, marks: dict[str, dict], stale: list[str]) -> dict:
 def score(row: dict) -> str:
     if row["mutants"] == 0:
         return "not run" if not (ROOT / "mutants" / f"{row['module']}.meta").exists() else "no mutants"
+    if row["not_run"] == row["mutants"]:
+        return "not run"
     if row["not_run"]:
         return f"partial ({row['not_run']} not run)"
     live = row["mutants"] - row["equivalent"]
