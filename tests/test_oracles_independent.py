@@ -46,6 +46,11 @@ def regressor(mod: AffineModel, x, u):
     return np.column_stack([mod.A[j] @ x + mod.B[j] @ u + mod.E[j] for j in range(mod.A.shape[0])])
 
 
+# HiGHS' default feasibility tolerance (1e-7) lets its optimum sit 1e-7 outside a row, as far as the comparison's
+# atol: a row -2/3 th <= -9.93e-8 gave th >= 0 from HiGHS against the exact 1.49e-7 of box_intersect
+TIGHT = {"primal_feasibility_tolerance": 1e-10, "dual_feasibility_tolerance": 1e-10}
+
+
 def lp_box(lo, hi, G, g):
     """Bounding box of {lo <= th <= hi} ∩ {G th <= g} by 2p LPs; None when empty."""
     p = len(lo)
@@ -54,11 +59,11 @@ def lp_box(lo, hi, G, g):
     for j in range(p):
         e = np.zeros(p)
         e[j] = 1.0
-        r1 = linprog(-e, A_ub=G, b_ub=g, bounds=bounds, method="highs")
+        r1 = linprog(-e, A_ub=G, b_ub=g, bounds=bounds, method="highs", options=TIGHT)
         if r1.status == 2:
             return None
         assert r1.status == 0, r1.message
-        r2 = linprog(e, A_ub=G, b_ub=g, bounds=bounds, method="highs")
+        r2 = linprog(e, A_ub=G, b_ub=g, bounds=bounds, method="highs", options=TIGHT)
         assert r2.status == 0, r2.message
         out_hi[j], out_lo[j] = -r1.fun, r2.fun
     return out_lo, out_hi
