@@ -253,13 +253,18 @@ def test_resume_refuses_a_changed_iteration_or_step_count(finished, tmp_path, ke
     assert _files(d) == before  # nothing written: no meta.json change, no lock file left
 
 
+def _edit_meta(d, change) -> None:
+    """meta.json rewritten after `change(meta)` (a run from another version, or edited by hand)."""
+    meta = json.loads((d / "meta.json").read_text())
+    change(meta)
+    (d / "meta.json").write_text(json.dumps(meta))
+
+
 def test_resume_refuses_more_iterations_on_disk_than_planned(finished, tmp_path):
     """meta.json and config.yaml edited alike (2 -> 1) while two step files are on disk: refused too."""
     d = _interrupted(finished, tmp_path / "run", done=2)
     _edit_config(d, "runner.iterations", 1)
-    meta = json.loads((d / "meta.json").read_text())
-    meta["iterations_planned"] = 1
-    (d / "meta.json").write_text(json.dumps(meta))
+    _edit_meta(d, lambda meta: meta.update(iterations_planned=1))
     before = _files(d)
     r = invoke("resume", d)
     _named(r, 2, f"rlc: cannot resume {d}: steps/ holds 2 finished iteration(s), more than the 1 runner.iterations")
@@ -268,9 +273,7 @@ def test_resume_refuses_more_iterations_on_disk_than_planned(finished, tmp_path)
 
 def test_a_run_from_before_steps_planned_takes_the_steps_of_its_first_iteration(finished, tmp_path):
     d = _interrupted(finished, tmp_path / "run")
-    meta = json.loads((d / "meta.json").read_text())
-    del meta["steps_planned"]
-    (d / "meta.json").write_text(json.dumps(meta))
+    _edit_meta(d, lambda meta: meta.pop("steps_planned"))
     _edit_config(d, "runner.steps", 4)
     before = _files(d)
     r = invoke("resume", d)
