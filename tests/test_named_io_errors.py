@@ -247,10 +247,15 @@ def test_resume_refuses_a_changed_iteration_or_step_count(finished, tmp_path, ke
     # runner.iterations: both iterations on disk, only the summary missing (killed at the very end)
     d = _interrupted(finished, tmp_path / "run", done=1 if key == "runner.steps" else 2)
     _edit_config(d, key, value)
+    _resume_refused(d, said)
+
+
+def _resume_refused(d, said: str) -> None:
+    """`rlc resume d` exits 2 with `rlc: cannot resume d: <said>` and writes nothing (no meta.json change, no lock
+    file left)."""
     before = _files(d)
-    r = invoke("resume", d)
-    _named(r, 2, f"rlc: cannot resume {d}: {said}")
-    assert _files(d) == before  # nothing written: no meta.json change, no lock file left
+    _named(invoke("resume", d), 2, f"rlc: cannot resume {d}: {said}")
+    assert _files(d) == before
 
 
 def _edit_meta(d, change) -> None:
@@ -265,20 +270,14 @@ def test_resume_refuses_more_iterations_on_disk_than_planned(finished, tmp_path)
     d = _interrupted(finished, tmp_path / "run", done=2)
     _edit_config(d, "runner.iterations", 1)
     _edit_meta(d, lambda meta: meta.update(iterations_planned=1))
-    before = _files(d)
-    r = invoke("resume", d)
-    _named(r, 2, f"rlc: cannot resume {d}: steps/ holds 2 finished iteration(s), more than the 1 runner.iterations")
-    assert _files(d) == before
+    _resume_refused(d, "steps/ holds 2 finished iteration(s), more than the 1 runner.iterations")
 
 
 def test_a_run_from_before_steps_planned_takes_the_steps_of_its_first_iteration(finished, tmp_path):
     d = _interrupted(finished, tmp_path / "run")
     _edit_meta(d, lambda meta: meta.pop("steps_planned"))
     _edit_config(d, "runner.steps", 4)
-    before = _files(d)
-    r = invoke("resume", d)
-    _named(r, 2, f"rlc: cannot resume {d}: runner.steps is 4 in .hydra/config.yaml, but the run was started with 3")
-    assert _files(d) == before
+    _resume_refused(d, "runner.steps is 4 in .hydra/config.yaml, but the run was started with 3")
 
 
 def test_an_unchanged_resume_still_finishes(finished, tmp_path):
