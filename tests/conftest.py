@@ -1,3 +1,13 @@
+"""The suite's shared fixtures (every test below tests/ gets them) and its grouping for `make test` (xdist
+`--dist loadgroup`, `pytest_collection_modifyitems` below).
+
+Where the tests of a module live: the unit tests of rlc_cli/<path>/<module>.py are tests/<path>/test_<module>.py
+(rlc_cli/registry.py: tests/test_registry.py, rlc_cli/runner/build.py: tests/runner/test_build.py,
+rlc_cli/core/contracts.py: tests/core/test_contracts.py). A folder of tests has an `__init__.py`, so its files
+import as `runner.test_build` and may share a basename with a file in another folder. The files directly in tests/
+named after an issue, a finding or a behaviour (test_declared_capabilities.py, test_guards_and_readers.py, ...) test
+across modules, most through `rlc run` or `run_experiment`; their top docstrings say what they check.
+"""
 import os
 from pathlib import Path
 
