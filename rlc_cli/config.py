@@ -124,12 +124,10 @@ Plant = _union("plant", plugin=True)
 Controller = _union("controller", plugin=True)
 Uncertainty = _union("uncertainty", plugin=False)
 Scenario = _union("scenario", plugin=False)
-# what the classes declare (their specs, core.contracts; Scenario.needs_vehicle), read once
+# what the classes declare (their specs, core.contracts), read once
 TUBE_CONTROLLERS = registry.names("controller", lambda e: e.spec.offline_design == "tube")
-QUADROTOR_PLANTS = registry.names("plant", lambda e: e.spec.vehicle == "quadrotor")
-QUADROTOR_SCENARIOS = registry.names("scenario", lambda e: e.cls.needs_vehicle is not None)
-LEARNING_PAIRS = {n: tuple(e.spec.pairs_with) for n, e in registry.builtins("controller").items()
-                  if e.spec.pairs_with}  # controller -> (plant, uncertainty)
+PARAMETER_TEXT = {"constant": "a constant parameter (a set Theta_0)", "periodic": "a periodic parameter",
+                  "partitioned": "a state-dependent parameter (learned per partition)", "none": "no parameter set"}
 
 
 class RunnerCfg(Model):
@@ -192,10 +190,20 @@ class RunConfig(Model):
             except ValueError as e:
                 raise ValueError(f"plant.{e}") from None
             return self._cross_controller(None)
-        self._cross_physical()
-        learning = self._cross_learning()
-        if learning is not None:
-            return learning
+        plant = registry.entry("plant", self.plant.name)
+        refusal = self.scenario.refusal(self.plant.name, plant.spec.vehicle)
+        if refusal is not None:
+            raise ValueError(refusal)
+        fx = self.scenario.effects()
+        self._cross_physical(plant.spec, fx)
+        self._cross_pairing(plant)
+        if plant.spec.parameter != "constant":  # no set Theta_0 of a constant theta to check
+            return self._cross_controller(self.plant.n_params(fx))
+        return self._cross_controller(self._cross_prior(fx))
+
+    def _cross_prior(self, fx) -> int:
+        """Theta_0 (the uncertainty section's, else the plant's own under the scenario's effects) is well formed,
+        non-empty, bounded, of the plant's parameter count p, and contains theta*(0); returns p."""
         pr = self.uncertainty.prior
         if (pr.lower is None) != (pr.upper is None):
             raise ValueError("uncertainty.prior: give both lower and upper, or neither")
@@ -203,7 +211,7 @@ class RunConfig(Model):
             raise ValueError("uncertainty.prior: give both H and h, or neither")
         if pr.lower is not None and pr.H is not None:
             raise ValueError("uncertainty.prior: give Theta_0 as a box (lower, upper) or as H theta <= h, not both")
-        p = self.plant.n_params(self.scenario)
+        p = self.plant.n_params(fx)
         if pr.H is not None:
             H, h = np.asarray(pr.H, float), np.asarray(pr.h, float)
             if H.ndim != 2 or H.shape[1] != p or h.shape != (H.shape[0],):
@@ -215,7 +223,7 @@ class RunConfig(Model):
                 raise ValueError("uncertainty.prior: Theta_0 = {H theta <= h} is empty")
             if not P.is_bounded():
                 raise ValueError("uncertainty.prior: Theta_0 = {H theta <= h} is unbounded")
-        box = pr.box() or self.plant.default_prior(self.scenario)
+        box = pr.box() or self.plant.default_prior(fx)
         if box is None:
             raise ValueError(f"uncertainty.prior: the {self.plant.name} plant has no prior; give "
                              "uncertainty.prior.lower/upper (or H/h), or plant.prior_lower/prior_upper")
@@ -225,84 +233,54 @@ class RunConfig(Model):
                              f"{self.plant.name}), got {lo.size} and {hi.size}")
         if np.any(lo >= hi):
             raise ValueError(f"uncertainty.prior: empty, lower {lo.tolist()} is not below upper {hi.tolist()}")
-        th = self.plant.theta_true0(self.scenario)
+        th = self.plant.theta_true0(fx)
         inside = np.all(lo <= th) and np.all(th <= hi)
         if pr.H is not None:
             inside = inside and bool(np.all(np.asarray(pr.H) @ th <= np.asarray(pr.h) + 1e-12))
         if not inside:
             raise ValueError(f"uncertainty.prior: Theta_0 does not contain the true theta {np.round(th, 6).tolist()} "
                              f"(box [{np.round(lo, 6).tolist()}, {np.round(hi, 6).tolist()}])")
-        if self.scenario.name in QUADROTOR_SCENARIOS and self.plant.name not in QUADROTOR_PLANTS:
-            raise ValueError(f"scenario: {self.scenario.name} changes a quadrotor (rotors, wind); the "
-                             f"{self.plant.name} plant has none (use plant=quadrotor_decoupled or quadrotor)")
-        if self.scenario.name == "mass_drop" and self.scenario.at is not None and self.plant.name not in \
-                QUADROTOR_PLANTS:
-            raise ValueError(f"scenario.at: mass_drop releases a package; the {self.plant.name} plant has no mass "
-                             "(use scenario=none)")
-        return self._cross_controller(p)
+        return p
 
-    def _cross_physical(self):
-        """The conditions between sections that the physics sets: the vehicle's mass after the package release is
-        positive (a package at least as heavy as the vehicle gave a negative mass)."""
-        sc, pl = self.scenario, self.plant
-        if sc.name == "mass_drop" and sc.at is not None and pl.name in QUADROTOR_PLANTS and \
-                not sc.package_mass < pl.mass:
-            raise ValueError(f"scenario.package_mass: the package ({sc.package_mass} kg) must be lighter than the "
+    def _cross_physical(self, spec, fx):
+        """The conditions between sections that the physics sets: the vehicle's mass after a release
+        (ScenarioEffects.mass_loss) is positive (a package at least as heavy as the vehicle gave a negative mass); a
+        plant whose PlantSpec.vehicle is set has the vehicle's `mass` [kg] in its Config."""
+        pl = self.plant
+        if fx.mass_loss and spec.vehicle is not None and not fx.mass_loss < pl.mass:
+            raise ValueError(f"scenario.package_mass: the package ({fx.mass_loss} kg) must be lighter than the "
                              f"vehicle it is released from, plant.mass = {pl.mass} kg (the mass after the release "
-                             f"would be {pl.mass - sc.package_mass:.4g} kg)")
+                             f"would be {pl.mass - fx.mass_loss:.4g} kg)")
 
-    def _cross_learning(self):
-        """The learning chapters' plants, uncertainty models and controllers belong together."""
+    def _cross_pairing(self, plant):
+        """What the classes declare about each other (core.contracts specs), never their names: a controller
+        written for a plant and an uncertainty model (ControllerSpec.pairs_with) flies only them; the uncertainty
+        model estimates the kind of parameter the plant has (UncertaintySpec / PlantSpec.parameter); a plant that
+        only its own methods fly (PlantSpec.paired_only) refuses the others (plugins excepted); the runner.reset that
+        either spec needs; the plant's own checks of the run (its `check_run`, declared in its spec)."""
         c, pl, un = self.controller, self.plant, self.uncertainty
-        cname = None if isinstance(c, PluginCfg) else c.name
-        if cname in ("raeilc", "adaptive_mpc_shrinking") or pl.name == "cart_pendulum" or un.name == "partitioned":
-            if pl.name != "cart_pendulum" or un.name != "partitioned":
-                raise ValueError("plant: the ch. 4 learning controllers, the cart_pendulum plant and uncertainty="
-                                 f"partitioned go together (got plant={pl.name}, uncertainty={un.name})")
-            if cname not in ("raeilc", "adaptive_mpc_shrinking", None):
-                raise ValueError(f"controller: the cart_pendulum learns over iterations; use controller=raeilc or "
-                                 f"adaptive_mpc_shrinking (got {cname})")
-            if self.runner.reset != "reset":
-                raise ValueError("runner.reset: every iteration restarts from x_0 (runner.reset=reset)")
-            return self
-        if cname in LEARNING_PAIRS:
-            want_plant, want_unc = LEARNING_PAIRS[cname]
+        ps, us = plant.spec, registry.entry("uncertainty", un.name).spec
+        cs = None if isinstance(c, PluginCfg) else registry.entry("controller", c.name).spec
+        if cs is not None and cs.pairs_with is not None:
+            want_plant, want_unc = cs.pairs_with
             if pl.name != want_plant:
-                raise ValueError(f"plant: {cname} is written for the {want_plant} plant (got plant={pl.name})")
+                raise ValueError(f"plant: {c.name} is written for the {want_plant} plant (got plant={pl.name})")
             if un.name != want_unc:
-                raise ValueError(f"uncertainty: {cname} needs uncertainty={want_unc} (got {un.name})")
-        if pl.name == "mass_spring_damper" or un.name == "none" or cname == "sqp_ilc":
-            if pl.name != "mass_spring_damper" or un.name != "none":
-                raise ValueError("uncertainty: uncertainty=none (no parameter set) goes with the trial-learning "
-                                 f"mass_spring_damper plant (got plant={pl.name}, uncertainty={un.name})")
-            if cname not in ("sqp_ilc", None):
-                raise ValueError(f"controller: the mass_spring_damper plant learns over trials; use controller="
-                                 f"sqp_ilc (got {cname})")
-            if self.runner.reset != "reset":
-                raise ValueError("runner.reset: SQP-ILC resets the plant before every trial (runner.reset=reset)")
-            if self.runner.steps != pl.n_samples:
-                raise ValueError(f"runner.steps: one trial has plant.n_samples={pl.n_samples} samples (got "
-                                 f"{self.runner.steps})")
-            return self
-        if cname in LEARNING_PAIRS and self.runner.reset != "continuous":
-            raise ValueError(f"runner.reset: {cname} runs one continuous trajectory (iterations are P-step cycles); "
-                             "use runner.reset=continuous")
-        if un.name == "periodic":
-            if pl.name != "brake":
-                raise ValueError(f"uncertainty: the periodic estimator needs a plant with a periodic parameter "
-                                 f"(brake), got {pl.name}")
-            centre = pl.prior_centre if un.centre is None else un.centre
-            radius = pl.prior_radius if un.radius is None else un.radius
-            far = [t for t in pl.theta if abs(t - centre) > radius]
-            if far:
-                raise ValueError(f"uncertainty.radius: B({centre}, {radius}) does not contain the true theta {far}")
-            return self._cross_controller(1)
-        if pl.name == "brake":
-            if cname not in LEARNING_PAIRS and not isinstance(c, PluginCfg):
-                raise ValueError(f"controller: the brake plant is control-affine with a periodic parameter; use "
-                                 f"controller=raempc or rempc (got {cname})")
-            return self._cross_controller(1)
-        return None
+                raise ValueError(f"uncertainty: {c.name} needs uncertainty={want_unc} (got {un.name})")
+        if us.parameter != ps.parameter:
+            fits = sorted(registry.names("uncertainty", lambda e: e.spec.parameter == ps.parameter))
+            raise ValueError(f"uncertainty: uncertainty={un.name} is for a plant with {PARAMETER_TEXT[us.parameter]}; "
+                             f"the {pl.name} plant has {PARAMETER_TEXT[ps.parameter]} (use uncertainty="
+                             f"{' or '.join(fits)})")
+        if ps.paired_only and cs is not None and cs.pairs_with is None:
+            fits = sorted(registry.names("controller", lambda e: (e.spec.pairs_with or ("",))[0] == pl.name))
+            raise ValueError(f"controller: the {pl.name} plant {ps.paired_only}; use controller={' or '.join(fits)} "
+                             f"(got {c.name})")
+        for spec, who in ((ps, f"the {pl.name} plant"), (cs, None if cs is None else c.name)):
+            if spec is not None and spec.reset is not None and self.runner.reset != spec.reset:
+                raise ValueError(f"runner.reset: {who} {spec.reset_reason} (use runner.reset={spec.reset})")
+        if "check_run" in ps.offers:
+            plant.cls.check_run(pl, self)
 
     def _cross_controller(self, p):
         c = self.controller

@@ -3,7 +3,8 @@
 A built-in is a class in a module of `rlc_cli.plants`, `rlc_cli.controllers`, `rlc_cli.uncertainty` or
 `rlc_cli.scenarios` that declares a string `name` and a pydantic `Config` (the same two attributes a plugin class
 named by `_target_` declares), and a plant or controller its spec (`core.contracts.PlantSpec`/`ControllerSpec`,
-read here once). Adding one is its module and its YAML in conf/<group>/ (docs/extending.md): the config
+an uncertainty model its UncertaintySpec, read here once; a scenario's Config answers core.contracts.ScenarioConfig).
+Adding one is its module and its YAML in conf/<group>/ (docs/extending.md): the config
 unions of `rlc_cli.config`, the runner's builders and the tube-method sets are all derived from this registry.
 """
 
@@ -17,7 +18,8 @@ from typing import Callable
 
 from pydantic import BaseModel
 
-from .core.contracts import ControllerSpec, PlantConfig, PlantSpec, controller_spec, missing_methods, plant_spec
+from .core.contracts import (ControllerSpec, PlantConfig, PlantSpec, ScenarioConfig, UncertaintySpec, controller_spec,
+                             missing_methods, plant_spec, uncertainty_spec)
 
 GROUPS = {"plant": "rlc_cli.plants", "controller": "rlc_cli.controllers", "uncertainty": "rlc_cli.uncertainty",
           "scenario": "rlc_cli.scenarios"}
@@ -29,7 +31,7 @@ class Entry:
     name: str
     cls: type
     config: type[BaseModel]
-    spec: PlantSpec | ControllerSpec | None = None  # what the class declares (plants, controllers; core.contracts)
+    spec: PlantSpec | ControllerSpec | UncertaintySpec | None = None  # what the class declares (core.contracts)
 
 
 def _declares(obj, module: str) -> bool:
@@ -55,6 +57,13 @@ def _entry(group: str, cls: type) -> Entry:
                                "(core.contracts.PlantConfig)")
     elif group == "controller":
         spec = controller_spec(cls)
+    elif group == "uncertainty":
+        spec = uncertainty_spec(cls)
+    else:
+        missing = missing_methods(cls.Config, ScenarioConfig)
+        if missing:
+            raise RuntimeError(f"scenario {cls.name!r}: its Config {cls.Config.__name__} has no {', '.join(missing)} "
+                               "(core.contracts.ScenarioConfig; subclass scenarios.base.ScenarioCfg)")
     return Entry(group, cls.name, cls, cls.Config, spec)
 
 

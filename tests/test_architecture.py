@@ -17,6 +17,9 @@ def test_import_linter_contracts_are_kept():
                          text=True, timeout=300)
     assert out.returncode == 0, out.stdout[-3000:] + out.stderr[-2000:]
     assert "0 broken" in out.stdout
+    for contract in ("controllers never import plants, plants never import controllers",
+                     "plants and scenarios are independent of each other"):  # issue 29: neither contract dropped
+        assert f"{contract} KEPT" in out.stdout, out.stdout[-3000:]
 
 
 def _cycles(graph) -> list[set[str]]:

@@ -21,8 +21,9 @@ from rlc_cli.config import ConfigError, validate
 ROOT = Path(__file__).resolve().parents[1]
 GROUPS = ("plant", "uncertainty", "controller", "scenario", "runner", "logging", "experiment")
 
-# The learning chapters' plant, uncertainty model and controllers validate only together (RunConfig._cross_learning:
-# ch. 2 mass_spring_damper + none + sqp_ilc, ch. 3 brake + periodic + raempc/rempc with runner.reset=continuous,
+# The learning chapters' plant, uncertainty model and controllers validate only together (their specs, read by
+# RunConfig._cross_pairing: ch. 2 mass_spring_damper + none + sqp_ilc, ch. 3 brake + periodic + raempc/rempc with
+# runner.reset=continuous,
 # ch. 4 cart_pendulum + partitioned + raeilc/adaptive_mpc_shrinking). Their named experiment supplies the companions:
 # every plant/uncertainty/controller an experiment below selects in its `defaults` is composed on top of it; the
 # comparators that no experiment selects are listed with theirs.

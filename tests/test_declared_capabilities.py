@@ -111,8 +111,8 @@ def test_a_builtin_plant_config_without_the_plant_config_methods_is_named():
 
     class Bare:
         name, Config = "bare", BareCfg
-    with pytest.raises(RuntimeError, match=r"plant 'bare': its Config BareCfg has no n_params\(scenario\), "
-                                           r"theta_true0\(scenario\), default_prior\(scenario\), sizes\(\) "
+    with pytest.raises(RuntimeError, match=r"plant 'bare': its Config BareCfg has no n_params\(effects\), "
+                                           r"theta_true0\(effects\), default_prior\(effects\), sizes\(\) "
                                            r"\(core.contracts.PlantConfig\)"):
         registry._entry("plant", Bare)
 

@@ -149,7 +149,8 @@ class RAEILC:
     name = "raeilc"
     Config = RAEILCCfg
     spec = ControllerSpec(offers={"extra_columns", "iteration_info", "iteration_arrays", "iteration_visuals",
-                                  "design_info"})
+                                  "design_info"}, pairs_with=("cart_pendulum", "partitioned"), reset="reset",
+                          reset_reason="restarts every iteration from x_0")
     extra_columns = {"rho_tot": "/tube/rho_tot", "attempts": "/solver/attempts", "q_prefix": "/tube/q_prefix",
                      "tube_ratio": "/tube/ratio", "s1": "/tube/s1"}
 

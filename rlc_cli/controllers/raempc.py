@@ -75,7 +75,8 @@ class RAEMPC:
     name = "raempc"
     Config = RAEMPCCfg
     spec = ControllerSpec(offers={"iteration_info", "extra_columns", "qp_size"},
-                          pairs_with=("brake", "periodic"))  # the plant and uncertainty model it is written for
+                          pairs_with=("brake", "periodic"), reset="continuous",  # the plant and model it is for
+                          reset_reason="runs one continuous trajectory (iterations are P-step cycles)")
 
     @classmethod
     def build(cls, problem: ControlProblem, cfg, ctx) -> RAEMPC:

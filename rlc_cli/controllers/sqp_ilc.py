@@ -606,7 +606,8 @@ class SQPILC:
     Config = SQPILCCfg
     # multi_trial: Step 0 and the restoration line search run several experiments in one iteration
     spec = ControllerSpec(offers={"extra_columns", "iteration_info", "iteration_visuals"}, multi_trial=True,
-                          pairs_with=("mass_spring_damper", "none"))
+                          pairs_with=("mass_spring_damper", "none"), reset="reset",
+                          reset_reason="resets the plant before every trial")
     extra_columns = {"y": "/output/y", "delta": "/trust_region/delta", "filter_size": "/trust_region/filter_size"}
 
     @classmethod

@@ -381,16 +381,93 @@ class SteadyInput(Protocol):
     def steady_input(self, th, x_ref) -> np.ndarray: ...
 
 
+@dataclass(frozen=True)
+class ScenarioEffects:
+    """What a scenario changes in the vehicle it is flown on, as typed answers (docs/extending.md 4.6): a plant asks
+    these, never a scenario's name, and imports no scenario module (an import-linter contract keeps plants and
+    scenarios apart). Defaults: nothing changes. A scenario's Config answers `effects()`; the built scenario carries
+    the same record as `Scenario.effects`.
+
+    rotors: whose efficiency drops, None, "one" (rotor `rotor`, 1..4) or "all"; eps_prior_min: the prior's lowest
+        efficiency then (1 otherwise); mass_known: the prior is on the efficiency only, the plant's mass is known;
+    mass_loss: the mass released during the flight [kg] (0: none);
+    wind: how the wind enters the controller's model, None (no wind), "parameter" (learned) or "disturbance" (in W);
+        wind_force: the configured world-frame force [N] (None: `wind_default` horizontally and the plant's own
+        vertical default, `wind_vector`); wind_accel_prior: |a_w| <= this per learned axis [m/s^2]; gust: the
+        disturbance mode's bound added to W [m/s^2];
+    manoeuvre: (height [m], dwell [s]) of the identification steps the altitude loops fly to learn the wind, else None.
+    """
+
+    rotors: Literal["one", "all"] | None = None
+    rotor: int | None = None
+    eps_prior_min: float = 1.0
+    mass_known: bool = False
+    mass_loss: float = 0.0
+    wind: Literal["parameter", "disturbance"] | None = None
+    wind_force: tuple[float, float, float] | None = None
+    wind_default: tuple[float, float] = (0.0, 0.0)
+    wind_accel_prior: float = 0.0
+    gust: float = 0.0
+    manoeuvre: tuple[float, float] | None = None
+
+    def wind_vector(self, vertical: float = 0.0) -> np.ndarray:
+        """The wind force [N] once it blows: `wind_force`, else `wind_default` with the plant's vertical default."""
+        if self.wind_force is not None:
+            return np.asarray(self.wind_force, float)
+        return np.array([*self.wind_default, float(vertical)])
+
+    @property
+    def learns_wind(self) -> bool:
+        """The controller's model carries the wind as a parameter."""
+        return self.wind == "parameter"
+
+
+NO_EFFECTS = ScenarioEffects()
+
+
+@runtime_checkable
+class ScenarioConfig(Protocol):
+    """What a scenario's pydantic `Config` answers before anything is built (rlc_cli/scenarios/base.py, ScenarioCfg):
+    its effects, and why it cannot be flown on a plant (None: it can), a message that starts with the field."""
+
+    def effects(self) -> ScenarioEffects: ...
+
+    def refusal(self, plant: str, vehicle: str | None) -> str | None: ...
+
+
+@runtime_checkable
+class ScenarioView(Protocol):
+    """What a plant may ask the built scenario (rlc_cli/scenarios/base.py): its effects, and the truth over time."""
+
+    effects: ScenarioEffects
+
+    def mass(self, t: float, base_mass: float) -> float: ...
+
+    def efficiencies(self, t: float) -> np.ndarray: ...
+
+    def force(self, t: float, vertical: float = 0.0) -> np.ndarray: ...
+
+
+@runtime_checkable
+class RunChecks(Protocol):
+    """A plant class's own checks of the run config it is flown in (spec offers "check_run"), called once by the run
+    config's validation: raise ValueError with a message that starts with the field (e.g. "runner.steps: ...")."""
+
+    @classmethod
+    def check_run(cls, cfg: Any, run: Any) -> None: ...
+
+
 @runtime_checkable
 class PlantConfig(Protocol):
     """What a built-in plant's pydantic `Config` answers before the plant is built (the run config's checks, config.py):
-    the parameter count, theta*(0) and the plant's own prior (None without one) under a scenario, and (n, m)."""
+    the parameter count, theta*(0) and the plant's own prior (None without one) under the scenario's effects
+    (`ScenarioEffects`, NO_EFFECTS by default), and (n, m)."""
 
-    def n_params(self, scenario=None) -> int: ...
+    def n_params(self, effects: ScenarioEffects = NO_EFFECTS) -> int: ...
 
-    def theta_true0(self, scenario=None) -> np.ndarray: ...
+    def theta_true0(self, effects: ScenarioEffects = NO_EFFECTS) -> np.ndarray: ...
 
-    def default_prior(self, scenario=None) -> tuple[np.ndarray, np.ndarray] | None: ...
+    def default_prior(self, effects: ScenarioEffects = NO_EFFECTS) -> tuple[np.ndarray, np.ndarray] | None: ...
 
     def sizes(self) -> tuple[int, int]: ...
 
@@ -411,7 +488,7 @@ PLANT_CAPABILITIES: dict[str, type] = {
     "project": Projected, "measure": Measured, "stage_cost": EconomicCost, "terminal_cost": TerminalCost,
     "duration": VariablePeriod, "audit_sets": SetAudit, "pose": Posed, "rotors": Rotors, "scene": Scene,
     "force": Forced, "truth_visuals": TruthVisuals, "reference": ReferenceSchedule, "design_blocks": DesignBlocks,
-    "block_coupling_hint": CouplingHint, "tube_states": TubeStates}
+    "block_coupling_hint": CouplingHint, "tube_states": TubeStates, "check_run": RunChecks}
 CONTROLLER_CAPABILITIES: dict[str, type] = {
     "tube_rows": TubeReporting, "extra_columns": ExtraColumns, "iteration_info": IterationReporting,
     "iteration_arrays": IterationArrays, "iteration_visuals": IterationVisuals, "qp_size": QPSized,
@@ -425,20 +502,33 @@ def _known(spec, capabilities: dict[str, type]) -> None:
         raise TypeError(f"{type(spec).__name__}: unknown capabilities {unknown} (known: {', '.join(capabilities)})")
 
 
+Reset = Literal["reset", "continuous"]
+ParameterKind = Literal["constant", "periodic", "partitioned", "none"]
+
+
 @dataclass(frozen=True)
 class PlantSpec:
     """What a plant class declares beside it, as the class attribute `spec = PlantSpec(...)` (as Gymnasium's
-    `EnvSpec`; docs/extending.md 4.3). The runner reads it, never probes the class; a class without one offers no
-    optional capability.
+    `EnvSpec`; docs/extending.md 4.3). The runner and the run config's checks read it, never probe the class; a class
+    without one offers no optional capability.
 
     offers: the optional capabilities it implements (keys of PLANT_CAPABILITIES, e.g. {"pose", "measure"});
-    vehicle: "quadrotor" lets the scenarios that change a quadrotor apply (`Scenario.needs_vehicle`);
-    x0_vertices_hint: appended to the refusal of a controller that enumerates X0's vertices (n > 4 states).
+    vehicle: "quadrotor": the scenarios that change a quadrotor apply (`ScenarioCfg.refusal`);
+    x0_vertices_hint: appended to the refusal of a controller that enumerates X0's vertices (n > 4 states);
+    parameter: the kind of its unknown parameter, which the uncertainty model must estimate (`UncertaintySpec`):
+        "constant" (a set Theta_0 of constant theta), "periodic", "partitioned" (state-dependent, ch. 4), "none";
+    paired_only: non-empty: only a controller whose spec pairs with this plant (`ControllerSpec.pairs_with`), or a
+        plugin, flies it; the text says why (e.g. "learns over trials");
+    reset: the runner.reset every run of it needs (None: either), with `reset_reason`.
     """
 
     offers: frozenset[str] = frozenset()
     vehicle: str | None = None
     x0_vertices_hint: str = ""
+    parameter: ParameterKind = "constant"
+    paired_only: str = ""
+    reset: Reset | None = None
+    reset_reason: str = ""
 
     def __post_init__(self):
         _known(self, PLANT_CAPABILITIES)
@@ -455,7 +545,8 @@ class ControllerSpec:
     needs_affine_model: refused on a plant whose model is not affine in theta (a control-affine plant);
     needs_x0_vertices: refused for n > 4 states (X0's vertices are enumerated);
     multi_trial: its `end_iteration` may ask for another trial of the same iteration (runner.reset=reset);
-    pairs_with: (plant, uncertainty) the method is written for, checked with the run config.
+    pairs_with: (plant, uncertainty) the method is written for, checked with the run config;
+    reset: the runner.reset it needs (None: either), with `reset_reason`.
     """
 
     offers: frozenset[str] = frozenset()
@@ -464,9 +555,19 @@ class ControllerSpec:
     needs_x0_vertices: bool = False
     multi_trial: bool = False
     pairs_with: tuple[str, str] | None = None
+    reset: Reset | None = None
+    reset_reason: str = ""
 
     def __post_init__(self):
         _known(self, CONTROLLER_CAPABILITIES)
+
+
+@dataclass(frozen=True)
+class UncertaintySpec:
+    """What an uncertainty model's class declares beside it (`spec = UncertaintySpec(...)`): the kind of parameter
+    it estimates (`PlantSpec.parameter`, which must match)."""
+
+    parameter: ParameterKind = "constant"
 
 
 def _spec(cls: type, kind: type):
@@ -487,6 +588,11 @@ def plant_spec(cls: type) -> PlantSpec:
 def controller_spec(cls: type) -> ControllerSpec:
     """The `ControllerSpec` a controller class declares (or inherits), else ControllerSpec()."""
     return _spec(cls, ControllerSpec)
+
+
+def uncertainty_spec(cls: type) -> UncertaintySpec:
+    """The `UncertaintySpec` an uncertainty model's class declares (or inherits), else UncertaintySpec()."""
+    return _spec(cls, UncertaintySpec)
 
 
 def _methods(proto: type) -> dict[str, Callable]:

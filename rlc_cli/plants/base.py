@@ -7,6 +7,7 @@ from typing import Optional
 
 from pydantic import model_validator
 
+from ..core.contracts import NO_EFFECTS, ScenarioEffects, ScenarioView
 from ..core.schema import (Model)
 
 import numpy as np
@@ -21,13 +22,13 @@ class UserPlantCfg(Model):
     # the SI unit per state, input or parameter name ({"x0": "m", "theta0": "1/kg"}); a name without one is "-"
     units: Optional[dict[str, str]] = None
 
-    def n_params(self, scenario=None) -> int:
+    def n_params(self, effects: ScenarioEffects = NO_EFFECTS) -> int:
         return len(self.theta_true)
 
-    def theta_true0(self, scenario=None) -> np.ndarray:
+    def theta_true0(self, effects: ScenarioEffects = NO_EFFECTS) -> np.ndarray:
         return np.asarray(self.theta_true, float)
 
-    def default_prior(self, scenario=None):
+    def default_prior(self, effects: ScenarioEffects = NO_EFFECTS):
         if self.prior_lower is None or self.prior_upper is None:
             return None
         return np.asarray(self.prior_lower, float), np.asarray(self.prior_upper, float)
@@ -65,14 +66,14 @@ class ConstantThetaPlant:
 
 class ScenarioTruth:
     """Mixin for the quadrotor plants: the truth's mass, rotor efficiencies and wind force over time come from
-    `self.scenario` (rlc_cli/scenarios/base.py), the nominal mass from `self.cfg.mass`."""
+    `self.scenario` (core.contracts.ScenarioView), the nominal mass from `self.cfg.mass`."""
 
-    scenario: object
+    scenario: ScenarioView | None
     cfg: object
-    wind_vertical = 0.0  # the plant's default vertical wind force [N] (scenarios/wind.py, `force: null`)
+    wind_vertical = 0.0  # the plant's default vertical wind force [N] (the wind scenario's `force: null`)
 
     def mass_at(self, t: float) -> float:
-        if self.scenario is not None and hasattr(self.scenario, "mass"):
+        if self.scenario is not None:
             return float(self.scenario.mass(t, self.cfg.mass))
         return float(self.cfg.mass)
 

@@ -73,13 +73,13 @@ class BrakeCfg(Model):
     prior_centre: float = 0.9
     prior_radius: PosFloat = 3.5
 
-    def n_params(self, scenario=None) -> int:
+    def n_params(self, effects=None) -> int:
         return 1
 
-    def theta_true0(self, scenario=None) -> np.ndarray:
+    def theta_true0(self, effects=None) -> np.ndarray:
         return np.array([self.theta[0]])
 
-    def default_prior(self, scenario=None):
+    def default_prior(self, effects=None):
         return np.array([self.prior_centre - self.prior_radius]), np.array([self.prior_centre + self.prior_radius])
 
     def sizes(self) -> tuple[int, int]:
@@ -110,11 +110,23 @@ class BrakeCfg(Model):
 class BrakePlant:
     name = "brake"
     Config = BrakeCfg
-    spec = PlantSpec(offers={"stage_cost"})
+    spec = PlantSpec(offers={"stage_cost", "check_run"}, parameter="periodic",
+                     paired_only="is control-affine with a periodic parameter")
 
     @classmethod
     def build(cls, cfg, scenario, run):
         return cls(cfg, scenario)
+
+    @classmethod
+    def check_run(cls, cfg, run) -> None:
+        """The periodic estimator's prior ball B(centre, radius) (its own, else the plant's prior_centre and
+        prior_radius) contains every phase of the true schedule theta."""
+        un = run.uncertainty
+        centre = cfg.prior_centre if un.centre is None else un.centre
+        radius = cfg.prior_radius if un.radius is None else un.radius
+        far = [t for t in cfg.theta if abs(t - centre) > radius]
+        if far:
+            raise ValueError(f"uncertainty.radius: B({centre}, {radius}) does not contain the true theta {far}")
 
     def __init__(self, cfg, scenario=None):
         self.cfg = cfg

@@ -184,13 +184,13 @@ class CartPendulumCfg(Model):
     prior_centre: float = 1.0  # Theta^0_{X_i} = B(1, 0.99) for every cell (sec. 4.5)
     prior_radius: PosFloat = 0.99
 
-    def n_params(self, scenario=None) -> int:
+    def n_params(self, effects=None) -> int:
         return 1
 
-    def theta_true0(self, scenario=None) -> np.ndarray:
+    def theta_true0(self, effects=None) -> np.ndarray:
         return np.array([self.drag_base])
 
-    def default_prior(self, scenario=None):
+    def default_prior(self, effects=None):
         return np.array([self.prior_centre - self.prior_radius]), np.array([self.prior_centre + self.prior_radius])
 
     def sizes(self) -> tuple[int, int]:
@@ -217,7 +217,9 @@ class CartPendulum:
 
     name = "cart_pendulum"
     Config = CartPendulumCfg
-    spec = PlantSpec(offers={"stage_cost", "terminal_cost", "audit_sets", "scene", "truth_visuals"})
+    spec = PlantSpec(offers={"stage_cost", "terminal_cost", "audit_sets", "scene", "truth_visuals"},
+                     parameter="partitioned", paired_only="learns over iterations", reset="reset",
+                     reset_reason="restarts every iteration from x_0")
     state_names = STATE_NAMES
     input_names = ("u",)
 

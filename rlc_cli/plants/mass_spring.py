@@ -371,13 +371,13 @@ class MassSpringCfg(Model):
     band: PosFloat = 0.2
     T0: PosFloat = 1.0  # the initial trial duration: tau_k = T0 / n, u = 0
 
-    def n_params(self, scenario=None) -> int:
+    def n_params(self, effects=None) -> int:
         return 0
 
-    def theta_true0(self, scenario=None) -> np.ndarray:
+    def theta_true0(self, effects=None) -> np.ndarray:
         return np.zeros(0)
 
-    def default_prior(self, scenario=None):
+    def default_prior(self, effects=None):
         return np.zeros(0), np.zeros(0)
 
     def sizes(self) -> tuple[int, int]:
@@ -401,13 +401,22 @@ class MassSpringDamper:
 
     name = "mass_spring_damper"
     Config = MassSpringCfg
-    spec = PlantSpec(offers={"stage_cost", "duration"})
+    spec = PlantSpec(offers={"stage_cost", "duration", "check_run"}, parameter="none",
+                     paired_only="learns over trials", reset="reset",
+                     reset_reason="starts every trial at rest (z_0 = 0)")
     state_names = ("p1", "v1", "p2", "v2")  # positions and velocities of mass 1 and mass 2 (force on mass 2)
     input_names = ("u", "tau")
 
     @classmethod
     def build(cls, cfg, scenario, run):
         return cls(cfg.n_samples, cfg.u_max, cfg.tau_max, [tuple(w) for w in cfg.waypoints], cfg.band)
+
+    @classmethod
+    def check_run(cls, cfg, run) -> None:
+        """One trial is one pass of the n samples."""
+        if run.runner.steps != cfg.n_samples:
+            raise ValueError(f"runner.steps: one trial has plant.n_samples={cfg.n_samples} samples (got "
+                             f"{run.runner.steps})")
 
     def __init__(self, n_samples: int = N_SAMPLES, u_max: float = U_MAX, tau_max: float = TAU_MAX,
                  waypoints=WAYPOINTS, band: float = BAND):

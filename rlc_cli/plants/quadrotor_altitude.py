@@ -37,10 +37,9 @@ from ..core.schema import (CostWeights, Model, PosFloat, plural, weight_size)
 
 import numpy as np
 
-from ..core.contracts import ControlProblem, PlantSpec
+from ..core.contracts import NO_EFFECTS, ControlProblem, PlantSpec, ScenarioEffects, ScenarioView
 from ..core.models import AffineModel, Constraints, euler_affine, zoh_affine
 from ..core.polytope import Polytope
-from ..scenarios.wind import VERTICAL_DEFAULT, identification_steps, learns_vertical, wind_vector
 from .base import ScenarioTruth
 from .quadrotor import UNITS
 
@@ -49,37 +48,33 @@ def _mat(v) -> np.ndarray:
     return np.diag(v) if np.ndim(v) == 1 else np.asarray(v, float)
 
 
-def altitude_prior(mass_prior, scenario_cfg, mass=None) -> tuple[np.ndarray, np.ndarray]:
-    """Theta_0 of th = eps_bar/m for the scenario (code: power loss [16.22, 37.04]). The failure
+WIND_VERTICAL_DEFAULT = -0.01  # [N] the downdraft the altitude loops learn (docs/design-notes.md)
+
+
+def altitude_prior(mass_prior, fx: ScenarioEffects, mass=None) -> tuple[np.ndarray, np.ndarray]:
+    """Theta_0 of th = eps_bar/m under the scenario's effects (code: power loss [16.22, 37.04]). The failure
     scenarios take the mass as known (`mass_known`, default true: the payload is not the unknown there), so
-    th in [eps_bar_min/m, 1/m]; otherwise the mass prior widens it to [eps_bar_min/m_max, 1/m_min]."""
+    th in [eps_bar_min/m, 1/m]; otherwise the mass prior widens it to [eps_bar_min/m_max, 1/m_min]. One rotor at
+    eps_min lowers the collective efficiency eps_bar to (3 + eps_min)/4, all rotors to eps_min."""
     m_lo, m_hi = float(mass_prior[0]), float(mass_prior[1])
-    name = getattr(scenario_cfg, "name", "none")
-    if getattr(scenario_cfg, "mass_known", False) and mass is not None:
+    if fx.mass_known and mass is not None:
         m_lo = m_hi = float(mass)
-    eps_min = float(getattr(scenario_cfg, "eps_prior_min", 1.0))
-    e_lo = {"rotor_failure": (3.0 + eps_min) / 4.0, "power_loss": eps_min}.get(name, 1.0)
+    eps_min = float(fx.eps_prior_min)
+    e_lo = {"one": (3.0 + eps_min) / 4.0, "all": eps_min}.get(fx.rotors, 1.0)
     return np.array([e_lo / m_hi]), np.array([1.0 / m_lo])
 
 
-def wind_prior(theta_lo, theta_hi, scenario_cfg) -> tuple[np.ndarray, np.ndarray]:
+def wind_prior(theta_lo, theta_hi, fx: ScenarioEffects) -> tuple[np.ndarray, np.ndarray]:
     """Theta_0 with the wind's wind_az appended (|wind_az| <= accel_prior) when the altitude loop learns it."""
-    if not learns_vertical(scenario_cfg):
+    if not fx.learns_wind:
         return theta_lo, theta_hi
-    a = float(scenario_cfg.accel_prior)
+    a = float(fx.wind_accel_prior)
     return np.append(theta_lo, -a), np.append(theta_hi, a)
 
 
-def wind_vertical_default(scenario_cfg) -> float:
+def wind_vertical_default(fx: ScenarioEffects) -> float:
     """The altitude loops' default vertical wind force [N]: the downdraft when they learn it, else none."""
-    return VERTICAL_DEFAULT if learns_vertical(scenario_cfg) else 0.0
-
-
-def gust_bound(scenario_cfg) -> float:
-    """The extra disturbance acceleration bound of `wind.mode=disturbance` (0 otherwise)."""
-    if getattr(scenario_cfg, "name", None) == "wind" and scenario_cfg.mode == "disturbance":
-        return float(scenario_cfg.gust)
-    return 0.0
+    return WIND_VERTICAL_DEFAULT if fx.learns_wind else 0.0
 
 
 class QuadrotorAltitudeCfg(Model):
@@ -136,18 +131,18 @@ class QuadrotorAltitudeCfg(Model):
         return 2, 1
 
 
-    def n_params(self, scenario=None) -> int:
-        return 2 if learns_vertical(scenario) else 1
+    def n_params(self, effects: ScenarioEffects = NO_EFFECTS) -> int:
+        return 2 if effects.learns_wind else 1
 
-    def theta_true0(self, scenario=None) -> np.ndarray:
+    def theta_true0(self, effects: ScenarioEffects = NO_EFFECTS) -> np.ndarray:
         """th* with the wind on (the value Theta_0 must contain, also for a wind that starts later)."""
-        if not learns_vertical(scenario):
+        if not effects.learns_wind:
             return np.array([1.0 / self.mass])
-        fz = float(wind_vector(scenario, wind_vertical_default(scenario))[2])
+        fz = float(effects.wind_vector(wind_vertical_default(effects))[2])
         return np.array([1.0 / self.mass, fz / self.mass])
 
-    def default_prior(self, scenario=None):
-        return wind_prior(*altitude_prior(self.mass_prior, scenario, self.mass), scenario)
+    def default_prior(self, effects: ScenarioEffects = NO_EFFECTS):
+        return wind_prior(*altitude_prior(self.mass_prior, effects, self.mass), effects)
 
 
 class QuadrotorAltitude(ScenarioTruth):
@@ -162,14 +157,14 @@ class QuadrotorAltitude(ScenarioTruth):
     def build(cls, cfg, scenario, run):
         return cls(cfg, scenario)
 
-    def __init__(self, cfg, scenario=None):
+    def __init__(self, cfg, scenario: ScenarioView | None = None):
         self.cfg = cfg
         self.scenario = scenario
         self.dt = float(cfg.dt)
         g = float(cfg.g)
-        scfg = getattr(scenario, "cfg", None)
-        self.learns_wind = learns_vertical(scfg)
-        self.wind_vertical = wind_vertical_default(scfg)
+        fx = NO_EFFECTS if scenario is None else scenario.effects
+        self.learns_wind = fx.learns_wind
+        self.wind_vertical = wind_vertical_default(fx)
         Ac = np.array([[0.0, 1.0], [0.0, 0.0]])
         Bc0 = np.zeros((2, 1))
         Bc = np.array([[[0.0], [1.0]]])
@@ -181,14 +176,14 @@ class QuadrotorAltitude(ScenarioTruth):
         disc = zoh_affine if cfg.discretization == "zoh" else euler_affine
         A0, B0, B, E0, E = disc(Ac, Bc0, Bc, ec0, ec, self.dt)
         self.exact = zoh_affine(Ac, Bc0, Bc, ec0, ec, self.dt)  # the truth integrates exactly
-        if getattr(scfg, "name", None) in ("rotor_failure", "power_loss"):
+        if fx.rotors is not None:
             self.param_names = ("eps_over_mass",)  # th = eps_bar/m: the collective efficiency over the mass
         if self.learns_wind:
             self.param_names = (*self.param_names, "wind_az")
         self.model = AffineModel(A0=A0, B0=B0, E0=E0, A=np.zeros((len(self.param_names), 2, 2)), B=B, E=E,
                                  state_names=self.state_names, input_names=self.input_names,
                                  param_names=self.param_names, dt=self.dt, units=UNITS)
-        self.a_true = float(cfg.a_max) + gust_bound(scfg)  # the truth's disturbance acceleration bound
+        self.a_true = float(cfg.a_max) + fx.gust  # the truth's disturbance acceleration bound (+ a gusting wind's)
         a = self.a_true + float(getattr(cfg, "w_margin", 0.0))  # W may add a model-error margin (decoupled)
         self.w_true = np.array([self.a_true * self.dt ** 2 / 2, self.a_true * self.dt])
         self.w_max = np.array([a * self.dt ** 2 / 2, a * self.dt])
@@ -200,16 +195,16 @@ class QuadrotorAltitude(ScenarioTruth):
         self.constraints = Constraints(F, G, f, names=("z_max", "z_min", "vz_max", "vz_min", "thrust_max",
                                                          "thrust_min"), scale=np.array([zr, zr, vr, vr, tr, tr]))
         self.x_ref = np.array([cfg.z_ref, 0.0])
-        self.theta_lo, self.theta_hi = wind_prior(*altitude_prior(cfg.mass_prior, scfg, cfg.mass), scfg)
-        self._schedule = self._reference_schedule(cfg, scfg)
+        self.theta_lo, self.theta_hi = wind_prior(*altitude_prior(cfg.mass_prior, fx, cfg.mass), fx)
+        self._schedule = self._reference_schedule(cfg, fx)
 
     @staticmethod
-    def _reference_schedule(cfg, scfg):
+    def _reference_schedule(cfg, fx: ScenarioEffects):
         """The set-point schedule: ("table", times, z values) from plant.reference, ("steps", height, dwell) for the
         wind's identification manoeuvre, or None (the constant z_ref)."""
         if cfg.reference is not None:
             return ("table", np.array([t for t, _ in cfg.reference]), np.array([z for _, z in cfg.reference]))
-        steps = identification_steps(scfg)
+        steps = fx.manoeuvre
         if steps is None:
             return None
         hgt = steps[0]

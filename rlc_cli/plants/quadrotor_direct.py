@@ -24,7 +24,7 @@ from ..core.schema import (CostWeights, Model, PosFloat, plural, weight_size)
 
 import numpy as np
 
-from ..core.contracts import ControlProblem, PlantSpec
+from ..core.contracts import NO_EFFECTS, ControlProblem, PlantSpec, ScenarioEffects, ScenarioView
 from ..core.models import Constraints
 from ..core.polytope import Polytope
 from .base import ScenarioTruth
@@ -61,20 +61,20 @@ class QuadrotorCfg(Model):
     noise: bool = False
     cost: CostWeights = CostWeights(Q=[0.9, 0.9, 1.0, 0.3, 0.3, 0.3, 0.05, 0.05, 0.1, 0.02, 0.02, 0.02], R=[0.4] * 4)
 
-    def n_params(self, scenario=None) -> int:
-        return len(self.default_prior(scenario)[0])
+    def n_params(self, effects: ScenarioEffects = NO_EFFECTS) -> int:
+        return len(self.default_prior(effects)[0])
 
-    def theta_true0(self, scenario=None) -> np.ndarray:
-        lo, hi = self.default_prior(scenario)
-        kind = _direct_kind(scenario)
+    def theta_true0(self, effects: ScenarioEffects = NO_EFFECTS) -> np.ndarray:
+        lo, hi = self.default_prior(effects)
+        kind = direct_kind(effects)
         if kind in ("mass", "wind"):
             th = np.zeros(len(lo))
             th[0] = 1.0 / self.mass
             return th
         return np.array([1.0 / self.mass, 1.0]) if kind == "power_loss" else np.array([1.0])
 
-    def default_prior(self, scenario=None):
-        return direct_prior(self, scenario, _direct_kind(scenario))
+    def default_prior(self, effects: ScenarioEffects = NO_EFFECTS):
+        return direct_prior(self, effects)
 
     @model_validator(mode="after")
     def _check(self):
@@ -101,11 +101,12 @@ class QuadrotorCfg(Model):
         return 12, 4
 
 
-def _direct_kind(scenario) -> str:
-    name = getattr(scenario, "name", "none")
-    if name == "wind":
-        return "wind" if scenario.mode == "parameter" else "mass"
-    return name if name in ("rotor_failure", "power_loss") else "mass"
+def direct_kind(fx: ScenarioEffects) -> str:
+    """The direct model's parameterisation under the scenario's effects (plants/quadrotor.py, direct_model): the
+    learned wind, one rotor's efficiency, every rotor's (power loss), else the mass."""
+    if fx.learns_wind:
+        return "wind"
+    return {"one": "rotor_failure", "all": "power_loss"}.get(fx.rotors, "mass")
 
 
 # appended to the preflight's refusal of the methods built on X0's vertices (HT, EHT, FT; runner.build.preflight):
@@ -128,23 +129,23 @@ class QuadrotorDirect(ScenarioTruth):
     def build(cls, cfg, scenario, run):
         return cls(cfg, scenario)
 
-    def __init__(self, cfg, scenario=None):
+    def __init__(self, cfg, scenario: ScenarioView | None = None):
         self.cfg, self.scenario = cfg, scenario
         self.dt = float(cfg.dt)
         self.params = qd.CrazyflieParams(m=cfg.mass, g=cfg.g, f_max=cfg.rotor_thrust_max)
-        self.kind = getattr(scenario, "kind", "mass") if scenario is not None else "mass"
-        scfg = getattr(scenario, "cfg", None)
-        if self.kind == "wind" and scfg.force is not None and scfg.force[2] != 0.0:
+        fx = NO_EFFECTS if scenario is None else scenario.effects
+        self.kind = direct_kind(fx)
+        if self.kind == "wind" and fx.wind_force is not None and fx.wind_force[2] != 0.0:
             raise ValueError(f"scenario.force: the direct model learns theta = (1/m, wind_ax, wind_ay) only; a "
-                             f"vertical force ({scfg.force[2]} N) would act outside W (fly it on "
+                             f"vertical force ({fx.wind_force[2]} N) would act outside W (fly it on "
                              "plant=quadrotor_altitude or quadrotor_decoupled, which learn wind_az, or use "
                              "scenario.mode=disturbance)")
-        self.rotor = getattr(scfg, "rotor", None) if self.kind == "rotor_failure" else None
+        self.rotor = fx.rotor if self.kind == "rotor_failure" else None
         m_nominal = cfg.mass if self.kind in ("rotor_failure", "power_loss") else 0.5 * sum(cfg.mass_prior)
         self.model = qd.direct_model(qd.CrazyflieParams(m=m_nominal, g=cfg.g, f_max=cfg.rotor_thrust_max),
                                      self.kind, self.dt, cfg.discretization, rotor=self.rotor, m_known=cfg.mass)
         self.state_names, self.input_names = qd.STATE_NAMES, qd.INPUT_NAMES
-        gust = float(scfg.gust) if getattr(scfg, "name", None) == "wind" and scfg.mode == "disturbance" else 0.0
+        gust = fx.gust  # a gusting wind's bound (mode=disturbance), 0 otherwise
         axes = np.array([0.0, 0.0, 1.0]) if cfg.disturbance_axes == "z" else np.ones(3)
         self.a_true = float(cfg.a_max) * axes + gust  # per axis (x, y, z) [m/s^2]
         a = self.a_true + float(cfg.w_margin)
@@ -163,7 +164,7 @@ class QuadrotorDirect(ScenarioTruth):
         self.constraints = Constraints(F, G, f, scale=np.concatenate([xr, xr, ur, ur]))
         self.x_ref = np.zeros(12)
         self.x_ref[qd.IZ] = cfg.z_ref
-        self.theta_lo, self.theta_hi = direct_prior(cfg, scfg, self.kind)
+        self.theta_lo, self.theta_hi = direct_prior(cfg, fx)
         self.x0 = qd.hover_state((cfg.position0[0], cfg.position0[1], cfg.position0[2]), cfg.yaw0)
         self.noise = np.asarray(qd.NOISE_BOUNDS, float).copy() if cfg.noise else None
         self._f_state = None
@@ -257,16 +258,17 @@ def rotational_w(angle_rate: float, rate_accel: float, dt: float) -> np.ndarray:
     return np.concatenate([np.full(3, angle_rate * dt), np.full(3, rate_accel * dt)])
 
 
-def direct_prior(cfg, scfg, kind: str) -> tuple[np.ndarray, np.ndarray]:
+def direct_prior(cfg, fx: ScenarioEffects) -> tuple[np.ndarray, np.ndarray]:
     """Theta_0 of the direct model's parameter (thesis ch. 3): 1/m from the mass prior; wind accelerations within
     +-accel_prior; rotor / power efficiencies in [eps_prior_min, 1] with the plant's (known) mass."""
     m_lo, m_hi = cfg.mass_prior
+    kind = direct_kind(fx)
     if kind == "mass":
         return np.array([1.0 / m_hi]), np.array([1.0 / m_lo])
     if kind == "wind":
-        a = float(scfg.accel_prior)
+        a = float(fx.wind_accel_prior)
         return np.array([1.0 / m_hi, -a, -a]), np.array([1.0 / m_lo, a, a])
-    e_lo = float(getattr(scfg, "eps_prior_min", 0.6))
+    e_lo = float(fx.eps_prior_min)
     if kind == "rotor_failure":
         return np.array([e_lo]), np.array([1.0])
     return np.array([e_lo / cfg.mass, e_lo]), np.array([1.0 / cfg.mass, 1.0])

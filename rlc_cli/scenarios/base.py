@@ -1,9 +1,11 @@
 """What a scenario is: how the true quadrotor changes over time (thesis secs. 3.2-3.5).
 
 A scenario answers, at time t: the true mass, the four rotor efficiencies, the external (wind) force, and the log
-lines of the events between two instants. It also declares which parameter the controller's model carries
-(`kind`, the direct-model parameterisation) and the instants at which the truth jumps (`changes`), so the
-runner can audit detection and recovery. Defaults: nothing changes.
+lines of the events between two instants. Its Config answers what it changes as typed effects
+(`core.contracts.ScenarioEffects`: which rotors, the wind's mode and prior, the identification manoeuvre), which the
+plants read instead of testing scenario names (docs/extending.md 4.6), and whether it applies to a plant
+(`refusal`). The built scenario declares the instants at which the truth jumps (`changes`), so the runner can audit
+detection and recovery. Defaults: nothing changes.
 """
 
 from __future__ import annotations
@@ -12,12 +14,36 @@ from typing import Annotated
 
 from pydantic import Field, model_validator
 
+from ..core.contracts import NO_EFFECTS, ScenarioEffects
 from ..core.schema import (Model)
 
 import numpy as np
 
 
-class EfficiencyDropCfg(Model):
+class ScenarioCfg(Model):
+    """What every scenario's Config answers (the run config's checks, the plants): its effects, and whether it
+    applies to a plant (`refusal`)."""
+
+    def effects(self) -> ScenarioEffects:
+        return NO_EFFECTS
+
+    def refusal(self, plant: str, vehicle: str | None) -> str | None:
+        """Why this scenario cannot be flown on the plant `plant` whose PlantSpec.vehicle is `vehicle` (a message
+        that starts with the field), or None."""
+        return None
+
+
+class VehicleScenarioCfg(ScenarioCfg):
+    """A scenario that changes a quadrotor's rotors or wind: only for a plant whose PlantSpec.vehicle is it."""
+
+    def refusal(self, plant: str, vehicle: str | None) -> str | None:
+        if vehicle == "quadrotor":
+            return None
+        return (f"scenario: {self.name} changes a quadrotor (rotors, wind); the {plant} plant has none (use "
+                "plant=quadrotor_decoupled or quadrotor)")
+
+
+class EfficiencyDropCfg(VehicleScenarioCfg):
     """What the failure scenarios share: efficiencies drop to `efficiency` at `at`, prior eps in [eps_prior_min, 1]."""
 
     description: str = ""
@@ -34,12 +60,13 @@ class EfficiencyDropCfg(Model):
 
 
 class Scenario:
+    """The built scenario (core.contracts.ScenarioView): the truth over time and its Config's effects."""
+
     name = "base"
-    kind = "mass"  # the parameterisation of the controller's model: mass | wind | rotor_failure | power_loss
-    needs_vehicle: str | None = None  # the vehicle it changes (a plant whose PlantSpec.vehicle is this), else None
 
     def __init__(self, cfg=None):
         self.cfg = cfg
+        self.effects: ScenarioEffects = NO_EFFECTS if cfg is None else cfg.effects()
 
     def mass(self, t: float, base_mass: float) -> float:
         return float(base_mass)

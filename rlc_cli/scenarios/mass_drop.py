@@ -13,22 +13,29 @@ from typing import Annotated, Literal, Optional
 
 from pydantic import Field
 
-from ..core.schema import (Model)
+from ..core.contracts import ScenarioEffects
+from .base import Scenario, ScenarioCfg
 
-from .base import Scenario
 
-
-class MassDropCfg(Model):
+class MassDropCfg(ScenarioCfg):
     name: Literal["mass_drop"]
     description: str = ""
     at: Optional[Annotated[float, Field(ge=0)]] = None  # release time [s]; None: no release
     package_mass: Annotated[float, Field(ge=0)] = 0.005
 
+    def effects(self) -> ScenarioEffects:
+        return ScenarioEffects(mass_loss=0.0 if self.at is None else float(self.package_mass))
+
+    def refusal(self, plant: str, vehicle: str | None) -> str | None:
+        """Without a release it changes nothing (the default scenario of every plant); a release needs a vehicle."""
+        if self.at is None or vehicle == "quadrotor":
+            return None
+        return f"scenario.at: mass_drop releases a package; the {plant} plant has no mass (use scenario=none)"
+
 
 class MassDrop(Scenario):
     name = "mass_drop"
     Config = MassDropCfg
-    kind = "mass"
 
     def mass(self, t: float, base_mass: float) -> float:
         at = self.cfg.at

@@ -5,12 +5,10 @@ from __future__ import annotations
 from typing import Literal
 
 
-from ..core.schema import (Model)
-
-from .base import Scenario
+from .base import Scenario, ScenarioCfg
 
 
-class NoScenarioCfg(Model):
+class NoScenarioCfg(ScenarioCfg):
     name: Literal["none"]
     description: str = ""
 

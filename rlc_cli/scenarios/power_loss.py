@@ -14,6 +14,7 @@ from pydantic import Field
 
 import numpy as np
 
+from ..core.contracts import ScenarioEffects
 from .base import EfficiencyDropCfg, Scenario
 
 
@@ -21,12 +22,13 @@ class PowerLossCfg(EfficiencyDropCfg):
     name: Literal["power_loss"]
     at: Optional[Annotated[float, Field(ge=0)]] = 20.0
 
+    def effects(self) -> ScenarioEffects:
+        return ScenarioEffects(rotors="all", eps_prior_min=float(self.eps_prior_min), mass_known=bool(self.mass_known))
+
 
 class PowerLoss(Scenario):
     name = "power_loss"
     Config = PowerLossCfg
-    needs_vehicle = "quadrotor"  # changes rotors/wind: a plant whose PlantSpec says vehicle="quadrotor"
-    kind = "power_loss"
 
     def efficiencies(self, t: float) -> np.ndarray:
         if self.cfg.at is not None and t >= self.cfg.at:

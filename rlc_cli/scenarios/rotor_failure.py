@@ -15,6 +15,7 @@ from pydantic import Field
 
 import numpy as np
 
+from ..core.contracts import ScenarioEffects
 from .base import EfficiencyDropCfg, Scenario
 
 
@@ -23,12 +24,14 @@ class RotorFailureCfg(EfficiencyDropCfg):
     rotor: Annotated[int, Field(ge=1, le=4)] = 2
     at: Optional[Annotated[float, Field(ge=0)]] = 10.0
 
+    def effects(self) -> ScenarioEffects:
+        return ScenarioEffects(rotors="one", rotor=int(self.rotor), eps_prior_min=float(self.eps_prior_min),
+                               mass_known=bool(self.mass_known))
+
 
 class RotorFailure(Scenario):
     name = "rotor_failure"
     Config = RotorFailureCfg
-    needs_vehicle = "quadrotor"  # changes rotors/wind: a plant whose PlantSpec says vehicle="quadrotor"
-    kind = "rotor_failure"
 
     def efficiencies(self, t: float) -> np.ndarray:
         e = np.ones(4)

@@ -2,8 +2,9 @@
 
 The wind is a constant force `force` [N] in the world frame, acting from `at` seconds (0: from the start). With
 `force: null` (the default) it is the plant's default wind (`wind_vector`): the horizontal (0.01, 0.005) N (PROPOSED
-0.01 N, a ~ 0.3 m/s^2 on 32 g) plus the plant's vertical default, a downdraft of VERTICAL_DEFAULT = -0.01 N on the
-altitude loops in mode=parameter (docs/design-notes.md, "Wind that the altitude loop feels") and 0 elsewhere.
+0.01 N, a ~ 0.3 m/s^2 on 32 g) plus the plant's vertical default, a downdraft of -0.01 N on the
+altitude loops in mode=parameter (their WIND_VERTICAL_DEFAULT; docs/design-notes.md, "Wind that the altitude loop
+feels") and 0 elsewhere.
 
 `mode=parameter`: the direct controller's model has theta = (1/m, wind_ax, wind_ay) (E_1 = e_vx, E_2 = e_vy) with the
 prior |a_w| <= `accel_prior` per axis; the altitude loops (quadrotor_altitude, quadrotor_decoupled) carry
@@ -18,14 +19,17 @@ from typing import Annotated, Literal, Optional
 
 from pydantic import Field
 
-from ..core.schema import (Model, PosFloat)
+from ..core.contracts import ScenarioEffects
+from ..core.schema import PosFloat
 
 import numpy as np
 
-from .base import Scenario
+from .base import Scenario, VehicleScenarioCfg
+
+HORIZONTAL_DEFAULT = (0.01, 0.005)  # [N] proposed, not the thesis' (docs/design-notes.md: Quadrotor scenarios)
 
 
-class WindCfg(Model):
+class WindCfg(VehicleScenarioCfg):
     name: Literal["wind"]
     description: str = ""
     mode: Literal["parameter", "disturbance"] = "parameter"
@@ -41,45 +45,26 @@ class WindCfg(Model):
     step_height: PosFloat = 0.2  # [m]
     step_dwell: PosFloat = 0.4  # [s]
 
-
-HORIZONTAL_DEFAULT = (0.01, 0.005)  # [N] proposed, not the thesis' (docs/design-notes.md: Quadrotor scenarios)
-VERTICAL_DEFAULT = -0.01  # [N] downdraft learned by the altitude loops (docs/design-notes.md)
-
-
-def wind_vector(cfg, vertical: float = 0.0) -> np.ndarray:
-    """The wind force [N]: `cfg.force`, or the horizontal default with the plant's vertical default."""
-    if cfg.force is not None:
-        return np.asarray(cfg.force, float)
-    return np.array([*HORIZONTAL_DEFAULT, float(vertical)])
-
-
-def identification_steps(cfg) -> tuple[float, float] | None:
-    """(step_height, step_dwell) of the altitude loops' identification manoeuvre, or None (hover or another
-    scenario)."""
-    if not learns_vertical(cfg) or cfg.manoeuvre != "steps":
-        return None
-    return float(cfg.step_height), float(cfg.step_dwell)
-
-
-def learns_vertical(cfg) -> bool:
-    """Whether the altitude loops carry wind_az in theta: a wind scenario in mode=parameter."""
-    return getattr(cfg, "name", None) == "wind" and cfg.mode == "parameter"
+    def effects(self) -> ScenarioEffects:
+        """The wind's effects; the identification steps only where the altitude loops learn it (mode=parameter)."""
+        learns = self.mode == "parameter"
+        return ScenarioEffects(
+            wind=self.mode, wind_force=None if self.force is None else tuple(float(f) for f in self.force),
+            wind_default=HORIZONTAL_DEFAULT, wind_accel_prior=float(self.accel_prior) if learns else 0.0,
+            gust=0.0 if learns else float(self.gust),
+            manoeuvre=(float(self.step_height), float(self.step_dwell)) if learns and self.manoeuvre == "steps"
+            else None)
 
 
 class Wind(Scenario):
     name = "wind"
     Config = WindCfg
-    needs_vehicle = "quadrotor"  # changes rotors/wind: a plant whose PlantSpec says vehicle="quadrotor"
-
-    @property
-    def kind(self) -> str:
-        return "wind" if self.cfg.mode == "parameter" else "mass"
 
     def force(self, t: float, vertical: float = 0.0) -> np.ndarray:
         """The force at t; `vertical` is the plant's default vertical part (used when `force` is null)."""
         if t < self.cfg.at:
             return np.zeros(3)
-        return wind_vector(self.cfg, vertical)
+        return self.effects.wind_vector(vertical)
 
     def changes(self) -> list[float]:
         return [float(self.cfg.at)] if self.cfg.at > 0 else []  # wind from the start is no jump

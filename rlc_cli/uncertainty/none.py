@@ -4,6 +4,7 @@ from __future__ import annotations
 
 from typing import Literal
 
+from ..core.contracts import UncertaintySpec
 from ..core.schema import Model
 
 
@@ -19,3 +20,4 @@ class NoUncertainty:
 
     name = "none"
     Config = NoUncertaintyCfg
+    spec = UncertaintySpec(parameter="none")  # the kind of parameter it estimates (PlantSpec.parameter)

@@ -34,6 +34,7 @@ from typing import Annotated, Literal, Optional
 
 from pydantic import Field
 
+from ..core.contracts import UncertaintySpec
 from ..core.schema import (Model, PosFloat)
 
 from dataclasses import dataclass, field
@@ -68,6 +69,7 @@ class PartitionedSet:
 
     name = "partitioned"
     Config = PartitionedCfg
+    spec = UncertaintySpec(parameter="partitioned")  # the kind of parameter it estimates (PlantSpec.parameter)
     edges: np.ndarray  # (n + 1,) along the partitioned state
     axis: int  # the index of that state in x
     centre0: float

@@ -33,6 +33,7 @@ from typing import Annotated, Literal, Optional
 
 from pydantic import Field
 
+from ..core.contracts import UncertaintySpec
 from ..core.schema import (Model, PosFloat)
 
 from dataclasses import dataclass, field
@@ -122,6 +123,7 @@ class PeriodicEstimator:
 
     name = "periodic"
     Config = PeriodicCfg
+    spec = UncertaintySpec(parameter="periodic")  # the kind of parameter it estimates (PlantSpec.parameter)
 
     def __init__(self, model, n_c: int, centre, radius, K: float, beta: float, v_max: float,
                  reading: str = "decoupled"):
