@@ -111,7 +111,6 @@ def test_kohler_constants(constants):
 def test_qp_size_matches_flight_code_layout(constants):
     """With the code's X0 (10 facets) and one tube row per facet and vertex, our LC QP has the flight code's
     125 x 615 layout; the default merges parallel tube rows (exact) to 125 x 255."""
-    from types import SimpleNamespace as NS
 
     from rlc_cli.core.contracts import ControlProblem
     from rlc_cli.controllers.lambda_tube import LambdaTube
@@ -130,7 +129,7 @@ def test_qp_size_matches_flight_code_layout(constants):
     from rlc_cli.core.contracts import BuildContext
     from rlc_cli.uncertainty.set_membership import LMSCfg, SetMembershipCfg
     unc = SetMembershipCfg(name="set_membership", shape="hypercube", lms=LMSCfg(policy="warn"))
-    ctx = BuildContext(run=NS(uncertainty=unc), Q=np.diag(d["Q_diag"]), R=np.array(d["R"]), design=des)
+    ctx = BuildContext(uncertainty=unc, steps=150, Q=np.diag(d["Q_diag"]), R=np.array(d["R"]), design=des)
     for rowwise, size in ((True, (125, 615)), (False, (125, 255))):
         cfg = LambdaTubeCfg(horizon=20, rowwise=rowwise, rho_mode="lambda")
         ctl = LambdaTube(pr, cfg, des, ctx)

@@ -116,7 +116,7 @@ class LambdaTube:
         self.problem, self.cfg, self.design = problem, cfg, design
         self.x_ref = np.asarray(problem.x_ref, float).copy()  # the set-point (`set_reference`)
         m = problem.model
-        unc = ctx.run.uncertainty  # the set-membership estimator's settings (uncertainty=set_membership)
+        unc = ctx.uncertainty  # the set-membership estimator's settings (uncertainty=set_membership)
         self.n, self.m_in, self.p, self.N = m.n, m.m, m.p, int(cfg.horizon)
         self.Q, self.R = ctx.Q, ctx.R
         self.K, self.Pf = design.K, design.P

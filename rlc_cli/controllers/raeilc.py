@@ -156,17 +156,19 @@ class RAEILC:
 
     @classmethod
     def build(cls, problem: ControlProblem, cfg, ctx) -> RAEILC:
-        """The LMI design and tube constants (`tube_constants`) on the plant config's region (p_dot_max, u_max, M_d)
-        with the problem's model, L_theta = `uncertainty.L_theta` or else the model's, the estimator settings of the
-        partitioned uncertainty config, one iteration = `runner.steps` inputs; `design_info` is the offline design."""
+        """The LMI design and tube constants (`tube_constants`) on the problem's region (p_dot_max the state bound of
+        p_dot, u_max the input bound, M_d the noise radius the problem names) with the problem's model, L_theta =
+        `uncertainty.L_theta` or else the model's, the estimator settings of the partitioned uncertainty config, one
+        iteration = `runner.steps` inputs; `design_info` is the offline design."""
         if not isinstance(problem.model, ReducedControlAffine):
             raise ValueError(f"{cls.name}: the problem's model must be a ReducedControlAffine (core.contracts), "
                              f"got {type(problem.model).__name__}")
-        pc, u = ctx.run.plant, ctx.run.uncertainty
-        consts = tube_constants(cfg.rho, cfg.lmi_region, pc.p_dot_max, pc.u_max, pc.noise, cfg.lmi_input_weight,
-                                model=problem.model)
+        u = ctx.uncertainty
+        p_dot_max = float(problem.x_bounds[1][problem.model.state_names.index("p_dot")])
+        consts = tube_constants(cfg.rho, cfg.lmi_region, p_dot_max, float(problem.u_bounds[1][0]),
+                                float(problem.economic["noise_radius"]), cfg.lmi_input_weight, model=problem.model)
         L_theta = u.L_theta if u.L_theta is not None else problem.model.L_theta
-        ctl = cls(problem, cfg, u, consts, ctx.run.runner.steps, L_theta)
+        ctl = cls(problem, cfg, u, consts, ctx.steps, L_theta)
         ctl.design_info = {**consts.to_json(), "L_theta": L_theta, "input_headroom": ctl.headroom}
         return ctl
 

@@ -80,11 +80,12 @@ class RAEMPC:
 
     @classmethod
     def build(cls, problem: ControlProblem, cfg, ctx) -> RAEMPC:
-        """The periodic uncertainty config with its prior ball defaulting to the plant config's B(prior_centre,
-        prior_radius); `controller.oracle` (rempc): the true schedule theta*(k dt), k = 0..n_c - 1, from ctx.truth."""
-        u, pc = ctx.run.uncertainty, ctx.run.plant
-        unc = u.model_copy(update={"centre": pc.prior_centre if u.centre is None else u.centre,
-                                   "radius": pc.prior_radius if u.radius is None else u.radius})
+        """The periodic uncertainty config with its prior ball defaulting to the problem's B(prior_centre,
+        prior_radius) (`problem.economic`); `controller.oracle` (rempc): the true schedule theta*(k dt),
+        k = 0..n_c - 1, from ctx.truth."""
+        u, ec = ctx.uncertainty, problem.economic
+        unc = u.model_copy(update={"centre": ec["prior_centre"] if u.centre is None else u.centre,
+                                   "radius": ec["prior_radius"] if u.radius is None else u.radius})
         oracle = None
         if getattr(cfg, "oracle", False):  # a reference run may see the truth, handed over as theta*(t)
             if ctx.truth is None:

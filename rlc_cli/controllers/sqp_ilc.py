@@ -612,16 +612,18 @@ class SQPILC:
 
     @classmethod
     def build(cls, problem, cfg, ctx) -> SQPILC:
-        """From the problem's model (its matrices, output Jacobians and x_bar) and the plant config's trial: n
-        samples, x_0 = [0; T0/n ... T0/n], the boxes U x T, the waypoint bands."""
+        """From the problem's model (its matrices, output Jacobians and x_bar) and the trial the problem states
+        (`problem.economic`: n samples, the first trial's duration T0, the waypoint bands; the boxes U x T from
+        u_bounds): x_0 = [0; T0/n ... T0/n]."""
         if not isinstance(problem.model, SampledLTI):
             raise ValueError(f"sqp_ilc: the problem's model must be a SampledLTI (core.contracts), got "
                              f"{type(problem.model).__name__}")
-        pc = ctx.run.plant
-        n = pc.n_samples
-        x0 = np.concatenate([np.zeros(n), np.full(n, pc.T0 / n)])
+        ec, (_, u_hi) = problem.economic, problem.u_bounds
+        n = int(ec["n_samples"])
+        x0 = np.concatenate([np.zeros(n), np.full(n, ec["T0"] / n)])
         return cls(problem.model, problem.model.x_bar, x0, SQPILCConfig(**cfg.model_dump()), n_samples=n,
-                   u_max=pc.u_max, tau_max=pc.tau_max, waypoints=[tuple(w) for w in pc.waypoints], band=pc.band)
+                   u_max=float(u_hi[0]), tau_max=float(u_hi[1]), waypoints=[tuple(w) for w in ec["waypoints"]],
+                   band=ec["band"])
 
     def __init__(self, model, x_bar, x0_lifted=None, cfg=None, **problem_kw):
         self.alg = SQPFilterILC(model, cfg, x0_lifted, x_bar, **problem_kw)

@@ -85,13 +85,17 @@ class Controller(Protocol):
 class BuildContext:
     """What the runner hands a controller class besides the problem and its own validated config.
 
-    run: the validated run config (read-only: the uncertainty, runner and plant sections);
+    uncertainty: the run's validated uncertainty settings (the estimator the method runs: `uncertainty.shape`, the
+        partitioned or periodic estimator's gains); what the controller knows of the plant is the `ControlProblem`
+        alone, never the plant's config;
+    steps: the inputs of one iteration (runner.steps);
     Q, R: the weights the controller optimises (its own `Q`/`R` if set, else the plant's);
     design: the offline tube design (`core.design.TubeDesign`) for classes whose spec declares `offline_design="tube"`;
     truth: theta*(t), handed over for oracle reference runs only (a perfect-knowledge comparator), else None.
     """
 
-    run: Any
+    uncertainty: Any
+    steps: int
     Q: np.ndarray
     R: np.ndarray
     design: Any = None

@@ -174,7 +174,8 @@ class BrakePlant:
                               x_ref=self.x_ref_cycle[:1].copy(), x_bounds=(self.x_lo, self.x_hi),
                               u_bounds=(self.u_lo, self.u_hi), Q=np.eye(1), R=np.diag([0.0, c.fuel_weight]),
                               economic={"x_ref": self.x_ref_cycle.copy(), "fuel_weight": c.fuel_weight,
-                                        "rate_weight": c.rate_weight})
+                                        "rate_weight": c.rate_weight, "prior_centre": c.prior_centre,
+                                        "prior_radius": c.prior_radius})
 
     def noise(self, x, rng) -> float:
         law, vm = self.cfg.noise, self.cfg.v_max

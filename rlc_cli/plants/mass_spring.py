@@ -409,7 +409,7 @@ class MassSpringDamper:
 
     @classmethod
     def build(cls, cfg, scenario, run):
-        return cls(cfg.n_samples, cfg.u_max, cfg.tau_max, [tuple(w) for w in cfg.waypoints], cfg.band)
+        return cls(cfg.n_samples, cfg.u_max, cfg.tau_max, [tuple(w) for w in cfg.waypoints], cfg.band, T0=cfg.T0)
 
     @classmethod
     def check_run(cls, cfg, run) -> None:
@@ -419,8 +419,9 @@ class MassSpringDamper:
                              f"{run.runner.steps})")
 
     def __init__(self, n_samples: int = N_SAMPLES, u_max: float = U_MAX, tau_max: float = TAU_MAX,
-                 waypoints=WAYPOINTS, band: float = BAND):
+                 waypoints=WAYPOINTS, band: float = BAND, T0: float = 1.0):
         self.n_samples, self.u_max, self.tau_max = int(n_samples), float(u_max), float(tau_max)
+        self.T0 = float(T0)  # the first trial's duration the controller starts from (problem.economic)
         self.waypoints = tuple((int(k), float(r)) for k, r in waypoints)
         self.band = float(band)
         self.A, self.B, self.C = A_TRUE.copy(), B_TRUE.copy(), C_OUT.copy()
@@ -478,7 +479,8 @@ class MassSpringDamper:
         return ControlProblem(model=self.model, constraints=cons, theta_lo=np.zeros(0), theta_hi=np.zeros(0),
                               W=Polytope.box(np.zeros(4), np.zeros(4)), x_ref=np.zeros(4), x_bounds=(-inf, inf),
                               u_bounds=(self.u_lo.copy(), self.u_hi.copy()), Q=np.zeros((4, 4)), R=np.zeros((2, 2)),
-                              economic={"cost": "tau'tau", "waypoints": self.waypoints, "band": self.band})
+                              economic={"cost": "tau'tau", "waypoints": self.waypoints, "band": self.band,
+                                        "n_samples": self.n_samples, "T0": self.T0})
 
     def initial_input(self) -> np.ndarray:
         """x_0 = [0; 1/n ... 1/n] (a 1 s trial)."""

@@ -82,7 +82,8 @@ def build_controller(rc: RunConfig, plant, problem: ControlProblem, cache_dir: P
         if C.controller_spec(cls).offline_design == "tube":
             design, key, cached = tube_design(rc, problem, cache_dir, plant=plant)
             info = {"hash": key, "cached": cached}
-        ctx = BuildContext(run=rc, Q=Q, R=R, design=design, truth=plant.theta_true)
+        ctx = BuildContext(uncertainty=rc.uncertainty, steps=rc.runner.steps, Q=Q, R=R, design=design,
+                           truth=plant.theta_true)
         ctl = cls.build(problem, cfg, ctx)
     check_declared("controller", ctl, C.controller_spec(type(ctl)))
     return ctl, design, info
@@ -165,7 +166,7 @@ def preflight(rc: RunConfig, pending: dict | None = None) -> list[str]:
         warnings += _stationary_tube_warning(rc, d)
     if rc.controller.name == "nominal_mpc" and not isinstance(rc.controller, PluginCfg):
         Q, R = weights(rc, problem)  # the DARE the build solves, not the build: the job assembles the QP once
-        ctx = BuildContext(run=rc, Q=Q, R=R, truth=plant.theta_true)
+        ctx = BuildContext(uncertainty=rc.uncertainty, steps=rc.runner.steps, Q=Q, R=R, truth=plant.theta_true)
         try:
             cls.terminal_gain(problem, cls.model_theta(problem, rc.controller, ctx), Q, R)
         except (np.linalg.LinAlgError, ValueError) as e:

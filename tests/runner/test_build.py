@@ -287,11 +287,13 @@ def test_a_plugin_class_is_checked_before_it_is_built_and_the_built_object_after
 
 def test_a_plugin_with_build_gets_the_problems_weights_and_the_truth():
     plant, pr = _Plant(), B.control_problem(_rc(), _plant_with(_Named()))
-    rc = SimpleNamespace(controller=_plugin("BuildsCtl"))
+    rc = SimpleNamespace(controller=_plugin("BuildsCtl"), uncertainty=SimpleNamespace(shape="box"),
+                         runner=SimpleNamespace(steps=7))
     ctl, design, _ = B.build_controller(rc, plant, pr, None)
     problem, cfg, ctx = ctl.args
     assert problem is pr and cfg.name == "buildsctl" and design is None and ctx.design is None
-    assert ctx.run is rc and ctx.Q is pr.Q and ctx.R is pr.R and ctx.truth(1.5).tolist() == [3.0]
+    assert ctx.uncertainty is rc.uncertainty and ctx.steps == 7  # the estimator's settings, never the plant's config
+    assert ctx.Q is pr.Q and ctx.R is pr.R and ctx.truth(1.5).tolist() == [3.0]
 
 
 def _plant_with(model):
