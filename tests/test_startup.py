@@ -72,32 +72,78 @@ def test_the_guard_sees_a_lazy_import_once_it_runs(tmp_path):
     assert "scipy.optimize" in got["heavy"]
 
 
-def test_a_single_run_composes_its_config_twice_and_rlc_conf_sets_no_hydra_mode(tmp_path, monkeypatch):
-    """`rlc run` composes once to validate (cli.validate_overrides, whose runner.overwrite claim_output reuses) and
-    Hydra once for the job; Hydra's extra composition that only reads hydra.mode is skipped where rlc's own conf/
-    is composed (cli.run._mode_from_flags), which is exact only while that conf/ sets no hydra.mode: checked here."""
-    from hydra import compose, initialize_config_dir
+def _count_work(monkeypatch) -> dict:
+    """Counters of what `rlc run` does per job, filled while the test runs: Hydra compositions
+    (`Hydra.compose_config`, the Compose API's and `Hydra.run`'s), validations (`RunConfig.model_validate`) and
+    plant builds (`runner.build.build_scenario`, which every build of a plant calls first)."""
     from hydra._internal.hydra import Hydra
+
+    from rlc_cli.config import RunConfig
+    from rlc_cli.runner import build
+    calls = {"compose": [], "validate": 0, "plant": 0}
+    compose, model_validate, build_scenario = Hydra.compose_config, RunConfig.model_validate.__func__, \
+        build.build_scenario
+
+    def counted(key, f):
+        def g(*a, **k):
+            calls[key] += 1
+            return f(*a, **k)
+        return g
+    monkeypatch.setattr(Hydra, "compose_config", lambda self, *a, **k: calls["compose"].append(k.get("run_mode"))
+                        or compose(self, *a, **k))
+    monkeypatch.setattr(RunConfig, "model_validate", classmethod(counted("validate", model_validate)))
+    monkeypatch.setattr(build, "build_scenario", counted("plant", build_scenario))
+    return calls
+
+
+def test_a_single_run_composes_twice_validates_once_builds_its_plant_once_and_rlc_conf_sets_no_hydra_mode(
+        tmp_path, monkeypatch):
+    """`rlc run` composes once to validate (cli.validate_overrides, whose runner.overwrite claim_output reuses) and
+    Hydra once for the job (Hydra composes the task function's config itself: runner/task.py, "the checked jobs");
+    the job takes the check's RunConfig and the plant its preflight built, so it is validated once and its plant
+    built once. Hydra's extra composition that only reads hydra.mode is skipped where rlc's own conf/ is composed
+    (cli.run._mode_from_flags), which is exact only while that conf/ sets no hydra.mode: checked here."""
+    from hydra import compose, initialize_config_dir
     from typer.testing import CliRunner
 
     from rlc_cli.cli import app
     from rlc_cli.compose import conf_dir, register_defaults
+    from rlc_cli.runner import task
     register_defaults()
     with initialize_config_dir(config_dir=str(conf_dir()), version_base="1.3"):
         for ovr in ([], ["hydra/launcher=joblib"], ["hydra/launcher=submitit_local"]):
             cfg = compose(config_name="config", overrides=ovr, return_hydra_config=True)
             assert cfg.hydra.mode is None, ovr
-    calls = []
-    orig = Hydra.compose_config
-    monkeypatch.setattr(Hydra, "compose_config", lambda self, *a, **k: calls.append(k.get("run_mode"))
-                        or orig(self, *a, **k))
+    calls = _count_work(monkeypatch)
     monkeypatch.chdir(tmp_path)
     r = CliRunner().invoke(app, ["run", "runner.steps=2", "logging.rerun=false", f"hydra.run.dir={tmp_path / 'a'}"])
     assert r.exit_code == 0, r.output
-    assert len(calls) == 2, calls
-    assert (tmp_path / "a" / "summary.json").is_file()
-    calls.clear()  # a hydra.mode override: Hydra reads the mode itself (its third composition), and the run is a run
-    r = CliRunner().invoke(app, ["run", "runner.steps=2", "logging.rerun=false", "hydra.mode=RUN",
+    assert (len(calls["compose"]), calls["validate"], calls["plant"]) == (2, 1, 1), calls
+    assert (tmp_path / "a" / "summary.json").is_file() and task.CHECKED == {}
+    calls.update(compose=[], validate=0, plant=0)  # a hydra.mode override: Hydra reads the mode itself (its third
+    r = CliRunner().invoke(app, ["run", "runner.steps=2", "logging.rerun=false", "hydra.mode=RUN",  # composition)
                                  f"hydra.run.dir={tmp_path / 'b'}"])
     assert r.exit_code == 0, r.output
-    assert len(calls) == 3 and (tmp_path / "b" / "summary.json").is_file(), calls
+    assert (len(calls["compose"]), calls["validate"], calls["plant"]) == (3, 1, 1), calls
+    assert (tmp_path / "b" / "summary.json").is_file()
+
+
+def test_a_sweeps_jobs_are_validated_once_and_each_plant_built_once(tmp_path, monkeypatch):
+    """A sweep on the basic launcher (jobs in this process): every job is validated once (by the check, which hands
+    its RunConfig over) and its plant built once (two seeds share one preflight: the first job takes the plant the
+    preflight built, the second builds its own); a refused job is recorded REFUSED from the check's RunConfig."""
+    import json
+
+    from typer.testing import CliRunner
+
+    from rlc_cli.cli import app
+    calls = _count_work(monkeypatch)
+    monkeypatch.chdir(tmp_path)
+    r = CliRunner().invoke(app, ["run", "-m", "runner.steps=2", "logging.rerun=false", "seed=0,1",
+                                 "controller=lambda_tube,homothetic_tube", "plant=quadrotor", "scenario=none",
+                                 f"hydra.sweep.dir={tmp_path / 's'}"])
+    assert r.exit_code == 0, r.output
+    status = {p.name.split("_")[0]: json.loads((p / "meta.json").read_text())["status"]
+              for p in (tmp_path / "s").iterdir() if p.is_dir()}
+    assert status == {"0": "COMPLETED", "1": "REFUSED", "2": "COMPLETED", "3": "REFUSED"}, status
+    assert (calls["validate"], calls["plant"]) == (4, 3), calls  # plants: 2 preflights + the second seed's own

@@ -265,7 +265,7 @@ def test_after_ctrl_c_no_further_job_is_launched(tmp_path, monkeypatch):
     monkeypatch.chdir(tmp_path)
     calls = []
 
-    def swallowing(rc, run_dir, hmeta):
+    def swallowing(rc, run_dir, hmeta, built=None):
         calls.append(run_dir)
         try:
             os.kill(os.getpid(), signal.SIGINT)

@@ -182,16 +182,8 @@ def run(overrides: Annotated[Optional[list[str]], typer.Argument(
     """Run one experiment (or a sweep with -m). Everything after `run` is Hydra's command line."""
     argv, conf = _take_config_path(list(overrides or []))
     if conf is not None:  # --config-path DIR: validated and run from DIR, exactly as from rlc's conf/
-        import os
-        old_conf = os.environ.get("RLC_CONF_DIR")
-        os.environ["RLC_CONF_DIR"] = str(conf)
-        try:
+        with _conf_dir_env(conf):
             return run(argv)
-        finally:
-            if old_conf is None:
-                os.environ.pop("RLC_CONF_DIR", None)
-            else:
-                os.environ["RLC_CONF_DIR"] = old_conf
     _check_config_name(argv)
     ovr, multirun, runs = _split_argv(argv)
     custom_cp = any(a in ("-cp", "--config-path") or a.startswith("--config-path=") for a in argv)
@@ -201,7 +193,9 @@ def run(overrides: Annotated[Optional[list[str]], typer.Argument(
         _fail("-m (multirun) cannot be combined with --cfg or --info: show one job's config without -m")
     refused: dict[str, str] = {}
     composed: dict = {}
-    total = validate_overrides(ovr, multirun, refused, composed) if runs and not custom_cp else 0
+    # every job composed and validated here, its plant built; each Hydra job takes them (runner.task, "the checked
+    # jobs"): composed once more by Hydra, validated and built once
+    total = validate_overrides(ovr, multirun, refused, composed, hand_over=True) if runs and not custom_cp else 0
     lock = claim_output(ovr, multirun, composed.get("overwrite")) if runs and not custom_cp else None
     if not custom_cp:
         argv = ["--config-path", str(conf_dir()), *argv]
@@ -227,7 +221,7 @@ def run(overrides: Annotated[Optional[list[str]], typer.Argument(
     from contextlib import nullcontext
 
     from ..runner.progress import SweepProgress
-    from ..runner.task import FAILED_RUNS, RUN_DIRS, sweep_launch
+    from ..runner.task import CHECKED, FAILED_RUNS, RUN_DIRS, sweep_launch
     n_failed, n_runs = len(FAILED_RUNS), len(RUN_DIRS)
     watch = SweepProgress(sweep_dir, total) if sweep_dir is not None and total > 1 else nullcontext()
     import os
@@ -248,6 +242,7 @@ def run(overrides: Annotated[Optional[list[str]], typer.Argument(
         raise typer.Exit(code=_interrupt_code(e)) from None
     finally:
         sys.argv = old
+        CHECKED.clear()
         os.environ.pop(REFUSED_ENV, None)
         os.environ.pop(SWEEP_ENV, None)
         if lock is not None:
@@ -256,6 +251,21 @@ def run(overrides: Annotated[Optional[list[str]], typer.Argument(
         _closing_table(sweep_dir)
     if len(FAILED_RUNS) > n_failed:  # runs that ended FAILED at a step (named on stderr, docs/outputs.md)
         raise typer.Exit(code=1)
+
+
+@contextmanager
+def _conf_dir_env(conf: Path):
+    """RLC_CONF_DIR=conf while entered (`--config-path DIR`), the previous value after."""
+    import os
+    old_conf = os.environ.get("RLC_CONF_DIR")
+    os.environ["RLC_CONF_DIR"] = str(conf)
+    try:
+        yield
+    finally:
+        if old_conf is None:
+            os.environ.pop("RLC_CONF_DIR", None)
+        else:
+            os.environ["RLC_CONF_DIR"] = old_conf
 
 
 @contextmanager

@@ -79,31 +79,26 @@ def _patch(data: dict, key: str, value) -> dict:
 
 
 def validate_overrides(overrides: list[str], multirun: bool = False, refused: dict | None = None,
-                       composed: dict | None = None) -> int:
+                       composed: dict | None = None, hand_over: bool = False) -> int:
     """Compose and validate every job (returns their number); raises typer.Exit(2) with a message naming the
     field. A sweep's check says which job it is at (it builds every distinct offline design).
 
     In a sweep, a job the preflight refuses for a measured reason (`config.Refused`: an infeasible design, X0's
     vertices in 12 dimensions) is no error: it is named in a warning and added to `refused` ({preflight_key:
     reason}); its job then records a REFUSED run (runner.task). A sweep whose every job is refused exits 2.
-    `composed`, if given, receives the validated `runner.overwrite` of the (last) job, which `claim_output` needs."""
+    `composed`, if given, receives the validated `runner.overwrite` of the (last) job, which `claim_output` needs.
+    `hand_over`: every checked config's RunConfig and the plants the preflight built are kept for the Hydra jobs
+    of this `rlc run` (runner.task.CHECKED, "the checked jobs"), which then take them instead of validating and
+    building again."""
     import copy
 
     from ..compose import compose_data
-    from ..config import ConfigError, Refused, preflight_key, validate
     _refuse_job_chdir(overrides)
-    pending: dict = {}  # offline designs computed while validating, cached only once everything is valid
     try:
         jobs, total = expand_jobs(overrides, multirun)
     except Exception as e:  # noqa: BLE001 - override grammar errors
         _fail(f"bad override: {e}")
-    checked: set[str] = set()  # preflight depends on plant, uncertainty, controller, scenario, tube_states only
-    refused_here: dict[str, str] = {} if refused is None else refused
-    n_refused = 0
-    checks, jn = sum(len(p) for _, p in jobs), 0
-    tell = multirun and total > 1
-    tty = sys.stderr.isatty()
-    cover = f"; {checks} configurations hold every value of every axis" if checks < total else ""
+    check = _JobCheck(multirun, refused, composed, hand_over, total, sum(len(p) for _, p in jobs))
     with hydra_context():
         if multirun:
             check_sweep_layout(overrides, total)
@@ -113,49 +108,84 @@ def validate_overrides(overrides: list[str], multirun: bool = False, refused: di
             except Exception as e:  # noqa: BLE001 - Hydra composition errors: typos, unknown options
                 _fail_composition(e, job)
             for patch in patches:
-                jn += 1
-                if tell and (tty or jn == 1):
-                    typer.echo(("\r\033[2K" if tty else "") + f"rlc: checking {total} jobs before any runs "
-                               f"(offline designs included{cover})" + (f": {jn}/{checks}" if tty else ""), err=True,
-                               nl=not tty)
                 data = copy.deepcopy(base)
                 for key_, v in patch.items():
                     _patch(data, key_, v)
-                try:
-                    rc = validate(data)
-                    if composed is not None:
-                        composed["overwrite"] = bool(rc.runner.overwrite)
-                    key = preflight_key(rc)
-                    if key in refused_here:
-                        n_refused += 1
-                    elif key not in checked:
-                        from ..runner import preflight  # the runner (solvers, designs) only for a valid config
-                        for w in preflight(rc, pending):
-                            typer.echo(f"rlc: warning: {w}" + (_job_label(job, patch) if multirun else ""), err=True)
-                        checked.add(key)
-                except Refused as e:
-                    if not multirun:
-                        _fail(str(e))
-                    reason = str(e).removeprefix("invalid config:").strip()
-                    refused_here[key] = reason
-                    n_refused += 1
-                    typer.echo(("\r\033[2K" if tty else "") + f"rlc: warning: refused, recorded as a REFUSED job: "
-                               f"{reason}{_job_label(job, patch)}", err=True)
-                except ConfigError as e:
-                    _fail(f"{e}{_job_label(job, patch) if multirun else ''}")
-    try:
-        if pending:
-            from ..runner import write_pending
-            write_pending(pending)
-    except OSError as e:  # an unwritable runner.cache_dir: nothing has run yet
-        from ..runner.rundir import RunDirUnwritable
-        _fail(str(RunDirUnwritable(Path(next(iter(pending))).parent, e, what="runner.cache_dir")))
-    if n_refused and n_refused == checks:
-        _fail(f"every job of the sweep is refused: {next(iter(refused_here.values()))}")
-    if tell:
-        typer.echo(("\r\033[2K" if tty else "") + f"rlc: {total} jobs valid" + (f" ({cover[2:]})" if cover else "") +
-                   (f" ({n_refused} of them refused, recorded as REFUSED)" if n_refused else ""), err=True)
-    return total
+                check.job(data, job, patch)
+    return check.finish()
+
+
+class _JobCheck:
+    """validate_overrides' state over the jobs of one command line: the preflight keys checked and refused, the
+    offline designs computed (cached only once everything is valid), the progress line."""
+
+    def __init__(self, multirun: bool, refused: dict | None, composed: dict | None, hand_over: bool, total: int,
+                 checks: int):
+        self.multirun, self.composed, self.total, self.checks = multirun, composed, total, checks
+        self.refused: dict[str, str] = {} if refused is None else refused
+        self.checked: set[str] = set()  # preflight depends on plant, uncertainty, controller, scenario, tube_states
+        self.pending: dict = {}
+        self.n_refused = self.jn = 0
+        self.tell, self.tty = multirun and total > 1, sys.stderr.isatty()
+        self.cover = f"; {checks} configurations hold every value of every axis" if checks < total else ""
+        self.hand_over, self.handing = hand_over, False
+
+    def job(self, data: dict, job: list[str], patch: dict) -> None:
+        """Validate one composed config and run its preflight (once per preflight key)."""
+        from ..config import ConfigError, Refused, preflight_key, validate
+        self.jn += 1
+        if self.tell and (self.tty or self.jn == 1):
+            typer.echo(("\r\033[2K" if self.tty else "") + f"rlc: checking {self.total} jobs before any runs "
+                       f"(offline designs included{self.cover})" + (f": {self.jn}/{self.checks}" if self.tty else ""),
+                       err=True, nl=not self.tty)
+        built: dict = {}
+        try:
+            rc = validate(data)
+            if self.composed is not None:
+                self.composed["overwrite"] = bool(rc.runner.overwrite)
+            key = preflight_key(rc)
+            if key in self.refused:
+                self.n_refused += 1
+            elif key not in self.checked:
+                from ..runner import preflight  # the runner (solvers, designs) only for a valid config
+                for w in preflight(rc, self.pending, built):
+                    typer.echo(f"rlc: warning: {w}" + (_job_label(job, patch) if self.multirun else ""), err=True)
+                self.checked.add(key)
+        except Refused as e:
+            if not self.multirun:
+                _fail(str(e))
+            reason = str(e).removeprefix("invalid config:").strip()
+            self.refused[key] = reason
+            self.n_refused += 1
+            built.clear()  # a REFUSED job flies nothing
+            typer.echo(("\r\033[2K" if self.tty else "") + f"rlc: warning: refused, recorded as a REFUSED job: "
+                       f"{reason}{_job_label(job, patch)}", err=True)
+        except ConfigError as e:
+            _fail(f"{e}{_job_label(job, patch) if self.multirun else ''}")
+        if self.hand_over:
+            from ..runner import task  # imported with the runner, once a config is valid
+            if not self.handing:  # what an earlier `rlc run` of this process left (its check failed) is dropped
+                task.CHECKED.clear()
+                self.handing = True
+            task.hand_over(data, rc, built.get("plant"))
+
+    def finish(self) -> int:
+        """Write the offline designs computed, refuse a sweep of refused jobs only; the number of jobs."""
+        try:
+            if self.pending:
+                from ..runner import write_pending
+                write_pending(self.pending)
+        except OSError as e:  # an unwritable runner.cache_dir: nothing has run yet
+            from ..runner.rundir import RunDirUnwritable
+            _fail(str(RunDirUnwritable(Path(next(iter(self.pending))).parent, e, what="runner.cache_dir")))
+        if self.n_refused and self.n_refused == self.checks:
+            _fail(f"every job of the sweep is refused: {next(iter(self.refused.values()))}")
+        if self.tell:
+            typer.echo(("\r\033[2K" if self.tty else "") + f"rlc: {self.total} jobs valid" +
+                       (f" ({self.cover[2:]})" if self.cover else "") +
+                       (f" ({self.n_refused} of them refused, recorded as REFUSED)" if self.n_refused else ""),
+                       err=True)
+        return self.total
 
 
 def _omegaconf_true(value) -> bool:

@@ -93,21 +93,31 @@ def set_shape(rc: RunConfig, problem: ControlProblem) -> str:
     return resolve_shape(rc.uncertainty.shape, problem.theta_lo, problem.theta_hi)
 
 
-def preflight(rc: RunConfig, pending: dict | None = None) -> list[str]:
-    """Checks that need the built plant (run by `rlc run` before Hydra creates any directory): the parameter
-    dimensions, theta*(0) in Theta_0 (plugin plants too), and for tube controllers the offline design (SDP, X0),
-    which is then cached for the run. Raises ConfigError naming the part that fails; returns warnings (a tube that
-    may be infeasible near the reference at the prior: in a comparison sweep that is a result, not an error)."""
-    warnings: list[str] = []
-    from ..core.design import DesignError
+def _checked_build(rc: RunConfig, built: dict | None):
+    """(plant, problem) for the preflight, a build that fails as a ConfigError naming the plant; `built`, if given,
+    receives the (plant, scenario) under "plant" (the job's run can take them instead of building its own)."""
     try:
-        plant, _ = build_plant(rc)
+        plant, scenario = build_plant(rc)
         problem = control_problem(rc, plant)
     except (ValueError, TypeError) as e:
         raise ConfigError(f"invalid config:\n  plant: {e}") from None
     except ArithmeticError as e:  # finite settings whose products overflow (plant.dt=1e308)
         raise ConfigError(f"invalid config:\n  plant: building the plant failed ({type(e).__name__}: {e}); check the "
                           "magnitudes of its settings") from None
+    if built is not None:
+        built["plant"] = (plant, scenario)
+    return plant, problem
+
+
+def preflight(rc: RunConfig, pending: dict | None = None, built: dict | None = None) -> list[str]:
+    """Checks that need the built plant (run by `rlc run` before Hydra creates any directory): the parameter
+    dimensions, theta*(0) in Theta_0 (plugin plants too), and for tube controllers the offline design (SDP, X0),
+    which is then cached for the run. Raises ConfigError naming the part that fails; returns warnings (a tube that
+    may be infeasible near the reference at the prior: in a comparison sweep that is a result, not an error).
+    `built` (a dict), if given, receives the plant it built (`_checked_build`)."""
+    warnings: list[str] = []
+    from ..core.design import DesignError
+    plant, problem = _checked_build(rc, built)
     _check_finite_problem(rc, problem)
     _check_tube_states(rc, problem)
     p = problem.model.p

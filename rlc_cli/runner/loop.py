@@ -87,8 +87,9 @@ class _State:
 
 
 def run_experiment(rc: RunConfig, run_dir: Path, hydra_meta: dict | None = None, quiet: bool = False,
-                   trace: list | None = None, resume: bool = False) -> dict:
-    """One run into `run_dir`. `trace`, if given, receives every per-step row as it is logged (tests).
+                   trace: list | None = None, resume: bool = False, built: tuple | None = None) -> dict:
+    """One run into `run_dir`. `trace`, if given, receives every per-step row as it is logged (tests). `built`: the
+    (plant, scenario) built from `rc` already (by `rlc run`'s preflight, runner.task), used instead of a new build.
 
     `resume=True` finishes an interrupted run in place: iterations whose parquet exists are replayed (simulated
     again without being written, so the controller's learned state is restored, and checked against the files),
@@ -105,7 +106,7 @@ def run_experiment(rc: RunConfig, run_dir: Path, hydra_meta: dict | None = None,
             check_resume_plan(rc, rd)
         with sigterm_as_interrupt():
             remove_stale_temporaries(rd)
-            return _run(rc, rd, hydra_meta, quiet, trace, resume)
+            return _run(rc, rd, hydra_meta, quiet, trace, resume, built)
     finally:
         lock.release()
 
@@ -167,7 +168,8 @@ def record_refused(rc: RunConfig, run_dir: Path, hydra_meta: dict | None, reason
         lock.release()
 
 
-def _run(rc: RunConfig, rd: RunDir, hydra_meta: dict | None, quiet: bool, trace, resume: bool) -> dict:
+def _run(rc: RunConfig, rd: RunDir, hydra_meta: dict | None, quiet: bool, trace, resume: bool,
+         built: tuple | None = None) -> dict:
     started = time.time()
     quiet = quiet or (hydra_meta or {}).get("mode") == "MULTIRUN"  # a sweep's job: the sweep shows the progress
     meta = initial_meta(rc, rd, hydra_meta, resume)
@@ -181,7 +183,7 @@ def _run(rc: RunConfig, rd: RunDir, hydra_meta: dict | None, quiet: bool, trace,
         raise
     run = None
     try:
-        run = _build(rc, rd, meta, quiet, trace, resume)
+        run = _build(rc, rd, meta, quiet, trace, resume, built)
         summary = _loop(run, rd.finished_iterations() if resume else 0, quiet)
         meta.update(status="COMPLETED", end=now(), duration_s=round(time.time() - started, 3))
         rd.write_meta(meta)
@@ -218,8 +220,8 @@ def _final_meta(rd: RunDir, meta: dict) -> None:
         pass
 
 
-def _build(rc: RunConfig, rd: RunDir, meta: dict, quiet: bool, trace, resume: bool) -> Run:
-    plant, scenario = build_plant(rc)
+def _build(rc: RunConfig, rd: RunDir, meta: dict, quiet: bool, trace, resume: bool, built: tuple | None) -> Run:
+    plant, scenario = built if built is not None else build_plant(rc)
     problem = control_problem(rc, plant)
     t0 = time.perf_counter()
     ctl, design, design_info = build_controller(rc, plant, problem, Path(rc.runner.cache_dir)

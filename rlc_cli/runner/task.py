@@ -1,16 +1,19 @@
-"""The Hydra task of `rlc run` (the CLI rewrites argv and calls `hydra_entry`) and the run-directory naming."""
+"""The Hydra task of `rlc run` (the CLI rewrites argv and calls `hydra_entry`), the run-directory naming, the sweep's
+patches of Hydra and its launchers (one function each, tests/test_hydra_internals.py) and what the CLI's check
+hands to each job ("the checked jobs")."""
 
 from __future__ import annotations
 
 import sys
-from contextlib import contextmanager
+from contextlib import contextmanager, nullcontext
+from dataclasses import dataclass
 from pathlib import Path
 
 import hydra
 from omegaconf import DictConfig, OmegaConf
 
 from ..compose import register_defaults
-from ..config import REFUSED_ENV, SWEEP_ENV, preflight_key, validate
+from ..config import REFUSED_ENV, SWEEP_ENV, RunConfig, preflight_key, validate
 from .loop import RunFailed, record_refused, run_experiment
 from .rundir import RunDir, RunDirError
 
@@ -65,7 +68,7 @@ if not OmegaConf.has_resolver("rlc_config_groups"):
 
 
 STOP_ENV = "RLC_SWEEP_STOP"  # a file that exists once the sweep was interrupted: no job starts after it (workers too)
-_EXECUTE_JOB = None  # the joblib launcher's own execute_job while sweep_launch has put guarded_execute_job in its place
+_EXECUTE_JOB = None  # the joblib launcher's own execute_job while guard_joblib_jobs has put guarded_execute_job there
 
 
 def stop_requested() -> bool:
@@ -101,15 +104,89 @@ def guarded_execute_job(*args, **kwargs):
         raise
 
 
+# ---------------------------------------------------------------------------------------------- Hydra patches
+# Each patch of Hydra (or of a launcher plugin) that the sweep uses is one function below, named for what it works
+# around and naming the version it was written against (pyproject.toml pins hydra-core >=1.3.8,<1.4 and
+# hydra-joblib-launcher >=1.2,<1.3); tests/test_hydra_internals.py fails if that version's behaviour changes.
+
+@contextmanager
+def skip_batch_check():
+    """Hydra patch, hydra-core 1.3.x: `BasicSweeper.sweep` calls `self.validate_batch_is_legal(batch)` for every
+    batch before launching it; that method (defined on `hydra.plugins.sweeper.Sweeper`, not overridden by
+    `BasicSweeper`) composes every job of the batch once more only to check it, serially in the sweep process before
+    any job starts (about 0.3-0.5 s a job). While this is entered it does nothing: enter it only when rlc has
+    composed and validated every job itself (cli/validate.py's validate_overrides); the launcher still composes each
+    job when it runs it, and an error there fails that job."""
+    from hydra.plugins.sweeper import Sweeper
+    check = Sweeper.__dict__["validate_batch_is_legal"]
+    Sweeper.validate_batch_is_legal = lambda self, batch: None
+    try:
+        yield
+    finally:
+        Sweeper.validate_batch_is_legal = check
+
+
+@contextmanager
+def guard_basic_launcher_jobs():
+    """Hydra patch, hydra-core 1.3.x: `BasicLauncher.launch` runs the jobs of a batch one after the other in this
+    process through the module function `hydra._internal.core_plugins.basic_launcher.run_job`, and goes on to the
+    next job after one ends, whatever ended it. While this is entered that function first checks the sweep's stop
+    file (`stop_requested`): after an interrupt that something inside a job caught, no further job starts."""
+    from hydra._internal.core_plugins import basic_launcher
+    run_job = basic_launcher.run_job
+
+    def guarded_run_job(*args, **kwargs):  # the basic launcher's next job, in this process
+        if stop_requested():  # an interrupt that something caught on its way out: launch nothing more
+            raise KeyboardInterrupt
+        return run_job(*args, **kwargs)
+    basic_launcher.run_job = guarded_run_job
+    try:
+        yield
+    finally:
+        basic_launcher.run_job = run_job
+
+
+@contextmanager
+def guard_joblib_jobs():
+    """Launcher patch, hydra-joblib-launcher 1.2.x: `hydra_plugins.hydra_joblib_launcher._core.launch` hands every
+    job to joblib as `delayed(execute_job)`, reading the module global `_core.execute_job` when it launches, and
+    joblib starts queued jobs after an interrupt. While this is entered that global is `guarded_execute_job`
+    (pickled by reference: each worker imports this module and runs it, which there calls the worker's own
+    `_core.execute_job` unless the sweep's stop file exists). Without the plugin installed, nothing is patched."""
+    global _EXECUTE_JOB
+    try:
+        from hydra_plugins.hydra_joblib_launcher import _core
+    except ImportError:
+        _core = None
+    if _core is not None and _EXECUTE_JOB is None:
+        _EXECUTE_JOB, _core.execute_job = _core.execute_job, guarded_execute_job
+    try:
+        yield
+    finally:
+        if _core is not None and _core.execute_job is guarded_execute_job:
+            _core.execute_job, _EXECUTE_JOB = _EXECUTE_JOB, None
+
+
+def stop_loky_workers(wait: bool) -> None:
+    """joblib internals, joblib 1.x (the joblib launcher's backend, loky): `get_reusable_executor` keeps the worker
+    pool it started in the module global `joblib.externals.loky.reusable_executor._executor` and reuses it for the
+    next sweep of this process, and a reused worker keeps the working directory, environment and sys.path of the
+    sweep that started it (RLC_CONFIG_PATH, PYTHONPATH, a relative runner.cache_dir). Shut that pool down (after
+    Ctrl-C or an error without waiting on workers that may still be ending jobs)."""
+    loky = sys.modules.get("joblib.externals.loky.reusable_executor")
+    executor = getattr(loky, "_executor", None)  # allow: joblib's loky executor, if one was started
+    if executor is not None:
+        executor.shutdown(wait=wait)
+
+
 @contextmanager
 def _stop_on_interrupt():
     """For the sweep's duration: STOP_ENV names a fresh file that SIGINT creates (before Python's KeyboardInterrupt)
-    and that every job checks before it starts; the joblib launcher runs its jobs through guarded_execute_job."""
+    and that every job checks before it starts (`guard_basic_launcher_jobs`, `guard_joblib_jobs`)."""
     import os
     import shutil
     import signal
     import tempfile
-    global _EXECUTE_JOB
     tmp = tempfile.mkdtemp(prefix="rlc-sweep-")
     old_env, os.environ[STOP_ENV] = os.environ.get(STOP_ENV), os.path.join(tmp, "interrupted")
     previous = signal.getsignal(signal.SIGINT)
@@ -126,25 +203,9 @@ def _stop_on_interrupt():
     except ValueError:  # not the main thread: the jobs' own KeyboardInterrupt still marks the sweep
         installed = False
     try:
-        from hydra_plugins.hydra_joblib_launcher import _core
-    except ImportError:
-        _core = None
-    if _core is not None and _EXECUTE_JOB is None:
-        _EXECUTE_JOB, _core.execute_job = _core.execute_job, guarded_execute_job
-    from hydra._internal.core_plugins import basic_launcher  # hydra-core pinned <1.4
-    run_job = basic_launcher.run_job
-
-    def guarded_run_job(*args, **kwargs):  # the basic launcher's next job, in this process
-        if stop_requested():  # an interrupt that something caught on its way out: launch nothing more
-            raise KeyboardInterrupt
-        return run_job(*args, **kwargs)
-    basic_launcher.run_job = guarded_run_job
-    try:
-        yield
+        with guard_joblib_jobs(), guard_basic_launcher_jobs():
+            yield
     finally:
-        basic_launcher.run_job = run_job
-        if _core is not None and _core.execute_job is guarded_execute_job:
-            _core.execute_job, _EXECUTE_JOB = _EXECUTE_JOB, None
         if installed:
             signal.signal(signal.SIGINT, previous)
         if old_env is None:
@@ -156,36 +217,21 @@ def _stop_on_interrupt():
 
 @contextmanager
 def sweep_launch(multirun: bool, validated: bool):
-    """Around Hydra's launch of an `rlc run` sweep (docs/performance.md):
-
-    - when rlc has composed and validated every job itself (cli.validate_overrides, offline designs included),
-      Hydra's sweeper does not compose every job once more only to check it (`Sweeper.validate_batch_is_legal`:
-      serial in the sweep process before any job starts, about 0.3-0.5 s a job); the launcher still composes each
-      job when it runs it, and an error there fails that job;
-    - at the end, the joblib (loky) workers the sweep used are stopped: a reused worker keeps the working
-      directory, environment and sys.path of the sweep that started it (RLC_CONFIG_PATH, PYTHONPATH, a relative
-      runner.cache_dir), so a later sweep in the same process (a test session, a notebook) would run its jobs in
-      the earlier sweep's setting;
-    - after SIGINT no job that had not started is launched: the basic launcher's and the joblib workers' next job
-      checks the sweep's stop file first (`_stop_on_interrupt`)."""
+    """Around Hydra's launch of an `rlc run` sweep (docs/performance.md): when rlc has composed and validated every
+    job itself, Hydra's sweeper does not compose each once more to check it (`skip_batch_check`); after SIGINT no
+    job that had not started is launched (`_stop_on_interrupt`); at the end the joblib (loky) workers the sweep used
+    are stopped (`stop_loky_workers`), so a later sweep of this process (a test session, a notebook) does not run
+    its jobs in this sweep's setting."""
     if not multirun:
         yield
         return
-    from hydra.plugins.sweeper import Sweeper
-    check = Sweeper.__dict__["validate_batch_is_legal"]
-    if validated:
-        Sweeper.validate_batch_is_legal = lambda self, batch: None
     finished = False
     try:
-        with _stop_on_interrupt():
+        with skip_batch_check() if validated else nullcontext(), _stop_on_interrupt():
             yield
         finished = True
     finally:
-        Sweeper.validate_batch_is_legal = check
-        loky = sys.modules.get("joblib.externals.loky.reusable_executor")
-        executor = getattr(loky, "_executor", None)  # allow: joblib's loky executor, if one was started
-        if executor is not None:  # after Ctrl-C or an error: not waiting on workers that may still be ending jobs
-            executor.shutdown(wait=finished)
+        stop_loky_workers(wait=finished)
 
 
 def _refused() -> dict:
@@ -209,12 +255,70 @@ def sweep_identity(sweep_dir: Path) -> dict:
     return {"sweep_id": sid, "sweep_dir": where}
 
 
+# ---------------------------------------------------------------------------------------------- the checked jobs
+# `rlc run` checks every job before Hydra creates a directory (cli/validate.py; docs/outputs.md: a bad value exits 2
+# with nothing written): it composes the job with the Compose API, validates it and runs the preflight, which builds
+# the plant. Hydra then composes the job once more for the task function, and that composition stays: `Hydra.run`
+# (hydra-core 1.3, hydra/_internal/hydra.py) calls `compose_config` itself and passes the result to `run_job`
+# (hydra/core/utils.py), which creates the output directory, writes .hydra/ and only then calls the task function;
+# a sweep's launcher composes each job from its overrides (`load_sweep_config`) the same way. Hydra takes no composed
+# config from its caller, so the check cannot hand it one without patching `Hydra.run`, and it cannot wait for
+# Hydra's composition, which it sees only once the directory exists. (Hydra's callbacks, `on_run_start`, see the
+# config between the two, but only those the composed config lists under `hydra.callbacks`: none in a user's
+# --config-path config, and the entry would be written into every run's .hydra/hydra.yaml.) What the check computed
+# is handed to the job instead of recomputed: the validated RunConfig of every composed config it checked, keyed by
+# that config, and the plant (with its scenario) its preflight built. A job whose composed config is that same
+# config (everything but the run-time `out_dir`, which the check leaves out) takes them and is neither validated nor
+# built again; any other job (a value resolved differently, a job that a launcher runs in another process: joblib,
+# SLURM) validates and builds its own, as before.
+
+MAX_CHECKED = 1024  # checked configs kept for one `rlc run`; a larger sweep's later jobs validate themselves
+
+
+@dataclass
+class Checked:
+    """What the check of one composed job config computed: its RunConfig and, until one job takes it, the
+    (plant, scenario) its preflight built (one plant object serves one run)."""
+
+    rc: RunConfig
+    built: tuple | None = None
+
+
+CHECKED: dict[str, Checked] = {}  # job_key(config) -> Checked, filled by cli/validate.py, cleared by cli/run.py
+
+
+def job_key(data: dict) -> str | None:
+    """A composed job config (without `out_dir` and the hydra node) as canonical JSON; None if it is none."""
+    import json
+    try:
+        return json.dumps({k: v for k, v in data.items() if k not in ("out_dir", "hydra")}, sort_keys=True)
+    except (TypeError, ValueError):
+        return None
+
+
+def hand_over(data: dict, rc: RunConfig, built: tuple | None = None) -> None:
+    """Keep the check's RunConfig of the composed config `data` (and the preflight's plant) for its job."""
+    if len(CHECKED) < MAX_CHECKED and (key := job_key(data)) is not None:
+        kept = CHECKED.get(key)  # the same config checked twice (two jobs): the plant built the first time stays
+        CHECKED[key] = Checked(rc, built if built is not None or kept is None else kept.built)
+
+
+def checked_job(data: dict) -> tuple[RunConfig, tuple | None]:
+    """(RunConfig, (plant, scenario) or None) of the job whose composed config is `data`: what the check handed
+    over for exactly this config, else `data` validated here (ConfigError naming the field)."""
+    out_dir = data.get("out_dir")
+    got = CHECKED.get(job_key(data)) if CHECKED and isinstance(out_dir, (str, type(None))) else None
+    if got is None:
+        return validate(data), None
+    built, got.built = got.built, None
+    return got.rc.model_copy(update={"out_dir": out_dir}), built
+
+
 @hydra.main(version_base="1.3", config_path=None, config_name="config")
 def hydra_entry(cfg: DictConfig) -> float:
     from hydra.core.hydra_config import HydraConfig
     from hydra.types import RunMode
-    data = OmegaConf.to_container(cfg, resolve=True, throw_on_missing=True)
-    rc = validate(data)
+    rc, built = checked_job(OmegaConf.to_container(cfg, resolve=True, throw_on_missing=True))
     hc = HydraConfig.get()
     run_dir = Path(hc.runtime.output_dir)
     hmeta = {"overrides": list(hc.overrides.task), "choices": {k: v for k, v in hc.runtime.choices.items()
@@ -231,7 +335,7 @@ def hydra_entry(cfg: DictConfig) -> float:
             if rc.logging.print_summary:
                 print(f"rlc: job {hmeta['job_num']} REFUSED: {reason.splitlines()[0][:160]} ... -> {run_dir}")
             return float("nan")
-        summary = run_experiment(rc, run_dir, hmeta)
+        summary = run_experiment(rc, run_dir, hmeta, built=built)
     except RunDirError as e:  # a named failure, no traceback: reused, locked, unsafe or unwritable run directory
         print(f"rlc: {e}", file=sys.stderr)
         if hc.mode == RunMode.RUN:
