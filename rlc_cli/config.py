@@ -290,8 +290,9 @@ class RunConfig(Model):
             except ValueError as e:
                 raise ValueError(f"controller.{e}") from None
             return self
-        if c.name == "nominal_mpc" and c.theta is not None and p is not None and len(c.theta) != p:
-            raise ValueError(f"controller.theta: must have one entry per parameter ({p})")
+        entry = registry.entry("controller", c.name)
+        if "check_run" in entry.spec.offers:  # the controller's own checks against the run (declared in its spec)
+            entry.cls.check_run(c, self, p)
         if isinstance(c, MPCBase) and not isinstance(self.plant, PluginCfg):  # an MPC controller on a built-in
             n, m = self.plant.sizes()  # plant (core.contracts.PlantConfig): its weights match the states and inputs
             weight_size("controller.Q", c.Q, n, f"plant={self.plant.name} has {plural(n, 'state')}")

@@ -6,10 +6,14 @@ rule followed when a spec changes (the rule moves with the declaration)."""
 
 from __future__ import annotations
 
+import ast
+import shutil
 from dataclasses import replace
+from pathlib import Path
 
 import numpy as np
 import pytest
+from hydra.errors import ConfigCompositionException
 
 from rlc_cli import registry
 from rlc_cli.config import ConfigError
@@ -91,7 +95,8 @@ def test_the_direct_models_parameterisation_follows_the_effects(fx, kind, p):
 
 
 def _refused(rc_factory, *overrides) -> str:
-    with pytest.raises(ConfigError) as e:
+    """The message of a refused composition: Hydra's for a key the group's schema lacks, else the validation's."""
+    with pytest.raises((ConfigError, ConfigCompositionException)) as e:
         rc_factory(*overrides)
     return str(e.value)
 
@@ -144,3 +149,67 @@ def test_a_rule_moves_with_its_declaration(rc_factory, monkeypatch):
     rc_factory("plant=linear", "scenario=wind")
     _respec(monkeypatch, "plant", "mass_spring_damper", offers=frozenset({"stage_cost", "duration"}))
     rc_factory("+experiment=sqp_ilc_msd", "runner.steps=10")  # its own check_run, undeclared, is not called
+
+
+def _name_literal_comparisons(root: Path) -> list[str]:
+    """`x.name == "lambda_tube"`, `cfg.name in ("a", "b")`, ...: a comparison of a `.name` with string literals."""
+    def literal(node) -> bool:
+        if isinstance(node, ast.Constant):
+            return isinstance(node.value, str)
+        return isinstance(node, (ast.Tuple, ast.List, ast.Set)) and bool(node.elts) and all(
+            isinstance(e, ast.Constant) and isinstance(e.value, str) for e in node.elts)
+    out = []
+    for path in sorted(root.rglob("*.py")):
+        rel = path.relative_to(root).as_posix()
+        if rel.startswith("cli/"):  # the command line names its commands and options
+            continue
+        for node in ast.walk(ast.parse(path.read_text())):
+            if isinstance(node, ast.Compare):
+                sides = [node.left, *node.comparators]
+                if any(isinstance(s, ast.Attribute) and s.attr == "name" for s in sides) and any(map(literal, sides)):
+                    out.append(f"{rel}:{node.lineno}")
+    return out
+
+
+def test_no_rule_is_written_as_a_name_list():
+    """Outside the command line, no module compares a `.name` with built-in names (issue 29: 38 such comparisons
+    when it was filed, 23 at the start of this work): a rule is declared by the class it concerns."""
+    root = Path(__file__).resolve().parents[1] / "rlc_cli"
+    assert _name_literal_comparisons(root) == []
+    probe = Path(__file__).with_name("_probe_pkg")  # the check itself finds one
+    try:
+        probe.mkdir()
+        (probe / "m.py").write_text('def f(cfg):\n    return cfg.name in ("lambda_tube", "robust_tube")\n')
+        assert _name_literal_comparisons(probe) == ["m.py:2"]
+    finally:
+        shutil.rmtree(probe, ignore_errors=True)
+
+
+@pytest.mark.parametrize("overrides, field", [
+    (["controller=lambda_tube", "controller.cost=minmax"], "controller.cost"),  # the flexible tube's option
+    (["controller=lambda_tube", "+controller.cost=minmax"], "controller.cost"),  # appended: the Config refuses it
+    (["controller=lambda_tube", "controller.form=dual"], "controller.form"),  # the homothetic tube's
+    (["controller=flexible_tube", "controller.qp_form=condensed"], "controller.qp_form"),  # the lambda tube's
+    (["controller=homothetic_tube", "controller.hover_input=relinearised"], "controller.hover_input"),
+    (["controller=flexible_tube", "controller.beta=offline"], "controller.beta"),  # EHT's
+    (["controller=robust_tube", "controller.adapt=true"], "controller.adapt"),
+    (["controller=lambda_tube", "controller.lam=0.5", "controller.sdp_rate=0.6"], "controller.sdp_rate"),  # shared
+])
+def test_each_tube_method_has_its_own_options_over_the_shared_design_settings(rc_factory, overrides, field):
+    assert field in _refused(rc_factory, *overrides)
+
+
+def test_the_tube_configs_share_the_design_settings_and_no_base_names_a_method():
+    from rlc_cli.core.schema import TubeDesignCfg
+    tubes = registry.names("controller", lambda e: e.spec.offline_design == "tube")
+    assert tubes == {"lambda_tube", "robust_tube", "homothetic_tube", "efficient_homothetic", "flexible_tube"}
+    design = {"lam", "sdp_rate", "max_facets", "design", "block_pole", "block_shares"}  # what runner/design.py reads
+    for name in tubes:
+        cfg = registry.entry("controller", name).config
+        assert issubclass(cfg, TubeDesignCfg) and design <= set(cfg.model_fields)
+    own = {n: set(registry.entry("controller", n).config.model_fields) - set(TubeDesignCfg.model_fields)
+           for n in tubes}
+    assert own["lambda_tube"] == {"hover_input", "qp_form"}
+    assert own["homothetic_tube"] == {"hover_input", "qp_form", "form", "backend"}
+    assert own["efficient_homothetic"] == {"hover_input", "qp_form", "beta", "reading", "backend"}
+    assert own["flexible_tube"] == {"hover_input", "qp_form", "cost", "backend"}

@@ -338,3 +338,49 @@ def test_a_builtin_controller_is_two_files(tmp_path):
     bad = rlc("run", "controller=hold_last", "controller.gain=abc", f"hydra.run.dir={tmp_path / 'bad'}")
     assert bad.returncode == 2 and "controller.gain" in bad.stderr + bad.stdout
     assert not (tmp_path / "bad").exists()
+
+
+def _two_file_blocks(doc: str) -> dict[str, str]:
+    """path -> text of every fenced block of docs/extending.md whose first line names its file, `# PATH  (file i
+    of 2)`: the files of the page's two-file walks, exactly as the page writes them."""
+    import re
+    return {m["path"]: m["body"] for m in re.finditer(
+        r"```(?:python|yaml)\n(?P<body># (?P<path>[\w/.]+)  \(file [12] of 2\).*?\n)```", doc, flags=re.S)}
+
+
+def test_the_two_file_walks_of_this_page_fly(tmp_path):
+    """docs/extending.md 0.1 and 0.2, walked for real (issue 29 item 6): a tube method (centre_tube, the lambda tube
+    with theta_hat the centre of Theta_k) and a plant with a learned parameter (sliding_mass, theta = 1/m), two files
+    each, taken from the page, added to a copy of the package, and flown together in one sweep with lambda_tube."""
+    import shutil
+
+    import pandas as pd
+    root = Path(__file__).resolve().parents[1]
+    files = _two_file_blocks((root / "docs" / "extending.md").read_text())
+    walk = {"rlc_cli/controllers/centre_tube.py", "conf/controller/centre_tube.yaml", "rlc_cli/plants/sliding_mass.py",
+            "conf/plant/sliding_mass.yaml"}
+    assert walk <= set(files), sorted(files)
+    shutil.copytree(root / "rlc_cli", tmp_path / "rlc_cli", ignore=shutil.ignore_patterns("__pycache__"))
+    shutil.copytree(root / "conf", tmp_path / "conf")
+    shutil.copy(root / "pyproject.toml", tmp_path / "pyproject.toml")
+    for path in walk:
+        assert not (tmp_path / path).exists()  # new files, nothing else is touched
+        (tmp_path / path).write_text(files[path])
+    env = {**os.environ, "PYTHONPATH": str(tmp_path)}
+    env.pop("RLC_CONF_DIR", None)
+    out = subprocess.run([sys.executable, "-m", "rlc_cli.cli", "run", "-m", "plant=sliding_mass",
+                          "controller=centre_tube,lambda_tube", "scenario=none", "runner.steps=60",
+                          "logging.rerun=false", f"hydra.sweep.dir={tmp_path / 'sweep'}",
+                          f"runner.cache_dir={tmp_path / 'cache'}"], cwd=tmp_path, env=env, capture_output=True,
+                         text=True, timeout=300)
+    assert out.returncode == 0, out.stdout[-2000:] + out.stderr[-2000:]
+    for d in sorted((tmp_path / "sweep").glob("*_controller=*")):
+        summary = json.loads((d / "summary.json").read_text())
+        steps = pd.read_parquet(d / "steps")
+        meta = json.loads((d / "meta.json").read_text())
+        assert meta["status"] == "COMPLETED" and summary["violations"] == 0 and len(steps) == 60
+        lo, hi, th = steps["theta_lo_inv_mass"], steps["theta_hi_inv_mass"], steps["theta_true_inv_mass"]
+        assert (th == 0.8).all() and ((lo <= th) & (th <= hi)).all() and steps["in_set"].all()
+        assert hi.iloc[-1] - lo.iloc[-1] < 0.1 * (1.25 - 0.5)  # learned: Theta_k at least ten times narrower
+        centre = np.allclose(steps["theta_hat_inv_mass"], 0.5 * (lo + hi), rtol=0, atol=1e-12)
+        assert centre == (summary["controller"] == "centre_tube")  # the one hook it overrides, and only there

@@ -10,6 +10,8 @@ from __future__ import annotations
 
 from typing import Literal
 
+from pydantic import model_validator
+
 
 from .raeilc import RAEILC
 from .raeilc import RAEILCCfg
@@ -18,6 +20,13 @@ from .raeilc import RAEILCCfg
 class AdaptiveMPCShrinkingCfg(RAEILCCfg):
     name: Literal["adaptive_mpc_shrinking"] = "adaptive_mpc_shrinking"
     q_tube: bool = False  # the comparator has no q-tube (a_q = 0, dissertation sec. 4.5)
+
+    @model_validator(mode="after")
+    def _no_q_tube(self):
+        if self.q_tube:
+            raise ValueError("q_tube: the comparator has no q-tube (a_q = 0, dissertation sec. 4.5); set "
+                             "controller.q_tube=false")
+        return self
 
 
 class AdaptiveMPCShrinking(RAEILC):

@@ -31,8 +31,8 @@ import numpy as np
 
 from ..core.polytope import Polytope, box_vertices, product_blocks
 from .assembled_tube import AssembledTube
-from .homothetic_tube import HomotheticTube
-from .lambda_tube import LambdaTube, TubeCfg
+from .homothetic_tube import HomotheticSettings, HomotheticTube
+from .lambda_tube import LambdaTube
 
 
 def _x0_blocks(design):
@@ -40,8 +40,10 @@ def _x0_blocks(design):
     return product_blocks(Polytope(design.H_x, np.ones(design.H_x.shape[0])))
 
 
-class EfficientHomotheticCfg(TubeCfg):
+class EfficientHomotheticCfg(HomotheticSettings):
     name: Literal["efficient_homothetic"] = "efficient_homothetic"
+    beta: Literal["online", "offline"] = "online"  # the dilation bound over Theta_k | lambda_i (offline)
+    reading: Literal["split", "nominal_centre"] = "split"  # the two readings of thesis sec. 2.8
     backend: Literal["assembled", "cvxpy"] = "assembled"  # the QP through core.qp.AffineQP | cvxpy (the oracle)
 
 

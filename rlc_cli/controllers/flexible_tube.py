@@ -31,12 +31,13 @@ from pydantic import model_validator
 from ..core.design import constraint_multipliers, tube_multipliers
 from ..core.polytope import box_vertices
 from .assembled_tube import AssembledTube
-from .homothetic_tube import HomotheticTube
-from .lambda_tube import LambdaTube, TubeCfg
+from .homothetic_tube import HomotheticSettings, HomotheticTube
+from .lambda_tube import LambdaTube
 
 
-class FlexibleTubeCfg(TubeCfg):
+class FlexibleTubeCfg(HomotheticSettings):
     name: Literal["flexible_tube"] = "flexible_tube"
+    cost: Literal["quadratic", "minmax"] = "quadratic"  # theta_hat quadratic | min-max LP ([2])
     # the QP through core.qp.AffineQP | cvxpy (the oracle) | auto: assembled for the quadratic cost, cvxpy for minmax
     backend: Literal["auto", "assembled", "cvxpy"] = "auto"
 

@@ -46,11 +46,21 @@ from ..core.contracts import Decision
 from ..core.cvx import solve_piqp
 from ..core.polytope import box_vertices
 from .assembled_tube import AssembledTube
-from .lambda_tube import LambdaTube, TubeCfg
+from ..core.schema import TubeDesignCfg
+from .lambda_tube import LambdaTube
 
 
-class HomotheticTubeCfg(TubeCfg):
+class HomotheticSettings(TubeDesignCfg):
+    """What the homothetic tubes (HT, EHT, FT) add to the shared design settings: the rigorous absolute-thrust
+    hover input only (sec. 2.10, Fix 1) and the sparse QP (`LambdaTube`'s condensed form is the lambda tube's)."""
+
+    hover_input: Literal["rigorous"] = "rigorous"
+    qp_form: Literal["auto", "sparse"] = "auto"
+
+
+class HomotheticTubeCfg(HomotheticSettings):
     name: Literal["homothetic_tube"] = "homothetic_tube"
+    form: Literal["vertex", "dual"] = "vertex"  # the inclusion at the set's vertices | its LP dual (2.30)
     # the reduced vertex form through core.qp.AffineQP | cvxpy (the oracle) | auto: assembled, cvxpy for form=dual
     backend: Literal["auto", "assembled", "cvxpy"] = "auto"
 

@@ -30,11 +30,9 @@ u - u_0 from the current hover estimate u_0 = u_ss(th_bar_k), i.e. D(x_bar, K x_
 
 from __future__ import annotations
 
-from typing import Annotated, Literal, Optional, Union
+from typing import Literal
 
-from pydantic import Field, model_validator
-
-from ..core.schema import (MPCBase)
+from ..core.schema import TubeDesignCfg
 
 import time
 
@@ -51,53 +49,14 @@ from ..core.polytope import box_vertices
 from ..core.contracts import BuildContext, ControlProblem, ControllerSpec, Decision, IterationTrace
 
 
-class TubeCfg(MPCBase):
-    """What the tube methods share (LC, HT, EHT, FT and the non-adaptive robust tube): the offline design of K, P, X0
-    and the online options; each method's config narrows `name` (and its defaults)."""
+class LambdaTubeCfg(TubeDesignCfg):
+    """The lambda-contractive tube's settings: the shared design settings plus its QP form and hover input."""
 
-    name: str
-    lam: Union[Annotated[float, Field(gt=0, lt=1)], Literal["auto"]] = "auto"
-    sdp_rate: Optional[Annotated[float, Field(gt=0, lt=1)]] = 0.57
-    rho_mode: Literal["min", "lambda", "kohler"] = "min"
-    rowwise: bool = False
-    adapt: bool = True
-    max_facets: Annotated[int, Field(ge=3)] = 200
-    # K, P, X0: sdp (SDP 2.19 + the joint lambda-contractive recursion) | block (pole placement per decoupled block
-    # of the plant and a product X0, core.design.block_design) | auto (block where the plant declares blocks)
-    design: Literal["auto", "sdp", "block"] = "auto"
-    block_pole: Annotated[float, Field(gt=0, lt=1)] = 0.7  # block design: closed-loop poles pole * (1 .. 0.8)
-    block_shares: Optional[list[Annotated[float, Field(gt=0)]]] = None  # input margin per block; None: the plant's
-    hover_input: Literal["rigorous", "relinearised"] = "rigorous"  # sec. 2.10: Fix 1 (default) | the code's Fix 2
-    # lambda_tube / robust_tube QP: sparse (x_hat, x_bar, v, s; PIQP) | condensed (v, s; DAQP on a working set of
-    # rows, exact) | auto (the smaller predicted cost, LambdaTube.qp_cost_ms: condensed on the 12-state quadrotor)
-    qp_form: Literal["auto", "sparse", "condensed"] = "auto"
-    beta: Literal["online", "offline"] = "online"  # efficient_homothetic: dilation bound over Theta_k | lambda_i
-    form: Literal["vertex", "dual"] = "vertex"  # homothetic_tube: inclusion at the set's vertices | LP dual (2.30)
-    cost: Literal["quadratic", "minmax"] = "quadratic"  # flexible_tube: theta_hat quadratic | min-max LP ([2])
-    reading: Literal["split", "nominal_centre"] = "split"  # efficient_homothetic: the two readings of thesis sec. 2.8
-
-    @model_validator(mode="after")
-    def _check(self):
-        if self.sdp_rate is not None and self.lam != "auto" and self.sdp_rate >= self.lam:
-            raise ValueError(f"sdp_rate: {self.sdp_rate} must be below lam={self.lam}: a lambda-contractive X0 "
-                             "needs the closed loop to contract faster than lambda")
-        if self.block_shares is not None and sum(self.block_shares) > 1 + 1e-12:
-            raise ValueError(f"block_shares: {self.block_shares} sum to more than 1 (each input's margin is split)")
-        if self.name == "robust_tube" and self.adapt:
-            raise ValueError("adapt: robust_tube is lambda_tube without learning, adapt must be false")
-        if self.qp_form == "condensed" and self.name not in ("lambda_tube", "robust_tube"):
-            raise ValueError(f"qp_form: the condensed form is the lambda-contractive tube's; {self.name} builds its "
-                             "own QP (use auto or sparse)")
-        if self.cost == "minmax" and self.name != "flexible_tube":
-            raise ValueError(f"cost: the min-max cost is the flexible tube's; {self.name} uses the quadratic cost")
-        if self.name in ("homothetic_tube", "efficient_homothetic", "flexible_tube") and \
-                self.hover_input != "rigorous":
-            raise ValueError("hover_input: the homothetic tube supports the rigorous (absolute-thrust) form only")
-        return self
-
-
-class LambdaTubeCfg(TubeCfg):
     name: Literal["lambda_tube"] = "lambda_tube"
+    hover_input: Literal["rigorous", "relinearised"] = "rigorous"  # sec. 2.10: Fix 1 (default) | the code's Fix 2
+    # the QP: sparse (x_hat, x_bar, v, s; PIQP) | condensed (v, s; DAQP on a working set of rows, exact) | auto (the
+    # smaller predicted cost, LambdaTube.qp_cost_ms: condensed on the 12-state quadrotor)
+    qp_form: Literal["auto", "sparse", "condensed"] = "auto"
 
 
 class LambdaTube:
@@ -109,10 +68,10 @@ class LambdaTube:
                           needs_affine_model=True)
 
     @classmethod
-    def build(cls, problem: ControlProblem, cfg: TubeCfg, ctx: BuildContext):
+    def build(cls, problem: ControlProblem, cfg: LambdaTubeCfg, ctx: BuildContext):
         return cls(problem, cfg, ctx.design, ctx)
 
-    def __init__(self, problem: ControlProblem, cfg: TubeCfg, design: TubeDesign, ctx: BuildContext):
+    def __init__(self, problem: ControlProblem, cfg: LambdaTubeCfg, design: TubeDesign, ctx: BuildContext):
         self.problem, self.cfg, self.design = problem, cfg, design
         self.x_ref = np.asarray(problem.x_ref, float).copy()  # the set-point (`set_reference`)
         m = problem.model
@@ -565,7 +524,13 @@ class LambdaTube:
             sme_ok = self.sme.update(xp, up, x)
             st = self.sme.state
             self.lms.update(xp, up, x, st.lo, st.hi)
-        return sme_ok, self.sme.state, self.lms.theta_hat
+        return sme_ok, self.sme.state, self.point_estimate(self.sme.state)
+
+    def point_estimate(self, st) -> np.ndarray:
+        """th_hat_k, the point the cost is evaluated at: the LMS estimate (2.20) projected onto Theta_k (`st`, the
+        set-membership state). A method that keeps the tube and changes only the estimate overrides this one hook
+        (docs/extending.md 0.1)."""
+        return self.lms.theta_hat
 
     def fallback_input(self, x, st) -> np.ndarray:
         """No solution: the previous plan shifted (the proof's candidate), else K (x - x_ref) + u_ss(th_bar)."""
@@ -583,7 +548,7 @@ class LambdaTube:
         u = self.fallback_input(x, st)
         self._prev = (x.copy(), np.asarray(u, float).copy())
         return Decision(u=np.asarray(u, float), info={
-            "theta_hat": np.asarray(self.lms.theta_hat, float).copy(), "theta_lo": st.lo.copy(),
+            "theta_hat": np.asarray(self.point_estimate(st), float).copy(), "theta_lo": st.lo.copy(),
             "theta_hi": st.hi.copy(), "tube_s": np.full(self.N + 1, np.nan),
             "x_pred": np.full((self.N + 1, self.n), np.nan)})
 

@@ -32,7 +32,22 @@ class NominalMPC:
     name = "nominal_mpc"
     Config = NominalMPCCfg
     # needs_affine_model: x+ = A(th) x + B(th) u + E(th), refused on control-affine plants
-    spec = ControllerSpec(offers={"set_reference", "qp_size"}, needs_affine_model=True)
+    spec = ControllerSpec(offers={"set_reference", "qp_size", "check_run", "preflight"}, needs_affine_model=True)
+
+    @classmethod
+    def check_run(cls, cfg: NominalMPCCfg, run, p: int | None) -> None:
+        """controller.theta, if given, has one entry per parameter."""
+        if cfg.theta is not None and p is not None and len(cfg.theta) != p:
+            raise ValueError(f"controller.theta: must have one entry per parameter ({p})")
+
+    @classmethod
+    def preflight(cls, problem: ControlProblem, cfg: NominalMPCCfg, ctx: BuildContext) -> None:
+        """The DARE at the model's theta (`terminal_gain`), the part of the build that can fail on a model; the QP
+        is assembled once, by the job."""
+        try:
+            cls.terminal_gain(problem, cls.model_theta(problem, cfg, ctx), ctx.Q, ctx.R)
+        except (np.linalg.LinAlgError, ValueError) as e:
+            raise ValueError(f"{e}; is (A, B) stabilisable at the nominal theta?") from None
 
     @staticmethod
     def model_theta(problem: ControlProblem, cfg: NominalMPCCfg, ctx: BuildContext) -> np.ndarray:

@@ -32,7 +32,7 @@ from __future__ import annotations
 
 from typing import Annotated, Literal, Union
 
-from pydantic import Field, model_validator
+from pydantic import Field
 
 from ..core.schema import (Model, PosFloat)
 
@@ -121,7 +121,7 @@ class RAEILCCfg(Model):
     """Ch. 4 Algorithm 4 (raeilc) and the single-partition comparator (adaptive_mpc_shrinking),
     rlc_cli/controllers/raeilc.py; the defaults are the calibrated configuration (docs/design-notes.md, ch. 4)."""
 
-    name: Literal["raeilc", "adaptive_mpc_shrinking"] = "raeilc"
+    name: Literal["raeilc"] = "raeilc"
     description: str = ""
     rho: Annotated[float, Field(gt=0, lt=1)] = 0.9  # the LMI contraction of ||.||_P on (phi, phi_dot, p_dot)
     lmi_region: tuple[PosFloat, PosFloat] = (0.15, 0.5)  # |phi|, |phi_dot| of the design region (calibrated)
@@ -134,13 +134,6 @@ class RAEILCCfg(Model):
     soft_fallback: Annotated[float, Field(ge=0)] = 1e3  # L1 weight of the phase-1 re-solve (0: none)
     cold_retry: bool = False  # re-solve a failed step from a cold start before the phase-1 re-solve
     solver: NLPSolverCfg = NLPSolverCfg()
-
-    @model_validator(mode="after")
-    def _check(self):
-        if self.name == "adaptive_mpc_shrinking" and self.q_tube:
-            raise ValueError("q_tube: the comparator has no q-tube (a_q = 0, dissertation sec. 4.5); set "
-                             "controller.q_tube=false")
-        return self
 
 
 class RAEILC:

@@ -49,23 +49,22 @@ from ..core.cvx import solve_piqp
 class RAEMPCCfg(Model):
     """Ch. 3 Algorithm 3 (raempc) and its non-adaptive comparator (rempc), rlc_cli/controllers/raempc.py."""
 
-    name: Literal["raempc", "rempc"] = "raempc"
+    name: Literal["raempc"] = "raempc"
     description: str = ""
     horizon: Annotated[int, Field(ge=2, le=500)] = 15  # n_h
     period: Annotated[int, Field(ge=1)] = 5  # P: solve every P steps (a multiple of n_c)
     adapt: bool = True
     switch_test: bool = True  # Alg. 3 line 5 candidate test before adopting a new model
     terminal: Literal["tightened", "none"] = "tightened"  # X_bar^f = X_bar_j (V^f = 0), or no terminal set
-    oracle: bool = False  # rempc only: the true periodic theta, z = 0 (a perfect-knowledge reference)
+    oracle: bool = False  # without adaptation (rempc): the true periodic theta, z = 0 (a perfect-knowledge reference)
     carry_over: bool = True
     solver: SolverCfg = SolverCfg(eps=1e-10)
 
     @model_validator(mode="after")
     def _check(self):
-        if self.name == "rempc" and self.adapt:
-            raise ValueError("adapt: rempc is raempc without adaptation, adapt must be false")
-        if self.oracle and self.name != "rempc":
-            raise ValueError("oracle: only rempc (no adaptation) can run with the true parameter")
+        if self.oracle and self.adapt:
+            raise ValueError("oracle: the true parameter is a reference without adaptation (controller=rempc, or "
+                             "adapt=false)")
         if self.period > self.horizon:
             raise ValueError(f"period: P = {self.period} must not exceed the horizon {self.horizon}")
         return self
@@ -87,7 +86,7 @@ class RAEMPC:
         unc = u.model_copy(update={"centre": ec["prior_centre"] if u.centre is None else u.centre,
                                    "radius": ec["prior_radius"] if u.radius is None else u.radius})
         oracle = None
-        if getattr(cfg, "oracle", False):  # a reference run may see the truth, handed over as theta*(t)
+        if cfg.oracle:  # a reference run may see the truth, handed over as theta*(t)
             if ctx.truth is None:
                 raise ValueError(f"{cls.name}: controller.oracle needs the true parameter (BuildContext.truth)")
             mod = problem.model

@@ -9,6 +9,8 @@ from __future__ import annotations
 
 from typing import Literal
 
+from pydantic import model_validator
+
 from .raempc import RAEMPC
 from .raempc import RAEMPCCfg
 
@@ -16,6 +18,12 @@ from .raempc import RAEMPCCfg
 class REMPCCfg(RAEMPCCfg):
     name: Literal["rempc"] = "rempc"
     adapt: bool = False  # raempc without adaptation
+
+    @model_validator(mode="after")
+    def _no_adaptation(self):
+        if self.adapt:
+            raise ValueError("adapt: rempc is raempc without adaptation, adapt must be false")
+        return self
 
 
 class REMPC(RAEMPC):

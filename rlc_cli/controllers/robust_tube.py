@@ -8,13 +8,20 @@ from __future__ import annotations
 
 from typing import Literal
 
-from .lambda_tube import LambdaTube
-from .lambda_tube import TubeCfg
+from pydantic import model_validator
+
+from .lambda_tube import LambdaTube, LambdaTubeCfg
 
 
-class RobustTubeCfg(TubeCfg):
+class RobustTubeCfg(LambdaTubeCfg):
     name: Literal["robust_tube"] = "robust_tube"
     adapt: bool = False  # lambda_tube without learning
+
+    @model_validator(mode="after")
+    def _no_learning(self):
+        if self.adapt:
+            raise ValueError("adapt: robust_tube is lambda_tube without learning, adapt must be false")
+        return self
 
 
 class RobustTube(LambdaTube):

@@ -453,6 +453,25 @@ class ScenarioView(Protocol):
 
 
 @runtime_checkable
+class ControllerRunChecks(Protocol):
+    """A controller class's own checks of its settings against the run config (spec offers "check_run"), called once
+    by the validation with the plant's parameter count p (None for a plugin plant): raise ValueError with a message
+    that starts with the field (e.g. "controller.theta: ...")."""
+
+    @classmethod
+    def check_run(cls, cfg: Any, run: Any, p: int | None) -> None: ...
+
+
+@runtime_checkable
+class Preflight(Protocol):
+    """The part of a controller class's build that can fail on the model (spec offers "preflight"), run alone by
+    the preflight before any run directory exists: raise ValueError (or LinAlgError) saying why."""
+
+    @classmethod
+    def preflight(cls, problem: ControlProblem, cfg: Any, ctx: BuildContext) -> None: ...
+
+
+@runtime_checkable
 class RunChecks(Protocol):
     """A plant class's own checks of the run config it is flown in (spec offers "check_run"), called once by the run
     config's validation: raise ValueError with a message that starts with the field (e.g. "runner.steps: ...")."""
@@ -496,7 +515,8 @@ PLANT_CAPABILITIES: dict[str, type] = {
 CONTROLLER_CAPABILITIES: dict[str, type] = {
     "tube_rows": TubeReporting, "extra_columns": ExtraColumns, "iteration_info": IterationReporting,
     "iteration_arrays": IterationArrays, "iteration_visuals": IterationVisuals, "qp_size": QPSized,
-    "fallback": Fallback, "set_reference": ReferenceTracking, "design_info": OwnDesign}
+    "fallback": Fallback, "set_reference": ReferenceTracking, "design_info": OwnDesign,
+    "check_run": ControllerRunChecks, "preflight": Preflight}
 
 
 def _known(spec, capabilities: dict[str, type]) -> None:
@@ -519,6 +539,8 @@ class PlantSpec:
     offers: the optional capabilities it implements (keys of PLANT_CAPABILITIES, e.g. {"pose", "measure"});
     vehicle: "quadrotor": the scenarios that change a quadrotor apply (`ScenarioCfg.refusal`);
     x0_vertices_hint: appended to the refusal of a controller that enumerates X0's vertices (n > 4 states);
+    sdp_auto_refusal: non-empty: a tube method with controller.lam=auto and design=sdp is refused on this plant with
+        this measured reason (the SDP designs intractable on its model);
     parameter: the kind of its unknown parameter, which the uncertainty model must estimate (`UncertaintySpec`):
         "constant" (a set Theta_0 of constant theta), "periodic", "partitioned" (state-dependent, ch. 4), "none";
     paired_only: non-empty: only a controller whose spec pairs with this plant (`ControllerSpec.pairs_with`), or a
@@ -529,6 +551,7 @@ class PlantSpec:
     offers: frozenset[str] = frozenset()
     vehicle: str | None = None
     x0_vertices_hint: str = ""
+    sdp_auto_refusal: str = ""
     parameter: ParameterKind = "constant"
     paired_only: str = ""
     reset: Reset | None = None

@@ -7,10 +7,10 @@ attribute); `rlc_cli.config` assembles the run config from them through `rlc_cli
 from __future__ import annotations
 
 import math
-from typing import Annotated, Any, Optional
+from typing import Annotated, Any, Literal, Optional, Union
 
 import numpy as np
-from pydantic import BaseModel, ConfigDict, Field, field_validator
+from pydantic import BaseModel, ConfigDict, Field, field_validator, model_validator
 
 PosFloat = Annotated[float, Field(gt=0)]
 Matrix = list[list[float]]
@@ -146,3 +146,32 @@ class MPCBase(Model):
 
     _q = field_validator("Q")(lambda v: positive_definite("Q", v))
     _r = field_validator("R")(lambda v: positive_definite("R", v))
+
+
+class TubeDesignCfg(MPCBase):
+    """The settings every tube method shares (docs/extending.md 0.1): the offline design of K, P and X0 that
+    runner/design.py computes and caches (lam, sdp_rate, max_facets, design, block_pole, block_shares) and the
+    options of the shared tube algebra (rho_mode, rowwise, adapt). A tube method's Config subclasses it, narrows
+    `name` and adds its own options with their checks; nothing here names a method."""
+
+    name: str
+    lam: Union[Annotated[float, Field(gt=0, lt=1)], Literal["auto"]] = "auto"
+    sdp_rate: Optional[Annotated[float, Field(gt=0, lt=1)]] = 0.57
+    rho_mode: Literal["min", "lambda", "kohler"] = "min"
+    rowwise: bool = False
+    adapt: bool = True
+    max_facets: Annotated[int, Field(ge=3)] = 200
+    # K, P, X0: sdp (SDP 2.19 + the joint lambda-contractive recursion) | block (pole placement per decoupled block
+    # of the plant and a product X0, core.design.block_design) | auto (block where the plant declares blocks)
+    design: Literal["auto", "sdp", "block"] = "auto"
+    block_pole: Annotated[float, Field(gt=0, lt=1)] = 0.7  # block design: closed-loop poles pole * (1 .. 0.8)
+    block_shares: Optional[list[Annotated[float, Field(gt=0)]]] = None  # input margin per block; None: the plant's
+
+    @model_validator(mode="after")
+    def _check_design(self):
+        if self.sdp_rate is not None and self.lam != "auto" and self.sdp_rate >= self.lam:
+            raise ValueError(f"sdp_rate: {self.sdp_rate} must be below lam={self.lam}: a lambda-contractive X0 "
+                             "needs the closed loop to contract faster than lambda")
+        if self.block_shares is not None and sum(self.block_shares) > 1 + 1e-12:
+            raise ValueError(f"block_shares: {self.block_shares} sum to more than 1 (each input's margin is split)")
+        return self

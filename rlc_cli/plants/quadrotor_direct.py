@@ -116,11 +116,21 @@ X0_VERTICES_HINT = ("; measured: the block X0 (20, 52, 52 and 12 facets, n_H = 1
                     "wind (p = 3) and 8.3e10 for the mass (p = 1)")
 
 
+# the preflight's refusal of lam=auto with the SDP design (runner.build, PlantSpec.sdp_auto_refusal): measured
+# (docs/design-notes.md, "The direct architecture")
+SDP_AUTO_REFUSAL = ("the SDP tube designs on the 12-state direct model are intractable (measured: lambda = 0.9 gives a "
+                    "70-facet X0 but w_bar = 0.36 and a stationary tube of 37 >> a_f = 0.83; lambda <= 0.8 or >= 0.95 "
+                    "needs more than 200-400 facets), so lam=auto, which tries six rates, is refused; use "
+                    "controller.design=block (the default), give one controller.lam to try it (bounded to 60 s), or "
+                    "fly plant=quadrotor_decoupled")
+
+
 class QuadrotorDirect(ScenarioTruth):
     name = "quadrotor"
     Config = QuadrotorCfg
     spec = PlantSpec(offers={"measure", "pose", "rotors", "force", "design_blocks", "tube_states",
-                             "block_coupling_hint"}, vehicle="quadrotor", x0_vertices_hint=X0_VERTICES_HINT)
+                             "block_coupling_hint"}, vehicle="quadrotor", x0_vertices_hint=X0_VERTICES_HINT,
+                     sdp_auto_refusal=SDP_AUTO_REFUSAL)
     # the plane the planned tube cross-sections are recorded in by default (core.contracts.TubeStates): the altitude
     # block (z, vz) of the block design (design_blocks), the loop the wind and mass scenarios excite
     tube_states = ("z", "vz")

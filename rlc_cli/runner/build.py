@@ -116,7 +116,6 @@ def preflight(rc: RunConfig, pending: dict | None = None, built: dict | None = N
     may be infeasible near the reference at the prior: in a comparison sweep that is a result, not an error).
     `built` (a dict), if given, receives the plant it built (`_checked_build`)."""
     warnings: list[str] = []
-    from ..core.design import DesignError
     plant, problem = _checked_build(rc, built)
     _check_finite_problem(rc, problem)
     _check_tube_states(rc, problem)
@@ -149,40 +148,44 @@ def preflight(rc: RunConfig, pending: dict | None = None, built: dict | None = N
                           f"enumerated for n <= 4 states only (this model has {problem.model.n}: in 12 dimensions the "
                           f"vertex count explodes, docs/design-notes.md{C.plant_spec(type(plant)).x0_vertices_hint}); "
                           "use lambda_tube, efficient_homothetic, flexible_tube or robust_tube")
-    if rc.controller.name in TUBE_CONTROLLERS and rc.plant.name == "quadrotor" and rc.controller.lam == "auto" \
-            and rc.controller.design == "sdp":
-        raise ConfigError(
-            "invalid config:\n  controller.lam: the SDP tube designs on the 12-state direct model are intractable "
-            "(measured: lambda = 0.9 gives a 70-facet X0 but w_bar = 0.36 and a stationary tube of 37 >> a_f = 0.83; "
-            "lambda <= 0.8 or >= 0.95 needs more than 200-400 facets), so lam=auto, which tries six rates, is "
-            "refused; use controller.design=block (the default), give one controller.lam to try it (bounded to "
-            "60 s), or fly plant=quadrotor_decoupled")
     if rc.controller.name in TUBE_CONTROLLERS:
-        try:
-            block_spec(rc, plant)
-        except ValueError as e:
-            raise ConfigError(f"invalid config:\n  {e}") from None
-    if rc.controller.name in TUBE_CONTROLLERS and not isinstance(rc.controller, PluginCfg):
-        warnings += _check_lms_gain(rc, problem)
-        cache = Path(rc.runner.cache_dir) if rc.runner.cache_dir else None
-        try:
-            d, _, _ = tube_design(rc, problem, cache, pending, plant)
-        except (DesignError, RuntimeError, ArithmeticError, np.linalg.LinAlgError) as e:
-            hint = " (an LP failed numerically: check the scaling of the constraint bounds)" \
-                if "LP failed" in str(e) else ""
-            raise Refused(f"invalid config:\n  plant: the prestabilising/tube design for {rc.controller.name} "
-                              f"is infeasible: {e}{hint}") from None
-        _check_terminal_at_references(rc, plant, problem, d)
-        warnings += _stationary_tube_warning(rc, d)
-    if rc.controller.name == "nominal_mpc" and not isinstance(rc.controller, PluginCfg):
-        Q, R = weights(rc, problem)  # the DARE the build solves, not the build: the job assembles the QP once
+        warnings += _check_tube(rc, plant, problem, pending)
+    if "preflight" in spec.offers and not isinstance(rc.controller, PluginCfg):
+        Q, R = weights(rc, problem)  # the part of the build that can fail on the model, without the build itself
         ctx = BuildContext(uncertainty=rc.uncertainty, steps=rc.runner.steps, Q=Q, R=R, truth=plant.theta_true)
         try:
-            cls.terminal_gain(problem, cls.model_theta(problem, rc.controller, ctx), Q, R)
+            cls.preflight(problem, rc.controller, ctx)
         except (np.linalg.LinAlgError, ValueError) as e:
-            raise ConfigError(f"invalid config:\n  plant: nominal_mpc cannot be built for this model "
-                              f"({type(e).__name__}: {e}); is (A, B) stabilisable at the nominal theta?") from None
+            raise ConfigError(f"invalid config:\n  plant: {rc.controller.name} cannot be built for this model "
+                              f"({type(e).__name__}: {e})") from None
     return warnings
+
+
+def _check_tube(rc: RunConfig, plant, problem: ControlProblem, pending: dict | None) -> list[str]:
+    """The tube methods' preflight: a plant's declared refusal of lam=auto with the SDP design (PlantSpec
+    .sdp_auto_refusal), the block spec, the LMS gain bound and the offline design itself (computed and cached here;
+    infeasible: Refused), then the terminal set at every set-point; returns the warnings."""
+    from ..core.design import DesignError
+    refusal = C.plant_spec(type(plant)).sdp_auto_refusal
+    if refusal and rc.controller.lam == "auto" and rc.controller.design == "sdp":
+        raise ConfigError(f"invalid config:\n  controller.lam: {refusal}")
+    try:
+        block_spec(rc, plant)
+    except ValueError as e:
+        raise ConfigError(f"invalid config:\n  {e}") from None
+    if isinstance(rc.controller, PluginCfg):
+        return []
+    warnings = _check_lms_gain(rc, problem)
+    cache = Path(rc.runner.cache_dir) if rc.runner.cache_dir else None
+    try:
+        d, _, _ = tube_design(rc, problem, cache, pending, plant)
+    except (DesignError, RuntimeError, ArithmeticError, np.linalg.LinAlgError) as e:
+        hint = " (an LP failed numerically: check the scaling of the constraint bounds)" \
+            if "LP failed" in str(e) else ""
+        raise Refused(f"invalid config:\n  plant: the prestabilising/tube design for {rc.controller.name} "
+                      f"is infeasible: {e}{hint}") from None
+    _check_terminal_at_references(rc, plant, problem, d)
+    return warnings + _stationary_tube_warning(rc, d)
 
 
 def _stationary_tube_warning(rc: RunConfig, d) -> list[str]:
