@@ -62,7 +62,7 @@ def bench(steps: int = 60, warmup: int = 5, horizon: int = 20, scenario: str = "
             if k >= warmup:
                 cpu[key].append((c1 - c0) * 1e3)
                 wall[key].append((w1 - w0) * 1e3)
-                solved[key] += bool(dec.info.get("solved", True))
+                solved[key] += bool(dec.info.solved)
             xs[key], _ = plant.simulate(xs[key], dec.u, k * plant.dt, rngs[key])
     res = {"benchmark": "FT/EHT step on the 12-state direct plant vs the hand-assembled PIQP nominal",
            "overrides": base, "steps": steps, "horizon": horizon, "load_avg_1min": os.getloadavg()[0],

@@ -69,7 +69,7 @@ def _fly(ctls: dict, plant, initial, steps: int, warmup: int, episode: int, seed
             if k >= warmup:
                 cpu[key].append((c1 - c0) * 1e3)
                 wall[key].append((w1 - w0) * 1e3)
-                solved[key] += bool(dec.info.get("solved", True))
+                solved[key] += bool(dec.info.solved)
             xs[key], _ = plant.simulate(xs[key], dec.u, (k % episode) * plant.dt, rngs[key])
     return cpu, wall, solved
 

@@ -106,8 +106,8 @@ class CondensedNominal:
         u = Y[:self.m_in] - z[self._rows:] if solved else \
             np.clip(self.K @ (x - self.x_ref) + self.uss, *self.u_bounds)
         ms = (time.perf_counter() - t0) * 1e3
-        return Decision(u=u, info={"solved": solved, "solve_ms": ms, "daqp_solve_ms": 1e3 * info["solve_time"],
-                                   "iterations": int(info["iterations"])})
+        return Decision(u=u, info={"solved": solved, "solve_ms": ms, "iterations": int(info["iterations"]),
+                                   "extra": {"daqp_solve_ms": 1e3 * info["solve_time"]}})
 
 
 def _stats(a) -> dict:
@@ -166,10 +166,10 @@ def lockstep(lc, nominals: dict, plant, initial, steps: int, warmup: int, episod
             if k >= warmup:
                 cpu[name].append((c1 - c0) * 1e3)
                 wall[name].append((w1 - w0) * 1e3)
-                solved[name] += bool(dec[name].info["solved"])
+                solved[name] += bool(dec[name].info.solved)
         if k >= warmup:
-            own.append(dec["daqp_nominal"].info["daqp_solve_ms"])
-        if k >= warmup and dec["daqp_nominal"].info["solved"] and dec["piqp_nominal"].info["solved"]:
+            own.append(dec["daqp_nominal"].info.extra["daqp_solve_ms"])
+        if k >= warmup and dec["daqp_nominal"].info.solved and dec["piqp_nominal"].info.solved:
             max_du = max(max_du, float(np.max(np.abs(dec["daqp_nominal"].u - dec["piqp_nominal"].u))))
         x, _ = plant.simulate(x, dec["lc"].u, (k % episode) * plant.dt, rng)
     return {"cpu_ms": {k: _stats(v) for k, v in cpu.items()}, "wall_ms": {k: _stats(v) for k, v in wall.items()},

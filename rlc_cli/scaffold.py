@@ -31,7 +31,7 @@ import numpy as np
 from pydantic import BaseModel, ConfigDict, Field
 from scipy.linalg import solve_discrete_are
 
-from rlc_cli.core.contracts import ControlProblem, Decision, IterationTrace
+from rlc_cli.core.contracts import ControlProblem, Decision, IterationTrace, StepInfo
 
 
 class {cls}:
@@ -59,9 +59,8 @@ class {cls}:
 
     def step(self, k: int, x: np.ndarray) -> Decision:
         u = np.clip(self.K @ (x - self.problem.x_ref) + self.u_ss, *self.problem.u_bounds)
-        return Decision(u=u, info={{"solved": True, "status": "explicit", "solve_ms": 0.0,
-                                   "theta_hat": self.theta, "theta_lo": self.problem.theta_lo,
-                                   "theta_hi": self.problem.theta_hi}})
+        return Decision(u=u, info=StepInfo(status="explicit", theta_hat=self.theta,
+                                           theta_lo=self.problem.theta_lo, theta_hi=self.problem.theta_hi))
 
     def end_iteration(self, trace: IterationTrace) -> None:
         return None

@@ -43,8 +43,8 @@ def _states(ctl, plant, steps):
     for k in range(steps):
         dec = ctl.step(k, x)
         i = dec.info
-        V = np.asarray(ctl.v_v.value).copy() if i["solved"] else None
-        out.append((x.copy(), i["theta_hat"].copy(), i["theta_lo"].copy(), i["theta_hi"].copy(), dec, V))
+        V = np.asarray(ctl.v_v.value).copy() if i.solved else None
+        out.append((x.copy(), i.theta_hat.copy(), i.theta_lo.copy(), i.theta_hi.copy(), dec, V))
         x, _ = plant.simulate(x, dec.u, k * plant.dt, rng)
     return out
 
@@ -68,18 +68,18 @@ def test_assembled_solution_is_the_cvxpy_oracle_on_a_real_run(case, built):
         if k % every:
             continue
         ok, status, _ = c.solve_ht(x, th, lo, hi)
-        assert ok == dec.info["solved"], (k, status, dec.info["status"])
+        assert ok == dec.info.solved, (k, status, dec.info.status)
         if not ok:
             continue
         compared += 1
         J = float(c.ht.value)
-        assert dec.info["objective"] == pytest.approx(J, rel=1e-7, abs=1e-10), k
+        assert dec.info.objective == pytest.approx(J, rel=1e-7, abs=1e-10), k
         u0_cvx = a.K @ x + np.asarray(c.v_v.value)[0]
         assert np.all(np.abs(dec.u - u0_cvx) <= 1e-7 * u_range), (k, dec.u, u0_cvx)
         np.testing.assert_allclose(V, np.asarray(c.v_v.value), atol=1e-7 * u_range.max())
         tube = c.tightest_tube(x, None, np.asarray(c.v_v.value), lo, hi)
-        np.testing.assert_allclose(dec.info["tube_s"], tube, atol=1e-7 * (1 + np.abs(tube).max()))
-        np.testing.assert_allclose(dec.info["x_pred"], c._tube_centres, atol=1e-7 * (1 + np.abs(c._tube_centres).max()))
+        np.testing.assert_allclose(dec.info.tube_s, tube, atol=1e-7 * (1 + np.abs(tube).max()))
+        np.testing.assert_allclose(dec.info.x_pred, c._tube_centres, atol=1e-7 * (1 + np.abs(c._tube_centres).max()))
     assert compared >= 3
 
 

@@ -65,17 +65,17 @@ def test_assembled_backend_decides_as_the_cvxpy_oracle(case, pairs):
         for ctl, b in ((a, "assembled"), (c, "cvxpy")):
             dec[b] = ctl.step(k, xs[b])
         da, dc = dec["assembled"].info, dec["cvxpy"].info
-        assert da["solved"] == dc["solved"], (k, da["status"], dc["status"])
+        assert da.solved == dc.solved, (k, da.status, dc.status)
         du = np.abs(dec["assembled"].u - dec["cvxpy"].u) / u_range
         worst_u = max(worst_u, float(du.max()))
         assert np.all(du <= 1e-6), (k, du)
-        np.testing.assert_allclose(da["theta_lo"], dc["theta_lo"], rtol=1e-7, atol=1e-9)
-        np.testing.assert_allclose(da["theta_hi"], dc["theta_hi"], rtol=1e-7, atol=1e-9)
-        if dc["solved"]:
-            scale = 1.0 + np.abs(dc["tube_s"]).max()
-            np.testing.assert_allclose(da["tube_s"], dc["tube_s"], atol=1e-6 * scale)
-            np.testing.assert_allclose(da["x_pred"], dc["x_pred"], atol=1e-6 * (1 + np.abs(dc["x_pred"]).max()))
-            assert da["objective"] == pytest.approx(dc["objective"], rel=1e-6, abs=1e-8)
+        np.testing.assert_allclose(da.theta_lo, dc.theta_lo, rtol=1e-7, atol=1e-9)
+        np.testing.assert_allclose(da.theta_hi, dc.theta_hi, rtol=1e-7, atol=1e-9)
+        if dc.solved:
+            scale = 1.0 + np.abs(dc.tube_s).max()
+            np.testing.assert_allclose(da.tube_s, dc.tube_s, atol=1e-6 * scale)
+            np.testing.assert_allclose(da.x_pred, dc.x_pred, atol=1e-6 * (1 + np.abs(dc.x_pred).max()))
+            assert da.objective == pytest.approx(dc.objective, rel=1e-6, abs=1e-8)
             np.testing.assert_allclose(np.asarray(a.v_v.value), np.asarray(c.v_v.value), atol=1e-6 * u_range.max())
         for b in xs:
             xs[b], _ = plant.simulate(xs[b], dec[b].u, k * plant.dt, rngs[b])

@@ -189,8 +189,8 @@ def _sample_steps(tmp_path, scenario, ctl_name, check, steps=12, every=3, horizo
     checked = 0
     for k in range(steps):
         dec = ctl.step(k, x)
-        if dec.info["solved"] and k % every == 0:
-            check(ctl, pr, dec.info["theta_lo"], dec.info["theta_hi"])
+        if dec.info.solved and k % every == 0:
+            check(ctl, pr, dec.info.theta_lo, dec.info.theta_hi)
             checked += 1
         x, _ = plant.simulate(x, dec.u, k * plant.dt, rng)
     assert checked >= steps // every - 1
@@ -264,8 +264,8 @@ def test_reduced_assembled_qp_matches_the_cvxpy_oracle_on_wind(tmp_path, ctl):
     compared = 0
     for k in range(8):
         dec = a.step(k, x)
-        lo, hi, th = dec.info["theta_lo"], dec.info["theta_hi"], dec.info["theta_hat"]
-        if dec.info["solved"]:
+        lo, hi, th = dec.info.theta_lo, dec.info.theta_hi, dec.info.theta_hat
+        if dec.info.solved:
             ok, _, _ = o.solve_ht(x, th, lo, hi)
             assert ok
             np.testing.assert_allclose(np.asarray(o.v_v.value), np.asarray(a.v_v.value), atol=1e-5)

@@ -9,6 +9,7 @@ import json
 import numpy as np
 import pytest
 
+from rlc_cli.core.contracts import StepInfo
 from rlc_cli.core.models import AffineModel
 from rlc_cli.sinks.record import StepRecord
 from rlc_cli.uncertainty.set_membership import SetMembership
@@ -19,7 +20,7 @@ def _record(theta_true, lo, hi) -> StepRecord:
     z = np.zeros(1)
     return StepRecord(iteration=0, step=0, t=0.0, trial=0, x=z, y=z, u=z, u_applied=z, w=z,
                       theta_true=np.asarray(theta_true, float),
-                      info={"theta_lo": np.asarray(lo, float), "theta_hi": np.asarray(hi, float)},
+                      info=StepInfo(theta_lo=np.asarray(lo, float), theta_hi=np.asarray(hi, float)),
                       stage_cost=0.0, margins=z, x_model=z)
 
 

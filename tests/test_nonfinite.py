@@ -17,7 +17,7 @@ from typer.testing import CliRunner
 from rlc_cli.cli import app
 from rlc_cli.compose import compose_config
 from rlc_cli.controllers.nominal_mpc import NominalMPC
-from rlc_cli.core.contracts import Decision
+from rlc_cli.core.contracts import Decision, StepInfo
 from rlc_cli.plants.quadrotor_altitude import QuadrotorAltitude
 from rlc_cli.runner import run_experiment
 from rlc_cli.runner.loop import RunFailed
@@ -179,8 +179,7 @@ def test_a_tube_method_falls_back_when_its_step_raises(cache, tmp_path, monkeypa
 
 def _record(margins) -> StepRecord:
     z = np.zeros(2)
-    info = {"theta_lo": np.zeros(1), "theta_hi": np.ones(1), "theta_hat": np.full(1, 0.5), "solve_ms": 0.0,
-            "status": "solved", "solved": True}
+    info = StepInfo(theta_lo=np.zeros(1), theta_hi=np.ones(1), theta_hat=np.full(1, 0.5), status="solved")
     return StepRecord(0, 0, 0.0, 0, z, z, np.zeros(1), np.zeros(1), z, np.full(1, 0.5), info, 0.0,
                       np.asarray(margins, float), z)
 

@@ -75,7 +75,7 @@ def test_nominal_mpc_qp_equals_cvxpy(tmp_path):
         cs.append(cons.F[:4] @ X[N] <= cons.f[:4])
         prob = cp.Problem(cp.Minimize(cost), cs)
         prob.solve(solver=cp.CLARABEL)
-        assert dec.info["solved"]
+        assert dec.info.solved
         np.testing.assert_allclose(dec.u, U.value[0], atol=1e-6)
 
 

@@ -67,13 +67,13 @@ def test_the_reference_reaches_the_qp_without_rebuilding_it(cache, ctl, extra):
             setattr(c, attr, lambda *a, **k: pytest.fail("the QP was rebuilt"))
     x = np.array([0.8, 0.0])
     c.reset(x, 0)
-    end0 = c.step(0, x).info["x_pred"][-1]
+    end0 = c.step(0, x).info.x_pred[-1]
     assert end0[0] == pytest.approx(0.8, abs=0.02)
     c.set_reference(np.array([1.0, 0.0]))
     c.reset(x, 0)
     dec = c.step(0, x)
-    assert dec.info["solved"]
-    end1 = dec.info["x_pred"][-1]
+    assert dec.info.solved
+    end1 = dec.info.x_pred[-1]
     assert end1[0] == pytest.approx(1.0, abs=0.02) and abs(end1[1]) < 0.05
     assert (getattr(c, "_aqp", None) or getattr(c, "qp", None) or getattr(c, "ht", None)) is qp
     assert float(dec.u[0]) > float(pr.model.steady_input(0.5 * (pr.theta_lo + pr.theta_hi), x)[0])  # climbs

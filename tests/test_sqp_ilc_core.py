@@ -201,7 +201,7 @@ def test_closed_loop_controller_against_the_true_plant():
             xs, us = [x], []
             for k in range(80):
                 dec = ctl.step(k, x)
-                assert dec.info["solved"] and (k == 0 or dec.info["solve_ms"] == 0.0)
+                assert dec.info.solved and (k == 0 or dec.info.solve_ms == 0.0)
                 x, _ = plant.simulate(x, dec.u, 0.0, None)
                 xs.append(x)
                 us.append(dec.u)

@@ -39,7 +39,7 @@ def _first_plan_exists(tmp_path, controller, z0, z1) -> bool:
     plant, _ = build_plant(rc)
     ctl, _, _ = build_controller(rc, plant, control_problem(rc, plant), Path(tmp_path / "cache"))
     ctl.set_reference(np.array([z1, 0.0]))
-    return not ctl.step(0, np.array([z0, 0.0])).info["fallback"]
+    return not ctl.step(0, np.array([z0, 0.0])).info.fallback
 
 
 def test_the_flight_validates_and_its_first_climb_has_no_plan_at_the_prior(tmp_path):

@@ -42,7 +42,7 @@ from typing import Literal
 import numpy as np
 from pydantic import model_validator
 
-from ..core.contracts import Decision
+from ..core.contracts import Decision, StepInfo
 from ..core.cvx import solve_piqp
 from ..core.polytope import box_vertices
 from .assembled_tube import AssembledTube
@@ -254,20 +254,20 @@ class HomotheticTube(LambdaTube):
         x = np.asarray(x, float)
         sme_ok, st, th_hat = self.learn(x)
         ok, status, ms = self.solve_ht(x, th_hat, st.lo, st.hi)
-        info = {"solved": ok, "status": status, "solve_ms": ms, "iterations": 0,
-                "objective": float(self.ht.value) if ok else float("nan"), "theta_hat": th_hat.copy(),
-                "theta_lo": st.lo.copy(), "theta_hi": st.hi.copy(), "sme_infeasible": not sme_ok,
-                "fallback": not ok, "sme_reinflated": bool(self.sme.last_reinflated and self._prev is not None)}
+        info = StepInfo(solved=ok, status=status, solve_ms=ms, objective=float(self.ht.value) if ok else float("nan"),
+                        theta_hat=th_hat.copy(), theta_lo=st.lo.copy(), theta_hi=st.hi.copy(),
+                        sme_infeasible=not sme_ok, fallback=not ok,
+                        sme_reinflated=bool(self.sme.last_reinflated and self._prev is not None))
         if ok:
             V = np.asarray(self.v_v.value)
             u = self.K @ x + V[0]
             self._last_v, self._shift = V, 0
-            info["tube_s"] = self.tightest_tube(x, np.asarray(self.v_z.value), V, st.lo, st.hi)
-            info["x_pred"] = self._tube_centres.copy()  # the centres of the reported tube (the nominal plan)
+            info.tube_s = self.tightest_tube(x, np.asarray(self.v_z.value), V, st.lo, st.hi)
+            info.x_pred = self._tube_centres.copy()  # the centres of the reported tube (the nominal plan)
         else:
             u = self.fallback_input(x, st)
-            info["tube_s"] = np.full(self.N + 1, np.nan)
-            info["x_pred"] = np.full((self.N + 1, self.n), np.nan)
+            info.tube_s = np.full(self.N + 1, np.nan)
+            info.x_pred = np.full((self.N + 1, self.n), np.nan)
         self._prev = (x.copy(), np.asarray(u, float).copy())
         return Decision(u=np.asarray(u, float), info=info)
 

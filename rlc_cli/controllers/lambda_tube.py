@@ -46,7 +46,7 @@ from ..core.qp import AffineQP, QPData, QPResult, SparseBuilder
 from ..uncertainty.point_estimate import LMSEstimator, lms_gain_bound
 from ..uncertainty.set_membership import SetMembership, resolve_shape
 from ..core.polytope import box_vertices
-from ..core.contracts import BuildContext, ControlProblem, ControllerSpec, Decision, IterationTrace
+from ..core.contracts import BuildContext, ControllerSpec, ControlProblem, Decision, IterationTrace, StepInfo
 
 
 class LambdaTubeCfg(TubeDesignCfg):
@@ -547,10 +547,9 @@ class LambdaTube:
         st = self.sme.state
         u = self.fallback_input(x, st)
         self._prev = (x.copy(), np.asarray(u, float).copy())
-        return Decision(u=np.asarray(u, float), info={
-            "theta_hat": np.asarray(self.point_estimate(st), float).copy(), "theta_lo": st.lo.copy(),
-            "theta_hi": st.hi.copy(), "tube_s": np.full(self.N + 1, np.nan),
-            "x_pred": np.full((self.N + 1, self.n), np.nan)})
+        return Decision(u=np.asarray(u, float), info=StepInfo(
+            theta_hat=np.asarray(self.point_estimate(st), float).copy(), theta_lo=st.lo.copy(),
+            theta_hi=st.hi.copy(), tube_s=np.full(self.N + 1, np.nan), x_pred=np.full((self.N + 1, self.n), np.nan)))
 
     def step(self, k: int, x) -> Decision:
         x = np.asarray(x, float)
@@ -558,24 +557,24 @@ class LambdaTube:
         eta = st.hi - st.lo  # box widths (all equal to eta_k for the hypercube)
         prm = self.params_for(x, th_hat, st.theta_bar, eta)
         res = self._solve(prm)
-        info = {"solved": res.solved, "status": res.status, "solve_ms": res.solve_ms, "iterations": res.iterations,
-                "objective": res.objective, "theta_hat": th_hat.copy(), "theta_lo": st.lo.copy(),
-                "theta_hi": st.hi.copy(), "sme_infeasible": not sme_ok, "fallback": False,
-                "sme_reinflated": bool(self.sme.last_reinflated and self._prev is not None),
-                "rho_t": float(np.max(prm[self.o_rho:self.o_rho + self.n_H]))}
+        info = StepInfo(solved=res.solved, status=res.status, solve_ms=res.solve_ms, iterations=res.iterations,
+                        objective=res.objective, theta_hat=th_hat.copy(), theta_lo=st.lo.copy(), theta_hi=st.hi.copy(),
+                        sme_infeasible=not sme_ok,
+                        sme_reinflated=bool(self.sme.last_reinflated and self._prev is not None),
+                        rho_t=float(np.max(prm[self.o_rho:self.o_rho + self.n_H])))
         if res.solved:
             z = res.z
             V = z[self.i_v:self.i_s].reshape(self.N, self.m_in)
             u = self.K @ x + V[0]
             self._last_v, self._shift = V, 0
-            info["tube_s"] = self.planned_tube(z, prm[self.o_rho:self.o_rho + self.n_H], eta,
-                                               prm[self.o_eu0:self.o_eu0 + self.p * self.m_in])
-            info["x_pred"] = z[self.i_xb:self.i_v].reshape(self.N + 1, self.n)
+            info.tube_s = self.planned_tube(z, prm[self.o_rho:self.o_rho + self.n_H], eta,
+                                            prm[self.o_eu0:self.o_eu0 + self.p * self.m_in])
+            info.x_pred = z[self.i_xb:self.i_v].reshape(self.N + 1, self.n)
         else:
-            info["fallback"] = True
+            info.fallback = True
             u = self.fallback_input(x, st)
-            info["tube_s"] = np.full(self.N + 1, np.nan)
-            info["x_pred"] = np.full((self.N + 1, self.n), np.nan)
+            info.tube_s = np.full(self.N + 1, np.nan)
+            info.x_pred = np.full((self.N + 1, self.n), np.nan)
         self._prev = (x.copy(), np.asarray(u, float).copy())
         return Decision(u=np.asarray(u, float), info=info)
 

@@ -19,7 +19,7 @@ from ..core.schema import (MPCBase)
 import numpy as np
 
 from ..core.qp import AffineQP, QPData, SparseBuilder
-from ..core.contracts import BuildContext, ControlProblem, ControllerSpec, Decision, IterationTrace
+from ..core.contracts import BuildContext, ControllerSpec, ControlProblem, Decision, IterationTrace, StepInfo
 
 
 class NominalMPCCfg(MPCBase):
@@ -155,15 +155,15 @@ class NominalMPC:
         x = np.asarray(x, float)
         prm = np.concatenate([x, self.x_ref, self.uss])
         res = self.qp.solve(prm)
-        info = {"solved": res.solved, "status": res.status, "solve_ms": res.solve_ms, "iterations": res.iterations,
-                "objective": res.objective, "theta_hat": self.theta.copy(), "theta_lo": self.problem.theta_lo.copy(),
-                "theta_hi": self.problem.theta_hi.copy(), "sme_infeasible": False, "fallback": not res.solved}
+        info = StepInfo(solved=res.solved, status=res.status, solve_ms=res.solve_ms, iterations=res.iterations,
+                        objective=res.objective, theta_hat=self.theta.copy(), theta_lo=self.problem.theta_lo.copy(),
+                        theta_hi=self.problem.theta_hi.copy(), fallback=not res.solved)
         if res.solved:
             u = res.z[self.u(0):self.u(0) + self.m_in]
-            info["x_pred"] = res.z[:self.n * (self.N + 1)].reshape(self.N + 1, self.n)
+            info.x_pred = res.z[:self.n * (self.N + 1)].reshape(self.N + 1, self.n)
         else:
             u = np.clip(self.K @ (x - self.x_ref) + self.uss, *self.problem.u_bounds)
-            info["x_pred"] = np.full((self.N + 1, self.n), np.nan)
+            info.x_pred = np.full((self.N + 1, self.n), np.nan)
         return Decision(u=np.asarray(u, float), info=info)
 
     def end_iteration(self, trace: IterationTrace) -> None:

@@ -43,7 +43,7 @@ import numpy as np
 
 from ..core import incremental
 from ..uncertainty.partitioned import PartitionedSet, approximation_error
-from ..core.contracts import ControlProblem, ControllerSpec, Decision, IterationTrace, ReducedControlAffine
+from ..core.contracts import ControllerSpec, ControlProblem, Decision, IterationTrace, ReducedControlAffine, StepInfo
 from .shrinking_tube_nlp import NLPConstants, ShrinkingTubeNLP
 
 
@@ -370,8 +370,8 @@ class RAEILC:
         ms = 1e3 * (time.perf_counter() - t0)
         self.solve_ms.append(ms)
         s_c, s_z = self.sets.ball(y[2])
-        info = {"solve_ms": ms, "iterations": iters, "theta_hat": np.array([float(s_c)]),
-                "theta_lo": np.array([float(s_c - s_z)]), "theta_hi": np.array([float(s_c + s_z)])}
+        info = StepInfo(solve_ms=ms, iterations=iters, theta_hat=np.array([float(s_c)]),
+                        theta_lo=np.array([float(s_c - s_z)]), theta_hi=np.array([float(s_c + s_z)]))
         if res is not None and res["start"] == "soft" and res["slack"] <= 1e-7:
             res["start"] = "soft, zero slack"  # the hard problem was feasible: IPOPT found it from the soft start
         if attempts > 1 or res is None:

@@ -42,7 +42,7 @@ from ..core.schema import (Model, SolverCfg)
 import numpy as np
 
 from ..uncertainty.periodic import PeriodicEstimator
-from ..core.contracts import ControlProblem, ControllerSpec, Decision, IterationTrace
+from ..core.contracts import ControllerSpec, ControlProblem, Decision, IterationTrace, StepInfo
 from ..core.cvx import solve_piqp
 
 
@@ -215,7 +215,7 @@ class RAEMPC:
         x = np.asarray(x, float)
         self._learn(x)
         xk = float(x[0])
-        info = {"solve_ms": 0.0, "status": "open_loop", "solved": True}
+        info = StepInfo(status="open_loop")
         switched = False
         if self.k % self.P == 0:
             if self.k > 0 and self.adapt:
@@ -226,7 +226,7 @@ class RAEMPC:
             info.update(solve_ms=ms, status=status, solved=ok, objective=self._last_solve.get("objective", np.nan))
             if not ok:
                 self.fallbacks += 1
-                info["fallback"] = True
+                info.fallback = True
                 if self.plan_u is None or self.t_plan + self.P > self.N:  # no tail left: hold zero force
                     self.plan_u, self.plan_x, self.t_plan = np.zeros((self.N, 2)), None, 0
         u = self.plan_u[min(self.t_plan, self.N - 1)].copy()
@@ -253,7 +253,7 @@ class RAEMPC:
                            **{f"c{i}": float(cs[i]) for i in range(self.n_c)},
                            **{f"z{i}": float(zs[i]) for i in range(self.n_c)}})
         if switched:
-            info["status"] = f"{info['status']}+switch"
+            info.status = f"{info.status}+switch"
         # nominal propagation with the in-use model (never reset to the measurement, Alg. 3 line 11)
         self.x_bar = (1 - self.a) * self.x_bar - self.b * self.x_bar * u[0] + self.c * u[1] + \
             self.g * self.theta_use[phase]

@@ -49,7 +49,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from ..core.contracts import ControllerSpec, Decision, IterationTrace, SampledLTI
+from ..core.contracts import ControllerSpec, Decision, IterationTrace, SampledLTI, StepInfo
 
 KINDS = ("initial", "accepted", "rejected_filter", "rejected_ratio", "restoration", "converged")
 
@@ -642,10 +642,10 @@ class SQPILC:
         if not 0 <= k < self.n:
             raise IndexError(f"step {k} outside the trial of {self.n} samples")
         u = np.array([self._trial[k], self._trial[self.n + k]])
-        info = {"solved": True, "status": self.alg.pending_kind, "solve_ms": self._ms if k == 0 else 0.0,
-                "iterations": 0, "objective": float(self._trial[self.n:] @ self._trial[self.n:]),
-                "extra": {"y": float(self.C @ np.asarray(x, float)), "delta": self.alg.delta,
-                          "filter_size": float(len(self.alg.filter))}}
+        info = StepInfo(status=self.alg.pending_kind, solve_ms=self._ms if k == 0 else 0.0,
+                        objective=float(self._trial[self.n:] @ self._trial[self.n:]),
+                        extra={"y": float(self.C @ np.asarray(x, float)), "delta": self.alg.delta,
+                               "filter_size": float(len(self.alg.filter))})
         return Decision(u=u, info=info)
 
     def end_iteration(self, trace: IterationTrace) -> bool:

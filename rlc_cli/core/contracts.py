@@ -46,16 +46,67 @@ class ControlProblem:
 
 
 @dataclass
-class Decision:
-    """u to apply and what a researcher wants to see (reaches the parquet and the recording).
+class StepInfo:
+    """What a controller reports with its input, one typed record per step (docs/extending.md 4.4): the fields the
+    runner, the parquet and the recording read, each with its default, plus `extra`, the method's own per-step
+    scalars (the c_* columns its spec declares with "extra_columns"). theta_hat/theta_lo/theta_hi None: the runner
+    fills the prior centre and the prior Theta_0 (`with_prior`)."""
 
-    info keys used by the sinks: solved (bool), status (str), solve_ms (float), iterations (int),
-    objective (float), theta_hat, theta_lo, theta_hi (arrays), tube_s (array over the horizon),
-    x_pred (array N+1 x n: predicted nominal trajectory), sme_infeasible (bool), fallback (bool).
-    """
+    solved: bool = True
+    status: str = "ok"
+    solve_ms: float = 0.0
+    iterations: int = 0
+    objective: float = float("nan")
+    theta_hat: np.ndarray | None = None  # (p,) the point estimate
+    theta_lo: np.ndarray | None = None  # (p,) the box of Theta_k
+    theta_hi: np.ndarray | None = None
+    tube_s: np.ndarray | None = None  # (N+1,) tube sizes along the horizon (tube methods)
+    x_pred: np.ndarray | None = None  # (N+1, n) the predicted nominal trajectory
+    sme_infeasible: bool = False  # the set-membership update was falsified
+    sme_reinflated: bool = False  # ... and the set re-inflated
+    fallback: bool = False  # the input is the method's fallback, not its optimiser's
+    rho_t: float = float("nan")  # the tube's contraction used this step (lambda tube)
+    extra: dict[str, float] = field(default_factory=dict)
+
+    @classmethod
+    def of(cls, info: StepInfo | dict | None) -> StepInfo:
+        """`info` as a StepInfo: a mapping's keys must be field names (a misspelt key is an error, not a lost
+        column)."""
+        if info is None:
+            return cls()
+        if isinstance(info, cls):
+            return info
+        unknown = sorted(set(info) - set(cls.__dataclass_fields__))
+        if unknown:
+            raise TypeError(f"Decision.info: unknown {', '.join(map(repr, unknown))} (core.contracts.StepInfo has "
+                            f"{', '.join(cls.__dataclass_fields__)}; a method's own values go in extra)")
+        return cls(**info)
+
+    def update(self, **fields) -> None:
+        """Set fields in place (named: a field StepInfo has not is an error)."""
+        for k, v in fields.items():
+            if k not in self.__dataclass_fields__:
+                raise TypeError(f"StepInfo has no field {k!r}")
+            setattr(self, k, v)
+
+    def with_prior(self, theta_lo: np.ndarray, theta_hi: np.ndarray) -> StepInfo:
+        """A copy whose missing parameter fields are the prior: theta_hat its centre, the box itself."""
+        from dataclasses import replace
+        return replace(self, theta_hat=0.5 * (theta_lo + theta_hi) if self.theta_hat is None else self.theta_hat,
+                       theta_lo=theta_lo if self.theta_lo is None else self.theta_lo,
+                       theta_hi=theta_hi if self.theta_hi is None else self.theta_hi)
+
+
+@dataclass
+class Decision:
+    """u to apply and what the controller reports with it (`StepInfo`; a mapping of its field names is converted,
+    so `Decision(u, info={"solved": False})` and `Decision(u, StepInfo(solved=False))` are the same)."""
 
     u: np.ndarray
-    info: dict[str, Any] = field(default_factory=dict)
+    info: StepInfo = field(default_factory=StepInfo)
+
+    def __post_init__(self):
+        self.info = StepInfo.of(self.info)
 
 
 @dataclass
@@ -116,7 +167,7 @@ class ControllerClass(Protocol):
 # ------------------------------------------------------------------------------------------- controller capabilities
 @runtime_checkable
 class TubeReporting(Protocol):
-    """A tube method: `N` (horizon) and `tube_rows`; Decision.info["tube_s"] holds the N+1 tube sizes."""
+    """A tube method: `N` (horizon) and `tube_rows`; Decision.info.tube_s holds the N+1 tube sizes."""
 
     N: int
     tube_rows: Any
@@ -124,7 +175,7 @@ class TubeReporting(Protocol):
 
 @runtime_checkable
 class ExtraColumns(Protocol):
-    """Own per-step scalars: names (or name -> Rerun entity path) whose values are in Decision.info["extra"]."""
+    """Own per-step scalars: names (or name -> Rerun entity path) whose values are in Decision.info.extra."""
 
     extra_columns: Any
 

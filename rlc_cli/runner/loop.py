@@ -22,7 +22,7 @@ import numpy as np
 
 from ..config import RunConfig
 from ..core import layout
-from ..core.contracts import ControlProblem, IterationTrace
+from ..core.contracts import ControlProblem, IterationTrace, StepInfo
 from ..core.models import units_of
 from ..sinks.record import StepColumns, StepRecord
 from .build import ControllerView, PlantView, build_controller, build_plant, control_problem
@@ -471,14 +471,12 @@ def _step(run: Run, it: int, k: int, trial: int, t: float, st: _State, rng, dt: 
             dec = _fall_back(run, k, y, fail[1]) if run.ctl.fallback is not None else None
             fail = None if dec is not None else fail
     u = np.asarray(dec.u, float) if dec is not None else np.full(n_u, np.nan)
-    info = {"solved": True, "status": "ok", "solve_ms": 0.0, "iterations": 0, "objective": float("nan"),
-            "theta_hat": 0.5 * (problem.theta_lo + problem.theta_hi), "theta_lo": problem.theta_lo,
-            "theta_hi": problem.theta_hi, **(dec.info if dec is not None else {})}
+    info = (dec.info if dec is not None else StepInfo()).with_prior(problem.theta_lo, problem.theta_hi)
     if fail is None:
         names = mod.param_names
         fail = _nonfinite("nonfinite_input", "the input", (mod.input_names, u)) or \
             _nonfinite("nonfinite_parameter", "the controller's parameter set",
-                       *((names, np.asarray(info[key], float)) for key in ("theta_hat", "theta_lo", "theta_hi")))
+                       *((names, np.asarray(v, float)) for v in (info.theta_hat, info.theta_lo, info.theta_hi)))
     margins = problem.constraints.margins(xc, u)  # the controller's decision is audited, not the actuator's clip
     u_app, stage, x_next, w, force, x_next_model = np.full(n_u, np.nan), float("nan"), None, None, None, None
     try:

@@ -117,9 +117,9 @@ class Recording(Recorder):
         if not row["in_set"]:
             s.event(f"theta_true left Theta_k at iteration {it} step {k}", "ERROR")
         if row["sme_infeasible"]:
-            lo, hi = rec.info["theta_lo"], rec.info["theta_hi"]
+            lo, hi = rec.info.theta_lo, rec.info.theta_hi
             what = (f"reinflated to [{', '.join(f'{v:.4g}' for v in lo)}] .. [{', '.join(f'{v:.4g}' for v in hi)}]"
-                    if rec.info.get("sme_reinflated") else "set kept")
+                    if rec.info.sme_reinflated else "set kept")
             s.event(f"breach: set-membership update infeasible at iteration {it} step {k}, the data falsify Theta_k "
                     f"({what})", "ERROR")
         try:

@@ -11,6 +11,8 @@ import numpy as np
 if TYPE_CHECKING:
     import pyarrow as pa
 
+    from ..core.contracts import StepInfo
+
 VIOLATION_TOL = 1e-7  # a constraint margin below -VIOLATION_TOL is a violation
 
 
@@ -28,7 +30,7 @@ class StepRecord:
     u_applied: np.ndarray
     w: np.ndarray
     theta_true: np.ndarray
-    info: dict  # Decision.info with the runner's defaults filled in
+    info: StepInfo  # Decision.info with the prior filled in (StepInfo.with_prior)
     stage_cost: float
     margins: np.ndarray
     x_model: np.ndarray  # the truth in the controller's coordinates (x itself unless the plant projects)
@@ -39,7 +41,7 @@ class StepRecord:
 
     @property
     def in_set(self) -> bool:
-        lo, hi = self.info["theta_lo"], self.info["theta_hi"]
+        lo, hi = self.info.theta_lo, self.info.theta_hi
         return bool(np.all(self.theta_true >= lo - 1e-9) and np.all(self.theta_true <= hi + 1e-9))
 
 
@@ -100,25 +102,25 @@ class StepColumns:
         row.update({f"u_{s}": float(r.u[i]) for i, s in enumerate(self.input_names)})
         row.update({f"u_applied_{s}": float(r.u_applied[i]) for i, s in enumerate(self.input_names)})
         row.update({f"w_{s}": float(r.w[i]) for i, s in enumerate(self.w_names)})
-        lo, hi = info["theta_lo"], info["theta_hi"]
-        for kind, vals in (("theta_true", r.theta_true), ("theta_hat", info["theta_hat"]), ("theta_lo", lo),
+        lo, hi = info.theta_lo, info.theta_hi
+        for kind, vals in (("theta_true", r.theta_true), ("theta_hat", info.theta_hat), ("theta_lo", lo),
                            ("theta_hi", hi)):
             row.update({f"{kind}_{p}": float(vals[i]) for i, p in enumerate(self.param_names)})
-        tube = info.get("tube_s")
+        tube = info.tube_s
         finite_tube = tube is not None and np.all(np.isfinite(tube))
         margin = float(r.margins.min())
         row.update({"theta_width": float(np.max(hi - lo)) if len(self.param_names) else 0.0,
                     "stage_cost": r.stage_cost, "min_constraint_margin": margin,
                     "violated": not bool(margin >= -VIOLATION_TOL), "in_set": r.in_set,  # NaN: violated
-                    "solve_ms": float(info["solve_ms"]), "solver_status": str(info["status"]),
-                    "solved": bool(info["solved"]), "qp_iterations": int(info.get("iterations", 0)),
-                    "fallback": bool(info.get("fallback")), "sme_infeasible": bool(info.get("sme_infeasible", False)),
-                    "objective": float(info.get("objective", np.nan)), "rho_t": float(info.get("rho_t", np.nan)),
+                    "solve_ms": float(info.solve_ms), "solver_status": str(info.status),
+                    "solved": bool(info.solved), "qp_iterations": int(info.iterations),
+                    "fallback": bool(info.fallback), "sme_infeasible": bool(info.sme_infeasible),
+                    "objective": float(info.objective), "rho_t": float(info.rho_t),
                     "tube_s_mean": float(np.mean(tube)) if finite_tube else float("nan"),
                     "tube_s_max": float(np.max(tube)) if finite_tube else float("nan")})
         if self.tube_horizon is not None:
             row["tube_s"] = (np.asarray(tube, float) if tube is not None else np.full(self.tube_horizon + 1, np.nan))
         if self.extra:
-            ex = info.get("extra", {})
+            ex = info.extra
             row.update({f"c_{c}": float(ex.get(c, np.nan)) for c in self.extra})
         return row

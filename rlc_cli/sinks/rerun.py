@@ -25,9 +25,13 @@ set on the stream only where something is logged directly (events, the bar chart
 from __future__ import annotations
 
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 import numpy as np
 import rerun as rr
+
+if TYPE_CHECKING:
+    from ..core.contracts import StepInfo
 
 # a flush waits at most this long: Rerun's file writer that stopped on a failed write (full disk) can leave a flush
 # waiting forever; the timeout raises instead (runner.recorders names it as output that cannot be written)
@@ -142,7 +146,7 @@ class RerunSink:
         self._at(*self._now)
         self.rec.log("/log", rr.TextLog(text, level=getattr(rr.TextLogLevel, level)))
 
-    def step(self, row: dict, x, u, info: dict, x_full=None, wind=None) -> None:
+    def step(self, row: dict, x, u, info: StepInfo, x_full=None, wind=None) -> None:
         """Buffer one step; the iteration is sent as columns (`send_columns`) by `end_iteration` (cheap per step)."""
         b = self._buf
         b.setdefault("index", []).append(self._now)
@@ -150,14 +154,14 @@ class RerunSink:
         b.setdefault("u", []).append(np.array(u[:len(self.un)], float))
         b.setdefault("ref", []).append([row.get(f"ref_{s}", self.x_ref[i]) for i, s in enumerate(self.sn)])
         b.setdefault("row", []).append([row[key] for _, key in self._row_paths])
-        tube = info.get("tube_s")
+        tube = info.tube_s
         ok = tube is not None and bool(np.all(np.isfinite(tube)))
         b.setdefault("tube", []).append(np.asarray(tube, float) if ok else None)
         # the row's tube_s_mean is the mean of this tube (sinks.record.StepColumns.row), NaN where it is not finite
         b.setdefault("tube_mean", []).append(row["tube_s_mean"] if "tube_s_mean" in row
                                              else float(np.mean(b["tube"][-1])) if ok else float("nan"))
         if self.tube_plane is not None:  # polygons only for the steps that are sent (every tube_every-th)
-            xp = info.get("x_pred")
+            xp = info.x_pred
             good = ok and self._now[1] % self.tube_every == 0 and xp is not None and np.all(np.isfinite(xp))
             if good:  # the centres in the plane and the scalings; the polygons are built at the flush, batched
                 c, s_ = np.asarray(xp, float)[:, self.tube_plane[0]], np.asarray(tube, float)
@@ -185,11 +189,11 @@ class RerunSink:
             b.setdefault("wind", []).append((trans + np.array([0.0, 0.25, 0.1]), w * 10.0))  # 0.01 N -> 0.1 m
             self._path.append(trans.copy())
             b.setdefault("path", []).append(len(self._path))
-            xp = info.get("x_pred") if self.log_horizon else None
+            xp = info.x_pred if self.log_horizon else None
             ok = xp is not None and np.all(np.isfinite(xp))
             pts, boxes = None, None
             if ok:
-                pts, centres, halves = self._planned_boxes(trans, np.asarray(xp, float), info.get("tube_s"))
+                pts, centres, halves = self._planned_boxes(trans, np.asarray(xp, float), info.tube_s)
                 boxes = (centres, halves) if self.tube_support else None
             b.setdefault("pred", []).append(pts)
             b.setdefault("boxes", []).append(boxes)

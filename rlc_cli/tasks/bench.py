@@ -61,8 +61,8 @@ def _lockstep(lc, nm, plant, initial, steps: int, warmup: int, episode: int, see
             if k >= warmup:
                 wall[name].append((w1 - w0) * 1e3)
                 cpu[name].append((c1 - c0) * 1e3)
-                wall[f"{name}_qp"].append(dec[name].info["solve_ms"])
-                solved[name] += bool(dec[name].info["solved"])
+                wall[f"{name}_qp"].append(dec[name].info.solve_ms)
+                solved[name] += bool(dec[name].info.solved)
         x, _ = plant.simulate(x, dec["lc"].u, (k % episode) * plant.dt, rng)
     return {"wall_ms": {k_: _stats(v) for k_, v in wall.items()}, "cpu_ms": {k_: _stats(v) for k_, v in cpu.items()},
             "solved": solved}
@@ -422,7 +422,7 @@ def run_methods_bench(steps: int = 60, out_dir: Path | None = None, quiet: bool 
                 t0 = time.perf_counter()
                 dec = ctl.step(0, x)
                 ms.append((time.perf_counter() - t0) * 1e3)
-                solved += bool(dec.info.get("solved", True))
+                solved += bool(dec.info.solved)
             size = getattr(ctl, "qp_size", None) or list(ctl.qp.size)
             out[name] = {**_stats(ms[5:]), "solved": solved, "qp_size": list(size)}
         base = out["nominal_mpc"]["median"]

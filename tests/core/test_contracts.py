@@ -185,3 +185,27 @@ def test_theta_vertices_are_the_corners_of_the_prior_box():
     V = pr.theta_vertices
     assert V.shape == (4, 2)
     assert {tuple(v) for v in V} == {(1.0, -2.0), (1.0, 5.0), (3.0, -2.0), (3.0, 5.0)}
+
+
+# ------------------------------------------------------------------------------------- Decision.info (StepInfo)
+def test_a_decisions_info_is_a_typed_record_and_a_misspelt_key_is_named():
+    from rlc_cli.core.contracts import Decision, StepInfo
+    d = Decision(u=np.zeros(1), info={"solved": False, "status": "max_iter", "extra": {"gap": 0.5}})
+    assert isinstance(d.info, StepInfo) and d.info.solved is False and d.info.status == "max_iter"
+    assert d.info.extra == {"gap": 0.5} and d.info.solve_ms == 0.0 and np.isnan(d.info.objective)
+    assert Decision(u=np.zeros(1)).info == StepInfo()  # every field has its default
+    with pytest.raises(TypeError, match=r"Decision.info: unknown 'solvd' \(core.contracts.StepInfo has solved, "):
+        Decision(u=np.zeros(1), info={"solvd": True})
+    with pytest.raises(TypeError, match="StepInfo has no field 'tube'"):
+        d.info.update(tube=np.zeros(3))
+    d.info.update(fallback=True, solve_ms=1.5)
+    assert d.info.fallback and d.info.solve_ms == 1.5
+
+
+def test_the_runner_fills_the_prior_where_a_controller_reports_no_set():
+    from rlc_cli.core.contracts import StepInfo
+    lo, hi = np.array([0.0, 2.0]), np.array([1.0, 6.0])
+    got = StepInfo(solved=False).with_prior(lo, hi)
+    assert got.theta_hat.tolist() == [0.5, 4.0] and got.theta_lo is lo and got.theta_hi is hi and not got.solved
+    own = StepInfo(theta_hat=np.array([0.9, 2.5]), theta_lo=np.array([0.8, 2.0])).with_prior(lo, hi)
+    assert own.theta_hat.tolist() == [0.9, 2.5] and own.theta_lo.tolist() == [0.8, 2.0] and own.theta_hi is hi

@@ -11,6 +11,7 @@ from types import SimpleNamespace
 import numpy as np
 import pytest
 
+from rlc_cli.core.contracts import StepInfo
 from rlc_cli.runner import recorders as R
 
 # X0 = {H_x x <= 1} over the states (x, v, z): x in [-1, 2], v in [-0.5, 3], z in [-4, 1] and x + v <= 1.
@@ -115,9 +116,7 @@ def _recording(**kw) -> R.Recording:
 
 
 def _step(rec, solved=True, in_set=True, sme=False, reinflated=False):
-    info = {"theta_lo": np.array([1.0, 2.0]), "theta_hi": np.array([3.0, 4.5])}
-    if reinflated:
-        info["sme_reinflated"] = True
+    info = StepInfo(theta_lo=np.array([1.0, 2.0]), theta_hi=np.array([3.0, 4.5]), sme_reinflated=reinflated)
     r = SimpleNamespace(iteration=1, step=4, gstep=9, t=0.5, x_model=0, u=0, info=info, x=0, wind=None)
     rec.step(r, {"solved": solved, "in_set": in_set, "sme_infeasible": sme, "solver_status": "primal_infeasible"})
 
