@@ -384,6 +384,10 @@ class ControllerView:
         spec = C.controller_spec(type(ctl))
         has = spec.offers.__contains__
         ex = ctl.extra_columns if has("extra_columns") else None
+        if isinstance(ex, str):  # its letters would be the names
+            raise ConfigError(f"invalid config:\n  controller: {type(ctl).__name__}.extra_columns is the string "
+                              f"{ex!r}; give a list of names or a mapping name -> Rerun entity path "
+                              "(core.contracts.ExtraColumns)")
         ex = ({str(k): str(v) for k, v in ex.items()} if isinstance(ex, dict) else
               {str(k): f"/controller/{k}" for k in (ex or ())})
         return cls(ctl, ctl.N if has("tube_rows") else None, ex, spec.multi_trial,

@@ -93,8 +93,8 @@ class Recording(Recorder):
 
     def _start(self, run, sn, lo, hi):
         s, rc, d = self.sink, run.rc, run.design
-        if run.plant.pose is not None:
-            iz = sn.index("z") if "z" in sn else 0  # the altitude: the reference point and the limit lines
+        if run.plant.pose is not None and "z" in sn:  # the altitude's reference point and limit lines (a posed
+            iz = sn.index("z")  # plant without a state named z has none to draw)
             s.static_world(float(run.problem.x_ref[iz]), float(lo[iz]), float(hi[iz]))
         s.set_time(0, 0, 0.0)
         if run.plant.truth_visuals is not None:

@@ -154,6 +154,12 @@ def test_a_controller_without_a_spec_gets_the_defaults_and_listed_columns_their_
     assert bare.extra_columns == {} and bare.iteration_info() == {} and bare.fallback is None
     assert bare.tube_horizon is None  # an N without a declared tube report is no tube horizon
 
+    class OneString(_Ctl):
+        spec = C.ControllerSpec(offers={"extra_columns"})
+        extra_columns = "gap"  # not the columns g, a and p
+    with pytest.raises(ConfigError, match=r"OneString.extra_columns is the string 'gap'; give a list of names"):
+        B.ControllerView.of(OneString())
+
 
 # -------------------------------------------------------------------------------------------------- check_declared
 def test_check_declared_refuses_with_one_line_per_error_under_the_section():

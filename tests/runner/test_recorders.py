@@ -260,3 +260,18 @@ def test_another_runtime_error_of_the_recording_is_not_translated(monkeypatch):
         with rec._writing():
             raise RuntimeError("some other failure")
     assert rec.sink is not None
+
+
+@pytest.mark.parametrize("names, drawn", [(("x", "y", "z", "vz"), (0.8, 0.1, 1.5)), (("p", "v"), None)])
+def test_the_world_draws_the_altitude_only_for_a_state_named_z(names, drawn):
+    """A posed plant's 3D view gets the altitude's reference point and limits from its state `z`; a posed plant with
+    no state named z gets none (not its first state's, which need not be a height)."""
+    rec = _recording()
+    x_ref, lo, hi = (np.array(v, float)[:len(names)] for v in ([0.3, 0.2, 0.8, 0.0], [-1, -1, 0.1, -5], [1, 1, 1.5, 5]))
+    run = SimpleNamespace(
+        plant=SimpleNamespace(pose=lambda x: [0.0, 0.0, 0.0], truth_visuals=None), design=None, run_id="r",
+        rc=SimpleNamespace(controller=SimpleNamespace(name="c"), plant=SimpleNamespace(name="p"),
+                           scenario=SimpleNamespace(name="s")), problem=SimpleNamespace(x_ref=x_ref))
+    rec._start(run, names, lo, hi)
+    world = [a for name, a in rec.sink.calls if name == "static_world"]
+    assert world == ([] if drawn is None else [drawn])
