@@ -70,3 +70,80 @@ def test_declared_matrix_parameters_give_the_same_qp_and_a_wrong_declaration_is_
     assert full.solve(prm).z == pytest.approx(declared.solve(prm).z, abs=1e-9)
     with pytest.raises(ValueError, match="outside the declared matrix_params"):
         AffineQP(_toy, 3, matrix_params=(1, 2))
+
+
+ASSEMBLIES: list[int] = []
+
+
+def _blocks(prm):
+    """A 4-variable QP: G's diagonal entry i is 2 + prm[i] (four parameters on disjoint entries), h_u[i] = 1 + 3
+    prm[i], and q depends on prm[0] and prm[1] together in q[0] (so {0, 1} is disjoint in G but not in q)."""
+    import numpy as np
+
+    from rlc_cli.core.qp import QPData, SparseBuilder
+    ASSEMBLIES.append(1)
+    P, G = SparseBuilder((4, 4)), SparseBuilder((4, 4))
+    P[0:4, 0:4] = np.eye(4)
+    for i in range(4):
+        G[i, i] = 2.0 + prm[i]
+    G[0, 3] = 0.5  # a constant entry
+    q = np.array([prm[0] - 2 * prm[1], 1.0, 0.0, -1.0])
+    return QPData(P=P.tocsc(), q=q, A=SparseBuilder((0, 4)).tocsc(), b=np.zeros(0), G=G.tocsc(),
+                  h_u=1.0 + 3 * prm, x_l=np.full(4, -np.inf), x_u=np.full(4, np.inf))
+
+
+def test_a_group_of_disjoint_parameters_is_probed_with_two_assemblies_and_gives_the_same_maps():
+    """AffineQP's `groups` (core.qp._split, the column grouping of Curtis, Powell and Reid): parameters that change
+    disjoint entries are probed together, two assemblies per group; the maps equal the one-by-one probing's exactly.
+    A group whose members share an entry (here q[0]) is detected and probed one by one, still exact."""
+    import numpy as np
+
+    from rlc_cli.core.qp import AffineQP
+    ASSEMBLIES.clear()
+    single = AffineQP(_blocks, 4)
+    assert len(ASSEMBLIES) == 6  # the base, four unit vectors, the check
+    ASSEMBLIES.clear()
+    grouped = AffineQP(_blocks, 4, groups=[[2, 3]])
+    assert len(ASSEMBLIES) == 6  # the base, prm[0], prm[1], the group twice, the check: 2 for 2 members
+    ASSEMBLIES.clear()
+    shared = AffineQP(_blocks, 4, groups=[[0, 1], [2, 3]])  # {0, 1} share q[0]: probed again one by one
+    assert len(ASSEMBLIES) == 1 + 2 + 2 + 2 + 1
+    rng = np.random.default_rng(3)
+    for prm in rng.normal(size=(5, 4)):
+        ref = _blocks(prm)
+        for qp in (single, grouped, shared):
+            d = qp.data(prm)
+            np.testing.assert_allclose(d.G.toarray(), ref.G.toarray(), rtol=0, atol=1e-14)
+            np.testing.assert_allclose(d.q, ref.q, rtol=0, atol=1e-14)
+            np.testing.assert_allclose(d.h_u, ref.h_u, rtol=0, atol=1e-14)
+    for name in ("P", "A", "G"):
+        assert grouped._deps[name].tolist() == single._deps[name].tolist()
+        np.testing.assert_array_equal(grouped._mat[name][2], single._mat[name][2])
+    for name in ("q", "b", "h_u"):
+        np.testing.assert_array_equal(grouped._vec[name][1], single._vec[name][1])
+
+
+def test_the_efficient_homothetic_tube_builds_from_grouped_probes_with_the_same_qp(tmp_path):
+    """EHT on the altitude loop with the wind (p = 2, 4 vertices): the grouped probing (vertex coordinates, beta)
+    gives the QP of the one-by-one probing at random parameters, with fewer assemblies."""
+    import numpy as np
+
+    from rlc_cli.compose import compose_config
+    from rlc_cli.core import qp as Q
+    from rlc_cli.runner.build import build_controller, build_plant, control_problem
+    rc = compose_config(["controller=efficient_homothetic", "scenario=wind", f"runner.cache_dir={tmp_path}"])
+    plant, _ = build_plant(rc)
+    problem = control_problem(rc, plant)
+    ctl, _, _ = build_controller(rc, plant, problem, tmp_path)
+    grouped = ctl.qp
+    one_by_one = Q.AffineQP(ctl._assemble_all, ctl.n_params,
+                            matrix_params=[*range(ctl.o_x), *range(ctl.o_extra, ctl.o_eh)])
+    groups = ctl._param_groups()
+    assert sum(len(g) for g in groups) > 2 * len(groups)  # the groups save assemblies
+    rng = np.random.default_rng(0)
+    for prm in rng.normal(size=(3, ctl.n_params)):
+        a, b = grouped.data(prm), one_by_one.data(prm)
+        for name in ("P", "A", "G"):
+            np.testing.assert_allclose(getattr(a, name).toarray(), getattr(b, name).toarray(), rtol=0, atol=1e-10)
+        for name in ("q", "b", "h_u"):
+            np.testing.assert_allclose(getattr(a, name), getattr(b, name), rtol=0, atol=1e-10)

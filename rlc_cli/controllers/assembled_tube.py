@@ -74,7 +74,7 @@ class AssembledTube:
         mats = [*range(self.o_x), *range(self.o_extra, self.o_eh)]
         self._aqp = AffineQP(self._assemble_all, self.n_params, eps=self.cfg.solver.eps * 1e-2,
                              max_iter=self.cfg.solver.max_iter, order=self._stage_order() if big else None,
-                             kkt=self._kkt() if big else None, matrix_params=mats)
+                             kkt=self._kkt() if big else None, matrix_params=mats, groups=self._param_groups())
         # Theta_k moves G every step: keep PIQP's equilibration of the first setup instead of redoing it per update
         # (about 20 % of the solve here; the plans move by ~1e-11)
         self._aqp.solver.settings.preconditioner_reuse_on_update = True
@@ -210,6 +210,16 @@ class AssembledTube:
 
     def _n_extra(self) -> int:
         return 0
+
+    def _param_groups(self) -> list[list[int]]:
+        """The parameters AffineQP may probe together (core.qp._split: members change disjoint entries): one
+        coordinate of every vertex of Theta_k (vertex i enters its own inclusion rows), and the method's own
+        (`_extra_groups`)."""
+        p = self.p
+        return [[self.o_vert + i * p + r for i in range(self.nT)] for r in range(p)] + self._extra_groups()
+
+    def _extra_groups(self) -> list[list[int]]:
+        return []
 
     def _extra_params(self, lo, hi) -> np.ndarray:
         return np.zeros(0)

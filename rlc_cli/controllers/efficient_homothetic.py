@@ -69,6 +69,10 @@ class EfficientHomothetic(AssembledTube, HomotheticTube):
     def _n_extra(self) -> int:
         return self.design.H_x.shape[0] + self.p  # beta (n_H), th_bar (p)
 
+    def _extra_groups(self) -> list[list[int]]:
+        """beta_h enters the inclusion rows of facet h only (at every vertex and stage): one group."""
+        return [list(range(self.o_extra, self.o_extra + self.design.H_x.shape[0]))]
+
     def _extra_params(self, lo, hi) -> np.ndarray:
         return np.concatenate([self.beta(lo, hi), 0.5 * (lo + hi)])
 

@@ -304,6 +304,10 @@ class HomotheticTubeRAMPC(AssembledTube, HomotheticTube):
     def _n_extra(self) -> int:
         return 2 ** self.p * self.design.H_x.shape[0]  # beta^i_h
 
+    def _extra_groups(self) -> list[list[int]]:
+        """beta^i_h enters the inclusion rows of vertex i and facet h only: one group."""
+        return [list(range(self.o_extra, self.o_extra + self._n_extra()))]
+
     def _extra_params(self, lo, hi) -> np.ndarray:
         return self.vertex_beta(lo, hi).ravel()
 

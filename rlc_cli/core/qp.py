@@ -122,6 +122,26 @@ def _on_pattern(M: sp.csc_matrix, keys: np.ndarray) -> np.ndarray:
     return d
 
 
+def sp_pattern(M) -> sp.csc_matrix:
+    """M's sparsity pattern as a sorted csc matrix of ones."""
+    import scipy.sparse as sp
+    pattern = sp.csc_matrix(M)
+    pattern.sort_indices()
+    pattern.data[:] = 1.0
+    return pattern
+
+
+def sp_from_keys(keys: np.ndarray, shape: tuple[int, int]) -> sp.csc_matrix:
+    """A csc matrix holding the entries `keys` (`_keys`: column * rows + row, sorted), its data to be set."""
+    import scipy.sparse as sp
+    if keys.size == 0:
+        return sp.csc_matrix(shape)
+    rows, cols = keys % shape[0], keys // shape[0]
+    M = sp.csc_matrix((np.ones(keys.size), (rows, cols)), shape=shape)
+    M.sort_indices()
+    return M
+
+
 def _vectors_only(assemble: Callable[[np.ndarray], QPData], prm: np.ndarray, base: QPData) -> QPData:
     """The assembly at `prm` for its vectors (q, b, h_u), its matrices taken from `base`: the SparseBuilder writes
     are skipped while it runs (they are most of an assembly's cost)."""
@@ -142,14 +162,43 @@ def _permuted(data: QPData, order: np.ndarray) -> QPData:
                   x_u=np.asarray(data.x_u)[order])
 
 
+def _split(a: np.ndarray, b: np.ndarray | None, members: list[int]) -> dict[int, np.ndarray] | None:
+    """The change of one probe, split over its parameters. A single parameter's is `a`. A group probed at
+    sum_j e_{h_j} (change `a`) and at sum_j (j + 1) e_{h_j} (change `b`), whose members change disjoint entries, gives
+    member j the entries where b / a = j + 1: the column grouping of Curtis, Powell and Reid (1974) for sparse
+    Jacobians, two assemblies for the whole group. None: the ratios do not identify one member per entry (the group
+    is not disjoint, or round-off hides a small change under a large base value); its members are then probed one
+    by one."""
+    if b is None:
+        return {members[0]: a}
+    nz = np.flatnonzero(a)
+    scale = max(float(np.max(np.abs(a), initial=0.0)), float(np.max(np.abs(b), initial=0.0)), 1e-300)
+    if np.any(np.abs(np.delete(b, nz)) > 1e-12 * scale):
+        return None
+    r = b[nz] / a[nz]
+    j = np.rint(r).astype(np.int64)
+    if np.any(np.abs(r - j) > 1e-9 * np.maximum(j, 1)) or np.any((j < 1) | (j > len(members))):
+        return None
+    out = {}
+    for k, h in enumerate(members):
+        col = np.zeros_like(a)
+        sel = nz[j == k + 1]
+        col[sel] = a[sel]
+        out[h] = col
+    return out
+
+
 class AffineQP:
     """`order` (optional) hands PIQP the variables in that order, e.g. stage by stage for `kkt="sparse_multistage"`
     (PIQP's block-tridiagonal factorisation, which pays off for stage blocks of about 10+ states, see
-    docs/design-notes.md, "Benchmarks"); solutions and `data()` come back in the assembly's order."""
+    docs/design-notes.md, "Benchmarks"); solutions and `data()` come back in the assembly's order. `groups`
+    (optional): lists of matrix parameters whose members change disjoint entries of every matrix and vector (e.g. the
+    same coordinate of different vertices of Theta_k, which enter their own rows); each group is probed with two
+    assemblies instead of one per member (`_split`), checked like everything else at the random point below."""
 
     def __init__(self, assemble: Callable[[np.ndarray], QPData], n_params: int, eps: float = 1e-8,
                  max_iter: int = 200, check_seed: int = 0, order=None, kkt: str | None = None,
-                 matrix_params=None):
+                 matrix_params=None, groups=None):
         import piqp
         self.n_params = n_params
         self.order = None if order is None else np.asarray(order, int)
@@ -163,33 +212,22 @@ class AffineQP:
         # its vectors only (SparseBuilder writes nothing, `_vectors_only`) and the matrices are the base's. The
         # check at a random point below runs the whole assembly, so a wrong declaration is refused, not used.
         mp = set(range(n_params)) if matrix_params is None else {int(i) for i in matrix_params}
-        evals = [assemble(np.eye(n_params)[i]) if i in mp else _vectors_only(assemble, np.eye(n_params)[i], base)
-                 for i in range(n_params)]
         self.n_var, self.n_eq, self.n_ineq = base.P.shape[0], base.A.shape[0], base.G.shape[0]
         self.x_l, self.x_u = base.x_l.astype(float), base.x_u.astype(float)
+        cols = self._columns(assemble, base, mp, [list(map(int, g)) for g in (groups or ()) if len(g) > 1])
         self._mat = {}
         self._deps: dict[str, np.ndarray] = {}
         for name in _MATS:
-            mats = [self._prep(name, getattr(base, name))] + [self._prep(name, getattr(e, name)) for e in evals]
-            pattern = sum(abs(M) for M in mats).tocsc()
-            pattern.sort_indices()
-            pattern.data[:] = 1.0
-            keys = _keys(pattern)
-            d0 = _on_pattern(mats[0], keys)
-            deps, dcols = [], []  # the parameters this matrix depends on, and its columns of the map for them
-            for i, M in enumerate(mats[1:]):
-                c = _on_pattern(M, keys) - d0
-                if c.any():
-                    deps.append(i)
-                    dcols.append(c)
-            holder = pattern.copy()
+            keys, d0, per = cols[name]
+            deps = [i for i in range(n_params) if i in per and per[i].any()]  # what this matrix depends on
+            holder = sp_from_keys(keys, self._prep(name, getattr(base, name)).shape)
             self._deps[name] = np.asarray(deps, dtype=np.int64)
-            Dm = np.column_stack(dcols) if dcols else np.zeros((keys.size, 0))
+            Dm = np.column_stack([per[i] for i in deps]) if deps else np.zeros((keys.size, 0))
             self._mat[name] = (holder, d0, np.ascontiguousarray(Dm))  # only those columns are multiplied
         self._vec = {}
         for name in _VECS:
-            v0 = np.asarray(getattr(base, name), float)
-            Vm = np.column_stack([np.asarray(getattr(e, name), float) - v0 for e in evals]) if n_params \
+            v0, per = cols[name]
+            Vm = np.column_stack([per.get(i, np.zeros(v0.size)) for i in range(n_params)]) if n_params \
                 else np.zeros((v0.size, 0))
             self._vec[name] = (v0, Vm)
         # the assembly must be affine in the parameters: check at a random point
@@ -213,6 +251,65 @@ class AffineQP:
             s.kkt_solver = getattr(piqp.KKTSolver, kkt)
         self._h_l = np.full(self.n_ineq, -np.inf)
         self._setup = False
+
+    def _columns(self, assemble, base: QPData, mp: set[int], groups: list[list[int]]) -> dict:
+        """The affine maps' columns per parameter: for a matrix (union pattern keys, values at 0, {i: column on the
+        pattern}), for a vector (value at 0, {i: column}). A matrix parameter is probed by one assembly, a group of
+        them by two (`_split`, falling back to one per member), the others by a vectors-only assembly."""
+        n = self.n_params
+        unit = lambda idx, w=None: np.bincount(np.asarray(idx, int), weights=w, minlength=n).astype(float)  # noqa
+        grouped = {i for g in groups for i in g if i in mp}
+        probes = [([i], assemble(unit([i])), None) if i in mp else ([i], _vectors_only(assemble, unit([i]), base), None)
+                  for i in range(n) if i not in grouped]
+        for g in groups:
+            g = [i for i in g if i in mp]
+            if g:
+                probes.append((g, assemble(unit(g)), assemble(unit(g, np.arange(1.0, len(g) + 1)))))
+        out = {}
+        for name in _MATS:
+            mats0 = self._prep(name, getattr(base, name))
+            prep = [(g, self._prep(name, getattr(a, name)), None if b is None else self._prep(name, getattr(b, name)))
+                    for g, a, b in probes]
+            pattern = sum([abs(mats0)] + [abs(a) for _, a, _ in prep] + [abs(b) for _, _, b in prep if b is not None])
+            keys = _keys(sp_pattern(pattern))
+            d0 = _on_pattern(mats0, keys)
+            out[name] = (keys, d0, [(g, _on_pattern(a, keys) - d0, None if b is None else _on_pattern(b, keys) - d0)
+                                    for g, a, b in prep])
+        for name in _VECS:
+            v0 = np.asarray(getattr(base, name), float)
+            out[name] = (v0, [(g, np.asarray(getattr(a, name), float) - v0,
+                               None if b is None else np.asarray(getattr(b, name), float) - v0) for g, a, b in probes])
+        return self._split_all(assemble, base, out, mp)
+
+    def _split_all(self, assemble, base: QPData, out: dict, mp: set[int]) -> dict:
+        """Each probe's change split over its parameters (`_split`); a group that does not split in some matrix or
+        vector is probed again one member at a time."""
+        names = (*_MATS, *_VECS)
+        n_probes = len(out["P"][2])
+        per: dict[str, dict[int, np.ndarray]] = {nm: {} for nm in names}
+        for k in range(n_probes):
+            parts = {nm: _split(*self._probe(out, nm, k)[1:], self._probe(out, nm, k)[0]) for nm in names}
+            if all(v is not None for v in parts.values()):
+                for nm in names:
+                    per[nm].update(parts[nm])
+                continue
+            for i in self._probe(out, "P", k)[0]:  # one by one
+                e = np.zeros(self.n_params)
+                e[i] = 1.0
+                d = assemble(e)
+                for nm in _MATS:
+                    keys, d0 = out[nm][0], out[nm][1]
+                    per[nm][i] = _on_pattern(self._prep(nm, getattr(d, nm)), keys) - d0
+                for nm in _VECS:
+                    per[nm][i] = np.asarray(getattr(d, nm), float) - out[nm][0]
+        res = {nm: (out[nm][0], out[nm][1], per[nm]) for nm in _MATS}
+        res.update({nm: (out[nm][0], per[nm]) for nm in _VECS})
+        return res
+
+    @staticmethod
+    def _probe(out: dict, name: str, k: int):
+        """(members, change a, change b or None) of probe k in matrix or vector `name`."""
+        return out[name][2][k] if name in _MATS else out[name][1][k]
 
     @staticmethod
     def _prep(name: str, M) -> sp.csc_matrix:
