@@ -7,7 +7,8 @@ benchmarks/bench_direct_tubes.py), the tube methods and the N / n_theta sweeps (
 assembled backends against their cvxpy oracles and the cost growth table (bench_methods.py --backends, --growth),
 the learning chapters (bench_learning.py), the sweep throughput (bench_sweep.py), the set-membership update
 (bench_sme.py), the compiled kernels against the numpy reference (bench_kernels.py), the logging overhead
-(bench_logging.py) and the CLI's start-up (bench_startup.py). Writes
+(bench_logging.py), the CLI's start-up (bench_startup.py) and the overhead of a single run and of a sweep outside their
+loops (bench_overhead.py). Writes
 benchmarks/results/bench.json and bench.md (docs/performance.md explains the figures).
 A part that fails is reported as a row with its error; the others still run."""
 from __future__ import annotations
@@ -27,6 +28,7 @@ import bench_direct_tubes  # noqa: E402
 import bench_kernels  # noqa: E402
 import bench_logging  # noqa: E402
 import bench_methods  # noqa: E402
+import bench_overhead  # noqa: E402
 import bench_sme  # noqa: E402
 import bench_startup  # noqa: E402
 import bench_step  # noqa: E402
@@ -145,6 +147,35 @@ def _startup_rows(res: dict) -> list[dict]:
     return rows
 
 
+def _overhead_rows(res: dict) -> list[dict]:
+    """bench_overhead.run: `rlc run` wall - the run's in-loop time (its steps and simulations, measured in the same
+    run), median of its runs; the CPU form beside it (the machine is shared: the load is in the figure)."""
+    load = f"load {min(res['load_1min']):.1f}-{max(res['load_1min']):.1f}"
+    rows = []
+    for name, r in res["results"].items():
+        rows.append(_row("overhead", f"{name}, default experiment: wall - in-loop time (steps x (step + "
+                         f"simulation), {r['steps']} steps, {r['loop_wall_s']:.3f} s in the same run; {load})",
+                         r["overhead_wall_s"], r["loop_wall_s"], "s", f"<= {res['goal_s']} s",
+                         met=bool(r["overhead_wall_s"] <= res["goal_s"])))
+        rows.append(_row("overhead", f"{name}: CPU - in-loop CPU (median of {r['runs']})", r["overhead_cpu_s"],
+                         r["loop_cpu_s"], "s CPU"))
+    return rows
+
+
+def _sweep_overhead_rows(res: dict) -> list[dict]:
+    """bench_overhead.run_sweep: (sweep wall x workers) / the jobs' in-loop CPU, and its CPU form."""
+    rows = []
+    for name, r in res["launchers"].items():
+        rows.append(_row("sweep overhead", f"24 altitude jobs x {res['steps']} steps, {name}: sweep wall x "
+                         f"{r['workers']} / the jobs' in-loop CPU (load {r['load_before']:.1f})",
+                         r["wall_s"] * r["workers"], r["loop_cpu_s"], "s", f"ratio <= {res['goal']}" if
+                         name == "joblib x2" else None, met=r["met"] if name == "joblib x2" else None))
+        rows.append(_row("sweep overhead", f"{name}: CPU of the sweep's processes / the jobs' in-loop CPU "
+                         f"({r['cpu_per_job_outside_loop_s']:.2f} s CPU per job outside its loop)", r["cpu_s"],
+                         r["loop_cpu_s"], "s CPU"))
+    return rows
+
+
 def _sweep_rows(res: dict) -> list[dict]:
     return [_row("sweep", "24-run sweep: joblib x2 wall / (basic wall / 2) (parallel efficiency = 1 / ratio)",
                  res["joblib_2"]["wall_s"], res["basic"]["wall_s"] / 2, "s", "efficiency >= 0.8",
@@ -197,6 +228,9 @@ PARTS = {
                                              out_dir=RESULTS / "runs"), lambda r: _step_rows(r, "direct")),
     "direct_tubes": (lambda q: bench_direct_tubes.run(quick=q), _direct_tubes_rows),
     "startup": (lambda q: bench_startup.run(repeat=3 if q else 5, quiet=True), _startup_rows),
+    "overhead": (lambda q: bench_overhead.run(repeat=3 if q else 5, quiet=True), _overhead_rows),
+    "sweep_overhead": (lambda q: bench_overhead.run_sweep(steps=150, repeat=1 if q else 2, quiet=True),
+                       _sweep_overhead_rows),
     "sme": (lambda q: bench_sme.main(steps=100 if q else 200, quiet=True), _sme_rows),
     "kernels": (lambda q: bench_kernels.main(count=500 if q else 2000, quiet=True), _kernels_rows),
     "logging": (lambda q: bench_logging.main(steps=60 if q else 150, quiet=True), _logging_rows),

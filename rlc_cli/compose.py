@@ -162,11 +162,31 @@ def register_defaults() -> None:
     from . import registry
     from .config import LoggingCfg, RunnerCfg
     cs = ConfigStore.instance()
-    for group in registry.GROUPS:
-        for name, e in registry.builtins(group).items():
-            cs.store(group=f"{SCHEMA_GROUP}/{group}", name=name, node=default_node(e.config))
-    for group, model in (("runner", RunnerCfg), ("logging", LoggingCfg)):
-        cs.store(group=f"{SCHEMA_GROUP}/{group}", name="base", node=default_node(model))
+    nodes = [(group, name, e.config) for group in registry.GROUPS for name, e in registry.builtins(group).items()]
+    for group, name, model in nodes + [("runner", "base", RunnerCfg), ("logging", "base", LoggingCfg)]:
+        _store_once(cs, f"{SCHEMA_GROUP}/{group}", name, default_node(model))
+
+
+_STORED: dict[tuple[str, str], tuple[dict, object]] = {}  # (group, name) -> (the defaults, the ConfigStore entry)
+
+
+def _store_once(cs, group: str, name: str, node: dict) -> None:
+    """`cs.store(group, name, node)` unless the store still holds the entry this process stored there for the same
+    defaults (`rlc run` registers them for its check and again where runner.task is imported; each store is an
+    OmegaConf conversion, about 18 ms for all of them)."""
+    kept = _STORED.get((group, name))
+    if kept is not None and kept[0] == node and _entry(cs, group, name) is kept[1]:
+        return
+    cs.store(group=group, name=name, node=node)
+    _STORED[(group, name)] = (node, _entry(cs, group, name))
+
+
+def _entry(cs, group: str, name: str):
+    """The ConfigStore's entry `group/name`, or None."""
+    node = cs.repo
+    for part in group.split("/"):
+        node = node.get(part) if isinstance(node, dict) else None
+    return node.get(f"{name}.yaml") if isinstance(node, dict) else None
 
 
 # ---------------------------------------------------------------------------------------------- what is installed

@@ -54,6 +54,41 @@ def test_get_mode_is_what_hydra_asks_for_the_mode_and_none_means_the_command_lin
     assert Hydra.__dict__["get_mode"] is original
 
 
+def test_a_run_composition_is_kept_and_hydra_runs_equal_one_takes_it_with_the_mode_override(monkeypatch):
+    """`reuse_run_composition`: the Compose API and `Hydra.run` compose through `Hydra.compose_config`, which calls
+    `ConfigLoaderImpl.load_configuration(config_name, overrides, run_mode, from_shell, validate_sweep_overrides)`.
+    While the patch is entered, the check's composition (Compose API) and `Hydra.run`'s of the same overrides with
+    hydra.mode=RUN appended compose once, and the second is what a fresh composition of those overrides gives,
+    hydra node included; other overrides compose; the method is Hydra's own again afterwards."""
+    from hydra import compose
+    from hydra._internal.config_loader_impl import ConfigLoaderImpl
+    from hydra._internal.hydra import Hydra
+    from hydra.core.global_hydra import GlobalHydra
+    from hydra.types import RunMode
+    from omegaconf import OmegaConf
+    assert _params(ConfigLoaderImpl.load_configuration) == ["self", "config_name", "overrides", "run_mode",
+                                                            "from_shell", "validate_sweep_overrides"]
+    assert "load_configuration" in _reads(Hydra.compose_config)
+    assert {"getcwd", "environ", "JobRuntime"} <= _reads(ConfigLoaderImpl._load_configuration_impl)
+    original, impl, calls = ConfigLoaderImpl.__dict__["load_configuration"], \
+        ConfigLoaderImpl._load_configuration_impl, []
+    ovr = ["seed=3", "controller.horizon=7"]
+    with hydra_context():
+        loader = GlobalHydra.instance().config_loader()
+        fresh = loader.load_configuration("config", [*ovr, "hydra.mode=RUN"], RunMode.RUN)
+        monkeypatch.setattr(ConfigLoaderImpl, "_load_configuration_impl",
+                            lambda self, *a, **k: calls.append(1) or impl(self, *a, **k))
+        with hi.reuse_run_composition():
+            checked = compose(config_name="config", overrides=ovr)  # the check's: the hydra node dropped
+            again = loader.load_configuration("config", [*ovr, "hydra.mode=RUN"], RunMode.RUN, from_shell=True)
+            other = loader.load_configuration("config", [*ovr, "hydra.mode=RUN"], RunMode.RUN)  # kept once only
+        assert ConfigLoaderImpl.__dict__["load_configuration"] is original
+    assert len(calls) == 2 and "hydra" not in checked and checked.seed == 3
+    assert OmegaConf.to_container(again) == OmegaConf.to_container(fresh) == OmegaConf.to_container(other)
+    assert list(again.hydra.overrides.hydra) == ["hydra.mode=RUN"] and str(again.hydra.mode) == "RunMode.RUN"
+    assert OmegaConf.is_struct(again) and OmegaConf.is_readonly(again.hydra) == OmegaConf.is_readonly(fresh.hydra)
+
+
 def test_format_config_groups_is_the_help_listing_and_reads_the_config_store():
     """`groups_without_schema`: `Hydra.get_help` lists groups through `format_config_groups(predicate)`, which sees
     the groups of `ConfigStore.instance().repo`: without rlc's schema/ nodes while the patch is entered."""

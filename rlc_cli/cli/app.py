@@ -96,4 +96,18 @@ app.command()(reproduce.reproduce)
 
 
 def main() -> None:
-    app()
+    """The `rlc` command (console script, `python -m rlc_cli.cli`). `rlc run` starts with Python's cyclic garbage
+    collector off: its start-up (imports, composition, validation, the build) is bounded work whose collections
+    found next to nothing and cost 0.1-0.3 s a run; the job turns it back on before its loop, with what start-up
+    made frozen out of later collections (runner.task.collect_from_here), and a run that reaches no job turns it
+    back on when the command ends. Every command ends with the heap frozen, so the interpreter's exit does not
+    traverse it once more (0.3-0.5 s of a run's wall time). docs/performance.md, "Single-run overhead"."""
+    import gc
+    import sys
+    if sys.argv[1:2] == ["run"]:
+        gc.disable()
+    try:
+        app()
+    finally:
+        gc.enable()
+        gc.freeze()

@@ -191,6 +191,17 @@ def run(overrides: Annotated[Optional[list[str]], typer.Argument(
         return _run_help(ovr)
     if multirun and not runs and any(a.split("=", 1)[0] in ("--cfg", "-c", "--info", "-i") for a in argv):
         _fail("-m (multirun) cannot be combined with --cfg or --info: show one job's config without -m")
+    own = _own_config(ovr, custom_cp)
+    from contextlib import nullcontext
+
+    from .hydra_internals import reuse_run_composition
+    with reuse_run_composition() if own and runs and not multirun else nullcontext():  # the check's composition
+        _check_and_launch(argv, ovr, multirun, runs, custom_cp, own)
+
+
+def _check_and_launch(argv: list[str], ovr: list[str], multirun: bool, runs: bool, custom_cp: bool, own: bool) -> None:
+    """`rlc run` after its command line is read: every job checked, the output claimed, Hydra's entry point run on
+    the rewritten argv; then a sweep's closing table, or after Ctrl-C what was kept."""
     refused: dict[str, str] = {}
     composed: dict = {}
     # every job composed and validated here, its plant built; each Hydra job takes them (runner.task, "the checked
@@ -230,12 +241,14 @@ def run(overrides: Annotated[Optional[list[str]], typer.Argument(
     if refused:  # the jobs (and the launcher's workers, started now) record these as REFUSED runs
         os.environ[REFUSED_ENV] = json.dumps(refused)
     if multirun and runs:  # one id for the sweep, in every job's meta.json (`rlc ls --where sweep=ID`)
+        import gc
         import uuid
         os.environ[SWEEP_ENV] = uuid.uuid4().hex[:8]
+        gc.enable()  # the sweep's own process waits on (or runs) many jobs: it collects as usual (cli.app.main)
     try:
         from .hydra_internals import groups_without_schema
         helping = groups_without_schema() if "--hydra-help" in flags else nullcontext()
-        with watch, sweep_launch(multirun, validated=total > 0), helping, _mode_from_flags(ovr, custom_cp):
+        with watch, sweep_launch(multirun, validated=total > 0), helping, _mode_from_flags(own):
             hydra_entry()
     except KeyboardInterrupt as e:
         _say_interrupted(RUN_DIRS[n_runs:], sweep_dir)
@@ -268,18 +281,22 @@ def _conf_dir_env(conf: Path):
             os.environ["RLC_CONF_DIR"] = old_conf
 
 
-@contextmanager
-def _mode_from_flags(ovr: list[str], custom_cp: bool):
-    """Hydra composes the whole config once more before a run only to read `hydra.mode` (`Hydra.get_mode`, about a
-    third of a short run's start-up). rlc's own conf/ never sets it (tests/test_startup.py checks), so where only
-    rlc's config is composed (no --config-path, RLC_CONF_DIR or plugin config directory, no hydra.mode, hydra/ or
-    hydra.searchpath override), the mode is the command line's -m or not, which is what Hydra then uses
-    (hydra_internals.mode_from_command_line)."""
+def _own_config(ovr: list[str], custom_cp: bool) -> bool:
+    """Only rlc's own config is composed: no --config-path, RLC_CONF_DIR or plugin config directory, and no
+    hydra.mode, hydra/ or hydra.searchpath override (what `_mode_from_flags` and the reused composition rely on)."""
     import os
 
     from ..compose import plugin_dirs
-    own = not custom_cp and not os.environ.get("RLC_CONF_DIR") and not plugin_dirs() and \
+    return not custom_cp and not os.environ.get("RLC_CONF_DIR") and not plugin_dirs() and \
         not any(o.lstrip("+~").startswith(("hydra.mode", "hydra/", "hydra.searchpath")) for o in ovr)
+
+
+@contextmanager
+def _mode_from_flags(own: bool):
+    """Hydra composes the whole config once more before a run only to read `hydra.mode` (`Hydra.get_mode`, about a
+    third of a short run's start-up). rlc's own conf/ never sets it (tests/test_startup.py checks), so where only
+    rlc's config is composed (`own`, `_own_config`), the mode is the command line's -m or not, which is what Hydra
+    then uses (hydra_internals.mode_from_command_line)."""
     if not own:
         yield
         return

@@ -314,6 +314,28 @@ def checked_job(data: dict) -> tuple[RunConfig, tuple | None]:
     return got.rc.model_copy(update={"out_dir": out_dir}), built
 
 
+def collect_from_here(rc: RunConfig) -> None:
+    """Before the job's run: where `rlc run` started with the cyclic garbage collector off (cli.app.main), import
+    what the run's recorders import (the sinks, and pandas, which pyarrow imports at its first array when pandas is
+    installed), freeze everything made so far out of later collections (the interpreter's modules, the config
+    machinery) and turn the collector on, so that the loop collects as any program does but never traverses the
+    start-up's objects. Nothing to do where the collector is on (tests, launcher workers, a second job of a
+    sweep). docs/performance.md, "Single-run overhead"."""
+    import gc
+    if gc.isenabled():
+        return
+    import importlib
+    for name, used in (("rlc_cli.sinks.parquet", rc.logging.parquet), ("rlc_cli.sinks.rerun", rc.logging.rerun),
+                       ("pandas", rc.logging.parquet or rc.logging.rerun)):
+        if used:
+            try:
+                importlib.import_module(name)
+            except Exception:  # noqa: BLE001 - pandas is optional for pyarrow; a sink that does not import fails
+                pass  # in the run's build, named there as before
+    gc.freeze()
+    gc.enable()
+
+
 @hydra.main(version_base="1.3", config_path=None, config_name="config")
 def hydra_entry(cfg: DictConfig) -> float:
     from hydra.core.hydra_config import HydraConfig
@@ -335,6 +357,7 @@ def hydra_entry(cfg: DictConfig) -> float:
             if rc.logging.print_summary:
                 print(f"rlc: job {hmeta['job_num']} REFUSED: {reason.splitlines()[0][:160]} ... -> {run_dir}")
             return float("nan")
+        collect_from_here(rc)
         summary = run_experiment(rc, run_dir, hmeta, built=built)
     except RunDirError as e:  # a named failure, no traceback: reused, locked, unsafe or unwritable run directory
         print(f"rlc: {e}", file=sys.stderr)
