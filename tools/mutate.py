@@ -5,11 +5,11 @@
 MODULE is a path under rlc_cli/ (a file, or a folder ending in /) out of the configured set (setup.cfg [mutmut]
 only_mutate); none: all of them. mutmut 3 reruns every mutant it is given by name; this script gives it the
 modules' names and keeps only the mutants without a result (or with no test), so an interrupted `make mutate`
-goes on where it stopped (`--survivors`: those and the survivors again, after adding a test; `--rerun`: every
-mutant of the modules again). Each mutant runs only the tests that called its function in mutmut's stats run
-(docs/mutation.md, "How it runs"). Only the named modules' mutants are written (mutmut alone rewrites those of every
-configured module whose source changed); `--dry-run` writes them and prints how many mutants the run would try, then
-stops before any test runs.
+goes on where it stopped (`--survivors`: those and every other mutant not killed, survivors and timeouts, again
+after adding a test, less those tools/mutation_equivalents.toml marks; `--rerun`: every mutant of the modules
+again). Each mutant runs only the tests that called its function in mutmut's stats run (docs/mutation.md, "How it
+runs"). Only the named modules' mutants are written (mutmut alone rewrites those of every configured module whose
+source changed); `--dry-run` writes them and prints how many mutants the run would try, then stops before any test.
 """
 
 from __future__ import annotations
@@ -139,15 +139,20 @@ def dry_run() -> None:
 
 def resume_only(rerun: bool, survivors: bool, dry: bool = False) -> None:
     """Keep, of the mutants matched by name, those without a result or with no tests (a test added since may call
-    the function; an unchanged one costs nothing) and, with `survivors`, the survivors; all with `rerun`."""
+    the function; an unchanged one costs nothing) and, with `survivors`, every other one not killed (survivors,
+    timeouts, crashes); all with `rerun`."""
     import mutmut.__main__ as mm
     collect = mm.collect_source_file_mutation_data
 
     def unchecked(*, mutant_names):
         mutants, by_path = collect(mutant_names=mutant_names)
         if not rerun:
-            again = (None, 33, 0) if survivors else (None, 33)  # 33: no tests, 0: survived
-            mutants = [(m, key, result) for m, key, result in mutants if result in again]
+            if survivors:  # every one not killed (1, 3) nor marked equivalent: survivors (0), timeouts, crashes...
+                import tomllib
+                marked = tomllib.loads((ROOT / "tools" / "mutation_equivalents.toml").read_text())
+                mutants = [(m, key, result) for m, key, result in mutants if result not in (1, 3) and key not in marked]
+            else:  # not run, or no tests (33)
+                mutants = [(m, key, result) for m, key, result in mutants if result in (None, 33)]
         print(f"    {len(mutants)} mutants to run")
         if dry:
             raise DryRun
