@@ -147,3 +147,71 @@ def test_the_efficient_homothetic_tube_builds_from_grouped_probes_with_the_same_
             np.testing.assert_allclose(getattr(a, name).toarray(), getattr(b, name).toarray(), rtol=0, atol=1e-10)
         for name in ("q", "b", "h_u"):
             np.testing.assert_allclose(getattr(a, name), getattr(b, name), rtol=0, atol=1e-10)
+
+
+def test_a_process_builds_each_qp_once_and_a_changed_input_builds_anew(monkeypatch):
+    """AffineQP's `memo` (core.qp.memo_key): the second AffineQP of the same key assembles nothing and is the same
+    QP with its own solver; another key assembles; the memo keeps at most MEMO_KEPT QPs."""
+    import numpy as np
+    import pytest
+
+    from rlc_cli.core import qp as Q
+    monkeypatch.setattr(Q, "_MEMO", type(Q._MEMO)())
+    key = Q.memo_key("toy", np.eye(2), {"horizon": 20})
+    assert key == Q.memo_key("toy", np.eye(2), {"horizon": 20})
+    assert len({key, Q.memo_key("toy", np.eye(2), {"horizon": 21}), Q.memo_key("toy", 2 * np.eye(2), {"horizon": 20}),
+                Q.memo_key("toy", np.eye(2).astype(np.float32), {"horizon": 20})}) == 4
+    ASSEMBLIES.clear()
+    first = Q.AffineQP(_blocks, 4, memo=key)
+    built = len(ASSEMBLIES)
+    again = Q.AffineQP(_blocks, 4, memo=key)
+    assert built == 6 and len(ASSEMBLIES) == built  # nothing assembled the second time
+    prm = np.array([0.3, -0.2, 0.5, 0.1])
+    a, b = first.data(prm), again.data(prm)
+    np.testing.assert_array_equal(a.G.toarray(), b.G.toarray())
+    np.testing.assert_array_equal(a.h_u, b.h_u)
+    assert first.solver is not again.solver
+    z1 = first.solve(prm).z
+    assert again.solve(2 * prm).z != pytest.approx(z1)  # solved apart: each instance its own holders and solver
+    assert first.solve(prm).z == pytest.approx(z1, abs=1e-12)
+    Q.AffineQP(_blocks, 4, memo=Q.memo_key("other"))
+    assert len(ASSEMBLIES) == 2 * built
+    for i in range(Q.MEMO_KEPT + 2):
+        Q.AffineQP(_blocks, 4, memo=Q.memo_key("more", i))
+    assert len(Q._MEMO) == Q.MEMO_KEPT and key not in Q._MEMO  # the least recently used dropped
+
+
+def test_the_second_lambda_tube_of_a_process_takes_the_first_ones_qp(tmp_path, monkeypatch):
+    """Two jobs of a sweep in one process (another seed): the second lambda_tube build assembles nothing, and flies
+    the same first step; another horizon is another QP."""
+    import numpy as np
+
+    from rlc_cli.compose import compose_config
+    from rlc_cli.controllers import lambda_tube as L
+    from rlc_cli.core import qp as Q
+    from rlc_cli.runner.build import build_controller, build_plant, control_problem
+    monkeypatch.setattr(Q, "_MEMO", type(Q._MEMO)())  # none kept from other tests of this process
+    calls = []
+    orig = L.LambdaTube._assemble
+
+    def counted(self, prm):
+        calls.append(1)
+        return orig(self, prm)
+    L.LambdaTube._assemble = counted
+    try:
+        ctls = []
+        for over in (["seed=0"], ["seed=1"], ["controller.horizon=7"]):
+            rc = compose_config([*over, "controller.qp_form=sparse", f"runner.cache_dir={tmp_path}"])
+            plant, _ = build_plant(rc)
+            problem = control_problem(rc, plant)
+            n0 = len(calls)
+            ctls.append(build_controller(rc, plant, problem, tmp_path)[0])
+            ctls[-1].qp  # noqa: B018 - the sparse QP is built on first use
+            ctls[-1].made = len(calls) - n0
+    finally:
+        L.LambdaTube._assemble = orig
+    assert ctls[0].made > 0 and ctls[1].made == 0 and ctls[2].made > 0
+    x0 = np.array([0.4, 0.0])
+    for c in ctls[:2]:
+        c.reset(x0, 0)
+    np.testing.assert_array_equal(ctls[0].step(0, x0).u, ctls[1].step(0, x0).u)

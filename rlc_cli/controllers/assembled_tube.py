@@ -32,7 +32,7 @@ from __future__ import annotations
 import numpy as np
 
 from ..core.polytope import box_vertices
-from ..core.qp import AffineQP, QPData, SparseBuilder, ValueHolder
+from ..core.qp import AffineQP, QPData, SparseBuilder, ValueHolder, memo_key
 
 
 class AssembledTube:
@@ -74,7 +74,9 @@ class AssembledTube:
         mats = [*range(self.o_x), *range(self.o_extra, self.o_eh)]
         self._aqp = AffineQP(self._assemble_all, self.n_params, eps=self.cfg.solver.eps * 1e-2,
                              max_iter=self.cfg.solver.max_iter, order=self._stage_order() if big else None,
-                             kkt=self._kkt() if big else None, matrix_params=mats, groups=self._param_groups())
+                             kkt=self._kkt() if big else None, matrix_params=mats, groups=self._param_groups(),
+                             memo=memo_key(type(self).__qualname__, self.cfg, self.problem, self.design, self.Q,
+                                           self.R))
         # Theta_k moves G every step: keep PIQP's equilibration of the first setup instead of redoing it per update
         # (about 20 % of the solve here; the plans move by ~1e-11)
         self._aqp.solver.settings.preconditioner_reuse_on_update = True

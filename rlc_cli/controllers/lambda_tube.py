@@ -42,7 +42,7 @@ from ..core.design import TubeDesign
 from ..core.condensed import (WorkingSetQP, chain_offset, chain_powers, condensed_hessian, gamma_of, simulate,
                               toeplitz_mul, toeplitz_tmul)
 from ..core.polytope import unit_cube_vertices
-from ..core.qp import AffineQP, QPData, QPResult, SparseBuilder
+from ..core.qp import AffineQP, QPData, QPResult, SparseBuilder, memo_key
 from ..uncertainty.point_estimate import LMSEstimator, lms_gain_bound
 from ..uncertainty.set_membership import SetMembership, resolve_shape
 from ..core.polytope import box_vertices
@@ -146,7 +146,9 @@ class LambdaTube:
             stage = self.n >= 8
             self._qp = AffineQP(self._assemble, self.n_params, eps=self.cfg.solver.eps,
                                 max_iter=self.cfg.solver.max_iter, order=self.stage_order() if stage else None,
-                                kkt="sparse_multistage" if stage else None)
+                                kkt="sparse_multistage" if stage else None,
+                                memo=memo_key(type(self).__qualname__, self.cfg, self.problem, self.design, self.Q,
+                                              self.R))
         return self._qp
 
     @property

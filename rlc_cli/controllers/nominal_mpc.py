@@ -18,7 +18,7 @@ from ..core.schema import (MPCBase)
 
 import numpy as np
 
-from ..core.qp import AffineQP, QPData, SparseBuilder
+from ..core.qp import AffineQP, QPData, SparseBuilder, memo_key
 from ..core.contracts import BuildContext, ControllerSpec, ControlProblem, Decision, IterationTrace, StepInfo
 
 
@@ -83,7 +83,7 @@ class NominalMPC:
         self.n_params = 2 * self.n + self.m_in  # x_k, x_ref, u_ss
         # the matrices are those of the nominal model: x_k, x_ref and u_ss enter the vectors only
         self.qp = AffineQP(self._assemble, self.n_params, eps=cfg.solver.eps, max_iter=cfg.solver.max_iter,
-                           matrix_params=())
+                           matrix_params=(), memo=memo_key(type(self).__qualname__, cfg, problem, self.theta, Q, R))
         self.x_ref = np.asarray(problem.x_ref, float).copy()
         self.uss = mod.steady_input(self.theta, self.x_ref)
 

@@ -15,6 +15,7 @@ cvxpy formulation of the same QP as a test oracle.
 from __future__ import annotations
 
 import time
+from collections import OrderedDict
 from dataclasses import dataclass
 from typing import TYPE_CHECKING, Callable
 
@@ -188,20 +189,102 @@ def _split(a: np.ndarray, b: np.ndarray | None, members: list[int]) -> dict[int,
     return out
 
 
+MEMO_KEPT = 4  # the QPs whose maps a process keeps (least recently used dropped): a sweep's jobs in one process
+MEMO_BYTES = 32_000_000  # ... and at most this much of them (EHT's maps on the 12-state plant, 85 MB, are not kept)
+_MEMO: OrderedDict[str, dict] = OrderedDict()
+
+
+def memo_key(*parts) -> str:
+    """A digest of what determines a QP's assembly (the controller's class, its settings, the problem, the design):
+    equal digests, equal maps. Arrays by dtype, shape and bytes; dataclasses and pydantic models by their fields;
+    mappings and sequences element by element; anything else by its repr."""
+    import hashlib
+    from dataclasses import fields, is_dataclass
+
+    from pydantic import BaseModel
+    h = hashlib.sha256()
+
+    def feed(x) -> None:
+        if isinstance(x, np.ndarray) or isinstance(x, np.generic):
+            a = np.ascontiguousarray(x)
+            h.update(f"a{a.dtype}{a.shape}".encode())
+            h.update(a.tobytes())
+        elif is_dataclass(x) and not isinstance(x, type):
+            h.update(type(x).__qualname__.encode())
+            for f in fields(x):
+                h.update(f.name.encode())
+                feed(getattr(x, f.name))
+        elif isinstance(x, BaseModel):  # a pydantic settings model
+            h.update(type(x).__qualname__.encode() + x.model_dump_json().encode())
+        elif isinstance(x, dict):
+            for k in sorted(x, key=str):
+                h.update(repr(k).encode())
+                feed(x[k])
+        elif isinstance(x, (list, tuple)):
+            h.update(f"s{len(x)}".encode())
+            for v in x:
+                feed(v)
+        else:
+            h.update(repr(x).encode())
+    for part in parts:
+        feed(part)
+    return h.hexdigest()
+
+
 class AffineQP:
     """`order` (optional) hands PIQP the variables in that order, e.g. stage by stage for `kkt="sparse_multistage"`
     (PIQP's block-tridiagonal factorisation, which pays off for stage blocks of about 10+ states, see
     docs/design-notes.md, "Benchmarks"); solutions and `data()` come back in the assembly's order. `groups`
     (optional): lists of matrix parameters whose members change disjoint entries of every matrix and vector (e.g. the
     same coordinate of different vertices of Theta_k, which enter their own rows); each group is probed with two
-    assemblies instead of one per member (`_split`), checked like everything else at the random point below."""
+    assemblies instead of one per member (`_split`), checked like everything else at the random point below.
+    `memo` (optional, `memo_key` of everything the assembly depends on): a process keeps the maps of its last
+    MEMO_KEPT QPs, and a QP of the same key (the next job of a sweep in the same process, another seed) takes them
+    instead of assembling again; each instance has its own solver and matrix holders."""
 
     def __init__(self, assemble: Callable[[np.ndarray], QPData], n_params: int, eps: float = 1e-8,
                  max_iter: int = 200, check_seed: int = 0, order=None, kkt: str | None = None,
-                 matrix_params=None, groups=None):
-        import piqp
+                 matrix_params=None, groups=None, memo: str | None = None):
         self.n_params = n_params
         self.order = None if order is None else np.asarray(order, int)
+        kept = _MEMO.get(memo) if memo is not None else None
+        if kept is not None:  # the same QP built before in this process (`memo_key`): its maps, checked then
+            _MEMO.move_to_end(memo)
+            self._restore(kept)
+        else:
+            self._derive(assemble, matrix_params, groups, check_seed)
+            kept = self._kept()
+            if memo is not None and kept["bytes"] <= MEMO_BYTES:
+                _MEMO[memo] = kept
+                while len(_MEMO) > MEMO_KEPT or sum(k["bytes"] for k in _MEMO.values()) > MEMO_BYTES:
+                    _MEMO.popitem(last=False)
+        self._make_solver(eps, max_iter, kkt)
+
+    def _kept(self) -> dict:
+        """The derived maps (read-only from here on; `_matrix` writes only each instance's own holder)."""
+        size = sum(Dm.nbytes + d0.nbytes for _, d0, Dm in self._mat.values()) + \
+            sum(v0.nbytes + Vm.nbytes for v0, Vm in self._vec.values())
+        return {"n_var": self.n_var, "n_eq": self.n_eq, "n_ineq": self.n_ineq, "x_l": self.x_l, "x_u": self.x_u,
+                "mat": self._mat, "deps": self._deps, "vec": self._vec, "bytes": size}
+
+    def _restore(self, k: dict) -> None:
+        self.n_var, self.n_eq, self.n_ineq, self.x_l, self.x_u = k["n_var"], k["n_eq"], k["n_ineq"], k["x_l"], k["x_u"]
+        self._mat = {name: (holder.copy(), d0, Dm) for name, (holder, d0, Dm) in k["mat"].items()}
+        self._deps, self._vec = k["deps"], k["vec"]
+
+    def _make_solver(self, eps: float, max_iter: int, kkt: str | None) -> None:
+        import piqp
+        self.solver = piqp.SparseSolver()
+        s = self.solver.settings
+        s.eps_abs, s.eps_rel, s.max_iter, s.verbose = eps, eps, max_iter, False
+        if kkt is not None:
+            s.kkt_solver = getattr(piqp.KKTSolver, kkt)
+        self._h_l = np.full(self.n_ineq, -np.inf)
+        self._setup = False
+
+    def _derive(self, assemble, matrix_params, groups, check_seed: int) -> None:
+        """The affine maps of the assembly (module docstring), checked at a random point."""
+        n_params = self.n_params
         if self.order is not None:
             if sorted(self.order.tolist()) != list(range(self.order.size)):
                 raise ValueError("AffineQP: order must be a permutation of the variables")
@@ -244,13 +327,6 @@ class AffineQP:
             if np.max(np.abs(self._vector(name, pr) - getattr(ref, name)), initial=0.0) > 1e-9 * max(
                     1.0, np.max(np.abs(getattr(ref, name)), initial=0.0)):
                 raise ValueError(f"QP vector {name} is not affine in the parameters")
-        self.solver = piqp.SparseSolver()
-        s = self.solver.settings
-        s.eps_abs, s.eps_rel, s.max_iter, s.verbose = eps, eps, max_iter, False
-        if kkt is not None:
-            s.kkt_solver = getattr(piqp.KKTSolver, kkt)
-        self._h_l = np.full(self.n_ineq, -np.inf)
-        self._setup = False
 
     def _columns(self, assemble, base: QPData, mp: set[int], groups: list[list[int]]) -> dict:
         """The affine maps' columns per parameter: for a matrix (union pattern keys, values at 0, {i: column on the
