@@ -7,9 +7,11 @@ benchmarks/bench_direct_tubes.py), the tube methods and the N / n_theta sweeps (
 assembled backends against their cvxpy oracles and the cost growth table (bench_methods.py --backends, --growth),
 the learning chapters (bench_learning.py), the sweep throughput (bench_sweep.py), the set-membership update
 (bench_sme.py), the compiled kernels against the numpy reference (bench_kernels.py), the logging overhead
-(bench_logging.py), the CLI's start-up (bench_startup.py) and the overhead of a single run and of a sweep outside their
+(bench_logging.py), the controller builds
+(bench_build.py), the CLI's start-up (bench_startup.py) and the overhead of a single run and of a sweep outside their
 loops (bench_overhead.py). Writes
-benchmarks/results/bench.json and bench.md (docs/performance.md explains the figures).
+benchmarks/results/bench.json and bench.md (docs/performance.md explains the figures); with --only, bench-partial.json
+and bench-partial.md instead (the README's table stays a full run's).
 A part that fails is reported as a row with its error; the others still run."""
 from __future__ import annotations
 
@@ -24,6 +26,7 @@ from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 
+import bench_build  # noqa: E402
 import bench_direct_tubes  # noqa: E402
 import bench_kernels  # noqa: E402
 import bench_logging  # noqa: E402
@@ -186,6 +189,22 @@ def _sweep_rows(res: dict) -> list[dict]:
                  "ratio <= 1.10", met=bool(res["logging_overhead_ratio"] <= 1.10))]
 
 
+def _build_rows(res: dict) -> list[dict]:
+    """bench_build.main: a controller's build on the 12-state plant with the wind (its design cached, the process's
+    QP memo emptied) / the nominal MPC's build in the same run; a second build in the same process beside it."""
+    nominal = next(r["build_s"] for r in res["rows"] if r["controller"] == "nominal_mpc")
+    rows = []
+    for r in res["rows"]:
+        if r["controller"] == "nominal_mpc":
+            continue
+        rows.append(_row("build", f"direct wind: {r['controller']} build (CPU, min of {res['repeat']}) / nominal_mpc "
+                         "build", r["build_s"], nominal, "s CPU", f"<= {res['goal_s']} s",
+                         met=bool(r["build_s"] <= res["goal_s"])))
+        rows.append(_row("build", f"direct wind: {r['controller']} built again in the same process (QP maps kept) / "
+                         "its first build", r["again_s"], r["build_s"], "s CPU"))
+    return rows
+
+
 def _sme_rows(res: dict) -> list[dict]:
     return [_row("set membership", f"update, n = {r['n']}, p = {r['p']} ({r['shape']}): numpy dual simplex / HiGHS LP",
                  r["auto_ms"], r["lp_ms"], "ms CPU", f"<= {res['goal_ms']} ms",
@@ -231,6 +250,7 @@ PARTS = {
     "overhead": (lambda q: bench_overhead.run(repeat=3 if q else 5, quiet=True), _overhead_rows),
     "sweep_overhead": (lambda q: bench_overhead.run_sweep(steps=150, repeat=1 if q else 2, quiet=True),
                        _sweep_overhead_rows),
+    "build": (lambda q: bench_build.main(repeat=2 if q else 3, quiet=True), _build_rows),
     "sme": (lambda q: bench_sme.main(steps=100 if q else 200, quiet=True), _sme_rows),
     "kernels": (lambda q: bench_kernels.main(count=500 if q else 2000, quiet=True), _kernels_rows),
     "logging": (lambda q: bench_logging.main(steps=60 if q else 150, quiet=True), _logging_rows),
@@ -271,10 +291,13 @@ def main(parts, quick: bool = False, out_dir: Path = RESULTS) -> dict:
     res = {"when": datetime.now().isoformat(timespec="seconds"), "host": platform.node(),
            "python": platform.python_version(), "quick": quick, "rows": rows, "parts": raw}
     out_dir.mkdir(parents=True, exist_ok=True)
-    (out_dir / "bench.json").write_text(json.dumps(res, indent=2, default=str))
+    stem = "bench" if list(parts) == list(PARTS) else "bench-partial"  # --only never replaces the full table
+    (out_dir / f"{stem}.json").write_text(json.dumps(res, indent=2, default=str))
     md = markdown(rows)
-    (out_dir / "bench.md").write_text(f"Measured {res['when']} on {res['host']} (Python {res['python']}); "
-                                      f"ratios within the run.\n\n" + md)
+    (out_dir / f"{stem}.md").write_text(f"Measured {res['when']} on {res['host']} (Python {res['python']}); "
+                                        f"ratios within the run.\n\n" + md)
+    if stem != "bench":
+        print(f"[bench] some parts only: {out_dir / stem}.md (bench.md, the README's table, is a full run's)")
     print(md)
     return res
 
