@@ -154,3 +154,15 @@ def test_projection_2d_is_the_hull_of_the_projected_vertices(dim, seed, dense):
     c = got.mean(axis=0)  # counter-clockwise
     ang = np.unwrap(np.arctan2(got[:, 1] - c[1], got[:, 0] - c[0]))
     assert np.all(np.diff(ang) > 0)
+
+
+@pytest.mark.parametrize("rays", [0, None])
+def test_remove_redundant_keeps_an_empty_polytope_empty(rays):
+    """{x <= -1, x >= 1, |y| <= 1} is empty; the LP of the row x <= -1, even relaxed to x <= 0, is infeasible, which
+    once counted as "implied" and dropped the row, giving the non-empty {x >= 1, |y| <= 1}."""
+    P = Polytope(np.array([[1.0, 0.0], [-1.0, 0.0], [0.0, 1.0], [0.0, -1.0]]), np.array([-1.0, -1.0, 1.0, 1.0]))
+    assert P.is_empty()
+    assert P.remove_redundant(rays=rays).is_empty()
+    box = Polytope.box(np.array([-1.0, -1.0]), np.array([1.0, 1.0]))  # a non-empty set still loses its implied rows
+    extra = Polytope(np.vstack([box.H, [[1.0, 1.0]]]), np.concatenate([box.h, [5.0]]))
+    assert extra.remove_redundant(rays=rays).H.shape[0] == 4
