@@ -176,8 +176,8 @@ class Polytope:
           P) bound the LP of any row r outside F while every row of F is still kept, so max_V H_r v <= h_r + tol
           removes r.
         The result is the LP-only one (`rays=0`: no certificates); `rays` is the number of random directions, shot
-        besides the row normals (default 4 per row). An empty P stays empty: when a row's LP is infeasible even
-        with that row relaxed, the remaining rows are returned as they are."""
+        besides the row normals (default 4 per row). A row whose LP is infeasible even with that row relaxed is
+        kept (an empty P stays empty; an LP that fails on badly scaled rows changes nothing)."""
         H, h = self.H, self.h
         scale = np.maximum(np.abs(h), np.linalg.norm(H, axis=1))
         scale[scale == 0] = 1.0
@@ -216,8 +216,9 @@ class Polytope:
             Ho = np.vstack([Hs[others], Hs[r]])
             ho = np.concatenate([hs[others], [hs[r] + 1.0]])
             val, _ = _lp_max(Hs[r], Ho, ho)
-            if val == -np.inf:  # even with row r relaxed the rows admit no point: P is empty, and stays so
-                break
+            if val == -np.inf:  # no point even with row r relaxed (P empty, or HiGHS failing on badly scaled
+                i += 1  # rows): keeping the row never changes the set, dropping it could (an empty P stays empty)
+                continue
             if val <= hs[r] + tol:
                 if r in F:  # a row of F goes: {H_F x <= h_F} no longer contains the LPs' sets
                     V = None
