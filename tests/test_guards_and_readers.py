@@ -403,10 +403,11 @@ def test_sigterm_interrupts_the_run_with_the_resume_hint(proj):
 # deadlock in the child on a lock that another thread, e.g. pytest-xdist's, held at the fork). Protocol: a line
 # "<run dir>\t<0|1: resume>" in; "<pid>" out when the child started, "<exit status>" out when it ended.
 ZYGOTE = r"""
-import os, sys, json
+import os, sys, json, tempfile
 from rlc_cli.compose import compose_config
 from rlc_cli.runner import run_experiment
 rc = compose_config(json.loads(sys.argv[1]))
+run_experiment(rc, tempfile.mkdtemp(), quiet=True)  # the run's lazy imports (PIQP, pyarrow, ...) done before a fork
 for line in sys.stdin:
     d, resume = line.rstrip("\n").split("\t")
     pid = os.fork()
