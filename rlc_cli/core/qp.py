@@ -341,35 +341,35 @@ class AffineQP:
             g = [i for i in g if i in mp]
             if g:
                 probes.append((g, assemble(unit(g)), assemble(unit(g, np.arange(1.0, len(g) + 1)))))
-        out = {}
+        members = [g for g, _, _ in probes]
+        out = {}  # name -> (keys, d0, changes) for a matrix, (v0, changes) for a vector; changes[k] = (a, b)
         for name in _MATS:
             mats0 = self._prep(name, getattr(base, name))
-            prep = [(g, self._prep(name, getattr(a, name)), None if b is None else self._prep(name, getattr(b, name)))
-                    for g, a, b in probes]
-            pattern = sum([abs(mats0)] + [abs(a) for _, a, _ in prep] + [abs(b) for _, _, b in prep if b is not None])
+            prep = [(self._prep(name, getattr(a, name)), None if b is None else self._prep(name, getattr(b, name)))
+                    for _, a, b in probes]
+            pattern = sum([abs(mats0)] + [abs(a) for a, _ in prep] + [abs(b) for _, b in prep if b is not None])
             keys = _keys(sp_pattern(pattern))
             d0 = _on_pattern(mats0, keys)
-            out[name] = (keys, d0, [(g, _on_pattern(a, keys) - d0, None if b is None else _on_pattern(b, keys) - d0)
-                                    for g, a, b in prep])
+            out[name] = (keys, d0, [(_on_pattern(a, keys) - d0, None if b is None else _on_pattern(b, keys) - d0)
+                                    for a, b in prep])
         for name in _VECS:
             v0 = np.asarray(getattr(base, name), float)
-            out[name] = (v0, [(g, np.asarray(getattr(a, name), float) - v0,
-                               None if b is None else np.asarray(getattr(b, name), float) - v0) for g, a, b in probes])
-        return self._split_all(assemble, base, out, mp)
+            out[name] = (v0, [(np.asarray(getattr(a, name), float) - v0,
+                               None if b is None else np.asarray(getattr(b, name), float) - v0) for _, a, b in probes])
+        return self._split_all(assemble, members, out)
 
-    def _split_all(self, assemble, base: QPData, out: dict, mp: set[int]) -> dict:
+    def _split_all(self, assemble, members: list[list[int]], out: dict) -> dict:
         """Each probe's change split over its parameters (`_split`); a group that does not split in some matrix or
         vector is probed again one member at a time."""
         names = (*_MATS, *_VECS)
-        n_probes = len(out["P"][2])
         per: dict[str, dict[int, np.ndarray]] = {nm: {} for nm in names}
-        for k in range(n_probes):
-            parts = {nm: _split(*self._probe(out, nm, k)[1:], self._probe(out, nm, k)[0]) for nm in names}
+        for k, g in enumerate(members):
+            parts = {nm: _split(*out[nm][-1][k], g) for nm in names}
             if all(v is not None for v in parts.values()):
                 for nm in names:
                     per[nm].update(parts[nm])
                 continue
-            for i in self._probe(out, "P", k)[0]:  # one by one
+            for i in g:  # one by one
                 e = np.zeros(self.n_params)
                 e[i] = 1.0
                 d = assemble(e)
@@ -381,11 +381,6 @@ class AffineQP:
         res = {nm: (out[nm][0], out[nm][1], per[nm]) for nm in _MATS}
         res.update({nm: (out[nm][0], per[nm]) for nm in _VECS})
         return res
-
-    @staticmethod
-    def _probe(out: dict, name: str, k: int):
-        """(members, change a, change b or None) of probe k in matrix or vector `name`."""
-        return out[name][2][k] if name in _MATS else out[name][1][k]
 
     @staticmethod
     def _prep(name: str, M) -> sp.csc_matrix:
