@@ -1,6 +1,7 @@
-"""EHT and FT: the assembled QP (core.qp.AffineQP, `controller.backend=assembled`, the default) decides as the cvxpy
-formulation (`controller.backend=cvxpy`, the oracle) over a closed loop: the same inputs, plans and tubes within the
-solver's tolerance, the same QP size; the backend field is validated."""
+"""EHT and FT: the assembled QP (core.qp.AffineQP, `controller.backend=assembled`, EHT's default) and FT's condensed
+QP (DAQP with exact cutting planes, `controller.backend=condensed`, its default) decide as the cvxpy formulation
+(`controller.backend=cvxpy`, the oracle) over a closed loop: the same inputs, plans and tubes within the solver's
+tolerance, the same QP size for the assembled form; the backend field is validated."""
 import numpy as np
 import pytest
 
@@ -35,7 +36,8 @@ def pairs(tmp_path_factory):
 
 def _pair(over, cache):
     out = {}
-    for backend in ("assembled", "cvxpy"):
+    ft = "controller=flexible_tube" in over
+    for backend in ("condensed", "assembled", "cvxpy") if ft else ("assembled", "cvxpy"):
         rc = compose_config([*over, f"controller.backend={backend}", f"runner.cache_dir={cache}"])
         plant, _ = build_plant(rc)
         pr = control_problem(rc, plant)
@@ -49,34 +51,35 @@ def test_assembled_backend_decides_as_the_cvxpy_oracle(case, pairs):
     the input range, the plans (x_pred), the reported tubes and the QP's objective to solver tolerance; the
     learned sets therefore stay the same too."""
     ctls, plant, pr = pairs(case)
-    a, c = ctls["assembled"], ctls["cvxpy"]
-    assert a.backend == "assembled" and c.backend == "cvxpy"
-    assert a.qp_size == c.qp_size  # the same variables and rows
+    c = ctls["cvxpy"]
+    assert c.backend == "cvxpy" and all(ctl.backend == b for b, ctl in ctls.items())
+    assert ctls["assembled"].qp_size == c.qp_size  # the same variables and rows
     u_range = np.asarray(pr.u_bounds[1], float) - np.asarray(pr.u_bounds[0], float)
     steps = CASES[case][1]
     x0 = np.asarray(plant.initial_state(), float)
-    xs = {"assembled": x0.copy(), "cvxpy": x0.copy()}
+    xs = {b: x0.copy() for b in ctls}
     rngs = {b: np.random.default_rng(3) for b in xs}
-    for ctl, b in ((a, "assembled"), (c, "cvxpy")):
+    for b, ctl in ctls.items():
         ctl.reset(xs[b], 0)
     worst_u = 0.0
     for k in range(steps):
-        dec = {}
-        for ctl, b in ((a, "assembled"), (c, "cvxpy")):
-            dec[b] = ctl.step(k, xs[b])
-        da, dc = dec["assembled"].info, dec["cvxpy"].info
-        assert da.solved == dc.solved, (k, da.status, dc.status)
-        du = np.abs(dec["assembled"].u - dec["cvxpy"].u) / u_range
-        worst_u = max(worst_u, float(du.max()))
-        assert np.all(du <= 1e-6), (k, du)
-        np.testing.assert_allclose(da.theta_lo, dc.theta_lo, rtol=1e-7, atol=1e-9)
-        np.testing.assert_allclose(da.theta_hi, dc.theta_hi, rtol=1e-7, atol=1e-9)
-        if dc.solved:
-            scale = 1.0 + np.abs(dc.tube_s).max()
-            np.testing.assert_allclose(da.tube_s, dc.tube_s, atol=1e-6 * scale)
-            np.testing.assert_allclose(da.x_pred, dc.x_pred, atol=1e-6 * (1 + np.abs(dc.x_pred).max()))
-            assert da.objective == pytest.approx(dc.objective, rel=1e-6, abs=1e-8)
-            np.testing.assert_allclose(np.asarray(a.v_v.value), np.asarray(c.v_v.value), atol=1e-6 * u_range.max())
+        dec = {b: ctl.step(k, xs[b]) for b, ctl in ctls.items()}
+        dc = dec["cvxpy"].info
+        for b, a in ctls.items():
+            da = dec[b].info
+            assert da.solved == dc.solved, (b, k, da.status, dc.status)
+            du = np.abs(dec[b].u - dec["cvxpy"].u) / u_range
+            worst_u = max(worst_u, float(du.max()))
+            assert np.all(du <= 1e-6), (b, k, du)
+            np.testing.assert_allclose(da.theta_lo, dc.theta_lo, rtol=1e-7, atol=1e-9)
+            np.testing.assert_allclose(da.theta_hi, dc.theta_hi, rtol=1e-7, atol=1e-9)
+            if dc.solved:
+                scale = 1.0 + np.abs(dc.tube_s).max()
+                np.testing.assert_allclose(da.tube_s, dc.tube_s, atol=1e-6 * scale)
+                np.testing.assert_allclose(da.x_pred, dc.x_pred, atol=1e-6 * (1 + np.abs(dc.x_pred).max()))
+                assert da.objective == pytest.approx(dc.objective, rel=1e-6, abs=1e-8)
+                np.testing.assert_allclose(np.asarray(a.v_v.value), np.asarray(c.v_v.value),
+                                           atol=1e-6 * u_range.max())
         for b in xs:
             xs[b], _ = plant.simulate(xs[b], dec[b].u, k * plant.dt, rngs[b])
     assert worst_u <= 1e-6
@@ -106,4 +109,6 @@ def test_backend_field_is_validated():
         compose_config(["controller=flexible_tube", "controller.cost=minmax", "controller.backend=assembled"])
     rc = compose_config(["controller=flexible_tube", "controller.cost=minmax"])
     assert rc.controller.resolved_backend == "cvxpy"
-    assert compose_config(["controller=flexible_tube"]).controller.resolved_backend == "assembled"
+    assert compose_config(["controller=flexible_tube"]).controller.resolved_backend == "condensed"
+    with pytest.raises(ConfigError, match="backend"):
+        compose_config(["controller=flexible_tube", "controller.cost=minmax", "controller.backend=condensed"])

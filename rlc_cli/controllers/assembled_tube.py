@@ -47,11 +47,7 @@ class AssembledTube:
         if self.backend == "cvxpy":
             return self._build_cvxpy()
         n, m, p, N = self.n, self.m_in, self.p, self.N
-        mod = self.problem.model
-        self.e_only = [r for r in range(p) if self.design.vertices.size == 0 and not np.any(mod.A[r]) and
-                       not np.any(mod.B[r])]  # parameters reduced to `e_spread` (module docstring)
-        self.ab = [r for r in range(p) if r not in self.e_only]
-        self.nT = 2 ** len(self.ab)
+        self._vertex_layout()
         # rows of the inclusion written at the vertices after the first: all, or (reduced form) the moving ones
         self.vrows = self._moving_rows() if self.design.vertices.size == 0 else \
             np.arange(self.design.H_x.shape[0])
@@ -83,6 +79,15 @@ class AssembledTube:
         self.ht = ValueHolder()
         self.v_xh, self.v_z, self.v_v, self.v_al = ValueHolder(), ValueHolder(), ValueHolder(), ValueHolder()
         self.ht_size = self._aqp.size
+
+    def _vertex_layout(self) -> None:
+        """The parameters reduced to `e_spread` (`e_only`, module docstring), the others (`ab`) and the number of
+        vertices the inclusion is written at (`nT`, `_vertices`)."""
+        p, mod = self.p, self.problem.model
+        self.e_only = [r for r in range(p) if self.design.vertices.size == 0 and not np.any(mod.A[r]) and
+                       not np.any(mod.B[r])]
+        self.ab = [r for r in range(p) if r not in self.e_only]
+        self.nT = 2 ** len(self.ab)
         self._vert_cache: tuple[np.ndarray, np.ndarray, np.ndarray] | None = None
 
     # ------------------------------------------------------------------ assembly (once per parameter basis)

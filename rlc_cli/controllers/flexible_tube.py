@@ -14,9 +14,22 @@ H(th) V = V A_cl(th), and H_c >= 0 with H_c V = F + G K. With u = K x + v, for e
 The inclusion is sufficient (not exact: the multipliers are fixed offline), so FT sits between HT and LC in
 conservatism (docs/design-notes.md, "The RAMPC family"). Cost (`controller.cost`): `quadratic` (default), the
 theta_hat cost the thesis uses for its comparison, or `minmax`, the worst-case piecewise-linear cost of [2] (an LP,
-see `minmax_cost`). Learning is the LC tube's. `backend` (default `assembled`): the quadratic-cost QP assembled once
-and re-solved by PIQP through `core.qp.AffineQP` (controllers/assembled_tube.py), or `cvxpy` (DPP, PIQP), the same
-QP kept as the test oracle; the min-max cost is built in cvxpy.
+see `minmax_cost`). Learning is the LC tube's.
+
+`backend` (default `auto`: `condensed` for the quadratic cost, `cvxpy` for the min-max one):
+
+- `condensed`: the QP over v alone. The cost does not involve alpha, and H(th^i) >= 0, H_c >= 0 make every row
+  monotone in alpha, so a plan v is feasible iff it is with the smallest admissible alphas,
+  alpha_0 = V x_k + |V| n_bar, alpha_{l+1} = max_i [H(th^i) alpha_l + V B(th^i) v_l + V E(th^i) + w_tilde]
+  (a max-recursion, convex and piecewise affine in v). The constraint and terminal rows on those alphas are imposed
+  as exact cutting planes (core.condensed `WorkingSetQP.solve_cuts`: the piece active at a violating plan, added
+  until none is violated), each restricted QP solved by DAQP on the condensed theta_hat cost (the LC tube's
+  `_hat_cost`). The answer is the sparse QP's optimum (tests/test_ft_condensed.py), at 1-2 ms instead of 27 ms per
+  step on the 12-state plant (the sparse QP's 752 x 1848 KKT system costs PIQP 2.8 ms per iteration). If the cuts
+  do not close in `max_rounds` rounds the step solves the sparse QP instead (built on first need).
+- `assembled`: the sparse QP (x_hat, v, alpha) assembled once and re-solved by PIQP through `core.qp.AffineQP`
+  (controllers/assembled_tube.py).
+- `cvxpy` (DPP, PIQP): the same QP kept as the test oracle; the min-max cost is built in cvxpy only.
 """
 
 from __future__ import annotations
@@ -28,8 +41,10 @@ import numpy as np
 
 from pydantic import model_validator
 
+from ..core.condensed import WorkingSetQP, chain_jacobians, max_affine_chain, simulate
 from ..core.design import constraint_multipliers, tube_multipliers
 from ..core.polytope import box_vertices
+from ..core.qp import AffineQP, ValueHolder
 from .assembled_tube import AssembledTube
 from .homothetic_tube import HomotheticSettings, HomotheticTube
 from .lambda_tube import LambdaTube
@@ -38,18 +53,20 @@ from .lambda_tube import LambdaTube
 class FlexibleTubeCfg(HomotheticSettings):
     name: Literal["flexible_tube"] = "flexible_tube"
     cost: Literal["quadratic", "minmax"] = "quadratic"  # theta_hat quadratic | min-max LP ([2])
-    # the QP through core.qp.AffineQP | cvxpy (the oracle) | auto: assembled for the quadratic cost, cvxpy for minmax
-    backend: Literal["auto", "assembled", "cvxpy"] = "auto"
+    # condensed: the QP over v by DAQP and exact cutting planes | assembled: the sparse QP through core.qp.AffineQP
+    # (PIQP) | cvxpy (the oracle) | auto: condensed for the quadratic cost, cvxpy for minmax
+    backend: Literal["auto", "condensed", "assembled", "cvxpy"] = "auto"
 
     @model_validator(mode="after")
     def _check_backend(self):
-        if self.backend == "assembled" and self.cost == "minmax":
-            raise ValueError("backend: the min-max cost is built in cvxpy only (use backend=auto or cvxpy)")
+        if self.backend in ("assembled", "condensed") and self.cost == "minmax":
+            raise ValueError(f"backend: the min-max cost is built in cvxpy only, not {self.backend} (use "
+                             "backend=auto or cvxpy)")
         return self
 
     @property
     def resolved_backend(self) -> str:
-        return ("cvxpy" if self.cost == "minmax" else "assembled") if self.backend == "auto" else self.backend
+        return ("cvxpy" if self.cost == "minmax" else "condensed") if self.backend == "auto" else self.backend
 
 
 class FlexibleTube(AssembledTube, HomotheticTube):
@@ -65,6 +82,132 @@ class FlexibleTube(AssembledTube, HomotheticTube):
         self.Hc = constraint_multipliers(design.H_x, problem.constraints.F + problem.constraints.G @ K)
         LambdaTube.__init__(self, problem, cfg, design, ctx)  # HT's own __init__ insists on X0's vertices
         self._build_ht()
+
+    # ------------------------------------------------------------------ condensed backend
+    def _build_ht(self) -> None:
+        if self.cfg.resolved_backend != "condensed":
+            return AssembledTube._build_ht(self)
+        d, cons, mod = self.design, self.problem.constraints, self.problem.model
+        self.backend = "condensed"
+        self._vertex_layout()
+        Vm = d.H_x
+        thv = box_vertices(self.problem.theta_lo, self.problem.theta_hi).reshape(-1, self.p)
+        Hv = [self.H0 + np.tensordot(t, self.Hr, axes=1) for t in thv] + [self.Hc]
+        worst = min(float(np.min(H)) / max(float(np.max(np.abs(H))), 1e-300) for H in Hv)
+        if worst < -1e-9:  # the design's LPs impose >= 0 (core/design.py); -1e-9 relative is their round-off
+            raise ValueError(f"flexible_tube backend=condensed: the offline multipliers are not >= 0 on Theta_0 "
+                             f"(relative min {worst:.2e}); use backend=assembled")
+        nH, nz = Vm.shape[0], cons.F.shape[0]
+        self._cut = WorkingSetQP(self.N * nz + nH, tol=1e-9, max_rounds=12)
+        self._cut_sc = np.maximum(1.0, np.abs(cons.f))  # the stage rows scaled to unit right-hand sides
+        self._VE = [Vm @ mod.E[r] for r in range(self.p)]
+        self._cut_cache: tuple | None = None
+        self._fallback: AffineQP | None = None
+        self.ht, self.v_xh, self.v_z, self.v_v, self.v_al = (ValueHolder() for _ in range(5))
+        self.ht_size = (self.N * self.m_in, self.N * nz + nH)  # v; the stage and terminal rows of the cut family
+
+    @property
+    def qp(self):
+        """The sparse QP (`backend=assembled`, or the condensed backend's fallback once it was needed); None on the
+        condensed and cvxpy backends otherwise."""
+        return self._fallback if self.backend == "condensed" else AssembledTube.qp.fget(self)
+
+    def _tube_data(self, lo, hi) -> tuple:
+        """Per Theta_k (cached): the multipliers H(th^i) (nT, nH, nH), V B(th^i) (nT, nH, m) and the constant of the
+        inclusion V E(th^i) + w_tilde + e_spread (nT, nH) at the vertices of `_vertices`."""
+        c = self._cut_cache
+        if c is not None and np.array_equal(c[0], lo) and np.array_equal(c[1], hi):
+            return c[2]
+        mod, Vm = self.problem.model, self.design.H_x
+        verts = self._vertices(lo, hi)
+        spread = sum((np.abs(self._VE[r]) * 0.5 * (hi[r] - lo[r]) for r in self.e_only), np.zeros(Vm.shape[0]))
+        Hs = np.stack([self.H0 + np.tensordot(t, self.Hr, axes=1) for t in verts])
+        VB = np.stack([Vm @ mod.B_of(t) for t in verts])
+        ce = np.stack([Vm @ mod.E_of(t) for t in verts]) + self.design.w_tilde + spread
+        out = (Hs, VB, ce)
+        self._cut_cache = (lo.copy(), hi.copy(), out)
+        return out
+
+    def _cut_family(self, xk, lo, hi):
+        """`evaluate(V)` of `WorkingSetQP.solve_cuts` for the rows of the QP with the alphas at their smallest
+        admissible values alpha(V) (`core.condensed.max_affine_chain`: alpha_0 = V x_k + |V| n_bar, alpha_{l+1} =
+        max_i H(th^i) alpha_l + V B(th^i) v_l + const_i): the stage rows H_c alpha_l + G v_l <= f (l < N), then the
+        terminal rows alpha_N <= a_f 1 + V x_ref. Exact: H(th) >= 0 and H_c >= 0 make every row monotone in alpha,
+        so (V, some alpha) is feasible iff (V, alpha(V)) is, and the cost does not involve alpha."""
+        cons, d, N, m = self.problem.constraints, self.design, self.N, self.m_in
+        Hs, VB, ce = self._tube_data(lo, hi)
+        nb = np.zeros(self.n) if self.problem.noise is None else np.asarray(self.problem.noise, float)
+        a0 = d.H_x @ xk + np.abs(d.H_x) @ nb
+        top = d.a_f + d.H_x @ self.x_ref
+        sc_t = np.maximum(1.0, np.abs(top))
+        nz, sc, Hc, G = cons.F.shape[0], self._cut_sc, self.Hc, cons.G
+
+        def evaluate(y):
+            V = y.reshape(N, m)
+            al, arg = max_affine_chain(a0, Hs, np.einsum("ikm,lm->lik", VB, V) + ce[None])
+            phi = np.concatenate([((al[:N] @ Hc.T + V @ G.T - cons.f) / sc).ravel(), (al[N] - top) / sc_t])
+            self._alpha = al
+
+            def cuts(idx):
+                idx = np.asarray(idx, int)
+                stage = np.where(idx < N * nz, idx // nz, N)
+                M = chain_jacobians(Hs, VB, arg, int(stage.max()))
+                A = np.empty((idx.size, N * m))
+                for k, (r, l) in enumerate(zip(idx, stage)):
+                    if l < N:
+                        i = r - l * nz
+                        A[k] = Hc[i] @ M[l] / sc[i]
+                        A[k, l * m:(l + 1) * m] += G[i] / sc[i]
+                    else:
+                        A[k] = M[N][r - N * nz] / sc_t[r - N * nz]
+                return A, A @ y - phi[idx]  # the piece active at y is tight there
+            return phi, cuts
+        return evaluate
+
+    def _solve_condensed(self, x, th, lo, hi, uss):
+        """The QP over V: the theta_hat cost condensed (`LambdaTube._hat_cost`, `_hat_gradient`) and the rows as
+        exact cutting planes (`_cut_family`). Returns (QPResult, the x_hat plan)."""
+        N, m = self.N, self.m_in
+        Pw, Pz, (Ah, Bh, Eh), U, _ = self._hat_cost(th)
+        g, const, _ = self._hat_gradient(Pw, Pz, Eh, x, self.x_ref, uss)
+        res = self._cut.solve_cuts(U, g, self._cut_family(x, lo, hi))
+        if not res.solved:
+            return res, None
+        V = res.z.reshape(N, m)
+        res.objective += const
+        return res, simulate(Ah, Bh, Eh, x, V)
+
+    def solve_ht(self, x, theta_hat, lo, hi):
+        if self.backend != "condensed":
+            return AssembledTube.solve_ht(self, x, theta_hat, lo, hi)
+        lo, hi = np.atleast_1d(np.asarray(lo, float)), np.atleast_1d(np.asarray(hi, float))
+        th = np.atleast_1d(np.asarray(theta_hat, float))
+        x = np.asarray(x, float)
+        uss = np.atleast_1d(self.problem.model.steady_input(th, self.x_ref)).astype(float)
+        res, Xh = self._solve_condensed(x, th, lo, hi, uss)
+        if not res.solved and res.status == "max_rounds":  # the cuts did not close: the sparse QP (exact)
+            return self._solve_fallback(x, th, lo, hi)
+        if res.solved:
+            self.ht.value = res.objective + self._constant(uss)
+            self.v_xh.value = self.v_z.value = Xh
+            self.v_v.value = res.z.reshape(self.N, self.m_in)
+            self.v_al.value = self._alpha
+        else:
+            for hold in (self.ht, self.v_xh, self.v_z, self.v_v, self.v_al):
+                hold.value = None
+        return res.solved, ("optimal" if res.solved else res.status), res.solve_ms
+
+    def _solve_fallback(self, x, th, lo, hi):
+        """The assembled sparse QP, built on first need (the holders are re-pointed to its solution)."""
+        if self._fallback is None:
+            AssembledTube._build_ht(self)
+            self._fallback, self.backend = self._aqp, "condensed"
+            self.ht_size = (self.N * self.m_in, self._cut.n_rows)
+        self.backend = "assembled"
+        try:
+            return AssembledTube.solve_ht(self, x, th, lo, hi)
+        finally:
+            self.backend = "condensed"
 
     # ------------------------------------------------------------------ assembled backend (AssembledTube)
     def _layout_tube(self) -> None:

@@ -423,6 +423,22 @@ class LambdaTube:
         self._hat = (key, out)
         return out
 
+    def _hat_gradient(self, Pw, Pz, Eh, xk, xr, uss) -> tuple[np.ndarray, float, np.ndarray]:
+        """(g, const, a) of the theta_hat cost over V (thesis eqs. 2.22-2.23 condensed): cost = 1/2 V'(2 Hq)V + g'V +
+        const - (the squares of x_ref and u_ss, dropped as by the sparse QP), with the prediction at V = 0
+        a_l = A_cl^l x_k + sum A_cl^j E (`_hat_cost`'s powers): g = sum_l Gam_l' c_l + 2 H12' a_l + q_v."""
+        N, Q, R, Pf = self.N, self.Q, self.R, self.Pf
+        H11, H12 = self._H11, self._H12
+        qx, qv, qN = -2 * Q @ xr - 2 * H12 @ uss, -2 * R @ uss, -2 * Pf @ xr
+        ah = chain_offset(Pw, Eh, xk)
+        C = np.empty_like(ah)
+        C[:N] = 2 * ah[:N] @ H11 + qx
+        C[N] = 2 * Pf @ ah[N] + qN
+        g = toeplitz_tmul(Pz, C).ravel() + 2 * (ah[:N] @ H12).ravel() + np.tile(qv, N)
+        A0 = ah[:N]
+        const = float(np.sum((A0 @ H11) * A0) + A0.sum(0) @ qx + ah[N] @ Pf @ ah[N] + qN @ ah[N])
+        return g, const, ah
+
     def _solve_condensed(self, prm: np.ndarray) -> QPResult:
         """The QP of `_assemble` with x_hat, x_bar eliminated (x_l = a_l + Gam_l V), variables y = (v_0..v_{N-1},
         s_1..s_N) (s_0 = s0 is fixed), solved by DAQP on a working set of rows (`core.condensed.WorkingSetQP`:
@@ -431,7 +447,7 @@ class LambdaTube:
         per step only the gradient and the right-hand sides (affine in x_k) are new. Returns the solution in the
         sparse layout (x_hat, x_bar, v, s), so the rest of the step is the same for both forms."""
         t0 = time.perf_counter()
-        m, N, Q, R, Pf = self.m_in, self.N, self.Q, self.R, self.Pf
+        m, N = self.m_in, self.N
         th_hat, th_bar, eta, rho, xk, xr, uss, eu0 = self.unpack(prm)
         nV = N * m
         A, b0, bx, (Ab, Bb, Eb, Gb, Pw_b, cb), (ex, ev, base, rr, sc) = self._bar_rows(th_bar, eta, rho, eu0, xr)
@@ -443,16 +459,7 @@ class LambdaTube:
                 return (Pw_b @ xk + cb).ravel() + Gb @ V.ravel()
             return simulate(Ab, Bb, Eb, xk, V).ravel()
         Pw, Pz, (Ah, Bh, Eh), U, ds = self._hat_cost(th_hat)
-        # the gradient over V (thesis eqs. 2.22-2.23 condensed): sum_l Gam_l' c_l + 2 H12' a_l + q_v
-        H11, H12 = self._H11, self._H12
-        qx, qv, qN = -2 * Q @ xr - 2 * H12 @ uss, -2 * R @ uss, -2 * Pf @ xr
-        ah = chain_offset(Pw, Eh, xk)
-        C = np.empty_like(ah)
-        C[:N] = 2 * ah[:N] @ H11 + qx
-        C[N] = 2 * Pf @ ah[N] + qN
-        g = toeplitz_tmul(Pz, C).ravel() + 2 * (ah[:N] @ H12).ravel() + np.tile(qv, N)
-        A0 = ah[:N]
-        const = float(np.sum((A0 @ H11) * A0) + A0.sum(0) @ qx + ah[N] @ Pf @ ah[N] + qN @ ah[N])
+        g, const, ah = self._hat_gradient(Pw, Pz, Eh, xk, xr, uss)
         cons, d, s0, FK = self.problem.constraints, self.design, self.s0, self._FK
 
         def residual(y):  # A y - b by simulating the theta_bar prediction (the rows of `_bar_rows`, in order)

@@ -19,6 +19,13 @@ Cholesky factor R (H = R'R, from LAPACK): in z = R y the QP is DAQP's least-dist
 not refactorise H on every call (its own unblocked Cholesky cost 0.3-0.5 ms of a 100 x 100 H, LAPACK's 0.05 ms);
 the variable bounds become rows of the family. Same optimum: a change of variables, not of the problem.
 
+`WorkingSetQP.solve_cuts` generalises the row generation to a family of convex piecewise-affine rows
+phi_r(y) <= 0 (e.g. a constraint on a tube size given by a max-recursion, `max_affine_chain`): at a point y it
+adds, for every violated row, the affine piece of phi_r that is active at y (a supporting cut, tight at y). Each cut
+is implied by its row, so the restricted QP still relaxes the full one and a restricted optimum that satisfies
+every row is the full optimum; with finitely many pieces per row the loop ends. Kelley's cutting-plane method
+(Kelley 1960, J. SIAM 8(4)) applied to the constraints, solved by DAQP as above.
+
 The structured condensing (`chain_powers`, `condensed_hessian`, `toeplitz_mul`, `toeplitz_tmul`) uses that the
 prediction matrix is block Toeplitz, Gam_l's block j = A^(l-1-j) B, so the Hessian of a stage cost
 sum_l x_l' Q_l x_l + 2 x_l' S v_l + v_l' R v_l comes from N stage matrices (a backward sum, no (N n) x (N m) product):
@@ -167,6 +174,40 @@ def simulate(A, B, E, x0, V) -> np.ndarray:
     return X
 
 
+def max_affine_chain(a0, Hs, C) -> tuple[np.ndarray, np.ndarray]:
+    """(alpha (N+1, k), arg (N, k)) of the recursion alpha_{l+1} = max_i (Hs[i] alpha_l + C[l, i]) (elementwise
+    over the k rows, i over the pieces) from alpha_0 = a0, with arg[l, j] the piece attaining row j's maximum.
+    Hs (n_i, k, k), C (N, n_i, k). With Hs >= 0 the recursion is monotone: alpha_l is the elementwise smallest
+    solution of alpha_{l+1} >= Hs[i] alpha_l + C[l, i] for every i (flexible_tube.py)."""
+    N = C.shape[0]
+    out = np.empty((N + 1, len(a0)))
+    arg = np.empty((N, len(a0)), dtype=np.intp)
+    out[0] = a = np.asarray(a0, float)
+    for l in range(N):
+        Y = Hs @ a + C[l]
+        arg[l] = i = np.argmax(Y, axis=0)
+        out[l + 1] = a = np.take_along_axis(Y, i[None], axis=0)[0]
+    return out, arg
+
+
+def chain_jacobians(Hs, Bs, arg, upto: int) -> list[np.ndarray]:
+    """[M_0..M_upto], M_l (k, N m) = d alpha_l / d V of `max_affine_chain` at its pieces `arg`, where C[l, i]
+    depends on V through Bs[i] v_l (Bs (n_i, k, m)): M_0 = 0, M_{l+1} = Hs[arg_l, rows] M_l + (block l:
+    Bs[arg_l, rows]). The chain is affine in V on the region of these pieces (alpha_l = M_l V + const) and, with
+    Hs >= 0, below the max-recursion everywhere: the supporting cut of `WorkingSetQP.solve_cuts`."""
+    N = arg.shape[0]
+    k, m = Bs.shape[1:]
+    rows = np.arange(k)
+    M = [np.zeros((k, N * m))]
+    for l in range(upto):
+        Mn = np.zeros((k, N * m))
+        if l:
+            Mn[:, :l * m] = Hs[arg[l], rows] @ M[-1][:, :l * m]
+        Mn[:, l * m:(l + 1) * m] = Bs[arg[l], rows]
+        M.append(Mn)
+    return M
+
+
 _STATUS = {1: "solved", 2: "solved", -1: "primal_infeasible", -2: "dual_infeasible", -3: "cycling",
            -4: "unbounded", -5: "max_iter_reached", -6: "nonconvex", -7: "overdetermined_working_set"}
 
@@ -274,6 +315,56 @@ class WorkingSetQP:
         if y is not None:
             self.working = np.flatnonzero(r > -1e-6)
             self.active = np.flatnonzero(r > -1e-9)
+            obj = float(0.5 * z @ z + f @ y)
+        else:
+            obj = np.nan
+        ms = (time.perf_counter() - t0) * 1e3
+        return QPResult(z=y, status=status, solved=y is not None, solve_ms=ms, iterations=iters, objective=obj)
+
+    def solve_cuts(self, R, f, evaluate: Callable[[np.ndarray], tuple[np.ndarray, Callable]],
+                   start: np.ndarray | None = None) -> QPResult:
+        """min 1/2 y'Hy + f'y over phi_r(y) <= 0 for every row r of a convex piecewise-affine family (module
+        docstring), H = R'R (R upper triangular, Fortran order). `evaluate(y)` returns (phi(y) for every row, scaled
+        to unit right-hand sides, and `cuts(idx) -> (A, b)`: the affine pieces of rows idx active at y, A y' <= b).
+        Round 0 solves without rows; then the violated rows and those of the last solution's working set (`start`,
+        default the kept one) are added as cuts at each round's solution until none is violated. `max_rounds`
+        without convergence is status "max_rounds" (no solution: the caller falls back to an exact solver)."""
+        import daqp
+        from scipy.linalg.lapack import dtrtrs
+        t0 = time.perf_counter()
+        nv = len(f)
+        fz = dtrtrs(R, f, lower=0, trans=1)[0]
+        eye = self._eye(nv)
+        prev = self.working if start is None else np.asarray(start, int)
+        A_c, b_c = np.zeros((0, nv)), np.zeros(0)
+        iters, y, status, phi = 0, None, "solved", None
+        for rnd in range(self.max_rounds + 1):
+            if not b_c.size:  # no rows: the unconstrained optimum
+                z, flag = -fz, 1
+                iters += 1
+            else:
+                Mw = dtrtrs(R, A_c.T, lower=0, trans=1)[0].T  # A_c H^-1/2
+                z, _, flag, info = daqp.solve(eye, fz, np.ascontiguousarray(Mw), b_c, np.full(b_c.size, -INF),
+                                              np.zeros(b_c.size, dtype=np.int32))
+                iters += int(info["iterations"])
+            if flag not in (1, 2):
+                status, y = _STATUS.get(int(flag), f"daqp_{flag}"), None
+                break
+            y = dtrtrs(R, z, lower=0, trans=0)[0]
+            phi, cuts = evaluate(y)
+            new = np.flatnonzero(phi > self.tol)
+            if rnd == 0:
+                new = np.union1d(new, prev)
+            if not np.any(phi > self.tol):
+                break
+            A_n, b_n = cuts(new)
+            A_c, b_c = np.vstack([A_c, A_n]), np.concatenate([b_c, b_n])
+        else:
+            status, y = "max_rounds", None
+        self.last_rounds, self.last_rows = rnd + 1, int(b_c.size)
+        if y is not None:
+            self.working = np.flatnonzero(phi > -1e-6)
+            self.active = np.flatnonzero(phi > -1e-9)
             obj = float(0.5 * z @ z + f @ y)
         else:
             obj = np.nan

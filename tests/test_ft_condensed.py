@@ -1,0 +1,141 @@
+"""FT's condensed backend (controllers/flexible_tube.py, `backend=condensed`): the QP over v solved by DAQP with exact
+cutting planes on the smallest admissible alphas (core.condensed `max_affine_chain`, `chain_jacobians`,
+`WorkingSetQP.solve_cuts`). Checked against the sparse QP it replaces (the assembled AffineQP, itself checked
+against the cvxpy oracle in test_assembled_tubes.py) at random states and parameter sets where the constraints
+bind, so the cuts are exercised, not only the unconstrained round."""
+from pathlib import Path
+
+import numpy as np
+import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
+
+from rlc_cli.compose import compose_config
+from rlc_cli.core.condensed import chain_jacobians, max_affine_chain
+from rlc_cli.runner import build_controller, build_plant, control_problem
+
+
+@pytest.fixture(scope="module")
+def ft(tmp_path_factory):
+    cache = tmp_path_factory.mktemp("cache")
+    out = {}
+    for b in ("condensed", "assembled"):
+        rc = compose_config(["plant=quadrotor_altitude", "controller=flexible_tube", f"controller.backend={b}",
+                             f"runner.cache_dir={cache}"])
+        plant, _ = build_plant(rc)
+        pr = control_problem(rc, plant)
+        out[b] = build_controller(rc, plant, pr, Path(cache))[0]
+    return out, pr
+
+
+def _draws(pr, n, seed=1):
+    """Random states over the state box and random sub-boxes of Theta_0 (theta_hat at their centres)."""
+    rng = np.random.default_rng(seed)
+    lo0, hi0 = np.asarray(pr.theta_lo, float), np.asarray(pr.theta_hi, float)
+    xl, xu = (np.asarray(b, float) for b in pr.x_bounds)
+    for _ in range(n):
+        x = xl + (xu - xl) * rng.uniform(size=xl.size)
+        a, b = rng.uniform(size=lo0.size), rng.uniform(size=lo0.size)
+        lo = lo0 + (hi0 - lo0) * np.minimum(a, b) * 0.5
+        hi = hi0 - (hi0 - lo0) * (1 - np.maximum(a, b)) * 0.5
+        yield x, 0.5 * (lo + hi), lo, hi
+
+
+def _full_point(asm, cond) -> np.ndarray:
+    """The condensed solution (x_hat, v, its alphas) in the assembled QP's variables."""
+    z = np.zeros(asm.n_var)
+    z[asm.i_xh:asm.i_v] = np.asarray(cond.v_xh.value).ravel()
+    z[asm.i_v:asm.i_al] = np.asarray(cond.v_v.value).ravel()
+    al = np.asarray(cond.v_al.value)
+    z[asm.i_al:] = (al[:, asm.vrows] if asm.nm is not None else al).ravel()
+    return z
+
+
+def test_condensed_solves_the_sparse_qp_where_the_rows_bind(ft):
+    """At 60 random (x, Theta_k): both backends agree on feasibility; where solved, the condensed point (with the
+    smallest alphas) satisfies every row of the sparse QP to 1e-9 and its cost is the sparse optimum's (never above
+    it by more than 1e-9 relative; PIQP's own is within its tolerance above), and the plans agree to PIQP's accuracy.
+    At least a fifth of the solved draws needed cuts (rounds >= 2), so the row generation is what is tested."""
+    ctls, pr = ft
+    c, a = ctls["condensed"], ctls["assembled"]
+    solved = cut = 0
+    for x, th, lo, hi in _draws(pr, 60):
+        okc, oka = c.solve_ht(x, th, lo, hi)[0], a.solve_ht(x, th, lo, hi)[0]
+        assert okc == oka, (x, lo, hi)
+        if not okc:
+            continue
+        solved += 1
+        cut += c._cut.last_rounds >= 2
+        D = a._aqp.data(a._last_prm)
+        z = _full_point(a, c)
+        scale = 1.0 + np.abs(D.h_u).max()
+        assert np.max(D.G @ z - D.h_u) <= 1e-9 * scale
+        assert np.max(np.abs(D.A @ z - D.b)) <= 1e-9 * (1.0 + np.abs(D.b).max())
+        assert c.ht.value == pytest.approx(a.ht.value, rel=1e-7, abs=1e-7)
+        assert c.ht.value <= a.ht.value + 1e-9 * (1.0 + abs(a.ht.value))
+        np.testing.assert_allclose(np.asarray(c.v_v.value), np.asarray(a.v_v.value), atol=1e-5)
+    assert solved >= 12 and cut >= solved / 5, (solved, cut)
+
+
+def test_condensed_falls_back_to_the_sparse_qp_when_the_cuts_do_not_close(ft):
+    """With one round allowed the cuts cannot close where rows bind: the step solves the sparse QP instead (built
+    on first need, then `qp`), with the same answer as the assembled backend."""
+    ctls, pr = ft
+    c, a = ctls["condensed"], ctls["assembled"]
+    rounds = c._cut.max_rounds
+    c._cut.max_rounds = 1
+    try:
+        for x, th, lo, hi in _draws(pr, 40, seed=2):
+            if a.solve_ht(x, th, lo, hi)[0] and c.solve_ht(x, th, lo, hi)[0] and c.qp is not None:
+                break
+        else:
+            pytest.fail("no draw needed the fallback")
+        assert c.backend == "condensed"
+        np.testing.assert_allclose(np.asarray(c.v_v.value), np.asarray(a.v_v.value), atol=1e-9)
+        assert c.ht.value == pytest.approx(a.ht.value, rel=1e-12)
+    finally:
+        c._cut.max_rounds = rounds
+
+
+def test_condensed_refuses_negative_multipliers(ft):
+    """The exactness needs H(th) >= 0 and H_c >= 0 (monotone rows); a design violating it is refused by name."""
+    ctls, _ = ft
+    c = ctls["condensed"]
+    keep = c.Hc.copy()
+    c.Hc[0, 0] = -0.5 * np.abs(c.Hc).max()
+    try:
+        with pytest.raises(ValueError, match="multipliers are not >= 0"):
+            c._build_ht()
+    finally:
+        c.Hc[:] = keep
+        c._build_ht()
+
+
+@settings(max_examples=40, deadline=None, derandomize=True)
+@given(st.integers(1, 4), st.integers(1, 3), st.integers(1, 6), st.integers(1, 3), st.integers(0, 2 ** 31 - 1))
+def test_max_affine_chain_pieces_are_supporting_lower_bounds(k, n_i, N, m, seed):
+    """With Hs >= 0: the chain is the elementwise max recursion; at its own pieces the Jacobians reproduce it
+    exactly at V (affine there), and the same pieces' affine function is <= the chain at any other V."""
+    rng = np.random.default_rng(seed)
+    Hs = rng.uniform(0, 0.6, size=(n_i, k, k))
+    Bs, c0 = rng.normal(size=(n_i, k, m)), rng.normal(size=(n_i, k))
+    a0 = rng.normal(size=k)
+
+    def chain(V):
+        return max_affine_chain(a0, Hs, np.einsum("ikm,lm->lik", Bs, V) + c0[None])
+
+    V = rng.normal(size=(N, m))
+    al, arg = chain(V)
+    ref = [a0]
+    for l in range(N):
+        ref.append(np.max(Hs @ ref[-1] + Bs @ V[l] + c0, axis=0))
+    np.testing.assert_allclose(al, np.array(ref), rtol=1e-12, atol=1e-12)
+    M = chain_jacobians(Hs, Bs, arg, N)
+    W = rng.normal(size=(N, m))
+    al_w, _ = chain(W)
+    for l in range(N + 1):
+        const = al[l] - M[l] @ V.ravel()
+        lin = M[l] @ W.ravel() + const
+        assert np.all(lin <= al_w[l] + 1e-9 * (1 + np.abs(al_w[l]))), l
+        eps = 1e-7 * rng.normal(size=(N, m))  # the pieces hold near V (generic ties excluded by the draw)
+        np.testing.assert_allclose(chain(V + eps)[0][l], M[l] @ (V + eps).ravel() + const, atol=1e-9)
