@@ -76,6 +76,15 @@ def _direct_tubes_rows(res: dict) -> list[dict]:
                              f"ratio <= {t['ratio_le']}", met=t["met"]))
             rows.append(_row("direct tubes", f"direct {sc}: {k.upper()} step (p95 CPU) / PIQP nominal p95",
                              cpu[k]["p95"], cpu["nominal"]["p95"], "ms CPU"))
+        if "ft_sparse" in cpu:
+            rows.append(_row("direct tubes", f"direct {sc}: FT condensed step / FT sparse QP step (PIQP, "
+                             "backend=assembled), median CPU", cpu["ft"]["median"], cpu["ft_sparse"]["median"],
+                             "ms CPU"))
+        for k in ("lc", "eht", "ft"):
+            r = c["p95_over_dt"][k]
+            rows.append(_row("direct tubes", f"direct {sc}: {k.upper()} step p95 CPU / dt", cpu[k]["p95"],
+                             1e3 * c["dt_s"], "ms CPU", f"ratio <= {bench_direct_tubes.REALTIME}", ratio=r,
+                             met=bool(r <= bench_direct_tubes.REALTIME)))
     return rows
 
 
@@ -104,6 +113,11 @@ def _backends_rows(res: dict) -> list[dict]:
                          met=t[k]["met"]))
         rows.append(_row("tube backends", f"altitude: {k.upper()} cvxpy oracle step / PIQP nominal",
                          c[f"{k}_cvxpy"]["median"], c["nominal"]["median"], "ms CPU"))
+    if "ft_condensed" in c:  # FT's default backend (DAQP with exact cuts, flexible_tube.py)
+        rows.append(_row("tube backends", f"altitude: FT condensed step (the default) / PIQP nominal, N = "
+                         f"{res['horizon']}", c["ft_condensed"]["median"], c["nominal"]["median"], "ms CPU",
+                         f"ratio <= {t['ft']['ratio_le']}", met=bool(c["ft_condensed"]["median"] <=
+                                                                     t["ft"]["ratio_le"] * c["nominal"]["median"])))
     return rows
 
 

@@ -4,9 +4,11 @@
 every controller (nominal_mpc, lambda_tube, efficient_homothetic, flexible_tube; assembled backends) flies its own
 closed loop from the plant's start (the same seed and disturbance draws), one step of each in rotating order; CPU
 time (process_time) and wall time per step (learning + QP + reported tube), median and p95, and the ratios of the
-medians against the nominal of the same run. Targets (issue 17, N = 20): EHT <= 2x, FT <= 3x the nominal. The
-result goes to runs/bench/bench-direct-tubes-*.json. Keep --steps short on a shared machine (FT's step is slow:
-docs/design-notes.md, "The direct matrix"). `make bench` runs `run` (part `direct_tubes` of bench_all.py): both
+medians against the nominal of the same run. Targets (issue 28, N = 20): EHT <= 3x, FT <= 5x the nominal, and every
+tube method's p95 <= 0.1 dt. `ft_sparse` is FT on its sparse QP (`controller.backend=assembled`, PIQP), the form
+the condensed default replaces, timed in the same run. The result goes to runs/bench/bench-direct-tubes-*.json.
+Keep --steps short on a shared machine (EHT's and the sparse FT's steps are slow: docs/design-notes.md, "The direct
+matrix"). `make bench` runs `run` (part `direct_tubes` of bench_all.py): both
 scenarios, mass_drop and wind, one after the other.
 """
 from __future__ import annotations
@@ -22,9 +24,10 @@ import numpy as np  # noqa: E402
 
 from rlc_cli.tasks.bench import _save, _stats  # noqa: E402
 
-LOOPS = (("nominal", "nominal_mpc"), ("lc", "lambda_tube"), ("eht", "efficient_homothetic"),
-         ("ft", "flexible_tube"))
-TARGETS = {"eht": 2.0, "ft": 3.0}
+LOOPS = (("nominal", "nominal_mpc", ()), ("lc", "lambda_tube", ()), ("eht", "efficient_homothetic", ()),
+         ("ft", "flexible_tube", ()), ("ft_sparse", "flexible_tube", ("controller.backend=assembled",)))
+TARGETS = {"eht": 3.0, "ft": 5.0}  # issue 28: the step / the PIQP nominal's (median CPU)
+REALTIME = 0.1  # issue 28: step p95 / dt for every tube method (real-time with a 10x margin)
 
 
 def _controllers(scenario: str, horizon: int, extra: tuple[str, ...], keys):
@@ -33,16 +36,16 @@ def _controllers(scenario: str, horizon: int, extra: tuple[str, ...], keys):
     base = ["plant=quadrotor", f"scenario={scenario}", f"controller.horizon={horizon}",
             "runner.cache_dir=runs/.cache", *extra]
     ctls, plant = {}, None
-    for key, name in LOOPS:
+    for key, name, more in LOOPS:
         if key in keys:
-            rc = compose_config([*base, f"controller={name}"])
+            rc = compose_config([*base, f"controller={name}", *more])
             plant, _ = build_plant(rc)
             ctls[key] = build_controller(rc, plant, control_problem(rc, plant), Path("runs/.cache"))[0]
     return ctls, plant, base
 
 
 def bench(steps: int = 60, warmup: int = 5, horizon: int = 20, scenario: str = "mass_drop", seed: int = 0,
-          extra: tuple[str, ...] = (), keys=("nominal", "lc", "eht", "ft"), quiet: bool = False) -> dict:
+          extra: tuple[str, ...] = (), keys=("nominal", "lc", "eht", "ft", "ft_sparse"), quiet: bool = False) -> dict:
     ctls, plant, base = _controllers(scenario, horizon, extra, keys)
     keys = list(ctls)
     x0 = plant.initial_state()
@@ -73,6 +76,8 @@ def bench(steps: int = 60, warmup: int = 5, horizon: int = 20, scenario: str = "
     res["ratio_wall_median"] = {k: res["wall_ms"][k]["median"] / nom_w for k in keys if k != "nominal"}
     res["targets"] = {k: {"ratio_le": t, "met": bool(res["ratio_cpu_median"][k] <= t)}
                       for k, t in TARGETS.items() if k in keys}
+    res["dt_s"] = float(plant.dt)
+    res["p95_over_dt"] = {k: res["cpu_ms"][k]["p95"] * 1e-3 / plant.dt for k in keys if k != "nominal"}
     _save(res, None, "bench-direct-tubes")
     if not quiet:
         _print(res, keys, steps)
@@ -106,7 +111,7 @@ if __name__ == "__main__":
     ap.add_argument("--steps", type=int, default=60)
     ap.add_argument("--horizon", type=int, default=20)
     ap.add_argument("--scenario", default="mass_drop")
-    ap.add_argument("--only", default="nominal,lc,eht,ft", help="loops to run (comma list)")
+    ap.add_argument("--only", default="nominal,lc,eht,ft,ft_sparse", help="loops to run (comma list)")
     ap.add_argument("extra", nargs="*", help="Hydra overrides for every loop")
     a = ap.parse_args()
     bench(steps=a.steps, horizon=a.horizon, scenario=a.scenario, extra=tuple(a.extra), keys=a.only.split(","))

@@ -29,7 +29,8 @@ from rlc_cli.tasks.bench import _save, _stats, run_methods_bench  # noqa: E402
 
 LOOPS = (("nominal", "nominal_mpc", None), ("eht", "efficient_homothetic", "assembled"),
          ("eht_cvxpy", "efficient_homothetic", "cvxpy"), ("ft", "flexible_tube", "assembled"),
-         ("ft_cvxpy", "flexible_tube", "cvxpy"), ("ht", "homothetic_tube", "assembled"),
+         ("ft_cvxpy", "flexible_tube", "cvxpy"), ("ft_condensed", "flexible_tube", "condensed"),
+         ("ht", "homothetic_tube", "assembled"),
          ("ht_cvxpy", "homothetic_tube", "cvxpy"))
 TARGETS = {"eht": 3.0, "ft": 4.0, "ht": 20.0}
 MS_TARGETS = {"ht": 2.0}  # CPU median per step, ms

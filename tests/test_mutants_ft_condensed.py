@@ -2,7 +2,8 @@
 cutting planes on the smallest admissible alphas (core.condensed `max_affine_chain`, `chain_jacobians`,
 `WorkingSetQP.solve_cuts`). Checked against the sparse QP it replaces (the assembled AffineQP, itself checked
 against the cvxpy oracle in test_assembled_tubes.py) at random states and parameter sets where the constraints
-bind, so the cuts are exercised, not only the unconstrained round."""
+bind, so the cuts are exercised, not only the unconstrained round. A killing test of `make mutate` (its name,
+docs/mutation.md)."""
 from pathlib import Path
 
 import numpy as np
