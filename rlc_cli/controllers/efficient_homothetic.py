@@ -20,15 +20,26 @@ beta = lambda_i constant), which is the LC tube with row-wise constants.
 
 `backend` (default `assembled`): the QP assembled once and re-solved by PIQP through `core.qp.AffineQP`
 (controllers/assembled_tube.py), or `cvxpy`, the same QP in cvxpy (DPP), kept as the test oracle.
+
+`unconstrained_first` (default true, assembled backend): the cost involves x_hat and v only, so its unconstrained
+minimiser v* (the condensed theta_hat cost, `LambdaTube._hat_cost`: one triangular solve pair) is the QP's optimum
+whenever some (z, alpha) makes it feasible. The step tries one such pair first, the nominal centre with its
+smallest dilations (`tightest_tube`: z_0 = x_k, z_{l+1} the th_bar-nominal successor, alpha the max-recursion of
+the inclusion rows, which it satisfies by construction, alpha_0 = s0 the initial row), and checks the constraint
+and terminal rows; if they hold (to 1e-9 of their right-hand sides) the plan is the optimum, exactly, and PIQP is
+not called. Otherwise the QP is solved. On the 12-state plant the rows are slack at most steps of a flight
+(docs/design-notes.md, "The direct matrix"), where this replaces a 9 ms PIQP solve by about 0.5 ms.
 """
 
 from __future__ import annotations
 
+import time
 from dataclasses import replace
 from typing import Literal
 
 import numpy as np
 
+from ..core.condensed import simulate
 from ..core.polytope import Polytope, box_vertices, product_blocks
 from .assembled_tube import AssembledTube
 from .homothetic_tube import HomotheticSettings, HomotheticTube
@@ -45,6 +56,9 @@ class EfficientHomotheticCfg(HomotheticSettings):
     beta: Literal["online", "offline"] = "online"  # the dilation bound over Theta_k | lambda_i (offline)
     reading: Literal["split", "nominal_centre"] = "split"  # the two readings of thesis sec. 2.8
     backend: Literal["assembled", "cvxpy"] = "assembled"  # the QP through core.qp.AffineQP | cvxpy (the oracle)
+    # assembled: first try the cost's unconstrained optimum with the nominal-centre tube (exact where that is
+    # feasible, `solve_ht`); false: always the QP
+    unconstrained_first: bool = True
 
 
 class EfficientHomothetic(AssembledTube, HomotheticTube):
@@ -159,6 +173,40 @@ class EfficientHomothetic(AssembledTube, HomotheticTube):
         self.v_z.value = sol[self.i_z:self.i_v].reshape(self.N + 1, self.n)
         self.v_al.value = sol[self.i_al:self.i_al + self.N + 1]
 
+    def solve_ht(self, x, theta_hat, lo, hi):
+        """`unconstrained_first` (module docstring), else the QP (`AssembledTube.solve_ht`)."""
+        if self.backend == "assembled" and self.cfg.unconstrained_first:
+            t0 = time.perf_counter()
+            if self._try_unconstrained(x, theta_hat, lo, hi):
+                self.last_unconstrained = True
+                return True, "optimal", (time.perf_counter() - t0) * 1e3
+        self.last_unconstrained = False
+        return AssembledTube.solve_ht(self, x, theta_hat, lo, hi)
+
+    def _try_unconstrained(self, x, theta_hat, lo, hi) -> bool:
+        """Sets the holders to (v*, x_hat(v*), the nominal centre, its dilations) and returns True if that point
+        satisfies every row of the QP; False (holders untouched) otherwise."""
+        from scipy.linalg.lapack import dtrtrs
+        cons, d, N, m = self.problem.constraints, self.design, self.N, self.m_in
+        x = np.asarray(x, float)
+        th = np.atleast_1d(np.asarray(theta_hat, float))
+        uss = np.atleast_1d(self.problem.model.steady_input(th, self.x_ref)).astype(float)
+        Pw, Pz, (Ah, Bh, Eh), U, _ = self._hat_cost(th)
+        g, const, _ = self._hat_gradient(Pw, Pz, Eh, x, self.x_ref, uss)
+        w = -dtrtrs(U, g, lower=0, trans=1)[0]  # in w = U V the cost is 1/2 |w|^2 + (U^-T g)' w + const
+        V = dtrtrs(U, w, lower=0, trans=0)[0].reshape(N, m)
+        al = self.tightest_tube(x, None, V, lo, hi)
+        Z = self._tube_centres
+        rows = (Z[:N] @ self._FK.T + V @ cons.G.T + al[:N, None] * d.c[None, :] - cons.f) / np.maximum(1.0, np.abs(
+            cons.f))
+        top = d.a_f - d.H_x @ (Z[N] - self.x_ref)
+        if rows.max() > 1e-9 or np.max(al[N] - top) > 1e-9 * max(1.0, float(np.abs(d.a_f).max())):
+            return False
+        self.ht.value = float(0.5 * w @ w + g @ V.ravel()) + const + self._constant(uss)
+        self.v_xh.value, self.v_v.value = simulate(Ah, Bh, Eh, x, V), V
+        self.v_z.value, self.v_al.value = Z.copy(), al
+        return True
+
     # ------------------------------------------------------------------ cvxpy backend
     def _build_extra(self) -> None:
         import cvxpy as cp
@@ -222,10 +270,17 @@ class EfficientHomothetic(AssembledTube, HomotheticTube):
         """EHT's own bound on the plan around the nominal centre (its split inclusion, not HT's exact one):
         Zc_0 = x, Zc_{l+1} = th_bar-nominal successor, alpha_0 = s0,
         alpha_{l+1} = max(0, max_{i, th^i} [H_x (step(Zc_l, u_l, th^i) - Zc_{l+1})]_i + beta_i alpha_l + w_i);
-        step(., th) - step(., th_bar) = D(Zc_l, u_l)(th - th_bar), so the vertices enter through one product."""
+        step(., th) - step(., th_bar) = sum_r D_r(Zc_l, u_l)(th_r - th_bar_r), linear in th, so its maximum over the
+        box Theta_k is sum_r |H_x D_r| (hi_r - lo_r) / 2 (that of its vertices, without enumerating them). Cached for
+        the same (x, V, Theta_k): `solve_ht`'s check and the step's report ask for the same tube."""
         mod, d, K = self.problem.model, self.design, self.K
         lo, hi = np.atleast_1d(np.asarray(lo, float)), np.atleast_1d(np.asarray(hi, float))
-        thv = box_vertices(lo, hi).reshape(-1, self.p)
+        V = np.asarray(V, float).reshape(self.N, self.m_in)
+        key = b"".join(np.ascontiguousarray(a, float).tobytes() for a in (x, V, lo, hi))
+        c = self.__dict__.get("_tt_cache")
+        if c is not None and c[0] == key:
+            self._tube_centres = c[2]
+            return c[1].copy()
         tb = 0.5 * (lo + hi)
         beta = self.beta(lo, hi)
         At, Bt, Et = mod.A_of(tb), mod.B_of(tb), mod.E_of(tb)
@@ -235,12 +290,13 @@ class EfficientHomothetic(AssembledTube, HomotheticTube):
         for l in range(self.N):
             U[l] = K @ Zc[l] + V[l]
             Zc[l + 1] = At @ Zc[l] + Bt @ U[l] + Et
-        # D_l[:, r] = A_r Zc_l + B_r u_l + E_r  ->  H_x D_l (th^i - th_bar): (N, n_H, vertices)
-        D = np.einsum("rab,lb->lar", mod.A, Zc[:-1]) + np.einsum("rab,lb->lar", mod.B, U) + mod.E.T[None]
-        grow = np.einsum("ha,lar,ir->lhi", d.H_x, D, thv - tb).max(axis=2) + d.w_tilde  # (N, n_H)
+        # H_x D_r for D_r = A_r Zc_l + B_r u_l + E_r: (p, N, n_H), one product per parameter
+        HD = (Zc[:-1] @ np.swapaxes(mod.A, 1, 2) + U @ np.swapaxes(mod.B, 1, 2) + mod.E[:, None, :]) @ d.H_x.T
+        grow = np.tensordot(0.5 * (hi - lo), np.abs(HD), axes=1) + d.w_tilde  # (N, n_H)
         a = np.zeros(self.N + 1)
         a[0] = self.s0
         for l in range(self.N):
             a[l + 1] = max(float(np.max(grow[l] + beta * a[l])), 0.0)
         self._tube_centres = Zc
+        self._tt_cache = (key, a.copy(), Zc)
         return a

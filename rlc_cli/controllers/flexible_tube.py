@@ -24,9 +24,9 @@ see `minmax_cost`). Learning is the LC tube's.
   (a max-recursion, convex and piecewise affine in v). The constraint and terminal rows on those alphas are imposed
   as exact cutting planes (core.condensed `WorkingSetQP.solve_cuts`: the piece active at a violating plan, added
   until none is violated), each restricted QP solved by DAQP on the condensed theta_hat cost (the LC tube's
-  `_hat_cost`). The answer is the sparse QP's optimum (tests/test_mutants_ft_condensed.py), at 1-2 ms instead of 27 ms per
-  step on the 12-state plant (the sparse QP's 752 x 1848 KKT system costs PIQP 2.8 ms per iteration). If the cuts
-  do not close in `max_rounds` rounds the step solves the sparse QP instead (built on first need).
+  `_hat_cost`). The answer is the sparse QP's optimum (tests/test_mutants_ft_condensed.py), at 1-2 ms instead of
+  27 ms per step on the 12-state plant (the sparse QP's 752 x 1848 KKT system costs PIQP 2.8 ms per iteration). If
+  the cuts do not close in `max_rounds` rounds the step solves the sparse QP instead (built on first need).
 - `assembled`: the sparse QP (x_hat, v, alpha) assembled once and re-solved by PIQP through `core.qp.AffineQP`
   (controllers/assembled_tube.py).
 - `cvxpy` (DPP, PIQP): the same QP kept as the test oracle; the min-max cost is built in cvxpy only.
