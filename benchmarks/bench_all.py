@@ -76,6 +76,16 @@ def _direct_tubes_rows(res: dict) -> list[dict]:
                              f"ratio <= {t['ratio_le']}", met=t["met"]))
             rows.append(_row("direct tubes", f"direct {sc}: {k.upper()} step (p95 CPU) / PIQP nominal p95",
                              cpu[k]["p95"], cpu["nominal"]["p95"], "ms CPU"))
+        if "daqp_nominal" in cpu:  # the fastest honest nominal beside the PIQP one the goals name
+            for k in ("lc", "eht", "ft"):
+                rows.append(_row("direct tubes", f"direct {sc}: {k.upper()} step / condensed DAQP nominal "
+                                 "(persistent workspace), median CPU", cpu[k]["median"],
+                                 cpu["daqp_nominal"]["median"], "ms CPU"))
+        if "eht_qp" in cpu:
+            rows.append(_row("direct tubes", f"direct {sc}: EHT step / EHT with the QP at every step "
+                             f"(unconstrained_first=false), median CPU; {c['eht_shortcut_steps']} of {c['steps']} "
+                             "steps took the unconstrained optimum", cpu["eht"]["median"], cpu["eht_qp"]["median"],
+                             "ms CPU"))
         if "ft_sparse" in cpu:
             rows.append(_row("direct tubes", f"direct {sc}: FT condensed step / FT sparse QP step (PIQP, "
                              "backend=assembled), median CPU", cpu["ft"]["median"], cpu["ft_sparse"]["median"],

@@ -6,7 +6,9 @@ closed loop from the plant's start (the same seed and disturbance draws), one st
 time (process_time) and wall time per step (learning + QP + reported tube), median and p95, and the ratios of the
 medians against the nominal of the same run. Targets (issue 28, N = 20): EHT <= 3x, FT <= 5x the nominal, and every
 tube method's p95 <= 0.1 dt. `ft_sparse` is FT on its sparse QP (`controller.backend=assembled`, PIQP), the form
-the condensed default replaces, timed in the same run. The result goes to runs/bench/bench-direct-tubes-*.json.
+the condensed default replaces, and `eht_qp` EHT with the QP at every step (`controller.unconstrained_first=false`),
+both timed in the same run; the result counts the EHT steps that took the unconstrained optimum. The result goes
+to runs/bench/bench-direct-tubes-*.json.
 Keep --steps short on a shared machine (EHT's and the sparse FT's steps are slow: docs/design-notes.md, "The direct
 matrix"). `make bench` runs `run` (part `direct_tubes` of bench_all.py): both
 scenarios, mass_drop and wind, one after the other.
@@ -25,7 +27,8 @@ import numpy as np  # noqa: E402
 from rlc_cli.tasks.bench import _save, _stats  # noqa: E402
 
 LOOPS = (("nominal", "nominal_mpc", ()), ("lc", "lambda_tube", ()), ("eht", "efficient_homothetic", ()),
-         ("ft", "flexible_tube", ()), ("ft_sparse", "flexible_tube", ("controller.backend=assembled",)))
+         ("ft", "flexible_tube", ()), ("ft_sparse", "flexible_tube", ("controller.backend=assembled",)),
+         ("eht_qp", "efficient_homothetic", ("controller.unconstrained_first=false",)))
 TARGETS = {"eht": 3.0, "ft": 5.0}  # issue 28: the step / the PIQP nominal's (median CPU)
 REALTIME = 0.1  # issue 28: step p95 / dt for every tube method (real-time with a 10x margin)
 
@@ -35,17 +38,20 @@ def _controllers(scenario: str, horizon: int, extra: tuple[str, ...], keys):
     from rlc_cli.runner import build_controller, build_plant, control_problem
     base = ["plant=quadrotor", f"scenario={scenario}", f"controller.horizon={horizon}",
             "runner.cache_dir=runs/.cache", *extra]
+    from bench_step import CondensedNominal
     ctls, plant = {}, None
     for key, name, more in LOOPS:
         if key in keys:
             rc = compose_config([*base, f"controller={name}", *more])
             plant, _ = build_plant(rc)
             ctls[key] = build_controller(rc, plant, control_problem(rc, plant), Path("runs/.cache"))[0]
+    if "nominal" in ctls:  # the fastest honest nominal: condensed, a persistent DAQP workspace (bench_step.py)
+        ctls["daqp_nominal"] = CondensedNominal(ctls["nominal"])
     return ctls, plant, base
 
 
 def bench(steps: int = 60, warmup: int = 5, horizon: int = 20, scenario: str = "mass_drop", seed: int = 0,
-          extra: tuple[str, ...] = (), keys=("nominal", "lc", "eht", "ft", "ft_sparse"), quiet: bool = False) -> dict:
+          extra: tuple[str, ...] = (), keys=tuple(k for k, _, _ in LOOPS), quiet: bool = False) -> dict:
     ctls, plant, base = _controllers(scenario, horizon, extra, keys)
     keys = list(ctls)
     x0 = plant.initial_state()
@@ -56,6 +62,7 @@ def bench(steps: int = 60, warmup: int = 5, horizon: int = 20, scenario: str = "
             ctls[key].reset(x0, 0)
     cpu, wall = {k: [] for k in keys}, {k: [] for k in keys}
     solved = {k: 0 for k in keys}
+    shortcut = 0  # EHT steps that took `unconstrained_first` (the QP not called)
     for k in range(steps + warmup):
         r = k % len(keys)
         for key in keys[r:] + keys[:r]:  # rotating order
@@ -66,6 +73,7 @@ def bench(steps: int = 60, warmup: int = 5, horizon: int = 20, scenario: str = "
                 cpu[key].append((c1 - c0) * 1e3)
                 wall[key].append((w1 - w0) * 1e3)
                 solved[key] += bool(dec.info.solved)
+                shortcut += key == "eht" and ctls[key].last_unconstrained
             xs[key], _ = plant.simulate(xs[key], dec.u, k * plant.dt, rngs[key])
     res = {"benchmark": "FT/EHT step on the 12-state direct plant vs the hand-assembled PIQP nominal",
            "overrides": base, "steps": steps, "horizon": horizon, "load_avg_1min": os.getloadavg()[0],
@@ -77,7 +85,8 @@ def bench(steps: int = 60, warmup: int = 5, horizon: int = 20, scenario: str = "
     res["targets"] = {k: {"ratio_le": t, "met": bool(res["ratio_cpu_median"][k] <= t)}
                       for k, t in TARGETS.items() if k in keys}
     res["dt_s"] = float(plant.dt)
-    res["p95_over_dt"] = {k: res["cpu_ms"][k]["p95"] * 1e-3 / plant.dt for k in keys if k != "nominal"}
+    res["eht_shortcut_steps"] = int(shortcut)
+    res["p95_over_dt"] = {k: res["cpu_ms"][k]["p95"] * 1e-3 / plant.dt for k in keys if "nominal" not in k}
     _save(res, None, "bench-direct-tubes")
     if not quiet:
         _print(res, keys, steps)
@@ -111,7 +120,7 @@ if __name__ == "__main__":
     ap.add_argument("--steps", type=int, default=60)
     ap.add_argument("--horizon", type=int, default=20)
     ap.add_argument("--scenario", default="mass_drop")
-    ap.add_argument("--only", default="nominal,lc,eht,ft,ft_sparse", help="loops to run (comma list)")
+    ap.add_argument("--only", default="nominal,lc,eht,ft,ft_sparse,eht_qp", help="loops to run (comma list)")
     ap.add_argument("extra", nargs="*", help="Hydra overrides for every loop")
     a = ap.parse_args()
     bench(steps=a.steps, horizon=a.horizon, scenario=a.scenario, extra=tuple(a.extra), keys=a.only.split(","))
