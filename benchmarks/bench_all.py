@@ -3,7 +3,8 @@ measured in the same run (the ratio is the figure; absolute times vary with the 
 
 Parts (each also runs alone): the LC step against the condensed DAQP and the PIQP nominal (altitude, direct, N = 20
 and 80: benchmarks/bench_step.py), FT and EHT on the 12-state direct plant against the PIQP nominal (N = 20:
-benchmarks/bench_direct_tubes.py), the tube methods and the N / n_theta sweeps (tasks/bench.py), the EHT/FT/HT
+benchmarks/bench_direct_tubes.py), every tube method on every built-in plant, step p95 / dt (bench_realtime.py), the
+tube methods and the N / n_theta sweeps (tasks/bench.py), the EHT/FT/HT
 assembled backends against their cvxpy oracles and the cost growth table (bench_methods.py --backends, --growth),
 the learning chapters (bench_learning.py), the sweep throughput (bench_sweep.py), the set-membership update
 (bench_sme.py), the compiled kernels against the numpy reference (bench_kernels.py), the logging overhead
@@ -32,6 +33,7 @@ import bench_kernels  # noqa: E402
 import bench_logging  # noqa: E402
 import bench_methods  # noqa: E402
 import bench_overhead  # noqa: E402
+import bench_realtime  # noqa: E402
 import bench_sme  # noqa: E402
 import bench_startup  # noqa: E402
 import bench_step  # noqa: E402
@@ -95,6 +97,24 @@ def _direct_tubes_rows(res: dict) -> list[dict]:
             rows.append(_row("direct tubes", f"direct {sc}: {k.upper()} step p95 CPU / dt", cpu[k]["p95"],
                              1e3 * c["dt_s"], "ms CPU", f"ratio <= {bench_direct_tubes.REALTIME}", ratio=r,
                              met=bool(r <= bench_direct_tubes.REALTIME)))
+    return rows
+
+
+def _realtime_rows(res: dict) -> list[dict]:
+    """bench_realtime.run: every tube method on every built-in plant that accepts it, step p95 / dt (goal <= 0.1),
+    one row per pair and the worst; the refused pairs in one row."""
+    rows = []
+    for r in res["rows"]:
+        if "refused" not in r:
+            rows.append(_row("realtime", f"{r['plant']}, {r['controller']}: step p95 CPU / dt", r["cpu_ms"]["p95"],
+                             1e3 * r["dt_s"], "ms CPU", f"ratio <= {res['goal_p95_over_dt']}", ratio=r["p95_over_dt"],
+                             met=r["met"]))
+    w = res["worst"]
+    if w is not None:
+        rows.append(_row("realtime", f"every tube method x built-in plant ({len(res['rows'])} pairs, "
+                         f"{sum('refused' in r for r in res['rows'])} refused by the run's checks): worst step p95 / "
+                         f"dt ({w['plant']}, {w['controller']})", w["cpu_ms"]["p95"], 1e3 * w["dt_s"], "ms CPU",
+                         f"ratio <= {res['goal_p95_over_dt']}", ratio=w["p95_over_dt"], met=res["met"]))
     return rows
 
 
@@ -270,6 +290,7 @@ PARTS = {
     "step_direct": (lambda q: bench_step.run("direct", (20, 80), steps=100 if q else 300, quiet=True,
                                              out_dir=RESULTS / "runs"), lambda r: _step_rows(r, "direct")),
     "direct_tubes": (lambda q: bench_direct_tubes.run(quick=q), _direct_tubes_rows),
+    "realtime": (lambda q: bench_realtime.run(steps=20 if q else 60), _realtime_rows),
     "startup": (lambda q: bench_startup.run(repeat=3 if q else 5, quiet=True), _startup_rows),
     "overhead": (lambda q: bench_overhead.run(repeat=3 if q else 5, quiet=True), _overhead_rows),
     "sweep_overhead": (lambda q: bench_overhead.run_sweep(steps=150, repeat=1 if q else 2, quiet=True),
