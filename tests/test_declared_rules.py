@@ -211,5 +211,6 @@ def test_the_tube_configs_share_the_design_settings_and_no_base_names_a_method()
            for n in tubes}
     assert own["lambda_tube"] == {"hover_input", "qp_form"}
     assert own["homothetic_tube"] == {"hover_input", "qp_form", "form", "backend"}
-    assert own["efficient_homothetic"] == {"hover_input", "qp_form", "beta", "reading", "backend"}
+    assert own["efficient_homothetic"] == {"hover_input", "qp_form", "beta", "reading", "backend",
+                                           "unconstrained_first"}
     assert own["flexible_tube"] == {"hover_input", "qp_form", "cost", "backend"}
