@@ -16,12 +16,17 @@ from rlc_cli.core.condensed import chain_jacobians, max_affine_chain
 from rlc_cli.runner import build_controller, build_plant, control_problem
 
 
-@pytest.fixture(scope="module")
-def ft(tmp_path_factory):
+PLANTS = {"altitude": ["plant=quadrotor_altitude"],
+          # bounded measurement noise (thesis sec. 2.9): the tube starts at V x_k + |V| n_bar
+          "decoupled_noise": ["plant=quadrotor_decoupled", "plant.noise=true"]}
+
+
+@pytest.fixture(scope="module", params=sorted(PLANTS))
+def ft(request, tmp_path_factory):
     cache = tmp_path_factory.mktemp("cache")
     out = {}
     for b in ("condensed", "assembled"):
-        rc = compose_config(["plant=quadrotor_altitude", "controller=flexible_tube", f"controller.backend={b}",
+        rc = compose_config([*PLANTS[request.param], "controller=flexible_tube", f"controller.backend={b}",
                              f"runner.cache_dir={cache}"])
         plant, _ = build_plant(rc)
         pr = control_problem(rc, plant)
@@ -52,22 +57,39 @@ def _full_point(asm, cond) -> np.ndarray:
     return z
 
 
+def _sparse_point(asm) -> np.ndarray:
+    """The assembled backend's own solution in its variables."""
+    z = np.zeros(asm.n_var)
+    z[asm.i_xh:asm.i_v] = np.asarray(asm.v_xh.value).ravel()
+    z[asm.i_v:asm.i_al] = np.asarray(asm.v_v.value).ravel()
+    al = np.asarray(asm.v_al.value)
+    z[asm.i_al:] = (al[:, asm.vrows] if asm.nm is not None else al).ravel()
+    return z
+
+
 def test_condensed_solves_the_sparse_qp_where_the_rows_bind(ft):
     """At 60 random (x, Theta_k): both backends agree on feasibility; where solved, the condensed point (with the
     smallest alphas) satisfies every row of the sparse QP to 1e-9 and its cost is the sparse optimum's (never above
     it by more than 1e-9 relative; PIQP's own is within its tolerance above), and the plans agree to PIQP's accuracy.
-    At least a fifth of the solved draws needed cuts (rounds >= 2), so the row generation is what is tested."""
+    At least a fifth of the solved draws needed cuts (rounds >= 2), so the row generation is what is tested; none
+    fell back to the sparse QP (which would hide a wrong cut), and where no row of the sparse optimum is within
+    1e-6 of binding the first round (the unconstrained optimum) was the answer."""
     ctls, pr = ft
     c, a = ctls["condensed"], ctls["assembled"]
-    solved = cut = 0
+    solved = cut = free = 0
     for x, th, lo, hi in _draws(pr, 60):
         okc, oka = c.solve_ht(x, th, lo, hi)[0], a.solve_ht(x, th, lo, hi)[0]
         assert okc == oka, (x, lo, hi)
+        assert not c.last_fallback and c._cut.last_rounds <= 8, c._cut.last_rounds
         if not okc:
             continue
         solved += 1
         cut += c._cut.last_rounds >= 2
         D = a._aqp.data(a._last_prm)
+        slack = D.h_u - D.G @ _sparse_point(a)
+        if np.min(slack / (1.0 + np.abs(D.h_u))) > 1e-6:
+            free += 1
+            assert c._cut.last_rounds == 1 and c._cut.last_rows == 0
         z = _full_point(a, c)
         scale = 1.0 + np.abs(D.h_u).max()
         assert np.max(D.G @ z - D.h_u) <= 1e-9 * scale
@@ -75,7 +97,7 @@ def test_condensed_solves_the_sparse_qp_where_the_rows_bind(ft):
         assert c.ht.value == pytest.approx(a.ht.value, rel=1e-7, abs=1e-7)
         assert c.ht.value <= a.ht.value + 1e-9 * (1.0 + abs(a.ht.value))
         np.testing.assert_allclose(np.asarray(c.v_v.value), np.asarray(a.v_v.value), atol=1e-5)
-    assert solved >= 12 and cut >= solved / 5, (solved, cut)
+    assert solved >= 12 and cut >= solved / 5 and free >= 1, (solved, cut, free)
 
 
 def test_condensed_falls_back_to_the_sparse_qp_when_the_cuts_do_not_close(ft):
@@ -93,7 +115,7 @@ def test_condensed_falls_back_to_the_sparse_qp_when_the_cuts_do_not_close(ft):
             pytest.fail("no draw needed the fallback")
         assert c.backend == "condensed"
         np.testing.assert_allclose(np.asarray(c.v_v.value), np.asarray(a.v_v.value), atol=1e-9)
-        assert c.ht.value == pytest.approx(a.ht.value, rel=1e-12)
+        assert c.ht.value == pytest.approx(a.ht.value, rel=1e-9)  # two PIQP solvers of the same QP
     finally:
         c._cut.max_rounds = rounds
 
@@ -140,3 +162,67 @@ def test_max_affine_chain_pieces_are_supporting_lower_bounds(k, n_i, N, m, seed)
         assert np.all(lin <= al_w[l] + 1e-9 * (1 + np.abs(al_w[l]))), l
         eps = 1e-7 * rng.normal(size=(N, m))  # the pieces hold near V (generic ties excluded by the draw)
         np.testing.assert_allclose(chain(V + eps)[0][l], M[l] @ (V + eps).ravel() + const, atol=1e-9)
+
+
+def _polyhedral(seed, n=6, rows=40):
+    """A strictly convex QP over A y <= b whose unconstrained optimum violates some rows, the reference by DAQP on
+    all rows, and `evaluate` for `solve_cuts` (affine rows: each row is its own cut), rows scaled by 1 + |b|."""
+    import daqp
+    rng = np.random.default_rng(seed)
+    R = np.triu(rng.normal(size=(n, n))) + 3 * np.eye(n)
+    H = R.T @ R
+    f = rng.normal(size=n) * 10
+    A = rng.normal(size=(rows, n))
+    b = rng.uniform(0.5, 2.0, size=rows)
+    sc = 1.0 + np.abs(b)
+    ref, fval, flag, _ = daqp.solve(H, f, A, b, np.full(rows, -1e30), np.zeros(rows, dtype=np.int32))
+    assert flag == 1
+
+    def evaluate(y):
+        phi = (A @ y - b) / sc
+        return phi, lambda idx: (A[idx] / sc[idx, None], b[idx] / sc[idx])
+    return np.asfortranarray(R), f, A, b, evaluate, ref, fval
+
+
+@pytest.mark.parametrize("seed", range(6))
+def test_solve_cuts_is_the_qp_optimum_and_keeps_its_working_set(seed):
+    """On a polyhedral family the cut loop is row generation: its answer is DAQP's on all rows (to 1e-9), the
+    active set is the reference's, a second solve of the same data starts from the kept rows and needs at most two
+    rounds (round 0 and one with them), and the timing and iteration counts are those of the solves."""
+    import time
+    from rlc_cli.core.condensed import WorkingSetQP
+    R, f, A, b, evaluate, ref, fval = _polyhedral(seed)
+    ws = WorkingSetQP(A.shape[0], tol=1e-9, max_rounds=12)
+    t0 = time.perf_counter()
+    res = ws.solve_cuts(R, f, evaluate)
+    wall = (time.perf_counter() - t0) * 1e3
+    assert res.solved and res.status == "solved"
+    np.testing.assert_allclose(res.z, ref, atol=1e-9)
+    assert res.objective == pytest.approx(fval, rel=1e-9, abs=1e-9)
+    assert 0.0 < res.solve_ms <= wall and res.iterations >= ws.last_rounds >= 2
+    act = np.flatnonzero(A @ ref - b > -1e-9 * (1 + np.abs(b)))
+    assert act.size and set(ws.active) == set(act) and set(act) <= set(ws.working)
+    assert ws.last_rows >= act.size
+    first = ws.last_rounds
+    again = ws.solve_cuts(R, f, evaluate)
+    np.testing.assert_allclose(again.z, ref, atol=1e-9)
+    assert ws.last_rounds <= min(first, 2)
+    cws = WorkingSetQP(A.shape[0], tol=1e-9, max_rounds=12)
+    cold = cws.solve_cuts(R, f, evaluate, start=np.arange(A.shape[0]))
+    np.testing.assert_allclose(cold.z, ref, atol=1e-9)
+    assert cws.last_rounds == 2 and cws.last_rows == A.shape[0]  # every row from round 1: the full QP
+
+
+def test_solve_cuts_reports_what_it_cannot_solve():
+    """Too few rounds: status max_rounds, no point; contradictory rows: DAQP's infeasibility, no point."""
+    from rlc_cli.core.condensed import WorkingSetQP
+    R, f, A, b, evaluate, _, _ = _polyhedral(0)
+    ws = WorkingSetQP(A.shape[0], tol=1e-9, max_rounds=1)
+    res = ws.solve_cuts(R, f, evaluate)
+    assert not res.solved and res.status == "max_rounds" and res.z is None and np.isnan(res.objective)
+    A2, b2 = np.vstack([A[:1], -A[:1]]), np.array([-1.0, -1.0])  # a y <= -1 and a y >= 1
+
+    def infeasible(y):
+        return A2 @ y - b2, lambda idx: (A2[idx], b2[idx])
+    res = WorkingSetQP(2, tol=1e-9).solve_cuts(R, f, infeasible)
+    assert not res.solved and res.status == "primal_infeasible" and res.z is None

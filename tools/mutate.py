@@ -1,6 +1,6 @@
 """`make mutate`: mutmut over the modules docs/mutation.md lists (or the ones named), resuming where a run stopped.
 
-    python tools/mutate.py [--max-children N] [--rerun | --survivors] [--dry-run] [MODULE ...]
+    python tools/mutate.py [--max-children N] [--rerun | --survivors] [--dry-run] [MODULE ...] [--functions NAME ...]
 
 MODULE is a path under rlc_cli/ (a file, or a folder ending in /) out of the configured set (setup.cfg [mutmut]
 only_mutate); none: all of them. mutmut 3 reruns every mutant it is given by name; this script gives it the
@@ -53,6 +53,18 @@ def mutant_globs(modules: list[str]) -> list[str]:
             raise SystemExit(f"{m}: not among the configured modules ({' '.join(patterns)})")
         dotted = m.removesuffix(".py").rstrip("/").replace("/", ".")
         out.append(f"{dotted}.*")
+    return out
+
+
+def function_globs(module_globs: list[str], functions: list[str]) -> list[str]:
+    """mutmut's names of the functions' mutants in each module: func -> module.x_func__mutmut_*, Class.method ->
+    module.xǁClassǁmethod__mutmut_* (a name a module lacks matches nothing)."""
+    out = []
+    for g in module_globs:
+        mod = g.removesuffix("*")
+        for f in functions:
+            cls, _, meth = f.rpartition(".")
+            out.append(f"{mod}x\u01c1{cls}\u01c1{meth}__mutmut_*" if cls else f"{mod}x_{f}__mutmut_*")
     return out
 
 
@@ -169,9 +181,13 @@ def main(argv: list[str]) -> int:
     ap.add_argument("--rerun", action="store_true")
     ap.add_argument("--survivors", action="store_true")
     ap.add_argument("--dry-run", action="store_true")
+    ap.add_argument("--functions", nargs="+", default=None, metavar="NAME",
+                    help="only the mutants of these functions of the named modules: func or Class.method")
     a = ap.parse_args(argv)
     modules = a.modules or [p.removesuffix("*") for p in configured()]
     globs = mutant_globs(modules)
+    if a.functions:
+        globs = function_globs(globs, a.functions)
     import os
     os.chdir(ROOT)
     drop_stale_copies()

@@ -185,7 +185,8 @@ class FlexibleTube(AssembledTube, HomotheticTube):
         x = np.asarray(x, float)
         uss = np.atleast_1d(self.problem.model.steady_input(th, self.x_ref)).astype(float)
         res, Xh = self._solve_condensed(x, th, lo, hi, uss)
-        if not res.solved and res.status == "max_rounds":  # the cuts did not close: the sparse QP (exact)
+        self.last_fallback = not res.solved and res.status == "max_rounds"
+        if self.last_fallback:  # the cuts did not close: the sparse QP (exact)
             return self._solve_fallback(x, th, lo, hi)
         if res.solved:
             self.ht.value = res.objective + self._constant(uss)
