@@ -12,12 +12,17 @@ from rlc_cli.compose import compose_config
 from rlc_cli.runner import build_controller, build_plant, control_problem
 
 
-@pytest.fixture(scope="module")
-def eht(tmp_path_factory):
+PLANTS = {"altitude": ["plant=quadrotor_altitude"],
+          # bounded measurement noise (thesis sec. 2.9): alpha_0 = s0 > 0, so every constraint row sees alpha c
+          "decoupled_noise": ["plant=quadrotor_decoupled", "plant.noise=true"]}
+
+
+@pytest.fixture(scope="module", params=sorted(PLANTS))
+def eht(request, tmp_path_factory):
     cache = tmp_path_factory.mktemp("cache")
     out = {}
     for flag in ("true", "false"):
-        rc = compose_config(["plant=quadrotor_altitude", "controller=efficient_homothetic",
+        rc = compose_config([*PLANTS[request.param], "controller=efficient_homothetic",
                              f"controller.unconstrained_first={flag}", f"runner.cache_dir={cache}"])
         plant, _ = build_plant(rc)
         pr = control_problem(rc, plant)

@@ -226,3 +226,67 @@ def test_solve_cuts_reports_what_it_cannot_solve():
         return A2 @ y - b2, lambda idx: (A2[idx], b2[idx])
     res = WorkingSetQP(2, tol=1e-9).solve_cuts(R, f, infeasible)
     assert not res.solved and res.status == "primal_infeasible" and res.z is None
+
+
+def _alpha_reference(c, pr, x, V, lo, hi):
+    """FT's smallest alphas written from the definition at every vertex of the box Theta_k (all 2^p of them, no
+    E-only reduction): alpha_0 = V x_k + |V| n_bar, alpha_{l+1} = max_i H(th^i) alpha_l + V B(th^i) v_l + V E(th^i) +
+    w_tilde."""
+    from rlc_cli.core.polytope import box_vertices
+    mod, d = pr.model, c.design
+    nb = np.zeros(c.n) if pr.noise is None else np.asarray(pr.noise, float)
+    al = [d.H_x @ x + np.abs(d.H_x) @ nb]
+    verts = box_vertices(lo, hi).reshape(-1, c.p)
+    for l in range(c.N):
+        al.append(np.max([(c.H0 + np.tensordot(t, c.Hr, axes=1)) @ al[-1] + d.H_x @ (mod.B_of(t) @ V[l] + mod.E_of(t))
+                          + d.w_tilde for t in verts], axis=0))
+    return np.array(al)
+
+
+def test_condensed_alphas_are_the_smallest_admissible_ones(ft):
+    """The tube the condensed backend reports is the max-recursion of the inclusion rows at every vertex of Theta_k,
+    recomputed here from the multipliers; its per-Theta_k data are kept while the set is unchanged."""
+    ctls, pr = ft
+    c = ctls["condensed"]
+    for x, th, lo, hi in _draws(pr, 20, seed=3):
+        if c.solve_ht(x, th, lo, hi)[0]:
+            ref = _alpha_reference(c, pr, np.asarray(x, float), np.asarray(c.v_v.value), lo, hi)
+            np.testing.assert_allclose(np.asarray(c.v_al.value), ref, rtol=1e-10, atol=1e-10)
+            data = c._tube_data(lo, hi)
+            assert c._tube_data(lo.copy(), hi.copy()) is data and c._tube_data(lo, hi + 1e-3) is not data
+
+
+@pytest.fixture(scope="module")
+def ft_direct(tmp_path_factory):
+    """FT on the 12-state plant in the wind scenario: the wind accelerations enter E only (the E-only reduction of
+    assembled_tube.py, `e_spread`), the mass moves B."""
+    cache = tmp_path_factory.mktemp("cache")
+    out = {}
+    for b in ("condensed", "assembled"):
+        rc = compose_config(["plant=quadrotor", "scenario=wind", "controller=flexible_tube",
+                             f"controller.backend={b}", f"runner.cache_dir={cache}"])
+        plant, _ = build_plant(rc)
+        pr = control_problem(rc, plant)
+        out[b] = build_controller(rc, plant, pr, Path(cache))[0]
+    return out, plant, pr
+
+
+def test_condensed_on_the_direct_plant_with_e_only_parameters(ft_direct):
+    """Six closed-loop steps: the condensed and sparse backends give the same inputs and cost, the condensed alphas
+    are the full-vertex recursion (the E-only spread included), and no step falls back."""
+    ctls, plant, pr = ft_direct
+    c, a = ctls["condensed"], ctls["assembled"]
+    assert c.e_only and c.nT < 2 ** c.p  # the reduction is in play
+    x = np.asarray(plant.initial_state(), float)
+    rng = np.random.default_rng(0)
+    for ctl in (c, a):
+        ctl.reset(x, 0)
+    for k in range(6):
+        dc, da = c.step(k, x), a.step(k, x)
+        assert dc.info.solved and da.info.solved and not c.last_fallback
+        np.testing.assert_allclose(dc.u, da.u, atol=1e-7 * (1 + np.abs(da.u).max()))
+        assert dc.info.objective == pytest.approx(da.info.objective, rel=1e-7)
+        lo, hi = dc.info.theta_lo, dc.info.theta_hi
+        ref = _alpha_reference(c, pr, x, np.asarray(c.v_v.value), lo, hi)
+        np.testing.assert_allclose(np.asarray(c.v_al.value), ref, rtol=1e-9, atol=1e-9)
+        x, _ = plant.simulate(x, da.u, k * plant.dt, rng)
