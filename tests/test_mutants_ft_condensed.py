@@ -290,3 +290,12 @@ def test_condensed_on_the_direct_plant_with_e_only_parameters(ft_direct):
         ref = _alpha_reference(c, pr, x, np.asarray(c.v_v.value), lo, hi)
         np.testing.assert_allclose(np.asarray(c.v_al.value), ref, rtol=1e-9, atol=1e-9)
         x, _ = plant.simulate(x, da.u, k * plant.dt, rng)
+
+
+def test_condensed_qp_size_counts_the_inputs_and_every_row_of_the_cut_family(ft):
+    """qp_size (the runs' `qp_size` column): the N m inputs, and N n_z stage rows plus n_H terminal rows."""
+    ctls, pr = ft
+    c = ctls["condensed"]
+    N, m = c.N, pr.model.m
+    rows = N * pr.constraints.F.shape[0] + c.design.H_x.shape[0]
+    assert c.qp_size == (N * m, rows) and c._cut.n_rows == rows
