@@ -299,3 +299,30 @@ def test_condensed_qp_size_counts_the_inputs_and_every_row_of_the_cut_family(ft)
     N, m = c.N, pr.model.m
     rows = N * pr.constraints.F.shape[0] + c.design.H_x.shape[0]
     assert c.qp_size == (N * m, rows) and c._cut.n_rows == rows
+
+
+def test_an_infeasible_family_is_proved_again_in_one_round():
+    """The rows that proved a QP infeasible are the next solve's start: the same infeasible data take one round the
+    second time, in both row generators (solve_factored: the LC tube's, solve_cuts: FT's)."""
+    from rlc_cli.core.condensed import WorkingSetQP
+    R, f, A, b, _, _, _ = _polyhedral(1)
+    rows = A.shape[0]
+    a = A[0]
+    ay = float(a @ np.linalg.solve(R.T @ R, -f))  # a at the unconstrained optimum
+    # a y <= ay + 1 (slack there) and a y >= ay + 2 (violated there): found one after the other, so the first solve
+    # needs rounds 0, 1 and 2
+    A2 = np.vstack([A, a, -a])
+    b2 = np.concatenate([b, [ay + 1.0, -(ay + 2.0)]])
+
+    def evaluate(y):
+        return A2 @ y - b2, lambda idx: (A2[idx], b2[idx])
+    ws = WorkingSetQP(rows + 2, tol=1e-9, max_rounds=12)
+    first = ws.solve_cuts(R, f, evaluate)
+    assert first.status == "primal_infeasible" and ws.last_rounds >= 3
+    again = ws.solve_cuts(R, f, evaluate)
+    assert again.status == "primal_infeasible" and ws.last_rounds == 2  # round 0, then the kept rows
+    wf = WorkingSetQP(rows + 2, tol=1e-9, max_rounds=12)
+    first = wf.solve_factored(R, np.ones(0), f, A2, b2)  # no trailing variables: H = R'R
+    assert first.status == "primal_infeasible" and wf.last_rounds >= 2
+    again = wf.solve_factored(R, np.ones(0), f, A2, b2)
+    assert again.status == "primal_infeasible" and wf.last_rounds == 1

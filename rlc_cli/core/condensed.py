@@ -317,6 +317,8 @@ class WorkingSetQP:
             self.active = np.flatnonzero(r > -1e-9)
             obj = float(0.5 * z @ z + f @ y)
         else:
+            if status != "max_rounds":  # the rows that proved it infeasible: the next solve starts from them
+                self.working, self.active = np.flatnonzero(inW), np.zeros(0, dtype=int)
             obj = np.nan
         ms = (time.perf_counter() - t0) * 1e3
         return QPResult(z=y, status=status, solved=y is not None, solve_ms=ms, iterations=iters, objective=obj)
@@ -336,7 +338,7 @@ class WorkingSetQP:
         fz = dtrtrs(R, f, lower=0, trans=1)[0]
         eye = self._eye(nv)
         prev = self.working if start is None else np.asarray(start, int)
-        A_c, b_c = np.zeros((0, nv)), np.zeros(0)
+        A_c, b_c, cut = np.zeros((0, nv)), np.zeros(0), [np.zeros(0, dtype=int)]
         iters, y, status, phi = 0, None, "solved", None
         for rnd in range(self.max_rounds + 1):
             if not b_c.size:  # no rows: the unconstrained optimum
@@ -359,6 +361,7 @@ class WorkingSetQP:
                 break
             A_n, b_n = cuts(new)
             A_c, b_c = np.vstack([A_c, A_n]), np.concatenate([b_c, b_n])
+            cut.append(new)
         else:
             status, y = "max_rounds", None
         self.last_rounds, self.last_rows = rnd + 1, int(b_c.size)
@@ -367,6 +370,8 @@ class WorkingSetQP:
             self.active = np.flatnonzero(phi > -1e-9)
             obj = float(0.5 * z @ z + f @ y)
         else:
+            if status != "max_rounds":  # the rows whose cuts proved it infeasible: the next solve starts from them
+                self.working = np.unique(np.concatenate(cut))
             obj = np.nan
         ms = (time.perf_counter() - t0) * 1e3
         return QPResult(z=y, status=status, solved=y is not None, solve_ms=ms, iterations=iters, objective=obj)
