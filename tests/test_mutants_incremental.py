@@ -98,3 +98,18 @@ def test_the_bounds_weight_the_tightening_they_divide():
     ra = float(np.sum(np.diag(np.linalg.inv(a.P)) / np.array([1.0, 10.0]) ** 2))
     rb = float(np.sum(np.diag(np.linalg.inv(b.P)) / np.array([1.0, 10.0]) ** 2))
     assert ra <= rb + 1e-6  # a minimises this objective, b another: b's P is no better for a's
+
+
+def _chain3(a):
+    """A three-state chain with one input at its end: P has three distinct eigenvalues."""
+    return np.array([[1.0, a, 0.0], [0.0, 1.0, a], [0.0, 0.0, 1.0]]), np.array([[0.0], [0.0], [1.0]])
+
+
+def test_the_contraction_binds_and_the_constants_hold_in_three_states():
+    """Where X = I cannot contract (an under-actuated chain), the LMI is active at the optimum: the contraction at
+    the design points reaches rho (not a tighter rate), and lam_max is P's largest eigenvalue of three."""
+    pts = grid([[0.1, 0.2]])
+    d = design(_chain3, pts, pts, rho=0.95, bounds=[1.0, 1.0, 1.0])
+    assert contraction(d.P, d.K, _chain3, pts) == pytest.approx(0.95, abs=2e-3)
+    ev = np.linalg.eigvalsh(d.P)
+    assert d.lam_max == pytest.approx(float(ev.max()), rel=1e-12) and ev.max() - ev.min() > 1e-3

@@ -79,7 +79,11 @@ def tally(path: Path, marks: dict[str, dict], stale: list[str]) -> dict:
            "equivalent": 0, "other": 0, "not_run": 0, "survivors": []}
     for name, code in res.items():
         if name in marks and code not in KILLED:
-            if diff_sha(diff_of(name, path)) == marks[name]["diff"]:
+            try:
+                diff = diff_of(name, path)
+            except FileNotFoundError:  # its module's copy in mutants/ is a plain one (the source changed since its
+                diff = ""  # mutants were written, tools/mutate.py): the mark cannot be checked, so it is stale
+            if diff and diff_sha(diff) == marks[name]["diff"]:
                 row["equivalent"] += 1
                 continue
             stale.append(name)
