@@ -113,3 +113,42 @@ def test_the_contraction_binds_and_the_constants_hold_in_three_states():
     assert contraction(d.P, d.K, _chain3, pts) == pytest.approx(0.95, abs=2e-3)
     ev = np.linalg.eigvalsh(d.P)
     assert d.lam_max == pytest.approx(float(ev.max()), rel=1e-12) and ev.max() - ev.min() > 1e-3
+
+
+def _oracle_sdp(jac, points, rho, bounds, input_weight=0.0):
+    """The design's SDP written here from its definition (module docstring of core/incremental.py): X = X' >= I,
+    [[rho^2 X, (A X + B Y)'], [A X + B Y, X]] >= 0 per point, min sum X_ii / b_i^2 (+ w tr(T), [[T, Y], [Y', X]]
+    >= 0). Returns (P = X^-1, optimal value)."""
+    import cvxpy as cp
+    A0, B0 = jac(*points[0])
+    n, m = B0.shape
+    X, Y = cp.Variable((n, n), PSD=True), cp.Variable((m, n))
+    cons = [X - np.eye(n) >> 0]
+    for pt in points:
+        A, B = jac(*pt)
+        Z = cp.Variable((2 * n, 2 * n), PSD=True)  # the block matrix, symmetric by construction
+        cons += [Z[:n, :n] == rho ** 2 * X, Z[n:, :n] == A @ X + B @ Y, Z[n:, n:] == X]
+    obj = sum(X[i, i] / float(b) ** 2 for i, b in enumerate(bounds))
+    if input_weight:
+        W = cp.Variable((m + n, m + n), PSD=True)
+        cons += [W[m:, m:] == X, W[:m, m:] == Y]
+        obj = obj + input_weight * cp.trace(W[:m, :m])
+    prob = cp.Problem(cp.Minimize(obj), cons)
+    prob.solve(solver="CLARABEL")
+    return np.linalg.inv(X.value), prob.value
+
+
+@pytest.mark.parametrize("weight", [0.0, 0.5])
+def test_the_design_is_the_optimum_of_the_sdp_written_from_its_definition(weight):
+    """The chain's design against the test's own SDP: the same optimal value and P (to solver accuracy), with
+    design's defaults (no input weight) and with one."""
+    pts = grid([[0.1, 0.2]])
+    bounds = [1.0, 2.0, 4.0]
+    P_ref, val = _oracle_sdp(_chain3, pts, 0.95, bounds, weight)
+    d = design(_chain3, pts, pts, rho=0.95, bounds=bounds, **({"input_weight": weight} if weight else {}))
+    Pi = np.linalg.inv(d.P)
+    got = float(np.sum(np.diag(Pi) / np.array(bounds) ** 2))
+    if weight:
+        got += weight * float(np.trace(d.K @ Pi @ d.K.T))  # T = K X K' at the optimum (a Schur complement)
+    assert got == pytest.approx(val, rel=1e-4)
+    np.testing.assert_allclose(d.P, P_ref, rtol=2e-3, atol=2e-4)
