@@ -48,21 +48,12 @@ def _draws(pr, n, seed=1):
 
 
 def _full_point(asm, cond) -> np.ndarray:
-    """The condensed solution (x_hat, v, its alphas) in the assembled QP's variables."""
+    """A backend's solution (x_hat, v, its alphas) in the assembled QP's variables (cond: the condensed backend, or
+    the assembled one itself)."""
     z = np.zeros(asm.n_var)
     z[asm.i_xh:asm.i_v] = np.asarray(cond.v_xh.value).ravel()
     z[asm.i_v:asm.i_al] = np.asarray(cond.v_v.value).ravel()
     al = np.asarray(cond.v_al.value)
-    z[asm.i_al:] = (al[:, asm.vrows] if asm.nm is not None else al).ravel()
-    return z
-
-
-def _sparse_point(asm) -> np.ndarray:
-    """The assembled backend's own solution in its variables."""
-    z = np.zeros(asm.n_var)
-    z[asm.i_xh:asm.i_v] = np.asarray(asm.v_xh.value).ravel()
-    z[asm.i_v:asm.i_al] = np.asarray(asm.v_v.value).ravel()
-    al = np.asarray(asm.v_al.value)
     z[asm.i_al:] = (al[:, asm.vrows] if asm.nm is not None else al).ravel()
     return z
 
@@ -86,7 +77,7 @@ def test_condensed_solves_the_sparse_qp_where_the_rows_bind(ft):
         solved += 1
         cut += c._cut.last_rounds >= 2
         D = a._aqp.data(a._last_prm)
-        slack = D.h_u - D.G @ _sparse_point(a)
+        slack = D.h_u - D.G @ _full_point(a, a)  # the sparse backend's own solution
         if np.min(slack / (1.0 + np.abs(D.h_u))) > 1e-6:
             free += 1
             assert c._cut.last_rounds == 1 and c._cut.last_rows == 0
