@@ -93,15 +93,18 @@ if os.environ.get("RLC_BENCH_TIMES_DIR"):
 RLC = [PY, "-c", "import sys; from rlc_cli.cli import main; sys.argv[0] = 'rlc'; main()"]
 
 
-def timed_env(tmp: Path, src: Path) -> dict:
+def timed_env(tmp: Path, src: Path, private_bytecode: bool = True) -> dict:
     """The environment of a timed `rlc run`: PYTHONPATH = the timers' sitecustomize, then `src`; bytecode in a
-    private cache under `tmp`; single-threaded BLAS. Each run's sums go to the directory RLC_BENCH_TIMES_DIR."""
+    private cache under `tmp` (`private_bytecode`; its first run compiles every module it imports, the repeats
+    measure warm starts), else Python's own __pycache__; single-threaded BLAS. Each run's sums go to the directory
+    RLC_BENCH_TIMES_DIR."""
     site = tmp / "site"
     site.mkdir(exist_ok=True)
     (site / "sitecustomize.py").write_text(_SITECUSTOMIZE)
     env = {k: v for k, v in os.environ.items() if k != "PYTHONDONTWRITEBYTECODE"}
-    env.update(COLUMNS="100", PYTHONPATH=os.pathsep.join([str(site), str(src)]),
-               PYTHONPYCACHEPREFIX=str(tmp / "pycache"), OMP_NUM_THREADS="1")
+    env.update(COLUMNS="100", PYTHONPATH=os.pathsep.join([str(site), str(src)]), OMP_NUM_THREADS="1")
+    if private_bytecode:
+        env["PYTHONPYCACHEPREFIX"] = str(tmp / "pycache")
     return env
 
 

@@ -9,7 +9,7 @@ import bench_overhead  # noqa: E402
 
 
 def test_a_timed_run_reports_its_steps_and_simulations_within_its_wall_and_cpu_time(tmp_path):
-    env = bench_overhead.timed_env(tmp_path, bench_overhead.ROOT)
+    env = bench_overhead.timed_env(tmp_path, bench_overhead.ROOT, private_bytecode=False)  # no cold compile
     cwd = tmp_path / "work"
     cwd.mkdir()
     wall, cpu, runs = bench_overhead.timed([*bench_overhead.RLC, "run", "runner.steps=4", "logging.rerun=false",
