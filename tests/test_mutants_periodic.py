@@ -52,20 +52,23 @@ def _sequence(rng, n, p, cycles, theta_true, v_max):
     return steps
 
 
-CASES = [("decoupled", 1, 1, 0, 2.0), ("decoupled", 2, 1, 1, 2.0), ("decoupled", 2, 2, 2, 2.0),
-         ("decoupled", 3, 2, 3, 2.0), ("literal", 1, 1, 0, 2.0), ("literal", 2, 2, 2, 2.0), ("literal", 3, 2, 3, 2.0),
-         # a weak prior Sigma_0 and a ball of radius 1: the frozen literal estimate's candidates leave the ball, so
-         # the projection onto B(c, z) (3.16) is exercised
-         ("literal", 2, 2, 4, 0.01)]
+# (reading, n, p, seed, beta, prior offset, radius, v_max)
+CASES = [("decoupled", 1, 1, 0, 2.0, 0.5, 3.0, 0.01), ("decoupled", 2, 1, 1, 2.0, 0.5, 3.0, 0.01),
+         ("decoupled", 2, 2, 2, 2.0, 0.5, 3.0, 0.01), ("decoupled", 3, 2, 3, 2.0, 0.5, 3.0, 0.01),
+         ("literal", 1, 1, 0, 2.0, 0.5, 3.0, 0.01), ("literal", 2, 2, 2, 2.0, 0.5, 3.0, 0.01),
+         ("literal", 3, 2, 3, 2.0, 0.5, 3.0, 0.01),
+         # a weak prior Sigma_0, a small ball and more noise: candidates leave the ball, so the projection onto
+         # B(c, z) (3.16) is exercised (seen in the decoupled estimate, which always takes it)
+         ("literal", 2, 2, 4, 0.01, 0.6, 1.0, 0.01), ("decoupled", 2, 2, 6, 0.01, 0.3, 0.5, 0.1)]
 
 
-@pytest.mark.parametrize("reading,n,p,seed,beta", CASES)
-def test_a_phase_follows_algorithm_2_written_out(reading, n, p, seed, beta):
+@pytest.mark.parametrize("reading,n,p,seed,beta,offset,radius,v_max", CASES)
+def test_a_phase_follows_algorithm_2_written_out(reading, n, p, seed, beta, offset, radius, v_max):
     """Every cycle: the running estimate, the accepted centre and radius and the acceptance equal the recursions
     of sec. 3.4 to 1e-10; the radius never grows and some balls are accepted."""
     rng = np.random.default_rng(seed)
     theta_true = rng.normal(size=p)
-    centre, radius, K, v_max = theta_true + (0.5 if beta > 1 else 0.6), 3.0 if beta > 1 else 1.0, 0.9, 0.01
+    centre, K = theta_true + offset, 0.9
     steps = _sequence(rng, n, p, 40, theta_true, v_max)
     ref, projected = _reference(centre, radius, K, beta, v_max, reading, steps)
     assert beta > 1 or any(projected)
@@ -95,12 +98,12 @@ def test_a_fresh_phase_starts_at_its_prior():
 
 @dataclass
 class _Model:
-    """x+ = x + F(x, u) + G(x, u) theta with F = 0.1 u (broadcast) and G = [x, u] per state row."""
+    """x+ = x + F(x, u) + G(x, u) theta with F = 0.1 u + 0.05 x (a column of lists) and G = [x, u] per state."""
     n: int = 2
     p: int = 2
 
-    def F(self, x, u):
-        return 0.1 * np.full(self.n, float(np.sum(u)))
+    def F(self, x, u):  # a column, as a control-affine model may return it
+        return [[0.1 * float(np.sum(u)) + 0.05 * xi] for xi in x]
 
     def regressor(self, x, u):
         return np.column_stack([x, np.full(self.n, float(np.sum(u)))])
@@ -117,8 +120,9 @@ def test_the_estimator_routes_step_k_to_phase_k_mod_n_c():
     theta = np.array([0.3, -0.2])
     for k in range(12):
         x, u = rng.normal(size=2), rng.normal(size=1)
-        xn = x + mod.F(x, u) + mod.regressor(x, u) @ theta
-        assert est.update(k, x, u, xn) == twins[k % 3].update(x, u, xn, mod.F(x, u), mod.regressor(x, u))
+        F = np.asarray(mod.F(x, u)).ravel()
+        xn = x + F + mod.regressor(x, u) @ theta
+        assert est.update(k, x, u, xn) == twins[k % 3].update(x, u, xn, F, mod.regressor(x, u))
         for i in range(3):
             np.testing.assert_allclose(est.phases[i].c, twins[i].c, rtol=1e-12, atol=1e-12)
     np.testing.assert_allclose(est.radii, [t.z for t in twins], rtol=1e-12)
