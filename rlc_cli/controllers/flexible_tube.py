@@ -81,15 +81,17 @@ class FlexibleTube(AssembledTube, HomotheticTube):
         self.H0, self.Hr = tube_multipliers(design.H_x, A_list, box_vertices(problem.theta_lo, problem.theta_hi))
         self.Hc = constraint_multipliers(design.H_x, problem.constraints.F + problem.constraints.G @ K)
         LambdaTube.__init__(self, problem, cfg, design, ctx)  # HT's own __init__ insists on X0's vertices
+        self._vertex_layout()  # the vertices the inclusion is written at (`_tube_data`, every backend)
+        self._VE = [design.H_x @ mod.E[r] for r in range(self.p)]
+        self._cut_cache: tuple | None = None
         self._build_ht()
 
     # ------------------------------------------------------------------ condensed backend
     def _build_ht(self) -> None:
         if self.cfg.resolved_backend != "condensed":
             return AssembledTube._build_ht(self)
-        d, cons, mod = self.design, self.problem.constraints, self.problem.model
+        d, cons = self.design, self.problem.constraints
         self.backend = "condensed"
-        self._vertex_layout()
         Vm = d.H_x
         thv = box_vertices(self.problem.theta_lo, self.problem.theta_hi).reshape(-1, self.p)
         Hv = [self.H0 + np.tensordot(t, self.Hr, axes=1) for t in thv] + [self.Hc]
@@ -100,8 +102,6 @@ class FlexibleTube(AssembledTube, HomotheticTube):
         nH, nz = Vm.shape[0], cons.F.shape[0]
         self._cut = WorkingSetQP(self.N * nz + nH, tol=1e-9, max_rounds=12)
         self._cut_sc = np.maximum(1.0, np.abs(cons.f))  # the stage rows scaled to unit right-hand sides
-        self._VE = [Vm @ mod.E[r] for r in range(self.p)]
-        self._cut_cache: tuple | None = None
         self._fallback: AffineQP | None = None
         self.ht, self.v_xh, self.v_z, self.v_v, self.v_al = (ValueHolder() for _ in range(5))
         self.ht_size = (self.N * self.m_in, self.N * nz + nH)  # v; the stage and terminal rows of the cut family
@@ -201,9 +201,9 @@ class FlexibleTube(AssembledTube, HomotheticTube):
     def _solve_fallback(self, x, th, lo, hi):
         """The assembled sparse QP, built on first need (the holders are re-pointed to its solution)."""
         if self._fallback is None:
+            size = self.ht_size  # the condensed QP's, which it stays
             AssembledTube._build_ht(self)
-            self._fallback, self.backend = self._aqp, "condensed"
-            self.ht_size = (self.N * self.m_in, self._cut.n_rows)
+            self._fallback, self.backend, self.ht_size = self._aqp, "condensed", size
         self.backend = "assembled"
         try:
             return AssembledTube.solve_ht(self, x, th, lo, hi)
@@ -431,25 +431,16 @@ class FlexibleTube(AssembledTube, HomotheticTube):
     def tightest_tube(self, x, Z, V, lo, hi) -> np.ndarray:
         """A scalar size per step for the tables: the tube {V x <= alpha_l} of the plan fits in x_bar_l + s_l X0
         with s_l = max_i (alpha_l - V x_bar_l)_i around the nominal x_bar (comparable with the LC/HT sizes); the
-        alphas are propagated tight with the multipliers at the vertices of Theta_k."""
-        mod, d, K = self.problem.model, self.design, self.K
-        Vm = d.H_x
+        alphas are propagated tight with the multipliers at the vertices of Theta_k: the max-recursion of the condensed
+        backend's rows (`_tube_data`, `core.condensed.max_affine_chain`), the same on every backend."""
+        mod, Vm = self.problem.model, self.design.H_x
         lo, hi = np.atleast_1d(np.asarray(lo, float)), np.atleast_1d(np.asarray(hi, float))
+        V = np.asarray(V, float).reshape(self.N, self.m_in)
         tb = 0.5 * (lo + hi)
-        thv = box_vertices(lo, hi)
-        Hs = np.stack([self.H0 + np.tensordot(th, self.Hr, axes=1) for th in thv])  # per vertex, once per step
-        VB, VE = np.stack([Vm @ mod.B_of(th) for th in thv]), np.stack([Vm @ mod.E_of(th) for th in thv])
-        At, Bt, Et = mod.A_of(tb), mod.B_of(tb), mod.E_of(tb)
-        xb = np.asarray(x, float)
-        a = Vm @ xb + (0 if self.problem.noise is None else np.abs(Vm) @ np.asarray(self.problem.noise, float))
-        s = np.zeros(self.N + 1)
-        s[0] = max(float(np.max(a - Vm @ xb)), 0.0)
-        centres = np.zeros((self.N + 1, self.n))
-        centres[0] = xb
-        for l in range(self.N):
-            a = np.max(Hs @ a + VB @ V[l] + VE + d.w_tilde, axis=0)
-            xb = At @ xb + Bt @ (K @ xb + V[l]) + Et
-            s[l + 1] = max(float(np.max(a - Vm @ xb)), 0.0)
-            centres[l + 1] = xb
-        self._tube_centres = centres
-        return s
+        Hs, VB, ce = self._tube_data(lo, hi)
+        xk = np.asarray(x, float)
+        nb = np.zeros(self.n) if self.problem.noise is None else np.asarray(self.problem.noise, float)
+        al, _ = max_affine_chain(Vm @ xk + np.abs(Vm) @ nb, Hs, np.einsum("ikm,lm->lik", VB, V) + ce[None])
+        self._tube_centres = centres = simulate(mod.A_of(tb) + mod.B_of(tb) @ self.K, mod.B_of(tb), mod.E_of(tb),
+                                                xk, V)
+        return np.maximum(np.max(al - centres @ Vm.T, axis=1), 0.0)
