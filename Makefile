@@ -11,7 +11,7 @@ export OPENBLAS_NUM_THREADS ?= 1
 $(BIN)/python:
 	$(PYTHON) -m venv $(VENV)
 
-$(STAMP): pyproject.toml setup.py rlc_cli/uncertainty/_kernels_c.pyx | $(BIN)/python  # the kernels: docs/kernels.md
+$(STAMP): pyproject.toml setup.py rlc_cli/uncertainty/_kernels_c.pyx rlc_cli/core/_condensed_c.pyx | $(BIN)/python  # the kernels: docs/kernels.md
 	$(BIN)/python -m pip install -q --upgrade pip
 	$(BIN)/python -m pip install -q -e '.[dev]'
 	touch $(STAMP)

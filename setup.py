@@ -36,9 +36,10 @@ def extensions():
         OptionalBuildExt._notice(e)
         return []
     from setuptools import Extension
-    ext = Extension("rlc_cli.uncertainty._kernels_c", ["rlc_cli/uncertainty/_kernels_c.pyx"], optional=True)
+    exts = [Extension("rlc_cli.uncertainty._kernels_c", ["rlc_cli/uncertainty/_kernels_c.pyx"], optional=True),
+            Extension("rlc_cli.core._condensed_c", ["rlc_cli/core/_condensed_c.pyx"], optional=True)]
     try:
-        return cythonize([ext], build_dir="build/cython", language_level=3, quiet=True)
+        return cythonize(exts, build_dir="build/cython", language_level=3, quiet=True)
     except Exception as e:  # noqa: BLE001
         OptionalBuildExt._notice(e)
         return []

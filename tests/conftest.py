@@ -69,6 +69,18 @@ def pytest_collection_modifyitems(config, items):
             item.add_marker(pytest.mark.xdist_group(item.module.__name__))
 
 
+@pytest.fixture(scope="session")
+def altitude_lc(tmp_path_factory):
+    """(the default altitude LC controller, its control problem), built once: for tests that solve its QP at
+    inputs of their own (test_qp_oracle, test_condensed_kernel). A test that changes it restores it."""
+    from rlc_cli.runner import build_controller, build_plant, control_problem
+    rc = compose_config([f"runner.cache_dir={tmp_path_factory.mktemp('altitude_lc')}"])
+    plant, _ = build_plant(rc)
+    pr = control_problem(rc, plant)
+    ctl, _, _ = build_controller(rc, plant, pr, None)
+    return ctl, pr
+
+
 # ---------------------------------------------------------------------------------------------- shared runs
 DIRECT_RELEASE_AT, DIRECT_STEPS = 2.0, 40  # the package leaves at step 20 of 40: 20 steps of learning before, 20 after
 

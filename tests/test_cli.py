@@ -45,7 +45,7 @@ def test_horizon_iterations_seed_overrides(proj):
     d = next((proj / "runs").glob("2*/*"))
     assert sorted(p.name for p in (d / "steps").iterdir()) == [f"iter-000{i}.parquet" for i in range(3)]
     s = json.loads((d / "summary.json").read_text())
-    assert s["iterations"] == 3 and s["seed"] == 4 and s["qp_size"][0] == 2 * 2 * 31 + 30 + 31
+    assert s["iterations"] == 3 and s["seed"] == 4 and s["qp_size"][0] == 30 * 1  # the condensed QP: V = (v_0..v_29)
 
 
 def test_cfg_job_prints_config_and_runs_nothing(proj):

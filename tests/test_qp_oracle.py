@@ -6,14 +6,9 @@ import pytest
 from rlc_cli.runner import build_controller, build_plant, control_problem
 
 
-@pytest.fixture(scope="module")
-def lc(tmp_path_factory):
-    from rlc_cli.compose import compose_config
-    rc = compose_config([f"runner.cache_dir={tmp_path_factory.mktemp('c')}"])
-    plant, _ = build_plant(rc)
-    pr = control_problem(rc, plant)
-    ctl, design, _ = build_controller(rc, plant, pr, None)
-    return ctl, pr
+@pytest.fixture
+def lc(altitude_lc):
+    return altitude_lc
 
 
 @pytest.mark.parametrize("seed", range(6))
@@ -110,19 +105,27 @@ def test_direct_lambda_tube_stage_ordered_multistage_qp_equals_cvxpy_oracle(tmp_
     var["xb"].value = res.z[ctl.i_xb:ctl.i_v].reshape(-1, ctl.n)
     var["v"].value, var["s"].value = v, res.z[ctl.i_s:]
     assert prob.objective.value == pytest.approx(prob.value, abs=1e-5, rel=1e-6)
-    # the condensed form (the default for n >= 8: v and s only, DAQP on a working set of rows) solves the same QP
+    # the condensed form (the default: V only, the rows as cutting planes) solves the same QP, by its numpy
+    # reference and by the compiled kernel (docs/kernels.md)
     assert ctl.qp_form == "condensed"
-    cond = ctl._solve_condensed(ctl.params_for(x, th_hat, tb, eta))
+    prm = ctl.params_for(x, th_hat, tb, eta)
+    cond = ctl._solve_condensed(prm)
     assert cond.solved, cond.status
     np.testing.assert_allclose(cond.z[ctl.i_v:ctl.i_s].reshape(ctl.N, ctl.m_in), v, atol=1e-6)
     np.testing.assert_allclose(cond.z[:ctl.i_v], res.z[:ctl.i_v], atol=1e-5)  # x_hat, x_bar (PIQP eps 1e-8)
     assert cond.objective == pytest.approx(res.objective, rel=1e-7)
     assert ctl._ws.last_rows < ctl._ws.n_rows / 5  # it got there on a fraction of the rows
-    # at the prior, at rest, the tube cannot fit (s_inf > a_f): both forms say infeasible
+    ker = ctl._solve_kernel(prm)
+    assert ker is not None and ker.solved
+    np.testing.assert_allclose(ker.z, cond.z, rtol=0, atol=1e-11)
+    assert ker.objective == pytest.approx(cond.objective, rel=1e-12)
+    # at the prior, at rest, the tube cannot fit (s_inf > a_f): every form says infeasible
     mid = 0.5 * (pr.theta_lo + pr.theta_hi)
     prm0 = ctl.params_for(pr.x_ref, mid, mid, pr.theta_hi - pr.theta_lo)
     assert not ctl.qp.solve(prm0).solved
     bad = ctl._solve_condensed(prm0)
+    assert not bad.solved and bad.status == "primal_infeasible"
+    bad = ctl._solve_kernel(prm0)
     assert not bad.solved and bad.status == "primal_infeasible"
 
 
@@ -136,7 +139,7 @@ def test_condensed_lambda_tube_equals_sparse_on_the_altitude_loop(tmp_path, hove
     plant, _ = build_plant(rc)
     pr = control_problem(rc, plant)
     ctl, _, _ = build_controller(rc, plant, pr, tmp_path)
-    assert ctl.qp_form == "condensed" and ctl.qp_size[0] == ctl.N * (ctl.m_in + 1)
+    assert ctl.qp_form == "condensed" and ctl.qp_size == (ctl.N * ctl.m_in, ctl.N * pr.constraints.F.shape[0] + ctl.n_H)
     from rlc_cli.runner.build import ControllerView
     assert ControllerView.of(ctl).qp_size == list(ctl.qp_size) and ctl._qp is None  # the runner never builds it
     rng = np.random.default_rng(7)
@@ -148,12 +151,13 @@ def test_condensed_lambda_tube_equals_sparse_on_the_altitude_loop(tmp_path, hove
         tb = np.array([rng.uniform(lo + eta / 2, hi - eta / 2)])
         th_hat = np.array([rng.uniform(tb[0] - eta / 2, tb[0] + eta / 2)])
         prm = ctl.params_for(x, th_hat, tb, eta)
-        sp_, cd = ctl.qp.solve(prm), ctl._solve_condensed(prm)
-        assert sp_.solved == cd.solved, (x, eta, sp_.status, cd.status)
+        sp_, cd, ker = ctl.qp.solve(prm), ctl._solve_condensed(prm), ctl._solve_kernel(prm)
+        assert sp_.solved == cd.solved == ker.solved, (x, eta, sp_.status, cd.status, ker.status)
         verdicts.append(cd.solved)
         if cd.solved:
             np.testing.assert_allclose(cd.z[:ctl.i_s], sp_.z[:ctl.i_s], atol=1e-6)
             assert cd.objective == pytest.approx(sp_.objective, rel=1e-6, abs=1e-8)
+            np.testing.assert_allclose(ker.z, cd.z, rtol=0, atol=1e-11)
     assert any(verdicts)
 
 

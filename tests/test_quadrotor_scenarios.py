@@ -333,7 +333,7 @@ def test_direct_bench_writes_ratios_from_the_same_run(tmp_path):
     from rlc_cli.tasks.bench import run_direct_bench
     res = run_direct_bench(steps=8, warmup=1, out_dir=tmp_path, quiet=True)
     saved = json.loads((tmp_path / next(p.name for p in tmp_path.glob("bench-direct-*.json"))).read_text())
-    assert saved["qp_size"] == {"lc": [100, 896], "nominal": [332, 892]} and saved["design"]["facets"] == 136
+    assert saved["qp_size"] == {"lc": [80, 776], "nominal": [332, 892]} and saved["design"]["facets"] == 136
     assert saved["lc_qp_form"] == "condensed"
     w = saved["wall_ms"]
     assert saved["ratio_median_wall"] == pytest.approx(w["lc"]["median"] / w["nominal"]["median"])

@@ -179,12 +179,12 @@ def test_the_hover_flight_learns_the_sum_only_and_the_robust_tube_pays_more(tmp_
 
 def test_the_hover_option_keeps_the_flight_of_before(tmp_path):
     """The decoupled wind golden run as recorded before the identification steps (tests/golden/data/
-    decoupled_wind_hover.*) is reproduced column by column with scenario.manoeuvre=hover."""
+    decoupled_wind_hover.*, the sparse LC QP) is reproduced column by column with scenario.manoeuvre=hover."""
     from golden.cases import DATA, headline, is_timing, overrides, same
     want = pq.read_table(DATA / "decoupled_wind_hover.parquet")
     out = tmp_path / "run"
-    s = run_experiment(compose_config([*overrides("decoupled_wind", tmp_path / "cache"), "scenario.manoeuvre=hover"]),
-                       out, quiet=True)
+    over = [*overrides("decoupled_wind_sparse", tmp_path / "cache"), "scenario.manoeuvre=hover"]  # its QP form
+    s = run_experiment(compose_config(over), out, quiet=True)
     got = pq.read_table(out / "steps" / "iter-0000.parquet")
     assert got.column_names == want.column_names
     bad = [c for c in want.column_names if not is_timing(c) and

@@ -34,10 +34,12 @@ from typing import Literal
 
 from ..core.schema import TubeDesignCfg
 
+import functools
 import time
 
 import numpy as np
 
+from ..core import kernels
 from ..core.design import TubeDesign
 from ..core.condensed import (WorkingSetQP, chain_offset, chain_powers, condensed_hessian, gamma_of, simulate,
                               toeplitz_mul, toeplitz_tmul)
@@ -46,7 +48,11 @@ from ..core.qp import AffineQP, QPData, QPResult, SparseBuilder, memo_key
 from ..uncertainty.point_estimate import LMSEstimator, lms_gain_bound
 from ..uncertainty.set_membership import SetMembership, resolve_shape
 from ..core.polytope import box_vertices
+from ..core.models import AffineModel
 from ..core.contracts import BuildContext, ControllerSpec, ControlProblem, Decision, IterationTrace, StepInfo
+
+
+_CONDENSED, _CONDENSED_WHY = kernels.load("rlc_cli.core._condensed_c")  # the compiled condensed QP (docs/kernels.md)
 
 
 class LambdaTubeCfg(TubeDesignCfg):
@@ -108,34 +114,47 @@ class LambdaTube:
         form = cfg.qp_form
         self.qp_form = self.auto_form(self.n, self.m_in, self.N) if form == "auto" else form
         self._qp: AffineQP | None = None
+        nz = problem.constraints.F.shape[0]
         if self.qp_form == "condensed":
-            self._ws = WorkingSetQP(self.N * (problem.constraints.F.shape[0] + len(self.tube_rows) + 1) + self.n_H,
-                                    tol=max(cfg.solver.eps, 1e-9))
+            self._ws = WorkingSetQP(self.N * nz + self.n_H, tol=max(cfg.solver.eps, 1e-9), max_rounds=12)
         else:
             _ = self.qp  # built now (its setup evaluates the assembly at every parameter unit vector)
         self._H11, self._H12 = self.Q + self.K.T @ self.R @ self.K, self.K.T @ self.R  # stage cost in (x, v)
         self._FK = problem.constraints.F + problem.constraints.G @ self.K  # the constraints in (x, v)
-        self._bar: tuple | None = None  # (key, rows) of `_bar_rows`
+        self._c = np.broadcast_to(np.asarray(design.c, float), (nz,))  # the tightening, c_r = h_X0(F_K r) >= 0
+        self._sc = np.maximum(1.0, np.abs(problem.constraints.f))  # the condensed rows' scale: unit right-hand sides
+        self._bar: tuple | None = None  # (key, family) of `_bar_family`
         self._hat: tuple | None = None  # (key, cost) of `_hat_cost`
         self._prev: tuple[np.ndarray, np.ndarray] | None = None
         self._last_v: np.ndarray | None = None
         self._shift = 0
 
-    @staticmethod
-    def qp_cost_ms(n: int, m: int, N: int) -> dict[str, float]:
-        """Predicted CPU ms per solve of each QP form, fitted to lock-step measurements (docs/performance.md, "LC
-        step"): sparse PIQP grows with N times the stage block (2n + m + 1)^2 (x_hat, x_bar, v, s per stage);
-        the condensed form pays a fixed Python cost, the DAQP active set (~N tube rows active) and the Cholesky of
-        the (N m)^2 Hessian. Measured (solve part of the step, CPU, load 4-5): altitude (n 2, m 1) N 20 sparse 0.5
-        / condensed 0.74, N 80 about 2.3 both; direct (n 12, m 4) N 20 sparse 9.5 / condensed 2.2."""
-        return {"sparse": 0.15 + 4.9e-4 * N * (2 * n + m + 1) ** 2,
-                "condensed": 0.4 + 0.025 * N + 1.1e-7 * (N * m) ** 3 + 2e-3 * N * n}
+    @functools.cached_property
+    def _kernel(self):
+        """The compiled condensed QP of this controller (`core._condensed_c`, docs/kernels.md), chosen once; None
+        (the numpy reference `_solve_condensed`) where it is not built, RLC_NO_KERNELS is set, or the model's
+        A(theta), B(theta), E(theta) are not AffineModel's own (the kernel computes them from the arrays)."""
+        if _CONDENSED is None:
+            kernels.notice(f"rlc: compiled kernels off ({_CONDENSED_WHY}); the condensed LC QP runs the numpy "
+                           "reference (docs/kernels.md)")
+            return None
+        mod, cls, d, cons = self.problem.model, type(self.problem.model), self.design, self.problem.constraints
+        if not isinstance(mod, AffineModel) or cls.A_of is not AffineModel.A_of or cls.B_of is not AffineModel.B_of \
+                or cls.E_of is not AffineModel.E_of or np.any(self._c < 0):
+            return None
+        return _CONDENSED.LCCondensedKernel(
+            mod.A0, mod.A, mod.B0, mod.B, mod.E0, mod.E, self.K, self.Q, self._H11, self._H12, self.R, self.Pf,
+            self._FK, cons.G, cons.f, self._c, self._sc, self._Cx, self._Cv, self._ce, self._w_rows, self._row_facet,
+            d.H_x, d.a_f, self.s0, self.N, self._ws.tol)
 
     @classmethod
     def auto_form(cls, n: int, m: int, N: int) -> str:
-        """`qp_form=auto`: the form of the smaller predicted cost (`qp_cost_ms`)."""
-        cost = cls.qp_cost_ms(n, m, N)
-        return min(cost, key=cost.get)
+        """`qp_form=auto`: the condensed form on every plant and horizon. Its QP over V alone, solved by the compiled
+        kernel (docs/kernels.md, "LC step"), is much faster than sparse PIQP on every built-in plant (docs/
+        performance.md, "LC step"); without the kernel its numpy reference is about as fast as PIQP on the 2-state
+        loops and faster on the 12-state plant. The choice does not depend on the build (kernel and reference are
+        the same QP, equal to 1e-12), so runs are reproducible across machines."""
+        return "condensed"
 
     @property
     def qp(self) -> AffineQP:
@@ -153,14 +172,43 @@ class LambdaTube:
 
     @property
     def qp_size(self) -> tuple[int, int]:
-        """(variables, rows) of the QP the controller solves (condensed: v and s_1..s_N, every row it may use; the
-        bounds s >= 0, rows of the working-set family, are not counted, as in `QPData.shape`)."""
+        """(variables, rows) of the QP the controller solves (condensed: V, and every row it may cut: the tightened
+        constraints and the terminal facets, with the tube sizes eliminated)."""
         if self.qp_form == "condensed":
-            return self.N * (self.m_in + 1), self._ws.n_rows - self.N
+            return self.N * self.m_in, self._ws.n_rows
         return self.qp.size
 
-    def _solve(self, prm: np.ndarray):
-        return self._solve_condensed(prm) if self.qp_form == "condensed" else self.qp.solve(prm)
+    def _solve(self, prm: np.ndarray) -> tuple[QPResult, bool]:
+        """(the QP's solution, whether its s block is the tightest tube of its plan). The condensed form: the
+        compiled kernel, else (or where the kernel hands the step over) the numpy reference; where the reference's
+        cuts do not close in `max_rounds`, the sparse QP (exact; built on first need)."""
+        if self.qp_form != "condensed":
+            return self.qp.solve(prm), False
+        res = self._solve_kernel(prm) if self._kernel is not None else None
+        if res is None:
+            res = self._solve_condensed(prm)
+        if res.status == "max_rounds":
+            return self.qp.solve(prm), False
+        return res, True
+
+    def _solve_kernel(self, prm: np.ndarray) -> QPResult | None:
+        """`_solve_condensed` by the compiled kernel (the same QP and optimum; tests/test_condensed_kernel.py), or
+        None where it hands the step to the reference (an iteration or cut limit, a Hessian not positive definite:
+        `_condensed_c.MAX_ITER`, `NOT_PD`)."""
+        t0 = time.perf_counter()
+        k = self._kernel
+        st, V, Xh, Xb, sig, obj = k.solve(prm[self.o_th:self.o_tb], prm[self.o_tb:self.o_eta],
+                                          prm[self.o_eta:self.o_rho], prm[self.o_rho:self.o_x],
+                                          prm[self.o_x:self.o_ref], prm[self.o_ref:self.o_uss],
+                                          prm[self.o_uss:self.o_eu0], prm[self.o_eu0:])
+        if st == _CONDENSED.SOLVED:
+            z, status = np.concatenate([Xh.ravel(), Xb.ravel(), V.ravel(), sig]), "solved"
+        elif st == _CONDENSED.INFEASIBLE:
+            z, status = None, "primal_infeasible"
+        else:
+            return None
+        return QPResult(z=z, status=status, solved=z is not None, solve_ms=(time.perf_counter() - t0) * 1e3,
+                        iterations=k.last_iterations, objective=obj)
 
     # ------------------------------------------------------------------ tube rows
     def _tube_rows(self) -> list[tuple[int, np.ndarray, np.ndarray, np.ndarray]]:
@@ -353,54 +401,77 @@ class LambdaTube:
         return QPData(P=Pm.tocsc(), q=q, A=Aeq.tocsc(), b=beq, G=Gm.tocsc(), h_u=h, x_l=x_l, x_u=x_u)
 
     # ------------------------------------------------------------------ condensed form (auto: the 12-state plant)
-    def _bar_rows(self, th_bar, eta, rho, eu0, xr):
-        """Every row of the condensed QP over the theta_bar prediction x_bar_l = Phi_l x_k + c_l + Gam_l V, as one
-        dense family A y <= b0 + bx x_k, in this order: the tightened constraints (l = 0..N-1, unit right-hand
-        sides), the tube rows (l = 0..N-1), the terminal facets, s_l >= 0 (l = 1..N). It depends on (theta_bar,
-        eta, rho, eta (x) u_0, x_ref) only, so it is built when the set changes and reused on the other steps."""
-        key = np.concatenate([th_bar, eta, rho, eu0.ravel(), xr]).tobytes()
+    def _bar_family(self, th_bar, eta, rho, eu0):
+        """The theta_bar prediction x_bar_l = Pw_l x_k + cb_l + Gam_l V and the tube rows at (eta, rho, eta (x) u_0):
+        (Pw, Gam (N+1, n, N m), cb, ex, ev, base, rr) with the tube row r at stage l reading
+        rr_r s_l + ex_r x_bar_l + ev_r v_l - base_r. Built when the set changes and reused on the other steps."""
+        key = np.concatenate([th_bar, eta, rho, eu0.ravel()]).tobytes()
         if self._bar is not None and self._bar[0] == key:
             return self._bar[1]
-        m, N, n, K, mod = self.m_in, self.N, self.n, self.K, self.problem.model
-        cons, d = self.problem.constraints, self.design
+        N, n, K, mod = self.N, self.n, self.K, self.problem.model
         Bb = mod.B_of(th_bar)
         Pw, Pz = chain_powers(mod.A_of(th_bar) + Bb @ K, Bb, N)
-        Gb, cb = gamma_of(Pz), chain_offset(Pw, mod.E_of(th_bar), np.zeros(n))
-        FK, Gc, fc, c = cons.F + cons.G @ K, cons.G, cons.f, d.c
         ex = np.einsum("j,rjn->rn", eta, self._Cx)
         ev = np.einsum("j,rjm->rm", eta, self._Cv)
         base = -self._w_rows - self._ce @ eta + np.einsum("rjk,jk->r", self._Cv, eu0)
-        rr = rho[self._row_facet]
-        nV, s0, sc = N * m, self.s0, np.maximum(1.0, np.abs(fc))
-        fam = []
-        for Mx, Mv, bvec, coef, nxt, scale in ((FK, Gc, fc, c, 0.0, sc), (ex, ev, base, rr, -1.0, None)):
-            nr = Mx.shape[0]
-            A = np.zeros((N, nr, nV + N))
-            A[:, :, :nV] = Mx @ Gb[:N]
-            for l in range(N):
-                A[l, :, l * m:(l + 1) * m] += Mv
-                if l >= 1:
-                    A[l, :, nV + l - 1] = coef
-                A[l, :, nV + l] += nxt
-            b0 = bvec[None, :] - np.einsum("rn,ln->lr", Mx, cb[:N])
-            b0[0] -= coef * s0
-            bx = -(Mx @ Pw[:N])  # (N, nr, n)
-            if scale is not None:  # unit right-hand sides, as in `residual`
-                A, b0, bx = A / scale[:, None], b0 / scale, bx / scale[:, None]
-            fam.append((A.reshape(N * nr, -1), b0.ravel(), bx.reshape(N * nr, n)))
-        At = np.zeros((self.n_H, nV + N))
-        At[:, :nV] = d.H_x @ Gb[N]
-        At[:, nV + N - 1] = 1.0
-        fam.append((At, d.a_f + d.H_x @ (xr - cb[N]), -d.H_x @ Pw[N]))
-        As = np.zeros((N, nV + N))
-        As[:, nV:] = -np.eye(N)
-        fam.append((As, np.zeros(N), np.zeros((N, n))))
-        Acl = mod.A_of(th_bar) + Bb @ K
-        out = (np.ascontiguousarray(np.vstack([f_[0] for f_ in fam])), np.concatenate([f_[1] for f_ in fam]),
-               np.vstack([f_[2] for f_ in fam]), (Acl, Bb, mod.E_of(th_bar), Gb.reshape(-1, nV), Pw, cb),
-               (ex, ev, base, rr, sc))
+        out = (Pw, gamma_of(Pz), chain_offset(Pw, mod.E_of(th_bar), np.zeros(n)), ex, ev, base, rho[self._row_facet])
         self._bar = (key, out)
         return out
+
+    def _sigma(self, T, rr) -> tuple[np.ndarray, np.ndarray]:
+        """The tightest tube sizes for the tube rows' values T (N, rows) at a plan: sigma_0 = s0, sigma_{l+1} =
+        max(0, max_r rr_r sigma_l + T_lr), and the piece of each stage (the row, -1 for the bound s >= 0)."""
+        N = self.N
+        sig = np.empty(N + 1)
+        arg = np.full(N, -1)
+        sig[0] = s = self.s0
+        for l in range(N):
+            cand = rr * s + T[l]
+            i = int(np.argmax(cand))
+            s = float(cand[i]) if cand[i] > 0.0 else 0.0
+            arg[l] = i if cand[i] > 0.0 else -1
+            sig[l + 1] = s
+        return sig, arg
+
+    def _cut_rows(self, fam, xk, xr):
+        """`WorkingSetQP.solve_cuts`'s `evaluate` for the condensed QP over V: with the tube sizes at their smallest
+        (`_sigma`: every row is monotone in s, c >= 0, rho >= 0, and s has no cost), the rows (F_K x_bar_l + G v_l +
+        c sigma_l - f) / max(1, |f|) (l < N) and H_x (x_bar_N - x_ref) + sigma_N - a_f are convex and piecewise
+        affine in V; a row's cut at V* is its affine piece there, with d sigma_l / dV by the pieces' chain
+        J_{l+1} = rr J_l + ex Gam_l + ev E_l (J = 0 after the bound s >= 0)."""
+        Pw, Gb, cb, ex, ev, base, rr = fam
+        N, m, nV = self.N, self.m_in, self.N * self.m_in
+        cons, d, FK, c, sc = self.problem.constraints, self.design, self._FK, self._c, self._sc
+        nzN = N * FK.shape[0]
+        a0 = Pw @ xk + cb  # x_bar at V = 0
+
+        def evaluate(y):
+            V = y.reshape(N, m)
+            Xb = a0 + Gb @ y
+            sig, arg = self._sigma(Xb[:N] @ ex.T + V @ ev.T - base, rr)
+            phi = np.concatenate([((Xb[:N] @ FK.T + V @ cons.G.T + sig[:N, None] * c - cons.f) / sc).ravel(),
+                                  d.H_x @ (Xb[N] - xr) + sig[N] - d.a_f])
+
+            def cuts(idx):
+                idx = np.asarray(idx, int)
+                J = np.zeros((N + 1, nV))
+                for l in range(N):
+                    r = arg[l]
+                    if r >= 0:
+                        J[l + 1] = rr[r] * J[l] + ex[r] @ Gb[l]
+                        J[l + 1, l * m:(l + 1) * m] += ev[r]
+                A = np.empty((len(idx), nV))
+                for k, j in enumerate(idx):
+                    if j < nzN:
+                        l, r = divmod(int(j), FK.shape[0])
+                        a = FK[r] @ Gb[l] + c[r] * J[l]
+                        a[l * m:(l + 1) * m] += cons.G[r]
+                        A[k] = a / sc[r]
+                    else:
+                        A[k] = d.H_x[j - nzN] @ Gb[N] + J[N]
+                return A, A @ y - phi[idx]
+            return phi, cuts
+        return evaluate
 
     def _hat_cost(self, th_hat):
         """The theta_hat prediction's powers (`core.condensed.chain_powers`), the Cholesky factor U (upper, H_VV =
@@ -440,47 +511,31 @@ class LambdaTube:
         return g, const, ah
 
     def _solve_condensed(self, prm: np.ndarray) -> QPResult:
-        """The QP of `_assemble` with x_hat, x_bar eliminated (x_l = a_l + Gam_l V), variables y = (v_0..v_{N-1},
-        s_1..s_N) (s_0 = s0 is fixed), solved by DAQP on a working set of rows (`core.condensed.WorkingSetQP`:
-        exact, the rows a solution violates are added until none is), with H passed by its Cholesky factor. The
-        rows (`_bar_rows`) are reused while the set is unchanged, the Hessian (`_hat_cost`) while theta_hat is;
-        per step only the gradient and the right-hand sides (affine in x_k) are new. Returns the solution in the
-        sparse layout (x_hat, x_bar, v, s), so the rest of the step is the same for both forms."""
+        """The QP of `_assemble` with x_hat, x_bar eliminated (x_l = a_l + Gam_l V) and the tube sizes at their
+        smallest (`_cut_rows`): over V alone, the theta_hat cost's Hessian by its Cholesky factor (`_hat_cost`, cached
+        by theta_hat), the rows as exact cutting planes (`core.condensed.WorkingSetQP.solve_cuts`, DAQP). The same
+        optimum V as the sparse QP (its s may be any feasible one; here s is the tightest). The numpy reference of
+        the compiled kernel (`core._condensed_c`, docs/kernels.md). Returns the solution in the sparse layout
+        (x_hat, x_bar, v, s), so the rest of the step is the same for both forms."""
         t0 = time.perf_counter()
         m, N = self.m_in, self.N
         th_hat, th_bar, eta, rho, xk, xr, uss, eu0 = self.unpack(prm)
-        nV = N * m
-        A, b0, bx, (Ab, Bb, Eb, Gb, Pw_b, cb), (ex, ev, base, rr, sc) = self._bar_rows(th_bar, eta, rho, eu0, xr)
-        b = b0 + bx @ xk
-        small = A.size <= self.DENSE_RESIDUAL  # the family's product is cheaper than simulating (small N n)
-
-        def x_bar(V):  # the theta_bar prediction at V
-            if small:
-                return (Pw_b @ xk + cb).ravel() + Gb @ V.ravel()
-            return simulate(Ab, Bb, Eb, xk, V).ravel()
-        Pw, Pz, (Ah, Bh, Eh), U, ds = self._hat_cost(th_hat)
+        fam = self._bar_family(th_bar, eta, rho, eu0)
+        Pw, Pz, (Ah, Bh, Eh), U, _ = self._hat_cost(th_hat)
         g, const, ah = self._hat_gradient(Pw, Pz, Eh, xk, xr, uss)
-        cons, d, s0, FK = self.problem.constraints, self.design, self.s0, self._FK
-
-        def residual(y):  # A y - b by simulating the theta_bar prediction (the rows of `_bar_rows`, in order)
-            V = y[:nV].reshape(N, m)
-            Xb = x_bar(V).reshape(N + 1, -1)
-            S = np.concatenate([[s0], y[nV:]])
-            r1 = (Xb[:N] @ FK.T + V @ cons.G.T + S[:N, None] * d.c[None, :] - cons.f[None, :]) / sc[None, :]
-            r2 = rr[None, :] * S[:N, None] - S[1:, None] + Xb[:N] @ ex.T + V @ ev.T - base[None, :]
-            r3 = d.H_x @ (Xb[N] - xr) + S[N] - d.a_f
-            return np.concatenate([r1.ravel(), r2.ravel(), r3, -S[1:]])
-
-        res = self._ws.solve_factored(U, ds, np.concatenate([g, np.zeros(N)]), A, b, None if small else residual)
+        res = self._ws.solve_cuts(U, g, self._cut_rows(fam, xk, xr))
         z, obj = None, np.nan
         if res.solved:
             y = res.z
-            V = y[:nV].reshape(N, m)
+            V = y.reshape(N, m)
             # x_hat: one product and a skewed sum for small (N, n), the recursion (a Python loop) for large
             Xh = ah + toeplitz_mul(Pz, V) if (N + 1) * N * self.n <= 50_000 else simulate(Ah, Bh, Eh, xk, V)
-            z = np.concatenate([Xh.ravel(), x_bar(V), V.ravel(), [self.s0], y[nV:]])
-            uv = U @ y[:nV]
-            obj = float(0.5 * uv @ uv + g @ y[:nV]) + const
+            Pw_b, Gb, cb, ex, ev, base, rr = fam
+            Xb = Pw_b @ xk + cb + Gb @ y
+            sig, _ = self._sigma(Xb[:N] @ ex.T + V @ ev.T - base, rr)
+            z = np.concatenate([Xh.ravel(), Xb.ravel(), y, sig])
+            uv = U @ y
+            obj = float(0.5 * uv @ uv + g @ y) + const
         ms = (time.perf_counter() - t0) * 1e3  # condensing and row generation included
         return QPResult(z=z, status=res.status, solved=res.solved, solve_ms=ms, iterations=res.iterations,
                         objective=obj)
@@ -565,7 +620,7 @@ class LambdaTube:
         sme_ok, st, th_hat = self.learn(x)
         eta = st.hi - st.lo  # box widths (all equal to eta_k for the hypercube)
         prm = self.params_for(x, th_hat, st.theta_bar, eta)
-        res = self._solve(prm)
+        res, tight = self._solve(prm)
         info = StepInfo(solved=res.solved, status=res.status, solve_ms=res.solve_ms, iterations=res.iterations,
                         objective=res.objective, theta_hat=th_hat.copy(), theta_lo=st.lo.copy(), theta_hi=st.hi.copy(),
                         sme_infeasible=not sme_ok,
@@ -576,8 +631,8 @@ class LambdaTube:
             V = z[self.i_v:self.i_s].reshape(self.N, self.m_in)
             u = self.K @ x + V[0]
             self._last_v, self._shift = V, 0
-            info.tube_s = self.planned_tube(z, prm[self.o_rho:self.o_rho + self.n_H], eta,
-                                            prm[self.o_eu0:self.o_eu0 + self.p * self.m_in])
+            info.tube_s = z[self.i_s:] if tight else self.planned_tube(
+                z, prm[self.o_rho:self.o_rho + self.n_H], eta, prm[self.o_eu0:self.o_eu0 + self.p * self.m_in])
             info.x_pred = z[self.i_xb:self.i_v].reshape(self.N + 1, self.n)
         else:
             info.fallback = True

@@ -9,35 +9,19 @@ per process). The estimators ask here at construction (`set_membership_kernel`, 
 get, so a step never probes."""
 from __future__ import annotations
 
-import importlib.util
-import os
-import sys
-
 import numpy as np
 
+from ..core import kernels
 from ..core.models import AffineModel
 
-FORCED_OFF = os.environ.get("RLC_NO_KERNELS", "").strip() not in ("", "0")
-if FORCED_OFF:
-    compiled, WHY = None, "RLC_NO_KERNELS is set"
-elif importlib.util.find_spec(f"{__package__}._kernels_c") is None:  # no C compiler at install, or not installed
-    compiled, WHY = None, "not built; make install builds them where a C compiler is"
-else:
-    try:
-        from . import _kernels_c as compiled
-        WHY = ""
-    except ImportError as e:  # built but unusable here (another Python, a broken build)
-        compiled, WHY = None, f"the built extension does not import: {e}"
+FORCED_OFF = kernels.FORCED_OFF
+compiled, WHY = kernels.load(f"{__package__}._kernels_c")
 ENABLED = compiled is not None
-_noticed = False
 
 
 def _fallback_notice() -> None:
-    global _noticed
-    if not _noticed:
-        _noticed = True
-        print(f"rlc: compiled kernels off ({WHY}); the set-membership and LMS updates run the numpy reference "
-              "(docs/kernels.md)", file=sys.stderr)
+    kernels.notice(f"rlc: compiled kernels off ({WHY}); the set-membership and LMS updates run the numpy reference "
+                   "(docs/kernels.md)")
 
 
 def affine_arrays(model) -> tuple | None:

@@ -39,6 +39,12 @@ CASES: dict[str, list[str]] = {
     "cart_adaptive_mpc_shrinking": ["+experiment=raeilc_cartpole", "controller=adaptive_mpc_shrinking",
                                     "controller.q_tube=false", "runner.iterations=1", "runner.steps=30"],
 }
+# The LC QP's two forms (controller.qp_form): the default (auto) is the condensed QP over V, solved by the compiled
+# kernel (docs/kernels.md, "LC step"; recorded 2026-12-25 with it); the `_sparse` twins pin the sparse PIQP QP (the
+# recordings of before, unchanged). tests/test_golden.py checks each pair agrees to the solvers' tolerance.
+TWINS = ("alt_lambda_tube", "alt_robust_tube", "alt_lambda_tube_power_loss", "decoupled_wind", "decoupled_noise",
+         "direct_wind", "linear_lambda_tube")
+CASES.update({f"{n}_sparse": [*CASES[n], "controller.qp_form=sparse"] for n in TWINS})
 # every case logs parquet; one also records with Rerun, so the recorder path runs (its file is not compared)
 RERUN = {"alt_lambda_tube"}
 

@@ -1,0 +1,782 @@
+# cython: language_level=3, boundscheck=False, wraparound=False, cdivision=True, initializedcheck=False
+"""Compiled condensed LC tube QP (docs/kernels.md, "LC step"): the per-step work of `LambdaTube._solve_condensed`
+(rlc_cli/controllers/lambda_tube.py, the numpy reference and the definition) in one call.
+
+The QP is the reference's, over V = (v_0..v_{N-1}) alone:
+
+    min 1/2 V'(2 Hq(th_hat))V + g'V   s.t.  phi_j(V) <= 0 for every row j
+
+with the tube sizes given by their max-recursion sigma_0 = s0, sigma_{l+1} = max(0, max_r rr_r sigma_l + ex_r
+x_bar_l + ev_r v_l - base_r) (the smallest s of the sparse QP: its rows are monotone in s, and s has no cost) and the
+rows, in the reference's order: the tightened constraints (l = 0..N-1, unit right-hand sides) (F_K x_bar_l + G v_l +
+c sigma_l - f) / max(1, |f|) <= 0, the terminal facets H_x (x_bar_N - x_ref) + sigma_N - a_f <= 0. Each phi_j is
+convex and piecewise affine in V, so the rows enter as exact cutting planes (Kelley 1960): at a point V* the affine
+piece active there, tight at V* and below phi_j everywhere.
+
+The kernel computes
+
+- the theta_hat chain and the Hessian by its backward recursion S_{N-1} = P, S_j = H11 + A_cl' S_{j+1} A_cl, block
+  (i, j), i <= j: Pz_{j-i+1}' S_j B + Pz_{j-i}' H12 (+ R on the diagonal), its Cholesky factor U (2 Hq = U'U) by
+  LAPACK's dpotrf (scipy's, found at import through scipy.linalg.cython_lapack's C-API capsule: no build-time
+  dependency);
+- the gradient by the adjoint recursion lam_{N-1} = c_N, lam_j = c_{j+1} + A_cl' lam_{j+1}, g_j = B' lam_j + ...;
+- every row's value by simulating the theta_bar prediction and the tube (O(N (rows per stage) (n + m)), the family
+  is never formed); a cut's coefficients from the pieces' Jacobian chain J_{l+1} = rr J_l + ex Gam_l + ev E_l;
+
+and solves the QP by a dual active-set method on its least-distance form u = U V + U^-T g: min 1/2 |u|^2 s.t.
+M u <= d over the cuts found so far, M = A U^-1, d = b + M U^-T g (Goldfarb and Idnani, Math. Prog. 27, 1983; the
+scheme of DAQP, Arnström et al., IEEE TAC 67(8), 2022): from a dual feasible lam >= 0 on a working set W, the
+equality-constrained dual solution lam* (M_W M_W' lam* = -d_W, by a Cholesky factor updated when a cut enters and
+by Givens rotations when one leaves) is taken when lam* >= 0 and the most violated cut enters; otherwise lam moves
+towards lam* until a component reaches zero and that cut leaves. A cut dependent on W moves lam along the null
+direction of M_W' (infeasible when no component blocks). When no cut is violated the rows themselves are evaluated
+and the violated ones add their cuts; when none is, the point is the QP's optimum (the cuts relax the rows). The
+last solution's active rows give the next solve's first cuts (lam = 0 there: dual feasible).
+
+Anything out of the ordinary (an iteration or cut limit, a Hessian that is not positive definite) is a status the
+caller answers by running the reference. Matrices are row-major and flattened, except U (column-major upper, as
+LAPACK writes it)."""
+
+from libc.math cimport sqrt, hypot
+from libc.string cimport memset, memcpy
+from cpython.pycapsule cimport PyCapsule_GetPointer, PyCapsule_GetName
+import numpy as np
+
+ctypedef void (*dpotrf_t)(char*, int*, double*, int*, int*) noexcept nogil
+cdef dpotrf_t _dpotrf = NULL
+
+
+def _bind_lapack():
+    """dpotrf from scipy's LAPACK, bound on the first kernel made (importing this module stays light: the CLI's
+    start imports no scipy.linalg, tests/test_startup.py)."""
+    global _dpotrf
+    if _dpotrf != NULL:
+        return
+    from scipy.linalg import cython_lapack
+    cap = cython_lapack.__pyx_capi__["dpotrf"]
+    _dpotrf = <dpotrf_t>PyCapsule_GetPointer(cap, PyCapsule_GetName(cap))
+
+cdef enum:
+    K_SOLVED = 0
+    K_INFEASIBLE = 1
+    K_MAX_ITER = 2
+    K_NOT_PD = 3
+
+SOLVED, INFEASIBLE, MAX_ITER, NOT_PD = K_SOLVED, K_INFEASIBLE, K_MAX_ITER, K_NOT_PD
+
+cdef double DUAL_TOL = 1e-12   # lam* component counted as negative below -DUAL_TOL
+cdef double DEP_TOL = 1e-11    # a cut is dependent on W when its new Cholesky pivot^2 < DEP_TOL |M_j|^2
+
+
+cdef double[::1] _flat(object a):
+    return np.ascontiguousarray(a, dtype=np.float64).reshape(-1).copy()
+
+
+cdef inline double _dot(const double* a, const double* b, int k) noexcept nogil:
+    cdef int i
+    cdef double s = 0.0
+    for i in range(k):
+        s += a[i] * b[i]
+    return s
+
+
+cdef class LCCondensedKernel:
+    """One LC controller's condensed QP (module docstring). Built once; `solve` per step."""
+
+    cdef readonly int n, m, p, N, nz, nt, nH, nV, nrows, max_iter, max_cuts
+    cdef readonly double s0, tol
+    # constants
+    cdef double[::1] A0, A, B0, B, E0, E, K, Q, H11, H12, R, Pf, FK, G, f, c, sc, Cx, Cv, ce, w_rows, Hx, a_f
+    cdef int[::1] row_facet
+    # theta_bar block (rows), theta_hat block (cost)
+    cdef double[::1] Ab, Bb, Eb, Pzb, ex, ev, base, rr, bar_key
+    cdef double[::1] Ah, Bh, Eh, Pzh, U, hat_key, Sj, Tj, tmp_nn, tmp_nn2
+    cdef bint have_bar, have_hat
+    # per step
+    cdef double[::1] ah, lam_adj, g, fz, phi, V, u, xb, xh, sig, J, crow
+    cdef int[::1] arg
+    cdef int J_upto
+    # the cuts (pool) and the active set (positions in the pool)
+    cdef double[::1] pa, pM, pb, pd
+    cdef int[::1] prow, pin
+    cdef int n_pool
+    cdef int[::1] W, warm
+    cdef int nW, n_warm
+    cdef double[::1] L, lam, lam_star, v, wv
+    cdef readonly int last_iterations, last_rows, last_cuts
+    cdef object _args  # the constructor's arguments (`__reduce__`: the kernel pickles as its definition)
+
+    def __init__(self, A0, A, B0, B, E0, E, K, Q, H11, H12, R, Pf, FK, G, f, c, sc, Cx, Cv, ce, w_rows, row_facet,
+                 Hx, a_f, double s0, int N, double tol, int max_iter=0, int max_cuts=0):
+        _bind_lapack()
+        self._args = (A0, A, B0, B, E0, E, K, Q, H11, H12, R, Pf, FK, G, f, c, sc, Cx, Cv, ce, w_rows, row_facet,
+                      Hx, a_f, s0, N, tol, max_iter, max_cuts)
+        A = np.asarray(A, float)
+        B = np.asarray(B, float)
+        self.p, self.n, self.m = A.shape[0], A.shape[1], B.shape[2]
+        self.N = N
+        self.nz = np.asarray(FK).shape[0]
+        self.nt = np.asarray(w_rows).size
+        self.nH = np.asarray(Hx).shape[0]
+        self.nV = N * self.m
+        self.nrows = N * self.nz + self.nH
+        self.s0, self.tol = s0, tol
+        self.max_iter = max_iter if max_iter > 0 else 20 * self.nV + 100
+        self.max_cuts = max_cuts if max_cuts > 0 else 4 * self.nV + 64
+        nz, nH = self.nz, self.nH
+        c, f, sc = (np.broadcast_to(np.asarray(v, float), (nz,)) for v in (c, f, sc))
+        a_f = np.broadcast_to(np.asarray(a_f, float), (nH,))
+        if np.any(c < 0):
+            raise ValueError("the tightening c must be >= 0 (the rows are then monotone in the tube size)")
+        for name, val in (("A0", A0), ("A", A), ("B0", B0), ("B", B), ("E0", E0), ("E", E), ("K", K), ("Q", Q),
+                          ("H11", H11), ("H12", H12), ("R", R), ("Pf", Pf), ("FK", FK), ("G", G), ("f", f), ("c", c),
+                          ("sc", sc), ("Cx", Cx), ("Cv", Cv), ("ce", ce), ("w_rows", w_rows), ("Hx", Hx),
+                          ("a_f", a_f)):
+            _set_flat(self, name, val)
+        self.row_facet = np.ascontiguousarray(row_facet, dtype=np.intc).copy()
+        n, m, nV, cap = self.n, self.m, self.nV, self.max_cuts
+        z = lambda k: np.zeros(max(k, 1))  # noqa: E731
+        self.Ab, self.Bb, self.Eb, self.Pzb = z(n * n), z(n * m), z(n), z((N + 1) * n * m)
+        self.ex, self.ev, self.base, self.rr = z(self.nt * n), z(self.nt * m), z(self.nt), z(self.nt)
+        self.bar_key = z(2 * self.p + self.nH + self.p * m + n)
+        self.Ah, self.Bh, self.Eh, self.Pzh = z(n * n), z(n * m), z(n), z((N + 1) * n * m)
+        self.U, self.hat_key = z(nV * nV), z(self.p)
+        self.Sj, self.Tj, self.tmp_nn, self.tmp_nn2 = z(n * n), z(N * n * m), z(n * n), z(n * n)
+        self.ah, self.lam_adj, self.g, self.fz = z((N + 1) * n), z(N * n), z(nV), z(nV)
+        self.phi, self.V, self.u = z(self.nrows), z(nV), z(nV)
+        self.xb, self.xh, self.sig = z((N + 1) * n), z((N + 1) * n), z(N + 1)
+        self.J, self.crow = z((N + 1) * nV), z(nV)
+        self.arg = np.zeros(max(N, 1), dtype=np.intc)
+        self.pa, self.pM, self.pb, self.pd = z(cap * nV), z(cap * nV), z(cap), z(cap)
+        self.prow, self.pin = np.zeros(cap, dtype=np.intc), np.zeros(cap, dtype=np.intc)
+        self.W, self.warm = np.zeros(nV + 1, dtype=np.intc), np.zeros(cap, dtype=np.intc)
+        self.nW, self.n_warm, self.n_pool = 0, 0, 0
+        self.L, self.lam, self.lam_star = z((nV + 1) * (nV + 1)), z(nV + 1), z(nV + 1)
+        self.v, self.wv = z(nV + 1), z(nV + 1)
+        self.have_bar, self.have_hat = False, False
+
+    def __reduce__(self):
+        return (LCCondensedKernel, self._args)
+
+    # ------------------------------------------------------------------ the model at theta
+    cdef void _at(self, const double* th, double* Ao, double* Bo, double* Eo) noexcept nogil:
+        """A_cl(th) = A(th) + B(th) K, B(th), E(th) of the affine model (AffineModel.A_of/B_of/E_of)."""
+        cdef int n = self.n, m = self.m, p = self.p, i, j, k, q
+        cdef double s
+        for i in range(n * n):
+            s = self.A0[i]
+            for q in range(p):
+                s += th[q] * self.A[q * n * n + i]
+            Ao[i] = s
+        for i in range(n * m):
+            s = self.B0[i]
+            for q in range(p):
+                s += th[q] * self.B[q * n * m + i]
+            Bo[i] = s
+        for i in range(n):
+            s = self.E0[i]
+            for q in range(p):
+                s += th[q] * self.E[q * n + i]
+            Eo[i] = s
+        for i in range(n):
+            for j in range(n):
+                s = 0.0
+                for k in range(m):
+                    s += Bo[i * m + k] * self.K[k * n + j]
+                Ao[i * n + j] += s
+
+    cdef void _powers(self, const double* Acl, const double* Bm, double* Pz) noexcept nogil:
+        """Pz[0] = 0, Pz[k] = A_cl^(k-1) B (k = 1..N), each n x m."""
+        cdef int n = self.n, m = self.m, k, i, j, t
+        cdef double s
+        memset(Pz, 0, n * m * sizeof(double))
+        memcpy(Pz + n * m, Bm, n * m * sizeof(double))
+        for k in range(2, self.N + 1):
+            for i in range(n):
+                for j in range(m):
+                    s = 0.0
+                    for t in range(n):
+                        s += Acl[i * n + t] * Pz[(k - 1) * n * m + t * m + j]
+                    Pz[k * n * m + i * m + j] = s
+
+    # ------------------------------------------------------------------ theta_bar: the tube rows at eta
+    cdef void _set_bar(self, const double* th_bar, const double* eta, const double* rho, const double* eu0) noexcept nogil:
+        cdef int n = self.n, m = self.m, p = self.p, nt = self.nt, r, j, k
+        cdef double s
+        self._at(th_bar, &self.Ab[0], &self.Bb[0], &self.Eb[0])
+        self._powers(&self.Ab[0], &self.Bb[0], &self.Pzb[0])
+        for r in range(nt):
+            for k in range(n):
+                s = 0.0
+                for j in range(p):
+                    s += eta[j] * self.Cx[(r * p + j) * n + k]
+                self.ex[r * n + k] = s
+            for k in range(m):
+                s = 0.0
+                for j in range(p):
+                    s += eta[j] * self.Cv[(r * p + j) * m + k]
+                self.ev[r * m + k] = s
+            s = -self.w_rows[r]
+            for j in range(p):
+                s -= self.ce[r * p + j] * eta[j]
+                for k in range(m):
+                    s += self.Cv[(r * p + j) * m + k] * eu0[j * m + k]
+            self.base[r] = s
+            self.rr[r] = rho[self.row_facet[r]]
+
+    # ------------------------------------------------------------------ theta_hat: the Hessian and its factor
+    cdef int _set_hat(self, const double* th_hat) noexcept nogil:
+        cdef int n = self.n, m = self.m, N = self.N, nV = self.nV, j, i, a, b, t, q, info = 0
+        cdef double s
+        cdef double* S = &self.Sj[0]
+        cdef double* T1 = &self.tmp_nn[0]
+        cdef double* Acl = &self.Ah[0]
+        cdef double* Bm = &self.Bh[0]
+        cdef double* Pz = &self.Pzh[0]
+        cdef double* T = &self.Tj[0]
+        cdef double* Uc = &self.U[0]
+        cdef char uplo = b'U'
+        self._at(th_hat, Acl, Bm, &self.Eh[0])
+        self._powers(Acl, Bm, Pz)
+        # S_{N-1} = P, S_j = H11 + A' S_{j+1} A; T_j = S_j B
+        memcpy(S, &self.Pf[0], n * n * sizeof(double))
+        j = N - 1
+        while True:
+            for i in range(n):
+                for b in range(m):
+                    s = 0.0
+                    for t in range(n):
+                        s += S[i * n + t] * Bm[t * m + b]
+                    T[(j * n + i) * m + b] = s
+            if j == 0:
+                break
+            for i in range(n):  # T1 = S A
+                for b in range(n):
+                    s = 0.0
+                    for t in range(n):
+                        s += S[i * n + t] * Acl[t * n + b]
+                    T1[i * n + b] = s
+            for i in range(n):  # S = H11 + A' T1
+                for b in range(n):
+                    s = self.H11[i * n + b]
+                    for t in range(n):
+                        s += Acl[t * n + i] * T1[t * n + b]
+                    S[i * n + b] = s
+            j -= 1
+        # the upper triangle of 2 Hq, column-major: entry (row, col) at Uc[row + col nV], row <= col
+        memset(Uc, 0, nV * nV * sizeof(double))
+        for j in range(N):
+            for i in range(j + 1):
+                q = j - i
+                for a in range(m):
+                    for b in range(m):
+                        s = 0.0
+                        for t in range(n):
+                            s += Pz[((q + 1) * n + t) * m + a] * T[(j * n + t) * m + b]
+                        if q > 0:
+                            for t in range(n):
+                                s += Pz[(q * n + t) * m + a] * self.H12[t * m + b]
+                        else:
+                            s += self.R[a * m + b]
+                        Uc[(i * m + a) + (j * m + b) * nV] = 2.0 * s
+        _dpotrf(&uplo, &nV, Uc, &nV, &info)
+        return info
+
+    # ------------------------------------------------------------------ per step: the gradient
+    cdef double _gradient(self, const double* xk, const double* xr, const double* uss) noexcept nogil:
+        """g (the V part of the QP's linear term) and the constant of `LambdaTube._hat_gradient`; fz = R^-T (g, 0)."""
+        cdef int n = self.n, m = self.m, N = self.N, l, i, j, t, k
+        cdef double s, const = 0.0
+        cdef double* ah = &self.ah[0]
+        cdef double* lam = &self.lam_adj[0]
+        cdef double* Acl = &self.Ah[0]
+        cdef double* Bm = &self.Bh[0]
+        cdef double* qx = &self.tmp_nn2[0]  # qx (n)
+        cdef double qv_k
+        memcpy(ah, xk, n * sizeof(double))
+        for l in range(N):
+            for i in range(n):
+                s = self.Eh[i]
+                for t in range(n):
+                    s += Acl[i * n + t] * ah[l * n + t]
+                ah[(l + 1) * n + i] = s
+        for i in range(n):  # qx = -2 Q xr - 2 H12 uss
+            s = 0.0
+            for t in range(n):
+                s += self.Q[i * n + t] * xr[t]
+            for t in range(m):
+                s += self.H12[i * m + t] * uss[t]
+            qx[i] = -2.0 * s
+        # adjoint: lam_{N-1} = c_N = 2 P a_N - 2 P xr; lam_j = c_{j+1} + A' lam_{j+1}, c_l = 2 H11 a_l + qx
+        for i in range(n):
+            s = 0.0
+            for t in range(n):
+                s += self.Pf[i * n + t] * (ah[N * n + t] - xr[t])
+            lam[(N - 1) * n + i] = 2.0 * s
+        l = N - 2
+        while l >= 0:
+            for i in range(n):
+                s = qx[i]
+                for t in range(n):
+                    s += 2.0 * self.H11[i * n + t] * ah[(l + 1) * n + t]
+                for t in range(n):
+                    s += Acl[t * n + i] * lam[(l + 1) * n + t]
+                lam[l * n + i] = s
+            l -= 1
+        for j in range(N):
+            for k in range(m):
+                s = 0.0
+                for t in range(n):
+                    s += Bm[t * m + k] * lam[j * n + t] + 2.0 * self.H12[t * m + k] * ah[j * n + t]
+                qv_k = 0.0
+                for t in range(m):
+                    qv_k += self.R[k * m + t] * uss[t]
+                self.g[j * m + k] = s - 2.0 * qv_k
+        # const = sum_{l<N} a_l'H11 a_l + a_l'qx + a_N'P a_N - 2 (P xr)'a_N
+        for l in range(N + 1):
+            for i in range(n):
+                s = 0.0
+                for t in range(n):
+                    s += (self.H11[i * n + t] if l < N else self.Pf[i * n + t]) * ah[l * n + t]
+                const += ah[l * n + i] * s
+                if l < N:
+                    const += ah[l * n + i] * qx[i]
+                else:
+                    s = 0.0
+                    for t in range(n):
+                        s += self.Pf[i * n + t] * xr[t]
+                    const -= 2.0 * s * ah[N * n + i]
+        return const
+
+    # ------------------------------------------------------------------ the rows at V
+    cdef void _evaluate(self, const double* xk, const double* xr) noexcept nogil:
+        """phi (every row) at self.V: the theta_bar prediction, the tube's max-recursion (arg: the piece of each
+        stage, -1 the zero piece s >= 0), the rows (the reference's `evaluate`)."""
+        cdef int n = self.n, m = self.m, N = self.N, nz = self.nz, nt = self.nt, l, r, i, t, best_r
+        cdef double s, best
+        cdef double* xb = &self.xb[0]
+        cdef double* sig = &self.sig[0]
+        cdef const double* Vl
+        memcpy(xb, xk, n * sizeof(double))
+        sig[0] = self.s0
+        for l in range(N):
+            Vl = &self.V[l * m]
+            for i in range(n):
+                s = self.Eb[i]
+                for t in range(n):
+                    s += self.Ab[i * n + t] * xb[l * n + t]
+                for t in range(m):
+                    s += self.Bb[i * m + t] * Vl[t]
+                xb[(l + 1) * n + i] = s
+            best, best_r = 0.0, -1
+            for r in range(nt):
+                s = self.rr[r] * sig[l] - self.base[r]
+                for t in range(n):
+                    s += self.ex[r * n + t] * xb[l * n + t]
+                for t in range(m):
+                    s += self.ev[r * m + t] * Vl[t]
+                if s > best:
+                    best, best_r = s, r
+            sig[l + 1] = best
+            self.arg[l] = best_r
+            for r in range(nz):
+                s = self.c[r] * sig[l] - self.f[r]
+                for t in range(n):
+                    s += self.FK[r * n + t] * xb[l * n + t]
+                for t in range(m):
+                    s += self.G[r * m + t] * Vl[t]
+                self.phi[l * nz + r] = s / self.sc[r]
+        for r in range(self.nH):
+            s = sig[N] - self.a_f[r]
+            for t in range(n):
+                s += self.Hx[r * n + t] * (xb[N * n + t] - xr[t])
+            self.phi[N * nz + r] = s
+        self.J_upto = 0
+        memset(&self.J[0], 0, self.nV * sizeof(double))  # J_0 = 0 (sigma_0 = s0 is fixed)
+
+    cdef void _gam(self, const double* mx, int l, double* out) noexcept nogil:
+        """out (nV) += mx' Gam_l (theta_bar): block i < l is mx' Pz[l - i]."""
+        cdef int n = self.n, m = self.m, i, a, t
+        cdef double s
+        for i in range(l):
+            for a in range(m):
+                s = 0.0
+                for t in range(n):
+                    s += mx[t] * self.Pzb[((l - i) * n + t) * m + a]
+                out[i * m + a] += s
+
+    cdef double* _jac(self, int l) noexcept nogil:
+        """J_l = d sigma_l / dV on the pieces of the last `_evaluate` (computed up to l once per evaluation)."""
+        cdef int nV = self.nV, m = self.m, k, a, r
+        cdef double* J = &self.J[0]
+        cdef double rho
+        while self.J_upto < l:
+            k = self.J_upto
+            r = self.arg[k]
+            memset(&J[(k + 1) * nV], 0, nV * sizeof(double))
+            if r >= 0:
+                rho = self.rr[r]
+                for a in range(k * m):
+                    J[(k + 1) * nV + a] = rho * J[k * nV + a]
+                self._gam(&self.ex[r * self.n], k, &J[(k + 1) * nV])
+                for a in range(m):
+                    J[(k + 1) * nV + k * m + a] += self.ev[r * m + a]
+            self.J_upto = k + 1
+        return &J[l * nV]
+
+    cdef int _add_cut(self, int j) noexcept nogil:
+        """The cut of row j at self.V into the pool (coefficients a, b = a'V - phi_j, M = U^-T a, d = b + M fz);
+        its pool position, or -1 when the pool is full."""
+        cdef int nV = self.nV, n = self.n, m = self.m, N = self.N, nz = self.nz, k = self.n_pool, l, r, i, t
+        cdef double* a
+        cdef double* Mj
+        cdef double* Jl
+        cdef double s, cr, scale
+        cdef double* Uc = &self.U[0]
+        if k >= self.max_cuts:
+            return -1
+        a = &self.pa[k * nV]
+        memset(a, 0, nV * sizeof(double))
+        if j < N * nz:
+            l, r = j // nz, j % nz
+            self._gam(&self.FK[r * n], l, a)
+            for i in range(m):
+                a[l * m + i] += self.G[r * m + i]
+            cr, scale = self.c[r], self.sc[r]
+            if cr != 0.0 and l > 0:
+                Jl = self._jac(l)
+                for i in range(nV):
+                    a[i] += cr * Jl[i]
+            for i in range(nV):
+                a[i] /= scale
+        else:
+            r = j - N * nz
+            self._gam(&self.Hx[r * n], N, a)
+            Jl = self._jac(N)
+            for i in range(nV):
+                a[i] += Jl[i]
+        self.pb[k] = _dot(a, &self.V[0], nV) - self.phi[j]
+        Mj = &self.pM[k * nV]
+        for i in range(nV):  # U' M = a: (U')_{i t} = Uc[t + i nV], t <= i
+            s = a[i]
+            for t in range(i):
+                s -= Uc[t + i * nV] * Mj[t]
+            Mj[i] = s / Uc[i + i * nV]
+        self.pd[k] = self.pb[k] + _dot(Mj, &self.fz[0], nV)
+        self.prow[k] = j
+        self.pin[k] = 0
+        self.n_pool = k + 1
+        return k
+
+    # ------------------------------------------------------------------ the active set
+    cdef bint _append(self, int j) noexcept nogil:
+        """Add pool cut j to W (lam_j = 0) if it is independent of W; False (W unchanged) when dependent. v holds
+        L^-1 M_W M_j' afterwards either way."""
+        cdef int k = self.nW, i, t, ny = self.nV, ld = self.nV + 1
+        cdef double* mj = &self.pM[j * ny]
+        cdef double* L = &self.L[0]
+        cdef double s, nj = _dot(mj, mj, ny), delta
+        for i in range(k):
+            s = _dot(&self.pM[self.W[i] * ny], mj, ny)
+            for t in range(i):
+                s -= L[i * ld + t] * self.v[t]
+            self.v[i] = s / L[i * ld + i]
+        delta = nj - _dot(&self.v[0], &self.v[0], k)
+        if delta <= DEP_TOL * nj or nj <= 0.0:
+            return False
+        for t in range(k):
+            L[k * ld + t] = self.v[t]
+        L[k * ld + k] = sqrt(delta)
+        self.W[k] = j
+        self.pin[j] = 1
+        self.lam[k] = 0.0
+        self.nW = k + 1
+        return True
+
+    cdef void _remove(self, int q) noexcept nogil:
+        """Remove position q of W: L's row q deleted, the Hessenberg rest restored by Givens rotations."""
+        cdef int k = self.nW, i, jj, ld = self.nV + 1
+        cdef double* L = &self.L[0]
+        cdef double a, b, cth, sth, rr
+        self.pin[self.W[q]] = 0
+        for i in range(q, k - 1):
+            self.W[i] = self.W[i + 1]
+            self.lam[i] = self.lam[i + 1]
+            for jj in range(i + 2):
+                L[i * ld + jj] = L[(i + 1) * ld + jj]
+        for jj in range(q, k - 1):  # zero L[jj, jj+1] by rotating columns jj, jj+1 (rows jj..k-2)
+            a, b = L[jj * ld + jj], L[jj * ld + jj + 1]
+            rr = hypot(a, b)
+            if rr == 0.0:
+                continue
+            cth, sth = a / rr, b / rr
+            for i in range(jj, k - 1):
+                a, b = L[i * ld + jj], L[i * ld + jj + 1]
+                L[i * ld + jj] = cth * a + sth * b
+                L[i * ld + jj + 1] = -sth * a + cth * b
+            if L[jj * ld + jj] < 0.0:  # keep a positive diagonal
+                for i in range(jj, k - 1):
+                    L[i * ld + jj] = -L[i * ld + jj]
+        self.nW = k - 1
+
+    cdef void _chol_solve(self, double* x) noexcept nogil:
+        """x <- (L L')^-1 x over the current W."""
+        cdef int k = self.nW, i, t, ld = self.nV + 1
+        cdef double* L = &self.L[0]
+        cdef double s
+        for i in range(k):
+            s = x[i]
+            for t in range(i):
+                s -= L[i * ld + t] * x[t]
+            x[i] = s / L[i * ld + i]
+        i = k - 1
+        while i >= 0:
+            s = x[i]
+            for t in range(i + 1, k):
+                s -= L[t * ld + i] * x[t]
+            x[i] = s / L[i * ld + i]
+            i -= 1
+
+    cdef void _chol_solve_v(self) noexcept nogil:
+        """wv = L^-T v (v = L^-1 M_W M_j' from the failed `_append`): (M_W M_W') wv = M_W M_j'."""
+        cdef int k = self.nW, i, t, ld = self.nV + 1
+        cdef double s
+        i = k - 1
+        while i >= 0:
+            s = self.v[i]
+            for t in range(i + 1, k):
+                s -= self.L[t * ld + i] * self.wv[t]
+            self.wv[i] = s / self.L[i * ld + i]
+            i -= 1
+
+    cdef void _primal(self) noexcept nogil:
+        """u = -M_W' lam*, V = U^-1 (u - fz)."""
+        cdef int nV = self.nV, i, t
+        cdef double* mj
+        cdef double* Uc = &self.U[0]
+        cdef double s
+        for i in range(nV):
+            self.u[i] = 0.0
+        for i in range(self.nW):
+            mj = &self.pM[self.W[i] * nV]
+            s = self.lam_star[i]
+            for t in range(nV):
+                self.u[t] -= s * mj[t]
+        i = nV - 1
+        while i >= 0:
+            s = self.u[i] - self.fz[i]
+            for t in range(i + 1, nV):
+                s -= Uc[i + t * nV] * self.V[t]
+            self.V[i] = s / Uc[i + i * nV]
+            i -= 1
+
+    cdef int _enter(self, int j, double lam_j, int* it) noexcept nogil:
+        """Pool cut j enters W carrying lam_j; a cut dependent on W first moves lam along the null direction of
+        M_W' (each such move removes the blocking cut). K_SOLVED (entered), K_INFEASIBLE or K_MAX_ITER."""
+        cdef int i, q
+        cdef double t, step
+        while not self._append(j):
+            self._chol_solve_v()  # wv = (M_W M_W')^-1 M_W M_j': M_j = sum wv_i M_Wi
+            q, step = -1, 0.0
+            for i in range(self.nW):
+                if self.wv[i] > DUAL_TOL:
+                    t = self.lam[i] / self.wv[i]
+                    if q < 0 or t < step:
+                        q, step = i, t
+            if q < 0:  # the dual is unbounded along the direction: no point satisfies W and j
+                return K_INFEASIBLE
+            for i in range(self.nW):
+                self.lam[i] -= step * self.wv[i]
+            lam_j += step
+            self._remove(q)
+            it[0] += 1
+            if it[0] >= self.max_iter:
+                return K_MAX_ITER
+        self.lam[self.nW - 1] = lam_j
+        return K_SOLVED
+
+    cdef int _dual_active_set(self, const double* xk, const double* xr) noexcept nogil:
+        cdef int it = 0, i, j, k, q, nV = self.nV, st, first = 1
+        cdef double worst, alpha, t
+        cdef bint neg
+        self.nW = 0
+        self.n_pool = 0
+        while it < self.max_iter:
+            it += 1
+            for i in range(self.nW):
+                self.lam_star[i] = -self.pd[self.W[i]]
+            self._chol_solve(&self.lam_star[0])
+            neg = False
+            for i in range(self.nW):
+                if self.lam_star[i] < -DUAL_TOL:
+                    neg = True
+                    break
+            if neg:  # lam moves towards lam* until a component reaches zero; that cut leaves
+                q, alpha = -1, 1.0
+                for i in range(self.nW):
+                    if self.lam_star[i] < -DUAL_TOL:
+                        t = self.lam[i] / (self.lam[i] - self.lam_star[i])
+                        if q < 0 or t < alpha:
+                            q, alpha = i, t
+                for i in range(self.nW):
+                    self.lam[i] += alpha * (self.lam_star[i] - self.lam[i])
+                self._remove(q)
+                continue
+            for i in range(self.nW):
+                self.lam[i] = self.lam_star[i] if self.lam_star[i] > 0.0 else 0.0
+            self._primal()
+            k, worst = -1, self.tol  # the most violated cut of the pool
+            for i in range(self.n_pool):
+                if not self.pin[i]:
+                    t = _dot(&self.pa[i * nV], &self.V[0], nV) - self.pb[i]
+                    if t > worst:
+                        k, worst = i, t
+            if k < 0:  # every cut holds: the rows themselves; the most violated one's cut enters
+                self._evaluate(xk, xr)
+                j, worst = -1, self.tol
+                for i in range(self.nrows):
+                    if self.phi[i] > worst:
+                        j, worst = i, self.phi[i]
+                if j < 0:  # the cuts relax the rows: a point satisfying every row is the optimum
+                    self.last_iterations = it
+                    return K_SOLVED
+                k = self._add_cut(j)
+                if k < 0:
+                    self.last_iterations = it
+                    return K_MAX_ITER
+                if first and self.n_warm > 0:
+                    # the last solution's active rows: their cuts start W (lam = 0, dual feasible). The point is not
+                    # W's optimum yet, so nothing enters before lam* is taken (a cut may enter, and infeasibility
+                    # be concluded, only where W is tight at the point); j's cut waits in the pool
+                    first = 0
+                    for i in range(self.n_warm):
+                        if self.warm[i] != j:
+                            q = self._add_cut(self.warm[i])
+                            if q < 0:
+                                self.last_iterations = it
+                                return K_MAX_ITER
+                            self._append(q)
+                    if self.nW > 0:
+                        continue
+                first = 0
+            st = self._enter(k, 0.0, &it)
+            if st != K_SOLVED:
+                self.last_iterations = it
+                return st
+        self.last_iterations = it
+        return K_MAX_ITER
+
+    # ------------------------------------------------------------------ the call
+    def solve(self, const double[::1] th_hat, const double[::1] th_bar, const double[::1] eta,
+              const double[::1] rho, const double[::1] xk, const double[::1] xr, const double[::1] uss,
+              const double[::1] eu0):
+        """(status, V, x_hat (N+1, n), x_bar (N+1, n), tube sigma (N+1), objective): status SOLVED / INFEASIBLE /
+        MAX_ITER / NOT_PD (the arrays are None unless SOLVED)."""
+        cdef int i, n = self.n, N = self.N, nV = self.nV, p = self.p, m = self.m, info, status, l, t, o
+        cdef bint same = self.have_bar
+        cdef double* key = &self.bar_key[0]
+        cdef double const, s, obj
+        cdef double* Uc
+        o = 2 * p + self.nH
+        for i in range(self.nH):
+            if rho[i] < 0.0:  # the max-recursion is the smallest tube only for rho >= 0: the reference answers
+                return MAX_ITER, None, None, None, None, float("nan")
+        if same:  # the rows' key: theta_bar, eta, rho, eu0 (x_ref enters at evaluation)
+            for i in range(p):
+                same = same and key[i] == th_bar[i] and key[p + i] == eta[i]
+            for i in range(self.nH):
+                same = same and key[2 * p + i] == rho[i]
+            for i in range(p * m):
+                same = same and key[o + i] == eu0[i]
+        if not same:
+            self._set_bar(&th_bar[0], &eta[0], &rho[0], &eu0[0])
+            for i in range(p):
+                key[i], key[p + i] = th_bar[i], eta[i]
+            for i in range(self.nH):
+                key[2 * p + i] = rho[i]
+            for i in range(p * m):
+                key[o + i] = eu0[i]
+            self.have_bar = True
+        same = self.have_hat
+        for i in range(p):
+            same = same and self.hat_key[i] == th_hat[i]
+        if not same:
+            info = self._set_hat(&th_hat[0])
+            if info != 0:
+                self.have_hat = False
+                return NOT_PD, None, None, None, None, float("nan")
+            for i in range(p):
+                self.hat_key[i] = th_hat[i]
+            self.have_hat = True
+        const = self._gradient(&xk[0], &xr[0], &uss[0])
+        Uc = &self.U[0]
+        for i in range(nV):  # fz = U^-T g
+            s = self.g[i]
+            for t in range(i):
+                s -= Uc[t + i * nV] * self.fz[t]
+            self.fz[i] = s / Uc[i + i * nV]
+        status = self._dual_active_set(&xk[0], &xr[0])
+        self.last_rows, self.last_cuts = self.nW, self.n_pool
+        for i in range(self.n_pool):
+            self.pin[i] = 0
+        if status != K_SOLVED:
+            self.n_warm = 0
+            if status == K_INFEASIBLE:  # the rows that proved it: the next solve starts from them
+                for i in range(self.n_pool):
+                    self.warm[self.n_warm] = self.prow[i]
+                    self.n_warm += 1
+            return status, None, None, None, None, float("nan")
+        self.n_warm = 0  # the next solve starts from the rows of the cuts with lam > 0
+        for i in range(self.nW):
+            if self.lam[i] > 0.0:
+                self.warm[self.n_warm] = self.prow[self.W[i]]
+                self.n_warm += 1
+        Vo = np.asarray(self.V).reshape(N, m).copy()
+        xb = np.asarray(self.xb).reshape(N + 1, n).copy()  # the last evaluation was at the solution
+        sg = np.asarray(self.sig).copy()
+        memcpy(&self.xh[0], &xk[0], n * sizeof(double))
+        for l in range(N):
+            for i in range(n):
+                s = self.Eh[i]
+                for t in range(n):
+                    s += self.Ah[i * n + t] * self.xh[l * n + t]
+                for t in range(m):
+                    s += self.Bh[i * m + t] * self.V[l * m + t]
+                self.xh[(l + 1) * n + i] = s
+        xh = np.asarray(self.xh).reshape(N + 1, n).copy()
+        obj = const
+        for i in range(nV):  # 1/2 |U V|^2 + g'V
+            s = 0.0
+            for t in range(i, nV):
+                s += Uc[i + t * nV] * self.V[t]
+            obj += 0.5 * s * s + self.g[i] * self.V[i]
+        return SOLVED, Vo, xh, xb, sg, obj
+
+
+cdef _set_flat(LCCondensedKernel k, str name, object val):
+    cdef double[::1] v = _flat(val)
+    if name == "A0": k.A0 = v
+    elif name == "A": k.A = v
+    elif name == "B0": k.B0 = v
+    elif name == "B": k.B = v
+    elif name == "E0": k.E0 = v
+    elif name == "E": k.E = v
+    elif name == "K": k.K = v
+    elif name == "Q": k.Q = v
+    elif name == "H11": k.H11 = v
+    elif name == "H12": k.H12 = v
+    elif name == "R": k.R = v
+    elif name == "Pf": k.Pf = v
+    elif name == "FK": k.FK = v
+    elif name == "G": k.G = v
+    elif name == "f": k.f = v
+    elif name == "c": k.c = v
+    elif name == "sc": k.sc = v
+    elif name == "Cx": k.Cx = v
+    elif name == "Cv": k.Cv = v
+    elif name == "ce": k.ce = v
+    elif name == "w_rows": k.w_rows = v
+    elif name == "Hx": k.Hx = v
+    elif name == "a_f": k.a_f = v
+    else:
+        raise KeyError(name)
