@@ -100,7 +100,7 @@ def test_a_step_the_kernel_hands_over_is_the_reference_s(altitude_lc):
     prm = _params(ctl, pr, 1.2, 1.0, 0.2, 0.3, 0.7)  # 5 iterations from a cold start
     full = ctl._solve_kernel(prm)
     args = list(ctl._kernel.__reduce__()[1])
-    args[-2] = 1  # max_iter
+    args[-3] = 1  # max_iter (the arguments end max_iter, max_cuts, layout)
     tight = lambda_tube._CONDENSED.LCCondensedKernel(*args)
     orig = ctl._kernel
     try:
@@ -108,6 +108,7 @@ def test_a_step_the_kernel_hands_over_is_the_reference_s(altitude_lc):
         assert ctl._solve_kernel(prm) is None
         assert tight.solve(*np.split(prm, [ctl.o_th, ctl.o_tb, ctl.o_eta, ctl.o_rho, ctl.o_x, ctl.o_ref, ctl.o_uss,
                                            ctl.o_eu0])[1:])[0] == lambda_tube._CONDENSED.MAX_ITER
+        assert tight.solve_packed(prm)[0] == lambda_tube._CONDENSED.MAX_ITER
         res, is_tight = ctl._solve(prm)
         assert is_tight and res.solved
         _agree(res, ctl._solve_condensed(prm))

@@ -82,6 +82,12 @@ class HomotheticTube(LambdaTube):
     name = "homothetic_tube"
     spec = replace(LambdaTube.spec, needs_x0_vertices=True)  # HT is built on the enumerated vertices of X0 (n <= 4)
 
+    @classmethod
+    def auto_form(cls, n: int, m: int, N: int) -> str:
+        """HT, EHT and FT solve their own QP (`qp`, built with the controller); the condensed form is the lambda
+        tube's only."""
+        return "sparse"
+
     def __init__(self, problem, cfg, design, ctx):
         super().__init__(problem, cfg, design, ctx)
         if design.vertices is None or len(design.vertices) == 0:

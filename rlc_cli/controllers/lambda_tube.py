@@ -108,7 +108,7 @@ class LambdaTube:
         self._Cv = np.array([r[2] for r in self.tube_rows])  # (rows, p, m)
         self._ce = np.array([r[3] for r in self.tube_rows])  # (rows, p)
         self._w_rows = self.w[self._row_facet]
-        self._rho_cache: tuple[np.ndarray, float, np.ndarray] | None = None
+        self._rho_cache: tuple[bytes, np.ndarray] | None = None  # (theta_bar and eta as bytes, rho_t) of `rho_t`
         self._tube_c: tuple | None = None  # (eta, the tube rows at eta) of `planned_tube`
         self._layout()
         form = cfg.qp_form
@@ -145,7 +145,8 @@ class LambdaTube:
         return _CONDENSED.LCCondensedKernel(
             mod.A0, mod.A, mod.B0, mod.B, mod.E0, mod.E, self.K, self.Q, self._H11, self._H12, self.R, self.Pf,
             self._FK, cons.G, cons.f, self._c, self._sc, self._Cx, self._Cv, self._ce, self._w_rows, self._row_facet,
-            d.H_x, d.a_f, self.s0, self.N, self._ws.tol)
+            d.H_x, d.a_f, self.s0, self.N, self._ws.tol,
+            layout=(self.o_th, self.o_tb, self.o_eta, self.o_rho, self.o_x, self.o_ref, self.o_uss, self.o_eu0))
 
     @classmethod
     def auto_form(cls, n: int, m: int, N: int) -> str:
@@ -197,14 +198,11 @@ class LambdaTube:
         `_condensed_c.MAX_ITER`, `NOT_PD`)."""
         t0 = time.perf_counter()
         k = self._kernel
-        st, V, Xh, Xb, sig, obj = k.solve(prm[self.o_th:self.o_tb], prm[self.o_tb:self.o_eta],
-                                          prm[self.o_eta:self.o_rho], prm[self.o_rho:self.o_x],
-                                          prm[self.o_x:self.o_ref], prm[self.o_ref:self.o_uss],
-                                          prm[self.o_uss:self.o_eu0], prm[self.o_eu0:])
+        st, z, obj = k.solve_packed(prm)
         if st == _CONDENSED.SOLVED:
-            z, status = np.concatenate([Xh.ravel(), Xb.ravel(), V.ravel(), sig]), "solved"
+            status = "solved"
         elif st == _CONDENSED.INFEASIBLE:
-            z, status = None, "primal_infeasible"
+            status = "primal_infeasible"
         else:
             return None
         return QPResult(z=z, status=status, solved=z is not None, solve_ms=(time.perf_counter() - t0) * 1e3,
@@ -314,15 +312,21 @@ class LambdaTube:
         return self.i_s + l
 
     def pack(self, theta_hat, theta_bar, eta, rho, x, x_ref, uss) -> np.ndarray:
-        rho = np.broadcast_to(np.asarray(rho, float), (self.n_H,))
-        eta = np.broadcast_to(np.asarray(eta, float), (self.p,))
+        """The QP's parameter vector (`unpack`'s layout); a scalar eta or rho stands for every entry."""
+        prm = np.empty(self.n_params)
+        prm[self.o_th:self.o_tb] = theta_hat
+        prm[self.o_tb:self.o_eta] = theta_bar
+        prm[self.o_eta:self.o_rho] = eta
+        prm[self.o_rho:self.o_x] = rho
+        prm[self.o_x:self.o_ref] = x
+        prm[self.o_ref:self.o_uss] = x_ref
+        prm[self.o_uss:self.o_eu0] = uss
         if self.cfg.hover_input == "relinearised":
-            u0 = self.problem.model.steady_input(np.atleast_1d(theta_bar), x_ref)
-            eu0 = np.outer(eta, u0).ravel()
+            u0 = self._steady_input(np.atleast_1d(np.asarray(theta_bar, float)), x_ref)
+            prm[self.o_eu0:] = np.outer(prm[self.o_eta:self.o_rho], u0).ravel()
         else:
-            eu0 = np.zeros(self.p * self.m_in)
-        return np.concatenate([np.atleast_1d(theta_hat), np.atleast_1d(theta_bar), eta, rho, x, x_ref,
-                               np.atleast_1d(uss), eu0]).astype(float)
+            prm[self.o_eu0:] = 0.0
+        return prm
 
     def unpack(self, prm: np.ndarray) -> tuple[np.ndarray, ...]:
         """The inverse of `pack`: (theta_hat, theta_bar, eta, rho, x_k, x_ref, u_ss_hat, eta (x) u_0 as p x m)."""
@@ -542,12 +546,16 @@ class LambdaTube:
 
     # ------------------------------------------------------------------ online
     def rho_t(self, theta_bar, eta) -> np.ndarray:
+        """The contraction rates at (theta_bar, eta), cached by their bytes while they are unchanged."""
+        eta = np.asarray(eta, float)
+        if eta.shape != (self.p,):
+            eta = np.broadcast_to(eta, (self.p,))
+        key = np.asarray(theta_bar, float).tobytes() + eta.tobytes()
         c = self._rho_cache
-        eta = np.broadcast_to(np.asarray(eta, float), (self.p,))
-        if c is not None and np.array_equal(c[1], eta) and np.array_equal(c[0], theta_bar):
-            return c[2]
+        if c is not None and c[0] == key:
+            return c[1]
         val = self._rho_t(theta_bar, float(np.max(eta)))  # a box of widths eta lies in the cube of width max(eta)
-        self._rho_cache = (np.array(theta_bar, float, copy=True), eta.copy(), val)
+        self._rho_cache = (key, val)
         return val
 
     def _rho_t(self, theta_bar, eta) -> np.ndarray:
@@ -569,9 +577,19 @@ class LambdaTube:
         self.x_ref = np.asarray(x_ref, float).copy()
 
     def params_for(self, x, theta_hat, theta_bar, eta) -> np.ndarray:
-        mod, xr = self.problem.model, self.x_ref
-        uss = mod.steady_input(theta_hat, xr)
-        return self.pack(theta_hat, theta_bar, eta, self.rho_t(theta_bar, eta), x, xr, uss)
+        xr = self.x_ref
+        return self.pack(theta_hat, theta_bar, eta, self.rho_t(theta_bar, eta), x, xr,
+                         self._steady_input(theta_hat, xr))
+
+    def _steady_input(self, th, xr) -> np.ndarray:
+        """`AffineModel.steady_input` at th: the condensed kernel's (the same formula in C; None where B(th) is rank
+        deficient), else the model's own."""
+        k = self._kernel if self.qp_form == "condensed" else None
+        if k is not None:
+            u = k.steady_input(np.ascontiguousarray(th, float), xr)
+            if u is not None:
+                return u
+        return self.problem.model.steady_input(th, xr)
 
     def reset(self, x0, iteration: int) -> None:
         if iteration == 0 or not self.cfg.carry_over:
@@ -625,7 +643,7 @@ class LambdaTube:
                         objective=res.objective, theta_hat=th_hat.copy(), theta_lo=st.lo.copy(), theta_hi=st.hi.copy(),
                         sme_infeasible=not sme_ok,
                         sme_reinflated=bool(self.sme.last_reinflated and self._prev is not None),
-                        rho_t=float(np.max(prm[self.o_rho:self.o_rho + self.n_H])))
+                        rho_t=float(prm[self.o_rho:self.o_x].max()))
         if res.solved:
             z = res.z
             V = z[self.i_v:self.i_s].reshape(self.N, self.m_in)

@@ -37,7 +37,7 @@ Anything out of the ordinary (an iteration or cut limit, a Hessian that is not p
 caller answers by running the reference. Matrices are row-major and flattened, except U (column-major upper, as
 LAPACK writes it)."""
 
-from libc.math cimport sqrt, hypot
+from libc.math cimport sqrt, hypot, copysign, fabs
 from libc.string cimport memset, memcpy
 from cpython.pycapsule cimport PyCapsule_GetPointer, PyCapsule_GetName
 import numpy as np
@@ -104,13 +104,17 @@ cdef class LCCondensedKernel:
     cdef int nW, n_warm
     cdef double[::1] L, lam, lam_star, v, wv
     cdef readonly int last_iterations, last_rows, last_cuts
+    cdef int[::1] layout  # `solve_packed`'s offsets (th_hat, th_bar, eta, rho, x_k, x_ref, u_ss, eta (x) u_0)
     cdef object _args  # the constructor's arguments (`__reduce__`: the kernel pickles as its definition)
 
     def __init__(self, A0, A, B0, B, E0, E, K, Q, H11, H12, R, Pf, FK, G, f, c, sc, Cx, Cv, ce, w_rows, row_facet,
-                 Hx, a_f, double s0, int N, double tol, int max_iter=0, int max_cuts=0):
+                 Hx, a_f, double s0, int N, double tol, int max_iter=0, int max_cuts=0, layout=None):
         _bind_lapack()
         self._args = (A0, A, B0, B, E0, E, K, Q, H11, H12, R, Pf, FK, G, f, c, sc, Cx, Cv, ce, w_rows, row_facet,
-                      Hx, a_f, s0, N, tol, max_iter, max_cuts)
+                      Hx, a_f, s0, N, tol, max_iter, max_cuts, layout)
+        self.layout = np.full(8, -1, dtype=np.intc) if layout is None else np.asarray(layout, dtype=np.intc).copy()
+        if self.layout.shape[0] != 8:
+            raise ValueError("layout: the 8 offsets of solve_packed's parameter vector")
         A = np.asarray(A, float)
         B = np.asarray(B, float)
         self.p, self.n, self.m = A.shape[0], A.shape[1], B.shape[2]
@@ -666,21 +670,110 @@ cdef class LCCondensedKernel:
         self.last_iterations = it
         return K_MAX_ITER
 
+    # ------------------------------------------------------------------ the steady-state input
+    def steady_input(self, const double[::1] th, const double[::1] xr):
+        """u_ss with x_ref = A(th) x_ref + B(th) u_ss + E(th), as `AffineModel.steady_input`: for one input its closed
+        form, else the least-squares solution by Householder QR (the same solution as numpy's lstsq for a B of full
+        column rank); None where B(th) is rank deficient (the caller runs the model's own)."""
+        cdef int n = self.n, m = self.m, p = self.p, i, j, k, q
+        cdef double s, alpha, vn, f, d
+        Bq = np.empty(n * m)
+        rq = np.empty(n)
+        u = np.empty(m)
+        cdef double[::1] Bm = Bq, r = rq, uu = u
+        cdef double[::1] diag = np.empty(m)
+        for i in range(n * m):
+            s = self.B0[i]
+            for q in range(p):
+                s += th[q] * self.B[q * n * m + i]
+            Bm[i] = s
+        for i in range(n):  # r = x_ref - A(th) x_ref - E(th)
+            s = xr[i] - self.E0[i]
+            for q in range(p):
+                s -= th[q] * self.E[q * n + i]
+            for j in range(n):
+                d = self.A0[i * n + j]
+                for q in range(p):
+                    d += th[q] * self.A[q * n * n + i * n + j]
+                s -= d * xr[j]
+            r[i] = s
+        if m == 1:
+            s, d = 0.0, 0.0
+            for i in range(n):
+                s += Bm[i] * Bm[i]
+                d += Bm[i] * r[i]
+            if s > 0:
+                uu[0] = d / s
+                return u
+            return None
+        for k in range(m):  # Householder: B = Q R, r <- Q' r; v_k in B's column k (rows k..n-1)
+            s = 0.0
+            for i in range(k, n):
+                s += Bm[i * m + k] * Bm[i * m + k]
+            if s == 0.0:
+                return None
+            alpha = -copysign(sqrt(s), Bm[k * m + k])
+            diag[k] = alpha
+            Bm[k * m + k] -= alpha
+            vn = 0.0
+            for i in range(k, n):
+                vn += Bm[i * m + k] * Bm[i * m + k]
+            for j in range(k + 1, m):
+                d = 0.0
+                for i in range(k, n):
+                    d += Bm[i * m + k] * Bm[i * m + j]
+                f = 2.0 * d / vn
+                for i in range(k, n):
+                    Bm[i * m + j] -= f * Bm[i * m + k]
+            d = 0.0
+            for i in range(k, n):
+                d += Bm[i * m + k] * r[i]
+            f = 2.0 * d / vn
+            for i in range(k, n):
+                r[i] -= f * Bm[i * m + k]
+        s = 0.0
+        for k in range(m):
+            s = fabs(diag[k]) if fabs(diag[k]) > s else s
+        for k in range(m):  # numpy's lstsq default: singular values below max(n, m) eps s_max count as zero
+            if fabs(diag[k]) <= 1e-13 * s:
+                return None
+        k = m - 1
+        while k >= 0:  # R u = (Q' r)[:m]
+            d = r[k]
+            for j in range(k + 1, m):
+                d -= Bm[k * m + j] * uu[j]
+            uu[k] = d / diag[k]
+            k -= 1
+        return u
+
     # ------------------------------------------------------------------ the call
     def solve(self, const double[::1] th_hat, const double[::1] th_bar, const double[::1] eta,
               const double[::1] rho, const double[::1] xk, const double[::1] xr, const double[::1] uss,
               const double[::1] eu0):
-        """(status, V, x_hat (N+1, n), x_bar (N+1, n), tube sigma (N+1), objective): status SOLVED / INFEASIBLE /
-        MAX_ITER / NOT_PD (the arrays are None unless SOLVED)."""
+        """(status, z, objective): status SOLVED / INFEASIBLE / MAX_ITER / NOT_PD; z, where SOLVED, the solution
+        in the sparse QP's layout (x_hat (N+1, n), x_bar (N+1, n), V (N, m), the tube sigma (N+1)), else None."""
+        return self._call(&th_hat[0], &th_bar[0], &eta[0], &rho[0], &xk[0], &xr[0], &uss[0], &eu0[0])
+
+    def solve_packed(self, const double[::1] prm):
+        """`solve` with its arguments in one parameter vector at the offsets of `layout` (the constructor's)."""
+        cdef int* o = &self.layout[0]
+        if o[0] < 0 or prm.shape[0] < o[7] + self.p * self.m:
+            raise ValueError("solve_packed: no layout given, or the parameter vector is too short")
+        return self._call(&prm[o[0]], &prm[o[1]], &prm[o[2]], &prm[o[3]], &prm[o[4]], &prm[o[5]], &prm[o[6]],
+                          &prm[o[7]])
+
+    cdef tuple _call(self, const double* th_hat, const double* th_bar, const double* eta, const double* rho,
+                     const double* xk, const double* xr, const double* uss, const double* eu0):
         cdef int i, n = self.n, N = self.N, nV = self.nV, p = self.p, m = self.m, info, status, l, t, o
         cdef bint same = self.have_bar
         cdef double* key = &self.bar_key[0]
         cdef double const, s, obj
         cdef double* Uc
+        cdef double* zp
         o = 2 * p + self.nH
         for i in range(self.nH):
             if rho[i] < 0.0:  # the max-recursion is the smallest tube only for rho >= 0: the reference answers
-                return MAX_ITER, None, None, None, None, float("nan")
+                return MAX_ITER, None, float("nan")
         if same:  # the rows' key: theta_bar, eta, rho, eu0 (x_ref enters at evaluation)
             for i in range(p):
                 same = same and key[i] == th_bar[i] and key[p + i] == eta[i]
@@ -689,7 +782,7 @@ cdef class LCCondensedKernel:
             for i in range(p * m):
                 same = same and key[o + i] == eu0[i]
         if not same:
-            self._set_bar(&th_bar[0], &eta[0], &rho[0], &eu0[0])
+            self._set_bar(th_bar, eta, rho, eu0)
             for i in range(p):
                 key[i], key[p + i] = th_bar[i], eta[i]
             for i in range(self.nH):
@@ -701,21 +794,21 @@ cdef class LCCondensedKernel:
         for i in range(p):
             same = same and self.hat_key[i] == th_hat[i]
         if not same:
-            info = self._set_hat(&th_hat[0])
+            info = self._set_hat(th_hat)
             if info != 0:
                 self.have_hat = False
-                return NOT_PD, None, None, None, None, float("nan")
+                return NOT_PD, None, float("nan")
             for i in range(p):
                 self.hat_key[i] = th_hat[i]
             self.have_hat = True
-        const = self._gradient(&xk[0], &xr[0], &uss[0])
+        const = self._gradient(xk, xr, uss)
         Uc = &self.U[0]
         for i in range(nV):  # fz = U^-T g
             s = self.g[i]
             for t in range(i):
                 s -= Uc[t + i * nV] * self.fz[t]
             self.fz[i] = s / Uc[i + i * nV]
-        status = self._dual_active_set(&xk[0], &xr[0])
+        status = self._dual_active_set(xk, xr)
         self.last_rows, self.last_cuts = self.nW, self.n_pool
         for i in range(self.n_pool):
             self.pin[i] = 0
@@ -725,32 +818,34 @@ cdef class LCCondensedKernel:
                 for i in range(self.n_pool):
                     self.warm[self.n_warm] = self.prow[i]
                     self.n_warm += 1
-            return status, None, None, None, None, float("nan")
+            return status, None, float("nan")
         self.n_warm = 0  # the next solve starts from the rows of the cuts with lam > 0
         for i in range(self.nW):
             if self.lam[i] > 0.0:
                 self.warm[self.n_warm] = self.prow[self.W[i]]
                 self.n_warm += 1
-        Vo = np.asarray(self.V).reshape(N, m).copy()
-        xb = np.asarray(self.xb).reshape(N + 1, n).copy()  # the last evaluation was at the solution
-        sg = np.asarray(self.sig).copy()
-        memcpy(&self.xh[0], &xk[0], n * sizeof(double))
+        z = np.empty(2 * (N + 1) * n + nV + N + 1)
+        cdef double[::1] zv = z
+        zp = &zv[0]
+        memcpy(zp, xk, n * sizeof(double))  # x_hat by the theta_hat recursion
         for l in range(N):
             for i in range(n):
                 s = self.Eh[i]
                 for t in range(n):
-                    s += self.Ah[i * n + t] * self.xh[l * n + t]
+                    s += self.Ah[i * n + t] * zp[l * n + t]
                 for t in range(m):
                     s += self.Bh[i * m + t] * self.V[l * m + t]
-                self.xh[(l + 1) * n + i] = s
-        xh = np.asarray(self.xh).reshape(N + 1, n).copy()
+                zp[(l + 1) * n + i] = s
+        memcpy(zp + (N + 1) * n, &self.xb[0], (N + 1) * n * sizeof(double))  # the last evaluation: at the solution
+        memcpy(zp + 2 * (N + 1) * n, &self.V[0], nV * sizeof(double))
+        memcpy(zp + 2 * (N + 1) * n + nV, &self.sig[0], (N + 1) * sizeof(double))
         obj = const
         for i in range(nV):  # 1/2 |U V|^2 + g'V
             s = 0.0
             for t in range(i, nV):
                 s += Uc[i + t * nV] * self.V[t]
             obj += 0.5 * s * s + self.g[i] * self.V[i]
-        return SOLVED, Vo, xh, xb, sg, obj
+        return SOLVED, z, obj
 
 
 cdef _set_flat(LCCondensedKernel k, str name, object val):
