@@ -43,18 +43,39 @@ from cpython.pycapsule cimport PyCapsule_GetPointer, PyCapsule_GetName
 import numpy as np
 
 ctypedef void (*dpotrf_t)(char*, int*, double*, int*, int*) noexcept nogil
+ctypedef void (*dgemm_t)(char*, char*, int*, int*, int*, double*, double*, int*, double*, int*, double*, double*,
+                         int*) noexcept nogil
+ctypedef void (*dtr_t)(char*, char*, char*, int*, double*, int*, double*, int*) noexcept nogil
 cdef dpotrf_t _dpotrf = NULL
+cdef dgemm_t _dgemm = NULL
+cdef dtr_t _dtrsv = NULL
+cdef dtr_t _dtrmv = NULL
 
 
 def _bind_lapack():
-    """dpotrf from scipy's LAPACK, bound on the first kernel made (importing this module stays light: the CLI's
-    start imports no scipy.linalg, tests/test_startup.py)."""
-    global _dpotrf
+    """dpotrf, dgemm, dtrsv and dtrmv from scipy's LAPACK and BLAS, bound on the first kernel made (importing this
+    module stays light: the CLI's start imports no scipy.linalg, tests/test_startup.py)."""
+    global _dpotrf, _dgemm, _dtrsv, _dtrmv
     if _dpotrf != NULL:
         return
-    from scipy.linalg import cython_lapack
+    from scipy.linalg import cython_blas, cython_lapack
     cap = cython_lapack.__pyx_capi__["dpotrf"]
     _dpotrf = <dpotrf_t>PyCapsule_GetPointer(cap, PyCapsule_GetName(cap))
+    cap = cython_blas.__pyx_capi__["dgemm"]
+    _dgemm = <dgemm_t>PyCapsule_GetPointer(cap, PyCapsule_GetName(cap))
+    cap = cython_blas.__pyx_capi__["dtrsv"]
+    _dtrsv = <dtr_t>PyCapsule_GetPointer(cap, PyCapsule_GetName(cap))
+    cap = cython_blas.__pyx_capi__["dtrmv"]
+    _dtrmv = <dtr_t>PyCapsule_GetPointer(cap, PyCapsule_GetName(cap))
+
+
+cdef inline void _mm(int M, int Nc, int Kk, const double* A, int lda, bint At, const double* B, int ldb, double beta,
+                     double* C, int ldc) noexcept nogil:
+    """Row-major C (M x Nc) = op(A) B + beta C, op(A) = A (M x Kk, leading dimension lda) or, At, A' (A: Kk x M).
+    BLAS is column-major: a row-major X is the column-major X', so this is C' = B' op(A)'."""
+    cdef char ta = b'N', tb = b'T' if At else b'N'
+    cdef double one = 1.0
+    _dgemm(&ta, &tb, &Nc, &M, &Kk, &one, <double*>B, &ldb, <double*>A, &lda, &beta, C, &ldc)
 
 cdef enum:
     K_SOLVED = 0
@@ -66,6 +87,13 @@ SOLVED, INFEASIBLE, MAX_ITER, NOT_PD = K_SOLVED, K_INFEASIBLE, K_MAX_ITER, K_NOT
 
 cdef double DUAL_TOL = 1e-12   # lam* component counted as negative below -DUAL_TOL
 cdef double DEP_TOL = 1e-11    # a cut is dependent on W when its new Cholesky pivot^2 < DEP_TOL |M_j|^2
+cdef double TIE = 1e-12        # choices within TIE (relative) of the best are ties, won by the lowest index: the path
+                               # (and the iteration count) does not depend on the round-off of one BLAS or another
+
+
+cdef inline bint _beats(double t, double best) noexcept nogil:
+    """t is larger than best by more than a tie."""
+    return t > best + TIE * (1.0 + fabs(best))
 
 
 cdef double[::1] _flat(object a):
@@ -87,10 +115,11 @@ cdef class LCCondensedKernel:
     cdef readonly double s0, tol
     # constants
     cdef double[::1] A0, A, B0, B, E0, E, K, Q, H11, H12, R, Pf, FK, G, f, c, sc, Cx, Cv, ce, w_rows, Hx, a_f
+    cdef double[::1] FKt, Gt  # F_K', G' (row-major n x nz, m x nz: the rows' products as one GEMM)
     cdef int[::1] row_facet
     # theta_bar block (rows), theta_hat block (cost)
     cdef double[::1] Ab, Bb, Eb, Pzb, ex, ev, base, rr, bar_key
-    cdef double[::1] Ah, Bh, Eh, Pzh, U, hat_key, Sj, Tj, tmp_nn, tmp_nn2
+    cdef double[::1] Ah, Bh, Eh, Pzh, PzT, Gj, Cq, ABh, U, hat_key, Sj, Tj, tmp_nn, tmp_nn2
     cdef bint have_bar, have_hat
     # per step
     cdef double[::1] ah, lam_adj, g, fz, phi, V, u, xb, xh, sig, J, crow
@@ -138,14 +167,17 @@ cdef class LCCondensedKernel:
                           ("a_f", a_f)):
             _set_flat(self, name, val)
         self.row_facet = np.ascontiguousarray(row_facet, dtype=np.intc).copy()
+        self.FKt = np.ascontiguousarray(np.asarray(FK, float).T).reshape(-1).copy()
+        self.Gt = np.ascontiguousarray(np.asarray(G, float).reshape(nz, -1).T).reshape(-1).copy()
         n, m, nV, cap = self.n, self.m, self.nV, self.max_cuts
         z = lambda k: np.zeros(max(k, 1))  # noqa: E731
         self.Ab, self.Bb, self.Eb, self.Pzb = z(n * n), z(n * m), z(n), z((N + 1) * n * m)
         self.ex, self.ev, self.base, self.rr = z(self.nt * n), z(self.nt * m), z(self.nt), z(self.nt)
         self.bar_key = z(2 * self.p + self.nH + self.p * m + n)
         self.Ah, self.Bh, self.Eh, self.Pzh = z(n * n), z(n * m), z(n), z((N + 1) * n * m)
+        self.PzT, self.Gj, self.Cq, self.ABh = z((N + 1) * n * m), z(N * m * m), z(N * m * m), z(n * (n + m))
         self.U, self.hat_key = z(nV * nV), z(self.p)
-        self.Sj, self.Tj, self.tmp_nn, self.tmp_nn2 = z(n * n), z(N * n * m), z(n * n), z(n * n)
+        self.Sj, self.Tj, self.tmp_nn, self.tmp_nn2 = z(n * n), z(N * n * m), z(n * (n + m)), z(n * n)
         self.ah, self.lam_adj, self.g, self.fz = z((N + 1) * n), z(N * n), z(nV), z(nV)
         self.phi, self.V, self.u = z(self.nrows), z(nV), z(nV)
         self.xb, self.xh, self.sig = z((N + 1) * n), z((N + 1) * n), z(N + 1)
@@ -196,12 +228,7 @@ cdef class LCCondensedKernel:
         memset(Pz, 0, n * m * sizeof(double))
         memcpy(Pz + n * m, Bm, n * m * sizeof(double))
         for k in range(2, self.N + 1):
-            for i in range(n):
-                for j in range(m):
-                    s = 0.0
-                    for t in range(n):
-                        s += Acl[i * n + t] * Pz[(k - 1) * n * m + t * m + j]
-                    Pz[k * n * m + i * m + j] = s
+            _mm(n, m, n, Acl, n, False, Pz + (k - 1) * n * m, m, 0.0, Pz + k * n * m, m)
 
     # ------------------------------------------------------------------ theta_bar: the tube rows at eta
     cdef void _set_bar(self, const double* th_bar, const double* eta, const double* rho, const double* eu0) noexcept nogil:
@@ -230,59 +257,53 @@ cdef class LCCondensedKernel:
 
     # ------------------------------------------------------------------ theta_hat: the Hessian and its factor
     cdef int _set_hat(self, const double* th_hat) noexcept nogil:
-        cdef int n = self.n, m = self.m, N = self.N, nV = self.nV, j, i, a, b, t, q, info = 0
-        cdef double s
+        """The theta_hat chain and the upper triangle of 2 Hq with its Cholesky factor (module docstring): S_{N-1} =
+        P, S_j = H11 + A_cl' S_{j+1} A_cl, T_j = S_j B; block (i, j), i <= j, is Pz_{j-i+1}' T_j + (i < j ?
+        Pz_{j-i}' H12 : R). Every product is one GEMM: column block j at once, G_j = [Pz_1'; ..; Pz_{j+1}'] T_j."""
+        cdef int n = self.n, m = self.m, N = self.N, nV = self.nV, j, i, a, b, k, info = 0
         cdef double* S = &self.Sj[0]
         cdef double* T1 = &self.tmp_nn[0]
         cdef double* Acl = &self.Ah[0]
         cdef double* Bm = &self.Bh[0]
         cdef double* Pz = &self.Pzh[0]
+        cdef double* PT = &self.PzT[0]
         cdef double* T = &self.Tj[0]
+        cdef double* G = &self.Gj[0]
+        cdef double* C = &self.Cq[0]
+        cdef double* AB = &self.ABh[0]
         cdef double* Uc = &self.U[0]
         cdef char uplo = b'U'
         self._at(th_hat, Acl, Bm, &self.Eh[0])
         self._powers(Acl, Bm, Pz)
-        # S_{N-1} = P, S_j = H11 + A' S_{j+1} A; T_j = S_j B
+        for k in range(N + 1):  # PT block k = Pz_k' (m x n)
+            for a in range(m):
+                for i in range(n):
+                    PT[(k * m + a) * n + i] = Pz[(k * n + i) * m + a]
+        for i in range(n):  # AB = [A_cl | B] (n x (n + m)): S A and S B in one product per stage
+            memcpy(&AB[i * (n + m)], &Acl[i * n], n * sizeof(double))
+            memcpy(&AB[i * (n + m) + n], &Bm[i * m], m * sizeof(double))
         memcpy(S, &self.Pf[0], n * n * sizeof(double))
         j = N - 1
         while True:
-            for i in range(n):
-                for b in range(m):
-                    s = 0.0
-                    for t in range(n):
-                        s += S[i * n + t] * Bm[t * m + b]
-                    T[(j * n + i) * m + b] = s
+            _mm(n, n + m, n, S, n, False, AB, n + m, 0.0, T1, n + m)  # T1 = S_j [A | B]
+            for i in range(n):  # T_j = S_j B
+                memcpy(&T[(j * n + i) * m], &T1[i * (n + m) + n], m * sizeof(double))
             if j == 0:
                 break
-            for i in range(n):  # T1 = S A
-                for b in range(n):
-                    s = 0.0
-                    for t in range(n):
-                        s += S[i * n + t] * Acl[t * n + b]
-                    T1[i * n + b] = s
-            for i in range(n):  # S = H11 + A' T1
-                for b in range(n):
-                    s = self.H11[i * n + b]
-                    for t in range(n):
-                        s += Acl[t * n + i] * T1[t * n + b]
-                    S[i * n + b] = s
+            memcpy(S, &self.H11[0], n * n * sizeof(double))
+            _mm(n, n, n, Acl, n, True, T1, n + m, 1.0, S, n)  # S_{j-1} = H11 + A' (S_j A)
             j -= 1
-        # the upper triangle of 2 Hq, column-major: entry (row, col) at Uc[row + col nV], row <= col
+        if N > 1:  # C_q = Pz_q' H12, q = 1..N-1
+            _mm((N - 1) * m, m, n, &PT[m * n], n, False, &self.H12[0], m, 0.0, C, m)
         memset(Uc, 0, nV * nV * sizeof(double))
         for j in range(N):
+            _mm((j + 1) * m, m, n, &PT[m * n], n, False, &T[j * n * m], m, 0.0, G, m)  # row block k-1: Pz_k' T_j
             for i in range(j + 1):
-                q = j - i
+                k = j - i  # G's row block of Pz_{j-i+1}'
                 for a in range(m):
                     for b in range(m):
-                        s = 0.0
-                        for t in range(n):
-                            s += Pz[((q + 1) * n + t) * m + a] * T[(j * n + t) * m + b]
-                        if q > 0:
-                            for t in range(n):
-                                s += Pz[(q * n + t) * m + a] * self.H12[t * m + b]
-                        else:
-                            s += self.R[a * m + b]
-                        Uc[(i * m + a) + (j * m + b) * nV] = 2.0 * s
+                        Uc[(i * m + a) + (j * m + b) * nV] = 2.0 * (G[(k * m + a) * m + b] + (
+                            C[((k - 1) * m + a) * m + b] if k > 0 else self.R[a * m + b]))
         _dpotrf(&uplo, &nV, Uc, &nV, &info)
         return info
 
@@ -383,13 +404,12 @@ cdef class LCCondensedKernel:
                     best, best_r = s, r
             sig[l + 1] = best
             self.arg[l] = best_r
+        # the tightened constraints: phi (N x nz) = X_bar F_K' + V G', then (. + c sigma_l - f) / sc
+        _mm(N, nz, n, xb, n, False, &self.FKt[0], nz, 0.0, &self.phi[0], nz)
+        _mm(N, nz, m, &self.V[0], m, False, &self.Gt[0], nz, 1.0, &self.phi[0], nz)
+        for l in range(N):
             for r in range(nz):
-                s = self.c[r] * sig[l] - self.f[r]
-                for t in range(n):
-                    s += self.FK[r * n + t] * xb[l * n + t]
-                for t in range(m):
-                    s += self.G[r * m + t] * Vl[t]
-                self.phi[l * nz + r] = s / self.sc[r]
+                self.phi[l * nz + r] = (self.phi[l * nz + r] + self.c[r] * sig[l] - self.f[r]) / self.sc[r]
         for r in range(self.nH):
             s = sig[N] - self.a_f[r]
             for t in range(n):
@@ -585,7 +605,7 @@ cdef class LCCondensedKernel:
             for i in range(self.nW):
                 if self.wv[i] > DUAL_TOL:
                     t = self.lam[i] / self.wv[i]
-                    if q < 0 or t < step:
+                    if q < 0 or _beats(step, t):
                         q, step = i, t
             if q < 0:  # the dual is unbounded along the direction: no point satisfies W and j
                 return K_INFEASIBLE
@@ -620,7 +640,7 @@ cdef class LCCondensedKernel:
                 for i in range(self.nW):
                     if self.lam_star[i] < -DUAL_TOL:
                         t = self.lam[i] / (self.lam[i] - self.lam_star[i])
-                        if q < 0 or t < alpha:
+                        if q < 0 or _beats(alpha, t):
                             q, alpha = i, t
                 for i in range(self.nW):
                     self.lam[i] += alpha * (self.lam_star[i] - self.lam[i])
@@ -633,13 +653,13 @@ cdef class LCCondensedKernel:
             for i in range(self.n_pool):
                 if not self.pin[i]:
                     t = _dot(&self.pa[i * nV], &self.V[0], nV) - self.pb[i]
-                    if t > worst:
+                    if _beats(t, worst):
                         k, worst = i, t
             if k < 0:  # every cut holds: the rows themselves; the most violated one's cut enters
                 self._evaluate(xk, xr)
                 j, worst = -1, self.tol
                 for i in range(self.nrows):
-                    if self.phi[i] > worst:
+                    if _beats(self.phi[i], worst):
                         j, worst = i, self.phi[i]
                 if j < 0:  # the cuts relax the rows: a point satisfying every row is the optimum
                     self.last_iterations = it
@@ -770,6 +790,8 @@ cdef class LCCondensedKernel:
         cdef double const, s, obj
         cdef double* Uc
         cdef double* zp
+        cdef char up = b'U', tr = b'T', ntr = b'N', nd = b'N'
+        cdef int one = 1
         o = 2 * p + self.nH
         for i in range(self.nH):
             if rho[i] < 0.0:  # the max-recursion is the smallest tube only for rho >= 0: the reference answers
@@ -803,11 +825,8 @@ cdef class LCCondensedKernel:
             self.have_hat = True
         const = self._gradient(xk, xr, uss)
         Uc = &self.U[0]
-        for i in range(nV):  # fz = U^-T g
-            s = self.g[i]
-            for t in range(i):
-                s -= Uc[t + i * nV] * self.fz[t]
-            self.fz[i] = s / Uc[i + i * nV]
+        memcpy(&self.fz[0], &self.g[0], nV * sizeof(double))  # fz = U^-T g
+        _dtrsv(&up, &tr, &nd, &nV, Uc, &nV, &self.fz[0], &one)
         status = self._dual_active_set(xk, xr)
         self.last_rows, self.last_cuts = self.nW, self.n_pool
         for i in range(self.n_pool):
@@ -840,11 +859,10 @@ cdef class LCCondensedKernel:
         memcpy(zp + 2 * (N + 1) * n, &self.V[0], nV * sizeof(double))
         memcpy(zp + 2 * (N + 1) * n + nV, &self.sig[0], (N + 1) * sizeof(double))
         obj = const
-        for i in range(nV):  # 1/2 |U V|^2 + g'V
-            s = 0.0
-            for t in range(i, nV):
-                s += Uc[i + t * nV] * self.V[t]
-            obj += 0.5 * s * s + self.g[i] * self.V[i]
+        memcpy(&self.u[0], &self.V[0], nV * sizeof(double))  # 1/2 |U V|^2 + g'V
+        _dtrmv(&up, &ntr, &nd, &nV, Uc, &nV, &self.u[0], &one)
+        for i in range(nV):
+            obj += 0.5 * self.u[i] * self.u[i] + self.g[i] * self.V[i]
         return SOLVED, z, obj
 
 
