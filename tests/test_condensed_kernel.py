@@ -38,14 +38,17 @@ def _agree(k, r):
         assert k.objective == pytest.approx(r.objective, rel=1e-11, abs=ATOL)
 
 
-FLIGHTS = {  # golden cases (tests/golden/cases.py), some with more
-    "alt_lambda_tube": [],  # two iterations: the second starts from the learned set
-    "alt_robust_tube": [],
-    "alt_lambda_tube_power_loss": [],  # infeasible steps, then feasible ones (the warm start after a proof)
-    "decoupled_noise": [],  # measurement noise: s0 > 0
-    "decoupled_wind": ["controller.hover_input=relinearised"],
-    "linear_lambda_tube": [],
-    "direct_wind": [],
+FLIGHTS = {  # name: (golden case of tests/golden/cases.py, more overrides)
+    "alt_lambda_tube": ("alt_lambda_tube", []),  # two iterations: the second starts from the learned set
+    "alt_robust_tube": ("alt_robust_tube", []),
+    "alt_lambda_tube_power_loss": ("alt_lambda_tube_power_loss", []),  # infeasible steps, then feasible ones
+    "decoupled_noise": ("decoupled_noise", []),  # measurement noise: s0 > 0
+    "decoupled_relinearised": ("decoupled_wind", ["controller.hover_input=relinearised"]),
+    "linear_lambda_tube": ("linear_lambda_tube", []),
+    "direct_wind": ("direct_wind", []),
+    # infeasible at every step (the robust tube does not fit the 12-state plant); its dual runs off along a Farkas
+    # ray on some steps (`_diverged`): the kernel answers them all
+    "direct_robust_tube": ("direct_wind", ["controller=robust_tube", "scenario=mass_drop", "runner.steps=12"]),
 }
 
 
@@ -55,21 +58,27 @@ def test_kernel_equals_reference_on_every_step_of_a_flight(name, tmp_path, monke
     pairs = []
     kernel_solve = LambdaTube._solve_kernel
 
+    farkas = []
+
     def both(self, prm):
         k = kernel_solve(self, prm)
+        farkas.append(self._kernel.last_farkas)
         pairs.append((k, self._solve_condensed(prm)))
         return k
     monkeypatch.setattr(LambdaTube, "_solve_kernel", both)
-    rc = compose_config([*overrides(name, tmp_path / "cache"), *FLIGHTS[name], "logging.parquet=false"])
+    case, more = FLIGHTS[name]
+    rc = compose_config([*overrides(case, tmp_path / "cache"), *more, "logging.parquet=false"])
     run_experiment(rc, tmp_path / "run", quiet=True)
     assert len(pairs) >= 6
     handed = [r for k, r in pairs if k is None]
-    assert len(handed) <= 1, f"{len(handed)} steps handed to the reference"
+    assert len(handed) <= (0 if name == "direct_robust_tube" else 1), f"{len(handed)} steps handed to the reference"
     for k, r in pairs:
         if k is not None:
             _agree(k, r)
     if name == "alt_lambda_tube_power_loss":  # both verdicts occur
         assert {r.solved for _, r in pairs} == {True, False}
+    if name == "direct_robust_tube":
+        assert not any(r.solved for _, r in pairs) and any(farkas)
 
 
 def _params(ctl, pr, z, vz, w_eta, a, b):

@@ -19,6 +19,13 @@ sec. 2.10, Fix 1: rigorous; docs/design-notes.md, "Model and coordinates"). The 
 Order at time k: update Theta and th_hat with the transition (x_{k-1}, u_{k-1}) -> x_k (the textbook order), then
 solve.
 
+The QP (`qp_form=condensed`, the default): both predictions are affine in V = (v_0..v_{N-1}), x_l = Phi_l x_k + c_l +
+Gam_l V, and the tube sizes can be set to their smallest, sigma_0 = s_0, sigma_{l+1} = max(0, max_i rho_t sigma_l +
+w_bar + eta_k [H_x]_i D(x_bar_l, .) e_j): every row is monotone in s (c >= 0, rho_t >= 0) and s has no cost. So the
+QP is min_V 1/2 V' H(th_hat) V + g' V over rows that are convex and piecewise affine in V; they enter as exact
+cutting planes (Kelley). The compiled kernel `core._condensed_c` solves it, `_solve_condensed` is its numpy
+reference; `qp_form=sparse` keeps every variable above for PIQP (docs/kernels.md, "LC step").
+
 `adapt=False` gives the robust (non-adaptive) tube MPC: Theta_k = Theta_0 and th_hat = th_bar_0 for ever.
 
 Hover input (thesis sec. 2.10; docs/design-notes.md, "Hover input"): `hover_input=rigorous` (default, Fix 1) keeps
@@ -60,14 +67,13 @@ class LambdaTubeCfg(TubeDesignCfg):
 
     name: Literal["lambda_tube"] = "lambda_tube"
     hover_input: Literal["rigorous", "relinearised"] = "rigorous"  # sec. 2.10: Fix 1 (default) | the code's Fix 2
-    # the QP: sparse (x_hat, x_bar, v, s; PIQP) | condensed (v, s; DAQP on a working set of rows, exact) | auto (the
-    # smaller predicted cost, LambdaTube.qp_cost_ms: condensed on the 12-state quadrotor)
+    # the QP: sparse (x_hat, x_bar, v, s; PIQP) | condensed (V alone, the rows as exact cutting planes; the compiled
+    # kernel, docs/kernels.md "LC step") | auto (condensed, on every plant: `auto_form`)
     qp_form: Literal["auto", "sparse", "condensed"] = "auto"
 
 
 class LambdaTube:
     name = "lambda_tube"
-    DENSE_RESIDUAL = 200_000  # condensed form: up to this many entries in the row family, A y - b as one product
     Config = LambdaTubeCfg
     # offline_design: the runner computes K, P, X0 (core.design) before building it
     spec = ControllerSpec(offers={"tube_rows", "qp_size", "fallback", "set_reference"}, offline_design="tube",

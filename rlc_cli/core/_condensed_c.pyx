@@ -87,6 +87,8 @@ SOLVED, INFEASIBLE, MAX_ITER, NOT_PD = K_SOLVED, K_INFEASIBLE, K_MAX_ITER, K_NOT
 
 cdef double DUAL_TOL = 1e-12   # lam* component counted as negative below -DUAL_TOL
 cdef double DEP_TOL = 1e-11    # a cut is dependent on W when its new Cholesky pivot^2 < DEP_TOL |M_j|^2
+cdef double LAM_BIG = 1e10     # `_diverged`: multipliers this large are checked for a Farkas ray
+cdef double FARKAS_TOL = 1e-9
 cdef double TIE = 1e-12        # choices within TIE (relative) of the best are ties, won by the lowest index: the path
                                # (and the iteration count) does not depend on the round-off of one BLAS or another
 
@@ -133,6 +135,7 @@ cdef class LCCondensedKernel:
     cdef int nW, n_warm
     cdef double[::1] L, lam, lam_star, v, wv
     cdef readonly int last_iterations, last_rows, last_cuts
+    cdef readonly bint last_farkas  # the last verdict INFEASIBLE came from `_diverged`
     cdef int[::1] layout  # `solve_packed`'s offsets (th_hat, th_bar, eta, rho, x_k, x_ref, u_ss, eta (x) u_0)
     cdef object _args  # the constructor's arguments (`__reduce__`: the kernel pickles as its definition)
 
@@ -619,12 +622,40 @@ cdef class LCCondensedKernel:
         self.lam[self.nW - 1] = lam_j
         return K_SOLVED
 
+    cdef bint _diverged(self) noexcept nogil:
+        """The dual has run off (max lam > LAM_BIG) along a Farkas ray: y = lam / |lam|_1 >= 0 with |M_W' y| <=
+        FARKAS_TOL max_i |M_i| and d_W' y < 0, so every u with M_W u <= d_W has |u| >= -d_W' y / |M_W' y|
+        (> 1e9 here): the QP is infeasible. Degenerate dependent cuts can otherwise trade places at ever larger
+        multipliers without the exact test (no blocking multiplier) ever firing."""
+        cdef int i, t, nV = self.nV
+        cdef double big = 0.0, tot = 0.0, dy = 0.0, r, rmax = 0.0, mmax = 0.0, y
+        cdef double* mj
+        for i in range(self.nW):
+            big = self.lam[i] if self.lam[i] > big else big
+            tot += self.lam[i]
+        if big <= LAM_BIG:
+            return False
+        for t in range(nV):
+            self.crow[t] = 0.0
+        for i in range(self.nW):
+            y = self.lam[i] / tot
+            mj = &self.pM[self.W[i] * nV]
+            dy += y * self.pd[self.W[i]]
+            for t in range(nV):
+                self.crow[t] += y * mj[t]
+                mmax = fabs(mj[t]) if fabs(mj[t]) > mmax else mmax
+        for t in range(nV):
+            r = fabs(self.crow[t])
+            rmax = r if r > rmax else rmax
+        return dy < 0.0 and rmax <= FARKAS_TOL * mmax and -dy > 1e9 * rmax
+
     cdef int _dual_active_set(self, const double* xk, const double* xr) noexcept nogil:
         cdef int it = 0, i, j, k, q, nV = self.nV, st, first = 1
         cdef double worst, alpha, t
         cdef bint neg
         self.nW = 0
         self.n_pool = 0
+        self.last_farkas = False
         while it < self.max_iter:
             it += 1
             for i in range(self.nW):
@@ -684,6 +715,9 @@ cdef class LCCondensedKernel:
                         continue
                 first = 0
             st = self._enter(k, 0.0, &it)
+            if st == K_SOLVED and self._diverged():
+                st = K_INFEASIBLE
+                self.last_farkas = True
             if st != K_SOLVED:
                 self.last_iterations = it
                 return st
@@ -833,10 +867,8 @@ cdef class LCCondensedKernel:
             self.pin[i] = 0
         if status != K_SOLVED:
             self.n_warm = 0
-            if status == K_INFEASIBLE:  # the rows that proved it: the next solve starts from them
-                for i in range(self.n_pool):
-                    self.warm[self.n_warm] = self.prow[i]
-                    self.n_warm += 1
+            # after an infeasible solve the next one starts cold: warm-started from the rows of the proof, the
+            # dual iteration cycled on the direct plant's robust tube (to the iteration limit every other step)
             return status, None, float("nan")
         self.n_warm = 0  # the next solve starts from the rows of the cuts with lam > 0
         for i in range(self.nW):
