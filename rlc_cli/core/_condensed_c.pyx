@@ -460,6 +460,8 @@ cdef class LCCondensedKernel:
         cdef double* Jl
         cdef double s, cr, scale
         cdef double* Uc = &self.U[0]
+        cdef char up = b'U', tr = b'T', nd = b'N'
+        cdef int one = 1
         if k >= self.max_cuts:
             return -1
         a = &self.pa[k * nV]
@@ -484,11 +486,8 @@ cdef class LCCondensedKernel:
                 a[i] += Jl[i]
         self.pb[k] = _dot(a, &self.V[0], nV) - self.phi[j]
         Mj = &self.pM[k * nV]
-        for i in range(nV):  # U' M = a: (U')_{i t} = Uc[t + i nV], t <= i
-            s = a[i]
-            for t in range(i):
-                s -= Uc[t + i * nV] * Mj[t]
-            Mj[i] = s / Uc[i + i * nV]
+        memcpy(Mj, a, nV * sizeof(double))  # U' M = a
+        _dtrsv(&up, &tr, &nd, &nV, Uc, &nV, Mj, &one)
         self.pd[k] = self.pb[k] + _dot(Mj, &self.fz[0], nV)
         self.prow[k] = j
         self.pin[k] = 0
@@ -582,6 +581,8 @@ cdef class LCCondensedKernel:
         cdef double* mj
         cdef double* Uc = &self.U[0]
         cdef double s
+        cdef char up = b'U', ntr = b'N', nd = b'N'
+        cdef int one = 1
         for i in range(nV):
             self.u[i] = 0.0
         for i in range(self.nW):
@@ -589,13 +590,9 @@ cdef class LCCondensedKernel:
             s = self.lam_star[i]
             for t in range(nV):
                 self.u[t] -= s * mj[t]
-        i = nV - 1
-        while i >= 0:
-            s = self.u[i] - self.fz[i]
-            for t in range(i + 1, nV):
-                s -= Uc[i + t * nV] * self.V[t]
-            self.V[i] = s / Uc[i + i * nV]
-            i -= 1
+        for i in range(nV):  # U V = u - fz
+            self.V[i] = self.u[i] - self.fz[i]
+        _dtrsv(&up, &ntr, &nd, &nV, Uc, &nV, &self.V[0], &one)
 
     cdef int _enter(self, int j, double lam_j, int* it) noexcept nogil:
         """Pool cut j enters W carrying lam_j; a cut dependent on W first moves lam along the null direction of
