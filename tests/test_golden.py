@@ -15,6 +15,12 @@ def test_golden_run_is_unchanged(name, tmp_path):
     want_head = json.loads((DATA / f"{name}.summary.json").read_text())
     cols, head, _ = run_case(name, tmp_path)
     assert list(cols) == list(want_cols), "the step columns changed"
+    if "qp_iterations" in want_cols and "solved" in want_cols:
+        # an infeasible step's iteration count is the length of its certificate's path, which follows round-off
+        # (the LC kernel: 33-43 under 1e-14 input perturbations, docs/kernels.md): compared where the QP was solved
+        keep = want_cols["solved"]
+        for d in (cols, want_cols):
+            d["qp_iterations"] = [v if k else None for v, k in zip(d["qp_iterations"], keep)]
     bad = [c for c in want_cols if not same(cols[c], want_cols[c])]
     assert not bad, f"columns differ from the golden run: {bad[:8]}"
     assert set(head) == set(want_head), f"summary keys changed: {set(head) ^ set(want_head)}"

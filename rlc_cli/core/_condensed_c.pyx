@@ -69,12 +69,25 @@ def _bind_lapack():
     _dtrmv = <dtr_t>PyCapsule_GetPointer(cap, PyCapsule_GetName(cap))
 
 
+cdef int TINY_MM = 128  # products of at most this many multiply-adds in plain loops: a BLAS call costs more there
+
+
 cdef inline void _mm(int M, int Nc, int Kk, const double* A, int lda, bint At, const double* B, int ldb, double beta,
                      double* C, int ldc) noexcept nogil:
     """Row-major C (M x Nc) = op(A) B + beta C, op(A) = A (M x Kk, leading dimension lda) or, At, A' (A: Kk x M).
-    BLAS is column-major: a row-major X is the column-major X', so this is C' = B' op(A)'."""
+    BLAS is column-major: a row-major X is the column-major X', so this is C' = B' op(A)'. Tiny products (the
+    2-state loops' stage products) in plain loops."""
     cdef char ta = b'N', tb = b'T' if At else b'N'
-    cdef double one = 1.0
+    cdef double one = 1.0, s
+    cdef int i, j, k
+    if M * Nc * Kk <= TINY_MM:
+        for i in range(M):
+            for j in range(Nc):
+                s = 0.0
+                for k in range(Kk):
+                    s += (A[k * lda + i] if At else A[i * lda + k]) * B[k * ldb + j]
+                C[i * ldc + j] = s if beta == 0.0 else s + beta * C[i * ldc + j]
+        return
     _dgemm(&ta, &tb, &Nc, &M, &Kk, &one, <double*>B, &ldb, <double*>A, &lda, &beta, C, &ldc)
 
 cdef enum:
