@@ -73,12 +73,12 @@ cdef int TINY_MM = 128  # products of at most this many multiply-adds in plain l
 
 
 cdef inline void _mm(int M, int Nc, int Kk, const double* A, int lda, bint At, const double* B, int ldb, double beta,
-                     double* C, int ldc) noexcept nogil:
-    """Row-major C (M x Nc) = op(A) B + beta C, op(A) = A (M x Kk, leading dimension lda) or, At, A' (A: Kk x M).
+                     double* C, int ldc, double alpha=1.0) noexcept nogil:
+    """Row-major C (M x Nc) = alpha op(A) B + beta C, op(A) = A (M x Kk, leading dimension lda) or, At, A' (A: Kk x M).
     BLAS is column-major: a row-major X is the column-major X', so this is C' = B' op(A)'. Tiny products (the
     2-state loops' stage products) in plain loops."""
     cdef char ta = b'N', tb = b'T' if At else b'N'
-    cdef double one = 1.0, s
+    cdef double s
     cdef int i, j, k
     if M * Nc * Kk <= TINY_MM:
         for i in range(M):
@@ -86,9 +86,9 @@ cdef inline void _mm(int M, int Nc, int Kk, const double* A, int lda, bint At, c
                 s = 0.0
                 for k in range(Kk):
                     s += (A[k * lda + i] if At else A[i * lda + k]) * B[k * ldb + j]
-                C[i * ldc + j] = s if beta == 0.0 else s + beta * C[i * ldc + j]
+                C[i * ldc + j] = alpha * s if beta == 0.0 else alpha * s + beta * C[i * ldc + j]
         return
-    _dgemm(&ta, &tb, &Nc, &M, &Kk, &one, <double*>B, &ldb, <double*>A, &lda, &beta, C, &ldc)
+    _dgemm(&ta, &tb, &Nc, &M, &Kk, &alpha, <double*>B, &ldb, <double*>A, &lda, &beta, C, &ldc)
 
 cdef enum:
     K_SOLVED = 0
@@ -134,7 +134,7 @@ cdef class LCCondensedKernel:
     cdef int[::1] row_facet
     # theta_bar block (rows), theta_hat block (cost)
     cdef double[::1] Ab, Bb, Eb, Pzb, ex, ev, base, rr, bar_key
-    cdef double[::1] Ah, Bh, Eh, Pzh, PzT, Gj, Cq, ABh, U, hat_key, Sj, Tj, tmp_nn, tmp_nn2
+    cdef double[::1] Ah, Bh, Eh, Pzh, PzT, ABh, U, hat_key, Sj, Tj, tmp_nn, tmp_nn2
     cdef bint have_bar, have_hat
     # per step
     cdef double[::1] ah, lam_adj, g, fz, phi, V, u, xb, xh, sig, J, crow
@@ -191,7 +191,7 @@ cdef class LCCondensedKernel:
         self.ex, self.ev, self.base, self.rr = z(self.nt * n), z(self.nt * m), z(self.nt), z(self.nt)
         self.bar_key = z(2 * self.p + self.nH + self.p * m + n)
         self.Ah, self.Bh, self.Eh, self.Pzh = z(n * n), z(n * m), z(n), z((N + 1) * n * m)
-        self.PzT, self.Gj, self.Cq, self.ABh = z((N + 1) * n * m), z(N * m * m), z(N * m * m), z(n * (n + m))
+        self.PzT, self.ABh = z((N + 1) * n * m), z(n * (n + m))
         self.U, self.hat_key = z(nV * nV), z(self.p)
         self.Sj, self.Tj, self.tmp_nn, self.tmp_nn2 = z(n * n), z(N * n * m), z(n * (n + m)), z(n * n)
         self.ah, self.lam_adj, self.g, self.fz = z((N + 1) * n), z(N * n), z(nV), z(nV)
@@ -275,26 +275,26 @@ cdef class LCCondensedKernel:
     cdef int _set_hat(self, const double* th_hat) noexcept nogil:
         """The theta_hat chain and the upper triangle of 2 Hq with its Cholesky factor (module docstring): S_{N-1} =
         P, S_j = H11 + A_cl' S_{j+1} A_cl, T_j = S_j B; block (i, j), i <= j, is Pz_{j-i+1}' T_j + (i < j ?
-        Pz_{j-i}' H12 : R). Every product is one GEMM: column block j at once, G_j = [Pz_1'; ..; Pz_{j+1}'] T_j."""
-        cdef int n = self.n, m = self.m, N = self.N, nV = self.nV, j, i, a, b, k, info = 0
+        Pz_{j-i}' H12 : R). Column block j of U (column-major) is, read row-major, the m x (j+1) m matrix of the
+        blocks' transposes, [T_j' Pz_{j+1} .. T_j' Pz_1] + [H12' Pz_j .. H12' Pz_1 | R]: two GEMMs over PH, the
+        powers side by side in reverse (block column N - k is Pz_k), written in place."""
+        cdef int n = self.n, m = self.m, N = self.N, nV = self.nV, ldp = (N + 1) * m, j, i, a, b, k, info = 0
         cdef double* S = &self.Sj[0]
         cdef double* T1 = &self.tmp_nn[0]
         cdef double* Acl = &self.Ah[0]
         cdef double* Bm = &self.Bh[0]
         cdef double* Pz = &self.Pzh[0]
-        cdef double* PT = &self.PzT[0]
+        cdef double* PH = &self.PzT[0]
         cdef double* T = &self.Tj[0]
-        cdef double* G = &self.Gj[0]
-        cdef double* C = &self.Cq[0]
         cdef double* AB = &self.ABh[0]
         cdef double* Uc = &self.U[0]
+        cdef double* col
         cdef char uplo = b'U'
         self._at(th_hat, Acl, Bm, &self.Eh[0])
         self._powers(Acl, Bm, Pz)
-        for k in range(N + 1):  # PT block k = Pz_k' (m x n)
-            for a in range(m):
-                for i in range(n):
-                    PT[(k * m + a) * n + i] = Pz[(k * n + i) * m + a]
+        for k in range(N + 1):  # PH (n x (N + 1) m): block column N - k = Pz_k
+            for i in range(n):
+                memcpy(&PH[i * ldp + (N - k) * m], &Pz[(k * n + i) * m], m * sizeof(double))
         for i in range(n):  # AB = [A_cl | B] (n x (n + m)): S A and S B in one product per stage
             memcpy(&AB[i * (n + m)], &Acl[i * n], n * sizeof(double))
             memcpy(&AB[i * (n + m) + n], &Bm[i * m], m * sizeof(double))
@@ -309,17 +309,14 @@ cdef class LCCondensedKernel:
             memcpy(S, &self.H11[0], n * n * sizeof(double))
             _mm(n, n, n, Acl, n, True, T1, n + m, 1.0, S, n)  # S_{j-1} = H11 + A' (S_j A)
             j -= 1
-        if N > 1:  # C_q = Pz_q' H12, q = 1..N-1
-            _mm((N - 1) * m, m, n, &PT[m * n], n, False, &self.H12[0], m, 0.0, C, m)
-        memset(Uc, 0, nV * nV * sizeof(double))
         for j in range(N):
-            _mm((j + 1) * m, m, n, &PT[m * n], n, False, &T[j * n * m], m, 0.0, G, m)  # row block k-1: Pz_k' T_j
-            for i in range(j + 1):
-                k = j - i  # G's row block of Pz_{j-i+1}'
-                for a in range(m):
-                    for b in range(m):
-                        Uc[(i * m + a) + (j * m + b) * nV] = 2.0 * (G[(k * m + a) * m + b] + (
-                            C[((k - 1) * m + a) * m + b] if k > 0 else self.R[a * m + b]))
+            col = Uc + j * m * nV  # rows j m .. j m + m - 1 of U' (row-major, leading dimension nV)
+            _mm(m, (j + 1) * m, n, &T[j * n * m], m, True, &PH[(N - j - 1) * m], ldp, 0.0, col, nV, 2.0)
+            if j > 0:
+                _mm(m, j * m, n, &self.H12[0], m, True, &PH[(N - j) * m], ldp, 1.0, col, nV, 2.0)
+            for a in range(m):  # + R on the diagonal block (R symmetric)
+                for b in range(m):
+                    col[a * nV + j * m + b] += 2.0 * self.R[a * m + b]
         _dpotrf(&uplo, &nV, Uc, &nV, &info)
         return info
 
