@@ -48,14 +48,13 @@ import numpy as np
 
 from ..core import kernels
 from ..core.design import TubeDesign
-from ..core.condensed import (WorkingSetQP, chain_offset, chain_powers, condensed_hessian, gamma_of, simulate,
-                              toeplitz_mul, toeplitz_tmul)
+from ..core.condensed import (WorkingSetQP, chain_offset, chain_powers, condensed_hessian, gamma_of, max_affine_chain,
+                              simulate, toeplitz_mul, toeplitz_tmul)
 from ..core.polytope import unit_cube_vertices
 from ..core.qp import AffineQP, QPData, QPResult, SparseBuilder, memo_key
 from ..uncertainty.point_estimate import LMSEstimator, lms_gain_bound
 from ..uncertainty.set_membership import SetMembership, resolve_shape
 from ..core.polytope import box_vertices
-from ..core.models import AffineModel
 from ..core.contracts import BuildContext, ControllerSpec, ControlProblem, Decision, IterationTrace, StepInfo
 
 
@@ -139,14 +138,13 @@ class LambdaTube:
     def _kernel(self):
         """The compiled condensed QP of this controller (`core._condensed_c`, docs/kernels.md), chosen once; None
         (the numpy reference `_solve_condensed`) where it is not built, RLC_NO_KERNELS is set, or the model's
-        A(theta), B(theta), E(theta) are not AffineModel's own (the kernel computes them from the arrays)."""
+        A(theta), B(theta), E(theta) or u_ss are not AffineModel's own (the kernel computes them from the arrays)."""
         if _CONDENSED is None:
             kernels.notice(f"rlc: compiled kernels off ({_CONDENSED_WHY}); the condensed LC QP runs the numpy "
                            "reference (docs/kernels.md)")
             return None
-        mod, cls, d, cons = self.problem.model, type(self.problem.model), self.design, self.problem.constraints
-        if not isinstance(mod, AffineModel) or cls.A_of is not AffineModel.A_of or cls.B_of is not AffineModel.B_of \
-                or cls.E_of is not AffineModel.E_of or np.any(self._c < 0):
+        mod, d, cons = self.problem.model, self.design, self.problem.constraints
+        if not kernels.own_affine(mod, "A_of", "B_of", "E_of", "steady_input") or np.any(self._c < 0):
             return None
         return _CONDENSED.LCCondensedKernel(
             mod.A0, mod.A, mod.B0, mod.B, mod.E0, mod.E, self.K, self.Q, self._H11, self._H12, self.R, self.Pf,
@@ -430,18 +428,12 @@ class LambdaTube:
 
     def _sigma(self, T, rr) -> tuple[np.ndarray, np.ndarray]:
         """The tightest tube sizes for the tube rows' values T (N, rows) at a plan: sigma_0 = s0, sigma_{l+1} =
-        max(0, max_r rr_r sigma_l + T_lr), and the piece of each stage (the row, -1 for the bound s >= 0)."""
-        N = self.N
-        sig = np.empty(N + 1)
-        arg = np.full(N, -1)
-        sig[0] = s = self.s0
-        for l in range(N):
-            cand = rr * s + T[l]
-            i = int(np.argmax(cand))
-            s = float(cand[i]) if cand[i] > 0.0 else 0.0
-            arg[l] = i if cand[i] > 0.0 else -1
-            sig[l + 1] = s
-        return sig, arg
+        max(0, max_r rr_r sigma_l + T_lr) (`core.condensed.max_affine_chain`, the bound s >= 0 as its first piece),
+        and the piece of each stage (the row, -1 for the bound)."""
+        Hs = np.concatenate([[0.0], rr])[:, None, None]
+        C = np.concatenate([np.zeros((self.N, 1)), T], axis=1)[:, :, None]
+        sig, arg = max_affine_chain(np.array([self.s0]), Hs, C)
+        return sig[:, 0], arg[:, 0] - 1
 
     def _cut_rows(self, fam, xk, xr):
         """`WorkingSetQP.solve_cuts`'s `evaluate` for the condensed QP over V: with the tube sizes at their smallest

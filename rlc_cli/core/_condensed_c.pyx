@@ -17,8 +17,8 @@ The kernel computes
 
 - the theta_hat chain and the Hessian by its backward recursion S_{N-1} = P, S_j = H11 + A_cl' S_{j+1} A_cl, block
   (i, j), i <= j: Pz_{j-i+1}' S_j B + Pz_{j-i}' H12 (+ R on the diagonal), its Cholesky factor U (2 Hq = U'U) by
-  LAPACK's dpotrf (scipy's, found at import through scipy.linalg.cython_lapack's C-API capsule: no build-time
-  dependency);
+  LAPACK's dpotrf, the products by BLAS (scipy's, bound on the first kernel made through the C-API capsules of
+  scipy.linalg.cython_lapack and cython_blas: no build-time dependency);
 - the gradient by the adjoint recursion lam_{N-1} = c_N, lam_j = c_{j+1} + A_cl' lam_{j+1}, g_j = B' lam_j + ...;
 - every row's value by simulating the theta_bar prediction and the tube (O(N (rows per stage) (n + m)), the family
   is never formed); a cut's coefficients from the pieces' Jacobian chain J_{l+1} = rr J_l + ex Gam_l + ev E_l;
@@ -137,7 +137,7 @@ cdef class LCCondensedKernel:
     cdef double[::1] Ah, Bh, Eh, Pzh, PzT, ABh, U, hat_key, Sj, Tj, tmp_nn, tmp_nn2
     cdef bint have_bar, have_hat
     # per step
-    cdef double[::1] ah, lam_adj, g, fz, phi, V, u, xb, xh, sig, J, crow
+    cdef double[::1] ah, lam_adj, g, fz, phi, V, u, xb, sig, J, crow
     cdef int[::1] arg
     cdef int J_upto
     # the cuts (pool) and the active set (positions in the pool)
@@ -196,7 +196,7 @@ cdef class LCCondensedKernel:
         self.Sj, self.Tj, self.tmp_nn, self.tmp_nn2 = z(n * n), z(N * n * m), z(n * (n + m)), z(n * n)
         self.ah, self.lam_adj, self.g, self.fz = z((N + 1) * n), z(N * n), z(nV), z(nV)
         self.phi, self.V, self.u = z(self.nrows), z(nV), z(nV)
-        self.xb, self.xh, self.sig = z((N + 1) * n), z((N + 1) * n), z(N + 1)
+        self.xb, self.sig = z((N + 1) * n), z(N + 1)
         self.J, self.crow = z((N + 1) * nV), z(nV)
         self.arg = np.zeros(max(N, 1), dtype=np.intc)
         self.pa, self.pM, self.pb, self.pd = z(cap * nV), z(cap * nV), z(cap), z(cap)
@@ -239,8 +239,7 @@ cdef class LCCondensedKernel:
 
     cdef void _powers(self, const double* Acl, const double* Bm, double* Pz) noexcept nogil:
         """Pz[0] = 0, Pz[k] = A_cl^(k-1) B (k = 1..N), each n x m."""
-        cdef int n = self.n, m = self.m, k, i, j, t
-        cdef double s
+        cdef int n = self.n, m = self.m, k
         memset(Pz, 0, n * m * sizeof(double))
         memcpy(Pz + n * m, Bm, n * m * sizeof(double))
         for k in range(2, self.N + 1):

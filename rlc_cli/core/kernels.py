@@ -4,7 +4,8 @@ tested against, which stays the definition and the fallback.
 
 `load(module)` imports one extension unless the environment variable RLC_NO_KERNELS is set (not empty, not "0");
 it returns (the module or None, why not). `notice(text)` prints a one-line notice on stderr once per process and
-text, for the first object that would have used a kernel that is off."""
+text, for the first object that would have used a kernel that is off. `own_affine(model, *methods)`: the model is an
+`AffineModel` whose named methods are AffineModel's own, so a kernel may compute them from its arrays."""
 from __future__ import annotations
 
 import importlib
@@ -33,3 +34,10 @@ def notice(text: str) -> None:
     if text not in _noticed:
         _noticed.add(text)
         print(text, file=sys.stderr)
+
+
+def own_affine(model, *methods: str) -> bool:
+    """`model` is an AffineModel and none of `methods` is overridden by its class."""
+    from .models import AffineModel
+    cls = type(model)
+    return isinstance(model, AffineModel) and all(getattr(cls, m) is getattr(AffineModel, m) for m in methods)

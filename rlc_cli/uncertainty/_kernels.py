@@ -12,7 +12,6 @@ from __future__ import annotations
 import numpy as np
 
 from ..core import kernels
-from ..core.models import AffineModel
 
 FORCED_OFF = kernels.FORCED_OFF
 compiled, WHY = kernels.load(f"{__package__}._kernels_c")
@@ -27,11 +26,7 @@ def _fallback_notice() -> None:
 def affine_arrays(model) -> tuple | None:
     """The arrays the kernels compute D(x, u) and d(x+, x, u) from, for an `AffineModel` whose regressor and offset
     are AffineModel's own; None for any other model (its regressor is Python code: the rows are computed there)."""
-    if not isinstance(model, AffineModel):
-        return None
-    cls = type(model)
-    if cls.regressor is not AffineModel.regressor or cls.offset is not AffineModel.offset or \
-            cls.step is not AffineModel.step:
+    if not kernels.own_affine(model, "regressor", "offset", "step"):
         return None
     return tuple(np.ascontiguousarray(a, dtype=float) for a in (model.A, model.B, model.E, model.A0, model.B0,
                                                                  model.E0))
